@@ -31,8 +31,8 @@ from functools import cached_property
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
+from fmukf import chi2
 from fmukf.errors import DataError, FmukfError, SpecError
 from fmukf.filters import (
     UKF,
@@ -486,13 +486,13 @@ class EstimatorRun:
         out["nis_dof"] = dof
         if ok.any() and dof:
             dofs = self.result.nis_dof[ok]
-            lo, hi = stats.chi2.ppf(0.025, dofs), stats.chi2.ppf(0.975, dofs)
+            lo, hi = chi2.ppf(0.025, dofs), chi2.ppf(0.975, dofs)
             out["nis_in_95"] = float(np.mean((nis[ok] >= lo) & (nis[ok] <= hi)))
         out["log_likelihood"] = self.result.log_likelihood
         nees = self.nees
         if nees is not None:
             nx = len(self.state_names)
-            lo, hi = stats.chi2.ppf([0.025, 0.975], nx)
+            lo, hi = chi2.ppf([0.025, 0.975], nx)
             out["mean_nees"] = float(np.mean(nees))
             out["nees_in_95"] = float(np.mean((nees >= lo) & (nees <= hi)))
             half = len(nees) // 2

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.stats import chi2
 
+from fmukf import chi2
 from fmukf.errors import DataError
 from fmukf.io import atomic_folder
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import numpy as np
-from sksundae.cvode import CVODE
 
 from fmukf.errors import IntegrationError
 from fmukf.integrators.base import (
@@ -76,6 +75,8 @@ class Cvode(Integrator):
             opts["jacfn"] = jacfn
         if eventsfn is not None:
             opts.update(eventsfn=eventsfn, num_events=nz)
+        from sksundae.cvode import CVODE  # ~0.7 s to import (SciPy optimize): only when used
+
         solver = CVODE(rhsfn, **opts)
         solver.init_step(t0, y0)
         res, steps = None, 0

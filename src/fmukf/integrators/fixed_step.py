@@ -13,7 +13,6 @@ import math
 from abc import abstractmethod
 
 import numpy as np
-from scipy.optimize import brentq
 
 from fmukf.errors import IntegrationError
 from fmukf.integrators.base import (
@@ -131,6 +130,8 @@ class FixedStepIntegrator(Integrator):
             gb = g(best)
             if not _sign_changed(ga, gb)[i]:
                 continue  # crosses only after the earliest root found so far
+            from scipy.optimize import brentq
+
             r = brentq(lambda tau, i=int(i): float(g(tau)[i]), ta, best, xtol=tol,
                        rtol=4 * np.finfo(float).eps)
             for probe in (r, r + tol, r + 2 * tol, best):

@@ -1,0 +1,23 @@
+"""Chi-square quantiles without importing :mod:`scipy.stats` (about 1 s at start-up).
+
+The chi-square distribution with ``k`` degrees of freedom is the gamma distribution
+with shape ``k / 2`` and scale 2, so its quantile is
+``ppf(q, k) = 2 P^-1(k / 2, q)`` with ``P^-1`` the inverse of the regularized lower
+incomplete gamma function (Abramowitz & Stegun 26.4.19), ``scipy.special.gammaincinv``:
+the same formula as ``scipy.stats.chi2.ppf``, so the numbers are identical.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = ["ppf"]
+
+
+def ppf(q: ArrayLike, dof: ArrayLike) -> np.ndarray | float:
+    """Quantile ``x`` with ``P(chi2(dof) <= x) = q``, elementwise (broadcasting)."""
+    from scipy.special import gammaincinv
+
+    q, dof = np.asarray(q, dtype=float), np.asarray(dof, dtype=float)
+    return 2.0 * gammaincinv(dof / 2.0, q)
