@@ -1,11 +1,26 @@
-"""CSV tables in and out, and atomic file writes.
+"""Tables in and out (CSV and Parquet), and atomic file writes.
 
 A table is an ordered ``dict`` from column name to a 1-D float array, all of the
-same length. On disk it is a comma-separated file with one header row; cells are
+same length. :func:`read_csv` and :func:`write_csv` choose the format by the file
+name: ``.parquet`` / ``.pq`` is Apache Parquet (float64 columns; nulls read as NaN),
+anything else CSV.
+
+On disk a CSV table is a comma-separated file with one header row; cells are
 decimal numbers, and an empty cell or ``nan`` (any case) reads as NaN, which the
 filters take as "not measured at this sample". Lines starting with ``#`` are
-comments. Numbers are written with 17 significant digits, so a write followed by
-a read returns the same floats bit for bit.
+comments. Numbers are written with 17 significant digits (the shortest repr that
+round-trips), so a write followed by a read returns the same floats bit for bit.
+
+CSV is parsed by Apache Arrow's multi-threaded C++ reader (``pyarrow.csv``): one
+dependency that also reads and writes Parquet (it is the reference Parquet
+implementation), binary wheels for Linux, macOS and Windows with no further
+dependencies, and numbers parsed straight into float64 buffers (a 1e6-row,
+4-column file in about 0.4 s at about 2x the file size in memory,
+``benchmarks/bench_io.py``), where pandas needs pyarrow for Parquet anyway and
+polars would add a second columnar runtime. A file the fast reader refuses (a bad
+cell, a ragged row, an odd spelling Python's :class:`float` still accepts) is read
+again by the line-by-line reader, which accepts exactly what it always did and
+names the file, line and column of the first mistake.
 
 Every write goes to a temporary file in the destination's folder and is moved into
 place with :func:`os.replace`, so a reader never sees a half-written file and a
@@ -19,7 +34,9 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import itertools
 import os
+import re
 import shutil
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping
@@ -36,6 +53,7 @@ __all__ = [
     "atomic_open",
     "atomic_write_text",
     "check_time",
+    "is_parquet",
     "output_folder",
     "read_csv",
     "require_columns",
@@ -43,6 +61,13 @@ __all__ = [
 ]
 
 _NAN_WORDS = {"", "nan", "+nan", "-nan"}
+#: File name endings read and written as Parquet.
+PARQUET_SUFFIXES = (".parquet", ".pq")
+
+
+def is_parquet(path: str | os.PathLike) -> bool:
+    """Whether ``path`` names a Parquet file (by its ending, any case)."""
+    return Path(path).suffix.lower() in PARQUET_SUFFIXES
 
 
 def _umask() -> int:
@@ -147,15 +172,19 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 
 
 def _format_column(values: np.ndarray) -> list[str]:
-    return ["" if np.isnan(v) else repr(float(v)) for v in values]
+    cells = list(map(repr, values.tolist()))  # shortest round-trip repr of each float
+    for i in np.flatnonzero(np.isnan(values)).tolist():
+        cells[i] = ""
+    return cells
 
 
 def write_csv(path: str | os.PathLike, columns: Mapping[str, ArrayLike]) -> Path:
-    """Write named columns of equal length to ``path`` as CSV, atomically.
+    """Write named columns of equal length to ``path`` as CSV (Parquet for
+    ``.parquet`` / ``.pq``), atomically.
 
     Raises :class:`DataError` for an empty mapping, a column that is not 1-D
     numeric, or columns of different lengths (naming them). NaN is written as an
-    empty cell.
+    empty cell (CSV) or stays NaN (Parquet).
     """
     path = Path(path)
     if not columns:
@@ -178,6 +207,9 @@ def write_csv(path: str | os.PathLike, columns: Mapping[str, ArrayLike]) -> Path
     if len(set(lengths.values())) > 1:
         listing = ", ".join(f"{n!r}: {k}" for n, k in lengths.items())
         raise DataError(f"cannot write {path}: columns have different lengths ({listing})")
+    if is_parquet(path):
+        _write_parquet(path, arrays)
+        return path
     cells = [_format_column(a) for a in arrays.values()]
     with atomic_open(path, "w") as fh:
         writer = csv.writer(fh, lineterminator="\n")
@@ -206,17 +238,163 @@ def _data_lines(fh: Iterable[str]) -> Iterator[tuple[int, str]]:
 
 
 def read_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Read a CSV file with one header row into ordered float columns.
+    """Read a CSV file with one header row (a Parquet file for ``.parquet`` / ``.pq``)
+    into ordered float columns.
 
     Raises :class:`DataError` naming the file (and line and column where there is
     one) for a missing or empty file, an empty or duplicate header name, a row
     with the wrong number of cells, or a cell that is not a number.
     """
     path = Path(path)
+    if is_parquet(path):
+        return _read_parquet(path)
     if not path.is_file():
         raise DataError(f"CSV file {path} does not exist")
+    table = _read_csv_arrow(path)
+    if table is not None:
+        return table
+    return _read_csv_lines(path, path.read_bytes())
+
+
+_BOM = b"\xef\xbb\xbf"
+_SKIPPED_LINE = re.compile(rb"^(?:[ \t\f\v]*(?:#|\r?\n)|[ \t\f\v]+\r?\Z)", re.MULTILINE)
+"""A comment line or a blank line, which the fast reader removes before parsing."""
+_BLANK_LINE = re.compile(rb"\n[ \t\f\v]+\r?\n")
+_NAN_CELLS = sorted({"".join(w) for word in _NAN_WORDS
+                     for w in itertools.product(*({c, c.upper()} for c in word))})
+"""Every spelling of :data:`_NAN_WORDS` in any case: Arrow's null values."""
+_CHUNK = 1 << 22
+
+
+def _has_skipped_lines(path: Path) -> bool:
+    """Whether the file may hold a comment, a leading empty line or a blank line with white
+    space (Arrow skips only empty lines, and not before the header); read in chunks."""
+    with open(path, "rb") as fh:
+        head = fh.read(len(_BOM))
+        tail = b"\n" + (head if head != _BOM else b"")
+        while True:
+            chunk = fh.read(_CHUNK)
+            buf = tail + chunk
+            if b"#" in buf or _BLANK_LINE.search(buf) or buf.startswith((b"\n\n", b"\n\r\n")):
+                return True
+            if not chunk:
+                last = buf.rsplit(b"\n", 1)[-1]
+                return bool(last) and not last.strip()
+            tail = buf[buf.rfind(b"\n"):] if b"\n" in buf else buf
+            tail = tail if tail.startswith(b"\n") else b"\n" + tail
+
+
+def _read_csv_arrow(path: Path) -> dict[str, np.ndarray] | None:
+    """The table parsed by Arrow, or ``None`` where it needs the line-by-line reader.
+
+    The file streams through Arrow's block reader; one with comment or blank lines is
+    first read whole and filtered.
+    """
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
+
+    if _has_skipped_lines(path):
+        data = path.read_bytes().removeprefix(_BOM)
+        data = b"\n".join(line for line in data.split(b"\n")
+                          if line.strip() and not line.lstrip().startswith(b"#"))
+        header_line, source = data.split(b"\n", 1)[0], pa.py_buffer(data)
+    else:
+        with open(path, "rb") as fh:
+            header_line = fh.readline().removeprefix(_BOM)
+        source = str(path)
     try:
-        text = path.read_text(encoding="utf-8-sig")
+        header = next(csv.reader([header_line.decode("utf-8")]))
+    except (UnicodeDecodeError, StopIteration, csv.Error):
+        return None
+    names = [h.strip() for h in header]
+    if not all(names) or len(set(names)) != len(names):
+        return None  # the line-by-line reader says what is wrong
+    keys = [str(i) for i in range(len(names))]
+    try:
+        table = pa_csv.read_csv(
+            source,
+            read_options=pa_csv.ReadOptions(column_names=keys, skip_rows=1),
+            parse_options=pa_csv.ParseOptions(newlines_in_values=False),
+            convert_options=pa_csv.ConvertOptions(
+                column_types={k: pa.float64() for k in keys}, null_values=_NAN_CELLS,
+                quoted_strings_can_be_null=True))
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        return None
+    if table.num_rows == 0:
+        return None  # a header-only file: the line-by-line reader, as before
+    columns = table.columns
+    del table
+    out: dict[str, np.ndarray] = {}
+    for i, name in enumerate(names):  # release each Arrow column once converted
+        out[name], columns[i] = _float_column(columns[i]), None
+    return out
+
+
+def _float_column(column) -> np.ndarray:
+    """A float64 Arrow column as a writable numpy array, nulls as NaN."""
+    import pyarrow.compute as pa_compute
+
+    if column.null_count:
+        column = pa_compute.fill_null(column, float("nan"))
+    values = column.to_numpy()
+    return values if values.flags.writeable else values.copy()
+
+
+def _write_parquet(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.table({name: pa.array(a, type=pa.float64()) for name, a in arrays.items()})
+    with atomic_open(path, "wb") as fh:
+        pq.write_table(table, fh)
+
+
+def _read_parquet(path: Path) -> dict[str, np.ndarray]:
+    """Read a Parquet file's columns as floats (nulls as NaN), with CSV-like checks."""
+    if not path.is_file():
+        raise DataError(f"Parquet file {path} does not exist")
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        file = pq.ParquetFile(path)
+        names = file.schema_arrow.names
+    except (pa.ArrowException, OSError) as exc:
+        raise DataError(f"{path} is not a readable Parquet file ({_first_line(exc)})") from None
+    if not names:
+        raise DataError(f"Parquet file {path} is empty (expected named numeric columns)")
+    seen: set[str] = set()
+    for i, name in enumerate(names):
+        if not name.strip():
+            raise DataError(f"{path}: column {i + 1} has an empty name (every column needs "
+                            f"a name)")
+        if name in seen:
+            raise DataError(f"{path}: column {name!r} appears more than once")
+        seen.add(name)
+    try:
+        table = file.read()
+    except (pa.ArrowException, OSError) as exc:
+        raise DataError(f"{path} is not a readable Parquet file ({_first_line(exc)})") from None
+    out: dict[str, np.ndarray] = {}
+    for name, column in zip(names, table.columns):
+        kind = column.type
+        if not (pa.types.is_floating(kind) or pa.types.is_integer(kind)
+                or pa.types.is_null(kind)):
+            raise DataError(f"{path}, column {name!r}: type {kind} is not a number (use "
+                            f"float or integer columns; a null or NaN reads as 'not "
+                            f"measured')")
+        out[name] = _float_column(column.cast(pa.float64()))
+    return out
+
+
+def _first_line(exc: BaseException) -> str:
+    return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+
+
+def _read_csv_lines(path: Path, data: bytes) -> dict[str, np.ndarray]:
+    """The line-by-line reader: Python's :mod:`csv` and :class:`float`, with messages."""
+    try:
+        text = data.decode("utf-8-sig")
     except UnicodeDecodeError as exc:
         raise DataError(f"{path} is not a UTF-8 text file ({exc})") from None
     lines = list(_data_lines(io.StringIO(text, newline=None)))

@@ -1,0 +1,172 @@
+"""Parquet in and out, and the fast (Arrow) CSV reader against the line-by-line one.
+
+References are independent of the code under test: the arrays written, and
+Python's own :class:`float` applied to the cells as text.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from fmukf import io as fio
+from fmukf.cli import main
+from fmukf.errors import DataError
+from fmukf.io import read_csv, write_csv
+
+
+def _columns(n=200, seed=3):
+    rng = np.random.default_rng(seed)
+    return {
+        "time": np.arange(n) * 0.02,
+        "prismatic.s:true": rng.standard_normal(n) * 1e-7,
+        "phi": rng.standard_normal(n) * 1e300,
+        "with,comma": np.r_[np.nan, rng.standard_normal(n - 1)],
+    }
+
+
+@pytest.mark.parametrize("suffix", [".parquet", ".pq", ".PARQUET"])
+def test_parquet_round_trip_is_bit_exact(tmp_path, suffix):
+    cols = _columns()
+    path = write_csv(tmp_path / f"t{suffix}", cols)
+    assert pq.read_table(path).column_names == list(cols)  # really Parquet on disk
+    back = read_csv(path)
+    assert list(back) == list(cols)
+    for name, values in cols.items():
+        np.testing.assert_array_equal(back[name], values)
+        assert back[name].dtype == np.float64 and back[name].flags.writeable
+
+
+def test_csv_and_parquet_give_identical_arrays(tmp_path):
+    cols = _columns()
+    a = read_csv(write_csv(tmp_path / "t.csv", cols))
+    b = read_csv(write_csv(tmp_path / "t.parquet", cols))
+    assert list(a) == list(b)
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name])
+
+
+def test_parquet_nulls_and_integers_read_as_floats(tmp_path):
+    path = tmp_path / "ints.parquet"
+    pq.write_table(pa.table({"k": pa.array([1, 2, None], pa.int32()),
+                             "x": pa.array([0.5, None, 2.0])}), path)
+    data = read_csv(path)
+    np.testing.assert_array_equal(data["k"], [1.0, 2.0, np.nan])
+    np.testing.assert_array_equal(data["x"], [0.5, np.nan, 2.0])
+
+
+CSV_TEXT = ("\ufeff# rig 3, 2026-12-16\n"
+            'time, s ,"with,comma"\r\n'
+            "0,1.5,\r\n"
+            "\r\n"
+            "   # a comment in the middle\n"
+            "0.1, NaN ,2e-3\n"
+            "0.2,-inf,+nan\n"
+            "0.3,1_000,.5\n")
+
+
+def _reference(text):
+    """Python's float on every cell of the data lines (the documented format)."""
+    lines = [ln for ln in text.lstrip("\ufeff").splitlines()
+             if ln.strip() and not ln.strip().startswith("#")]
+    rows = [ln.split(",") for ln in lines[1:]]
+    return np.array([[float(c) if c.strip() else np.nan for c in r] for r in rows])
+
+
+def test_both_readers_agree_with_python_floats(tmp_path):
+    path = tmp_path / "m.csv"
+    path.write_bytes(CSV_TEXT.encode("utf-8"))
+    ref = _reference(CSV_TEXT)
+    data = read_csv(path)
+    assert list(data) == ["time", "s", "with,comma"]
+    np.testing.assert_array_equal(np.column_stack(list(data.values())), ref)
+    lines = fio._read_csv_lines(path, path.read_bytes())
+    np.testing.assert_array_equal(np.column_stack(list(lines.values())), ref)
+
+
+def test_fast_reader_takes_plain_and_commented_files(tmp_path):
+    """The Arrow path reads ordinary files itself (no fall-back), bit for bit."""
+    cols = _columns(1000)
+    path = write_csv(tmp_path / "t.csv", cols)
+    commented = tmp_path / "c.csv"
+    commented.write_text("# header comment\n" + path.read_text() + "\n# trailing comment\n")
+    for p in (path, commented):
+        fast = fio._read_csv_arrow(p)
+        assert fast is not None
+        for name, values in cols.items():
+            np.testing.assert_array_equal(fast[name], values)
+
+
+@pytest.mark.parametrize("make, fragments", [
+    (lambda p: None, ["Parquet file", "does not exist"]),
+    (lambda p: p.write_text("time,s\n0,1\n"), ["is not a readable Parquet file"]),
+    (lambda p: pq.write_table(pa.table({}), p), ["is empty"]),
+    (lambda p: pq.write_table(pa.Table.from_arrays([pa.array([0.0]), pa.array([1.0])],
+                                                   names=["s", "s"]), p),
+     ["'s'", "more than once"]),
+    (lambda p: pq.write_table(pa.Table.from_arrays([pa.array([0.0]), pa.array([1.0])],
+                                                   names=["time", ""]), p),
+     ["column 2 has an empty name"]),
+    (lambda p: pq.write_table(pa.table({"time": [0.0], "s": ["abc"]}), p),
+     ["column 's'", "is not a number"]),
+])
+def test_bad_parquet_files_name_file_and_column(tmp_path, make, fragments):
+    p = tmp_path / "bad.parquet"
+    make(p)
+    with pytest.raises(DataError) as info:
+        read_csv(p)
+    msg = str(info.value)
+    assert str(p) in msg and "\n" not in msg
+    for fragment in fragments:
+        assert fragment in msg
+
+
+def test_parquet_write_refuses_bad_columns_and_leaves_nothing(tmp_path):
+    p = tmp_path / "out.parquet"
+    with pytest.raises(DataError, match=r"different lengths.*'a': 3.*'b': 2"):
+        write_csv(p, {"a": [1, 2, 3], "b": [1, 2]})
+    with pytest.raises(DataError, match="column 'a' is not numeric"):
+        write_csv(p, {"a": [1.0, "x"]})
+    assert os.listdir(tmp_path) == []
+
+
+def test_parquet_failure_mid_write_keeps_previous_file(tmp_path, monkeypatch):
+    p = write_csv(tmp_path / "out.parquet", {"a": [1.0, 2.0]})
+    before = p.read_bytes()
+
+    def half_then_fail(table, where, **kw):
+        where.write(b"PAR1 half a file")
+        raise OSError("No space left on device")
+
+    monkeypatch.setattr(pq, "write_table", half_then_fail)
+    with pytest.raises(OSError, match="No space"):
+        write_csv(p, {"a": [3.0, 4.0]})
+    assert p.read_bytes() == before
+    assert os.listdir(tmp_path) == ["out.parquet"]
+
+
+def test_cli_runs_on_parquet_like_on_csv(tmp_path, monkeypatch, capsys):
+    """``fmukf run`` reads Parquet data and writes Parquet estimates equal to the CSV ones."""
+    from fmukf.examples import double_pendulum
+    from fmukf.simulate import simulate
+    from fmukf.spec import FilterSpec
+
+    monkeypatch.chdir(tmp_path)
+    shutil.copy(double_pendulum(), "crane.fmu")
+    FilterSpec.from_fmu("crane.fmu", algorithm="ukf", sample_time=0.05).save("filter.toml")
+    table = simulate("crane.fmu", stop=0.3, sample_time=0.05, inputs={"u": 1.0},
+                     noise={"s": 0.01, "phi": 0.01}, seed=0)
+    write_csv("meas.csv", table)
+    write_csv("meas.parquet", table)
+    assert main(["run", "filter.toml", "meas.csv", "-o", "est.csv"]) == 0
+    assert main(["run", "filter.toml", "meas.parquet", "-o", "est.parquet"]) == 0
+    a, b = read_csv("est.csv"), read_csv("est.parquet")
+    assert list(a) == list(b) and len(a["time"]) == 7
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name])
+    capsys.readouterr()
