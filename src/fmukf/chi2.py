@@ -19,5 +19,10 @@ def ppf(q: ArrayLike, dof: ArrayLike) -> np.ndarray | float:
     """Quantile ``x`` with ``P(chi2(dof) <= x) = q``, elementwise (broadcasting)."""
     from scipy.special import gammaincinv
 
-    q, dof = np.asarray(q, dtype=float), np.asarray(dof, dtype=float)
-    return 2.0 * gammaincinv(dof / 2.0, q)
+    q, dof = np.broadcast_arrays(np.asarray(q, dtype=float), np.asarray(dof, dtype=float))
+    if q.ndim == 0:
+        return float(2.0 * gammaincinv(dof / 2.0, q))
+    # a series holds few distinct (q, dof): invert each once (about 50 us apiece)
+    pairs, where = np.unique(np.stack([q.ravel(), dof.ravel()], axis=1), axis=0,
+                             return_inverse=True)
+    return (2.0 * gammaincinv(pairs[:, 1] / 2.0, pairs[:, 0]))[where.ravel()].reshape(q.shape)

@@ -332,11 +332,7 @@ def _read_csv_arrow(path: Path) -> dict[str, np.ndarray] | None:
 
 def _float_column(column) -> np.ndarray:
     """A float64 Arrow column as a writable numpy array, nulls as NaN."""
-    import pyarrow.compute as pa_compute
-
-    if column.null_count:
-        column = pa_compute.fill_null(column, float("nan"))
-    values = column.to_numpy()
+    values = column.to_numpy()  # Arrow writes NaN for the nulls of a float column
     return values if values.flags.writeable else values.copy()
 
 

@@ -241,12 +241,39 @@ def report_metrics(estimates: Mapping[str, np.ndarray],
 # ---- figures ---------------------------------------------------------------------------
 
 
+#: Figure margins in inches: room for tick labels and a y label at the left, the time
+#: label below, the title above; panels share the time axis, so they stack closely.
+_MARGINS = {"left": 0.85, "right": 0.15, "bottom": 0.45, "top": 0.45, "gap": 0.2}
+_WIDTH, _PANEL = 9.0, 2.2
+
+
 def _figure(n_rows: int):
+    """A figure of ``n_rows`` stacked panels on a fixed grid (in inches).
+
+    A fixed grid instead of matplotlib's constrained layout, which measures every
+    text of the figure in an extra drawing pass and so doubles the cost of a save.
+    """
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(9.0, 2.2 * n_rows + 0.6), layout="constrained")
+    m = _MARGINS
+    height = _PANEL * n_rows + 0.6
+    fig = Figure(figsize=(_WIDTH, height))
+    panel = (height - m["bottom"] - m["top"] - m["gap"] * (n_rows - 1)) / n_rows
+    fig.subplots_adjust(left=m["left"] / _WIDTH, right=1 - m["right"] / _WIDTH,
+                        bottom=m["bottom"] / height, top=1 - m["top"] / height,
+                        hspace=m["gap"] / panel)
     axes = fig.subplots(n_rows, 1, sharex=True, squeeze=False)[:, 0]
     return fig, axes
+
+
+def _title(fig, text: str) -> None:
+    """The figure title, 0.1 in below the top edge (inside the fixed top margin)."""
+    fig.suptitle(text, y=1 - 0.1 / fig.get_figheight(), va="top")
+
+
+def _save(fig, path: Path) -> None:
+    """PNG at 90 dpi; zlib level 1 (the same pixels, written about 3x faster than level 6)."""
+    fig.savefig(path, dpi=90, pil_kwargs={"compress_level": 1})
 
 
 def _band(ax, t, mean, sd, color, label="estimate"):
@@ -272,8 +299,8 @@ def _plot_estimates(tab: _Tables, names: list[str], path: Path, *, color: str, t
         ax.set_ylabel(n)
         ax.legend(loc="upper right", fontsize=7, ncols=4 if measured else 3)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(title)
-    fig.savefig(path, dpi=90)
+    _title(fig, title)
+    _save(fig, path)
 
 
 def _plot_errors(tab: _Tables, names: list[str], path: Path) -> None:
@@ -290,8 +317,8 @@ def _plot_errors(tab: _Tables, names: list[str], path: Path) -> None:
         ax.set_ylabel(n)
         ax.legend(loc="upper right", fontsize=7, ncols=2)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle("Estimation errors (estimate - true)")
-    fig.savefig(path, dpi=90)
+    _title(fig, "Estimation errors (estimate - true)")
+    _save(fig, path)
 
 
 def _plot_consistency(tab: _Tables, series: list[tuple[str, np.ndarray, np.ndarray]],
@@ -307,8 +334,8 @@ def _plot_consistency(tab: _Tables, series: list[tuple[str, np.ndarray, np.ndarr
         ax.set_ylabel(name)
         ax.legend(loc="upper right", fontsize=7, ncols=3)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle("Filter consistency")
-    fig.savefig(path, dpi=90)
+    _title(fig, "Filter consistency")
+    _save(fig, path)
 
 
 # ---- html ------------------------------------------------------------------------------
