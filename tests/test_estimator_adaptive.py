@@ -1,10 +1,12 @@
 """Unscented filters on an adaptive integrator (CVODE): the sigma-point spread matters.
 
-CVODE picks its own steps for every sigma point, so each propagated point carries
-integration noise of the order of the tolerances; the sigma-point weights (about
-1 / (n alpha^2), 1.7e5 for the crane's n = 6 at the default alpha = 1e-3) amplify it
-into the mean and covariance. Reference: the same filter on RK4 with a 1 ms step,
-whose error is a smooth function of the state and cancels in the weighted sums.
+CVODE integrating member by member picks its own steps for every sigma point, so each
+propagated point carries integration noise of the order of the tolerances; the
+sigma-point weights (about 1 / (n alpha^2), 1.7e5 for the crane's n = 6 at the
+default alpha = 1e-3) amplify it into the mean and covariance. CVODE's default,
+the batch as one system, gives all sigma points the same steps, so the error is a
+smooth function of the state and cancels in the weighted sums like RK4's.
+Reference: the same filter on RK4 with a 1 ms step.
 """
 
 from __future__ import annotations
@@ -59,23 +61,31 @@ def run(spec, data, alpha, **integrator):
     return result, [w for w in caught if "alpha" in str(w.message)]
 
 
-def test_default_alpha_on_cvode_is_distorted_and_warned_about(crane, data):
+@pytest.mark.parametrize("batch", ["members", "joint"])
+def test_default_alpha_on_cvode_is_distorted_and_warned_about(crane, data, batch, monkeypatch):
     """alpha = 0.5: mean within 1 % of a sd of the RK4 reference, sd within 0.5 %.
-    alpha = 1e-3: errors of more than 5 % of a sd (observed 0.2-0.7 sd), and a warning
-    naming the key and the remedy. Runs without a warning on the fixed-step reference."""
+    alpha = 1e-3, member by member: errors of more than 5 % of a sd (observed 0.2-0.7
+    sd); as one system: within 1 % again (observed 0.03 %). Either way a warning names
+    the key and the remedy (a spec cannot tell which path a batch will take: FMUs with
+    events go member by member). Runs without a warning on the fixed-step reference."""
+    from fmukf.integrators import Cvode
+
+    monkeypatch.setitem(Cvode.__init__.__kwdefaults__, "batch", batch)
     cvode = FilterSpec.from_fmu(crane, algorithm="ukf", sample_time=DT, integrator="cvode")
     reference = {"method": "rk4", "step": 1e-3, "rtol": None, "atol": None}
-    for alpha, close in ((ADAPTIVE_ALPHA, True), (1e-3, False)):
+    for alpha in (ADAPTIVE_ALPHA, 1e-3):
         ref, ref_warnings = run(cvode, data, alpha, **reference)
         assert ref_warnings == []
         got, got_warnings = run(cvode, data, alpha)
         mean_error = np.max(np.abs(got.means - ref.means) / ref.stds)
         sd_error = np.max(np.abs(got.stds / ref.stds - 1.0))
-        if close:
+        if alpha == ADAPTIVE_ALPHA or batch == "joint":
             assert mean_error < 0.01 and sd_error < 0.005, (mean_error, sd_error)
-            assert got_warnings == []
         else:
             assert mean_error > 0.05, mean_error
+        if alpha == ADAPTIVE_ALPHA:
+            assert got_warnings == []
+        else:
             assert len(got_warnings) == 1
             message = str(got_warnings[0].message)
             assert "[filter.options] alpha = 0.001 with the adaptive integrator 'cvode'" \

@@ -240,7 +240,10 @@ def test_batch_equals_member_by_member_exactly(name, with_jac):
     rng = np.random.default_rng(7)
     X = rng.uniform(-2, 2, size=(5, 2))
     jac = van_der_pol_jac if with_jac else None
-    integ = get_integrator(name, step=None if name == "cvode" else 0.05)
+    # cvode: exact member by member with batch="members" (the joint default is checked
+    # within its tolerances in test_integrators_cvode.py)
+    integ = (get_integrator(name, batch="members") if name == "cvode"
+             else get_integrator(name, step=0.05))
     batch = integ.integrate(van_der_pol, 0.0, 0.5, X, jac=jac).X
     single = np.stack([integ.integrate(van_der_pol, 0.0, 0.5, x, jac=jac).X for x in X])
     assert batch.shape == X.shape

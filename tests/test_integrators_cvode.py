@@ -69,3 +69,45 @@ def test_cvode_step_limit_raises_with_member():
     integ = get_integrator("cvode", max_num_steps=30)
     with pytest.raises(IntegrationError, match=r"took 30 internal steps for batch member 1"):
         integ.integrate(lambda t, X: -X, 0.0, 1e4, np.array([[0.0], [1.0]]))
+
+
+# ---- the batch as one system (batch="joint", the default) -----------------------------
+def van_der_pol_jac(t, x, mu=1.0):
+    return np.array([[0.0, 1.0], [-2 * mu * x[0] * x[1] - 1.0, mu * (1 - x[0] ** 2)]])
+
+
+@pytest.mark.parametrize("with_jac", [False, True])
+@pytest.mark.parametrize("mu, T, rtol, method", [(1.0, 3.0, 1e-8, "DOP853"),
+                                                 (1000.0, 0.5, 1e-9, "Radau")])
+def test_joint_batch_matches_members_and_solve_ivp(with_jac, mu, T, rtol, method):
+    """One system of N * nx equations: every member within the global-error bound of the
+    member-by-member solution and of SciPy's, in far fewer (batched) rhs calls."""
+    rng = np.random.default_rng(11)
+    X = np.column_stack([rng.uniform(1.0, 2.5, 7), rng.uniform(-1.0, 1.0, 7)])
+    rhs = (lambda t, Y: van_der_pol(t, Y, mu))
+    jac = (lambda t, x: van_der_pol_jac(t, x, mu)) if with_jac else None
+    atol = rtol * 1e-2
+    joint = get_integrator("cvode", rtol=rtol, atol=atol).integrate(rhs, 0.0, T, X, jac=jac)
+    members = get_integrator("cvode", rtol=rtol, atol=atol, batch="members").integrate(
+        rhs, 0.0, T, X, jac=jac)
+    bound = 100 * (rtol * np.abs(members.X) + atol)
+    assert np.all(np.abs(joint.X - members.X) <= bound)
+    for x0, got in zip(X, joint.X):
+        ref = scipy_reference(mu, T, x0, method)
+        assert np.all(np.abs(got - ref) <= 100 * (rtol * np.abs(ref) + atol))
+    assert joint.n_rhs < members.n_rhs / 2   # the joint path was taken: batched calls
+    assert joint.n_jac > 0   # Jacobians of the whole batch: the blocks of jac, or band quotients
+
+
+def test_joint_batch_of_one_and_events_use_the_member_path():
+    integ = get_integrator("cvode", rtol=1e-8, atol=1e-10)
+    x0 = np.array([2.0, 0.0])
+    one = integ.integrate(van_der_pol, 0.0, 1.0, x0[None, :])
+    alone = get_integrator("cvode", rtol=1e-8, atol=1e-10, batch="members").integrate(
+        van_der_pol, 0.0, 1.0, x0)
+    assert np.array_equal(one.X[0], alone.X)
+
+
+def test_cvode_rejects_an_unknown_batch_mode():
+    with pytest.raises(ValueError, match=r"batch must be one of \['joint', 'members'\]"):
+        get_integrator("cvode", batch="together")

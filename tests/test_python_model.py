@@ -55,7 +55,11 @@ def test_continuous_propagate_matches_expm(integrator, kw, tol):
     assert got.shape == X.shape
     assert np.abs(got - (X @ Ad.T + Bd * u[0])).max() < tol
     one = model.propagate(X[1], u, 0.3, 1.0)
-    assert one.shape == (2,) and np.array_equal(one, got[1])
+    assert one.shape == (2,)
+    if integrator == "cvode":  # the batch is one system (shared steps): equal within tolerance
+        assert np.abs(one - got[1]).max() < tol
+    else:
+        assert np.array_equal(one, got[1])
 
 
 def test_vectorized_f_gives_the_same_batch():

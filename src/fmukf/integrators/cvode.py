@@ -1,6 +1,9 @@
-"""Variable-step CVODE (SUNDIALS) through scikit-sundae, one batch member at a time."""
+"""Variable-step CVODE (SUNDIALS) through scikit-sundae: a batch as one block-diagonal system,
+or one batch member at a time."""
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -18,13 +21,32 @@ from fmukf.integrators.base import (
 )
 
 _METHOD_ORDER = {"BDF": 5, "Adams": 12}
+BATCH_MODES = ("joint", "members")
 
 
 class Cvode(Integrator):
     """CVODE with BDF (stiff, default) or Adams (non-stiff) multistep methods.
 
-    Each batch member is integrated by its own solver, so a batch gives exactly
-    the numbers of its members one by one. ``rtol`` / ``atol`` are CVODE's local
+    ``batch="joint"`` (default) integrates a batch of ``N`` states as one system of
+    ``N nx`` equations, ``Y' = F(t, Y)`` with ``F`` the batched right-hand side: one
+    solver, one batched ``rhs`` call per evaluation, and a block-diagonal Jacobian
+    handled by SUNDIALS' band solver (half-bandwidths ``nx - 1``; difference
+    quotients of the whole batch in ``2 nx - 1`` calls, or the blocks of ``jac``).
+    CVODE's error test uses the weighted RMS norm over all ``N nx`` components;
+    the tolerances are divided by ``sqrt(N)`` so that every member still passes
+    its own test, ``||e_m||_WRMS <= 1`` (from ``sum_m ||e_m||^2 <= N * 1/N``),
+    i.e. each member is integrated at least as accurately as alone. The members
+    share the step sequence, so the integration error varies smoothly from member
+    to member (what sigma points and finite differences need), but a member's
+    result depends slightly on the others (within the tolerances). Should the
+    joint solve fail, the batch is integrated member by member, which also names
+    the failing member.
+
+    ``batch="members"`` integrates each member by its own solver, so a batch
+    gives exactly the numbers of its members one by one. A single state, state
+    events or a ``step_done`` hook always use that path.
+
+    ``rtol`` / ``atol`` are CVODE's local
     error tolerances; ``max_step`` bounds the internal step (0: unbounded);
     ``max_num_steps`` bounds the internal steps per call. State events use
     CVODE's root finding. A ``step_done`` hook is called after each internal
@@ -38,10 +60,14 @@ class Cvode(Integrator):
     supports_sensitivity = True
 
     def __init__(self, *, rtol: float | None = None, atol: float | None = None,
-                 method: str = "BDF", max_step: float = 0.0, max_num_steps: int = 100_000) -> None:
+                 method: str = "BDF", max_step: float = 0.0, max_num_steps: int = 100_000,
+                 batch: str = "joint") -> None:
         super().__init__()
         if method not in _METHOD_ORDER:
             raise ValueError(f"cvode method must be one of {sorted(_METHOD_ORDER)}, got {method!r}")
+        if batch not in BATCH_MODES:
+            raise ValueError(f"cvode batch must be one of {list(BATCH_MODES)}, got {batch!r}")
+        self.batch = batch
         self.method = method
         self.order = _METHOD_ORDER[method]
         self.rtol = 1e-8 if rtol is None else check_positive(rtol, "rtol")
@@ -55,22 +81,23 @@ class Cvode(Integrator):
 
     def __repr__(self) -> str:
         return (f"Cvode(method={self.method!r}, rtol={self.rtol!r}, atol={self.atol!r}, "
-                f"max_step={self.max_step!r})")
+                f"max_step={self.max_step!r}, batch={self.batch!r})")
 
     def _options(self) -> dict:
         return dict(method=self.method, rtol=self.rtol, atol=self.atol, max_step=self.max_step,
                     max_num_steps=self.max_num_steps)
 
     def _solve(self, rhsfn, jacfn, eventsfn, nz: int, t0: float, t1: float, y0: np.ndarray,
-               what: str, step_done: StepDone | None = None
+               what: str, step_done: StepDone | None = None, **options
                ) -> tuple[float, np.ndarray, np.ndarray | None, int, bool]:
         """``(t, y, event mask or None, steps, step event)`` of one solver from ``(t0, y0)``.
 
         Steps one at a time with ``tstop = t1`` (the right-hand side is never
         evaluated beyond ``t1``), at most ``max_num_steps`` of them, until ``t1``,
         a root, or a step after which ``step_done(t, y)`` returned true.
+        ``options`` override the solver options (the joint system's).
         """
-        opts = self._options()
+        opts = self._options() | options
         if jacfn is not None:
             opts["jacfn"] = jacfn
         if eventsfn is not None:
@@ -116,6 +143,12 @@ class Cvode(Integrator):
                    events: Events | None, jac: Jac | None,
                    step_done: StepDone | None = None) -> IntegrationResult:
         N, n = X.shape
+        if self.batch == "joint" and N > 1 and events is None and step_done is None:
+            try:
+                return self._integrate_joint(rhs, t0, t1, X, jac)
+            except IntegrationError:
+                pass  # member by member below: the same numbers as batch="members", or
+                # the error again, naming the member that fails
 
         def rhsfn(t, y, yp):
             x = np.array(y)   # a copy: y is read-only solver memory
@@ -146,6 +179,43 @@ class Cvode(Integrator):
                                          self.n_rhs - rhs0, self.n_jac - jac0, steps, stop)
             out[m] = y
         return IntegrationResult(t1, out, False, None, self.n_rhs - rhs0, self.n_jac - jac0, steps)
+
+    def _integrate_joint(self, rhs: RHS, t0: float, t1: float, X: np.ndarray,
+                         jac: Jac | None) -> IntegrationResult:
+        """The batch as one system of ``N nx`` equations (see the class docstring)."""
+        N, n = X.shape
+        rhs0, jac0 = self.n_rhs, self.n_jac
+        calls = 0
+
+        def rhsfn(t, y, yp):
+            nonlocal calls
+            calls += 1
+            Y = np.array(y).reshape(N, n)   # a copy: y is read-only solver memory
+            dY = check_rhs_output(rhs(t, Y), (N, n), t)
+            if not np.isfinite(dY).all():
+                raise IntegrationError("cvode: rhs returned a non-finite derivative for the "
+                                       "batch as one system", time=t, state=Y.ravel())
+            yp[:] = dY.ravel()
+
+        jacfn = None
+        if jac is not None:
+            def jacfn(t, y, yp, JJ):
+                Y = np.reshape(y, (N, n))
+                for m in range(N):
+                    block = slice(m * n, (m + 1) * n)
+                    JJ[block, block] = check_jac_output(jac(t, np.array(Y[m])), n, t)
+
+        scale = math.sqrt(N)
+        try:
+            _, y, _, steps, _ = self._solve(
+                rhsfn, jacfn, None, 0, t0, t1, X.ravel(), " for the batch as one system",
+                rtol=self.rtol / scale, atol=self.atol / scale, linsolver="band",
+                lband=n - 1, uband=n - 1)
+        finally:
+            # _solve counted CVODE's nfev (without the difference-quotient calls): recount
+            self.n_rhs = rhs0 + calls
+        return IntegrationResult(t1, y.reshape(N, n), False, None, self.n_rhs - rhs0,
+                                 self.n_jac - jac0, steps)
 
     def _integrate_sensitivity(self, rhs: RHS, jac: Jac, t0: float, t1: float,
                                x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
