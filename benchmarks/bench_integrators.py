@@ -1,7 +1,8 @@
 """Cost of the integrators on a UKF-sized batch: Van der Pol, 13 members, 100 samples of 0.01 s.
 
 Run: ``python benchmarks/bench_integrators.py``. Prints wall time per sample and the right-hand
-side calls (batched calls count once; CVODE integrates member by member) and Jacobians per sample.
+side calls (batched calls count once; CVODE integrates the batch as one system) and Jacobians per
+sample.
 """
 
 from __future__ import annotations

@@ -1,10 +1,12 @@
-"""Wall and CPU time of ``fmukf report`` (and of ``fmukf --help``) on the demo's data.
+"""Wall and CPU time of the command line on the demo's data: help, run start-up, report.
 
-Run: ``python benchmarks/bench_report.py [DEMO_FOLDER]``. Without a folder, runs
-``fmukf demo`` into a temporary one first. Then runs, 3 times each in a fresh process,
-``fmukf --help``, ``fmukf run --help`` and ``fmukf report estimates-ukf.csv
---measurements measurements.csv -o report``, and prints the median wall time and the
-median CPU time (user + system; on a shared machine the wall time also holds the
+Run: ``python benchmarks/bench_cli.py [DEMO_FOLDER]``. Without a folder, runs
+``fmukf demo`` into a temporary one first. Then runs, 3 times each in a fresh process:
+``fmukf --help``, ``fmukf run --help``; ``fmukf run filter-ukf.toml`` over the first
+2 rows of the demo's measurements (start-up: imports, FMU load, spec checks, one
+update, the write); ``fmukf run`` over all 501 rows; and ``fmukf report
+estimates-ukf.csv --measurements measurements.csv``. Prints the median wall time and
+the median CPU time (user + system; on a shared machine the wall time also holds the
 waits for a core).
 """
 
@@ -37,8 +39,17 @@ def main(folder: str | None = None, repeats: int = 3) -> None:
         if not folder:
             subprocess.run(FMUKF + ["demo", "-o", str(demo)], check=True,
                            stdout=subprocess.DEVNULL)
+        from fmukf.io import read_csv, write_csv
+
+        meas = read_csv(demo / "measurements.csv")
+        write_csv(Path(tmp) / "two-rows.csv", {k: v[:2] for k, v in meas.items()})
+        spec = str(demo / "filter-ukf.toml")
         cases = {
             "fmukf --help": FMUKF + ["--help"],
+            "fmukf run, 2 rows (start-up)": FMUKF + ["run", spec, str(Path(tmp) / "two-rows.csv"),
+                                                     "-o", str(Path(tmp) / "e2.csv")],
+            "fmukf run, 501 rows": FMUKF + ["run", spec, "measurements.csv", "-o",
+                                            str(Path(tmp) / "e.csv")],
             "fmukf run --help": FMUKF + ["run", "--help"],
             "fmukf report (demo, UKF)": FMUKF + ["report", "estimates-ukf.csv", "--measurements",
                                                  "measurements.csv", "-o", str(Path(tmp) / "r")],
