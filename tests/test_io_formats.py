@@ -95,7 +95,9 @@ def test_fast_reader_takes_plain_and_commented_files(tmp_path):
     path = write_csv(tmp_path / "t.csv", cols)
     commented = tmp_path / "c.csv"
     commented.write_text("# header comment\n" + path.read_text() + "\n# trailing comment\n")
-    for p in (path, commented):
+    crlf = tmp_path / "crlf.csv"
+    crlf.write_bytes(b"\xef\xbb\xbf" + path.read_bytes().replace(b"\n", b"\r\n"))
+    for p in (path, commented, crlf):
         fast = fio._read_csv_arrow(p)
         assert fast is not None
         for name, values in cols.items():
