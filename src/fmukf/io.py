@@ -15,9 +15,9 @@ CSV is parsed by Apache Arrow's multi-threaded C++ reader (``pyarrow.csv``): one
 dependency that also reads and writes Parquet (it is the reference Parquet
 implementation), binary wheels for Linux, macOS and Windows with no further
 dependencies, and numbers parsed straight into float64 buffers (a 1e6-row,
-4-column file in about 0.4 s at about 2x the file size in memory,
-``benchmarks/bench_io.py``), where pandas needs pyarrow for Parquet anyway and
-polars would add a second columnar runtime. A file the fast reader refuses (a bad
+4-column file of 70 MB in 0.84 s with 1.8x its size in extra memory, against 7 s and
+12x line by line; ``benchmarks/bench_io.py``), where pandas needs pyarrow for
+Parquet anyway and polars would add a second columnar runtime. A file the fast reader refuses (a bad
 cell, a ragged row, an odd spelling Python's :class:`float` still accepts) is read
 again by the line-by-line reader, which accepts exactly what it always did and
 names the file, line and column of the first mistake.
@@ -257,9 +257,8 @@ def read_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
 
 
 _BOM = b"\xef\xbb\xbf"
-_SKIPPED_LINE = re.compile(rb"^(?:[ \t\f\v]*(?:#|\r?\n)|[ \t\f\v]+\r?\Z)", re.MULTILINE)
-"""A comment line or a blank line, which the fast reader removes before parsing."""
 _BLANK_LINE = re.compile(rb"\n[ \t\f\v]+\r?\n")
+"""A line of white space only, which the fast reader removes before parsing."""
 _NAN_CELLS = sorted({"".join(w) for word in _NAN_WORDS
                      for w in itertools.product(*({c, c.upper()} for c in word))})
 """Every spelling of :data:`_NAN_WORDS` in any case: Arrow's null values."""
@@ -307,7 +306,7 @@ def _read_csv_arrow(path: Path) -> dict[str, np.ndarray] | None:
     except (UnicodeDecodeError, StopIteration, csv.Error):
         return None
     names = [h.strip() for h in header]
-    if not all(names) or len(set(names)) != len(names):
+    if not names or not all(names) or len(set(names)) != len(names):
         return None  # the line-by-line reader says what is wrong
     keys = [str(i) for i in range(len(names))]
     try:
