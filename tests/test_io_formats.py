@@ -104,6 +104,41 @@ def test_fast_reader_takes_plain_and_commented_files(tmp_path):
             np.testing.assert_array_equal(fast[name], values)
 
 
+@pytest.fixture(params=["line-by-line", "arrow"])
+def reader(request, monkeypatch):
+    """read_csv with the size threshold of the Arrow path at 0 ("arrow") or as shipped."""
+    if request.param == "arrow":
+        monkeypatch.setattr(fio, "ARROW_MIN_BYTES", 0)
+    return request.param
+
+
+def test_read_csv_takes_arrow_from_the_size_threshold_on(tmp_path, reader, monkeypatch):
+    cols = _columns(300)
+    path = write_csv(tmp_path / "t.csv", cols)
+    if reader == "arrow":  # the line-by-line reader is not needed for a clean file
+        monkeypatch.setattr(fio, "_read_csv_lines", None)
+    back = read_csv(path)
+    for name, values in cols.items():
+        np.testing.assert_array_equal(back[name], values)
+
+
+@pytest.mark.parametrize("text, fragments", [
+    ("", ["is empty"]),
+    ("time,s,s\n0,1,2\n", ["'s'", "more than once"]),
+    ("time,,s\n0,1,2\n", ["header cell 2 is empty"]),
+    ("# c\ntime,s\n0,1\n0.1,abc\n", ["line 4", "column 's'", "'abc' is not a number"]),
+    ("time,s\n0,1\n0.1\n", ["line 3", "1 cells", "2 columns"]),
+    ("time,s\n0,1\n0.1,2,3\n", ["line 3", "3 cells", "2 columns"]),
+])
+def test_both_paths_report_bad_files_alike(tmp_path, reader, text, fragments):
+    p = tmp_path / "bad.csv"
+    p.write_text(text)
+    with pytest.raises(DataError) as info:
+        read_csv(p)
+    for fragment in [str(p)] + fragments:
+        assert fragment in str(info.value)
+
+
 @pytest.mark.parametrize("make, fragments", [
     (lambda p: None, ["Parquet file", "does not exist"]),
     (lambda p: p.write_text("time,s\n0,1\n"), ["is not a readable Parquet file"]),

@@ -11,16 +11,17 @@ filters take as "not measured at this sample". Lines starting with ``#`` are
 comments. Numbers are written with 17 significant digits (the shortest repr that
 round-trips), so a write followed by a read returns the same floats bit for bit.
 
-CSV is parsed by Apache Arrow's multi-threaded C++ reader (``pyarrow.csv``): one
-dependency that also reads and writes Parquet (it is the reference Parquet
-implementation), binary wheels for Linux, macOS and Windows with no further
-dependencies, and numbers parsed straight into float64 buffers (a 1e6-row,
-4-column file of 70 MB in 0.84 s with 1.8x its size in extra memory, against 7 s and
-12x line by line; ``benchmarks/bench_io.py``), where pandas needs pyarrow for
-Parquet anyway and polars would add a second columnar runtime. A file the fast reader refuses (a bad
-cell, a ragged row, an odd spelling Python's :class:`float` still accepts) is read
-again by the line-by-line reader, which accepts exactly what it always did and
-names the file, line and column of the first mistake.
+CSV files from 2 MiB on (:data:`ARROW_MIN_BYTES`) are parsed by Apache Arrow's
+multi-threaded C++ reader (``pyarrow.csv``): one dependency that also reads and
+writes Parquet (it is the reference Parquet implementation), binary wheels for
+Linux, macOS and Windows with no further dependencies, and numbers parsed straight
+into float64 buffers (a 1e6-row, 4-column file of 70 MB in 0.84 s with 1.8x its
+size in extra memory, against 7 s and 12x line by line; ``benchmarks/bench_io.py``),
+where pandas needs pyarrow for Parquet anyway and polars would add a second
+columnar runtime. Smaller files, and any file Arrow refuses (a bad cell, a ragged
+row, an odd spelling Python's :class:`float` still accepts), are read by the
+line-by-line reader, which accepts exactly what it always did and names the file,
+line and column of the first mistake.
 
 Every write goes to a temporary file in the destination's folder and is moved into
 place with :func:`os.replace`, so a reader never sees a half-written file and a
@@ -250,10 +251,16 @@ def read_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
         return _read_parquet(path)
     if not path.is_file():
         raise DataError(f"CSV file {path} does not exist")
-    table = _read_csv_arrow(path)
-    if table is not None:
-        return table
+    if path.stat().st_size >= ARROW_MIN_BYTES:
+        table = _read_csv_arrow(path)
+        if table is not None:
+            return table
     return _read_csv_lines(path, path.read_bytes())
+
+
+#: CSV files from this size on go through Arrow; smaller ones are read line by line
+#: sooner than pyarrow is imported (about 0.2 s).
+ARROW_MIN_BYTES = 1 << 21
 
 
 _BOM = b"\xef\xbb\xbf"
