@@ -92,7 +92,8 @@ def test_joint_batch_matches_members_and_solve_ivp(with_jac, mu, T, rtol, method
         rhs, 0.0, T, X, jac=jac)
     bound = 100 * (rtol * np.abs(members.X) + atol)
     assert np.all(np.abs(joint.X - members.X) <= bound)
-    for x0, got in zip(X, joint.X):
+    checked = 1 if mu > 1 else len(X)   # SciPy at rtol 1e-12 takes ~1 s per stiff member
+    for x0, got in zip(X[:checked], joint.X[:checked]):
         ref = scipy_reference(mu, T, x0, method)
         assert np.all(np.abs(got - ref) <= 100 * (rtol * np.abs(ref) + atol))
     assert joint.n_rhs < members.n_rhs / 2   # the joint path was taken: batched calls
@@ -111,3 +112,19 @@ def test_joint_batch_of_one_and_events_use_the_member_path():
 def test_cvode_rejects_an_unknown_batch_mode():
     with pytest.raises(ValueError, match=r"batch must be one of \['joint', 'members'\]"):
         get_integrator("cvode", batch="together")
+
+
+def test_joint_batch_beyond_the_dense_template_uses_band_quotients():
+    """N nx > JOINT_JAC_MAX_EQUATIONS: jac is not used (no (N nx)^2 template), same results."""
+    from fmukf.integrators.cvode import JOINT_JAC_MAX_EQUATIONS
+
+    rng = np.random.default_rng(5)
+    N = JOINT_JAC_MAX_EQUATIONS // 2 + 3
+    X = np.column_stack([rng.uniform(1.0, 2.5, N), rng.uniform(-1.0, 1.0, N)])
+    rtol, atol = 1e-8, 1e-10
+    joint = get_integrator("cvode", rtol=rtol, atol=atol).integrate(
+        van_der_pol, 0.0, 0.5, X, jac=van_der_pol_jac)
+    members = get_integrator("cvode", rtol=rtol, atol=atol, batch="members").integrate(
+        van_der_pol, 0.0, 0.5, X, jac=van_der_pol_jac)
+    assert np.all(np.abs(joint.X - members.X) <= 100 * (rtol * np.abs(members.X) + atol))
+    assert joint.n_rhs < members.n_rhs / 10

@@ -22,6 +22,10 @@ from fmukf.integrators.base import (
 
 _METHOD_ORDER = {"BDF": 5, "Adams": 12}
 BATCH_MODES = ("joint", "members")
+JOINT_JAC_MAX_EQUATIONS = 256
+"""Largest joint system that fills its Jacobian from ``jac``: scikit-sundae hands ``jacfn``
+a dense ``(N nx)^2`` template even for the band solver; larger systems use band difference
+quotients."""
 
 
 class Cvode(Integrator):
@@ -30,8 +34,9 @@ class Cvode(Integrator):
     ``batch="joint"`` (default) integrates a batch of ``N`` states as one system of
     ``N nx`` equations, ``Y' = F(t, Y)`` with ``F`` the batched right-hand side: one
     solver, one batched ``rhs`` call per evaluation, and a block-diagonal Jacobian
-    handled by SUNDIALS' band solver (half-bandwidths ``nx - 1``; difference
-    quotients of the whole batch in ``2 nx - 1`` calls, or the blocks of ``jac``).
+    handled by SUNDIALS' band solver (half-bandwidths ``nx - 1``; the blocks of
+    ``jac`` up to :data:`JOINT_JAC_MAX_EQUATIONS` equations, else difference quotients
+    of the whole batch in ``2 nx - 1`` calls).
     CVODE's error test uses the weighted RMS norm over all ``N nx`` components;
     the tolerances are divided by ``sqrt(N)`` so that every member still passes
     its own test, ``||e_m||_WRMS <= 1`` (from ``sum_m ||e_m||^2 <= N * 1/N``),
@@ -198,7 +203,7 @@ class Cvode(Integrator):
             yp[:] = dY.ravel()
 
         jacfn = None
-        if jac is not None:
+        if jac is not None and N * n <= JOINT_JAC_MAX_EQUATIONS:
             def jacfn(t, y, yp, JJ):
                 Y = np.reshape(y, (N, n))
                 for m in range(N):
