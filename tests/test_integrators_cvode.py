@@ -84,7 +84,10 @@ def test_joint_batch_matches_members_and_solve_ivp(with_jac, mu, T, rtol, method
     member-by-member solution and of SciPy's, in far fewer (batched) rhs calls."""
     rng = np.random.default_rng(11)
     X = np.column_stack([rng.uniform(1.0, 2.5, 7), rng.uniform(-1.0, 1.0, 7)])
-    rhs = (lambda t, Y: van_der_pol(t, Y, mu))
+
+    def rhs(t, Y):
+        return van_der_pol(t, Y, mu)
+
     jac = (lambda t, x: van_der_pol_jac(t, x, mu)) if with_jac else None
     atol = rtol * 1e-2
     joint = get_integrator("cvode", rtol=rtol, atol=atol).integrate(rhs, 0.0, T, X, jac=jac)
