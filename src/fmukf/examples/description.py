@@ -23,6 +23,9 @@ value references, start values and capability switches for the wrappers.
     needs_completed_integrator_step = false   # model.c defines model_completed_step;
                                           # the XML asks for CompletedIntegratorStep
     cs_ignores_state_writes = false       # test double: CS drops state writes
+    has_fault_hook = false                # test double: model.c defines model_fault_hook,
+                                          # called on entry of instantiate, get FMU
+                                          # state and get derivatives
     [experiment]                          # optional DefaultExperiment
     start_time = 0.0
     stop_time = 10.0
@@ -85,6 +88,7 @@ _CAPABILITY_DEFAULTS = {
     "has_event_update": False,
     "needs_completed_integrator_step": False,
     "cs_ignores_state_writes": False,
+    "has_fault_hook": False,
 }
 
 DEFAULT_CS_STEP = 1e-3
@@ -372,6 +376,7 @@ def plant_config_h(plant: Plant, fmi_version: int) -> str:
         f"#define HAS_EVENT_UPDATE {int(caps['has_event_update'])}",
         f"#define NEEDS_COMPLETED_STEP {int(caps['needs_completed_integrator_step'])}",
         f"#define CS_IGNORES_STATE_WRITES {int(caps['cs_ignores_state_writes'])}",
+        f"#define HAS_FAULT_HOOK {int(caps['has_fault_hook'])}",
         "",
     ]
     lines += [f"#define VR_{c_identifier(v.name)} {v.vr}" for v in plant.variables]

@@ -73,7 +73,9 @@ static void compute_indicators(Core *c, double *z) {
 }
 
 Core *core_new(int is_cs, const char *name, CoreLogger log, void *log_env, int logging_on) {
-    Core *c = (Core *)calloc(1, sizeof(Core));
+    Core *c;
+    FAULT_HOOK("instantiate");
+    c = (Core *)calloc(1, sizeof(Core));
     if (!c) return NULL;
     c->is_cs = is_cs;
     c->log = log;
@@ -241,6 +243,7 @@ int core_get_states(Core *c, double x[], size_t n) {
 
 int core_get_derivatives(Core *c, double dx[], size_t n) {
     size_t i;
+    FAULT_HOOK("get_derivatives");
     if (check_nx(c, "get derivatives", n)) return CORE_ERROR;
     ensure_evaluated(c);
     for (i = 0; i < n; i++) dx[i] = c->s.r[DERIVATIVE_VRS[i]];
@@ -531,6 +534,7 @@ static uint32_t token_hash(void) {
 #define SERIAL_HEADER (sizeof SERIAL_MAGIC + 2 * sizeof(uint32_t))
 
 int core_get_fmu_state(Core *c, void **state) {
+    FAULT_HOOK("get_fmu_state");
 #if CAN_GET_AND_SET_FMU_STATE
     if (!*state) *state = malloc(sizeof(CoreState));
     if (!*state) FAIL(c, "get FMU state: out of memory");

@@ -35,6 +35,10 @@
  *                              event iteration at that time (a step event)
  *                              with st->enter_event_mode or for the end of
  *                              the simulation with st->terminate.
+ * Required when HAS_FAULT_HOOK (test doubles of FMUs that crash):
+ *   model_fault_hook(where)    called on entry of instantiation ("instantiate"),
+ *                              get FMU state ("get_fmu_state") and get
+ *                              derivatives ("get_derivatives"); may crash.
  */
 #ifndef FMUKF_MODEL_H
 #define FMUKF_MODEL_H
@@ -79,6 +83,13 @@ void model_event_update(double *r, ModelEvent *ev);
 
 #if NEEDS_COMPLETED_STEP
 void model_completed_step(double *r, ModelStep *st);
+#endif
+
+#if HAS_FAULT_HOOK
+void model_fault_hook(const char *where);
+#define FAULT_HOOK(where) model_fault_hook(where)
+#else
+#define FAULT_HOOK(where) ((void)0)
 #endif
 
 #endif

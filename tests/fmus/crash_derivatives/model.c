@@ -1,0 +1,5 @@
+/* The oscillator FMU that segfaults in get derivatives on call 200 (see ../shared/crash.c). */
+#define CRASH_WHERE "get_derivatives"
+#define CRASH_AFTER 200
+#define CRASH_ABORT 0
+#include "crash.c"
