@@ -48,7 +48,7 @@ def work(folder, tmp_path, monkeypatch):
 def cli(argv, capsys):
     """Run the command line in this process: ``(exit status, stdout, stderr)``."""
     try:
-        code = main([str(a) for a in argv])
+        code = main([str(a) for a in argv], isolate=False)
     except SystemExit as exc:  # argparse's own exits
         code = exc.code
     out, err = capsys.readouterr()

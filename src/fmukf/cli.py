@@ -4,12 +4,19 @@ Every command has ``--help``. Mistakes in the command line exit with status 2,
 failures of the work (bad files, names, data, numerical trouble) with status 1;
 both print one line on stderr and no traceback unless ``--verbose`` is given.
 Every file is written atomically, so a failed command leaves no partial output.
+
+The commands that run FMU code (init, simulate, run, demo) run in a supervised
+worker process (:mod:`fmukf.isolation.command`): a crash of the FMU's native code
+becomes one line naming the FMU, the FMI function, the signal and the simulation
+time, with exit status 1. ``--no-isolate`` or ``FMUKF_ISOLATE=0`` run them in this
+process instead (``main(argv, isolate=False)`` from Python).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 import traceback
 import warnings
@@ -211,6 +218,10 @@ def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
                         help="show the full traceback on errors")
+    common.add_argument("--no-isolate", action="store_true", default=argparse.SUPPRESS,
+                        help="run the FMU in this process, not in a supervised worker process "
+                             "(also: environment FMUKF_ISOLATE=0); a crash of the FMU's code "
+                             "then ends fmukf without a message")
     parser = _Parser(prog="fmukf", parents=[common],
                      description="Kalman-type state estimation (EKF, SR-EKF, UKF, SR-UKF) "
                                  "for plant models packaged as FMUs.",
@@ -328,12 +339,39 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(text.split())
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Run the command line; return the exit status."""
+#: commands that run FMU code, and so run in a worker process unless told otherwise
+ISOLATED_COMMANDS = ("init", "simulate", "run", "demo")
+
+
+def _isolation_wanted(args, isolate: bool | None) -> bool:
+    if args.command not in ISOLATED_COMMANDS:
+        return False
+    if isolate is not None:
+        return isolate
+    return not getattr(args, "no_isolate", False) and os.environ.get("FMUKF_ISOLATE", "1") != "0"
+
+
+def _in_process(argv: list[str]) -> int:
+    """The worker's body: the whole command, in the worker's process."""
+    return main(argv, isolate=False)
+
+
+def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> int:
+    """Run the command line; return the exit status.
+
+    ``isolate``: run an FMU command in a supervised worker process (default: yes,
+    unless ``--no-isolate`` is given or ``FMUKF_ISOLATE=0`` is set).
+    """
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     verbose = getattr(args, "verbose", False)
     prog = f"fmukf {args.command}"
+    if _isolation_wanted(args, isolate):
+        from fmukf.isolation.command import run_command
+
+        fmu = getattr(args, "fmu", None) or getattr(args, "spec", None) or "the FMU"
+        return run_command(_in_process, argv, prog=prog, fmu=str(fmu))
     try:
         with warnings.catch_warnings():
             if not verbose:

@@ -71,3 +71,27 @@ class SpecError(FmukfError):
 
 class DataError(FmukfError):
     """Input data (CSV, arrays) are malformed: missing columns, non-increasing time, ..."""
+
+
+class FMUCrashError(FMUError):
+    """The FMU's code crashed the worker process that ran it (``isolate=True``, the CLI).
+
+    Carries the FMU's file name, the FMI function that was running (the last one
+    entered), the signal's name and the simulation time (NaN before the simulation
+    started).
+    """
+
+    def __init__(self, fmu: str, function: str | None, signal_name: str, time: float):
+        import math
+
+        self.fmu = fmu
+        self.function = function
+        self.signal_name = signal_name
+        self.time = time
+        where = f" in {function}" if function else " before its first FMI call"
+        if function and math.isfinite(time):
+            where += f" at t = {time:.17g}"
+        elif function:
+            where += " (before the simulation started)"
+        super().__init__(f"{fmu} crashed with {signal_name}{where}; its worker process ended "
+                         f"and the extracted files were removed")

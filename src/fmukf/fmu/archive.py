@@ -1,4 +1,5 @@
-"""An FMU archive extracted once to a private temporary folder.
+"""An FMU archive extracted once to a private temporary folder (under this process's
+folder ``$TMPDIR/fmukf-<pid>``, see :mod:`fmukf.isolation.tempdirs`).
 
 Extraction refuses members that would land outside the target folder (absolute
 paths, drive letters, backslashes, ``..`` components: the "zip slip"), naming the
@@ -16,6 +17,7 @@ import zipfile
 from pathlib import Path, PurePosixPath
 
 from fmukf.errors import FMUError
+from fmukf.isolation.tempdirs import process_folder
 
 
 def platform_folders(fmi_version: str) -> tuple[str, ...]:
@@ -72,7 +74,7 @@ class FmuArchive:
         else:
             if not zipfile.is_zipfile(path):
                 raise FMUError(f"{path} is not an FMU (not a ZIP archive)")
-            tmp = Path(tempfile.mkdtemp(prefix="fmukf_"))
+            tmp = Path(tempfile.mkdtemp(prefix="fmu_", dir=process_folder()))
             try:
                 safe_extract(path, tmp)
             except BaseException:

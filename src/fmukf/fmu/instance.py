@@ -7,7 +7,10 @@ the bound C function pointers directly with preallocated buffers that numpy
 arrays view, so the hot calls (set states, get derivatives, get event indicators)
 cost one ctypes call each. Every status goes through :meth:`FmuInstance._check`,
 the one place that turns an FMI error into :class:`~fmukf.errors.FMICallError`
-carrying the function, status, time, state and batch member.
+carrying the function, status, time, state and batch member. Before each call the
+instance marks the function (and, as it changes, the time) in this process's
+:mod:`~fmukf.isolation.breadcrumb`, so that a supervisor can name the call in
+which the FMU's code crashed the process.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import numpy as np
 from fmukf.errors import FMICallError, FMUError
 from fmukf.fmu.archive import FmuArchive
 from fmukf.fmu.description import FmuDescription, Variable
+from fmukf.isolation import breadcrumb
 
 Interface = Literal["me", "cs"]
 
@@ -113,7 +117,9 @@ class FmuInstance:
         self.description = d
         self.interface = interface
         self.fmi3 = d.fmi_version == "3.0"
-        self.time = 0.0
+        self._crumb = breadcrumb.current()
+        self._crumb_fmu = d.path.name
+        self._time = 0.0
         self.member: int | None = None
         self.n_calls = 0
         self.log: collections.deque[str] = collections.deque(maxlen=20)
@@ -126,6 +132,13 @@ class FmuInstance:
         self._f = self._fmpy._functions
         p = "fmi3" if self.fmi3 else "fmi2"
         self._p = p
+        mark = self._crumb.code
+        self._k_set_time = mark(self._crumb_fmu, f"{p}SetTime")
+        self._k_set_states = mark(self._crumb_fmu, f"{p}SetContinuousStates")
+        self._k_get_states = mark(self._crumb_fmu, f"{p}GetContinuousStates")
+        self._k_get_der = mark(self._crumb_fmu, "fmi3GetContinuousStateDerivatives" if self.fmi3
+                               else "fmi2GetDerivatives")
+        self._k_get_z = mark(self._crumb_fmu, f"{p}GetEventIndicators")
 
         nx = len(d.states)
         nz = d.n_event_indicators
@@ -156,6 +169,16 @@ class FmuInstance:
         self._set_real_fn = self._f["fmi3SetFloat64" if self.fmi3 else "fmi2SetReal"]
         self._get_real_fn = self._f["fmi3GetFloat64" if self.fmi3 else "fmi2GetReal"]
         self._instantiate()
+
+    @property
+    def time(self) -> float:
+        """The simulation time last set or reached (also written to the breadcrumb)."""
+        return self._time
+
+    @time.setter
+    def time(self, t: float) -> None:
+        self._time = t
+        self._crumb.time[0] = t
 
     def _raw_function(self, name: str):
         """A fresh binding of ``name(instance, double *, size_t)`` taking plain addresses."""
@@ -196,10 +219,12 @@ class FmuInstance:
             self._log_cb = fmi3LogMessageCallback(self._logger3)
             resources = (str(Path(self._fmpy.unzipDirectory, "resources")) + "/").encode()
             if self.interface == "me":
+                self._crumb.enter(self._crumb_fmu, "fmi3InstantiateModelExchange")
                 c = self._f["fmi3InstantiateModelExchange"](
                     name, token, resources, False, False, None, self._log_cb)
             else:
                 self._iu_cb = fmi3IntermediateUpdateCallback()
+                self._crumb.enter(self._crumb_fmu, "fmi3InstantiateCoSimulation")
                 c = self._f["fmi3InstantiateCoSimulation"](
                     name, token, resources, False, False, False, False,
                     (c_uint32 * 0)(), 0, None, self._log_cb, self._iu_cb)
@@ -218,6 +243,7 @@ class FmuInstance:
             self._callbacks = cb
             resources = Path(self._fmpy.unzipDirectory, "resources").as_uri().encode()
             kind = 0 if self.interface == "me" else 1
+            self._crumb.enter(self._crumb_fmu, "fmi2Instantiate")
             c = self._f["fmi2Instantiate"](name, kind, token, resources, byref(cb), False, False)
         self.n_calls += 1
         if not c:
@@ -251,8 +277,10 @@ class FmuInstance:
         c, self._component = self._component, None
         try:
             if self._initialized:  # Terminate is only allowed once initialization is done
+                self._crumb.enter(self._crumb_fmu, f"{self._p}Terminate")
                 self._f[f"{self._p}Terminate"](c)
         finally:
+            self._crumb.enter(self._crumb_fmu, f"{self._p}FreeInstance")
             self._f[f"{self._p}FreeInstance"](c)
 
     def __del__(self):
@@ -276,24 +304,29 @@ class FmuInstance:
                                detail=f"{self.description.path.name}: {self._log_text()}")
 
     def _call(self, function: str, *args) -> None:
+        self._crumb.enter(self._crumb_fmu, function)
         self._check(function, self._f[function](*args))
 
     # ---- time and continuous states (Model Exchange) ------------------------------------
     def set_time(self, t: float) -> None:
         self.time = t
+        self._crumb.function[0] = self._k_set_time
         self._check("SetTime", self._set_time_fn(self._component, t))
 
     def set_continuous_states(self, x: np.ndarray) -> None:
         self.x_view[:] = x
+        self._crumb.function[0] = self._k_set_states
         self._check("SetContinuousStates",
                     self._set_states_fn(self._component, self._x_buf, self.nx))
 
     def get_continuous_states(self) -> np.ndarray:
+        self._crumb.function[0] = self._k_get_states
         self._check("GetContinuousStates",
                     self._get_states_fn(self._component, self._x_buf, self.nx))
         return self.x_view.copy()
 
     def get_derivatives(self, out: np.ndarray | None = None) -> np.ndarray:
+        self._crumb.function[0] = self._k_get_der
         self._check("GetDerivatives", self._get_der_fn(self._component, self._dx_buf, self.nx))
         if out is None:
             return self.dx_view.copy()
@@ -312,8 +345,11 @@ class FmuInstance:
         set_fn, get_fn = self._set_states_raw, self._get_der_raw
         row = 8 * nx
         px, pout = X.ctypes.data, out.ctypes.data
+        mark, k_set, k_get = self._crumb.function, self._k_set_states, self._k_get_der
         for i in range(n):
+            mark[0] = k_set
             s1 = set_fn(c, px + i * row, nx)
+            mark[0] = k_get
             s2 = get_fn(c, pout + i * row, nx) if s1 <= 1 else s1
             if s2 > 1:
                 self.n_calls += 2 * i
@@ -328,6 +364,7 @@ class FmuInstance:
         self.n_calls += 2 * n
 
     def get_event_indicators(self) -> np.ndarray:
+        self._crumb.function[0] = self._k_get_z
         self._check("GetEventIndicators",
                     self._get_z_fn(self._component, self._z_buf, self.nz))
         return self.z_view.copy()
@@ -532,22 +569,29 @@ class RealAccess:
         fmi3 = instance.fmi3
         get_fn, set_fn, check = instance._get_real_fn, instance._set_real_fn, instance._check
         vrs, buf, n = self._vrs, self._buf, self.n
+        mark = instance._crumb.function
+        k_get = instance._crumb.code(instance._crumb_fmu, "fmi3GetFloat64" if fmi3 else "fmi2GetReal")
+        k_set = instance._crumb.code(instance._crumb_fmu, "fmi3SetFloat64" if fmi3 else "fmi2SetReal")
 
         if fmi3:
             def get():
+                mark[0] = k_get
                 check("GetFloat64", get_fn(c, vrs, n, buf, n))
                 return self.view.copy()
 
             def set_(values):
                 self.view[:] = values
+                mark[0] = k_set
                 check("SetFloat64", set_fn(c, vrs, n, buf, n))
         else:
             def get():
+                mark[0] = k_get
                 check("GetReal", get_fn(c, vrs, n, buf))
                 return self.view.copy()
 
             def set_(values):
                 self.view[:] = values
+                mark[0] = k_set
                 check("SetReal", set_fn(c, vrs, n, buf))
         self.get = get if self.n else (lambda: np.empty(0))
         self.set = set_ if self.n else (lambda values: None)

@@ -1,0 +1,120 @@
+"""Which FMI function of which FMU runs, at what simulation time: a breadcrumb another
+process can read after this one died.
+
+:class:`~fmukf.fmu.instance.FmuInstance` writes, before every FMI call, a small
+integer code of ``(FMU file name, FMI function)`` and, whenever its simulation time
+changes, that time, into one shared buffer. A write costs one memoryview item
+assignment (tens of nanoseconds), so the hot loops keep it. The code's text goes
+into a table in the same buffer once, when the code is first used. A supervising
+process that sees the worker die by a signal reads the last entry back with
+:meth:`Breadcrumb.read`.
+
+Layout of the :data:`SIZE` bytes: int32 current code at offset 0, float64 time at
+offset 8, int32 number of table entries at 16, then :data:`SLOTS` slots of
+:data:`SLOT_BYTES` bytes from offset 64, each ``b"<fmu>\\0<function>"``. Code 0 is
+"no FMI call yet".
+
+In a process that nobody supervises the buffer is private (nobody reads it).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+SIZE = 16384
+SLOT_BYTES = 128
+_TABLE = 64
+SLOTS = (SIZE - _TABLE) // SLOT_BYTES
+
+
+@dataclass(frozen=True)
+class LastCall:
+    """The FMI call a process was in (or last entered) and the simulation time then."""
+
+    fmu: str
+    function: str
+    time: float
+
+    def where(self) -> str:
+        """``"in fmi2GetDerivatives at t = 0.25"`` (time left out while none was set)."""
+        text = f"in {self.function}"
+        if math.isfinite(self.time):
+            text += f" at t = {self.time:.17g}"
+        else:
+            text += " (before the simulation started)"
+        return text
+
+
+class Breadcrumb:
+    """The current FMI call of this process, in ``buffer`` (writable, :data:`SIZE` bytes).
+
+    ``function[0] = code`` and ``time[0] = t`` are the two writes of the hot path;
+    :meth:`code` gives the code of ``(fmu, function)``.
+    """
+
+    def __init__(self, buffer=None):
+        raw = memoryview(buffer if buffer is not None else bytearray(SIZE)).cast("B")
+        if raw.nbytes < SIZE:
+            raise ValueError(f"a breadcrumb needs {SIZE} bytes, got {raw.nbytes}")
+        self._raw = raw
+        self.function = raw[0:4].cast("i")
+        self.time = raw[8:16].cast("d")
+        self._count = raw[16:20].cast("i")
+        self._codes: dict[tuple[str, str], int] = {}
+        self.function[0] = 0
+        self.time[0] = math.nan
+        self._count[0] = 0
+
+    def code(self, fmu: str, function: str) -> int:
+        """The code of ``function`` of ``fmu`` (added to the table on first use)."""
+        key = (fmu, function)
+        code = self._codes.get(key)
+        if code is None:
+            n = self._count[0]
+            if n >= SLOTS - 1:  # table full: the last slot stands for any further call
+                code = SLOTS
+                text = b"?\0(an FMI function)"
+            else:
+                code = n + 1
+                text = fmu.encode("utf-8", "replace")[:SLOT_BYTES // 2] + b"\0" + \
+                    function.encode("ascii", "replace")[:SLOT_BYTES // 2 - 2]
+            start = _TABLE + (code - 1) * SLOT_BYTES
+            self._raw[start:start + SLOT_BYTES] = text.ljust(SLOT_BYTES, b"\0")
+            if code <= SLOTS - 1:
+                self._count[0] = code
+            self._codes[key] = code
+        return code
+
+    def enter(self, fmu: str, function: str) -> None:
+        """Mark ``function`` of ``fmu`` as running (the slower, looked-up form of the mark)."""
+        self.function[0] = self.code(fmu, function)
+
+    def read(self) -> LastCall | None:
+        """The last FMI call entered, or None before the first."""
+        code = self.function[0]
+        if not 0 < code <= SLOTS:
+            return None
+        start = _TABLE + (code - 1) * SLOT_BYTES
+        fmu, _, function = bytes(self._raw[start:start + SLOT_BYTES]).rstrip(b"\0").partition(b"\0")
+        return LastCall(fmu.decode("utf-8", "replace"), function.decode("ascii", "replace"),
+                        self.time[0])
+
+
+_current = Breadcrumb()
+
+
+def current() -> Breadcrumb:
+    """The breadcrumb FMU instances of this process write to."""
+    return _current
+
+
+def install(buffer) -> Breadcrumb:
+    """Make ``buffer`` (shared with a supervisor) this process's breadcrumb.
+
+    Call it before the first FMU is loaded: instances keep the breadcrumb they
+    were created with.
+    """
+    global _current
+    _current = Breadcrumb(buffer)
+    return _current

@@ -1,0 +1,78 @@
+"""Run a whole command-line command in a supervised worker process.
+
+The worker runs the command body exactly as in-process (its own one-line errors,
+``--verbose`` tracebacks, warnings, progress bar; stdout and stderr are the
+parent's), so isolation costs one process start per command and nothing per FMI
+call beyond the breadcrumb. The parent only waits: it forwards SIGINT / SIGTERM,
+removes the worker's extraction folder when it ends, and turns a death by a signal
+into one line on stderr.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+from collections.abc import Callable, Sequence
+
+from fmukf.isolation import process, tempdirs
+
+#: exit status of a command whose worker crashed
+CRASH_STATUS = 1
+#: seconds an interrupted worker gets to stop before it is killed
+STOP_GRACE = 10.0
+
+
+def _worker(crumb_buffer, function: Callable[[list[str]], int], argv: list[str]) -> None:
+    process.start_worker(crumb_buffer)
+    sys.exit(function(argv))
+
+
+def run_command(function: Callable[[list[str]], int], argv: Sequence[str], *, prog: str,
+                fmu: str) -> int:
+    """``function(argv)`` (an importable function returning an exit status) in a worker.
+
+    Returns its exit status; if it dies by a signal, prints ``"{prog}: error: <FMU>
+    crashed with <SIGNAL> in <FMI function> at t = <time>; ..."`` and returns
+    :data:`CRASH_STATUS`. ``fmu`` names the FMU while no FMI call was made yet.
+    """
+    tempdirs.remove_stale_folders()
+    buffer, crumb = process.new_breadcrumb()
+    worker = process.context().Process(target=_worker, args=(buffer, function, list(argv)),
+                                       name="fmukf-worker")
+    interrupted = []
+
+    def forward(signum, frame):
+        interrupted.append(signum)
+        if worker.pid is not None and worker.exitcode is None:
+            try:
+                os.kill(worker.pid, signum)
+            except OSError:  # it has just ended
+                pass
+
+    watched = [signal.SIGINT] + ([signal.SIGTERM] if hasattr(signal, "SIGTERM") else [])
+    previous = {s: signal.signal(s, forward) for s in watched}
+    try:
+        worker.start()
+        worker.join()
+        if worker.exitcode is None:  # pragma: no cover - join returns only once it ended
+            worker.join(STOP_GRACE)
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+        if worker.exitcode is None and worker.pid is not None:
+            worker.kill()
+            worker.join()
+        process.reap(worker)
+    code = worker.exitcode
+    if interrupted and (code is None or code < 0 or code == 128 + interrupted[0]):
+        # stopped by the user: no crash message; the worker printed "interrupted" unless
+        # the signal ended it before it could
+        if code != 128 + interrupted[0]:
+            print(f"{prog}: interrupted", file=sys.stderr)
+        return 128 + interrupted[0]
+    if code is not None and code < 0:
+        error = process.crash_error(code, crumb, fmu)
+        print(f"{prog}: error: {error}", file=sys.stderr)
+        return CRASH_STATUS
+    return code

@@ -1,0 +1,76 @@
+"""A worker process for FMU code, and what its death by a signal means.
+
+Workers are started with :mod:`multiprocessing`'s ``spawn`` method (a fresh
+interpreter: nothing of the parent's FMU libraries or threads is inherited) and
+get a breadcrumb buffer (:mod:`fmukf.isolation.breadcrumb`) shared with the
+parent. When a worker dies by a signal, :func:`crash_error` turns the signal and
+the breadcrumb into an :class:`~fmukf.errors.FMUCrashError`, and
+:func:`reap` removes the worker's extraction folder.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import signal
+import sys
+
+from fmukf.errors import FMUCrashError
+from fmukf.isolation import breadcrumb, tempdirs
+
+
+def context():
+    """The ``spawn`` multiprocessing context."""
+    return multiprocessing.get_context("spawn")
+
+
+def new_breadcrumb():
+    """``(shared buffer for the worker, Breadcrumb reading it here)``."""
+    buffer = context().RawArray("b", breadcrumb.SIZE)
+    return buffer, breadcrumb.Breadcrumb(buffer)
+
+
+def signal_name(signum: int) -> str:
+    """``"SIGSEGV"`` for 11, ...; ``"signal N"`` for one without a name."""
+    try:
+        return signal.Signals(signum).name
+    except ValueError:
+        return f"signal {signum}"
+
+
+def crash_error(exitcode: int, crumb: breadcrumb.Breadcrumb, fmu: str) -> FMUCrashError:
+    """The error for a worker that ended by signal ``-exitcode``; ``fmu`` names the FMU
+    when the breadcrumb holds no call yet."""
+    last = crumb.read()
+    if last is None:
+        return FMUCrashError(fmu, None, signal_name(-exitcode), float("nan"))
+    return FMUCrashError(last.fmu, last.function, signal_name(-exitcode), last.time)
+
+
+def reap(process) -> None:
+    """Remove the extraction folder of an ended worker ``process``."""
+    if process.pid is not None:
+        tempdirs.remove_process_folder(process.pid)
+
+
+_in_worker = False
+
+
+def in_worker() -> bool:
+    """Whether this process is an fmukf worker (FMU code here is already supervised)."""
+    return _in_worker
+
+
+def start_worker(crumb_buffer) -> None:
+    """First thing a worker does: write its breadcrumb into the shared ``crumb_buffer``,
+    and let only the first SIGINT interrupt it (a terminal's Ctrl-C reaches it both
+    directly and forwarded by the parent)."""
+    global _in_worker
+    _in_worker = True
+    breadcrumb.install(crumb_buffer)
+    if sys.platform != "win32":
+        signal.signal(signal.SIGINT, _interrupt_once)
+
+
+def _interrupt_once(signum, frame):
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    raise KeyboardInterrupt
