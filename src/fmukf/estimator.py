@@ -44,6 +44,7 @@ from fmukf.filters import (
     run_filter,
 )
 from fmukf.fmu import load_fmu_model
+from fmukf.isolation.process import in_worker
 from fmukf.io import check_time
 from fmukf.models.base import Model
 from fmukf.spec import ADAPTIVE_ALPHA, ADAPTIVE_INTEGRATORS, MIN_ADAPTIVE_ALPHA, FilterSpec
@@ -70,7 +71,8 @@ def _load_model(spec: FilterSpec) -> Model:
         return load_fmu_model(spec.fmu_path, mode=mode, integrator=integ.method,
                               step=integ.step, rtol=integ.rtol, atol=integ.atol,
                               parameters=dict(spec.parameters) or None,
-                              inputs=list(spec.input_names), outputs=list(spec.output_names))
+                              inputs=list(spec.input_names), outputs=list(spec.output_names),
+                              isolate=spec.isolate and not in_worker())
     except FmukfError as exc:
         where = f"{spec.source}: " if spec.source else ""
         raise type(exc)(f"{where}cannot load the spec's FMU {spec.fmu_path}: {exc}") from exc

@@ -8,7 +8,9 @@ measured output a measurement-noise variance ``R`` and the data column it reads 
 override, the algorithm and its options, the integrator, the sample time and the
 sample factor. Every name is an FMU variable name. On disk it is a TOML file::
 
-    [fmu]          path (relative to the spec file), mode
+    [fmu]          path (relative to the spec file), mode, isolate (true: run the FMU in a
+                   worker process, so a crash of its code is an error, not the end of
+                   the caller; default false; the command line always isolates)
     [filter]       algorithm, sample_time, sample_factor, [filter.options]
     [integrator]   method, step / rtol / atol
     [data]         time (the time column)
@@ -193,6 +195,7 @@ class FilterSpec:
     integrator: IntegratorSpec = field(default_factory=IntegratorSpec)
     mode: str = "auto"
     time_column: str = "time"
+    isolate: bool = False
     base_dir: Path | None = None
     source: Path | None = field(default=None, repr=False)
     _document: Any = field(default=None, repr=False)
@@ -203,7 +206,7 @@ class FilterSpec:
     def _content(self) -> tuple:
         return (self.fmu_path.resolve(), self.states, self.outputs, self.inputs,
                 dict(self.parameters), self.algorithm, dict(self.options), self.sample_time,
-                self.sample_factor, self.integrator, self.mode, self.time_column)
+                self.sample_factor, self.integrator, self.mode, self.time_column, self.isolate)
 
     def __eq__(self, other) -> bool:
         """Same content; the FMU compared by its resolved path."""
@@ -469,7 +472,7 @@ def _scale(v) -> float:
 # ---------------------------------------------------------------------------
 _TOP_KEYS = ("fmu", "filter", "integrator", "data", "states", "outputs", "inputs", "parameters")
 _KEYS = {
-    ("fmu",): ("path", "mode"),
+    ("fmu",): ("path", "mode", "isolate"),
     ("filter",): ("algorithm", "sample_time", "sample_factor", "options"),
     ("integrator",): ("method", "step", "rtol", "atol"),
     ("data",): ("time",),
@@ -531,6 +534,14 @@ def _number(d: Mapping, key: str, path: tuple[str, ...], loc: KeyLocator, *,
 def _string(d: Mapping, key: str, path: tuple[str, ...], loc: KeyLocator, *,
             required: bool = True, default: str | None = None) -> str | None:
     return _scalar(d, key, path, loc, "string", required, default)
+
+
+def _flag(d: Mapping, key: str, path: tuple[str, ...], loc: KeyLocator) -> bool:
+    """``d[key]`` if it is true or false, False if absent."""
+    value = d.get(key, False)
+    if not isinstance(value, bool):
+        raise SpecError(loc.at(path + (key,), f"must be true or false, got {value!r}"))
+    return value
 
 
 def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source: Path | None,
@@ -598,6 +609,7 @@ def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source:
             rtol=_number(integ, "rtol", ("integrator",), loc, required=False),
             atol=_number(integ, "atol", ("integrator",), loc, required=False)),
         mode=_string(fmu, "mode", ("fmu",), loc, required=False, default="auto"),
+        isolate=_flag(fmu, "isolate", ("fmu",), loc),
         time_column=_string(data, "time", ("data",), loc, required=False, default="time"),
         base_dir=base_dir, source=source, _document=document,
     )
@@ -622,6 +634,9 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
     if spec.mode not in FMU_MODES:
         raise SpecError(loc.at(("fmu", "mode"), f"unknown FMU mode {spec.mode!r}; valid modes: "
                                                 f"{', '.join(FMU_MODES)}"))
+    if not isinstance(spec.isolate, bool):
+        raise SpecError(loc.at(("fmu", "isolate"), f"must be true or false, got "
+                                                   f"{spec.isolate!r}"))
     if spec.algorithm not in ALGORITHMS:
         raise SpecError(loc.at(("filter", "algorithm"),
                                f"unknown algorithm {spec.algorithm!r}; valid algorithms: "
@@ -721,7 +736,8 @@ def _to_mapping(spec: FilterSpec, base_dir: Path | None) -> dict:
     """The spec as plain TOML data; None marks a key to leave out."""
     integ = spec.integrator
     return {
-        "fmu": {"path": _relative_fmu(spec, base_dir), "mode": spec.mode},
+        "fmu": {"path": _relative_fmu(spec, base_dir), "mode": spec.mode,
+                "isolate": True if spec.isolate else None},
         "filter": {"algorithm": spec.algorithm, "sample_time": spec.sample_time,
                    "sample_factor": spec.sample_factor, "options": dict(spec.options)},
         "integrator": {"method": integ.method, "step": integ.step, "rtol": integ.rtol,
@@ -795,8 +811,12 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
     t = tomlkit.table()
     t.add(tomlkit.comment("Plant FMU, relative to this file; mode: "
                           + ", ".join(FMU_MODES) + " (auto = Model Exchange if offered)."))
+    t.add(tomlkit.comment("isolate = true: run the FMU in a worker process, so that a crash of "
+                          "its code raises FMUCrashError in Python instead of ending the "
+                          "process (the command line always does this)."))
     for k, v in data["fmu"].items():
-        t.add(k, v)
+        if v is not None:
+            t.add(k, v)
     doc.add("fmu", t)
 
     t = tomlkit.table()

@@ -18,7 +18,7 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
                    step: float | None = None, rtol: float | None = None,
                    atol: float | None = None, parameters: Mapping[str, object] | None = None,
                    inputs: Sequence[str] | None = None,
-                   outputs: Sequence[str] | None = None) -> Model:
+                   outputs: Sequence[str] | None = None, isolate: bool = False) -> Model:
     """Load the FMU at ``path`` (or the one an :class:`FmuDescription` describes) as a
     discrete-time plant.
 
@@ -29,9 +29,25 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
     read-back); ``"auto"`` takes Model Exchange when the FMU provides it, else
     ``"cs"``. For the Co-Simulation modes the integrator is the FMU's (``"fmu"``)
     and ``step`` is the communication step.
+
+    ``isolate=True`` runs the FMU in a worker process
+    (:class:`~fmukf.isolation.model.IsolatedModel`, same contract and numbers): a
+    crash of the FMU's code then raises :class:`~fmukf.errors.FMUCrashError` here
+    instead of ending this process. ``integrator`` must then be a name.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if isolate:
+        from fmukf.isolation.model import IsolatedModel
+
+        if integrator is not None and not isinstance(integrator, str):
+            raise ValueError("isolate=True needs the integrator by name (it is made in the "
+                             f"worker process), got {integrator!r}")
+        return IsolatedModel(path.path if isinstance(path, FmuDescription) else path,
+                             mode=mode, integrator=integrator, step=step, rtol=rtol, atol=atol,
+                             parameters=None if parameters is None else dict(parameters),
+                             inputs=None if inputs is None else list(inputs),
+                             outputs=None if outputs is None else list(outputs))
     d = path if isinstance(path, FmuDescription) else read_description(path)
     if mode == "auto":
         mode = "me" if d.me_capabilities is not None else "cs"

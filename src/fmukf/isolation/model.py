@@ -1,0 +1,275 @@
+"""An FMU model that runs in a worker process: ``load_fmu_model(..., isolate=True)``.
+
+:class:`IsolatedModel` keeps the model contract (names, nominals, bounds,
+batched ``propagate`` / ``output``, ``propagate_jacobian`` / ``output_jacobian``
+with the backend's own method) while the FMU lives in a ``spawn`` worker. One
+call is one round trip: the batch goes through shared memory both ways (two
+buffers sized for :data:`MIN_ROWS` or ``4 (2 nx + 1)`` rows, whichever is more;
+a larger batch travels pickled through the pipe instead), the small arguments
+and the reply through a pipe. The worker computes with the same code as the
+in-process model, so the numbers are the same bit for bit.
+
+If the FMU's code crashes the worker, the call raises
+:class:`~fmukf.errors.FMUCrashError` naming the FMU, the FMI function, the
+signal and the simulation time; the worker's extracted files are removed and
+every later call raises the same error. Other errors of the worker are raised
+in the caller with their own type and message.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import signal
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from fmukf.errors import FMUCrashError, FMUError, FmukfError
+from fmukf.isolation import process
+from fmukf.models.base import Model
+
+#: smallest batch (rows) the shared buffers hold
+MIN_ROWS = 64
+
+
+# ---- the worker -----------------------------------------------------------------------
+
+
+def _describe_error(exc: BaseException) -> tuple:
+    """An exception as plain data: it is rebuilt with its type and message in the caller."""
+    attrs = {}
+    for k, v in vars(exc).items():
+        if isinstance(v, (int, float, str, bool, type(None), np.ndarray)):
+            attrs[k] = v
+    return (type(exc).__module__, type(exc).__qualname__, str(exc), attrs,
+            "".join(traceback.format_exception(exc)))
+
+
+def _serve(conn, crumb_buffer, x_buffer, y_buffer, rows: int, path: str, options: dict) -> None:
+    """The worker's loop: load the model, then answer requests until told to stop."""
+    process.start_worker(crumb_buffer)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the caller handles Ctrl-C and stops us
+    from fmukf.models.fmu_factory import load_fmu_model
+
+    try:
+        model = load_fmu_model(path, **options)
+    except BaseException as exc:  # noqa: BLE001 - every failure goes back to the caller
+        conn.send(("error", _describe_error(exc)))
+        return
+    nx, ny = model.nx, model.ny
+    X = np.frombuffer(x_buffer, dtype=np.float64)
+    Y = np.frombuffer(y_buffer, dtype=np.float64)
+    conn.send(("ok", dict(state_names=model.state_names, input_names=model.input_names,
+                          output_names=model.output_names,
+                          state_nominals=np.asarray(model.state_nominals, dtype=float),
+                          state_bounds=tuple(np.asarray(b, dtype=float)
+                                             for b in model.state_bounds))))
+    while True:
+        try:
+            request = conn.recv()
+        except (EOFError, OSError):  # the caller is gone
+            break
+        op, args = request[0], request[1:]
+        if op == "close":
+            break
+        try:
+            if op in ("propagate", "output"):
+                n, batch, *rest = args
+                Xb = batch if batch is not None else X[:n * nx].reshape(n, nx)
+                if op == "propagate":
+                    out = model.propagate(Xb, *rest)
+                else:
+                    out = model.output(Xb, *rest)
+                if batch is None:
+                    Y[:out.size] = out.reshape(-1)
+                    conn.send(("ok", None))
+                else:
+                    conn.send(("ok", out))
+            elif op == "propagate_jacobian":
+                conn.send(("ok", model.propagate_jacobian(*args)))
+            elif op == "output_jacobian":
+                conn.send(("ok", model.output_jacobian(*args)))
+            else:
+                raise ValueError(f"unknown request {op!r}")
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:  # noqa: BLE001
+            conn.send(("error", _describe_error(exc)))
+    close = getattr(model, "close", None)
+    if close is not None:
+        close()
+
+
+def _rebuild_error(module: str, qualname: str, message: str, attrs: dict, text: str):
+    try:
+        cls = importlib.import_module(module)
+        for part in qualname.split("."):
+            cls = getattr(cls, part)
+        if not (isinstance(cls, type) and issubclass(cls, BaseException)):
+            raise TypeError
+        exc = cls.__new__(cls)
+        exc.args = (message,)
+        exc.__dict__.update(attrs)
+    except Exception:  # noqa: BLE001 - a type the caller cannot import
+        exc = FmukfError(f"{qualname}: {message}")
+    exc.worker_traceback = text
+    return exc
+
+
+# ---- the caller's side ----------------------------------------------------------------
+
+
+class IsolatedModel(Model):
+    """The model of FMU ``path`` (``load_fmu_model`` options in ``options``), run in a
+    worker process; see the module docstring."""
+
+    def __init__(self, path: str | Path, **options):
+        self.path = Path(path)
+        ctx = process.context()
+        self._crumb_buffer, self._crumb = process.new_breadcrumb()
+        self._conn, child = ctx.Pipe()
+        self._crashed: FmukfError | None = None
+        self._rows = MIN_ROWS
+        # the batch buffers are sized before the worker tells the sizes: take the FMU's
+        # description (read here, cheap) for nx and ny
+        from fmukf.fmu.description import read_description
+
+        d = read_description(self.path)
+        nx = len(d.states)
+        ny = max(len(d.outputs), len(options.get("outputs") or ()), nx, 1)
+        self._rows = max(MIN_ROWS, 4 * (2 * nx + 1))
+        self._x_buffer = ctx.RawArray("d", self._rows * max(nx, 1))
+        self._y_buffer = ctx.RawArray("d", self._rows * ny)
+        self._capacity_y = self._rows * ny
+        self._X = np.frombuffer(self._x_buffer, dtype=np.float64)
+        self._Y = np.frombuffer(self._y_buffer, dtype=np.float64)
+        self._worker = ctx.Process(
+            target=_serve, name=f"fmukf-worker {self.path.name}", daemon=True,
+            args=(child, self._crumb_buffer, self._x_buffer, self._y_buffer, self._rows,
+                  str(self.path), options))
+        self._worker.start()
+        child.close()
+        try:
+            meta = self._reply()
+        except BaseException:
+            self.close()
+            raise
+        self.state_names = tuple(meta["state_names"])
+        self.input_names = tuple(meta["input_names"])
+        self.output_names = tuple(meta["output_names"])
+        self._nominals = meta["state_nominals"]
+        self._bounds = meta["state_bounds"]
+
+    # ---- metadata ---------------------------------------------------------------------
+    @property
+    def state_nominals(self) -> np.ndarray:
+        return self._nominals.copy()
+
+    @property
+    def state_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._bounds[0].copy(), self._bounds[1].copy()
+
+    @property
+    def worker_pid(self) -> int | None:
+        """Process id of the worker (None once it has ended)."""
+        return self._worker.pid if self._worker.exitcode is None else None
+
+    # ---- the round trip ---------------------------------------------------------------
+    def _reply(self):
+        if self._crashed is not None:
+            raise self._crashed
+        try:
+            status, value = self._conn.recv()
+        except (EOFError, OSError):
+            raise self._worker_died() from None
+        if status == "error":
+            raise _rebuild_error(*value)
+        return value
+
+    def _request(self, *message):
+        if self._crashed is not None:
+            raise self._crashed
+        try:
+            self._conn.send(message)
+        except (BrokenPipeError, OSError):
+            raise self._worker_died() from None
+        try:
+            return self._reply()
+        except KeyboardInterrupt:
+            # the reply in flight would answer the next request: stop the worker
+            self._worker.kill()
+            self._worker.join()
+            process.reap(self._worker)
+            self._crashed = FMUCrashError(self.path.name, None, "an interrupt of the caller",
+                                          math.nan)
+            raise
+
+    def _worker_died(self) -> FmukfError:
+        self._worker.join(5.0)
+        code = self._worker.exitcode
+        process.reap(self._worker)
+        if code is not None and code < 0:
+            self._crashed = process.crash_error(code, self._crumb, self.path.name)
+            return self._crashed
+        self._crashed = FMUError(
+            f"the worker process of {self.path.name} ended with exit status {code} before it "
+            f"answered (see its messages above; a script that loads an FMU with isolate=True "
+            f"must do its work under 'if __name__ == \"__main__\":', as multiprocessing's "
+            f"spawn start method re-imports the main script)")
+        return self._crashed
+
+    def _batch(self, op: str, X: np.ndarray, width: int, *args) -> np.ndarray:
+        n = X.shape[0]
+        if n <= self._rows and n * width <= self._capacity_y:
+            self._X[:X.size] = X.reshape(-1)
+            self._request(op, n, None, *args)
+            return self._Y[:n * width].reshape(n, width).copy()
+        return self._request(op, n, np.ascontiguousarray(X), *args)
+
+    def _propagate_batch(self, X: np.ndarray, u: np.ndarray, t0: float, t1: float) -> np.ndarray:
+        return self._batch("propagate", X, self.nx, u, t0, t1)
+
+    def _output_batch(self, X: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
+        return self._batch("output", X, self.ny, u, t)
+
+    def propagate_jacobian(self, x, u, t0, t1, method="central"):
+        """``(x1, F)`` computed by the worker's model (its own method, e.g. sensitivities)."""
+        return self._request("propagate_jacobian", np.asarray(x, dtype=float),
+                             None if u is None else np.asarray(u, dtype=float),
+                             float(t0), float(t1), method)
+
+    def output_jacobian(self, x, u, t, method="central"):
+        """``(y, H)`` computed by the worker's model."""
+        return self._request("output_jacobian", np.asarray(x, dtype=float),
+                             None if u is None else np.asarray(u, dtype=float), float(t),
+                             method)
+
+    # ---- lifecycle --------------------------------------------------------------------
+    def close(self) -> None:
+        """Stop the worker (it frees the FMU and removes its extracted files)."""
+        if self._worker.exitcode is None and self._crashed is None:
+            try:
+                self._conn.send(("close",))
+            except OSError:
+                pass
+            self._worker.join(10.0)
+            if self._worker.exitcode is None:
+                self._worker.kill()
+                self._worker.join()
+        process.reap(self._worker)
+        self._conn.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self):
+        try:
+            if self._worker.exitcode is None:
+                self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
