@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import signal
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
 
 from fmukf.isolation import process, tempdirs
@@ -23,8 +24,9 @@ CRASH_STATUS = 1
 STOP_GRACE = 10.0
 
 
-def _worker(crumb_buffer, function: Callable[[list[str]], int], argv: list[str]) -> None:
-    process.start_worker(crumb_buffer)
+def _worker(crumb_buffer, temp_root: str, function: Callable[[list[str]], int],
+            argv: list[str]) -> None:
+    process.start_worker(crumb_buffer, temp_root)
     sys.exit(function(argv))
 
 
@@ -38,7 +40,8 @@ def run_command(function: Callable[[list[str]], int], argv: Sequence[str], *, pr
     """
     tempdirs.remove_stale_folders()
     buffer, crumb = process.new_breadcrumb()
-    worker = process.context().Process(target=_worker, args=(buffer, function, list(argv)),
+    worker = process.context().Process(target=_worker, args=(buffer, tempfile.gettempdir(), function,
+                                                                list(argv)),
                                        name="fmukf-worker")
     interrupted = []
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import importlib
 import math
 import signal
+import tempfile
 import traceback
 from pathlib import Path
 
@@ -47,9 +48,10 @@ def _describe_error(exc: BaseException) -> tuple:
             "".join(traceback.format_exception(exc)))
 
 
-def _serve(conn, crumb_buffer, x_buffer, y_buffer, rows: int, path: str, options: dict) -> None:
+def _serve(conn, crumb_buffer, temp_root: str, x_buffer, y_buffer, path: str,
+           options: dict) -> None:
     """The worker's loop: load the model, then answer requests until told to stop."""
-    process.start_worker(crumb_buffer)
+    process.start_worker(crumb_buffer, temp_root)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the caller handles Ctrl-C and stops us
     from fmukf.models.fmu_factory import load_fmu_model
 
@@ -147,8 +149,8 @@ class IsolatedModel(Model):
         self._Y = np.frombuffer(self._y_buffer, dtype=np.float64)
         self._worker = ctx.Process(
             target=_serve, name=f"fmukf-worker {self.path.name}", daemon=True,
-            args=(child, self._crumb_buffer, self._x_buffer, self._y_buffer, self._rows,
-                  str(self.path), options))
+            args=(child, self._crumb_buffer, tempfile.gettempdir(), self._x_buffer,
+                  self._y_buffer, str(self.path), options))
         self._worker.start()
         child.close()
         try:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import multiprocessing
 import signal
 import sys
+import tempfile
 
 from fmukf.errors import FMUCrashError
 from fmukf.isolation import breadcrumb, tempdirs
@@ -60,12 +61,14 @@ def in_worker() -> bool:
     return _in_worker
 
 
-def start_worker(crumb_buffer) -> None:
+def start_worker(crumb_buffer, temp_root: str) -> None:
     """First thing a worker does: write its breadcrumb into the shared ``crumb_buffer``,
-    and let only the first SIGINT interrupt it (a terminal's Ctrl-C reaches it both
-    directly and forwarded by the parent)."""
+    extract under the parent's temp directory ``temp_root`` (where the parent will
+    look for its folder), and let only the first SIGINT interrupt it (a terminal's
+    Ctrl-C reaches it both directly and forwarded by the parent)."""
     global _in_worker
     _in_worker = True
+    tempfile.tempdir = temp_root
     breadcrumb.install(crumb_buffer)
     if sys.platform != "win32":
         signal.signal(signal.SIGINT, _interrupt_once)
