@@ -3,10 +3,10 @@
 :class:`IsolatedModel` keeps the model contract (names, nominals, bounds,
 batched ``propagate`` / ``output``, ``propagate_jacobian`` / ``output_jacobian``
 with the backend's own method) while the FMU lives in a ``spawn`` worker. One
-call is one round trip: the batch goes through shared memory both ways (two
-buffers sized for :data:`MIN_ROWS` or ``4 (2 nx + 1)`` rows, whichever is more;
-a larger batch travels pickled through the pipe instead), the small arguments
-and the reply through a pipe. The worker computes with the same code as the
+call is one round trip: the batch, ``u`` and the times go through shared memory
+(buffers sized for :data:`MIN_ROWS` or ``4 (2 nx + 1)`` rows, whichever is more;
+a larger batch travels pickled instead), and one byte each way through a pipe
+says "go" and "done" (errors and the Jacobians' small results travel pickled). The worker computes with the same code as the
 in-process model, so the numbers are the same bit for bit.
 
 If the FMU's code crashes the worker, the call raises
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import importlib
 import math
+import os
 import signal
 import tempfile
 import traceback
@@ -48,57 +49,75 @@ def _describe_error(exc: BaseException) -> tuple:
             "".join(traceback.format_exception(exc)))
 
 
-def _serve(conn, crumb_buffer, temp_root: str, x_buffer, y_buffer, path: str,
+def _serve(conn, crumb_buffer, temp_root: str, p_buffer, x_buffer, y_buffer, path: str,
            options: dict) -> None:
-    """The worker's loop: load the model, then answer requests until told to stop."""
+    """The worker's loop: load the model, then answer requests until told to stop.
+
+    Protocol (one byte each way through the pipe's socket, then maybe a pickled
+    message): ``p`` / ``o`` = propagate / output of the batch in shared memory with
+    ``n, t0, t1, u`` in the parameter buffer, answered ``k`` (result in shared
+    memory); ``m`` = a pickled request follows, answered ``m`` + a pickled
+    ``(status, value)``. Errors are always answered ``m`` + ``("error", ...)``.
+    """
     process.start_worker(crumb_buffer, temp_root)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the caller handles Ctrl-C and stops us
     from fmukf.models.fmu_factory import load_fmu_model
 
+    fd = conn.fileno()
+
+    def reply(status, value) -> None:
+        os.write(fd, b"m")
+        conn.send((status, value))
+
     try:
         model = load_fmu_model(path, **options)
     except BaseException as exc:  # noqa: BLE001 - every failure goes back to the caller
-        conn.send(("error", _describe_error(exc)))
+        reply("error", _describe_error(exc))
         return
-    nx, ny = model.nx, model.ny
+    nx, nu = model.nx, model.nu
+    P = np.frombuffer(p_buffer, dtype=np.float64)
     X = np.frombuffer(x_buffer, dtype=np.float64)
     Y = np.frombuffer(y_buffer, dtype=np.float64)
-    conn.send(("ok", dict(state_names=model.state_names, input_names=model.input_names,
-                          output_names=model.output_names,
-                          state_nominals=np.asarray(model.state_nominals, dtype=float),
-                          state_bounds=tuple(np.asarray(b, dtype=float)
-                                             for b in model.state_bounds))))
+    reply("ok", dict(state_names=model.state_names, input_names=model.input_names,
+                     output_names=model.output_names,
+                     state_nominals=np.asarray(model.state_nominals, dtype=float),
+                     state_bounds=tuple(np.asarray(b, dtype=float) for b in model.state_bounds)))
     while True:
         try:
-            request = conn.recv()
-        except (EOFError, OSError):  # the caller is gone
-            break
-        op, args = request[0], request[1:]
-        if op == "close":
+            op = os.read(fd, 1)
+        except OSError:
+            op = b""
+        if not op:  # the caller is gone
             break
         try:
-            if op in ("propagate", "output"):
-                n, batch, *rest = args
-                Xb = batch if batch is not None else X[:n * nx].reshape(n, nx)
-                if op == "propagate":
-                    out = model.propagate(Xb, *rest)
-                else:
-                    out = model.output(Xb, *rest)
-                if batch is None:
-                    Y[:out.size] = out.reshape(-1)
-                    conn.send(("ok", None))
-                else:
-                    conn.send(("ok", out))
-            elif op == "propagate_jacobian":
-                conn.send(("ok", model.propagate_jacobian(*args)))
-            elif op == "output_jacobian":
-                conn.send(("ok", model.output_jacobian(*args)))
+            if op in (b"p", b"o"):
+                n = int(P[0])
+                Xb = X[:n * nx].reshape(n, nx)
+                u = P[3:3 + nu].copy()
+                out = model.propagate(Xb, u, P[1], P[2]) if op == b"p" else \
+                    model.output(Xb, u, P[1])
+                Y[:out.size] = out.reshape(-1)
+                os.write(fd, b"k")
+                continue
+            request = conn.recv()
+            name, args = request[0], request[1:]
+            if name == "close":
+                break
+            if name == "propagate":
+                reply("ok", model.propagate(*args))
+            elif name == "output":
+                reply("ok", model.output(*args))
+            elif name == "propagate_jacobian":
+                reply("ok", model.propagate_jacobian(*args))
+            elif name == "output_jacobian":
+                reply("ok", model.output_jacobian(*args))
+            elif name == "call":
+                function, args = args[0], args[1:]
+                reply("ok", function(model, *args))
             else:
-                raise ValueError(f"unknown request {op!r}")
-        except KeyboardInterrupt:
-            raise
+                raise ValueError(f"unknown request {name!r}")
         except BaseException as exc:  # noqa: BLE001
-            conn.send(("error", _describe_error(exc)))
+            reply("error", _describe_error(exc))
     close = getattr(model, "close", None)
     if close is not None:
         close()
@@ -132,29 +151,31 @@ class IsolatedModel(Model):
         ctx = process.context()
         self._crumb_buffer, self._crumb = process.new_breadcrumb()
         self._conn, child = ctx.Pipe()
+        self._fd = self._conn.fileno()
         self._crashed: FmukfError | None = None
-        self._rows = MIN_ROWS
-        # the batch buffers are sized before the worker tells the sizes: take the FMU's
-        # description (read here, cheap) for nx and ny
+        # the shared buffers are sized before the worker tells the sizes: from the FMU's
+        # description (read here, cheap)
         from fmukf.fmu.description import read_description
 
         d = read_description(self.path)
         nx = len(d.states)
         ny = max(len(d.outputs), len(options.get("outputs") or ()), nx, 1)
         self._rows = max(MIN_ROWS, 4 * (2 * nx + 1))
+        self._p_buffer = ctx.RawArray("d", 3 + max(len(d.inputs), len(options.get("inputs") or ())))
         self._x_buffer = ctx.RawArray("d", self._rows * max(nx, 1))
         self._y_buffer = ctx.RawArray("d", self._rows * ny)
         self._capacity_y = self._rows * ny
+        self._P = np.frombuffer(self._p_buffer, dtype=np.float64)
         self._X = np.frombuffer(self._x_buffer, dtype=np.float64)
         self._Y = np.frombuffer(self._y_buffer, dtype=np.float64)
         self._worker = ctx.Process(
             target=_serve, name=f"fmukf-worker {self.path.name}", daemon=True,
-            args=(child, self._crumb_buffer, tempfile.gettempdir(), self._x_buffer,
-                  self._y_buffer, str(self.path), options))
+            args=(child, self._crumb_buffer, tempfile.gettempdir(), self._p_buffer,
+                  self._x_buffer, self._y_buffer, str(self.path), options))
         self._worker.start()
         child.close()
         try:
-            meta = self._reply()
+            meta = self._answer()
         except BaseException:
             self.close()
             raise
@@ -179,34 +200,42 @@ class IsolatedModel(Model):
         return self._worker.pid if self._worker.exitcode is None else None
 
     # ---- the round trip ---------------------------------------------------------------
-    def _reply(self):
-        if self._crashed is not None:
-            raise self._crashed
+    def _answer(self):
+        """Wait for the worker's answer: None (result in shared memory) or its value."""
         try:
-            status, value = self._conn.recv()
+            token = os.read(self._fd, 1)
+            if token == b"k":
+                return None
+            if token == b"m":
+                status, value = self._conn.recv()
+                if status == "error":
+                    raise _rebuild_error(*value)
+                return value
         except (EOFError, OSError):
-            raise self._worker_died() from None
-        if status == "error":
-            raise _rebuild_error(*value)
-        return value
-
-    def _request(self, *message):
-        if self._crashed is not None:
-            raise self._crashed
-        try:
-            self._conn.send(message)
-        except (BrokenPipeError, OSError):
-            raise self._worker_died() from None
-        try:
-            return self._reply()
+            pass
         except KeyboardInterrupt:
-            # the reply in flight would answer the next request: stop the worker
+            # the answer in flight would answer the next request: stop the worker
             self._worker.kill()
             self._worker.join()
             process.reap(self._worker)
-            self._crashed = FMUCrashError(self.path.name, None, "an interrupt of the caller",
-                                          math.nan)
+            self._crashed = FMUError(f"{self.path.name}: its worker process was stopped by an "
+                                     f"interrupt; load the model again")
             raise
+        raise self._worker_died()
+
+    def _send(self, token: bytes, message=None):
+        if self._crashed is not None:
+            raise self._crashed
+        try:
+            os.write(self._fd, token)
+            if message is not None:
+                self._conn.send(message)
+        except OSError:
+            raise self._worker_died() from None
+        return self._answer()
+
+    def _request(self, *message):
+        return self._send(b"m", message)
 
     def _worker_died(self) -> FmukfError:
         self._worker.join(5.0)
@@ -222,19 +251,25 @@ class IsolatedModel(Model):
             f"spawn start method re-imports the main script)")
         return self._crashed
 
-    def _batch(self, op: str, X: np.ndarray, width: int, *args) -> np.ndarray:
+    def _batch(self, token: bytes, X: np.ndarray, width: int, u: np.ndarray, t0: float,
+               t1: float) -> np.ndarray:
         n = X.shape[0]
-        if n <= self._rows and n * width <= self._capacity_y:
-            self._X[:X.size] = X.reshape(-1)
-            self._request(op, n, None, *args)
-            return self._Y[:n * width].reshape(n, width).copy()
-        return self._request(op, n, np.ascontiguousarray(X), *args)
+        if n > self._rows or n * width > self._capacity_y:  # too big to share: pickled
+            name = "propagate" if token == b"p" else "output"
+            args = (u, t0, t1) if token == b"p" else (u, t0)
+            return self._request(name, np.ascontiguousarray(X), *args)
+        P = self._P
+        P[0], P[1], P[2] = n, t0, t1
+        P[3:3 + u.size] = u
+        self._X[:X.size] = X.reshape(-1)
+        self._send(token)
+        return self._Y[:n * width].reshape(n, width).copy()
 
     def _propagate_batch(self, X: np.ndarray, u: np.ndarray, t0: float, t1: float) -> np.ndarray:
-        return self._batch("propagate", X, self.nx, u, t0, t1)
+        return self._batch(b"p", X, self.nx, u, t0, t1)
 
     def _output_batch(self, X: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
-        return self._batch("output", X, self.ny, u, t)
+        return self._batch(b"o", X, self.ny, u, t, t)
 
     def propagate_jacobian(self, x, u, t0, t1, method="central"):
         """``(x1, F)`` computed by the worker's model (its own method, e.g. sensitivities)."""
@@ -248,11 +283,21 @@ class IsolatedModel(Model):
                              None if u is None else np.asarray(u, dtype=float), float(t),
                              method)
 
+    def call(self, function, *args):
+        """``function(model, *args)`` in the worker, on the worker's model; one round trip.
+
+        ``function`` must be importable (a module-level function); arguments and
+        result travel pickled. Whole loops over the model (``Estimator.run``) go
+        this way, so that they cost one round trip instead of several per sample.
+        """
+        return self._request("call", function, *args)
+
     # ---- lifecycle --------------------------------------------------------------------
     def close(self) -> None:
         """Stop the worker (it frees the FMU and removes its extracted files)."""
         if self._worker.exitcode is None and self._crashed is None:
             try:
+                os.write(self._fd, b"m")
                 self._conn.send(("close",))
             except OSError:
                 pass
