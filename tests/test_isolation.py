@@ -274,3 +274,28 @@ def test_no_isolate_runs_in_process_and_help_says_so(dirs):
     assert proc.returncode == 1 and list(tmp.iterdir()) == []
     helptext = fmukf(["simulate", "--help"], tmp, work).stdout
     assert "--no-isolate" in helptext and "FMUKF_ISOLATE=0" in helptext
+
+
+def test_isolated_estimator_run_reports_data_errors_and_warnings_in_the_caller(private_tmp,
+                                                                             crane_fmu2):
+    """Estimator.run of an isolated spec runs in the worker; its errors and warnings are
+    the caller's, with the in-process type and message."""
+    from fmukf import Estimator
+    from fmukf.errors import DataError
+    from fmukf.spec import FilterSpec
+
+    spec = FilterSpec.from_fmu(crane_fmu2, sample_time=0.02, integrator="rk4", step=0.005)
+    data = {"time": 0.04 * np.arange(5), "u": np.zeros(5), "s": np.zeros(5), "phi": np.zeros(5)}
+    isolated = Estimator(dataclasses.replace(spec, isolate=True))
+    with pytest.warns(RuntimeWarning) as caught_isolated:
+        isolated.run(data)
+    with pytest.warns(RuntimeWarning) as caught_local:
+        Estimator(spec).run(data)
+    assert [str(w.message) for w in caught_isolated] == [str(w.message) for w in caught_local]
+    del data["phi"]
+    with pytest.raises(DataError) as local_error:
+        Estimator(spec).run(data)
+    with pytest.raises(DataError) as isolated_error:
+        isolated.run(data)
+    assert str(isolated_error.value) == str(local_error.value)
+    isolated.model.close()

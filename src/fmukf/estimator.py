@@ -357,7 +357,18 @@ class Estimator:
 
     def run(self, data: Mapping[str, np.ndarray], progress: bool = False,
             source: str = "data") -> EstimatorRun:
-        """Offline pass over a table (columns by name); does not touch the online state."""
+        """Offline pass over a table (columns by name); does not touch the online state.
+
+        With an isolated model (``[fmu] isolate = true``) the whole pass runs in the
+        model's worker process: one round trip, the same numbers.
+        """
+        from fmukf.isolation.model import IsolatedModel
+
+        if isinstance(self.model, IsolatedModel):
+            result, caught = self.model.call(_run_on, self.spec, dict(data), progress, source)
+            for message, category in caught:  # the worker's warnings, raised here
+                warnings.warn(message, category, stacklevel=2)
+            return result
         time, U, Y = self.arrays(data, source)
         rows = np.arange(0, time.shape[0], self.spec.sample_factor)
         flt = self.new_filter(t0=float(time[0]))
@@ -385,6 +396,15 @@ class Estimator:
             H = np.asarray(H, dtype=float)
             out[k] = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", H, P, H), 0.0))
         return out
+
+
+def _run_on(model: Model, spec: FilterSpec, data, progress: bool, source: str):
+    """``(Estimator.run on model, [(warning message, category)])``, in an isolated model's
+    worker process."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = Estimator(spec, model=model).run(data, progress=progress, source=source)
+    return result, [(str(w.message), w.category) for w in caught]
 
 
 class _CountingFilter:
