@@ -343,12 +343,22 @@ def _one_line(exc: BaseException) -> str:
 ISOLATED_COMMANDS = ("init", "simulate", "run", "demo")
 
 
-def _isolation_wanted(args, isolate: bool | None) -> bool:
-    if args.command not in ISOLATED_COMMANDS:
+def _operands(argv: Sequence[str]) -> list[str]:
+    """The words of ``argv`` that are not options (the command first)."""
+    return [a for a in argv if not a.startswith("-")]
+
+
+def _isolation_wanted(argv: Sequence[str], isolate: bool | None) -> bool:
+    """Whether to hand ``argv`` to a worker without parsing it here (the worker parses it,
+    so the parent does not pay for the imports the parser needs)."""
+    words = _operands(argv)
+    if not words or words[0] not in ISOLATED_COMMANDS:
+        return False
+    if {"-h", "--help", "--version"} & set(argv):
         return False
     if isolate is not None:
         return isolate
-    return not getattr(args, "no_isolate", False) and os.environ.get("FMUKF_ISOLATE", "1") != "0"
+    return "--no-isolate" not in argv and os.environ.get("FMUKF_ISOLATE", "1") != "0"
 
 
 def _in_process(argv: list[str]) -> int:
@@ -363,15 +373,16 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
     unless ``--no-isolate`` is given or ``FMUKF_ISOLATE=0`` is set).
     """
     argv = list(sys.argv[1:] if argv is None else argv)
+    if _isolation_wanted(argv, isolate):
+        from fmukf.isolation.command import run_command
+
+        words = _operands(argv)
+        return run_command(_in_process, argv, prog=f"fmukf {words[0]}",
+                           fmu=words[1] if len(words) > 1 else "the FMU")
     parser = build_parser()
     args = parser.parse_args(argv)
     verbose = getattr(args, "verbose", False)
     prog = f"fmukf {args.command}"
-    if _isolation_wanted(args, isolate):
-        from fmukf.isolation.command import run_command
-
-        fmu = getattr(args, "fmu", None) or getattr(args, "spec", None) or "the FMU"
-        return run_command(_in_process, argv, prog=prog, fmu=str(fmu))
     try:
         with warnings.catch_warnings():
             if not verbose:
