@@ -299,3 +299,20 @@ def test_isolated_estimator_run_reports_data_errors_and_warnings_in_the_caller(p
         isolated.run(data)
     assert str(isolated_error.value) == str(local_error.value)
     isolated.model.close()
+
+
+def test_breadcrumb_names_the_last_call_and_survives_a_full_table():
+    from fmukf.isolation.breadcrumb import SLOTS, Breadcrumb
+
+    crumb = Breadcrumb()
+    assert crumb.read() is None
+    crumb.enter("a.fmu", "fmi2SetTime")
+    crumb.time[0] = 0.25
+    crumb.function[0] = crumb.code("b.fmu", "fmi3DoStep")
+    last = crumb.read()
+    assert (last.fmu, last.function, last.time) == ("b.fmu", "fmi3DoStep", 0.25)
+    for k in range(SLOTS + 5):  # more distinct calls than slots: the rest share one
+        crumb.enter("c.fmu", f"f{k}")
+    assert crumb.read().function == "(an FMI function)"
+    crumb.enter("a.fmu", "fmi2SetTime")  # an early code still reads back right
+    assert crumb.read().function == "fmi2SetTime"

@@ -36,15 +36,6 @@ class LastCall:
     function: str
     time: float
 
-    def where(self) -> str:
-        """``"in fmi2GetDerivatives at t = 0.25"`` (time left out while none was set)."""
-        text = f"in {self.function}"
-        if math.isfinite(self.time):
-            text += f" at t = {self.time:.17g}"
-        else:
-            text += " (before the simulation started)"
-        return text
-
 
 class Breadcrumb:
     """The current FMI call of this process, in ``buffer`` (writable, :data:`SIZE` bytes).

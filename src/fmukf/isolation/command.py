@@ -14,6 +14,7 @@ import os
 import signal
 import sys
 import tempfile
+import threading
 from collections.abc import Callable, Sequence
 
 from fmukf.isolation import process, tempdirs
@@ -40,9 +41,9 @@ def run_command(function: Callable[[list[str]], int], argv: Sequence[str], *, pr
     """
     tempdirs.remove_stale_folders()
     buffer, crumb = process.new_breadcrumb()
-    worker = process.context().Process(target=_worker, args=(buffer, tempfile.gettempdir(), function,
-                                                                list(argv)),
-                                       name="fmukf-worker")
+    worker = process.context().Process(
+        target=_worker, args=(buffer, tempfile.gettempdir(), function, list(argv)),
+        name="fmukf-worker")
     interrupted = []
 
     def forward(signum, frame):
@@ -54,6 +55,8 @@ def run_command(function: Callable[[list[str]], int], argv: Sequence[str], *, pr
                 pass
 
     watched = [signal.SIGINT] + ([signal.SIGTERM] if hasattr(signal, "SIGTERM") else [])
+    if threading.current_thread() is not threading.main_thread():
+        watched = []  # only the main thread may set handlers; signals then stay as they are
     previous = {s: signal.signal(s, forward) for s in watched}
     try:
         worker.start()

@@ -38,7 +38,13 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
     if isolate:
+        import sys
+
         from fmukf.isolation.model import IsolatedModel
+
+        if sys.platform == "win32":
+            raise FMUError("isolate=True needs Linux or macOS (its worker talks through a "
+                           "POSIX socket); load the FMU without it")
 
         if integrator is not None and not isinstance(integrator, str):
             raise ValueError("isolate=True needs the integrator by name (it is made in the "
