@@ -316,3 +316,17 @@ def test_breadcrumb_names_the_last_call_and_survives_a_full_table():
     assert crumb.read().function == "(an FMI function)"
     crumb.enter("a.fmu", "fmi2SetTime")  # an early code still reads back right
     assert crumb.read().function == "fmi2SetTime"
+
+
+def test_a_script_that_exits_without_closing_leaves_nothing(dirs, crane_fmu2):
+    work, tmp = dirs
+    script = work / "script.py"
+    script.write_text("import sys\nimport numpy as np\nfrom fmukf.fmu import load_fmu_model\n"
+                      "if __name__ == '__main__':\n"
+                      "    m = load_fmu_model(sys.argv[1], isolate=True)\n"
+                      "    print(m.propagate(np.zeros(6), [0.0], 0.0, 0.01).shape)\n")
+    env = {**os.environ, "TMPDIR": str(tmp)}
+    proc = subprocess.run([sys.executable, str(script), str(crane_fmu2)], cwd=work, env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and proc.stdout.strip() == "(6,)", proc.stderr
+    assert list(tmp.iterdir()) == []

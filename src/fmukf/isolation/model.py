@@ -18,12 +18,14 @@ in the caller with their own type and message.
 
 from __future__ import annotations
 
+import atexit
 import importlib
 import math
 import os
 import signal
 import tempfile
 import traceback
+import weakref
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +36,20 @@ from fmukf.models.base import Model
 
 #: smallest batch (rows) the shared buffers hold
 MIN_ROWS = 64
+
+_live: "weakref.WeakSet[IsolatedModel]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_live_models() -> None:
+    """At exit, stop the workers still open, so that they remove their extracted files
+    (registered after multiprocessing's own exit handler, so it runs before that one
+    terminates daemonic workers by a signal)."""
+    for model in list(_live):
+        try:
+            model.close()
+        except Exception:  # noqa: BLE001 - exiting anyway
+            pass
 
 
 # ---- the worker -----------------------------------------------------------------------
@@ -174,6 +190,7 @@ class IsolatedModel(Model):
                   self._x_buffer, self._y_buffer, str(self.path), options))
         self._worker.start()
         child.close()
+        _live.add(self)
         try:
             meta = self._answer()
         except BaseException:
