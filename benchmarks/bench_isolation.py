@@ -14,7 +14,8 @@ and isolated:
 
 and prints the extra time of the isolated propagate as a fraction of the
 in-process UKF step (the project's bound: below 20 %), and the ratios of the whole
-steps. Each figure is the median of 5 repeats of 200 steps, the variants
+steps. Last, the breadcrumb's cost, paid in process too: the FMI calls of one
+propagate times the time of one breadcrumb write. Each figure is the median of 5 repeats of 200 steps, the variants
 interleaved so that a loaded machine affects them alike.
 """
 
@@ -28,6 +29,7 @@ import numpy as np
 from fmukf.examples import double_pendulum
 from fmukf.filters import make_filter, run_filter
 from fmukf.fmu import load_fmu_model
+from fmukf.isolation import breadcrumb
 
 SAMPLE, STEP, K, REPEATS = 0.02, 0.005, 200, 5
 
@@ -94,6 +96,16 @@ def main() -> None:
     step = med["UKF step, filter on the model"][0]
     print(f"isolated propagate: +{extra * 1e6:.1f} us = {100 * extra / step:.1f} % of an "
           f"in-process UKF step")
+    calls = local.n_fmu_calls
+    local.propagate(X, u[0], 0.0, SAMPLE)
+    calls = local.n_fmu_calls - calls
+    mark = breadcrumb.current().function
+    t = time.perf_counter()
+    for _ in range(100_000):
+        mark[0] = 1
+    write = (time.perf_counter() - t) / 100_000
+    print(f"breadcrumb: {calls} FMI calls per propagate x {write * 1e9:.0f} ns = "
+          f"{calls * write * 1e6:.1f} us = {100 * calls * write / step:.1f} % of a UKF step")
 
 
 if __name__ == "__main__":
