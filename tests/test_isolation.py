@@ -330,3 +330,19 @@ def test_a_script_that_exits_without_closing_leaves_nothing(dirs, crane_fmu2):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0 and proc.stdout.strip() == "(6,)", proc.stderr
     assert list(tmp.iterdir()) == []
+
+
+def test_isolated_commands_keep_usage_and_work_errors(dirs, crane_fmu2):
+    """The worker parses and reports: a usage error exits 2, a bad input name 1, each as
+    the one line the in-process command prints, and the temp directory stays empty."""
+    work, tmp = dirs
+    proc = fmukf(["simulate", crane_fmu2, "--stop"], tmp, work)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == ("fmukf simulate: error: argument --stop: expected one "
+                                   "argument (see 'fmukf simulate --help')")
+    proc = fmukf(["simulate", crane_fmu2, "--stop", 1, "--sample-time", 0.1, "--input", "f=1",
+                  "-o", "o.csv"], tmp, work)
+    assert proc.returncode == 1
+    assert proc.stderr.strip() == ("fmukf simulate: error: simulate: 'f' is not an input of the "
+                                   "plant (its inputs: u)")
+    assert list(tmp.iterdir()) == [] and list(work.iterdir()) == []
