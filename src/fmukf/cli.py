@@ -377,8 +377,9 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
         from fmukf.isolation.command import run_command
 
         words = _operands(argv)
-        return run_command(_in_process, argv, prog=f"fmukf {words[0]}",
-                           fmu=words[1] if len(words) > 1 else "the FMU")
+        fmu = "the FMU" if len(words) < 2 else \
+            f"the FMU of {words[1]}" if words[0] == "run" else words[1]
+        return run_command(_in_process, argv, prog=f"fmukf {words[0]}", fmu=fmu)
     parser = build_parser()
     args = parser.parse_args(argv)
     verbose = getattr(args, "verbose", False)
