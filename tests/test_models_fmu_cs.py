@@ -91,8 +91,14 @@ def test_fmu_ignoring_written_states_is_named(fmi_version):
 @pytest.mark.parametrize("fmi_version", [2, 3])
 def test_cs_only_without_fmu_state_is_rejected(fmi_version):
     path = build_test_fmu("cs_only_no_state", fmi_version)
-    with pytest.raises(FMUError, match=r"without FMU-state support.*cs-set-states"):
-        load_fmu_model(path)
+    with pytest.raises(FMUError, match=r"without a working FMU state.*cs-set-states"):
+        load_fmu_model(path, mode="cs-set-states")
+    # plain Co-Simulation continues its own trajectory (simulation), but cannot be moved
+    with load_fmu_model(path) as model:
+        x1 = model.propagate(model.initial_state, [0.0], 0.0, 0.1)
+        model.propagate(x1, [0.0], 0.1, 0.2)
+        with pytest.raises(FMUError, match="only states it produced itself can be continued"):
+            model.propagate(x1 + 0.01, [0.0], 0.2, 0.3)
     with pytest.raises(FMUError, match="does not provide Model Exchange"):
         load_fmu_model(path, mode="me")
 

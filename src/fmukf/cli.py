@@ -270,7 +270,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--parameter", type=_assignment, action="append", metavar="NAME=VALUE",
                    help="override a plant parameter (repeatable)")
     p.add_argument("--integrator", metavar="NAME",
-                   help="truth integrator (default: cvode with rtol 1e-8, atol 1e-10; fmu "
+                   help="truth integrator (default: cvode with rtol 1e-11, atol 1e-13 x nominal; fmu "
                         "for a Co-Simulation-only FMU)")
     p.add_argument("--step", type=_positive, metavar="H",
                    help="integrator step in s (default: sample time / 10)")

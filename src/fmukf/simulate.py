@@ -36,10 +36,12 @@ SignalLike = Union[Signal, str, float]
 
 #: A fixed-step truth integrator steps ``sample_time / DEFAULT_STEPS_PER_SAMPLE`` unless given.
 DEFAULT_STEPS_PER_SAMPLE = 10
-#: Tolerances of the default truth integrator (CVODE), tight enough that the truth is
-#: far more accurate than a filter's fixed-step model of the same plant.
-DEFAULT_RTOL = 1e-8
-DEFAULT_ATOL = 1e-10
+#: Tolerances of the default truth integrator (CVODE): relative ``DEFAULT_RTOL``, absolute
+#: ``DEFAULT_ATOL`` times each state's nominal (1 where the FMU declares none). Tight
+#: enough for a chaotic plant: the crane's 10 s under a 20 N, 0.2 Hz sine agree with
+#: DOP853 at rtol 1e-13 on independent equations to 2e-7 in every state.
+DEFAULT_RTOL = 1e-11
+DEFAULT_ATOL = 1e-13
 
 
 def sample_times(start: float, stop: float, sample_time: float) -> np.ndarray:
@@ -83,7 +85,9 @@ def _load_model(plant, integrator: str | None, step: float | None, rtol, atol, p
     if integrator is None:  # CVODE where we own the integrator, else the FMU's solver
         integrator = "cvode" if description.me_capabilities is not None else "fmu"
         if integrator == "cvode" and rtol is None and atol is None:
-            rtol, atol = DEFAULT_RTOL, DEFAULT_ATOL
+            rtol = DEFAULT_RTOL
+            atol = DEFAULT_ATOL * np.array([abs(v.nominal) if v.nominal else 1.0
+                                            for v in description.states])
     if step is None and integrator not in ("cvode", "fmu"):
         step = sample_time / DEFAULT_STEPS_PER_SAMPLE
     model = load_fmu_model(description, mode="cs" if integrator == "fmu" else "auto",
@@ -182,8 +186,8 @@ def simulate(plant: Model | str | os.PathLike, *, stop: float, sample_time: floa
     """Simulate ``plant`` and return the measurement table (see the module docstring).
 
     ``plant`` is an FMU path (loaded with :func:`fmukf.fmu.load_fmu_model` using
-    ``integrator`` — default ``"cvode"`` with ``rtol = 1e-8``, ``atol = 1e-10`` for a
-    Model Exchange FMU, else the Co-Simulation FMU's own solver ``"fmu"`` — its
+    ``integrator`` — default ``"cvode"`` with ``rtol = 1e-11``, ``atol = 1e-13`` times
+    each state's nominal for a Model Exchange FMU, else the Co-Simulation FMU's own solver ``"fmu"`` — its
     ``step`` [s] (fixed-step methods; default ``sample_time / 10``) or ``rtol`` /
     ``atol``, and ``parameters``) or a :class:`fmukf.models.Model`. ``inputs`` maps
     input names to signals (objects, signal text or numbers); inputs not named hold

@@ -23,6 +23,8 @@ value references, start values and capability switches for the wrappers.
     needs_completed_integrator_step = false   # model.c defines model_completed_step;
                                           # the XML asks for CompletedIntegratorStep
     cs_ignores_state_writes = false       # test double: CS drops state writes
+    directional_derivative_fails = false  # test double: declared, but every call is an Error
+    fmu_state_fails = false               # test double: declared, but GetFMUstate is an Error
     [experiment]                          # optional DefaultExperiment
     start_time = 0.0
     stop_time = 10.0
@@ -36,6 +38,8 @@ value references, start values and capability switches for the wrappers.
     description = "..."
     output = false        # state only: the state is also an output
     reinit = false        # state only: events may re-initialize it
+    initial = "exact"     # state only: "calculated" = set during initialization (the
+                          # XML then has no start; C starts it from start, default 0)
     variability = "tunable"           # parameter only: "fixed" or "tunable"
     dependencies = [...]  # output / local: states and inputs it depends on
     derivative_dependencies = [...]   # state: what der(state) depends on
@@ -74,7 +78,7 @@ _UNIT_SYMBOLS: dict[str, dict[str, int]] = {
 
 _VARIABLE_KEYS = {"name", "kind", "start", "unit", "nominal", "min", "max", "description",
                   "output", "reinit", "dependencies", "derivative_dependencies",
-                  "derivative_unit", "event_indicator", "variability"}
+                  "derivative_unit", "event_indicator", "variability", "initial"}
 
 _CAPABILITY_DEFAULTS = {
     "model_exchange": True,
@@ -85,6 +89,8 @@ _CAPABILITY_DEFAULTS = {
     "has_event_update": False,
     "needs_completed_integrator_step": False,
     "cs_ignores_state_writes": False,
+    "directional_derivative_fails": False,
+    "fmu_state_fails": False,
 }
 
 DEFAULT_CS_STEP = 1e-3
@@ -151,6 +157,7 @@ class Variable:
     dependencies: tuple[str, ...] | None = None
     derivative_of: str | None = None
     event_indicator: bool = False
+    initial: str | None = None
 
 
 @dataclass
@@ -267,6 +274,12 @@ def load_plant(folder: str | Path) -> Plant:
         if kind not in KINDS:
             raise BuildError(f"{where}: kind {kind!r} is not one of {KINDS}")
         start = raw.get("start")
+        initial = raw.get("initial")
+        if initial is not None and (kind != "state" or initial not in ("exact", "calculated")):
+            raise BuildError(f"{where}: 'initial' applies only to states and is 'exact' or "
+                             f"'calculated'")
+        if initial == "calculated" and start is None:
+            start = 0.0
         if kind in ("state", "input", "parameter", "discrete"):
             if not isinstance(start, (int, float)) or isinstance(start, bool):
                 raise BuildError(f"{where}: a {kind} needs a numeric 'start'")
@@ -298,7 +311,8 @@ def load_plant(folder: str | Path) -> Plant:
                                   reinit=bool(raw.get("reinit", False)),
                                   variability=variability,
                                   dependencies=tuple(deps) if deps is not None else None,
-                                  event_indicator=bool(raw.get("event_indicator", False)), **common))
+                                  event_indicator=bool(raw.get("event_indicator", False)),
+                                  initial=initial, **common))
         if kind == "state":
             dunit = raw.get("derivative_unit", _per_second(unit))
             unit_exponents(dunit, where)
@@ -372,6 +386,8 @@ def plant_config_h(plant: Plant, fmi_version: int) -> str:
         f"#define HAS_EVENT_UPDATE {int(caps['has_event_update'])}",
         f"#define NEEDS_COMPLETED_STEP {int(caps['needs_completed_integrator_step'])}",
         f"#define CS_IGNORES_STATE_WRITES {int(caps['cs_ignores_state_writes'])}",
+        f"#define DIRECTIONAL_DERIVATIVE_FAILS {int(caps['directional_derivative_fails'])}",
+        f"#define FMU_STATE_FAILS {int(caps['fmu_state_fails'])}",
         "",
     ]
     lines += [f"#define VR_{c_identifier(v.name)} {v.vr}" for v in plant.variables]
@@ -428,7 +444,7 @@ def _causality(v: Variable) -> tuple[str, str, str | None]:
     if v.kind == "independent":
         return "independent", "continuous", None
     if v.kind == "state":
-        return ("output" if v.is_output else "local"), "continuous", "exact"
+        return ("output" if v.is_output else "local"), "continuous", v.initial or "exact"
     if v.kind == "derivative":
         return "local", "continuous", "calculated"
     if v.kind == "input":
@@ -461,7 +477,7 @@ def _type_attrs(v: Variable, derivative_ref: int | None) -> str:
         val = getattr(v, key)
         if val is not None:
             s += f' {key}="{_fmt(val)}"'
-    if v.start is not None and v.kind != "independent":
+    if v.start is not None and v.kind != "independent" and v.initial != "calculated":
         s += f' start="{_fmt(v.start)}"'
     if derivative_ref is not None:
         s += f' derivative="{derivative_ref}"'
@@ -529,8 +545,8 @@ def model_description_fmi2(plant: Plant, source_files: list[str]) -> str:
                    + "</Outputs>")
     if plant.states:
         out.append("    <Derivatives>" + "".join(unknown(v) for v in plant.derivatives) + "</Derivatives>")
-    initial = sorted([v for v in plant.outputs if v.kind == "output"] + plant.derivatives,
-                     key=lambda v: v.vr)
+    initial = sorted([v for v in plant.outputs if v.kind == "output"] + plant.derivatives
+                     + [v for v in plant.states if v.initial == "calculated"], key=lambda v: v.vr)
     if initial:
         out.append("    <InitialUnknowns>" + "".join(unknown(v, False) for v in initial)
                    + "</InitialUnknowns>")
@@ -576,8 +592,8 @@ def model_description_fmi3(plant: Plant) -> str:
     out.append("  <ModelStructure>")
     out += [unknown("Output", v) for v in plant.outputs]
     out += [unknown("ContinuousStateDerivative", v) for v in plant.derivatives]
-    initial = sorted([v for v in plant.outputs if v.kind == "output"] + plant.derivatives,
-                     key=lambda v: v.vr)
+    initial = sorted([v for v in plant.outputs if v.kind == "output"] + plant.derivatives
+                     + [v for v in plant.states if v.initial == "calculated"], key=lambda v: v.vr)
     out += [unknown("InitialUnknown", v, False) for v in initial]
     out += [unknown("EventIndicator", v, False) for v in plant.event_indicators]
     out += ["  </ModelStructure>", "</fmiModelDescription>", ""]

@@ -3,7 +3,9 @@
 A filter holds its options (model, noise covariances, bounds, repair policy) and
 one evolving estimate. Time step ``k`` follows the design's convention::
 
-    predict(u[k-1], t[k-1], t[k])    # u held over [t(k-1), t(k)]
+    predict(u[k-1], t[k-1], t[k])    # u held over [t(k-1), t(k)]; then
+                                     # model.follow(mean, ...) carries the model's hidden
+                                     # (discrete) state along the mean
     update(y[k], u[k], t[k])         # u[k] only matters for direct feedthrough in h
 
 To add a filter you must:
@@ -161,7 +163,9 @@ class Filter(ABC):
         t0, t1 = float(t0), float(t1)
         if not t1 > t0:
             raise ValueError(f"predict: t1 must be later than t0, got t0 = {t0!r}, t1 = {t1!r}")
+        mean = self._est.mean
         est = self._predict(self._est, u, t0, t1)
+        self.model.follow(mean, u, t0, t1)
         self._set(self._clip_mean(est), u, t1)
         return self.estimate
 

@@ -26,7 +26,7 @@ class Cvode(Integrator):
 
     Each batch member is integrated by its own solver, so a batch gives exactly
     the numbers of its members one by one. ``rtol`` / ``atol`` are CVODE's local
-    error tolerances; ``max_step`` bounds the internal step (0: unbounded);
+    error tolerances (``atol`` a number or one per state); ``max_step`` bounds the internal step (0: unbounded);
     ``max_num_steps`` bounds the internal steps per call. State events use
     CVODE's root finding. A ``step_done`` hook is called after each internal
     step (CVODE's one-step mode), at the located root for the step holding one.
@@ -46,7 +46,12 @@ class Cvode(Integrator):
         self.method = method
         self.order = _METHOD_ORDER[method]
         self.rtol = 1e-8 if rtol is None else check_positive(rtol, "rtol")
-        self.atol = 1e-10 if atol is None else check_positive(atol, "atol")
+        if atol is None:
+            self.atol = 1e-10
+        elif np.ndim(atol) == 0:
+            self.atol = check_positive(atol, "atol")
+        else:   # one absolute tolerance per state (e.g. scaled by the states' nominals)
+            self.atol = np.array([check_positive(a, "atol") for a in np.ravel(atol)])
         if max_step != 0.0:
             check_positive(max_step, "max_step")
         self.max_step = float(max_step)
@@ -86,7 +91,7 @@ class Cvode(Integrator):
                 if res.status < 0:
                     raise IntegrationError(
                         f"cvode failed{what}: {res.message} (status {res.status}, "
-                        f"rtol = {self.rtol:g}, atol = {self.atol:g})",
+                        f"rtol = {self.rtol:g}, atol = {_fmt(self.atol)})",
                         time=float(res.t), state=np.asarray(res.y))
                 if res.status == 2 and res.t_events is not None:
                     mask = np.asarray(res.i_events[-1]) != 0
@@ -169,6 +174,10 @@ class Cvode(Integrator):
         _, y1, _, _, _ = self._solve(rhsfn, jacfn, None, 0, t0, t1, y0,
                                      " on the variational equation")
         return np.array(y1[:n]), np.array(y1[n:]).reshape(n, n)
+
+
+def _fmt(atol) -> str:
+    return f"{atol:g}" if np.ndim(atol) == 0 else "[" + ", ".join(f"{a:g}" for a in atol) + "]"
 
 
 def _finite(dx: np.ndarray, t: float, x: np.ndarray) -> np.ndarray:

@@ -17,7 +17,9 @@ To add a backend you must:
    :meth:`Model._output_batch` on ``(N, nx)`` returning ``(N, ny)``;
 3. optionally override :attr:`state_nominals` and :attr:`state_bounds`, and
    :meth:`propagate_jacobian` / :meth:`output_jacobian` with something better than
-   finite differences (which must then agree with :func:`fd_propagate_jacobian`).
+   finite differences (which must then agree with :func:`fd_propagate_jacobian`);
+4. if the backend has hidden state that batch members share (an FMU's modes),
+   override :meth:`follow` to carry it along the filter's mean.
 """
 
 from __future__ import annotations
@@ -116,6 +118,11 @@ class Model(ABC):
                         method: FDMethod = "central") -> tuple[np.ndarray, np.ndarray]:
         """``(y, H)`` with ``H = d h / d x`` (default: finite differences, one batch)."""
         return fd_output_jacobian(self, x, u, t, method=method)
+
+    def follow(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float) -> None:
+        """Carry the model's own hidden state (an FMU's discrete state) along the filter's
+        mean ``x``, predicted from ``t0`` to ``t1`` with ``u`` held. Filters call it after
+        each prediction; models without hidden state do nothing (the default)."""
 
     @abstractmethod
     def _propagate_batch(self, X: np.ndarray, u: np.ndarray, t0: float, t1: float) -> np.ndarray:

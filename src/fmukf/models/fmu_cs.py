@@ -19,6 +19,7 @@ Two ways to start a step from a state ``x`` at ``t0``:
 from __future__ import annotations
 
 import collections
+import warnings
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -26,6 +27,7 @@ import numpy as np
 
 from fmukf.errors import FMICallError, FMUError
 from fmukf.fmu.description import FmuDescription, read_description
+from fmukf.fmu.probe import FmuCapabilityWarning, probe_fmu_state
 from fmukf.models.fmu_plant import FmuPlant
 
 
@@ -60,26 +62,46 @@ class FmuCSModel(FmuPlant):
         caps = d.cs_capabilities
         if caps is None:
             raise FMUError(f"{d.path.name} does not provide Co-Simulation; use mode='me'")
-        if not write_states and not caps.can_get_and_set_fmu_state:
-            raise FMUError(
-                f"{d.path.name} is Co-Simulation without FMU-state support "
-                f"(canGetAndSetFMUstate is false): it cannot be moved to the states a filter "
-                f"asks for. Use a Model Exchange FMU (mode='me'), or write_states=True "
-                f"(mode='cs-set-states') if the FMU accepts states set at communication points")
         if step is not None and not step > 0:
             raise ValueError(f"step must be positive or None, got {step!r}")
         self.write_states = bool(write_states)
         self.step = step
         self.readback_rtol = float(readback_rtol)
         self.cache_size = int(cache_size)
-        self._can_restore = caps.can_get_and_set_fmu_state
         self._cache: collections.OrderedDict = collections.OrderedDict()
         inst = self._open(d, "cs", parameters=parameters, inputs=inputs, outputs=outputs,
                           start_time=start_time)
+        try:
+            self._can_restore, why = self._probe_fmu_state(caps)
+            if self.write_states and not self._can_restore:
+                raise FMUError(
+                    f"{d.path.name} is Co-Simulation without a working FMU state ({why}): a "
+                    f"filter restarts every sigma point or finite-difference perturbation from "
+                    f"the same time, which such an FMU cannot do. What would work: a Model "
+                    f"Exchange export of the model (mode='me'), or a Co-Simulation export that "
+                    f"can get and set its FMU state (canGetAndSetFMUstate=\"true\") and accepts "
+                    f"states written at communication points (mode='cs-set-states'). "
+                    f"`fmukf simulate` runs it as it is")
+        except BaseException:
+            self.close()
+            raise
         self._x_access = inst.make_real_access([v.value_reference for v in d.states])
         self.initial_state = self._x_access.get()
         if self._can_restore:
             self._remember(self.start_time, self.initial_state)
+
+    def _probe_fmu_state(self, caps) -> tuple[bool, str]:
+        """``(works, why not)``: FMU state used only where declared and a round trip works."""
+        if not caps.can_get_and_set_fmu_state:
+            return False, "canGetAndSetFMUstate is false"
+        state, why = probe_fmu_state(self._inst)
+        if why is not None:
+            warnings.warn(f"{self.description.path.name}: canGetAndSetFMUstate is declared but "
+                          f"{why}; only a continuing simulation from the FMU's own states is "
+                          f"possible", FmuCapabilityWarning, stacklevel=4)
+            return False, f"canGetAndSetFMUstate is declared but {why}"
+        self._inst.free_fmu_state(state)
+        return True, ""
 
     # ---- remembered FMU states ------------------------------------------------------------
     def _key(self, t: float, x: np.ndarray):
@@ -101,13 +123,13 @@ class FmuCSModel(FmuPlant):
             inst.set_fmu_state(state)
             inst.time = t0
             self.n_state_restores += 1
-        elif not self.write_states:
+        elif not self.write_states and not self._continues(t0, x):
             raise FMUError(
                 f"{self.description.path.name} (Co-Simulation, FMU state) cannot be set to "
                 f"x = {list(map(float, x))} at t = {t0!r}: only states it produced itself "
                 f"can be continued. Use mode='me', or mode='cs-set-states' if the FMU accepts "
                 f"written states")
-        elif inst.time != t0:
+        elif self.write_states and inst.time != t0:
             raise FMUError(
                 f"{self.description.path.name}: cannot start a step at t = {t0!r}: the "
                 f"instance is at t = {inst.time!r} and "
@@ -115,6 +137,11 @@ class FmuCSModel(FmuPlant):
                    else "it cannot get/set its FMU state to go back"))
         if self.write_states:
             self._write_states(t0, x)
+
+    def _continues(self, t0: float, x: np.ndarray) -> bool:
+        """True if the instance is at ``(t0, x)`` already (a simulation continuing)."""
+        return (not self._can_restore and self._inst.time == t0
+                and np.array_equal(self._x_access.get(), x))
 
     def _write_states(self, t0: float, x: np.ndarray) -> None:
         names = self.state_names

@@ -39,8 +39,9 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from fmukf.errors import FMUError
+from fmukf.errors import FMICallError, FMUError
 from fmukf.fmu.description import FmuDescription, read_description
+from fmukf.fmu.probe import FmuCapabilityWarning, probe_directional, probe_fmu_state
 from fmukf.models.base import FDMethod, fd_output_jacobian, fd_propagate_jacobian
 from fmukf.models.fmu_plant import FmuPlant
 
@@ -86,6 +87,14 @@ class FmuMEModel(FmuPlant):
         Most events (state, time and step events) handled within one
         propagation of one member (Zeno guard).
 
+    follow_estimate:
+        Carry the FMU's discrete state along the filter's mean (:meth:`follow`);
+        false restarts every batch member from the FMU state after initialization.
+
+    Optional capabilities are used only where declared and working (probed at
+    load, :mod:`fmukf.fmu.probe`): directional derivatives, FMU state and
+    ``CompletedIntegratorStep``; what falls back is said once in an
+    :class:`~fmukf.fmu.probe.FmuCapabilityWarning`.
     ``n_fmu_calls`` counts FMI calls, ``n_state_restores`` FMU-state restores;
     ``last_event_times`` holds the times of the events (state, time and step
     events) handled while propagating the last batch member.
@@ -97,7 +106,8 @@ class FmuMEModel(FmuPlant):
                  rtol: float | None = None, atol: float | None = None,
                  parameters: Mapping[str, object] | None = None,
                  inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None,
-                 start_time: float = 0.0, max_events: int = 1000):
+                 start_time: float = 0.0, max_events: int = 1000,
+                 follow_estimate: bool = True):
         d = fmu if isinstance(fmu, FmuDescription) else read_description(fmu)
         if d.me_capabilities is None:
             raise FMUError(f"{d.path.name} does not provide Model Exchange; "
@@ -120,17 +130,51 @@ class FmuMEModel(FmuPlant):
         self.has_discrete_state = self.has_events or any(
             v.variability == "discrete" and v.causality in ("local", "output")
             for v in d.variables.values())
-        self._directional = caps.provides_directional_derivatives
-        if self.has_discrete_state:
-            if caps.can_get_and_set_fmu_state:
-                self._snapshot = inst.get_fmu_state()
-            else:
-                warnings.warn(f"{d.path.name} has discrete state but cannot get/set its FMU "
-                              f"state: batch members start from whatever discrete state the "
-                              f"previous one left (after an event iteration at t0)",
-                              stacklevel=2)
+        self.follow_estimate = bool(follow_estimate)
+        try:
+            notes = self._probe_capabilities(caps)
+        except BaseException:
+            self.close()
+            raise
+        if notes:
+            warnings.warn(f"{d.path.name}: " + "; ".join(notes), FmuCapabilityWarning,
+                          stacklevel=3)
 
     _snapshot = None
+    _completed_step_works = True
+    _completed_step_checked = False
+
+    def _probe_capabilities(self, caps) -> list[str]:
+        """Use what is declared AND works (:mod:`fmukf.fmu.probe`); return what falls back."""
+        inst, d = self._inst, self.description
+        notes = []
+        self._directional = False
+        if caps.provides_directional_derivatives:
+            x = self.initial_state
+            why = probe_directional(inst, x, np.maximum(np.abs(x), self.state_nominals),
+                                    self._output_refs)
+            self._directional = why is None
+            if why is not None:
+                notes.append(f"directional derivatives are declared but {why}; Jacobians "
+                             f"(integrator, Newton, EKF sensitivities, outputs) use finite "
+                             f"differences")
+        self.has_working_fmu_state = False
+        if caps.can_get_and_set_fmu_state:
+            state, why = probe_fmu_state(inst)
+            self.has_working_fmu_state = why is None
+            if why is not None:
+                notes.append(f"canGetAndSetFMUstate is declared but {why}")
+            elif self.has_discrete_state:
+                self._snapshot = state
+            else:
+                inst.free_fmu_state(state)
+        if self.has_discrete_state and not self.has_working_fmu_state:
+            notes.append("without a working FMU state its discrete state (modes, hysteresis, "
+                         "counters) cannot be restored per sigma point or follow the filter's "
+                         "estimate: each batch member starts from the discrete state the previous "
+                         "one left, after an event iteration at its own state, so estimates of "
+                         "history-dependent modes may be wrong")
+        return notes
 
     # ---- the FMU as an ODE -------------------------------------------------------------
     def _rhs(self, t: float, X: np.ndarray) -> np.ndarray:
@@ -140,6 +184,18 @@ class FmuMEModel(FmuPlant):
         out = np.empty_like(X)
         inst.derivatives_batch(X, out)
         return out
+
+    @property
+    def uses_directional_derivatives(self) -> bool:
+        """True where the FMU declares directional derivatives and the load-time probe
+        (:func:`fmukf.fmu.probe.probe_directional`) found them working."""
+        return self._directional
+
+    @property
+    def _rhs_jac(self):
+        """``df/dx`` for the integrators from directional derivatives, or ``None`` (they then
+        take finite differences of the batched right-hand side) where those do not work."""
+        return self._jac if self._directional else None
 
     def _jac(self, t: float, x: np.ndarray) -> np.ndarray:
         inst = self._inst
@@ -162,8 +218,21 @@ class FmuMEModel(FmuPlant):
         inst = self._inst
         inst.set_time(t)
         inst.set_continuous_states(x)
-        enter, terminate = inst.completed_integrator_step(
-            no_set_fmu_state_prior=self._snapshot is None)
+        if not self._completed_step_works:
+            return False
+        try:
+            enter, terminate = inst.completed_integrator_step(
+                no_set_fmu_state_prior=self._snapshot is None)
+        except FMICallError as exc:
+            if self._completed_step_checked:
+                raise
+            self._completed_step_works = False
+            warnings.warn(f"{self.description.path.name}: CompletedIntegratorStep is declared "
+                          f"as needed but {exc.function} returned status {exc.status} on its "
+                          f"first call; it is not called again (no step events)",
+                          FmuCapabilityWarning, stacklevel=2)
+            return False
+        self._completed_step_checked = True
         if terminate:
             raise FMUError(f"{self.description.path.name} requested to terminate the simulation "
                            f"in CompletedIntegratorStep at t = {t!r} "
@@ -255,7 +324,7 @@ class FmuMEModel(FmuPlant):
             t_end = min(t1, t_next)
             if t_end > t:
                 g_start = self._events(t, x) if events is not None else None
-                res = integ.integrate(self._rhs, t, t_end, x, events=events, jac=self._jac,
+                res = integ.integrate(self._rhs, t, t_end, x, events=events, jac=self._rhs_jac,
                                       **hooks)
                 t, x = res.t, np.asarray(res.X, dtype=float)
                 if res.event:
@@ -285,7 +354,7 @@ class FmuMEModel(FmuPlant):
         inst = self._inst
         if not self.has_discrete_state:
             self._u_access.set(u)
-            res = self.integrator.integrate(self._rhs, t0, t1, X, jac=self._jac)
+            res = self.integrator.integrate(self._rhs, t0, t1, X, jac=self._rhs_jac)
             return np.array(res.X, dtype=float)
         out = np.empty_like(X)
         try:
@@ -360,6 +429,33 @@ class FmuMEModel(FmuPlant):
         if self._snapshot is not None:
             self._inst.get_fmu_state(self._snapshot)
         return x1
+
+    def follow(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float) -> None:
+        """Advance the reference FMU state along the filter's mean ``x`` from ``t0`` to ``t1``
+        (:meth:`advance`); a no-op with ``follow_estimate=False`` (every member then starts
+        from the FMU state after initialization) or without a working FMU state."""
+        if self.follow_estimate and self._snapshot is not None:
+            self.advance(x, u, t0, t1)
+
+    def variables_at(self, x: np.ndarray, u: np.ndarray | None, t: float,
+                     names: Sequence[str]) -> np.ndarray:
+        """Real variables ``names`` of the FMU at ``(t, x)`` as a batch member sees them:
+        from the reference FMU state, after the event iteration at ``(t, x)`` (for
+        reading a mode or a discrete variable along an estimate)."""
+        x = np.asarray(x, dtype=float).reshape(self.nx)
+        u = self._check_u(u)
+        variables = self.description.variables
+        missing = [n for n in names if n not in variables or not variables[n].is_real]
+        if missing:
+            raise FMUError(f"{self.description.path.name} has no real variable(s) {missing}")
+        inst = self._inst
+        if self.has_discrete_state:
+            x, _ = self._prepare_member(x, u, float(t))
+        else:
+            self._u_access.set(u)
+            inst.set_time(float(t))
+        inst.set_continuous_states(x)
+        return inst.get_reals([variables[n].value_reference for n in names])
 
     def _free_saved_states(self, inst) -> None:
         if self._snapshot is not None:

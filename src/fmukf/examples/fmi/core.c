@@ -21,6 +21,11 @@
  * point are accepted, and the next doStep starts from them. A plant built
  * with CS_IGNORES_STATE_WRITES instead drops such writes silently (a test
  * double for FMUs that do not support this).
+ *
+ * Two more test doubles for FMUs that claim more than they do: a plant built
+ * with DIRECTIONAL_DERIVATIVE_FAILS declares directional derivatives but
+ * answers every call with Error; one built with FMU_STATE_FAILS declares
+ * FMU state but answers GetFMUstate with Error.
  */
 #include <float.h>
 #include <math.h>
@@ -482,7 +487,10 @@ static int col_of(unsigned int vr) {
 int core_directional(Core *c, const unsigned int unknown[], size_t nu,
                      const unsigned int known[], size_t nk,
                      const double seed[], double sens[], int adjoint) {
-#if PROVIDES_DIRECTIONAL_DERIVATIVE
+#if PROVIDES_DIRECTIONAL_DERIVATIVE && DIRECTIONAL_DERIVATIVE_FAILS
+    (void)unknown; (void)nu; (void)known; (void)nk; (void)seed; (void)sens; (void)adjoint;
+    FAIL(c, "directional derivative: not implemented for this model (internal error)");
+#elif PROVIDES_DIRECTIONAL_DERIVATIVE
     enum { NROW = N_STATES + N_OUTPUTS, NCOL = N_STATES + N_INPUTS };
     double J[(NROW > 0 ? NROW : 1) * (NCOL > 0 ? NCOL : 1)];
     size_t a, b;
@@ -531,7 +539,10 @@ static uint32_t token_hash(void) {
 #define SERIAL_HEADER (sizeof SERIAL_MAGIC + 2 * sizeof(uint32_t))
 
 int core_get_fmu_state(Core *c, void **state) {
-#if CAN_GET_AND_SET_FMU_STATE
+#if CAN_GET_AND_SET_FMU_STATE && FMU_STATE_FAILS
+    (void)state;
+    FAIL(c, "get FMU state: the model's state cannot be captured (internal error)");
+#elif CAN_GET_AND_SET_FMU_STATE
     if (!*state) *state = malloc(sizeof(CoreState));
     if (!*state) FAIL(c, "get FMU state: out of memory");
     memcpy(*state, &c->s, sizeof(CoreState));
