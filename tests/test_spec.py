@@ -7,6 +7,7 @@ import re
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from fmukf import SpecError
@@ -77,8 +78,11 @@ def test_generated_defaults_follow_the_documented_rules(crane_dir):
         assert s.init == start
         assert s.P0 == pytest.approx((0.1 * scale(v)) ** 2, rel=1e-3)
         assert s.Q == pytest.approx((0.01 * scale(v)) ** 2 * dt, rel=1e-3)
-    for v, o in zip(desc.outputs, spec.outputs):
-        assert o.R == pytest.approx((0.01 * scale(v)) ** 2, rel=1e-3)
+    # outputs declare no nominal: scaled by their initial value (s = 0 -> 1; phi = rev.phi +
+    # pi/2 = 10 degrees at the start)
+    output_scale = {"s": 1.0, "phi": np.deg2rad(10.0)}
+    for o in spec.outputs:
+        assert o.R == pytest.approx((0.01 * output_scale[o.name]) ** 2, rel=5e-3)  # 3 digits
     assert spec.sample_time == dt and spec.sample_factor == 1
     assert spec.integrator.method == "rk4" and spec.integrator.step == pytest.approx(dt / 10)
     cv = FilterSpec.from_fmu(crane_dir / "crane.fmu", integrator="cvode")

@@ -30,7 +30,7 @@ from fmukf.errors import IntegrationError, SpecError
 from fmukf.models.base import Model
 from fmukf.signals import Signal, parse_signal
 
-__all__ = ["simulate", "sample_times", "DEFAULT_STEPS_PER_SAMPLE"]
+__all__ = ["simulate", "sample_times", "load_plant", "DEFAULT_STEPS_PER_SAMPLE"]
 
 SignalLike = Union[Signal, str, float]
 
@@ -70,6 +70,38 @@ def _unknown(kind: str, name: str, valid: tuple[str, ...]) -> SpecError:
                      f"(its {kind}s: {listing})")
 
 
+def load_plant(fmu: str | os.PathLike, *, integrator: str | None = None,
+               step: float | None = None, rtol: float | None = None,
+               atol: float | None = None, parameters: Mapping[str, float] | None = None,
+               sample_time: float | None = None):
+    """``(model, input starts, initial state)`` of the FMU at ``fmu``, as simulate runs it.
+
+    The initial state is the initialized instance's (instantiate, set
+    ``parameters``, enter and exit initialization, event iteration, read the
+    states), not the modelDescription's ``start`` attributes: ``fmukf init`` writes
+    the spec's ``init`` from this same function, so both agree by construction.
+    ``integrator`` defaults to CVODE (``DEFAULT_RTOL``, ``DEFAULT_ATOL`` x nominal)
+    for Model Exchange, else the Co-Simulation FMU's own solver.
+    """
+    from fmukf.fmu import load_fmu_model, read_description
+
+    description = read_description(Path(fmu))
+    if integrator is None:  # CVODE where we own the integrator, else the FMU's solver
+        integrator = "cvode" if description.me_capabilities is not None else "fmu"
+        if integrator == "cvode" and rtol is None and atol is None:
+            rtol = DEFAULT_RTOL
+            atol = DEFAULT_ATOL * np.array([abs(v.nominal) if v.nominal else 1.0
+                                            for v in description.states])
+    if step is None and integrator not in ("cvode", "fmu") and sample_time is not None:
+        step = sample_time / DEFAULT_STEPS_PER_SAMPLE
+    model = load_fmu_model(description, mode="cs" if integrator == "fmu" else "auto",
+                           integrator=integrator, step=step, rtol=rtol, atol=atol,
+                           parameters=dict(parameters or {}) or None)
+    u_start = {v.name: float(v.start) if v.start is not None else 0.0
+               for v in description.inputs}
+    return model, u_start, _start_state(model)
+
+
 def _load_model(plant, integrator: str | None, step: float | None, rtol, atol, parameters,
                 sample_time: float):
     """``(model, input starts, state starts, owned)`` from a Model or an FMU path."""
@@ -78,24 +110,10 @@ def _load_model(plant, integrator: str | None, step: float | None, rtol, atol, p
     if not isinstance(plant, (str, os.PathLike)):
         raise SpecError(f"simulate: the plant must be an FMU path or a fmukf Model, "
                         f"got {type(plant).__name__}")
-    from fmukf.fmu import load_fmu_model, read_description
-
-    path = Path(plant)
-    description = read_description(path)
-    if integrator is None:  # CVODE where we own the integrator, else the FMU's solver
-        integrator = "cvode" if description.me_capabilities is not None else "fmu"
-        if integrator == "cvode" and rtol is None and atol is None:
-            rtol = DEFAULT_RTOL
-            atol = DEFAULT_ATOL * np.array([abs(v.nominal) if v.nominal else 1.0
-                                            for v in description.states])
-    if step is None and integrator not in ("cvode", "fmu"):
-        step = sample_time / DEFAULT_STEPS_PER_SAMPLE
-    model = load_fmu_model(description, mode="cs" if integrator == "fmu" else "auto",
-                           integrator=integrator, step=step, rtol=rtol, atol=atol,
-                           parameters=dict(parameters or {}) or None)
-    u_start = {v.name: float(v.start) if v.start is not None else 0.0
-               for v in description.inputs}
-    return model, u_start, _start_state(model), True
+    model, u_start, x_start = load_plant(plant, integrator=integrator, step=step, rtol=rtol,
+                                         atol=atol, parameters=parameters,
+                                         sample_time=sample_time)
+    return model, u_start, x_start, True
 
 
 def _start_state(model: Model) -> np.ndarray | None:

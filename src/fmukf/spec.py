@@ -26,15 +26,19 @@ Sample factor: the filter period is ``sample_factor x sample_time``, where
 to :meth:`fmukf.estimator.Estimator.step`). The filter uses rows / calls
 0, f, 2f, ... and holds the input of the row it last used over each filter period.
 
-Defaults of :meth:`FilterSpec.from_fmu`, with ``s_i = max(|start_i|, nominal_i)``
-(``nominal`` 1 where the FMU declares none, and 1 where both are 0) and the filter
-period ``T = sample_factor * sample_time``:
+Defaults of :meth:`FilterSpec.from_fmu`, with ``x0_i`` the state of the *initialized*
+FMU (instantiated, parameters at their start values, initialization entered and
+left, events iterated: the state ``fmukf simulate`` starts from, by the same
+function :func:`fmukf.simulate.load_plant`), ``s_i = max(|x0_i|, nominal_i)`` where
+the FMU declares a nominal and ``s_i = |x0_i|`` where not (1 where that is 0), and
+the filter period ``T = sample_factor * sample_time``:
 
-* ``init_i = start_i`` (0 without a start value);
+* ``init_i = x0_i``; the FMU's unit is written as a comment next to every number;
 * ``P0_i = (0.1 s_i)^2``: a 10 % initial uncertainty;
 * ``Q_i = (0.01 s_i)^2 T / 1 s``: a random walk that drifts by 1 % of the scale in
   one second, so that the default does not depend on the sample time chosen;
-* ``R_j = (0.01 s_j)^2`` for output ``j``: a 1 % measurement error;
+* ``R_j = (0.01 s_j)^2`` for output ``j`` (``s_j`` from its initial value and
+  nominal): a 1 % measurement error;
 * ``sample_time`` = the FMU's default-experiment step size, else 0.01 s;
 * integrator ``rk4`` with ``step = sample_time / 10`` when the FMU offers Model
   Exchange, else the Co-Simulation FMU's own solver (``fmu``, communication step
@@ -284,14 +288,17 @@ class FilterSpec:
         else:
             integ = IntegratorSpec(integrator, step=sample_time / 10 if step is None else step)
         period = sample_time
+        x_init, y_init = _initialized_values(desc)
         states = []
         for v in desc.states:
-            scale = _scale(v)
+            init = x_init[v.name]
+            scale = _scale(init, v)
             states.append(StateSpec(
-                name=v.name, init=_start(v), P0=_round((P0_FRACTION * scale) ** 2),
+                name=v.name, init=init, P0=_round((P0_FRACTION * scale) ** 2),
                 Q=_round((Q_FRACTION_PER_SECOND * scale) ** 2 * period),
                 min=v.min, max=v.max))
-        outputs = [OutputSpec(v.name, R=_round((R_FRACTION * _scale(v)) ** 2), column=v.name)
+        outputs = [OutputSpec(v.name, R=_round((R_FRACTION * _scale(y_init.get(v.name, 0.0), v))
+                                               ** 2), column=v.name)
                    for v in desc.outputs if v.is_real]
         if not outputs:
             raise SpecError(f"{fmu_path}: the FMU declares no real outputs, so a filter has "
@@ -454,14 +461,25 @@ def _round(x: float) -> float:
     return float(f"{x:.3g}")
 
 
-def _start(v) -> float:
-    return float(v.start) if isinstance(v.start, (int, float)) else 0.0
+def _initialized_values(desc: FmuDescription) -> tuple[dict[str, float], dict[str, float]]:
+    """States and outputs of the initialized FMU by name (see
+    :func:`fmukf.simulate.load_plant`, which gives ``fmukf simulate`` the same state)."""
+    from fmukf.simulate import load_plant
+
+    model, u_start, x0 = load_plant(desc.path)
+    try:
+        u0 = [u_start.get(n, 0.0) for n in model.input_names]
+        y0 = model.output(x0, u0, getattr(model, "start_time", 0.0)) if model.ny else []
+        return (dict(zip(model.state_names, map(float, x0))),
+                dict(zip(model.output_names, map(float, y0))))
+    finally:
+        model.close()
 
 
-def _scale(v) -> float:
-    nominal = v.nominal if v.nominal is not None else 1.0
-    s = max(abs(_start(v)), abs(nominal))
-    return s if s > 0 else 1.0
+def _scale(value: float, v) -> float:
+    """``max(|value|, nominal)`` where the FMU declares a nominal, else ``|value|``; 1 for 0."""
+    s = abs(value) if v.nominal is None else max(abs(value), abs(v.nominal))
+    return s if s > 0 and math.isfinite(s) else 1.0
 
 
 # ---------------------------------------------------------------------------
@@ -762,6 +780,12 @@ def _unit_note(v) -> str:
     return "; ".join(bits)
 
 
+#: Unit comments written next to each generated number (``{unit}`` = the FMU's unit,
+#: ``{squared}`` its square).
+_VALUE_UNITS = {"init": "{unit}", "min": "{unit}", "max": "{unit}", "value": "{unit}",
+                "P0": "{squared}", "R": "{squared}", "Q": "{squared} per filter period"}
+
+
 def _variable_tables(rows: Mapping[str, Mapping], variables: Mapping, intro: tuple[str, ...]):
     """A super-table of one table per variable; ``intro`` comments open the first, and each
     table's header carries the variable's unit and description from the FMU."""
@@ -773,9 +797,14 @@ def _variable_tables(rows: Mapping[str, Mapping], variables: Mapping, intro: tup
         note = _unit_note(variables.get(name))
         if note:
             t.comment(note)
+        unit = getattr(variables.get(name), "unit", None)
         for k, v in values.items():
             if v is not None:
                 t.add(k, v)
+                if unit and k in _VALUE_UNITS:
+                    t[k].comment(_VALUE_UNITS[k].format(
+                        unit=unit, squared=f"({unit})^2" if "/" in unit or "." in unit
+                        else f"{unit}^2"))
         group.add(name, t)
     return group
 
