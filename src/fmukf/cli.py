@@ -333,6 +333,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     verbose = getattr(args, "verbose", False)
+    if verbose:  # list every validation problem of a modelDescription, not the first few
+        from fmukf.fmu import description
+        description.MAX_LISTED_PROBLEMS = None
     prog = f"fmukf {args.command}"
     try:
         with warnings.catch_warnings():

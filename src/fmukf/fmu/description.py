@@ -2,8 +2,8 @@
 
 The modelDescription.xml is read with FMPy (:func:`fmpy.read_model_description`).
 Real FMUs often fail strict schema validation (OpenModelica exports, hand-edited
-files); such a file is read anyway, after a :class:`FmuValidationWarning` that lists
-the problems. Capability flags are read from the XML directly because FMI 3 spells
+files); such a file is read anyway, after one :class:`FmuValidationWarning` per file
+that counts the problems and lists the first :data:`MAX_LISTED_PROBLEMS`. Capability flags are read from the XML directly because FMI 3 spells
 ``providesDirectionalDerivatives`` (plural) and ``canGetAndSetFMUState`` differently
 from FMI 2's ``providesDirectionalDerivative`` and ``canGetAndSetFMUstate``, and
 inverts one: FMI 2's ``completedIntegratorStepNotNeeded`` (default false, so the
@@ -237,6 +237,34 @@ def _merge(me: Capabilities | None, cs: Capabilities | None) -> Capabilities:
     return Capabilities(**{n: any(getattr(c, n) for c in parts) for n in names})
 
 
+#: How many validation problems a :class:`FmuValidationWarning` lists (``None``: all;
+#: ``fmukf --verbose`` sets that).
+MAX_LISTED_PROBLEMS: int | None = 5
+
+_WARNED: set[tuple] = set()
+
+
+def _warn_invalid(path: Path, problems: list[str], what: str) -> None:
+    """One bounded :class:`FmuValidationWarning` per FMU file and content (not per read)."""
+    try:
+        st = path.stat()
+        key = (str(path.resolve()), st.st_mtime_ns, st.st_size, what)
+    except OSError:
+        key = (str(path), what)
+    if key in _WARNED:
+        return
+    _WARNED.add(key)
+    shown = problems if MAX_LISTED_PROBLEMS is None else problems[:MAX_LISTED_PROBLEMS]
+    text = "; ".join(" ".join(p.split()) for p in shown)
+    rest = len(problems) - len(shown)
+    if rest:
+        text += (f"; and {rest} more (fmukf --verbose, or "
+                 f"fmpy.read_model_description(path, validate=True), lists all)")
+    count = f"{len(problems)} problem{'s' if len(problems) != 1 else ''}"
+    warnings.warn(f"{path}: {what} ({count}: {text}); reading it without validation",
+                  FmuValidationWarning, stacklevel=4)
+
+
 def _read_fmpy_description(path: Path):
     from fmpy import read_model_description
     from fmpy.model_description import ValidationError
@@ -244,12 +272,11 @@ def _read_fmpy_description(path: Path):
     try:
         return read_model_description(str(path), validate=True)
     except ValidationError as exc:
-        problems = "; ".join(getattr(exc, "problems", None) or [str(exc)])
-        warnings.warn(f"{path}: modelDescription.xml failed validation ({problems}); "
-                      f"reading it without validation", FmuValidationWarning, stacklevel=3)
+        _warn_invalid(path, list(getattr(exc, "problems", None) or [str(exc)]),
+                      "modelDescription.xml failed validation")
     except Exception as exc:  # schema or parser trouble of FMPy's own: read leniently
-        warnings.warn(f"{path}: strict reading of modelDescription.xml failed ({exc}); "
-                      f"reading it without validation", FmuValidationWarning, stacklevel=3)
+        _warn_invalid(path, str(exc).splitlines() or [type(exc).__name__],
+                      "strict reading of modelDescription.xml failed")
     try:
         return read_model_description(str(path), validate=False)
     except Exception as exc:
