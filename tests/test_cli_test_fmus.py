@@ -39,7 +39,10 @@ CASES = {
     "no_fmu_state": (3, {}, "without a working FMU state", ("--algorithm", "ekf")),
     "calculated_start": (2, {"u": "sine(amplitude=2, frequency=0.5)"}, None, ()),
     "stick_slip": (3, {"F": "sine(amplitude=3, frequency=0.5)"}, None, ()),
+    "completed_step_error": (2, {}, "CompletedIntegratorStep is declared as needed but", ()),
 }
+#: notices that come with the first integration, not with loading (init integrates nothing)
+FIRST_CALL_NOTICES = ("CompletedIntegratorStep",)
 
 
 def _init_and_simulate(path: Path, d: Path, inputs: dict, options=()):
@@ -64,6 +67,8 @@ def test_quirky_fmu_end_to_end_with_defaults(name, tmp_path):
     for proc in (init, sim, run):
         if notice is None:
             assert "FmuCapabilityWarning" not in proc.stderr and "declared" not in proc.stderr
+        elif proc is init and notice.startswith(FIRST_CALL_NOTICES):
+            assert notice not in proc.stderr
         else:
             assert proc.stderr.count(notice) == 1, proc.stderr
     est, data = read_csv(tmp_path / "estimates.csv"), read_csv(tmp_path / "data.csv")

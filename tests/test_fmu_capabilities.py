@@ -115,3 +115,19 @@ def test_cs_only_without_fmu_state_simulates_but_refuses_a_filter(fmi_version):
     assert "Co-Simulation without a working FMU state (canGetAndSetFMUstate is false)" in msg
     assert "mode='me'" in msg and "canGetAndSetFMUstate=\"true\"" in msg
     assert "mode='cs-set-states'" in msg
+
+
+@pytest.mark.parametrize("fmi_version", [2, 3])
+def test_failing_completed_integrator_step_is_dropped_with_one_notice(fmi_version):
+    """The ramp x' = rate = 1 of tests/fmus/completed_step resets to 0 at the first completed
+    step with x >= 0.5; with CompletedIntegratorStep failing there is no step event, so
+    x(t) = t, and the notice comes once."""
+    model, notes = _load("completed_step_error", fmi_version, step=0.01)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        x1 = model.propagate([0.0], None, 0.0, 1.0)
+        x2 = model.propagate(x1, None, 1.0, 1.5)
+    notes += [str(w.message) for w in caught if w.category is FmuCapabilityWarning]
+    assert len(notes) == 1 and "CompletedIntegratorStep is declared as needed but" in notes[0]
+    np.testing.assert_allclose([x1[0], x2[0]], [1.0, 1.5], rtol=0, atol=1e-12)
+    model.close()

@@ -25,6 +25,7 @@ value references, start values and capability switches for the wrappers.
     cs_ignores_state_writes = false       # test double: CS drops state writes
     directional_derivative_fails = false  # test double: declared, but every call is an Error
     fmu_state_fails = false               # test double: declared, but GetFMUstate is an Error
+    completed_step_fails = false          # test double: CompletedIntegratorStep is an Error
     [experiment]                          # optional DefaultExperiment
     start_time = 0.0
     stop_time = 10.0
@@ -91,6 +92,7 @@ _CAPABILITY_DEFAULTS = {
     "cs_ignores_state_writes": False,
     "directional_derivative_fails": False,
     "fmu_state_fails": False,
+    "completed_step_fails": False,
 }
 
 DEFAULT_CS_STEP = 1e-3
@@ -388,6 +390,7 @@ def plant_config_h(plant: Plant, fmi_version: int) -> str:
         f"#define CS_IGNORES_STATE_WRITES {int(caps['cs_ignores_state_writes'])}",
         f"#define DIRECTIONAL_DERIVATIVE_FAILS {int(caps['directional_derivative_fails'])}",
         f"#define FMU_STATE_FAILS {int(caps['fmu_state_fails'])}",
+        f"#define COMPLETED_STEP_FAILS {int(caps['completed_step_fails'])}",
         "",
     ]
     lines += [f"#define VR_{c_identifier(v.name)} {v.vr}" for v in plant.variables]

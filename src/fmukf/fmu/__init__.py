@@ -10,11 +10,13 @@ from fmukf.fmu.description import (
     read_description,
 )
 from fmukf.fmu.instance import EventInfo, FmuInstance
+from fmukf.fmu.probe import FmuCapabilityWarning
 
 __all__ = [
     "Capabilities",
     "DefaultExperiment",
     "EventInfo",
+    "FmuCapabilityWarning",
     "FmuArchive",
     "FmuDescription",
     "FmuInstance",

@@ -14,6 +14,11 @@ Two ways to start a step from a state ``x`` at ``t0``:
   The FMU is rolled back to the FMU state of ``t0`` (when it supports FMU state),
   the states are written and every one is read back; a state that did not take
   the written value raises :class:`~fmukf.errors.FMUError` naming it.
+
+FMU state is used only where declared and a get/set round trip works at load
+(:func:`fmukf.fmu.probe.probe_fmu_state`). Without it the plain mode still
+continues the FMU's own trajectory (simulation), and ``write_states`` is refused
+at load, saying what would work.
 """
 
 from __future__ import annotations

@@ -22,12 +22,17 @@ need the call never get it, and keep the batched path where they have no
 discrete state.
 
 Discrete FMU state (modes, relations, counters) must not leak between batch
-members. An FMU with event indicators, time events or a need for the completed
-integrator step is *discrete*: each member starts from the same snapshot of the
-FMU state (the one after initialization, or the one kept by
-:meth:`FmuMEModel.advance`), followed by an event iteration at ``t0`` so that the
-discrete state is consistent with the member's ``(t0, x)``. A propagation is
-therefore a pure function of ``(x, u, t0, t1)`` and the snapshot.
+members, and it must follow the estimate. An FMU with event indicators, time
+events, discrete variables or a need for the completed integrator step is
+*discrete*: each member starts from the same snapshot of the FMU state, followed
+by an event iteration at ``t0`` so that the discrete state is consistent with the
+member's ``(t0, x)``. A propagation is therefore a pure function of
+``(x, u, t0, t1)`` and the snapshot. The snapshot is the reference: taken after
+initialization, it is advanced along the simulated truth (:meth:`FmuMEModel.advance`)
+or along the filter's mean after each prediction (:meth:`FmuMEModel.follow`, which
+filters call), so that history-dependent modes (stick-slip, hysteresis) follow
+the system instead of freezing at their initial value. Without a working FMU
+state there is no snapshot, and the load says what that costs.
 """
 
 from __future__ import annotations

@@ -25,7 +25,8 @@
  * Two more test doubles for FMUs that claim more than they do: a plant built
  * with DIRECTIONAL_DERIVATIVE_FAILS declares directional derivatives but
  * answers every call with Error; one built with FMU_STATE_FAILS declares
- * FMU state but answers GetFMUstate with Error.
+ * FMU state but answers GetFMUstate with Error; one built with
+ * COMPLETED_STEP_FAILS answers CompletedIntegratorStep with Error.
  */
 #include <float.h>
 #include <math.h>
@@ -297,6 +298,9 @@ static void run_completed_step(Core *c, int *enter_event_mode, int *terminate) {
 int core_completed_step(Core *c, int *enter_event_mode, int *terminate) {
     *enter_event_mode = 0;
     *terminate = 0;
+#if COMPLETED_STEP_FAILS
+    if (!c->is_cs) FAIL(c, "completed integrator step: not available (internal error)");
+#endif
 #if NEEDS_COMPLETED_STEP
     if (c->is_cs) FAIL(c, "completed integrator step: not available in Co-Simulation");
     if (c->phase != PHASE_CONTINUOUS)
