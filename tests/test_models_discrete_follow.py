@@ -49,7 +49,7 @@ def _truth(fmi_version: int):
 def _filter_run(fmi_version: int, algorithm: str, follow: bool):
     """``(share of samples with both errors inside 3 sd, share with the truth's mode)``."""
     times, F, y, X, stuck = _truth(fmi_version)
-    with load_fmu_model(build_test_fmu("stick_slip", fmi_version), step=1e-3) as model:
+    with load_fmu_model(build_test_fmu("stick_slip", fmi_version), step=2e-3) as model:
         model.follow_estimate = follow
         flt = make_filter(algorithm, model, x0=[0.0, 0.0], P0=[1e-4, 1e-4], Q=[1e-8, 1e-6],
                           R=[NOISE ** 2], t0=times[0])

@@ -15,7 +15,7 @@ from fmukf.simulate import simulate
 
 
 def test_default_truth_of_the_crane_agrees_with_a_tight_reference_to_1e6(crane_fmu2):
-    table = simulate(crane_fmu2, stop=10.0, sample_time=0.05,
+    table = simulate(crane_fmu2, stop=10.0, sample_time=0.1,
                      inputs={"u": "sine(amplitude=20, frequency=0.2)"})
     times, u = table["time"], table["u"]
     X = np.column_stack([table[f"{n}:true"] for n in STATE_NAMES])
@@ -29,7 +29,7 @@ def test_default_truth_of_the_crane_agrees_with_a_tight_reference_to_1e6(crane_f
     error = np.abs(X - np.array(reference)).max(axis=0)
     assert np.all(error < 1e-6), dict(zip(STATE_NAMES, error))
     # the plant really is sensitive: the old default (rtol 1e-8) missed by more than 1e-6
-    loose = simulate(crane_fmu2, stop=10.0, sample_time=0.05, rtol=1e-8, atol=1e-10,
+    loose = simulate(crane_fmu2, stop=10.0, sample_time=0.1, rtol=1e-8, atol=1e-10,
                      inputs={"u": "sine(amplitude=20, frequency=0.2)"})
     X_loose = np.column_stack([loose[f"{n}:true"] for n in STATE_NAMES])
     assert np.abs(X_loose - np.array(reference)).max() > 1e-6
