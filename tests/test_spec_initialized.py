@@ -46,3 +46,19 @@ def test_init_comes_from_the_initialized_fmu_and_scales_the_defaults(fmi_version
     assert re.search(r"^R = \S+ # \(kg/m3\)\^2$", text[text.index("[outputs.c_measured]"):],
                      re.M)
     assert FilterSpec.load(tmp_path / "filter.toml") == spec
+
+
+def test_init_without_a_usable_binary_falls_back_to_start_values_and_says_so(tmp_path):
+    import zipfile
+
+    import fmpy
+
+    src = build_test_fmu("no_directional", 2)
+    other = tmp_path / "win.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(other, "w") as zout:
+        for info in zin.infolist():
+            zout.writestr(info.filename.replace(f"binaries/{fmpy.platform}/", "binaries/win64/"),
+                          zin.read(info.filename))
+    with pytest.warns(RuntimeWarning, match=r"cannot initialize the FMU here .*start values"):
+        spec = FilterSpec.from_fmu(other)
+    assert (spec.state("x").init, spec.state("v").init) == (1.0, 0.0)

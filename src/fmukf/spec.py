@@ -65,6 +65,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -464,9 +465,19 @@ def _round(x: float) -> float:
 def _initialized_values(desc: FmuDescription) -> tuple[dict[str, float], dict[str, float]]:
     """States and outputs of the initialized FMU by name (see
     :func:`fmukf.simulate.load_plant`, which gives ``fmukf simulate`` the same state)."""
+    from fmukf.errors import FmukfError
     from fmukf.simulate import load_plant
 
-    model, u_start, x0 = load_plant(desc.path)
+    try:
+        model, u_start, x0 = load_plant(desc.path)
+    except FmukfError as exc:   # e.g. no binary for this platform: the declared starts
+        warnings.warn(f"{desc.path.name}: cannot initialize the FMU here ({exc}); the "
+                      f"spec's init values are the modelDescription's start values (0 "
+                      f"where absent)", RuntimeWarning, stacklevel=3)
+        starts = {v.name: float(v.start) if isinstance(v.start, (int, float)) else 0.0
+                  for v in (*desc.states, *desc.outputs)}
+        return ({v.name: starts[v.name] for v in desc.states},
+                {v.name: starts[v.name] for v in desc.outputs})
     try:
         u0 = [u_start.get(n, 0.0) for n in model.input_names]
         y0 = model.output(x0, u0, getattr(model, "start_time", 0.0)) if model.ny else []
