@@ -86,8 +86,12 @@ def probe_directional(inst: FmuInstance, x: np.ndarray, scale: np.ndarray,
                 if len(output_refs) else np.empty((0, nx))
         except FMICallError as exc:
             return f"{fn} returned status {exc.status}"
-        J_fd = _central_jacobian(rhs, x, scale)
-        H_fd = _central_jacobian(outs, x, scale) if len(output_refs) else np.empty((0, nx))
+        try:
+            J_fd = _central_jacobian(rhs, x, scale)
+            H_fd = _central_jacobian(outs, x, scale) if len(output_refs) else np.empty((0, nx))
+        except FMICallError as exc:
+            return (f"they cannot be checked against finite differences at the initial point "
+                    f"({exc.function} returned status {exc.status} at a perturbed state)")
     finally:
         inst.set_continuous_states(x)
     for what, A, A_fd in (("state derivatives", J, J_fd), ("outputs", H, H_fd)):
