@@ -26,6 +26,9 @@ value references, start values and capability switches for the wrappers.
     has_fault_hook = false                # test double: model.c defines model_fault_hook,
                                           # called on entry of instantiate, get FMU
                                           # state and get derivatives
+    directional_derivative_fails = false  # test double: declared, but every call is an Error
+    fmu_state_fails = false               # test double: declared, but GetFMUstate is an Error
+    completed_step_fails = false          # test double: CompletedIntegratorStep is an Error
     [experiment]                          # optional DefaultExperiment
     start_time = 0.0
     stop_time = 10.0
@@ -39,6 +42,8 @@ value references, start values and capability switches for the wrappers.
     description = "..."
     output = false        # state only: the state is also an output
     reinit = false        # state only: events may re-initialize it
+    initial = "exact"     # state only: "calculated" = set during initialization (the
+                          # XML then has no start; C starts it from start, default 0)
     variability = "tunable"           # parameter only: "fixed" or "tunable"
     dependencies = [...]  # output / local: states and inputs it depends on
     derivative_dependencies = [...]   # state: what der(state) depends on
@@ -77,7 +82,7 @@ _UNIT_SYMBOLS: dict[str, dict[str, int]] = {
 
 _VARIABLE_KEYS = {"name", "kind", "start", "unit", "nominal", "min", "max", "description",
                   "output", "reinit", "dependencies", "derivative_dependencies",
-                  "derivative_unit", "event_indicator", "variability"}
+                  "derivative_unit", "event_indicator", "variability", "initial"}
 
 _CAPABILITY_DEFAULTS = {
     "model_exchange": True,
@@ -89,6 +94,9 @@ _CAPABILITY_DEFAULTS = {
     "needs_completed_integrator_step": False,
     "cs_ignores_state_writes": False,
     "has_fault_hook": False,
+    "directional_derivative_fails": False,
+    "fmu_state_fails": False,
+    "completed_step_fails": False,
 }
 
 DEFAULT_CS_STEP = 1e-3
@@ -155,6 +163,7 @@ class Variable:
     dependencies: tuple[str, ...] | None = None
     derivative_of: str | None = None
     event_indicator: bool = False
+    initial: str | None = None
 
 
 @dataclass
@@ -271,6 +280,12 @@ def load_plant(folder: str | Path) -> Plant:
         if kind not in KINDS:
             raise BuildError(f"{where}: kind {kind!r} is not one of {KINDS}")
         start = raw.get("start")
+        initial = raw.get("initial")
+        if initial is not None and (kind != "state" or initial not in ("exact", "calculated")):
+            raise BuildError(f"{where}: 'initial' applies only to states and is 'exact' or "
+                             f"'calculated'")
+        if initial == "calculated" and start is None:
+            start = 0.0
         if kind in ("state", "input", "parameter", "discrete"):
             if not isinstance(start, (int, float)) or isinstance(start, bool):
                 raise BuildError(f"{where}: a {kind} needs a numeric 'start'")
@@ -302,7 +317,8 @@ def load_plant(folder: str | Path) -> Plant:
                                   reinit=bool(raw.get("reinit", False)),
                                   variability=variability,
                                   dependencies=tuple(deps) if deps is not None else None,
-                                  event_indicator=bool(raw.get("event_indicator", False)), **common))
+                                  event_indicator=bool(raw.get("event_indicator", False)),
+                                  initial=initial, **common))
         if kind == "state":
             dunit = raw.get("derivative_unit", _per_second(unit))
             unit_exponents(dunit, where)
@@ -377,6 +393,9 @@ def plant_config_h(plant: Plant, fmi_version: int) -> str:
         f"#define NEEDS_COMPLETED_STEP {int(caps['needs_completed_integrator_step'])}",
         f"#define CS_IGNORES_STATE_WRITES {int(caps['cs_ignores_state_writes'])}",
         f"#define HAS_FAULT_HOOK {int(caps['has_fault_hook'])}",
+        f"#define DIRECTIONAL_DERIVATIVE_FAILS {int(caps['directional_derivative_fails'])}",
+        f"#define FMU_STATE_FAILS {int(caps['fmu_state_fails'])}",
+        f"#define COMPLETED_STEP_FAILS {int(caps['completed_step_fails'])}",
         "",
     ]
     lines += [f"#define VR_{c_identifier(v.name)} {v.vr}" for v in plant.variables]
@@ -433,7 +452,7 @@ def _causality(v: Variable) -> tuple[str, str, str | None]:
     if v.kind == "independent":
         return "independent", "continuous", None
     if v.kind == "state":
-        return ("output" if v.is_output else "local"), "continuous", "exact"
+        return ("output" if v.is_output else "local"), "continuous", v.initial or "exact"
     if v.kind == "derivative":
         return "local", "continuous", "calculated"
     if v.kind == "input":
@@ -466,7 +485,7 @@ def _type_attrs(v: Variable, derivative_ref: int | None) -> str:
         val = getattr(v, key)
         if val is not None:
             s += f' {key}="{_fmt(val)}"'
-    if v.start is not None and v.kind != "independent":
+    if v.start is not None and v.kind != "independent" and v.initial != "calculated":
         s += f' start="{_fmt(v.start)}"'
     if derivative_ref is not None:
         s += f' derivative="{derivative_ref}"'
@@ -534,8 +553,8 @@ def model_description_fmi2(plant: Plant, source_files: list[str]) -> str:
                    + "</Outputs>")
     if plant.states:
         out.append("    <Derivatives>" + "".join(unknown(v) for v in plant.derivatives) + "</Derivatives>")
-    initial = sorted([v for v in plant.outputs if v.kind == "output"] + plant.derivatives,
-                     key=lambda v: v.vr)
+    initial = sorted([v for v in plant.outputs if v.kind == "output"] + plant.derivatives
+                     + [v for v in plant.states if v.initial == "calculated"], key=lambda v: v.vr)
     if initial:
         out.append("    <InitialUnknowns>" + "".join(unknown(v, False) for v in initial)
                    + "</InitialUnknowns>")
@@ -581,8 +600,8 @@ def model_description_fmi3(plant: Plant) -> str:
     out.append("  <ModelStructure>")
     out += [unknown("Output", v) for v in plant.outputs]
     out += [unknown("ContinuousStateDerivative", v) for v in plant.derivatives]
-    initial = sorted([v for v in plant.outputs if v.kind == "output"] + plant.derivatives,
-                     key=lambda v: v.vr)
+    initial = sorted([v for v in plant.outputs if v.kind == "output"] + plant.derivatives
+                     + [v for v in plant.states if v.initial == "calculated"], key=lambda v: v.vr)
     out += [unknown("InitialUnknown", v, False) for v in initial]
     out += [unknown("EventIndicator", v, False) for v in plant.event_indicators]
     out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
