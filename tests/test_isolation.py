@@ -92,17 +92,13 @@ def test_cli_reports_the_function_signal_and_time_of_a_crash(dirs, fmi, plant, s
     assert not (work / "out.csv").exists()
 
 
-def test_cli_run_reports_a_segfault_in_get_fmu_state(dirs):
-    """A Co-Simulation filter remembers FMU states: the first get FMU state crashes."""
+def test_cli_init_reports_a_segfault_in_get_fmu_state(dirs):
+    """The FMU state a Co-Simulation FMU declares is probed at load: the first get FMU state crashes."""
     work, tmp = dirs
     fmu = build_test_fmu("crash_fmu_state", 2)
-    rows = "\n".join(f"{k * H:.2f},0,{np.cos(2 * k * H):.6f}" for k in range(20))
-    (work / "meas.csv").write_text("time,u,y\n" + rows + "\n")
     proc = fmukf(["init", fmu, "-o", "f.toml", "--integrator", "fmu"], tmp, work)
-    assert proc.returncode == 0, proc.stderr
-    proc = fmukf(["run", "f.toml", "meas.csv", "-o", "est.csv"], tmp, work)
-    assert_crash_line(proc, fmu, "fmi2GetFMUstate", "SIGSEGV", 0.0, tmp, prog="fmukf run")
-    assert not (work / "est.csv").exists()
+    assert_crash_line(proc, fmu, "fmi2GetFMUstate", "SIGSEGV", 0.0, tmp, prog="fmukf init")
+    assert not (work / "f.toml").exists()
 
 
 def test_cli_removes_stale_folders_of_dead_processes_only(dirs, crane_fmu2):
