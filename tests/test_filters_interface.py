@@ -81,7 +81,7 @@ def test_all_nan_row_is_a_pure_prediction(name):
     ({"Q": [1.0, np.inf, 1.0]}, "Q: variance of state 'omega' must be finite"),
     ({"R": [1.0, 1.0, 1.0]}, r"R must have 2 variances, one per output \(y_sin, y_mix\)"),
     ({"R": [[1.0, 0.5], [0.4, 1.0]]}, "R must be symmetric: \\['y_sin', 'y_mix'\\]"),
-    ({"R": [[1.0, 2.0], [2.0, 1.0]]}, "R must be positive semi-definite"),
+    ({"R": [[1.0, 2.0], [2.0, 1.0]]}, "R must be positive definite"),
     ({"P0": np.ones((3, 3))}, "P0 must be positive definite"),
     ({"R": {"y_sin": 1.0}}, r"R: mapping must give one variance per output .* missing \['y_mix'\]"),
     ({"x0": [0.0, np.nan, 0.0]}, "x0: initial value of state 'omega' must be finite"),
@@ -147,7 +147,8 @@ def test_run_filter_first_sample_is_update_only_and_table_columns():
     assert isinstance(run, FilterRun)
     table = run.to_table()
     assert list(table) == ["time", "theta", "omega", "b", "theta:sd", "omega:sd", "b:sd",
-                           "y_sin", "y_mix", "y_sin:innovation", "y_mix:innovation", "nis"]
+                           "y_sin", "y_mix", "y_sin:innovation", "y_mix:innovation",
+                           "y_sin:gated", "y_mix:gated", "nis"]
     assert all(v.shape == (5,) for v in table.values())
     np.testing.assert_array_equal(table["omega:sd"], np.sqrt(run.covs[:, 1, 1]))
     with pytest.raises(ValueError, match="read-only"):
@@ -235,6 +236,7 @@ def test_table_keeps_an_output_named_like_a_state():
     run = run_filter(EKF(model, [0.0, 0.0], [1.0, 1.0], [0.1, 0.1], [0.1]), [0.0, 1.0], None,
                      [[1.0], [2.0]])
     table = run.to_table()
-    assert list(table) == ["time", "a", "b", "a:sd", "b:sd", "a:output", "a:innovation", "nis"]
+    assert list(table) == ["time", "a", "b", "a:sd", "b:sd", "a:output", "a:innovation", "a:gated",
+                           "nis"]
     np.testing.assert_array_equal(table["a"], run.means[:, 0])
     np.testing.assert_array_equal(table["a:output"], run.outputs[:, 0])

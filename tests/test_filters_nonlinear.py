@@ -70,12 +70,12 @@ def test_ukf_matches_filterpy_unscented_kalman_filter(alpha, beta, kappa):
     np.testing.assert_allclose(run.covs, covs, rtol=0, atol=1e-10)
 
 
-def test_ukf_default_sigma_points_match_filterpy_within_roundoff():
-    """Defaults alpha=1e-3, beta=2, kappa=0: weights ~ 1/alpha^2 amplify round-off to ~1e6 eps."""
+def test_ukf_default_sigma_points_match_filterpy():
+    """Defaults alpha=1, beta=2, kappa=0: positive weights ~1/n, no round-off amplification."""
     model, x0, P0, Q, R, times, u, ys = problem()
     run = run_filter(UKF(model, x0, P0, Q, R), times, u, ys)
-    means, covs = filterpy_ukf(model, x0, P0, Q, R, u, ys, 1e-3, 2.0, 0.0)
-    np.testing.assert_allclose(run.means, means, rtol=0, atol=1e-8)
+    means, covs = filterpy_ukf(model, x0, P0, Q, R, u, ys, 1.0, 2.0, 0.0)
+    np.testing.assert_allclose(run.means, means, rtol=0, atol=1e-10)
     np.testing.assert_allclose(run.covs, covs, rtol=0, atol=1e-10)
 
 
@@ -90,8 +90,7 @@ def test_ekf_matches_filterpy_extended_kalman_filter():
 @pytest.mark.parametrize("plain, sqrt, options, tol", [
     (EKF, SquareRootEKF, {}, 1e-9),
     (UKF, SquareRootUKF, {"alpha": 0.5}, 1e-9),
-    # default alpha = 1e-3: weights ~1e6 make both forms carry ~1e6 eps round-off
-    (UKF, SquareRootUKF, {}, 1e-8),
+    (UKF, SquareRootUKF, {}, 1e-9),
 ])
 def test_square_root_matches_plain_twin(plain, sqrt, options, tol):
     model, x0, P0, Q, R, times, u, ys = problem()
@@ -133,5 +132,6 @@ def test_ukf_propagates_all_sigma_points_in_one_batched_call():
 
     model, x0, P0, Q, R, times, u, ys = problem()
     f = UKF(Counting(), x0, P0, Q, R)
+    calls.clear()       # construction checks R against H P0 H^T (one output Jacobian)
     f.step(0.0, DT, u[0], ys[1])
     assert calls == [("f", (7, 3)), ("h", (7, 3))]

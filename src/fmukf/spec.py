@@ -810,7 +810,7 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
             t.add(k, v)
     opts = tomlkit.table()
     opts.add(tomlkit.comment("Options of the algorithm (defaults shown), e.g."))
-    opts.add(tomlkit.comment("  ukf, ukf-sr: alpha = 1e-3, beta = 2.0, kappa = 0.0 (spread of the "
+    opts.add(tomlkit.comment("  ukf, ukf-sr: alpha = 1.0, beta = 2.0, kappa = 0.0 (spread of the "
                              "sigma points);"))
     opts.add(tomlkit.comment(f"    with cvode use alpha >= {MIN_ADAPTIVE_ALPHA:g}: its adaptive "
                              f"steps add tolerance-level noise to"))

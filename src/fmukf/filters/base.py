@@ -28,6 +28,7 @@ import numpy as np
 
 from fmukf.errors import CovarianceError, IntegrationError
 from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate
+from fmukf.filters.gating import DEFAULT_GATE, GateLike, GateMode, InnovationGate
 from fmukf.filters.linalg import (
     cholesky_lower,
     clip_to_positive_definite,
@@ -41,6 +42,17 @@ Repair = Literal["raise", "clip"]
 Estimate = GaussianEstimate | SqrtGaussianEstimate
 
 _LOG_2PI = math.log(2.0 * math.pi)
+
+R_RESOLUTION = 1e-24
+"""Smallest ``R_jj / (H P0 H^T)_jj`` a filter accepts. The posterior standard deviation
+of that output is then about ``1e-12`` of its prior one, which a square-root filter's
+QR still resolves (``eps = 2.2e-16``); far below (``R = 1e-300``) nothing survives
+double precision. Plain filters lose definiteness already near ``eps |P|`` and say so
+with a :class:`~fmukf.errors.CovarianceError`; use their square-root variants there."""
+
+R_HINT = ("a zero measurement variance makes the innovation covariance singular as soon as the "
+          "filter is sure of that output; give a tiny positive variance (e.g. 1e-12 times the "
+          "output's squared scale) instead")
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +70,11 @@ class UpdateResult:
     unmeasured elements' entries. An all-NaN ``y`` is a pure prediction:
     ``nis`` is NaN, ``nis_dof`` 0 and ``log_likelihood`` 0 (an empty product of
     densities).
+
+    ``gated`` ``(ny,)`` marks the elements the innovation gate rejected
+    (:mod:`fmukf.filters.gating`): they were measured but not used; their
+    ``innovation`` and the diagonal of ``innovation_cov`` are kept, and ``nis``,
+    ``nis_dof`` and ``log_likelihood`` cover the used elements only.
     """
 
     time: float
@@ -69,9 +86,12 @@ class UpdateResult:
     nis_dof: int
     log_likelihood: float
     estimate: GaussianEstimate
+    gated: np.ndarray | None = None
 
     def __post_init__(self):
-        for f in ("measured", "predicted_output", "innovation", "innovation_cov"):
+        if self.gated is None:
+            object.__setattr__(self, "gated", np.zeros(np.shape(self.measured), dtype=bool))
+        for f in ("measured", "predicted_output", "innovation", "innovation_cov", "gated"):
             a = np.array(getattr(self, f), copy=True)
             a.flags.writeable = False
             object.__setattr__(self, f, a)
@@ -101,7 +121,9 @@ class Filter(ABC):
         initial covariance (positive definite) and process noise added per
         ``predict`` call (positive semi-definite), both over ``model.state_names``.
     R : (ny,) variances, (ny, ny) matrix, or {output name: variance}
-        measurement noise over ``model.output_names`` (positive semi-definite).
+        measurement noise over ``model.output_names``, positive definite: with a zero
+        variance the innovation covariance is singular once the filter is sure of
+        that output, so ``R = 0`` is refused (give a tiny positive variance).
     bounds : (lower, upper) arrays, optional
         state bounds; default ``model.state_bounds``. The mean is clipped into
         them after every predict and update (the covariance is left alone);
@@ -113,15 +135,21 @@ class Filter(ABC):
         or raise its eigenvalues to a small positive floor and log a warning.
     t0 : float
         time of ``x0``; used by :attr:`output_estimate` before the first step.
+    gate : probability, per-output list or {output: probability}; False = off
+        innovation gate (:class:`~fmukf.filters.gating.InnovationGate`): a measured
+        element whose innovation is less likely than ``gate`` under the filter's own
+        ``S`` is skipped and marked in :attr:`UpdateResult.gated`. Default 1e-9.
+    gate_mode : "element" or "joint"
+        test each measured element on its own (default) or the sample's NIS at once.
     """
 
     name: ClassVar[str] = ""
     options: ClassVar[tuple[str, ...]] = ()
-    common_options: ClassVar[tuple[str, ...]] = ("bounds", "repair", "t0")
+    common_options: ClassVar[tuple[str, ...]] = ("bounds", "repair", "t0", "gate", "gate_mode")
 
     def __init__(self, model: Model, x0, P0: CovarianceLike, Q: CovarianceLike, R: CovarianceLike,
                  *, bounds: tuple[np.ndarray, np.ndarray] | None = None, repair: Repair = "raise",
-                 t0: float = 0.0):
+                 t0: float = 0.0, gate: GateLike = DEFAULT_GATE, gate_mode: GateMode = "element"):
         if not isinstance(model, Model):
             raise TypeError(f"model must be a fmukf.models.Model, got {type(model).__name__}")
         self.model = model
@@ -134,7 +162,9 @@ class Filter(ABC):
                 raise ValueError(f"x0: initial value of state {name!r} must be finite, got {v}")
         P0m = as_covariance(P0, model.state_names, "P0", what="state", positive=True)
         self.Q = as_covariance(Q, model.state_names, "Q", what="state")
-        self.R = as_covariance(R, model.output_names, "R", what="output")
+        self.R = as_covariance(R, model.output_names, "R", what="output", positive=True,
+                               hint=R_HINT)
+        self.gate = InnovationGate(gate, model.output_names, gate_mode)
         self.Q_sqrt = psd_sqrt(self.Q)
         for a in (self.Q, self.R, self.Q_sqrt):
             a.flags.writeable = False
@@ -149,10 +179,30 @@ class Filter(ABC):
             raise ValueError(f"x0: state {model.state_names[bad]!r} = {x0[bad]} lies outside its "
                              f"bounds [{self.lower[bad]}, {self.upper[bad]}]")
         self._R_sqrt_cache: dict[bytes, np.ndarray] = {}
+        self._R_key: bytes | None = None
         self._t = float(t0)
         self._u = np.zeros(model.nu) if model.nu == 0 else None
         self._output_cache: tuple[object, np.ndarray] | None = None
         self._est: Estimate = self._initial_estimate(x0, P0m)
+        self._check_R_resolution(x0, P0m)
+
+    def _check_R_resolution(self, x0: np.ndarray, P0: np.ndarray) -> None:
+        """Refuse an ``R`` far below the prior output variance (see :data:`R_RESOLUTION`)."""
+        try:
+            _, H = self.model.output_jacobian(x0, np.zeros(self.model.nu), self._t)
+        except Exception:       # noqa: BLE001 - a model that cannot be evaluated here is
+            return              # checked at its first update instead
+        H = np.asarray(H, dtype=float)
+        s0 = np.einsum("ij,jk,ik->i", H, P0, H)
+        r = np.diag(self.R)
+        bad = np.flatnonzero(np.isfinite(s0) & (r < R_RESOLUTION * s0))
+        if bad.size:
+            j = int(bad[0])
+            raise ValueError(
+                f"R: variance of output {self.model.output_names[j]!r} is {r[j]:.3g}, below "
+                f"{R_RESOLUTION:g} times its prior variance H P0 H^T = {s0[j]:.3g}: the filter "
+                f"cannot represent a posterior that precise in double precision; use "
+                f"R >= {R_RESOLUTION * s0[j]:.3g}")
 
     # ---- public interface ------------------------------------------------------
     def predict(self, u, t0: float, t1: float) -> GaussianEstimate:
@@ -165,22 +215,43 @@ class Filter(ABC):
         self._set(self._clip_mean(est), u, t1)
         return self.estimate
 
-    def update(self, y, u, t: float) -> UpdateResult:
-        """Correct the estimate with measurement ``y`` at time ``t`` (NaN = not measured)."""
+    def update(self, y, u, t: float, R: CovarianceLike | None = None) -> UpdateResult:
+        """Correct the estimate with measurement ``y`` at time ``t`` (NaN = not measured).
+
+        ``R`` replaces the filter's measurement noise for this update only (a
+        time-varying ``R``; same forms as the constructor's).
+        """
         u = self._check_input(u)
         t = float(t)
         y = self._check_measurement(y)
         mask = ~np.isnan(y)
-        m = int(mask.sum())
         ny = self.model.ny
         innovation = np.full(ny, np.nan)
         S_full = np.full((ny, ny), np.nan)
+        if R is None:
+            R_full, R_key = self.R, None
+        else:
+            R_full = as_covariance(R, self.model.output_names, f"R at t = {t!r}", what="output",
+                                   positive=True, hint=R_HINT)
+            R_key = R_full.tobytes()
+        gated = np.zeros(ny, dtype=bool)
+        corr = None
+        if mask.any():
+            corr = self._correct_masked(y, mask, R_full, R_key, u, t)
+            gated = self.gate.reject(y[mask] - corr.predicted_output[mask], corr.innovation_chol,
+                                     mask)
+            if gated.any():
+                L = corr.innovation_chol
+                innovation[gated] = (y - corr.predicted_output)[gated]
+                S_full[gated, gated] = np.einsum("ij,ij->i", L, L)[gated[mask]]
+                mask = mask & ~gated
+                corr = self._correct_masked(y, mask, R_full, R_key, u, t) if mask.any() else None
+        m = int(mask.sum())
         if m == 0:
             y_hat = self.model.output(self._est.mean, u, t)
             self._set(self._est, u, t)
-            return UpdateResult(t, mask, y_hat, innovation, S_full, math.nan, 0, 0.0, self.estimate)
-        R_m = self.R[np.ix_(mask, mask)]
-        corr = self._correct(self._est, y, mask, R_m, u, t)
+            return UpdateResult(t, ~np.isnan(y), y_hat, innovation, S_full, math.nan, 0, 0.0,
+                                self.estimate, gated)
         nu = y[mask] - corr.predicted_output[mask]
         Ls = corr.innovation_chol
         w = whiten(Ls, nu)
@@ -189,17 +260,22 @@ class Filter(ABC):
         innovation[mask] = nu
         S_full[np.ix_(mask, mask)] = Ls @ Ls.T
         self._set(self._clip_mean(corr.estimate), u, t)
-        return UpdateResult(t, mask, corr.predicted_output, innovation, S_full, nis, m, loglik,
-                            self.estimate)
+        return UpdateResult(t, ~np.isnan(y), corr.predicted_output, innovation, S_full, nis, m,
+                            loglik, self.estimate, gated)
 
-    def step(self, t0: float, t1: float, u, y, u1=None) -> UpdateResult:
-        """``predict(u, t0, t1)`` then ``update(y, u1, t1)``; ``u1`` defaults to ``u``.
+    def _correct_masked(self, y, mask, R_full, R_key, u, t) -> Correction:
+        self._R_key = R_key
+        return self._correct(self._est, y, mask, R_full[np.ix_(mask, mask)], u, t)
+
+    def step(self, t0: float, t1: float, u, y, u1=None, R: CovarianceLike | None = None
+             ) -> UpdateResult:
+        """``predict(u, t0, t1)`` then ``update(y, u1, t1, R)``; ``u1`` defaults to ``u``.
 
         ``u`` is the input held over ``[t0, t1]``; ``u1`` the input at ``t1``, which
         matters only for outputs with direct feedthrough.
         """
         self.predict(u, t0, t1)
-        return self.update(y, u if u1 is None else u1, t1)
+        return self.update(y, u if u1 is None else u1, t1, R)
 
     @property
     def estimate(self) -> GaussianEstimate:
@@ -279,6 +355,8 @@ class Filter(ABC):
 
     def _R_sqrt(self, mask: np.ndarray, R_m: np.ndarray) -> np.ndarray:
         """A square root of the measured outputs' noise block, cached per mask."""
+        if self._R_key is not None:       # a per-update R: not cached
+            return psd_sqrt(R_m)
         key = np.packbits(mask).tobytes() + bytes([mask.size % 256])
         S = self._R_sqrt_cache.get(key)
         if S is None:

@@ -15,13 +15,15 @@ CovarianceLike = np.ndarray | Sequence[float] | Mapping[str, float]
 
 
 def as_covariance(value: CovarianceLike, names: Sequence[str], argument: str, *,
-                  what: str = "state", positive: bool = False) -> np.ndarray:
+                  what: str = "state", positive: bool = False, hint: str = "") -> np.ndarray:
     """Return ``value`` as an ``(n, n)`` symmetric matrix over ``names`` or raise ``ValueError``.
 
     ``positive=True`` demands a positive-definite matrix (``P0``), otherwise positive
     semi-definite is enough (``Q``, ``R``: a zero variance means "no noise there").
-    Messages name ``argument`` and the offending ``what`` (state / output) by name.
+    Messages name ``argument`` and the offending ``what`` (state / output) by name;
+    ``hint`` is appended to the message for a zero or singular matrix.
     """
+    why = f" ({hint})" if hint else ""
     names = tuple(names)
     n = len(names)
     if isinstance(value, Mapping):
@@ -50,7 +52,7 @@ def as_covariance(value: CovarianceLike, names: Sequence[str], argument: str, *,
             if v < 0 or (positive and v == 0):
                 bound = "> 0" if positive else ">= 0"
                 raise ValueError(f"{argument}: variance of {what} {names[i]!r} must be {bound}, "
-                                 f"got {v}")
+                                 f"got {v}{why if v == 0 else ''}")
         return np.diag(M)
     if M.ndim != 2 or M.shape != (n, n):
         raise ValueError(f"{argument} must be a 1-D array of {n} variances or an ({n}, {n}) matrix "
@@ -69,7 +71,7 @@ def as_covariance(value: CovarianceLike, names: Sequence[str], argument: str, *,
         if M[i, i] < 0 or (positive and M[i, i] == 0):
             bound = "> 0" if positive else ">= 0"
             raise ValueError(f"{argument}: variance of {what} {names[i]!r} must be {bound}, "
-                             f"got {M[i, i]}")
+                             f"got {M[i, i]}{why if M[i, i] == 0 else ''}")
     M = 0.5 * (M + M.T)
     w, V = np.linalg.eigh(M)
     tol = 1e-12 * scale * n
@@ -77,7 +79,7 @@ def as_covariance(value: CovarianceLike, names: Sequence[str], argument: str, *,
         kind = "positive definite" if positive else "positive semi-definite"
         k = int(np.argmax(np.abs(V[:, 0])))
         raise ValueError(f"{argument} must be {kind}: smallest eigenvalue {w[0]:.3e}, its "
-                         f"direction dominated by {what} {names[k]!r}")
+                         f"direction dominated by {what} {names[k]!r}{why if w[0] >= -tol else ''}")
     return M
 
 

@@ -26,6 +26,7 @@ class FilterRun:
     output was not measured. ``nis`` ``(K,)`` (NaN for an all-NaN row), ``nis_dof``
     ``(K,)`` measured elements, ``log_likelihoods`` ``(K,)`` increments
     ``-0.5 (NIS + log det(2 pi S))``; :attr:`log_likelihood` is their sum.
+    ``gated`` ``(K, ny)``: measured elements the innovation gate rejected.
     """
 
     times: np.ndarray
@@ -40,10 +41,13 @@ class FilterRun:
     log_likelihoods: np.ndarray
     state_names: tuple[str, ...]
     output_names: tuple[str, ...]
+    gated: np.ndarray | None = None
 
     def __post_init__(self):
+        if self.gated is None:
+            object.__setattr__(self, "gated", np.zeros(np.shape(self.outputs), dtype=bool))
         for f in ("times", "means", "covs", "stds", "outputs", "innovations", "innovation_covs",
-                  "nis", "nis_dof", "log_likelihoods"):
+                  "nis", "nis_dof", "log_likelihoods", "gated"):
             object.__setattr__(self, f, _frozen(getattr(self, f)))
         object.__setattr__(self, "state_names", tuple(self.state_names))
         object.__setattr__(self, "output_names", tuple(self.output_names))
@@ -53,8 +57,14 @@ class FilterRun:
         """Total log-likelihood ``sum_k log p(y_k | y_1..k-1)`` of the measured data."""
         return float(np.sum(self.log_likelihoods))
 
+    @property
+    def gated_rows(self) -> np.ndarray:
+        """Indices of the samples where the gate rejected at least one element."""
+        return np.flatnonzero(np.any(self.gated, axis=1))
+
     def to_table(self) -> dict[str, np.ndarray]:
-        """Columns ``time``, states, ``<state>:sd``, outputs, ``<output>:innovation``, ``nis``.
+        """Columns ``time``, states, ``<state>:sd``, outputs, ``<output>:innovation``,
+        ``<output>:gated`` (1 where the gate rejected that measurement, else 0), ``nis``.
 
         An output named like a state (or ``time``, ``nis``) gets the column ``<output>:output``.
         """
@@ -68,6 +78,8 @@ class FilterRun:
             table[f"{name}:output" if name in taken else name] = self.outputs[:, i]
         for i, name in enumerate(self.output_names):
             table[f"{name}:innovation"] = self.innovations[:, i]
+        for i, name in enumerate(self.output_names):
+            table[f"{name}:gated"] = self.gated[:, i].astype(float)
         table["nis"] = self.nis
         return table
 
@@ -91,7 +103,7 @@ def _as_samples(a, K: int, n: int, what: str, names, allow_nan: bool) -> np.ndar
     return a
 
 
-def run_filter(filter: Filter, times, inputs, measurements) -> FilterRun:
+def run_filter(filter: Filter, times, inputs, measurements, R=None) -> FilterRun:
     """Run ``filter`` over samples ``k = 0..K-1`` and collect every step.
 
     ``times`` ``(K,)`` strictly increasing; ``inputs`` ``(K, nu)`` (``None`` when the
@@ -99,7 +111,8 @@ def run_filter(filter: Filter, times, inputs, measurements) -> FilterRun:
     Sample 0 is an update only: the filter's current estimate is taken as the prior
     at ``times[0]``. Sample ``k >= 1`` predicts from ``times[k-1]`` to ``times[k]``
     with ``inputs[k-1]`` held, then updates with ``measurements[k]`` (and
-    ``inputs[k]`` for outputs with direct feedthrough).
+    ``inputs[k]`` for outputs with direct feedthrough). ``R`` ``(K, ny)``, optional:
+    a measurement-noise variance per sample (time-varying ``R``; NaN = the filter's own).
     """
     model = filter.model
     times = np.asarray(times, dtype=float).reshape(-1)
@@ -116,6 +129,8 @@ def run_filter(filter: Filter, times, inputs, measurements) -> FilterRun:
                         f"times[{k + 1}] = {float(times[k + 1])!r}")
     U = _as_samples(inputs, K, model.nu, "inputs", model.input_names, allow_nan=False)
     Y = _as_samples(measurements, K, model.ny, "measurements", model.output_names, allow_nan=True)
+    Rk = None if R is None else _as_samples(R, K, model.ny, "R", model.output_names,
+                                            allow_nan=True)
     nx, ny = model.nx, model.ny
     means = np.empty((K, nx))
     covs = np.empty((K, nx, nx))
@@ -125,16 +140,20 @@ def run_filter(filter: Filter, times, inputs, measurements) -> FilterRun:
     nis = np.empty(K)
     dof = np.empty(K, dtype=int)
     loglik = np.empty(K)
+    gated = np.zeros((K, ny), dtype=bool)
+    R_diag = np.diag(filter.R)
     for k in range(K):
+        r = None if Rk is None else np.where(np.isnan(Rk[k]), R_diag, Rk[k])
         if k == 0:
-            res = filter.update(Y[0], U[0], times[0])
+            res = filter.update(Y[0], U[0], times[0], r)
         else:
-            res = filter.step(times[k - 1], times[k], U[k - 1], Y[k], U[k])
+            res = filter.step(times[k - 1], times[k], U[k - 1], Y[k], U[k], r)
         est = res.estimate
         means[k], covs[k] = est.mean, est.cov
         outputs[k] = filter.output_estimate
         innovations[k], S[k] = res.innovation, res.innovation_cov
         nis[k], dof[k], loglik[k] = res.nis, res.nis_dof, res.log_likelihood
+        gated[k] = res.gated
     stds = np.sqrt(np.einsum("kii->ki", covs))
     return FilterRun(times, means, covs, stds, outputs, innovations, S, nis, dof, loglik,
-                     model.state_names, model.output_names)
+                     model.state_names, model.output_names, gated)

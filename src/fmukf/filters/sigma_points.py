@@ -23,15 +23,17 @@ class MerweScaledSigmaPoints:
         Wm_0 = lambda / (n + lambda),  Wc_0 = Wm_0 + 1 - alpha^2 + beta
         Wm_i = Wc_i = 1 / (2 (n + lambda))
 
-    where ``P = L L^T``. Defaults ``alpha = 1e-3``, ``beta = 2`` (optimal for a
-    Gaussian prior), ``kappa = 0`` follow Wan & van der Merwe, "The unscented Kalman
+    where ``P = L L^T``. Defaults ``alpha = 1``, ``beta = 2`` (optimal for a
+    Gaussian prior), ``kappa = 0`` (Wan & van der Merwe, "The unscented Kalman
     filter for nonlinear estimation" (2000), sec. 3, and van der Merwe, PhD thesis
-    (2004), sec. 3.2.2. ``alpha`` sets the spread (0 < alpha <= 1); a larger alpha
+    (2004), sec. 3.2.2, who suggest a small alpha such as 1e-3 for strongly
+    nonlinear high-dimensional models; alpha = 1 keeps every weight positive and of
+    order 1 / n, so round-off is not amplified). ``alpha`` sets the spread (0 < alpha <= 1); a larger alpha
     samples the nonlinearity farther from the mean.
     """
 
     n: int
-    alpha: float = 1e-3
+    alpha: float = 1.0
     beta: float = 2.0
     kappa: float = 0.0
     Wm: np.ndarray = field(init=False, repr=False)

@@ -13,6 +13,16 @@ call each (``model.propagate`` / ``model.output``). With weights ``Wm``, ``Wc``
 
 With state bounds, the sigma points are clipped into them before each model call
 (and the clipped points are used in the moments above).
+
+The moments are formed centered on the first point (the mean),
+``x- = Y_0 + sum Wm_i (Y_i - Y_0)`` and ``Y_i - x- = (Y_i - Y_0) - (x- - Y_0)``,
+so a state far from zero (1e8 with a standard deviation of 1) does not lose its
+digits in a weighted sum of large numbers. The default ``alpha = 1`` (with
+``beta = 2``, ``kappa = 0``: ``Wm_0 = 0``, ``Wc_0 = 2``, every weight ``1 / 2n``
+otherwise) keeps all weights positive and of order ``1 / n``; ``alpha = 1e-3``,
+Wan & van der Merwe's suggestion for strongly nonlinear high-dimensional models,
+has weights of order ``1 / (n alpha^2) = 1e6 / n`` whose cancellation turns the
+round-off of every model call into covariance error.
 """
 
 from __future__ import annotations
@@ -39,7 +49,7 @@ class UKF(Filter):
     Options (besides ``bounds``, ``repair``, ``t0`` of :class:`~fmukf.filters.base.Filter`):
 
     alpha, beta, kappa : float
-        Van der Merwe scaled sigma points (defaults 1e-3, 2, 0; see
+        Van der Merwe scaled sigma points (defaults 1, 2, 0, see the module docstring;
         :class:`~fmukf.filters.sigma_points.MerweScaledSigmaPoints`).
     points : MerweScaledSigmaPoints, optional
         a ready sigma-point scheme instead of ``alpha``, ``beta``, ``kappa``.
@@ -48,7 +58,7 @@ class UKF(Filter):
     name: ClassVar[str] = "ukf"
     options: ClassVar[tuple[str, ...]] = ("alpha", "beta", "kappa", "points")
 
-    def __init__(self, model, x0, P0, Q, R, *, alpha: float = 1e-3, beta: float = 2.0,
+    def __init__(self, model, x0, P0, Q, R, *, alpha: float = 1.0, beta: float = 2.0,
                  kappa: float = 0.0, points: MerweScaledSigmaPoints | None = None, **common):
         if points is None:
             points = MerweScaledSigmaPoints(model.nx, alpha, beta, kappa)
@@ -68,17 +78,23 @@ class UKF(Filter):
         where = self._where("predict", t0, t1)
         X = self._sigma_points(est, where)
         Y = self._check_propagated(self.model.propagate(X, u, t0, t1), X, t1)
-        x1 = self.points.Wm @ Y
-        return self._moments_to_estimate(x1, Y - x1, self.Q_sqrt, self.Q,
+        x1, D = self._centered_moments(Y)
+        return self._moments_to_estimate(x1, D, self.Q_sqrt, self.Q,
                                          f"{where}: predicted covariance")
+
+    def _centered_moments(self, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(sum Wm_i Y_i, Y - mean)`` formed from the differences ``Y_i - Y_0``."""
+        dY = Y - Y[0]
+        dm = self.points.Wm @ dY
+        return Y[0] + dm, dY - dm
 
     def _correct(self, est, y, mask, R_m, u, t):
         where = self._where("update", t)
         X = self._sigma_points(est, where)
         Z = np.asarray(self.model.output(X, u, t), dtype=float)
-        Wm, Wc = self.points.Wm, self.points.Wc
-        z = Wm @ Z
-        Dz = Z[:, mask] - z[mask]
+        Wc = self.points.Wc
+        z, DZ = self._centered_moments(Z)
+        Dz = DZ[:, mask]
         Dx = X - est.mean
         Pxz = (Wc[:, None] * Dx).T @ Dz
         Ls = self._innovation_chol(Dz, mask, R_m, f"{where}: innovation covariance")

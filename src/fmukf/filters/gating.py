@@ -1,0 +1,123 @@
+"""Innovation gating: skip a measurement that the filter finds implausible.
+
+For the measured elements with innovation ``nu = y - y_hat`` and innovation
+covariance ``S = L L^T``, a consistent filter gives
+
+    element i:   nu_i^2 / S_ii         ~ chi2(1)
+    jointly:     nu^T S^-1 nu = NIS    ~ chi2(m)
+
+(Bar-Shalom, Li & Kirubarajan, Estimation with Applications to Tracking and
+Navigation, 2001, sec. 5.4 and 7.3: validation gate). An element (or, jointly, every
+gated element of the sample) whose statistic exceeds the chi-square quantile
+``chi2.isf(p, dof)`` is rejected: with a correct model a true measurement is
+rejected with probability ``p``. The default ``p = 1e-9`` (a 6.1 sd gate for one
+element) rejects only gross outliers (a sensor spike, a stuck value, a unit mix-up)
+and leaves every plausible sample alone.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Literal
+
+import numpy as np
+
+DEFAULT_GATE = 1e-9
+"""Default false-rejection probability of the innovation gate."""
+
+GateMode = Literal["element", "joint"]
+GateLike = float | bool | None | Sequence[float | bool | None] | Mapping[str, float | bool | None]
+"""A gate probability for every output, one per output (list or ``{name: p}``), where
+``False`` / ``None`` turns the gate off for that output."""
+
+
+def _probability(value, argument: str) -> float:
+    """``value`` as a probability in (0, 1); NaN for "no gate"."""
+    if value is None or value is False:
+        return math.nan
+    if value is True:
+        return DEFAULT_GATE
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ValueError(f"{argument} must be a probability in (0, 1) or false, got {value!r}")
+    p = float(value)
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"{argument} must be a probability in (0, 1) (the chance of "
+                         f"rejecting a correct measurement; e.g. 1e-9) or false, got {value!r}")
+    return p
+
+
+class InnovationGate:
+    """Per-output chi-square gates on the innovation (see the module docstring).
+
+    ``gate`` is one probability for all outputs, a list of one per output, or a
+    mapping ``{output: p}`` (outputs left out take :data:`DEFAULT_GATE`); ``False`` or
+    ``None`` switch the gate off. ``mode`` ``"element"`` tests each measured element on
+    its own; ``"joint"`` tests the NIS of the gated elements together, at the smallest
+    of their probabilities, and rejects all of them when it fails.
+    """
+
+    def __init__(self, gate: GateLike, output_names: Sequence[str], mode: GateMode = "element"):
+        names = tuple(output_names)
+        if mode not in ("element", "joint"):
+            raise ValueError(f"gate_mode must be 'element' or 'joint', got {mode!r}")
+        self.mode = mode
+        if isinstance(gate, Mapping):
+            unknown = [k for k in gate if k not in names]
+            if unknown:
+                raise ValueError(f"gate: unknown output(s) {unknown}; outputs are "
+                                 f"{', '.join(names)}")
+            probs = [_probability(gate.get(n, DEFAULT_GATE), f"gate[{n!r}]") for n in names]
+        elif isinstance(gate, (list, tuple, np.ndarray)):
+            if len(gate) != len(names):
+                raise ValueError(f"gate must have {len(names)} entries, one per output "
+                                 f"({', '.join(names)}), got {len(gate)}")
+            probs = [_probability(g, f"gate[{n!r}]") for g, n in zip(gate, names)]
+        else:
+            probs = [_probability(gate, "gate")] * len(names)
+        self.probabilities = np.array(probs, dtype=float)
+        self.probabilities.flags.writeable = False
+        self.active = bool(np.any(np.isfinite(self.probabilities)))
+        self._thresholds: dict[tuple[int, float], float] = {}
+
+    def threshold(self, dof: int, p: float) -> float:
+        """``chi2.isf(p, dof)``, cached."""
+        key = (dof, p)
+        if key not in self._thresholds:
+            from scipy.special import chdtri
+
+            self._thresholds[key] = float(chdtri(dof, p))
+        return self._thresholds[key]
+
+    def reject(self, nu: np.ndarray, innovation_chol: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """Boolean ``(ny,)``: the measured elements (``mask``) to skip.
+
+        ``nu`` and ``innovation_chol`` are over the measured elements only.
+        """
+        out = np.zeros(mask.shape[0], dtype=bool)
+        if not self.active:
+            return out
+        idx = np.flatnonzero(mask)
+        p = self.probabilities[idx]
+        gated = np.isfinite(p)
+        if not gated.any():
+            return out
+        with np.errstate(over="ignore", invalid="ignore"):
+            if self.mode == "element":
+                s_ii = np.einsum("ij,ij->i", innovation_chol, innovation_chol)
+                stat = nu ** 2 / s_ii
+                for j in np.flatnonzero(gated):
+                    if not stat[j] <= self.threshold(1, float(p[j])):
+                        out[idx[j]] = True
+                return out
+            sub = np.flatnonzero(gated)
+            L = innovation_chol
+            S_sub = (L @ L.T)[np.ix_(sub, sub)]
+            try:
+                w = np.linalg.solve(np.linalg.cholesky(S_sub), nu[sub])
+                stat = float(w @ w)
+            except np.linalg.LinAlgError:
+                stat = math.inf
+        if not stat <= self.threshold(sub.size, float(np.min(p[sub]))):
+            out[idx[sub]] = True
+        return out
