@@ -161,9 +161,7 @@ def line_of(path: Path, pattern: str) -> int:
     (r'^\[outputs\."?phi"?\]', '[outputs."theta"]',
      ["'theta' is not an output of crane.fmu", "valid outputs: 's', 'phi'"]),
     (r'^\[states\."rev.phi"\]', '[states."rev.theta"]',
-     ["the FMU crane.fmu changed since this spec was written",
-      "states added in the FMU (not in the spec): 'rev.phi'",
-      "states in the spec that the FMU does not have: 'rev.theta'"]),
+     ["'rev.theta' is not a state of crane.fmu", "its states are: 'prismatic.s'"]),
     (r'^algorithm = .*$', 'algorithm = "pf"', ["filter.algorithm", "unknown algorithm 'pf'",
                                                "ekf, ekf-sr, ukf, ukf-sr"]),
 ])
@@ -173,7 +171,7 @@ def test_run_refuses_bad_spec_naming_key_and_line(work, capsys, pattern, replace
     line = line_of(spec, re.escape(replacement))
     code, out, err = result = cli(["run", "filter.toml", "meas.csv", "-o", "est.csv"], capsys)
     assert_refused(result, fragments + ["filter.toml"], work / "est.csv")
-    if "changed since" not in fragments[0] and "not an output" not in fragments[0]:
+    if "not a state" not in fragments[0] and "not an output" not in fragments[0]:
         assert f"line {line}" in err
 
 

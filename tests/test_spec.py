@@ -245,15 +245,22 @@ def test_unknown_variable_names_list_the_valid_ones(crane_dir, crane_spec_text, 
     assert f"line {line_of(text, '^' + re.escape(new))}:" in msg
 
 
-def test_spec_of_a_changed_fmu_says_which_states_differ(crane_dir, crane_spec_text):
+def test_spec_state_the_fmu_lacks_is_named_as_such(crane_dir, crane_spec_text):
     text = crane_spec_text.replace('[states."revolute2.w"]', '[states."cart.x"]')
     with pytest.raises(SpecError) as err:
         FilterSpec.load(write(crane_dir, text, "changed.toml"))
     msg = str(err.value)
-    assert "changed" in msg
-    assert "states added in the FMU (not in the spec): 'revolute2.w'" in msg
-    assert "states in the spec that the FMU does not have: 'cart.x'" in msg
-    assert "fmukf init" in msg
+    assert "'cart.x' is not a state of crane.fmu; its states are: 'prismatic.s'" in msg
+    assert "changed since" not in msg and "fmukf init" in msg
+
+
+def test_fmu_state_the_spec_lacks_is_named(crane_dir, crane_spec_text):
+    start = crane_spec_text.index('[states."revolute2.w"]')
+    end = crane_spec_text.index("[", start + 5)
+    text = crane_spec_text[:start] + crane_spec_text[end:]
+    with pytest.raises(SpecError) as err:
+        FilterSpec.load(write(crane_dir, text, "short.toml"))
+    assert "crane.fmu has state(s) 'revolute2.w' that the spec lacks" in str(err.value)
 
 
 def test_missing_fmu_and_missing_tables(crane_dir, crane_spec_text, tmp_path):

@@ -35,6 +35,7 @@ from scipy import stats
 
 from fmukf.errors import DataError, FmukfError, SpecError
 from fmukf.filters import (
+    DEFAULT_GATE,
     UKF,
     Filter,
     FilterRun,
@@ -96,6 +97,11 @@ class Estimator:
         self.Q = np.array([states[n].Q for n in self.state_names])
         outputs = {o.name: o for o in spec.outputs}
         self.R = np.array([outputs[n].R for n in self.output_names])
+        self.P0, self.Q, self.R = (self._full(key, v) for key, v in
+                                   (("P0", self.P0), ("Q", self.Q), ("R", self.R)))
+        default_gate = spec.options.get("gate", DEFAULT_GATE)
+        self.gate = {n: default_gate if outputs[n].gate is None else outputs[n].gate
+                     for n in self.output_names}
         lo, hi = self.model.state_bounds
         lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
         for i, n in enumerate(self.state_names):
@@ -130,6 +136,16 @@ class Estimator:
                 raise SpecError(f"the model loaded from {spec.fmu_path} has {what} "
                                 f"{list(want)}, but the spec lists {list(have)}")
 
+    def _full(self, key: str, diagonal: np.ndarray) -> np.ndarray:
+        """``spec.matrices[key]`` reordered to the model's names, else ``diagonal``."""
+        rows = self.spec.matrices.get(key)
+        if rows is None:
+            return diagonal
+        spec_names = self.spec.output_names if key == "R" else self.spec.state_names
+        model_names = self.output_names if key == "R" else self.state_names
+        order = [spec_names.index(n) for n in model_names]
+        return np.asarray(rows, dtype=float)[np.ix_(order, order)]
+
     # ---- the filter --------------------------------------------------------
     def new_filter(self, t0: float = 0.0) -> Filter:
         """A fresh filter at the spec's initial estimate (time ``t0``).
@@ -142,6 +158,7 @@ class Estimator:
         options = dict(self.spec.options)
         self._check_sigma_point_spread(options)
         options.setdefault("bounds", self.bounds)
+        options["gate"] = self.gate
         try:
             return make_filter(self.spec.algorithm, self.model, self.x0, self.P0, self.Q, self.R,
                                t0=t0, **options)
@@ -293,6 +310,10 @@ class Estimator:
         Raises :class:`DataError` for missing columns (listing those present),
         non-numeric or non-finite time and inputs, and non-increasing time.
         """
+        return self._arrays(data, source)[:3]
+
+    def _arrays(self, data: Mapping[str, Any], source: str):
+        """:meth:`arrays` plus the per-row measurement variances (None without R_column)."""
         spec = self.spec
         keys = {spec.time_column: "data.time"}
         for n in self.input_names:
@@ -301,6 +322,8 @@ class Estimator:
         for o in spec.outputs:
             if o.column is not None:
                 keys.setdefault(o.column, f"outputs.{format_key((o.name,))}.column")
+            if o.R_column is not None:
+                keys.setdefault(o.R_column, f"outputs.{format_key((o.name,))}.R_column")
         missing = [c for c in keys if c not in data]
         if missing:
             named = ", ".join(f"{c!r} (the spec's {keys[c]})" for c in missing)
@@ -339,8 +362,31 @@ class Estimator:
                                     f"value in data row {row + 1}; leave the cell empty or NaN "
                                     f"for 'not measured'")
                 Y[:, j] = col
+        R = self._measurement_variances(table, source, n)
         self._check_sample_time(time, source)
-        return time, U, Y
+        return time, U, Y, R
+
+    def _measurement_variances(self, table, source: str, n: int) -> np.ndarray | None:
+        """``(n, ny)`` variances from the spec's ``R_column`` columns (NaN = the spec's R)."""
+        outputs = {o.name: o for o in self.spec.outputs}
+        if all(outputs[name].R_column is None for name in self.output_names):
+            return None
+        if self.spec.matrices.get("R") is not None:
+            raise SpecError(f"{self.spec.source or 'spec'}: R_column needs a diagonal R; "
+                            f"remove [matrices.R] or the R_column keys")
+        R = np.full((n, len(self.output_names)), np.nan)
+        for j, name in enumerate(self.output_names):
+            column = outputs[name].R_column
+            if column is None:
+                continue
+            col = table[column]
+            bad = np.flatnonzero(~(np.isnan(col) | (np.isfinite(col) & (col > 0))))
+            if bad.size:
+                raise DataError(f"{source}: R column {column!r} (output {name!r}) has "
+                                f"{col[bad[0]]} in data row {bad[0] + 1}; a measurement "
+                                f"variance must be positive and finite (empty = the spec's R)")
+            R[:, j] = col
+        return R
 
     def _check_sample_time(self, time: np.ndarray, source: str) -> None:
         dt_spec = self.spec.sample_time
@@ -356,17 +402,18 @@ class Estimator:
     def run(self, data: Mapping[str, np.ndarray], progress: bool = False,
             source: str = "data") -> EstimatorRun:
         """Offline pass over a table (columns by name); does not touch the online state."""
-        time, U, Y = self.arrays(data, source)
+        time, U, Y, R = self._arrays(data, source)
         rows = np.arange(0, time.shape[0], self.spec.sample_factor)
         flt = self.new_filter(t0=float(time[0]))
+        R = None if R is None else R[rows]
         if progress:
             from tqdm.auto import tqdm
 
             with tqdm(total=rows.shape[0], desc=f"{self.spec.algorithm} filter", unit="sample",
                       disable=None, leave=False) as bar:
-                result = run_filter(_CountingFilter(flt, bar), time[rows], U[rows], Y[rows])
+                result = run_filter(_CountingFilter(flt, bar), time[rows], U[rows], Y[rows], R)
         else:
-            result = run_filter(flt, time[rows], U[rows], Y[rows])
+            result = run_filter(flt, time[rows], U[rows], Y[rows], R)
         truth = None
         true_cols = [n + TRUE_SUFFIX for n in self.state_names]
         if all(c in data for c in true_cols):
@@ -489,6 +536,13 @@ class EstimatorRun:
             lo, hi = stats.chi2.ppf(0.025, dofs), stats.chi2.ppf(0.975, dofs)
             out["nis_in_95"] = float(np.mean((nis[ok] >= lo) & (nis[ok] <= hi)))
         out["log_likelihood"] = self.result.log_likelihood
+        gated = self.result.gated
+        out["gated"] = int(gated.sum())
+        if out["gated"]:
+            first = self.result.gated_rows[:5]
+            out["gated_rows"] = ", ".join(
+                f"{int(self.rows[k]) + 1} ({'/'.join(self.output_names[j] for j in np.flatnonzero(gated[k]))})"
+                for k in first) + (" ..." if self.result.gated_rows.size > 5 else "")
         nees = self.nees
         if nees is not None:
             nx = len(self.state_names)

@@ -13,9 +13,18 @@ sample factor. Every name is an FMU variable name. On disk it is a TOML file::
     [integrator]   method, step / rtol / atol
     [data]         time (the time column)
     [states."x"]   init, Q, P0, min, max
-    [outputs."y"]  R, column ("" = estimated but never measured)
+    [outputs."y"]  R, column ("" = estimated but never measured), gate, R_column
     [inputs."u"]   column, or value (held constant)
     [parameters]   name = value
+    [matrices.Q]   optional full matrices: one row per state ("x" = [..], columns in
+    [matrices.P0]  the order of the [states] tables); [matrices.R] one row per output.
+                   A matrix replaces the per-variable Q / P0 / R (give one or the other)
+
+``gate`` is the output's innovation-gate probability (a measurement less likely
+than that under the filter's own prediction is skipped and reported; default
+``1e-9``, ``false`` = never gate; see :mod:`fmukf.filters.gating`). ``R_column``
+names a data column holding that output's measurement variance per row
+(time-varying ``R``; an empty cell falls back to ``R``).
 
 ``Q`` is the variance added per *filter period* (discrete-time process noise, as in
 the original block), ``P0`` the variance of the initial estimate, ``R`` the variance
@@ -80,6 +89,7 @@ from fmukf.toml_document import (
     merge_into,
     parse_error_message,
     same_value,
+    toml_value,
 )
 
 __all__ = [
@@ -151,6 +161,10 @@ class OutputSpec:
     name: str
     R: float
     column: str | None
+    gate: float | bool | None = None
+    """innovation-gate probability, False = off, None = the filter's default"""
+    R_column: str | None = None
+    """data column with a per-row measurement variance (time-varying R)"""
 
 
 @dataclass(frozen=True)
@@ -193,6 +207,9 @@ class FilterSpec:
     integrator: IntegratorSpec = field(default_factory=IntegratorSpec)
     mode: str = "auto"
     time_column: str = "time"
+    matrices: Mapping[str, tuple[tuple[float, ...], ...]] = field(default_factory=dict)
+    """full ``Q`` / ``P0`` (rows and columns in :attr:`state_names` order) and ``R``
+    (in :attr:`output_names` order); the diagonal equals the per-variable values"""
     base_dir: Path | None = None
     source: Path | None = field(default=None, repr=False)
     _document: Any = field(default=None, repr=False)
@@ -203,7 +220,8 @@ class FilterSpec:
     def _content(self) -> tuple:
         return (self.fmu_path.resolve(), self.states, self.outputs, self.inputs,
                 dict(self.parameters), self.algorithm, dict(self.options), self.sample_time,
-                self.sample_factor, self.integrator, self.mode, self.time_column)
+                self.sample_factor, self.integrator, self.mode, self.time_column,
+                dict(self.matrices))
 
     def __eq__(self, other) -> bool:
         """Same content; the FMU compared by its resolved path."""
@@ -369,21 +387,19 @@ class FilterSpec:
                 raise SpecError(loc.at(("fmu", "path"), str(exc))) from exc
         fmu = self.fmu_path.name
         have, want = list(self.state_names), list(description.state_names)
-        if have != want:
-            added = [n for n in want if n not in have]
-            removed = [n for n in have if n not in want]
-            if added or removed:
-                parts = []
-                if added:
-                    parts.append(f"states added in the FMU (not in the spec): {_names(added)}")
-                if removed:
-                    parts.append(f"states in the spec that the FMU does not have: "
-                                 f"{_names(removed)}")
-                path = ("states", removed[0]) if removed else ("states",)
-                raise SpecError(loc.at(path, f"the FMU {fmu} changed since this spec was "
-                                             f"written: " + "; ".join(parts)
-                                       + f". Its states are: {_names(want)}. Regenerate the "
-                                         f"spec with `fmukf init` or edit the [states] tables"))
+        removed = [n for n in have if n not in want]
+        added = [n for n in want if n not in have]
+        if removed:
+            raise SpecError(loc.at(("states", removed[0]),
+                                   f"{_names(removed)} "
+                                   f"{'is not a state' if len(removed) == 1 else 'are not states'}"
+                                   f" of {fmu}; its states are: {_names(want)}. Fix the name or "
+                                   f"delete the table (or regenerate the spec with `fmukf init`)"))
+        if added:
+            raise SpecError(loc.at(("states",),
+                                   f"{fmu} has state(s) {_names(added)} that the spec lacks; a "
+                                   f"filter estimates every state: add [states.\"{added[0]}\"] "
+                                   f"with init, Q, P0 (or regenerate the spec with `fmukf init`)"))
         for o in self.outputs:
             if o.name not in description.output_names:
                 raise SpecError(loc.at(("outputs", o.name),
@@ -467,14 +483,18 @@ def _scale(v) -> float:
 # ---------------------------------------------------------------------------
 # mapping <-> spec, with validation
 # ---------------------------------------------------------------------------
-_TOP_KEYS = ("fmu", "filter", "integrator", "data", "states", "outputs", "inputs", "parameters")
+_TOP_KEYS = ("fmu", "filter", "integrator", "data", "states", "outputs", "inputs", "parameters",
+             "matrices")
+MATRICES = {"Q": ("states", "state"), "P0": ("states", "state"), "R": ("outputs", "output")}
+"""The full matrices a spec may give, and the table whose names index their rows."""
 _KEYS = {
     ("fmu",): ("path", "mode"),
     ("filter",): ("algorithm", "sample_time", "sample_factor", "options"),
     ("integrator",): ("method", "step", "rtol", "atol"),
     ("data",): ("time",),
     ("states", "*"): ("init", "Q", "P0", "min", "max"),
-    ("outputs", "*"): ("R", "column"),
+    ("outputs", "*"): ("R", "column", "gate", "R_column"),
+    ("matrices",): tuple(MATRICES),
     ("inputs", "*"): ("column", "value"),
 }
 _DEFAULTS = {
@@ -485,6 +505,7 @@ _DEFAULTS = {
     ("data", "time"): "time",
     ("inputs",): {},
     ("parameters",): {},
+    ("matrices",): {},
 }
 
 
@@ -551,24 +572,48 @@ def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source:
         raise SpecError(loc.at(("filter", "sample_factor"),
                                f"must be a whole number >= 1, got {factor!r}"))
 
+    mats = _table(d, "matrices", (), loc, False)
+    _check_keys(mats, ("matrices",), _KEYS[("matrices",)], loc)
+    states_table = _table(d, "states", (), loc, True)
+    outputs_table = _table(d, "outputs", (), loc, True)
+    matrices = {key: _matrix_rows(mats, key, {"states": states_table,
+                                              "outputs": outputs_table}[MATRICES[key][0]], loc)
+                for key in MATRICES if key in mats}
+
+    def diagonal(table, name, key, p):
+        if key not in matrices:
+            return _number(table, key, p, loc)
+        if key in table:
+            raise SpecError(loc.at(p + (key,), f"given here and in [matrices.{key}]; keep one "
+                                               f"(the matrix's diagonal is the variance)"))
+        names = list({"Q": states_table, "P0": states_table, "R": outputs_table}[key])
+        return matrices[key][names.index(name)][names.index(name)]
+
     states = []
-    for name, t in _table(d, "states", (), loc, True).items():
+    for name, t in states_table.items():
         p = ("states", name)
         if not isinstance(t, Mapping):
             raise SpecError(loc.at(p, f"must be a table with init, Q, P0, got {t!r}"))
         _check_keys(t, p, _KEYS[("states", "*")], loc)
-        states.append(StateSpec(name, init=_number(t, "init", p, loc), Q=_number(t, "Q", p, loc),
-                                P0=_number(t, "P0", p, loc),
+        states.append(StateSpec(name, init=_number(t, "init", p, loc),
+                                Q=diagonal(t, name, "Q", p), P0=diagonal(t, name, "P0", p),
                                 min=_number(t, "min", p, loc, required=False),
                                 max=_number(t, "max", p, loc, required=False)))
     outputs = []
-    for name, t in _table(d, "outputs", (), loc, True).items():
+    for name, t in outputs_table.items():
         p = ("outputs", name)
         if not isinstance(t, Mapping):
             raise SpecError(loc.at(p, f"must be a table with R and column, got {t!r}"))
         _check_keys(t, p, _KEYS[("outputs", "*")], loc)
         column = _string(t, "column", p, loc, required=False, default=name)
-        outputs.append(OutputSpec(name, R=_number(t, "R", p, loc), column=column or None))
+        gate = t.get("gate")
+        if gate is not None and gate is not False and (isinstance(gate, bool)
+                                                       or not isinstance(gate, (int, float))):
+            raise SpecError(loc.at(p + ("gate",), f"must be a probability in (0, 1) or false, "
+                                                  f"got {_short(gate)}"))
+        outputs.append(OutputSpec(name, R=diagonal(t, name, "R", p), column=column or None,
+                                  gate=gate if gate is None or gate is False else float(gate),
+                                  R_column=_string(t, "R_column", p, loc, required=False)))
     inputs = []
     for name, t in _table(d, "inputs", (), loc, False).items():
         p = ("inputs", name)
@@ -599,12 +644,70 @@ def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source:
             atol=_number(integ, "atol", ("integrator",), loc, required=False)),
         mode=_string(fmu, "mode", ("fmu",), loc, required=False, default="auto"),
         time_column=_string(data, "time", ("data",), loc, required=False, default="time"),
-        base_dir=base_dir, source=source, _document=document,
+        matrices=matrices, base_dir=base_dir, source=source, _document=document,
     )
     for k, v in fields.items():
         object.__setattr__(spec, k, v)
     _validate(spec, loc)
     return spec
+
+
+def _short(value, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 4] + " ..."
+
+
+def _matrix_rows(mats: Mapping, key: str, table: Mapping, loc: KeyLocator
+                 ) -> tuple[tuple[float, ...], ...]:
+    """``[matrices.KEY]``: one row per name of ``table``, each a list of numbers."""
+    p = ("matrices", key)
+    rows = mats[key]
+    what = MATRICES[key][1]
+    names = list(table)
+    if not isinstance(rows, Mapping):
+        raise SpecError(loc.at(p, f"must be a table with one row per {what} "
+                                  f"(\"name\" = [..]), got {_short(rows)}"))
+    unknown = [r for r in rows if r not in names]
+    missing = [n for n in names if n not in rows]
+    if unknown or missing:
+        raise SpecError(loc.at(p, f"needs one row per {what} listed in [{MATRICES[key][0]}] "
+                                  f"({_names(names)}); unknown {_names(unknown)}, missing "
+                                  f"{_names(missing)}"))
+    out = []
+    for name in names:
+        row = rows[name]
+        if not isinstance(row, list) or len(row) != len(names) or any(
+                isinstance(v, bool) or not isinstance(v, (int, float)) for v in row):
+            raise SpecError(loc.at(p + (name,), f"must be a list of {len(names)} numbers "
+                                                f"(columns in the order {_names(names)}), got "
+                                                f"{_short(row)}"))
+        out.append(tuple(float(v) for v in row))
+    return tuple(out)
+
+
+def _check_matrices(spec: FilterSpec, loc: KeyLocator) -> None:
+    """Shapes, symmetry and definiteness of ``spec.matrices``, naming the offending variables."""
+    from fmukf.filters.noise import as_covariance
+
+    for key, rows in spec.matrices.items():
+        if key not in MATRICES:
+            raise SpecError(loc.at(("matrices", key), f"unknown matrix; valid: "
+                                                      f"{', '.join(MATRICES)}"))
+        group, what = MATRICES[key]
+        items = spec.states if group == "states" else spec.outputs
+        names = [i.name for i in items]
+        try:
+            M = as_covariance(rows, names, f"[matrices.{key}]", what=what,
+                              positive=key != "Q")
+        except ValueError as exc:
+            raise SpecError(loc.at(("matrices", key), str(exc))) from None
+        field_name = "R" if key == "R" else key
+        for i, item in enumerate(items):
+            if getattr(item, field_name) != M[i, i]:
+                raise SpecError(loc.at((group, item.name, field_name),
+                                       f"{getattr(item, field_name)!r} differs from the "
+                                       f"diagonal of [matrices.{key}] ({M[i, i]!r})"))
 
 
 def _positive(value, path, loc, what="a positive finite number", allow_zero=False):
@@ -673,6 +776,7 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
             if item.name in seen:
                 raise SpecError(loc.at((group, item.name), "listed twice"))
             seen.add(item.name)
+    _check_matrices(spec, loc)
     for s in spec.states:
         p = ("states", s.name)
         if not math.isfinite(s.init):
@@ -689,7 +793,19 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
             raise SpecError(loc.at(p + ("init",), f"init = {s.init!r} lies outside "
                                                   f"[min, max] = [{s.min}, {s.max}]"))
     for o in spec.outputs:
+        if o.R == 0:
+            raise SpecError(loc.at(("outputs", o.name, "R"),
+                                   "must be a positive finite variance, got 0 (R = 0 makes the "
+                                   "innovation covariance singular once the filter is sure of "
+                                   "the output; give a tiny positive variance instead)"))
         _positive(o.R, ("outputs", o.name, "R"), loc, "a positive finite variance")
+        if o.gate is not None and o.gate is not False and not (
+                isinstance(o.gate, (int, float)) and 0 < o.gate < 1):
+            raise SpecError(loc.at(("outputs", o.name, "gate"),
+                                   f"must be a probability in (0, 1) (the chance of skipping a "
+                                   f"correct measurement, e.g. 1e-9) or false, got {o.gate!r}"))
+        if o.R_column is not None and not o.R_column:
+            raise SpecError(loc.at(("outputs", o.name, "R_column"), "must name a data column"))
     for i in spec.inputs:
         if i.column is None and i.value is None:
             raise SpecError(loc.at(("inputs", i.name), "needs a column or a value"))
@@ -727,15 +843,22 @@ def _to_mapping(spec: FilterSpec, base_dir: Path | None) -> dict:
         "integrator": {"method": integ.method, "step": integ.step, "rtol": integ.rtol,
                        "atol": integ.atol},
         "data": {"time": spec.time_column},
-        "states": {s.name: {"init": s.init, "Q": s.Q, "P0": s.P0, "min": s.min, "max": s.max}
+        "states": {s.name: {"init": s.init, "Q": None if "Q" in spec.matrices else s.Q,
+                            "P0": None if "P0" in spec.matrices else s.P0, "min": s.min,
+                            "max": s.max}
                    for s in spec.states},
-        "outputs": {o.name: {"R": o.R, "column": o.column or ""} for o in spec.outputs},
+        "outputs": {o.name: {"R": None if "R" in spec.matrices else o.R,
+                             "column": o.column or "", "gate": o.gate, "R_column": o.R_column}
+                    for o in spec.outputs},
         "inputs": {i.name: {"column": i.column, "value": i.value} for i in spec.inputs},
         "parameters": dict(spec.parameters),
+        "matrices": {key: {name: list(row) for name, row in zip(
+            spec.state_names if MATRICES[key][0] == "states" else spec.output_names, rows)}
+            for key, rows in spec.matrices.items()},
     }
 
 
-_SUPER_TABLES = (("states",), ("outputs",), ("inputs",))
+_SUPER_TABLES = (("states",), ("outputs",), ("inputs",), ("matrices",))
 """Tables holding only one sub-table per variable."""
 
 
@@ -819,6 +942,10 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
     opts.add(tomlkit.comment("  ekf: joseph = true (Joseph-form covariance update)"))
     opts.add(tomlkit.comment("  all: repair = \"raise\" (or \"clip\": repair a covariance that "
                              "loses positive definiteness, with a warning)"))
+    opts.add(tomlkit.comment("  all: gate = 1e-9 (innovation gate: skip a measurement less likely "
+                             "than that; false = off;"))
+    opts.add(tomlkit.comment("    per output in [outputs.\"y\"] gate = ...), gate_mode = "
+                             "\"element\" (or \"joint\")"))
     for k, v in data["filter"]["options"].items():
         opts.add(k, v)
     t.add("options", opts)
@@ -860,4 +987,6 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
         if note:
             t[k].comment(note)
     doc.add("parameters", t)
+    if data.get("matrices"):
+        doc.add("matrices", toml_value(data["matrices"], ("matrices",), _SUPER_TABLES))
     return doc

@@ -7,6 +7,7 @@ All share one interface (:class:`Filter`): ``Filter(model, x0, P0, Q, R, **optio
 
 from fmukf.filters.base import Filter, UpdateResult
 from fmukf.filters.ekf import EKF, SquareRootEKF
+from fmukf.filters.gating import DEFAULT_GATE, InnovationGate
 from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate
 from fmukf.filters.registry import FILTERS, make_filter
 from fmukf.filters.run import FilterRun, run_filter
@@ -14,6 +15,8 @@ from fmukf.filters.sigma_points import MerweScaledSigmaPoints
 from fmukf.filters.ukf import UKF, SquareRootUKF
 
 __all__ = [
+    "DEFAULT_GATE",
+    "InnovationGate",
     "EKF",
     "FILTERS",
     "Filter",
