@@ -75,6 +75,33 @@ def test_outputs_and_output_jacobian():
     assert np.allclose(H, C, atol=1e-9) and y.shape == (1,)
 
 
+def test_analytic_output_jacobian_is_used_and_checked():
+    """h = [sin(pos) + vel^2]: H = [cos(pos), 2 vel] exactly, against finite differences."""
+    calls = []
+
+    def h_jac(t, x, u):
+        calls.append(t)
+        return np.array([[np.cos(x[0]), 2.0 * x[1]]])
+
+    def h(t, x, u):
+        return np.array([np.sin(x[0]) + x[1] ** 2])
+
+    model = linear_model(step=0.1, h_jac=h_jac)
+    model.h = h
+    x = np.array([0.3, -0.7])
+    y, H = model.output_jacobian(x, [0.0], 1.5)
+    np.testing.assert_array_equal(H, [[np.cos(0.3), -1.4]])
+    assert y == pytest.approx(np.sin(0.3) + 0.49) and calls == [1.5]
+    _, H_fd = fd_output_jacobian(model, x, [0.0], 1.5)
+    np.testing.assert_allclose(H, H_fd, atol=1e-8)
+    bad = linear_model(step=0.1, h_jac=lambda t, x, u: np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"h_jac\(t, x, u\) must return an array of shape "
+                                         r"\(1, 2\)"):
+        bad.output_jacobian(x, [0.0], 0.0)
+    with pytest.raises(TypeError, match="h_jac must be callable"):
+        linear_model(h_jac=3)
+
+
 def test_step_none_is_one_step_per_interval():
     model = linear_model(integrator="euler")
     x = np.array([1.0, 0.5])

@@ -42,7 +42,9 @@ class PythonModel(Model):
     ``step``, ``rtol``, ``atol``) or an :class:`~fmukf.integrators.Integrator`.
     With ``jac(t, x, u) -> df/dx`` and an integrator that supports it,
     :meth:`propagate_jacobian` integrates the sensitivity instead of finite
-    differences. ``nominals`` and ``bounds = (lower, upper)`` are per state,
+    differences. With ``h_jac(t, x, u) -> dh/dx`` (``(ny, nx)``),
+    :meth:`output_jacobian` returns it instead of finite differences (check it once
+    with :func:`fmukf.models.check_jacobian`). ``nominals`` and ``bounds = (lower, upper)`` are per state,
     as sequences or ``{name: value}`` mappings.
     """
 
@@ -50,7 +52,8 @@ class PythonModel(Model):
                  h: Callable, f: Callable | None = None, F: Callable | None = None,
                  input_names: Sequence[str] = (), integrator: str | Integrator = "rk4",
                  step: float | None = None, rtol: float | None = None, atol: float | None = None,
-                 jac: Callable | None = None, vectorized: bool = False,
+                 jac: Callable | None = None, h_jac: Callable | None = None,
+                 vectorized: bool = False,
                  nominals=None, bounds=None) -> None:
         self.state_names = check_names(state_names, "state_names", allow_empty=False)
         self.output_names = check_names(output_names, "output_names")
@@ -59,12 +62,12 @@ class PythonModel(Model):
             raise ValueError("give exactly one of f(t, x, u) -> xdot (continuous) and "
                              "F(x, u, t0, t1) -> x1 (discrete), got "
                              + ("both" if f is not None else "neither"))
-        for fun, what in ((f, "f"), (F, "F"), (h, "h"), (jac, "jac")):
+        for fun, what in ((f, "f"), (F, "F"), (h, "h"), (jac, "jac"), (h_jac, "h_jac")):
             if fun is not None and not callable(fun):
                 raise TypeError(f"{what} must be callable, got {type(fun).__name__}")
         if h is None:
             raise ValueError("h(t, x, u) -> y is required")
-        self.f, self.F, self.h, self.jac = f, F, h, jac
+        self.f, self.F, self.h, self.jac, self.h_jac = f, F, h, jac, h_jac
         self.vectorized = bool(vectorized)
 
         if F is not None:
@@ -163,6 +166,20 @@ class PythonModel(Model):
     def _output_batch(self, X: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
         return np.stack([self._checked(self.h(t, x, u), (self.ny,), "h(t, x, u)", t, x)
                          for x in X]).reshape(X.shape[0], self.ny)
+
+    def output_jacobian(self, x: np.ndarray, u: np.ndarray | None, t: float,
+                        method: FDMethod = "central") -> tuple[np.ndarray, np.ndarray]:
+        """``(y, H)``; ``H = h_jac(t, x, u)`` when given, else finite differences."""
+        if self.h_jac is None:
+            return super().output_jacobian(x, u, t, method=method)
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.nx,):
+            raise ValueError(f"state x must have {self.nx} elements, got shape {x.shape}")
+        u = self._check_u(u)
+        t = float(t)
+        y = self._output_batch(x[None, :], u, t)[0]
+        H = self._checked(self.h_jac(t, x, u), (self.ny, self.nx), "h_jac(t, x, u)", t, x)
+        return y, H
 
     def propagate_jacobian(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float,
                            method: FDMethod = "central") -> tuple[np.ndarray, np.ndarray]:
