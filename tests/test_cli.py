@@ -190,3 +190,37 @@ def test_demo_end_to_end(tmp_path):
             assert np.mean(np.abs(z) <= 3) >= 0.99, (algorithm, name)
         report = (out / f"report-{algorithm}" / "index.html").read_text()
         assert "outside bounds" not in report and report.count(">consistent<") == 2
+
+
+def _rmse_after(est, meas, settle):
+    keep = est["time"] >= settle
+    names = ["prismatic.s", "prismatic.v", "rev.phi", "rev.w", "revolute2.phi", "revolute2.w"]
+    return np.array([np.sqrt(np.mean((est[n][keep] - meas[f"{n}:true"][keep]) ** 2))
+                     for n in names])
+
+
+@pytest.mark.parametrize("fault", ["spike", "offset"])
+def test_outliers_are_gated_and_the_run_keeps_its_accuracy(work, fault):
+    """One s = 1e30 at t = 3 s, or phi stuck 1000 rad off for 0.5 s from t = 2.5 s: the run
+    completes, reports the gated rows, and the RMSE after 2 s stays within 1.2x of the clean
+    run's (the gate skips exactly the bad samples, so the filter sees one (or 25) fewer)."""
+    from fmukf.io import write_csv
+
+    meas = read_csv(work / "meas.csv")
+    bad = {k: np.array(v, copy=True) for k, v in meas.items()}
+    if fault == "spike":
+        rows = [int(round(3.0 / DT))]
+        bad["s"][rows[0]] = 1e30
+    else:
+        rows = list(range(int(round(2.5 / DT)), int(round(3.0 / DT))))
+        bad["phi"][rows] += 1000.0
+    write_csv(work / f"meas-{fault}.csv", bad)
+    proc = fmukf("run", "ukf.toml", f"meas-{fault}.csv", "-o", f"est-{fault}.csv", cwd=work)
+    assert f"skipped {len(rows)} implausible measurement(s), data rows {rows[0] + 1} (" in \
+        proc.stdout
+    est = read_csv(work / f"est-{fault}.csv")
+    column = "s:gated" if fault == "spike" else "phi:gated"
+    assert np.flatnonzero(est[column]).tolist() == rows
+    clean = _rmse_after(read_csv(work / "est-ukf.csv"), meas, SETTLE)
+    got = _rmse_after(est, meas, SETTLE)
+    assert np.all(got <= 1.2 * clean), (got / clean)

@@ -151,9 +151,16 @@ def test_nees_column_and_consistency(offline, data, estimator):
     lo, hi = stats.chi2.ppf([0.025, 0.975], 2)
     inside = (table["nis"] >= lo) & (table["nis"] <= hi)
     assert summary["nis_in_95"] == pytest.approx(np.mean(inside))
-    half = len(table["time"]) // 2
-    err = table["rev.w"][half:] - data["rev.w:true"][half:]
+    t = table["time"]
+    after = t >= t[0] + 0.2 * (t[-1] - t[0])         # the default settling: 20 % of the run
+    err = table["rev.w"][after] - data["rev.w:true"][after]
+    assert summary["settle_time"] == pytest.approx(0.2 * (t[-1] - t[0]))
     assert summary["rmse:rev.w"] == pytest.approx(np.sqrt(np.mean(err ** 2)))
+    late = offline.summary(settle_time=0.5 * (t[-1] - t[0]))
+    err = table["rev.w"][t >= t[0] + late["settle_time"]] - data["rev.w:true"][
+        t >= t[0] + late["settle_time"]]
+    assert late["rmse:rev.w"] == pytest.approx(np.sqrt(np.mean(err ** 2)))
+    assert summary["gated"] == 0 and "gated_rows" not in summary
 
 
 def test_filter_is_consistent_by_nees_and_nis(crane, spec):

@@ -73,6 +73,21 @@ def test_report_files_and_links_exist(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]
 
 
+def test_gated_measurements_are_marked_and_leave_the_nis_dof(tmp_path):
+    est, meas = synthetic(n=201)
+    gated = np.zeros(201)
+    gated[[50, 120]] = 1.0
+    est["y:gated"] = gated
+    est["nis"] = np.where(gated > 0, np.nan, est["nis"])
+    text = (write_report(est, meas, tmp_path / "r") / "index.html").read_text()
+    assert "Innovation gate" in text and "y: 2 (t = 0.5, 1.2 s)" in text
+    assert "&plusmn;3 sd" in text
+    t, dof = report_module._nis_series(report_module._read_tables(est, meas))
+    assert dof[50] == 0 and dof[51] == 1
+    assert "Innovation gate" not in (write_report(synthetic()[0], None, tmp_path / "s")
+                                     / "index.html").read_text()
+
+
 def test_without_truth_only_outputs_states_and_nis(tmp_path):
     est, _ = synthetic()
     out = write_report(est, None, tmp_path / "r")

@@ -133,16 +133,21 @@ def cmd_simulate(args) -> int:
 
 
 def _print_run_summary(summary: dict) -> None:
+    from fmukf.settling import describe
+
     parts = [f"{summary.get('algorithm', '?')}: {summary.get('samples', '?')} samples"]
     if "mean_nis" in summary and math.isfinite(summary["mean_nis"]):
         parts.append(f"mean NIS {summary['mean_nis']:.3g} (dof {summary.get('nis_dof', '?')})")
     if "mean_nees" in summary:
         parts.append(f"mean NEES {summary['mean_nees']:.3g}")
     print(", ".join(parts))
+    if summary.get("gated"):
+        print(f"innovation gate: skipped {summary['gated']} implausible measurement(s), data "
+              f"rows {summary['gated_rows']} (marked in the '<output>:gated' columns)")
     rmse = {k[len("rmse:"):]: v for k, v in summary.items() if k.startswith("rmse:")}
     if rmse:
         width = max(len(k) for k in rmse)
-        print("RMSE over the second half of the run:")
+        print(f"RMSE {describe(summary['settle_time'])}:")
         for name, value in rmse.items():
             print(f"  {name:<{width}}  {value:.4g}")
 
@@ -157,15 +162,17 @@ def cmd_run(args) -> int:
     result = estimator.run(data, progress=_progress_wanted(), source=str(args.data))
     write_csv(out, result.to_table())
     print(f"wrote {out}")
-    _print_run_summary(result.summary())
+    _print_run_summary(result.summary(args.settle_time))
     return 0
 
 
 def _print_metrics(metrics) -> None:
+    from fmukf.settling import describe
+
     if metrics.variables:
         width = max(len(v.name) for v in metrics.variables)
-        print(f"after settling (t >= t0 + {metrics.settle_time:g} s):")
-        print(f"  {'variable':<{width}}  {'RMSE':>10}  {'mean sd':>10}  {'in +-3sd':>8}")
+        print(f"{describe(metrics.settle_time)}:")
+        print(f"  {'variable':<{width}}  {'RMSE':>10}  {'mean sd':>10}  {'in ±3 sd':>8}")
         for v in metrics.variables:
             print(f"  {v.name:<{width}}  {v.rmse:>10.4g}  {v.mean_sd:>10.4g}  "
                   f"{100 * v.inside_3sd:>7.1f}%")
@@ -201,6 +208,9 @@ def cmd_demo(args) -> int:
 
 
 # ---- the parser -----------------------------------------------------------------------
+
+SETTLE_HELP = ("seconds skipped at the start for RMSE and consistency figures (default: the "
+               "first 20 %% of the run; the same rule in run, report and demo)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -289,19 +299,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("data", metavar="MEASUREMENTS.csv", help="data: the columns the spec names")
     p.add_argument("-o", "--output", required=True, metavar="ESTIMATES.csv",
                    help="CSV file to write")
+    p.add_argument("--settle-time", type=_finite, metavar="S", help=SETTLE_HELP)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("report", parents=[common], help="plot estimates into an HTML report",
                        description="Write PNG figures and index.html: measured vs estimated "
-                                   "outputs, states with +-3 sd bands and truth, errors, RMSE "
+                                   "outputs, states with ±3 sd bands and truth, errors, RMSE "
                                    "after settling, NEES / NIS against chi-square bounds.")
     p.add_argument("estimates", metavar="ESTIMATES.csv", help="output of 'fmukf run'")
     p.add_argument("--measurements", metavar="MEASUREMENTS.csv",
                    help="measured outputs and ':true' columns (e.g. from 'fmukf simulate')")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="report folder")
-    p.add_argument("--settle-time", type=_finite, metavar="S",
-                   help="seconds skipped at the start for RMSE and consistency (default: "
-                        "the first 20 %% of the run)")
+    p.add_argument("--settle-time", type=_finite, metavar="S", help=SETTLE_HELP)
     p.add_argument("--title", help="report title")
     p.set_defaults(func=cmd_report)
 

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from fmukf.io import atomic_folder
+from fmukf.settling import DEFAULT_SETTLE_FRACTION, describe
 
 __all__ = ["run_demo", "STOP", "SAMPLE_TIME", "STEP", "FORCE", "NOISE", "PROCESS_NOISE",
            "GUESS_ERROR", "SETTLE_TIME"]
@@ -48,8 +49,9 @@ PROCESS_NOISE = {"prismatic.s": 1e-4, "prismatic.v": 1e-3, "rev.phi": 1e-4, "rev
 """Process noise sd per sample: positions [m], [rad]; velocities [m/s], [rad/s]."""
 GUESS_ERROR = {"prismatic.s": 0.2, "rev.phi": 0.15, "revolute2.phi": -0.15}
 """How far the filters' initial guess is off the true start state [m], [rad]."""
-SETTLE_TIME = 2.0
-"""Seconds skipped before RMSE and consistency are judged."""
+SETTLE_TIME = DEFAULT_SETTLE_FRACTION * STOP
+"""Seconds skipped before RMSE and consistency are judged: the rule of
+:mod:`fmukf.settling` that ``fmukf run`` and ``fmukf report`` apply by default."""
 SEED = 1
 """Seed of the simulated noise."""
 
@@ -141,7 +143,7 @@ def summary_lines(states, x_true, spec, results) -> list[str]:
     head = f"  {'state':<{width}}  {'true x0':>9}  {'guess':>9}"
     for alg in results:
         head += f"  {alg.upper() + ' RMSE':>10}"
-    lines = [f"RMSE after {SETTLE_TIME:g} s of settling:", head]
+    lines = [f"RMSE {describe(SETTLE_TIME)}:", head]
     for n in states:
         line = f"  {n:<{width}}  {x_true[n]:>9.4g}  {spec.state(n).init:>9.4g}"
         for alg in results:

@@ -47,6 +47,7 @@ from fmukf.filters import (
 from fmukf.fmu import load_fmu_model
 from fmukf.io import check_time
 from fmukf.models.base import Model
+from fmukf.settling import settled
 from fmukf.spec import ADAPTIVE_ALPHA, ADAPTIVE_INTEGRATORS, MIN_ADAPTIVE_ALPHA, FilterSpec
 from fmukf.toml_document import format_key
 
@@ -518,12 +519,13 @@ class EstimatorRun:
             table["nees"] = nees
         return table
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self, settle_time: float | None = None) -> dict[str, Any]:
         """Figures of the run: ``samples``, ``mean_nis`` (``nis_dof`` = most outputs measured
         at once), ``nis_in_95`` (share of samples inside the two-sided 95 % chi-square
-        interval of their measured count), ``log_likelihood`` and, with the truth known,
-        ``mean_nees``, ``nees_in_95`` and ``rmse:<state>`` over the second half of the run
-        (after settling)."""
+        interval of their measured count), ``log_likelihood``, ``gated`` (measurements the
+        innovation gate skipped; with ``gated_rows``, the first data rows) and, with the
+        truth known, ``mean_nees``, ``nees_in_95`` and ``rmse:<state>`` after settling
+        (:mod:`fmukf.settling`; ``settle_time`` in the result)."""
         table = self.result.to_table()
         out: dict[str, Any] = {"algorithm": self.algorithm, "samples": int(len(table["time"]))}
         nis = np.asarray(table["nis"], dtype=float)
@@ -549,8 +551,8 @@ class EstimatorRun:
             lo, hi = stats.chi2.ppf([0.025, 0.975], nx)
             out["mean_nees"] = float(np.mean(nees))
             out["nees_in_95"] = float(np.mean((nees >= lo) & (nees <= hi)))
-            half = len(nees) // 2
+            after, out["settle_time"] = settled(self.result.times, settle_time)
             for i, name in enumerate(self.state_names):
-                err = np.asarray(table[name])[half:] - self.truth[half:, i]
+                err = np.asarray(table[name])[after] - self.truth[after, i]
                 out[f"rmse:{name}"] = float(np.sqrt(np.mean(err ** 2)))
         return out

@@ -32,12 +32,11 @@ from scipy.stats import chi2
 
 from fmukf.errors import DataError
 from fmukf.io import atomic_folder
+from fmukf.settling import DEFAULT_SETTLE_FRACTION, settled
 
 __all__ = ["ConsistencyStat", "ReportMetrics", "VariableMetrics", "report_metrics",
            "write_report", "DEFAULT_SETTLE_FRACTION"]
 
-#: Without ``settle_time``, metrics skip this fraction of the run at its start.
-DEFAULT_SETTLE_FRACTION = 0.2
 
 
 @dataclass(frozen=True)
@@ -104,6 +103,11 @@ class _Tables:
         if self.meas is not None and key in self.meas:
             return _on_grid(self.meas_time, np.asarray(self.meas[key], float), self.time)
         return None
+
+    def gated(self, name: str) -> np.ndarray | None:
+        """Samples where the innovation gate skipped output ``name`` (None: no column)."""
+        key = f"{name}:gated"
+        return None if key not in self.est else np.asarray(self.est[key], float) > 0
 
     def measured(self, name: str) -> tuple[np.ndarray, np.ndarray] | None:
         if self.meas is not None and name in self.meas:
@@ -186,23 +190,13 @@ def _nis_series(tab: _Tables) -> tuple[np.ndarray, np.ndarray] | None:
     dof = np.zeros(tab.time.size)
     for n in tab.outputs:
         dof += np.isfinite(np.asarray(tab.est[f"{n}:innovation"], float))
+        if f"{n}:gated" in tab.est:        # gated elements keep their innovation, not in NIS
+            dof -= np.asarray(tab.est[f"{n}:gated"], float) > 0
     return np.asarray(tab.est["nis"], float), dof
 
 
-def _settle_time(tab: _Tables, settle_time: float | None) -> float:
-    if settle_time is None:
-        return DEFAULT_SETTLE_FRACTION * float(tab.time[-1] - tab.time[0])
-    if not (math.isfinite(settle_time) and settle_time >= 0):
-        raise DataError(f"settle_time must be finite and >= 0 s, got {settle_time!r}")
-    return float(settle_time)
-
-
 def _metrics(tab: _Tables, settle_time: float | None) -> ReportMetrics:
-    settle = _settle_time(tab, settle_time)
-    after = tab.time >= tab.time[0] + settle
-    if not np.any(after):
-        raise DataError(f"settle_time {settle!r} s leaves no samples (the estimates span "
-                        f"{float(tab.time[-1] - tab.time[0])!r} s)")
+    after, settle = settled(tab.time, settle_time)
     rows = []
     for kind, names in (("state", tab.states), ("output", tab.outputs)):
         for n in names:
@@ -254,12 +248,17 @@ def _band(ax, t, mean, sd, color, label="estimate"):
     if sd is not None:
         sd = np.asarray(sd, float)
         ax.fill_between(t, mean - 3 * sd, mean + 3 * sd, color=color, alpha=0.2, lw=0,
-                        label="+-3 sd")
+                        label="±3 sd")
+
+
+def _legend_outside(ax) -> None:
+    """The legend right of the axes, never over the data."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, borderaxespad=0.0)
 
 
 def _plot_estimates(tab: _Tables, names: list[str], path: Path, *, color: str, title: str,
                     measured: bool) -> None:
-    """One panel per variable: estimate with its +-3 sd band, truth, and the measurements."""
+    """One panel per variable: estimate with its ±3 sd band, truth, and the measurements."""
     fig, axes = _figure(len(names))
     for ax, n in zip(axes, names):
         meas = tab.measured(n) if measured else None
@@ -270,7 +269,12 @@ def _plot_estimates(tab: _Tables, names: list[str], path: Path, *, color: str, t
         if truth is not None:
             ax.plot(tab.time, truth, "--", color="k", lw=1.0, label="true")
         ax.set_ylabel(n)
-        ax.legend(loc="upper right", fontsize=7, ncols=4 if measured else 3)
+        gated = tab.gated(n) if measured else None
+        if gated is not None and gated.any():
+            y = np.asarray(tab.est[n], float)
+            ax.plot(tab.time[gated], y[gated], "x", ms=6, color="C3",
+                    label="gated (measurement skipped)")
+        _legend_outside(ax)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(title)
     fig.savefig(path, dpi=90)
@@ -285,10 +289,10 @@ def _plot_errors(tab: _Tables, names: list[str], path: Path) -> None:
         if sd is not None:
             sd = np.asarray(sd, float)
             ax.fill_between(tab.time, -3 * sd, 3 * sd, color="C3", alpha=0.15, lw=0,
-                            label="+-3 sd")
+                            label="±3 sd")
         ax.axhline(0.0, color="k", lw=0.5)
         ax.set_ylabel(n)
-        ax.legend(loc="upper right", fontsize=7, ncols=2)
+        _legend_outside(ax)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle("Estimation errors (estimate - true)")
     fig.savefig(path, dpi=90)
@@ -298,14 +302,15 @@ def _plot_consistency(tab: _Tables, series: list[tuple[str, np.ndarray, np.ndarr
                       settle: float, path: Path) -> None:
     fig, axes = _figure(len(series))
     for ax, (name, values, dof) in zip(axes, series):
+        d = np.where(dof > 0, dof, np.nan)
+        ax.fill_between(tab.time, chi2.ppf(0.025, d), chi2.ppf(0.975, d), color="C2",
+                        alpha=0.18, lw=0, label="χ² 95% band")
+        ax.plot(tab.time, d, color="C2", lw=1.0, label="expected mean (dof)")
         ax.semilogy(tab.time, np.where(values > 0, values, np.nan), ".", ms=2.5, color="C0",
                     label=name)
-        d = np.where(dof > 0, dof, np.nan)
-        ax.plot(tab.time, chi2.ppf(0.025, d), color="C2", lw=1.0, label="chi2 95% bounds")
-        ax.plot(tab.time, chi2.ppf(0.975, d), color="C2", lw=1.0)
         ax.axvline(tab.time[0] + settle, color="0.5", ls=":", lw=1.0, label="settled")
         ax.set_ylabel(name)
-        ax.legend(loc="upper right", fontsize=7, ncols=3)
+        _legend_outside(ax)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle("Filter consistency")
     fig.savefig(path, dpi=90)
@@ -323,10 +328,29 @@ def _num(x: float) -> str:
     return "-" if not math.isfinite(x) else f"{x:.4g}"
 
 
-def _html(title: str, metrics: ReportMetrics, figures: list[tuple[str, str]]) -> str:
+def _gated_note(tab: _Tables) -> str:
+    """One paragraph naming the measurements the innovation gate skipped ("" for none)."""
+    e = html.escape
+    items = []
+    for n in tab.outputs:
+        gated = tab.gated(n)
+        if gated is not None and gated.any():
+            times = ", ".join(f"{t:.4g}" for t in tab.time[gated][:5])
+            more = " ..." if gated.sum() > 5 else ""
+            items.append(f"{e(n)}: {int(gated.sum())} (t = {times}{more} s)")
+    if not items:
+        return ""
+    return ("<p class='gated'><b>Innovation gate</b>: measurements skipped as implausible "
+            "(marked &times; in the outputs figure): " + "; ".join(items) + ".</p>")
+
+
+def _html(title: str, metrics: ReportMetrics, figures: list[tuple[str, str]],
+          gated: str = "") -> str:
     e = html.escape
     parts = [f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>{e(title)}</title>"
              f"<style>{_CSS}</style></head><body>", f"<h1>{e(title)}</h1>"]
+    if gated:
+        parts.append(gated)
     if metrics.variables:
         parts.append(f"<h2>Errors after settling (t &ge; t<sub>0</sub> + "
                      f"{metrics.settle_time:.4g} s)</h2><table><tr><th>variable</th>"
@@ -362,8 +386,8 @@ def write_report(estimates: Mapping[str, np.ndarray],
                  sources: tuple[str, str] = ("estimates", "measurements")) -> Path:
     """Write PNG figures and ``index.html`` into ``out_dir``; return its path.
 
-    Figures: ``outputs.png`` (measured vs estimated outputs, +-3 sd), ``states.png``
-    (each state with its +-3 sd band and the truth where known), ``errors.png``
+    Figures: ``outputs.png`` (measured vs estimated outputs, ±3 sd), ``states.png``
+    (each state with its ±3 sd band and the truth where known), ``errors.png``
     (estimate minus truth, where truth is known) and ``consistency.png`` (NEES
     and NIS against chi-square 95 % bounds). ``index.html`` shows them with the
     tables of :func:`report_metrics` (``settle_time`` and ``sources`` as there).
@@ -383,8 +407,8 @@ def write_report(estimates: Mapping[str, np.ndarray],
             figures.append(("Measured and estimated outputs", "outputs.png"))
         if tab.states:
             _plot_estimates(tab, tab.states, tmp / "states.png", color="C1",
-                            title="State estimates with +-3 sd bands", measured=False)
-            figures.append(("State estimates (+-3 sd) and truth", "states.png"))
+                            title="State estimates with ±3 sd bands", measured=False)
+            figures.append(("State estimates (±3 sd) and truth", "states.png"))
         with_truth = [n for n in tab.states + tab.outputs if tab.truth(n) is not None]
         if with_truth:
             _plot_errors(tab, with_truth, tmp / "errors.png")
@@ -399,5 +423,5 @@ def write_report(estimates: Mapping[str, np.ndarray],
         if series:
             _plot_consistency(tab, series, metrics.settle_time, tmp / "consistency.png")
             figures.append(("NEES and NIS against chi-square 95 % bounds", "consistency.png"))
-        (tmp / "index.html").write_text(_html(title, metrics, figures), encoding="utf-8")
+        (tmp / "index.html").write_text(_html(title, metrics, figures, _gated_note(tab)), encoding="utf-8")
     return out_dir
