@@ -29,7 +29,7 @@ class _Parser(argparse.ArgumentParser):
     """An ArgumentParser whose mistakes are one line on stderr and exit status 2."""
 
     def error(self, message: str):  # noqa: D401 - argparse hook
-        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 # ---- argument types ------------------------------------------------------------------
@@ -76,15 +76,23 @@ def _pairs(items, option: str, numeric: bool) -> dict:
     return out
 
 
-def _output_file(path: str) -> Path:
-    """The ``-o`` file: its folder must exist and it must not be a folder."""
-    from fmukf.io import output_folder
+def _output_file(path: str, inputs: Sequence = ()) -> Path:
+    """The ``-o`` file: its folder must exist, it must not be a folder nor one of ``inputs``."""
+    from fmukf.io import check_output_not_input, output_folder
 
     p = Path(path)
     if p.is_dir():
         raise DataError(f"output {p} is a folder; give a file name")
     output_folder(p)
+    check_output_not_input(p, inputs)
     return p
+
+
+def _data_file(path: str, what: str = "data file") -> Path:
+    """An input table: a regular file (never a device or FIFO, which would block)."""
+    from fmukf.io import check_input_file
+
+    return check_input_file(path, what)
 
 
 def _progress_wanted() -> bool:
@@ -97,7 +105,7 @@ def _progress_wanted() -> bool:
 def cmd_init(args) -> int:
     from fmukf.spec import FilterSpec
 
-    out = _output_file(args.output)
+    out = _output_file(args.output, [args.fmu])
     if out.exists() and not args.force:
         raise DataError(f"{out} exists; pass --force to overwrite it")
     spec = FilterSpec.from_fmu(args.fmu, algorithm=args.algorithm, sample_time=args.sample_time,
@@ -115,7 +123,7 @@ def cmd_simulate(args) -> int:
     from fmukf.io import write_csv
     from fmukf.simulate import simulate
 
-    out = _output_file(args.output)
+    out = _output_file(args.output, [args.fmu])
     inputs = _pairs(args.input, "--input", numeric=False)
     noise = _pairs(args.noise, "--noise", numeric=True)
     process_noise = _pairs(args.process_noise, "--process-noise", numeric=True)
@@ -156,10 +164,13 @@ def cmd_run(args) -> int:
     from fmukf.estimator import Estimator
     from fmukf.io import read_csv, write_csv
 
-    out = _output_file(args.output)
+    out = _output_file(args.output, [args.spec, args.data])
+    data_path = _data_file(args.data)
     estimator = Estimator.from_spec(args.spec)
-    data = read_csv(args.data)
-    result = estimator.run(data, progress=_progress_wanted(), source=str(args.data))
+    _output_file(args.output, [estimator.spec.fmu_path])
+    data = read_csv(data_path)
+    result = estimator.run(data, progress=_progress_wanted(), source=str(args.data),
+                           allow_gaps=args.allow_gaps)
     write_csv(out, result.to_table())
     print(f"wrote {out}")
     _print_run_summary(result.summary(args.settle_time))
@@ -187,8 +198,12 @@ def cmd_report(args) -> int:
     from fmukf.io import read_csv
     from fmukf.report import report_metrics, write_report
 
-    estimates = read_csv(args.estimates)
-    measurements = None if args.measurements is None else read_csv(args.measurements)
+    from fmukf.io import check_output_not_input
+
+    check_output_not_input(args.output, [args.estimates, args.measurements])
+    estimates = read_csv(_data_file(args.estimates, "estimates file"))
+    measurements = (None if args.measurements is None
+                    else read_csv(_data_file(args.measurements, "measurements file")))
     sources = (str(args.estimates), str(args.measurements))
     metrics = report_metrics(estimates, measurements, settle_time=args.settle_time,
                              sources=sources)
@@ -300,6 +315,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", required=True, metavar="ESTIMATES.csv",
                    help="CSV file to write")
     p.add_argument("--settle-time", type=_finite, metavar="S", help=SETTLE_HELP)
+    p.add_argument("--allow-gaps", action="store_true",
+                   help="restart the filter from the spec's initial estimate after each time "
+                        "gap of more than 100 filter periods (default: such data are refused "
+                        "before integration, naming the rows)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("report", parents=[common], help="plot estimates into an HTML report",
@@ -332,9 +351,23 @@ def _version() -> str:
     return f"fmukf {__version__}"
 
 
+MAX_MESSAGE = 600
+"""Longest error line printed; a longer one (a huge offending value) is cut in the middle."""
+
+
 def _one_line(exc: BaseException) -> str:
-    text = str(exc) or type(exc).__name__
-    return " ".join(text.split())
+    text = " ".join((str(exc) or type(exc).__name__).split())
+    if len(text) > MAX_MESSAGE:
+        half = MAX_MESSAGE // 2
+        text = f"{text[:half]} ... {text[-half:]}"
+    return text
+
+
+def _inputs_of(args) -> str:
+    """The files a command was given, for messages about failures fmukf did not foresee."""
+    files = [str(getattr(args, k)) for k in ("spec", "data", "fmu", "estimates", "measurements")
+             if getattr(args, k, None) is not None]
+    return f" (inputs: {', '.join(files)})" if files else ""
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -349,7 +382,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 warnings.showwarning = _warning_line
             return args.func(args)
     except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
+        print(f"{prog}: interrupted; nothing was written", file=sys.stderr)
         return 130
     except CommandLineError as exc:
         if verbose:
@@ -364,8 +397,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except Exception as exc:  # a failure fmukf did not anticipate: say so, briefly
         if verbose:
             traceback.print_exc()
-        print(f"{prog}: error: {type(exc).__name__}: {_one_line(exc)} (run with --verbose "
-              f"for the traceback)", file=sys.stderr)
+        print(f"{prog}: error: unexpected {type(exc).__name__}: {_one_line(exc)}"
+              f"{_inputs_of(args)}; run with --verbose for the traceback", file=sys.stderr)
         return 1
 
 

@@ -62,6 +62,10 @@ DEFAULT_ALPHA = inspect.signature(UKF).parameters["alpha"].default
 SAMPLE_TIME_TOLERANCE = 0.01
 """Relative mismatch between the data's median time step and ``sample_time`` that warns."""
 
+GAP_FACTOR = 100.0
+"""A time step between the rows a filter uses longer than this many filter periods is a gap:
+reported before integration (:meth:`Estimator.run`), or, when allowed, a filter restart."""
+
 
 def _load_model(spec: FilterSpec) -> Model:
     integ = spec.integrator
@@ -401,26 +405,70 @@ class Estimator:
                           f"and adds Q once per filter period", RuntimeWarning, stacklevel=3)
 
     def run(self, data: Mapping[str, np.ndarray], progress: bool = False,
-            source: str = "data") -> EstimatorRun:
-        """Offline pass over a table (columns by name); does not touch the online state."""
+            source: str = "data", allow_gaps: bool = False) -> EstimatorRun:
+        """Offline pass over a table (columns by name); does not touch the online state.
+
+        Before any integration, a time gap between used rows of more than
+        :data:`GAP_FACTOR` filter periods raises :class:`DataError` naming the rows and
+        the integrator steps it would take; with ``allow_gaps`` the filter restarts
+        from the spec's initial estimate after each gap instead.
+        """
         time, U, Y, R = self._arrays(data, source)
-        rows = np.arange(0, time.shape[0], self.spec.sample_factor)
-        flt = self.new_filter(t0=float(time[0]))
+        factor = self.spec.sample_factor
+        if factor > time.shape[0]:
+            raise DataError(f"{source}: sample_factor = {factor} (the spec's [filter] "
+                            f"sample_factor) exceeds the data's {time.shape[0]} rows; the "
+                            f"filter would use only the first row")
+        rows = np.arange(0, time.shape[0], factor)
+        starts = self._segments(time[rows], source, allow_gaps)
         R = None if R is None else R[rows]
+        bar = None
         if progress:
             from tqdm.auto import tqdm
 
-            with tqdm(total=rows.shape[0], desc=f"{self.spec.algorithm} filter", unit="sample",
-                      disable=None, leave=False) as bar:
-                result = run_filter(_CountingFilter(flt, bar), time[rows], U[rows], Y[rows], R)
-        else:
-            result = run_filter(flt, time[rows], U[rows], Y[rows], R)
+            bar = tqdm(total=rows.shape[0], desc=f"{self.spec.algorithm} filter", unit="sample",
+                       disable=None, leave=False)
+        try:
+            parts = []
+            for a, b in zip(starts, list(starts[1:]) + [rows.shape[0]]):
+                seg = rows[a:b]
+                flt = self.new_filter(t0=float(time[seg[0]]))
+                parts.append(run_filter(flt if bar is None else _CountingFilter(flt, bar),
+                                        time[seg], U[seg], Y[seg], None if R is None else R[a:b]))
+        finally:
+            if bar is not None:
+                bar.close()
+        result = parts[0] if len(parts) == 1 else _concatenate(parts)
         truth = None
         true_cols = [n + TRUE_SUFFIX for n in self.state_names]
         if all(c in data for c in true_cols):
             truth = np.column_stack([_numeric(data[c], c, source)[rows] for c in true_cols])
         return EstimatorRun(result, self.state_names, self.output_names, rows, truth,
                             self.spec.algorithm, self._output_stds(result, U[rows]))
+
+    def _segments(self, t: np.ndarray, source: str, allow_gaps: bool) -> list[int]:
+        """Indices (into the used rows) where the filter starts: 0 and, with ``allow_gaps``,
+        after each gap; without it a gap raises :class:`DataError`."""
+        if t.shape[0] < 2:
+            return [0]
+        dt = np.diff(t)
+        period = self.spec.filter_period or float(np.median(dt))
+        gaps = np.flatnonzero(dt > GAP_FACTOR * period)
+        if gaps.size == 0:
+            return [0]
+        if allow_gaps:
+            return [0] + [int(k) + 1 for k in gaps]
+        k = int(gaps[0])
+        f = self.spec.sample_factor
+        step = self.spec.integrator.step
+        cost = (f"; predicting across it would take {dt[k] / step:.3g} integrator steps "
+                f"(integrator.step = {step:g} s)" if step else "")
+        raise DataError(f"{source}: a time gap of {dt[k]:.6g} s between data rows "
+                        f"{k * f + 1} and {(k + 1) * f + 1} (t = {t[k]:.6g} s and "
+                        f"{t[k + 1]:.6g} s), {dt[k] / period:.3g} times the filter period "
+                        f"{period:g} s{cost}; {gaps.size} such gap(s) in all. Remove or "
+                        f"split the data there, or allow gaps (fmukf run --allow-gaps, "
+                        f"Estimator.run(allow_gaps=True)) to restart the filter after each")
 
     def _output_stds(self, result: FilterRun, U: np.ndarray) -> np.ndarray:
         """``sqrt(diag(H P H^T))`` per sample, ``H = dh/dx`` at the posterior mean: the
@@ -452,6 +500,16 @@ class _CountingFilter:
         res = self._filter.step(*args, **kwargs)
         self._bar.update(1)
         return res
+
+
+def _concatenate(parts: list[FilterRun]) -> FilterRun:
+    """One :class:`FilterRun` from consecutive runs (a filter restarted after gaps)."""
+    fields = ("times", "means", "covs", "stds", "outputs", "innovations", "innovation_covs",
+              "nis", "nis_dof", "log_likelihoods")
+    stacked = {f: np.concatenate([getattr(p, f) for p in parts]) for f in fields}
+    return FilterRun(**stacked, state_names=parts[0].state_names,
+                     output_names=parts[0].output_names,
+                     gated=np.concatenate([p.gated for p in parts]))
 
 
 def _numeric(values, column: str, source: str) -> np.ndarray:

@@ -35,7 +35,9 @@ __all__ = [
     "atomic_folder",
     "atomic_open",
     "atomic_write_text",
+    "check_input_file",
     "check_time",
+    "check_output_not_input",
     "output_folder",
     "read_csv",
     "require_columns",
@@ -64,6 +66,62 @@ def output_folder(path: str | os.PathLike) -> Path:
     if not folder.is_dir():
         raise DataError(f"cannot write {path}: folder {folder} does not exist")
     return folder
+
+
+def check_input_file(path: str | os.PathLike, what: str = "input file",
+                     folder_marker: str | None = None) -> Path:
+    """``path`` if it is a regular file (or, with ``folder_marker``, a folder holding that
+    file); :class:`DataError` otherwise, decided from ``stat`` alone, before any read.
+
+    A device (``/dev/zero``), a FIFO or a socket would make a reader block or read
+    forever; they are refused at once.
+    """
+    import stat
+
+    path = Path(path)
+    try:
+        mode = path.stat().st_mode
+    except FileNotFoundError:
+        raise DataError(f"{what} {path} does not exist") from None
+    except OSError as exc:
+        raise DataError(f"{what} {path} cannot be read: {exc.strerror or exc}") from None
+    if stat.S_ISREG(mode):
+        return path
+    if stat.S_ISDIR(mode):
+        if folder_marker is not None:
+            if (path / folder_marker).is_file():
+                return path
+            raise DataError(f"{what} {path} is a folder without {folder_marker}, so not an "
+                            f"extracted FMU; give the .fmu file or its extracted folder")
+        raise DataError(f"{what} {path} is a folder; give a file")
+    kind = ("a FIFO (named pipe)" if stat.S_ISFIFO(mode) else
+            "a character device" if stat.S_ISCHR(mode) else
+            "a block device" if stat.S_ISBLK(mode) else
+            "a socket" if stat.S_ISSOCK(mode) else "not a regular file")
+    raise DataError(f"{what} {path} is {kind}, not a regular file; refusing to read it")
+
+
+def check_output_not_input(output: str | os.PathLike, inputs: Iterable[str | os.PathLike],
+                           option: str = "-o") -> None:
+    """Refuse an output that is one of the inputs (same path, hard link or symlink) or, for
+    an output folder, one that holds an input; raise :class:`DataError` before any write."""
+    out = Path(output)
+    out_resolved = out.resolve()
+    for item in inputs:
+        if item is None:
+            continue
+        src = Path(item)
+        if not src.exists():
+            continue
+        same = out.exists() and os.path.samefile(out, src)
+        inside = out.is_dir() and out_resolved in src.resolve().parents
+        if same or out_resolved == src.resolve() or inside:
+            how = ("holds the input" if inside else
+                   "is a symbolic link to the input" if out.is_symlink() else
+                   "is the input" if out_resolved == src.resolve() else
+                   "is a hard link to the input")
+            raise DataError(f"{option} {out} {how} {src}; writing there would destroy it. "
+                            f"Choose another output name (nothing was written)")
 
 
 @contextlib.contextmanager

@@ -116,6 +116,8 @@ ADAPTIVE_ALPHA = 0.5
 MIN_ADAPTIVE_ALPHA = 0.1
 """Smallest ``alpha`` that :class:`fmukf.estimator.Estimator` accepts without a warning
 for an unscented filter on an adaptive integrator."""
+MAX_STEPS = 1e5
+"""Most fixed integrator steps per filter period a spec may ask for."""
 ADAPTIVE_INTEGRATORS: tuple[str, ...] = ("cvode",)
 """Integrators whose step sequence depends on the state (noise in each sigma point)."""
 
@@ -525,7 +527,7 @@ def _table(d: Mapping, key: str, path: tuple[str, ...], loc: KeyLocator, require
     value = d[key]
     if not isinstance(value, Mapping):
         raise SpecError(loc.at(path + (key,), f"must be a table, got {type(value).__name__} "
-                                              f"{value!r}"))
+                                              f"{_short(value)}"))
     return value
 
 
@@ -540,7 +542,7 @@ def _scalar(d: Mapping, key: str, path: tuple[str, ...], loc: KeyLocator, kind: 
     ok = (not isinstance(value, bool) and isinstance(value, (int, float))) if kind == "number" \
         else isinstance(value, str)
     if not ok:
-        raise SpecError(loc.at(path + (key,), f"must be a {kind}, got {value!r}"))
+        raise SpecError(loc.at(path + (key,), f"must be a {kind}, got {_short(value)}"))
     return float(value) if kind == "number" else value
 
 
@@ -570,7 +572,7 @@ def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source:
     factor = flt.get("sample_factor", 1)
     if isinstance(factor, bool) or not isinstance(factor, int):
         raise SpecError(loc.at(("filter", "sample_factor"),
-                               f"must be a whole number >= 1, got {factor!r}"))
+                               f"must be a whole number >= 1, got {_short(factor)}"))
 
     mats = _table(d, "matrices", (), loc, False)
     _check_keys(mats, ("matrices",), _KEYS[("matrices",)], loc)
@@ -593,7 +595,7 @@ def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source:
     for name, t in states_table.items():
         p = ("states", name)
         if not isinstance(t, Mapping):
-            raise SpecError(loc.at(p, f"must be a table with init, Q, P0, got {t!r}"))
+            raise SpecError(loc.at(p, f"must be a table with init, Q, P0, got {_short(t)}"))
         _check_keys(t, p, _KEYS[("states", "*")], loc)
         states.append(StateSpec(name, init=_number(t, "init", p, loc),
                                 Q=diagonal(t, name, "Q", p), P0=diagonal(t, name, "P0", p),
@@ -603,7 +605,7 @@ def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source:
     for name, t in outputs_table.items():
         p = ("outputs", name)
         if not isinstance(t, Mapping):
-            raise SpecError(loc.at(p, f"must be a table with R and column, got {t!r}"))
+            raise SpecError(loc.at(p, f"must be a table with R and column, got {_short(t)}"))
         _check_keys(t, p, _KEYS[("outputs", "*")], loc)
         column = _string(t, "column", p, loc, required=False, default=name)
         gate = t.get("gate")
@@ -618,7 +620,7 @@ def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source:
     for name, t in _table(d, "inputs", (), loc, False).items():
         p = ("inputs", name)
         if not isinstance(t, Mapping):
-            raise SpecError(loc.at(p, f"must be a table with column or value, got {t!r}"))
+            raise SpecError(loc.at(p, f"must be a table with column or value, got {_short(t)}"))
         _check_keys(t, p, _KEYS[("inputs", "*")], loc)
         value = _number(t, "value", p, loc, required=False)
         column = _string(t, "column", p, loc, required=False,
@@ -737,7 +739,7 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
                                    f"{', '.join(valid_options)}"))
         if not isinstance(value, (bool, int, float, str)):
             raise SpecError(loc.at(("filter", "options", key),
-                                   f"must be a number, boolean or string, got {value!r}"))
+                                   f"must be a number, boolean or string, got {_short(value)}"))
     _positive(spec.sample_time, ("filter", "sample_time"), loc,
               "a positive finite number of seconds")
     if isinstance(spec.sample_factor, bool) or not isinstance(spec.sample_factor, int) \
@@ -760,6 +762,14 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
                                "method \"fmu\" (the Co-Simulation FMU's own solver) needs mode "
                                "\"auto\", \"cs\" or \"cs-set-states\", not \"me\""))
     _positive(integ.step, ("integrator", "step"), loc, "a positive finite number of seconds")
+    period = spec.filter_period
+    if integ.step is not None and period is not None and period / integ.step > MAX_STEPS:
+        raise SpecError(loc.at(("integrator", "step"),
+                               f"step = {integ.step:g} s makes {period / integ.step:.3g} "
+                               f"integrator steps per filter period ({period:g} s = "
+                               f"sample_factor x sample_time), more than {MAX_STEPS:g}: a run "
+                               f"would take hours; use a step near sample_time / 10 "
+                               f"({period / 10:g} s)"))
     _positive(integ.rtol, ("integrator", "rtol"), loc)
     _positive(integ.atol, ("integrator", "atol"), loc)
     if not isinstance(spec.time_column, str) or not spec.time_column:

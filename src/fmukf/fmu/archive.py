@@ -13,9 +13,11 @@ import sys
 import tempfile
 import weakref
 import zipfile
+import zlib
 from pathlib import Path, PurePosixPath
 
 from fmukf.errors import FMUError
+from fmukf.fmu.limits import check_fmu_path, check_members, corrupt
 
 
 def platform_folders(fmi_version: str) -> tuple[str, ...]:
@@ -47,6 +49,7 @@ def safe_extract(archive: Path, target: Path) -> None:
     """Extract ``archive`` into ``target``, checking every member name first."""
     target = target.resolve()
     with zipfile.ZipFile(archive) as zf:
+        check_members(archive, zf)
         infos = zf.infolist()
         for info in infos:
             check_member_name(archive, info.filename)
@@ -54,17 +57,18 @@ def safe_extract(archive: Path, target: Path) -> None:
             if dest != target and target not in dest.parents:
                 raise FMUError(f"{archive}: archive member {info.filename!r} resolves to {dest}, "
                                f"outside the extraction folder {target}")
-        for info in infos:
-            zf.extract(info, target)
+        try:
+            for info in infos:
+                zf.extract(info, target)
+        except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
+            raise corrupt(archive, exc) from exc
 
 
 class FmuArchive:
     """The files of one FMU on disk (extracted from a ``.fmu`` or an existing folder)."""
 
     def __init__(self, path: str | Path):
-        path = Path(path)
-        if not path.exists():
-            raise FMUError(f"FMU file {path} does not exist")
+        path = check_fmu_path(Path(path))
         self.source = path
         if path.is_dir():
             self.directory = path

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import warnings
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -22,6 +23,7 @@ from typing import Any, Mapping
 from xml.etree import ElementTree
 
 from fmukf.errors import FMUError
+from fmukf.fmu.limits import check_fmu_path, check_members, corrupt
 
 REAL_TYPES = ("Real", "Float64", "Float32")
 
@@ -180,8 +182,12 @@ def _xml_root(path: Path) -> ElementTree.Element:
     if path.is_dir():
         return ElementTree.parse(path / "modelDescription.xml").getroot()
     with zipfile.ZipFile(path) as zf:
-        with zf.open("modelDescription.xml") as f:
-            return ElementTree.parse(f).getroot()
+        check_members(path, zf)
+        try:
+            with zf.open("modelDescription.xml") as f:
+                return ElementTree.parse(f).getroot()
+        except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
+            raise corrupt(path, exc) from exc
 
 
 def _flag(element: ElementTree.Element | None, *names: str) -> bool:
@@ -258,9 +264,7 @@ def _read_fmpy_description(path: Path):
 
 def read_description(path: str | Path) -> FmuDescription:
     """Read what the FMU (``.fmu`` file or extracted folder) at ``path`` declares."""
-    path = Path(path)
-    if not path.exists():
-        raise FMUError(f"FMU file {path} does not exist")
+    path = check_fmu_path(Path(path))
     if path.is_file() and not zipfile.is_zipfile(path):
         raise FMUError(f"{path} is not an FMU (not a ZIP archive)")
     try:
