@@ -308,3 +308,16 @@ def test_filter_options_are_checked_by_name(crane_dir, crane_spec_text):
     spec = FilterSpec.load(write(crane_dir, text, "opts.toml"))
     assert spec.options == {"joseph": False}
     assert spec.save(crane_dir / "opts-saved.toml").read_text() == text
+
+
+def test_spec_for_the_cached_example_writes_a_stable_reference(tmp_path):
+    from fmukf.examples import double_pendulum
+
+    spec = FilterSpec.from_fmu(double_pendulum())          # a hash-named file in the cache
+    assert spec.fmu == "fmukf:examples/double_pendulum"
+    text = spec.save(tmp_path / "f.toml").read_text()
+    assert 'path = "fmukf:examples/double_pendulum"' in text and ".cache" not in text
+    again = FilterSpec.load(tmp_path / "f.toml")
+    assert again.fmu_path == double_pendulum() and again == spec
+    with pytest.raises(SpecError, match="unknown FMU reference 'fmukf:examples/nothing'"):
+        FilterSpec.load(write(tmp_path, text.replace("double_pendulum", "nothing"), "g.toml"))

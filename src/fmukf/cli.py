@@ -105,7 +105,7 @@ def _progress_wanted() -> bool:
 def cmd_init(args) -> int:
     from fmukf.spec import FilterSpec
 
-    out = _output_file(args.output, [args.fmu])
+    out = _output_file(args.output, [] if args.fmu.startswith("fmukf:") else [args.fmu])
     if out.exists() and not args.force:
         raise DataError(f"{out} exists; pass --force to overwrite it")
     spec = FilterSpec.from_fmu(args.fmu, algorithm=args.algorithm, sample_time=args.sample_time,
@@ -123,11 +123,14 @@ def cmd_simulate(args) -> int:
     from fmukf.io import write_csv
     from fmukf.simulate import simulate
 
-    out = _output_file(args.output, [args.fmu])
+    from fmukf.examples import resolve_fmu
+
+    fmu = resolve_fmu(args.fmu)
+    out = _output_file(args.output, [fmu])
     inputs = _pairs(args.input, "--input", numeric=False)
     noise = _pairs(args.noise, "--noise", numeric=True)
     process_noise = _pairs(args.process_noise, "--process-noise", numeric=True)
-    table = simulate(args.fmu, stop=args.stop, sample_time=args.sample_time, start=args.start,
+    table = simulate(fmu, stop=args.stop, sample_time=args.sample_time, start=args.start,
                      inputs=inputs, noise=noise, process_noise=process_noise, seed=args.seed,
                      x0=_pairs(args.initial, "--initial", numeric=True) or None,
                      integrator=args.integrator, step=args.step, rtol=args.rtol, atol=args.atol,
@@ -224,6 +227,8 @@ def cmd_demo(args) -> int:
 
 # ---- the parser -----------------------------------------------------------------------
 
+FMU_HELP = ("the plant FMU (a .fmu file or an extracted FMU folder), or "
+            "fmukf:examples/double_pendulum for the example crane")
 SETTLE_HELP = ("seconds skipped at the start for RMSE and consistency figures (default: the "
                "first 20 %% of the run; the same rule in run, report and demo)")
 
@@ -249,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("init", parents=[common], help="write a filter spec for an FMU",
                        description="Generate a filter spec (TOML) for any FMU, with defaults "
                                    "scaled by the FMU's nominal and start values.")
-    p.add_argument("fmu", metavar="PLANT.fmu", help="the plant FMU")
+    p.add_argument("fmu", metavar="PLANT.fmu", help=FMU_HELP)
     p.add_argument("-o", "--output", required=True, metavar="FILTER.toml",
                    help="spec file to write")
     p.add_argument("--algorithm", choices=ALGORITHMS, default="ukf",
@@ -274,7 +279,7 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog="Signals (keyword arguments only; times in s, frequencies in Hz): "
                               + "; ".join(signal_help().splitlines())
                               + ". A bare number is a constant.")
-    p.add_argument("fmu", metavar="PLANT.fmu", help="the plant FMU")
+    p.add_argument("fmu", metavar="PLANT.fmu", help=FMU_HELP)
     p.add_argument("--stop", type=_finite, required=True, metavar="T", help="stop time in s")
     p.add_argument("--sample-time", type=_positive, required=True, metavar="DT",
                    help="sample period in s")

@@ -78,7 +78,7 @@ from typing import Any
 import tomlkit
 import tomlkit.exceptions
 
-from fmukf.errors import FMUError, SpecError
+from fmukf.errors import FMUError, FmukfError, SpecError
 from fmukf.filters import FILTERS
 from fmukf.fmu import FmuDescription, read_description
 from fmukf.integrators import INTEGRATORS
@@ -236,7 +236,12 @@ class FilterSpec:
     # ---- names and derived quantities --------------------------------------
     @property
     def fmu_path(self) -> Path:
-        """The FMU path resolved against the spec's folder."""
+        """The FMU path resolved against the spec's folder (a ``fmukf:examples/...``
+        reference resolved to the built example, see :mod:`fmukf.examples`)."""
+        if self.fmu.startswith("fmukf:"):
+            from fmukf.examples import resolve_fmu
+
+            return resolve_fmu(self.fmu)
         p = Path(self.fmu)
         if p.is_absolute() or self.base_dir is None:
             return p
@@ -284,8 +289,15 @@ class FilterSpec:
     def from_fmu(cls, fmu_path: str | os.PathLike, *, algorithm: str = "ukf",
                  sample_time: float | None = None, integrator: str | None = None,
                  step: float | None = None) -> FilterSpec:
-        """Generate a spec for any FMU with the defaults of the module docstring."""
-        fmu_path = Path(fmu_path).resolve()
+        """Generate a spec for any FMU with the defaults of the module docstring.
+
+        ``fmu_path`` may be a ``fmukf:examples/...`` reference; an example FMU in the
+        build cache is written as its reference (never the hash-named cache file).
+        """
+        from fmukf.examples import is_reference, reference_for, resolve_fmu
+
+        reference = fmu_path if is_reference(fmu_path) else reference_for(fmu_path)
+        fmu_path = resolve_fmu(fmu_path).resolve()
         desc = read_description(fmu_path)
         if not desc.states:
             raise SpecError(f"{fmu_path}: the FMU declares no continuous states, so there is "
@@ -322,7 +334,7 @@ class FilterSpec:
         options = ({"alpha": ADAPTIVE_ALPHA}
                    if integ.method in ADAPTIVE_INTEGRATORS and algorithm in ("ukf", "ukf-sr")
                    else {})
-        spec = cls(fmu=str(fmu_path), states=tuple(states), outputs=tuple(outputs),
+        spec = cls(fmu=reference or str(fmu_path), states=tuple(states), outputs=tuple(outputs),
                    inputs=tuple(inputs), parameters=parameters, algorithm=algorithm,
                    options=options, sample_time=sample_time, integrator=integ,
                    mode="cs-set-states" if integ.method == "fmu" else "auto")
@@ -379,7 +391,11 @@ class FilterSpec:
         """
         loc = locator or KeyLocator(None, str(self.source) if self.source else None)
         if description is None:
-            if not self.fmu_path.exists():
+            try:
+                fmu_path = self.fmu_path
+            except FmukfError as exc:
+                raise SpecError(loc.at(("fmu", "path"), str(exc))) from exc
+            if not fmu_path.exists():
                 raise SpecError(loc.at(("fmu", "path"),
                                        f"the FMU {self.fmu!r} (resolved to {self.fmu_path}) "
                                        f"does not exist"))
@@ -831,7 +847,7 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
 
 
 def _relative_fmu(spec: FilterSpec, base_dir: Path | None) -> str:
-    if base_dir is None:
+    if base_dir is None or spec.fmu.startswith("fmukf:"):
         return spec.fmu
     target = spec.fmu_path.resolve()
     if spec.base_dir is not None and not Path(spec.fmu).is_absolute() \
