@@ -60,7 +60,7 @@ def test_readme_command_line_runs_as_written_without_warnings(cli_folder):
     for command, proc in runs:
         assert proc.returncode == 0, (command, proc.stderr)
         assert "warning" not in proc.stderr.lower(), (command, proc.stderr)
-    assert (folder / "report" / "index.html").is_file()
+    assert "<td>rad/s</td>" in (folder / "report" / "index.html").read_text()
     assert 'path = "fmukf:examples/double_pendulum"' in (folder / "filter.toml").read_text()
     assert "RMSE after settling (t >= t0 + 2 s)" in runs[2][1].stdout
 

@@ -82,6 +82,8 @@ def test_gated_measurements_are_marked_and_leave_the_nis_dof(tmp_path):
     text = (write_report(est, meas, tmp_path / "r") / "index.html").read_text()
     assert "Innovation gate" in text and "y: 2 (t = 0.5, 1.2 s)" in text
     assert "&plusmn;3 sd" in text
+    labelled = write_report(est, meas, tmp_path / "u", units={"a": "m", "y": "V"})
+    assert "<td>a</td><td>state</td><td>m</td>" in (labelled / "index.html").read_text()
     t, dof = report_module._nis_series(report_module._read_tables(est, meas))
     assert dof[50] == 0 and dof[51] == 1
     assert "Innovation gate" not in (write_report(synthetic()[0], None, tmp_path / "s")

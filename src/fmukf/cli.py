@@ -199,20 +199,25 @@ def _print_metrics(metrics) -> None:
 
 def cmd_report(args) -> int:
     from fmukf.io import read_csv
-    from fmukf.report import report_metrics, write_report
+    from fmukf.report import report_metrics, units_of, write_report
 
     from fmukf.io import check_output_not_input
 
-    check_output_not_input(args.output, [args.estimates, args.measurements])
+    check_output_not_input(args.output, [args.estimates, args.measurements, args.spec])
     estimates = read_csv(_data_file(args.estimates, "estimates file"))
     measurements = (None if args.measurements is None
                     else read_csv(_data_file(args.measurements, "measurements file")))
     sources = (str(args.estimates), str(args.measurements))
     metrics = report_metrics(estimates, measurements, settle_time=args.settle_time,
                              sources=sources)
+    units = {}
+    if args.spec is not None:
+        from fmukf.spec import FilterSpec
+
+        units = units_of(FilterSpec.load(args.spec).fmu_path)
     out = write_report(estimates, measurements, args.output, settle_time=args.settle_time,
                        title=args.title or f"fmukf report: {Path(args.estimates).name}",
-                       sources=sources)
+                       sources=sources, units=units)
     print(f"wrote {out / 'index.html'}")
     _print_metrics(metrics)
     return 0
@@ -335,6 +340,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="measured outputs and ':true' columns (e.g. from 'fmukf simulate')")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="report folder")
     p.add_argument("--settle-time", type=_finite, metavar="S", help=SETTLE_HELP)
+    p.add_argument("--spec", metavar="FILTER.toml",
+                   help="the filter spec of the run: its FMU's units label the axes and tables")
     p.add_argument("--title", help="report title")
     p.set_defaults(func=cmd_report)
 

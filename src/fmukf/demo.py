@@ -101,7 +101,7 @@ def _run(work: Path, out_dir: Path, echo, progress: bool):
     from fmukf.estimator import Estimator
     from fmukf.examples import double_pendulum
     from fmukf.io import atomic_write_text, write_csv
-    from fmukf.report import report_metrics, write_report
+    from fmukf.report import report_metrics, units_of, write_report
     from fmukf.simulate import simulate
 
     fmu = work / "crane.fmu"
@@ -128,7 +128,7 @@ def _run(work: Path, out_dir: Path, echo, progress: bool):
         table = run.to_table()
         write_csv(work / f"estimates-{algorithm}.csv", table)
         report = write_report(table, data, work / f"report-{algorithm}",
-                              settle_time=SETTLE_TIME,
+                              settle_time=SETTLE_TIME, units=units_of(fmu),
                               title=f"fmukf demo: crane, {algorithm.upper()}")
         results[algorithm] = {"runtime": runtime, "report": report,
                               "metrics": report_metrics(table, data, settle_time=SETTLE_TIME)}

@@ -27,6 +27,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
+import dataclasses
+
 import numpy as np
 from scipy.stats import chi2
 
@@ -35,7 +37,7 @@ from fmukf.io import atomic_folder
 from fmukf.settling import DEFAULT_SETTLE_FRACTION, settled
 
 __all__ = ["ConsistencyStat", "ReportMetrics", "VariableMetrics", "report_metrics",
-           "write_report", "DEFAULT_SETTLE_FRACTION"]
+           "units_of", "write_report", "DEFAULT_SETTLE_FRACTION"]
 
 
 
@@ -92,6 +94,12 @@ class _Tables:
     est: Mapping[str, np.ndarray]
     meas: Mapping[str, np.ndarray] | None
     meas_time: np.ndarray | None
+    units: Mapping[str, str] = dataclasses.field(default_factory=dict)
+
+    def label(self, name: str) -> str:
+        """``name [unit]`` for axes (the bare name where the unit is unknown)."""
+        unit = self.units.get(name)
+        return f"{name} [{unit}]" if unit else name
 
     def sd(self, name: str) -> np.ndarray | None:
         return self.est.get(f"{name}:sd")
@@ -268,7 +276,7 @@ def _plot_estimates(tab: _Tables, names: list[str], path: Path, *, color: str, t
         truth = tab.truth(n)
         if truth is not None:
             ax.plot(tab.time, truth, "--", color="k", lw=1.0, label="true")
-        ax.set_ylabel(n)
+        ax.set_ylabel(tab.label(n))
         gated = tab.gated(n) if measured else None
         if gated is not None and gated.any():
             y = np.asarray(tab.est[n], float)
@@ -291,7 +299,7 @@ def _plot_errors(tab: _Tables, names: list[str], path: Path) -> None:
             ax.fill_between(tab.time, -3 * sd, 3 * sd, color="C3", alpha=0.15, lw=0,
                             label="±3 sd")
         ax.axhline(0.0, color="k", lw=0.5)
-        ax.set_ylabel(n)
+        ax.set_ylabel(tab.label(n))
         _legend_outside(ax)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle("Estimation errors (estimate - true)")
@@ -345,7 +353,8 @@ def _gated_note(tab: _Tables) -> str:
 
 
 def _html(title: str, metrics: ReportMetrics, figures: list[tuple[str, str]],
-          gated: str = "") -> str:
+          gated: str = "", units: Mapping[str, str] | None = None) -> str:
+    units = units or {}
     e = html.escape
     parts = [f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>{e(title)}</title>"
              f"<style>{_CSS}</style></head><body>", f"<h1>{e(title)}</h1>"]
@@ -354,9 +363,12 @@ def _html(title: str, metrics: ReportMetrics, figures: list[tuple[str, str]],
     if metrics.variables:
         parts.append(f"<h2>Errors after settling (t &ge; t<sub>0</sub> + "
                      f"{metrics.settle_time:.4g} s)</h2><table><tr><th>variable</th>"
-                     "<th>kind</th><th>RMSE</th><th>mean sd</th><th>inside &plusmn;3 sd</th></tr>")
+                     "<th>kind</th><th>unit</th><th>RMSE</th><th>mean sd</th>"
+                     "<th>inside &plusmn;3 sd</th></tr>")
         for v in metrics.variables:
-            parts.append(f"<tr><td>{e(v.name)}</td><td>{v.kind}</td><td>{_num(v.rmse)}</td>"
+            unit = e(units.get(v.name) or "-")
+            parts.append(f"<tr><td>{e(v.name)}</td><td>{v.kind}</td><td>{unit}</td>"
+                         f"<td>{_num(v.rmse)}</td>"
                          f"<td>{_num(v.mean_sd)}</td><td>{_num(100 * v.inside_3sd)} %</td></tr>")
         parts.append("</table>")
     stats = [s for s in (metrics.nees, metrics.nis) if s is not None]
@@ -380,10 +392,19 @@ def _html(title: str, metrics: ReportMetrics, figures: list[tuple[str, str]],
     return "\n".join(parts)
 
 
+def units_of(fmu_path) -> dict[str, str]:
+    """Variable name -> unit as the FMU declares them (variables without a unit left out)."""
+    from fmukf.fmu import read_description
+
+    desc = read_description(fmu_path)
+    return {name: v.unit for name, v in desc.variables.items() if v.unit}
+
+
 def write_report(estimates: Mapping[str, np.ndarray],
                  measurements: Mapping[str, np.ndarray] | None, out_dir: str | os.PathLike,
                  *, settle_time: float | None = None, title: str = "fmukf estimation report",
-                 sources: tuple[str, str] = ("estimates", "measurements")) -> Path:
+                 sources: tuple[str, str] = ("estimates", "measurements"),
+                 units: Mapping[str, str] | None = None) -> Path:
     """Write PNG figures and ``index.html`` into ``out_dir``; return its path.
 
     Figures: ``outputs.png`` (measured vs estimated outputs, ±3 sd), ``states.png``
@@ -391,13 +412,16 @@ def write_report(estimates: Mapping[str, np.ndarray],
     (estimate minus truth, where truth is known) and ``consistency.png`` (NEES
     and NIS against chi-square 95 % bounds). ``index.html`` shows them with the
     tables of :func:`report_metrics` (``settle_time`` and ``sources`` as there).
+    ``units`` (variable name -> unit, e.g. from :func:`units_of`) label the axes and
+    the table.
 
     The folder is built under a temporary name beside ``out_dir`` and moved into
     place at the end, so a failure leaves no partial report. An existing
     ``out_dir`` is replaced only when it is empty or holds a previous report.
     """
     out_dir = Path(out_dir)
-    tab = _read_tables(estimates, measurements, sources)
+    tab = dataclasses.replace(_read_tables(estimates, measurements, sources),
+                              units=dict(units or {}))
     metrics = _metrics(tab, settle_time)
     with atomic_folder(out_dir, "index.html", "report folder") as tmp:
         figures: list[tuple[str, str]] = []
@@ -423,5 +447,5 @@ def write_report(estimates: Mapping[str, np.ndarray],
         if series:
             _plot_consistency(tab, series, metrics.settle_time, tmp / "consistency.png")
             figures.append(("NEES and NIS against chi-square 95 % bounds", "consistency.png"))
-        (tmp / "index.html").write_text(_html(title, metrics, figures, _gated_note(tab)), encoding="utf-8")
+        (tmp / "index.html").write_text(_html(title, metrics, figures, _gated_note(tab), tab.units), encoding="utf-8")
     return out_dir
