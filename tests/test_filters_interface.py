@@ -30,7 +30,7 @@ class PendulumFirstOutput(Pendulum):
 
 
 def opts(name):
-    """alpha = 0.5 for the unscented filters: the default 1e-3 amplifies round-off ~1e6-fold."""
+    """alpha = 0.5 for the unscented filters, a spread other than the default alpha = 1."""
     return {"alpha": 0.5} if name.startswith("ukf") else {}
 
 
@@ -188,7 +188,6 @@ def test_bounds_clip_the_mean_and_the_sigma_points(name):
     free = make_filter(name, LinearModel(np.eye(1), np.eye(1)), [0.5], [1.0], [0.1], [0.01])
     free.update([-3.0], None, 0.0)
     # scalar Kalman update: x = x0 + P0 / (P0 + R) (y - x0) = 0.5 - 3.5 / 1.01, P = P0 R / (P0 + R)
-    # (the UKF's default alpha = 1e-3 weights carry ~1e6 eps of round-off)
     assert free.mean[0] == pytest.approx(0.5 - 3.5 / 1.01, rel=1e-9)
     assert free.cov[0, 0] == pytest.approx(0.01 / 1.01, rel=1e-8)
 

@@ -15,8 +15,8 @@ from fmukf.models.linear import LinearModel
 
 K_STEPS = 200
 TOL = 1e-10
-# alpha = 0.5: with the default 1e-3 the weights are ~1/alpha^2 = 1e6 and the moments
-# carry round-off of ~1e6 eps, too much for a 1e-10 comparison.
+# alpha = 0.5, a spread other than the default alpha = 1 (which tests/test_filters_robust.py
+# holds to the closed form far from zero); alpha = 1e-3 would carry ~1e6 eps of round-off.
 UKF_OPTIONS = {"alpha": 0.5, "beta": 2.0, "kappa": 0.0}
 
 

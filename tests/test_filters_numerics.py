@@ -184,8 +184,8 @@ def test_plain_filters_lose_definiteness_and_say_so(cls, opts):
 @pytest.mark.parametrize("d", DELTAS)
 def test_square_root_filters_stay_positive_definite(cls, d):
     """The factor's smallest eigenvalue against the 60-digit one: the SR-EKF's QR keeps it to
-    ~1e-8 (observed); the SR-UKF's sigma-point weights (~1/alpha^2 = 1e6) amplify round-off,
-    to 9 % at the smallest d (observed), still far from the plain forms' > 10x."""
+    ~1e-8 (observed); the SR-UKF (default alpha = 1) within the 20 % asserted, far from the
+    plain forms' > 10x."""
     L = update_ill(cls, d).chol
     assert np.all(np.diag(L) > 0)
     min_eig = np.linalg.svd(L, compute_uv=False)[-1] ** 2   # of L L^T, without forming it

@@ -53,9 +53,9 @@ period ``T = sample_factor * sample_time``:
 * ``ukf`` / ``ukf-sr`` with ``cvode``: ``alpha = 0.5`` (:data:`ADAPTIVE_ALPHA`) in
   ``[filter.options]``. The adaptive solver chooses its own steps for every sigma
   point, so each carries integration noise of the order of the tolerances, and the
-  sigma-point weights, about ``1 / (n alpha^2)``, amplify it: with the filters'
-  default ``alpha = 1e-3`` the crane's moments come out off by tens of per cent of
-  a standard deviation, with ``alpha = 0.5`` by about 0.1 %;
+  sigma-point weights, about ``1 / (n alpha^2)``, amplify it: with ``alpha = 1e-3``
+  the crane's moments come out off by tens of per cent of a standard deviation, with
+  ``alpha = 0.5`` by about 0.1 % (the filters' own default is ``alpha = 1``);
 * every input reads the column of its own name; every output is measured from the
   column of its own name; every real parameter is listed at its start value.
 
