@@ -103,6 +103,16 @@ def test_output_that_resolves_to_an_input_is_refused(work, how):
                    ["-o crane.fmu", "crane.fmu"])
 
 
+def test_simulate_output_that_is_its_input_signal_file_is_refused(work):
+    assert_refused(work, ["simulate", "crane.fmu", "--stop", "1", "--sample-time", "0.05",
+                          "--input", "u=csv(path='meas.csv', column='u')", "-o", "meas.csv"],
+                   ["-o meas.csv is the input meas.csv"])
+    os.mkfifo(work / "pipe.csv")
+    assert_refused(work, ["simulate", "crane.fmu", "--stop", "1", "--sample-time", "0.05",
+                          "--input", "u=csv(path='pipe.csv', column='u')", "-o", "x.csv"],
+                   ["csv signal file pipe.csv is a FIFO"])
+
+
 def test_report_folder_holding_an_input_is_refused(work):
     (work / "r").mkdir()
     (work / "r" / "index.html").write_text("old report")

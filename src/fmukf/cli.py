@@ -125,9 +125,13 @@ def cmd_simulate(args) -> int:
 
     from fmukf.examples import resolve_fmu
 
+    from fmukf.signals import CsvSignal, parse_signal
+
     fmu = resolve_fmu(args.fmu)
-    out = _output_file(args.output, [fmu])
     inputs = _pairs(args.input, "--input", numeric=False)
+    signal_files = [sig.file for sig in map(parse_signal, inputs.values())
+                    if isinstance(sig, CsvSignal)]
+    out = _output_file(args.output, [fmu, *signal_files])
     noise = _pairs(args.noise, "--noise", numeric=True)
     process_noise = _pairs(args.process_noise, "--process-noise", numeric=True)
     table = simulate(fmu, stop=args.stop, sample_time=args.sample_time, start=args.start,

@@ -319,7 +319,8 @@ class CsvSignal(Signal):
     def __init__(self, path: str, column: str, time: str = "time",
                  interpolation: str = "linear", *, base_dir: str | os.PathLike | None = None):
         super().__init__(path=path, column=column, time=time, interpolation=interpolation)
-        from fmukf.io import check_time, read_csv, require_columns
+        from fmukf.errors import DataError
+        from fmukf.io import check_input_file, check_time, read_csv, require_columns
 
         if interpolation not in ("linear", "zoh"):
             raise SignalError(f"csv: interpolation must be 'linear' or 'zoh', "
@@ -327,6 +328,10 @@ class CsvSignal(Signal):
         file = Path(path)
         if not file.is_absolute() and base_dir is not None:
             file = Path(base_dir) / file
+        try:
+            check_input_file(file, "csv signal file")
+        except DataError as exc:
+            raise SignalError(f"csv: {exc}") from None
         data = read_csv(file)
         require_columns(data, [time, column], str(file))
         self.file = file
