@@ -935,7 +935,8 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
     doc = tomlkit.document()
     doc.add(tomlkit.comment("fmukf filter specification."))
     if desc is not None:
-        doc.add(tomlkit.comment(f"Generated from {Path(desc.path).name} (model "
+        source = spec.fmu if spec.fmu.startswith("fmukf:") else Path(desc.path).name
+        doc.add(tomlkit.comment(f"Generated from {source} (model "
                                 f"{desc.model_name!r}, FMI {desc.fmi_version})."))
     doc.add(tomlkit.comment("Every name is an FMU variable name. Variances are in the squared "
                             "unit of their variable."))
@@ -998,7 +999,11 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
     doc.add("outputs", _variable_tables(
         data["outputs"], variables,
         ("Per output: R = measurement-noise variance, column = the data column measuring it "
-         "(\"\" = not measured).",)))
+         "(\"\" = not measured),",
+         "optional gate = innovation-gate probability (default 1e-9, false = off) and "
+         "R_column = a data column of per-row variances.",
+         "Full matrices: [matrices.Q] / [matrices.P0] / [matrices.R] with one row per variable "
+         "(\"name\" = [..]) replace Q / P0 / R.")))
     if data["inputs"]:
         doc.add("inputs", _variable_tables(
             data["inputs"], variables,
