@@ -241,7 +241,7 @@ def test_wrong_typed_option_names_the_key(work):
                                                      '[filter.options]\nalpha = "wide"')
     (work / "opt.toml").write_text(spec)
     assert_refused(work, ["run", "opt.toml", "meas.csv", "-o", "est.csv"],
-                   ["opt.toml", "alpha", "'wide'"])
+                   ["opt.toml", "filter.options.alpha: must be a number, got 'wide'"])
 
 
 def test_long_offending_values_are_shortened(work):

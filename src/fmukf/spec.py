@@ -131,6 +131,34 @@ _NOT_SPEC_OPTIONS = ("bounds", "t0", "points")
 """Filter arguments the spec sets itself (bounds from min / max) or that are not plain data."""
 
 
+def _option_kinds() -> dict[str, str]:
+    """Option name -> "a number" / "true or false" / "a string", from the filters' defaults."""
+    import inspect
+
+    from fmukf.filters.base import Filter
+
+    kinds = {"gate": "a probability in (0, 1) or false"}
+    for cls in (Filter, *FILTERS.values()):
+        for name, p in inspect.signature(cls.__init__).parameters.items():
+            d = p.default
+            if name in kinds or d is inspect.Parameter.empty or d is None:
+                continue
+            kinds[name] = ("true or false" if isinstance(d, bool) else
+                           "a number" if isinstance(d, (int, float)) else
+                           "a string" if isinstance(d, str) else None)
+    return {k: v for k, v in kinds.items() if v is not None}
+
+
+def _is_kind(value, kind: str) -> bool:
+    if kind == "true or false":
+        return isinstance(value, bool)
+    if kind == "a number":
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind == "a string":
+        return isinstance(value, str)
+    return value is False or (isinstance(value, (int, float)) and not isinstance(value, bool))
+
+
 def filter_option_names() -> tuple[str, ...]:
     """Options a spec's ``[filter.options]`` may set: those of :mod:`fmukf.filters`' methods."""
     names: list[str] = []
@@ -756,6 +784,10 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
         if not isinstance(value, (bool, int, float, str)):
             raise SpecError(loc.at(("filter", "options", key),
                                    f"must be a number, boolean or string, got {_short(value)}"))
+        expected = _option_kinds().get(key)
+        if expected is not None and not _is_kind(value, expected):
+            raise SpecError(loc.at(("filter", "options", key),
+                                   f"must be {expected}, got {_short(value)}"))
     _positive(spec.sample_time, ("filter", "sample_time"), loc,
               "a positive finite number of seconds")
     if isinstance(spec.sample_factor, bool) or not isinstance(spec.sample_factor, int) \
