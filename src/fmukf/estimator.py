@@ -467,8 +467,9 @@ class Estimator:
                         f"{k * f + 1} and {(k + 1) * f + 1} (t = {t[k]:.6g} s and "
                         f"{t[k + 1]:.6g} s), {dt[k] / period:.3g} times the filter period "
                         f"{period:g} s{cost}; {gaps.size} such gap(s) in all. Remove or "
-                        f"split the data there, or allow gaps (fmukf run --allow-gaps, "
-                        f"Estimator.run(allow_gaps=True)) to restart the filter after each")
+                        f"split the data there, or allow gaps (--allow-gaps on the command "
+                        f"line, Estimator.run(allow_gaps=True)) to restart the filter after "
+                        f"each")
 
     def _output_stds(self, result: FilterRun, U: np.ndarray) -> np.ndarray:
         """``sqrt(diag(H P H^T))`` per sample, ``H = dh/dx`` at the posterior mean: the
@@ -600,9 +601,10 @@ class EstimatorRun:
         out["gated"] = int(gated.sum())
         if out["gated"]:
             first = self.result.gated_rows[:5]
-            out["gated_rows"] = ", ".join(
-                f"{int(self.rows[k]) + 1} ({'/'.join(self.output_names[j] for j in np.flatnonzero(gated[k]))})"
-                for k in first) + (" ..." if self.result.gated_rows.size > 5 else "")
+            names = ["/".join(self.output_names[j] for j in np.flatnonzero(gated[k]))
+                     for k in first]
+            out["gated_rows"] = ", ".join(f"{int(self.rows[k]) + 1} ({n})"
+                                          for k, n in zip(first, names)) + (" ..." if self.result.gated_rows.size > 5 else "")
         nees = self.nees
         if nees is not None:
             nx = len(self.state_names)

@@ -447,5 +447,6 @@ def write_report(estimates: Mapping[str, np.ndarray],
         if series:
             _plot_consistency(tab, series, metrics.settle_time, tmp / "consistency.png")
             figures.append(("NEES and NIS against chi-square 95 % bounds", "consistency.png"))
-        (tmp / "index.html").write_text(_html(title, metrics, figures, _gated_note(tab), tab.units), encoding="utf-8")
+        page = _html(title, metrics, figures, _gated_note(tab), tab.units)
+        (tmp / "index.html").write_text(page, encoding="utf-8")
     return out_dir

@@ -28,8 +28,8 @@ class MerweScaledSigmaPoints:
     filter for nonlinear estimation" (2000), sec. 3, and van der Merwe, PhD thesis
     (2004), sec. 3.2.2, who suggest a small alpha such as 1e-3 for strongly
     nonlinear high-dimensional models; alpha = 1 keeps every weight positive and of
-    order 1 / n, so round-off is not amplified). ``alpha`` sets the spread (0 < alpha <= 1); a larger alpha
-    samples the nonlinearity farther from the mean.
+    order 1 / n, so round-off is not amplified). ``alpha`` sets the spread
+    (0 < alpha <= 1); a larger alpha samples the nonlinearity farther from the mean.
     """
 
     n: int

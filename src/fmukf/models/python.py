@@ -44,8 +44,8 @@ class PythonModel(Model):
     :meth:`propagate_jacobian` integrates the sensitivity instead of finite
     differences. With ``h_jac(t, x, u) -> dh/dx`` (``(ny, nx)``),
     :meth:`output_jacobian` returns it instead of finite differences (check it once
-    with :func:`fmukf.models.check_jacobian`). ``nominals`` and ``bounds = (lower, upper)`` are per state,
-    as sequences or ``{name: value}`` mappings.
+    with :func:`fmukf.models.check_jacobian`). ``nominals`` and
+    ``bounds = (lower, upper)`` are per state, as sequences or ``{name: value}`` mappings.
     """
 
     def __init__(self, *, state_names: Sequence[str], output_names: Sequence[str],
