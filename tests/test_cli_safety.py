@@ -251,3 +251,18 @@ def test_long_offending_values_are_shortened(work):
     err = assert_refused(work, ["run", "long.toml", "meas.csv", "-o", "est.csv"],
                          ["filter.sample_time: must be a number", " ..."])
     assert len(err) < 400 and err.count("fmukf run") == 1
+
+
+def test_a_filter_that_lost_track_is_warned_about(work):
+    """init 5 m off with P0 = 1e-8: every s measurement is gated; the run says so."""
+    text = (work / "filter.toml").read_text()
+    start = text.index('[states."prismatic.s"]')
+    block = text[start:text.index("[", start + 5)]
+    new = re.sub(r"^init = .*$", "init = 5.0", block, flags=re.M)
+    new = re.sub(r"^P0 = .*$", "P0 = 1e-8", new, flags=re.M)
+    (work / "lost.toml").write_text(text.replace(block, new))
+    proc, elapsed = fmukf("run", "lost.toml", "meas.csv", "-o", "est.csv", cwd=work)
+    assert proc.returncode == 0, proc.stderr
+    assert "skipped 41 implausible measurement(s), data rows 1 (s), 2 (s)" in proc.stdout
+    assert "the filter may have lost track" in proc.stderr
+    assert elapsed < BOUND

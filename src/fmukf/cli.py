@@ -147,6 +147,10 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+GATED_WARNING = 0.05
+"""Share of samples with gated measurements above which ``run`` warns of a lost track."""
+
+
 def _print_run_summary(summary: dict) -> None:
     from fmukf.settling import describe
 
@@ -159,6 +163,10 @@ def _print_run_summary(summary: dict) -> None:
     if summary.get("gated"):
         print(f"innovation gate: skipped {summary['gated']} implausible measurement(s), data "
               f"rows {summary['gated_rows']} (marked in the '<output>:gated' columns)")
+        if summary["gated"] > GATED_WARNING * summary["samples"]:
+            print(f"fmukf: warning: the innovation gate skipped measurements in more than "
+                  f"{100 * GATED_WARNING:g} % of the samples: the filter may have lost track "
+                  f"(check init, P0, Q and R) rather than met outliers", file=sys.stderr)
     rmse = {k[len("rmse:"):]: v for k, v in summary.items() if k.startswith("rmse:")}
     if rmse:
         width = max(len(k) for k in rmse)
