@@ -266,3 +266,11 @@ def test_a_filter_that_lost_track_is_warned_about(work):
     assert "skipped 41 implausible measurement(s), data rows 1 (s), 2 (s)" in proc.stdout
     assert "the filter may have lost track" in proc.stderr
     assert elapsed < BOUND
+
+
+def test_absurd_step_without_a_sample_time_is_caught_from_the_data(work):
+    text = re.sub(r"^sample_time = .*\n", "", (work / "filter.toml").read_text(), flags=re.M)
+    (work / "nodt.toml").write_text(re.sub(r"^step = .*$", "step = 1e-8", text, flags=re.M))
+    assert_refused(work, ["run", "nodt.toml", "meas.csv", "-o", "est.csv"],
+                   ["meas.csv: the data's filter period 0.05 s with integrator.step = 1e-08 s "
+                    "makes 5e+06 integrator steps per sample"])

@@ -48,7 +48,13 @@ from fmukf.fmu import load_fmu_model
 from fmukf.io import check_time
 from fmukf.models.base import Model
 from fmukf.settling import settled
-from fmukf.spec import ADAPTIVE_ALPHA, ADAPTIVE_INTEGRATORS, MIN_ADAPTIVE_ALPHA, FilterSpec
+from fmukf.spec import (
+    ADAPTIVE_ALPHA,
+    ADAPTIVE_INTEGRATORS,
+    MAX_STEPS,
+    MIN_ADAPTIVE_ALPHA,
+    FilterSpec,
+)
 from fmukf.toml_document import format_key
 
 __all__ = ["Estimator", "EstimatorRun", "TRUE_SUFFIX"]
@@ -453,6 +459,12 @@ class Estimator:
             return [0]
         dt = np.diff(t)
         period = self.spec.filter_period or float(np.median(dt))
+        step = self.spec.integrator.step
+        if step and period / step > MAX_STEPS:
+            raise DataError(f"{source}: the data's filter period {period:g} s with "
+                            f"integrator.step = {step:g} s makes {period / step:.3g} integrator "
+                            f"steps per sample, more than {MAX_STEPS:g}; use a step near "
+                            f"{period / 10:g} s in {self.spec.source or 'the spec'}")
         gaps = np.flatnonzero(dt > GAP_FACTOR * period)
         if gaps.size == 0:
             return [0]
@@ -460,7 +472,6 @@ class Estimator:
             return [0] + [int(k) + 1 for k in gaps]
         k = int(gaps[0])
         f = self.spec.sample_factor
-        step = self.spec.integrator.step
         cost = (f"; predicting across it would take {dt[k] / step:.3g} integrator steps "
                 f"(integrator.step = {step:g} s)" if step else "")
         raise DataError(f"{source}: a time gap of {dt[k]:.6g} s between data rows "
