@@ -79,6 +79,9 @@ class InnovationGate:
         self.probabilities.flags.writeable = False
         self.active = bool(np.any(np.isfinite(self.probabilities)))
         self._thresholds: dict[tuple[int, float], float] = {}
+        # per-output chi2(1) limits (inf = no gate), so the element test is three array ops
+        self._element_limits = np.array(
+            [self.threshold(1, p) if np.isfinite(p) else np.inf for p in probs])
 
     def threshold(self, dof: int, p: float) -> float:
         """``chi2.isf(p, dof)``, cached."""
@@ -98,18 +101,16 @@ class InnovationGate:
         if not self.active:
             return out
         idx = np.flatnonzero(mask)
+        if self.mode == "element":
+            with np.errstate(over="ignore", invalid="ignore"):
+                s_ii = np.einsum("ij,ij->i", innovation_chol, innovation_chol)
+                out[idx] = ~(nu * nu <= self._element_limits[idx] * s_ii)
+            return out
         p = self.probabilities[idx]
         gated = np.isfinite(p)
         if not gated.any():
             return out
         with np.errstate(over="ignore", invalid="ignore"):
-            if self.mode == "element":
-                s_ii = np.einsum("ij,ij->i", innovation_chol, innovation_chol)
-                stat = nu ** 2 / s_ii
-                for j in np.flatnonzero(gated):
-                    if not stat[j] <= self.threshold(1, float(p[j])):
-                        out[idx[j]] = True
-                return out
             sub = np.flatnonzero(gated)
             L = innovation_chol
             S_sub = (L @ L.T)[np.ix_(sub, sub)]
