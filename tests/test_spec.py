@@ -249,15 +249,22 @@ def test_unknown_variable_names_list_the_valid_ones(crane_dir, crane_spec_text, 
     assert f"line {line_of(text, '^' + re.escape(new))}:" in msg
 
 
-def test_spec_of_a_changed_fmu_says_which_states_differ(crane_dir, crane_spec_text):
+def test_spec_state_the_fmu_lacks_is_named_as_such(crane_dir, crane_spec_text):
     text = crane_spec_text.replace('[states."revolute2.w"]', '[states."cart.x"]')
     with pytest.raises(SpecError) as err:
         FilterSpec.load(write(crane_dir, text, "changed.toml"))
     msg = str(err.value)
-    assert "changed" in msg
-    assert "states added in the FMU (not in the spec): 'revolute2.w'" in msg
-    assert "states in the spec that the FMU does not have: 'cart.x'" in msg
-    assert "fmukf init" in msg
+    assert "'cart.x' is not a state of crane.fmu; its states are: 'prismatic.s'" in msg
+    assert "changed since" not in msg and "fmukf init" in msg
+
+
+def test_fmu_state_the_spec_lacks_is_named(crane_dir, crane_spec_text):
+    start = crane_spec_text.index('[states."revolute2.w"]')
+    end = crane_spec_text.index("[", start + 5)
+    text = crane_spec_text[:start] + crane_spec_text[end:]
+    with pytest.raises(SpecError) as err:
+        FilterSpec.load(write(crane_dir, text, "short.toml"))
+    assert "crane.fmu has state(s) 'revolute2.w' that the spec lacks" in str(err.value)
 
 
 def test_missing_fmu_and_missing_tables(crane_dir, crane_spec_text, tmp_path):
@@ -305,3 +312,16 @@ def test_filter_options_are_checked_by_name(crane_dir, crane_spec_text):
     spec = FilterSpec.load(write(crane_dir, text, "opts.toml"))
     assert spec.options == {"joseph": False}
     assert spec.save(crane_dir / "opts-saved.toml").read_text() == text
+
+
+def test_spec_for_the_cached_example_writes_a_stable_reference(tmp_path):
+    from fmukf.examples import double_pendulum
+
+    spec = FilterSpec.from_fmu(double_pendulum())          # a hash-named file in the cache
+    assert spec.fmu == "fmukf:examples/double_pendulum"
+    text = spec.save(tmp_path / "f.toml").read_text()
+    assert 'path = "fmukf:examples/double_pendulum"' in text and ".cache" not in text
+    again = FilterSpec.load(tmp_path / "f.toml")
+    assert again.fmu_path == double_pendulum() and again == spec
+    with pytest.raises(SpecError, match="unknown FMU reference 'fmukf:examples/nothing'"):
+        FilterSpec.load(write(tmp_path, text.replace("double_pendulum", "nothing"), "g.toml"))

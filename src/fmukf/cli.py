@@ -36,7 +36,7 @@ class _Parser(argparse.ArgumentParser):
     """An ArgumentParser whose mistakes are one line on stderr and exit status 2."""
 
     def error(self, message: str):  # noqa: D401 - argparse hook
-        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
 
 # ---- argument types ------------------------------------------------------------------
@@ -83,15 +83,23 @@ def _pairs(items, option: str, numeric: bool) -> dict:
     return out
 
 
-def _output_file(path: str) -> Path:
-    """The ``-o`` file: its folder must exist and it must not be a folder."""
-    from fmukf.io import output_folder
+def _output_file(path: str, inputs: Sequence = ()) -> Path:
+    """The ``-o`` file: its folder must exist, it must not be a folder nor one of ``inputs``."""
+    from fmukf.io import check_output_not_input, output_folder
 
     p = Path(path)
     if p.is_dir():
         raise DataError(f"output {p} is a folder; give a file name")
     output_folder(p)
+    check_output_not_input(p, inputs)
     return p
+
+
+def _data_file(path: str, what: str = "data file") -> Path:
+    """An input table: a regular file (never a device or FIFO, which would block)."""
+    from fmukf.io import check_input_file
+
+    return check_input_file(path, what)
 
 
 def _progress_wanted() -> bool:
@@ -104,7 +112,7 @@ def _progress_wanted() -> bool:
 def cmd_init(args) -> int:
     from fmukf.spec import FilterSpec
 
-    out = _output_file(args.output)
+    out = _output_file(args.output, [] if args.fmu.startswith("fmukf:") else [args.fmu])
     if out.exists() and not args.force:
         raise DataError(f"{out} exists; pass --force to overwrite it")
     spec = FilterSpec.from_fmu(args.fmu, algorithm=args.algorithm, sample_time=args.sample_time,
@@ -122,11 +130,18 @@ def cmd_simulate(args) -> int:
     from fmukf.io import write_csv
     from fmukf.simulate import simulate
 
-    out = _output_file(args.output)
+    from fmukf.examples import resolve_fmu
+
+    from fmukf.signals import CsvSignal, parse_signal
+
+    fmu = resolve_fmu(args.fmu)
     inputs = _pairs(args.input, "--input", numeric=False)
+    signal_files = [sig.file for sig in map(parse_signal, inputs.values())
+                    if isinstance(sig, CsvSignal)]
+    out = _output_file(args.output, [fmu, *signal_files])
     noise = _pairs(args.noise, "--noise", numeric=True)
     process_noise = _pairs(args.process_noise, "--process-noise", numeric=True)
-    table = simulate(args.fmu, stop=args.stop, sample_time=args.sample_time, start=args.start,
+    table = simulate(fmu, stop=args.stop, sample_time=args.sample_time, start=args.start,
                      inputs=inputs, noise=noise, process_noise=process_noise, seed=args.seed,
                      x0=_pairs(args.initial, "--initial", numeric=True) or None,
                      integrator=args.integrator, step=args.step, rtol=args.rtol, atol=args.atol,
@@ -139,17 +154,30 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+GATED_WARNING = 0.05
+"""Share of samples with gated measurements above which ``run`` warns of a lost track."""
+
+
 def _print_run_summary(summary: dict) -> None:
+    from fmukf.settling import describe
+
     parts = [f"{summary.get('algorithm', '?')}: {summary.get('samples', '?')} samples"]
     if "mean_nis" in summary and math.isfinite(summary["mean_nis"]):
         parts.append(f"mean NIS {summary['mean_nis']:.3g} (dof {summary.get('nis_dof', '?')})")
     if "mean_nees" in summary:
         parts.append(f"mean NEES {summary['mean_nees']:.3g}")
     print(", ".join(parts))
+    if summary.get("gated"):
+        print(f"innovation gate: skipped {summary['gated']} implausible measurement(s), data "
+              f"rows {summary['gated_rows']} (marked in the '<output>:gated' columns)")
+        if summary["gated"] > GATED_WARNING * summary["samples"]:
+            print(f"fmukf: warning: the innovation gate skipped measurements in more than "
+                  f"{100 * GATED_WARNING:g} % of the samples: the filter may have lost track "
+                  f"(check init, P0, Q and R) rather than met outliers", file=sys.stderr)
     rmse = {k[len("rmse:"):]: v for k, v in summary.items() if k.startswith("rmse:")}
     if rmse:
         width = max(len(k) for k in rmse)
-        print("RMSE over the second half of the run:")
+        print(f"RMSE {describe(summary['settle_time'])}:")
         for name, value in rmse.items():
             print(f"  {name:<{width}}  {value:.4g}")
 
@@ -158,21 +186,26 @@ def cmd_run(args) -> int:
     from fmukf.estimator import Estimator
     from fmukf.io import read_csv, write_csv
 
-    out = _output_file(args.output)
+    out = _output_file(args.output, [args.spec, args.data])
+    data_path = _data_file(args.data)
     estimator = Estimator.from_spec(args.spec)
-    data = read_csv(args.data)
-    result = estimator.run(data, progress=_progress_wanted(), source=str(args.data))
+    _output_file(args.output, [estimator.spec.fmu_path])
+    data = read_csv(data_path)
+    result = estimator.run(data, progress=_progress_wanted(), source=str(args.data),
+                           allow_gaps=args.allow_gaps)
     write_csv(out, result.to_table())
     print(f"wrote {out}")
-    _print_run_summary(result.summary())
+    _print_run_summary(result.summary(args.settle_time))
     return 0
 
 
 def _print_metrics(metrics) -> None:
+    from fmukf.settling import describe
+
     if metrics.variables:
         width = max(len(v.name) for v in metrics.variables)
-        print(f"after settling (t >= t0 + {metrics.settle_time:g} s):")
-        print(f"  {'variable':<{width}}  {'RMSE':>10}  {'mean sd':>10}  {'in +-3sd':>8}")
+        print(f"{describe(metrics.settle_time)}:")
+        print(f"  {'variable':<{width}}  {'RMSE':>10}  {'mean sd':>10}  {'in ±3 sd':>8}")
         for v in metrics.variables:
             print(f"  {v.name:<{width}}  {v.rmse:>10.4g}  {v.mean_sd:>10.4g}  "
                   f"{100 * v.inside_3sd:>7.1f}%")
@@ -185,16 +218,25 @@ def _print_metrics(metrics) -> None:
 
 def cmd_report(args) -> int:
     from fmukf.io import read_csv
-    from fmukf.report import report_metrics, write_report
+    from fmukf.report import report_metrics, units_of, write_report
 
-    estimates = read_csv(args.estimates)
-    measurements = None if args.measurements is None else read_csv(args.measurements)
+    from fmukf.io import check_output_not_input
+
+    check_output_not_input(args.output, [args.estimates, args.measurements, args.spec])
+    estimates = read_csv(_data_file(args.estimates, "estimates file"))
+    measurements = (None if args.measurements is None
+                    else read_csv(_data_file(args.measurements, "measurements file")))
     sources = (str(args.estimates), str(args.measurements))
     metrics = report_metrics(estimates, measurements, settle_time=args.settle_time,
                              sources=sources)
+    units = {}
+    if args.spec is not None:
+        from fmukf.spec import FilterSpec
+
+        units = units_of(FilterSpec.load(args.spec).fmu_path)
     out = write_report(estimates, measurements, args.output, settle_time=args.settle_time,
                        title=args.title or f"fmukf report: {Path(args.estimates).name}",
-                       sources=sources)
+                       sources=sources, units=units)
     print(f"wrote {out / 'index.html'}")
     _print_metrics(metrics)
     return 0
@@ -208,6 +250,11 @@ def cmd_demo(args) -> int:
 
 
 # ---- the parser -----------------------------------------------------------------------
+
+FMU_HELP = ("the plant FMU (a .fmu file or an extracted FMU folder), or "
+            "fmukf:examples/double_pendulum for the example crane")
+SETTLE_HELP = ("seconds skipped at the start for RMSE and consistency figures (default: the "
+               "first 20 %% of the run; the same rule in run, report and demo)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -235,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("init", parents=[common], help="write a filter spec for an FMU",
                        description="Generate a filter spec (TOML) for any FMU, with defaults "
                                    "scaled by the FMU's nominal and start values.")
-    p.add_argument("fmu", metavar="PLANT.fmu", help="the plant FMU")
+    p.add_argument("fmu", metavar="PLANT.fmu", help=FMU_HELP)
     p.add_argument("-o", "--output", required=True, metavar="FILTER.toml",
                    help="spec file to write")
     p.add_argument("--algorithm", choices=ALGORITHMS, default="ukf",
@@ -260,7 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
                        epilog="Signals (keyword arguments only; times in s, frequencies in Hz): "
                               + "; ".join(signal_help().splitlines())
                               + ". A bare number is a constant.")
-    p.add_argument("fmu", metavar="PLANT.fmu", help="the plant FMU")
+    p.add_argument("fmu", metavar="PLANT.fmu", help=FMU_HELP)
     p.add_argument("--stop", type=_finite, required=True, metavar="T", help="stop time in s")
     p.add_argument("--sample-time", type=_positive, required=True, metavar="DT",
                    help="sample period in s")
@@ -300,19 +347,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("data", metavar="MEASUREMENTS.csv", help="data: the columns the spec names")
     p.add_argument("-o", "--output", required=True, metavar="ESTIMATES.csv",
                    help="CSV file to write")
+    p.add_argument("--settle-time", type=_finite, metavar="S", help=SETTLE_HELP)
+    p.add_argument("--allow-gaps", action="store_true",
+                   help="restart the filter from the spec's initial estimate after each time "
+                        "gap of more than 100 filter periods (default: such data are refused "
+                        "before integration, naming the rows)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("report", parents=[common], help="plot estimates into an HTML report",
                        description="Write PNG figures and index.html: measured vs estimated "
-                                   "outputs, states with +-3 sd bands and truth, errors, RMSE "
+                                   "outputs, states with ±3 sd bands and truth, errors, RMSE "
                                    "after settling, NEES / NIS against chi-square bounds.")
     p.add_argument("estimates", metavar="ESTIMATES.csv", help="output of 'fmukf run'")
     p.add_argument("--measurements", metavar="MEASUREMENTS.csv",
                    help="measured outputs and ':true' columns (e.g. from 'fmukf simulate')")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="report folder")
-    p.add_argument("--settle-time", type=_finite, metavar="S",
-                   help="seconds skipped at the start for RMSE and consistency (default: "
-                        "the first 20 %% of the run)")
+    p.add_argument("--settle-time", type=_finite, metavar="S", help=SETTLE_HELP)
+    p.add_argument("--spec", metavar="FILTER.toml",
+                   help="the filter spec of the run: its FMU's units label the axes and tables")
     p.add_argument("--title", help="report title")
     p.set_defaults(func=cmd_report)
 
@@ -334,9 +386,23 @@ def _version() -> str:
     return f"fmukf {__version__}"
 
 
+MAX_MESSAGE = 600
+"""Longest error line printed; a longer one (a huge offending value) is cut in the middle."""
+
+
 def _one_line(exc: BaseException) -> str:
-    text = str(exc) or type(exc).__name__
-    return " ".join(text.split())
+    text = " ".join((str(exc) or type(exc).__name__).split())
+    if len(text) > MAX_MESSAGE:
+        half = MAX_MESSAGE // 2
+        text = f"{text[:half]} ... {text[-half:]}"
+    return text
+
+
+def _inputs_of(args) -> str:
+    """The files a command was given, for messages about failures fmukf did not foresee."""
+    files = [str(getattr(args, k)) for k in ("spec", "data", "fmu", "estimates", "measurements")
+             if getattr(args, k, None) is not None]
+    return f" (inputs: {', '.join(files)})" if files else ""
 
 
 #: commands that run FMU code, and so run in a worker process unless told otherwise
@@ -393,7 +459,7 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
                 warnings.showwarning = _warning_line
             return args.func(args)
     except KeyboardInterrupt:
-        print(f"{prog}: interrupted", file=sys.stderr)
+        print(f"{prog}: interrupted; nothing was written", file=sys.stderr)
         return 130
     except CommandLineError as exc:
         if verbose:
@@ -408,8 +474,8 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
     except Exception as exc:  # a failure fmukf did not anticipate: say so, briefly
         if verbose:
             traceback.print_exc()
-        print(f"{prog}: error: {type(exc).__name__}: {_one_line(exc)} (run with --verbose "
-              f"for the traceback)", file=sys.stderr)
+        print(f"{prog}: error: unexpected {type(exc).__name__}: {_one_line(exc)}"
+              f"{_inputs_of(args)}; run with --verbose for the traceback", file=sys.stderr)
         return 1
 
 

@@ -35,6 +35,7 @@ import numpy as np
 from fmukf import chi2
 from fmukf.errors import DataError, FmukfError, SpecError
 from fmukf.filters import (
+    DEFAULT_GATE,
     UKF,
     Filter,
     FilterRun,
@@ -47,7 +48,14 @@ from fmukf.fmu import load_fmu_model
 from fmukf.isolation.process import in_worker
 from fmukf.io import check_time
 from fmukf.models.base import Model
-from fmukf.spec import ADAPTIVE_ALPHA, ADAPTIVE_INTEGRATORS, MIN_ADAPTIVE_ALPHA, FilterSpec
+from fmukf.settling import settled
+from fmukf.spec import (
+    ADAPTIVE_ALPHA,
+    ADAPTIVE_INTEGRATORS,
+    MAX_STEPS,
+    MIN_ADAPTIVE_ALPHA,
+    FilterSpec,
+)
 from fmukf.toml_document import format_key
 
 __all__ = ["Estimator", "EstimatorRun", "TRUE_SUFFIX"]
@@ -60,6 +68,10 @@ DEFAULT_ALPHA = inspect.signature(UKF).parameters["alpha"].default
 
 SAMPLE_TIME_TOLERANCE = 0.01
 """Relative mismatch between the data's median time step and ``sample_time`` that warns."""
+
+GAP_FACTOR = 100.0
+"""A time step between the rows a filter uses longer than this many filter periods is a gap:
+reported before integration (:meth:`Estimator.run`), or, when allowed, a filter restart."""
 
 
 def _load_model(spec: FilterSpec) -> Model:
@@ -98,6 +110,11 @@ class Estimator:
         self.Q = np.array([states[n].Q for n in self.state_names])
         outputs = {o.name: o for o in spec.outputs}
         self.R = np.array([outputs[n].R for n in self.output_names])
+        self.P0, self.Q, self.R = (self._full(key, v) for key, v in
+                                   (("P0", self.P0), ("Q", self.Q), ("R", self.R)))
+        default_gate = spec.options.get("gate", DEFAULT_GATE)
+        self.gate = {n: default_gate if outputs[n].gate is None else outputs[n].gate
+                     for n in self.output_names}
         lo, hi = self.model.state_bounds
         lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
         for i, n in enumerate(self.state_names):
@@ -132,6 +149,16 @@ class Estimator:
                 raise SpecError(f"the model loaded from {spec.fmu_path} has {what} "
                                 f"{list(want)}, but the spec lists {list(have)}")
 
+    def _full(self, key: str, diagonal: np.ndarray) -> np.ndarray:
+        """``spec.matrices[key]`` reordered to the model's names, else ``diagonal``."""
+        rows = self.spec.matrices.get(key)
+        if rows is None:
+            return diagonal
+        spec_names = self.spec.output_names if key == "R" else self.spec.state_names
+        model_names = self.output_names if key == "R" else self.state_names
+        order = [spec_names.index(n) for n in model_names]
+        return np.asarray(rows, dtype=float)[np.ix_(order, order)]
+
     # ---- the filter --------------------------------------------------------
     def new_filter(self, t0: float = 0.0) -> Filter:
         """A fresh filter at the spec's initial estimate (time ``t0``).
@@ -144,6 +171,7 @@ class Estimator:
         options = dict(self.spec.options)
         self._check_sigma_point_spread(options)
         options.setdefault("bounds", self.bounds)
+        options["gate"] = self.gate
         try:
             return make_filter(self.spec.algorithm, self.model, self.x0, self.P0, self.Q, self.R,
                                t0=t0, **options)
@@ -295,6 +323,10 @@ class Estimator:
         Raises :class:`DataError` for missing columns (listing those present),
         non-numeric or non-finite time and inputs, and non-increasing time.
         """
+        return self._arrays(data, source)[:3]
+
+    def _arrays(self, data: Mapping[str, Any], source: str):
+        """:meth:`arrays` plus the per-row measurement variances (None without R_column)."""
         spec = self.spec
         keys = {spec.time_column: "data.time"}
         for n in self.input_names:
@@ -303,6 +335,8 @@ class Estimator:
         for o in spec.outputs:
             if o.column is not None:
                 keys.setdefault(o.column, f"outputs.{format_key((o.name,))}.column")
+            if o.R_column is not None:
+                keys.setdefault(o.R_column, f"outputs.{format_key((o.name,))}.R_column")
         missing = [c for c in keys if c not in data]
         if missing:
             named = ", ".join(f"{c!r} (the spec's {keys[c]})" for c in missing)
@@ -341,8 +375,31 @@ class Estimator:
                                     f"value in data row {row + 1}; leave the cell empty or NaN "
                                     f"for 'not measured'")
                 Y[:, j] = col
+        R = self._measurement_variances(table, source, n)
         self._check_sample_time(time, source)
-        return time, U, Y
+        return time, U, Y, R
+
+    def _measurement_variances(self, table, source: str, n: int) -> np.ndarray | None:
+        """``(n, ny)`` variances from the spec's ``R_column`` columns (NaN = the spec's R)."""
+        outputs = {o.name: o for o in self.spec.outputs}
+        if all(outputs[name].R_column is None for name in self.output_names):
+            return None
+        if self.spec.matrices.get("R") is not None:
+            raise SpecError(f"{self.spec.source or 'spec'}: R_column needs a diagonal R; "
+                            f"remove [matrices.R] or the R_column keys")
+        R = np.full((n, len(self.output_names)), np.nan)
+        for j, name in enumerate(self.output_names):
+            column = outputs[name].R_column
+            if column is None:
+                continue
+            col = table[column]
+            bad = np.flatnonzero(~(np.isnan(col) | (np.isfinite(col) & (col > 0))))
+            if bad.size:
+                raise DataError(f"{source}: R column {column!r} (output {name!r}) has "
+                                f"{col[bad[0]]} in data row {bad[0] + 1}; a measurement "
+                                f"variance must be positive and finite (empty = the spec's R)")
+            R[:, j] = col
+        return R
 
     def _check_sample_time(self, time: np.ndarray, source: str) -> None:
         dt_spec = self.spec.sample_time
@@ -356,36 +413,86 @@ class Estimator:
                           f"and adds Q once per filter period", RuntimeWarning, stacklevel=3)
 
     def run(self, data: Mapping[str, np.ndarray], progress: bool = False,
-            source: str = "data") -> EstimatorRun:
+            source: str = "data", allow_gaps: bool = False) -> EstimatorRun:
         """Offline pass over a table (columns by name); does not touch the online state.
 
-        With an isolated model (``[fmu] isolate = true``) the whole pass runs in the
-        model's worker process: one round trip, the same numbers.
+        Before any integration, a time gap between used rows of more than
+        :data:`GAP_FACTOR` filter periods raises :class:`DataError` naming the rows and
+        the integrator steps it would take; with ``allow_gaps`` the filter restarts
+        from the spec's initial estimate after each gap instead. With an isolated model
+        (``[fmu] isolate = true``) the whole pass runs in the model's worker process:
+        one round trip, the same numbers.
         """
         from fmukf.isolation.model import IsolatedModel
 
         if isinstance(self.model, IsolatedModel):
-            result, caught = self.model.call(_run_on, self.spec, dict(data), progress, source)
+            result, caught = self.model.call(_run_on, self.spec, dict(data), progress, source,
+                                             allow_gaps)
             for message, category in caught:  # the worker's warnings, raised here
                 warnings.warn(message, category, stacklevel=2)
             return result
-        time, U, Y = self.arrays(data, source)
-        rows = np.arange(0, time.shape[0], self.spec.sample_factor)
-        flt = self.new_filter(t0=float(time[0]))
+        time, U, Y, R = self._arrays(data, source)
+        factor = self.spec.sample_factor
+        if factor > time.shape[0]:
+            raise DataError(f"{source}: sample_factor = {factor} (the spec's [filter] "
+                            f"sample_factor) exceeds the data's {time.shape[0]} rows; the "
+                            f"filter would use only the first row")
+        rows = np.arange(0, time.shape[0], factor)
+        starts = self._segments(time[rows], source, allow_gaps)
+        R = None if R is None else R[rows]
+        bar = None
         if progress:
             from tqdm.auto import tqdm
 
-            with tqdm(total=rows.shape[0], desc=f"{self.spec.algorithm} filter", unit="sample",
-                      disable=None, leave=False) as bar:
-                result = run_filter(_CountingFilter(flt, bar), time[rows], U[rows], Y[rows])
-        else:
-            result = run_filter(flt, time[rows], U[rows], Y[rows])
+            bar = tqdm(total=rows.shape[0], desc=f"{self.spec.algorithm} filter", unit="sample",
+                       disable=None, leave=False)
+        try:
+            parts = []
+            for a, b in zip(starts, list(starts[1:]) + [rows.shape[0]]):
+                seg = rows[a:b]
+                flt = self.new_filter(t0=float(time[seg[0]]))
+                parts.append(run_filter(flt if bar is None else _CountingFilter(flt, bar),
+                                        time[seg], U[seg], Y[seg], None if R is None else R[a:b]))
+        finally:
+            if bar is not None:
+                bar.close()
+        result = parts[0] if len(parts) == 1 else _concatenate(parts)
         truth = None
         true_cols = [n + TRUE_SUFFIX for n in self.state_names]
         if all(c in data for c in true_cols):
             truth = np.column_stack([_numeric(data[c], c, source)[rows] for c in true_cols])
         return EstimatorRun(result, self.state_names, self.output_names, rows, truth,
                             self.spec.algorithm, self._output_stds(result, U[rows]))
+
+    def _segments(self, t: np.ndarray, source: str, allow_gaps: bool) -> list[int]:
+        """Indices (into the used rows) where the filter starts: 0 and, with ``allow_gaps``,
+        after each gap; without it a gap raises :class:`DataError`."""
+        if t.shape[0] < 2:
+            return [0]
+        dt = np.diff(t)
+        period = self.spec.filter_period or float(np.median(dt))
+        step = self.spec.integrator.step
+        if step and period / step > MAX_STEPS:
+            raise DataError(f"{source}: the data's filter period {period:g} s with "
+                            f"integrator.step = {step:g} s makes {period / step:.3g} integrator "
+                            f"steps per sample, more than {MAX_STEPS:g}; use a step near "
+                            f"{period / 10:g} s in {self.spec.source or 'the spec'}")
+        gaps = np.flatnonzero(dt > GAP_FACTOR * period)
+        if gaps.size == 0:
+            return [0]
+        if allow_gaps:
+            return [0] + [int(k) + 1 for k in gaps]
+        k = int(gaps[0])
+        f = self.spec.sample_factor
+        cost = (f"; predicting across it would take {dt[k] / step:.3g} integrator steps "
+                f"(integrator.step = {step:g} s)" if step else "")
+        raise DataError(f"{source}: a time gap of {dt[k]:.6g} s between data rows "
+                        f"{k * f + 1} and {(k + 1) * f + 1} (t = {t[k]:.6g} s and "
+                        f"{t[k + 1]:.6g} s), {dt[k] / period:.3g} times the filter period "
+                        f"{period:g} s{cost}; {gaps.size} such gap(s) in all. Remove or "
+                        f"split the data there, or allow gaps (--allow-gaps on the command "
+                        f"line, Estimator.run(allow_gaps=True)) to restart the filter after "
+                        f"each")
 
     def _output_stds(self, result: FilterRun, U: np.ndarray) -> np.ndarray:
         """``sqrt(diag(H P H^T))`` per sample, ``H = dh/dx`` at the posterior mean: the
@@ -398,12 +505,14 @@ class Estimator:
         return out
 
 
-def _run_on(model: Model, spec: FilterSpec, data, progress: bool, source: str):
+def _run_on(model: Model, spec: FilterSpec, data, progress: bool, source: str,
+            allow_gaps: bool = False):
     """``(Estimator.run on model, [(warning message, category)])``, in an isolated model's
     worker process."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        result = Estimator(spec, model=model).run(data, progress=progress, source=source)
+        result = Estimator(spec, model=model).run(data, progress=progress, source=source,
+                                                   allow_gaps=allow_gaps)
     return result, [(str(w.message), w.category) for w in caught]
 
 
@@ -426,6 +535,16 @@ class _CountingFilter:
         res = self._filter.step(*args, **kwargs)
         self._bar.update(1)
         return res
+
+
+def _concatenate(parts: list[FilterRun]) -> FilterRun:
+    """One :class:`FilterRun` from consecutive runs (a filter restarted after gaps)."""
+    fields = ("times", "means", "covs", "stds", "outputs", "innovations", "innovation_covs",
+              "nis", "nis_dof", "log_likelihoods")
+    stacked = {f: np.concatenate([getattr(p, f) for p in parts]) for f in fields}
+    return FilterRun(**stacked, state_names=parts[0].state_names,
+                     output_names=parts[0].output_names,
+                     gated=np.concatenate([p.gated for p in parts]))
 
 
 def _numeric(values, column: str, source: str) -> np.ndarray:
@@ -493,12 +612,13 @@ class EstimatorRun:
             table["nees"] = nees
         return table
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self, settle_time: float | None = None) -> dict[str, Any]:
         """Figures of the run: ``samples``, ``mean_nis`` (``nis_dof`` = most outputs measured
         at once), ``nis_in_95`` (share of samples inside the two-sided 95 % chi-square
-        interval of their measured count), ``log_likelihood`` and, with the truth known,
-        ``mean_nees``, ``nees_in_95`` and ``rmse:<state>`` over the second half of the run
-        (after settling)."""
+        interval of their measured count), ``log_likelihood``, ``gated`` (measurements the
+        innovation gate skipped; with ``gated_rows``, the first data rows) and, with the
+        truth known, ``mean_nees``, ``nees_in_95`` and ``rmse:<state>`` after settling
+        (:mod:`fmukf.settling`; ``settle_time`` in the result)."""
         table = self.result.to_table()
         out: dict[str, Any] = {"algorithm": self.algorithm, "samples": int(len(table["time"]))}
         nis = np.asarray(table["nis"], dtype=float)
@@ -511,14 +631,22 @@ class EstimatorRun:
             lo, hi = chi2.ppf(0.025, dofs), chi2.ppf(0.975, dofs)
             out["nis_in_95"] = float(np.mean((nis[ok] >= lo) & (nis[ok] <= hi)))
         out["log_likelihood"] = self.result.log_likelihood
+        gated = self.result.gated
+        out["gated"] = int(gated.sum())
+        if out["gated"]:
+            first = self.result.gated_rows[:5]
+            names = ["/".join(self.output_names[j] for j in np.flatnonzero(gated[k]))
+                     for k in first]
+            out["gated_rows"] = ", ".join(f"{int(self.rows[k]) + 1} ({n})"
+                                          for k, n in zip(first, names)) + (" ..." if self.result.gated_rows.size > 5 else "")
         nees = self.nees
         if nees is not None:
             nx = len(self.state_names)
             lo, hi = chi2.ppf([0.025, 0.975], nx)
             out["mean_nees"] = float(np.mean(nees))
             out["nees_in_95"] = float(np.mean((nees >= lo) & (nees <= hi)))
-            half = len(nees) // 2
+            after, out["settle_time"] = settled(self.result.times, settle_time)
             for i, name in enumerate(self.state_names):
-                err = np.asarray(table[name])[half:] - self.truth[half:, i]
+                err = np.asarray(table[name])[after] - self.truth[after, i]
                 out[f"rmse:{name}"] = float(np.sqrt(np.mean(err ** 2)))
         return out
