@@ -263,7 +263,11 @@ def test_a_filter_that_lost_track_is_warned_about(work):
     (work / "lost.toml").write_text(text.replace(block, new))
     proc, elapsed = fmukf("run", "lost.toml", "meas.csv", "-o", "est.csv", cwd=work)
     assert proc.returncode == 0, proc.stderr
-    assert "skipped 41 implausible measurement(s), data rows 1 (s), 2 (s)" in proc.stdout
+    gated = re.search(r"innovation gate: skipped (\d+) implausible measurement\(s\), data rows "
+                      r"1 \(s\), 2 \(s\)", proc.stdout)
+    assert gated and int(gated[1]) >= 41, proc.stdout    # at least every one of the 41 s samples
+    from fmukf.io import read_csv
+    assert np.all(read_csv(work / "est.csv")["s:gated"] == 1)
     assert "the filter may have lost track" in proc.stderr
     assert elapsed < BOUND
 

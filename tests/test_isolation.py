@@ -132,7 +132,7 @@ def test_cli_ctrl_c_stops_worker_and_parent_without_output(dirs, crane_fmu2):
     os.killpg(proc.pid, signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
-    assert err.strip() == "fmukf simulate: interrupted"
+    assert err.strip() == "fmukf simulate: interrupted; nothing was written"
     assert not (work / "o.csv").exists() and list(work.iterdir()) == []
     assert list(tmp.iterdir()) == []
 
@@ -335,7 +335,7 @@ def test_isolated_commands_keep_usage_and_work_errors(dirs, crane_fmu2):
     proc = fmukf(["simulate", crane_fmu2, "--stop"], tmp, work)
     assert proc.returncode == 2
     assert proc.stderr.strip() == ("fmukf simulate: error: argument --stop: expected one "
-                                   "argument (see 'fmukf simulate --help')")
+                                   "argument (see --help)")
     proc = fmukf(["simulate", crane_fmu2, "--stop", 1, "--sample-time", 0.1, "--input", "f=1",
                   "-o", "o.csv"], tmp, work)
     assert proc.returncode == 1

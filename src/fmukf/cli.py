@@ -386,7 +386,7 @@ def _version() -> str:
     return f"fmukf {__version__}"
 
 
-MAX_MESSAGE = 600
+MAX_MESSAGE = 1500
 """Longest error line printed; a longer one (a huge offending value) is cut in the middle."""
 
 
