@@ -244,9 +244,10 @@ def report_metrics(estimates: Mapping[str, np.ndarray],
 
 
 #: Figure margins in inches: room for tick labels and a y label at the left, the time
-#: label below, the title above; panels share the time axis, so they stack closely.
-_MARGINS = {"left": 0.85, "right": 0.15, "bottom": 0.45, "top": 0.45, "gap": 0.2}
-_WIDTH, _PANEL = 9.0, 2.2
+#: label below, the title above, the legends at the right (outside the data, see
+#: :func:`_legend_outside`); panels share the time axis, so they stack closely.
+_MARGINS = {"left": 0.85, "right": 1.95, "bottom": 0.45, "top": 0.45, "gap": 0.2}
+_WIDTH, _PANEL = 10.8, 2.2
 
 
 def _figure(n_rows: int):
