@@ -415,15 +415,20 @@ class FmuMEModel(FmuPlant):
         x = np.asarray(x, dtype=float).reshape(self.nx)
         u = self._check_u(u)
         inst = self._inst
-        if self.has_discrete_state:
-            x, _ = self._prepare_member(x, u, float(t))
-        else:
-            self._u_access.set(u)
-            inst.set_time(float(t))
-        inst.set_continuous_states(x)
+        self._place(x, u, float(t))
         y = self._y_access.get()
         H = inst.directional_jacobian(self._output_refs, self._state_refs)
         return y, H
+
+    def _place(self, x: np.ndarray, u: np.ndarray, t: float) -> None:
+        """Instance at ``(t, x, u)`` as a batch member sees it: for an FMU with discrete
+        state, from the reference FMU state plus the event iteration at ``(t, x)``."""
+        if self.has_discrete_state:
+            x, _ = self._prepare_member(x, u, t)
+        else:
+            self._u_access.set(u)
+            self._inst.set_time(t)
+        self._inst.set_continuous_states(x)
 
     # ---- discrete state --------------------------------------------------------------------
     def advance(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float) -> np.ndarray:
@@ -456,12 +461,7 @@ class FmuMEModel(FmuPlant):
         if missing:
             raise FMUError(f"{self.description.path.name} has no real variable(s) {missing}")
         inst = self._inst
-        if self.has_discrete_state:
-            x, _ = self._prepare_member(x, u, float(t))
-        else:
-            self._u_access.set(u)
-            inst.set_time(float(t))
-        inst.set_continuous_states(x)
+        self._place(x, u, float(t))
         return inst.get_reals([variables[n].value_reference for n in names])
 
     def _free_saved_states(self, inst) -> None:
