@@ -27,16 +27,15 @@ SETTLE = 0.3
 
 # name -> (FMI version, input signals, capability notice said once per command or None,
 #          extra init options)
-# Without a working FMU state a hysteretic mode leaks from one batch member to the next;
-# the notice says so and that an EKF suffers least: the UKF's weights (about 1e6 at the
-# default alpha) amplify the leak, so those two run the EKF (`fmukf init --algorithm ekf`).
+# Without a working FMU state a hysteretic mode leaks from one batch member to the next and
+# the notice says so; with the default UKF (alpha = 1, weights 1/2n) the leak stays small.
 CASES = {
     "directional_error": (2, {"u": "sine(amplitude=2, frequency=0.5)"},
                           "directional derivatives are declared but", ()),
     "directional_wrong": (3, {"u": "sine(amplitude=2, frequency=0.5)"},
                           "disagrees with finite differences", ()),
-    "state_error": (2, {}, "canGetAndSetFMUstate is declared but", ("--algorithm", "ekf")),
-    "no_fmu_state": (3, {}, "without a working FMU state", ("--algorithm", "ekf")),
+    "state_error": (2, {}, "canGetAndSetFMUstate is declared but", ()),
+    "no_fmu_state": (3, {}, "without a working FMU state", ()),
     "calculated_start": (2, {"u": "sine(amplitude=2, frequency=0.5)"}, None, ()),
     "stick_slip": (3, {"F": "sine(amplitude=3, frequency=0.5)"}, None, ()),
     "completed_step_error": (2, {}, "CompletedIntegratorStep is declared as needed but", ()),

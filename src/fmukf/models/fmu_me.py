@@ -178,9 +178,9 @@ class FmuMEModel(FmuPlant):
                          "counters) cannot be restored per sigma point or follow the filter's "
                          "estimate: each batch member starts from the discrete state the previous "
                          "one left, after an event iteration at its own state, so estimates of "
-                         "history-dependent modes may be wrong (worst for unscented filters, "
-                         "whose weights amplify differences between sigma points; an EKF "
-                         "suffers least)")
+                         "history-dependent modes may be wrong (worse with a small UKF "
+                         "alpha, whose large weights amplify differences between sigma "
+                         "points)")
         return notes
 
     # ---- the FMU as an ODE -------------------------------------------------------------
