@@ -117,6 +117,8 @@ class Filter(ABC):
 
     name: ClassVar[str] = ""
     options: ClassVar[tuple[str, ...]] = ()
+    engine_steps: int = 0
+    """predicts and updates run by the compiled core (:mod:`fmukf.engine`)"""
     common_options: ClassVar[tuple[str, ...]] = ("bounds", "repair", "t0")
 
     def __init__(self, model: Model, x0, P0: CovarianceLike, Q: CovarianceLike, R: CovarianceLike,
@@ -255,6 +257,16 @@ class Filter(ABC):
         """Posterior given the measured elements ``y[mask]`` (``R_m`` their noise covariance)."""
 
     # ---- helpers for subclasses ------------------------------------------------
+    def _compiled(self):
+        """The compiled core's steps for this filter (resolved once), or ``None``."""
+        try:
+            return self._engine
+        except AttributeError:
+            from fmukf.engine.dispatch import filter_kernel
+
+            self._engine = filter_kernel(self)
+            return self._engine
+
     def _factor(self, P: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
         """``(P, L)``, ``P = L L^T``, repairing ``P`` first if asked to; else raise."""
         try:

@@ -43,12 +43,18 @@ class EKF(Filter):
         return GaussianEstimate(x0, P0)
 
     def _predict(self, est, u, t0, t1):
+        fast = self._compiled()
+        if fast is not None and (prior := fast.predict(est, u, t0, t1)) is not None:
+            return prior
         x1, F = self.model.propagate_jacobian(est.mean, u, t0, t1)
         x1 = self._check_propagated(x1, est.mean, t1)
         F = np.asarray(F, dtype=float)
         return self._covariance_predict(est, x1, F, self._where("predict", t0, t1))
 
     def _correct(self, est, y, mask, R_m, u, t):
+        fast = self._compiled()
+        if fast is not None and (corr := fast.correct(est, y, mask, R_m, u, t)) is not None:
+            return corr
         y_hat, H = self.model.output_jacobian(est.mean, u, t)
         y_hat = np.asarray(y_hat, dtype=float)
         H_m = np.asarray(H, dtype=float)[mask]

@@ -75,6 +75,18 @@ class MerweScaledSigmaPoints:
     def num_sigmas(self) -> int:
         return 2 * self.n + 1
 
+    def mean_of(self, Y: np.ndarray) -> np.ndarray:
+        """Weighted mean ``sum Wm_i Y_i`` of transformed points ``Y`` (``(2n + 1, m)``).
+
+        Computed as ``Y_0 + sum_(i >= 1) Wm_i (Y_i - Y_0)`` (equal since the weights
+        sum to one): with a small ``alpha``, ``|Wm_0|`` is about ``1 / alpha^2``, and
+        the plain sum would lose that factor in digits to cancellation. The sum
+        runs over the points in order (a reduction over rows), so the compiled core
+        (:mod:`fmukf.engine`) rounds it alike.
+        """
+        Y = np.asarray(Y, dtype=float)
+        return Y[0] + (self.Wm[1:, None] * (Y[1:] - Y[0])).sum(axis=0)
+
     def sigma_points(self, mean: np.ndarray, chol: np.ndarray) -> np.ndarray:
         """``(2n + 1, n)`` points around ``mean`` for covariance ``chol @ chol.T``."""
         D = self.gamma * np.asarray(chol, dtype=float).T

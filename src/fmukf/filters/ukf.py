@@ -65,19 +65,25 @@ class UKF(Filter):
         return self._clip_points(self.points.sigma_points(est.mean, self._chol(est, where)))
 
     def _predict(self, est, u, t0, t1):
+        fast = self._compiled()
+        if fast is not None and (prior := fast.predict(est, u, t0, t1)) is not None:
+            return prior
         where = self._where("predict", t0, t1)
         X = self._sigma_points(est, where)
         Y = self._check_propagated(self.model.propagate(X, u, t0, t1), X, t1)
-        x1 = self.points.Wm @ Y
+        x1 = self.points.mean_of(Y)
         return self._moments_to_estimate(x1, Y - x1, self.Q_sqrt, self.Q,
                                          f"{where}: predicted covariance")
 
     def _correct(self, est, y, mask, R_m, u, t):
+        fast = self._compiled()
+        if fast is not None and (corr := fast.correct(est, y, mask, R_m, u, t)) is not None:
+            return corr
         where = self._where("update", t)
         X = self._sigma_points(est, where)
         Z = np.asarray(self.model.output(X, u, t), dtype=float)
         Wm, Wc = self.points.Wm, self.points.Wc
-        z = Wm @ Z
+        z = self.points.mean_of(Z)
         Dz = Z[:, mask] - z[mask]
         Dx = X - est.mean
         Pxz = (Wc[:, None] * Dx).T @ Dz

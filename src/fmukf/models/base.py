@@ -117,6 +117,14 @@ class Model(ABC):
         """``(y, H)`` with ``H = d h / d x`` (default: finite differences, one batch)."""
         return fd_output_jacobian(self, x, u, t, method=method)
 
+    def compiled_kernel(self):
+        """The compiled core bound to this model (:mod:`fmukf.engine`), or ``None``.
+
+        Filters run whole steps through it where it applies; a backend that has
+        none keeps the Python path.
+        """
+        return None
+
     @abstractmethod
     def _propagate_batch(self, X: np.ndarray, u: np.ndarray, t0: float, t1: float) -> np.ndarray:
         """Propagate a ``(N, nx)`` batch; return ``(N, nx)``."""

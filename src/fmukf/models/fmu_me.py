@@ -349,6 +349,12 @@ class FmuMEModel(FmuPlant):
         H = inst.directional_jacobian(self._output_refs, self._state_refs)
         return y, H
 
+    def compiled_kernel(self):
+        """The compiled core on this instance (explicit RK, no discrete state), else ``None``."""
+        from fmukf.engine.kernel import kernel_for
+
+        return kernel_for(self)
+
     # ---- discrete state --------------------------------------------------------------------
     def advance(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float) -> np.ndarray:
         """Propagate one state and keep the FMU's discrete state at ``t1`` as the new snapshot.

@@ -1,0 +1,12 @@
+# fmukf's compiled core as one shared library (built by fmukf.engine.build).
+cmake_minimum_required(VERSION 3.10)
+project(fmukf_engine C)
+add_library(fmukf_engine SHARED engine.c)
+set_target_properties(fmukf_engine PROPERTIES C_VISIBILITY_PRESET hidden)
+if(MSVC)
+  target_compile_options(fmukf_engine PRIVATE /O2 /fp:precise)
+else()
+  # no fused multiply-adds: the results must round as the Python reference does
+  target_compile_options(fmukf_engine PRIVATE -O2 -ffp-contract=off)
+  target_link_libraries(fmukf_engine m)
+endif()

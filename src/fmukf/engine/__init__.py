@@ -1,0 +1,53 @@
+"""The compiled core: whole filter steps on a Model Exchange FMU, in C.
+
+A UKF, SR-UKF, EKF or SR-EKF step (predict or update) on an FMU in Model
+Exchange with a fixed-step explicit Runge-Kutta integrator and no discrete
+state runs in ``engine.c``: sigma points (or Jacobian columns) through every
+stage by the FMU's C function pointers, then the step's linear algebra, with
+no Python between FMI calls. Models and filters dispatch to it where it applies
+(:meth:`fmukf.models.Model.compiled_kernel`, ``Filter.engine_steps`` counts the
+steps it ran); the Python path stays the reference and the fallback, and both
+agree to rounding.
+
+The library is built on first use with CMake (:mod:`fmukf.engine.build`) and
+cached. ``FMUKF_ENGINE=off`` turns the core off; without a compiler or CMake the
+build fails once, a warning says that filter steps run in Python (slower, same
+results), and everything else works.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import warnings
+
+from fmukf.errors import BuildError
+
+_LIB: ctypes.CDLL | None = None
+_FAILED: str | None = None
+
+
+def enabled() -> bool:
+    """False when ``$FMUKF_ENGINE`` is ``off`` (or ``0``, ``false``, ``no``)."""
+    return os.environ.get("FMUKF_ENGINE", "on").strip().lower() not in ("off", "0", "false", "no")
+
+
+def library() -> ctypes.CDLL | None:
+    """The loaded core, built on first use; ``None`` (warned once) if it cannot be built."""
+    global _LIB, _FAILED
+    if _LIB is not None or _FAILED is not None:
+        return _LIB
+    from fmukf.engine.build import build_engine
+
+    try:
+        _LIB = ctypes.CDLL(str(build_engine()))
+    except (BuildError, OSError) as e:
+        _FAILED = str(e).splitlines()[0]
+        warnings.warn(f"fmukf: the compiled core is unavailable ({_FAILED}); filter steps run "
+                      f"in Python: same results, 10-100x slower", RuntimeWarning, stacklevel=3)
+    return _LIB
+
+
+def unavailable_reason() -> str | None:
+    """Why the core could not be loaded, once :func:`library` has failed; else ``None``."""
+    return _FAILED

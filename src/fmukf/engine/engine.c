@@ -1,0 +1,880 @@
+/*
+ * fmukf's compiled core: whole filter steps on a Model Exchange FMU.
+ *
+ * One step of a UKF, SR-UKF, EKF or SR-EKF (predict or update) runs here with no
+ * Python between FMI calls: the sigma points (or finite-difference columns, or
+ * sensitivity seeds) go through every stage of an explicit Runge-Kutta method by
+ * the FMU's own C functions, then the step's linear algebra (Cholesky, triangular
+ * solves, Householder QR, rank-one updates) forms the next estimate. The
+ * arithmetic mirrors fmukf's Python filters operation by operation (same
+ * sub-steps, same stage sums, same symmetrization), so both agree to rounding.
+ *
+ * All matrices are dense, row-major. Lower Cholesky factors: P = L L^T.
+ *
+ * Return codes (fe_model.err_kind holds the same):
+ *   FE_OK        the outputs are written
+ *   FE_FMI       an FMI call failed: err_fn, err_status, err_time, err_member and
+ *                err_state say which, when and where (the Python face raises it
+ *                through the FMU instance's error choke point)
+ *   FE_NOT_PD    a covariance lost positive definiteness, or a state became
+ *                non-finite: nothing is written; the caller reruns the step on
+ *                the Python path, which raises or repairs exactly as it always does
+ *   FE_NOMEM     out of memory
+ *
+ * Compile with -ffp-contract=off: fused multiply-adds would change the rounding
+ * against the Python reference.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+#if defined(_WIN32)
+#define FE_API __declspec(dllexport)
+#else
+#define FE_API __attribute__((visibility("default")))
+#endif
+
+#define FE_OK 0
+#define FE_FMI 1
+#define FE_NOT_PD 2
+#define FE_NOMEM 3
+
+/* err_fn: which FMI function failed */
+#define FN_SET_TIME 0
+#define FN_SET_STATES 1
+#define FN_GET_DERIVATIVES 2
+#define FN_SET_REAL 3
+#define FN_GET_REAL 4
+#define FN_DIRECTIONAL 5
+
+typedef int (*set_time_t)(void *, double);
+typedef int (*set_states_t)(void *, const double *, size_t);
+typedef int (*get_der_t)(void *, double *, size_t);
+typedef int (*real2_t)(void *, const unsigned *, size_t, double *);
+typedef int (*real3_t)(void *, const unsigned *, size_t, double *, size_t);
+typedef int (*dd2_t)(void *, const unsigned *, size_t, const unsigned *, size_t, const double *,
+                     double *);
+typedef int (*dd3_t)(void *, const unsigned *, size_t, const unsigned *, size_t, const double *,
+                     size_t, double *, size_t);
+
+/* The FMU, its variables and the integrator; filled in by the Python face. */
+typedef struct {
+    int fmi3;
+    int nx, nu, ny;
+    void *instance;
+    void *set_time, *set_states, *get_der, *set_real, *get_real, *get_dd;
+    const unsigned *u_vr, *y_vr, *x_vr, *dx_vr;
+    int stages;
+    const double *A, *b, *c;  /* Butcher tableau, A row-major stages x stages */
+    double step;              /* nominal step; <= 0: one step per interval */
+    const double *lower, *upper;
+    int has_bounds;
+    const double *nominals;
+    /* what went wrong */
+    int err_kind, err_fn, err_status, err_member;
+    double err_time;
+    double *err_state;        /* nx */
+    long long n_calls;
+    /* scratch */
+    double *work;
+    size_t work_cap, work_used;
+    double t_now;             /* last time set */
+} fe_model;
+
+/* ---- scratch memory ------------------------------------------------------ */
+
+static int arena(fe_model *m, size_t n) {
+    if (n > m->work_cap) {
+        double *w = (double *)realloc(m->work, n * sizeof(double));
+        if (!w) { m->err_kind = FE_NOMEM; return FE_NOMEM; }
+        m->work = w;
+        m->work_cap = n;
+    }
+    m->work_used = 0;
+    return FE_OK;
+}
+
+static double *take(fe_model *m, size_t n) {
+    double *p = m->work + m->work_used;
+    m->work_used += n;
+    return p;
+}
+
+FE_API void fe_release(fe_model *m) {
+    free(m->work);
+    m->work = NULL;
+    m->work_cap = 0;
+}
+
+/* ---- FMU calls ------------------------------------------------------------ */
+
+static int fmi_fail(fe_model *m, int fn, int status, int member, const double *x) {
+    m->err_kind = FE_FMI;
+    m->err_fn = fn;
+    m->err_status = status;
+    m->err_member = member;
+    m->err_time = m->t_now;
+    if (x) memcpy(m->err_state, x, sizeof(double) * m->nx);
+    return FE_FMI;
+}
+
+static int set_time(fe_model *m, double t) {
+    int s = ((set_time_t)m->set_time)(m->instance, t);
+    m->t_now = t;
+    m->n_calls++;
+    return s > 1 ? fmi_fail(m, FN_SET_TIME, s, -1, NULL) : FE_OK;
+}
+
+static int set_states(fe_model *m, const double *x, int member) {
+    int s = ((set_states_t)m->set_states)(m->instance, x, (size_t)m->nx);
+    m->n_calls++;
+    memcpy(m->err_state, x, sizeof(double) * m->nx);
+    return s > 1 ? fmi_fail(m, FN_SET_STATES, s, member, x) : FE_OK;
+}
+
+static int get_der(fe_model *m, double *dx, int member, const double *x) {
+    int s = ((get_der_t)m->get_der)(m->instance, dx, (size_t)m->nx);
+    m->n_calls++;
+    return s > 1 ? fmi_fail(m, FN_GET_DERIVATIVES, s, member, x) : FE_OK;
+}
+
+static int reals(fe_model *m, int set, const unsigned *vr, int n, double *v, int member) {
+    int s;
+    if (n == 0) return FE_OK;
+    void *fn = set ? m->set_real : m->get_real;
+    if (m->fmi3) s = ((real3_t)fn)(m->instance, vr, (size_t)n, v, (size_t)n);
+    else s = ((real2_t)fn)(m->instance, vr, (size_t)n, v);
+    m->n_calls++;
+    return s > 1 ? fmi_fail(m, set ? FN_SET_REAL : FN_GET_REAL, s, member, NULL) : FE_OK;
+}
+
+/* sens = d(unknowns)/d(knowns) . seed */
+static int directional(fe_model *m, const unsigned *unk, int nunk, const unsigned *kn, int nkn,
+                       const double *seed, double *sens) {
+    int s;
+    if (m->fmi3)
+        s = ((dd3_t)m->get_dd)(m->instance, unk, (size_t)nunk, kn, (size_t)nkn, seed, (size_t)nkn,
+                               sens, (size_t)nunk);
+    else
+        s = ((dd2_t)m->get_dd)(m->instance, unk, (size_t)nunk, kn, (size_t)nkn, seed, sens);
+    m->n_calls++;
+    return s > 1 ? fmi_fail(m, FN_DIRECTIONAL, s, -1, NULL) : FE_OK;
+}
+
+#define TRY(expr) do { int rc_ = (expr); if (rc_) return rc_; } while (0)
+
+/* out[i] = f(t, X[i]) for N rows */
+static int rhs_batch(fe_model *m, double t, const double *X, int N, double *out) {
+    int i, nx = m->nx;
+    TRY(set_time(m, t));
+    for (i = 0; i < N; i++) {
+        int member = N > 1 ? i : -1;
+        TRY(set_states(m, X + (size_t)i * nx, member));
+        TRY(get_der(m, out + (size_t)i * nx, member, X + (size_t)i * nx));
+    }
+    return FE_OK;
+}
+
+/* Y[i] = h(X[i], u, t); the inputs are already set. */
+static int output_batch(fe_model *m, double t, const double *X, int N, double *Y) {
+    int i;
+    TRY(set_time(m, t));
+    for (i = 0; i < N; i++) {
+        TRY(set_states(m, X + (size_t)i * m->nx, N > 1 ? i : -1));
+        TRY(reals(m, 0, m->y_vr, m->ny, Y + (size_t)i * m->ny, N > 1 ? i : -1));
+    }
+    return FE_OK;
+}
+
+static int all_finite(const double *x, size_t n) {
+    size_t i;
+    for (i = 0; i < n; i++)
+        if (!isfinite(x[i])) return 0;
+    return 1;
+}
+
+/* ---- explicit Runge-Kutta ------------------------------------------------ */
+
+static int n_substeps(const fe_model *m, double t0, double t1) {
+    if (!(m->step > 0.0)) return 1;
+    double n = ceil((t1 - t0) / m->step - 1e-9);
+    return n < 1.0 ? 1 : (int)n;
+}
+
+static double substep_time(double t0, double t1, int n, int k) {
+    return k == n ? t1 : t0 + (t1 - t0) / n * (double)k;
+}
+
+/* X (N x nx) from t0 to t1 in place; scratch K (stages x N x nx) and Xi (N x nx). */
+static int rk_propagate(fe_model *m, double *X, int N, double t0, double t1, double *K,
+                        double *Xi, double *acc) {
+    const int nx = m->nx, s = m->stages, n = n_substeps(m, t0, t1);
+    const size_t len = (size_t)N * nx;
+    int k, i, j;
+    size_t e;
+    for (k = 0; k < n; k++) {
+        const double t = substep_time(t0, t1, n, k);
+        const double h = substep_time(t0, t1, n, k + 1) - t;
+        int first = 1;
+        for (i = 0; i < s; i++) {
+            memcpy(Xi, X, len * sizeof(double));
+            for (j = 0; j < i; j++) {
+                const double a = m->A[i * s + j];
+                if (a != 0.0) {
+                    const double ha = h * a, *Kj = K + (size_t)j * len;
+                    for (e = 0; e < len; e++) Xi[e] = Xi[e] + ha * Kj[e];
+                }
+            }
+            TRY(rhs_batch(m, t + m->c[i] * h, Xi, N, K + (size_t)i * len));
+        }
+        for (i = 0; i < s; i++) {
+            const double bi = m->b[i], *Ki = K + (size_t)i * len;
+            if (bi == 0.0) continue;
+            if (first) { for (e = 0; e < len; e++) acc[e] = bi * Ki[e]; first = 0; }
+            else for (e = 0; e < len; e++) acc[e] = acc[e] + bi * Ki[e];
+        }
+        for (e = 0; e < len; e++) acc[e] = X[e] + h * acc[e];
+        if (!all_finite(acc, len)) { m->err_kind = FE_NOT_PD; return FE_NOT_PD; }
+        memcpy(X, acc, len * sizeof(double));
+    }
+    return FE_OK;
+}
+
+static size_t rk_scratch(const fe_model *m, int N) {
+    return (size_t)(m->stages + 2) * N * m->nx;
+}
+
+/* x (nx) and Phi = dx1/dx0 (nx x nx) over [t0, t1]: the exact derivative of the RK map,
+ *   dX_i = Phi + h sum_j a_ij dK_j,  dK_i = J(t_i, X_i) dX_i,  Phi1 = Phi + h sum b_i dK_i,
+ * with J dX_i from one directional derivative per column of dX_i (seed = that column). */
+static int rk_sensitivity(fe_model *m, double *x, double *Phi, double t0, double t1,
+                          double *scratch) {
+    const int nx = m->nx, s = m->stages, n = n_substeps(m, t0, t1);
+    const size_t nn = (size_t)nx * nx;
+    double *K = scratch, *dK = K + (size_t)s * nx, *Xi = dK + (size_t)s * nn;
+    double *dXi = Xi + nx, *acc = dXi + nn, *dacc = acc + nx, *col = dacc + nn;
+    double *sens = col + nx;
+    int k, i, j, q;
+    size_t e;
+    for (k = 0; k < n; k++) {
+        const double t = substep_time(t0, t1, n, k);
+        const double h = substep_time(t0, t1, n, k + 1) - t;
+        int first = 1;
+        for (i = 0; i < s; i++) {
+            double *dKi = dK + (size_t)i * nn;
+            const double ti = t + m->c[i] * h;
+            memcpy(Xi, x, nx * sizeof(double));
+            memcpy(dXi, Phi, nn * sizeof(double));
+            for (j = 0; j < i; j++) {
+                const double a = m->A[i * s + j];
+                if (a != 0.0) {
+                    const double ha = h * a;
+                    for (e = 0; e < (size_t)nx; e++) Xi[e] = Xi[e] + ha * K[(size_t)j * nx + e];
+                    for (e = 0; e < nn; e++) dXi[e] = dXi[e] + ha * dK[(size_t)j * nn + e];
+                }
+            }
+            TRY(rhs_batch(m, ti, Xi, 1, K + (size_t)i * nx));
+            TRY(set_time(m, ti));
+            TRY(set_states(m, Xi, -1));
+            for (q = 0; q < nx; q++) {  /* column q of dK_i = J (column q of dX_i) */
+                for (e = 0; e < (size_t)nx; e++) col[e] = dXi[e * nx + q];
+                TRY(directional(m, m->dx_vr, nx, m->x_vr, nx, col, sens));
+                for (e = 0; e < (size_t)nx; e++) dKi[e * nx + q] = sens[e];
+            }
+        }
+        for (i = 0; i < s; i++) {
+            const double bi = m->b[i];
+            if (bi == 0.0) continue;
+            if (first) {
+                for (e = 0; e < (size_t)nx; e++) acc[e] = bi * K[(size_t)i * nx + e];
+                for (e = 0; e < nn; e++) dacc[e] = bi * dK[(size_t)i * nn + e];
+                first = 0;
+            } else {
+                for (e = 0; e < (size_t)nx; e++) acc[e] = acc[e] + bi * K[(size_t)i * nx + e];
+                for (e = 0; e < nn; e++) dacc[e] = dacc[e] + bi * dK[(size_t)i * nn + e];
+            }
+        }
+        for (e = 0; e < (size_t)nx; e++) acc[e] = x[e] + h * acc[e];
+        for (e = 0; e < nn; e++) dacc[e] = Phi[e] + h * dacc[e];
+        if (!all_finite(acc, nx) || !all_finite(dacc, nn)) { m->err_kind = FE_NOT_PD; return FE_NOT_PD; }
+        memcpy(x, acc, nx * sizeof(double));
+        memcpy(Phi, dacc, nn * sizeof(double));
+    }
+    return FE_OK;
+}
+
+static size_t sens_scratch(const fe_model *m) {
+    const size_t nx = (size_t)m->nx, nn = nx * nx;
+    return (size_t)m->stages * (nx + nn) + 2 * (nx + nn) + 2 * nx + 4;
+}
+
+/* ---- dense linear algebra ------------------------------------------------- */
+
+/* Lower L with A = L L^T (A n x n, read only); nonzero if A is not positive definite. */
+static int chol(int n, const double *A, double *L) {
+    int i, j, k;
+    memset(L, 0, sizeof(double) * n * n);
+    for (j = 0; j < n; j++) {
+        double d = A[j * n + j];
+        for (k = 0; k < j; k++) d -= L[j * n + k] * L[j * n + k];
+        if (!(d > 0.0) || !isfinite(d)) return FE_NOT_PD;
+        d = sqrt(d);
+        L[j * n + j] = d;
+        for (i = j + 1; i < n; i++) {
+            double v = A[i * n + j];
+            for (k = 0; k < j; k++) v -= L[i * n + k] * L[j * n + k];
+            L[i * n + j] = v / d;
+        }
+    }
+    return FE_OK;
+}
+
+/* x := L^-1 x (forward substitution) */
+static void solve_lower(int n, const double *L, double *x) {
+    int i, k;
+    for (i = 0; i < n; i++) {
+        double v = x[i];
+        for (k = 0; k < i; k++) v -= L[i * n + k] * x[k];
+        x[i] = v / L[i * n + i];
+    }
+}
+
+/* x := L^-T x (back substitution with the transpose) */
+static void solve_lower_t(int n, const double *L, double *x) {
+    int i, k;
+    for (i = n - 1; i >= 0; i--) {
+        double v = x[i];
+        for (k = i + 1; k < n; k++) v -= L[k * n + i] * x[k];
+        x[i] = v / L[i * n + i];
+    }
+}
+
+static void symmetrize(int n, double *P) {
+    int i, j;
+    for (i = 0; i < n; i++)
+        for (j = i + 1; j < n; j++) {
+            double v = 0.5 * (P[i * n + j] + P[j * n + i]);
+            P[i * n + j] = P[j * n + i] = v;
+        }
+}
+
+/* C (r x c) = A (r x k) B (k x c) */
+static void matmul(int r, int k, int c, const double *A, const double *B, double *C) {
+    int i, j, q;
+    for (i = 0; i < r; i++) {
+        double *Ci = C + (size_t)i * c;
+        for (j = 0; j < c; j++) Ci[j] = 0.0;
+        for (q = 0; q < k; q++) {
+            const double a = A[(size_t)i * k + q], *Bq = B + (size_t)q * c;
+            if (a == 0.0) continue;
+            for (j = 0; j < c; j++) Ci[j] += a * Bq[j];
+        }
+    }
+}
+
+/* C (r x c) = A (r x k) B^T (B c x k) */
+static void matmul_bt(int r, int k, int c, const double *A, const double *B, double *C) {
+    int i, j, q;
+    for (i = 0; i < r; i++)
+        for (j = 0; j < c; j++) {
+            double v = 0.0;
+            for (q = 0; q < k; q++) v += A[(size_t)i * k + q] * B[(size_t)j * k + q];
+            C[(size_t)i * c + j] = v;
+        }
+}
+
+/* Lower L (n x n, non-negative diagonal) with L L^T = A A^T for A (n x p), by Householder
+ * QR of A^T (Golub & Van Loan, Matrix Computations, 4th ed., alg. 5.2.1) done on the rows
+ * of A: reflections from the right zero A's upper triangle row by row. W: n x p scratch. */
+static void tria(int n, int p, const double *A, double *L, double *W) {
+    int i, j, k;
+    memcpy(W, A, sizeof(double) * n * p);
+    for (k = 0; k < n && k < p; k++) {
+        double *r = W + (size_t)k * p, norm2 = 0.0, alpha, v0, beta;
+        for (j = k; j < p; j++) norm2 += r[j] * r[j];
+        if (norm2 == 0.0) continue;
+        alpha = r[k] >= 0.0 ? -sqrt(norm2) : sqrt(norm2);
+        v0 = r[k] - alpha;  /* v = (v0, r[k+1..]) ; H = I - 2 v v^T / (v^T v) */
+        beta = norm2 - r[k] * r[k] + v0 * v0;
+        for (i = k + 1; i < n; i++) {
+            double *ri = W + (size_t)i * p, d = ri[k] * v0;
+            for (j = k + 1; j < p; j++) d += ri[j] * r[j];
+            d = 2.0 * d / beta;
+            ri[k] -= d * v0;
+            for (j = k + 1; j < p; j++) ri[j] -= d * r[j];
+        }
+        r[k] = alpha;
+        for (j = k + 1; j < p; j++) r[j] = 0.0;
+    }
+    memset(L, 0, sizeof(double) * n * n);
+    for (i = 0; i < n; i++)
+        for (j = 0; j <= i && j < p; j++) L[i * n + j] = W[(size_t)i * p + j];
+    for (j = 0; j < n; j++)
+        if (L[j * n + j] < 0.0)
+            for (i = j; i < n; i++) L[i * n + j] = -L[i * n + j];
+}
+
+/* L := chol(L L^T + sign v v^T), the rotation sweep of fmukf.filters.linalg.chol_rank_one */
+static int rank_one(int n, double *L, double *x, double sign) {
+    int k, i;
+    for (k = 0; k < n; k++) {
+        const double Lkk = L[k * n + k];
+        const double r2 = Lkk * Lkk + sign * x[k] * x[k];
+        double r, c, s;
+        if (!(r2 > 0.0)) return FE_NOT_PD;
+        r = sqrt(r2);
+        c = r / Lkk;
+        s = x[k] / Lkk;
+        L[k * n + k] = r;
+        for (i = k + 1; i < n; i++) {
+            L[i * n + k] = (L[i * n + k] + sign * s * x[i]) / c;
+            x[i] = c * x[i] - s * L[i * n + k];
+        }
+    }
+    return FE_OK;
+}
+
+/* A square-root factor must be finite with a positive diagonal. */
+static int check_chol(int n, const double *L) {
+    int i;
+    if (!all_finite(L, (size_t)n * n)) return FE_NOT_PD;
+    for (i = 0; i < n; i++)
+        if (!(L[i * n + i] > 0.0)) return FE_NOT_PD;
+    return FE_OK;
+}
+
+/* ---- filter pieces --------------------------------------------------------- */
+
+static void clip_points(const fe_model *m, double *X, int N) {
+    int i, j;
+    if (!m->has_bounds) return;
+    for (i = 0; i < N; i++)
+        for (j = 0; j < m->nx; j++) {
+            double *v = X + (size_t)i * m->nx + j;
+            if (*v < m->lower[j]) *v = m->lower[j];
+            if (*v > m->upper[j]) *v = m->upper[j];
+        }
+}
+
+/* Merwe sigma points X (2n+1 x n) from mean and L: X_0 = x, X_i = x +/- gamma L[:, i-1]. */
+static void sigma_points(const fe_model *m, const double *mean, const double *L, double gamma,
+                         double *X) {
+    const int n = m->nx;
+    int i, j;
+    memcpy(X, mean, n * sizeof(double));
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
+            const double d = gamma * L[j * n + i];
+            X[(size_t)(1 + i) * n + j] = mean[j] + d;
+            X[(size_t)(1 + n + i) * n + j] = mean[j] - d;
+        }
+}
+
+/* mean (c) = sum_k W_k Y_k over N rows (Y N x c) as Y_0 + sum_(k >= 1) W_k (Y_k - Y_0), the
+ * form of MerweScaledSigmaPoints.mean_of: |W_0| ~ 1/alpha^2 would cost digits otherwise. */
+static void weighted_mean(int N, int c, const double *W, const double *Y, double *mean) {
+    int k, j;
+    for (j = 0; j < c; j++) {
+        double v = 0.0;
+        for (k = 1; k < N; k++) v += W[k] * (Y[(size_t)k * c + j] - Y[j]);
+        mean[j] = Y[j] + v;
+    }
+}
+
+/* P (a x b) = sum_k W_k Da_k Db_k^T */
+static void weighted_outer(int N, int a, int b, const double *W, const double *Da,
+                           const double *Db, double *P) {
+    int k, i, j;
+    memset(P, 0, sizeof(double) * a * b);
+    for (k = 0; k < N; k++) {
+        const double *x = Da + (size_t)k * a, *y = Db + (size_t)k * b;
+        for (i = 0; i < a; i++) {
+            const double wx = W[k] * x[i];
+            for (j = 0; j < b; j++) P[i * b + j] += wx * y[j];
+        }
+    }
+}
+
+/* L from deviations D (N x n) by the square-root UKF rule:
+ * tria([sqrt(Wc_i) D_i (i >= 1), noise_sqrt]), then the i = 0 term as a rank-one update
+ * (Wc_0 > 0) or downdate (Wc_0 < 0). */
+static int sqrt_from_deviations(fe_model *m, int N, int n, const double *Wc, const double *D,
+                                const double *noise_sqrt, double *L) {
+    const int p = (N - 1) + n;
+    double *A = take(m, (size_t)n * p), *W = take(m, (size_t)n * p), *v = take(m, n);
+    int i, k;
+    for (i = 0; i < n; i++) {
+        for (k = 1; k < N; k++) A[(size_t)i * p + (k - 1)] = sqrt(Wc[k]) * D[(size_t)k * n + i];
+        for (k = 0; k < n; k++) A[(size_t)i * p + (N - 1) + k] = noise_sqrt[i * n + k];
+    }
+    tria(n, p, A, L, W);
+    if (Wc[0] != 0.0) {
+        const double w = sqrt(fabs(Wc[0]));
+        for (i = 0; i < n; i++) v[i] = w * D[i];
+        TRY(rank_one(n, L, v, Wc[0] > 0.0 ? 1.0 : -1.0));
+    }
+    return check_chol(n, L);
+}
+
+static size_t sqrt_dev_scratch(int N, int n) {
+    return 2 * (size_t)n * ((N - 1) + n) + n;
+}
+
+/* Gain K (n x m) = Pxz S^-1 with S = Ls Ls^T: each row k solves Ls Ls^T k^T = Pxz_k^T. */
+static void gain(int n, int mm, const double *Pxz, const double *Ls, double *K) {
+    int i;
+    memcpy(K, Pxz, sizeof(double) * n * mm);
+    for (i = 0; i < n; i++) {
+        solve_lower(mm, Ls, K + (size_t)i * mm);
+        solve_lower_t(mm, Ls, K + (size_t)i * mm);
+    }
+}
+
+/* The measured outputs' indices, count returned. */
+static int measured(int ny, const int *mask, int *idx) {
+    int i, mm = 0;
+    for (i = 0; i < ny; i++)
+        if (mask[i]) idx[mm++] = i;
+    return mm;
+}
+
+/* nis = |Ls^-1 nu|^2, log det S = 2 sum log diag Ls */
+static void nis_logdet(int mm, const double *Ls, const double *nu, double *w, double *out) {
+    int i;
+    double nis = 0.0, ld = 0.0;
+    memcpy(w, nu, sizeof(double) * mm);
+    solve_lower(mm, Ls, w);
+    for (i = 0; i < mm; i++) { nis += w[i] * w[i]; ld += log(Ls[i * mm + i]); }
+    out[0] = nis;
+    out[1] = 2.0 * ld;
+}
+
+/* The factor of the current estimate: sqrt form holds it, dense form factors P. */
+static int factor_of(int n, int sqrt_form, const double *PL, double *L) {
+    if (sqrt_form) { memcpy(L, PL, sizeof(double) * n * n); return FE_OK; }
+    return chol(n, PL, L);
+}
+
+static int failed(fe_model *m, int rc) {
+    if (rc == FE_NOT_PD) m->err_kind = FE_NOT_PD;
+    return rc;
+}
+
+/* ---- UKF -------------------------------------------------------------------- */
+
+/* Predict. PL is P (dense) or L (sqrt_form); PL_out likewise. */
+FE_API int fe_ukf_predict(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                          const double *u, double t0, double t1, const double *Wm,
+                          const double *Wc, double gamma, const double *Q, const double *Qs,
+                          double *mean_out, double *PL_out) {
+    const int n = m->nx, N = 2 * n + 1;
+    double *L, *X, *D, *scratch;
+    int i, j, rc;
+    m->err_kind = FE_OK;
+    if (arena(m, (size_t)n * n + 2 * (size_t)N * n + rk_scratch(m, N) + sqrt_dev_scratch(N, n)))
+        return FE_NOMEM;
+    L = take(m, (size_t)n * n);
+    X = take(m, (size_t)N * n);
+    D = take(m, (size_t)N * n);
+    scratch = take(m, rk_scratch(m, N));
+    if ((rc = factor_of(n, sqrt_form, PL, L))) return failed(m, rc);
+    sigma_points(m, mean, L, gamma, X);
+    clip_points(m, X, N);
+    TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+    TRY(failed(m, rk_propagate(m, X, N, t0, t1, scratch, scratch + (size_t)m->stages * N * n,
+                               scratch + (size_t)(m->stages + 1) * N * n)));
+    weighted_mean(N, n, Wm, X, mean_out);
+    for (i = 0; i < N; i++)
+        for (j = 0; j < n; j++) D[(size_t)i * n + j] = X[(size_t)i * n + j] - mean_out[j];
+    if (sqrt_form) return failed(m, sqrt_from_deviations(m, N, n, Wc, D, Qs, PL_out));
+    weighted_outer(N, n, n, Wc, D, D, PL_out);
+    for (i = 0; i < n * n; i++) PL_out[i] += Q[i];
+    symmetrize(n, PL_out);
+    return failed(m, chol(n, PL_out, L));
+}
+
+/* Update with the measured elements mask[i] != 0 of y. Rm and Rs are the measured block
+ * of R and a square root of it (mm x mm). Writes mean_out, PL_out, z_out (ny, all
+ * outputs), Ls_out (mm x mm) and stats = (nis, log det S). */
+FE_API int fe_ukf_update(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                         const double *u, double t, const double *y, const int *mask,
+                         const double *Rm, const double *Rs, const double *Wm, const double *Wc,
+                         double gamma, double *mean_out, double *PL_out, double *z_out,
+                         double *Ls_out, double *stats) {
+    const int n = m->nx, N = 2 * n + 1, ny = m->ny;
+    double *L, *X, *Z, *Dx, *Dz, *Pxz, *S, *K, *nu, *w;
+    int idx[ny > 0 ? ny : 1];
+    int i, j, k, mm, rc;
+    m->err_kind = FE_OK;
+    mm = measured(ny, mask, idx);
+    if (arena(m, 2 * (size_t)n * n + 2 * (size_t)N * n + (size_t)N * ny + (size_t)N * mm
+                     + 2 * (size_t)n * mm + (size_t)mm * mm + 2 * (size_t)mm
+                     + sqrt_dev_scratch(N, mm) + sqrt_dev_scratch(N + mm, n)
+                     + (size_t)n * (N + mm)))
+        return FE_NOMEM;
+    L = take(m, (size_t)n * n);
+    X = take(m, (size_t)N * n);
+    Z = take(m, (size_t)N * ny);
+    Dx = take(m, (size_t)N * n);
+    Dz = take(m, (size_t)N * mm);
+    Pxz = take(m, (size_t)n * mm);
+    K = take(m, (size_t)n * mm);
+    S = take(m, (size_t)mm * mm);
+    nu = take(m, mm);
+    w = take(m, mm);
+    if ((rc = factor_of(n, sqrt_form, PL, L))) return failed(m, rc);
+    sigma_points(m, mean, L, gamma, X);
+    clip_points(m, X, N);
+    TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+    TRY(output_batch(m, t, X, N, Z));
+    weighted_mean(N, ny, Wm, Z, z_out);
+    for (k = 0; k < N; k++) {
+        for (j = 0; j < mm; j++) Dz[(size_t)k * mm + j] = Z[(size_t)k * ny + idx[j]] - z_out[idx[j]];
+        for (j = 0; j < n; j++) Dx[(size_t)k * n + j] = X[(size_t)k * n + j] - mean[j];
+    }
+    weighted_outer(N, n, mm, Wc, Dx, Dz, Pxz);
+    if (sqrt_form) {
+        TRY(failed(m, sqrt_from_deviations(m, N, mm, Wc, Dz, Rs, Ls_out)));
+    } else {
+        weighted_outer(N, mm, mm, Wc, Dz, Dz, S);
+        for (i = 0; i < mm * mm; i++) S[i] += Rm[i];
+        symmetrize(mm, S);
+        TRY(failed(m, chol(mm, S, Ls_out)));
+    }
+    gain(n, mm, Pxz, Ls_out, K);
+    /* issue a per-element innovation gate here: it would drop entries of idx */
+    for (j = 0; j < mm; j++) nu[j] = y[idx[j]] - z_out[idx[j]];
+    for (i = 0; i < n; i++) {
+        double v = 0.0;
+        for (j = 0; j < mm; j++) v += K[(size_t)i * mm + j] * nu[j];
+        mean_out[i] = mean[i] + v;
+    }
+    nis_logdet(mm, Ls_out, nu, w, stats);
+    if (sqrt_form) {
+        /* L+ = tria([sqrt(Wc_i) E_i (i >= 1), K Rs]) then the i = 0 term, E = Dx - Dz K^T */
+        double *E = take(m, (size_t)N * n), *KR = take(m, (size_t)n * mm);
+        double *A = take(m, (size_t)n * (N - 1 + mm)), *W = take(m, (size_t)n * (N - 1 + mm));
+        double *v = take(m, n);
+        const int p = N - 1 + mm;
+        matmul_bt(N, mm, n, Dz, K, E);
+        for (i = 0; i < N * n; i++) E[i] = Dx[i] - E[i];
+        matmul(n, mm, mm, K, Rs, KR);
+        for (i = 0; i < n; i++) {
+            for (k = 1; k < N; k++) A[(size_t)i * p + k - 1] = sqrt(Wc[k]) * E[(size_t)k * n + i];
+            for (k = 0; k < mm; k++) A[(size_t)i * p + N - 1 + k] = KR[(size_t)i * mm + k];
+        }
+        tria(n, p, A, PL_out, W);
+        if (Wc[0] != 0.0) {
+            const double ws = sqrt(fabs(Wc[0]));
+            for (i = 0; i < n; i++) v[i] = ws * E[i];
+            TRY(failed(m, rank_one(n, PL_out, v, Wc[0] > 0.0 ? 1.0 : -1.0)));
+        }
+        return failed(m, check_chol(n, PL_out));
+    }
+    /* P+ = P- - U U^T, U = K Ls */
+    matmul(n, mm, mm, K, Ls_out, Pxz);  /* Pxz now holds U */
+    matmul_bt(n, mm, n, Pxz, Pxz, PL_out);
+    for (i = 0; i < n * n; i++) PL_out[i] = PL[i] - PL_out[i];
+    symmetrize(n, PL_out);
+    return failed(m, chol(n, PL_out, L));
+}
+
+/* ---- EKF ---------------------------------------------------------------------- */
+
+/* Finite-difference steps of fmukf.models.base.fd_steps (central). */
+static void fd_steps(const fe_model *m, const double *x, double *h) {
+    int i;
+    const double e = pow(2.220446049250313e-16, 1.0 / 3.0);
+    for (i = 0; i < m->nx; i++) {
+        double s = fmax(fabs(x[i]), fabs(m->nominals[i]));
+        double hi;
+        if (!(s > 0.0)) s = 1.0;
+        hi = e * s;
+        h[i] = (x[i] + hi) - x[i];
+    }
+}
+
+/* Batch [x, x + E, x - E] with E = diag(h). */
+static void fd_batch(int n, const double *x, const double *h, double *X) {
+    int i;
+    for (i = 0; i < 2 * n + 1; i++) memcpy(X + (size_t)i * n, x, n * sizeof(double));
+    for (i = 0; i < n; i++) {
+        X[(size_t)(1 + i) * n + i] = x[i] + h[i];
+        X[(size_t)(1 + n + i) * n + i] = x[i] - h[i];
+    }
+}
+
+/* J (r x n) from the central batch results Y (2n+1 x r): J[:, i] = (Y_{1+i} - Y_{1+n+i}) / 2h_i */
+static void fd_jacobian(int n, int r, const double *Y, const double *h, double *J) {
+    int i, j;
+    for (j = 0; j < r; j++)
+        for (i = 0; i < n; i++)
+            J[j * n + i] = (Y[(size_t)(1 + i) * r + j] - Y[(size_t)(1 + n + i) * r + j]) / (2.0 * h[i]);
+}
+
+/* route: 0 sensitivity through the RK step from directional derivatives; 1 central finite
+ * differences of the whole step. F_out (n x n) receives the Jacobian. */
+FE_API int fe_ekf_predict(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                          const double *u, double t0, double t1, int route, const double *Q,
+                          const double *Qs, double *mean_out, double *PL_out, double *F_out) {
+    const int n = m->nx, N = 2 * n + 1;
+    double *FP, *h, *X, *scratch, *A, *W;
+    int i, j;
+    const size_t need = 5 * (size_t)n * n + n + (size_t)N * n
+                        + (route ? rk_scratch(m, N) : sens_scratch(m));
+    m->err_kind = FE_OK;
+    if (arena(m, need)) return FE_NOMEM;
+    FP = take(m, (size_t)n * n);
+    A = take(m, 2 * (size_t)n * n);
+    W = take(m, 2 * (size_t)n * n);
+    h = take(m, n);
+    X = take(m, (size_t)N * n);
+    TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+    if (route == 0) {
+        scratch = take(m, sens_scratch(m));
+        memcpy(mean_out, mean, n * sizeof(double));
+        for (i = 0; i < n * n; i++) F_out[i] = 0.0;
+        for (i = 0; i < n; i++) F_out[i * n + i] = 1.0;
+        TRY(failed(m, rk_sensitivity(m, mean_out, F_out, t0, t1, scratch)));
+    } else {
+        scratch = take(m, rk_scratch(m, N));
+        fd_steps(m, mean, h);
+        fd_batch(n, mean, h, X);
+        TRY(failed(m, rk_propagate(m, X, N, t0, t1, scratch, scratch + (size_t)m->stages * N * n,
+                                   scratch + (size_t)(m->stages + 1) * N * n)));
+        memcpy(mean_out, X, n * sizeof(double));
+        fd_jacobian(n, n, X, h, F_out);
+    }
+    if (sqrt_form) {  /* L- = tria([F L, Qs]) */
+        matmul(n, n, n, F_out, PL, FP);
+        for (i = 0; i < n; i++)
+            for (j = 0; j < n; j++) {
+                A[(size_t)i * 2 * n + j] = FP[i * n + j];
+                A[(size_t)i * 2 * n + n + j] = Qs[i * n + j];
+            }
+        tria(n, 2 * n, A, PL_out, W);
+        return failed(m, check_chol(n, PL_out));
+    }
+    matmul(n, n, n, F_out, PL, FP);
+    matmul_bt(n, n, n, FP, F_out, PL_out);
+    for (i = 0; i < n * n; i++) PL_out[i] += Q[i];
+    symmetrize(n, PL_out);
+    return failed(m, chol(n, PL_out, FP));
+}
+
+/* route: 0 directional derivatives of the outputs, 1 central finite differences. */
+FE_API int fe_ekf_update(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                         const double *u, double t, const double *y, const int *mask,
+                         const double *Rm, const double *Rs, int joseph, int route,
+                         double *mean_out, double *PL_out, double *yhat, double *Ls_out,
+                         double *stats) {
+    const int n = m->nx, ny = m->ny, N = 2 * n + 1;
+    int idx[ny > 0 ? ny : 1];
+    double *H, *Hm, *PHt, *S, *K, *nu, *w, *T1, *T2, *h, *X, *Y;
+    int i, j, k, mm;
+    m->err_kind = FE_OK;
+    mm = measured(ny, mask, idx);
+    {
+        const int p = mm + n;
+        if (arena(m, 2 * (size_t)ny * n + 3 * (size_t)n * mm + (size_t)mm * mm + 2 * (size_t)mm
+                         + 2 * (size_t)n * n + n + (size_t)N * n + (size_t)N * ny
+                         + 3 * (size_t)p * p))
+            return FE_NOMEM;
+    }
+    H = take(m, (size_t)ny * n);
+    Hm = take(m, (size_t)ny * n);
+    PHt = take(m, (size_t)n * mm);
+    K = take(m, (size_t)n * mm);
+    T2 = take(m, (size_t)n * mm);
+    S = take(m, (size_t)mm * mm);
+    nu = take(m, mm);
+    w = take(m, mm);
+    T1 = take(m, 2 * (size_t)n * n);
+    h = take(m, n);
+    X = take(m, (size_t)N * n);
+    Y = take(m, (size_t)N * ny);
+    TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+    if (route == 0) {
+        double *seed = T1;
+        TRY(set_time(m, t));
+        TRY(set_states(m, mean, -1));
+        TRY(reals(m, 0, m->y_vr, ny, yhat, -1));
+        for (i = 0; i < n; i++) seed[i] = 0.0;
+        for (j = 0; j < n; j++) {
+            if (j) seed[j - 1] = 0.0;
+            seed[j] = 1.0;
+            TRY(directional(m, m->y_vr, ny, m->x_vr, n, seed, Y));
+            for (i = 0; i < ny; i++) H[i * n + j] = Y[i];
+        }
+    } else {
+        fd_steps(m, mean, h);
+        fd_batch(n, mean, h, X);
+        TRY(output_batch(m, t, X, N, Y));
+        memcpy(yhat, Y, ny * sizeof(double));
+        fd_jacobian(n, ny, Y, h, H);
+    }
+    for (i = 0; i < mm; i++) {
+        memcpy(Hm + (size_t)i * n, H + (size_t)idx[i] * n, n * sizeof(double));
+        nu[i] = y[idx[i]] - yhat[idx[i]];
+    }
+    /* issue a per-element innovation gate here: it would drop entries of idx */
+    if (sqrt_form) {
+        /* tria([[Rs, H L], [0, L]]) = [[S^(1/2), 0], [K S^(1/2), L+]] */
+        const int p = mm + n;
+        double *pre = take(m, (size_t)p * p), *post = take(m, (size_t)p * p);
+        double *Wq = take(m, (size_t)p * p);
+        double *HL = T2;  /* mm x n fits n x mm */
+        memset(pre, 0, sizeof(double) * p * p);
+        matmul(mm, n, n, Hm, PL, HL);
+        for (i = 0; i < mm; i++) {
+            for (j = 0; j < mm; j++) pre[(size_t)i * p + j] = Rs[i * mm + j];
+            for (j = 0; j < n; j++) pre[(size_t)i * p + mm + j] = HL[(size_t)i * n + j];
+        }
+        for (i = 0; i < n; i++)
+            for (j = 0; j < n; j++) pre[(size_t)(mm + i) * p + mm + j] = PL[i * n + j];
+        tria(p, p, pre, post, Wq);
+        for (i = 0; i < mm; i++)
+            for (j = 0; j < mm; j++) Ls_out[i * mm + j] = post[(size_t)i * p + j];
+        TRY(failed(m, check_chol(mm, Ls_out)));
+        nis_logdet(mm, Ls_out, nu, w, stats);  /* w = Ls^-1 nu */
+        for (i = 0; i < n; i++) {
+            double v = 0.0;
+            for (k = 0; k < mm; k++) v += post[(size_t)(mm + i) * p + k] * w[k];
+            mean_out[i] = mean[i] + v;
+            for (j = 0; j < n; j++) PL_out[i * n + j] = post[(size_t)(mm + i) * p + mm + j];
+        }
+        return failed(m, check_chol(n, PL_out));
+    }
+    /* PHt = P H^T; S = H PHt + R; K = PHt S^-1 */
+    matmul_bt(n, n, mm, PL, Hm, PHt);
+    matmul(mm, n, mm, Hm, PHt, S);
+    for (i = 0; i < mm * mm; i++) S[i] += Rm[i];
+    symmetrize(mm, S);
+    TRY(failed(m, chol(mm, S, Ls_out)));
+    gain(n, mm, PHt, Ls_out, K);
+    for (i = 0; i < n; i++) {
+        double v = 0.0;
+        for (j = 0; j < mm; j++) v += K[(size_t)i * mm + j] * nu[j];
+        mean_out[i] = mean[i] + v;
+    }
+    nis_logdet(mm, Ls_out, nu, w, stats);
+    if (joseph) {
+        /* (I - K H) P (I - K H)^T + K R K^T */
+        double *IKH = T1, *M1 = T1 + (size_t)n * n;
+        matmul(n, mm, n, K, Hm, IKH);
+        for (i = 0; i < n * n; i++) IKH[i] = -IKH[i];
+        for (i = 0; i < n; i++) IKH[i * n + i] += 1.0;
+        matmul(n, n, n, IKH, PL, M1);
+        matmul_bt(n, n, n, M1, IKH, PL_out);
+        matmul(n, mm, mm, K, Rm, T2);
+        matmul_bt(n, mm, n, T2, K, M1);
+        for (i = 0; i < n * n; i++) PL_out[i] += M1[i];
+    } else {
+        double *M1 = T1;
+        matmul(n, mm, mm, K, S, T2);
+        matmul_bt(n, mm, n, T2, K, M1);
+        for (i = 0; i < n * n; i++) PL_out[i] = PL[i] - M1[i];
+    }
+    symmetrize(n, PL_out);
+    return failed(m, chol(n, PL_out, T1));
+}

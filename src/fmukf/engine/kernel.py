@@ -1,0 +1,240 @@
+"""The compiled core bound to one live Model Exchange FMU instance.
+
+:class:`FmuKernel` fills the core's ``fe_model`` (``engine.c``) with the FMU's C
+function pointers (taken from the library FMPy loaded), its instance pointer,
+the value references of states, derivatives, inputs and outputs, and the
+integrator's Butcher tableau and step. Its four calls run one whole filter step
+each; they return the new arrays, or ``None`` when the step met numerical
+trouble (a covariance not positive definite, a non-finite state): the caller
+then reruns that step on the Python path, which raises or repairs exactly as
+it always does. A failed FMI call is raised through the instance's error choke
+point as the same :class:`~fmukf.errors.FMICallError` the Python path raises.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from ctypes import POINTER, c_double, c_int, c_longlong, c_size_t, c_uint, c_void_p
+
+import numpy as np
+
+FE_OK, FE_FMI, FE_NOT_PD, FE_NOMEM = 0, 1, 2, 3
+
+_dp = POINTER(c_double)
+_up = POINTER(c_uint)
+
+
+class _FeModel(ctypes.Structure):
+    """Mirror of ``fe_model`` in engine.c (same field order)."""
+
+    _fields_ = [
+        ("fmi3", c_int), ("nx", c_int), ("nu", c_int), ("ny", c_int),
+        ("instance", c_void_p),
+        ("set_time", c_void_p), ("set_states", c_void_p), ("get_der", c_void_p),
+        ("set_real", c_void_p), ("get_real", c_void_p), ("get_dd", c_void_p),
+        ("u_vr", _up), ("y_vr", _up), ("x_vr", _up), ("dx_vr", _up),
+        ("stages", c_int), ("A", _dp), ("b", _dp), ("c", _dp), ("step", c_double),
+        ("lower", _dp), ("upper", _dp), ("has_bounds", c_int), ("nominals", _dp),
+        ("err_kind", c_int), ("err_fn", c_int), ("err_status", c_int), ("err_member", c_int),
+        ("err_time", c_double), ("err_state", _dp),
+        ("n_calls", c_longlong),
+        ("work", _dp), ("work_cap", c_size_t), ("work_used", c_size_t),
+        ("t_now", c_double),
+    ]
+
+
+def _declare(lib: ctypes.CDLL) -> None:
+    if getattr(lib, "_fmukf_declared", False):
+        return
+    P, I, D = c_void_p, c_int, c_double
+    sig = {
+        "fe_ukf_predict": [P, P, P, I, P, D, D, P, P, D, P, P, P, P],
+        "fe_ukf_update": [P, P, P, I, P, D, P, P, P, P, P, P, D, P, P, P, P, P],
+        "fe_ekf_predict": [P, P, P, I, P, D, D, I, P, P, P, P, P],
+        "fe_ekf_update": [P, P, P, I, P, D, P, P, P, P, I, I, P, P, P, P, P],
+    }
+    for name, args in sig.items():
+        fn = getattr(lib, name)
+        fn.argtypes = args
+        fn.restype = c_int
+    lib.fe_release.argtypes = [P]
+    lib.fe_release.restype = None
+    lib._fmukf_declared = True
+
+
+def _vrs(refs) -> np.ndarray:
+    return np.ascontiguousarray(np.asarray(refs, dtype=np.uint32).reshape(-1)
+                                if len(refs) else np.zeros(1, dtype=np.uint32))
+
+
+def _ptr(a: np.ndarray) -> int:
+    return a.ctypes.data
+
+
+class FmuKernel:
+    """The core on one :class:`~fmukf.models.fmu_me.FmuMEModel` (explicit RK, no discrete state).
+
+    ``jacobian_route`` / ``output_route``: 0 = directional derivatives
+    (sensitivity through the RK step), 1 = central finite differences, the
+    same choice the model's Python ``propagate_jacobian`` / ``output_jacobian``
+    make.
+    """
+
+    def __init__(self, lib: ctypes.CDLL, model) -> None:
+        _declare(lib)
+        self._lib = lib
+        self._model = model
+        inst = model._inst
+        self._inst = inst
+        d = model.description
+        fmi3 = inst.fmi3
+        p = "fmi3" if fmi3 else "fmi2"
+        dll = inst._fmpy.dll
+
+        def addr(name: str) -> int:
+            return ctypes.cast(dll[name], c_void_p).value
+
+        tab = model.integrator.tableau
+        nx = model.nx
+        self._keep = {
+            "u": _vrs([v.value_reference for v in model._inputs]),
+            "y": _vrs([v.value_reference for v in model._outputs]),
+            "x": _vrs([v.value_reference for v in d.states]),
+            "dx": _vrs([v.value_reference for v in d.derivatives]),
+            "A": np.ascontiguousarray(tab.A, dtype=float),
+            "b": np.ascontiguousarray(tab.b, dtype=float),
+            "c": np.ascontiguousarray(tab.c, dtype=float),
+            "nominals": np.ascontiguousarray(model.state_nominals, dtype=float),
+            "err_state": np.zeros(max(nx, 1)),
+            "lower": np.full(nx, -np.inf), "upper": np.full(nx, np.inf),
+        }
+        k = self._keep
+        m = _FeModel()
+        m.fmi3, m.nx, m.nu, m.ny = int(fmi3), nx, model.nu, model.ny
+        m.instance = inst._component
+        m.set_time = addr(f"{p}SetTime")
+        m.set_states = addr(f"{p}SetContinuousStates")
+        m.get_der = addr("fmi3GetContinuousStateDerivatives" if fmi3 else "fmi2GetDerivatives")
+        m.set_real = addr("fmi3SetFloat64" if fmi3 else "fmi2SetReal")
+        m.get_real = addr("fmi3GetFloat64" if fmi3 else "fmi2GetReal")
+        self.directional = bool(model._directional)
+        m.get_dd = addr(f"{p}GetDirectionalDerivative") if self.directional else None
+        for f in ("u", "y", "x", "dx"):
+            setattr(m, f"{f}_vr", k[f].ctypes.data_as(_up))
+        m.stages = tab.stages
+        for f in ("A", "b", "c", "nominals", "err_state", "lower", "upper"):
+            setattr(m, f, k[f].ctypes.data_as(_dp))
+        step = model.integrator.step
+        m.step = -1.0 if step is None else float(step)
+        self._m = m
+        self._ref = ctypes.byref(m)
+        self.jacobian_route = 0 if self.directional else 1
+        self.output_route = 0 if self.directional and model.ny > 0 else 1
+        self._names = {0: "SetTime", 1: "SetContinuousStates", 2: "GetDerivatives",
+                       3: "SetFloat64" if fmi3 else "SetReal",
+                       4: "GetFloat64" if fmi3 else "GetReal",
+                       5: f"{p}GetDirectionalDerivative"}
+
+    def __del__(self):
+        try:
+            self._lib.fe_release(self._ref)
+        except Exception:  # interpreter shutdown
+            pass
+
+    def set_bounds(self, lower: np.ndarray, upper: np.ndarray) -> None:
+        """State bounds the sigma points are clipped into before each model call."""
+        self._keep["lower"][:] = lower
+        self._keep["upper"][:] = upper
+        self._m.has_bounds = int(bool(np.any(np.isfinite(lower)) or np.any(np.isfinite(upper))))
+
+    # ---- the four calls ----------------------------------------------------------------
+    def ukf_predict(self, mean, PL, sqrt_form: bool, u, t0: float, t1: float, Wm, Wc,
+                    gamma: float, Q, Qs):
+        n = self._m.nx
+        mean_out, PL_out = np.empty(n), np.empty((n, n))
+        rc = self._lib.fe_ukf_predict(self._ref, _ptr(mean), _ptr(PL), int(sqrt_form), _ptr(u),
+                                      t0, t1, _ptr(Wm), _ptr(Wc), gamma, _ptr(Q), _ptr(Qs),
+                                      _ptr(mean_out), _ptr(PL_out))
+        return None if self._done(rc) else (mean_out, PL_out)
+
+    def ukf_update(self, mean, PL, sqrt_form: bool, u, t: float, y, mask, Rm, Rs, Wm, Wc,
+                   gamma: float):
+        n, ny, mm = self._m.nx, self._m.ny, Rm.shape[0]
+        mean_out, PL_out = np.empty(n), np.empty((n, n))
+        z, Ls, stats = np.empty(max(ny, 1)), np.empty((mm, mm)), np.empty(2)
+        rc = self._lib.fe_ukf_update(self._ref, _ptr(mean), _ptr(PL), int(sqrt_form), _ptr(u), t,
+                                     _ptr(y), _ptr(mask), _ptr(Rm), _ptr(Rs), _ptr(Wm), _ptr(Wc),
+                                     gamma, _ptr(mean_out), _ptr(PL_out), _ptr(z), _ptr(Ls),
+                                     _ptr(stats))
+        return None if self._done(rc) else (mean_out, PL_out, z[:ny], Ls, stats)
+
+    def ekf_predict(self, mean, PL, sqrt_form: bool, u, t0: float, t1: float, Q, Qs):
+        n = self._m.nx
+        mean_out, PL_out, F = np.empty(n), np.empty((n, n)), np.empty((n, n))
+        rc = self._lib.fe_ekf_predict(self._ref, _ptr(mean), _ptr(PL), int(sqrt_form), _ptr(u),
+                                      t0, t1, self.jacobian_route, _ptr(Q), _ptr(Qs),
+                                      _ptr(mean_out), _ptr(PL_out), _ptr(F))
+        return None if self._done(rc) else (mean_out, PL_out)
+
+    def ekf_update(self, mean, PL, sqrt_form: bool, u, t: float, y, mask, Rm, Rs, joseph: bool):
+        n, ny, mm = self._m.nx, self._m.ny, Rm.shape[0]
+        mean_out, PL_out = np.empty(n), np.empty((n, n))
+        yhat, Ls, stats = np.empty(max(ny, 1)), np.empty((mm, mm)), np.empty(2)
+        rc = self._lib.fe_ekf_update(self._ref, _ptr(mean), _ptr(PL), int(sqrt_form), _ptr(u), t,
+                                     _ptr(y), _ptr(mask), _ptr(Rm), _ptr(Rs), int(joseph),
+                                     self.output_route, _ptr(mean_out), _ptr(PL_out), _ptr(yhat),
+                                     _ptr(Ls), _ptr(stats))
+        return None if self._done(rc) else (mean_out, PL_out, yhat[:ny], Ls, stats)
+
+    # ---- outcome -------------------------------------------------------------------------
+    def _done(self, rc: int) -> bool:
+        """True when the step must be rerun in Python; raises a failed FMI call."""
+        m, inst = self._m, self._inst
+        inst.n_calls += m.n_calls
+        m.n_calls = 0
+        inst.time = m.t_now
+        if rc == FE_OK:
+            return False
+        if rc == FE_FMI:
+            inst.n_calls -= 1  # _check counts the failed call again
+            inst.x_view[:] = self._keep["err_state"][:m.nx]  # the last states set
+            inst.time = m.err_time
+            base = inst.member
+            inst.member = None if m.err_member < 0 else m.err_member
+            try:
+                inst._check(self._names[m.err_fn], m.err_status)
+            finally:
+                inst.member = base
+        if rc == FE_NOMEM:
+            raise MemoryError("fmukf compiled core: out of memory")
+        return True
+
+
+def kernel_for(model) -> FmuKernel | None:
+    """The core bound to ``model`` where it applies, else ``None``.
+
+    It applies to a Model Exchange plant with an explicit Runge-Kutta integrator
+    and no discrete state (no event indicators, time events or
+    ``CompletedIntegratorStep`` need), while the core is enabled and builds.
+    """
+    from fmukf import engine
+    from fmukf.integrators.explicit import ExplicitRungeKutta
+
+    inst = getattr(model, "_inst", None)
+    if inst is None or not engine.enabled():
+        return None
+    k = getattr(model, "_engine_kernel", None)
+    if k is not None and k._inst is inst:
+        return k
+    integ = model.integrator
+    if (inst.interface != "me" or model.has_discrete_state
+            or model.needs_completed_integrator_step or model.nx == 0
+            or not isinstance(integ, ExplicitRungeKutta)
+            or type(integ)._step is not ExplicitRungeKutta._step):
+        return None
+    lib = engine.library()
+    if lib is None:
+        return None
+    k = FmuKernel(lib, model)
+    model._engine_kernel = k
+    return k
