@@ -32,6 +32,13 @@ def build_test_fmu(name: str, fmi_version: int) -> Path:
     return build_fmu_from_dir(TEST_FMU_DIR / name, fmi_version)
 
 
+@pytest.fixture(params=["compiled", "python"])
+def filter_path(request, monkeypatch) -> str:
+    """Run a test on the compiled core (fmukf.engine) and on the Python path."""
+    monkeypatch.setenv("FMUKF_ENGINE", "on" if request.param == "compiled" else "off")
+    return request.param
+
+
 @lru_cache(maxsize=None)
 def _crane(fmi_version: int) -> Path:
     from fmukf.examples import double_pendulum

@@ -21,6 +21,8 @@ from fmukf.examples import double_pendulum
 from fmukf.fmu import load_fmu_model
 from fmukf.filters import make_filter, run_filter
 
+pytestmark = pytest.mark.usefixtures("filter_path")   # compiled core and Python path
+
 DT = 0.05
 Q = np.diag([1e-8, 1e-6, 1e-8, 1e-6, 1e-8, 1e-6])      # per 0.05 s sample
 R = np.diag([0.005**2, 0.005**2])                       # s [m], phi [rad]
@@ -105,11 +107,13 @@ def swinging_truth():
 
 
 @pytest.mark.parametrize("name", ["ekf", "ukf", "ekf-sr", "ukf-sr"])
-def test_crane_converges_from_wrong_initial_guess(crane, swinging_truth, name):
+def test_crane_converges_from_wrong_initial_guess(crane, swinging_truth, name, filter_path):
     times, u, x, y = swinging_truth
     guess = np.array([0.2, 0.0, -np.pi / 2, 0.0, 0.0, 0.0])     # at rest, hanging, 0.2 m off
     P0 = np.diag([0.3, 0.3, 0.3, 0.5, 0.3, 0.5]) ** 2
-    run = run_filter(make_filter(name, crane, guess, P0, Q, np.diag([0.01**2] * 2)), times, u, y)
+    filt = make_filter(name, crane, guess, P0, Q, np.diag([0.01**2] * 2))
+    run = run_filter(filt, times, u, y)
+    assert (filt.engine_steps > 0) == (filter_path == "compiled")
     late = times >= 2.0
     rmse = np.sqrt(np.mean((x[late] - run.means[late]) ** 2, axis=0))
     sd = run.stds[late].mean(axis=0)

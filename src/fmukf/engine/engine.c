@@ -481,17 +481,15 @@ static void weighted_mean(int N, int c, const double *W, const double *Y, double
     }
 }
 
-/* P (a x b) = sum_k W_k Da_k Db_k^T */
+/* P (a x b) = sum_k W_k (Da_k Db_k^T), in point order (MerweScaledSigmaPoints.cov_of) */
 static void weighted_outer(int N, int a, int b, const double *W, const double *Da,
                            const double *Db, double *P) {
     int k, i, j;
     memset(P, 0, sizeof(double) * a * b);
     for (k = 0; k < N; k++) {
         const double *x = Da + (size_t)k * a, *y = Db + (size_t)k * b;
-        for (i = 0; i < a; i++) {
-            const double wx = W[k] * x[i];
-            for (j = 0; j < b; j++) P[i * b + j] += wx * y[j];
-        }
+        for (i = 0; i < a; i++)
+            for (j = 0; j < b; j++) P[i * b + j] += W[k] * (x[i] * y[j]);
     }
 }
 

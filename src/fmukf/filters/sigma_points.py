@@ -87,6 +87,17 @@ class MerweScaledSigmaPoints:
         Y = np.asarray(Y, dtype=float)
         return Y[0] + (self.Wm[1:, None] * (Y[1:] - Y[0])).sum(axis=0)
 
+    def cov_of(self, D: np.ndarray, E: np.ndarray | None = None) -> np.ndarray:
+        """Weighted cross-moment ``sum Wc_i D_i E_i^T`` of deviations ``D``, ``E`` (``E = D``).
+
+        The sum runs over the points in order, like :meth:`mean_of`: ``Wc_0`` of
+        about ``-1/alpha^2`` makes the result sensitive to the order of rounding,
+        and the compiled core (:mod:`fmukf.engine`) sums alike.
+        """
+        D = np.asarray(D, dtype=float)
+        E = D if E is None else np.asarray(E, dtype=float)
+        return (self.Wc[:, None, None] * (D[:, :, None] * E[:, None, :])).sum(axis=0)
+
     def sigma_points(self, mean: np.ndarray, chol: np.ndarray) -> np.ndarray:
         """``(2n + 1, n)`` points around ``mean`` for covariance ``chol @ chol.T``."""
         D = self.gamma * np.asarray(chol, dtype=float).T

@@ -86,7 +86,7 @@ class UKF(Filter):
         z = self.points.mean_of(Z)
         Dz = Z[:, mask] - z[mask]
         Dx = X - est.mean
-        Pxz = (Wc[:, None] * Dx).T @ Dz
+        Pxz = self.points.cov_of(Dx, Dz)
         Ls = self._innovation_chol(Dz, mask, R_m, f"{where}: innovation covariance")
         K = chol_solve_right(Pxz, Ls)
         x = est.mean + K @ (y[mask] - z[mask])
@@ -100,12 +100,12 @@ class UKF(Filter):
 
     def _moments_to_estimate(self, mean, D, noise_sqrt, noise, what) -> GaussianEstimate:
         """``N(mean, sum Wc_i D_i D_i^T + noise)``."""
-        P = symmetrize((self.points.Wc[:, None] * D).T @ D + noise)
+        P = symmetrize(self.points.cov_of(D) + noise)
         P, _ = self._factor(P, what)
         return GaussianEstimate(mean, P)
 
     def _innovation_chol(self, Dz, mask, R_m, what) -> np.ndarray:
-        S = symmetrize((self.points.Wc[:, None] * Dz).T @ Dz + R_m)
+        S = symmetrize(self.points.cov_of(Dz) + R_m)
         return self._factor(S, what)[1]
 
     def _posterior(self, est: GaussianEstimate, x, K, Ls, Dx, Dz, R_sqrt, what) -> GaussianEstimate:
