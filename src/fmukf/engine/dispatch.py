@@ -18,63 +18,112 @@ from fmukf.filters.base import Correction
 from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate
 
 
+def _buffer(shape, dtype=float) -> tuple[np.ndarray, int]:
+    a = np.zeros(shape, dtype=dtype)
+    return a, a.ctypes.data
+
+
 class FilterKernel:
-    """The compiled steps of one filter on one model's :class:`~fmukf.engine.kernel.FmuKernel`."""
+    """The compiled steps of one filter on one model's :class:`~fmukf.engine.kernel.FmuKernel`.
+
+    Arguments go in and results come out through buffers allocated once, so a
+    step costs one ctypes call and a few array copies.
+    """
 
     def __init__(self, filt, kernel) -> None:
         self.filter = filt
         self.kernel = kernel
         self.sqrt_form = filt.name.endswith("-sr")
         self.unscented = filt.name.startswith("ukf")
-        c = np.ascontiguousarray
-        self.Q, self.Qs = c(filt.Q, dtype=float), c(filt.Q_sqrt, dtype=float)
+        nx, ny, nu = filt.model.nx, filt.model.ny, filt.model.nu
+        self._keep = []
+
+        def const(a):
+            a = np.ascontiguousarray(a, dtype=float)
+            self._keep.append(a)
+            return a.ctypes.data
+
+        self._Q, self._Qs = const(filt.Q), const(filt.Q_sqrt)
         if self.unscented:
             pts = filt.points
-            self.Wm, self.Wc, self.gamma = c(pts.Wm, dtype=float), c(pts.Wc, dtype=float), pts.gamma
-        self.lower, self.upper = c(filt.lower, dtype=float), c(filt.upper, dtype=float)
+            self._Wm, self._Wc, self._gamma = const(pts.Wm), const(pts.Wc), float(pts.gamma)
+        self._lower, self._upper = const(filt.lower), const(filt.upper)
+        self._has_bounds = bool(filt._has_bounds)
+        self.mean_in, self._mean_in = _buffer(nx)
+        self.PL_in, self._PL_in = _buffer((nx, nx))
+        self.u_in, self._u_in = _buffer(max(nu, 1))
+        self.y_in, self._y_in = _buffer(max(ny, 1))
+        self.mask_in, self._mask_in = _buffer(max(ny, 1), np.int32)
+        self.mean_out, self._mean_out = _buffer(nx)
+        self.PL_out, self._PL_out = _buffer((nx, nx))
+        self.F_out, self._F_out = _buffer((nx, nx))
+        self.z_out, self._z_out = _buffer(max(ny, 1))
+        self.stats, self._stats = _buffer(2)
+        self._per_mask: dict[bytes, tuple] = {}
 
-    def _held(self, est) -> np.ndarray:
-        return est.chol if self.sqrt_form else est.cov
+    def _load(self, est, u) -> None:
+        self.kernel.use_bounds(self, self._lower, self._upper, self._has_bounds)
+        self.mean_in[:] = est.mean
+        self.PL_in[:] = est.chol if self.sqrt_form else est.cov
+        self.u_in[:u.shape[0]] = u
 
-    def _estimate(self, mean, PL):
-        return SqrtGaussianEstimate(mean, PL) if self.sqrt_form else GaussianEstimate(mean, PL)
+    def _estimate(self):
+        if self.sqrt_form:
+            return SqrtGaussianEstimate(self.mean_out, self.PL_out)
+        return GaussianEstimate(self.mean_out, self.PL_out)
 
     def predict(self, est, u, t0: float, t1: float):
         """The prior at ``t1``, or ``None`` to take the Python path."""
+        self._load(est, u)
         k = self.kernel
-        k.set_bounds(self.lower, self.upper)
-        u = np.ascontiguousarray(u, dtype=float)
         if self.unscented:
-            out = k.ukf_predict(est.mean, self._held(est), self.sqrt_form, u, t0, t1, self.Wm,
-                                self.Wc, self.gamma, self.Q, self.Qs)
+            ok = k.ukf_predict(self._mean_in, self._PL_in, self.sqrt_form, self._u_in, t0, t1,
+                               self._Wm, self._Wc, self._gamma, self._Q, self._Qs,
+                               self._mean_out, self._PL_out)
         else:
-            out = k.ekf_predict(est.mean, self._held(est), self.sqrt_form, u, t0, t1, self.Q,
-                                self.Qs)
-        if out is None:
+            ok = k.ekf_predict(self._mean_in, self._PL_in, self.sqrt_form, self._u_in, t0, t1,
+                               k.jacobian_route, self._Q, self._Qs, self._mean_out,
+                               self._PL_out, self._F_out)
+        if not ok:
             return None
         self.filter.engine_steps += 1
-        return self._estimate(*out)
+        return self._estimate()
+
+    def _mask_buffers(self, mask, R_m):
+        """``(R_m, R^(1/2), Ls)`` buffers and pointers for this measured set, made once."""
+        key = mask.tobytes()
+        got = self._per_mask.get(key)
+        if got is None:
+            Rm = np.ascontiguousarray(R_m, dtype=float)
+            Rs = np.ascontiguousarray(self.filter._R_sqrt(mask, R_m), dtype=float)
+            Ls = np.zeros(Rm.shape)
+            got = (Rm, Rs, Ls, Rm.ctypes.data, Rs.ctypes.data, Ls.ctypes.data)
+            self._per_mask[key] = got
+        return got
 
     def correct(self, est, y, mask, R_m, u, t: float):
         """The :class:`~fmukf.filters.base.Correction`, or ``None`` to take the Python path."""
-        f, k = self.filter, self.kernel
-        k.set_bounds(self.lower, self.upper)
-        u = np.ascontiguousarray(u, dtype=float)
-        y = np.ascontiguousarray(y, dtype=float)
-        imask = np.ascontiguousarray(mask, dtype=np.int32)
-        R_m = np.ascontiguousarray(R_m, dtype=float)
-        Rs = np.ascontiguousarray(f._R_sqrt(mask, R_m), dtype=float)
+        self._load(est, u)
+        k = self.kernel
+        ny = y.shape[0]
+        self.y_in[:ny] = y
+        self.mask_in[:ny] = mask
+        Rm, Rs, Ls, pRm, pRs, pLs = self._mask_buffers(mask, R_m)
         if self.unscented:
-            out = k.ukf_update(est.mean, self._held(est), self.sqrt_form, u, t, y, imask, R_m, Rs,
-                               self.Wm, self.Wc, self.gamma)
+            ok = k.ukf_update(self._mean_in, self._PL_in, self.sqrt_form, self._u_in, t,
+                              self._y_in, self._mask_in, pRm, pRs, self._Wm, self._Wc,
+                              self._gamma, self._mean_out, self._PL_out, self._z_out, pLs,
+                              self._stats)
         else:
-            out = k.ekf_update(est.mean, self._held(est), self.sqrt_form, u, t, y, imask, R_m, Rs,
-                               getattr(f, "joseph", True))
-        if out is None:
+            ok = k.ekf_update(self._mean_in, self._PL_in, self.sqrt_form, self._u_in, t,
+                              self._y_in, self._mask_in, pRm, pRs,
+                              getattr(self.filter, "joseph", True), k.output_route,
+                              self._mean_out, self._PL_out, self._z_out, pLs, self._stats)
+        if not ok:
             return None
-        mean, PL, z, Ls, _stats = out
-        f.engine_steps += 1
-        return Correction(self._estimate(mean, PL), z, Ls)
+        self.filter.engine_steps += 1
+        return Correction(self._estimate(), self.z_out[:ny].copy(), Ls.copy(),
+                          (float(self.stats[0]), float(self.stats[1])))
 
 
 def filter_kernel(filt) -> FilterKernel | None:

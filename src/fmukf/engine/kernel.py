@@ -106,7 +106,6 @@ class FmuKernel:
             "c": np.ascontiguousarray(tab.c, dtype=float),
             "nominals": np.ascontiguousarray(model.state_nominals, dtype=float),
             "err_state": np.zeros(max(nx, 1)),
-            "lower": np.full(nx, -np.inf), "upper": np.full(nx, np.inf),
         }
         k = self._keep
         m = _FeModel()
@@ -122,7 +121,7 @@ class FmuKernel:
         for f in ("u", "y", "x", "dx"):
             setattr(m, f"{f}_vr", k[f].ctypes.data_as(_up))
         m.stages = tab.stages
-        for f in ("A", "b", "c", "nominals", "err_state", "lower", "upper"):
+        for f in ("A", "b", "c", "nominals", "err_state"):
             setattr(m, f, k[f].ctypes.data_as(_dp))
         step = model.integrator.step
         m.step = -1.0 if step is None else float(step)
@@ -141,60 +140,40 @@ class FmuKernel:
         except Exception:  # interpreter shutdown
             pass
 
-    def set_bounds(self, lower: np.ndarray, upper: np.ndarray) -> None:
-        """State bounds the sigma points are clipped into before each model call."""
-        self._keep["lower"][:] = lower
-        self._keep["upper"][:] = upper
-        self._m.has_bounds = int(bool(np.any(np.isfinite(lower)) or np.any(np.isfinite(upper))))
+    def use_bounds(self, owner, lower_ptr: int, upper_ptr: int, has_bounds: bool) -> None:
+        """Clip sigma points into ``[lower, upper]`` (pointers to ``nx`` doubles) for ``owner``."""
+        if self._owner is not owner:
+            m = self._m
+            m.lower = ctypes.cast(lower_ptr, _dp)
+            m.upper = ctypes.cast(upper_ptr, _dp)
+            m.has_bounds = int(has_bounds)
+            self._owner = owner
 
-    # ---- the four calls ----------------------------------------------------------------
-    def ukf_predict(self, mean, PL, sqrt_form: bool, u, t0: float, t1: float, Wm, Wc,
-                    gamma: float, Q, Qs):
-        n = self._m.nx
-        mean_out, PL_out = np.empty(n), np.empty((n, n))
-        rc = self._lib.fe_ukf_predict(self._ref, _ptr(mean), _ptr(PL), int(sqrt_form), _ptr(u),
-                                      t0, t1, _ptr(Wm), _ptr(Wc), gamma, _ptr(Q), _ptr(Qs),
-                                      _ptr(mean_out), _ptr(PL_out))
-        return None if self._done(rc) else (mean_out, PL_out)
+    _owner = None
 
-    def ukf_update(self, mean, PL, sqrt_form: bool, u, t: float, y, mask, Rm, Rs, Wm, Wc,
-                   gamma: float):
-        n, ny, mm = self._m.nx, self._m.ny, Rm.shape[0]
-        mean_out, PL_out = np.empty(n), np.empty((n, n))
-        z, Ls, stats = np.empty(max(ny, 1)), np.empty((mm, mm)), np.empty(2)
-        rc = self._lib.fe_ukf_update(self._ref, _ptr(mean), _ptr(PL), int(sqrt_form), _ptr(u), t,
-                                     _ptr(y), _ptr(mask), _ptr(Rm), _ptr(Rs), _ptr(Wm), _ptr(Wc),
-                                     gamma, _ptr(mean_out), _ptr(PL_out), _ptr(z), _ptr(Ls),
-                                     _ptr(stats))
-        return None if self._done(rc) else (mean_out, PL_out, z[:ny], Ls, stats)
+    # ---- the four calls: pointers in, pointers out (see engine.c) --------------------
+    def ukf_predict(self, *args) -> bool:
+        """``fe_ukf_predict``; ``False``: rerun the step on the Python path."""
+        return self._done(self._lib.fe_ukf_predict(self._ref, *args))
 
-    def ekf_predict(self, mean, PL, sqrt_form: bool, u, t0: float, t1: float, Q, Qs):
-        n = self._m.nx
-        mean_out, PL_out, F = np.empty(n), np.empty((n, n)), np.empty((n, n))
-        rc = self._lib.fe_ekf_predict(self._ref, _ptr(mean), _ptr(PL), int(sqrt_form), _ptr(u),
-                                      t0, t1, self.jacobian_route, _ptr(Q), _ptr(Qs),
-                                      _ptr(mean_out), _ptr(PL_out), _ptr(F))
-        return None if self._done(rc) else (mean_out, PL_out)
+    def ukf_update(self, *args) -> bool:
+        return self._done(self._lib.fe_ukf_update(self._ref, *args))
 
-    def ekf_update(self, mean, PL, sqrt_form: bool, u, t: float, y, mask, Rm, Rs, joseph: bool):
-        n, ny, mm = self._m.nx, self._m.ny, Rm.shape[0]
-        mean_out, PL_out = np.empty(n), np.empty((n, n))
-        yhat, Ls, stats = np.empty(max(ny, 1)), np.empty((mm, mm)), np.empty(2)
-        rc = self._lib.fe_ekf_update(self._ref, _ptr(mean), _ptr(PL), int(sqrt_form), _ptr(u), t,
-                                     _ptr(y), _ptr(mask), _ptr(Rm), _ptr(Rs), int(joseph),
-                                     self.output_route, _ptr(mean_out), _ptr(PL_out), _ptr(yhat),
-                                     _ptr(Ls), _ptr(stats))
-        return None if self._done(rc) else (mean_out, PL_out, yhat[:ny], Ls, stats)
+    def ekf_predict(self, *args) -> bool:
+        return self._done(self._lib.fe_ekf_predict(self._ref, *args))
+
+    def ekf_update(self, *args) -> bool:
+        return self._done(self._lib.fe_ekf_update(self._ref, *args))
 
     # ---- outcome -------------------------------------------------------------------------
     def _done(self, rc: int) -> bool:
-        """True when the step must be rerun in Python; raises a failed FMI call."""
+        """True when the step ran; False when it must be rerun in Python; raises a failed FMI call."""
         m, inst = self._m, self._inst
         inst.n_calls += m.n_calls
         m.n_calls = 0
         inst.time = m.t_now
         if rc == FE_OK:
-            return False
+            return True
         if rc == FE_FMI:
             inst.n_calls -= 1  # _check counts the failed call again
             inst.x_view[:] = self._keep["err_state"][:m.nx]  # the last states set
@@ -207,7 +186,7 @@ class FmuKernel:
                 inst.member = base
         if rc == FE_NOMEM:
             raise MemoryError("fmukf compiled core: out of memory")
-        return True
+        return False
 
 
 def kernel_for(model) -> FmuKernel | None:

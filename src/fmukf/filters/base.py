@@ -86,6 +86,8 @@ class Correction(NamedTuple):
     """``(ny,)`` predicted output (all outputs, measured or not)"""
     innovation_chol: np.ndarray
     """``(m, m)`` lower Cholesky factor of the innovation covariance ``S``"""
+    nis_and_log_det: tuple[float, float] | None = None
+    """``(NIS, log det S)`` where the filter computed them already (the compiled core)"""
 
 
 class Filter(ABC):
@@ -185,9 +187,12 @@ class Filter(ABC):
         corr = self._correct(self._est, y, mask, R_m, u, t)
         nu = y[mask] - corr.predicted_output[mask]
         Ls = corr.innovation_chol
-        w = whiten(Ls, nu)
-        nis = float(w @ w)
-        loglik = -0.5 * (nis + m * _LOG_2PI + log_det_from_chol(Ls))
+        if corr.nis_and_log_det is None:
+            w = whiten(Ls, nu)
+            nis, log_det = float(w @ w), log_det_from_chol(Ls)
+        else:
+            nis, log_det = corr.nis_and_log_det
+        loglik = -0.5 * (nis + m * _LOG_2PI + log_det)
         innovation[mask] = nu
         S_full[np.ix_(mask, mask)] = Ls @ Ls.T
         self._set(self._clip_mean(corr.estimate), u, t)

@@ -460,25 +460,28 @@ int core_do_step(Core *c, double t0, double h, int *terminate, double *last_time
 /* ---- directional and adjoint derivatives -------------------------------- */
 
 #if PROVIDES_DIRECTIONAL_DERIVATIVE
-static int row_of(unsigned int vr) {
+/* Row (derivative, then output) and column (state, then input) of each value
+ * reference in the partials, -1 where none; tables built on first use. */
+static int ROW_OF[N_REALS], COL_OF[N_REALS];
+static int index_built = 0;
+
+static void build_index(void) {
     int i;
-    for (i = 0; i < N_STATES; i++)
-        if (DERIVATIVE_VRS[i] == vr) return i;
-    for (i = 0; i < N_OUTPUTS; i++)
-        if (OUTPUT_VRS[i] == vr) return N_STATES + i;
-    return -1;
+    if (index_built) return;
+    for (i = 0; i < N_REALS; i++) ROW_OF[i] = COL_OF[i] = -1;
+    for (i = 0; i < N_STATES; i++) ROW_OF[DERIVATIVE_VRS[i]] = i;
+    for (i = 0; i < N_OUTPUTS; i++) ROW_OF[OUTPUT_VRS[i]] = N_STATES + i;
+    for (i = 0; i < N_STATES; i++) COL_OF[STATE_VRS[i]] = i;
+    for (i = 0; i < N_INPUTS; i++) COL_OF[INPUT_VRS[i]] = N_STATES + i;
+    index_built = 1;
 }
 
-static int col_of(unsigned int vr) {
-    int i;
-    for (i = 0; i < N_STATES; i++)
-        if (STATE_VRS[i] == vr) return i;
-    for (i = 0; i < N_INPUTS; i++)
-        if (INPUT_VRS[i] == vr) return N_STATES + i;
-    return -1;
-}
+static int row_of(unsigned int vr) { return vr < N_REALS ? ROW_OF[vr] : -1; }
+static int col_of(unsigned int vr) { return vr < N_REALS ? COL_OF[vr] : -1; }
 #endif
 
+/* sens = J seed (adjoint: J^T seed) over the partials J of model_partials; only the
+ * seed's nonzero entries are visited, so a unit seed costs one column (row). */
 int core_directional(Core *c, const unsigned int unknown[], size_t nu,
                      const unsigned int known[], size_t nk,
                      const double seed[], double sens[], int adjoint) {
@@ -486,6 +489,7 @@ int core_directional(Core *c, const unsigned int unknown[], size_t nu,
     enum { NROW = N_STATES + N_OUTPUTS, NCOL = N_STATES + N_INPUTS };
     double J[(NROW > 0 ? NROW : 1) * (NCOL > 0 ? NCOL : 1)];
     size_t a, b;
+    build_index();
     for (a = 0; a < nu; a++)
         if (row_of(unknown[a]) < 0)
             FAIL(c, "directional derivative: unknown '%s' (value reference %u) is not a state derivative or output",
@@ -498,18 +502,18 @@ int core_directional(Core *c, const unsigned int unknown[], size_t nu,
     memset(J, 0, sizeof J);
     model_partials(c->s.r, J);
     if (!adjoint) {
-        for (a = 0; a < nu; a++) {
-            double acc = 0.0;
-            int row = row_of(unknown[a]);
-            for (b = 0; b < nk; b++) acc += J[row * NCOL + col_of(known[b])] * seed[b];
-            sens[a] = acc;
+        for (a = 0; a < nu; a++) sens[a] = 0.0;
+        for (b = 0; b < nk; b++) {
+            const int col = col_of(known[b]);
+            if (seed[b] == 0.0) continue;
+            for (a = 0; a < nu; a++) sens[a] += J[row_of(unknown[a]) * NCOL + col] * seed[b];
         }
     } else {
-        for (b = 0; b < nk; b++) {
-            double acc = 0.0;
-            int col = col_of(known[b]);
-            for (a = 0; a < nu; a++) acc += J[row_of(unknown[a]) * NCOL + col] * seed[a];
-            sens[b] = acc;
+        for (b = 0; b < nk; b++) sens[b] = 0.0;
+        for (a = 0; a < nu; a++) {
+            const int row = row_of(unknown[a]);
+            if (seed[a] == 0.0) continue;
+            for (b = 0; b < nk; b++) sens[b] += J[row * NCOL + col_of(known[b])] * seed[a];
         }
     }
     return CORE_OK;

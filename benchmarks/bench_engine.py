@@ -1,0 +1,355 @@
+"""A filter step of fmukf beside hand-written ones, side by side in one process.
+
+Run: ``python benchmarks/bench_engine.py [--quick]`` (a few minutes on two cores).
+
+Plants: the crane (``fmukf.examples.double_pendulum(2)``, 6 states) at config A (20 ms
+sample, RK4 at 5 ms: 4 sub-steps) and config B (1 kHz sample, one RK4 step per
+sample), and the chain of masses (``chain_plant.py``) with n = 2, 6, 20, 50 states at
+config A. Same data, x0, P0, Q, R and Merwe points (alpha 1e-3, beta 2, kappa 0)
+for every variant:
+
+C reference
+    ``c_reference.c``, compiled by this script: the same FMU calls (FMI 2 function
+    pointers of one kept-alive instance) and the same linear algebra in plain C.
+fmukf ukf / ukf-sr / ekf / ekf-sr
+    ``make_filter`` + ``run_filter`` on ``load_fmu_model(..., integrator="rk4")``:
+    the compiled core where it applies (it does here).
+filterpy UKF / EKF (kept-alive)
+    filterpy's filters over one FMPy ``FMU2Model`` with a hand-written RK4 loop; the
+    EKF's F and H by central finite differences of that loop, as a user would.
+filterpy UKF (simulate_fmu)
+    ``fmpy.simulate_fmu`` per sigma point (crane, config A, a few steps only).
+
+The variants run interleaved, 3 repetitions, median; the table gives microseconds
+per filter step (predict + update) and ratios. Nothing is asserted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import datetime
+import math
+import os
+import platform
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from ctypes import POINTER, c_double, c_int, c_uint, c_void_p
+from pathlib import Path
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
+from fmpy import extract, read_model_description, simulate_fmu
+from fmpy.fmi2 import FMU2Model
+
+from chain_plant import chain_fmu
+from fmukf.examples import double_pendulum
+from fmukf.filters import make_filter, run_filter
+from fmukf.models import load_fmu_model
+
+HERE = Path(__file__).parent
+ALPHA, BETA, KAPPA = 1e-3, 2.0, 0.0
+REPEATS = 3
+
+
+# ---- the cases -----------------------------------------------------------------------
+class Case:
+    """One plant at one sample time / RK4 step, with simulated data."""
+
+    def __init__(self, label, path, dt, step, samples, x_true, x0, P0, Q, noise, u_of_t):
+        self.label, self.path, self.dt, self.step = label, path, dt, step
+        self.model = load_fmu_model(path, integrator="rk4", step=step)
+        m = self.model
+        self.nx, self.ny = m.nx, m.ny
+        self.t = np.arange(samples) * dt
+        self.u = np.array([[u_of_t(t)] for t in self.t])
+        rng = np.random.default_rng(1)
+        x, y = np.array(x_true, dtype=float), []
+        for k in range(samples):
+            if k:
+                x = m.propagate(x, self.u[k - 1], self.t[k - 1], self.t[k])
+            y.append(m.output(x, self.u[k], self.t[k]) + rng.normal(0.0, noise, m.ny))
+        self.y = np.array(y)
+        self.x0, self.P0 = np.asarray(x0, float), np.diag(P0)
+        self.Q, self.R = np.diag(Q), np.eye(m.ny) * noise**2
+        self.nsub = max(1, math.ceil(dt / step - 1e-9))
+
+
+def crane_case(label, dt, step, samples):
+    return Case(label, double_pendulum(2), dt, step, samples,
+                [0.0, 0.0, np.deg2rad(-80), 0.0, np.deg2rad(10), 0.0],
+                [0.2, 0.0, np.deg2rad(-70), 0.0, 0.0, 0.0], [0.1] * 6, [1e-8, 1e-6] * 3, 0.005,
+                lambda t: 5.0 if t < 0.5 else -3.0)
+
+
+def chain_case(n, samples):
+    x_true = np.zeros(n)
+    x_true[0::2] = 0.1 * np.sin(np.arange(n // 2))
+    return Case(f"chain n={n} (A)", chain_fmu(n), 0.02, 0.005, samples, x_true, np.zeros(n),
+                [0.05] * n, [1e-8, 1e-6] * (n // 2), 0.005,
+                lambda t: 1.0 if t < 0.5 else -0.5)
+
+
+# ---- fmukf ----------------------------------------------------------------------------
+def fmukf_run(case, alg):
+    def run():
+        opts = dict(alpha=ALPHA, beta=BETA, kappa=KAPPA) if alg.startswith("ukf") else {}
+        f = make_filter(alg, case.model, x0=case.x0, P0=case.P0, Q=case.Q, R=case.R, **opts)
+        out = run_filter(f, case.t, case.u, case.y)
+        assert f.engine_steps == 2 * case.t.size - 1, "the compiled core was not taken"
+        return out.means[-1], case.t.size - 1
+    return run
+
+
+# ---- the C reference ------------------------------------------------------------------
+class Fmu(ctypes.Structure):
+    _fields_ = [("c", c_void_p), ("set_time", c_void_p), ("set_states", c_void_p),
+                ("get_der", c_void_p), ("set_real", c_void_p), ("get_real", c_void_p),
+                ("dd", c_void_p), ("nx", c_int), ("ny", c_int),
+                ("u_vr", POINTER(c_uint)), ("y_vr", POINTER(c_uint)),
+                ("x_vr", POINTER(c_uint)), ("dx_vr", POINTER(c_uint))]
+
+
+def compile_reference(folder: Path) -> ctypes.CDLL:
+    cc = os.environ.get("CC", "cc")
+    lib = folder / "c_reference.so"
+    subprocess.run([cc, "-O2", "-shared", "-fPIC", "-o", str(lib), str(HERE / "c_reference.c"),
+                    "-lm"], check=True)
+    return ctypes.CDLL(str(lib))
+
+
+class KeptAlive:
+    """One FMPy ``FMU2Model`` (Model Exchange), initialized once, with a hand-written RK4."""
+
+    def __init__(self, path, step):
+        self.folder = folder = extract(str(path))
+        md = read_model_description(folder)
+        self.fmu = FMU2Model(guid=md.guid, unzipDirectory=folder,
+                             modelIdentifier=md.modelExchange.modelIdentifier, instanceName="x")
+        self.fmu.instantiate()
+        self.fmu.setupExperiment(startTime=0.0)
+        self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+        while self.fmu.newDiscreteStates()[0]:
+            pass
+        self.fmu.enterContinuousTimeMode()
+        self.nx = md.numberOfContinuousStates
+        outputs = [v for v in md.modelVariables if v.causality == "output"]
+        inputs = [v for v in md.modelVariables if v.causality == "input"]
+        self.vr_u = [v.valueReference for v in inputs]
+        self.vr_y = [v.valueReference for v in outputs]
+        self.vr_x = [d.variable.derivative.valueReference for d in md.derivatives]
+        self.vr_dx = [d.variable.valueReference for d in md.derivatives]
+        self.step = step
+        self._x, self._dx = np.empty(self.nx), np.empty(self.nx)
+        self._px = self._x.ctypes.data_as(POINTER(c_double))
+        self._pdx = self._dx.ctypes.data_as(POINTER(c_double))
+
+    def f(self, t, x):
+        self._x[:] = x
+        self.fmu.setTime(t)
+        self.fmu.setContinuousStates(self._px, self.nx)
+        self.fmu.getDerivatives(self._pdx, self.nx)
+        return self._dx.copy()
+
+    def fx(self, x, dt, u, t0):
+        self.fmu.setReal(self.vr_u, [u])
+        n = max(1, math.ceil(dt / self.step - 1e-9))
+        h = dt / n
+        x = np.array(x, dtype=float)
+        for i in range(n):
+            t = t0 + i * h
+            k1 = self.f(t, x)
+            k2 = self.f(t + h / 2, x + h / 2 * k1)
+            k3 = self.f(t + h / 2, x + h / 2 * k2)
+            k4 = self.f(t + h, x + h * k3)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        return x
+
+    def hx(self, x):
+        self._x[:] = x
+        self.fmu.setContinuousStates(self._px, self.nx)
+        return np.array(self.fmu.getReal(self.vr_y))
+
+    def reference_struct(self):
+        dll = self.fmu.dll
+        addr = {n: ctypes.cast(dll[n], c_void_p).value for n in (
+            "fmi2SetTime", "fmi2SetContinuousStates", "fmi2GetDerivatives", "fmi2SetReal",
+            "fmi2GetReal", "fmi2GetDirectionalDerivative")}
+        vr = [np.array(v, dtype=np.uint32) for v in (self.vr_u, self.vr_y, self.vr_x, self.vr_dx)]
+        p = [a.ctypes.data_as(POINTER(c_uint)) for a in vr]
+        self._keep = getattr(self, "_keep", []) + vr
+        return Fmu(self.fmu.component, addr["fmi2SetTime"], addr["fmi2SetContinuousStates"],
+                   addr["fmi2GetDerivatives"], addr["fmi2SetReal"], addr["fmi2GetReal"],
+                   addr["fmi2GetDirectionalDerivative"], self.nx, len(self.vr_y), *p)
+
+    def close(self):
+        self.fmu.terminate()
+        self.fmu.freeInstance()
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
+def reference_run(lib, plant, case, alg):
+    fmu = plant.reference_struct()
+    t = np.ascontiguousarray(case.t)
+    u = np.ascontiguousarray(case.u[:, 0])
+    y = np.ascontiguousarray(case.y)
+    Q, R = np.ascontiguousarray(case.Q), np.ascontiguousarray(case.R)
+    d = ctypes.c_double
+
+    def run():
+        x, P = case.x0.copy(), np.ascontiguousarray(case.P0.copy())
+        ptr = [a.ctypes.data_as(c_void_p) for a in (t, u, y)]
+        if alg == "ukf":
+            lib.ref_ukf(ctypes.byref(fmu), t.size, *ptr, case.nsub, d(ALPHA), d(BETA), d(KAPPA),
+                        Q.ctypes.data_as(c_void_p), R.ctypes.data_as(c_void_p),
+                        x.ctypes.data_as(c_void_p), P.ctypes.data_as(c_void_p))
+        else:
+            lib.ref_ekf(ctypes.byref(fmu), t.size, *ptr, case.nsub, Q.ctypes.data_as(c_void_p),
+                        R.ctypes.data_as(c_void_p), x.ctypes.data_as(c_void_p),
+                        P.ctypes.data_as(c_void_p))
+        return x, t.size - 1
+    return run
+
+
+# ---- filterpy -------------------------------------------------------------------------
+def filterpy_ukf_run(case, fx, hx, samples):
+    def run():
+        n = case.nx
+        pts = MerweScaledSigmaPoints(n, alpha=ALPHA, beta=BETA, kappa=KAPPA)
+        f = UnscentedKalmanFilter(dim_x=n, dim_z=case.ny, dt=case.dt, hx=hx, fx=fx, points=pts)
+        f.x, f.P, f.Q, f.R = case.x0.copy(), case.P0.copy(), case.Q.copy(), case.R.copy()
+        f.sigmas_f = pts.sigma_points(f.x, f.P)
+        f.update(case.y[0])
+        for k in range(1, samples):
+            f.predict(dt=case.dt, u=case.u[k - 1, 0], t0=case.t[k - 1])
+            f.update(case.y[k])
+        return f.x, samples - 1
+    return run
+
+
+def _fd(fun, x, n_out):
+    h = (np.finfo(float).eps ** (1 / 3)) * np.maximum(np.abs(x), 1.0)
+    J = np.empty((n_out, x.size))
+    for i in range(x.size):
+        e = np.zeros(x.size)
+        e[i] = h[i]
+        J[:, i] = (fun(x + e) - fun(x - e)) / (2 * h[i])
+    return J
+
+
+def filterpy_ekf_run(case, plant, samples):
+    def run():
+        n = case.nx
+        f = ExtendedKalmanFilter(dim_x=n, dim_z=case.ny)
+        f.x, f.P, f.Q, f.R = case.x0.copy()[:, None], case.P0.copy(), case.Q.copy(), case.R.copy()
+
+        def hj(x):
+            return _fd(plant.hx, x[:, 0], case.ny)
+
+        def hx(x):
+            return plant.hx(x[:, 0])[:, None]
+
+        f.update(case.y[0][:, None], hj, hx)
+        for k in range(1, samples):
+            args = (case.dt, case.u[k - 1, 0], case.t[k - 1])
+            x = f.x[:, 0]
+            f.F = _fd(lambda z: plant.fx(z, *args), x, n)
+            f.x = plant.fx(x, *args)[:, None]
+            f.P = f.F @ f.P @ f.F.T + f.Q
+            f.update(case.y[k][:, None], hj, hx)
+        return f.x[:, 0], samples - 1
+    return run
+
+
+class SimulateFmu:
+    def __init__(self, path, step):
+        self.folder = extract(str(path))
+        self.md = read_model_description(self.folder)
+        self.states = [d.variable.derivative.name for d in self.md.derivatives]
+        self.step = step
+
+    def fx(self, x, dt, u, t0):
+        start = dict(zip(self.states, map(float, x)), u=u, cs_step=self.step)
+        res = simulate_fmu(self.folder, model_description=self.md, fmi_type="CoSimulation",
+                           start_time=t0, stop_time=t0 + dt, output_interval=dt,
+                           start_values=start, output=self.states)
+        return np.array(res[-1].tolist()[1:])
+
+
+# ---- the table --------------------------------------------------------------------------
+def measure(variants):
+    """Interleaved repetitions; ``{label: median seconds per step}`` and the final means."""
+    times = {label: [] for label, _ in variants}
+    final = {}
+    for _ in range(REPEATS):
+        for label, run in variants:
+            t = time.perf_counter()
+            x, steps = run()
+            times[label].append((time.perf_counter() - t) / steps)
+            final[label] = x
+    return {k: statistics.median(v) for k, v in times.items()}, final
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
+    args = ap.parse_args()
+    scale = 0.2 if args.quick else 1.0
+    print(f"bench_engine.py, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
+          f"{platform.node()} ({os.cpu_count()} CPUs, {platform.processor() or platform.machine()}),"
+          f" Python {platform.python_version()}, load {os.getloadavg()[0]:.1f}")
+    print("microseconds per filter step (predict + update), median of 3 interleaved runs\n")
+    with tempfile.TemporaryDirectory() as tmp:
+        lib = compile_reference(Path(tmp))
+        for name in ("ref_ukf", "ref_ekf"):
+            getattr(lib, name).restype = None
+        cases = [crane_case("crane (A) 20 ms / RK4 5 ms", 0.02, 0.005, int(101 * scale)),
+                 crane_case("crane (B) 1 kHz / RK4 1 ms", 0.001, 0.001, int(1001 * scale))]
+        cases += [chain_case(n, int(51 * scale)) for n in (2, 6, 20, 50)]
+        header = (f"{'case':28s} {'C ukf':>8s} {'ukf':>8s} {'ukf-sr':>8s} {'C ekf':>8s} "
+                  f"{'ekf':>8s} {'ekf-sr':>8s} {'fp ukf':>9s} {'fp ekf':>9s} {'sim_fmu':>9s} | "
+                  f"{'ukf/C':>6s} {'ekf/C':>6s} {'fp/ukf':>7s} {'fpE/ekf':>7s} {'sim/ukf':>7s} "
+                  f"{'ekf/ukf':>7s} {'1kHz x':>7s}")
+        print(header)
+        for case in cases:
+            plant = KeptAlive(case.path, case.step)
+            few = max(3, min(case.t.size, int(2000 / case.nx / case.nsub)))
+            variants = [("C ukf", reference_run(lib, plant, case, "ukf")),
+                        ("C ekf", reference_run(lib, plant, case, "ekf"))]
+            variants += [(alg, fmukf_run(case, alg)) for alg in ("ukf", "ukf-sr", "ekf", "ekf-sr")]
+            variants += [("fp ukf", filterpy_ukf_run(case, plant.fx, plant.hx, few)),
+                         ("fp ekf", filterpy_ekf_run(case, plant, few))]
+            sim = None
+            if case.label.startswith("crane (A)"):
+                sim = SimulateFmu(case.path, case.step)
+                variants.append(("sim_fmu", filterpy_ukf_run(case, sim.fx, plant.hx, 3)))
+            med, _ = measure(variants)
+            us = {k: v * 1e6 for k, v in med.items()}
+            simcol = f"{us['sim_fmu']:9.0f}" if sim else f"{'-':>9s}"
+            simratio = f"{us['sim_fmu'] / us['ukf']:7.0f}" if sim else f"{'-':>7s}"
+            head = (f"{min(us['ukf'], us['ekf']) and 1000.0 / max(us['ukf'], us['ekf']):7.1f}"
+                    if "1 kHz" in case.label else f"{'-':>7s}")
+            print(f"{case.label:28s} {us['C ukf']:8.1f} {us['ukf']:8.1f} {us['ukf-sr']:8.1f} "
+                  f"{us['C ekf']:8.1f} {us['ekf']:8.1f} {us['ekf-sr']:8.1f} {us['fp ukf']:9.0f} "
+                  f"{us['fp ekf']:9.0f} {simcol} | {us['ukf'] / us['C ukf']:6.2f} "
+                  f"{us['ekf'] / us['C ekf']:6.2f} {us['fp ukf'] / us['ukf']:7.1f} "
+                  f"{us['fp ekf'] / us['ekf']:7.1f} {simratio} {us['ekf'] / us['ukf']:7.2f} {head}",
+                  flush=True)
+            plant.close()
+            if sim:
+                shutil.rmtree(sim.folder, ignore_errors=True)
+            case.model.close()
+    print("\nC = c_reference.c (same FMU calls and linear algebra, plain C); fp = filterpy over "
+          "one kept-alive FMPy instance with a hand-written RK4 (EKF: central differences);\n"
+          "sim_fmu = filterpy UKF with fmpy.simulate_fmu per sigma point (3 steps); "
+          "1kHz x = 1 ms / slower of the fmukf UKF and EKF steps (real-time headroom).")
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(HERE))
+    main()

@@ -1,0 +1,286 @@
+/*
+ * The plain C reference of bench_engine.py: what a careful programmer writes by
+ * hand for a UKF and an EKF on a Model Exchange FMU (FMI 2), with the same FMU
+ * calls and the same linear algebra as fmukf's filters, and nothing else: no
+ * checks, no fallbacks, no bookkeeping. Classical RK4 with n equal steps per
+ * sample; UKF with Merwe scaled sigma points, P- = sum Wc D D^T + Q, gain by
+ * Cholesky solves, P+ = P- - K S K^T; EKF with F by the sensitivity through the
+ * RK4 step (Jacobians from fmi2GetDirectionalDerivative, one column per call),
+ * P- = F P F^T + Q, the Joseph update.
+ *
+ * ref_ukf / ref_ekf run K samples (predict with u[k-1] then update with y[k]) and
+ * leave the final mean and covariance in x, P.
+ */
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef int (*set_time_t)(void *, double);
+typedef int (*set_states_t)(void *, const double *, size_t);
+typedef int (*get_der_t)(void *, double *, size_t);
+typedef int (*real_t)(void *, const unsigned *, size_t, double *);
+typedef int (*dd_t)(void *, const unsigned *, size_t, const unsigned *, size_t, const double *,
+                    double *);
+
+typedef struct {
+    void *c;
+    set_time_t set_time;
+    set_states_t set_states;
+    get_der_t get_der;
+    real_t set_real, get_real;
+    dd_t dd;
+    int nx, ny;
+    const unsigned *u_vr, *y_vr, *x_vr, *dx_vr;
+} Fmu;
+
+static void f(const Fmu *m, double t, const double *x, double *dx) {
+    m->set_time(m->c, t);
+    m->set_states(m->c, x, m->nx);
+    m->get_der(m->c, dx, m->nx);
+}
+
+static void jac(const Fmu *m, double t, const double *x, double *J, double *seed, double *col) {
+    int i, j, n = m->nx;
+    m->set_time(m->c, t);
+    m->set_states(m->c, x, n);
+    memset(seed, 0, sizeof(double) * n);
+    for (j = 0; j < n; j++) {
+        seed[j] = 1.0;
+        m->dd(m->c, m->dx_vr, n, m->x_vr, n, seed, col);
+        seed[j] = 0.0;
+        for (i = 0; i < n; i++) J[i * n + j] = col[i];
+    }
+}
+
+static void matmul(int n, const double *A, const double *B, double *C) {
+    int i, j, k;
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
+            double s = 0.0;
+            for (k = 0; k < n; k++) s += A[i * n + k] * B[k * n + j];
+            C[i * n + j] = s;
+        }
+}
+
+/* RK4 of x over [t0, t0 + dt] in nsub steps; with Phi (n x n) also the sensitivity */
+static void rk4(const Fmu *m, double t0, double dt, int nsub, double *x, double *Phi, double *w) {
+    const int n = m->nx, nn = n * n;
+    double *k1 = w, *k2 = k1 + n, *k3 = k2 + n, *k4 = k3 + n, *xs = k4 + n;
+    double *J = xs + n, *d1 = J + nn, *d2 = d1 + nn, *d3 = d2 + nn, *d4 = d3 + nn, *ds = d4 + nn;
+    double *seed = ds + nn, *col = seed + n;
+    const double h = dt / nsub;
+    int s, i;
+    for (s = 0; s < nsub; s++) {
+        const double t = t0 + s * h;
+        f(m, t, x, k1);
+        if (Phi) { jac(m, t, x, J, seed, col); matmul(n, J, Phi, d1); }
+        for (i = 0; i < n; i++) xs[i] = x[i] + 0.5 * h * k1[i];
+        f(m, t + 0.5 * h, xs, k2);
+        if (Phi) {
+            for (i = 0; i < nn; i++) ds[i] = Phi[i] + 0.5 * h * d1[i];
+            jac(m, t + 0.5 * h, xs, J, seed, col); matmul(n, J, ds, d2);
+        }
+        for (i = 0; i < n; i++) xs[i] = x[i] + 0.5 * h * k2[i];
+        f(m, t + 0.5 * h, xs, k3);
+        if (Phi) {
+            for (i = 0; i < nn; i++) ds[i] = Phi[i] + 0.5 * h * d2[i];
+            jac(m, t + 0.5 * h, xs, J, seed, col); matmul(n, J, ds, d3);
+        }
+        for (i = 0; i < n; i++) xs[i] = x[i] + h * k3[i];
+        f(m, t + h, xs, k4);
+        if (Phi) {
+            for (i = 0; i < nn; i++) ds[i] = Phi[i] + h * d3[i];
+            jac(m, t + h, xs, J, seed, col); matmul(n, J, ds, d4);
+            for (i = 0; i < nn; i++) Phi[i] += h / 6.0 * (d1[i] + 2.0 * d2[i] + 2.0 * d3[i] + d4[i]);
+        }
+        for (i = 0; i < n; i++) x[i] += h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+}
+
+static void chol(int n, const double *A, double *L) {
+    int i, j, k;
+    memset(L, 0, sizeof(double) * n * n);
+    for (j = 0; j < n; j++) {
+        double d = A[j * n + j];
+        for (k = 0; k < j; k++) d -= L[j * n + k] * L[j * n + k];
+        d = sqrt(d);
+        L[j * n + j] = d;
+        for (i = j + 1; i < n; i++) {
+            double v = A[i * n + j];
+            for (k = 0; k < j; k++) v -= L[i * n + k] * L[j * n + k];
+            L[i * n + j] = v / d;
+        }
+    }
+}
+
+/* K (n x m) = B S^-1, S = L L^T (m x m) */
+static void gain(int n, int m, const double *B, const double *L, double *K) {
+    int r, i, k;
+    for (r = 0; r < n; r++) {
+        double *x = K + r * m;
+        memcpy(x, B + r * m, sizeof(double) * m);
+        for (i = 0; i < m; i++) {
+            for (k = 0; k < i; k++) x[i] -= L[i * m + k] * x[k];
+            x[i] /= L[i * m + i];
+        }
+        for (i = m - 1; i >= 0; i--) {
+            for (k = i + 1; k < m; k++) x[i] -= L[k * m + i] * x[k];
+            x[i] /= L[i * m + i];
+        }
+    }
+}
+
+void ref_ukf(const Fmu *m, int K, const double *t, const double *u, const double *y, int nsub,
+             double alpha, double beta, double kappa, const double *Q, const double *R, double *x,
+             double *P) {
+    const int n = m->nx, ny = m->ny, N = 2 * n + 1;
+    const double lam = alpha * alpha * (n + kappa) - n, gamma = sqrt(n + lam);
+    double *Wm = malloc(sizeof(double) * N), *Wc = malloc(sizeof(double) * N);
+    double *L = malloc(sizeof(double) * n * n), *X = malloc(sizeof(double) * N * n);
+    double *Z = malloc(sizeof(double) * N * ny), *z = malloc(sizeof(double) * ny);
+    double *S = malloc(sizeof(double) * ny * ny), *Ls = malloc(sizeof(double) * ny * ny);
+    double *Pxz = malloc(sizeof(double) * n * ny), *Kg = malloc(sizeof(double) * n * ny);
+    double *w = malloc(sizeof(double) * (10 * n + 6 * n * n));
+    int k, i, j, a, b;
+    for (i = 0; i < N; i++) Wm[i] = Wc[i] = 0.5 / (n + lam);
+    Wm[0] = lam / (n + lam);
+    Wc[0] = Wm[0] + 1.0 - alpha * alpha + beta;
+    for (k = 0; k < K; k++) {
+        if (k) {  /* predict */
+            chol(n, P, L);
+            for (i = 0; i < N; i++) memcpy(X + i * n, x, sizeof(double) * n);
+            for (i = 0; i < n; i++)
+                for (j = 0; j < n; j++) {
+                    X[(1 + i) * n + j] += gamma * L[j * n + i];
+                    X[(1 + n + i) * n + j] -= gamma * L[j * n + i];
+                }
+            m->set_real(m->c, m->u_vr, 1, (double *)&u[k - 1]);
+            for (i = 0; i < N; i++) rk4(m, t[k - 1], t[k] - t[k - 1], nsub, X + i * n, NULL, w);
+            for (j = 0; j < n; j++) {
+                x[j] = 0.0;
+                for (i = 0; i < N; i++) x[j] += Wm[i] * X[i * n + j];
+            }
+            for (a = 0; a < n; a++)
+                for (b = 0; b < n; b++) {
+                    double s = Q[a * n + b];
+                    for (i = 0; i < N; i++) s += Wc[i] * (X[i * n + a] - x[a]) * (X[i * n + b] - x[b]);
+                    P[a * n + b] = s;
+                }
+        }
+        /* update: sigma points from the prior */
+        chol(n, P, L);
+        for (i = 0; i < N; i++) memcpy(X + i * n, x, sizeof(double) * n);
+        for (i = 0; i < n; i++)
+            for (j = 0; j < n; j++) {
+                X[(1 + i) * n + j] += gamma * L[j * n + i];
+                X[(1 + n + i) * n + j] -= gamma * L[j * n + i];
+            }
+        m->set_real(m->c, m->u_vr, 1, (double *)&u[k]);
+        m->set_time(m->c, t[k]);
+        for (i = 0; i < N; i++) {
+            m->set_states(m->c, X + i * n, n);
+            m->get_real(m->c, m->y_vr, ny, Z + i * ny);
+        }
+        for (j = 0; j < ny; j++) {
+            z[j] = 0.0;
+            for (i = 0; i < N; i++) z[j] += Wm[i] * Z[i * ny + j];
+        }
+        for (a = 0; a < ny; a++)
+            for (b = 0; b < ny; b++) {
+                double s = R[a * ny + b];
+                for (i = 0; i < N; i++) s += Wc[i] * (Z[i * ny + a] - z[a]) * (Z[i * ny + b] - z[b]);
+                S[a * ny + b] = s;
+            }
+        for (a = 0; a < n; a++)
+            for (b = 0; b < ny; b++) {
+                double s = 0.0;
+                for (i = 0; i < N; i++) s += Wc[i] * (X[i * n + a] - x[a]) * (Z[i * ny + b] - z[b]);
+                Pxz[a * ny + b] = s;
+            }
+        chol(ny, S, Ls);
+        gain(n, ny, Pxz, Ls, Kg);
+        for (a = 0; a < n; a++)
+            for (b = 0; b < ny; b++) x[a] += Kg[a * ny + b] * (y[k * ny + b] - z[b]);
+        for (a = 0; a < n; a++)   /* P -= K Pxz^T  (= K S K^T) */
+            for (b = 0; b < n; b++) {
+                double s = 0.0;
+                for (j = 0; j < ny; j++) s += Kg[a * ny + j] * Pxz[b * ny + j];
+                P[a * n + b] -= s;
+            }
+    }
+    free(Wm); free(Wc); free(L); free(X); free(Z); free(z); free(S); free(Ls); free(Pxz);
+    free(Kg); free(w);
+}
+
+void ref_ekf(const Fmu *m, int K, const double *t, const double *u, const double *y, int nsub,
+             const double *Q, const double *R, double *x, double *P) {
+    const int n = m->nx, ny = m->ny;
+    double *F = malloc(sizeof(double) * n * n), *T = malloc(sizeof(double) * n * n);
+    double *H = malloc(sizeof(double) * ny * n), *PHt = malloc(sizeof(double) * n * ny);
+    double *S = malloc(sizeof(double) * ny * ny), *Ls = malloc(sizeof(double) * ny * ny);
+    double *Kg = malloc(sizeof(double) * n * ny), *yh = malloc(sizeof(double) * ny);
+    double *A = malloc(sizeof(double) * n * n), *seed = malloc(sizeof(double) * n);
+    double *w = malloc(sizeof(double) * (10 * n + 6 * n * n));
+    int k, i, j, a, b;
+    for (k = 0; k < K; k++) {
+        if (k) {  /* predict: x- = f(x), P- = F P F^T + Q */
+            for (i = 0; i < n * n; i++) F[i] = 0.0;
+            for (i = 0; i < n; i++) F[i * n + i] = 1.0;
+            m->set_real(m->c, m->u_vr, 1, (double *)&u[k - 1]);
+            rk4(m, t[k - 1], t[k] - t[k - 1], nsub, x, F, w);
+            matmul(n, F, P, T);
+            for (a = 0; a < n; a++)
+                for (b = 0; b < n; b++) {
+                    double s = Q[a * n + b];
+                    for (j = 0; j < n; j++) s += T[a * n + j] * F[b * n + j];
+                    P[a * n + b] = s;
+                }
+        }
+        /* update: H by directional derivatives, Joseph form */
+        m->set_real(m->c, m->u_vr, 1, (double *)&u[k]);
+        m->set_time(m->c, t[k]);
+        m->set_states(m->c, x, n);
+        m->get_real(m->c, m->y_vr, ny, yh);
+        memset(seed, 0, sizeof(double) * n);
+        for (j = 0; j < n; j++) {
+            seed[j] = 1.0;
+            m->dd(m->c, m->y_vr, ny, m->x_vr, n, seed, w);
+            seed[j] = 0.0;
+            for (i = 0; i < ny; i++) H[i * n + j] = w[i];
+        }
+        for (a = 0; a < n; a++)
+            for (b = 0; b < ny; b++) {
+                double s = 0.0;
+                for (j = 0; j < n; j++) s += P[a * n + j] * H[b * n + j];
+                PHt[a * ny + b] = s;
+            }
+        for (a = 0; a < ny; a++)
+            for (b = 0; b < ny; b++) {
+                double s = R[a * ny + b];
+                for (j = 0; j < n; j++) s += H[a * n + j] * PHt[j * ny + b];
+                S[a * ny + b] = s;
+            }
+        chol(ny, S, Ls);
+        gain(n, ny, PHt, Ls, Kg);
+        for (a = 0; a < n; a++)
+            for (b = 0; b < ny; b++) x[a] += Kg[a * ny + b] * (y[k * ny + b] - yh[b]);
+        for (a = 0; a < n; a++)   /* A = I - K H */
+            for (b = 0; b < n; b++) {
+                double s = a == b ? 1.0 : 0.0;
+                for (j = 0; j < ny; j++) s -= Kg[a * ny + j] * H[j * n + b];
+                A[a * n + b] = s;
+            }
+        matmul(n, A, P, T);
+        for (a = 0; a < n; a++)
+            for (b = 0; b < n; b++) {
+                double s = 0.0;
+                for (j = 0; j < n; j++) s += T[a * n + j] * A[b * n + j];
+                for (i = 0; i < ny; i++)
+                    for (j = 0; j < ny; j++) s += Kg[a * ny + i] * R[i * ny + j] * Kg[b * ny + j];
+                F[a * n + b] = s;
+            }
+        memcpy(P, F, sizeof(double) * n * n);
+    }
+    free(F); free(T); free(H); free(PHt); free(S); free(Ls); free(Kg); free(yh); free(A);
+    free(seed); free(w);
+}
