@@ -89,6 +89,14 @@ class FilterKernel:
         self.filter.engine_steps += 1
         return self._estimate()
 
+    def output(self, x, u, t: float):
+        """``h(x, u, t)`` for one state, or ``None`` to take the Python path."""
+        self.mean_in[:] = x
+        self.u_in[:u.shape[0]] = u
+        if not self.kernel.output(self._mean_in, self._u_in, t, self._z_out):
+            return None
+        return self.z_out[:self.filter.model.ny].copy()
+
     def _mask_buffers(self, mask, R_m):
         """``(R_m, R^(1/2), Ls)`` buffers and pointers for this measured set, made once."""
         key = mask.tobytes()

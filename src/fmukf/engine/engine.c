@@ -558,6 +558,15 @@ static int failed(fe_model *m, int rc) {
     return rc;
 }
 
+/* ---- outputs ------------------------------------------------------------- */
+
+/* y = h(x, u, t) for one state. */
+FE_API int fe_output(fe_model *m, const double *x, const double *u, double t, double *y) {
+    m->err_kind = FE_OK;
+    TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+    return output_batch(m, t, x, 1, y);
+}
+
 /* ---- UKF -------------------------------------------------------------------- */
 
 /* Predict. PL is P (dense) or L (sqrt_form); PL_out likewise. */

@@ -52,6 +52,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "fe_ukf_update": [P, P, P, I, P, D, P, P, P, P, P, P, D, P, P, P, P, P],
         "fe_ekf_predict": [P, P, P, I, P, D, D, I, P, P, P, P, P],
         "fe_ekf_update": [P, P, P, I, P, D, P, P, P, P, I, I, P, P, P, P, P],
+        "fe_output": [P, P, P, D, P],
     }
     for name, args in sig.items():
         fn = getattr(lib, name)
@@ -164,6 +165,9 @@ class FmuKernel:
 
     def ekf_update(self, *args) -> bool:
         return self._done(self._lib.fe_ekf_update(self._ref, *args))
+
+    def output(self, *args) -> bool:
+        return self._done(self._lib.fe_output(self._ref, *args))
 
     # ---- outcome -------------------------------------------------------------------------
     def _done(self, rc: int) -> bool:

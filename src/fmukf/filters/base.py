@@ -153,6 +153,7 @@ class Filter(ABC):
             raise ValueError(f"x0: state {model.state_names[bad]!r} = {x0[bad]} lies outside its "
                              f"bounds [{self.lower[bad]}, {self.upper[bad]}]")
         self._R_sqrt_cache: dict[bytes, np.ndarray] = {}
+        self._R_block_cache: dict[bytes, np.ndarray] = {}
         self._t = float(t0)
         self._u = np.zeros(model.nu) if model.nu == 0 else None
         self._output_cache: tuple[object, np.ndarray] | None = None
@@ -175,7 +176,7 @@ class Filter(ABC):
         t = float(t)
         y = self._check_measurement(y)
         mask = ~np.isnan(y)
-        m = int(mask.sum())
+        m = int(np.count_nonzero(mask))
         ny = self.model.ny
         innovation = np.full(ny, np.nan)
         S_full = np.full((ny, ny), np.nan)
@@ -183,7 +184,7 @@ class Filter(ABC):
             y_hat = self.model.output(self._est.mean, u, t)
             self._set(self._est, u, t)
             return UpdateResult(t, mask, y_hat, innovation, S_full, math.nan, 0, 0.0, self.estimate)
-        R_m = self.R[np.ix_(mask, mask)]
+        R_m = self._R_block(mask)
         corr = self._correct(self._est, y, mask, R_m, u, t)
         nu = y[mask] - corr.predicted_output[mask]
         Ls = corr.innovation_chol
@@ -194,7 +195,10 @@ class Filter(ABC):
             nis, log_det = corr.nis_and_log_det
         loglik = -0.5 * (nis + m * _LOG_2PI + log_det)
         innovation[mask] = nu
-        S_full[np.ix_(mask, mask)] = Ls @ Ls.T
+        if m == ny:
+            S_full = Ls @ Ls.T
+        else:
+            S_full[np.ix_(mask, mask)] = Ls @ Ls.T
         self._set(self._clip_mean(corr.estimate), u, t)
         return UpdateResult(t, mask, corr.predicted_output, innovation, S_full, nis, m, loglik,
                             self.estimate)
@@ -244,7 +248,11 @@ class Filter(ABC):
         """Model outputs at the current mean, ``h(mean, u, t)`` with the last input and time."""
         if self._output_cache is None or self._output_cache[0] is not self._est:
             u = self._u if self._u is not None else np.zeros(self.model.nu)
-            self._output_cache = (self._est, self.model.output(self._est.mean, u, self._t))
+            fast = self._compiled()
+            y = None if fast is None else fast.output(self._est.mean, u, self._t)
+            if y is None:
+                y = self.model.output(self._est.mean, u, self._t)
+            self._output_cache = (self._est, y)
         return self._output_cache[1]
 
     # ---- hooks ------------------------------------------------------------------
@@ -293,6 +301,16 @@ class Filter(ABC):
             return self._factor(L @ L.T, what)[1]
         raise CovarianceError(f"{what}: square-root factor is singular "
                               f"(smallest diagonal entry {float(np.min(np.abs(d))):.3e})")
+
+    def _R_block(self, mask: np.ndarray) -> np.ndarray:
+        """``R`` over the measured outputs (read-only), cached per mask."""
+        key = mask.tobytes()
+        R_m = self._R_block_cache.get(key)
+        if R_m is None:
+            R_m = self.R[np.ix_(mask, mask)]
+            R_m.flags.writeable = False
+            self._R_block_cache[key] = R_m
+        return R_m
 
     def _R_sqrt(self, mask: np.ndarray, R_m: np.ndarray) -> np.ndarray:
         """A square root of the measured outputs' noise block, cached per mask."""
@@ -366,7 +384,7 @@ class Filter(ABC):
         if u.shape[0] != model.nu:
             raise ValueError(f"input u must have {model.nu} elements "
                              f"({', '.join(model.input_names) or 'none'}), got {u.shape[0]}")
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             bad = int(np.flatnonzero(~np.isfinite(u))[0])
             raise ValueError(f"input {model.input_names[bad]!r} must be finite, got {u[bad]}")
         return u
@@ -377,7 +395,7 @@ class Filter(ABC):
         if y.shape[0] != model.ny:
             raise ValueError(f"measurement y must have {model.ny} elements "
                              f"({', '.join(model.output_names)}), got {y.shape[0]}")
-        if np.any(np.isinf(y)):
+        if np.isinf(y).any():
             bad = int(np.flatnonzero(np.isinf(y))[0])
             raise ValueError(f"measurement of output {model.output_names[bad]!r} is infinite; "
                              f"use NaN for 'not measured'")
