@@ -22,7 +22,7 @@ def plant_toml(n: int) -> str:
              f'description = "Chain of {n // 2} masses with hardening springs and dampers"',
              'sources = ["model.c"]', "",
              "[capabilities]", "model_exchange = true", "co_simulation = true",
-             "provides_directional_derivative = true", "",
+             "provides_directional_derivative = true", "partials_by_column = true", "",
              "[experiment]", "start_time = 0.0", "stop_time = 10.0", "step_size = 0.005", ""]
     masses = n // 2
     for i in range(1, masses + 1):

@@ -70,3 +70,29 @@ void model_partials(const double *r, double *J) {
     J[N_STATES * NC + 0] = 1.0;
     J[(N_STATES + 1) * NC + 2 * M - 2] = 1.0;
 }
+
+/* One column of the partials: a few nonzeros (PARTIALS_BY_COLUMN). */
+void model_partials_column(const double *r, int col, double *Jcol) {
+    const double c = r[VR_c];
+    memset(Jcol, 0, sizeof(double) * (N_STATES + N_OUTPUTS));
+    if (col == N_STATES) {                            /* u */
+        Jcol[2 * M - 1] = 1.0;
+        return;
+    }
+    {
+        const int j = col / 2, is_v = col % 2;
+        const double sj = is_v ? c : link_stiffness(r, j);
+        const double sr = j + 1 < M ? (is_v ? c : link_stiffness(r, j + 1)) : 0.0;
+        if (is_v) Jcol[2 * j] = 1.0;                  /* der(p_j) = v_j */
+        Jcol[2 * j + 1] -= sj;                        /* acc_j = F_(j+1) - F_j */
+        if (j + 1 < M) {
+            Jcol[2 * j + 1] -= sr;
+            Jcol[2 * j + 3] += sr;                    /* acc_(j+1) = F_(j+2) - F_(j+1) */
+        }
+        if (j) Jcol[2 * j - 1] += sj;                 /* acc_(j-1) = F_j - F_(j-1) */
+        if (!is_v) {
+            if (j == 0) Jcol[N_STATES] = 1.0;         /* first = p_1 */
+            if (j == M - 1) Jcol[N_STATES + 1] = 1.0; /* last = p_M */
+        }
+    }
+}

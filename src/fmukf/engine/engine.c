@@ -244,16 +244,19 @@ static size_t rk_scratch(const fe_model *m, int N) {
     return (size_t)(m->stages + 2) * N * m->nx;
 }
 
+static void matmul(int r, int k, int c, const double *A, const double *B, double *C);
+
 /* x (nx) and Phi = dx1/dx0 (nx x nx) over [t0, t1]: the exact derivative of the RK map,
  *   dX_i = Phi + h sum_j a_ij dK_j,  dK_i = J(t_i, X_i) dX_i,  Phi1 = Phi + h sum b_i dK_i,
- * with J dX_i from one directional derivative per column of dX_i (seed = that column). */
+ * with J from one directional derivative per column (unit seeds: an FMU that evaluates
+ * only the requested column makes each cheap) and the product skipping J's zeros. */
 static int rk_sensitivity(fe_model *m, double *x, double *Phi, double t0, double t1,
                           double *scratch) {
     const int nx = m->nx, s = m->stages, n = n_substeps(m, t0, t1);
     const size_t nn = (size_t)nx * nx;
     double *K = scratch, *dK = K + (size_t)s * nx, *Xi = dK + (size_t)s * nn;
     double *dXi = Xi + nx, *acc = dXi + nn, *dacc = acc + nx, *col = dacc + nn;
-    double *sens = col + nx;
+    double *sens = col + nx, *J = sens + nx;
     int k, i, j, q;
     size_t e;
     for (k = 0; k < n; k++) {
@@ -276,11 +279,14 @@ static int rk_sensitivity(fe_model *m, double *x, double *Phi, double t0, double
             TRY(rhs_batch(m, ti, Xi, 1, K + (size_t)i * nx));
             TRY(set_time(m, ti));
             TRY(set_states(m, Xi, -1));
-            for (q = 0; q < nx; q++) {  /* column q of dK_i = J (column q of dX_i) */
-                for (e = 0; e < (size_t)nx; e++) col[e] = dXi[e * nx + q];
+            for (e = 0; e < (size_t)nx; e++) col[e] = 0.0;
+            for (q = 0; q < nx; q++) {  /* column q of J */
+                if (q) col[q - 1] = 0.0;
+                col[q] = 1.0;
                 TRY(directional(m, m->dx_vr, nx, m->x_vr, nx, col, sens));
-                for (e = 0; e < (size_t)nx; e++) dKi[e * nx + q] = sens[e];
+                for (e = 0; e < (size_t)nx; e++) J[e * nx + q] = sens[e];
             }
+            matmul(nx, nx, nx, J, dXi, dKi);
         }
         for (i = 0; i < s; i++) {
             const double bi = m->b[i];
@@ -305,7 +311,7 @@ static int rk_sensitivity(fe_model *m, double *x, double *Phi, double t0, double
 
 static size_t sens_scratch(const fe_model *m) {
     const size_t nx = (size_t)m->nx, nn = nx * nx;
-    return (size_t)m->stages * (nx + nn) + 2 * (nx + nn) + 2 * nx + 4;
+    return (size_t)m->stages * (nx + nn) + 3 * (nx + nn) + 2 * nx + 4;
 }
 
 /* ---- dense linear algebra ------------------------------------------------- */

@@ -19,6 +19,7 @@ value references, start values and capability switches for the wrappers.
     can_get_and_set_fmu_state = true
     can_serialize_fmu_state = true        # forced false without get/set state
     provides_directional_derivative = true
+    partials_by_column = false            # model.c defines model_partials_column
     has_event_update = false              # model.c defines model_event_update
     needs_completed_integrator_step = false   # model.c defines model_completed_step;
                                           # the XML asks for CompletedIntegratorStep
@@ -82,6 +83,7 @@ _CAPABILITY_DEFAULTS = {
     "can_get_and_set_fmu_state": True,
     "can_serialize_fmu_state": True,
     "provides_directional_derivative": True,
+    "partials_by_column": False,
     "has_event_update": False,
     "needs_completed_integrator_step": False,
     "cs_ignores_state_writes": False,
@@ -369,6 +371,7 @@ def plant_config_h(plant: Plant, fmi_version: int) -> str:
         f"#define CAN_GET_AND_SET_FMU_STATE {int(caps['can_get_and_set_fmu_state'])}",
         f"#define CAN_SERIALIZE_FMU_STATE {int(caps['can_serialize_fmu_state'])}",
         f"#define PROVIDES_DIRECTIONAL_DERIVATIVE {int(caps['provides_directional_derivative'])}",
+        f"#define PARTIALS_BY_COLUMN {int(caps['partials_by_column'])}",
         f"#define HAS_EVENT_UPDATE {int(caps['has_event_update'])}",
         f"#define NEEDS_COMPLETED_STEP {int(caps['needs_completed_integrator_step'])}",
         f"#define CS_IGNORES_STATE_WRITES {int(caps['cs_ignores_state_writes'])}",

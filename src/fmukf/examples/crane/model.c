@@ -122,58 +122,92 @@ void model_evaluate(double *r) {
     r[VR_phi] = r[VR_rev_phi] + M_PI / 2.0;
 }
 
-/* Columns of the partials: s, v, a, w_a, p, w_p, u (states, then the input). */
+/* Right-hand side of M d(qdd) = df - dM qdd for partial column c (s, v, a, w_a, p, w_p, u:
+ * states, then the input) into column k of F. */
+static void partial_rhs(const double *r, const CraneConstants *kc, const double acc[3], int c,
+                        double F[3][8], int k) {
+    const double a = r[VR_rev_phi], wa = r[VR_rev_w];
+    const double p = r[VR_revolute2_phi], wp = r[VR_revolute2_w], wb = wa + wp;
+    const double b = a + p, g = r[VR_g], LB = kc->L * kc->B;
+    const double d1 = r[VR_d_rev], d2 = r[VR_d_revolute2];
+    F[0][k] = F[1][k] = F[2][k] = 0.0;
+    switch (c) {
+    case 1:  /* v */
+        F[0][k] = -r[VR_d_prismatic];
+        break;
+    case 2:  /* a, with dM/da = [[0, -A cos a, -B cos b], [-A cos a, 0, 0], [-B cos b, 0, 0]] */
+        F[0][k] = -kc->A * sin(a) * wa * wa - kc->B * sin(b) * wb * wb;
+        F[1][k] = g * kc->A * sin(a);
+        F[2][k] = g * kc->B * sin(b);
+        F[0][k] -= -kc->A * cos(a) * acc[1] - kc->B * cos(b) * acc[2];
+        F[1][k] -= -kc->A * cos(a) * acc[0];
+        F[2][k] -= -kc->B * cos(b) * acc[0];
+        break;
+    case 3:  /* w_a */
+        F[0][k] = 2.0 * kc->A * cos(a) * wa + 2.0 * kc->B * cos(b) * wb;
+        F[1][k] = -d1 + 2.0 * LB * sin(p) * wb;
+        F[2][k] = -2.0 * LB * sin(p) * wa;
+        break;
+    case 4:  /* p, with dM/dp = [[0, 0, -B cos b], [0, 0, -LB sin p], [-B cos b, -LB sin p, 0]] */
+        F[0][k] = -kc->B * sin(b) * wb * wb;
+        F[1][k] = LB * cos(p) * wb * wb;
+        F[2][k] = -LB * cos(p) * wa * wa + g * kc->B * sin(b);
+        F[0][k] -= -kc->B * cos(b) * acc[2];
+        F[1][k] -= -LB * sin(p) * acc[2];
+        F[2][k] -= -kc->B * cos(b) * acc[0] - LB * sin(p) * acc[1];
+        break;
+    case 5:  /* w_p */
+        F[0][k] = 2.0 * kc->B * cos(b) * wb;
+        F[1][k] = d2 + 2.0 * LB * sin(p) * wb;
+        F[2][k] = -d2;
+        break;
+    case 6:  /* u */
+        F[0][k] = 1.0;
+        break;
+    default: /* s: no dependence */
+        break;
+    }
+}
+
+/* Rows of partial column c from the solved accelerations' partials X = (sdd, add, bdd)_c:
+ * derivatives in state order, then the outputs s and phi. */
+static void partial_column(int c, const double X[3], double *col, int stride) {
+    col[0 * stride] = c == 1;                  /* der(prismatic.s) = v */
+    col[1 * stride] = X[0];                    /* der(prismatic.v) = sdd */
+    col[2 * stride] = c == 3;                  /* der(rev.phi) = w_a */
+    col[3 * stride] = X[1];                    /* der(rev.w) = add */
+    col[4 * stride] = c == 5;                  /* der(revolute2.phi) = w_p */
+    col[5 * stride] = X[2] - X[1];             /* der(revolute2.w) = bdd - add */
+    col[6 * stride] = c == 0;                  /* s = prismatic.s */
+    col[7 * stride] = c == 2;                  /* phi = rev.phi + pi/2 */
+}
+
+/* All partials: columns s, v, a, w_a, p, w_p, u (states, then the input). */
 void model_partials(const double *r, double *J) {
     enum { NC = N_STATES + N_INPUTS };
     const CraneConstants k = constants(r);
-    const double a = r[VR_rev_phi], wa = r[VR_rev_w];
-    const double p = r[VR_revolute2_phi], wp = r[VR_revolute2_w], wb = wa + wp;
-    const double b = a + p, g = r[VR_g], LB = k.L * k.B;
-    const double d1 = r[VR_d_rev], d2 = r[VR_d_revolute2];
     double acc[3], M[3][3], F[3][8];
     int c;
-
     accelerations(r, &k, acc);
-    mass_matrix(&k, a, p, M);
-    memset(F, 0, sizeof F);
-    /* column 0: s (no dependence) */
-    /* column 1: v */
-    F[0][1] = -r[VR_d_prismatic];
-    /* column 2: a, with dM/da = [[0, -A cos a, -B cos b], [-A cos a, 0, 0], [-B cos b, 0, 0]] */
-    F[0][2] = -k.A * sin(a) * wa * wa - k.B * sin(b) * wb * wb;
-    F[1][2] = g * k.A * sin(a);
-    F[2][2] = g * k.B * sin(b);
-    F[0][2] -= -k.A * cos(a) * acc[1] - k.B * cos(b) * acc[2];
-    F[1][2] -= -k.A * cos(a) * acc[0];
-    F[2][2] -= -k.B * cos(b) * acc[0];
-    /* column 3: w_a */
-    F[0][3] = 2.0 * k.A * cos(a) * wa + 2.0 * k.B * cos(b) * wb;
-    F[1][3] = -d1 + 2.0 * LB * sin(p) * wb;
-    F[2][3] = -2.0 * LB * sin(p) * wa;
-    /* column 4: p, with dM/dp = [[0, 0, -B cos b], [0, 0, -LB sin p], [-B cos b, -LB sin p, 0]] */
-    F[0][4] = -k.B * sin(b) * wb * wb;
-    F[1][4] = LB * cos(p) * wb * wb;
-    F[2][4] = -LB * cos(p) * wa * wa + g * k.B * sin(b);
-    F[0][4] -= -k.B * cos(b) * acc[2];
-    F[1][4] -= -LB * sin(p) * acc[2];
-    F[2][4] -= -k.B * cos(b) * acc[0] - LB * sin(p) * acc[1];
-    /* column 5: w_p */
-    F[0][5] = 2.0 * k.B * cos(b) * wb;
-    F[1][5] = d2 + 2.0 * LB * sin(p) * wb;
-    F[2][5] = -d2;
-    /* column 6: u */
-    F[0][6] = 1.0;
+    mass_matrix(&k, r[VR_rev_phi], r[VR_revolute2_phi], M);
+    for (c = 0; c < NC; c++) partial_rhs(r, &k, acc, c, F, c);
     solve3(M, F, NC);
-
-    memset(J, 0, sizeof(double) * (N_STATES + N_OUTPUTS) * NC);
-    J[0 * NC + 1] = 1.0;                                   /* der(prismatic.s) = v */
-    J[2 * NC + 3] = 1.0;                                   /* der(rev.phi) = w_a */
-    J[4 * NC + 5] = 1.0;                                   /* der(revolute2.phi) = w_p */
     for (c = 0; c < NC; c++) {
-        J[1 * NC + c] = F[0][c];                           /* der(prismatic.v) = sdd */
-        J[3 * NC + c] = F[1][c];                           /* der(rev.w) = add */
-        J[5 * NC + c] = F[2][c] - F[1][c];                 /* der(revolute2.w) = bdd - add */
+        const double X[3] = {F[0][c], F[1][c], F[2][c]};
+        partial_column(c, X, J + c, NC);
     }
-    J[6 * NC + 0] = 1.0;                                   /* s = prismatic.s */
-    J[7 * NC + 2] = 1.0;                                   /* phi = rev.phi + pi/2 */
+}
+
+/* One column of the partials (a directional derivative with a unit seed): one solve. */
+void model_partials_column(const double *r, int c, double *Jcol) {
+    const CraneConstants k = constants(r);
+    double acc[3], M[3][3], F[3][8];
+    accelerations(r, &k, acc);
+    mass_matrix(&k, r[VR_rev_phi], r[VR_revolute2_phi], M);
+    partial_rhs(r, &k, acc, c, F, 0);
+    solve3(M, F, 1);
+    {
+        const double X[3] = {F[0][0], F[1][0], F[2][0]};
+        partial_column(c, X, Jcol, 1);
+    }
 }

@@ -499,6 +499,22 @@ int core_directional(Core *c, const unsigned int unknown[], size_t nu,
             FAIL(c, "directional derivative: known '%s' (value reference %u) is not a continuous state or input",
                  real_name(known[b]), known[b]);
     ensure_evaluated(c);
+#if PARTIALS_BY_COLUMN
+    if (!adjoint) {   /* one nonzero seed entry: evaluate that column only */
+        size_t nz = 0, which = 0;
+        for (b = 0; b < nk; b++)
+            if (seed[b] != 0.0) { nz++; which = b; }
+        if (nz <= 1) {
+            double Jcol[NROW > 0 ? NROW : 1];
+            for (a = 0; a < nu; a++) sens[a] = 0.0;
+            if (nz == 0) return CORE_OK;
+            memset(Jcol, 0, sizeof Jcol);
+            model_partials_column(c->s.r, col_of(known[which]), Jcol);
+            for (a = 0; a < nu; a++) sens[a] = Jcol[row_of(unknown[a])] * seed[which];
+            return CORE_OK;
+        }
+    }
+#endif
     memset(J, 0, sizeof J);
     model_partials(c->s.r, J);
     if (!adjoint) {

@@ -16,6 +16,10 @@
  *                              N_STATES + N_OUTPUTS rows (derivatives in state
  *                              order, then outputs) and N_STATES + N_INPUTS
  *                              columns (states, then inputs).
+ * Optional when PROVIDES_DIRECTIONAL_DERIVATIVE and PARTIALS_BY_COLUMN:
+ *   model_partials_column(r, col, Jcol)  column col of those partials (Jcol has
+ *                              N_STATES + N_OUTPUTS entries); a directional
+ *                              derivative with a unit seed then costs one column.
  * Event indicators are ordinary calculated variables (EVENT_INDICATOR_VRS)
  * that model_evaluate computes; an event occurs when one changes between
  * > 0 and <= 0.
@@ -71,6 +75,9 @@ void model_evaluate(double *r);
 
 #if PROVIDES_DIRECTIONAL_DERIVATIVE
 void model_partials(const double *r, double *J);
+#if PARTIALS_BY_COLUMN
+void model_partials_column(const double *r, int col, double *Jcol);
+#endif
 #endif
 
 #if HAS_EVENT_UPDATE
