@@ -210,3 +210,19 @@ def test_counts_fmi_calls_like_the_python_path(monkeypatch, crane_me, data):
     # 13 points x 4 stages x 4 sub-steps x 2 calls + SetTime per stage, inputs, outputs
     assert counts[0] == counts[1] and counts[0] > 13 * 4 * 4 * 2
     assert math.isclose(counts[0], counts[1])
+
+
+@pytest.mark.parametrize("alg", ("ukf", "ukf-sr"))
+def test_run_hands_rows_back_for_repair_and_resumes(monkeypatch, crane_me, data, alg):
+    # the capped trolley breaks the posterior covariance at some rows; with repair="clip"
+    # the Python path repairs those rows (logged) and the compiled loop resumes after them
+    lower, upper = np.full(6, -np.inf), np.full(6, np.inf)
+    upper[0] = 0.25
+    runs = {p: _run(monkeypatch, p, crane_me, alg, data, bounds=(lower, upper), repair="clip")
+            for p in ("python", "compiled")}
+    (fp, ref), (fc, fast) = runs["python"], runs["compiled"]
+    n_rows = data[0].size
+    assert 0 < fc.engine_steps < 2 * n_rows - 1     # some rows compiled, some handed back
+    assert np.all(np.isfinite(fast.means))
+    assert _rel(ref.means, fast.means) < 1e-6
+    assert _rel(ref.stds, fast.stds) < 1e-6

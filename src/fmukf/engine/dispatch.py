@@ -48,6 +48,7 @@ class FilterKernel:
             pts = filt.points
             self._Wm, self._Wc, self._gamma = const(pts.Wm), const(pts.Wc), float(pts.gamma)
         self._lower, self._upper = const(filt.lower), const(filt.upper)
+        self._R = const(filt.R)
         self._has_bounds = bool(filt._has_bounds)
         self.mean_in, self._mean_in = _buffer(nx)
         self.PL_in, self._PL_in = _buffer((nx, nx))
@@ -97,6 +98,42 @@ class FilterKernel:
             return None
         return self.z_out[:self.filter.model.ny].copy()
 
+    def run_rows(self, k0: int, times, U, Y, rec) -> int:
+        """Rows ``k0 ..`` of :func:`~fmukf.filters.run_filter` in one compiled call.
+
+        ``rec`` holds run_filter's result arrays (means, covs, outputs, innovations,
+        innovation covariances, nis, dof, log-likelihoods), filled row by row. Returns
+        the first row not done; the filter then holds the estimate before it, so the
+        Python path can redo that row (and raise or repair as it always does).
+        """
+        f, k = self.filter, self.kernel
+        self._load(f._est, np.zeros(0))
+        K = times.shape[0]
+        means, covs, outputs, innovations, S, nis, dof, loglik = rec
+        dof32 = np.zeros(K, dtype=np.int32)
+        u_ptr = U.ctypes.data
+        if self.unscented:
+            pts = (self._Wm, self._Wc, self._gamma)
+        else:
+            pts = (None, None, 0.0)
+        ptr = [a.ctypes.data for a in (means, covs, outputs, innovations, S, nis)]
+        done = k.run(0 if self.unscented else 1, self.sqrt_form, k0, K, times.ctypes.data, u_ptr,
+                     Y.ctypes.data, *pts, self._Q, self._Qs, self._R,
+                     getattr(f, "joseph", True), k.jacobian_route, k.output_route,
+                     self._mean_in, self._PL_in, *ptr, dof32.ctypes.data, loglik.ctypes.data)
+        dof[k0:done] = dof32[k0:done]
+        if done > k0:
+            f.engine_steps += 2 * (done - k0) - (1 if k0 == 0 else 0)
+            est = self._estimate_from(self.mean_in, self.PL_in)
+            f._set(est, U[done - 1].copy(), float(times[done - 1]))
+            f._output_cache = (est, outputs[done - 1].copy())
+        return done
+
+    def _estimate_from(self, mean, PL):
+        if self.sqrt_form:
+            return SqrtGaussianEstimate(mean, PL)
+        return GaussianEstimate(mean, PL)
+
     def _mask_buffers(self, mask, R_m):
         """``(R_m, R^(1/2), Ls)`` buffers and pointers for this measured set, made once."""
         key = mask.tobytes()
@@ -132,6 +169,20 @@ class FilterKernel:
         self.filter.engine_steps += 1
         return Correction(self._estimate(), self.z_out[:ny].copy(), Ls.copy(),
                           (float(self.stats[0]), float(self.stats[1])))
+
+
+def fused_run(filt) -> FilterKernel | None:
+    """The kernel for a whole :func:`~fmukf.filters.run_filter` loop, or ``None``.
+
+    Only while the shared filter base has exactly the options the compiled loop
+    implements (bounds, repair, t0): a new common option (an innovation gate, say)
+    turns the loop off until it learns it, and rows go through ``Filter.update``.
+    """
+    from fmukf.filters.base import Filter
+
+    if Filter.common_options != ("bounds", "repair", "t0"):
+        return None
+    return filt._compiled()
 
 
 def filter_kernel(filt) -> FilterKernel | None:

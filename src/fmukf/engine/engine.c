@@ -891,3 +891,98 @@ FE_API int fe_ekf_update(fe_model *m, const double *mean, const double *PL, int 
     symmetrize(n, PL_out);
     return failed(m, chol(n, PL_out, T1));
 }
+
+/* ---- a whole run: rows k0 .. K-1 of (t, U, Y) ------------------------------------ */
+
+static void clip_mean(const fe_model *m, double *x) { clip_points(m, x, 1); }
+
+/* fmukf.filters.run_filter's loop without Python between rows: row 0 (when k0 == 0) is an
+ * update only, row k > 0 predicts from t[k-1] with U[k-1] then updates with Y[k] (NaN: not
+ * measured), the means clipped into the bounds after each. Each row's posterior mean, its
+ * covariance, the outputs at that mean, innovation (NaN where unmeasured), its covariance
+ * S, NIS, measured count and log-likelihood go to the row's slots. mean / PL hold the
+ * estimate before row k0 on entry and after the last row done on return. Returns the
+ * first row not done: K, or a row whose step met trouble (mean / PL then hold the
+ * estimate before it, for the Python path to redo it); err_kind says which. kind: 0 UKF,
+ * 1 EKF; jac_route, out_route as for fe_ekf_predict / fe_ekf_update. */
+FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const double *t,
+                  const double *U, const double *Y, const double *Wm, const double *Wc,
+                  double gamma, const double *Q, const double *Qs, const double *R, int joseph,
+                  int jac_route, int out_route, double *mean, double *PL, double *means, double *covs, double *outs,
+                  double *innov, double *Sout, double *nis, int *dof, double *loglik) {
+    const int n = m->nx, ny = m->ny, nu = m->nu;
+    const double log2pi = log(2.0 * 3.14159265358979323846);
+    double *x1 = malloc(sizeof(double) * n), *P1 = malloc(sizeof(double) * n * n);
+    double *x2 = malloc(sizeof(double) * n), *P2 = malloc(sizeof(double) * n * n);
+    double *F = malloc(sizeof(double) * n * n), *z = malloc(sizeof(double) * (ny + 1));
+    double *Rm = malloc(sizeof(double) * (ny * ny + 1)), *Rs = malloc(sizeof(double) * (ny * ny + 1));
+    double *Ls = malloc(sizeof(double) * (ny * ny + 1)), stats[2];
+    int *mask = malloc(sizeof(int) * (ny + 1)), *idx = malloc(sizeof(int) * (ny + 1));
+    int k, i, j, rc = FE_OK;
+    m->err_kind = FE_OK;
+    if (!x1 || !P1 || !x2 || !P2 || !F || !z || !Rm || !Rs || !Ls || !mask || !idx) {
+        rc = m->err_kind = FE_NOMEM;
+        k = k0;
+        goto done;
+    }
+    for (k = k0; k < K; k++) {
+        const double *y = Y + (size_t)k * ny, *u = U + (size_t)k * nu;
+        int mm;
+        memcpy(x1, mean, sizeof(double) * n);
+        memcpy(P1, PL, sizeof(double) * n * n);
+        if (k > 0) {
+            rc = kind == 0
+                ? fe_ukf_predict(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu, t[k - 1], t[k],
+                                 Wm, Wc, gamma, Q, Qs, x1, P1)
+                : fe_ekf_predict(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu, t[k - 1], t[k],
+                                 jac_route, Q, Qs, x1, P1, F);
+            if (rc) break;
+            clip_mean(m, x1);
+        }
+        for (i = 0; i < ny; i++) mask[i] = y[i] == y[i];
+        mm = measured(ny, mask, idx);
+        for (i = 0; i < ny; i++) innov[(size_t)k * ny + i] = NAN;
+        for (i = 0; i < ny * ny; i++) Sout[(size_t)k * ny * ny + i] = NAN;
+        if (mm == 0) {
+            memcpy(x2, x1, sizeof(double) * n);
+            memcpy(P2, P1, sizeof(double) * n * n);
+            nis[k] = NAN;
+            dof[k] = 0;
+            loglik[k] = 0.0;
+        } else {
+            for (i = 0; i < mm; i++)
+                for (j = 0; j < mm; j++) Rm[i * mm + j] = R[idx[i] * ny + idx[j]];
+            if (chol(mm, Rm, Rs)) { rc = m->err_kind = FE_NOT_PD; break; }
+            rc = kind == 0
+                ? fe_ukf_update(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, Wm, Wc, gamma,
+                                x2, P2, z, Ls, stats)
+                : fe_ekf_update(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, joseph,
+                                out_route, x2, P2, z, Ls, stats);
+            if (rc) break;
+            clip_mean(m, x2);
+            for (i = 0; i < mm; i++) innov[(size_t)k * ny + idx[i]] = y[idx[i]] - z[idx[i]];
+            for (i = 0; i < mm; i++)
+                for (j = 0; j < mm; j++) {
+                    double s = 0.0;
+                    int q;
+                    for (q = 0; q < mm; q++) s += Ls[i * mm + q] * Ls[j * mm + q];
+                    Sout[(size_t)k * ny * ny + idx[i] * ny + idx[j]] = s;
+                }
+            nis[k] = stats[0];
+            dof[k] = mm;
+            loglik[k] = -0.5 * (stats[0] + mm * log2pi + stats[1]);
+        }
+        rc = fe_output(m, x2, u, t[k], outs + (size_t)k * ny);
+        if (rc) break;
+        memcpy(mean, x2, sizeof(double) * n);
+        memcpy(PL, P2, sizeof(double) * n * n);
+        memcpy(means + (size_t)k * n, x2, sizeof(double) * n);
+        if (sqrt_form) matmul_bt(n, n, n, P2, P2, covs + (size_t)k * n * n);
+        else memcpy(covs + (size_t)k * n * n, P2, sizeof(double) * n * n);
+    }
+done:
+    free(x1); free(P1); free(x2); free(P2); free(F); free(z); free(Rm); free(Rs); free(Ls);
+    free(mask); free(idx);
+    (void)rc;
+    return k;
+}

@@ -53,6 +53,8 @@ def _declare(lib: ctypes.CDLL) -> None:
         "fe_ekf_predict": [P, P, P, I, P, D, D, I, P, P, P, P, P],
         "fe_ekf_update": [P, P, P, I, P, D, P, P, P, P, I, I, P, P, P, P, P],
         "fe_output": [P, P, P, D, P],
+        "fe_run": [P, I, I, I, I, P, P, P, P, P, D, P, P, P, I, I, I, P, P, P, P, P, P, P, P, P,
+                   P],
     }
     for name, args in sig.items():
         fn = getattr(lib, name)
@@ -168,6 +170,12 @@ class FmuKernel:
 
     def output(self, *args) -> bool:
         return self._done(self._lib.fe_output(self._ref, *args))
+
+    def run(self, *args) -> int:
+        """``fe_run``: the first row not done (a failed FMI call raises)."""
+        k = self._lib.fe_run(self._ref, *args)
+        self._done(self._m.err_kind)
+        return k
 
     # ---- outcome -------------------------------------------------------------------------
     def _done(self, rc: int) -> bool:

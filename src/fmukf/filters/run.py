@@ -125,7 +125,16 @@ def run_filter(filter: Filter, times, inputs, measurements) -> FilterRun:
     nis = np.empty(K)
     dof = np.empty(K, dtype=int)
     loglik = np.empty(K)
-    for k in range(K):
+    fast = _fused(filter)
+    if fast is not None:
+        times, U, Y = (np.ascontiguousarray(a, dtype=float) for a in (times, U, Y))
+    record = (means, covs, outputs, innovations, S, nis, dof, loglik)
+    k = 0
+    while k < K:
+        if fast is not None:   # the compiled core runs rows until one needs the Python path
+            k = fast.run_rows(k, times, U, Y, record)
+            if k == K:
+                break
         if k == 0:
             res = filter.update(Y[0], U[0], times[0])
         else:
@@ -135,6 +144,14 @@ def run_filter(filter: Filter, times, inputs, measurements) -> FilterRun:
         outputs[k] = filter.output_estimate
         innovations[k], S[k] = res.innovation, res.innovation_cov
         nis[k], dof[k], loglik[k] = res.nis, res.nis_dof, res.log_likelihood
+        k += 1
     stds = np.sqrt(np.einsum("kii->ki", covs))
     return FilterRun(times, means, covs, stds, outputs, innovations, S, nis, dof, loglik,
                      model.state_names, model.output_names)
+
+
+def _fused(filter: Filter):
+    """The compiled core's whole-run loop for ``filter`` (:mod:`fmukf.engine`), or ``None``."""
+    from fmukf.engine.dispatch import fused_run
+
+    return fused_run(filter)
