@@ -95,8 +95,12 @@ def chain_case(n, samples):
 
 
 # ---- fmukf ----------------------------------------------------------------------------
-def fmukf_run(case, alg):
-    """A fresh filter per repetition; its construction is not timed (see :func:`measure`)."""
+def fmukf_run(case, alg, online=False):
+    """A fresh filter per repetition; its construction is not timed (see :func:`measure`).
+
+    ``online``: one ``filter.step`` call per sample (the controller's form) instead of
+    ``run_filter`` (the offline form, one compiled loop).
+    """
     opts = dict(alpha=ALPHA, beta=BETA, kappa=KAPPA) if alg.startswith("ukf") else {}
     filters = []
 
@@ -106,9 +110,16 @@ def fmukf_run(case, alg):
 
     def run():
         f = filters.pop()
-        out = run_filter(f, case.t, case.u, case.y)
+        if online:
+            t, u, y = case.t, case.u, case.y
+            f.update(y[0], u[0], t[0])
+            for k in range(1, t.size):
+                f.step(t[k - 1], t[k], u[k - 1], y[k], u[k])
+            mean = f.mean
+        else:
+            mean = run_filter(f, case.t, case.u, case.y).means[-1]
         assert f.engine_steps == 2 * case.t.size - 1, "the compiled core was not taken"
-        return out.means[-1], case.t.size - 1
+        return mean, case.t.size - 1
     run.prepare = prepare
     return run
 
@@ -322,7 +333,7 @@ def main() -> None:
                  crane_case("crane (B) 1 kHz / RK4 1 ms", 0.001, 0.001, int(1001 * scale))]
         cases += [chain_case(n, int(51 * scale)) for n in (2, 6, 20, 50)]
         header = (f"{'case':28s} {'C ukf':>8s} {'ukf':>8s} {'ukf-sr':>8s} {'C ekf':>8s} "
-                  f"{'ekf':>8s} {'ekf-sr':>8s} {'fp ukf':>9s} {'fp ekf':>9s} {'sim_fmu':>9s} | "
+                  f"{'ekf':>8s} {'ekf-sr':>8s} {'step()':>8s} {'fp ukf':>9s} {'fp ekf':>9s} {'sim_fmu':>9s} | "
                   f"{'ukf/C':>6s} {'ekf/C':>6s} {'fp/ukf':>7s} {'fpE/ekf':>7s} {'sim/ukf':>7s} "
                   f"{'ekf/ukf':>7s} {'1kHz x':>7s}")
         print(header)
@@ -332,6 +343,7 @@ def main() -> None:
             variants = [("C ukf", reference_run(lib, plant, case, "ukf")),
                         ("C ekf", reference_run(lib, plant, case, "ekf"))]
             variants += [(alg, fmukf_run(case, alg)) for alg in ("ukf", "ukf-sr", "ekf", "ekf-sr")]
+            variants.append(("ukf step()", fmukf_run(case, "ukf", online=True)))
             variants += [("fp ukf", filterpy_ukf_run(case, plant.fx, plant.hx, few)),
                          ("fp ekf", filterpy_ekf_run(case, plant, few))]
             sim = None
@@ -345,7 +357,8 @@ def main() -> None:
             head = (f"{min(us['ukf'], us['ekf']) and 1000.0 / max(us['ukf'], us['ekf']):7.1f}"
                     if "1 kHz" in case.label else f"{'-':>7s}")
             print(f"{case.label:28s} {us['C ukf']:8.1f} {us['ukf']:8.1f} {us['ukf-sr']:8.1f} "
-                  f"{us['C ekf']:8.1f} {us['ekf']:8.1f} {us['ekf-sr']:8.1f} {us['fp ukf']:9.0f} "
+                  f"{us['C ekf']:8.1f} {us['ekf']:8.1f} {us['ekf-sr']:8.1f} {us['ukf step()']:8.1f} "
+                  f"{us['fp ukf']:9.0f} "
                   f"{us['fp ekf']:9.0f} {simcol} | {us['ukf'] / us['C ukf']:6.2f} "
                   f"{us['ekf'] / us['C ekf']:6.2f} {us['fp ukf'] / us['ukf']:7.1f} "
                   f"{us['fp ekf'] / us['ekf']:7.1f} {simratio} {us['ekf'] / us['ukf']:7.2f} {head}",
@@ -354,7 +367,9 @@ def main() -> None:
             if sim:
                 shutil.rmtree(sim.folder, ignore_errors=True)
             case.model.close()
-    print("\nC = c_reference.c (same FMU calls and linear algebra, plain C); fp = filterpy over "
+    print("\nukf, ukf-sr, ekf, ekf-sr = run_filter (one compiled loop); step() = the UKF by one "
+          "filter.step call per sample (online form);")
+    print("C = c_reference.c (same FMU calls and linear algebra, plain C); fp = filterpy over "
           "one kept-alive FMPy instance with a hand-written RK4 (EKF: central differences);\n"
           "sim_fmu = filterpy UKF with fmpy.simulate_fmu per sigma point (3 steps); "
           "1kHz x = 1 ms / slower of the fmukf UKF and EKF steps (real-time headroom).")

@@ -4,7 +4,9 @@ A UKF, SR-UKF, EKF or SR-EKF step (predict or update) on an FMU in Model
 Exchange with a fixed-step explicit Runge-Kutta integrator and no discrete
 state runs in ``engine.c``: sigma points (or Jacobian columns) through every
 stage by the FMU's C function pointers, then the step's linear algebra, with
-no Python between FMI calls. Models and filters dispatch to it where it applies
+no Python between FMI calls; :func:`fmukf.filters.run_filter` runs whole runs
+in it (``fe_run``), handing single rows back to the Python path where they need
+it. Models and filters dispatch to it where it applies
 (:meth:`fmukf.models.Model.compiled_kernel`, ``Filter.engine_steps`` counts the
 steps it ran); the Python path stays the reference and the fallback, and both
 agree to rounding.
