@@ -20,7 +20,7 @@ import pytest
 
 from conftest import build_test_fmu
 from fmukf import engine
-from fmukf.errors import CovarianceError, IntegrationError
+from fmukf.errors import CovarianceError, FMICallError, IntegrationError
 from fmukf.filters import make_filter, run_filter
 from fmukf.models import load_fmu_model
 
@@ -226,3 +226,26 @@ def test_run_hands_rows_back_for_repair_and_resumes(monkeypatch, crane_me, data,
     assert np.all(np.isfinite(fast.means))
     assert _rel(ref.means, fast.means) < 1e-6
     assert _rel(ref.stds, fast.stds) < 1e-6
+
+
+def test_fmi_error_is_raised_through_the_instance_like_the_python_path(monkeypatch, crane_fmu2):
+    # the crane's output s made the "input": setting a calculated variable is an FMI error
+    # (status 3) that both paths must raise as the same FMICallError
+    errors = []
+    for path in ("python", "compiled"):
+        monkeypatch.setenv("FMUKF_ENGINE", "on" if path == "compiled" else "off")
+        model = load_fmu_model(crane_fmu2, integrator="rk4", step=0.005)
+        try:
+            wrong = model._outputs[:1]
+            model._inputs = wrong
+            model._u_access = model._inst.make_real_access([v.value_reference for v in wrong])
+            f = make_filter("ukf", model, x0=X0, P0=[0.1] * 6, Q=Q, R=R)
+            with pytest.raises(FMICallError) as info:
+                f.predict([1.0], 0.0, 0.02)
+            e = info.value
+            errors.append((e.function, e.status, e.time, e.member, str(e)))
+            assert f.engine_steps == 0
+        finally:
+            model.close()
+    assert errors[0] == errors[1]
+    assert errors[0][0] == "SetReal" and "cannot be set" in errors[0][4]

@@ -188,7 +188,8 @@ class FmuKernel:
             return True
         if rc == FE_FMI:
             inst.n_calls -= 1  # _check counts the failed call again
-            inst.x_view[:] = self._keep["err_state"][:m.nx]  # the last states set
+            if m.err_fn != 3:  # the inputs go first: a failed SetReal saw no state of this call
+                inst.x_view[:] = self._keep["err_state"][:m.nx]  # the last states set
             inst.time = m.err_time
             base = inst.member
             inst.member = None if m.err_member < 0 else m.err_member
