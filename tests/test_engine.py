@@ -249,3 +249,31 @@ def test_fmi_error_is_raised_through_the_instance_like_the_python_path(monkeypat
             model.close()
     assert errors[0] == errors[1]
     assert errors[0][0] == "SetReal" and "cannot be set" in errors[0][4]
+
+
+@pytest.mark.parametrize("alg", ALGORITHMS)
+def test_finite_difference_jacobians_without_directional_derivatives(monkeypatch, alg):
+    # an FMU without directional derivatives: the EKFs' F and H by central differences of
+    # the whole step, in both paths; one output unmeasured now and then
+    model = load_fmu_model(build_test_fmu("no_directional", 2), integrator="rk4", step=0.01)
+    try:
+        t = np.arange(41) * 0.05
+        u = np.sin(t)[:, None]
+        y = np.cos(2.0 * t)[:, None] + np.random.default_rng(2).normal(0.0, 0.01, (t.size, 1))
+        y[5] = np.nan
+        out = {}
+        for path in ("python", "compiled"):
+            monkeypatch.setenv("FMUKF_ENGINE", "on" if path == "compiled" else "off")
+            f = make_filter(alg, model, x0=[0.8, 0.1], P0=[0.1, 0.1], Q=[1e-6, 1e-4], R=[1e-4])
+            out[path] = (f, run_filter(f, t, u, y))
+        (fp, ref), (fc, fast) = out["python"], out["compiled"]
+        assert model.compiled_kernel().jacobian_route == 1
+        assert fp.engine_steps == 0 and fc.engine_steps == 2 * t.size - 1
+        # central differences with h ~ eps^(1/3) |x| turn a 1-ulp difference of the mean
+        # (BLAS against the core's loops) into ~eps/h ~ 4e-11 in F
+        tol = 1e-9
+        assert _rel(ref.means, fast.means) < tol
+        assert _rel(ref.stds, fast.stds) < tol
+        assert np.isnan(fast.nis[5]) and fast.nis_dof[5] == 0
+    finally:
+        model.close()
