@@ -277,3 +277,4 @@ def test_finite_difference_jacobians_without_directional_derivatives(monkeypatch
         assert np.isnan(fast.nis[5]) and fast.nis_dof[5] == 0
     finally:
         model.close()
+

@@ -62,11 +62,16 @@ class FilterKernel:
         self.stats, self._stats = _buffer(2)
         self._per_mask: dict[bytes, tuple] = {}
 
-    def _load(self, est, u) -> None:
-        self.kernel.use_bounds(self, self._lower, self._upper, self._has_bounds)
+    def _load(self, est, u) -> bool:
+        """Arguments into the buffers; False once the model's instance is gone (closed)."""
+        k = self.kernel
+        if k._model._inst is not k._inst:
+            return False
+        k.use_bounds(self, self._lower, self._upper, self._has_bounds)
         self.mean_in[:] = est.mean
         self.PL_in[:] = est.chol if self.sqrt_form else est.cov
         self.u_in[:u.shape[0]] = u
+        return True
 
     def _estimate(self):
         if self.sqrt_form:
@@ -75,7 +80,8 @@ class FilterKernel:
 
     def predict(self, est, u, t0: float, t1: float):
         """The prior at ``t1``, or ``None`` to take the Python path."""
-        self._load(est, u)
+        if not self._load(est, u):
+            return None
         k = self.kernel
         if self.unscented:
             ok = k.ukf_predict(self._mean_in, self._PL_in, self.sqrt_form, self._u_in, t0, t1,
@@ -92,6 +98,8 @@ class FilterKernel:
 
     def output(self, x, u, t: float):
         """``h(x, u, t)`` for one state, or ``None`` to take the Python path."""
+        if self.kernel._model._inst is not self.kernel._inst:
+            return None
         self.mean_in[:] = x
         self.u_in[:u.shape[0]] = u
         if not self.kernel.output(self._mean_in, self._u_in, t, self._z_out):
@@ -107,7 +115,8 @@ class FilterKernel:
         Python path can redo that row (and raise or repair as it always does).
         """
         f, k = self.filter, self.kernel
-        self._load(f._est, np.zeros(0))
+        if not self._load(f._est, np.zeros(0)):
+            return k0
         K = times.shape[0]
         means, covs, outputs, innovations, S, nis, dof, loglik = rec
         dof32 = np.zeros(K, dtype=np.int32)
@@ -148,7 +157,8 @@ class FilterKernel:
 
     def correct(self, est, y, mask, R_m, u, t: float):
         """The :class:`~fmukf.filters.base.Correction`, or ``None`` to take the Python path."""
-        self._load(est, u)
+        if not self._load(est, u):
+            return None
         k = self.kernel
         ny = y.shape[0]
         self.y_in[:ny] = y
