@@ -96,7 +96,11 @@ class MerweScaledSigmaPoints:
         """
         D = np.asarray(D, dtype=float)
         E = D if E is None else np.asarray(E, dtype=float)
-        return (self.Wc[:, None, None] * (D[:, :, None] * E[:, None, :])).sum(axis=0)
+        Wc = self.Wc
+        P = Wc[0] * np.outer(D[0], E[0])
+        for i in range(1, Wc.shape[0]):
+            P += Wc[i] * np.outer(D[i], E[i])
+        return P
 
     def sigma_points(self, mean: np.ndarray, chol: np.ndarray) -> np.ndarray:
         """``(2n + 1, n)`` points around ``mean`` for covariance ``chol @ chol.T``."""
