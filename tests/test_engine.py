@@ -107,26 +107,26 @@ def test_unscented_step_equals_python_per_step_and_at_alpha_one(monkeypatch, cra
 
 @pytest.mark.parametrize("alg", ALGORITHMS)
 def test_bounds_clip_the_points_alike(monkeypatch, crane_me, data, alg):
-    # the cap cuts the trolley's true path (up to 0.58 m): the EKFs run clipped; the
-    # clipped sigma points break the UKFs' posterior covariance, and both paths must
-    # then raise the same CovarianceError naming the step and time
+    # the cap cuts the trolley's true path (up to 0.58 m): every filter runs clipped
     lower, upper = np.full(6, -np.inf), np.full(6, np.inf)
     upper[0] = 0.25
-    out = {}
-    for path in ("python", "compiled"):
-        try:
-            out[path] = _run(monkeypatch, path, crane_me, alg, data, bounds=(lower, upper))
-        except CovarianceError as e:
-            out[path] = str(e)
-    if alg.startswith("ukf"):
-        assert out["python"] == out["compiled"]
-        assert out["python"].startswith(f"{alg} update at t = ")
-        return
-    (_, ref), (fc, fast) = out["python"], out["compiled"]
+    (_, ref), (fc, fast) = (_run(monkeypatch, path, crane_me, alg, data, bounds=(lower, upper))
+                            for path in ("python", "compiled"))
     assert fc.engine_steps > 0
     assert np.all(fast.means[:, 0] <= 0.25) and np.any(ref.means[:, 0] == 0.25)
-    assert _rel(ref.means, fast.means) < 1e-12
-    assert _rel(ref.stds, fast.stds) < 1e-12
+    tol = 1e-12 if alg.startswith("ekf") else 1e-10
+    assert _rel(ref.means, fast.means) < tol
+    assert _rel(ref.stds, fast.stds) < tol
+    if alg.startswith("ukf"):
+        # at alpha = 1e-3 the clipped sigma points break the posterior covariance: both
+        # paths raise the same CovarianceError naming the step and time
+        err = {}
+        for path in ("python", "compiled"):
+            with pytest.raises(CovarianceError) as e:
+                _run(monkeypatch, path, crane_me, alg, data, bounds=(lower, upper), alpha=1e-3)
+            err[path] = str(e.value)
+        assert err["python"] == err["compiled"]
+        assert err["python"].startswith(f"{alg} update at t = ")
 
 
 @pytest.mark.parametrize("alg", ALGORITHMS)
@@ -214,11 +214,13 @@ def test_counts_fmi_calls_like_the_python_path(monkeypatch, crane_me, data):
 
 @pytest.mark.parametrize("alg", ("ukf", "ukf-sr"))
 def test_run_hands_rows_back_for_repair_and_resumes(monkeypatch, crane_me, data, alg):
-    # the capped trolley breaks the posterior covariance at some rows; with repair="clip"
-    # the Python path repairs those rows (logged) and the compiled loop resumes after them
+    # the capped trolley breaks the posterior covariance at some rows (alpha = 1e-3); with
+    # repair="clip" the Python path repairs those rows (logged) and the compiled loop
+    # resumes after them
     lower, upper = np.full(6, -np.inf), np.full(6, np.inf)
     upper[0] = 0.25
-    runs = {p: _run(monkeypatch, p, crane_me, alg, data, bounds=(lower, upper), repair="clip")
+    runs = {p: _run(monkeypatch, p, crane_me, alg, data, bounds=(lower, upper), repair="clip",
+                    alpha=1e-3)
             for p in ("python", "compiled")}
     (fp, ref), (fc, fast) = runs["python"], runs["compiled"]
     n_rows = data[0].size
@@ -278,3 +280,186 @@ def test_finite_difference_jacobians_without_directional_derivatives(monkeypatch
     finally:
         model.close()
 
+
+
+# ---- what the shared filter base does around the steps: gate, per-update R, probes -----------
+
+
+def _spiked(data):
+    """The data with gross outliers: 1 m / 1 rad (200 sd of R) in s at row 10, phi at 20,
+    both at 30; every other innovation stays far inside the default 6.1 sd gate."""
+    t, u, y = data
+    y = y.copy()
+    y[10, 0] += 1.0
+    y[20, 1] += 1.0
+    y[30] += 1.0
+    expected = np.zeros(y.shape, dtype=bool)
+    expected[10, 0] = expected[20, 1] = expected[30] = True
+    return (t, u, y), expected
+
+
+def _assert_runs_equal(ref, fast, tol):
+    assert np.array_equal(ref.gated, fast.gated)
+    assert np.array_equal(ref.nis_dof, fast.nis_dof)
+    for what in ("means", "stds", "outputs", "log_likelihood"):
+        assert _rel(getattr(ref, what), getattr(fast, what)) < tol, what
+    for what in ("innovations", "innovation_covs", "nis"):
+        a, b = getattr(ref, what), getattr(fast, what)
+        assert np.array_equal(np.isnan(a), np.isnan(b)), what
+        assert _rel(a[~np.isnan(a)], b[~np.isnan(b)]) < 100 * tol, what
+
+
+@pytest.mark.parametrize("alg", ALGORITHMS)
+def test_gate_in_the_compiled_run_equals_python(monkeypatch, crane_me, data, alg):
+    spiked, expected = _spiked(data)
+    (fp, ref), (fc, fast) = (_run(monkeypatch, p, crane_me, alg, spiked)
+                             for p in ("python", "compiled"))
+    assert np.array_equal(ref.gated, expected)          # the spikes, and nothing else
+    assert fc.engine_rows == data[0].size and fp.engine_rows == 0   # all rows in fe_run
+    _assert_runs_equal(ref, fast, 1e-12 if alg.startswith("ekf") else 1e-10)
+    assert np.isnan(fast.nis[30]) and fast.nis_dof[30] == 0         # both gated: no update
+    assert np.isfinite(fast.innovations[30]).all()                  # but innovations kept
+
+
+@pytest.mark.parametrize("alg", ("ukf", "ekf-sr"))
+def test_per_output_gate_and_joint_gate(monkeypatch, crane_me, data, alg):
+    spiked, expected = _spiked(data)
+    # per-output gates (s at 1e-9, phi at 1e-3: a 3.3 sd gate), in the compiled loop
+    (_, ref), (fc, fast) = (_run(monkeypatch, p, crane_me, alg, spiked,
+                                 gate={"s": 1e-9, "phi": 1e-3}) for p in ("python", "compiled"))
+    assert np.array_equal(ref.gated[:, 0], expected[:, 0]) and ref.gated[:, 1].sum() >= 2
+    assert fc.engine_rows == data[0].size
+    _assert_runs_equal(ref, fast, 1e-10)
+    # the gate off for phi, with spikes in s only: those are skipped, phi never
+    t, u, y = spiked
+    y = data[2].copy()
+    y[[10, 30], 0] += 1.0
+    (_, ref), (fc, fast) = (_run(monkeypatch, p, crane_me, alg, (t, u, y),
+                                 gate={"s": 1e-9, "phi": False}) for p in ("python", "compiled"))
+    assert np.flatnonzero(ref.gated[:, 0]).tolist() == [10, 30] and not ref.gated[:, 1].any()
+    assert fc.engine_rows == data[0].size
+    _assert_runs_equal(ref, fast, 1e-10)
+    # the joint gate is not in the loop: rows go through Filter.update on compiled steps
+    (_, ref), (fc, fast) = (_run(monkeypatch, p, crane_me, alg, spiked, gate_mode="joint")
+                            for p in ("python", "compiled"))
+    assert np.array_equal(ref.gated, np.repeat(expected.any(axis=1, keepdims=True), 2, axis=1))
+    assert fc.engine_rows == 0 and fc.engine_steps >= 2 * (data[0].size - 1) + 1
+    _assert_runs_equal(ref, fast, 1e-10)
+
+
+@pytest.mark.parametrize("alg", ALGORITHMS)
+def test_per_row_R_in_the_compiled_run_equals_python(monkeypatch, crane_me, data, alg):
+    t, u, y = data
+    R_rows = np.full(y.shape, np.nan)               # NaN: the filter's own R
+    R_rows[5:25, 0] = 0.02**2                       # a worse s sensor for a while
+    R_rows[30:, 1] = np.linspace(1e-5, 1e-3, t.size - 30)
+    runs = {}
+    for path in ("python", "compiled"):
+        monkeypatch.setenv("FMUKF_ENGINE", "on" if path == "compiled" else "off")
+        f = make_filter(alg, crane_me, x0=X0, P0=[0.1] * 6, Q=Q, R=R)
+        runs[path] = (f, run_filter(f, t, u, y, R=R_rows))
+    (_, ref), (fc, fast) = runs["python"], runs["compiled"]
+    assert fc.engine_rows == t.size
+    _assert_runs_equal(ref, fast, 1e-12 if alg.startswith("ekf") else 1e-10)
+    # the per-row R does change the run (against the constant R)
+    monkeypatch.setenv("FMUKF_ENGINE", "on")
+    plain = run_filter(make_filter(alg, crane_me, x0=X0, P0=[0.1] * 6, Q=Q, R=R), t, u, y)
+    assert _rel(plain.stds, fast.stds) > 1e-3
+    # a zero variance in row 12: rows before it compiled, then the Python path refuses it
+    R_rows[12, 1] = 0.0
+    errors = []
+    for path in ("python", "compiled"):
+        monkeypatch.setenv("FMUKF_ENGINE", "on" if path == "compiled" else "off")
+        f = make_filter(alg, crane_me, x0=X0, P0=[0.1] * 6, Q=Q, R=R)
+        with pytest.raises(ValueError) as info:
+            run_filter(f, t, u, y, R=R_rows)
+        errors.append((str(info.value), f.engine_rows))
+    assert errors[0][0] == errors[1][0] and "t = 0.24" in errors[0][0]
+    assert errors[1][1] == 12
+
+
+@pytest.mark.parametrize("plant", ["no_directional", "directional_wrong"])
+def test_core_uses_directional_derivatives_only_where_probed(monkeypatch, plant):
+    # no_directional declares none; directional_wrong declares them but the load-time
+    # probe finds them wrong: both get the core's finite-difference route
+    fmu = build_test_fmu(plant, 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = load_fmu_model(fmu, integrator="rk4", step=0.01)
+    try:
+        assert not model.uses_directional_derivatives
+        kernel = model.compiled_kernel()
+        assert kernel.jacobian_route == 1 and kernel.output_route == 1
+        t = np.arange(21) * 0.05
+        y = np.column_stack([np.cos(t)] * model.ny)
+        u = np.zeros((t.size, model.nu))
+        out = {}
+        for path in ("python", "compiled"):
+            monkeypatch.setenv("FMUKF_ENGINE", "on" if path == "compiled" else "off")
+            f = make_filter("ekf", model, x0=[1.0] + [0.0] * (model.nx - 1), P0=[0.1] * model.nx,
+                            Q=[1e-6] * model.nx, R=[1e-2] * model.ny)
+            out[path] = (f, run_filter(f, t, u if model.nu else None, y))
+        assert out["compiled"][0].engine_rows == t.size
+        _assert_runs_equal(out["python"][1], out["compiled"][1], 1e-12)
+    finally:
+        model.close()
+
+
+def test_no_core_for_discrete_state_or_an_isolated_model(monkeypatch, crane_fmu2, crane_me):
+    from fmukf.isolation.model import IsolatedModel
+
+    monkeypatch.setenv("FMUKF_ENGINE", "on")
+    # where the core applies, the model has no discrete state and follow() is a no-op,
+    # so skipping it in the compiled loop loses nothing
+    assert crane_me.compiled_kernel() is not None
+    assert not crane_me.has_discrete_state and crane_me._snapshot is None
+    # an FMU with discrete state (the stick-slip oscillator's mode) keeps the Python path
+    model = load_fmu_model(build_test_fmu("stick_slip", 2), integrator="rk4", step=0.01)
+    try:
+        assert model.has_discrete_state and model.compiled_kernel() is None
+    finally:
+        model.close()
+    # an isolated model proxies a worker's model: no core in this process
+    iso = load_fmu_model(crane_fmu2, isolate=True, integrator="rk4", step=0.005)
+    try:
+        assert isinstance(iso, IsolatedModel) and iso.compiled_kernel() is None
+        f = make_filter("ukf", iso, x0=X0, P0=[0.1] * 6, Q=Q, R=R)
+        f.predict([0.0], 0.0, 0.02)
+        assert f._compiled() is None and f.engine_steps == 0
+    finally:
+        iso.close()
+
+
+def test_core_writes_the_isolation_breadcrumb(monkeypatch, crane_me, data):
+    from fmukf.isolation import breadcrumb
+
+    monkeypatch.setenv("FMUKF_ENGINE", "on")
+    fmi = "fmi3" if crane_me.description.fmi_version.startswith("3") else "fmi2"
+    der = "fmi3GetContinuousStateDerivatives" if fmi == "fmi3" else "fmi2GetDerivatives"
+    get = "fmi3GetFloat64" if fmi == "fmi3" else "fmi2GetReal"
+    f = make_filter("ukf", crane_me, x0=X0, P0=[0.1] * 6, Q=Q, R=R)
+    crumb = crane_me._inst._crumb
+    f.predict([1.0], 0.0, 0.02)
+    assert f.engine_steps == 1
+    last = crumb.read()       # RK4's last stage: derivatives at the step's end
+    assert (last.fmu, last.function, last.time) == (crane_me.description.path.name,
+                                                    f"{der} (compiled filter core)", 0.02)
+    t, u, y = data
+    run_filter(f, t[:5] + 0.02, u[:5], y[:5])
+    last = crumb.read()       # the outputs at the last row's mean
+    assert (last.function, last.time) == (f"{get} (compiled filter core)", t[4] + 0.02)
+    assert crumb is breadcrumb.current()
+
+
+def test_compiled_run_in_chunks_equals_one_call(monkeypatch, crane_me, data):
+    # fe_run is called per RUN_CHUNK rows (Ctrl-C is checked between calls): a chunk
+    # boundary at every 7th row changes nothing
+    from fmukf.engine import dispatch
+
+    _, whole = _run(monkeypatch, "compiled", crane_me, "ukf", data)
+    monkeypatch.setattr(dispatch, "RUN_CHUNK", 7)
+    f, chunked = _run(monkeypatch, "compiled", crane_me, "ukf", data)
+    assert f.engine_rows == data[0].size
+    assert np.array_equal(whole.means, chunked.means)
+    assert np.array_equal(whole.covs, chunked.covs)
+    assert np.array_equal(whole.log_likelihood, chunked.log_likelihood)

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from fmukf.io import atomic_folder
+from fmukf.settling import DEFAULT_SETTLE_FRACTION, describe
 
 __all__ = ["run_demo", "STOP", "SAMPLE_TIME", "STEP", "FORCE", "NOISE", "PROCESS_NOISE",
            "GUESS_ERROR", "SETTLE_TIME"]
@@ -48,8 +49,9 @@ PROCESS_NOISE = {"prismatic.s": 1e-4, "prismatic.v": 1e-3, "rev.phi": 1e-4, "rev
 """Process noise sd per sample: positions [m], [rad]; velocities [m/s], [rad/s]."""
 GUESS_ERROR = {"prismatic.s": 0.2, "rev.phi": 0.15, "revolute2.phi": -0.15}
 """How far the filters' initial guess is off the true start state [m], [rad]."""
-SETTLE_TIME = 2.0
-"""Seconds skipped before RMSE and consistency are judged."""
+SETTLE_TIME = DEFAULT_SETTLE_FRACTION * STOP
+"""Seconds skipped before RMSE and consistency are judged: the rule of
+:mod:`fmukf.settling` that ``fmukf run`` and ``fmukf report`` apply by default."""
 SEED = 1
 """Seed of the simulated noise."""
 
@@ -99,7 +101,7 @@ def _run(work: Path, out_dir: Path, echo, progress: bool):
     from fmukf.estimator import Estimator
     from fmukf.examples import double_pendulum
     from fmukf.io import atomic_write_text, write_csv
-    from fmukf.report import report_metrics, write_report
+    from fmukf.report import report_metrics, units_of, write_report
     from fmukf.simulate import simulate
 
     fmu = work / "crane.fmu"
@@ -126,7 +128,7 @@ def _run(work: Path, out_dir: Path, echo, progress: bool):
         table = run.to_table()
         write_csv(work / f"estimates-{algorithm}.csv", table)
         report = write_report(table, data, work / f"report-{algorithm}",
-                              settle_time=SETTLE_TIME,
+                              settle_time=SETTLE_TIME, units=units_of(fmu),
                               title=f"fmukf demo: crane, {algorithm.upper()}")
         results[algorithm] = {"runtime": runtime, "report": report,
                               "metrics": report_metrics(table, data, settle_time=SETTLE_TIME)}
@@ -141,7 +143,7 @@ def summary_lines(states, x_true, spec, results) -> list[str]:
     head = f"  {'state':<{width}}  {'true x0':>9}  {'guess':>9}"
     for alg in results:
         head += f"  {alg.upper() + ' RMSE':>10}"
-    lines = [f"RMSE after {SETTLE_TIME:g} s of settling:", head]
+    lines = [f"RMSE {describe(SETTLE_TIME)}:", head]
     for n in states:
         line = f"  {n:<{width}}  {x_true[n]:>9.4g}  {spec.state(n).init:>9.4g}"
         for alg in results:

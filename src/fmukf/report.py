@@ -27,17 +27,18 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-from scipy.stats import chi2
+import dataclasses
 
+import numpy as np
+
+from fmukf import chi2
 from fmukf.errors import DataError
 from fmukf.io import atomic_folder
+from fmukf.settling import DEFAULT_SETTLE_FRACTION, settled
 
 __all__ = ["ConsistencyStat", "ReportMetrics", "VariableMetrics", "report_metrics",
-           "write_report", "DEFAULT_SETTLE_FRACTION"]
+           "units_of", "write_report", "DEFAULT_SETTLE_FRACTION"]
 
-#: Without ``settle_time``, metrics skip this fraction of the run at its start.
-DEFAULT_SETTLE_FRACTION = 0.2
 
 
 @dataclass(frozen=True)
@@ -93,6 +94,12 @@ class _Tables:
     est: Mapping[str, np.ndarray]
     meas: Mapping[str, np.ndarray] | None
     meas_time: np.ndarray | None
+    units: Mapping[str, str] = dataclasses.field(default_factory=dict)
+
+    def label(self, name: str) -> str:
+        """``name [unit]`` for axes (the bare name where the unit is unknown)."""
+        unit = self.units.get(name)
+        return f"{name} [{unit}]" if unit else name
 
     def sd(self, name: str) -> np.ndarray | None:
         return self.est.get(f"{name}:sd")
@@ -104,6 +111,11 @@ class _Tables:
         if self.meas is not None and key in self.meas:
             return _on_grid(self.meas_time, np.asarray(self.meas[key], float), self.time)
         return None
+
+    def gated(self, name: str) -> np.ndarray | None:
+        """Samples where the innovation gate skipped output ``name`` (None: no column)."""
+        key = f"{name}:gated"
+        return None if key not in self.est else np.asarray(self.est[key], float) > 0
 
     def measured(self, name: str) -> tuple[np.ndarray, np.ndarray] | None:
         if self.meas is not None and name in self.meas:
@@ -186,23 +198,13 @@ def _nis_series(tab: _Tables) -> tuple[np.ndarray, np.ndarray] | None:
     dof = np.zeros(tab.time.size)
     for n in tab.outputs:
         dof += np.isfinite(np.asarray(tab.est[f"{n}:innovation"], float))
+        if f"{n}:gated" in tab.est:        # gated elements keep their innovation, not in NIS
+            dof -= np.asarray(tab.est[f"{n}:gated"], float) > 0
     return np.asarray(tab.est["nis"], float), dof
 
 
-def _settle_time(tab: _Tables, settle_time: float | None) -> float:
-    if settle_time is None:
-        return DEFAULT_SETTLE_FRACTION * float(tab.time[-1] - tab.time[0])
-    if not (math.isfinite(settle_time) and settle_time >= 0):
-        raise DataError(f"settle_time must be finite and >= 0 s, got {settle_time!r}")
-    return float(settle_time)
-
-
 def _metrics(tab: _Tables, settle_time: float | None) -> ReportMetrics:
-    settle = _settle_time(tab, settle_time)
-    after = tab.time >= tab.time[0] + settle
-    if not np.any(after):
-        raise DataError(f"settle_time {settle!r} s leaves no samples (the estimates span "
-                        f"{float(tab.time[-1] - tab.time[0])!r} s)")
+    after, settle = settled(tab.time, settle_time)
     rows = []
     for kind, names in (("state", tab.states), ("output", tab.outputs)):
         for n in names:
@@ -241,12 +243,39 @@ def report_metrics(estimates: Mapping[str, np.ndarray],
 # ---- figures ---------------------------------------------------------------------------
 
 
+#: Figure margins in inches: room for tick labels and a y label at the left, the time
+#: label below, the title above; panels share the time axis, so they stack closely.
+_MARGINS = {"left": 0.85, "right": 0.15, "bottom": 0.45, "top": 0.45, "gap": 0.2}
+_WIDTH, _PANEL = 9.0, 2.2
+
+
 def _figure(n_rows: int):
+    """A figure of ``n_rows`` stacked panels on a fixed grid (in inches).
+
+    A fixed grid instead of matplotlib's constrained layout, which measures every
+    text of the figure in an extra drawing pass and so doubles the cost of a save.
+    """
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(9.0, 2.2 * n_rows + 0.6), layout="constrained")
+    m = _MARGINS
+    height = _PANEL * n_rows + 0.6
+    fig = Figure(figsize=(_WIDTH, height))
+    panel = (height - m["bottom"] - m["top"] - m["gap"] * (n_rows - 1)) / n_rows
+    fig.subplots_adjust(left=m["left"] / _WIDTH, right=1 - m["right"] / _WIDTH,
+                        bottom=m["bottom"] / height, top=1 - m["top"] / height,
+                        hspace=m["gap"] / panel)
     axes = fig.subplots(n_rows, 1, sharex=True, squeeze=False)[:, 0]
     return fig, axes
+
+
+def _title(fig, text: str) -> None:
+    """The figure title, 0.1 in below the top edge (inside the fixed top margin)."""
+    fig.suptitle(text, y=1 - 0.1 / fig.get_figheight(), va="top")
+
+
+def _save(fig, path: Path) -> None:
+    """PNG at 90 dpi; zlib level 1 (the same pixels, written about 3x faster than level 6)."""
+    fig.savefig(path, dpi=90, pil_kwargs={"compress_level": 1})
 
 
 def _band(ax, t, mean, sd, color, label="estimate"):
@@ -254,12 +283,17 @@ def _band(ax, t, mean, sd, color, label="estimate"):
     if sd is not None:
         sd = np.asarray(sd, float)
         ax.fill_between(t, mean - 3 * sd, mean + 3 * sd, color=color, alpha=0.2, lw=0,
-                        label="+-3 sd")
+                        label="±3 sd")
+
+
+def _legend_outside(ax) -> None:
+    """The legend right of the axes, never over the data."""
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, borderaxespad=0.0)
 
 
 def _plot_estimates(tab: _Tables, names: list[str], path: Path, *, color: str, title: str,
                     measured: bool) -> None:
-    """One panel per variable: estimate with its +-3 sd band, truth, and the measurements."""
+    """One panel per variable: estimate with its ±3 sd band, truth, and the measurements."""
     fig, axes = _figure(len(names))
     for ax, n in zip(axes, names):
         meas = tab.measured(n) if measured else None
@@ -269,11 +303,16 @@ def _plot_estimates(tab: _Tables, names: list[str], path: Path, *, color: str, t
         truth = tab.truth(n)
         if truth is not None:
             ax.plot(tab.time, truth, "--", color="k", lw=1.0, label="true")
-        ax.set_ylabel(n)
-        ax.legend(loc="upper right", fontsize=7, ncols=4 if measured else 3)
+        ax.set_ylabel(tab.label(n))
+        gated = tab.gated(n) if measured else None
+        if gated is not None and gated.any():
+            y = np.asarray(tab.est[n], float)
+            ax.plot(tab.time[gated], y[gated], "x", ms=6, color="C3",
+                    label="gated (measurement skipped)")
+        _legend_outside(ax)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(title)
-    fig.savefig(path, dpi=90)
+    _title(fig, title)
+    _save(fig, path)
 
 
 def _plot_errors(tab: _Tables, names: list[str], path: Path) -> None:
@@ -285,30 +324,31 @@ def _plot_errors(tab: _Tables, names: list[str], path: Path) -> None:
         if sd is not None:
             sd = np.asarray(sd, float)
             ax.fill_between(tab.time, -3 * sd, 3 * sd, color="C3", alpha=0.15, lw=0,
-                            label="+-3 sd")
+                            label="±3 sd")
         ax.axhline(0.0, color="k", lw=0.5)
-        ax.set_ylabel(n)
-        ax.legend(loc="upper right", fontsize=7, ncols=2)
+        ax.set_ylabel(tab.label(n))
+        _legend_outside(ax)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle("Estimation errors (estimate - true)")
-    fig.savefig(path, dpi=90)
+    _title(fig, "Estimation errors (estimate - true)")
+    _save(fig, path)
 
 
 def _plot_consistency(tab: _Tables, series: list[tuple[str, np.ndarray, np.ndarray]],
                       settle: float, path: Path) -> None:
     fig, axes = _figure(len(series))
     for ax, (name, values, dof) in zip(axes, series):
+        d = np.where(dof > 0, dof, np.nan)
+        ax.fill_between(tab.time, chi2.ppf(0.025, d), chi2.ppf(0.975, d), color="C2",
+                        alpha=0.18, lw=0, label="χ² 95% band")
+        ax.plot(tab.time, d, color="C2", lw=1.0, label="expected mean (dof)")
         ax.semilogy(tab.time, np.where(values > 0, values, np.nan), ".", ms=2.5, color="C0",
                     label=name)
-        d = np.where(dof > 0, dof, np.nan)
-        ax.plot(tab.time, chi2.ppf(0.025, d), color="C2", lw=1.0, label="chi2 95% bounds")
-        ax.plot(tab.time, chi2.ppf(0.975, d), color="C2", lw=1.0)
         ax.axvline(tab.time[0] + settle, color="0.5", ls=":", lw=1.0, label="settled")
         ax.set_ylabel(name)
-        ax.legend(loc="upper right", fontsize=7, ncols=3)
+        _legend_outside(ax)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle("Filter consistency")
-    fig.savefig(path, dpi=90)
+    _title(fig, "Filter consistency")
+    _save(fig, path)
 
 
 # ---- html ------------------------------------------------------------------------------
@@ -323,16 +363,39 @@ def _num(x: float) -> str:
     return "-" if not math.isfinite(x) else f"{x:.4g}"
 
 
-def _html(title: str, metrics: ReportMetrics, figures: list[tuple[str, str]]) -> str:
+def _gated_note(tab: _Tables) -> str:
+    """One paragraph naming the measurements the innovation gate skipped ("" for none)."""
+    e = html.escape
+    items = []
+    for n in tab.outputs:
+        gated = tab.gated(n)
+        if gated is not None and gated.any():
+            times = ", ".join(f"{t:.4g}" for t in tab.time[gated][:5])
+            more = " ..." if gated.sum() > 5 else ""
+            items.append(f"{e(n)}: {int(gated.sum())} (t = {times}{more} s)")
+    if not items:
+        return ""
+    return ("<p class='gated'><b>Innovation gate</b>: measurements skipped as implausible "
+            "(marked &times; in the outputs figure): " + "; ".join(items) + ".</p>")
+
+
+def _html(title: str, metrics: ReportMetrics, figures: list[tuple[str, str]],
+          gated: str = "", units: Mapping[str, str] | None = None) -> str:
+    units = units or {}
     e = html.escape
     parts = [f"<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>{e(title)}</title>"
              f"<style>{_CSS}</style></head><body>", f"<h1>{e(title)}</h1>"]
+    if gated:
+        parts.append(gated)
     if metrics.variables:
         parts.append(f"<h2>Errors after settling (t &ge; t<sub>0</sub> + "
                      f"{metrics.settle_time:.4g} s)</h2><table><tr><th>variable</th>"
-                     "<th>kind</th><th>RMSE</th><th>mean sd</th><th>inside &plusmn;3 sd</th></tr>")
+                     "<th>kind</th><th>unit</th><th>RMSE</th><th>mean sd</th>"
+                     "<th>inside &plusmn;3 sd</th></tr>")
         for v in metrics.variables:
-            parts.append(f"<tr><td>{e(v.name)}</td><td>{v.kind}</td><td>{_num(v.rmse)}</td>"
+            unit = e(units.get(v.name) or "-")
+            parts.append(f"<tr><td>{e(v.name)}</td><td>{v.kind}</td><td>{unit}</td>"
+                         f"<td>{_num(v.rmse)}</td>"
                          f"<td>{_num(v.mean_sd)}</td><td>{_num(100 * v.inside_3sd)} %</td></tr>")
         parts.append("</table>")
     stats = [s for s in (metrics.nees, metrics.nis) if s is not None]
@@ -356,24 +419,36 @@ def _html(title: str, metrics: ReportMetrics, figures: list[tuple[str, str]]) ->
     return "\n".join(parts)
 
 
+def units_of(fmu_path) -> dict[str, str]:
+    """Variable name -> unit as the FMU declares them (variables without a unit left out)."""
+    from fmukf.fmu import read_description
+
+    desc = read_description(fmu_path)
+    return {name: v.unit for name, v in desc.variables.items() if v.unit}
+
+
 def write_report(estimates: Mapping[str, np.ndarray],
                  measurements: Mapping[str, np.ndarray] | None, out_dir: str | os.PathLike,
                  *, settle_time: float | None = None, title: str = "fmukf estimation report",
-                 sources: tuple[str, str] = ("estimates", "measurements")) -> Path:
+                 sources: tuple[str, str] = ("estimates", "measurements"),
+                 units: Mapping[str, str] | None = None) -> Path:
     """Write PNG figures and ``index.html`` into ``out_dir``; return its path.
 
-    Figures: ``outputs.png`` (measured vs estimated outputs, +-3 sd), ``states.png``
-    (each state with its +-3 sd band and the truth where known), ``errors.png``
+    Figures: ``outputs.png`` (measured vs estimated outputs, ±3 sd), ``states.png``
+    (each state with its ±3 sd band and the truth where known), ``errors.png``
     (estimate minus truth, where truth is known) and ``consistency.png`` (NEES
     and NIS against chi-square 95 % bounds). ``index.html`` shows them with the
     tables of :func:`report_metrics` (``settle_time`` and ``sources`` as there).
+    ``units`` (variable name -> unit, e.g. from :func:`units_of`) label the axes and
+    the table.
 
     The folder is built under a temporary name beside ``out_dir`` and moved into
     place at the end, so a failure leaves no partial report. An existing
     ``out_dir`` is replaced only when it is empty or holds a previous report.
     """
     out_dir = Path(out_dir)
-    tab = _read_tables(estimates, measurements, sources)
+    tab = dataclasses.replace(_read_tables(estimates, measurements, sources),
+                              units=dict(units or {}))
     metrics = _metrics(tab, settle_time)
     with atomic_folder(out_dir, "index.html", "report folder") as tmp:
         figures: list[tuple[str, str]] = []
@@ -383,8 +458,8 @@ def write_report(estimates: Mapping[str, np.ndarray],
             figures.append(("Measured and estimated outputs", "outputs.png"))
         if tab.states:
             _plot_estimates(tab, tab.states, tmp / "states.png", color="C1",
-                            title="State estimates with +-3 sd bands", measured=False)
-            figures.append(("State estimates (+-3 sd) and truth", "states.png"))
+                            title="State estimates with ±3 sd bands", measured=False)
+            figures.append(("State estimates (±3 sd) and truth", "states.png"))
         with_truth = [n for n in tab.states + tab.outputs if tab.truth(n) is not None]
         if with_truth:
             _plot_errors(tab, with_truth, tmp / "errors.png")
@@ -399,5 +474,6 @@ def write_report(estimates: Mapping[str, np.ndarray],
         if series:
             _plot_consistency(tab, series, metrics.settle_time, tmp / "consistency.png")
             figures.append(("NEES and NIS against chi-square 95 % bounds", "consistency.png"))
-        (tmp / "index.html").write_text(_html(title, metrics, figures), encoding="utf-8")
+        page = _html(title, metrics, figures, _gated_note(tab), tab.units)
+        (tmp / "index.html").write_text(page, encoding="utf-8")
     return out_dir

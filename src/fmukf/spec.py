@@ -8,14 +8,25 @@ measured output a measurement-noise variance ``R`` and the data column it reads 
 override, the algorithm and its options, the integrator, the sample time and the
 sample factor. Every name is an FMU variable name. On disk it is a TOML file::
 
-    [fmu]          path (relative to the spec file), mode
+    [fmu]          path (relative to the spec file), mode, isolate (true: run the FMU in a
+                   worker process, so a crash of its code is an error, not the end of
+                   the caller; default false; the command line always isolates)
     [filter]       algorithm, sample_time, sample_factor, [filter.options]
     [integrator]   method, step / rtol / atol
     [data]         time (the time column)
     [states."x"]   init, Q, P0, min, max
-    [outputs."y"]  R, column ("" = estimated but never measured)
+    [outputs."y"]  R, column ("" = estimated but never measured), gate, R_column
     [inputs."u"]   column, or value (held constant)
     [parameters]   name = value
+    [matrices.Q]   optional full matrices: one row per state ("x" = [..], columns in
+    [matrices.P0]  the order of the [states] tables); [matrices.R] one row per output.
+                   A matrix replaces the per-variable Q / P0 / R (give one or the other)
+
+``gate`` is the output's innovation-gate probability (a measurement less likely
+than that under the filter's own prediction is skipped and reported; default
+``1e-9``, ``false`` = never gate; see :mod:`fmukf.filters.gating`). ``R_column``
+names a data column holding that output's measurement variance per row
+(time-varying ``R``; an empty cell falls back to ``R``).
 
 ``Q`` is the variance added per *filter period* (discrete-time process noise, as in
 the original block), ``P0`` the variance of the initial estimate, ``R`` the variance
@@ -26,15 +37,19 @@ Sample factor: the filter period is ``sample_factor x sample_time``, where
 to :meth:`fmukf.estimator.Estimator.step`). The filter uses rows / calls
 0, f, 2f, ... and holds the input of the row it last used over each filter period.
 
-Defaults of :meth:`FilterSpec.from_fmu`, with ``s_i = max(|start_i|, nominal_i)``
-(``nominal`` 1 where the FMU declares none, and 1 where both are 0) and the filter
-period ``T = sample_factor * sample_time``:
+Defaults of :meth:`FilterSpec.from_fmu`, with ``x0_i`` the state of the *initialized*
+FMU (instantiated, parameters at their start values, initialization entered and
+left, events iterated: the state ``fmukf simulate`` starts from, by the same
+function :func:`fmukf.simulate.load_plant`), ``s_i = max(|x0_i|, nominal_i)`` where
+the FMU declares a nominal and ``s_i = |x0_i|`` where not (1 where that is 0), and
+the filter period ``T = sample_factor * sample_time``:
 
-* ``init_i = start_i`` (0 without a start value);
+* ``init_i = x0_i``; the FMU's unit is written as a comment next to every number;
 * ``P0_i = (0.1 s_i)^2``: a 10 % initial uncertainty;
 * ``Q_i = (0.01 s_i)^2 T / 1 s``: a random walk that drifts by 1 % of the scale in
   one second, so that the default does not depend on the sample time chosen;
-* ``R_j = (0.01 s_j)^2`` for output ``j``: a 1 % measurement error;
+* ``R_j = (0.01 s_j)^2`` for output ``j`` (``s_j`` from its initial value and
+  nominal): a 1 % measurement error;
 * ``sample_time`` = the FMU's default-experiment step size, else 0.01 s;
 * integrator ``rk4`` with ``step = sample_time / 10`` when the FMU offers Model
   Exchange, else the Co-Simulation FMU's own solver (``fmu``, communication step
@@ -44,9 +59,9 @@ period ``T = sample_factor * sample_time``:
 * ``ukf`` / ``ukf-sr`` with ``cvode``: ``alpha = 0.5`` (:data:`ADAPTIVE_ALPHA`) in
   ``[filter.options]``. The adaptive solver chooses its own steps for every sigma
   point, so each carries integration noise of the order of the tolerances, and the
-  sigma-point weights, about ``1 / (n alpha^2)``, amplify it: with the filters'
-  default ``alpha = 1e-3`` the crane's moments come out off by tens of per cent of
-  a standard deviation, with ``alpha = 0.5`` by about 0.1 %;
+  sigma-point weights, about ``1 / (n alpha^2)``, amplify it: with ``alpha = 1e-3``
+  the crane's moments come out off by tens of per cent of a standard deviation, with
+  ``alpha = 0.5`` by about 0.1 % (the filters' own default is ``alpha = 1``);
 * every input reads the column of its own name; every output is measured from the
   column of its own name; every real parameter is listed at its start value.
 
@@ -61,6 +76,7 @@ from __future__ import annotations
 import copy
 import math
 import os
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -69,7 +85,7 @@ from typing import Any
 import tomlkit
 import tomlkit.exceptions
 
-from fmukf.errors import FMUError, SpecError
+from fmukf.errors import FMUError, FmukfError, SpecError
 from fmukf.filters import FILTERS
 from fmukf.fmu import FmuDescription, read_description
 from fmukf.integrators import INTEGRATORS
@@ -80,6 +96,7 @@ from fmukf.toml_document import (
     merge_into,
     parse_error_message,
     same_value,
+    toml_value,
 )
 
 __all__ = [
@@ -106,6 +123,8 @@ ADAPTIVE_ALPHA = 0.5
 MIN_ADAPTIVE_ALPHA = 0.1
 """Smallest ``alpha`` that :class:`fmukf.estimator.Estimator` accepts without a warning
 for an unscented filter on an adaptive integrator."""
+MAX_STEPS = 1e5
+"""Most fixed integrator steps per filter period a spec may ask for."""
 ADAPTIVE_INTEGRATORS: tuple[str, ...] = ("cvode",)
 """Integrators whose step sequence depends on the state (noise in each sigma point)."""
 
@@ -117,6 +136,34 @@ def integrator_names() -> tuple[str, ...]:
 
 _NOT_SPEC_OPTIONS = ("bounds", "t0", "points")
 """Filter arguments the spec sets itself (bounds from min / max) or that are not plain data."""
+
+
+def _option_kinds() -> dict[str, str]:
+    """Option name -> "a number" / "true or false" / "a string", from the filters' defaults."""
+    import inspect
+
+    from fmukf.filters.base import Filter
+
+    kinds = {"gate": "a probability in (0, 1) or false"}
+    for cls in (Filter, *FILTERS.values()):
+        for name, p in inspect.signature(cls.__init__).parameters.items():
+            d = p.default
+            if name in kinds or d is inspect.Parameter.empty or d is None:
+                continue
+            kinds[name] = ("true or false" if isinstance(d, bool) else
+                           "a number" if isinstance(d, (int, float)) else
+                           "a string" if isinstance(d, str) else None)
+    return {k: v for k, v in kinds.items() if v is not None}
+
+
+def _is_kind(value, kind: str) -> bool:
+    if kind == "true or false":
+        return isinstance(value, bool)
+    if kind == "a number":
+        return isinstance(value, (int, float)) and not isinstance(value, bool)
+    if kind == "a string":
+        return isinstance(value, str)
+    return value is False or (isinstance(value, (int, float)) and not isinstance(value, bool))
 
 
 def filter_option_names() -> tuple[str, ...]:
@@ -151,6 +198,10 @@ class OutputSpec:
     name: str
     R: float
     column: str | None
+    gate: float | bool | None = None
+    """innovation-gate probability, False = off, None = the filter's default"""
+    R_column: str | None = None
+    """data column with a per-row measurement variance (time-varying R)"""
 
 
 @dataclass(frozen=True)
@@ -193,6 +244,10 @@ class FilterSpec:
     integrator: IntegratorSpec = field(default_factory=IntegratorSpec)
     mode: str = "auto"
     time_column: str = "time"
+    isolate: bool = False
+    matrices: Mapping[str, tuple[tuple[float, ...], ...]] = field(default_factory=dict)
+    """full ``Q`` / ``P0`` (rows and columns in :attr:`state_names` order) and ``R``
+    (in :attr:`output_names` order); the diagonal equals the per-variable values"""
     base_dir: Path | None = None
     source: Path | None = field(default=None, repr=False)
     _document: Any = field(default=None, repr=False)
@@ -203,7 +258,8 @@ class FilterSpec:
     def _content(self) -> tuple:
         return (self.fmu_path.resolve(), self.states, self.outputs, self.inputs,
                 dict(self.parameters), self.algorithm, dict(self.options), self.sample_time,
-                self.sample_factor, self.integrator, self.mode, self.time_column)
+                self.sample_factor, self.integrator, self.mode, self.time_column, self.isolate,
+                dict(self.matrices))
 
     def __eq__(self, other) -> bool:
         """Same content; the FMU compared by its resolved path."""
@@ -216,7 +272,12 @@ class FilterSpec:
     # ---- names and derived quantities --------------------------------------
     @property
     def fmu_path(self) -> Path:
-        """The FMU path resolved against the spec's folder."""
+        """The FMU path resolved against the spec's folder (a ``fmukf:examples/...``
+        reference resolved to the built example, see :mod:`fmukf.examples`)."""
+        if self.fmu.startswith("fmukf:"):
+            from fmukf.examples import resolve_fmu
+
+            return resolve_fmu(self.fmu)
         p = Path(self.fmu)
         if p.is_absolute() or self.base_dir is None:
             return p
@@ -264,8 +325,15 @@ class FilterSpec:
     def from_fmu(cls, fmu_path: str | os.PathLike, *, algorithm: str = "ukf",
                  sample_time: float | None = None, integrator: str | None = None,
                  step: float | None = None) -> FilterSpec:
-        """Generate a spec for any FMU with the defaults of the module docstring."""
-        fmu_path = Path(fmu_path).resolve()
+        """Generate a spec for any FMU with the defaults of the module docstring.
+
+        ``fmu_path`` may be a ``fmukf:examples/...`` reference; an example FMU in the
+        build cache is written as its reference (never the hash-named cache file).
+        """
+        from fmukf.examples import is_reference, reference_for, resolve_fmu
+
+        reference = fmu_path if is_reference(fmu_path) else reference_for(fmu_path)
+        fmu_path = resolve_fmu(fmu_path).resolve()
         desc = read_description(fmu_path)
         if not desc.states:
             raise SpecError(f"{fmu_path}: the FMU declares no continuous states, so there is "
@@ -284,14 +352,17 @@ class FilterSpec:
         else:
             integ = IntegratorSpec(integrator, step=sample_time / 10 if step is None else step)
         period = sample_time
+        x_init, y_init = _initialized_values(desc)
         states = []
         for v in desc.states:
-            scale = _scale(v)
+            init = x_init[v.name]
+            scale = _scale(init, v)
             states.append(StateSpec(
-                name=v.name, init=_start(v), P0=_round((P0_FRACTION * scale) ** 2),
+                name=v.name, init=init, P0=_round((P0_FRACTION * scale) ** 2),
                 Q=_round((Q_FRACTION_PER_SECOND * scale) ** 2 * period),
                 min=v.min, max=v.max))
-        outputs = [OutputSpec(v.name, R=_round((R_FRACTION * _scale(v)) ** 2), column=v.name)
+        outputs = [OutputSpec(v.name, R=_round((R_FRACTION * _scale(y_init.get(v.name, 0.0), v))
+                                               ** 2), column=v.name)
                    for v in desc.outputs if v.is_real]
         if not outputs:
             raise SpecError(f"{fmu_path}: the FMU declares no real outputs, so a filter has "
@@ -302,7 +373,7 @@ class FilterSpec:
         options = ({"alpha": ADAPTIVE_ALPHA}
                    if integ.method in ADAPTIVE_INTEGRATORS and algorithm in ("ukf", "ukf-sr")
                    else {})
-        spec = cls(fmu=str(fmu_path), states=tuple(states), outputs=tuple(outputs),
+        spec = cls(fmu=reference or str(fmu_path), states=tuple(states), outputs=tuple(outputs),
                    inputs=tuple(inputs), parameters=parameters, algorithm=algorithm,
                    options=options, sample_time=sample_time, integrator=integ,
                    mode="cs-set-states" if integ.method == "fmu" else "auto")
@@ -359,7 +430,11 @@ class FilterSpec:
         """
         loc = locator or KeyLocator(None, str(self.source) if self.source else None)
         if description is None:
-            if not self.fmu_path.exists():
+            try:
+                fmu_path = self.fmu_path
+            except FmukfError as exc:
+                raise SpecError(loc.at(("fmu", "path"), str(exc))) from exc
+            if not fmu_path.exists():
                 raise SpecError(loc.at(("fmu", "path"),
                                        f"the FMU {self.fmu!r} (resolved to {self.fmu_path}) "
                                        f"does not exist"))
@@ -369,21 +444,19 @@ class FilterSpec:
                 raise SpecError(loc.at(("fmu", "path"), str(exc))) from exc
         fmu = self.fmu_path.name
         have, want = list(self.state_names), list(description.state_names)
-        if have != want:
-            added = [n for n in want if n not in have]
-            removed = [n for n in have if n not in want]
-            if added or removed:
-                parts = []
-                if added:
-                    parts.append(f"states added in the FMU (not in the spec): {_names(added)}")
-                if removed:
-                    parts.append(f"states in the spec that the FMU does not have: "
-                                 f"{_names(removed)}")
-                path = ("states", removed[0]) if removed else ("states",)
-                raise SpecError(loc.at(path, f"the FMU {fmu} changed since this spec was "
-                                             f"written: " + "; ".join(parts)
-                                       + f". Its states are: {_names(want)}. Regenerate the "
-                                         f"spec with `fmukf init` or edit the [states] tables"))
+        removed = [n for n in have if n not in want]
+        added = [n for n in want if n not in have]
+        if removed:
+            raise SpecError(loc.at(("states", removed[0]),
+                                   f"{_names(removed)} "
+                                   f"{'is not a state' if len(removed) == 1 else 'are not states'}"
+                                   f" of {fmu}; its states are: {_names(want)}. Fix the name or "
+                                   f"delete the table (or regenerate the spec with `fmukf init`)"))
+        if added:
+            raise SpecError(loc.at(("states",),
+                                   f"{fmu} has state(s) {_names(added)} that the spec lacks; a "
+                                   f"filter estimates every state: add [states.\"{added[0]}\"] "
+                                   f"with init, Q, P0 (or regenerate the spec with `fmukf init`)"))
         for o in self.outputs:
             if o.name not in description.output_names:
                 raise SpecError(loc.at(("outputs", o.name),
@@ -454,27 +527,52 @@ def _round(x: float) -> float:
     return float(f"{x:.3g}")
 
 
-def _start(v) -> float:
-    return float(v.start) if isinstance(v.start, (int, float)) else 0.0
+def _initialized_values(desc: FmuDescription) -> tuple[dict[str, float], dict[str, float]]:
+    """States and outputs of the initialized FMU by name (see
+    :func:`fmukf.simulate.load_plant`, which gives ``fmukf simulate`` the same state)."""
+    from fmukf.errors import FmukfError
+    from fmukf.simulate import load_plant
+
+    try:
+        model, u_start, x0 = load_plant(desc.path)
+    except FmukfError as exc:   # e.g. no binary for this platform: the declared starts
+        warnings.warn(f"{desc.path.name}: cannot initialize the FMU here ({exc}); the "
+                      f"spec's init values are the modelDescription's start values (0 "
+                      f"where absent)", RuntimeWarning, stacklevel=3)
+        starts = {v.name: float(v.start) if isinstance(v.start, (int, float)) else 0.0
+                  for v in (*desc.states, *desc.outputs)}
+        return ({v.name: starts[v.name] for v in desc.states},
+                {v.name: starts[v.name] for v in desc.outputs})
+    try:
+        u0 = [u_start.get(n, 0.0) for n in model.input_names]
+        y0 = model.output(x0, u0, getattr(model, "start_time", 0.0)) if model.ny else []
+        return (dict(zip(model.state_names, map(float, x0))),
+                dict(zip(model.output_names, map(float, y0))))
+    finally:
+        model.close()
 
 
-def _scale(v) -> float:
-    nominal = v.nominal if v.nominal is not None else 1.0
-    s = max(abs(_start(v)), abs(nominal))
-    return s if s > 0 else 1.0
+def _scale(value: float, v) -> float:
+    """``max(|value|, nominal)`` where the FMU declares a nominal, else ``|value|``; 1 for 0."""
+    s = abs(value) if v.nominal is None else max(abs(value), abs(v.nominal))
+    return s if s > 0 and math.isfinite(s) else 1.0
 
 
 # ---------------------------------------------------------------------------
 # mapping <-> spec, with validation
 # ---------------------------------------------------------------------------
-_TOP_KEYS = ("fmu", "filter", "integrator", "data", "states", "outputs", "inputs", "parameters")
+_TOP_KEYS = ("fmu", "filter", "integrator", "data", "states", "outputs", "inputs", "parameters",
+             "matrices")
+MATRICES = {"Q": ("states", "state"), "P0": ("states", "state"), "R": ("outputs", "output")}
+"""The full matrices a spec may give, and the table whose names index their rows."""
 _KEYS = {
-    ("fmu",): ("path", "mode"),
+    ("fmu",): ("path", "mode", "isolate"),
     ("filter",): ("algorithm", "sample_time", "sample_factor", "options"),
     ("integrator",): ("method", "step", "rtol", "atol"),
     ("data",): ("time",),
     ("states", "*"): ("init", "Q", "P0", "min", "max"),
-    ("outputs", "*"): ("R", "column"),
+    ("outputs", "*"): ("R", "column", "gate", "R_column"),
+    ("matrices",): tuple(MATRICES),
     ("inputs", "*"): ("column", "value"),
 }
 _DEFAULTS = {
@@ -485,6 +583,7 @@ _DEFAULTS = {
     ("data", "time"): "time",
     ("inputs",): {},
     ("parameters",): {},
+    ("matrices",): {},
 }
 
 
@@ -504,7 +603,7 @@ def _table(d: Mapping, key: str, path: tuple[str, ...], loc: KeyLocator, require
     value = d[key]
     if not isinstance(value, Mapping):
         raise SpecError(loc.at(path + (key,), f"must be a table, got {type(value).__name__} "
-                                              f"{value!r}"))
+                                              f"{_short(value)}"))
     return value
 
 
@@ -519,7 +618,7 @@ def _scalar(d: Mapping, key: str, path: tuple[str, ...], loc: KeyLocator, kind: 
     ok = (not isinstance(value, bool) and isinstance(value, (int, float))) if kind == "number" \
         else isinstance(value, str)
     if not ok:
-        raise SpecError(loc.at(path + (key,), f"must be a {kind}, got {value!r}"))
+        raise SpecError(loc.at(path + (key,), f"must be a {kind}, got {_short(value)}"))
     return float(value) if kind == "number" else value
 
 
@@ -531,6 +630,14 @@ def _number(d: Mapping, key: str, path: tuple[str, ...], loc: KeyLocator, *,
 def _string(d: Mapping, key: str, path: tuple[str, ...], loc: KeyLocator, *,
             required: bool = True, default: str | None = None) -> str | None:
     return _scalar(d, key, path, loc, "string", required, default)
+
+
+def _flag(d: Mapping, key: str, path: tuple[str, ...], loc: KeyLocator) -> bool:
+    """``d[key]`` if it is true or false, False if absent."""
+    value = d.get(key, False)
+    if not isinstance(value, bool):
+        raise SpecError(loc.at(path + (key,), f"must be true or false, got {value!r}"))
+    return value
 
 
 def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source: Path | None,
@@ -549,31 +656,55 @@ def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source:
     factor = flt.get("sample_factor", 1)
     if isinstance(factor, bool) or not isinstance(factor, int):
         raise SpecError(loc.at(("filter", "sample_factor"),
-                               f"must be a whole number >= 1, got {factor!r}"))
+                               f"must be a whole number >= 1, got {_short(factor)}"))
+
+    mats = _table(d, "matrices", (), loc, False)
+    _check_keys(mats, ("matrices",), _KEYS[("matrices",)], loc)
+    states_table = _table(d, "states", (), loc, True)
+    outputs_table = _table(d, "outputs", (), loc, True)
+    matrices = {key: _matrix_rows(mats, key, {"states": states_table,
+                                              "outputs": outputs_table}[MATRICES[key][0]], loc)
+                for key in MATRICES if key in mats}
+
+    def diagonal(table, name, key, p):
+        if key not in matrices:
+            return _number(table, key, p, loc)
+        if key in table:
+            raise SpecError(loc.at(p + (key,), f"given here and in [matrices.{key}]; keep one "
+                                               f"(the matrix's diagonal is the variance)"))
+        names = list({"Q": states_table, "P0": states_table, "R": outputs_table}[key])
+        return matrices[key][names.index(name)][names.index(name)]
 
     states = []
-    for name, t in _table(d, "states", (), loc, True).items():
+    for name, t in states_table.items():
         p = ("states", name)
         if not isinstance(t, Mapping):
-            raise SpecError(loc.at(p, f"must be a table with init, Q, P0, got {t!r}"))
+            raise SpecError(loc.at(p, f"must be a table with init, Q, P0, got {_short(t)}"))
         _check_keys(t, p, _KEYS[("states", "*")], loc)
-        states.append(StateSpec(name, init=_number(t, "init", p, loc), Q=_number(t, "Q", p, loc),
-                                P0=_number(t, "P0", p, loc),
+        states.append(StateSpec(name, init=_number(t, "init", p, loc),
+                                Q=diagonal(t, name, "Q", p), P0=diagonal(t, name, "P0", p),
                                 min=_number(t, "min", p, loc, required=False),
                                 max=_number(t, "max", p, loc, required=False)))
     outputs = []
-    for name, t in _table(d, "outputs", (), loc, True).items():
+    for name, t in outputs_table.items():
         p = ("outputs", name)
         if not isinstance(t, Mapping):
-            raise SpecError(loc.at(p, f"must be a table with R and column, got {t!r}"))
+            raise SpecError(loc.at(p, f"must be a table with R and column, got {_short(t)}"))
         _check_keys(t, p, _KEYS[("outputs", "*")], loc)
         column = _string(t, "column", p, loc, required=False, default=name)
-        outputs.append(OutputSpec(name, R=_number(t, "R", p, loc), column=column or None))
+        gate = t.get("gate")
+        if gate is not None and gate is not False and (isinstance(gate, bool)
+                                                       or not isinstance(gate, (int, float))):
+            raise SpecError(loc.at(p + ("gate",), f"must be a probability in (0, 1) or false, "
+                                                  f"got {_short(gate)}"))
+        outputs.append(OutputSpec(name, R=diagonal(t, name, "R", p), column=column or None,
+                                  gate=gate if gate is None or gate is False else float(gate),
+                                  R_column=_string(t, "R_column", p, loc, required=False)))
     inputs = []
     for name, t in _table(d, "inputs", (), loc, False).items():
         p = ("inputs", name)
         if not isinstance(t, Mapping):
-            raise SpecError(loc.at(p, f"must be a table with column or value, got {t!r}"))
+            raise SpecError(loc.at(p, f"must be a table with column or value, got {_short(t)}"))
         _check_keys(t, p, _KEYS[("inputs", "*")], loc)
         value = _number(t, "value", p, loc, required=False)
         column = _string(t, "column", p, loc, required=False,
@@ -598,13 +729,72 @@ def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source:
             rtol=_number(integ, "rtol", ("integrator",), loc, required=False),
             atol=_number(integ, "atol", ("integrator",), loc, required=False)),
         mode=_string(fmu, "mode", ("fmu",), loc, required=False, default="auto"),
+        isolate=_flag(fmu, "isolate", ("fmu",), loc),
         time_column=_string(data, "time", ("data",), loc, required=False, default="time"),
-        base_dir=base_dir, source=source, _document=document,
+        matrices=matrices, base_dir=base_dir, source=source, _document=document,
     )
     for k, v in fields.items():
         object.__setattr__(spec, k, v)
     _validate(spec, loc)
     return spec
+
+
+def _short(value, limit: int = 60) -> str:
+    """``repr(value)``, cut to ``limit`` characters."""
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 4] + " ..."
+
+
+def _matrix_rows(mats: Mapping, key: str, table: Mapping, loc: KeyLocator
+                 ) -> tuple[tuple[float, ...], ...]:
+    """``[matrices.KEY]``: one row per name of ``table``, each a list of numbers."""
+    p = ("matrices", key)
+    rows = mats[key]
+    what = MATRICES[key][1]
+    names = list(table)
+    if not isinstance(rows, Mapping):
+        raise SpecError(loc.at(p, f"must be a table with one row per {what} "
+                                  f"(\"name\" = [..]), got {_short(rows)}"))
+    unknown = [r for r in rows if r not in names]
+    missing = [n for n in names if n not in rows]
+    if unknown or missing:
+        raise SpecError(loc.at(p, f"needs one row per {what} listed in [{MATRICES[key][0]}] "
+                                  f"({_names(names)}); unknown {_names(unknown)}, missing "
+                                  f"{_names(missing)}"))
+    out = []
+    for name in names:
+        row = rows[name]
+        if not isinstance(row, list) or len(row) != len(names) or any(
+                isinstance(v, bool) or not isinstance(v, (int, float)) for v in row):
+            raise SpecError(loc.at(p + (name,), f"must be a list of {len(names)} numbers "
+                                                f"(columns in the order {_names(names)}), got "
+                                                f"{_short(row)}"))
+        out.append(tuple(float(v) for v in row))
+    return tuple(out)
+
+
+def _check_matrices(spec: FilterSpec, loc: KeyLocator) -> None:
+    """Shapes, symmetry and definiteness of ``spec.matrices``, naming the offending variables."""
+    from fmukf.filters.noise import as_covariance
+
+    for key, rows in spec.matrices.items():
+        if key not in MATRICES:
+            raise SpecError(loc.at(("matrices", key), f"unknown matrix; valid: "
+                                                      f"{', '.join(MATRICES)}"))
+        group, what = MATRICES[key]
+        items = spec.states if group == "states" else spec.outputs
+        names = [i.name for i in items]
+        try:
+            M = as_covariance(rows, names, f"[matrices.{key}]", what=what,
+                              positive=key != "Q")
+        except ValueError as exc:
+            raise SpecError(loc.at(("matrices", key), str(exc))) from None
+        field_name = "R" if key == "R" else key
+        for i, item in enumerate(items):
+            if getattr(item, field_name) != M[i, i]:
+                raise SpecError(loc.at((group, item.name, field_name),
+                                       f"{getattr(item, field_name)!r} differs from the "
+                                       f"diagonal of [matrices.{key}] ({M[i, i]!r})"))
 
 
 def _positive(value, path, loc, what="a positive finite number", allow_zero=False):
@@ -622,6 +812,9 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
     if spec.mode not in FMU_MODES:
         raise SpecError(loc.at(("fmu", "mode"), f"unknown FMU mode {spec.mode!r}; valid modes: "
                                                 f"{', '.join(FMU_MODES)}"))
+    if not isinstance(spec.isolate, bool):
+        raise SpecError(loc.at(("fmu", "isolate"), f"must be true or false, got "
+                                                   f"{spec.isolate!r}"))
     if spec.algorithm not in ALGORITHMS:
         raise SpecError(loc.at(("filter", "algorithm"),
                                f"unknown algorithm {spec.algorithm!r}; valid algorithms: "
@@ -634,7 +827,11 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
                                    f"{', '.join(valid_options)}"))
         if not isinstance(value, (bool, int, float, str)):
             raise SpecError(loc.at(("filter", "options", key),
-                                   f"must be a number, boolean or string, got {value!r}"))
+                                   f"must be a number, boolean or string, got {_short(value)}"))
+        expected = _option_kinds().get(key)
+        if expected is not None and not _is_kind(value, expected):
+            raise SpecError(loc.at(("filter", "options", key),
+                                   f"must be {expected}, got {_short(value)}"))
     _positive(spec.sample_time, ("filter", "sample_time"), loc,
               "a positive finite number of seconds")
     if isinstance(spec.sample_factor, bool) or not isinstance(spec.sample_factor, int) \
@@ -657,6 +854,14 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
                                "method \"fmu\" (the Co-Simulation FMU's own solver) needs mode "
                                "\"auto\", \"cs\" or \"cs-set-states\", not \"me\""))
     _positive(integ.step, ("integrator", "step"), loc, "a positive finite number of seconds")
+    period = spec.filter_period
+    if integ.step is not None and period is not None and period / integ.step > MAX_STEPS:
+        raise SpecError(loc.at(("integrator", "step"),
+                               f"step = {integ.step:g} s makes {period / integ.step:.3g} "
+                               f"integrator steps per filter period ({period:g} s = "
+                               f"sample_factor x sample_time), more than {MAX_STEPS:g}: a run "
+                               f"would take hours; use a step near sample_time / 10 "
+                               f"({period / 10:g} s)"))
     _positive(integ.rtol, ("integrator", "rtol"), loc)
     _positive(integ.atol, ("integrator", "atol"), loc)
     if not isinstance(spec.time_column, str) or not spec.time_column:
@@ -673,6 +878,7 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
             if item.name in seen:
                 raise SpecError(loc.at((group, item.name), "listed twice"))
             seen.add(item.name)
+    _check_matrices(spec, loc)
     for s in spec.states:
         p = ("states", s.name)
         if not math.isfinite(s.init):
@@ -689,7 +895,19 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
             raise SpecError(loc.at(p + ("init",), f"init = {s.init!r} lies outside "
                                                   f"[min, max] = [{s.min}, {s.max}]"))
     for o in spec.outputs:
+        if o.R == 0:
+            raise SpecError(loc.at(("outputs", o.name, "R"),
+                                   "must be a positive finite variance, got 0 (R = 0 makes the "
+                                   "innovation covariance singular once the filter is sure of "
+                                   "the output; give a tiny positive variance instead)"))
         _positive(o.R, ("outputs", o.name, "R"), loc, "a positive finite variance")
+        if o.gate is not None and o.gate is not False and not (
+                isinstance(o.gate, (int, float)) and 0 < o.gate < 1):
+            raise SpecError(loc.at(("outputs", o.name, "gate"),
+                                   f"must be a probability in (0, 1) (the chance of skipping a "
+                                   f"correct measurement, e.g. 1e-9) or false, got {o.gate!r}"))
+        if o.R_column is not None and not o.R_column:
+            raise SpecError(loc.at(("outputs", o.name, "R_column"), "must name a data column"))
     for i in spec.inputs:
         if i.column is None and i.value is None:
             raise SpecError(loc.at(("inputs", i.name), "needs a column or a value"))
@@ -705,7 +923,7 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
 
 
 def _relative_fmu(spec: FilterSpec, base_dir: Path | None) -> str:
-    if base_dir is None:
+    if base_dir is None or spec.fmu.startswith("fmukf:"):
         return spec.fmu
     target = spec.fmu_path.resolve()
     if spec.base_dir is not None and not Path(spec.fmu).is_absolute() \
@@ -721,21 +939,29 @@ def _to_mapping(spec: FilterSpec, base_dir: Path | None) -> dict:
     """The spec as plain TOML data; None marks a key to leave out."""
     integ = spec.integrator
     return {
-        "fmu": {"path": _relative_fmu(spec, base_dir), "mode": spec.mode},
+        "fmu": {"path": _relative_fmu(spec, base_dir), "mode": spec.mode,
+                "isolate": True if spec.isolate else None},
         "filter": {"algorithm": spec.algorithm, "sample_time": spec.sample_time,
                    "sample_factor": spec.sample_factor, "options": dict(spec.options)},
         "integrator": {"method": integ.method, "step": integ.step, "rtol": integ.rtol,
                        "atol": integ.atol},
         "data": {"time": spec.time_column},
-        "states": {s.name: {"init": s.init, "Q": s.Q, "P0": s.P0, "min": s.min, "max": s.max}
+        "states": {s.name: {"init": s.init, "Q": None if "Q" in spec.matrices else s.Q,
+                            "P0": None if "P0" in spec.matrices else s.P0, "min": s.min,
+                            "max": s.max}
                    for s in spec.states},
-        "outputs": {o.name: {"R": o.R, "column": o.column or ""} for o in spec.outputs},
+        "outputs": {o.name: {"R": None if "R" in spec.matrices else o.R,
+                             "column": o.column or "", "gate": o.gate, "R_column": o.R_column}
+                    for o in spec.outputs},
         "inputs": {i.name: {"column": i.column, "value": i.value} for i in spec.inputs},
         "parameters": dict(spec.parameters),
+        "matrices": {key: {name: list(row) for name, row in zip(
+            spec.state_names if MATRICES[key][0] == "states" else spec.output_names, rows)}
+            for key, rows in spec.matrices.items()},
     }
 
 
-_SUPER_TABLES = (("states",), ("outputs",), ("inputs",))
+_SUPER_TABLES = (("states",), ("outputs",), ("inputs",), ("matrices",))
 """Tables holding only one sub-table per variable."""
 
 
@@ -762,6 +988,12 @@ def _unit_note(v) -> str:
     return "; ".join(bits)
 
 
+#: Unit comments written next to each generated number (``{unit}`` = the FMU's unit,
+#: ``{squared}`` its square).
+_VALUE_UNITS = {"init": "{unit}", "min": "{unit}", "max": "{unit}", "value": "{unit}",
+                "P0": "{squared}", "R": "{squared}", "Q": "{squared} per filter period"}
+
+
 def _variable_tables(rows: Mapping[str, Mapping], variables: Mapping, intro: tuple[str, ...]):
     """A super-table of one table per variable; ``intro`` comments open the first, and each
     table's header carries the variable's unit and description from the FMU."""
@@ -773,9 +1005,14 @@ def _variable_tables(rows: Mapping[str, Mapping], variables: Mapping, intro: tup
         note = _unit_note(variables.get(name))
         if note:
             t.comment(note)
+        unit = getattr(variables.get(name), "unit", None)
         for k, v in values.items():
             if v is not None:
                 t.add(k, v)
+                if unit and k in _VALUE_UNITS:
+                    t[k].comment(_VALUE_UNITS[k].format(
+                        unit=unit, squared=f"({unit})^2" if "/" in unit or "." in unit
+                        else f"{unit}^2"))
         group.add(name, t)
     return group
 
@@ -786,7 +1023,8 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
     doc = tomlkit.document()
     doc.add(tomlkit.comment("fmukf filter specification."))
     if desc is not None:
-        doc.add(tomlkit.comment(f"Generated from {Path(desc.path).name} (model "
+        source = spec.fmu if spec.fmu.startswith("fmukf:") else Path(desc.path).name
+        doc.add(tomlkit.comment(f"Generated from {source} (model "
                                 f"{desc.model_name!r}, FMI {desc.fmi_version})."))
     doc.add(tomlkit.comment("Every name is an FMU variable name. Variances are in the squared "
                             "unit of their variable."))
@@ -795,8 +1033,12 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
     t = tomlkit.table()
     t.add(tomlkit.comment("Plant FMU, relative to this file; mode: "
                           + ", ".join(FMU_MODES) + " (auto = Model Exchange if offered)."))
+    t.add(tomlkit.comment("isolate = true: run the FMU in a worker process, so that a crash of "
+                          "its code raises FMUCrashError in Python instead of ending the "
+                          "process (the command line always does this)."))
     for k, v in data["fmu"].items():
-        t.add(k, v)
+        if v is not None:
+            t.add(k, v)
     doc.add("fmu", t)
 
     t = tomlkit.table()
@@ -810,7 +1052,7 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
             t.add(k, v)
     opts = tomlkit.table()
     opts.add(tomlkit.comment("Options of the algorithm (defaults shown), e.g."))
-    opts.add(tomlkit.comment("  ukf, ukf-sr: alpha = 1e-3, beta = 2.0, kappa = 0.0 (spread of the "
+    opts.add(tomlkit.comment("  ukf, ukf-sr: alpha = 1.0, beta = 2.0, kappa = 0.0 (spread of the "
                              "sigma points);"))
     opts.add(tomlkit.comment(f"    with cvode use alpha >= {MIN_ADAPTIVE_ALPHA:g}: its adaptive "
                              f"steps add tolerance-level noise to"))
@@ -819,6 +1061,10 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
     opts.add(tomlkit.comment("  ekf: joseph = true (Joseph-form covariance update)"))
     opts.add(tomlkit.comment("  all: repair = \"raise\" (or \"clip\": repair a covariance that "
                              "loses positive definiteness, with a warning)"))
+    opts.add(tomlkit.comment("  all: gate = 1e-9 (innovation gate: skip a measurement less likely "
+                             "than that; false = off;"))
+    opts.add(tomlkit.comment("    per output in [outputs.\"y\"] gate = ...), gate_mode = "
+                             "\"element\" (or \"joint\")"))
     for k, v in data["filter"]["options"].items():
         opts.add(k, v)
     t.add("options", opts)
@@ -845,7 +1091,11 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
     doc.add("outputs", _variable_tables(
         data["outputs"], variables,
         ("Per output: R = measurement-noise variance, column = the data column measuring it "
-         "(\"\" = not measured).",)))
+         "(\"\" = not measured),",
+         "optional gate = innovation-gate probability (default 1e-9, false = off) and "
+         "R_column = a data column of per-row variances.",
+         "Full matrices: [matrices.Q] / [matrices.P0] / [matrices.R] with one row per variable "
+         "(\"name\" = [..]) replace Q / P0 / R.")))
     if data["inputs"]:
         doc.add("inputs", _variable_tables(
             data["inputs"], variables,
@@ -860,4 +1110,6 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
         if note:
             t[k].comment(note)
     doc.add("parameters", t)
+    if data.get("matrices"):
+        doc.add("matrices", toml_value(data["matrices"], ("matrices",), _SUPER_TABLES))
     return doc

@@ -6,8 +6,14 @@
 :class:`FilterKernel`; the filter's ``_predict`` / ``_correct`` ask it first and
 take the Python path when it answers ``None`` (no kernel, or numerical trouble
 the Python path then reports or repairs). The measured elements arrive as the
-``mask`` the filter base computed, so a per-element gate on the innovation
-narrows the mask before the call.
+``mask`` the filter base computed, so the innovation gate of
+:meth:`~fmukf.filters.base.Filter.update` (which narrows the mask and corrects
+again) and a per-update ``R`` work on single steps unchanged.
+
+:func:`fused_run` gives the same kernel for whole runs of
+:func:`~fmukf.filters.run_filter` (``fe_run``), which does the per-element gate
+(thresholds from :class:`~fmukf.filters.gating.InnovationGate`) and per-row ``R``
+in C; a joint gate keeps run_filter's rows on the single-step calls.
 """
 
 from __future__ import annotations
@@ -16,6 +22,10 @@ import numpy as np
 
 from fmukf.filters.base import Correction
 from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate
+
+
+RUN_CHUNK = 256
+"""Rows per ``fe_run`` call: Python checks for signals (Ctrl-C) between the calls."""
 
 
 def _buffer(shape, dtype=float) -> tuple[np.ndarray, int]:
@@ -49,6 +59,8 @@ class FilterKernel:
             self._Wm, self._Wc, self._gamma = const(pts.Wm), const(pts.Wc), float(pts.gamma)
         self._lower, self._upper = const(filt.lower), const(filt.upper)
         self._R = const(filt.R)
+        gate = filt.gate
+        self._gate = const(gate._element_limits) if gate.active else None
         self._has_bounds = bool(filt._has_bounds)
         self.mean_in, self._mean_in = _buffer(nx)
         self.PL_in, self._PL_in = _buffer((nx, nx))
@@ -106,19 +118,27 @@ class FilterKernel:
             return None
         return self.z_out[:self.filter.model.ny].copy()
 
-    def run_rows(self, k0: int, times, U, Y, rec) -> int:
+    def run_rows(self, k0: int, times, U, Y, R_rows, rec) -> int:
         """Rows ``k0 ..`` of :func:`~fmukf.filters.run_filter` in one compiled call.
 
-        ``rec`` holds run_filter's result arrays (means, covs, outputs, innovations,
-        innovation covariances, nis, dof, log-likelihoods), filled row by row. Returns
-        the first row not done; the filter then holds the estimate before it, so the
-        Python path can redo that row (and raise or repair as it always does).
+        ``R_rows`` ``(K, ny)``: each row's measurement variances, or ``None`` (the
+        filter's ``R``). ``rec`` holds run_filter's result arrays (means, covs,
+        outputs, innovations, innovation covariances, nis, dof, log-likelihoods,
+        gated), filled row by row. Returns the first row not done; the filter then
+        holds the estimate before it, so the Python path can redo that row (and
+        raise or repair as it always does).
         """
         f, k = self.filter, self.kernel
         if not self._load(f._est, np.zeros(0)):
             return k0
         K = times.shape[0]
-        means, covs, outputs, innovations, S, nis, dof, loglik = rec
+        if R_rows is not None:   # a non-positive variance: the Python path refuses that row
+            bad = np.flatnonzero(~np.all(R_rows[k0:] > 0.0, axis=1))
+            if bad.size:
+                K = k0 + int(bad[0])
+                if K == k0:
+                    return k0
+        means, covs, outputs, innovations, S, nis, dof, loglik, gated = rec
         dof32 = np.zeros(K, dtype=np.int32)
         u_ptr = U.ctypes.data
         if self.unscented:
@@ -126,13 +146,20 @@ class FilterKernel:
         else:
             pts = (None, None, 0.0)
         ptr = [a.ctypes.data for a in (means, covs, outputs, innovations, S, nis)]
-        done = k.run(0 if self.unscented else 1, self.sqrt_form, k0, K, times.ctypes.data, u_ptr,
-                     Y.ctypes.data, *pts, self._Q, self._Qs, self._R,
-                     getattr(f, "joseph", True), k.jacobian_route, k.output_route,
-                     self._mean_in, self._PL_in, *ptr, dof32.ctypes.data, loglik.ctypes.data)
+        args = (times.ctypes.data, u_ptr, Y.ctypes.data, *pts, self._Q, self._Qs, self._R,
+                getattr(f, "joseph", True), k.jacobian_route, k.output_route,
+                self._mean_in, self._PL_in, *ptr, dof32.ctypes.data, loglik.ctypes.data,
+                None if R_rows is None else R_rows.ctypes.data, self._gate, gated.ctypes.data)
+        done = k0
+        while done < K:   # in chunks, so that Ctrl-C (checked between them) stops a long run
+            stop = min(K, done + RUN_CHUNK)
+            done = k.run(0 if self.unscented else 1, self.sqrt_form, done, stop, *args)
+            if done < stop:
+                break
         dof[k0:done] = dof32[k0:done]
         if done > k0:
             f.engine_steps += 2 * (done - k0) - (1 if k0 == 0 else 0)
+            f.engine_rows += done - k0
             est = self._estimate_from(self.mean_in, self.PL_in)
             f._set(est, U[done - 1].copy(), float(times[done - 1]))
             f._output_cache = (est, outputs[done - 1].copy())
@@ -144,15 +171,18 @@ class FilterKernel:
         return GaussianEstimate(mean, PL)
 
     def _mask_buffers(self, mask, R_m):
-        """``(R_m, R^(1/2), Ls)`` buffers and pointers for this measured set, made once."""
+        """``(R_m, R^(1/2), Ls)`` buffers and pointers for this measured set, made once
+        (per update where the update has its own ``R``)."""
         key = mask.tobytes()
-        got = self._per_mask.get(key)
+        per_update = self.filter._R_key is not None
+        got = None if per_update else self._per_mask.get(key)
         if got is None:
             Rm = np.ascontiguousarray(R_m, dtype=float)
             Rs = np.ascontiguousarray(self.filter._R_sqrt(mask, R_m), dtype=float)
             Ls = np.zeros(Rm.shape)
             got = (Rm, Rs, Ls, Rm.ctypes.data, Rs.ctypes.data, Ls.ctypes.data)
-            self._per_mask[key] = got
+            if not per_update:
+                self._per_mask[key] = got
         return got
 
     def correct(self, est, y, mask, R_m, u, t: float):
@@ -185,12 +215,16 @@ def fused_run(filt) -> FilterKernel | None:
     """The kernel for a whole :func:`~fmukf.filters.run_filter` loop, or ``None``.
 
     Only while the shared filter base has exactly the options the compiled loop
-    implements (bounds, repair, t0): a new common option (an innovation gate, say)
-    turns the loop off until it learns it, and rows go through ``Filter.update``.
+    implements (bounds, repair, t0, gate, gate_mode): a new common option turns the
+    loop off until it learns it, and rows go through ``Filter.update`` (still on
+    the compiled single steps). The joint gate (``gate_mode="joint"``) is not in the
+    loop either: its NIS test of a subset runs in Python per row.
     """
     from fmukf.filters.base import Filter
 
-    if Filter.common_options != ("bounds", "repair", "t0"):
+    if Filter.common_options != ("bounds", "repair", "t0", "gate", "gate_mode"):
+        return None
+    if filt.gate.active and filt.gate.mode != "element":
         return None
     return filt._compiled()
 

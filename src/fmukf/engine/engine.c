@@ -79,7 +79,14 @@ typedef struct {
     double *work;
     size_t work_cap, work_used;
     double t_now;             /* last time set */
+    /* the isolation breadcrumb (fmukf.isolation.breadcrumb): before each FMI call its
+     * code goes to *crumb_fn, and each time set to *crumb_time; NULL: none */
+    int *crumb_fn;
+    double *crumb_time;
+    int crumb_code[6];        /* per FN_*: "fe_run (compiled filter): fmi2GetDerivatives" */
 } fe_model;
+
+#define CRUMB(m, fn) do { if ((m)->crumb_fn) *(m)->crumb_fn = (m)->crumb_code[fn]; } while (0)
 
 /* ---- scratch memory ------------------------------------------------------ */
 
@@ -119,21 +126,28 @@ static int fmi_fail(fe_model *m, int fn, int status, int member, const double *x
 }
 
 static int set_time(fe_model *m, double t) {
-    int s = ((set_time_t)m->set_time)(m->instance, t);
+    int s;
+    CRUMB(m, FN_SET_TIME);
+    if (m->crumb_time) *m->crumb_time = t;
+    s = ((set_time_t)m->set_time)(m->instance, t);
     m->t_now = t;
     m->n_calls++;
     return s > 1 ? fmi_fail(m, FN_SET_TIME, s, -1, NULL) : FE_OK;
 }
 
 static int set_states(fe_model *m, const double *x, int member) {
-    int s = ((set_states_t)m->set_states)(m->instance, x, (size_t)m->nx);
+    int s;
+    CRUMB(m, FN_SET_STATES);
+    s = ((set_states_t)m->set_states)(m->instance, x, (size_t)m->nx);
     m->n_calls++;
     memcpy(m->err_state, x, sizeof(double) * m->nx);
     return s > 1 ? fmi_fail(m, FN_SET_STATES, s, member, x) : FE_OK;
 }
 
 static int get_der(fe_model *m, double *dx, int member, const double *x) {
-    int s = ((get_der_t)m->get_der)(m->instance, dx, (size_t)m->nx);
+    int s;
+    CRUMB(m, FN_GET_DERIVATIVES);
+    s = ((get_der_t)m->get_der)(m->instance, dx, (size_t)m->nx);
     m->n_calls++;
     return s > 1 ? fmi_fail(m, FN_GET_DERIVATIVES, s, member, x) : FE_OK;
 }
@@ -142,6 +156,7 @@ static int reals(fe_model *m, int set, const unsigned *vr, int n, double *v, int
     int s;
     if (n == 0) return FE_OK;
     void *fn = set ? m->set_real : m->get_real;
+    CRUMB(m, set ? FN_SET_REAL : FN_GET_REAL);
     if (m->fmi3) s = ((real3_t)fn)(m->instance, vr, (size_t)n, v, (size_t)n);
     else s = ((real2_t)fn)(m->instance, vr, (size_t)n, v);
     m->n_calls++;
@@ -152,6 +167,7 @@ static int reals(fe_model *m, int set, const unsigned *vr, int n, double *v, int
 static int directional(fe_model *m, const unsigned *unk, int nunk, const unsigned *kn, int nkn,
                        const double *seed, double *sens) {
     int s;
+    CRUMB(m, FN_DIRECTIONAL);
     if (m->fmi3)
         s = ((dd3_t)m->get_dd)(m->instance, unk, (size_t)nunk, kn, (size_t)nkn, seed, (size_t)nkn,
                                sens, (size_t)nunk);
@@ -476,14 +492,17 @@ static void sigma_points(const fe_model *m, const double *mean, const double *L,
         }
 }
 
-/* mean (c) = sum_k W_k Y_k over N rows (Y N x c) as Y_0 + sum_(k >= 1) W_k (Y_k - Y_0), the
- * form of MerweScaledSigmaPoints.mean_of: |W_0| ~ 1/alpha^2 would cost digits otherwise. */
-static void weighted_mean(int N, int c, const double *W, const double *Y, double *mean) {
+/* The moments of MerweScaledSigmaPoints.centered_moments over N rows of Y (N x c), centered
+ * on the first point: dm = sum_(k >= 1) W_k (Y_k - Y_0), mean = Y_0 + dm and
+ * D_k = (Y_k - Y_0) - dm. D may be Y itself (overwritten, row 0 last). */
+static void centered_moments(int N, int c, const double *W, const double *Y, double *mean,
+                             double *D) {
     int k, j;
     for (j = 0; j < c; j++) {
         double v = 0.0;
         for (k = 1; k < N; k++) v += W[k] * (Y[(size_t)k * c + j] - Y[j]);
         mean[j] = Y[j] + v;
+        for (k = N - 1; k >= 0; k--) D[(size_t)k * c + j] = (Y[(size_t)k * c + j] - Y[j]) - v;
     }
 }
 
@@ -596,9 +615,7 @@ FE_API int fe_ukf_predict(fe_model *m, const double *mean, const double *PL, int
     TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
     TRY(failed(m, rk_propagate(m, X, N, t0, t1, scratch, scratch + (size_t)m->stages * N * n,
                                scratch + (size_t)(m->stages + 1) * N * n)));
-    weighted_mean(N, n, Wm, X, mean_out);
-    for (i = 0; i < N; i++)
-        for (j = 0; j < n; j++) D[(size_t)i * n + j] = X[(size_t)i * n + j] - mean_out[j];
+    centered_moments(N, n, Wm, X, mean_out, D);
     if (sqrt_form) return failed(m, sqrt_from_deviations(m, N, n, Wc, D, Qs, PL_out));
     weighted_outer(N, n, n, Wc, D, D, PL_out);
     for (i = 0; i < n * n; i++) PL_out[i] += Q[i];
@@ -640,9 +657,9 @@ FE_API int fe_ukf_update(fe_model *m, const double *mean, const double *PL, int 
     clip_points(m, X, N);
     TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
     TRY(output_batch(m, t, X, N, Z));
-    weighted_mean(N, ny, Wm, Z, z_out);
+    centered_moments(N, ny, Wm, Z, z_out, Z);  /* Z now holds the deviations */
     for (k = 0; k < N; k++) {
-        for (j = 0; j < mm; j++) Dz[(size_t)k * mm + j] = Z[(size_t)k * ny + idx[j]] - z_out[idx[j]];
+        for (j = 0; j < mm; j++) Dz[(size_t)k * mm + j] = Z[(size_t)k * ny + idx[j]];
         for (j = 0; j < n; j++) Dx[(size_t)k * n + j] = X[(size_t)k * n + j] - mean[j];
     }
     weighted_outer(N, n, mm, Wc, Dx, Dz, Pxz);
@@ -896,6 +913,15 @@ FE_API int fe_ekf_update(fe_model *m, const double *mean, const double *PL, int 
 
 static void clip_mean(const fe_model *m, double *x) { clip_points(m, x, 1); }
 
+/* The rows' measured R block: R (ny x ny) over idx, or diag(r) for a per-row variance r. */
+static void R_block(int ny, int mm, const int *idx, const double *R, const double *r,
+                    double *Rm) {
+    int i, j;
+    for (i = 0; i < mm; i++)
+        for (j = 0; j < mm; j++)
+            Rm[i * mm + j] = r ? (i == j ? r[idx[i]] : 0.0) : R[idx[i] * ny + idx[j]];
+}
+
 /* fmukf.filters.run_filter's loop without Python between rows: row 0 (when k0 == 0) is an
  * update only, row k > 0 predicts from t[k-1] with U[k-1] then updates with Y[k] (NaN: not
  * measured), the means clipped into the bounds after each. Each row's posterior mean, its
@@ -904,12 +930,20 @@ static void clip_mean(const fe_model *m, double *x) { clip_points(m, x, 1); }
  * estimate before row k0 on entry and after the last row done on return. Returns the
  * first row not done: K, or a row whose step met trouble (mean / PL then hold the
  * estimate before it, for the Python path to redo it); err_kind says which. kind: 0 UKF,
- * 1 EKF; jac_route, out_route as for fe_ekf_predict / fe_ekf_update. */
+ * 1 EKF; jac_route, out_route as for fe_ekf_predict / fe_ekf_update.
+ *
+ * Rrows (K x ny, or NULL: R for every row) holds each row's measurement variances (R is
+ * then diag(Rrows[k])). gate (ny, or NULL: no gate) holds the innovation gate's per-output
+ * chi2(1) limits (INFINITY: not gated), the element test of fmukf.filters.gating: a
+ * measured element with !(nu_i^2 <= gate_i S_ii) is skipped, the update redone without
+ * it, its innovation and S_ii kept, and gated[k * ny + i] set (0 or 1). */
 FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const double *t,
                   const double *U, const double *Y, const double *Wm, const double *Wc,
                   double gamma, const double *Q, const double *Qs, const double *R, int joseph,
-                  int jac_route, int out_route, double *mean, double *PL, double *means, double *covs, double *outs,
-                  double *innov, double *Sout, double *nis, int *dof, double *loglik) {
+                  int jac_route, int out_route, double *mean, double *PL, double *means,
+                  double *covs, double *outs, double *innov, double *Sout, double *nis, int *dof,
+                  double *loglik, const double *Rrows, const double *gate,
+                  unsigned char *gated) {
     const int n = m->nx, ny = m->ny, nu = m->nu;
     const double log2pi = log(2.0 * 3.14159265358979323846);
     double *x1 = malloc(sizeof(double) * n), *P1 = malloc(sizeof(double) * n * n);
@@ -927,7 +961,9 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
     }
     for (k = k0; k < K; k++) {
         const double *y = Y + (size_t)k * ny, *u = U + (size_t)k * nu;
-        int mm;
+        const double *r = Rrows ? Rrows + (size_t)k * ny : NULL;
+        double *Sk = Sout + (size_t)k * ny * ny;
+        int mm, pass;
         memcpy(x1, mean, sizeof(double) * n);
         memcpy(P1, PL, sizeof(double) * n * n);
         if (k > 0) {
@@ -942,7 +978,35 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
         for (i = 0; i < ny; i++) mask[i] = y[i] == y[i];
         mm = measured(ny, mask, idx);
         for (i = 0; i < ny; i++) innov[(size_t)k * ny + i] = NAN;
-        for (i = 0; i < ny * ny; i++) Sout[(size_t)k * ny * ny + i] = NAN;
+        for (i = 0; i < ny * ny; i++) Sk[i] = NAN;
+        if (gated) memset(gated + (size_t)k * ny, 0, (size_t)ny);
+        for (pass = 0; mm > 0; pass++) {
+            int ng = 0;
+            R_block(ny, mm, idx, R, r, Rm);
+            if (chol(mm, Rm, Rs)) { rc = m->err_kind = FE_NOT_PD; break; }
+            rc = kind == 0
+                ? fe_ukf_update(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, Wm, Wc, gamma,
+                                x2, P2, z, Ls, stats)
+                : fe_ekf_update(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, joseph,
+                                out_route, x2, P2, z, Ls, stats);
+            if (rc || pass > 0 || !gate) break;
+            for (i = 0; i < mm; i++) {
+                const double v = y[idx[i]] - z[idx[i]];
+                double s = 0.0;
+                int q;
+                for (q = 0; q < mm; q++) s += Ls[i * mm + q] * Ls[i * mm + q];
+                if (!(v * v <= gate[idx[i]] * s)) {
+                    mask[idx[i]] = 0;
+                    gated[(size_t)k * ny + idx[i]] = 1;
+                    innov[(size_t)k * ny + idx[i]] = v;
+                    Sk[idx[i] * ny + idx[i]] = s;
+                    ng++;
+                }
+            }
+            if (ng == 0) break;
+            mm = measured(ny, mask, idx);
+        }
+        if (rc) break;
         if (mm == 0) {
             memcpy(x2, x1, sizeof(double) * n);
             memcpy(P2, P1, sizeof(double) * n * n);
@@ -950,15 +1014,6 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
             dof[k] = 0;
             loglik[k] = 0.0;
         } else {
-            for (i = 0; i < mm; i++)
-                for (j = 0; j < mm; j++) Rm[i * mm + j] = R[idx[i] * ny + idx[j]];
-            if (chol(mm, Rm, Rs)) { rc = m->err_kind = FE_NOT_PD; break; }
-            rc = kind == 0
-                ? fe_ukf_update(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, Wm, Wc, gamma,
-                                x2, P2, z, Ls, stats)
-                : fe_ekf_update(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, joseph,
-                                out_route, x2, P2, z, Ls, stats);
-            if (rc) break;
             clip_mean(m, x2);
             for (i = 0; i < mm; i++) innov[(size_t)k * ny + idx[i]] = y[idx[i]] - z[idx[i]];
             for (i = 0; i < mm; i++)
@@ -966,7 +1021,7 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
                     double s = 0.0;
                     int q;
                     for (q = 0; q < mm; q++) s += Ls[i * mm + q] * Ls[j * mm + q];
-                    Sout[(size_t)k * ny * ny + idx[i] * ny + idx[j]] = s;
+                    Sk[idx[i] * ny + idx[j]] = s;
                 }
             nis[k] = stats[0];
             dof[k] = mm;

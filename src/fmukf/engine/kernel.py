@@ -40,6 +40,7 @@ class _FeModel(ctypes.Structure):
         ("n_calls", c_longlong),
         ("work", _dp), ("work_cap", c_size_t), ("work_used", c_size_t),
         ("t_now", c_double),
+        ("crumb_fn", POINTER(c_int)), ("crumb_time", _dp), ("crumb_code", c_int * 6),
     ]
 
 
@@ -54,7 +55,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "fe_ekf_update": [P, P, P, I, P, D, P, P, P, P, I, I, P, P, P, P, P],
         "fe_output": [P, P, P, D, P],
         "fe_run": [P, I, I, I, I, P, P, P, P, P, D, P, P, P, I, I, I, P, P, P, P, P, P, P, P, P,
-                   P],
+                   P, P, P, P],
     }
     for name, args in sig.items():
         fn = getattr(lib, name)
@@ -119,7 +120,7 @@ class FmuKernel:
         m.get_der = addr("fmi3GetContinuousStateDerivatives" if fmi3 else "fmi2GetDerivatives")
         m.set_real = addr("fmi3SetFloat64" if fmi3 else "fmi2SetReal")
         m.get_real = addr("fmi3GetFloat64" if fmi3 else "fmi2GetReal")
-        self.directional = bool(model._directional)
+        self.directional = bool(model.uses_directional_derivatives)  # declared AND probed
         m.get_dd = addr(f"{p}GetDirectionalDerivative") if self.directional else None
         for f in ("u", "y", "x", "dx"):
             setattr(m, f"{f}_vr", k[f].ctypes.data_as(_up))
@@ -136,6 +137,32 @@ class FmuKernel:
                        3: "SetFloat64" if fmi3 else "SetReal",
                        4: "GetFloat64" if fmi3 else "GetReal",
                        5: f"{p}GetDirectionalDerivative"}
+        self._mark_breadcrumb(inst, [
+            f"{p}SetTime", f"{p}SetContinuousStates",
+            "fmi3GetContinuousStateDerivatives" if fmi3 else "fmi2GetDerivatives",
+            "fmi3SetFloat64" if fmi3 else "fmi2SetReal",
+            "fmi3GetFloat64" if fmi3 else "fmi2GetReal", f"{p}GetDirectionalDerivative"])
+
+    def _mark_breadcrumb(self, inst, functions: list[str]) -> None:
+        """Let the core write the instance's isolation breadcrumb before each FMI call.
+
+        The codes name the FMI function as called from the core
+        (``"fmi2GetDerivatives (compiled filter core)"``), and every time the core sets
+        goes to the breadcrumb's time, so a crash inside a compiled step is named to the
+        FMI call and time like one on the Python path.
+        """
+        crumb = inst._crumb
+        try:
+            fn = c_int.from_buffer(crumb.function)
+            tm = c_double.from_buffer(crumb.time)
+        except (TypeError, ValueError):  # a read-only buffer: no breadcrumb
+            return
+        self._crumb_cells = (crumb, fn, tm)
+        m = self._m
+        m.crumb_fn = ctypes.pointer(fn)
+        m.crumb_time = ctypes.pointer(tm)
+        for i, f in enumerate(functions):
+            m.crumb_code[i] = crumb.code(inst._crumb_fmu, f"{f} (compiled filter core)")
 
     def __del__(self):
         try:

@@ -23,15 +23,17 @@ class MerweScaledSigmaPoints:
         Wm_0 = lambda / (n + lambda),  Wc_0 = Wm_0 + 1 - alpha^2 + beta
         Wm_i = Wc_i = 1 / (2 (n + lambda))
 
-    where ``P = L L^T``. Defaults ``alpha = 1e-3``, ``beta = 2`` (optimal for a
-    Gaussian prior), ``kappa = 0`` follow Wan & van der Merwe, "The unscented Kalman
+    where ``P = L L^T``. Defaults ``alpha = 1``, ``beta = 2`` (optimal for a
+    Gaussian prior), ``kappa = 0`` (Wan & van der Merwe, "The unscented Kalman
     filter for nonlinear estimation" (2000), sec. 3, and van der Merwe, PhD thesis
-    (2004), sec. 3.2.2. ``alpha`` sets the spread (0 < alpha <= 1); a larger alpha
-    samples the nonlinearity farther from the mean.
+    (2004), sec. 3.2.2, who suggest a small alpha such as 1e-3 for strongly
+    nonlinear high-dimensional models; alpha = 1 keeps every weight positive and of
+    order 1 / n, so round-off is not amplified). ``alpha`` sets the spread
+    (0 < alpha <= 1); a larger alpha samples the nonlinearity farther from the mean.
     """
 
     n: int
-    alpha: float = 1e-3
+    alpha: float = 1.0
     beta: float = 2.0
     kappa: float = 0.0
     Wm: np.ndarray = field(init=False, repr=False)
@@ -75,22 +77,26 @@ class MerweScaledSigmaPoints:
     def num_sigmas(self) -> int:
         return 2 * self.n + 1
 
-    def mean_of(self, Y: np.ndarray) -> np.ndarray:
-        """Weighted mean ``sum Wm_i Y_i`` of transformed points ``Y`` (``(2n + 1, m)``).
+    def centered_moments(self, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(mean, D)`` of transformed points ``Y`` (``(2n + 1, m)``), centered on ``Y_0``::
 
-        Computed as ``Y_0 + sum_(i >= 1) Wm_i (Y_i - Y_0)`` (equal since the weights
-        sum to one): with a small ``alpha``, ``|Wm_0|`` is about ``1 / alpha^2``, and
-        the plain sum would lose that factor in digits to cancellation. The sum
-        runs over the points in order (a reduction over rows), so the compiled core
-        (:mod:`fmukf.engine`) rounds it alike.
+            dm = sum_(i >= 1) Wm_i (Y_i - Y_0),   mean = Y_0 + dm,   D_i = (Y_i - Y_0) - dm
+
+        (equal to ``sum Wm_i Y_i`` and ``Y_i - mean`` since the weights sum to one): a
+        state far from zero keeps its digits, and a small ``alpha`` (``|Wm_0|`` about
+        ``1 / alpha^2``) loses none to cancellation. The sum runs over the points in
+        order (a reduction over rows), so the compiled core (:mod:`fmukf.engine`)
+        rounds it alike.
         """
         Y = np.asarray(Y, dtype=float)
-        return Y[0] + (self.Wm[1:, None] * (Y[1:] - Y[0])).sum(axis=0)
+        dY = Y - Y[0]
+        dm = (self.Wm[1:, None] * dY[1:]).sum(axis=0)
+        return Y[0] + dm, dY - dm
 
     def cov_of(self, D: np.ndarray, E: np.ndarray | None = None) -> np.ndarray:
         """Weighted cross-moment ``sum Wc_i D_i E_i^T`` of deviations ``D``, ``E`` (``E = D``).
 
-        The sum runs over the points in order, like :meth:`mean_of`: ``Wc_0`` of
+        The sum runs over the points in order, like :meth:`centered_moments`: ``Wc_0`` of
         about ``-1/alpha^2`` makes the result sensitive to the order of rounding,
         and the compiled core (:mod:`fmukf.engine`) sums alike.
         """

@@ -1,4 +1,5 @@
-"""An FMU archive extracted once to a private temporary folder.
+"""An FMU archive extracted once to a private temporary folder (under this process's
+folder ``$TMPDIR/fmukf-<pid>``, see :mod:`fmukf.isolation.tempdirs`).
 
 Extraction refuses members that would land outside the target folder (absolute
 paths, drive letters, backslashes, ``..`` components: the "zip slip"), naming the
@@ -13,9 +14,12 @@ import sys
 import tempfile
 import weakref
 import zipfile
+import zlib
 from pathlib import Path, PurePosixPath
 
 from fmukf.errors import FMUError
+from fmukf.fmu.limits import check_fmu_path, check_members, corrupt
+from fmukf.isolation.tempdirs import process_folder
 
 
 def platform_folders(fmi_version: str) -> tuple[str, ...]:
@@ -47,6 +51,7 @@ def safe_extract(archive: Path, target: Path) -> None:
     """Extract ``archive`` into ``target``, checking every member name first."""
     target = target.resolve()
     with zipfile.ZipFile(archive) as zf:
+        check_members(archive, zf)
         infos = zf.infolist()
         for info in infos:
             check_member_name(archive, info.filename)
@@ -54,17 +59,18 @@ def safe_extract(archive: Path, target: Path) -> None:
             if dest != target and target not in dest.parents:
                 raise FMUError(f"{archive}: archive member {info.filename!r} resolves to {dest}, "
                                f"outside the extraction folder {target}")
-        for info in infos:
-            zf.extract(info, target)
+        try:
+            for info in infos:
+                zf.extract(info, target)
+        except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
+            raise corrupt(archive, exc) from exc
 
 
 class FmuArchive:
     """The files of one FMU on disk (extracted from a ``.fmu`` or an existing folder)."""
 
     def __init__(self, path: str | Path):
-        path = Path(path)
-        if not path.exists():
-            raise FMUError(f"FMU file {path} does not exist")
+        path = check_fmu_path(Path(path))
         self.source = path
         if path.is_dir():
             self.directory = path
@@ -72,7 +78,7 @@ class FmuArchive:
         else:
             if not zipfile.is_zipfile(path):
                 raise FMUError(f"{path} is not an FMU (not a ZIP archive)")
-            tmp = Path(tempfile.mkdtemp(prefix="fmukf_"))
+            tmp = Path(tempfile.mkdtemp(prefix="fmu_", dir=process_folder()))
             try:
                 safe_extract(path, tmp)
             except BaseException:

@@ -21,6 +21,12 @@
  * point are accepted, and the next doStep starts from them. A plant built
  * with CS_IGNORES_STATE_WRITES instead drops such writes silently (a test
  * double for FMUs that do not support this).
+ *
+ * Two more test doubles for FMUs that claim more than they do: a plant built
+ * with DIRECTIONAL_DERIVATIVE_FAILS declares directional derivatives but
+ * answers every call with Error; one built with FMU_STATE_FAILS declares
+ * FMU state but answers GetFMUstate with Error; one built with
+ * COMPLETED_STEP_FAILS answers CompletedIntegratorStep with Error.
  */
 #include <float.h>
 #include <math.h>
@@ -73,7 +79,9 @@ static void compute_indicators(Core *c, double *z) {
 }
 
 Core *core_new(int is_cs, const char *name, CoreLogger log, void *log_env, int logging_on) {
-    Core *c = (Core *)calloc(1, sizeof(Core));
+    Core *c;
+    FAULT_HOOK("instantiate");
+    c = (Core *)calloc(1, sizeof(Core));
     if (!c) return NULL;
     c->is_cs = is_cs;
     c->log = log;
@@ -241,6 +249,7 @@ int core_get_states(Core *c, double x[], size_t n) {
 
 int core_get_derivatives(Core *c, double dx[], size_t n) {
     size_t i;
+    FAULT_HOOK("get_derivatives");
     if (check_nx(c, "get derivatives", n)) return CORE_ERROR;
     ensure_evaluated(c);
     for (i = 0; i < n; i++) dx[i] = c->s.r[DERIVATIVE_VRS[i]];
@@ -292,6 +301,9 @@ static void run_completed_step(Core *c, int *enter_event_mode, int *terminate) {
 int core_completed_step(Core *c, int *enter_event_mode, int *terminate) {
     *enter_event_mode = 0;
     *terminate = 0;
+#if COMPLETED_STEP_FAILS
+    if (!c->is_cs) FAIL(c, "completed integrator step: not available (internal error)");
+#endif
 #if NEEDS_COMPLETED_STEP
     if (c->is_cs) FAIL(c, "completed integrator step: not available in Co-Simulation");
     if (c->phase != PHASE_CONTINUOUS)
@@ -485,7 +497,10 @@ static int col_of(unsigned int vr) { return vr < N_REALS ? COL_OF[vr] : -1; }
 int core_directional(Core *c, const unsigned int unknown[], size_t nu,
                      const unsigned int known[], size_t nk,
                      const double seed[], double sens[], int adjoint) {
-#if PROVIDES_DIRECTIONAL_DERIVATIVE
+#if PROVIDES_DIRECTIONAL_DERIVATIVE && DIRECTIONAL_DERIVATIVE_FAILS
+    (void)unknown; (void)nu; (void)known; (void)nk; (void)seed; (void)sens; (void)adjoint;
+    FAIL(c, "directional derivative: not implemented for this model (internal error)");
+#elif PROVIDES_DIRECTIONAL_DERIVATIVE
     enum { NROW = N_STATES + N_OUTPUTS, NCOL = N_STATES + N_INPUTS };
     double J[(NROW > 0 ? NROW : 1) * (NCOL > 0 ? NCOL : 1)];
     size_t a, b;
@@ -551,7 +566,11 @@ static uint32_t token_hash(void) {
 #define SERIAL_HEADER (sizeof SERIAL_MAGIC + 2 * sizeof(uint32_t))
 
 int core_get_fmu_state(Core *c, void **state) {
-#if CAN_GET_AND_SET_FMU_STATE
+    FAULT_HOOK("get_fmu_state");
+#if CAN_GET_AND_SET_FMU_STATE && FMU_STATE_FAILS
+    (void)state;
+    FAIL(c, "get FMU state: the model's state cannot be captured (internal error)");
+#elif CAN_GET_AND_SET_FMU_STATE
     if (!*state) *state = malloc(sizeof(CoreState));
     if (!*state) FAIL(c, "get FMU state: out of memory");
     memcpy(*state, &c->s, sizeof(CoreState));
