@@ -367,6 +367,11 @@ def main() -> None:
             if sim:
                 shutil.rmtree(sim.folder, ignore_errors=True)
             case.model.close()
+        long = crane_case("crane 10 s at 1 kHz", 0.001, 0.001, 10001)
+        med, _ = measure([(alg, fmukf_run(long, alg)) for alg in ("ukf", "ekf")])
+        print(f"\nrun_filter over 10 s of 1 kHz crane data ({long.t.size} samples): "
+              + ", ".join(f"{alg} {v * (long.t.size - 1):.3f} s" for alg, v in med.items()))
+        long.model.close()
     print("\nukf, ukf-sr, ekf, ekf-sr = run_filter (one compiled loop); step() = the UKF by one "
           "filter.step call per sample (online form);")
     print("C = c_reference.c (same FMU calls and linear algebra, plain C); fp = filterpy over "

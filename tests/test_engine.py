@@ -3,13 +3,11 @@
 Every filter runs the same data twice on the crane FMU (FMI 2 and 3): once with
 ``FMUKF_ENGINE=off`` (the Python reference) and once with the core, which must
 have run every predict and update (``engine_steps``) and give the same numbers.
-The EKFs agree to rounding (1e-12 relative over the run). The UKFs' moments
-with alpha = 1e-3 weigh the points by about 1/alpha^2 = 1e6, so a rounding
-difference (LAPACK's Cholesky and QR against the core's) is amplified by up to
-that much within a step and again over a run: the dense UKF is held to 1e-12
-per step, the square-root UKF (whose rank-one downdate by sqrt(|Wc_0|) D_0
-carries the same factor) to 1e-10, both to 1e-6 over 1 s of filtering at
-alpha = 1e-3 (measured: 3e-8), and to 1e-10 over the run at alpha = 1.
+The EKFs agree to rounding (1e-12 relative over the run), the UKFs at the default
+alpha = 1 to 1e-10 over the run. With alpha = 1e-3 the moments weigh the points by
+about 1/alpha^2 = 1e6, so a rounding difference (LAPACK's Cholesky and QR against
+the core's) is amplified by up to that much within a step and again over a run:
+there the runs are held to 1e-6.
 """
 
 import math
@@ -75,7 +73,7 @@ def test_compiled_step_equals_python(monkeypatch, crane_me, data, alg):
     n = data[0].size
     assert fp.engine_steps == 0
     assert fc.engine_steps == 2 * (n - 1) + 1          # every predict and update
-    tol = 1e-12 if alg.startswith("ekf") else 1e-6
+    tol = 1e-12 if alg.startswith("ekf") else 1e-10
     for what in ("means", "stds", "log_likelihood"):
         assert _rel(getattr(ref, what), getattr(fast, what)) < tol, what
     ok = ~np.isnan(ref.nis)

@@ -342,3 +342,27 @@ def test_isolated_commands_keep_usage_and_work_errors(dirs, crane_fmu2):
     assert proc.stderr.strip() == ("fmukf simulate: error: simulate: 'f' is not an input of the "
                                    "plant (its inputs: u)")
     assert list(tmp.iterdir()) == [] and list(work.iterdir()) == []
+
+
+@pytest.mark.parametrize("engine", ["on", "off"])
+def test_cli_names_a_crash_inside_the_compiled_filter_core(dirs, monkeypatch, engine):
+    """``fmukf run``'s UKF (2 states: 5 sigma points x 4 RK4 stages per predict) reaches
+    get derivatives call 200 in the 10th predict, at its last stage t = 10 H, inside the
+    compiled core (which writes the breadcrumb before each FMI call) or on the Python path."""
+    work, tmp = dirs
+    fmu = build_test_fmu("crash_derivatives", 2)
+    t = np.arange(101) * H
+    (work / "data.csv").write_text("time,u,y\n" + "".join(
+        f"{float(ti)!r},0.0,{float(np.exp(-0.2 * ti) * np.cos(2 * ti))!r}\n" for ti in t))
+    monkeypatch.setenv("FMUKF_ENGINE", engine)
+    proc = fmukf(["init", fmu, "-o", "f.toml", "--integrator", "rk4", "--step", H], tmp, work)
+    assert proc.returncode == 0, proc.stderr
+    proc = fmukf(["run", "f.toml", "data.csv", "-o", "est.csv"], tmp, work)
+    assert proc.returncode == 1, proc.stderr
+    where = " (compiled filter core)" if engine == "on" else ""
+    m = re.fullmatch(rf"fmukf run: error: {re.escape(fmu.name)} crashed with SIGSEGV in "
+                     rf"fmi2GetDerivatives{re.escape(where)} at t = (\S+); its worker process "
+                     rf"ended and the extracted files were removed", proc.stderr.strip())
+    assert m, proc.stderr
+    assert float(m[1]) == pytest.approx(10 * H, abs=1e-12)
+    assert not (work / "est.csv").exists() and list(tmp.iterdir()) == []

@@ -5,8 +5,13 @@ Exchange with a fixed-step explicit Runge-Kutta integrator and no discrete
 state runs in ``engine.c``: sigma points (or Jacobian columns) through every
 stage by the FMU's C function pointers, then the step's linear algebra, with
 no Python between FMI calls; :func:`fmukf.filters.run_filter` runs whole runs
-in it (``fe_run``), handing single rows back to the Python path where they need
-it. Models and filters dispatch to it where it applies
+in it (``fe_run``, with the per-element innovation gate and per-row ``R``),
+handing single rows back to the Python path where they need it. Directional
+derivatives are used only where the load-time probe found them working; an FMU
+with discrete state (whose ``follow`` would matter) keeps the Python path. The
+core writes the isolation breadcrumb (:mod:`fmukf.isolation.breadcrumb`) before
+each FMI call it makes, naming it ``"<FMI function> (compiled filter core)"``,
+and each time it sets, so a crash inside it is named to the call and time. Models and filters dispatch to it where it applies
 (:meth:`fmukf.models.Model.compiled_kernel`, ``Filter.engine_steps`` counts the
 steps it ran); the Python path stays the reference and the fallback, and both
 agree to rounding.
