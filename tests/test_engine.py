@@ -461,3 +461,24 @@ def test_compiled_run_in_chunks_equals_one_call(monkeypatch, crane_me, data):
     assert np.array_equal(whole.means, chunked.means)
     assert np.array_equal(whole.covs, chunked.covs)
     assert np.array_equal(whole.log_likelihood, chunked.log_likelihood)
+
+
+@pytest.mark.parametrize("alg", ALGORITHMS)
+def test_single_compiled_updates_take_each_updates_own_R(monkeypatch, crane_me, data, alg):
+    # Filter.update(..., R=...) on the compiled step: a full R, then another R for the
+    # same measured set (no R block of the first may be reused), then the filter's own
+    t, u, y = data
+    Rs = [np.array([[4e-4, 1e-5], [1e-5, 1e-4]]), [1e-6, 9e-4], None]
+    out = {}
+    for path in ("python", "compiled"):
+        monkeypatch.setenv("FMUKF_ENGINE", "on" if path == "compiled" else "off")
+        f = make_filter(alg, crane_me, x0=X0, P0=[0.1] * 6, Q=Q, R=R)
+        res = [f.update(y[0], u[0], t[0], Rs[0])]
+        for k in (1, 2):
+            res.append(f.step(t[k - 1], t[k], u[k - 1], y[k], u[k], Rs[k]))
+        out[path] = (f, [(r.estimate.mean, r.estimate.cov, r.nis, r.log_likelihood)
+                         for r in res])
+    assert out["compiled"][0].engine_steps == 5 and out["python"][0].engine_steps == 0
+    for a, b in zip(out["python"][1], out["compiled"][1]):
+        for x, z in zip(a, b):
+            assert _rel(x, z) < 1e-10

@@ -234,7 +234,8 @@ def kernel_for(model) -> FmuKernel | None:
 
     It applies to a Model Exchange plant with an explicit Runge-Kutta integrator
     and no discrete state (no event indicators, time events or
-    ``CompletedIntegratorStep`` need), while the core is enabled and builds.
+    ``CompletedIntegratorStep`` need; so ``model.follow`` is a no-op and the
+    compiled loop may skip it), while the core is enabled and builds.
     """
     from fmukf import engine
     from fmukf.integrators.explicit import ExplicitRungeKutta
@@ -247,6 +248,7 @@ def kernel_for(model) -> FmuKernel | None:
         return k
     integ = model.integrator
     if (inst.interface != "me" or model.has_discrete_state
+            or model._snapshot is not None   # follow() would advance it: Python path
             or model.needs_completed_integrator_step or model.nx == 0
             or not isinstance(integ, ExplicitRungeKutta)
             or type(integ)._step is not ExplicitRungeKutta._step):
