@@ -337,11 +337,17 @@ def test_per_output_gate_and_joint_gate(monkeypatch, crane_me, data, alg):
     assert np.flatnonzero(ref.gated[:, 0]).tolist() == [10, 30] and not ref.gated[:, 1].any()
     assert fc.engine_rows == data[0].size
     _assert_runs_equal(ref, fast, 1e-10)
-    # the joint gate is not in the loop: rows go through Filter.update on compiled steps
+    # the joint gate (the NIS of both elements at once): a spike skips the whole sample,
+    # in the compiled loop too; with one output off, the other is tested alone
     (_, ref), (fc, fast) = (_run(monkeypatch, p, crane_me, alg, spiked, gate_mode="joint")
                             for p in ("python", "compiled"))
     assert np.array_equal(ref.gated, np.repeat(expected.any(axis=1, keepdims=True), 2, axis=1))
-    assert fc.engine_rows == 0 and fc.engine_steps >= 2 * (data[0].size - 1) + 1
+    assert fc.engine_rows == data[0].size
+    _assert_runs_equal(ref, fast, 1e-10)
+    (_, ref), (fc, fast) = (_run(monkeypatch, p, crane_me, alg, (t, u, y), gate_mode="joint",
+                                 gate={"s": 1e-6, "phi": False}) for p in ("python", "compiled"))
+    assert np.flatnonzero(ref.gated[:, 0]).tolist() == [10, 30] and not ref.gated[:, 1].any()
+    assert fc.engine_rows == data[0].size
     _assert_runs_equal(ref, fast, 1e-10)
 
 

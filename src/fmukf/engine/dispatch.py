@@ -12,8 +12,8 @@ again) and a per-update ``R`` work on single steps unchanged.
 
 :func:`fused_run` gives the same kernel for whole runs of
 :func:`~fmukf.filters.run_filter` (``fe_run``), which does the per-element gate
-(thresholds from :class:`~fmukf.filters.gating.InnovationGate`) and per-row ``R``
-in C; a joint gate keeps run_filter's rows on the single-step calls.
+and the joint gate (thresholds from :class:`~fmukf.filters.gating.InnovationGate`,
+computed once) and per-row ``R`` in C.
 """
 
 from __future__ import annotations
@@ -59,8 +59,7 @@ class FilterKernel:
             self._Wm, self._Wc, self._gamma = const(pts.Wm), const(pts.Wc), float(pts.gamma)
         self._lower, self._upper = const(filt.lower), const(filt.upper)
         self._R = const(filt.R)
-        gate = filt.gate
-        self._gate = const(gate._element_limits) if gate.active else None
+        self._gate, self._joint = self._gate_table(filt.gate, const)
         self._has_bounds = bool(filt._has_bounds)
         self.mean_in, self._mean_in = _buffer(nx)
         self.PL_in, self._PL_in = _buffer((nx, nx))
@@ -73,6 +72,23 @@ class FilterKernel:
         self.z_out, self._z_out = _buffer(max(ny, 1))
         self.stats, self._stats = _buffer(2)
         self._per_mask: dict[bytes, tuple] = {}
+
+    @staticmethod
+    def _gate_table(gate, const) -> tuple[int | None, int]:
+        """``fe_run``'s gate argument (pointer or None) and its joint flag.
+
+        Element mode: the per-output chi2(1) limits. Joint mode: the probabilities
+        ``p`` (NaN: no gate), then ``T[d - 1, j] = chi2.isf(p_j, d)`` for ``d = 1 .. ny``.
+        """
+        if not gate.active:
+            return None, 0
+        if gate.mode == "element":
+            return const(gate._element_limits), 0
+        p = gate.probabilities
+        ny = p.shape[0]
+        T = np.array([[gate.threshold(d, float(pj)) if np.isfinite(pj) else np.nan
+                       for pj in p] for d in range(1, ny + 1)])
+        return const(np.concatenate([p, T.reshape(-1)])), 1
 
     def _load(self, est, u) -> bool:
         """Arguments into the buffers; False once the model's instance is gone (closed)."""
@@ -149,7 +165,8 @@ class FilterKernel:
         args = (times.ctypes.data, u_ptr, Y.ctypes.data, *pts, self._Q, self._Qs, self._R,
                 getattr(f, "joseph", True), k.jacobian_route, k.output_route,
                 self._mean_in, self._PL_in, *ptr, dof32.ctypes.data, loglik.ctypes.data,
-                None if R_rows is None else R_rows.ctypes.data, self._gate, gated.ctypes.data)
+                None if R_rows is None else R_rows.ctypes.data, self._gate, gated.ctypes.data,
+                self._joint)
         done = k0
         while done < K:   # in chunks, so that Ctrl-C (checked between them) stops a long run
             stop = min(K, done + RUN_CHUNK)
@@ -217,14 +234,11 @@ def fused_run(filt) -> FilterKernel | None:
     Only while the shared filter base has exactly the options the compiled loop
     implements (bounds, repair, t0, gate, gate_mode): a new common option turns the
     loop off until it learns it, and rows go through ``Filter.update`` (still on
-    the compiled single steps). The joint gate (``gate_mode="joint"``) is not in the
-    loop either: its NIS test of a subset runs in Python per row.
+    the compiled single steps).
     """
     from fmukf.filters.base import Filter
 
     if Filter.common_options != ("bounds", "repair", "t0", "gate", "gate_mode"):
-        return None
-    if filt.gate.active and filt.gate.mode != "element":
         return None
     return filt._compiled()
 

@@ -922,6 +922,54 @@ static void R_block(int ny, int mm, const int *idx, const double *R, const doubl
             Rm[i * mm + j] = r ? (i == j ? r[idx[i]] : 0.0) : R[idx[i] * ny + idx[j]];
 }
 
+/* S_ii = sum_q Ls_iq^2, row i of the m x m factor */
+static double row_sq(int mm, const double *Ls, int i) {
+    double s = 0.0;
+    int q;
+    for (q = 0; q < mm; q++) s += Ls[i * mm + q] * Ls[i * mm + q];
+    return s;
+}
+
+/* The joint gate of fmukf.filters.gating (gate_mode "joint"): the measured elements
+ * with a gate (p_j finite; gate = [p (ny), T (ny x ny)], T[d-1][j] = chi2.isf(p_j, d))
+ * are tested together, NIS of their innovations under their block of S against the
+ * chi2(d) limit at the smallest of their p. Marks flag[i] = 1 for the measured
+ * elements (of mm) to skip and returns 1 when the test failed, else 0. */
+static int joint_reject(int ny, int mm, const int *idx, const double *y, const double *z,
+                        const double *Ls, const double *gate, double *flag) {
+    const double *p = gate, *T = gate + ny;
+    int sub[mm > 0 ? mm : 1], ns = 0, jmin = -1, a, b, q, fail = 0;
+    double stat = 0.0;
+    for (a = 0; a < mm; a++) {
+        flag[a] = 0.0;
+        if (p[idx[a]] == p[idx[a]]) {
+            sub[ns++] = a;
+            if (jmin < 0 || p[idx[a]] < p[jmin]) jmin = idx[a];
+        }
+    }
+    if (ns == 0) return 0;
+    {
+        double S[ns * ns], L[ns * ns], w[ns];
+        for (a = 0; a < ns; a++)
+            for (b = 0; b < ns; b++) {
+                double v = 0.0;
+                for (q = 0; q < mm; q++) v += Ls[sub[a] * mm + q] * Ls[sub[b] * mm + q];
+                S[a * ns + b] = v;
+            }
+        if (chol(ns, S, L)) {
+            stat = INFINITY;
+        } else {
+            for (a = 0; a < ns; a++) w[a] = y[idx[sub[a]]] - z[idx[sub[a]]];
+            solve_lower(ns, L, w);
+            for (a = 0; a < ns; a++) stat += w[a] * w[a];
+        }
+    }
+    fail = !(stat <= T[(size_t)(ns - 1) * ny + jmin]);
+    if (fail)
+        for (a = 0; a < ns; a++) flag[sub[a]] = 1.0;
+    return fail;
+}
+
 /* fmukf.filters.run_filter's loop without Python between rows: row 0 (when k0 == 0) is an
  * update only, row k > 0 predicts from t[k-1] with U[k-1] then updates with Y[k] (NaN: not
  * measured), the means clipped into the bounds after each. Each row's posterior mean, its
@@ -936,14 +984,15 @@ static void R_block(int ny, int mm, const int *idx, const double *R, const doubl
  * then diag(Rrows[k])). gate (ny, or NULL: no gate) holds the innovation gate's per-output
  * chi2(1) limits (INFINITY: not gated), the element test of fmukf.filters.gating: a
  * measured element with !(nu_i^2 <= gate_i S_ii) is skipped, the update redone without
- * it, its innovation and S_ii kept, and gated[k * ny + i] set (0 or 1). */
+ * it, its innovation and S_ii kept, and gated[k * ny + i] set (0 or 1). joint != 0: gate
+ * holds the joint gate's probabilities and limits instead (joint_reject). */
 FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const double *t,
                   const double *U, const double *Y, const double *Wm, const double *Wc,
                   double gamma, const double *Q, const double *Qs, const double *R, int joseph,
                   int jac_route, int out_route, double *mean, double *PL, double *means,
                   double *covs, double *outs, double *innov, double *Sout, double *nis, int *dof,
                   double *loglik, const double *Rrows, const double *gate,
-                  unsigned char *gated) {
+                  unsigned char *gated, int joint) {
     const int n = m->nx, ny = m->ny, nu = m->nu;
     const double log2pi = log(2.0 * 3.14159265358979323846);
     double *x1 = malloc(sizeof(double) * n), *P1 = malloc(sizeof(double) * n * n);
@@ -951,10 +1000,11 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
     double *F = malloc(sizeof(double) * n * n), *z = malloc(sizeof(double) * (ny + 1));
     double *Rm = malloc(sizeof(double) * (ny * ny + 1)), *Rs = malloc(sizeof(double) * (ny * ny + 1));
     double *Ls = malloc(sizeof(double) * (ny * ny + 1)), stats[2];
+    double *jw = malloc(sizeof(double) * (ny + 1));
     int *mask = malloc(sizeof(int) * (ny + 1)), *idx = malloc(sizeof(int) * (ny + 1));
     int k, i, j, rc = FE_OK;
     m->err_kind = FE_OK;
-    if (!x1 || !P1 || !x2 || !P2 || !F || !z || !Rm || !Rs || !Ls || !mask || !idx) {
+    if (!x1 || !P1 || !x2 || !P2 || !F || !z || !Rm || !Rs || !Ls || !mask || !idx || !jw) {
         rc = m->err_kind = FE_NOMEM;
         k = k0;
         goto done;
@@ -990,19 +1040,23 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
                 : fe_ekf_update(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, joseph,
                                 out_route, x2, P2, z, Ls, stats);
             if (rc || pass > 0 || !gate) break;
-            for (i = 0; i < mm; i++) {
-                const double v = y[idx[i]] - z[idx[i]];
-                double s = 0.0;
-                int q;
-                for (q = 0; q < mm; q++) s += Ls[i * mm + q] * Ls[i * mm + q];
-                if (!(v * v <= gate[idx[i]] * s)) {
-                    mask[idx[i]] = 0;
-                    gated[(size_t)k * ny + idx[i]] = 1;
-                    innov[(size_t)k * ny + idx[i]] = v;
-                    Sk[idx[i] * ny + idx[i]] = s;
-                    ng++;
+            if (joint) {
+                if (joint_reject(ny, mm, idx, y, z, Ls, gate, jw)) ng = mm;
+            } else {
+                for (i = 0; i < mm; i++) {
+                    const double v = y[idx[i]] - z[idx[i]];
+                    jw[i] = !(v * v <= gate[idx[i]] * row_sq(mm, Ls, i)) ? 1.0 : 0.0;
+                    ng += jw[i] != 0.0;
                 }
             }
+            for (i = 0; i < mm && ng; i++) {
+                if (jw[i] == 0.0) continue;
+                gated[(size_t)k * ny + idx[i]] = 1;
+                innov[(size_t)k * ny + idx[i]] = y[idx[i]] - z[idx[i]];
+                Sk[idx[i] * ny + idx[i]] = row_sq(mm, Ls, i);
+            }
+            for (i = 0; i < mm && ng; i++)
+                if (jw[i] != 0.0) mask[idx[i]] = 0;
             if (ng == 0) break;
             mm = measured(ny, mask, idx);
         }
@@ -1037,7 +1091,7 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
     }
 done:
     free(x1); free(P1); free(x2); free(P2); free(F); free(z); free(Rm); free(Rs); free(Ls);
-    free(mask); free(idx);
+    free(mask); free(idx); free(jw);
     (void)rc;
     return k;
 }

@@ -55,7 +55,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "fe_ekf_update": [P, P, P, I, P, D, P, P, P, P, I, I, P, P, P, P, P],
         "fe_output": [P, P, P, D, P],
         "fe_run": [P, I, I, I, I, P, P, P, P, P, D, P, P, P, I, I, I, P, P, P, P, P, P, P, P, P,
-                   P, P, P, P],
+                   P, P, P, P, I],
     }
     for name, args in sig.items():
         fn = getattr(lib, name)
