@@ -223,9 +223,12 @@ def test_ctrl_c_stops_cleanly_with_nothing_written(work):
     long["time"] = np.arange(n) * 0.05
     write_csv(work / "long.csv", long)
     before = digest(work)
+    # on the Python path (the compiled core would finish these rows within the wait;
+    # it runs them in chunks between which the same KeyboardInterrupt is raised)
+    env = dict(os.environ, FMUKF_ENGINE="off")
     proc = subprocess.Popen([sys.executable, "-m", "fmukf", "run", "filter.toml", "long.csv",
                              "-o", "est.csv"], cwd=work, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, env=env)
     time.sleep(4.0)                             # past start-up, inside the filter loop
     assert proc.poll() is None, proc.communicate()
     proc.send_signal(signal.SIGINT)

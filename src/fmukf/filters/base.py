@@ -108,6 +108,8 @@ class Correction(NamedTuple):
     """``(ny,)`` predicted output (all outputs, measured or not)"""
     innovation_chol: np.ndarray
     """``(m, m)`` lower Cholesky factor of the innovation covariance ``S``"""
+    nis_and_log_det: tuple[float, float] | None = None
+    """``(NIS, log det S)`` where the filter computed them already (the compiled core)"""
 
 
 class Filter(ABC):
@@ -147,6 +149,10 @@ class Filter(ABC):
 
     name: ClassVar[str] = ""
     options: ClassVar[tuple[str, ...]] = ()
+    engine_steps: int = 0
+    """predicts and updates run by the compiled core (:mod:`fmukf.engine`)"""
+    engine_rows: int = 0
+    """rows of :func:`~fmukf.filters.run_filter` run whole by the core's loop (``fe_run``)"""
     common_options: ClassVar[tuple[str, ...]] = ("bounds", "repair", "t0", "gate", "gate_mode")
 
     def __init__(self, model: Model, x0, P0: CovarianceLike, Q: CovarianceLike, R: CovarianceLike,
@@ -181,6 +187,7 @@ class Filter(ABC):
             raise ValueError(f"x0: state {model.state_names[bad]!r} = {x0[bad]} lies outside its "
                              f"bounds [{self.lower[bad]}, {self.upper[bad]}]")
         self._R_sqrt_cache: dict[bytes, np.ndarray] = {}
+        self._R_block_cache: dict[bytes, np.ndarray] = {}
         self._R_key: bytes | None = None
         self._t = float(t0)
         self._u = np.zeros(model.nu) if model.nu == 0 else None
@@ -258,18 +265,25 @@ class Filter(ABC):
                                 self.estimate, gated)
         nu = y[mask] - corr.predicted_output[mask]
         Ls = corr.innovation_chol
-        w = whiten(Ls, nu)
-        nis = float(w @ w)
-        loglik = -0.5 * (nis + m * _LOG_2PI + log_det_from_chol(Ls))
+        if corr.nis_and_log_det is None:
+            w = whiten(Ls, nu)
+            nis, log_det = float(w @ w), log_det_from_chol(Ls)
+        else:
+            nis, log_det = corr.nis_and_log_det
+        loglik = -0.5 * (nis + m * _LOG_2PI + log_det)
         innovation[mask] = nu
-        S_full[np.ix_(mask, mask)] = Ls @ Ls.T
+        if m == ny:
+            S_full = Ls @ Ls.T
+        else:
+            S_full[np.ix_(mask, mask)] = Ls @ Ls.T
         self._set(self._clip_mean(corr.estimate), u, t)
         return UpdateResult(t, ~np.isnan(y), corr.predicted_output, innovation, S_full, nis, m,
                             loglik, self.estimate, gated)
 
     def _correct_masked(self, y, mask, R_full, R_key, u, t) -> Correction:
         self._R_key = R_key
-        return self._correct(self._est, y, mask, R_full[np.ix_(mask, mask)], u, t)
+        R_m = self._R_block(mask) if R_key is None else R_full[np.ix_(mask, mask)]
+        return self._correct(self._est, y, mask, R_m, u, t)
 
     def step(self, t0: float, t1: float, u, y, u1=None, R: CovarianceLike | None = None
              ) -> UpdateResult:
@@ -317,7 +331,11 @@ class Filter(ABC):
         """Model outputs at the current mean, ``h(mean, u, t)`` with the last input and time."""
         if self._output_cache is None or self._output_cache[0] is not self._est:
             u = self._u if self._u is not None else np.zeros(self.model.nu)
-            self._output_cache = (self._est, self.model.output(self._est.mean, u, self._t))
+            fast = self._compiled()
+            y = None if fast is None else fast.output(self._est.mean, u, self._t)
+            if y is None:
+                y = self.model.output(self._est.mean, u, self._t)
+            self._output_cache = (self._est, y)
         return self._output_cache[1]
 
     # ---- hooks ------------------------------------------------------------------
@@ -335,6 +353,16 @@ class Filter(ABC):
         """Posterior given the measured elements ``y[mask]`` (``R_m`` their noise covariance)."""
 
     # ---- helpers for subclasses ------------------------------------------------
+    def _compiled(self):
+        """The compiled core's steps for this filter (resolved once), or ``None``."""
+        try:
+            return self._engine
+        except AttributeError:
+            from fmukf.engine.dispatch import filter_kernel
+
+            self._engine = filter_kernel(self)
+            return self._engine
+
     def _factor(self, P: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
         """``(P, L)``, ``P = L L^T``, repairing ``P`` first if asked to; else raise."""
         try:
@@ -356,6 +384,16 @@ class Filter(ABC):
             return self._factor(L @ L.T, what)[1]
         raise CovarianceError(f"{what}: square-root factor is singular "
                               f"(smallest diagonal entry {float(np.min(np.abs(d))):.3e})")
+
+    def _R_block(self, mask: np.ndarray) -> np.ndarray:
+        """``R`` over the measured outputs (read-only), cached per mask."""
+        key = mask.tobytes()
+        R_m = self._R_block_cache.get(key)
+        if R_m is None:
+            R_m = self.R[np.ix_(mask, mask)]
+            R_m.flags.writeable = False
+            self._R_block_cache[key] = R_m
+        return R_m
 
     def _R_sqrt(self, mask: np.ndarray, R_m: np.ndarray) -> np.ndarray:
         """A square root of the measured outputs' noise block, cached per mask."""
@@ -431,7 +469,7 @@ class Filter(ABC):
         if u.shape[0] != model.nu:
             raise ValueError(f"input u must have {model.nu} elements "
                              f"({', '.join(model.input_names) or 'none'}), got {u.shape[0]}")
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             bad = int(np.flatnonzero(~np.isfinite(u))[0])
             raise ValueError(f"input {model.input_names[bad]!r} must be finite, got {u[bad]}")
         return u
@@ -442,7 +480,7 @@ class Filter(ABC):
         if y.shape[0] != model.ny:
             raise ValueError(f"measurement y must have {model.ny} elements "
                              f"({', '.join(model.output_names)}), got {y.shape[0]}")
-        if np.any(np.isinf(y)):
+        if np.isinf(y).any():
             bad = int(np.flatnonzero(np.isinf(y))[0])
             raise ValueError(f"measurement of output {model.output_names[bad]!r} is infinite; "
                              f"use NaN for 'not measured'")

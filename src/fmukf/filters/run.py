@@ -142,8 +142,20 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None) -> FilterRun
     loglik = np.empty(K)
     gated = np.zeros((K, ny), dtype=bool)
     R_diag = np.diag(filter.R)
-    for k in range(K):
-        r = None if Rk is None else np.where(np.isnan(Rk[k]), R_diag, Rk[k])
+    R_rows = None if Rk is None else np.where(np.isnan(Rk), R_diag, Rk)
+    fast = _fused(filter)
+    if fast is not None:
+        times, U, Y = (np.ascontiguousarray(a, dtype=float) for a in (times, U, Y))
+        if R_rows is not None:
+            R_rows = np.ascontiguousarray(R_rows)
+    record = (means, covs, outputs, innovations, S, nis, dof, loglik, gated)
+    k = 0
+    while k < K:
+        if fast is not None:   # the compiled core runs rows until one needs the Python path
+            k = fast.run_rows(k, times, U, Y, R_rows, record)
+            if k == K:
+                break
+        r = None if R_rows is None else R_rows[k]
         if k == 0:
             res = filter.update(Y[0], U[0], times[0], r)
         else:
@@ -154,6 +166,14 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None) -> FilterRun
         innovations[k], S[k] = res.innovation, res.innovation_cov
         nis[k], dof[k], loglik[k] = res.nis, res.nis_dof, res.log_likelihood
         gated[k] = res.gated
+        k += 1
     stds = np.sqrt(np.einsum("kii->ki", covs))
     return FilterRun(times, means, covs, stds, outputs, innovations, S, nis, dof, loglik,
                      model.state_names, model.output_names, gated)
+
+
+def _fused(filter: Filter):
+    """The compiled core's whole-run loop for ``filter`` (:mod:`fmukf.engine`), or ``None``."""
+    from fmukf.engine.dispatch import fused_run
+
+    return fused_run(filter)

@@ -77,6 +77,37 @@ class MerweScaledSigmaPoints:
     def num_sigmas(self) -> int:
         return 2 * self.n + 1
 
+    def centered_moments(self, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(mean, D)`` of transformed points ``Y`` (``(2n + 1, m)``), centered on ``Y_0``::
+
+            dm = sum_(i >= 1) Wm_i (Y_i - Y_0),   mean = Y_0 + dm,   D_i = (Y_i - Y_0) - dm
+
+        (equal to ``sum Wm_i Y_i`` and ``Y_i - mean`` since the weights sum to one): a
+        state far from zero keeps its digits, and a small ``alpha`` (``|Wm_0|`` about
+        ``1 / alpha^2``) loses none to cancellation. The sum runs over the points in
+        order (a reduction over rows), so the compiled core (:mod:`fmukf.engine`)
+        rounds it alike.
+        """
+        Y = np.asarray(Y, dtype=float)
+        dY = Y - Y[0]
+        dm = (self.Wm[1:, None] * dY[1:]).sum(axis=0)
+        return Y[0] + dm, dY - dm
+
+    def cov_of(self, D: np.ndarray, E: np.ndarray | None = None) -> np.ndarray:
+        """Weighted cross-moment ``sum Wc_i D_i E_i^T`` of deviations ``D``, ``E`` (``E = D``).
+
+        The sum runs over the points in order, like :meth:`centered_moments`: ``Wc_0`` of
+        about ``-1/alpha^2`` makes the result sensitive to the order of rounding,
+        and the compiled core (:mod:`fmukf.engine`) sums alike.
+        """
+        D = np.asarray(D, dtype=float)
+        E = D if E is None else np.asarray(E, dtype=float)
+        Wc = self.Wc
+        P = Wc[0] * np.outer(D[0], E[0])
+        for i in range(1, Wc.shape[0]):
+            P += Wc[i] * np.outer(D[i], E[i])
+        return P
+
     def sigma_points(self, mean: np.ndarray, chol: np.ndarray) -> np.ndarray:
         """``(2n + 1, n)`` points around ``mean`` for covariance ``chol @ chol.T``."""
         D = self.gamma * np.asarray(chol, dtype=float).T

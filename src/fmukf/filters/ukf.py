@@ -75,28 +75,27 @@ class UKF(Filter):
         return self._clip_points(self.points.sigma_points(est.mean, self._chol(est, where)))
 
     def _predict(self, est, u, t0, t1):
+        fast = self._compiled()
+        if fast is not None and (prior := fast.predict(est, u, t0, t1)) is not None:
+            return prior
         where = self._where("predict", t0, t1)
         X = self._sigma_points(est, where)
         Y = self._check_propagated(self.model.propagate(X, u, t0, t1), X, t1)
-        x1, D = self._centered_moments(Y)
+        x1, D = self.points.centered_moments(Y)
         return self._moments_to_estimate(x1, D, self.Q_sqrt, self.Q,
                                          f"{where}: predicted covariance")
 
-    def _centered_moments(self, Y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(sum Wm_i Y_i, Y - mean)`` formed from the differences ``Y_i - Y_0``."""
-        dY = Y - Y[0]
-        dm = self.points.Wm @ dY
-        return Y[0] + dm, dY - dm
-
     def _correct(self, est, y, mask, R_m, u, t):
+        fast = self._compiled()
+        if fast is not None and (corr := fast.correct(est, y, mask, R_m, u, t)) is not None:
+            return corr
         where = self._where("update", t)
         X = self._sigma_points(est, where)
         Z = np.asarray(self.model.output(X, u, t), dtype=float)
-        Wc = self.points.Wc
-        z, DZ = self._centered_moments(Z)
+        z, DZ = self.points.centered_moments(Z)
         Dz = DZ[:, mask]
         Dx = X - est.mean
-        Pxz = (Wc[:, None] * Dx).T @ Dz
+        Pxz = self.points.cov_of(Dx, Dz)
         Ls = self._innovation_chol(Dz, mask, R_m, f"{where}: innovation covariance")
         K = chol_solve_right(Pxz, Ls)
         x = est.mean + K @ (y[mask] - z[mask])
@@ -110,12 +109,12 @@ class UKF(Filter):
 
     def _moments_to_estimate(self, mean, D, noise_sqrt, noise, what) -> GaussianEstimate:
         """``N(mean, sum Wc_i D_i D_i^T + noise)``."""
-        P = symmetrize((self.points.Wc[:, None] * D).T @ D + noise)
+        P = symmetrize(self.points.cov_of(D) + noise)
         P, _ = self._factor(P, what)
         return GaussianEstimate(mean, P)
 
     def _innovation_chol(self, Dz, mask, R_m, what) -> np.ndarray:
-        S = symmetrize((self.points.Wc[:, None] * Dz).T @ Dz + R_m)
+        S = symmetrize(self.points.cov_of(Dz) + R_m)
         return self._factor(S, what)[1]
 
     def _posterior(self, est: GaussianEstimate, x, K, Ls, Dx, Dz, R_sqrt, what) -> GaussianEstimate:

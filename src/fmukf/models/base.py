@@ -119,6 +119,14 @@ class Model(ABC):
         """``(y, H)`` with ``H = d h / d x`` (default: finite differences, one batch)."""
         return fd_output_jacobian(self, x, u, t, method=method)
 
+    def compiled_kernel(self):
+        """The compiled core bound to this model (:mod:`fmukf.engine`), or ``None``.
+
+        Filters run whole steps through it where it applies; a backend that has
+        none keeps the Python path.
+        """
+        return None
+
     def follow(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float) -> None:
         """Carry the model's own hidden state (an FMU's discrete state) along the filter's
         mean ``x``, predicted from ``t0`` to ``t1`` with ``u`` held. Filters call it after

@@ -420,6 +420,12 @@ class FmuMEModel(FmuPlant):
         H = inst.directional_jacobian(self._output_refs, self._state_refs)
         return y, H
 
+    def compiled_kernel(self):
+        """The compiled core on this instance (explicit RK, no discrete state), else ``None``."""
+        from fmukf.engine.kernel import kernel_for
+
+        return kernel_for(self)
+
     def _place(self, x: np.ndarray, u: np.ndarray, t: float) -> None:
         """Instance at ``(t, x, u)`` as a batch member sees it: for an FMU with discrete
         state, from the reference FMU state plus the event iteration at ``(t, x)``."""

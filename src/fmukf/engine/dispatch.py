@@ -1,0 +1,257 @@
+"""Filters' side of the compiled core: one call per predict or update where it applies.
+
+:func:`filter_kernel` gives a stock filter (:class:`~fmukf.filters.UKF`,
+:class:`~fmukf.filters.SquareRootUKF`, :class:`~fmukf.filters.EKF`,
+:class:`~fmukf.filters.SquareRootEKF`) whose model has a compiled kernel a
+:class:`FilterKernel`; the filter's ``_predict`` / ``_correct`` ask it first and
+take the Python path when it answers ``None`` (no kernel, or numerical trouble
+the Python path then reports or repairs). The measured elements arrive as the
+``mask`` the filter base computed, so the innovation gate of
+:meth:`~fmukf.filters.base.Filter.update` (which narrows the mask and corrects
+again) and a per-update ``R`` work on single steps unchanged.
+
+:func:`fused_run` gives the same kernel for whole runs of
+:func:`~fmukf.filters.run_filter` (``fe_run``), which does the per-element gate
+and the joint gate (thresholds from :class:`~fmukf.filters.gating.InnovationGate`,
+computed once) and per-row ``R`` in C.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fmukf.filters.base import Correction
+from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate
+
+
+RUN_CHUNK = 256
+"""Rows per ``fe_run`` call: Python checks for signals (Ctrl-C) between the calls."""
+
+
+def _buffer(shape, dtype=float) -> tuple[np.ndarray, int]:
+    a = np.zeros(shape, dtype=dtype)
+    return a, a.ctypes.data
+
+
+class FilterKernel:
+    """The compiled steps of one filter on one model's :class:`~fmukf.engine.kernel.FmuKernel`.
+
+    Arguments go in and results come out through buffers allocated once, so a
+    step costs one ctypes call and a few array copies.
+    """
+
+    def __init__(self, filt, kernel) -> None:
+        self.filter = filt
+        self.kernel = kernel
+        self.sqrt_form = filt.name.endswith("-sr")
+        self.unscented = filt.name.startswith("ukf")
+        nx, ny, nu = filt.model.nx, filt.model.ny, filt.model.nu
+        self._keep = []
+
+        def const(a):
+            a = np.ascontiguousarray(a, dtype=float)
+            self._keep.append(a)
+            return a.ctypes.data
+
+        self._Q, self._Qs = const(filt.Q), const(filt.Q_sqrt)
+        if self.unscented:
+            pts = filt.points
+            self._Wm, self._Wc, self._gamma = const(pts.Wm), const(pts.Wc), float(pts.gamma)
+        self._lower, self._upper = const(filt.lower), const(filt.upper)
+        self._R = const(filt.R)
+        self._gate, self._joint = self._gate_table(filt.gate, const)
+        self._has_bounds = bool(filt._has_bounds)
+        self.mean_in, self._mean_in = _buffer(nx)
+        self.PL_in, self._PL_in = _buffer((nx, nx))
+        self.u_in, self._u_in = _buffer(max(nu, 1))
+        self.y_in, self._y_in = _buffer(max(ny, 1))
+        self.mask_in, self._mask_in = _buffer(max(ny, 1), np.int32)
+        self.mean_out, self._mean_out = _buffer(nx)
+        self.PL_out, self._PL_out = _buffer((nx, nx))
+        self.F_out, self._F_out = _buffer((nx, nx))
+        self.z_out, self._z_out = _buffer(max(ny, 1))
+        self.stats, self._stats = _buffer(2)
+        self._per_mask: dict[bytes, tuple] = {}
+
+    @staticmethod
+    def _gate_table(gate, const) -> tuple[int | None, int]:
+        """``fe_run``'s gate argument (pointer or None) and its joint flag.
+
+        Element mode: the per-output chi2(1) limits. Joint mode: the probabilities
+        ``p`` (NaN: no gate), then ``T[d - 1, j] = chi2.isf(p_j, d)`` for ``d = 1 .. ny``.
+        """
+        if not gate.active:
+            return None, 0
+        if gate.mode == "element":
+            return const(gate._element_limits), 0
+        p = gate.probabilities
+        ny = p.shape[0]
+        T = np.array([[gate.threshold(d, float(pj)) if np.isfinite(pj) else np.nan
+                       for pj in p] for d in range(1, ny + 1)])
+        return const(np.concatenate([p, T.reshape(-1)])), 1
+
+    def _load(self, est, u) -> bool:
+        """Arguments into the buffers; False once the model's instance is gone (closed)."""
+        k = self.kernel
+        if k._model._inst is not k._inst:
+            return False
+        k.use_bounds(self, self._lower, self._upper, self._has_bounds)
+        self.mean_in[:] = est.mean
+        self.PL_in[:] = est.chol if self.sqrt_form else est.cov
+        self.u_in[:u.shape[0]] = u
+        return True
+
+    def _estimate(self):
+        if self.sqrt_form:
+            return SqrtGaussianEstimate(self.mean_out, self.PL_out)
+        return GaussianEstimate(self.mean_out, self.PL_out)
+
+    def predict(self, est, u, t0: float, t1: float):
+        """The prior at ``t1``, or ``None`` to take the Python path."""
+        if not self._load(est, u):
+            return None
+        k = self.kernel
+        if self.unscented:
+            ok = k.ukf_predict(self._mean_in, self._PL_in, self.sqrt_form, self._u_in, t0, t1,
+                               self._Wm, self._Wc, self._gamma, self._Q, self._Qs,
+                               self._mean_out, self._PL_out)
+        else:
+            ok = k.ekf_predict(self._mean_in, self._PL_in, self.sqrt_form, self._u_in, t0, t1,
+                               k.jacobian_route, self._Q, self._Qs, self._mean_out,
+                               self._PL_out, self._F_out)
+        if not ok:
+            return None
+        self.filter.engine_steps += 1
+        return self._estimate()
+
+    def output(self, x, u, t: float):
+        """``h(x, u, t)`` for one state, or ``None`` to take the Python path."""
+        if self.kernel._model._inst is not self.kernel._inst:
+            return None
+        self.mean_in[:] = x
+        self.u_in[:u.shape[0]] = u
+        if not self.kernel.output(self._mean_in, self._u_in, t, self._z_out):
+            return None
+        return self.z_out[:self.filter.model.ny].copy()
+
+    def run_rows(self, k0: int, times, U, Y, R_rows, rec) -> int:
+        """Rows ``k0 ..`` of :func:`~fmukf.filters.run_filter` in one compiled call.
+
+        ``R_rows`` ``(K, ny)``: each row's measurement variances, or ``None`` (the
+        filter's ``R``). ``rec`` holds run_filter's result arrays (means, covs,
+        outputs, innovations, innovation covariances, nis, dof, log-likelihoods,
+        gated), filled row by row. Returns the first row not done; the filter then
+        holds the estimate before it, so the Python path can redo that row (and
+        raise or repair as it always does).
+        """
+        f, k = self.filter, self.kernel
+        if not self._load(f._est, np.zeros(0)):
+            return k0
+        K = times.shape[0]
+        if R_rows is not None:   # a non-positive variance: the Python path refuses that row
+            bad = np.flatnonzero(~np.all(R_rows[k0:] > 0.0, axis=1))
+            if bad.size:
+                K = k0 + int(bad[0])
+                if K == k0:
+                    return k0
+        means, covs, outputs, innovations, S, nis, dof, loglik, gated = rec
+        dof32 = np.zeros(K, dtype=np.int32)
+        u_ptr = U.ctypes.data
+        if self.unscented:
+            pts = (self._Wm, self._Wc, self._gamma)
+        else:
+            pts = (None, None, 0.0)
+        ptr = [a.ctypes.data for a in (means, covs, outputs, innovations, S, nis)]
+        args = (times.ctypes.data, u_ptr, Y.ctypes.data, *pts, self._Q, self._Qs, self._R,
+                getattr(f, "joseph", True), k.jacobian_route, k.output_route,
+                self._mean_in, self._PL_in, *ptr, dof32.ctypes.data, loglik.ctypes.data,
+                None if R_rows is None else R_rows.ctypes.data, self._gate, gated.ctypes.data,
+                self._joint)
+        done = k0
+        while done < K:   # in chunks, so that Ctrl-C (checked between them) stops a long run
+            stop = min(K, done + RUN_CHUNK)
+            done = k.run(0 if self.unscented else 1, self.sqrt_form, done, stop, *args)
+            if done < stop:
+                break
+        dof[k0:done] = dof32[k0:done]
+        if done > k0:
+            f.engine_steps += 2 * (done - k0) - (1 if k0 == 0 else 0)
+            f.engine_rows += done - k0
+            est = self._estimate_from(self.mean_in, self.PL_in)
+            f._set(est, U[done - 1].copy(), float(times[done - 1]))
+            f._output_cache = (est, outputs[done - 1].copy())
+        return done
+
+    def _estimate_from(self, mean, PL):
+        if self.sqrt_form:
+            return SqrtGaussianEstimate(mean, PL)
+        return GaussianEstimate(mean, PL)
+
+    def _mask_buffers(self, mask, R_m):
+        """``(R_m, R^(1/2), Ls)`` buffers and pointers for this measured set, made once
+        (per update where the update has its own ``R``)."""
+        key = mask.tobytes()
+        per_update = self.filter._R_key is not None
+        got = None if per_update else self._per_mask.get(key)
+        if got is None:
+            Rm = np.ascontiguousarray(R_m, dtype=float)
+            Rs = np.ascontiguousarray(self.filter._R_sqrt(mask, R_m), dtype=float)
+            Ls = np.zeros(Rm.shape)
+            got = (Rm, Rs, Ls, Rm.ctypes.data, Rs.ctypes.data, Ls.ctypes.data)
+            if not per_update:
+                self._per_mask[key] = got
+        return got
+
+    def correct(self, est, y, mask, R_m, u, t: float):
+        """The :class:`~fmukf.filters.base.Correction`, or ``None`` to take the Python path."""
+        if not self._load(est, u):
+            return None
+        k = self.kernel
+        ny = y.shape[0]
+        self.y_in[:ny] = y
+        self.mask_in[:ny] = mask
+        Rm, Rs, Ls, pRm, pRs, pLs = self._mask_buffers(mask, R_m)
+        if self.unscented:
+            ok = k.ukf_update(self._mean_in, self._PL_in, self.sqrt_form, self._u_in, t,
+                              self._y_in, self._mask_in, pRm, pRs, self._Wm, self._Wc,
+                              self._gamma, self._mean_out, self._PL_out, self._z_out, pLs,
+                              self._stats)
+        else:
+            ok = k.ekf_update(self._mean_in, self._PL_in, self.sqrt_form, self._u_in, t,
+                              self._y_in, self._mask_in, pRm, pRs,
+                              getattr(self.filter, "joseph", True), k.output_route,
+                              self._mean_out, self._PL_out, self._z_out, pLs, self._stats)
+        if not ok:
+            return None
+        self.filter.engine_steps += 1
+        return Correction(self._estimate(), self.z_out[:ny].copy(), Ls.copy(),
+                          (float(self.stats[0]), float(self.stats[1])))
+
+
+def fused_run(filt) -> FilterKernel | None:
+    """The kernel for a whole :func:`~fmukf.filters.run_filter` loop, or ``None``.
+
+    Only while the shared filter base has exactly the options the compiled loop
+    implements (bounds, repair, t0, gate, gate_mode): a new common option turns the
+    loop off until it learns it, and rows go through ``Filter.update`` (still on
+    the compiled single steps).
+    """
+    from fmukf.filters.base import Filter
+
+    if Filter.common_options != ("bounds", "repair", "t0", "gate", "gate_mode"):
+        return None
+    return filt._compiled()
+
+
+def filter_kernel(filt) -> FilterKernel | None:
+    """A :class:`FilterKernel` for a stock filter whose model has a compiled kernel, else ``None``."""
+    from fmukf.filters.ekf import EKF, SquareRootEKF
+    from fmukf.filters.sigma_points import MerweScaledSigmaPoints
+    from fmukf.filters.ukf import UKF, SquareRootUKF
+
+    if type(filt) not in (UKF, SquareRootUKF, EKF, SquareRootEKF):
+        return None
+    if isinstance(filt, UKF) and type(filt.points) is not MerweScaledSigmaPoints:
+        return None
+    kernel = filt.model.compiled_kernel()
+    return None if kernel is None else FilterKernel(filt, kernel)
