@@ -11,6 +11,7 @@ from fmukf.filters.gating import DEFAULT_GATE, InnovationGate
 from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate
 from fmukf.filters.registry import FILTERS, make_filter
 from fmukf.filters.run import FilterRun, run_filter
+from fmukf.filters.smoother import SmoothedEstimates, SmoothingRecord, smooth
 from fmukf.filters.sigma_points import MerweScaledSigmaPoints
 from fmukf.filters.ukf import UKF, SquareRootUKF
 
@@ -23,6 +24,8 @@ __all__ = [
     "FilterRun",
     "GaussianEstimate",
     "MerweScaledSigmaPoints",
+    "SmoothedEstimates",
+    "SmoothingRecord",
     "SqrtGaussianEstimate",
     "SquareRootEKF",
     "SquareRootUKF",
@@ -30,4 +33,5 @@ __all__ = [
     "UpdateResult",
     "make_filter",
     "run_filter",
+    "smooth",
 ]

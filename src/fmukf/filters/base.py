@@ -187,6 +187,9 @@ class Filter(ABC):
         self._output_cache: tuple[object, np.ndarray] | None = None
         self._est: Estimate = self._initial_estimate(x0, P0m)
         self._check_R_resolution(x0, P0m)
+        # record for smoothers (fmukf.filters.smoother): None = off
+        self._smoothing_links: list | None = None
+        self._smoothing_step: dict | None = None
 
     def _check_R_resolution(self, x0: np.ndarray, P0: np.ndarray) -> None:
         """Refuse an ``R`` far below the prior output variance (see :data:`R_RESOLUTION`)."""
@@ -217,7 +220,27 @@ class Filter(ABC):
         est = self._predict(self._est, u, t0, t1)
         self.model.follow(mean, u, t0, t1)
         self._set(self._clip_mean(est), u, t1)
+        if self._smoothing_links is not None:
+            self._record_link(t0, t1)
         return self.estimate
+
+    # ---- record for smoothers ----------------------------------------------------
+    def _start_smoothing_record(self) -> list:
+        """From now on, each ``predict`` appends a
+        :class:`~fmukf.filters.smoother.SmoothingLink` to the returned list (its
+        prior and the step's Jacobian or sigma-point deviations, which ``_predict``
+        leaves in ``_smoothing_step``)."""
+        self._smoothing_links = []
+        return self._smoothing_links
+
+    def _stop_smoothing_record(self) -> None:
+        self._smoothing_links = self._smoothing_step = None
+
+    def _record_link(self, t0: float, t1: float) -> None:
+        from fmukf.filters.smoother import SmoothingLink
+
+        step, self._smoothing_step = self._smoothing_step or {}, None
+        self._smoothing_links.append(SmoothingLink(t0, t1, self._est, **step))
 
     def update(self, y, u, t: float, R: CovarianceLike | None = None) -> UpdateResult:
         """Correct the estimate with measurement ``y`` at time ``t`` (NaN = not measured).

@@ -47,6 +47,8 @@ class EKF(Filter):
         x1, F = self.model.propagate_jacobian(est.mean, u, t0, t1)
         x1 = self._check_propagated(x1, est.mean, t1)
         F = np.asarray(F, dtype=float)
+        if self._smoothing_links is not None:       # kept for the RTS smoother
+            self._smoothing_step = {"F": F}
         return self._covariance_predict(est, x1, F, self._where("predict", t0, t1))
 
     def _correct(self, est, y, mask, R_m, u, t):

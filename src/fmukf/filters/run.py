@@ -8,6 +8,8 @@ import numpy as np
 
 from fmukf.errors import DataError
 from fmukf.filters.base import Filter
+from fmukf.filters.smoother import SmoothedEstimates, SmoothingRecord
+from fmukf.filters.smoother import smooth as _smooth
 
 
 def _frozen(a) -> np.ndarray:
@@ -27,6 +29,8 @@ class FilterRun:
     ``(K,)`` measured elements, ``log_likelihoods`` ``(K,)`` increments
     ``-0.5 (NIS + log det(2 pi S))``; :attr:`log_likelihood` is their sum.
     ``gated`` ``(K, ny)``: measured elements the innovation gate rejected.
+    ``smoothing_record``: what the smoother needs (``run_filter(..., keep_for_smoothing=True)``),
+    else None; ``smoothed``: the smoothed estimates (``run_filter(..., smooth=True)``), else None.
     """
 
     times: np.ndarray
@@ -42,6 +46,8 @@ class FilterRun:
     state_names: tuple[str, ...]
     output_names: tuple[str, ...]
     gated: np.ndarray | None = None
+    smoothing_record: SmoothingRecord | None = None
+    smoothed: SmoothedEstimates | None = None
 
     def __post_init__(self):
         if self.gated is None:
@@ -64,7 +70,9 @@ class FilterRun:
 
     def to_table(self) -> dict[str, np.ndarray]:
         """Columns ``time``, states, ``<state>:sd``, outputs, ``<output>:innovation``,
-        ``<output>:gated`` (1 where the gate rejected that measurement, else 0), ``nis``.
+        ``<output>:gated`` (1 where the gate rejected that measurement, else 0), ``nis``;
+        with :attr:`smoothed`, ``<state>:smoothed`` and ``<state>:smoothed_sd`` after the
+        ``<state>:sd`` columns.
 
         An output named like a state (or ``time``, ``nis``) gets the column ``<output>:output``.
         """
@@ -74,6 +82,11 @@ class FilterRun:
             table[name] = self.means[:, i]
         for i, name in enumerate(self.state_names):
             table[f"{name}:sd"] = self.stds[:, i]
+        if self.smoothed is not None:
+            for i, name in enumerate(self.state_names):
+                table[f"{name}:smoothed"] = self.smoothed.means[:, i]
+            for i, name in enumerate(self.state_names):
+                table[f"{name}:smoothed_sd"] = self.smoothed.stds[:, i]
         for i, name in enumerate(self.output_names):
             table[f"{name}:output" if name in taken else name] = self.outputs[:, i]
         for i, name in enumerate(self.output_names):
@@ -103,7 +116,8 @@ def _as_samples(a, K: int, n: int, what: str, names, allow_nan: bool) -> np.ndar
     return a
 
 
-def run_filter(filter: Filter, times, inputs, measurements, R=None) -> FilterRun:
+def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
+               keep_for_smoothing: bool = False, smooth: bool = False) -> FilterRun:
     """Run ``filter`` over samples ``k = 0..K-1`` and collect every step.
 
     ``times`` ``(K,)`` strictly increasing; ``inputs`` ``(K, nu)`` (``None`` when the
@@ -113,6 +127,11 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None) -> FilterRun
     with ``inputs[k-1]`` held, then updates with ``measurements[k]`` (and
     ``inputs[k]`` for outputs with direct feedthrough). ``R`` ``(K, ny)``, optional:
     a measurement-noise variance per sample (time-varying ``R``; NaN = the filter's own).
+
+    ``keep_for_smoothing`` keeps each step's prior and Jacobian (EKFs) or sigma-point
+    deviations (UKFs) in :attr:`FilterRun.smoothing_record` (memory ``~ K (2 nx + 1) nx``
+    floats) for :func:`fmukf.filters.smoother.smooth`; ``smooth`` implies it and fills
+    :attr:`FilterRun.smoothed` with the fixed-interval smoothed estimates.
     """
     model = filter.model
     times = np.asarray(times, dtype=float).reshape(-1)
@@ -142,6 +161,9 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None) -> FilterRun
     loglik = np.empty(K)
     gated = np.zeros((K, ny), dtype=bool)
     R_diag = np.diag(filter.R)
+    keep = keep_for_smoothing or smooth
+    links = filter._start_smoothing_record() if keep else None
+    posteriors = []
     for k in range(K):
         r = None if Rk is None else np.where(np.isnan(Rk[k]), R_diag, Rk[k])
         if k == 0:
@@ -154,6 +176,15 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None) -> FilterRun
         innovations[k], S[k] = res.innovation, res.innovation_cov
         nis[k], dof[k], loglik[k] = res.nis, res.nis_dof, res.log_likelihood
         gated[k] = res.gated
+        if keep:
+            posteriors.append(filter._est)
     stds = np.sqrt(np.einsum("kii->ki", covs))
+    record = smoothed = None
+    if keep:
+        filter._stop_smoothing_record()
+        points = getattr(filter, "points", None)
+        record = SmoothingRecord(filter.name, times, tuple(posteriors), tuple(links),
+                                 filter.Q, filter.Q_sqrt, None if points is None else points.Wc)
+        smoothed = _smooth(record) if smooth else None
     return FilterRun(times, means, covs, stds, outputs, innovations, S, nis, dof, loglik,
-                     model.state_names, model.output_names, gated)
+                     model.state_names, model.output_names, gated, record, smoothed)

@@ -79,6 +79,8 @@ class UKF(Filter):
         X = self._sigma_points(est, where)
         Y = self._check_propagated(self.model.propagate(X, u, t0, t1), X, t1)
         x1, D = self._centered_moments(Y)
+        if self._smoothing_links is not None:       # kept for the unscented RTS smoother
+            self._smoothing_step = {"dX": X - est.mean, "dY": D}
         return self._moments_to_estimate(x1, D, self.Q_sqrt, self.Q,
                                          f"{where}: predicted covariance")
 

@@ -1,0 +1,180 @@
+"""Fixed-interval smoothers: Rauch-Tung-Striebel for the EKFs, unscented RTS for the UKFs.
+
+A filter run forward gives the posteriors ``N(m_k, P_k)`` and the priors
+``N(m-_k+1, P-_k+1)``; one backward pass over ``k = K-2 .. 0`` then gives the
+estimates given ALL the data (Särkkä, Bayesian Filtering and Smoothing, 2013,
+Theorem 8.2 for the RTS smoother, Algorithm 9.3 for the EKF's and Theorem 9.6 /
+Särkkä 2008, "Unscented Rauch-Tung-Striebel smoother", IEEE TAC 53(3), for the
+unscented one)::
+
+    C_k   = cov(x_k, x_k+1 | y_1..k)      EKF: P_k F_k^T    UKF: sum Wc_i dX_i dY_i^T
+    G_k   = C_k (P-_k+1)^-1
+    ms_k  = m_k + G_k (ms_k+1 - m-_k+1)
+    Ps_k  = P_k + G_k (Ps_k+1 - P-_k+1) G_k^T
+
+with ``F_k`` the one-step Jacobian at ``m_k`` and ``dX_i = X_i - m_k``,
+``dY_i = f(X_i) - m-_k+1`` the sigma-point deviations of the predict step.
+
+The square-root filters are smoothed in square-root form. Writing the predict
+step's deviations as rows ``A`` (of ``x_k``) and ``B`` (of ``x_k+1``) with weights
+``w`` (EKF: ``A = L_k^T``, ``B = (F_k L_k)^T``, ``w = 1``; UKF: ``A = dX``,
+``B = dY``, ``w = Wc``), so that ``P_k = A^T W A``, ``C_k = A^T W B`` and
+``P-_k+1 = B^T W B + Q``, the identity
+``P_k - G P- G^T = (A - B G^T)^T W (A - B G^T) + G Q G^T`` gives::
+
+    Ls_k = tria([ sqrt(w) (A - B G^T) ]^T, G Q^(1/2), G Ls_k+1)
+
+(then a rank-one downdate for a negative ``Wc_0``): a sum of squares, never a
+difference (the form of Park & Kailath, "New square-root smoothing algorithms",
+IEEE TAC 41(5), 1996). The identity holds when the sigma points reproduce
+``P_k``; points clipped into state bounds break it slightly, as they do the
+filter's own moments.
+
+What the backward pass needs is recorded by the filter's ``predict`` while
+``Filter._start_smoothing_record`` is on (``run_filter(..., smooth=True)``); that
+record is :class:`SmoothingRecord`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fmukf.errors import CovarianceError
+from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate
+from fmukf.filters.linalg import chol_rank_one, chol_solve_right, cholesky_lower, symmetrize, tria
+
+Estimate = GaussianEstimate | SqrtGaussianEstimate
+
+
+@dataclass(frozen=True, eq=False)
+class SmoothingLink:
+    """One predict step ``t0 -> t1``: the prior at ``t1`` and how it came from ``t0``.
+
+    ``F`` ``(nx, nx)``: the one-step Jacobian at the posterior mean (EKFs); or
+    ``dX``, ``dY`` ``(2nx+1, nx)``: the sigma points' deviations before and after the
+    step, ``X_i - m`` and ``f(X_i) - m-`` (UKFs, weights ``Wc`` of the record).
+    """
+
+    t0: float
+    t1: float
+    prior: Estimate
+    F: np.ndarray | None = None
+    dX: np.ndarray | None = None
+    dY: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
+class SmoothingRecord:
+    """A forward run as the smoother needs it: ``posteriors[k]`` at each sample,
+    ``links[k]`` from sample ``k`` to ``k + 1`` (``K - 1`` of them), the ``K`` sample
+    ``times``, the process noise
+    ``Q`` and its square root, and the sigma-point weights ``Wc`` (None for EKFs)."""
+
+    algorithm: str
+    times: np.ndarray
+    posteriors: tuple[Estimate, ...]
+    links: tuple[SmoothingLink, ...]
+    Q: np.ndarray
+    Q_sqrt: np.ndarray
+    Wc: np.ndarray | None = None
+
+    def __post_init__(self):
+        if len(self.links) != max(len(self.posteriors) - 1, 0):
+            raise ValueError(f"a smoothing record needs one link between consecutive samples: "
+                             f"{len(self.posteriors)} posteriors, {len(self.links)} links")
+
+
+@dataclass(frozen=True, eq=False)
+class SmoothedEstimates:
+    """Smoothed (fixed-interval) estimates over the ``K`` samples of a run.
+
+    ``means``, ``stds`` ``(K, nx)``; ``covs`` ``(K, nx, nx)``; ``gains`` ``(K-1, nx, nx)``
+    the smoother gains ``G_k``. The last sample equals the filter's posterior.
+    """
+
+    times: np.ndarray
+    means: np.ndarray
+    covs: np.ndarray
+    stds: np.ndarray
+    gains: np.ndarray
+
+    def __post_init__(self):
+        for f in ("times", "means", "covs", "stds", "gains"):
+            a = np.array(getattr(self, f), dtype=float, copy=True)
+            a.flags.writeable = False
+            object.__setattr__(self, f, a)
+
+
+def smooth(run_or_record) -> SmoothedEstimates:
+    """The RTS / unscented RTS smoother over a recorded run (see the module docstring).
+
+    ``run_or_record``: a :class:`~fmukf.filters.run.FilterRun` made with
+    ``run_filter(..., keep_for_smoothing=True)`` (or ``smooth=True``), or its
+    :class:`SmoothingRecord`. Square-root filters' records are smoothed in
+    square-root form, the others in covariance form.
+    """
+    record = run_or_record
+    if not isinstance(record, SmoothingRecord):
+        record = getattr(run_or_record, "smoothing_record", None)
+        if record is None:
+            raise ValueError("smooth: this run holds no smoothing record; run the filter with "
+                             "run_filter(..., keep_for_smoothing=True) or smooth=True")
+    posts = record.posteriors
+    K = len(posts)
+    if K == 0:
+        raise ValueError("smooth: the record is empty")
+    nx = posts[0].mean.shape[0]
+    sqrt_form = isinstance(posts[-1], SqrtGaussianEstimate)
+    means = np.empty((K, nx))
+    covs = np.empty((K, nx, nx))
+    gains = np.empty((max(K - 1, 0), nx, nx))
+    ms = posts[-1].mean
+    Ls = posts[-1].chol if sqrt_form else None
+    Ps = posts[-1].cov
+    means[-1], covs[-1] = ms, Ps
+    for k in range(K - 2, -1, -1):
+        post, link = posts[k], record.links[k]
+        where = f"{record.algorithm} smoother at t = {link.t0!r}"
+        A, B, w = _deviations(post, link, record.Wc, sqrt_form)
+        prior = link.prior
+        Lp = prior.chol if isinstance(prior, SqrtGaussianEstimate) else cholesky_lower(
+            prior.cov, f"{where}: predicted covariance")
+        if link.F is not None and not sqrt_form:
+            C = post.cov @ link.F.T
+        else:
+            C = (A * w[:, None]).T @ B
+        G = chol_solve_right(C, Lp)
+        ms = post.mean + G @ (ms - prior.mean)
+        if sqrt_form:
+            Ls = _sqrt_smoothed(A, B, w, G, record.Q_sqrt, Ls, where)
+            Ps = Ls @ Ls.T
+        else:
+            Ps = symmetrize(post.cov + G @ (Ps - prior.cov) @ G.T)
+        means[k], covs[k], gains[k] = ms, Ps, G
+    stds = np.sqrt(np.maximum(np.einsum("kii->ki", covs), 0.0))
+    return SmoothedEstimates(record.times, means, covs, stds, gains)
+
+
+def _deviations(post: Estimate, link: SmoothingLink, Wc, sqrt_form: bool):
+    """Rows ``A``, ``B`` and weights ``w`` of the predict step (module docstring)."""
+    if link.F is not None:
+        if not sqrt_form:
+            return None, None, None
+        L = post.chol
+        return L.T, (link.F @ L).T, np.ones(L.shape[0])
+    return link.dX, link.dY, np.asarray(Wc, dtype=float)
+
+
+def _sqrt_smoothed(A, B, w, G, Q_sqrt, Ls_next, where: str) -> np.ndarray:
+    """``Ls_k`` from the sum of squares in the module docstring."""
+    E = A - B @ G.T
+    pos = w > 0
+    L = tria(np.hstack([(np.sqrt(w[pos])[:, None] * E[pos]).T, G @ Q_sqrt, G @ Ls_next]))
+    for i in np.flatnonzero(w < 0):
+        L = chol_rank_one(L, np.sqrt(-w[i]) * E[i], -1.0, f"{where}: smoothed covariance")
+    d = np.diag(L)
+    if not (np.all(np.isfinite(L)) and np.all(d > 0)):
+        raise CovarianceError(f"{where}: smoothed covariance factor is singular or not finite")
+    return L

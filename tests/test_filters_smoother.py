@@ -1,0 +1,124 @@
+"""Smoothers on a linear Gaussian model: every filter's smoother is the RTS smoother.
+
+References: the closed-form Kalman filter and Rauch-Tung-Striebel recursion written
+out below (direct ``np.linalg.solve`` / ``inv`` for gains), and filterpy's
+``KalmanFilter.rts_smoother`` on the same problem.
+"""
+
+import numpy as np
+import pytest
+from filterpy.kalman import KalmanFilter
+
+from fmukf.filters import FILTERS, make_filter, run_filter, smooth
+from test_filters_linear import problem
+
+TOL = 1e-10
+UKF_OPTIONS = {"alpha": 1.0, "beta": 2.0, "kappa": 0.0}
+
+
+def closed_form_rts(model, x0, P0, Q, R, u, ys):
+    """Forward KF, then ms_k = m_k + G_k (ms_k+1 - m-_k+1),
+    Ps_k = P_k + G_k (Ps_k+1 - P-_k+1) G_k^T, G_k = P_k A^T inv(P-_k+1)."""
+    A, B, C, D = model.A, model.B, model.C, model.D
+    x, P = x0.copy(), P0.copy()
+    m, Pk, mp, Pp = [], [], [None], [None]
+    for k in range(len(ys)):
+        if k:
+            x = A @ x + B @ u[k - 1]
+            P = A @ P @ A.T + Q
+            mp.append(x.copy())
+            Pp.append(P.copy())
+        S = C @ P @ C.T + R
+        K = P @ C.T @ np.linalg.inv(S)
+        x = x + K @ (ys[k] - C @ x - D @ u[k])
+        P = (np.eye(3) - K @ C) @ P
+        m.append(x.copy())
+        Pk.append(P.copy())
+    ms, Ps = [m[-1]], [Pk[-1]]
+    for k in range(len(ys) - 2, -1, -1):
+        G = Pk[k] @ A.T @ np.linalg.inv(Pp[k + 1])
+        ms.insert(0, m[k] + G @ (ms[0] - mp[k + 1]))
+        Ps.insert(0, Pk[k] + G @ (Ps[0] - Pp[k + 1]) @ G.T)
+    return np.array(ms), np.array(Ps)
+
+
+def filterpy_rts(model, x0, P0, Q, R, u, ys):
+    """filterpy's rts_smoother over filterpy's own filter (it has no input term, so the
+    comparison runs without inputs). fmukf's run starts with an update at t0, so the
+    filter loop is written out (update first) rather than filterpy's batch_filter."""
+    kf = KalmanFilter(dim_x=3, dim_z=2)
+    kf.F, kf.H, kf.Q, kf.R = model.A, model.C, Q, R
+    kf.x, kf.P = x0.copy(), P0.copy()
+    Xs, Ps, Fs, Qs = [], [], [], []
+    for k in range(len(ys)):
+        if k:
+            kf.predict()
+        kf.update(ys[k])
+        Xs.append(kf.x.copy())
+        Ps.append(kf.P.copy())
+        Fs.append(model.A)
+        Qs.append(Q)
+    xs, Pss, _, _ = kf.rts_smoother(np.array(Xs), np.array(Ps), Fs, Qs)
+    return xs, Pss
+
+
+def options(name):
+    return UKF_OPTIONS if name.startswith("ukf") else {}
+
+
+@pytest.mark.parametrize("name", list(FILTERS))
+def test_smoother_matches_closed_form_rts(name):
+    model, x0, P0, Q, R, times, u, ys = problem(feedthrough=True)
+    run = run_filter(make_filter(name, model, x0, P0, Q, R, **options(name)), times, u, ys,
+                     smooth=True)
+    ms, Ps = closed_form_rts(model, x0, P0, Q, R, u, ys)
+    np.testing.assert_allclose(run.smoothed.means, ms, rtol=0, atol=TOL)
+    np.testing.assert_allclose(run.smoothed.covs, Ps, rtol=0, atol=TOL)
+    np.testing.assert_allclose(run.smoothed.stds, np.sqrt(np.einsum("kii->ki", Ps)), atol=TOL)
+    np.testing.assert_array_equal(run.smoothed.times, times)
+    # the smoother reduces every state's variance somewhere and never raises it
+    assert np.all(run.smoothed.stds <= run.stds + 1e-12)
+    table = run.to_table()
+    np.testing.assert_array_equal(table["v:smoothed"], run.smoothed.means[:, 1])
+    np.testing.assert_array_equal(table["a:smoothed_sd"], run.smoothed.stds[:, 2])
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
+def test_smoother_matches_filterpy_rts(name):
+    model, x0, P0, Q, R, times, u, ys = problem(feedthrough=False)
+    u = np.zeros_like(u)
+    run = run_filter(make_filter(name, model, x0, P0, Q, R, **options(name)), times, u, ys,
+                     smooth=True)
+    xs, Ps = filterpy_rts(model, x0, P0, Q, R, u, ys)
+    np.testing.assert_allclose(run.smoothed.means, xs, rtol=0, atol=TOL)
+    np.testing.assert_allclose(run.smoothed.covs, Ps, rtol=0, atol=TOL)
+
+
+@pytest.mark.parametrize("dense, sqrt", [("ekf", "ekf-sr"), ("ukf", "ukf-sr")])
+def test_square_root_smoother_equals_dense(dense, sqrt):
+    """Off the linear case too: a UKF with alpha = 0.5 (negative Wc_0 downdate path)."""
+    model, x0, P0, Q, R, times, u, ys = problem(feedthrough=True)
+    opts = {"alpha": 0.5} if dense == "ukf" else {}
+    a = run_filter(make_filter(dense, model, x0, P0, Q, R, **opts), times, u, ys, smooth=True)
+    b = run_filter(make_filter(sqrt, model, x0, P0, Q, R, **opts), times, u, ys,
+                   keep_for_smoothing=True)
+    assert b.smoothed is None
+    sb = smooth(b)
+    np.testing.assert_allclose(sb.means, a.smoothed.means, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(sb.covs, a.smoothed.covs, rtol=0, atol=1e-12)
+
+
+def test_smooth_without_record_is_refused():
+    model, x0, P0, Q, R, times, u, ys = problem(feedthrough=True)
+    run = run_filter(make_filter("ekf", model, x0, P0, Q, R), times[:5], u[:5], ys[:5])
+    assert run.smoothing_record is None
+    with pytest.raises(ValueError, match="keep_for_smoothing=True"):
+        smooth(run)
+
+
+def test_one_sample_smooths_to_the_posterior():
+    model, x0, P0, Q, R, times, u, ys = problem(feedthrough=True)
+    run = run_filter(make_filter("ukf-sr", model, x0, P0, Q, R), times[:1], u[:1], ys[:1],
+                     smooth=True)
+    np.testing.assert_array_equal(run.smoothed.means, run.means)
+    np.testing.assert_allclose(run.smoothed.covs, run.covs, atol=1e-15)
