@@ -179,7 +179,9 @@ def _print_run_summary(summary: dict) -> None:
         width = max(len(k) for k in rmse)
         print(f"RMSE {describe(summary['settle_time'])}:")
         for name, value in rmse.items():
-            print(f"  {name:<{width}}  {value:.4g}")
+            smoothed = summary.get(f"rmse_smoothed:{name}")
+            tail = "" if smoothed is None else f"  (smoothed {smoothed:.4g})"
+            print(f"  {name:<{width}}  {value:.4g}{tail}")
 
 
 def cmd_run(args) -> int:
@@ -192,7 +194,7 @@ def cmd_run(args) -> int:
     _output_file(args.output, [estimator.spec.fmu_path])
     data = read_csv(data_path)
     result = estimator.run(data, progress=_progress_wanted(), source=str(args.data),
-                           allow_gaps=args.allow_gaps)
+                           allow_gaps=args.allow_gaps, smooth=args.smooth)
     write_csv(out, result.to_table())
     print(f"wrote {out}")
     _print_run_summary(result.summary(args.settle_time))
@@ -352,6 +354,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="restart the filter from the spec's initial estimate after each time "
                         "gap of more than 100 filter periods (default: such data are refused "
                         "before integration, naming the rows)")
+    p.add_argument("--smooth", action="store_true",
+                   help="add the fixed-interval smoothed estimates (RTS for ekf / ekf-sr, "
+                        "unscented RTS for ukf / ukf-sr) as '<state>:smoothed' and "
+                        "'<state>:smoothed_sd' columns")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("report", parents=[common], help="plot estimates into an HTML report",

@@ -40,6 +40,7 @@ from fmukf.filters import (
     Filter,
     FilterRun,
     GaussianEstimate,
+    SmoothedEstimates,
     UpdateResult,
     make_filter,
     run_filter,
@@ -413,7 +414,8 @@ class Estimator:
                           f"and adds Q once per filter period", RuntimeWarning, stacklevel=3)
 
     def run(self, data: Mapping[str, np.ndarray], progress: bool = False,
-            source: str = "data", allow_gaps: bool = False) -> EstimatorRun:
+            source: str = "data", allow_gaps: bool = False, smooth: bool = False
+            ) -> EstimatorRun:
         """Offline pass over a table (columns by name); does not touch the online state.
 
         Before any integration, a time gap between used rows of more than
@@ -421,13 +423,15 @@ class Estimator:
         the integrator steps it would take; with ``allow_gaps`` the filter restarts
         from the spec's initial estimate after each gap instead. With an isolated model
         (``[fmu] isolate = true``) the whole pass runs in the model's worker process:
-        one round trip, the same numbers.
+        one round trip, the same numbers. ``smooth`` adds the fixed-interval smoothed
+        estimates (:mod:`fmukf.filters.smoother`; each gap-separated segment on its own)
+        as ``result.smoothed`` and ``<state>:smoothed`` / ``<state>:smoothed_sd`` columns.
         """
         from fmukf.isolation.model import IsolatedModel
 
         if isinstance(self.model, IsolatedModel):
             result, caught = self.model.call(_run_on, self.spec, dict(data), progress, source,
-                                             allow_gaps)
+                                             allow_gaps, smooth)
             for message, category in caught:  # the worker's warnings, raised here
                 warnings.warn(message, category, stacklevel=2)
             return result
@@ -452,7 +456,8 @@ class Estimator:
                 seg = rows[a:b]
                 flt = self.new_filter(t0=float(time[seg[0]]))
                 parts.append(run_filter(flt if bar is None else _CountingFilter(flt, bar),
-                                        time[seg], U[seg], Y[seg], None if R is None else R[a:b]))
+                                        time[seg], U[seg], Y[seg], None if R is None else R[a:b],
+                                        smooth=smooth))
         finally:
             if bar is not None:
                 bar.close()
@@ -506,13 +511,13 @@ class Estimator:
 
 
 def _run_on(model: Model, spec: FilterSpec, data, progress: bool, source: str,
-            allow_gaps: bool = False):
+            allow_gaps: bool = False, smooth: bool = False):
     """``(Estimator.run on model, [(warning message, category)])``, in an isolated model's
     worker process."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = Estimator(spec, model=model).run(data, progress=progress, source=source,
-                                                   allow_gaps=allow_gaps)
+                                                   allow_gaps=allow_gaps, smooth=smooth)
     return result, [(str(w.message), w.category) for w in caught]
 
 
@@ -542,9 +547,14 @@ def _concatenate(parts: list[FilterRun]) -> FilterRun:
     fields = ("times", "means", "covs", "stds", "outputs", "innovations", "innovation_covs",
               "nis", "nis_dof", "log_likelihoods")
     stacked = {f: np.concatenate([getattr(p, f) for p in parts]) for f in fields}
+    smoothed = None
+    if all(p.smoothed is not None for p in parts):
+        smoothed = SmoothedEstimates(**{
+            f: np.concatenate([getattr(p.smoothed, f) for p in parts])
+            for f in ("times", "means", "covs", "stds", "gains")})
     return FilterRun(**stacked, state_names=parts[0].state_names,
                      output_names=parts[0].output_names,
-                     gated=np.concatenate([p.gated for p in parts]))
+                     gated=np.concatenate([p.gated for p in parts]), smoothed=smoothed)
 
 
 def _numeric(values, column: str, source: str) -> np.ndarray:
@@ -618,7 +628,8 @@ class EstimatorRun:
         interval of their measured count), ``log_likelihood``, ``gated`` (measurements the
         innovation gate skipped; with ``gated_rows``, the first data rows) and, with the
         truth known, ``mean_nees``, ``nees_in_95`` and ``rmse:<state>`` after settling
-        (:mod:`fmukf.settling`; ``settle_time`` in the result)."""
+        (:mod:`fmukf.settling`; ``settle_time`` in the result), and ``rmse_smoothed:<state>``
+        over the same samples for a smoothed run."""
         table = self.result.to_table()
         out: dict[str, Any] = {"algorithm": self.algorithm, "samples": int(len(table["time"]))}
         nis = np.asarray(table["nis"], dtype=float)
@@ -649,4 +660,8 @@ class EstimatorRun:
             for i, name in enumerate(self.state_names):
                 err = np.asarray(table[name])[after] - self.truth[after, i]
                 out[f"rmse:{name}"] = float(np.sqrt(np.mean(err ** 2)))
+            smoothed = self.result.smoothed
+            for i, name in enumerate(self.state_names if smoothed is not None else ()):
+                err = smoothed.means[after, i] - self.truth[after, i]
+                out[f"rmse_smoothed:{name}"] = float(np.sqrt(np.mean(err ** 2)))
         return out

@@ -2,7 +2,8 @@
 
 Reads an estimate table as :meth:`fmukf.estimator.EstimatorRun.to_table` writes
 it (``time``, each state and output, ``<name>:sd``, ``<output>:innovation``,
-``nis``, optionally ``nees``) and, optionally, the measurement table (measured
+``nis``, optionally ``nees`` and, from ``fmukf run --smooth``, ``<state>:smoothed`` /
+``<state>:smoothed_sd``, drawn as a second band beside the filtered one) and, optionally, the measurement table (measured
 outputs, ``<name>:true`` columns). Truth may sit in either table; a measurement
 table on a finer time grid (sample factor > 1) is interpolated onto the estimate
 times.
@@ -279,12 +280,15 @@ def _save(fig, path: Path) -> None:
     fig.savefig(path, dpi=90, pil_kwargs={"compress_level": 1})
 
 
-def _band(ax, t, mean, sd, color, label="estimate"):
+SMOOTHED_COLOR = "C4"
+
+
+def _band(ax, t, mean, sd, color, label="estimate", band_label="±3 sd"):
     ax.plot(t, mean, color=color, lw=1.2, label=label)
     if sd is not None:
         sd = np.asarray(sd, float)
         ax.fill_between(t, mean - 3 * sd, mean + 3 * sd, color=color, alpha=0.2, lw=0,
-                        label="±3 sd")
+                        label=band_label)
 
 
 def _legend_outside(ax) -> None:
@@ -300,7 +304,12 @@ def _plot_estimates(tab: _Tables, names: list[str], path: Path, *, color: str, t
         meas = tab.measured(n) if measured else None
         if meas is not None:
             ax.plot(meas[0], meas[1], ".", ms=2.5, color="0.55", label="measured")
-        _band(ax, tab.time, np.asarray(tab.est[n], float), tab.sd(n), color)
+        _band(ax, tab.time, np.asarray(tab.est[n], float), tab.sd(n), color,
+              label="filtered" if f"{n}:smoothed" in tab.est else "estimate")
+        if f"{n}:smoothed" in tab.est:       # from 'fmukf run --smooth'
+            _band(ax, tab.time, np.asarray(tab.est[f"{n}:smoothed"], float),
+                  tab.est.get(f"{n}:smoothed_sd"), SMOOTHED_COLOR, label="smoothed",
+                  band_label="±3 sd (smoothed)")
         truth = tab.truth(n)
         if truth is not None:
             ax.plot(tab.time, truth, "--", color="k", lw=1.0, label="true")

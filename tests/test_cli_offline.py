@@ -1,0 +1,59 @@
+"""Offline analysis from the command line, each command in its own process, on the crane
+FMU: ``run --smooth`` then ``report`` with the smoothed bands."""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+import tomlkit
+
+from fmukf.io import read_csv
+from test_cli import fmukf
+
+DT = 0.05
+STOP = 4.0
+NOISE = {"s": 0.005, "phi": 0.005}
+STATES = ["prismatic.s", "prismatic.v", "rev.phi", "rev.w", "revolute2.phi", "revolute2.w"]
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory):
+    """The crane FMU, 4 s of simulated measurements, and a UKF spec with R from the noise."""
+    from fmukf.examples import double_pendulum
+
+    d = tmp_path_factory.mktemp("cli_offline")
+    shutil.copy(double_pendulum(), d / "crane.fmu")
+    fmukf("simulate", "crane.fmu", "--stop", STOP, "--sample-time", DT,
+          "--input", "u=sine(amplitude=5, frequency=0.2)",
+          *[a for k, v in NOISE.items() for a in ("--noise", f"{k}={v}")], "--seed", 5,
+          "-o", "meas.csv", cwd=d)
+    fmukf("init", "crane.fmu", "-o", "ukf.toml", "--algorithm", "ukf", "--sample-time", DT,
+          "--integrator", "rk4", "--step", 0.01, cwd=d)
+    doc = tomlkit.parse((d / "ukf.toml").read_text())
+    for name, table in doc["outputs"].items():
+        table["R"] = NOISE[name] ** 2
+    (d / "ukf.toml").write_text(tomlkit.dumps(doc))
+    return d
+
+
+def test_run_smooth_adds_smoothed_columns_and_report_draws_them(work):
+    proc = fmukf("run", "ukf.toml", "meas.csv", "-o", "est.csv", "--smooth", cwd=work)
+    assert "(smoothed " in proc.stdout
+    est = read_csv(work / "est.csv")
+    meas = read_csv(work / "meas.csv")
+    cols = list(est)
+    for name in STATES:
+        assert cols.index(f"{name}:smoothed") > cols.index(f"{name}:sd")
+        # smoothed sd never above the filtered one, equal at the last sample
+        assert np.all(est[f"{name}:smoothed_sd"] <= est[f"{name}:sd"] * (1 + 1e-9))
+        assert est[f"{name}:smoothed_sd"][-1] == pytest.approx(est[f"{name}:sd"][-1])
+    # the smoother uses later data: over the whole run the unmeasured states come out better
+    for name in ("prismatic.v", "rev.w"):
+        truth = meas[f"{name}:true"]
+        rmse_f = np.sqrt(np.mean((est[name] - truth) ** 2))
+        rmse_s = np.sqrt(np.mean((est[f"{name}:smoothed"] - truth) ** 2))
+        assert rmse_s < rmse_f, (name, rmse_s, rmse_f)
+    proc = fmukf("report", "est.csv", "--measurements", "meas.csv", "-o", "report", cwd=work)
+    assert (work / "report" / "states.png").stat().st_size > 0
