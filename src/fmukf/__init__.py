@@ -21,6 +21,7 @@ _LAZY = {
     "make_filter": ("fmukf.filters", "make_filter"),
     "run_filter": ("fmukf.filters", "run_filter"),
     "PythonModel": ("fmukf.models.python", "PythonModel"),
+    "tune": ("fmukf.tuning", "tune"),
 }
 
 
@@ -51,4 +52,5 @@ __all__ = [
     "load_fmu_model",
     "make_filter",
     "run_filter",
+    "tune",
 ]
