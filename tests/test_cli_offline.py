@@ -57,3 +57,32 @@ def test_run_smooth_adds_smoothed_columns_and_report_draws_them(work):
         assert rmse_s < rmse_f, (name, rmse_s, rmse_f)
     proc = fmukf("report", "est.csv", "--measurements", "meas.csv", "-o", "report", cwd=work)
     assert (work / "report" / "states.png").stat().st_size > 0
+
+
+def test_tune_writes_the_spec_back_with_its_comments(work):
+    """From R = 100 R* the tuned R lands near the simulated noise (0.005^2 = 2.5e-5); the
+    edit is confined to the tuned values, comments and layout stay."""
+    doc = tomlkit.parse((work / "ukf.toml").read_text())
+    for name, table in doc["outputs"].items():
+        table["R"] = 100 * NOISE[name] ** 2
+    text = tomlkit.dumps(doc).replace("\n[outputs.", "\n# a comment the user wrote\n[outputs.", 1)
+    (work / "start.toml").write_text(text)
+    proc = fmukf("tune", "start.toml", "meas.csv", "-o", "tuned.toml", "--tune", "R:s",
+                 "--tune", "R:phi", cwd=work)
+    assert "log-likelihood" in proc.stdout and "mean NIS" in proc.stdout
+    assert "R:phi" in proc.stdout and "R:s" in proc.stdout
+    tuned = tomlkit.parse((work / "tuned.toml").read_text())
+    for name, sd in NOISE.items():
+        assert 0.5 * sd ** 2 < tuned["outputs"][name]["R"] < 2 * sd ** 2
+    before = [ln for ln in text.splitlines() if not ln.startswith("R =")]
+    after = [ln for ln in (work / "tuned.toml").read_text().splitlines()
+             if not ln.startswith("R =")]
+    assert before == after
+
+
+def test_tune_refuses_unknown_entries_and_writes_nothing(work):
+    proc = fmukf("tune", "ukf.toml", "meas.csv", "-o", "bad.toml", "--tune", "Q:nope",
+                 cwd=work, check=False)
+    assert proc.returncode != 0
+    assert "'nope' is not a state of the spec; valid states: prismatic.s" in proc.stderr
+    assert not (work / "bad.toml").exists()

@@ -23,7 +23,7 @@ import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
-from fmukf.errors import DataError, FmukfError
+from fmukf.errors import DataError, FmukfError, SpecError
 
 __all__ = ["main", "build_parser"]
 
@@ -201,6 +201,34 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_tune(args) -> int:
+    from fmukf.estimator import Estimator
+    from fmukf.io import read_csv
+    from fmukf.tuning import parse_tune, tune
+
+    out = _output_file(args.output, [args.spec, args.data])
+    data_path = _data_file(args.data)
+    estimator = Estimator.from_spec(args.spec)
+    try:
+        entries = parse_tune(args.tune, estimator.spec)
+    except ValueError as exc:
+        raise SpecError(str(exc)) from None
+    data = read_csv(data_path)
+    res = tune(estimator.spec, data, [str(e) for e in entries], source=str(args.data),
+               estimator=estimator)
+    res.spec.save(out)
+    lo, hi = res.nis_bounds
+    print(f"wrote {out}")
+    print(f"log-likelihood {res.log_likelihood_before:.6g} -> {res.log_likelihood_after:.6g} "
+          f"({res.evaluations} filter runs)")
+    print(f"mean NIS {res.mean_nis_before:.4g} -> {res.mean_nis_after:.4g} "
+          f"(95 % bounds {lo:.4g} to {hi:.4g})")
+    width = max(len(k) for k in res.after)
+    for key in res.after:
+        print(f"  {key:<{width}}  {res.before[key]:.4g} -> {res.after[key]:.4g}")
+    return 0
+
+
 def _print_metrics(metrics) -> None:
     from fmukf.settling import describe
 
@@ -360,6 +388,21 @@ def build_parser() -> argparse.ArgumentParser:
                         "'<state>:smoothed_sd' columns")
     p.set_defaults(func=cmd_run)
 
+    p = sub.add_parser("tune", parents=[common], help="tune Q and R by maximum likelihood",
+                       description="Maximize the filter's innovation log-likelihood on logged "
+                                   "data over diagonal Q / R entries (in log space, SciPy's "
+                                   "L-BFGS-B) and write the spec with the tuned values, its "
+                                   "comments and layout kept. An entry the likelihood is flat "
+                                   "in is refused as unidentifiable, by name.")
+    p.add_argument("spec", metavar="FILTER.toml", help="filter spec (the start values)")
+    p.add_argument("data", metavar="MEASUREMENTS.csv", help="data: the columns the spec names")
+    p.add_argument("-o", "--output", required=True, metavar="TUNED.toml",
+                   help="spec file to write")
+    p.add_argument("--tune", action="append", metavar="ENTRIES",
+                   help="what to tune: Q (every state), R (every output), Q:<state>, "
+                        "R:<output>, comma-separated or repeated (default Q,R)")
+    p.set_defaults(func=cmd_tune)
+
     p = sub.add_parser("report", parents=[common], help="plot estimates into an HTML report",
                        description="Write PNG figures and index.html: measured vs estimated "
                                    "outputs, states with ±3 sd bands and truth, errors, RMSE "
@@ -412,7 +455,7 @@ def _inputs_of(args) -> str:
 
 
 #: commands that run FMU code, and so run in a worker process unless told otherwise
-ISOLATED_COMMANDS = ("init", "simulate", "run", "demo")
+ISOLATED_COMMANDS = ("init", "simulate", "run", "tune", "demo")
 
 
 def _operands(argv: Sequence[str]) -> list[str]:
