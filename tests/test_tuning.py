@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from conftest import build_test_fmu
-from fmukf.errors import DataError
+from fmukf.errors import DataError, SpecError
 from fmukf.examples import double_pendulum
 from fmukf.simulate import simulate
 from fmukf.spec import FilterSpec
@@ -76,3 +76,11 @@ def test_parse_tune_names_and_refusals(crane_problem):
         parse_tune("Q:rev.x", spec)
     with pytest.raises(ValueError, match="entries are Q, R"):
         parse_tune("P0", spec)
+
+
+def test_tune_refuses_a_zero_start_value(crane_problem):
+    spec, data = crane_problem
+    spec = spec.with_states(**{"rev.w": {"Q": 0.0}})
+    with pytest.raises(SpecError, match=r"Q of 'rev.w' is 0.0; tuning starts from a positive "
+                                        r"value"):
+        tune(spec, data, "Q:rev.w")

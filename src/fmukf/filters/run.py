@@ -131,7 +131,9 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
     ``keep_for_smoothing`` keeps each step's prior and Jacobian (EKFs) or sigma-point
     deviations (UKFs) in :attr:`FilterRun.smoothing_record` (memory ``~ K (2 nx + 1) nx``
     floats) for :func:`fmukf.filters.smoother.smooth`; ``smooth`` implies it and fills
-    :attr:`FilterRun.smoothed` with the fixed-interval smoothed estimates.
+    :attr:`FilterRun.smoothed` with the fixed-interval smoothed estimates. Recording
+    needs the filter's own ``predict`` at every step, so a run that records goes step by
+    step through this loop (a compiled whole-run path, where there is one, does not record).
     """
     model = filter.model
     times = np.asarray(times, dtype=float).reshape(-1)
