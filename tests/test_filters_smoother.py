@@ -122,3 +122,24 @@ def test_one_sample_smooths_to_the_posterior():
                      smooth=True)
     np.testing.assert_array_equal(run.smoothed.means, run.means)
     np.testing.assert_allclose(run.smoothed.covs, run.covs, atol=1e-15)
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf-sr"])
+def test_fixed_lag_is_the_smoother_of_the_data_up_to_k_plus_lag(name):
+    """Reference: the closed-form RTS smoother over the first k + N + 1 samples, at k."""
+    model, x0, P0, Q, R, times, u, ys = problem(feedthrough=True)
+    K, N = 40, 5
+    run = run_filter(make_filter(name, model, x0, P0, Q, R, **options(name)), times[:K], u[:K],
+                     ys[:K], keep_for_smoothing=True)
+    lagged = smooth(run, lag=N)
+    for k in range(K):
+        j = min(k + N, K - 1)
+        ms, Ps = closed_form_rts(model, x0, P0, Q, R, u[:j + 1], ys[:j + 1])
+        np.testing.assert_allclose(lagged.means[k], ms[k], rtol=0, atol=TOL)
+        np.testing.assert_allclose(lagged.covs[k], Ps[k], rtol=0, atol=TOL)
+    np.testing.assert_allclose(smooth(run, lag=0).means, run.means, atol=1e-12)
+    full = smooth(run)
+    np.testing.assert_array_equal(smooth(run, lag=K).means, full.means)
+    np.testing.assert_array_equal(lagged.gains, full.gains)
+    with pytest.raises(ValueError, match="lag must be a whole number of samples >= 0, got -1"):
+        smooth(run, lag=-1)

@@ -107,13 +107,17 @@ class SmoothedEstimates:
             object.__setattr__(self, f, a)
 
 
-def smooth(run_or_record) -> SmoothedEstimates:
+def smooth(run_or_record, lag: int | None = None) -> SmoothedEstimates:
     """The RTS / unscented RTS smoother over a recorded run (see the module docstring).
 
     ``run_or_record``: a :class:`~fmukf.filters.run.FilterRun` made with
     ``run_filter(..., keep_for_smoothing=True)`` (or ``smooth=True``), or its
     :class:`SmoothingRecord`. Square-root filters' records are smoothed in
     square-root form, the others in covariance form.
+
+    ``lag`` ``N``: the fixed-lag estimate of each sample ``k`` given the data up to
+    ``k + N`` only (the backward pass started afresh at ``min(k + N, K - 1)``; cost
+    ``K N`` backward steps); ``lag = 0`` is the filter, None (default) the whole run.
     """
     record = run_or_record
     if not isinstance(record, SmoothingRecord):
@@ -121,40 +125,74 @@ def smooth(run_or_record) -> SmoothedEstimates:
         if record is None:
             raise ValueError("smooth: this run holds no smoothing record; run the filter with "
                              "run_filter(..., keep_for_smoothing=True) or smooth=True")
-    posts = record.posteriors
-    K = len(posts)
+    K = len(record.posteriors)
     if K == 0:
         raise ValueError("smooth: the record is empty")
-    nx = posts[0].mean.shape[0]
-    sqrt_form = isinstance(posts[-1], SqrtGaussianEstimate)
-    means = np.empty((K, nx))
-    covs = np.empty((K, nx, nx))
-    gains = np.empty((max(K - 1, 0), nx, nx))
-    ms = posts[-1].mean
-    Ls = posts[-1].chol if sqrt_form else None
-    Ps = posts[-1].cov
-    means[-1], covs[-1] = ms, Ps
-    for k in range(K - 2, -1, -1):
-        post, link = posts[k], record.links[k]
-        where = f"{record.algorithm} smoother at t = {link.t0!r}"
-        A, B, w = _deviations(post, link, record.Wc, sqrt_form)
-        prior = link.prior
-        Lp = prior.chol if isinstance(prior, SqrtGaussianEstimate) else cholesky_lower(
-            prior.cov, f"{where}: predicted covariance")
-        if link.F is not None and not sqrt_form:
-            C = post.cov @ link.F.T
-        else:
-            C = (A * w[:, None]).T @ B
-        G = chol_solve_right(C, Lp)
-        ms = post.mean + G @ (ms - prior.mean)
-        if sqrt_form:
-            Ls = _sqrt_smoothed(A, B, w, G, record.Q_sqrt, Ls, where)
-            Ps = Ls @ Ls.T
-        else:
-            Ps = symmetrize(post.cov + G @ (Ps - prior.cov) @ G.T)
-        means[k], covs[k], gains[k] = ms, Ps, G
+    if lag is not None and (isinstance(lag, bool) or not isinstance(lag, (int, np.integer))
+                            or lag < 0):
+        raise ValueError(f"smooth: lag must be a whole number of samples >= 0, got {lag!r}")
+    backward = _Backward(record)
+    if lag is None or lag >= K - 1:
+        means, covs, gains = backward.run(K - 1, 0)
+    else:
+        nx = record.posteriors[0].mean.shape[0]
+        means, covs = np.empty((K, nx)), np.empty((K, nx, nx))
+        for k in range(K):
+            m, P, _ = backward.run(min(k + lag, K - 1), k)
+            means[k], covs[k] = m[0], P[0]
+        gains = backward.gains
     stds = np.sqrt(np.maximum(np.einsum("kii->ki", covs), 0.0))
     return SmoothedEstimates(record.times, means, covs, stds, gains)
+
+
+class _Backward:
+    """The backward recursion over a record, with each step's gain computed once."""
+
+    def __init__(self, record: SmoothingRecord):
+        self.record = record
+        posts = record.posteriors
+        self.sqrt_form = isinstance(posts[-1], SqrtGaussianEstimate)
+        nx = posts[0].mean.shape[0]
+        self.gains = np.full((max(len(posts) - 1, 0), nx, nx), np.nan)
+        self._steps: dict[int, tuple] = {}
+
+    def _step(self, k: int) -> tuple:
+        """``(G, A, B, w, where)`` of step ``k -> k + 1``."""
+        if k not in self._steps:
+            record = self.record
+            post, link = record.posteriors[k], record.links[k]
+            where = f"{record.algorithm} smoother at t = {link.t0!r}"
+            A, B, w = _deviations(post, link, record.Wc, self.sqrt_form)
+            prior = link.prior
+            Lp = prior.chol if isinstance(prior, SqrtGaussianEstimate) else cholesky_lower(
+                prior.cov, f"{where}: predicted covariance")
+            C = post.cov @ link.F.T if link.F is not None and not self.sqrt_form \
+                else (A * w[:, None]).T @ B
+            G = chol_solve_right(C, Lp)
+            self.gains[k] = G
+            self._steps[k] = (G, A, B, w, where)
+        return self._steps[k]
+
+    def run(self, last: int, first: int):
+        """Means, covariances and gains from sample ``last`` back to ``first``."""
+        posts, links = self.record.posteriors, self.record.links
+        n = last - first + 1
+        nx = posts[0].mean.shape[0]
+        means, covs = np.empty((n, nx)), np.empty((n, nx, nx))
+        ms, Ps = posts[last].mean, posts[last].cov
+        Ls = posts[last].chol if self.sqrt_form else None
+        means[-1], covs[-1] = ms, Ps
+        for k in range(last - 1, first - 1, -1):
+            G, A, B, w, where = self._step(k)
+            post, prior = posts[k], links[k].prior
+            ms = post.mean + G @ (ms - prior.mean)
+            if self.sqrt_form:
+                Ls = _sqrt_smoothed(A, B, w, G, self.record.Q_sqrt, Ls, where)
+                Ps = Ls @ Ls.T
+            else:
+                Ps = symmetrize(post.cov + G @ (Ps - prior.cov) @ G.T)
+            means[k - first], covs[k - first] = ms, Ps
+        return means, covs, self.gains[first:last]
 
 
 def _deviations(post: Estimate, link: SmoothingLink, Wc, sqrt_form: bool):
