@@ -59,6 +59,20 @@ def _positive(text: str) -> float:
     return value
 
 
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 1")
+    return value
+
+
+def _count_or_zero(text: str) -> int:
+    return 0 if text.strip() == "0" else _count(text)
+
+
 def _assignment(text: str) -> tuple[str, str]:
     name, sep, value = text.partition("=")
     if not sep or not name.strip() or not value.strip():
@@ -182,10 +196,24 @@ def _print_run_summary(summary: dict) -> None:
             print(f"  {name:<{width}}  {value:.4g}")
 
 
+def _fleet_wanted(args) -> bool:
+    """Whether ``run`` estimates a fleet: several DATA, a folder or glob, or a fleet option."""
+    if len(args.data) > 1 or args.workers or args.scheduler or args.resume \
+            or args.retries is not None:
+        return True
+    data = Path(args.data[0])
+    return data.is_dir() or (not data.exists() and any(c in args.data[0] for c in "*?["))
+
+
 def cmd_run(args) -> int:
+    if _fleet_wanted(args):
+        from fmukf.fleet.command import run_fleet_command
+
+        return run_fleet_command(args, progress=_progress_wanted())
     from fmukf.estimator import Estimator
     from fmukf.io import read_csv, write_csv
 
+    args.data = args.data[0]
     out = _output_file(args.output, [args.spec, args.data])
     data_path = _data_file(args.data)
     estimator = Estimator.from_spec(args.spec)
@@ -344,14 +372,32 @@ def build_parser() -> argparse.ArgumentParser:
                                    "'<output>:innovation', nis (and nees when the data hold "
                                    "'<state>:true' columns).")
     p.add_argument("spec", metavar="FILTER.toml", help="filter spec")
-    p.add_argument("data", metavar="MEASUREMENTS.csv", help="data: the columns the spec names")
-    p.add_argument("-o", "--output", required=True, metavar="ESTIMATES.csv",
-                   help="CSV file to write")
+    p.add_argument("data", metavar="DATA", nargs="+",
+                   help="data: a CSV (or Parquet) file with the columns the spec names; "
+                        "several files, globs or folders (or a Parquet dataset partitioned "
+                        "by a 'unit' column) estimate a fleet in parallel on Dask")
+    p.add_argument("-o", "--output", required=True, metavar="ESTIMATES.csv|OUT_DIR",
+                   help="file to write; for a fleet, the folder for estimates/<dataset>.csv "
+                        "and summary.csv / summary.parquet")
     p.add_argument("--settle-time", type=_finite, metavar="S", help=SETTLE_HELP)
     p.add_argument("--allow-gaps", action="store_true",
                    help="restart the filter from the spec's initial estimate after each time "
                         "gap of more than 100 filter periods (default: such data are refused "
                         "before integration, naming the rows)")
+    fleet = p.add_argument_group("fleet (several datasets on a Dask cluster)")
+    fleet.add_argument("--workers", type=_count, metavar="N",
+                       help="worker processes of the local Dask cluster (default: the "
+                            "machine's cores)")
+    fleet.add_argument("--scheduler", metavar="ADDRESS",
+                       help="use a running Dask scheduler (e.g. tcp://host:8786, from 'dask "
+                            "scheduler' with 'dask worker ADDRESS' on each machine) instead "
+                            "of a local cluster")
+    fleet.add_argument("--retries", type=_count_or_zero, metavar="N",
+                       help="deaths of a worker running a dataset before the dataset is "
+                            "recorded as failed (local cluster; default 2)")
+    fleet.add_argument("--resume", action="store_true",
+                       help="skip datasets whose estimates are complete from an earlier run "
+                            "of the same spec and options into OUT_DIR")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("report", parents=[common], help="plot estimates into an HTML report",
@@ -400,8 +446,9 @@ def _one_line(exc: BaseException) -> str:
 
 def _inputs_of(args) -> str:
     """The files a command was given, for messages about failures fmukf did not foresee."""
-    files = [str(getattr(args, k)) for k in ("spec", "data", "fmu", "estimates", "measurements")
-             if getattr(args, k, None) is not None]
+    files = [" ".join(map(str, v)) if isinstance(v, list) else str(v)
+             for v in (getattr(args, k, None) for k in ("spec", "data", "fmu", "estimates",
+                                                         "measurements")) if v is not None]
     return f" (inputs: {', '.join(files)})" if files else ""
 
 

@@ -61,6 +61,13 @@ def in_worker() -> bool:
     return _in_worker
 
 
+def mark_supervised() -> None:
+    """Declare this process supervised from outside (a Dask worker of a fleet, whose nanny
+    restarts it when FMU code crashes it): FMU code then runs here, in-process."""
+    global _in_worker
+    _in_worker = True
+
+
 def start_worker(crumb_buffer, temp_root: str) -> None:
     """First thing a worker does: write its breadcrumb into the shared ``crumb_buffer``,
     extract under the parent's temp directory ``temp_root`` (where the parent will

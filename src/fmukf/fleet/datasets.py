@@ -1,0 +1,131 @@
+"""The DATA operands of a fleet run as named datasets.
+
+An operand is a data file (CSV, or Parquet for ``.parquet`` / ``.pq``), a glob
+pattern (``logs/*.csv``), a folder (its data files, not recursive) or a Parquet
+dataset partitioned by a ``unit`` column (a folder of ``unit=<value>`` folders,
+Hive style): one dataset per unit. A dataset is named by its file's stem or its
+unit value; two datasets of the same name are refused.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from fmukf.errors import DataError
+from fmukf.io import PARQUET_SUFFIXES, check_input_file, is_parquet
+
+__all__ = ["Dataset", "expand_inputs", "UNIT_COLUMN"]
+
+UNIT_COLUMN = "unit"
+"""The partition column of a Parquet fleet dataset (folders ``unit=<value>``)."""
+
+DATA_SUFFIXES = (".csv", *PARQUET_SUFFIXES)
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """One dataset of a fleet: a file, or one unit of a partitioned Parquet dataset."""
+
+    name: str
+    source: str
+    """How messages name it: the file's path, or ``<folder>[unit=<value>]``."""
+    path: Path
+    """The file, or the partitioned dataset's folder."""
+    unit: str | None = None
+
+    @property
+    def parquet(self) -> bool:
+        return self.unit is not None or is_parquet(self.path)
+
+    @property
+    def output_name(self) -> str:
+        """The estimates file's name: the dataset name with the input's format."""
+        return f"{self.name}{'.parquet' if self.parquet else '.csv'}"
+
+    def payload(self) -> bytes | dict[str, np.ndarray]:
+        """What the worker gets: the file's bytes, or the unit's columns as floats."""
+        if self.unit is None:
+            return self.path.read_bytes()
+        return _unit_columns(self.path, self.unit, self.source)
+
+
+def _has_magic(text: str) -> bool:
+    return any(c in text for c in "*?[")
+
+
+def _partition_units(folder: Path) -> list[str] | None:
+    prefix = f"{UNIT_COLUMN}="
+    units = sorted(p.name[len(prefix):] for p in folder.iterdir()
+                   if p.is_dir() and p.name.startswith(prefix))
+    return units or None
+
+
+def _files_in(folder: Path) -> list[Path]:
+    files = sorted(p for p in folder.iterdir()
+                   if p.is_file() and p.suffix.lower() in DATA_SUFFIXES)
+    if not files:
+        raise DataError(f"data folder {folder} holds no data files ({', '.join(DATA_SUFFIXES)}) "
+                        f"and no {UNIT_COLUMN}=<value> partitions")
+    return files
+
+
+def expand_inputs(operands: Iterable[str | os.PathLike]) -> list[Dataset]:
+    """The datasets of ``operands``, in the order given (each folder or glob sorted)."""
+    out: list[Dataset] = []
+    for operand in operands:
+        text = str(operand)
+        path = Path(text)
+        if path.is_dir():
+            units = _partition_units(path)
+            if units is not None:
+                out += [Dataset(u, f"{path}[{UNIT_COLUMN}={u}]", path, u) for u in units]
+            else:
+                out += [Dataset(p.stem, str(p), p) for p in _files_in(path)]
+        elif not path.exists() and _has_magic(text):
+            matches = sorted(Path(m) for m in glob.glob(text))
+            files = [m for m in matches if m.is_file()]
+            if not files:
+                raise DataError(f"no data file matches {text!r}")
+            out += [Dataset(p.stem, str(p), p) for p in files]
+        else:
+            p = check_input_file(path, "data file")
+            out.append(Dataset(p.stem, str(p), p))
+    if not out:
+        raise DataError("no datasets given")
+    seen: dict[str, Dataset] = {}
+    for d in out:
+        if d.name in seen:
+            raise DataError(f"two datasets are named {d.name!r}: {seen[d.name].source} and "
+                            f"{d.source}; the estimates file is named after the dataset, so "
+                            f"rename one")
+        seen[d.name] = d
+    return out
+
+
+def _unit_columns(folder: Path, unit: str, source: str) -> dict[str, np.ndarray]:
+    """The rows of one unit of a partitioned Parquet dataset, ``unit`` column dropped."""
+    import pyarrow as pa
+    import pyarrow.dataset as ds
+
+    try:
+        table = ds.dataset(folder, format="parquet", partitioning="hive").to_table(
+            filter=ds.field(UNIT_COLUMN).cast(pa.string()) == unit)
+    except (pa.ArrowException, OSError) as exc:
+        raise DataError(f"{source}: not a readable Parquet dataset "
+                        f"({' '.join(str(exc).split())})") from None
+    out: dict[str, np.ndarray] = {}
+    for name, column in zip(table.column_names, table.columns):
+        if name == UNIT_COLUMN:
+            continue
+        kind = column.type
+        if not (pa.types.is_floating(kind) or pa.types.is_integer(kind)
+                or pa.types.is_null(kind)):
+            raise DataError(f"{source}, column {name!r}: type {kind} is not a number")
+        out[name] = column.cast(pa.float64()).to_numpy(zero_copy_only=False)
+    return out

@@ -1,0 +1,263 @@
+"""``fmukf run FILTER.toml DATA... -o OUT_DIR``: one spec over a fleet of datasets on Dask.
+
+One Dask task per dataset (:func:`fmukf.fleet.task.estimate`). The client keeps at
+most a few tasks per worker thread in flight (thousands of datasets are read one at
+a time), writes each dataset's estimates into ``OUT_DIR/estimates/`` atomically as
+its result arrives, and rewrites ``OUT_DIR/summary.csv`` / ``summary.parquet``
+(:mod:`fmukf.fleet.summary`) at most every :data:`SUMMARY_INTERVAL` seconds and at
+the end, so an interrupted run keeps what it finished. A task whose worker died
+``retries + 1`` times (a native crash of the FMU, a kill, memory) is recorded as
+failed with that message; other failures are the dataset's own one-line error.
+With ``resume``, datasets whose estimates file exists and whose summary row is
+``ok`` with the same run key are skipped.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fmukf.errors import DataError
+from fmukf.fleet import summary as fleet_summary
+from fmukf.fleet.cluster import DEFAULT_RETRIES, dashboard_link, fleet_client
+from fmukf.fleet.datasets import Dataset, expand_inputs
+from fmukf.fleet.task import FmuShipment, Job, Outcome, content_key, estimate, fmu_bytes, one_line
+
+__all__ = ["run_fleet", "FleetResult", "fleet_status", "FAILED_STATUS_BASE", "ESTIMATES_FOLDER"]
+
+ESTIMATES_FOLDER = "estimates"
+SUMMARY_INTERVAL = 2.0
+"""Seconds between rewrites of the summary while the fleet runs."""
+IN_FLIGHT_PER_THREAD = 2
+"""Tasks submitted ahead per worker thread (the rest wait, unread, on the client)."""
+FAILED_STATUS_BASE = 10
+"""Exit status of a fleet run with failed datasets: this plus their number (at most 100)."""
+MAX_FAILED_STATUS = 100
+
+
+@dataclass
+class FleetResult:
+    """The rows of the summary and what happened to the datasets."""
+
+    rows: list[dict[str, Any]]
+    ran: int
+    skipped: int
+    failed: int
+    interrupted: bool = False
+
+    @property
+    def outliers(self) -> list[str]:
+        return [r["dataset"] for r in self.rows if r.get("nis_outlier")]
+
+
+def fleet_status(result: FleetResult) -> int:
+    """The command's exit status: 0, or :data:`FAILED_STATUS_BASE` + failed (capped)."""
+    if result.failed == 0:
+        return 0
+    return FAILED_STATUS_BASE + min(result.failed, MAX_FAILED_STATUS)
+
+
+def _row(dataset: Dataset, outcome: Outcome, estimates: Path | None, run_key: str) -> dict:
+    row: dict[str, Any] = {"dataset": dataset.name, "status": outcome.status,
+                           "error": outcome.error, "input": dataset.source,
+                           "estimates": "" if estimates is None else str(estimates)}
+    for key, value in outcome.figures.items():
+        if key not in fleet_summary.DROPPED_FIGURES:
+            row[key] = value
+    from fmukf.cli import GATED_WARNING
+
+    gated, samples = row.get("gated") or 0, row.get("samples") or 0
+    if gated > GATED_WARNING * samples:
+        outcome.warnings.append(f"the innovation gate skipped measurements in more than "
+                                f"{100 * GATED_WARNING:g} % of the samples: the filter may "
+                                f"have lost track")
+    row.update(run_time_s=outcome.run_time, worker=outcome.worker,
+               warnings=" | ".join(dict.fromkeys(outcome.warnings)), run_key=run_key)
+    return row
+
+
+def _killed(dataset: Dataset, exc: BaseException, retries: int | None) -> Outcome:
+    from distributed import KilledWorker
+
+    if isinstance(exc, KilledWorker):
+        tries = "" if retries is None else f" {retries + 1} times"
+        message = (f"the Dask worker estimating it died{tries} (a native crash of the FMU, a "
+                   f"kill, or too little memory); the dataset was given up")
+    else:
+        message = one_line(exc)
+    return Outcome(dataset.name, "failed", f"{dataset.source}: {message}")
+
+
+class _Progress:
+    """One bar over the datasets (done / failed / running, ETA), on a terminal only."""
+
+    def __init__(self, total: int, threads: int, enabled: bool):
+        self.bar = None
+        self.threads = threads
+        if enabled and total:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, desc="datasets", unit="dataset", leave=True)
+        self.done = self.failed = 0
+
+    def update(self, outcome: Outcome | None, in_flight: int) -> None:
+        if outcome is not None:
+            if outcome.status == "ok":
+                self.done += 1
+            else:
+                self.failed += 1
+        if self.bar is not None:
+            self.bar.set_postfix(done=self.done, failed=self.failed,
+                                 running=min(in_flight, self.threads), refresh=False)
+            self.bar.update(0 if outcome is None else 1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | Path, *,
+              workers: int | None = None, scheduler: str | None = None, client=None,
+              retries: int = DEFAULT_RETRIES, resume: bool = False,
+              settle_time: float | None = None, allow_gaps: bool = False,
+              progress: bool = False, echo: Callable[[str], None] = print) -> FleetResult:
+    """Estimate every dataset of ``data`` with the spec's filter, in parallel on Dask.
+
+    ``client``: an open ``distributed.Client`` to use (else one on ``scheduler`` or on a
+    local cluster of ``workers`` processes, closed at the end). Returns the summary
+    rows; failures of single datasets are in them, not raised.
+    """
+    from fmukf.io import check_output_not_input
+    from fmukf.spec import FilterSpec
+
+    spec_path = Path(spec_path)
+    spec = FilterSpec.load(spec_path)
+    datasets = expand_inputs(data)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise DataError(f"output {out} is a file; a fleet writes into a folder")
+    if not out.parent.is_dir():
+        raise DataError(f"cannot write {out}: folder {out.parent} does not exist")
+    check_output_not_input(out, [spec_path, spec.fmu_path, *(d.path for d in datasets)])
+    fmu = fmu_bytes(spec.fmu_path)
+    spec_text = spec_path.read_text(encoding="utf-8")
+    spec_key = content_key(spec_text, fmu)
+    run_key = content_key(spec_key, repr(settle_time), repr(allow_gaps))
+    estimates_dir = out / ESTIMATES_FOLDER
+    fmu_name = spec.fmu_path.name if spec.fmu_path.is_file() else f"{spec.fmu_path.name}.fmu"
+
+    kept: dict[str, dict] = {}
+    if resume:
+        for row in fleet_summary.read_summary(out):
+            if row.get("status") == "ok" and row.get("run_key") == run_key \
+                    and (estimates_dir / _output_name(datasets, row["dataset"])).is_file():
+                kept[row["dataset"]] = row
+    todo = [d for d in datasets if d.name not in kept]
+    estimates_dir.mkdir(parents=True, exist_ok=True)
+    rows: dict[str, dict] = dict(kept)
+
+    def jobs():
+        for d in todo:
+            yield d, Job(d.name, d.source, d.payload(), d.path.name, spec_text,
+                         str(spec_path), spec_key, fmu_name, settle_time, allow_gaps)
+
+    def summary_rows() -> list[dict]:
+        ordered = [rows[d.name] for d in datasets if d.name in rows]
+        fleet_summary.mark_outliers(ordered)
+        return ordered
+
+    failed = 0
+    interrupted = False
+    owned = None
+    if client is None and todo:
+        owned = fleet_client(workers=workers, scheduler=scheduler, retries=retries)
+        client = owned.__enter__()
+    try:
+        if todo:
+            failed, interrupted = _estimate_all(client, todo, jobs(), rows, estimates_dir,
+                                                FmuShipment(spec_key, fmu_name, fmu), run_key, summary_rows, out,
+                                                retries if scheduler is None else None,
+                                                progress, echo, skipped=len(kept),
+                                                where=scheduler or "a local cluster")
+    finally:
+        if owned is not None:
+            owned.__exit__(*sys.exc_info())
+        fleet_summary.write_summary(out, summary_rows())
+    return FleetResult(summary_rows(), ran=len(todo), skipped=len(kept), failed=failed,
+                       interrupted=interrupted)
+
+
+def _output_name(datasets: Sequence[Dataset], name: str) -> str:
+    for d in datasets:
+        if d.name == name:
+            return d.output_name
+    return f"{name}.csv"
+
+
+def _estimate_all(client, todo, jobs, rows, estimates_dir, shipment, run_key, summary_rows, out,
+                  retries, progress, echo, skipped, where) -> tuple[int, bool]:
+    from distributed import as_completed
+
+    from fmukf.io import write_csv
+
+    threads = max(1, sum(client.nthreads().values()))
+    echo(f"fleet: {len(todo)} dataset(s) to estimate{f', {skipped} complete ones skipped' if skipped else ''}"
+         f", on {where} with {len(client.nthreads())} worker(s), {threads} thread(s)")
+    link = dashboard_link(client, local=retries is not None)
+    if link:
+        echo(f"Dask dashboard: {link}")
+    client.register_plugin(shipment, name=shipment.plugin_name)
+    pending = iter(jobs)
+    futures = as_completed()
+    datasets = {}
+
+    def submit() -> bool:
+        item = next(pending, None)
+        if item is None:
+            return False
+        dataset, job = item
+        future = client.submit(estimate, job, key=f"fmukf-{dataset.name}-{uuid.uuid4().hex[:12]}",
+                               pure=False)
+        datasets[future.key] = dataset
+        futures.add(future)
+        return True
+
+    for _ in range(threads * IN_FLIGHT_PER_THREAD):
+        if not submit():
+            break
+    bar = _Progress(len(todo), threads, progress)
+    failed = 0
+    last_write = time.monotonic()
+    try:
+        for future in futures:
+            dataset = datasets.pop(future.key)
+            try:
+                outcome = future.result()
+            except Exception as exc:  # noqa: BLE001 - the worker died, or the task broke
+                outcome = _killed(dataset, exc, retries)
+            future.release()
+            path = None
+            if outcome.status == "ok":
+                path = write_csv(estimates_dir / dataset.output_name, outcome.table)
+            else:
+                failed += 1
+            rows[dataset.name] = _row(dataset, outcome, path, run_key)
+            submit()
+            bar.update(outcome, futures.count())
+            if time.monotonic() - last_write > SUMMARY_INTERVAL:
+                fleet_summary.write_summary(out, summary_rows())
+                last_write = time.monotonic()
+    except KeyboardInterrupt:
+        return failed, True
+    finally:
+        bar.close()
+        try:
+            client.unregister_worker_plugin(shipment.plugin_name)
+        except Exception:  # noqa: BLE001 - a scheduler gone by now holds nothing
+            pass
+    return failed, False

@@ -1,0 +1,196 @@
+"""What a Dask worker does for one dataset of a fleet.
+
+The task carries the spec's TOML text and the dataset (file bytes or columns); the
+FMU's bytes reach every worker once, in a worker plugin (:class:`FmuShipment`), so
+the workers need no disk shared with the client. Each worker thread keeps its :class:`Estimator` (the
+loaded FMU and its integrator) across tasks, keyed by the hash of the spec and the
+FMU, so a fleet of thousands of datasets loads the FMU once per worker. A dataset's
+failure (bad data, FMU error, covariance breakdown) becomes a failed
+:class:`Outcome` with a one-line message; the worker goes on with the next task.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+import socket
+import tempfile
+import threading
+import time
+import warnings
+import zipfile
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from distributed import WorkerPlugin
+
+from fmukf.errors import FmukfError
+
+__all__ = ["Job", "Outcome", "FmuShipment", "estimate", "fmu_bytes", "content_key"]
+
+CACHE_SIZE = 2
+"""Estimators (specs) each worker thread keeps alive; the oldest is dropped beyond that."""
+
+def fmu_bytes(path: Path) -> bytes:
+    """The FMU as the bytes of a ``.fmu`` archive (an extracted FMU folder is zipped)."""
+    if path.is_file():
+        return path.read_bytes()
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as archive:
+        for p in sorted(path.rglob("*")):
+            if p.is_file():
+                archive.write(p, p.relative_to(path).as_posix())
+    return buffer.getvalue()
+
+
+def content_key(*parts: str | bytes) -> str:
+    """A short SHA-256 hex digest of ``parts``."""
+    h = hashlib.sha256()
+    for part in parts:
+        h.update(part.encode() if isinstance(part, str) else part)
+        h.update(b"\0")
+    return h.hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class Job:
+    """One dataset's task."""
+
+    name: str
+    source: str
+    payload: bytes | dict
+    """The data file's bytes, or its columns (one unit of a partitioned dataset)."""
+    file_name: str
+    spec_text: str
+    spec_source: str
+    spec_key: str
+    """Hash of the spec text and the FMU bytes: the worker's cache key."""
+    fmu_name: str
+    settle_time: float | None = None
+    allow_gaps: bool = False
+
+
+@dataclass
+class Outcome:
+    """A dataset's result: the estimates table and summary figures, or the error."""
+
+    name: str
+    status: str
+    """``"ok"`` or ``"failed"``"""
+    error: str = ""
+    figures: dict[str, Any] = field(default_factory=dict)
+    table: dict[str, np.ndarray] | None = None
+    run_time: float = float("nan")
+    worker: str = ""
+    warnings: list[str] = field(default_factory=list)
+
+
+def one_line(exc: BaseException) -> str:
+    """The exception as one line (type named for failures fmukf does not raise itself)."""
+    from fmukf.cli import _one_line
+
+    text = _one_line(exc)
+    if not isinstance(exc, (FmukfError, OSError)):
+        text = f"unexpected {type(exc).__name__}: {text}"
+    return text
+
+
+_local = threading.local()
+
+
+def _fmu_path(key: str, name: str) -> Path:
+    return Path(tempfile.gettempdir()) / f"fmukf-fleet-{os.getuid()}-{key}" / name
+
+
+def _store_fmu(key: str, name: str, data: bytes) -> Path:
+    """The FMU's bytes as a file in this worker's temp folder (written once per key)."""
+    path = _fmu_path(key, name)
+    folder = path.parent
+    if not path.is_file():
+        folder.mkdir(parents=True, exist_ok=True)
+        tmp = folder / f".{name}.{os.getpid()}.{threading.get_ident()}.tmp"
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    return path
+
+
+class FmuShipment(WorkerPlugin):
+    """A Dask worker plugin carrying the FMU's bytes: the scheduler hands it to every
+    worker that joins, a worker restarted after a crash included, and its ``setup``
+    stores the FMU in the worker's temp folder before the worker takes tasks."""
+
+    def __init__(self, key: str, name: str, data: bytes):
+        self.key, self.name, self.data = key, name, data
+
+    @property
+    def plugin_name(self) -> str:
+        return f"fmukf-fmu-{self.key}"
+
+    def setup(self, worker) -> None:
+        _store_fmu(self.key, self.name, self.data)
+
+
+def _estimator(job: Job):
+    from fmukf.estimator import Estimator
+    from fmukf.isolation.process import mark_supervised
+    from fmukf.spec import FilterSpec
+
+    cache: dict = _local.__dict__.setdefault("estimators", {})
+    est = cache.get(job.spec_key)
+    if est is None:
+        mark_supervised()  # this worker is the isolation: its nanny restarts it on a crash
+        while len(cache) >= CACHE_SIZE:
+            old = cache.pop(next(iter(cache)))
+            close = getattr(old.model, "close", None)
+            if close is not None:
+                close()
+        spec = FilterSpec.from_toml(job.spec_text, source=job.spec_source)
+        fmu = _fmu_path(job.spec_key, job.fmu_name)
+        if not fmu.is_file():
+            raise FileNotFoundError(f"the FMU {job.fmu_name} did not reach this worker (its "
+                                    f"plugin {FmuShipment.__name__} was not set up)")
+        spec = replace(spec, fmu=str(fmu))
+        est = cache[job.spec_key] = Estimator.from_spec(spec)
+    return est
+
+
+def _read(job: Job) -> dict[str, np.ndarray]:
+    """The dataset's columns, read from its bytes as ``fmukf run`` reads the file."""
+    from fmukf.io import read_csv
+
+    if isinstance(job.payload, dict):
+        return job.payload
+    folder = Path(tempfile.mkdtemp(prefix="fmukf-fleet-data-"))
+    path = folder / job.file_name
+    try:
+        path.write_bytes(job.payload)
+        try:
+            return read_csv(path)
+        except FmukfError as exc:  # name the client's file, not this worker's copy
+            raise type(exc)(str(exc).replace(str(path), job.source)) from None
+    finally:
+        path.unlink(missing_ok=True)
+        folder.rmdir()
+
+
+def estimate(job: Job) -> Outcome:
+    """Run the spec's filter over the job's dataset (the Dask task)."""
+    worker = f"{socket.gethostname()}:{os.getpid()}"
+    start = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        try:
+            est = _estimator(job)
+            result = est.run(_read(job), source=job.source, allow_gaps=job.allow_gaps)
+            table = result.to_table()
+            figures = result.summary(job.settle_time)
+        except Exception as exc:  # noqa: BLE001 - one dataset's failure, recorded
+            return Outcome(job.name, "failed", one_line(exc), run_time=time.perf_counter() - start,
+                           worker=worker, warnings=[" ".join(str(w.message).split())
+                                                    for w in caught])
+    return Outcome(job.name, "ok", figures=figures, table=table,
+                   run_time=time.perf_counter() - start, worker=worker,
+                   warnings=[" ".join(str(w.message).split()) for w in caught])

@@ -1,0 +1,217 @@
+"""Fleets on real Dask schedulers and workers on localhost: ``fmukf run`` over many
+datasets equals the single-file ``run`` bit for bit, flags the units with a wrong load
+mass by NIS, records a corrupt CSV and a crashing FMU as failures, survives a killed
+worker and resumes."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomlkit
+
+from fmukf.cli import main
+from fmukf.fleet import FAILED_STATUS_BASE, run_fleet
+from fmukf.fleet.summary import read_summary
+from fmukf.io import write_csv
+
+DT = 0.02
+STOP = 2.0
+NOISE = {"s": 0.005, "phi": 0.005}
+UNITS = 20
+ODD = {"unit07": 45.0, "unit15": 45.0}
+"""Units whose load mass differs from the filter model's 20 kg."""
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory):
+    """The crane FMU, a tuned UKF spec, 22 datasets (two odd) and their serial estimates."""
+    from fmukf.examples import double_pendulum
+    from fmukf.simulate import simulate
+
+    d = tmp_path_factory.mktemp("fleet")
+    shutil.copy(double_pendulum(), d / "crane.fmu")
+    data = d / "data"
+    data.mkdir()
+    names = [f"unit{i:02d}" for i in range(UNITS)] + list(ODD)
+    for i, name in enumerate(sorted(names)):
+        seed = 100 + i
+        table = simulate(d / "crane.fmu", stop=STOP, sample_time=DT, seed=seed,
+                         inputs={"u": f"prbs(amplitude=5, period=0.5, seed={seed}, order=5)"},
+                         noise=NOISE, integrator="rk4", step=0.005,
+                         parameters={"m_load": ODD.get(name, 20.0)})
+        write_csv(data / f"{name}.csv", table)
+    assert main(["init", str(d / "crane.fmu"), "-o", str(d / "ukf.toml"), "--sample-time",
+                 str(DT), "--integrator", "rk4", "--step", "0.005"], isolate=False) == 0
+    doc = tomlkit.parse((d / "ukf.toml").read_text())
+    for name, table in doc["states"].items():
+        table["Q"] = 1e-8 if name.endswith((".s", ".phi")) else 1e-5
+        table["P0"] = 0.01
+    for name, table in doc["outputs"].items():
+        table["R"] = NOISE[name] ** 2
+    (d / "ukf.toml").write_text(tomlkit.dumps(doc))
+    serial = d / "serial"
+    serial.mkdir()
+    for f in sorted(data.glob("*.csv")):
+        assert main(["run", str(d / "ukf.toml"), str(f), "-o", str(serial / f.name)],
+                    isolate=False) == 0
+    return d
+
+
+def _same_as_serial(fleet, out: Path, names) -> None:
+    for name in names:
+        assert (out / "estimates" / f"{name}.csv").read_bytes() == \
+            (fleet / "serial" / f"{name}.csv").read_bytes(), name
+
+
+def test_fleet_run_equals_serial_run_and_flags_the_odd_units(fleet, tmp_path):
+    data = tmp_path / "data"
+    shutil.copytree(fleet / "data", data)
+    (data / "corrupt.csv").write_text("time,u,s,phi\n0,0,0.1,0.2\n0.02,0,0.1\n")
+    proc = subprocess.run([sys.executable, "-m", "fmukf", "run", str(fleet / "ukf.toml"),
+                           str(data), "-o", str(tmp_path / "out"), "--workers", "2"],
+                          capture_output=True, text=True, timeout=120)
+    # one failed dataset: exit status 10 + 1, its message on stderr and in the summary
+    assert proc.returncode == FAILED_STATUS_BASE + 1, proc.stderr
+    assert "corrupt" in proc.stderr and "line 3" in proc.stderr
+    names = sorted(p.stem for p in (fleet / "data").glob("*.csv"))
+    _same_as_serial(fleet, tmp_path / "out", names)
+    assert not (tmp_path / "out" / "estimates" / "corrupt.csv").exists()
+    rows = {r["dataset"]: r for r in read_summary(tmp_path / "out")}
+    assert set(rows) == {*names, "corrupt"}
+    assert rows["corrupt"]["status"] == "failed"
+    assert rows["corrupt"]["error"] == (f"{data / 'corrupt.csv'}, line 3: 3 cells, but the "
+                                        f"header has 4 columns")
+    assert {n for n, r in rows.items() if r["nis_outlier"]} == set(ODD)
+    # the summary's figures are the serial run's: NIS from the estimates file, RMSE
+    from fmukf.io import read_csv
+
+    est = read_csv(fleet / "serial" / "unit03.csv")
+    assert rows["unit03"]["mean_nis"] == pytest.approx(np.nanmean(est["nis"]), rel=1e-12)
+    assert rows["unit03"]["rmse:prismatic.s"] < 0.01
+    assert rows["unit03"]["status"] == "ok" and rows["unit03"]["samples"] == 101
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(tmp_path / "out" / "summary.parquet").to_pydict()
+    assert table["dataset"] == [r for r in rows] and table["nis_outlier"].count(True) == 2
+
+
+def _kill_a_busy_worker(client, killed: list) -> None:
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        busy = {w: keys for w, keys in client.processing().items() if keys}
+        if busy:
+            address, keys = next(iter(busy.items()))
+            pid = client.run(os.getpid, workers=[address])[address]
+            os.kill(pid, signal.SIGKILL)
+            killed.append((pid, keys))
+            return
+        time.sleep(0.02)
+
+
+def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_path):
+    from distributed import Client, LocalCluster
+
+    names = sorted(p.stem for p in (fleet / "data").glob("*.csv"))
+    out = tmp_path / "out"
+    with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=":0") as cluster, \
+            Client(cluster) as client:
+        killed: list = []
+        killer = threading.Thread(target=_kill_a_busy_worker, args=(client, killed))
+        killer.start()
+        result = run_fleet(fleet / "ukf.toml", [fleet / "data"], out, client=client, echo=str)
+        killer.join()
+        assert killed, "no worker was busy"
+        assert result.failed == 0 and result.ran == len(names)
+        _same_as_serial(fleet, out, names)
+        pid, keys = killed[0]
+        for key in keys:  # the killed worker's datasets were done by another worker
+            row = next(r for r in result.rows if key.startswith(f"fmukf-{r['dataset']}-"))
+            assert row["status"] == "ok" and not row["worker"].endswith(f":{pid}")
+        # an interrupted run: three outputs missing; --resume redoes those three only
+        for name in names[:3]:
+            (out / "estimates" / f"{name}.csv").unlink()
+        before = {r["dataset"]: r["worker"] for r in result.rows}
+        again = run_fleet(fleet / "ukf.toml", [fleet / "data"], out, client=client,
+                          resume=True, echo=str)
+    assert (again.ran, again.skipped, again.failed) == (3, len(names) - 3, 0)
+    _same_as_serial(fleet, out, names)
+    assert [r["dataset"] for r in read_summary(out)] == names
+    assert all(r["worker"] == before[r["dataset"]] for r in again.rows[3:])
+
+
+def test_a_crashing_fmu_is_retried_then_recorded_failed(tmp_path, capsys):
+    from conftest import build_test_fmu
+
+    fmu = build_test_fmu("crash_derivatives", 2)
+    t = np.arange(0.0, 2.0, 0.01)
+    write_csv(tmp_path / "log.csv", {"time": t, "u": 0 * t, "y": np.cos(2 * t)})
+    assert main(["init", str(fmu), "-o", str(tmp_path / "f.toml"), "--integrator", "rk4"],
+                isolate=False) == 0
+    status = main(["run", str(tmp_path / "f.toml"), str(tmp_path / "log.csv"), "-o",
+                   str(tmp_path / "out"), "--workers", "1", "--retries", "1"], isolate=False)
+    assert status == FAILED_STATUS_BASE + 1
+    (row,) = read_summary(tmp_path / "out")
+    assert row["status"] == "failed"
+    assert "worker estimating it died 2 times" in row["error"]
+    assert "log: " in capsys.readouterr().err
+    assert not any((tmp_path / "out" / "estimates").iterdir())
+
+
+def _start(args, cwd: Path, env) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "dask", *args], cwd=cwd, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def test_scheduler_address_with_workers_in_their_own_folder(fleet, tmp_path):
+    """Workers in a folder of their own (their cwd and temp folder) get the FMU and the
+    data with the tasks."""
+    own = tmp_path / "workers"
+    own.mkdir()
+    env = {**os.environ, "TMPDIR": str(own)}
+    scheduler = _start(["scheduler", "--host", "127.0.0.1", "--port", "0",
+                        "--dashboard-address", ":0"], own, env)
+    procs = [scheduler]
+    try:
+        address = None
+        deadline = time.monotonic() + 60
+        while address is None and time.monotonic() < deadline:
+            line = scheduler.stderr.readline()
+            found = re.search(r"Scheduler at:\s+(tcp://\S+)", line)
+            address = found.group(1) if found else None
+        assert address, "the scheduler did not start"
+        procs += [_start(["worker", address, "--nthreads", "1", "--no-dashboard"], own, env)
+                  for _ in range(2)]
+        client_dir = tmp_path / "client"
+        shutil.copytree(fleet / "data", client_dir / "data")
+        names = sorted(p.stem for p in (fleet / "data").glob("*.csv"))[:6]
+        files = [str(client_dir / "data" / f"{n}.csv") for n in names]
+        status = main(["run", str(fleet / "ukf.toml"), *files, "-o", str(client_dir / "out"),
+                       "--scheduler", address], isolate=False)
+        assert status == 0
+        _same_as_serial(fleet, client_dir / "out", names)
+        import psutil
+
+        started = {c.pid for p in procs[1:] for c in psutil.Process(p.pid).children()}
+        workers = {int(r["worker"].rsplit(":", 1)[1]) for r in read_summary(client_dir / "out")}
+        assert workers and workers <= started
+        assert list(own.glob("fmukf-fleet-*/crane.fmu")), "the FMU was not shipped"
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                p.kill()
