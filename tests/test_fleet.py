@@ -120,7 +120,7 @@ def _kill_a_busy_worker(client, killed: list) -> None:
         time.sleep(0.02)
 
 
-def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_path):
+def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_path, capsys):
     from distributed import Client, LocalCluster
 
     names = sorted(p.stem for p in (fleet / "data").glob("*.csv"))
@@ -144,11 +144,33 @@ def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_p
             (out / "estimates" / f"{name}.csv").unlink()
         before = {r["dataset"]: r["worker"] for r in result.rows}
         again = run_fleet(fleet / "ukf.toml", [fleet / "data"], out, client=client,
-                          resume=True, echo=str)
-    assert (again.ran, again.skipped, again.failed) == (3, len(names) - 3, 0)
-    _same_as_serial(fleet, out, names)
-    assert [r["dataset"] for r in read_summary(out)] == names
-    assert all(r["worker"] == before[r["dataset"]] for r in again.rows[3:])
+                          resume=True, echo=str, progress=True)
+        bar = capsys.readouterr().err
+        assert "datasets" in bar and "3/3" in bar and "failed=0" in bar
+        assert (again.ran, again.skipped, again.failed) == (3, len(names) - 3, 0)
+        _same_as_serial(fleet, out, names)
+        assert [r["dataset"] for r in read_summary(out)] == names
+        assert all(r["worker"] == before[r["dataset"]] for r in again.rows[3:])
+        # a Parquet dataset partitioned by unit: one dataset per unit, Parquet estimates
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        from fmukf.io import read_csv
+
+        parts = []
+        for name in names[:2]:
+            table = read_csv(fleet / "data" / f"{name}.csv")
+            parts.append(pa.table({"unit": [name] * len(table["time"]), **table}))
+        pq.write_to_dataset(pa.concat_tables(parts), tmp_path / "fleet.pq",
+                            partition_cols=["unit"])
+        units = run_fleet(fleet / "ukf.toml", [tmp_path / "fleet.pq"], tmp_path / "units",
+                          client=client, echo=str)
+    assert [r["dataset"] for r in units.rows] == names[:2] and units.failed == 0
+    for name in names[:2]:
+        est, ref = (read_csv(tmp_path / "units" / "estimates" / f"{name}.parquet"),
+                    read_csv(fleet / "serial" / f"{name}.csv"))
+        assert list(est) == list(ref)
+        assert all(np.array_equal(est[k], ref[k], equal_nan=True) for k in ref)
 
 
 def test_a_crashing_fmu_is_retried_then_recorded_failed(tmp_path, capsys):
