@@ -28,7 +28,7 @@ DT = 0.02
 STOP = 2.0
 NOISE = {"s": 0.005, "phi": 0.005}
 UNITS = 20
-ODD = {"unit07": 45.0, "unit15": 45.0}
+ODD = {"unit20": 45.0, "unit21": 45.0}
 """Units whose load mass differs from the filter model's 20 kg."""
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -105,6 +105,18 @@ def test_fleet_run_equals_serial_run_and_flags_the_odd_units(fleet, tmp_path):
 
     table = pq.read_table(tmp_path / "out" / "summary.parquet").to_pydict()
     assert table["dataset"] == [r for r in rows] and table["nis_outlier"].count(True) == 2
+    # the fleet report: sorted NIS and RMSE, the outliers and two typical units in detail
+    assert main(["report", str(tmp_path / "out")], isolate=False) == 0
+    report = tmp_path / "out" / "report"
+    page = (report / "index.html").read_text()
+    detailed = sorted(p.parent.name for p in report.glob("datasets/*/index.html"))
+    assert set(ODD) < set(detailed) and len(detailed) == len(ODD) + 2
+    links = [re.search(r'<td>(\w+)</td><td>(\w+)</td>.*<a href="([^"]+)"', row).groups()
+             for row in page.split("<tr")[2:] if "<a href" in row]
+    assert len(links) == len(names) and page.count("<tr") == len(names) + 2
+    for name, status, href in links:
+        assert (report / href).is_file() and (name in detailed) == href.endswith("index.html")
+    assert "NIS outliers: unit20, unit21" in page and (report / "fleet.png").stat().st_size
 
 
 def _kill_a_busy_worker(client, killed: list) -> None:

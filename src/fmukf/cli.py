@@ -245,6 +245,15 @@ def _print_metrics(metrics) -> None:
 
 
 def cmd_report(args) -> int:
+    if Path(args.estimates).is_dir():
+        from fmukf.fleet.report import write_fleet_report
+
+        out = write_fleet_report(args.estimates, args.output, settle_time=args.settle_time)
+        print(f"wrote {out / 'index.html'}")
+        return 0
+    if args.output is None:
+        raise CommandLineError("-o/--output is required for an estimates file (the report "
+                               "folder to write)")
     from fmukf.io import read_csv
     from fmukf.report import report_metrics, units_of, write_report
 
@@ -404,10 +413,15 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Write PNG figures and index.html: measured vs estimated "
                                    "outputs, states with ±3 sd bands and truth, errors, RMSE "
                                    "after settling, NEES / NIS against chi-square bounds.")
-    p.add_argument("estimates", metavar="ESTIMATES.csv", help="output of 'fmukf run'")
+    p.add_argument("estimates", metavar="ESTIMATES.csv|OUT_DIR",
+                   help="output of 'fmukf run', or the folder of a fleet run (then the fleet "
+                        "report: NIS and RMSE per dataset sorted, outliers marked, links to "
+                        "the datasets' own reports)")
     p.add_argument("--measurements", metavar="MEASUREMENTS.csv",
                    help="measured outputs and ':true' columns (e.g. from 'fmukf simulate')")
-    p.add_argument("-o", "--output", required=True, metavar="DIR", help="report folder")
+    p.add_argument("-o", "--output", metavar="DIR",
+                   help="report folder (required for an estimates file; a fleet's default: "
+                        "OUT_DIR/report)")
     p.add_argument("--settle-time", type=_finite, metavar="S", help=SETTLE_HELP)
     p.add_argument("--spec", metavar="FILTER.toml",
                    help="the filter spec of the run: its FMU's units label the axes and tables")
