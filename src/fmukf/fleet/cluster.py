@@ -15,6 +15,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import signal
+import threading
 from collections.abc import Iterator
 
 from fmukf.errors import FmukfError
@@ -58,7 +60,8 @@ def fleet_client(workers: int | None = None, scheduler: str | None = None,
             yield client
         return
     n = workers or os.cpu_count() or 1
-    with dask.config.set({"distributed.scheduler.allowed-failures": retries}):
+    with dask.config.set({"distributed.scheduler.allowed-failures": retries}), \
+            _sigint_ignored():
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=":0", silence_logs=logging.ERROR)
     try:
@@ -66,6 +69,21 @@ def fleet_client(workers: int | None = None, scheduler: str | None = None,
             yield client
     finally:
         cluster.close()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Ignore SIGINT while the local workers start: they inherit it (an ignored signal stays
+    ignored across exec, and Python then installs no handler), so a terminal's Ctrl-C, sent
+    to the whole process group, stops the client alone, which then closes the cluster."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def dashboard_link(client, local: bool) -> str | None:
