@@ -153,10 +153,12 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
 
     kept: dict[str, dict] = {}
     if resume:
+        by_name = {d.name: d for d in datasets}
         for row in fleet_summary.read_summary(out):
-            if row.get("status") == "ok" and row.get("run_key") == run_key \
-                    and (estimates_dir / _output_name(datasets, row["dataset"])).is_file():
-                kept[row["dataset"]] = row
+            d = by_name.get(row.get("dataset"))
+            if d is not None and row.get("status") == "ok" and row.get("run_key") == run_key \
+                    and (estimates_dir / d.output_name).is_file():
+                kept[d.name] = row
     todo = [d for d in datasets if d.name not in kept]
     estimates_dir.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict] = dict(kept)
@@ -190,13 +192,6 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
         fleet_summary.write_summary(out, summary_rows())
     return FleetResult(summary_rows(), ran=len(todo), skipped=len(kept), failed=failed,
                        interrupted=interrupted)
-
-
-def _output_name(datasets: Sequence[Dataset], name: str) -> str:
-    for d in datasets:
-        if d.name == name:
-            return d.output_name
-    return f"{name}.csv"
 
 
 def _estimate_all(client, todo, jobs, rows, estimates_dir, shipment, run_key, summary_rows, out,
