@@ -249,3 +249,21 @@ def test_scheduler_address_with_workers_in_their_own_folder(fleet, tmp_path):
                 p.wait(10)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_fleet_inputs_are_checked_before_any_cluster_starts(fleet, tmp_path, capsys):
+    spec = str(fleet / "ukf.toml")
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    for folder in ("a", "b"):
+        shutil.copy(fleet / "data" / "unit00.csv", tmp_path / folder)
+    pattern = str(tmp_path / "none*.csv")
+    cases = [([pattern], f"no data file matches {pattern!r}"),
+             ([str(tmp_path / "a"), str(tmp_path / "b")],
+              f"two datasets are named 'unit00': {tmp_path / 'a' / 'unit00.csv'} and "
+              f"{tmp_path / 'b' / 'unit00.csv'}"),
+             ([str(tmp_path)], f"data folder {tmp_path} holds no data files")]
+    for data, message in cases:
+        assert main(["run", spec, *data, "-o", str(tmp_path / "out")], isolate=False) == 1
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

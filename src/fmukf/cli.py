@@ -379,7 +379,11 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Run the filter of a spec over logged data and write the "
                                    "estimates: time, every state and output, '<name>:sd', "
                                    "'<output>:innovation', nis (and nees when the data hold "
-                                   "'<state>:true' columns).")
+                                   "'<state>:true' columns).",
+                       epilog="Exit status of a fleet: 0 when every dataset was estimated, "
+                              "10 + N when N datasets failed (at most 110; each is a row of "
+                              "the summary with its error), 130 when interrupted (rerun with "
+                              "--resume).")
     p.add_argument("spec", metavar="FILTER.toml", help="filter spec")
     p.add_argument("data", metavar="DATA", nargs="+",
                    help="data: a CSV (or Parquet) file with the columns the spec names; "

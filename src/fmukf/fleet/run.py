@@ -14,7 +14,7 @@ With ``resume``, datasets whose estimates file exists and whose summary row is
 
 from __future__ import annotations
 
-import sys
+import contextlib
 import time
 import uuid
 from collections.abc import Callable, Sequence
@@ -173,36 +173,38 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
         fleet_summary.mark_outliers(ordered)
         return ordered
 
-    failed = 0
-    interrupted = False
-    owned = None
-    if client is None and todo:
-        owned = fleet_client(workers=workers, scheduler=scheduler, retries=retries)
-        client = owned.__enter__()
+    failed, interrupted = 0, False
     try:
         if todo:
-            failed, interrupted = _estimate_all(client, todo, jobs(), rows, estimates_dir,
-                                                FmuShipment(spec_key, fmu_name, fmu), run_key, summary_rows, out,
-                                                retries if scheduler is None else None,
-                                                progress, echo, skipped=len(kept),
-                                                where=scheduler or "a local cluster")
+            with contextlib.ExitStack() as stack:
+                if client is None:
+                    client = stack.enter_context(
+                        fleet_client(workers=workers, scheduler=scheduler, retries=retries))
+                failed, interrupted = _estimate_all(
+                    client, jobs(), len(todo), rows, estimates_dir,
+                    FmuShipment(spec_key, fmu_name, fmu), run_key, summary_rows, out,
+                    retries=retries if scheduler is None else None, progress=progress,
+                    echo=echo, skipped=len(kept), where=scheduler or "a local cluster")
     finally:
-        if owned is not None:
-            owned.__exit__(*sys.exc_info())
         fleet_summary.write_summary(out, summary_rows())
     return FleetResult(summary_rows(), ran=len(todo), skipped=len(kept), failed=failed,
                        interrupted=interrupted)
 
 
-def _estimate_all(client, todo, jobs, rows, estimates_dir, shipment, run_key, summary_rows, out,
-                  retries, progress, echo, skipped, where) -> tuple[int, bool]:
+def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
+                  shipment: FmuShipment, run_key: str, summary_rows, out: Path, *,
+                  retries: int | None, progress: bool, echo, skipped: int,
+                  where: str) -> tuple[int, bool]:
+    """Submit the ``jobs`` a window at a time, write each result as it arrives; return
+    ``(failed, interrupted)``."""
     from distributed import as_completed
 
     from fmukf.io import write_csv
 
     threads = max(1, sum(client.nthreads().values()))
-    echo(f"fleet: {len(todo)} dataset(s) to estimate{f', {skipped} complete ones skipped' if skipped else ''}"
-         f", on {where} with {len(client.nthreads())} worker(s), {threads} thread(s)")
+    skipped_note = f", {skipped} complete ones skipped" if skipped else ""
+    echo(f"fleet: {total} dataset(s) to estimate{skipped_note}, on {where} with "
+         f"{len(client.nthreads())} worker(s), {threads} thread(s)")
     link = dashboard_link(client, local=retries is not None)
     if link:
         echo(f"Dask dashboard: {link}")
@@ -225,7 +227,7 @@ def _estimate_all(client, todo, jobs, rows, estimates_dir, shipment, run_key, su
     for _ in range(threads * IN_FLIGHT_PER_THREAD):
         if not submit():
             break
-    bar = _Progress(len(todo), threads, progress)
+    bar = _Progress(total, threads, progress)
     failed = 0
     last_write = time.monotonic()
     try:

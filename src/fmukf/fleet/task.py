@@ -2,9 +2,9 @@
 
 The task carries the spec's TOML text and the dataset (file bytes or columns); the
 FMU's bytes reach every worker once, in a worker plugin (:class:`FmuShipment`), so
-the workers need no disk shared with the client. Each worker thread keeps its :class:`Estimator` (the
-loaded FMU and its integrator) across tasks, keyed by the hash of the spec and the
-FMU, so a fleet of thousands of datasets loads the FMU once per worker. A dataset's
+the workers need no disk shared with the client. Each worker thread keeps its
+:class:`Estimator` (the loaded FMU and its integrator) across tasks, keyed by the hash
+of the spec and the FMU, so a fleet of thousands of datasets loads the FMU once per worker. A dataset's
 failure (bad data, FMU error, covariance breakdown) becomes a failed
 :class:`Outcome` with a one-line message; the worker goes on with the next task.
 """
