@@ -375,7 +375,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CSV file to write")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("run", parents=[common], help="run a filter spec over a CSV file",
+    p = sub.add_parser("run", parents=[common],
+                       help="run a filter spec over a CSV file or a fleet of them",
                        description="Run the filter of a spec over logged data and write the "
                                    "estimates: time, every state and output, '<name>:sd', "
                                    "'<output>:innovation', nis (and nees when the data hold "

@@ -64,7 +64,9 @@ def fleet_status(result: FleetResult) -> int:
 
 def _row(dataset: Dataset, outcome: Outcome, estimates: Path | None, run_key: str) -> dict:
     row: dict[str, Any] = {"dataset": dataset.name, "status": outcome.status,
-                           "error": outcome.error, "input": dataset.source,
+                           "error": outcome.error,
+                           "input": dataset.source if dataset.unit is not None
+                           else str(dataset.path.resolve()),
                            "estimates": "" if estimates is None else str(estimates)}
     for key, value in outcome.figures.items():
         if key not in fleet_summary.DROPPED_FIGURES:
