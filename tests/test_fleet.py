@@ -124,7 +124,7 @@ def _kill_a_busy_worker(client, killed: list) -> None:
     while time.monotonic() < deadline:
         busy = {w: keys for w, keys in client.processing().items() if keys}
         if busy:
-            address, keys = next(iter(busy.items()))
+            address, keys = max(busy.items(), key=lambda item: len(item[1]))
             pid = client.run(os.getpid, workers=[address])[address]
             os.kill(pid, signal.SIGKILL)
             killed.append((pid, keys))
@@ -147,22 +147,38 @@ def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_p
         assert killed, "no worker was busy"
         assert result.failed == 0 and result.ran == len(names)
         _same_as_serial(fleet, out, names)
+        # the killed worker's datasets were done by another one (but for one it may have
+        # finished in the instant before the kill)
         pid, keys = killed[0]
-        for key in keys:  # the killed worker's datasets were done by another worker
-            row = next(r for r in result.rows if key.startswith(f"fmukf-{r['dataset']}-"))
-            assert row["status"] == "ok" and not row["worker"].endswith(f":{pid}")
-        # an interrupted run: three outputs missing; --resume redoes those three only
-        for name in names[:3]:
-            (out / "estimates" / f"{name}.csv").unlink()
-        before = {r["dataset"]: r["worker"] for r in result.rows}
-        again = run_fleet(fleet / "ukf.toml", [fleet / "data"], out, client=client,
+        rows = [r for r in result.rows for k in keys if k.startswith(f"fmukf-{r['dataset']}-")]
+        assert len(rows) == len(keys) and all(r["status"] == "ok" for r in rows)
+        assert any(not r["worker"].endswith(f":{pid}") for r in rows), (pid, rows)
+        # Ctrl-C (SIGINT to the whole process group) stops a run: what finished is kept, no
+        # partial file; --resume does only the rest
+        stopped = tmp_path / "stopped"
+        proc = subprocess.Popen([sys.executable, "-m", "fmukf", "run", str(fleet / "ukf.toml"),
+                                 str(fleet / "data"), "-o", str(stopped), "--workers", "1"],
+                                start_new_session=True, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 60
+        while proc.poll() is None and time.monotonic() < deadline \
+                and not list((stopped / "estimates").glob("*.csv")):
+            time.sleep(0.01)
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode == 130, err
+        assert "interrupted; the finished datasets are kept" in err
+        done = sorted(p.name for p in (stopped / "estimates").iterdir())
+        assert 0 < len(done) < len(names) and all(n.endswith(".csv") for n in done)
+        assert sorted(f"{r['dataset']}.csv" for r in read_summary(stopped)) == done
+        again = run_fleet(fleet / "ukf.toml", [fleet / "data"], stopped, client=client,
                           resume=True, echo=str, progress=True)
         bar = capsys.readouterr().err
-        assert "datasets" in bar and "3/3" in bar and "failed=0" in bar
-        assert (again.ran, again.skipped, again.failed) == (3, len(names) - 3, 0)
-        _same_as_serial(fleet, out, names)
-        assert [r["dataset"] for r in read_summary(out)] == names
-        assert all(r["worker"] == before[r["dataset"]] for r in again.rows[3:])
+        rest = len(names) - len(done)
+        assert "datasets" in bar and f"{rest}/{rest}" in bar and "failed=0" in bar
+        assert (again.ran, again.skipped, again.failed) == (rest, len(done), 0)
+        _same_as_serial(fleet, stopped, names)
+        assert [r["dataset"] for r in read_summary(stopped)] == names
         # a Parquet dataset partitioned by unit: one dataset per unit, Parquet estimates
         import pyarrow as pa
         import pyarrow.parquet as pq
