@@ -257,6 +257,15 @@ SETTLE_HELP = ("seconds skipped at the start for RMSE and consistency figures (d
                "first 20 %% of the run; the same rule in run, report and demo)")
 
 
+def cmd_export(args) -> int:
+    from fmukf.export import export_fmu
+
+    out = _output_file(args.output, [args.spec])
+    path = export_fmu(args.spec, out, fmi_version=args.fmi_version)
+    print(f"wrote {path}: FMI {args.fmi_version}.0 Co-Simulation estimator of {args.spec}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``fmukf`` argument parser with its five sub-commands."""
     from fmukf.signals import signal_help
@@ -377,6 +386,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", default="fmukf-demo", metavar="DIR",
                    help="folder for all files (default: fmukf-demo)")
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("export", parents=[common], help="write the filter as an FMU",
+                       description="Write the filter of a spec as a Co-Simulation FMU that "
+                                   "holds the plant FMU and runs the compiled filter with no "
+                                   "Python (docs/export.md).")
+    p.add_argument("spec", metavar="FILTER.toml", help="filter spec")
+    p.add_argument("-o", "--output", required=True, metavar="ESTIMATOR.fmu",
+                   help="FMU file to write")
+    p.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
+                   help="FMI version of the exported FMU (default 2)")
+    p.set_defaults(func=cmd_export)
     return parser
 
 

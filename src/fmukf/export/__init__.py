@@ -1,0 +1,294 @@
+"""``fmukf export``: a filter spec as an FMI 2.0 Co-Simulation FMU, with no Python at run time.
+
+The FMU holds the plant FMU (whole, under ``resources/plant/``), the spec's
+numbers (``resources/filter.cfg``, see :mod:`fmukf.export.config`) and one binary
+compiled from the FMI wrapper ``cs_fmi2.c`` and the compiled core ``engine.c``
+(the same C code behind ``fmukf run``). At instantiate the binary loads the
+plant's Model Exchange binary with ``dlopen``; ``fmi2DoStep`` runs the filter at
+each filter sample inside the step. Interface (value references in this order):
+
+* inputs: every plant input (``u``, start = the spec's held value or 0), then one
+  measurement per output, ``m_<output>`` (start NaN; NaN = not measured);
+* outputs: ``x_<state>`` / ``sd_<state>`` (estimate and standard deviation of
+  every state), ``x_<output>`` (the output of the estimate), ``nis``.
+
+Names are the FMU names with every character outside ``[A-Za-z0-9_]`` written
+as ``_``; the descriptions hold the original names.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import tempfile
+import uuid
+import zipfile
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+import numpy as np
+
+from fmukf.errors import FmukfError, SpecError
+
+__all__ = ["ExportError", "export_fmu"]
+
+
+class ExportError(FmukfError):
+    """A spec the exported FMU cannot carry (names what is missing)."""
+
+
+def _fmi_name(prefix: str, name: str) -> str:
+    return prefix + re.sub(r"[^A-Za-z0-9_]", "_", name)
+
+
+def _numbers(values) -> str:
+    return " ".join(repr(float(v)) for v in np.asarray(values, dtype=float).reshape(-1))
+
+
+def _check_supported(spec, model, filt) -> None:
+    """:class:`ExportError` naming what the C core lacks for this spec, else nothing."""
+    from fmukf.engine.dispatch import filter_kernel  # noqa: F401  (same family test below)
+    from fmukf.filters.ekf import EKF, SquareRootEKF
+    from fmukf.filters.sigma_points import MerweScaledSigmaPoints
+    from fmukf.filters.ukf import UKF, SquareRootUKF
+    from fmukf.integrators.explicit import ExplicitRungeKutta
+
+    where = spec.source or "spec"
+    inst = getattr(model, "_inst", None)
+    if inst is None or inst.interface != "me":
+        raise ExportError(f"{where}: the exported FMU needs the plant in Model Exchange, but "
+                          f"{spec.fmu_path} runs as Co-Simulation (mode {spec.mode!r}); use a plant "
+                          f"FMU that offers Model Exchange")
+    if model.description.fmi_version.startswith("3"):
+        raise ExportError(f"{where}: {spec.fmu_path} is an FMI 3 plant; the exported FMU nests "
+                          f"FMI 2 Model Exchange plants only")
+    integ = model.integrator
+    if not isinstance(integ, ExplicitRungeKutta) or type(integ)._step is not ExplicitRungeKutta._step:
+        raise ExportError(f"{where}: [integrator] method = {spec.integrator.method!r} is not in "
+                          f"the C core, which integrates with fixed-step explicit Runge-Kutta "
+                          f"methods only (e.g. 'rk4')")
+    if model.has_discrete_state or model.needs_completed_integrator_step:
+        raise ExportError(f"{where}: {spec.fmu_path} has events or discrete state (event "
+                          f"indicators, time events, discrete variables or "
+                          f"CompletedIntegratorStep), which the C core does not handle")
+    if type(filt) not in (UKF, SquareRootUKF, EKF, SquareRootEKF) or (
+            isinstance(filt, UKF) and type(filt.points) is not MerweScaledSigmaPoints):
+        raise ExportError(f"{where}: [filter] algorithm = {spec.algorithm!r} is not in the C "
+                          f"core (it has 'ukf', 'ukf-sr', 'ekf', 'ekf-sr')")
+    per_row = [o.name for o in spec.outputs if o.R_column]
+    if per_row:
+        raise ExportError(f"{where}: [outputs] R_column for {per_row}: a per-row measurement "
+                          f"variance is not an input of the exported FMU; remove R_column")
+    if getattr(model, "_snapshot", None) is not None:
+        raise ExportError(f"{where}: the model keeps a reference FMU state, which the C core "
+                          f"does not follow")
+
+
+def _plant_binary(archive: zipfile.ZipFile, model_identifier: str) -> str:
+    import fmpy
+
+    member = f"binaries/{fmpy.platform}/{model_identifier}{fmpy.sharedLibraryExtension}"
+    if member not in archive.namelist():
+        have = sorted({n.split("/")[1] for n in archive.namelist()
+                       if n.startswith("binaries/") and n.count("/") >= 2})
+        raise ExportError(f"the plant FMU has no binary {member} for this platform "
+                          f"({fmpy.platform}); it has binaries for {have or 'no platform'}")
+    return member
+
+
+def filter_config(spec, estimator, filt) -> str:
+    """The text of ``resources/filter.cfg``: one ``key numbers...`` line per item."""
+    from fmukf.engine.dispatch import FilterKernel
+
+    model = estimator.model
+    d = model.description
+    tab = model.integrator.tableau
+    directional = bool(model.uses_directional_derivatives)
+    sqrt_form = filt.name.endswith("-sr")
+    unscented = filt.name.startswith("ukf")
+    gate, joint = FilterKernel._gate_table(filt.gate, lambda a: np.asarray(a, dtype=float))
+    est = filt._est
+    inputs = {i.name: i for i in spec.inputs}
+    u0 = [inputs[n].value if inputs[n].value is not None else 0.0 for n in model.input_names]
+    params_real, params_int = [], []
+    for name, value in dict(spec.parameters).items():
+        var = d.variables[name]
+        if var.is_real:
+            params_real.append((var.value_reference, float(value)))
+        elif var.type_name in ("Integer", "Enumeration", "Int32"):
+            params_int.append((var.value_reference, int(value)))
+        else:
+            raise ExportError(f"{spec.source or 'spec'}: [parameters] {name} is of type "
+                              f"{var.type_name}, which the exported FMU does not set")
+    step = model.integrator.step
+    lines = {
+        "plant_id": d.me_model_identifier,
+        "plant_guid": d.instantiation_token,
+        "nx": model.nx, "nu": model.nu, "ny": model.ny,
+        "kind": 0 if unscented else 1,
+        "sqrt_form": int(sqrt_form),
+        "joseph": int(bool(getattr(filt, "joseph", True))),
+        "jac_route": 0 if directional else 1,
+        "out_route": 0 if directional and model.ny > 0 else 1,
+        "stages": tab.stages,
+        "joint": int(joint), "has_gate": int(gate is not None),
+        "has_bounds": int(bool(filt._has_bounds)),
+        "npr": len(params_real), "npi": len(params_int),
+        "period": spec.filter_period,
+        "step": -1.0 if step is None else float(step),
+        "gamma": float(filt.points.gamma) if unscented else 0.0,
+        "A": tab.A, "b": tab.b, "c": tab.c,
+        "Q": filt.Q, "Qs": filt.Q_sqrt, "R": filt.R,
+        "Wm": filt.points.Wm if unscented else [0.0],
+        "Wc": filt.points.Wc if unscented else [0.0],
+        "lower": filt.lower, "upper": filt.upper,
+        "nominals": model.state_nominals,
+        "x0": est.mean, "PL0": est.chol if sqrt_form else est.cov,
+        "gate": gate if gate is not None else [0.0],
+        "u0": u0 or [0.0],
+        "u_vr": [v.value_reference for v in model._inputs] or [0],
+        "y_vr": [v.value_reference for v in model._outputs] or [0],
+        "x_vr": [v.value_reference for v in d.states],
+        "dx_vr": [v.value_reference for v in d.derivatives],
+        "pr_vr": [r for r, _ in params_real] or [0], "pr_val": [v for _, v in params_real] or [0.0],
+        "pi_vr": [r for r, _ in params_int] or [0], "pi_val": [v for _, v in params_int] or [0.0],
+    }
+    out = []
+    for key, value in lines.items():
+        if isinstance(value, str):
+            out.append(f"{key} {value}")
+        elif isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+            out.append(f"{key} {int(value)}")
+        elif isinstance(value, float):
+            out.append(f"{key} {value!r}")
+        elif key.endswith("_vr"):
+            out.append(f"{key} " + " ".join(str(int(v)) for v in value))
+        else:
+            out.append(f"{key} {_numbers(value)}")
+    return "\n".join(out) + "\n"
+
+
+def model_description(identifier: str, guid: str, estimator, spec, start: float) -> str:
+    """``modelDescription.xml`` of the exported FMU (FMI 2.0 Co-Simulation)."""
+    model = estimator.model
+    d = model.description
+    inputs = {i.name: i for i in spec.inputs}
+    rows: list[str] = []
+    outputs: list[int] = []
+
+    def var(name, causality, description, start=None):
+        vr = len(rows)
+        attrs = (f'name={quoteattr(name)} valueReference="{vr}" causality="{causality}" '
+                 f'variability="continuous" description={quoteattr(description)}')
+        real = "<Real/>" if start is None else f'<Real start="{start}"/>'
+        rows.append(f"    <ScalarVariable {attrs}>{real}</ScalarVariable>")
+        if causality == "output":
+            outputs.append(vr + 1)
+
+    names: set[str] = set()
+
+    def unique(n):
+        if n in names:
+            raise ExportError(f"two variables of {spec.fmu_path} map to the FMI name {n!r}")
+        names.add(n)
+        return n
+
+    for n in model.input_names:
+        value = inputs[n].value if inputs[n].value is not None else 0.0
+        var(unique(_fmi_name("", n)), "input", f"plant input {n}", repr(float(value)))
+    for n in model.output_names:
+        var(unique(_fmi_name("m_", n)), "input", f"measurement of {n} (NaN = not measured)", "NaN")
+    for n in model.state_names:
+        var(unique(_fmi_name("x_", n)), "output", f"estimate of state {n}")
+    for n in model.state_names:
+        var(unique(_fmi_name("sd_", n)), "output", f"standard deviation of the estimate of {n}")
+    for n in model.output_names:
+        var(unique(_fmi_name("x_", n)), "output", f"output {n} of the estimate")
+    var(unique("nis"), "output", "normalized innovation squared of the last update (NaN: none)")
+    listed = "\n".join(f'      <Unknown index="{i}" dependencies=""/>' for i in outputs)
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName={quoteattr(identifier)} guid="{guid}"
+    description={quoteattr(f"{spec.algorithm} estimator of {d.model_name}, exported by fmukf")}
+    generationTool="fmukf" variableNamingConvention="structured" numberOfEventIndicators="0">
+  <CoSimulation modelIdentifier={quoteattr(identifier)} canHandleVariableCommunicationStepSize="true"
+      canGetAndSetFMUstate="true" canSerializeFMUstate="true"
+      canNotUseMemoryManagementFunctions="true"/>
+  <LogCategories>
+    <Category name="logStatusError"/>
+  </LogCategories>
+  <DefaultExperiment startTime="{start!r}" stepSize="{spec.sample_time!r}"/>
+  <ModelVariables>
+{chr(10).join(rows)}
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs>
+{listed}
+    </Outputs>
+    <InitialUnknowns>
+{listed}
+    </InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+
+
+def export_fmu(spec_path: str | os.PathLike, output: str | os.PathLike,
+               fmi_version: int = 2) -> Path:
+    """Write the estimator FMU of the spec at ``spec_path`` to ``output``; return its path.
+
+    Raises :class:`ExportError` for a spec the C core cannot carry (naming what is
+    missing), :class:`~fmukf.errors.SpecError` for a bad spec, and
+    :class:`~fmukf.errors.BuildError` when the binary cannot be compiled. Nothing
+    is written unless the whole FMU is (atomic move).
+    """
+    from fmukf.estimator import Estimator
+    from fmukf.export.build import build_estimator_binary
+    from fmukf.spec import FilterSpec
+
+    if fmi_version != 2:
+        raise ExportError(f"--fmi-version {fmi_version}: only FMI 2.0 Co-Simulation export is "
+                          f"available; use --fmi-version 2")
+    out = Path(output)
+    identifier = re.sub(r"[^A-Za-z0-9_]", "_", out.stem) or "estimator"
+    if identifier[0].isdigit():
+        identifier = "_" + identifier
+    spec = FilterSpec.load(spec_path)
+    if spec.integrator.method in ("cvode", "fmu"):
+        raise ExportError(f"{spec.source or spec_path}: [integrator] method = "
+                          f"{spec.integrator.method!r} is not in the C core, which integrates "
+                          f"with fixed-step explicit Runge-Kutta methods only (e.g. 'rk4')")
+    if spec.sample_time is None:
+        raise SpecError(f"{spec.source or spec_path}: [filter] sample_time is needed for export")
+    with zipfile.ZipFile(spec.fmu_path) as zf:
+        import fmpy
+
+        estimator = Estimator.from_spec(spec)
+        try:
+            model = estimator.model
+            if getattr(model, "_inst", None) is not None and model._inst.interface == "me":
+                _plant_binary(zf, model.description.me_model_identifier)
+            start = 0.0
+            filt = estimator.new_filter(t0=start)
+            _check_supported(spec, model, filt)
+            config = filter_config(spec, estimator, filt)
+            guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, config + identifier)) + "}"
+            xml = model_description(identifier, guid, estimator, spec, start)
+        finally:
+            close = getattr(estimator.model, "close", None)
+            if close:
+                close()
+        binary = build_estimator_binary()
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=out.parent, prefix=".export-") as tmp:
+            staged = Path(tmp) / "out.fmu"
+            with zipfile.ZipFile(staged, "w", zipfile.ZIP_DEFLATED) as fmu:
+                fmu.writestr("modelDescription.xml", xml)
+                fmu.write(binary, f"binaries/{fmpy.platform}/{identifier}"
+                                  f"{fmpy.sharedLibraryExtension}")
+                fmu.writestr("resources/filter.cfg", config)
+                for item in zf.infolist():
+                    if not item.is_dir():
+                        fmu.writestr(f"resources/plant/{item.filename}", zf.read(item))
+            os.replace(staged, out)
+    return out
