@@ -48,7 +48,6 @@ def _numbers(values) -> str:
 
 def _check_supported(spec, model, filt) -> None:
     """:class:`ExportError` naming what the C core lacks for this spec, else nothing."""
-    from fmukf.engine.dispatch import filter_kernel  # noqa: F401  (same family test below)
     from fmukf.filters.ekf import EKF, SquareRootEKF
     from fmukf.filters.sigma_points import MerweScaledSigmaPoints
     from fmukf.filters.ukf import UKF, SquareRootUKF
@@ -60,9 +59,6 @@ def _check_supported(spec, model, filt) -> None:
         raise ExportError(f"{where}: the exported FMU needs the plant in Model Exchange, but "
                           f"{spec.fmu_path} runs as Co-Simulation (mode {spec.mode!r}); use a plant "
                           f"FMU that offers Model Exchange")
-    if model.description.fmi_version.startswith("3"):
-        raise ExportError(f"{where}: {spec.fmu_path} is an FMI 3 plant; the exported FMU nests "
-                          f"FMI 2 Model Exchange plants only")
     integ = model.integrator
     if not isinstance(integ, ExplicitRungeKutta) or type(integ)._step is not ExplicitRungeKutta._step:
         raise ExportError(f"{where}: [integrator] method = {spec.integrator.method!r} is not in "
@@ -92,7 +88,7 @@ def _plant_binary(archive: zipfile.ZipFile, model_identifier: str) -> str:
     if member not in archive.namelist():
         have = sorted({n.split("/")[1] for n in archive.namelist()
                        if n.startswith("binaries/") and n.count("/") >= 2})
-        raise ExportError(f"the plant FMU has no binary {member} for this platform "
+        raise ExportError(f"{archive.filename}: the plant FMU has no binary {member} for this platform "
                           f"({fmpy.platform}); it has binaries for {have or 'no platform'}")
     return member
 
@@ -244,6 +240,7 @@ def export_fmu(spec_path: str | os.PathLike, output: str | os.PathLike,
     """
     from fmukf.estimator import Estimator
     from fmukf.export.build import build_estimator_binary
+    from fmukf.fmu.description import read_description
     from fmukf.spec import FilterSpec
 
     if fmi_version != 2:
@@ -254,20 +251,32 @@ def export_fmu(spec_path: str | os.PathLike, output: str | os.PathLike,
     if identifier[0].isdigit():
         identifier = "_" + identifier
     spec = FilterSpec.load(spec_path)
-    if spec.integrator.method in ("cvode", "fmu"):
-        raise ExportError(f"{spec.source or spec_path}: [integrator] method = "
-                          f"{spec.integrator.method!r} is not in the C core, which integrates "
-                          f"with fixed-step explicit Runge-Kutta methods only (e.g. 'rk4')")
+    where = spec.source or str(spec_path)
+    method = spec.integrator.method
+    if spec.mode in ("cs", "cs-set-states") or method == "fmu":
+        raise ExportError(f"{where}: the exported FMU runs the plant in Model Exchange, but the "
+                          f"spec runs it as Co-Simulation ([fmu] mode = {spec.mode!r}, "
+                          f"[integrator] method = {method!r}); use mode = 'me' and 'rk4'")
+    if method == "cvode":
+        raise ExportError(f"{where}: [integrator] method = 'cvode' is not in the C core, which "
+                          f"integrates with fixed-step explicit Runge-Kutta methods only "
+                          f"(e.g. 'rk4')")
     if spec.sample_time is None:
-        raise SpecError(f"{spec.source or spec_path}: [filter] sample_time is needed for export")
+        raise SpecError(f"{where}: [filter] sample_time is needed for export")
+    d = read_description(spec.fmu_path)
+    if d.me_model_identifier is None:
+        raise ExportError(f"{where}: {spec.fmu_path} offers no Model Exchange interface, which "
+                          f"the exported FMU needs to integrate the plant itself")
+    if d.fmi_version.startswith("3"):
+        raise ExportError(f"{where}: {spec.fmu_path} is an FMI 3 plant; the exported FMU nests "
+                          f"FMI 2 Model Exchange plants only")
     with zipfile.ZipFile(spec.fmu_path) as zf:
         import fmpy
 
+        _plant_binary(zf, d.me_model_identifier)
         estimator = Estimator.from_spec(spec)
         try:
             model = estimator.model
-            if getattr(model, "_inst", None) is not None and model._inst.interface == "me":
-                _plant_binary(zf, model.description.me_model_identifier)
             start = 0.0
             filt = estimator.new_filter(t0=start)
             _check_supported(spec, model, filt)

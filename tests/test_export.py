@@ -1,0 +1,218 @@
+"""``fmukf export``: the filter of a spec as an FMI 2 Co-Simulation FMU, run without Python.
+
+The exported FMU, stepped by FMPy over the data of a ``fmukf simulate`` run (one
+measurement missing in some rows), must reproduce what ``Estimator.run`` (the code of
+``fmukf run``) computes on the same spec and data, to 1e-9 relative, for the four
+algorithms and sample factors 1 and 2; pass FMPy's validation; link no libpython; and
+restore a saved FMU state to bit-identical outputs. A spec the C core cannot carry is
+refused, naming what is missing.
+"""
+
+import shutil
+import subprocess
+import zipfile
+
+import numpy as np
+import pytest
+import tomlkit
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+from fmpy.validation import validate_fmu
+
+from conftest import build_test_fmu
+from fmukf.cli import main
+from fmukf.estimator import Estimator
+from fmukf.export import ExportError, export_fmu
+from fmukf.io import read_csv, write_csv
+
+DT = 0.01
+ALGORITHMS = ("ekf", "ekf-sr", "ukf", "ukf-sr")
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory, crane_fmu2):
+    """crane.fmu, 1 s of measured s and phi (phi missing in rows 5 and 17, s in row 9)."""
+    d = tmp_path_factory.mktemp("export")
+    shutil.copy(crane_fmu2, d / "crane.fmu")
+    assert main(["simulate", str(d / "crane.fmu"), "--stop", "1", "--sample-time", str(DT),
+                 "--input", "u=prbs(amplitude=5, period=0.5, seed=2, order=5)",
+                 "--noise", "s=0.005", "--noise", "phi=0.005", "--seed", "3",
+                 "-o", str(d / "meas.csv")], isolate=False) == 0
+    data = read_csv(d / "meas.csv")
+    data["phi"][[5, 17]] = np.nan
+    data["s"][9] = np.nan
+    write_csv(d / "meas.csv", data)
+    assert main(["init", str(d / "crane.fmu"), "-o", str(d / "base.toml"), "--sample-time",
+                 str(DT), "--integrator", "rk4", "--step", "0.005"], isolate=False) == 0
+    return d
+
+
+def _spec(work, algorithm: str, factor: int, **integrator) -> str:
+    doc = tomlkit.parse((work / "base.toml").read_text())
+    doc["filter"]["algorithm"] = algorithm
+    doc["filter"]["sample_factor"] = factor
+    doc["states"]["prismatic.s"]["init"] = 0.1  # a wrong initial guess the filter corrects
+    for k, v in integrator.items():
+        doc["integrator"][k] = v
+    path = work / f"{algorithm}-{factor}-{'-'.join(map(str, integrator.values()))}.toml"
+    path.write_text(tomlkit.dumps(doc))
+    return str(path)
+
+
+class Driven:
+    """The exported FMU in FMPy, one doStep per data row (the host's clock)."""
+
+    def __init__(self, fmu):
+        self.md = read_model_description(fmu)
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.dir = extract(fmu)
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
+                               modelIdentifier=self.md.coSimulation.modelIdentifier,
+                               instanceName="estimator")
+        s = self.slave
+        s.instantiate()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        s.exitInitializationMode()
+        self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]
+
+    def step(self, data, k):
+        s, vr = self.slave, self.vr
+        s.setReal([vr["u"], vr["m_s"], vr["m_phi"]], [data["u"][k], data["s"][k], data["phi"][k]])
+        s.doStep(float(data["time"][k]), DT)
+        return np.array(s.getReal([vr[n] for n in self.outputs]))
+
+    def close(self):
+        self.slave.terminate()
+        self.slave.freeInstance()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def _reference(spec, data):
+    """Columns of ``fmukf run`` in the order of the exported FMU's outputs, per filter row."""
+    est = Estimator.from_spec(spec)
+    try:
+        table = est.run(data).to_table()
+    finally:
+        est.model.close()
+    states = list(est.state_names)
+    cols = states + [n + ":sd" for n in states] + list(est.output_names) + ["nis"]
+    return np.column_stack([table[c] for c in cols])
+
+
+@pytest.mark.parametrize("factor", [1, 2])
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_exported_fmu_equals_fmukf_run(work, algorithm, factor):
+    spec = _spec(work, algorithm, factor)
+    fmu = export_fmu(spec, work / f"{algorithm}{factor}.fmu")
+    data = read_csv(work / "meas.csv")
+    ref = _reference(spec, data)
+    drv = Driven(fmu)
+    try:
+        got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
+    finally:
+        drv.close()
+    got = got[::factor]   # the outputs hold the posterior of the last filter sample
+    assert got.shape == ref.shape
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
+    # the filter did work: it moved the estimate of the wrong initial guess
+    assert abs(got[-1, 0] - 0.1) > 1e-3
+
+
+def test_exported_fmu_validates_and_links_no_python(work):
+    fmu = export_fmu(_spec(work, "ukf", 1), work / "crane_ukf.fmu")
+    assert validate_fmu(str(fmu)) == []
+    md = read_model_description(str(fmu))
+    assert md.coSimulation.canHandleVariableCommunicationStepSize
+    assert md.coSimulation.canGetAndSetFMUstate
+    names = {v.name: v for v in md.modelVariables}
+    assert names["x_prismatic_s"].description == "estimate of state prismatic.s"
+    assert names["m_phi"].causality == "input"
+    with zipfile.ZipFile(fmu) as zf:
+        listed = zf.namelist()
+        assert "resources/plant/modelDescription.xml" in listed
+        binary = work / "estimator.so"
+        binary.write_bytes(zf.read("binaries/linux64/crane_ukf.so"))
+    readelf = shutil.which("readelf")
+    if readelf is None:
+        pytest.skip("readelf not installed")
+    dynamic = subprocess.run([readelf, "-d", str(binary)], capture_output=True, text=True,
+                             check=True).stdout
+    needed = [line.split("[")[1].rstrip("]") for line in dynamic.splitlines() if "NEEDED" in line]
+    assert needed and not any("python" in n for n in needed), needed
+
+
+def test_fmu_state_round_trip_is_bit_identical(work):
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf.fmu")
+    data = read_csv(work / "meas.csv")
+    drv = Driven(fmu)
+    try:
+        n = data["time"].shape[0]
+        for k in range(n // 2):
+            drv.step(data, k)
+        saved = drv.slave.getFMUstate()
+        blob = drv.slave.serializeFMUstate(saved)
+        first = np.array([drv.step(data, k) for k in range(n // 2, n)])
+        drv.slave.setFMUstate(saved)
+        again = np.array([drv.step(data, k) for k in range(n // 2, n)])
+        drv.slave.setFMUstate(drv.slave.deSerializeFMUstate(blob))
+        third = np.array([drv.step(data, k) for k in range(n // 2, n)])
+        drv.slave.freeFMUstate(saved)
+    finally:
+        drv.close()
+    assert np.array_equal(first, again, equal_nan=True)
+    assert np.array_equal(first, third, equal_nan=True)
+
+
+def test_cvode_integrator_is_refused(work):
+    spec = _spec(work, "ukf", 1, method="cvode")
+    with pytest.raises(ExportError, match="cvode.*fixed-step explicit Runge-Kutta"):
+        export_fmu(spec, work / "never.fmu")
+    assert not (work / "never.fmu").exists()
+
+
+def test_implicit_integrator_is_refused(work):
+    with pytest.raises(ExportError, match="'radau5' is not in the C core"):
+        export_fmu(_spec(work, "ukf", 1, method="radau5"), work / "never.fmu")
+
+
+def test_co_simulation_plant_is_refused(work):
+    doc = tomlkit.parse((work / "base.toml").read_text())
+    doc["fmu"]["mode"] = "cs"
+    doc["integrator"]["method"] = "fmu"
+    (work / "cs.toml").write_text(tomlkit.dumps(doc))
+    with pytest.raises(ExportError, match="runs the plant in Model Exchange.*mode = 'cs'"):
+        export_fmu(work / "cs.toml", work / "never.fmu")
+
+
+def test_plant_without_binary_for_the_platform_is_refused(work):
+    with zipfile.ZipFile(work / "crane.fmu") as src, \
+            zipfile.ZipFile(work / "nobinary.fmu", "w") as dst:
+        for item in src.infolist():
+            if not item.filename.startswith("binaries/"):
+                dst.writestr(item, src.read(item))
+    doc = tomlkit.parse((work / "base.toml").read_text())
+    doc["fmu"]["path"] = "nobinary.fmu"
+    (work / "nobinary.toml").write_text(tomlkit.dumps(doc))
+    with pytest.raises(ExportError, match=r"no binary binaries/linux64/DoublePendulumCrane\.so"):
+        export_fmu(work / "nobinary.toml", work / "never.fmu")
+
+
+def test_plant_with_events_is_refused(tmp_path):
+    fmu = build_test_fmu("thermostat", 2)
+    shutil.copy(fmu, tmp_path / "plant.fmu")
+    assert main(["init", str(tmp_path / "plant.fmu"), "-o", str(tmp_path / "f.toml"),
+                 "--integrator", "rk4"], isolate=False) == 0
+    with pytest.raises(ExportError, match="events or discrete state"):
+        export_fmu(tmp_path / "f.toml", tmp_path / "never.fmu")
+
+
+def test_cli_export_and_its_refusal(work, capsys):
+    spec = _spec(work, "ukf-sr", 1)
+    assert main(["export", spec, "-o", str(work / "cli.fmu")], isolate=False) == 0
+    assert (work / "cli.fmu").is_file()
+    assert "wrote" in capsys.readouterr().out
+    assert main(["export", spec, "-o", str(work / "cli3.fmu"), "--fmi-version", "3"],
+                isolate=False) == 1
+    assert "only FMI 2.0" in capsys.readouterr().err
+    assert not (work / "cli3.fmu").exists()
