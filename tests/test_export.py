@@ -216,3 +216,55 @@ def test_cli_export_and_its_refusal(work, capsys):
                 isolate=False) == 1
     assert "only FMI 2.0" in capsys.readouterr().err
     assert not (work / "cli3.fmu").exists()
+
+
+def test_plain_c_host_reproduces_fmpy_bit_for_bit(work, tmp_path):
+    """A C program built here loads the binary with dlopen: the same outputs as FMPy."""
+    from pathlib import Path
+
+    import fmpy
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler")
+    host = tmp_path / "host"
+    here = Path(__file__).parent / "export_host"
+    subprocess.run([cc, "-O2", "-o", str(host), str(here / "host.c"),
+                    f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-ldl"], check=True)
+    fmu = export_fmu(_spec(work, "ukf", 2), work / "host_ukf.fmu")
+    data = read_csv(work / "meas.csv")
+    drv = Driven(fmu)
+    try:
+        n = data["time"].shape[0]
+        by_fmpy = np.array([drv.step(data, k) for k in range(n)])
+        guid, nout = drv.md.guid, len(drv.outputs)
+        unzipped = Path(extract(fmu, unzipdir=str(tmp_path / "unzipped")))
+    finally:
+        drv.close()
+    rows = np.column_stack([data["time"], data["u"], data["s"], data["phi"]])
+    rows.astype("<f8").tofile(tmp_path / "rows.bin")
+    binary = unzipped / "binaries" / fmpy.platform / f"host_ukf{fmpy.sharedLibraryExtension}"
+    subprocess.run([str(host), str(binary), (unzipped / "resources").as_uri(), guid, "3",
+                    str(nout), repr(DT), str(tmp_path / "rows.bin"), str(tmp_path / "out.bin")],
+                   check=True, timeout=60)
+    by_c = np.fromfile(tmp_path / "out.bin", dtype="<f8").reshape(n, nout)
+    assert np.array_equal(by_c, by_fmpy, equal_nan=True)
+
+
+def test_numerical_failure_is_fmi2_error_with_a_logged_reason(tmp_path, capfd):
+    """RK4 at 1 ms on an eigenvalue of -1e5 blows up: doStep answers Error, the logger says why."""
+    from fmpy.fmi1 import FMICallException
+
+    shutil.copy(build_test_fmu("stiff_linear", 2), tmp_path / "plant.fmu")
+    assert main(["init", str(tmp_path / "plant.fmu"), "-o", str(tmp_path / "f.toml"),
+                 "--integrator", "rk4", "--step", "0.001", "--algorithm", "ekf"],
+                isolate=False) == 0
+    drv = Driven(export_fmu(tmp_path / "f.toml", tmp_path / "stiff.fmu"))
+    try:
+        with pytest.raises(FMICallException, match="fmi2DoStep"):
+            for k in range(100):
+                drv.slave.doStep(k * 0.01, 0.01)
+    finally:
+        drv.slave.freeInstance()
+        shutil.rmtree(drv.dir, ignore_errors=True)
+    assert "[ERROR] t = " in capfd.readouterr().out
