@@ -96,7 +96,8 @@ def _reference(spec, data):
     finally:
         est.model.close()
     states = list(est.state_names)
-    cols = states + [n + ":sd" for n in states] + list(est.output_names) + ["nis"]
+    outputs = list(est.output_names)
+    cols = states + [n + ":sd" for n in states] + outputs + [n + ":sd" for n in outputs] + ["nis"]
     return np.column_stack([table[c] for c in cols])
 
 

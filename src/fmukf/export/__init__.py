@@ -10,7 +10,8 @@ each filter sample inside the step. Interface (value references in this order):
 * inputs: every plant input (``u``, start = the spec's held value or 0), then one
   measurement per output, ``m_<output>`` (start NaN; NaN = not measured);
 * outputs: ``x_<state>`` / ``sd_<state>`` (estimate and standard deviation of
-  every state), ``x_<output>`` (the output of the estimate), ``nis``.
+  every state), ``x_<output>`` / ``sd_<output>`` (the output of the estimate and its
+  first-order standard deviation, as ``fmukf run`` writes them), ``nis``.
 
 Names are the FMU names with every character outside ``[A-Za-z0-9_]`` written
 as ``_``; the descriptions hold the original names.
@@ -201,6 +202,9 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float)
         var(unique(_fmi_name("sd_", n)), "output", f"standard deviation of the estimate of {n}")
     for n in model.output_names:
         var(unique(_fmi_name("x_", n)), "output", f"output {n} of the estimate")
+    for n in model.output_names:
+        var(unique(_fmi_name("sd_", n)), "output", f"standard deviation of output {n} (first "
+                                                   f"order, sqrt(diag(H P H^T)))")
     var(unique("nis"), "output", "normalized innovation squared of the last update (NaN: none)")
     listed = "\n".join(f'      <Unknown index="{i}" dependencies=""/>' for i in outputs)
     return f"""<?xml version="1.0" encoding="UTF-8"?>

@@ -47,7 +47,8 @@ typedef struct {
     unsigned char *gated;
     long j;            /* samples done */
     double *u_in, *y_in;   /* the exported FMU's inputs as set */
-    double *x_out, *sd_out, *y_out, nis_out;
+    double *x_out, *sd_out, *y_out, *sdy_out, nis_out;
+    double *H, *Xfd, *Yfd, *hfd, *seed;   /* scratch of the output sd */
 } Est;
 
 static void logf_(Est *e, fmi2Status s, const char *cat, const char *fmt, ...) {
@@ -151,8 +152,43 @@ static void free_est(Est *e) {
     free(e->pr_vr); free(e->pi_vr); free(e->pr_val); free(e->pi_val);
     free(e->U); free(e->Y); free(e->mean); free(e->PL); free(e->means); free(e->covs);
     free(e->outs); free(e->innov); free(e->S); free(e->u_in); free(e->y_in); free(e->x_out);
-    free(e->sd_out); free(e->y_out); free(e->m.err_state); free(e->gated);
+    free(e->sd_out); free(e->y_out); free(e->sdy_out); free(e->H); free(e->Xfd); free(e->Yfd);
+    free(e->hfd); free(e->seed); free(e->m.err_state); free(e->gated);
     free(e);
+}
+
+/* sd of the outputs to first order, sqrt(diag(H P H^T)) with H = dh/dx at the posterior
+ * mean: by the plant's directional derivatives or central differences, as `fmukf run`. */
+static int output_sd(Est *e, int row) {
+    fe_model *m = &e->m;
+    const int n = e->nx, ny = e->ny, N = 2 * n + 1;
+    const double *x = e->means + (size_t)row * n, *P = e->covs + (size_t)row * n * n;
+    int i, j, k;
+    if (ny == 0) return FE_OK;
+    TRY(reals(m, 1, m->u_vr, m->nu, e->U + (size_t)row * e->nu, -1));
+    if (e->out_route == 0) {
+        TRY(set_time(m, e->tbuf[row]));
+        TRY(set_states(m, x, -1));
+        for (i = 0; i < n; i++) e->seed[i] = 0.0;
+        for (j = 0; j < n; j++) {
+            if (j) e->seed[j - 1] = 0.0;
+            e->seed[j] = 1.0;
+            TRY(directional(m, m->y_vr, ny, m->x_vr, n, e->seed, e->Yfd));
+            for (i = 0; i < ny; i++) e->H[i * n + j] = e->Yfd[i];
+        }
+    } else {
+        fd_steps(m, x, e->hfd);
+        fd_batch(n, x, e->hfd, e->Xfd);
+        TRY(output_batch(m, e->tbuf[row], e->Xfd, N, e->Yfd));
+        fd_jacobian(n, ny, e->Yfd, e->hfd, e->H);
+    }
+    for (i = 0; i < ny; i++) {
+        double v = 0.0;
+        for (j = 0; j < n; j++)
+            for (k = 0; k < n; k++) v += e->H[i * n + j] * P[j * n + k] * e->H[i * n + k];
+        e->sdy_out[i] = sqrt(v > 0.0 ? v : 0.0);
+    }
+    return FE_OK;
 }
 
 static void publish(Est *e, int row) {
@@ -258,6 +294,12 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
         e->x_out = calloc(n, sizeof(double));
         e->sd_out = calloc(n, sizeof(double));
         e->y_out = calloc((size_t)ny + 1, sizeof(double));
+        e->sdy_out = calloc((size_t)ny + 1, sizeof(double));
+        e->H = calloc((size_t)ny * n + 1, sizeof(double));
+        e->Xfd = calloc((size_t)(2 * n + 1) * n, sizeof(double));
+        e->Yfd = calloc((size_t)(2 * n + 1) * ny + 1, sizeof(double));
+        e->hfd = calloc(n, sizeof(double));
+        e->seed = calloc(n, sizeof(double));
         memcpy(e->u_in, e->u0, sizeof(double) * nu);
         for (int i = 0; i < ny; i++) e->y_in[i] = NAN;
         memcpy(e->x_out, e->x0, sizeof(double) * n);
@@ -267,7 +309,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
             e->sd_out[i] = sqrt(v);
         }
         e->nis_out = NAN;
-        for (int i = 0; i < ny; i++) e->y_out[i] = NAN;
+        for (int i = 0; i < ny; i++) e->y_out[i] = e->sdy_out[i] = NAN;
     }
     return e;
 }
@@ -331,6 +373,18 @@ static const char *fmi_name(int fn) {
 }
 
 /* One filter sample at time s; measured: use the measurement inputs (else none). */
+static fmi2Status failure(Est *e, double s) {
+    if (e->m.err_kind == FE_FMI)
+        logf_(e, fmi2Error, "logStatusError", "t = %.17g: the plant's %s returned status %d",
+              e->m.err_time, fmi_name(e->m.err_fn), e->m.err_status);
+    else if (e->m.err_kind == FE_NOMEM)
+        logf_(e, fmi2Error, "logStatusError", "t = %.17g: out of memory", s);
+    else
+        logf_(e, fmi2Error, "logStatusError", "t = %.17g: the covariance lost positive "
+              "definiteness or the state became non-finite", s);
+    return fmi2Error;
+}
+
 static fmi2Status sample(Est *e, double s, int measured) {
     int ny = e->ny, nu = e->nu, k0, done;
     int row = e->j == 0 ? 0 : 1;
@@ -342,17 +396,9 @@ static fmi2Status sample(Est *e, double s, int measured) {
                   e->gamma, e->Q, e->Qs, e->R, e->joseph, e->jac_route, e->out_route, e->mean,
                   e->PL, e->means, e->covs, e->outs, e->innov, e->S, e->nis, e->dof, e->loglik,
                   NULL, e->has_gate ? e->gate : NULL, e->gated, e->joint);
-    if (done != row + 1) {
-        if (e->m.err_kind == FE_FMI)
-            logf_(e, fmi2Error, "logStatusError", "t = %.17g: the plant's %s returned status %d",
-                  e->m.err_time, fmi_name(e->m.err_fn), e->m.err_status);
-        else if (e->m.err_kind == FE_NOMEM)
-            logf_(e, fmi2Error, "logStatusError", "t = %.17g: out of memory", s);
-        else
-            logf_(e, fmi2Error, "logStatusError", "t = %.17g: the covariance lost positive "
-                  "definiteness or the state became non-finite", s);
-        return fmi2Error;
-    }
+    if (done != row + 1) return failure(e, s);
+    e->m.err_kind = FE_OK;
+    if (output_sd(e, row)) return failure(e, s);
     publish(e, row);
     if (row == 1) {   /* the sample done becomes row 0 */
         e->tbuf[0] = e->tbuf[1];
@@ -383,7 +429,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_pr
 
 fmi2Status fmi2CancelStep(fmi2Component c) { (void)c; return fmi2Error; }
 
-/* ---- variables: 0.. inputs u, then measurements, then x, sd, y estimates, nis ---- */
+/* ---- variables: 0.. inputs u, then measurements, then x, sd, y estimates, y sd, nis ---- */
 
 static double *slot(Est *e, fmi2ValueReference vr, int *writable) {
     unsigned nu = e->nu, ny = e->ny, nx = e->nx;
@@ -397,6 +443,8 @@ static double *slot(Est *e, fmi2ValueReference vr, int *writable) {
     if (vr < nx) return e->sd_out + vr;
     vr -= nx;
     if (vr < ny) return e->y_out + vr;
+    vr -= ny;
+    if (vr < ny) return e->sdy_out + vr;
     vr -= ny;
     if (vr == 0) return &e->nis_out;
     return NULL;
@@ -466,7 +514,7 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const 
 
 typedef struct { long j; double t0, tbuf[2], *U, *mean, *PL, *out; } Saved;
 
-static size_t out_len(Est *e) { return 2 * (size_t)e->nx + (size_t)e->ny + 1; }
+static size_t out_len(Est *e) { return 2 * (size_t)e->nx + 2 * (size_t)e->ny + 1; }
 
 static void save_to(Est *e, Saved *s) {
     size_t n = e->nx;
@@ -477,7 +525,8 @@ static void save_to(Est *e, Saved *s) {
     memcpy(s->out, e->x_out, sizeof(double) * n);
     memcpy(s->out + n, e->sd_out, sizeof(double) * n);
     memcpy(s->out + 2 * n, e->y_out, sizeof(double) * e->ny);
-    s->out[2 * n + e->ny] = e->nis_out;
+    memcpy(s->out + 2 * n + e->ny, e->sdy_out, sizeof(double) * e->ny);
+    s->out[2 * n + 2 * e->ny] = e->nis_out;
 }
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
@@ -507,7 +556,8 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state) {
     memcpy(e->x_out, s->out, sizeof(double) * n);
     memcpy(e->sd_out, s->out + n, sizeof(double) * n);
     memcpy(e->y_out, s->out + 2 * n, sizeof(double) * e->ny);
-    e->nis_out = s->out[2 * n + e->ny];
+    memcpy(e->sdy_out, s->out + 2 * n + e->ny, sizeof(double) * e->ny);
+    e->nis_out = s->out[2 * n + 2 * e->ny];
     return fmi2OK;
 }
 
