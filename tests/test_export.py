@@ -269,3 +269,61 @@ def test_numerical_failure_is_fmi2_error_with_a_logged_reason(tmp_path, capfd):
         drv.slave.freeInstance()
         shutil.rmtree(drv.dir, ignore_errors=True)
     assert "[ERROR] t = " in capfd.readouterr().out
+
+
+FRESH_SCRIPT = """
+import sys
+import numpy as np
+try:
+    import fmukf
+except ImportError:
+    pass
+else:
+    sys.exit("fmukf is importable here")
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+fmu, rows, out, dt = sys.argv[1], np.load(sys.argv[2]), sys.argv[3], float(sys.argv[4])
+md = read_model_description(fmu)
+s = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu),
+              modelIdentifier=md.coSimulation.modelIdentifier, instanceName="fresh")
+s.instantiate()
+s.setupExperiment(startTime=0.0)
+s.enterInitializationMode()
+s.exitInitializationMode()
+outs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+got = []
+for row in rows:
+    s.setReal([0, 1, 2], list(row[1:]))
+    s.doStep(float(row[0]), dt)
+    got.append(s.getReal(outs))
+np.save(out, np.array(got))
+"""
+
+
+def test_runs_in_a_python_without_fmukf(work, tmp_path):
+    """Only FMPy (and its dependencies) on the path, no site-packages processing: fmukf is
+    not importable there, and the FMU gives the outputs it gives here."""
+    import os
+    import sys
+    from pathlib import Path
+
+    import fmpy
+
+    fmu = export_fmu(_spec(work, "ekf-sr", 1), work / "fresh.fmu")
+    data = read_csv(work / "meas.csv")
+    rows = np.column_stack([data["time"], data["u"], data["s"], data["phi"]])
+    np.save(tmp_path / "rows.npy", rows)
+    drv = Driven(fmu)
+    try:
+        here = np.array([drv.step(data, k) for k in range(rows.shape[0])])
+    finally:
+        drv.close()
+    site = str(Path(fmpy.__file__).parents[1])
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
+    env["PYTHONPATH"] = site
+    (tmp_path / "fresh.py").write_text(FRESH_SCRIPT)
+    proc = subprocess.run([sys.executable, "-S", str(tmp_path / "fresh.py"), str(fmu),
+                           str(tmp_path / "rows.npy"), str(tmp_path / "out.npy"), repr(DT)],
+                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert np.array_equal(np.load(tmp_path / "out.npy"), here, equal_nan=True)
