@@ -327,3 +327,86 @@ def test_runs_in_a_python_without_fmukf(work, tmp_path):
                           capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert np.array_equal(np.load(tmp_path / "out.npy"), here, equal_nan=True)
+
+
+def _slave(path, name):
+    md = read_model_description(str(path))
+    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    return s, {v.name: v.valueReference for v in md.modelVariables}
+
+
+def test_closed_loop_of_three_fmus_moves_the_trolley_and_kills_the_sway(tmp_path):
+    """FMPy steps the crane (its own Co-Simulation), the exported EKF and the LQR of
+    examples/crane_antisway.py as a host-side gain on the estimator's outputs only."""
+    import importlib.util
+    from pathlib import Path
+
+    from fmukf.examples import double_pendulum
+    from fmukf.fmu import load_fmu_model
+    from fmukf.spec import FilterSpec
+
+    where = Path(__file__).resolve().parents[1] / "examples" / "crane_antisway.py"
+    loader = importlib.util.spec_from_file_location("crane_antisway", where)
+    ex = importlib.util.module_from_spec(loader)
+    loader.loader.exec_module(ex)
+    dt = ex.SAMPLE_TIME
+    shutil.copy(double_pendulum(), tmp_path / "crane.fmu")
+    spec = FilterSpec.from_fmu(tmp_path / "crane.fmu", algorithm="ekf", sample_time=dt)
+    spec = spec.with_outputs(**{n: {"R": sd ** 2} for n, sd in ex.NOISE_SD.items()})
+    spec.save(tmp_path / "ekf.toml")
+    estimator = export_fmu(tmp_path / "ekf.toml", tmp_path / "crane_ekf.fmu")
+    model = load_fmu_model(tmp_path / "crane.fmu", integrator="rk4", step=dt / 10,
+                           parameters=dict(spec.parameters))
+    names = model.state_names
+    x_eq = ex.hanging_equilibrium(model)
+    F, G = ex.linearize(model, x_eq, dt)
+    model.close()
+    x_ref = x_eq.copy()
+    x_ref[names.index("prismatic.s")] = ex.TARGET
+    Rc = np.array([[ex.FORCE_WEIGHT]])
+    K = ex.lqr(F, G, np.diag([ex.ANTI_SWAY_WEIGHTS[n] for n in names]), Rc)
+    trolley = np.array([names.index("prismatic.s"), names.index("prismatic.v")])
+    K_trolley = ex.lqr(F[np.ix_(trolley, trolley)], G[trolley],
+                       np.diag([ex.SERVO_WEIGHTS[names[i]] for i in trolley]), Rc)
+    lengths = ex._link_lengths(spec)
+
+    def run(gain, feedback):
+        plant, pvr = _slave(tmp_path / "crane.fmu", "plant")
+        est, evr = _slave(estimator, "estimator")
+        for s in (plant, est):
+            s.instantiate()
+            s.setupExperiment(startTime=0.0)
+            s.enterInitializationMode()
+        plant.setReal([pvr[n] for n in names], list(x_eq))   # at rest, hanging down
+        for s in (plant, est):
+            s.exitInitializationMode()
+        x_hat_refs = [evr["x_" + n.replace(".", "_")] for n in names]
+        rng = np.random.default_rng(1)
+        x_hat = np.array(est.getReal(x_hat_refs))
+        n = int(round(ex.DURATION / dt)) + 1
+        sway, s_true = np.empty(n), np.empty(n)
+        for k in range(n):
+            t = k * dt
+            y = np.array(plant.getReal([pvr["s"], pvr["phi"]]))
+            y += [ex.NOISE_SD["s"] * rng.standard_normal(), ex.NOISE_SD["phi"] * rng.standard_normal()]
+            # the estimate of the previous sample: the host reads it after that doStep
+            u = float(-(gain @ (x_hat - x_ref)[feedback])[0])
+            plant.setReal([pvr["u"]], [u])
+            est.setReal([evr["u"], evr["m_s"], evr["m_phi"]], [u, y[0], y[1]])
+            x = np.array(plant.getReal([pvr[n] for n in names]))
+            sway[k], s_true[k] = ex.load_offset(x, names, lengths), x[0]
+            est.doStep(t, dt)
+            plant.doStep(t, dt)
+            x_hat = np.array(est.getReal(x_hat_refs))
+        for s in (plant, est):
+            s.terminate()
+            s.freeInstance()
+        return sway, s_true
+
+    late = np.arange(int(round(ex.DURATION / dt)) + 1) * dt >= ex.SETTLE_TIME
+    sway, s_true = run(K, np.arange(len(names)))
+    sway_plain, _ = run(K_trolley, trolley)
+    assert abs(s_true[-1] - ex.TARGET) < 0.05
+    assert np.abs(sway_plain[late]).max() > 0.1         # the comparison really swings
+    assert np.abs(sway[late]).max() < 0.1 * np.abs(sway_plain[late]).max()
