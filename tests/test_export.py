@@ -268,7 +268,8 @@ def test_numerical_failure_is_fmi2_error_with_a_logged_reason(tmp_path, capfd):
     finally:
         drv.slave.freeInstance()
         shutil.rmtree(drv.dir, ignore_errors=True)
-    assert "[ERROR] t = " in capfd.readouterr().out
+    assert ("[ERROR] t = 0.03: the covariance lost positive definiteness or the state became "
+            "non-finite") in capfd.readouterr().out
 
 
 FRESH_SCRIPT = """

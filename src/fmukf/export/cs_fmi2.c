@@ -375,12 +375,12 @@ static const char *fmi_name(int fn) {
 /* One filter sample at time s; measured: use the measurement inputs (else none). */
 static fmi2Status failure(Est *e, double s) {
     if (e->m.err_kind == FE_FMI)
-        logf_(e, fmi2Error, "logStatusError", "t = %.17g: the plant's %s returned status %d",
+        logf_(e, fmi2Error, "logStatusError", "t = %.15g: the plant's %s returned status %d",
               e->m.err_time, fmi_name(e->m.err_fn), e->m.err_status);
     else if (e->m.err_kind == FE_NOMEM)
-        logf_(e, fmi2Error, "logStatusError", "t = %.17g: out of memory", s);
+        logf_(e, fmi2Error, "logStatusError", "t = %.15g: out of memory", s);
     else
-        logf_(e, fmi2Error, "logStatusError", "t = %.17g: the covariance lost positive "
+        logf_(e, fmi2Error, "logStatusError", "t = %.15g: the covariance lost positive "
               "definiteness or the state became non-finite", s);
     return fmi2Error;
 }
@@ -418,8 +418,8 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_pr
         if (at_start) s = t;
         if (s >= t + h - tol) break;
         if (s < t - tol) {
-            logf_(e, fmi2Error, "logStatusError", "doStep at t = %.17g skips the filter sample "
-                  "at %.17g (communication points must not jump over a sample)", t, s);
+            logf_(e, fmi2Error, "logStatusError", "doStep at t = %.15g skips the filter sample "
+                  "at %.15g (communication points must not jump over a sample)", t, s);
             return fmi2Error;
         }
         if (sample(e, s, at_start) != fmi2OK) return fmi2Error;
