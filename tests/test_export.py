@@ -11,6 +11,7 @@ refused, naming what is missing.
 import shutil
 import subprocess
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -62,7 +63,7 @@ def _spec(work, algorithm: str, factor: int, **integrator) -> str:
 class Driven:
     """The exported FMU in FMPy, one doStep per data row (the host's clock)."""
 
-    def __init__(self, fmu):
+    def __init__(self, fmu, parameters=None):
         self.md = read_model_description(fmu)
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.dir = extract(fmu)
@@ -73,6 +74,8 @@ class Driven:
         s.instantiate()
         s.setupExperiment(startTime=0.0)
         s.enterInitializationMode()
+        for name, value in (parameters or {}).items():
+            s.setReal([self.vr[name]], [value])
         s.exitInitializationMode()
         self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]
 
@@ -411,3 +414,46 @@ def test_closed_loop_of_three_fmus_moves_the_trolley_and_kills_the_sway(tmp_path
     assert abs(s_true[-1] - ex.TARGET) < 0.05
     assert np.abs(sway_plain[late]).max() > 0.1         # the comparison really swings
     assert np.abs(sway[late]).max() < 0.1 * np.abs(sway_plain[late]).max()
+
+
+TUNED = {"init_prismatic_s": -0.05, "Q_prismatic_v": 1e-4, "P0_rev_phi": 0.05, "R_s": 4e-4}
+
+
+@pytest.mark.parametrize("algorithm", ["ekf", "ukf-sr"])
+def test_parameters_set_by_the_host_act_as_the_edited_spec(work, algorithm):
+    """init / Q / P0 / R are FMI parameters: set before initialization, the FMU computes
+    what ``fmukf run`` computes on the spec with those values."""
+    fmu = export_fmu(_spec(work, algorithm, 1), work / f"tuned-{algorithm}.fmu")
+    md = read_model_description(str(fmu))
+    names = {v.name: v for v in md.modelVariables}
+    assert names["R_s"].causality == "parameter" and names["R_s"].variability == "fixed"
+    assert names["Q_prismatic_v"].description.endswith("prismatic.v")
+    doc = tomlkit.parse(Path(_spec(work, algorithm, 1)).read_text())
+    doc["states"]["prismatic.s"]["init"] = TUNED["init_prismatic_s"]
+    doc["states"]["prismatic.v"]["Q"] = TUNED["Q_prismatic_v"]
+    doc["states"]["rev.phi"]["P0"] = TUNED["P0_rev_phi"]
+    doc["outputs"]["s"]["R"] = TUNED["R_s"]
+    edited = work / f"tuned-{algorithm}.toml"
+    edited.write_text(tomlkit.dumps(doc))
+    data = read_csv(work / "meas.csv")
+    ref = _reference(str(edited), data)
+    drv = Driven(fmu, TUNED)
+    try:
+        got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
+    finally:
+        drv.close()
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
+    untuned = _reference(_spec(work, algorithm, 1), data)
+    assert not np.allclose(got, untuned, rtol=1e-6)   # the parameters did change the filter
+
+
+def test_a_non_positive_variance_parameter_is_an_fmi_error(work, capfd):
+    from fmpy.fmi1 import FMICallException
+
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "bad-parameter.fmu")
+    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
+        Driven(fmu, {"R_s": -1.0})
+    vr = read_model_description(str(fmu)).modelVariables
+    ref = next(v.valueReference for v in vr if v.name == "R_s")
+    assert (f"parameter R[0] (value reference {ref}) = -1: must be a positive number"
+            in capfd.readouterr().out)

@@ -129,6 +129,7 @@ def filter_config(spec, estimator, filt) -> str:
         "jac_route": 0 if directional else 1,
         "out_route": 0 if directional and model.ny > 0 else 1,
         "stages": tab.stages,
+        **{f"par_{k}": int(k == "init" or k not in spec.matrices) for k in ("init", "Q", "P0", "R")},
         "joint": int(joint), "has_gate": int(gate is not None),
         "has_bounds": int(bool(filt._has_bounds)),
         "npr": len(params_real), "npi": len(params_int),
@@ -141,6 +142,7 @@ def filter_config(spec, estimator, filt) -> str:
         "Wc": filt.points.Wc if unscented else [0.0],
         "lower": filt.lower, "upper": filt.upper,
         "nominals": model.state_nominals,
+        "P0d": np.diag(estimator.P0) if np.ndim(estimator.P0) == 2 else estimator.P0,
         "x0": est.mean, "PL0": est.chol if sqrt_form else est.cov,
         "gate": gate if gate is not None else [0.0],
         "u0": u0 or [0.0],
@@ -173,15 +175,19 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float)
     inputs = {i.name: i for i in spec.inputs}
     rows: list[str] = []
     outputs: list[int] = []
+    next_vr = [0]   # value references follow the wrapper's layout (cs_fmi2.c, slot())
 
     def var(name, causality, description, start=None):
-        vr = len(rows)
+        vr = next_vr[0]
+        next_vr[0] += 1
+        variability = ('variability="fixed" initial="exact"' if causality == "parameter"
+                       else 'variability="continuous"')
         attrs = (f'name={quoteattr(name)} valueReference="{vr}" causality="{causality}" '
-                 f'variability="continuous" description={quoteattr(description)}')
+                 f'{variability} description={quoteattr(description)}')
         real = "<Real/>" if start is None else f'<Real start="{start}"/>'
         rows.append(f"    <ScalarVariable {attrs}>{real}</ScalarVariable>")
         if causality == "output":
-            outputs.append(vr + 1)
+            outputs.append(len(rows))   # 1-based index into ModelVariables
 
     names: set[str] = set()
 
@@ -206,6 +212,21 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float)
         var(unique(_fmi_name("sd_", n)), "output", f"standard deviation of output {n} (first "
                                                    f"order, sqrt(diag(H P H^T)))")
     var(unique("nis"), "output", "normalized innovation squared of the last update (NaN: none)")
+    states = {x.name: x for x in spec.states}
+    outs = {o.name: o for o in spec.outputs}
+    groups = [("init", "initial estimate of", model.state_names, lambda n: states[n].init),
+              ("Q", "process-noise variance per filter period of", model.state_names,
+               lambda n: states[n].Q),
+              ("P0", "variance of the initial estimate of", model.state_names,
+               lambda n: states[n].P0),
+              ("R", "measurement-noise variance of", model.output_names, lambda n: outs[n].R)]
+    for key, text, members, value in groups:
+        for n in members:
+            if key == "init" or key not in spec.matrices:
+                var(unique(_fmi_name(key + "_", n)), "parameter", f"{text} {n}",
+                    repr(float(value(n))))
+            else:   # a full matrix in the spec: not per-variable parameters
+                next_vr[0] += 1
     listed = "\n".join(f'      <Unknown index="{i}" dependencies=""/>' for i in outputs)
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="2.0" modelName={quoteattr(identifier)} guid="{guid}"

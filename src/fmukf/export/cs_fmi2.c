@@ -29,7 +29,8 @@ typedef struct {
     double *x0, *PL0, *gate, *u0;
     unsigned *u_vr, *y_vr, *x_vr, *dx_vr, *pr_vr, *pi_vr;
     double *pr_val, *pi_val;
-    int npr, npi, has_bounds, stages;
+    int npr, npi, has_bounds, stages, par_init, par_Q, par_P0, par_R;
+    double *P0d;              /* diagonal of P0 */
     char plant_id[512], plant_guid[512];
     /* plant */
     void *lib, *plant;
@@ -39,7 +40,10 @@ typedef struct {
     /* host */
     const fmi2CallbackFunctions *cb;
     char name[256];
-    int logging;
+    int logging, initialized;
+    /* the tunable parameters init, Q, P0 (per state), R (per output) and which were set */
+    double *par;
+    unsigned char *par_set;
     /* filter state: the last sample (row 0) and the next (row 1) */
     double t0, tbuf[2], *U, *Y, *mean, *PL;
     double *means, *covs, *outs, *innov, *S, nis[2], loglik[2];
@@ -101,10 +105,10 @@ static int read_config(Est *e, const char *path) {
 #define DBL(name) if (!strcmp(key, #name)) { e->name = v[0]; free(v); continue; }
 #define REF(name) if (!strcmp(key, #name)) { e->name = refs(v, n); free(v); continue; }
         INT(nx) INT(nu) INT(ny) INT(kind) INT(sqrt_form) INT(joseph) INT(jac_route)
-        INT(out_route) INT(stages) INT(joint) INT(has_gate) INT(has_bounds) INT(npr) INT(npi)
+        INT(out_route) INT(stages) INT(par_init) INT(par_Q) INT(par_P0) INT(par_R) INT(joint) INT(has_gate) INT(has_bounds) INT(npr) INT(npi)
         DBL(period) DBL(step) DBL(gamma)
         ARR(A) ARR(b) ARR(c) ARR(Q) ARR(Qs) ARR(R) ARR(Wm) ARR(Wc) ARR(lower) ARR(upper)
-        ARR(nominals) ARR(x0) ARR(PL0) ARR(gate) ARR(u0) ARR(pr_val) ARR(pi_val)
+        ARR(nominals) ARR(P0d) ARR(x0) ARR(PL0) ARR(gate) ARR(u0) ARR(pr_val) ARR(pi_val)
         REF(u_vr) REF(y_vr) REF(x_vr) REF(dx_vr) REF(pr_vr) REF(pi_vr)
         free(v);
     }
@@ -148,7 +152,7 @@ static void free_est(Est *e) {
     fe_release(&e->m);
     free(e->A); free(e->b); free(e->c); free(e->Q); free(e->Qs); free(e->R); free(e->Wm);
     free(e->Wc); free(e->lower); free(e->upper); free(e->nominals); free(e->x0); free(e->PL0);
-    free(e->gate); free(e->u0); free(e->u_vr); free(e->y_vr); free(e->x_vr); free(e->dx_vr);
+    free(e->gate); free(e->u0); free(e->P0d); free(e->par); free(e->par_set); free(e->u_vr); free(e->y_vr); free(e->x_vr); free(e->dx_vr);
     free(e->pr_vr); free(e->pi_vr); free(e->pr_val); free(e->pi_val);
     free(e->U); free(e->Y); free(e->mean); free(e->PL); free(e->means); free(e->covs);
     free(e->outs); free(e->innov); free(e->S); free(e->u_in); free(e->y_in); free(e->x_out);
@@ -295,6 +299,14 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
         e->sd_out = calloc(n, sizeof(double));
         e->y_out = calloc((size_t)ny + 1, sizeof(double));
         e->sdy_out = calloc((size_t)ny + 1, sizeof(double));
+        e->par = calloc(3 * (size_t)n + ny + 1, sizeof(double));
+        e->par_set = calloc(3 * (size_t)n + ny + 1, 1);
+        for (int i = 0; i < n; i++) {
+            e->par[i] = e->x0[i];
+            e->par[n + i] = e->Q[i * n + i];
+            e->par[2 * n + i] = e->P0d[i];
+        }
+        for (int i = 0; i < ny; i++) e->par[3 * n + i] = e->R[i * ny + i];
         e->H = calloc((size_t)ny * n + 1, sizeof(double));
         e->Xfd = calloc((size_t)(2 * n + 1) * n, sizeof(double));
         e->Yfd = calloc((size_t)(2 * n + 1) * ny + 1, sizeof(double));
@@ -338,6 +350,38 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     return f(e->plant) > fmi2Warning ? fmi2Error : fmi2OK;
 }
 
+/* The parameters the host set replace the spec's diagonal entries (Q^(1/2) and the
+ * factor of P0 follow); untouched entries keep the spec's numbers bit for bit. */
+static int apply_parameters(Est *e) {
+    const int n = e->nx, ny = e->ny;
+    static const char *what[] = {"init", "Q", "P0", "R"};
+    int i;
+    for (i = 0; i < 3 * n + ny; i++) {
+        const double v = e->par[i];
+        const int g = i < 3 * n ? i / n : 3;
+        if (!e->par_set[i]) continue;
+        if (!isfinite(v) || (g == 1 && v < 0.0) || (g >= 2 && !(v > 0.0))) {
+            logf_(e, fmi2Error, "logStatusError", "parameter %s[%d] (value reference %d) = %g: "
+                  "must be a %s number", what[g], g == 3 ? i - 3 * n : i % n,
+                  e->nu + 3 * ny + 2 * n + 1 + i, v,
+                  g == 0 ? "finite" : g == 1 ? "non-negative" : "positive");
+            return 1;
+        }
+    }
+    for (i = 0; i < n; i++) {
+        if (e->par_set[i]) e->x0[i] = e->par[i];
+        if (e->par_set[n + i]) {
+            e->Q[i * n + i] = e->par[n + i];
+            e->Qs[i * n + i] = sqrt(e->par[n + i]);
+        }
+        if (e->par_set[2 * n + i])
+            e->PL0[i * n + i] = e->sqrt_form ? sqrt(e->par[2 * n + i]) : e->par[2 * n + i];
+    }
+    for (i = 0; i < ny; i++)
+        if (e->par_set[3 * n + i]) e->R[i * ny + i] = e->par[3 * n + i];
+    return 0;
+}
+
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     Est *e = (Est *)c;
     fmi2ExitInitializationModeTYPE *f = dlsym(e->lib, "fmi2ExitInitializationMode");
@@ -345,7 +389,9 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     fmi2EnterContinuousTimeModeTYPE *ect = dlsym(e->lib, "fmi2EnterContinuousTimeMode");
     fmi2EventInfo info;
     int k;
+    if (apply_parameters(e)) return fmi2Error;
     if (f(e->plant) > fmi2Warning) return fmi2Error;
+    e->initialized = 1;
     info.newDiscreteStatesNeeded = fmi2True;
     for (k = 0; k < 1000 && info.newDiscreteStatesNeeded; k++)
         if (nds(e->plant, &info) > fmi2Warning) return fmi2Error;
@@ -447,6 +493,15 @@ static double *slot(Est *e, fmi2ValueReference vr, int *writable) {
     if (vr < ny) return e->sdy_out + vr;
     vr -= ny;
     if (vr == 0) return &e->nis_out;
+    vr -= 1;
+    {   /* parameters: init, Q, P0 per state, R per output, where the spec exposes them */
+        const unsigned g = vr < 3 * nx ? vr / nx : 3;
+        const int on[] = {e->par_init, e->par_Q, e->par_P0, e->par_R};
+        if (vr < 3 * nx + ny && on[g]) {
+            *writable = e->initialized ? 0 : 2;
+            return e->par + vr;
+        }
+    }
     return NULL;
 }
 
@@ -467,10 +522,12 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
     for (size_t i = 0; i < n; i++) {
         double *p = slot(e, vr[i], &w);
         if (!p || !w) {
-            logf_(e, fmi2Error, "logStatusError", "variable %u cannot be set", vr[i]);
+            logf_(e, fmi2Error, "logStatusError", "variable %u cannot be set%s", vr[i],
+                  p ? " now (parameters: before fmi2ExitInitializationMode)" : "");
             return fmi2Error;
         }
         *p = v[i];
+        if (w == 2) e->par_set[p - e->par] = 1;
     }
     return fmi2OK;
 }
