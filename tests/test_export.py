@@ -457,3 +457,15 @@ def test_a_non_positive_variance_parameter_is_an_fmi_error(work, capfd):
     ref = next(v.valueReference for v in vr if v.name == "R_s")
     assert (f"parameter R[0] (value reference {ref}) = -1: must be a positive number"
             in capfd.readouterr().out)
+
+
+def test_isolated_spec_exports_and_an_fmi3_plant_is_refused(work, crane_fmu3):
+    doc = tomlkit.parse((work / "base.toml").read_text())
+    doc["fmu"]["isolate"] = True
+    (work / "isolated.toml").write_text(tomlkit.dumps(doc))
+    assert validate_fmu(str(export_fmu(work / "isolated.toml", work / "isolated.fmu"))) == []
+    shutil.copy(crane_fmu3, work / "crane3.fmu")
+    doc["fmu"]["path"] = "crane3.fmu"
+    (work / "fmi3.toml").write_text(tomlkit.dumps(doc))
+    with pytest.raises(ExportError, match="crane3.fmu is an FMI 3 plant"):
+        export_fmu(work / "fmi3.toml", work / "never.fmu")

@@ -19,6 +19,7 @@ as ``_``; the descriptions hold the original names.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import shutil
@@ -299,7 +300,9 @@ def export_fmu(spec_path: str | os.PathLike, output: str | os.PathLike,
         import fmpy
 
         _plant_binary(zf, d.me_model_identifier)
-        estimator = Estimator.from_spec(spec)
+        # in this process: the export reads the live model's instance (the command line
+        # already runs in a supervised worker)
+        estimator = Estimator.from_spec(dataclasses.replace(spec, isolate=False))
         try:
             model = estimator.model
             start = 0.0
