@@ -469,3 +469,17 @@ def test_isolated_spec_exports_and_an_fmi3_plant_is_refused(work, crane_fmu3):
     (work / "fmi3.toml").write_text(tomlkit.dumps(doc))
     with pytest.raises(ExportError, match="crane3.fmu is an FMI 3 plant"):
         export_fmu(work / "fmi3.toml", work / "never.fmu")
+
+
+def test_a_damaged_filter_cfg_fails_instantiate_with_a_message(work, capfd):
+    fmu = export_fmu(_spec(work, "ukf", 1), work / "damaged.fmu")
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(work / "damaged2.fmu", "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "resources/filter.cfg":
+                data = b"".join(line for line in data.splitlines(keepends=True)
+                                if not line.startswith(b"Qs "))
+            dst.writestr(item, data)
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        Driven(work / "damaged2.fmu")
+    assert "item Qs is missing (needs 36 numbers)" in capfd.readouterr().out

@@ -32,6 +32,8 @@ typedef struct {
     int npr, npi, has_bounds, stages, par_init, par_Q, par_P0, par_R;
     double *P0d;              /* diagonal of P0 */
     char plant_id[512], plant_guid[512];
+    char got_key[64][16];     /* the keys read and how many numbers each held */
+    int got_n[64], n_got;
     /* plant */
     void *lib, *plant;
     fmi2FreeInstanceTYPE *p_free;
@@ -100,9 +102,13 @@ static int read_config(Est *e, const char *path) {
         if (!strcmp(key, "plant_id")) { sscanf(line + off, "%511s", e->plant_id); continue; }
         if (!strcmp(key, "plant_guid")) { sscanf(line + off, "%511s", e->plant_guid); continue; }
         double *v = numbers(line + off, &n);
+        if (e->n_got < 64) {
+            snprintf(e->got_key[e->n_got], sizeof e->got_key[0], "%s", key);
+            e->got_n[e->n_got++] = n;
+        }
 #define ARR(name) if (!strcmp(key, #name)) { e->name = v; continue; }
-#define INT(name) if (!strcmp(key, #name)) { e->name = (int)v[0]; free(v); continue; }
-#define DBL(name) if (!strcmp(key, #name)) { e->name = v[0]; free(v); continue; }
+#define INT(name) if (!strcmp(key, #name)) { if (n) e->name = (int)v[0]; free(v); continue; }
+#define DBL(name) if (!strcmp(key, #name)) { if (n) e->name = v[0]; free(v); continue; }
 #define REF(name) if (!strcmp(key, #name)) { e->name = refs(v, n); free(v); continue; }
         INT(nx) INT(nu) INT(ny) INT(kind) INT(sqrt_form) INT(joseph) INT(jac_route)
         INT(out_route) INT(stages) INT(par_init) INT(par_Q) INT(par_P0) INT(par_R) INT(joint) INT(has_gate) INT(has_bounds) INT(npr) INT(npi)
@@ -114,6 +120,36 @@ static int read_config(Est *e, const char *path) {
     }
     fclose(f);
     free(line);
+    return 0;
+}
+
+/* Every item the filter needs, with its length: 0 when all are there, else logged. */
+static int check_config(Est *e, const char *path) {
+    const int n = e->nx, nu = e->nu, ny = e->ny, st = e->stages;
+    const struct { const char *key; int len; } need[] = {
+        {"nx", 1}, {"ny", 1}, {"nu", 1}, {"stages", 1}, {"period", 1}, {"step", 1},
+        {"A", st * st}, {"b", st}, {"c", st}, {"Q", n * n}, {"Qs", n * n}, {"R", ny * ny},
+        {"lower", n}, {"upper", n}, {"nominals", n}, {"P0d", n}, {"x0", n}, {"PL0", n * n},
+        {"u0", nu}, {"u_vr", nu}, {"y_vr", ny}, {"x_vr", n}, {"dx_vr", n},
+        {"Wm", e->kind == 0 ? 2 * n + 1 : 1}, {"Wc", e->kind == 0 ? 2 * n + 1 : 1},
+        {"pr_vr", e->npr}, {"pr_val", e->npr}, {"pi_vr", e->npi}, {"pi_val", e->npi},
+        {"gate", e->has_gate ? (e->joint ? ny + ny * ny : ny) : 0},
+    };
+    size_t i;
+    int k;
+    if (!e->plant_id[0] || !e->plant_guid[0] || n < 1 || st < 1 || !(e->period > 0.0)) {
+        logf_(e, fmi2Error, "logStatusError", "%s: no plant, states, tableau or period", path);
+        return 1;
+    }
+    for (i = 0; i < sizeof need / sizeof need[0]; i++) {
+        for (k = 0; k < e->n_got; k++)
+            if (!strcmp(e->got_key[k], need[i].key)) break;
+        if (k == e->n_got || e->got_n[k] < need[i].len) {
+            logf_(e, fmi2Error, "logStatusError", "%s: item %s %s (needs %d numbers)", path,
+                  need[i].key, k == e->n_got ? "is missing" : "is too short", need[i].len);
+            return 1;
+        }
+    }
     return 0;
 }
 
@@ -225,7 +261,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
     if (!resources) { logf_(e, fmi2Error, "logStatusError", "no resource location"); free(e); return NULL; }
     uri_path(resources, root, sizeof root);
     snprintf(path, sizeof path, "%s/filter.cfg", root);
-    if (read_config(e, path)) { free_est(e); return NULL; }
+    if (read_config(e, path) || check_config(e, path)) { free_est(e); return NULL; }
 #if defined(__APPLE__)
     snprintf(path, sizeof path, "%s/plant/binaries/darwin64/%s.dylib", root, e->plant_id);
 #else
@@ -458,6 +494,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_pr
     Est *e = (Est *)c;
     const double tol = 1e-9 * e->period;
     (void)no_prior;
+    if (!e->initialized) {
+        logf_(e, fmi2Error, "logStatusError", "fmi2DoStep before fmi2ExitInitializationMode");
+        return fmi2Error;
+    }
     for (;;) {
         double s = e->t0 + (double)e->j * e->period;
         int at_start = fabs(s - t) <= tol;
