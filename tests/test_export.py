@@ -1,0 +1,485 @@
+"""``fmukf export``: the filter of a spec as an FMI 2 Co-Simulation FMU, run without Python.
+
+The exported FMU, stepped by FMPy over the data of a ``fmukf simulate`` run (one
+measurement missing in some rows), must reproduce what ``Estimator.run`` (the code of
+``fmukf run``) computes on the same spec and data, to 1e-9 relative, for the four
+algorithms and sample factors 1 and 2; pass FMPy's validation; link no libpython; and
+restore a saved FMU state to bit-identical outputs. A spec the C core cannot carry is
+refused, naming what is missing.
+"""
+
+import shutil
+import subprocess
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import tomlkit
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+from fmpy.validation import validate_fmu
+
+from conftest import build_test_fmu
+from fmukf.cli import main
+from fmukf.estimator import Estimator
+from fmukf.export import ExportError, export_fmu
+from fmukf.io import read_csv, write_csv
+
+DT = 0.01
+ALGORITHMS = ("ekf", "ekf-sr", "ukf", "ukf-sr")
+
+
+@pytest.fixture(scope="module")
+def work(tmp_path_factory, crane_fmu2):
+    """crane.fmu, 1 s of measured s and phi (phi missing in rows 5 and 17, s in row 9)."""
+    d = tmp_path_factory.mktemp("export")
+    shutil.copy(crane_fmu2, d / "crane.fmu")
+    assert main(["simulate", str(d / "crane.fmu"), "--stop", "1", "--sample-time", str(DT),
+                 "--input", "u=prbs(amplitude=5, period=0.5, seed=2, order=5)",
+                 "--noise", "s=0.005", "--noise", "phi=0.005", "--seed", "3",
+                 "-o", str(d / "meas.csv")], isolate=False) == 0
+    data = read_csv(d / "meas.csv")
+    data["phi"][[5, 17]] = np.nan
+    data["s"][9] = np.nan
+    write_csv(d / "meas.csv", data)
+    assert main(["init", str(d / "crane.fmu"), "-o", str(d / "base.toml"), "--sample-time",
+                 str(DT), "--integrator", "rk4", "--step", "0.005"], isolate=False) == 0
+    return d
+
+
+def _spec(work, algorithm: str, factor: int, **integrator) -> str:
+    doc = tomlkit.parse((work / "base.toml").read_text())
+    doc["filter"]["algorithm"] = algorithm
+    doc["filter"]["sample_factor"] = factor
+    doc["states"]["prismatic.s"]["init"] = 0.1  # a wrong initial guess the filter corrects
+    for k, v in integrator.items():
+        doc["integrator"][k] = v
+    path = work / f"{algorithm}-{factor}-{'-'.join(map(str, integrator.values()))}.toml"
+    path.write_text(tomlkit.dumps(doc))
+    return str(path)
+
+
+class Driven:
+    """The exported FMU in FMPy, one doStep per data row (the host's clock)."""
+
+    def __init__(self, fmu, parameters=None):
+        self.md = read_model_description(fmu)
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.dir = extract(fmu)
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
+                               modelIdentifier=self.md.coSimulation.modelIdentifier,
+                               instanceName="estimator")
+        s = self.slave
+        s.instantiate()
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+        for name, value in (parameters or {}).items():
+            s.setReal([self.vr[name]], [value])
+        s.exitInitializationMode()
+        self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]
+
+    def step(self, data, k):
+        s, vr = self.slave, self.vr
+        s.setReal([vr["u"], vr["m_s"], vr["m_phi"]], [data["u"][k], data["s"][k], data["phi"][k]])
+        s.doStep(float(data["time"][k]), DT)
+        return np.array(s.getReal([vr[n] for n in self.outputs]))
+
+    def close(self):
+        self.slave.terminate()
+        self.slave.freeInstance()
+        shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def _reference(spec, data):
+    """Columns of ``fmukf run`` in the order of the exported FMU's outputs, per filter row."""
+    est = Estimator.from_spec(spec)
+    try:
+        table = est.run(data).to_table()
+    finally:
+        est.model.close()
+    states = list(est.state_names)
+    outputs = list(est.output_names)
+    cols = states + [n + ":sd" for n in states] + outputs + [n + ":sd" for n in outputs] + ["nis"]
+    return np.column_stack([table[c] for c in cols])
+
+
+@pytest.mark.parametrize("factor", [1, 2])
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
+def test_exported_fmu_equals_fmukf_run(work, algorithm, factor):
+    spec = _spec(work, algorithm, factor)
+    fmu = export_fmu(spec, work / f"{algorithm}{factor}.fmu")
+    data = read_csv(work / "meas.csv")
+    ref = _reference(spec, data)
+    drv = Driven(fmu)
+    try:
+        got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
+    finally:
+        drv.close()
+    got = got[::factor]   # the outputs hold the posterior of the last filter sample
+    assert got.shape == ref.shape
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
+    # the filter did work: it moved the estimate of the wrong initial guess
+    assert abs(got[-1, 0] - 0.1) > 1e-3
+
+
+def test_exported_fmu_validates_and_links_no_python(work):
+    fmu = export_fmu(_spec(work, "ukf", 1), work / "crane_ukf.fmu")
+    assert validate_fmu(str(fmu)) == []
+    md = read_model_description(str(fmu))
+    assert md.coSimulation.canHandleVariableCommunicationStepSize
+    assert md.coSimulation.canGetAndSetFMUstate
+    names = {v.name: v for v in md.modelVariables}
+    assert names["x_prismatic_s"].description == "estimate of state prismatic.s"
+    assert names["m_phi"].causality == "input"
+    with zipfile.ZipFile(fmu) as zf:
+        listed = zf.namelist()
+        assert "resources/plant/modelDescription.xml" in listed
+        binary = work / "estimator.so"
+        binary.write_bytes(zf.read("binaries/linux64/crane_ukf.so"))
+    readelf = shutil.which("readelf")
+    if readelf is None:
+        pytest.skip("readelf not installed")
+    dynamic = subprocess.run([readelf, "-d", str(binary)], capture_output=True, text=True,
+                             check=True).stdout
+    needed = [line.split("[")[1].rstrip("]") for line in dynamic.splitlines() if "NEEDED" in line]
+    assert needed and not any("python" in n for n in needed), needed
+
+
+def test_fmu_state_round_trip_is_bit_identical(work):
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf.fmu")
+    data = read_csv(work / "meas.csv")
+    drv = Driven(fmu)
+    try:
+        n = data["time"].shape[0]
+        for k in range(n // 2):
+            drv.step(data, k)
+        saved = drv.slave.getFMUstate()
+        blob = drv.slave.serializeFMUstate(saved)
+        first = np.array([drv.step(data, k) for k in range(n // 2, n)])
+        drv.slave.setFMUstate(saved)
+        again = np.array([drv.step(data, k) for k in range(n // 2, n)])
+        drv.slave.setFMUstate(drv.slave.deSerializeFMUstate(blob))
+        third = np.array([drv.step(data, k) for k in range(n // 2, n)])
+        drv.slave.freeFMUstate(saved)
+    finally:
+        drv.close()
+    assert np.array_equal(first, again, equal_nan=True)
+    assert np.array_equal(first, third, equal_nan=True)
+
+
+def test_cvode_integrator_is_refused(work):
+    spec = _spec(work, "ukf", 1, method="cvode")
+    with pytest.raises(ExportError, match="cvode.*fixed-step explicit Runge-Kutta"):
+        export_fmu(spec, work / "never.fmu")
+    assert not (work / "never.fmu").exists()
+
+
+def test_implicit_integrator_is_refused(work):
+    with pytest.raises(ExportError, match="'radau5' is not in the C core"):
+        export_fmu(_spec(work, "ukf", 1, method="radau5"), work / "never.fmu")
+
+
+def test_co_simulation_plant_is_refused(work):
+    doc = tomlkit.parse((work / "base.toml").read_text())
+    doc["fmu"]["mode"] = "cs"
+    doc["integrator"]["method"] = "fmu"
+    (work / "cs.toml").write_text(tomlkit.dumps(doc))
+    with pytest.raises(ExportError, match="runs the plant in Model Exchange.*mode = 'cs'"):
+        export_fmu(work / "cs.toml", work / "never.fmu")
+
+
+def test_plant_without_binary_for_the_platform_is_refused(work):
+    with zipfile.ZipFile(work / "crane.fmu") as src, \
+            zipfile.ZipFile(work / "nobinary.fmu", "w") as dst:
+        for item in src.infolist():
+            if not item.filename.startswith("binaries/"):
+                dst.writestr(item, src.read(item))
+    doc = tomlkit.parse((work / "base.toml").read_text())
+    doc["fmu"]["path"] = "nobinary.fmu"
+    (work / "nobinary.toml").write_text(tomlkit.dumps(doc))
+    with pytest.raises(ExportError, match=r"no binary binaries/linux64/DoublePendulumCrane\.so"):
+        export_fmu(work / "nobinary.toml", work / "never.fmu")
+
+
+def test_plant_with_events_is_refused(tmp_path):
+    fmu = build_test_fmu("thermostat", 2)
+    shutil.copy(fmu, tmp_path / "plant.fmu")
+    assert main(["init", str(tmp_path / "plant.fmu"), "-o", str(tmp_path / "f.toml"),
+                 "--integrator", "rk4"], isolate=False) == 0
+    with pytest.raises(ExportError, match="events or discrete state"):
+        export_fmu(tmp_path / "f.toml", tmp_path / "never.fmu")
+
+
+def test_cli_export_and_its_refusal(work, capsys):
+    spec = _spec(work, "ukf-sr", 1)
+    assert main(["export", spec, "-o", str(work / "cli.fmu")], isolate=False) == 0
+    assert (work / "cli.fmu").is_file()
+    assert "wrote" in capsys.readouterr().out
+    assert main(["export", spec, "-o", str(work / "cli3.fmu"), "--fmi-version", "3"],
+                isolate=False) == 1
+    assert "only FMI 2.0" in capsys.readouterr().err
+    assert not (work / "cli3.fmu").exists()
+
+
+def test_plain_c_host_reproduces_fmpy_bit_for_bit(work, tmp_path):
+    """A C program built here loads the binary with dlopen: the same outputs as FMPy."""
+    from pathlib import Path
+
+    import fmpy
+
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler")
+    host = tmp_path / "host"
+    here = Path(__file__).parent / "export_host"
+    subprocess.run([cc, "-O2", "-o", str(host), str(here / "host.c"),
+                    f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-ldl"], check=True)
+    fmu = export_fmu(_spec(work, "ukf", 2), work / "host_ukf.fmu")
+    data = read_csv(work / "meas.csv")
+    drv = Driven(fmu)
+    try:
+        n = data["time"].shape[0]
+        by_fmpy = np.array([drv.step(data, k) for k in range(n)])
+        guid, nout = drv.md.guid, len(drv.outputs)
+        unzipped = Path(extract(fmu, unzipdir=str(tmp_path / "unzipped")))
+    finally:
+        drv.close()
+    rows = np.column_stack([data["time"], data["u"], data["s"], data["phi"]])
+    rows.astype("<f8").tofile(tmp_path / "rows.bin")
+    binary = unzipped / "binaries" / fmpy.platform / f"host_ukf{fmpy.sharedLibraryExtension}"
+    subprocess.run([str(host), str(binary), (unzipped / "resources").as_uri(), guid, "3",
+                    str(nout), repr(DT), str(tmp_path / "rows.bin"), str(tmp_path / "out.bin")],
+                   check=True, timeout=60)
+    by_c = np.fromfile(tmp_path / "out.bin", dtype="<f8").reshape(n, nout)
+    assert np.array_equal(by_c, by_fmpy, equal_nan=True)
+
+
+def test_numerical_failure_is_fmi2_error_with_a_logged_reason(tmp_path, capfd):
+    """RK4 at 1 ms on an eigenvalue of -1e5 blows up: doStep answers Error, the logger says why."""
+    from fmpy.fmi1 import FMICallException
+
+    shutil.copy(build_test_fmu("stiff_linear", 2), tmp_path / "plant.fmu")
+    assert main(["init", str(tmp_path / "plant.fmu"), "-o", str(tmp_path / "f.toml"),
+                 "--integrator", "rk4", "--step", "0.001", "--algorithm", "ekf"],
+                isolate=False) == 0
+    drv = Driven(export_fmu(tmp_path / "f.toml", tmp_path / "stiff.fmu"))
+    try:
+        with pytest.raises(FMICallException, match="fmi2DoStep"):
+            for k in range(100):
+                drv.slave.doStep(k * 0.01, 0.01)
+    finally:
+        drv.slave.freeInstance()
+        shutil.rmtree(drv.dir, ignore_errors=True)
+    assert ("[ERROR] t = 0.03: the covariance lost positive definiteness or the state became "
+            "non-finite") in capfd.readouterr().out
+
+
+FRESH_SCRIPT = """
+import sys
+import numpy as np
+try:
+    import fmukf
+except ImportError:
+    pass
+else:
+    sys.exit("fmukf is importable here")
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+fmu, rows, out, dt = sys.argv[1], np.load(sys.argv[2]), sys.argv[3], float(sys.argv[4])
+md = read_model_description(fmu)
+s = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu),
+              modelIdentifier=md.coSimulation.modelIdentifier, instanceName="fresh")
+s.instantiate()
+s.setupExperiment(startTime=0.0)
+s.enterInitializationMode()
+s.exitInitializationMode()
+outs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+got = []
+for row in rows:
+    s.setReal([0, 1, 2], list(row[1:]))
+    s.doStep(float(row[0]), dt)
+    got.append(s.getReal(outs))
+np.save(out, np.array(got))
+"""
+
+
+def test_runs_in_a_python_without_fmukf(work, tmp_path):
+    """Only FMPy (and its dependencies) on the path, no site-packages processing: fmukf is
+    not importable there, and the FMU gives the outputs it gives here."""
+    import os
+    import sys
+    from pathlib import Path
+
+    import fmpy
+
+    fmu = export_fmu(_spec(work, "ekf-sr", 1), work / "fresh.fmu")
+    data = read_csv(work / "meas.csv")
+    rows = np.column_stack([data["time"], data["u"], data["s"], data["phi"]])
+    np.save(tmp_path / "rows.npy", rows)
+    drv = Driven(fmu)
+    try:
+        here = np.array([drv.step(data, k) for k in range(rows.shape[0])])
+    finally:
+        drv.close()
+    site = str(Path(fmpy.__file__).parents[1])
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTHON")}
+    env["PYTHONPATH"] = site
+    (tmp_path / "fresh.py").write_text(FRESH_SCRIPT)
+    proc = subprocess.run([sys.executable, "-S", str(tmp_path / "fresh.py"), str(fmu),
+                           str(tmp_path / "rows.npy"), str(tmp_path / "out.npy"), repr(DT)],
+                          capture_output=True, text=True, env=env, cwd=tmp_path, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert np.array_equal(np.load(tmp_path / "out.npy"), here, equal_nan=True)
+
+
+def _slave(path, name):
+    md = read_model_description(str(path))
+    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    return s, {v.name: v.valueReference for v in md.modelVariables}
+
+
+def test_closed_loop_of_three_fmus_moves_the_trolley_and_kills_the_sway(tmp_path):
+    """FMPy steps the crane (its own Co-Simulation), the exported EKF and the LQR of
+    examples/crane_antisway.py as a host-side gain on the estimator's outputs only."""
+    import importlib.util
+    from pathlib import Path
+
+    from fmukf.examples import double_pendulum
+    from fmukf.fmu import load_fmu_model
+    from fmukf.spec import FilterSpec
+
+    where = Path(__file__).resolve().parents[1] / "examples" / "crane_antisway.py"
+    loader = importlib.util.spec_from_file_location("crane_antisway", where)
+    ex = importlib.util.module_from_spec(loader)
+    loader.loader.exec_module(ex)
+    dt = ex.SAMPLE_TIME
+    shutil.copy(double_pendulum(), tmp_path / "crane.fmu")
+    spec = FilterSpec.from_fmu(tmp_path / "crane.fmu", algorithm="ekf", sample_time=dt)
+    spec = spec.with_outputs(**{n: {"R": sd ** 2} for n, sd in ex.NOISE_SD.items()})
+    spec.save(tmp_path / "ekf.toml")
+    estimator = export_fmu(tmp_path / "ekf.toml", tmp_path / "crane_ekf.fmu")
+    model = load_fmu_model(tmp_path / "crane.fmu", integrator="rk4", step=dt / 10,
+                           parameters=dict(spec.parameters))
+    names = model.state_names
+    x_eq = ex.hanging_equilibrium(model)
+    F, G = ex.linearize(model, x_eq, dt)
+    model.close()
+    x_ref = x_eq.copy()
+    x_ref[names.index("prismatic.s")] = ex.TARGET
+    Rc = np.array([[ex.FORCE_WEIGHT]])
+    K = ex.lqr(F, G, np.diag([ex.ANTI_SWAY_WEIGHTS[n] for n in names]), Rc)
+    trolley = np.array([names.index("prismatic.s"), names.index("prismatic.v")])
+    K_trolley = ex.lqr(F[np.ix_(trolley, trolley)], G[trolley],
+                       np.diag([ex.SERVO_WEIGHTS[names[i]] for i in trolley]), Rc)
+    lengths = ex._link_lengths(spec)
+
+    def run(gain, feedback):
+        plant, pvr = _slave(tmp_path / "crane.fmu", "plant")
+        est, evr = _slave(estimator, "estimator")
+        for s in (plant, est):
+            s.instantiate()
+            s.setupExperiment(startTime=0.0)
+            s.enterInitializationMode()
+        plant.setReal([pvr[n] for n in names], list(x_eq))   # at rest, hanging down
+        for s in (plant, est):
+            s.exitInitializationMode()
+        x_hat_refs = [evr["x_" + n.replace(".", "_")] for n in names]
+        rng = np.random.default_rng(1)
+        x_hat = np.array(est.getReal(x_hat_refs))
+        n = int(round(ex.DURATION / dt)) + 1
+        sway, s_true = np.empty(n), np.empty(n)
+        for k in range(n):
+            t = k * dt
+            y = np.array(plant.getReal([pvr["s"], pvr["phi"]]))
+            y += [ex.NOISE_SD["s"] * rng.standard_normal(), ex.NOISE_SD["phi"] * rng.standard_normal()]
+            # the estimate of the previous sample: the host reads it after that doStep
+            u = float(-(gain @ (x_hat - x_ref)[feedback])[0])
+            plant.setReal([pvr["u"]], [u])
+            est.setReal([evr["u"], evr["m_s"], evr["m_phi"]], [u, y[0], y[1]])
+            x = np.array(plant.getReal([pvr[n] for n in names]))
+            sway[k], s_true[k] = ex.load_offset(x, names, lengths), x[0]
+            est.doStep(t, dt)
+            plant.doStep(t, dt)
+            x_hat = np.array(est.getReal(x_hat_refs))
+        for s in (plant, est):
+            s.terminate()
+            s.freeInstance()
+        return sway, s_true
+
+    late = np.arange(int(round(ex.DURATION / dt)) + 1) * dt >= ex.SETTLE_TIME
+    sway, s_true = run(K, np.arange(len(names)))
+    sway_plain, _ = run(K_trolley, trolley)
+    assert abs(s_true[-1] - ex.TARGET) < 0.05
+    assert np.abs(sway_plain[late]).max() > 0.1         # the comparison really swings
+    assert np.abs(sway[late]).max() < 0.1 * np.abs(sway_plain[late]).max()
+
+
+TUNED = {"init_prismatic_s": -0.05, "Q_prismatic_v": 1e-4, "P0_rev_phi": 0.05, "R_s": 4e-4}
+
+
+@pytest.mark.parametrize("algorithm", ["ekf", "ukf-sr"])
+def test_parameters_set_by_the_host_act_as_the_edited_spec(work, algorithm):
+    """init / Q / P0 / R are FMI parameters: set before initialization, the FMU computes
+    what ``fmukf run`` computes on the spec with those values."""
+    fmu = export_fmu(_spec(work, algorithm, 1), work / f"tuned-{algorithm}.fmu")
+    md = read_model_description(str(fmu))
+    names = {v.name: v for v in md.modelVariables}
+    assert names["R_s"].causality == "parameter" and names["R_s"].variability == "fixed"
+    assert names["Q_prismatic_v"].description.endswith("prismatic.v")
+    doc = tomlkit.parse(Path(_spec(work, algorithm, 1)).read_text())
+    doc["states"]["prismatic.s"]["init"] = TUNED["init_prismatic_s"]
+    doc["states"]["prismatic.v"]["Q"] = TUNED["Q_prismatic_v"]
+    doc["states"]["rev.phi"]["P0"] = TUNED["P0_rev_phi"]
+    doc["outputs"]["s"]["R"] = TUNED["R_s"]
+    edited = work / f"tuned-{algorithm}.toml"
+    edited.write_text(tomlkit.dumps(doc))
+    data = read_csv(work / "meas.csv")
+    ref = _reference(str(edited), data)
+    drv = Driven(fmu, TUNED)
+    try:
+        got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
+    finally:
+        drv.close()
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
+    untuned = _reference(_spec(work, algorithm, 1), data)
+    assert not np.allclose(got, untuned, rtol=1e-6)   # the parameters did change the filter
+
+
+def test_a_non_positive_variance_parameter_is_an_fmi_error(work, capfd):
+    from fmpy.fmi1 import FMICallException
+
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "bad-parameter.fmu")
+    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
+        Driven(fmu, {"R_s": -1.0})
+    vr = read_model_description(str(fmu)).modelVariables
+    ref = next(v.valueReference for v in vr if v.name == "R_s")
+    assert (f"parameter R[0] (value reference {ref}) = -1: must be a positive number"
+            in capfd.readouterr().out)
+
+
+def test_isolated_spec_exports_and_an_fmi3_plant_is_refused(work, crane_fmu3):
+    doc = tomlkit.parse((work / "base.toml").read_text())
+    doc["fmu"]["isolate"] = True
+    (work / "isolated.toml").write_text(tomlkit.dumps(doc))
+    assert validate_fmu(str(export_fmu(work / "isolated.toml", work / "isolated.fmu"))) == []
+    shutil.copy(crane_fmu3, work / "crane3.fmu")
+    doc["fmu"]["path"] = "crane3.fmu"
+    (work / "fmi3.toml").write_text(tomlkit.dumps(doc))
+    with pytest.raises(ExportError, match="crane3.fmu is an FMI 3 plant"):
+        export_fmu(work / "fmi3.toml", work / "never.fmu")
+
+
+def test_a_damaged_filter_cfg_fails_instantiate_with_a_message(work, capfd):
+    fmu = export_fmu(_spec(work, "ukf", 1), work / "damaged.fmu")
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(work / "damaged2.fmu", "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "resources/filter.cfg":
+                data = b"".join(line for line in data.splitlines(keepends=True)
+                                if not line.startswith(b"Qs "))
+            dst.writestr(item, data)
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        Driven(work / "damaged2.fmu")
+    assert "item Qs is missing (needs 36 numbers)" in capfd.readouterr().out
