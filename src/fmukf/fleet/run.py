@@ -15,6 +15,8 @@ With ``resume``, datasets whose estimates file exists and whose summary row is
 from __future__ import annotations
 
 import contextlib
+import signal
+import threading
 import time
 import uuid
 from collections.abc import Callable, Sequence
@@ -241,12 +243,13 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
             except Exception as exc:  # noqa: BLE001 - the worker died, or the task broke
                 outcome = _killed(dataset, exc, retries)
             future.release()
-            path = None
-            if outcome.status == "ok":
-                path = write_csv(estimates_dir / dataset.output_name, outcome.table)
-            else:
-                failed += 1
-            rows[dataset.name] = _row(dataset, outcome, path, run_key)
+            with _sigint_deferred():   # a finished dataset: its file and its row, or neither
+                path = None
+                if outcome.status == "ok":
+                    path = write_csv(estimates_dir / dataset.output_name, outcome.table)
+                else:
+                    failed += 1
+                rows[dataset.name] = _row(dataset, outcome, path, run_key)
             submit()
             bar.update(outcome, futures.count())
             if time.monotonic() - last_write > SUMMARY_INTERVAL:
@@ -261,3 +264,22 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
         except Exception:  # noqa: BLE001 - a scheduler gone by now holds nothing
             pass
     return failed, False
+
+
+@contextlib.contextmanager
+def _sigint_deferred():
+    """Hold a Ctrl-C (SIGINT) that arrives inside the block until its end (main thread
+    only; elsewhere the block runs as it is)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught and callable(previous):    # Python's default handler raises KeyboardInterrupt
+        previous(signal.SIGINT, None)
+    elif caught and previous == signal.SIG_DFL:
+        raise KeyboardInterrupt
