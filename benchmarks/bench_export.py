@@ -1,0 +1,93 @@
+"""Cost of one ``doStep`` of the exported estimator FMU, driven by FMPy, beside ``fmukf run``.
+
+Exports the crane's UKF (20 ms sample, RK4 at 5 ms) with ``fmukf export``, steps it with
+FMPy's ``FMU2Slave`` over the same simulated data (one ``doStep`` per sample, inputs and
+measurements set before each), and times the in-process ``Estimator.run`` on the same data
+(the compiled core's whole-run loop). Three repetitions, median; CPU time per sample.
+
+Run: ``python benchmarks/bench_export.py``
+"""
+
+from __future__ import annotations
+
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+
+from fmukf.cli import main
+from fmukf.estimator import Estimator
+from fmukf.examples import double_pendulum
+from fmukf.export import export_fmu
+from fmukf.io import read_csv
+
+DT = 0.02
+STOP = 40.0
+
+
+def _drive(fmu: Path, data: dict) -> float:
+    """CPU seconds for stepping the exported FMU over ``data``."""
+    md = read_model_description(str(fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    where = extract(str(fmu))
+    s = FMU2Slave(guid=md.guid, unzipDirectory=where,
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    s.instantiate()
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    refs = [vr["u"], vr["m_s"], vr["m_phi"]]
+    rows = np.column_stack([data["u"], data["s"], data["phi"]])
+    start = time.process_time()
+    for k, t in enumerate(data["time"]):
+        s.setReal(refs, list(rows[k]))
+        s.doStep(float(t), DT)
+    elapsed = time.process_time() - start
+    s.terminate()
+    s.freeInstance()
+    shutil.rmtree(where, ignore_errors=True)
+    return elapsed
+
+
+def _run(spec: Path, data: dict) -> float:
+    est = Estimator.from_spec(spec)
+    start = time.process_time()
+    est.run(data)
+    elapsed = time.process_time() - start
+    est.model.close()
+    return elapsed
+
+
+def main_bench() -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        crane = d / "crane.fmu"
+        shutil.copy(double_pendulum(2), crane)
+        assert main(["simulate", str(crane), "--stop", str(STOP), "--sample-time", str(DT),
+                     "--input", "u=prbs(amplitude=5, period=0.5, seed=2, order=5)",
+                     "--noise", "s=0.005", "--noise", "phi=0.005", "--seed", "1",
+                     "-o", str(d / "meas.csv")], isolate=False) == 0
+        assert main(["init", str(crane), "-o", str(d / "ukf.toml"), "--sample-time", str(DT),
+                     "--integrator", "rk4", "--step", "0.005"], isolate=False) == 0
+        export_fmu(d / "ukf.toml", d / "crane_ukf.fmu")
+        data = read_csv(d / "meas.csv")
+        n = data["time"].size
+        exported, offline = [], []
+        for _ in range(3):   # interleaved
+            exported.append(_drive(d / "crane_ukf.fmu", data))
+            offline.append(_run(d / "ukf.toml", data))
+        fmu_us = statistics.median(exported) / n * 1e6
+        run_us = statistics.median(offline) / n * 1e6
+        print(f"crane UKF, {n} samples at {DT} s, RK4 5 ms (CPU time per sample, median of 3)")
+        print(f"  exported FMU, FMPy doStep + setReal : {fmu_us:8.1f} us")
+        print(f"  Estimator.run (compiled core)       : {run_us:8.1f} us")
+        print(f"  ratio                               : {fmu_us / run_us:8.2f}x")
+
+
+if __name__ == "__main__":
+    main_bench()
