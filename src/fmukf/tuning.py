@@ -69,6 +69,10 @@ class TuneResult:
     nis_bounds: tuple[float, float]
     evaluations: int
     message: str = field(default="")
+    optimum: dict[str, float] = field(default_factory=dict)
+    """the optimizer's values, before rounding to four digits"""
+    objective: float = math.nan
+    """the (summed) log-likelihood, gate off, at ``optimum``"""
 
 
 def parse_tune(text: str | Sequence[str] | None, spec: FilterSpec) -> tuple[TuneEntry, ...]:
@@ -112,6 +116,110 @@ def _value(spec: FilterSpec, e: TuneEntry) -> float:
     return spec.state(e.name).Q if e.kind == "Q" else spec.output(e.name).R
 
 
+@dataclass(frozen=True)
+class Prepared:
+    """One dataset's arrays as the filter reads them (every ``sample_factor``-th row)."""
+
+    time: np.ndarray
+    U: np.ndarray
+    Y: np.ndarray
+    Rk: np.ndarray | None
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """A filter run's figures: log-likelihood (NaN: the run failed), and the NIS sum,
+    count and degrees of freedom of its finite NIS values."""
+
+    log_likelihood: float
+    nis_sum: float = 0.0
+    nis_count: int = 0
+    nis_dof: int = 0
+
+    def __add__(self, other: Evaluation) -> Evaluation:
+        return Evaluation(self.log_likelihood + other.log_likelihood,
+                          self.nis_sum + other.nis_sum, self.nis_count + other.nis_count,
+                          self.nis_dof + other.nis_dof)
+
+
+def prepare(est, data: Mapping[str, Any], source: str) -> Prepared:
+    """``data``'s columns for ``est``'s filter; a time gap is refused (naming the rows)."""
+    time, U, Y, Rk = est._arrays(data, source)
+    rows = np.arange(0, time.shape[0], est.spec.sample_factor)
+    est._segments(time[rows], source, allow_gaps=False)
+    return Prepared(time[rows], U[rows], Y[rows], None if Rk is None else Rk[rows])
+
+
+def evaluate(est, prepared: Prepared, entries: Sequence[TuneEntry], theta: np.ndarray,
+             gate: bool) -> Evaluation:
+    """One filter run over ``prepared`` with the entries at ``exp(theta)`` (the other
+    noise entries as ``est`` has them); the gate off unless ``gate``. A failed search run
+    (lost definiteness) gives a NaN log-likelihood; a failed gated run raises."""
+    from fmukf.filters import run_filter
+
+    Q0, R0 = est.Q, est.R
+    Q, R = np.array(Q0, dtype=float), np.array(R0, dtype=float)
+    for e, v in zip(entries, np.exp(theta)):
+        M = Q if e.kind == "Q" else R
+        i = (est.state_names if e.kind == "Q" else est.output_names).index(e.name)
+        if M.ndim == 1:
+            M[i] = v
+        else:
+            M[i, i] = v
+    est.Q, est.R = Q, R
+    saved = est.gate
+    if not gate:
+        est.gate = {n: False for n in est.output_names}
+    try:
+        run = run_filter(est.new_filter(t0=float(prepared.time[0])), prepared.time, prepared.U,
+                         prepared.Y, prepared.Rk)
+    except FmukfError:
+        if gate:
+            raise
+        return Evaluation(math.nan)
+    finally:
+        est.gate = saved
+        est.Q, est.R = Q0, R0
+    ok = np.isfinite(run.nis)
+    return Evaluation(float(run.log_likelihood), float(np.sum(run.nis[ok])), int(ok.sum()),
+                      int(np.sum(run.nis_dof[ok])))
+
+
+class SerialEvaluator:
+    """The summed :class:`Evaluation` over datasets, one filter run after another in this
+    process (``datasets``: ``(columns, source)`` pairs)."""
+
+    parallel = False
+
+    def __init__(self, est, datasets: Sequence[tuple[Mapping[str, Any], str]],
+                 entries: Sequence[TuneEntry]):
+        self.est, self.entries = est, tuple(entries)
+        self.prepared = [prepare(est, data, source) for data, source in datasets]
+        self.runs = 0
+
+    def __call__(self, thetas: Sequence[np.ndarray], gate: bool) -> list[Evaluation]:
+        out = []
+        for theta in thetas:
+            total = None
+            for p in self.prepared:
+                e = evaluate(self.est, p, self.entries, np.asarray(theta, dtype=float), gate)
+                total = e if total is None else total + e
+            out.append(total)
+        self.runs += len(thetas) * len(self.prepared)
+        return out
+
+
+def checked_entries(spec: FilterSpec, tune: str | Sequence[str] | None) -> tuple[TuneEntry, ...]:
+    """The entries of ``tune`` (see :func:`parse_tune`), each starting positive."""
+    entries = parse_tune(tune, spec)
+    for e in entries:
+        if not _value(spec, e) > 0:
+            raise SpecError(f"{spec.source or 'spec'}: {e.kind} of {e.name!r} is "
+                            f"{_value(spec, e)!r}; tuning starts from a positive value (it "
+                            f"searches in log space): give a rough guess, e.g. 1e-6")
+    return entries
+
+
 def tune(spec: FilterSpec | str, data: Mapping[str, Any], tune: str | Sequence[str] | None = None,
          *, source: str = "data", max_evaluations: int = 400, estimator=None) -> TuneResult:
     """Maximum-likelihood ``Q`` / ``R`` entries for ``spec`` on ``data`` (module docstring).
@@ -122,77 +230,55 @@ def tune(spec: FilterSpec | str, data: Mapping[str, Any], tune: str | Sequence[s
     whose ``spec`` holds the tuned values (``result.spec.save(path)`` keeps the
     original file's comments and layout). Each entry must start positive.
     """
-    from scipy.optimize import minimize
-
     from fmukf.estimator import Estimator
-    from fmukf.filters import run_filter
 
     if not isinstance(spec, FilterSpec):
         spec = FilterSpec.load(spec)
-    entries = parse_tune(tune, spec)
-    for e in entries:
-        if not _value(spec, e) > 0:
-            raise SpecError(f"{spec.source or 'spec'}: {e.kind} of {e.name!r} is "
-                            f"{_value(spec, e)!r}; tuning starts from a positive value (it "
-                            f"searches in log space): give a rough guess, e.g. 1e-6")
+    entries = checked_entries(spec, tune)
     est = estimator if estimator is not None else Estimator(spec)
-    time, U, Y, Rk = est._arrays(data, source)
-    rows = np.arange(0, time.shape[0], spec.sample_factor)
-    est._segments(time[rows], source, allow_gaps=False)
-    time, U, Y = time[rows], U[rows], Y[rows]
-    Rk = None if Rk is None else Rk[rows]
-    Q0, R0 = np.array(est.Q, dtype=float), np.array(est.R, dtype=float)
-    index = [(est.state_names if e.kind == "Q" else est.output_names).index(e.name)
-             for e in entries]
+    return search(spec, entries, SerialEvaluator(est, [(data, source)], entries), source,
+                  max_evaluations)
+
+
+def _cost(evaluation: Evaluation) -> float:
+    ll = evaluation.log_likelihood
+    return -ll if math.isfinite(ll) else 1e300   # a failed filter run: not this way
+
+
+def search(spec: FilterSpec, entries: tuple[TuneEntry, ...], evaluator, source: str,
+           max_evaluations: int = 400) -> TuneResult:
+    """Maximize the summed log-likelihood ``evaluator`` gives (module docstring).
+
+    ``evaluator(thetas, gate)`` returns one summed :class:`Evaluation` per parameter
+    vector (log values of ``entries``) and counts its filter runs in ``.runs``. A
+    ``parallel`` evaluator gets the forward-difference gradient's ``len(entries) + 1``
+    vectors in one call (the same differences SciPy's L-BFGS-B takes by itself)."""
+    from scipy.optimize import minimize
+
     start = np.log([_value(spec, e) for e in entries])
-    evaluations = 0
-
-    def noise(theta):
-        Q, R = Q0.copy(), R0.copy()
-        for e, i, v in zip(entries, index, np.exp(theta)):
-            M = Q if e.kind == "Q" else R
-            if M.ndim == 1:
-                M[i] = v
-            else:
-                M[i, i] = v
-        return Q, R
-
-    def run(theta, gate: bool):
-        nonlocal evaluations
-        evaluations += 1
-        est.Q, est.R = noise(theta)
-        saved = est.gate
-        if not gate:
-            est.gate = {n: False for n in est.output_names}
-        try:
-            return run_filter(est.new_filter(t0=float(time[0])), time, U, Y, Rk)
-        finally:
-            est.gate = saved
-            est.Q, est.R = Q0, R0
-
-    def cost(theta):
-        try:
-            ll = run(theta, gate=False).log_likelihood
-        except FmukfError:
-            return 1e300        # a failed filter run (lost definiteness): not this way
-        return -ll if math.isfinite(ll) else 1e300
-
-    first = run(start, gate=True)
+    first = evaluator([start], True)[0]
     bounds = [(s - SEARCH_DECADES * math.log(10), s + SEARCH_DECADES * math.log(10))
               for s in start]
-    opt = minimize(cost, start, method="L-BFGS-B", bounds=bounds,
-                   options={"maxfun": max_evaluations, "eps": 1e-4, "ftol": 1e-6,
-                            "gtol": 0.1})
+    options = {"maxfun": max_evaluations, "eps": 1e-4, "ftol": 1e-6, "gtol": 0.1}
+    if getattr(evaluator, "parallel", False):
+        opt = minimize(lambda t: _cost_and_gradient(evaluator, t, bounds, options["eps"]),
+                       start, method="L-BFGS-B", jac=True, bounds=bounds, options=options)
+    else:
+        opt = minimize(lambda t: _cost(evaluator([t], False)[0]), start, method="L-BFGS-B",
+                       bounds=bounds, options=options)
     theta = opt.x
-    best = -cost(theta)
     h = math.log(FLAT_FACTOR)
-    flat = []
-    for j, e in enumerate(entries):
-        moved = []
+    moves = []
+    for j in range(len(entries)):
         for sign in (-1.0, 1.0):
             t = theta.copy()
             t[j] = t[j] + sign * h
-            moved.append(best - (-cost(t)))
+            moves.append(t)
+    costs = [_cost(e) for e in evaluator([theta, *moves], False)]
+    best = -costs[0]
+    flat = []
+    for j, e in enumerate(entries):
+        moved = [best - (-c) for c in costs[1 + 2 * j:3 + 2 * j]]
         if max(abs(m) for m in moved) < FLAT_LOG_LIKELIHOOD:
             flat.append((e, max(abs(m) for m in moved)))
     if flat:
@@ -213,12 +299,10 @@ def tune(spec: FilterSpec | str, data: Mapping[str, Any], tune: str | Sequence[s
     if r:
         new = new.with_outputs(**r)
     final_theta = np.log([_value(new, e) for e in entries])
-    last = run(final_theta, gate=True)
+    last = evaluator([final_theta], True)[0]
     from scipy.stats import chi2
 
-    ok = np.isfinite(last.nis)
-    dof = int(np.sum(last.nis_dof[ok]))
-    n = int(ok.sum())
+    n, dof = last.nis_count, last.nis_dof
     bounds95 = ((float(chi2.ppf(0.025, dof) / n), float(chi2.ppf(0.975, dof) / n))
                 if n and dof else (math.nan, math.nan))
     return TuneResult(
@@ -227,7 +311,23 @@ def tune(spec: FilterSpec | str, data: Mapping[str, Any], tune: str | Sequence[s
         after={str(e): _value(new, e) for e in entries},
         log_likelihood_before=first.log_likelihood, log_likelihood_after=last.log_likelihood,
         mean_nis_before=_mean_nis(first), mean_nis_after=_mean_nis(last), nis_bounds=bounds95,
-        evaluations=evaluations, message=str(opt.message))
+        evaluations=evaluator.runs, message=str(opt.message),
+        optimum={str(e): float(v) for e, v in zip(entries, values)}, objective=best)
+
+
+def _cost_and_gradient(evaluator, theta: np.ndarray, bounds, eps: float):
+    """The cost and its forward-difference gradient (step ``eps``, backward where the
+    forward step would leave ``bounds``), all ``len(theta) + 1`` runs in one batch."""
+    points, steps = [theta], []
+    for j in range(theta.size):
+        t = theta.copy()
+        step = eps if theta[j] + eps <= bounds[j][1] else -eps
+        t[j] = theta[j] + step
+        points.append(t)
+        steps.append(t[j] - theta[j])
+    costs = [_cost(e) for e in evaluator(points, False)]
+    grad = np.array([(c - costs[0]) / s for c, s in zip(costs[1:], steps)])
+    return costs[0], grad
 
 
 def _round(x: float) -> float:
@@ -235,6 +335,6 @@ def _round(x: float) -> float:
     return float(f"{x:.4g}")
 
 
-def _mean_nis(run) -> float:
-    ok = np.isfinite(run.nis)
-    return float(np.mean(run.nis[ok])) if ok.any() else math.nan
+def _mean_nis(evaluation: Evaluation) -> float:
+    n = evaluation.nis_count
+    return evaluation.nis_sum / n if n else math.nan
