@@ -1,0 +1,231 @@
+"""``fmukf tune FILTER.toml DATA... -o TUNED``: noise tuning over a fleet on Dask.
+
+Shared (default): one ``Q`` / ``R`` for every dataset, maximizing the summed innovation
+log-likelihood ``sum_d log p(y^d | theta)`` (the datasets independent given the noise)
+with :func:`fmukf.tuning.search`. Each evaluation of the sum is one Dask task per
+dataset and parameter vector (:func:`log_likelihood_task`), a gradient's
+``len(entries) + 1`` vectors for every dataset submitted at once; each worker keeps
+its Estimator and the dataset's prepared arrays across tasks, and the datasets are
+sent to the cluster once. The sum is taken on the client in the datasets' order, so it
+equals the serial sum (:class:`fmukf.tuning.SerialEvaluator`) term for term.
+
+Per unit (``per_unit``): each dataset tuned on its own by :func:`fmukf.tune`, one task
+per dataset, into a table (CSV): dataset, each tuned entry, log-likelihood before and
+after, status and error. A dataset that cannot be tuned (bad data, an unidentifiable
+entry) is a failed row; the others complete.
+"""
+
+from __future__ import annotations
+
+import csv
+import threading
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fmukf.fleet.cluster import DEFAULT_RETRIES, fleet_client
+from fmukf.fleet.datasets import expand_inputs
+from fmukf.fleet.task import FmuShipment, Job, _estimator, _read, content_key, fmu_bytes, one_line
+from fmukf.tuning import Evaluation, TuneEntry, TuneResult, checked_entries, evaluate, prepare, \
+    search
+
+__all__ = ["tune_fleet", "tune_per_unit", "DaskEvaluator", "PerUnitResult"]
+
+PREPARED_CACHE = 64
+"""Datasets whose prepared arrays each worker thread keeps between evaluations."""
+
+_local = threading.local()
+
+
+def _prepared(job: Job, est):
+    cache: OrderedDict = _local.__dict__.setdefault("prepared", OrderedDict())
+    key = (job.spec_key, job.name)
+    if key not in cache:
+        while len(cache) >= PREPARED_CACHE:
+            cache.popitem(last=False)
+        cache[key] = prepare(est, _read(job), job.source)
+    cache.move_to_end(key)
+    return cache[key]
+
+
+def log_likelihood_task(job: Job, entries: tuple[TuneEntry, ...], theta: list[float],
+                        gate: bool) -> Evaluation:
+    """One filter run over the job's dataset at ``theta`` (the Dask task)."""
+    est = _estimator(job)
+    return evaluate(est, _prepared(job, est), entries, np.asarray(theta, dtype=float), gate)
+
+
+def tune_task(job: Job, entries: list[str], max_evaluations: int) -> dict[str, Any]:
+    """:func:`fmukf.tune` on the job's dataset alone: a row of the per-unit table."""
+    from fmukf.tuning import tune
+
+    row: dict[str, Any] = {"dataset": job.name}
+    try:
+        est = _estimator(job)
+        res = tune(est.spec, _read(job), entries, source=job.source,
+                   max_evaluations=max_evaluations, estimator=est)
+    except Exception as exc:  # noqa: BLE001 - one dataset's failure, recorded
+        return {**row, "status": "failed", "error": one_line(exc)}
+    return {**row, **res.after, "log_likelihood_before": res.log_likelihood_before,
+            "log_likelihood_after": res.log_likelihood_after,
+            "mean_nis_after": res.mean_nis_after, "status": "ok", "error": ""}
+
+
+class DaskEvaluator:
+    """The summed :class:`~fmukf.tuning.Evaluation` over the ``jobs``' datasets, their
+    filter runs in parallel on ``client`` (the jobs scattered to the cluster once)."""
+
+    parallel = True
+
+    def __init__(self, client, jobs: Sequence[Job], entries: tuple[TuneEntry, ...]):
+        self.client, self.entries = client, entries
+        self.jobs = list(jobs)
+        self.remote = client.scatter(self.jobs)
+        self.runs = 0
+
+    def __call__(self, thetas: Sequence[np.ndarray], gate: bool) -> list[Evaluation]:
+        futures = [[self.client.submit(log_likelihood_task, job, self.entries,
+                                       [float(x) for x in theta], gate, pure=False)
+                    for job in self.remote] for theta in thetas]
+        try:
+            results = self.client.gather(futures)
+        except Exception as exc:  # a dataset's gated run failed, or a worker kept dying
+            from fmukf.errors import DataError
+
+            raise DataError(_failure(exc)) from None
+        self.runs += len(thetas) * len(self.jobs)
+        out = []
+        for per_dataset in results:
+            total = per_dataset[0]
+            for e in per_dataset[1:]:
+                total = total + e
+            out.append(total)
+        return out
+
+
+def _failure(exc: BaseException) -> str:
+    from distributed import KilledWorker
+
+    if isinstance(exc, KilledWorker):
+        return ("a Dask worker running a filter for the tuning died repeatedly (a native "
+                "crash of the FMU, a kill, or too little memory)")
+    return one_line(exc)
+
+
+@dataclass
+class _Fleet:
+    jobs: list[Job]
+    shipment: FmuShipment
+
+
+def _fleet(spec_path: Path, spec, data: Sequence[str | Path]) -> _Fleet:
+    datasets = expand_inputs(data)
+    fmu = fmu_bytes(spec.fmu_path)
+    spec_text = spec_path.read_text(encoding="utf-8")
+    spec_key = content_key(spec_text, fmu)
+    fmu_name = spec.fmu_path.name if spec.fmu_path.is_file() else f"{spec.fmu_path.name}.fmu"
+    jobs = [Job(d.name, d.source, d.payload(), d.path.name, spec_text, str(spec_path),
+                spec_key, fmu_name) for d in datasets]
+    return _Fleet(jobs, FmuShipment(spec_key, fmu_name, fmu))
+
+
+def _on_cluster(fleet: _Fleet, work: Callable, *, client, workers, scheduler, retries):
+    import contextlib
+
+    with contextlib.ExitStack() as stack:
+        if client is None:
+            client = stack.enter_context(
+                fleet_client(workers=workers, scheduler=scheduler, retries=retries))
+        client.register_plugin(fleet.shipment, name=fleet.shipment.plugin_name)
+        try:
+            return work(client)
+        finally:
+            try:
+                client.unregister_worker_plugin(fleet.shipment.plugin_name)
+            except Exception:  # noqa: BLE001 - a scheduler gone by now holds nothing
+                pass
+
+
+def tune_fleet(spec_path: str | Path, data: Sequence[str | Path],
+               tune: str | Sequence[str] | None = None, *, workers: int | None = None,
+               scheduler: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
+               max_evaluations: int = 400) -> TuneResult:
+    """One ``Q`` / ``R`` for every dataset of ``data``: the maximum of the summed
+    log-likelihood (module docstring). ``client``: an open ``distributed.Client`` (else
+    one on ``scheduler`` or a local cluster of ``workers`` processes)."""
+    from fmukf.spec import FilterSpec
+
+    spec_path = Path(spec_path)
+    spec = FilterSpec.load(spec_path)
+    entries = checked_entries(spec, tune)
+    fleet = _fleet(spec_path, spec, data)
+    where = f"the {len(fleet.jobs)} datasets"
+
+    def work(c):
+        return search(spec, entries, DaskEvaluator(c, fleet.jobs, entries), where,
+                      max_evaluations)
+
+    return _on_cluster(fleet, work, client=client, workers=workers, scheduler=scheduler,
+                       retries=retries)
+
+
+@dataclass
+class PerUnitResult:
+    """The per-unit table's rows (one per dataset, in order) and its tuned entries."""
+
+    rows: list[dict[str, Any]]
+    entries: tuple[TuneEntry, ...]
+
+    @property
+    def failed(self) -> int:
+        return sum(r["status"] != "ok" for r in self.rows)
+
+    def columns(self) -> list[str]:
+        return ["dataset", *map(str, self.entries), "log_likelihood_before",
+                "log_likelihood_after", "mean_nis_after", "status", "error"]
+
+    def write_csv(self, path: str | Path) -> Path:
+        """The table as CSV, atomically (a failed row leaves its figures empty)."""
+        from fmukf.io import atomic_open
+
+        with atomic_open(path, "w", newline="") as fh:
+            writer = csv.DictWriter(fh, self.columns(), restval="")
+            writer.writeheader()
+            for row in self.rows:
+                writer.writerow({k: repr(v) if isinstance(v, float) else v
+                                 for k, v in row.items()})
+        return Path(path)
+
+
+def tune_per_unit(spec_path: str | Path, data: Sequence[str | Path],
+                  tune: str | Sequence[str] | None = None, *, workers: int | None = None,
+                  scheduler: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
+                  max_evaluations: int = 400) -> PerUnitResult:
+    """Each dataset of ``data`` tuned on its own, in parallel (module docstring)."""
+    from fmukf.spec import FilterSpec
+
+    spec_path = Path(spec_path)
+    spec = FilterSpec.load(spec_path)
+    entries = checked_entries(spec, tune)
+    fleet = _fleet(spec_path, spec, data)
+    names = [str(e) for e in entries]
+
+    def work(c):
+        futures = [c.submit(tune_task, job, names, max_evaluations, pure=False)
+                   for job in fleet.jobs]
+        rows = []
+        for job, future in zip(fleet.jobs, futures):
+            try:
+                rows.append(future.result())
+            except Exception as exc:  # noqa: BLE001 - the worker died: this row failed
+                rows.append({"dataset": job.name, "status": "failed",
+                             "error": f"{job.source}: {_failure(exc)}"})
+        return rows
+
+    rows = _on_cluster(fleet, work, client=client, workers=workers, scheduler=scheduler,
+                       retries=retries)
+    return PerUnitResult(rows, entries)

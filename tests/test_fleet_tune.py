@@ -1,0 +1,97 @@
+"""Noise tuning over a fleet on a real 2-worker Dask LocalCluster.
+
+Four crane datasets (different seeds, the same process noise Q* and sensor noise R*,
+only s and phi measured). Shared tuning of R from R = 0.01 R*: the summed objective at
+the optimum equals the serial sum over the datasets (:class:`SerialEvaluator`, one
+filter run after another in this process) at the same values to 1e-9, and R comes back
+within 20 %. Per-unit tuning: one row per dataset, each equal to :func:`fmukf.tune`
+on that dataset alone in this process.
+"""
+
+from __future__ import annotations
+
+import csv
+import shutil
+
+import numpy as np
+import pytest
+
+from fmukf.cli import main
+from fmukf.estimator import Estimator
+from fmukf.examples import double_pendulum
+from fmukf.fleet.cluster import fleet_client
+from fmukf.fleet.tune import tune_fleet, tune_per_unit
+from fmukf.io import read_csv, write_csv
+from fmukf.simulate import simulate
+from fmukf.spec import FilterSpec
+from fmukf.tuning import SerialEvaluator, parse_tune, tune
+
+DT = 0.05
+STOP = 5.0
+Q_SD = {"prismatic.v": 0.03, "rev.w": 0.03}
+R_SD = {"s": 0.005, "phi": 0.005}
+SEEDS = (11, 12, 13, 14)
+
+pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+
+
+@pytest.fixture(scope="module")
+def crane_fleet(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fleet_tune")
+    shutil.copy(double_pendulum(), d / "crane.fmu")
+    (d / "data").mkdir()
+    for seed in SEEDS:
+        table = simulate(d / "crane.fmu", stop=STOP, sample_time=DT, noise=R_SD,
+                         inputs={"u": "sine(amplitude=5, frequency=0.3)"},
+                         process_noise=Q_SD, seed=seed, integrator="rk4", step=DT)
+        write_csv(d / "data" / f"unit{seed}.csv", table)
+    base = FilterSpec.from_fmu(d / "crane.fmu", algorithm="ekf", sample_time=DT,
+                               integrator="rk4", step=DT)
+    spec = base.with_states(**{n: {"Q": Q_SD[n] ** 2 if n in Q_SD else 1e-10}
+                               for n in base.state_names})
+    spec = spec.with_outputs(**{n: {"R": 0.01 * R_SD[n] ** 2} for n in R_SD})
+    spec.save(d / "start.toml")
+    return d
+
+
+@pytest.fixture(scope="module")
+def client():
+    with fleet_client(workers=2) as c:
+        yield c
+
+
+def _serial_sum(spec_path, files, values: dict[str, float]) -> float:
+    spec = FilterSpec.load(spec_path)
+    est = Estimator(spec)
+    entries = parse_tune(list(values), spec)
+    evaluator = SerialEvaluator(est, [(read_csv(f), str(f)) for f in files], entries)
+    theta = np.log([values[str(e)] for e in entries])
+    return evaluator([theta], False)[0].log_likelihood
+
+
+def test_fleet_tune_sums_the_serial_objective_and_recovers_r(crane_fleet, client):
+    files = sorted((crane_fleet / "data").glob("*.csv"))
+    res = tune_fleet(crane_fleet / "start.toml", [crane_fleet / "data"], "R", client=client)
+    assert res.objective == pytest.approx(
+        _serial_sum(crane_fleet / "start.toml", files, res.optimum), rel=0, abs=1e-9)
+    for name, sd in R_SD.items():
+        assert res.after[f"R:{name}"] == pytest.approx(sd ** 2, rel=0.2), res.after
+    assert res.log_likelihood_after > res.log_likelihood_before
+    assert res.evaluations % len(files) == 0
+
+
+def test_per_unit_rows_equal_single_dataset_tune(crane_fleet, client, tmp_path):
+    res = tune_per_unit(crane_fleet / "start.toml", [crane_fleet / "data"], "R", client=client)
+    table = res.write_csv(tmp_path / "per_unit.csv")
+    with open(table, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["dataset"] for r in rows] == [f"unit{s}" for s in SEEDS]
+    spec = FilterSpec.load(crane_fleet / "start.toml")
+    for row in rows:
+        f = crane_fleet / "data" / f"{row['dataset']}.csv"
+        alone = tune(spec, read_csv(f), "R", source=str(f))
+        assert row["status"] == "ok", row
+        for key, value in alone.after.items():
+            assert float(row[key]) == value
+        assert float(row["log_likelihood_before"]) == alone.log_likelihood_before
+        assert float(row["log_likelihood_after"]) == alone.log_likelihood_after
