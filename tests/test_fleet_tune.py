@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from fmukf.cli import main
+from fmukf.errors import DataError
 from fmukf.estimator import Estimator
 from fmukf.examples import double_pendulum
 from fmukf.fleet.cluster import fleet_client
@@ -69,9 +70,14 @@ def _serial_sum(spec_path, files, values: dict[str, float]) -> float:
     return evaluator([theta], False)[0].log_likelihood
 
 
-def test_fleet_tune_sums_the_serial_objective_and_recovers_r(crane_fleet, client):
+@pytest.fixture(scope="module")
+def shared(crane_fleet, client):
+    return tune_fleet(crane_fleet / "start.toml", [crane_fleet / "data"], "R", client=client)
+
+
+def test_fleet_tune_sums_the_serial_objective_and_recovers_r(crane_fleet, shared):
     files = sorted((crane_fleet / "data").glob("*.csv"))
-    res = tune_fleet(crane_fleet / "start.toml", [crane_fleet / "data"], "R", client=client)
+    res = shared
     assert res.objective == pytest.approx(
         _serial_sum(crane_fleet / "start.toml", files, res.optimum), rel=0, abs=1e-9)
     for name, sd in R_SD.items():
@@ -95,3 +101,36 @@ def test_per_unit_rows_equal_single_dataset_tune(crane_fleet, client, tmp_path):
             assert float(row[key]) == value
         assert float(row["log_likelihood_before"]) == alone.log_likelihood_before
         assert float(row["log_likelihood_after"]) == alone.log_likelihood_after
+
+
+def test_cli_tunes_the_fleet_and_per_unit(crane_fleet, shared, tmp_path, capsys):
+    """The command line on its own 2-worker cluster: the shared values equal the library's,
+    the per-unit table has one ok row per dataset; a per-unit output not .csv is refused."""
+    spec, data = str(crane_fleet / "start.toml"), str(crane_fleet / "data")
+    tuned = tmp_path / "tuned.toml"
+    assert main(["tune", spec, data, "-o", str(tuned), "--tune", "R", "--workers", "2"],
+                isolate=False) == 0
+    back = FilterSpec.load(tuned)
+    for name in R_SD:
+        assert back.output(name).R == shared.after[f"R:{name}"]
+    assert main(["tune", spec, data, "-o", str(tmp_path / "t.toml"), "--per-unit"],
+                isolate=False) == 2
+    assert "give a .csv file name" in capsys.readouterr().err
+    table = tmp_path / "per_unit.csv"
+    assert main(["tune", spec, data, "-o", str(table), "--tune", "R", "--per-unit",
+                 "--workers", "2"], isolate=False) == 0
+    with open(table, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    assert [r["status"] for r in rows] == ["ok"] * len(SEEDS)
+    assert list(rows[0])[:3] == ["dataset", "R:s", "R:phi"]
+
+
+def test_a_bad_dataset_fails_its_row_or_stops_the_shared_tune(crane_fleet, client, tmp_path):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,s,phi,u\n0,1,2,3\n0.05,oops,2,3\n")
+    files = [crane_fleet / "data" / "unit11.csv", bad]
+    res = tune_per_unit(crane_fleet / "start.toml", files, "R", client=client)
+    assert [r["status"] for r in res.rows] == ["ok", "failed"]
+    assert str(bad) in res.rows[1]["error"] and "'oops'" in res.rows[1]["error"], res.rows[1]
+    with pytest.raises(DataError, match=r"bad\.csv.*'oops'"):
+        tune_fleet(crane_fleet / "start.toml", files, "R", client=client)

@@ -229,11 +229,22 @@ def cmd_run(args) -> int:
     return 0
 
 
+def _tune_fleet_wanted(args) -> bool:
+    """Whether ``tune`` works on a fleet: several DATA, a folder or glob, or a fleet option."""
+    if len(args.data) > 1 or args.workers or args.scheduler or args.per_unit:
+        return True
+    data = Path(args.data[0])
+    return data.is_dir() or (not data.exists() and any(c in args.data[0] for c in "*?["))
+
+
 def cmd_tune(args) -> int:
+    if _tune_fleet_wanted(args):
+        return _tune_fleet(args)
     from fmukf.estimator import Estimator
     from fmukf.io import read_csv
     from fmukf.tuning import parse_tune, tune
 
+    args.data = args.data[0]
     out = _output_file(args.output, [args.spec, args.data])
     data_path = _data_file(args.data)
     estimator = Estimator.from_spec(args.spec)
@@ -245,6 +256,41 @@ def cmd_tune(args) -> int:
     res = tune(estimator.spec, data, [str(e) for e in entries], source=str(args.data),
                estimator=estimator)
     res.spec.save(out)
+    _print_tuned(out, res)
+    return 0
+
+
+def _tune_fleet(args) -> int:
+    from fmukf.fleet import FAILED_STATUS_BASE
+    from fmukf.fleet.datasets import expand_inputs
+    from fmukf.fleet.tune import tune_fleet, tune_per_unit
+
+    if args.per_unit and Path(args.output).suffix.lower() != ".csv":
+        raise CommandLineError(f"-o {args.output}: with --per-unit the output is the CSV table "
+                               f"of the tuned values per dataset; give a .csv file name")
+    out = _output_file(args.output, [args.spec, *(d.path for d in expand_inputs(args.data))])
+    options = {"workers": args.workers, "scheduler": args.scheduler}
+    try:
+        if args.per_unit:
+            table = tune_per_unit(args.spec, args.data, args.tune, **options)
+        else:
+            res = tune_fleet(args.spec, args.data, args.tune, **options)
+    except ValueError as exc:
+        raise SpecError(str(exc)) from None
+    if args.per_unit:
+        table.write_csv(out)
+        print(f"wrote {out}: {len(table.rows) - table.failed} of {len(table.rows)} dataset(s) "
+              f"tuned, {table.failed} failed")
+        for r in table.rows:
+            if r["status"] != "ok":
+                print(f"fmukf tune: failed: {r['dataset']}: {r['error']}", file=sys.stderr)
+        return FAILED_STATUS_BASE + min(table.failed, 100) if table.failed else 0
+    res.spec.save(out)
+    _print_tuned(out, res)
+    return 0
+
+
+def _print_tuned(out: Path, res) -> None:
     lo, hi = res.nis_bounds
     print(f"wrote {out}")
     print(f"log-likelihood {res.log_likelihood_before:.6g} -> {res.log_likelihood_after:.6g} "
@@ -254,7 +300,6 @@ def cmd_tune(args) -> int:
     width = max(len(k) for k in res.after)
     for key in res.after:
         print(f"  {key:<{width}}  {res.before[key]:.4g} -> {res.after[key]:.4g}")
-    return 0
 
 
 def _print_metrics(metrics) -> None:
@@ -462,14 +507,34 @@ def build_parser() -> argparse.ArgumentParser:
                                    "data over diagonal Q / R entries (in log space, SciPy's "
                                    "L-BFGS-B) and write the spec with the tuned values, its "
                                    "comments and layout kept. An entry the likelihood is flat "
-                                   "in is refused as unidentifiable, by name.")
+                                   "in is refused as unidentifiable, by name. Several "
+                                   "datasets tune one shared Q / R (the summed "
+                                   "log-likelihood), or each its own with --per-unit, in "
+                                   "parallel on Dask.",
+                       epilog="Exit status with --per-unit: 0 when every dataset was tuned, "
+                              "10 + N when N datasets failed (at most 110; each is a row of "
+                              "the table with its error).")
     p.add_argument("spec", metavar="FILTER.toml", help="filter spec (the start values)")
-    p.add_argument("data", metavar="MEASUREMENTS.csv", help="data: the columns the spec names")
-    p.add_argument("-o", "--output", required=True, metavar="TUNED.toml",
-                   help="spec file to write")
+    p.add_argument("data", metavar="DATA", nargs="+",
+                   help="data: a CSV (or Parquet) file with the columns the spec names; "
+                        "several files, globs or folders (or a Parquet dataset partitioned "
+                        "by a 'unit' column) tune over a fleet")
+    p.add_argument("-o", "--output", required=True, metavar="TUNED.toml|TABLE.csv",
+                   help="spec file to write; with --per-unit, the CSV table to write (dataset, "
+                        "each tuned entry, log-likelihood before / after, status, error)")
     p.add_argument("--tune", action="append", metavar="ENTRIES",
                    help="what to tune: Q (every state), R (every output), Q:<state>, "
                         "R:<output>, comma-separated or repeated (default Q,R)")
+    fleet = p.add_argument_group("fleet (several datasets on a Dask cluster)")
+    fleet.add_argument("--per-unit", action="store_true",
+                       help="tune each dataset on its own and write a table, instead of one "
+                            "Q / R shared by the fleet")
+    fleet.add_argument("--workers", type=_count, metavar="N",
+                       help="worker processes of the local Dask cluster (default: the "
+                            "machine's cores)")
+    fleet.add_argument("--scheduler", metavar="ADDRESS",
+                       help="use a running Dask scheduler (e.g. tcp://host:8786) instead of a "
+                            "local cluster")
     p.set_defaults(func=cmd_tune)
 
     p = sub.add_parser("report", parents=[common], help="plot estimates into an HTML report",
