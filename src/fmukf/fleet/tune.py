@@ -2,9 +2,9 @@
 
 Shared (default): one ``Q`` / ``R`` for every dataset, maximizing the summed innovation
 log-likelihood ``sum_d log p(y^d | theta)`` (the datasets independent given the noise)
-with :func:`fmukf.tuning.search`. Each evaluation of the sum is one Dask task per
-dataset and parameter vector (:func:`log_likelihood_task`), a gradient's
-``len(entries) + 1`` vectors for every dataset submitted at once; each worker keeps
+with :func:`fmukf.tuning.search`. Each round of the search is one Dask task per
+dataset (:func:`log_likelihood_task`) running every parameter vector of the round (a
+gradient's ``len(entries) + 1``), all datasets' tasks submitted at once; each worker keeps
 its Estimator and the dataset's prepared arrays across tasks, and the datasets are
 sent to the cluster once. The sum is taken on the client in the datasets' order, so it
 equals the serial sum (:class:`fmukf.tuning.SerialEvaluator`) term for term.
@@ -52,11 +52,13 @@ def _prepared(job: Job, est):
     return cache[key]
 
 
-def log_likelihood_task(job: Job, entries: tuple[TuneEntry, ...], theta: list[float],
-                        gate: bool) -> Evaluation:
-    """One filter run over the job's dataset at ``theta`` (the Dask task)."""
+def log_likelihood_task(job: Job, entries: tuple[TuneEntry, ...], thetas: list[list[float]],
+                        gate: bool) -> list[Evaluation]:
+    """One filter run over the job's dataset per vector of ``thetas`` (the Dask task)."""
     est = _estimator(job)
-    return evaluate(est, _prepared(job, est), entries, np.asarray(theta, dtype=float), gate)
+    prepared = _prepared(job, est)
+    return [evaluate(est, prepared, entries, np.asarray(theta, dtype=float), gate)
+            for theta in thetas]
 
 
 def tune_task(job: Job, entries: list[str], max_evaluations: int) -> dict[str, Any]:
@@ -88,21 +90,21 @@ class DaskEvaluator:
         self.runs = 0
 
     def __call__(self, thetas: Sequence[np.ndarray], gate: bool) -> list[Evaluation]:
-        futures = [[self.client.submit(log_likelihood_task, job, self.entries,
-                                       [float(x) for x in theta], gate, pure=False)
-                    for job in self.remote] for theta in thetas]
+        vectors = [[float(x) for x in theta] for theta in thetas]
+        futures = [self.client.submit(log_likelihood_task, job, self.entries, vectors, gate,
+                                      pure=False) for job in self.remote]
         try:
-            results = self.client.gather(futures)
+            per_dataset = self.client.gather(futures)
         except Exception as exc:  # a dataset's gated run failed, or a worker kept dying
             from fmukf.errors import DataError
 
             raise DataError(_failure(exc)) from None
         self.runs += len(thetas) * len(self.jobs)
         out = []
-        for per_dataset in results:
-            total = per_dataset[0]
-            for e in per_dataset[1:]:
-                total = total + e
+        for i in range(len(thetas)):
+            total = per_dataset[0][i]
+            for runs in per_dataset[1:]:
+                total = total + runs[i]
             out.append(total)
         return out
 
