@@ -18,6 +18,7 @@ import pytest
 
 from fmukf.cli import main
 from fmukf.errors import DataError
+from fmukf.fleet import FAILED_STATUS_BASE
 from fmukf.estimator import Estimator
 from fmukf.examples import double_pendulum
 from fmukf.fleet.cluster import fleet_client
@@ -105,7 +106,8 @@ def test_per_unit_rows_equal_single_dataset_tune(crane_fleet, client, tmp_path):
 
 def test_cli_tunes_the_fleet_and_per_unit(crane_fleet, shared, tmp_path, capsys):
     """The command line on its own 2-worker cluster: the shared values equal the library's,
-    the per-unit table has one ok row per dataset; a per-unit output not .csv is refused."""
+    the per-unit table has one ok row per dataset and a failed one for a bad file (exit
+    status 10 + 1); a per-unit output not .csv is refused."""
     spec, data = str(crane_fleet / "start.toml"), str(crane_fleet / "data")
     tuned = tmp_path / "tuned.toml"
     assert main(["tune", spec, data, "-o", str(tuned), "--tune", "R", "--workers", "2"],
@@ -116,12 +118,14 @@ def test_cli_tunes_the_fleet_and_per_unit(crane_fleet, shared, tmp_path, capsys)
     assert main(["tune", spec, data, "-o", str(tmp_path / "t.toml"), "--per-unit"],
                 isolate=False) == 2
     assert "give a .csv file name" in capsys.readouterr().err
-    table = tmp_path / "per_unit.csv"
-    assert main(["tune", spec, data, "-o", str(table), "--tune", "R", "--per-unit",
-                 "--workers", "2"], isolate=False) == 0
+    table, bad = tmp_path / "per_unit.csv", tmp_path / "zbad.csv"
+    bad.write_text("time,s\n0,1\n")
+    assert main(["tune", spec, data, str(bad), "-o", str(table), "--tune", "R", "--per-unit",
+                 "--workers", "2"], isolate=False) == FAILED_STATUS_BASE + 1
+    assert "failed: zbad:" in capsys.readouterr().err
     with open(table, newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert [r["status"] for r in rows] == ["ok"] * len(SEEDS)
+    assert [r["status"] for r in rows] == ["ok"] * len(SEEDS) + ["failed"]
     assert list(rows[0])[:3] == ["dataset", "R:s", "R:phi"]
 
 

@@ -7,7 +7,9 @@
   the task, the Estimator kept alive across tasks);
 * :mod:`fmukf.fleet.summary`: the one-row-per-dataset summary, NIS outliers, resume;
 * :mod:`fmukf.fleet.run`: :func:`run_fleet`, the orchestration behind
-  ``fmukf run FILTER.toml DATA... -o OUT_DIR``.
+  ``fmukf run FILTER.toml DATA... -o OUT_DIR``;
+* :mod:`fmukf.fleet.tune`: ``fmukf tune FILTER.toml DATA...``, one ``Q`` / ``R`` shared
+  by the fleet or one per dataset (``--per-unit``).
 """
 
 from fmukf.fleet.run import FAILED_STATUS_BASE, FleetResult, fleet_status, run_fleet
