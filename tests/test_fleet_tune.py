@@ -138,3 +138,14 @@ def test_a_bad_dataset_fails_its_row_or_stops_the_shared_tune(crane_fleet, clien
     assert str(bad) in res.rows[1]["error"] and "'oops'" in res.rows[1]["error"], res.rows[1]
     with pytest.raises(DataError, match=r"bad\.csv.*'oops'"):
         tune_fleet(crane_fleet / "start.toml", files, "R", client=client)
+
+
+def test_cli_tunes_on_a_running_scheduler(crane_fleet, client, shared, tmp_path):
+    """``--scheduler ADDRESS`` connects to the (already running) cluster's scheduler, whose
+    worker processes tune to the same values."""
+    tuned = tmp_path / "tuned.toml"
+    assert main(["tune", str(crane_fleet / "start.toml"), str(crane_fleet / "data"), "-o",
+                 str(tuned), "--tune", "R", "--scheduler", client.scheduler.address],
+                isolate=False) == 0
+    back = FilterSpec.load(tuned)
+    assert {f"R:{n}": back.output(n).R for n in R_SD} == shared.after
