@@ -1,6 +1,6 @@
 """Noise tuning over a fleet on a real 2-worker Dask LocalCluster.
 
-Four crane datasets (different seeds, the same process noise Q* and sensor noise R*,
+Ten crane datasets (different seeds, the same process noise Q* and sensor noise R*,
 only s and phi measured). Shared tuning of R from R = 0.01 R*: the summed objective at
 the optimum equals the serial sum over the datasets (:class:`SerialEvaluator`, one
 filter run after another in this process) at the same values to 1e-9, and R comes back
@@ -32,7 +32,7 @@ DT = 0.05
 STOP = 5.0
 Q_SD = {"prismatic.v": 0.03, "rev.w": 0.03}
 R_SD = {"s": 0.005, "phi": 0.005}
-SEEDS = (11, 12, 13, 14)
+SEEDS = tuple(range(11, 21))   # ten units, as the issue asks
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
