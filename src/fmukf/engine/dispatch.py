@@ -18,6 +18,8 @@ computed once) and per-row ``R`` in C.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from fmukf.filters.base import Correction
@@ -28,16 +30,35 @@ RUN_CHUNK = 256
 """Rows per ``fe_run`` call: Python checks for signals (Ctrl-C) between the calls."""
 
 
-def _buffer(shape, dtype=float) -> tuple[np.ndarray, int]:
-    a = np.zeros(shape, dtype=dtype)
-    return a, a.ctypes.data
+def _packed(consts, shapes) -> tuple[np.ndarray, list[int], list[np.ndarray], list[int]]:
+    """Float arrays in one buffer, so that their addresses cost one ctypes look-up.
+
+    ``consts``: arrays copied in; ``shapes``: zeroed buffers. Returns the buffer (keep
+    it alive), the constants' addresses, the buffers as views and their addresses.
+    """
+    sizes = [c.size for c in consts] + [math.prod(s) for s in shapes]
+    zeros = np.zeros(1 + sum(sizes[len(consts):]))
+    block = np.concatenate([c.reshape(-1) for c in consts] + [zeros])
+    base, ptrs, off = block.ctypes.data, [], 0
+    for n in sizes:
+        ptrs.append(base + 8 * off)
+        off += n
+    views, off = [], sum(sizes[:len(consts)])
+    for shape, n in zip(shapes, sizes[len(consts):]):
+        views.append(block[off:off + n].reshape(shape))
+        off += n
+    return block, ptrs[:len(consts)], views, ptrs[len(consts):]
+
+
+def _addr(a: np.ndarray) -> int:
+    return a.__array_interface__["data"][0]
 
 
 class FilterKernel:
     """The compiled steps of one filter on one model's :class:`~fmukf.engine.kernel.FmuKernel`.
 
-    Arguments go in and results come out through buffers allocated once, so a
-    step costs one ctypes call and a few array copies.
+    Arguments go in and results come out through buffers allocated once (one
+    block), so a step costs one ctypes call and a few array copies.
     """
 
     def __init__(self, filt, kernel) -> None:
@@ -46,31 +67,28 @@ class FilterKernel:
         self.sqrt_form = filt.name.endswith("-sr")
         self.unscented = filt.name.startswith("ukf")
         nx, ny, nu = filt.model.nx, filt.model.ny, filt.model.nu
-        self._keep = []
-
-        def const(a):
-            a = np.ascontiguousarray(a, dtype=float)
-            self._keep.append(a)
-            return a.ctypes.data
-
-        self._Q, self._Qs = const(filt.Q), const(filt.Q_sqrt)
-        if self.unscented:
-            pts = filt.points
-            self._Wm, self._Wc, self._gamma = const(pts.Wm), const(pts.Wc), float(pts.gamma)
-        self._lower, self._upper = const(filt.lower), const(filt.upper)
-        self._R = const(filt.R)
-        self._gate, self._joint = self._gate_table(filt.gate, const)
+        gate, self._joint = self._gate_table(filt.gate, lambda a: np.asarray(a, dtype=float))
+        pts = filt.points if self.unscented else None
+        consts = [filt.Q, filt.Q_sqrt, filt.lower, filt.upper, filt.R]
+        if pts is not None:
+            consts += [pts.Wm, pts.Wc]
+        if gate is not None:
+            consts.append(gate)
+        buffers = [(nx,), (nx, nx), (max(nu, 1),), (max(ny, 1),), (nx,), (nx, nx), (nx, nx),
+                   (max(ny, 1),), (2,)]
+        consts = [np.asarray(c, dtype=float) for c in consts]
+        self._block, cp, views, ptrs = _packed(consts, buffers)
+        self._Q, self._Qs, self._lower, self._upper, self._R = cp[:5]
+        if pts is not None:
+            self._Wm, self._Wc, self._gamma = cp[5], cp[6], float(pts.gamma)
+        self._gate = cp[-1] if gate is not None else None
         self._has_bounds = bool(filt._has_bounds)
-        self.mean_in, self._mean_in = _buffer(nx)
-        self.PL_in, self._PL_in = _buffer((nx, nx))
-        self.u_in, self._u_in = _buffer(max(nu, 1))
-        self.y_in, self._y_in = _buffer(max(ny, 1))
-        self.mask_in, self._mask_in = _buffer(max(ny, 1), np.int32)
-        self.mean_out, self._mean_out = _buffer(nx)
-        self.PL_out, self._PL_out = _buffer((nx, nx))
-        self.F_out, self._F_out = _buffer((nx, nx))
-        self.z_out, self._z_out = _buffer(max(ny, 1))
-        self.stats, self._stats = _buffer(2)
+        (self.mean_in, self.PL_in, self.u_in, self.y_in, self.mean_out, self.PL_out, self.F_out,
+         self.z_out, self.stats) = views
+        (self._mean_in, self._PL_in, self._u_in, self._y_in, self._mean_out, self._PL_out,
+         self._F_out, self._z_out, self._stats) = ptrs
+        self.mask_in = np.zeros(max(ny, 1), dtype=np.int32)
+        self._mask_in = self.mask_in.ctypes.data
         self._per_mask: dict[bytes, tuple] = {}
 
     @staticmethod
@@ -156,16 +174,16 @@ class FilterKernel:
                     return k0
         means, covs, outputs, innovations, S, nis, dof, loglik, gated = rec
         dof32 = np.zeros(K, dtype=np.int32)
-        u_ptr = U.ctypes.data
+        u_ptr = _addr(U)
         if self.unscented:
             pts = (self._Wm, self._Wc, self._gamma)
         else:
             pts = (None, None, 0.0)
-        ptr = [a.ctypes.data for a in (means, covs, outputs, innovations, S, nis)]
-        args = (times.ctypes.data, u_ptr, Y.ctypes.data, *pts, self._Q, self._Qs, self._R,
+        ptr = [_addr(a) for a in (means, covs, outputs, innovations, S, nis)]
+        args = (_addr(times), u_ptr, _addr(Y), *pts, self._Q, self._Qs, self._R,
                 getattr(f, "joseph", True), k.jacobian_route, k.output_route,
-                self._mean_in, self._PL_in, *ptr, dof32.ctypes.data, loglik.ctypes.data,
-                None if R_rows is None else R_rows.ctypes.data, self._gate, gated.ctypes.data,
+                self._mean_in, self._PL_in, *ptr, _addr(dof32), _addr(loglik),
+                None if R_rows is None else _addr(R_rows), self._gate, _addr(gated),
                 self._joint)
         done = k0
         while done < K:   # in chunks, so that Ctrl-C (checked between them) stops a long run

@@ -13,6 +13,10 @@ from fmukf.filters.smoother import smooth as _smooth
 
 
 def _frozen(a) -> np.ndarray:
+    """A read-only copy; an array already read-only that owns its data is taken as it is
+    (run_filter hands over the arrays it filled so)."""
+    if isinstance(a, np.ndarray) and a.base is None and not a.flags.writeable:
+        return a
     a = np.array(a, copy=True)
     a.flags.writeable = False
     return a
@@ -109,7 +113,7 @@ def _as_samples(a, K: int, n: int, what: str, names, allow_nan: bool) -> np.ndar
         raise DataError(f"{what} must have shape ({K}, {n}) (one row per time, columns "
                         f"{', '.join(names) or 'none'}), got {a.shape}")
     bad = np.isinf(a) if allow_nan else ~np.isfinite(a)
-    if np.any(bad):
+    if bad.any():
         k, j = np.argwhere(bad)[0]
         hint = "; use NaN for 'not measured'" if allow_nan else "; inputs must be finite"
         raise DataError(f"{what}: column {names[j]!r} row {k} is {a[k, j]}{hint}")
@@ -140,11 +144,11 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
     K = times.shape[0]
     if K == 0:
         raise DataError("times is empty; need at least one sample")
-    if not np.all(np.isfinite(times)):
+    if not np.isfinite(times).all():
         k = int(np.flatnonzero(~np.isfinite(times))[0])
         raise DataError(f"times must be finite; row {k} is {times[k]}")
     steps = np.diff(times)
-    if np.any(steps <= 0):
+    if (steps <= 0).any():
         k = int(np.flatnonzero(steps <= 0)[0])
         raise DataError(f"times must be strictly increasing: times[{k}] = {float(times[k])!r}, "
                         f"times[{k + 1}] = {float(times[k + 1])!r}")
@@ -162,8 +166,7 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
     dof = np.empty(K, dtype=int)
     loglik = np.empty(K)
     gated = np.zeros((K, ny), dtype=bool)
-    R_diag = np.diag(filter.R)
-    R_rows = None if Rk is None else np.where(np.isnan(Rk), R_diag, Rk)
+    R_rows = None if Rk is None else np.where(np.isnan(Rk), np.diag(filter.R), Rk)
     keep = keep_for_smoothing or smooth
     links = filter._start_smoothing_record() if keep else None
     posteriors = []
@@ -198,6 +201,8 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
         if keep:   # also when a step raised: the filter does not go on recording
             filter._stop_smoothing_record()
     stds = np.sqrt(np.einsum("kii->ki", covs))
+    for a in (means, covs, stds, outputs, innovations, S, nis, dof, loglik, gated):
+        a.flags.writeable = False   # owned and filled here: FilterRun need not copy them
     record = smoothed = None
     if keep:
         points = getattr(filter, "points", None)
