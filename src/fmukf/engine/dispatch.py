@@ -18,6 +18,7 @@ computed once) and per-row ``R`` in C.
 
 from __future__ import annotations
 
+import ctypes
 import math
 
 import numpy as np
@@ -51,7 +52,12 @@ def _packed(consts, shapes) -> tuple[np.ndarray, list[int], list[np.ndarray], li
 
 
 def _addr(a: np.ndarray) -> int:
-    return a.__array_interface__["data"][0]
+    """The address of a C-contiguous array's data (the ctypes way for a writable one, which
+    is a few times cheaper than ``a.ctypes.data``)."""
+    try:
+        return ctypes.addressof(ctypes.c_char.from_buffer(a))
+    except (TypeError, ValueError):   # read-only or empty
+        return a.__array_interface__["data"][0]
 
 
 class FilterKernel:
