@@ -31,24 +31,34 @@ RUN_CHUNK = 256
 """Rows per ``fe_run`` call: Python checks for signals (Ctrl-C) between the calls."""
 
 
-def _packed(consts, shapes) -> tuple[np.ndarray, list[int], list[np.ndarray], list[int]]:
-    """Float arrays in one buffer, so that their addresses cost one ctypes look-up.
-
-    ``consts``: arrays copied in; ``shapes``: zeroed buffers. Returns the buffer (keep
-    it alive), the constants' addresses, the buffers as views and their addresses.
-    """
-    sizes = [c.size for c in consts] + [math.prod(s) for s in shapes]
-    zeros = np.zeros(1 + sum(sizes[len(consts):]))
-    block = np.concatenate([c.reshape(-1) for c in consts] + [zeros])
+def _packed(consts) -> tuple[np.ndarray, list[int]]:
+    """Float arrays copied into one buffer (keep it alive) and their addresses there, so
+    that they cost one ctypes look-up."""
+    block = np.concatenate([c.reshape(-1) for c in consts] + [np.zeros(1)])
     base, ptrs, off = block.ctypes.data, [], 0
-    for n in sizes:
+    for c in consts:
         ptrs.append(base + 8 * off)
-        off += n
-    views, off = [], sum(sizes[:len(consts)])
-    for shape, n in zip(shapes, sizes[len(consts):]):
-        views.append(block[off:off + n].reshape(shape))
-        off += n
-    return block, ptrs[:len(consts)], views, ptrs[len(consts):]
+        off += c.size
+    return block, ptrs
+
+
+def _io_buffers(kernel, nx: int, ny: int, nu: int) -> tuple:
+    """The step calls' argument and result buffers, made once per compiled model and shared
+    by its filters (each call fills them and its caller copies the results out)."""
+    io = getattr(kernel, "_filter_io", None)
+    if io is None:
+        shapes = [(nx,), (nx, nx), (max(nu, 1),), (max(ny, 1),), (nx,), (nx, nx), (nx, nx),
+                  (max(ny, 1),), (2,)]
+        block = np.zeros(sum(math.prod(s) for s in shapes))
+        views, ptrs, off = [], [], 0
+        for shape in shapes:
+            n = math.prod(shape)
+            views.append(block[off:off + n].reshape(shape))
+            ptrs.append(block.ctypes.data + 8 * off)
+            off += n
+        mask = np.zeros(max(ny, 1), dtype=np.int32)
+        io = kernel._filter_io = (block, views + [mask], ptrs + [mask.ctypes.data])
+    return io
 
 
 def _addr(a: np.ndarray) -> int:
@@ -63,8 +73,8 @@ def _addr(a: np.ndarray) -> int:
 class FilterKernel:
     """The compiled steps of one filter on one model's :class:`~fmukf.engine.kernel.FmuKernel`.
 
-    Arguments go in and results come out through buffers allocated once (one
-    block), so a step costs one ctypes call and a few array copies.
+    Arguments go in and results come out through buffers allocated once per compiled
+    model, so a step costs one ctypes call and a few array copies.
     """
 
     def __init__(self, filt, kernel) -> None:
@@ -80,21 +90,18 @@ class FilterKernel:
             consts += [pts.Wm, pts.Wc]
         if gate is not None:
             consts.append(gate)
-        buffers = [(nx,), (nx, nx), (max(nu, 1),), (max(ny, 1),), (nx,), (nx, nx), (nx, nx),
-                   (max(ny, 1),), (2,)]
         consts = [np.asarray(c, dtype=float) for c in consts]
-        self._block, cp, views, ptrs = _packed(consts, buffers)
+        self._block, cp = _packed(consts)
         self._Q, self._Qs, self._lower, self._upper, self._R = cp[:5]
         if pts is not None:
             self._Wm, self._Wc, self._gamma = cp[5], cp[6], float(pts.gamma)
         self._gate = cp[-1] if gate is not None else None
         self._has_bounds = bool(filt._has_bounds)
+        _, views, ptrs = _io_buffers(kernel, nx, ny, nu)
         (self.mean_in, self.PL_in, self.u_in, self.y_in, self.mean_out, self.PL_out, self.F_out,
-         self.z_out, self.stats) = views
+         self.z_out, self.stats, self.mask_in) = views
         (self._mean_in, self._PL_in, self._u_in, self._y_in, self._mean_out, self._PL_out,
-         self._F_out, self._z_out, self._stats) = ptrs
-        self.mask_in = np.zeros(max(ny, 1), dtype=np.int32)
-        self._mask_in = self.mask_in.ctypes.data
+         self._F_out, self._z_out, self._stats, self._mask_in) = ptrs
         self._per_mask: dict[bytes, tuple] = {}
 
     @staticmethod
