@@ -197,3 +197,42 @@ def build_fmu_from_dir(path: str | os.PathLike, fmi_version: int = 2, **kwargs) 
     if not folder.is_dir():
         raise BuildError(f"plant folder {folder} does not exist")
     return build_fmu(folder, fmi_version, **kwargs)
+
+
+def build_cached_library(source_dir: Path, key_files: list[Path], library: str, label: str,
+                         what: str, cmake_args: tuple[str, ...] = (),
+                         cache: str | os.PathLike | None = None) -> Path:
+    """Path of the shared library ``library`` that the CMake project in ``source_dir`` builds.
+
+    Cached as ``<label>-<key>-<library>`` in :func:`cache_dir` (or ``cache``), the key
+    hashing ``key_files``, the platform and ``$CC``; built under the cache's lock and moved
+    in atomically (the route of the example FMUs). ``what`` names the build in messages.
+    """
+    h = hashlib.sha256(f"{_platform()}|{os.environ.get('CC', '')}".encode())
+    for path in key_files:
+        h.update(Path(path).read_bytes())
+    root = Path(cache) if cache is not None else cache_dir()
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise BuildError(f"cannot create the cache folder {root} ({e}); set FMUKF_CACHE_DIR to "
+                         f"a writable folder") from e
+    target = root / f"{label}-{h.hexdigest()[:20]}-{library}"
+    if target.is_file():
+        return target
+    with _locked(root / (target.name + ".lock")):
+        if target.is_file():
+            return target
+        with tempfile.TemporaryDirectory(dir=root, prefix=f".build-{label}-") as tmp:
+            build = Path(tmp) / "build"
+            cmake = os.environ.get("FMUKF_CMAKE", "cmake")
+            _run([cmake, "-S", str(source_dir), "-B", str(build), "-DCMAKE_BUILD_TYPE=Release",
+                  *cmake_args], f"configuring {what} with CMake")
+            _run([cmake, "--build", str(build), "--config", "Release"], f"compiling {what}")
+            found = [p for p in build.rglob(library) if p.is_file()]
+            if not found:
+                raise BuildError(f"compiling {what} produced no {library} in {build}")
+            staged = Path(tmp) / library
+            shutil.copyfile(found[0], staged)
+            os.replace(staged, target)
+    return target
