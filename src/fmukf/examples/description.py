@@ -74,6 +74,13 @@ KINDS = ("state", "input", "output", "parameter", "discrete", "local")
 _C_KIND = {"independent": 0, "state": 1, "derivative": 2, "input": 3, "output": 4,
            "parameter": 5, "discrete": 6, "local": 7}
 
+def _c_kind(v) -> int:
+    """The C-side kind code of a variable; a fixed parameter has its own (8)."""
+    if v.kind == "parameter" and v.variability == "fixed":
+        return 8
+    return _C_KIND[v.kind]
+
+
 #: SI base-unit exponents of the unit symbols a plant may combine.
 _UNIT_SYMBOLS: dict[str, dict[str, int]] = {
     "m": {"m": 1}, "s": {"s": 1}, "kg": {"kg": 1}, "rad": {"rad": 1}, "K": {"K": 1},
@@ -406,7 +413,7 @@ def plant_config_h(plant: Plant, fmi_version: int) -> str:
         "",
         _c_array("double", "REAL_START", [v.start if v.start is not None else 0.0
                                           for v in plant.variables], _c_double),
-        _c_array("unsigned char", "REAL_KIND", [_C_KIND[v.kind] for v in plant.variables]),
+        _c_array("unsigned char", "REAL_KIND", [_c_kind(v) for v in plant.variables]),
         _c_array("char *const", "REAL_NAMES", [v.name for v in plant.variables], lambda s: f'"{s}"'),
         _c_array("unsigned int", "STATE_VRS", [v.vr for v in plant.states]),
         _c_array("unsigned int", "DERIVATIVE_VRS", [v.vr for v in plant.derivatives]),

@@ -270,6 +270,12 @@ class FmuInstance:
         self._call(f"{self._p}ExitInitializationMode", self._component)
         self._initialized = True
 
+    def reset(self) -> None:
+        """``fmi2Reset`` / ``fmi3Reset``: back to the state after instantiation (variables at
+        their start values), ready for :meth:`setup` again."""
+        self._call(f"{self._p}Reset", self._component)
+        self._initialized = False
+
     def free(self) -> None:
         """Terminate and free the instance (idempotent)."""
         if self._component is None:

@@ -155,6 +155,27 @@ def _rebuild_error(module: str, qualname: str, message: str, attrs: dict, text: 
     return exc
 
 
+def _estimate_parameters(model, names):
+    import warnings
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        route = model.estimate_parameters(names)
+    return route, [(str(w.message), w.category) for w in caught]
+
+
+def _set_parameters(model, values) -> None:
+    model.set_parameters(values)
+
+
+def _propagate_with(model, X, theta, u, t0, t1):
+    return model.propagate_with(X, theta, u, t0, t1)
+
+
+def _output_with(model, X, theta, u, t):
+    return model.output_with(X, theta, u, t)
+
+
 # ---- the caller's side ----------------------------------------------------------------
 
 
@@ -308,6 +329,27 @@ class IsolatedModel(Model):
         this way, so that they cost one round trip instead of several per sample.
         """
         return self._request("call", function, *args)
+
+    # ---- estimated parameters (fmukf.models.parameters), one round trip each ---------------
+    def estimate_parameters(self, names):
+        """The worker model's ``estimate_parameters``; its route line (and a warning
+        it gave) come back here."""
+        route, caught = self.call(_estimate_parameters, list(names))
+        for message, category in caught:
+            import warnings
+            warnings.warn(message, category, stacklevel=2)
+        return route
+
+    def set_parameters(self, values) -> None:
+        self.call(_set_parameters, np.asarray(values, dtype=float))
+
+    def propagate_with(self, X, theta, u, t0, t1):
+        return self.call(_propagate_with, np.asarray(X, dtype=float),
+                         np.asarray(theta, dtype=float), u, float(t0), float(t1))
+
+    def output_with(self, X, theta, u, t):
+        return self.call(_output_with, np.asarray(X, dtype=float),
+                         np.asarray(theta, dtype=float), u, float(t))
 
     # ---- lifecycle --------------------------------------------------------------------
     def close(self) -> None:

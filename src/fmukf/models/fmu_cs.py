@@ -128,6 +128,8 @@ class FmuCSModel(FmuPlant):
             inst.set_fmu_state(state)
             inst.time = t0
             self.n_state_restores += 1
+            if self._estimated:   # the saved FMU state holds the values it was taken with
+                self._write_parameters()
         elif not self.write_states and not self._continues(t0, x):
             raise FMUError(
                 f"{self.description.path.name} (Co-Simulation, FMU state) cannot be set to "
@@ -164,6 +166,25 @@ class FmuCSModel(FmuPlant):
             raise FMUError(f"{self.description.path.name} ignored the states written at "
                            f"t = {t0!r}: {detail}. It does not accept states set at "
                            f"communication points; use mode='me' or mode='cs'")
+
+    # ---- estimated parameters ------------------------------------------------------------
+    def _parameter_route(self, fixed) -> str:
+        """Tunable parameters are written between communication steps (FMI 2.0 sec. 4.2.4,
+        FMI 3.0 step mode accept them there), again after every FMU-state restore; fixed
+        ones are refused (a re-initialized Co-Simulation instance cannot be rolled back
+        to the FMU states a filter restores)."""
+        name = self.description.path.name
+        if fixed:
+            raise FMUError(
+                f"{name} (Co-Simulation): cannot estimate the fixed parameter(s) "
+                f"{', '.join(v.name for v in fixed)}: a fixed parameter is set only before "
+                f"initialization, and a re-initialized instance loses the FMU states the "
+                f"filter restores. What would work: the Model Exchange interface "
+                f"(mode = \"me\"), or an FMU that declares them variability=\"tunable\"")
+        return (f"{name}: estimated tunable parameter(s) "
+                f"{', '.join(v.name for v in self._estimated)} are written at the "
+                f"communication point, once per distinct value per batch and after each "
+                f"FMU-state restore")
 
     # ---- the contract -------------------------------------------------------------------------
     def _do_steps(self, t0: float, t1: float) -> None:

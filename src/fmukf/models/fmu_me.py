@@ -305,6 +305,53 @@ class FmuMEModel(FmuPlant):
         if self._snapshot is not None:
             self._inst.set_fmu_state(self._snapshot)
             self.n_state_restores += 1
+            if self._estimated:   # the snapshot holds the values it was taken with
+                self._apply_parameters()
+
+    # ---- estimated parameters --------------------------------------------------------------
+    def _parameter_route(self, fixed) -> str:
+        """Tunable parameters are written in event mode (FMI 2.0 sec. 3.2.3 and FMI 3.0
+        sec. 3.2: Model Exchange accepts a tunable parameter there, not in continuous-time
+        mode): enter event mode, write, iterate the discrete states, back to continuous
+        time. Fixed ones only before initialization: the instance is reset, given the
+        overrides and the values, and initialized again."""
+        name = self.description.path.name
+        if fixed:
+            names = ", ".join(v.name for v in fixed)
+            if self.has_discrete_state:
+                raise FMUError(
+                    f"{name}: cannot estimate the fixed parameter(s) {names}: a fixed "
+                    f"parameter is set only before initialization, so each value needs a "
+                    f"re-initialized instance, which loses this FMU's discrete state (modes, "
+                    f"counters). What would work: an FMU that declares them "
+                    f"variability=\"tunable\", or one without discrete state")
+            self._fixed_route = True
+            return (f"{name}: estimated parameter(s) include fixed {names}: each new value "
+                    f"re-initializes the instance (Reset, overrides, the values, "
+                    f"initialization), once per distinct value per batch")
+        self._fixed_route = False
+        return (f"{name}: estimated tunable parameter(s) "
+                f"{', '.join(v.name for v in self._estimated)} are written in event mode, "
+                f"once per distinct value per batch")
+
+    def _apply_parameters(self) -> None:
+        inst = self._inst
+        if self._fixed_route:
+            inst.reset()
+            for var, value in self._overrides:
+                inst.set_variable(var, value)
+            self._write_parameters()
+            inst.setup(self.start_time)
+            inst.exit_initialization()
+        else:
+            inst.enter_event_mode()
+            self._write_parameters()
+        info = inst.event_iteration()
+        if info.terminate_simulation:
+            raise FMUError(f"{self.description.path.name} requested to terminate the "
+                           f"simulation when its estimated parameters were set to "
+                           f"{self._parameters_in_force.tolist()}")
+        inst.enter_continuous_time_mode()
 
     def _prepare_member(self, x: np.ndarray, u: np.ndarray, t: float) -> tuple[np.ndarray, float]:
         """Restore the snapshot, hold ``u``, and make the discrete state consistent at ``t``."""

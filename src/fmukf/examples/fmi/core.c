@@ -22,6 +22,10 @@
  * with CS_IGNORES_STATE_WRITES instead drops such writes silently (a test
  * double for FMUs that do not support this).
  *
+ * Parameters follow the FMI rules: a fixed parameter (variability="fixed") can be
+ * set only after instantiation or reset and in initialization mode, a tunable
+ * one in Model Exchange not in continuous-time mode (event mode is the place).
+ *
  * Two more test doubles for FMUs that claim more than they do: a plant built
  * with DIRECTIONAL_DERIVATIVE_FAILS declares directional derivatives but
  * answers every call with Error; one built with FMU_STATE_FAILS declares
@@ -197,6 +201,16 @@ int core_set_real(Core *c, const unsigned int vr[], size_t n, const double v[]) 
         case KIND_LOCAL:
             FAIL(c, "set Real: '%s' (value reference %u) is calculated by the FMU and cannot be set; "
                  "settable are states, inputs, parameters and discrete variables", real_name(k), k);
+        case KIND_FIXED_PARAMETER:
+            if (c->phase != PHASE_INSTANTIATED && c->phase != PHASE_INITIALIZATION)
+                FAIL(c, "set Real: '%s' (value reference %u) is a fixed parameter: it can be set only "
+                     "after instantiation or reset and in initialization mode", real_name(k), k);
+            break;
+        case KIND_PARAMETER:
+            if (c->phase == PHASE_CONTINUOUS)
+                FAIL(c, "set Real: '%s' (value reference %u) is a tunable parameter: Model Exchange "
+                     "sets it in event mode, not in continuous-time mode", real_name(k), k);
+            break;
         default:
             break;
         }

@@ -56,6 +56,7 @@
 #define KIND_PARAMETER 5
 #define KIND_DISCRETE 6      /* discrete-time variable changed only at events */
 #define KIND_LOCAL 7         /* calculated local variable */
+#define KIND_FIXED_PARAMETER 8   /* parameter with variability="fixed" */
 
 #include "plant_config.h"
 
