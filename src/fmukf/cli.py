@@ -130,9 +130,12 @@ def cmd_init(args) -> int:
     if out.exists() and not args.force:
         raise DataError(f"{out} exists; pass --force to overwrite it")
     spec = FilterSpec.from_fmu(args.fmu, algorithm=args.algorithm, sample_time=args.sample_time,
-                               integrator=args.integrator, step=args.step)
+                               integrator=args.integrator, step=args.step,
+                               estimate=tuple(args.estimate or ()))
     spec.save(out)
-    print(f"wrote {out}: {len(spec.states)} states ({', '.join(spec.state_names)}), "
+    estimated = (f", estimated parameters: {', '.join(spec.estimated_names)}"
+                 if spec.estimated else "")
+    print(f"wrote {out}: {len(spec.states)} states ({', '.join(spec.state_names)}){estimated}, "
           f"inputs: {', '.join(spec.input_names) or 'none'}, "
           f"outputs: {', '.join(spec.output_names) or 'none'}; algorithm {spec.algorithm}, "
           f"sample time {spec.sample_time:g} s")
@@ -225,6 +228,9 @@ def cmd_run(args) -> int:
                            allow_gaps=args.allow_gaps, smooth=args.smooth)
     write_csv(out, result.to_table())
     print(f"wrote {out}")
+    route = getattr(estimator.model, "route", None)   # estimated parameters: how they were set
+    if route:
+        print(route)
     _print_run_summary(result.summary(args.settle_time))
     return 0
 
@@ -372,7 +378,15 @@ SETTLE_HELP = ("seconds skipped at the start for RMSE and consistency figures (d
 def cmd_export(args) -> int:
     from fmukf.export import export_fmu
 
+    from fmukf.spec import FilterSpec
+
     out = _output_file(args.output, [args.spec])
+    spec = FilterSpec.load(args.spec, check_fmu=False)
+    if spec.estimated:
+        raise SpecError(f"{args.spec}: [parameters] estimates {', '.join(spec.estimated_names)}; "
+                        f"the exported FMU's compiled filter carries no parameter estimation: "
+                        f"give them fixed values (name = value) to export, or run the spec "
+                        f"with fmukf run")
     path = export_fmu(args.spec, out, fmi_version=args.fmi_version)
     print(f"wrote {path}: FMI {args.fmi_version}.0 Co-Simulation estimator of {args.spec}")
     return 0
@@ -416,6 +430,10 @@ def build_parser() -> argparse.ArgumentParser:
                         f"Co-Simulation FMU's own solver)")
     p.add_argument("--step", type=_positive, metavar="H",
                    help="integrator step in s (default: sample time / 10)")
+    p.add_argument("--estimate", action="append", metavar="PARAMETER",
+                   help="estimate this FMU parameter with the states (repeatable): writes "
+                        "[parameters.\"PARAMETER\"] with init = its start value, P0 from its "
+                        "scale, Q = 0 and the FMU's declared min / max")
     p.add_argument("--force", action="store_true", help="overwrite an existing spec file")
     p.set_defaults(func=cmd_init)
 

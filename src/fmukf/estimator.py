@@ -80,10 +80,12 @@ def _load_model(spec: FilterSpec) -> Model:
     # a filter sets arbitrary states (sigma points, perturbations): a Co-Simulation FMU must
     # accept written states for that
     mode = "cs-set-states" if integ.method == "fmu" and spec.mode == "auto" else spec.mode
+    # an estimated parameter starts at its init: the FMU is initialized with it
+    parameters = {**dict(spec.parameters), **{p.name: p.init for p in spec.estimated}}
     try:
         return load_fmu_model(spec.fmu_path, mode=mode, integrator=integ.method,
                               step=integ.step, rtol=integ.rtol, atol=integ.atol,
-                              parameters=dict(spec.parameters) or None,
+                              parameters=parameters or None,
                               inputs=list(spec.input_names), outputs=list(spec.output_names),
                               isolate=spec.isolate and not in_worker())
     except FmukfError as exc:
@@ -95,30 +97,51 @@ class Estimator:
     """A filter spec made live: the FMU model and the spec's filter on it.
 
     Build with :meth:`from_spec`. ``state_names`` / ``input_names`` /
-    ``output_names`` follow the model (the FMU's order).
+    ``output_names`` follow the model (the FMU's order); with estimated parameters
+    (``[parameters."p"]`` tables) the model is a
+    :class:`~fmukf.models.parameters.ParameterAugmentedModel` and ``state_names``
+    end with :attr:`parameter_names`. The filter then holds each parameter in its
+    unconstrained coordinate; :meth:`step`, :attr:`estimate` and :meth:`run` report
+    it in physical units (:meth:`physical`).
     """
 
     def __init__(self, spec: FilterSpec, model: Model | None = None):
+        from fmukf.models.parameters import ParameterAugmentedModel
+
         self.spec = spec
-        self.model = model if model is not None else _load_model(spec)
+        model = model if model is not None else _load_model(spec)
+        if spec.estimated and not isinstance(model, ParameterAugmentedModel):
+            try:
+                model = ParameterAugmentedModel(model, spec.estimated_names,
+                                                [p.transform for p in spec.estimated])
+            except FmukfError as exc:
+                close = getattr(model, "close", None)
+                if close is not None:
+                    close()
+                raise SpecError(f"{spec.source or 'spec'}: [parameters]: {exc}") from exc
+        self.model = model
+        self.parameter_names: tuple[str, ...] = spec.estimated_names
         self.state_names: tuple[str, ...] = tuple(self.model.state_names)
         self.input_names: tuple[str, ...] = tuple(self.model.input_names)
         self.output_names: tuple[str, ...] = tuple(self.model.output_names)
         self._check_model()
         states = {s.name: s for s in spec.states}
-        self.x0 = np.array([states[n].init for n in self.state_names])
-        self.P0 = np.array([states[n].P0 for n in self.state_names])
-        self.Q = np.array([states[n].Q for n in self.state_names])
+        plant_states = self.state_names[:len(self.state_names) - len(self.parameter_names)]
+        self.x0 = np.array([states[n].init for n in plant_states])
+        self.P0 = np.array([states[n].P0 for n in plant_states])
+        self.Q = np.array([states[n].Q for n in plant_states])
         outputs = {o.name: o for o in spec.outputs}
         self.R = np.array([outputs[n].R for n in self.output_names])
         self.P0, self.Q, self.R = (self._full(key, v) for key, v in
                                    (("P0", self.P0), ("Q", self.Q), ("R", self.R)))
+        if spec.estimated:
+            self.x0, self.P0, self.Q = self._augmented(self.x0, self.P0, self.Q)
         default_gate = spec.options.get("gate", DEFAULT_GATE)
         self.gate = {n: default_gate if outputs[n].gate is None else outputs[n].gate
                      for n in self.output_names}
         lo, hi = self.model.state_bounds
         lo, hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
-        for i, n in enumerate(self.state_names):
+        for i, n in enumerate(plant_states):
             if states[n].min is not None:
                 lo[i] = states[n].min
             if states[n].max is not None:
@@ -141,9 +164,41 @@ class Estimator:
                             f"{type(spec_or_path).__name__}")
         return cls(spec)
 
+    def _augmented(self, x0, P0, Q):
+        """``x0``, ``P0``, ``Q`` with the estimated parameters appended in their
+        unconstrained coordinates: ``zeta0 = g^-1(init)`` and the spec's physical variances
+        divided by ``g'(zeta0)^2`` (delta method, :mod:`fmukf.models.parameters`)."""
+        model = self.model
+        est = self.spec.estimated
+        zeta0 = model.unconstrained([p.init for p in est])
+        scale = model.derivative(zeta0) ** 2
+        n, m = x0.shape[0], len(est)
+
+        def block(A, diag):
+            A = np.asarray(A, dtype=float)
+            if A.ndim == 1:
+                return np.concatenate([A, diag])
+            out = np.zeros((n + m, n + m))
+            out[:n, :n] = A
+            out[n:, n:] = np.diag(diag)
+            return out
+
+        return (np.concatenate([x0, zeta0]),
+                block(P0, np.array([p.P0 for p in est]) / scale),
+                block(Q, np.array([p.Q for p in est]) / scale))
+
+    def physical(self, estimate: GaussianEstimate) -> GaussianEstimate:
+        """``estimate`` of the filter's state in physical units: estimated parameters
+        ``g(zeta)`` with the delta method's covariance; the estimate itself without them."""
+        if not self.parameter_names:
+            return estimate
+        mean, cov = self.model.to_physical(estimate.mean, estimate.cov)
+        return GaussianEstimate(mean, cov)
+
     def _check_model(self) -> None:
         spec = self.spec
-        for what, have, want in (("states", spec.state_names, self.state_names),
+        plant = self.state_names[:len(self.state_names) - len(self.parameter_names)]
+        for what, have, want in (("states", spec.state_names, plant),
                                  ("outputs", spec.output_names, self.output_names),
                                  ("inputs", spec.input_names, self.input_names)):
             if set(have) != set(want):
@@ -156,7 +211,8 @@ class Estimator:
         if rows is None:
             return diagonal
         spec_names = self.spec.output_names if key == "R" else self.spec.state_names
-        model_names = self.output_names if key == "R" else self.state_names
+        model_names = self.output_names if key == "R" else \
+            self.state_names[:len(self.state_names) - len(self.parameter_names)]
         order = [spec_names.index(n) for n in model_names]
         return np.asarray(rows, dtype=float)[np.ix_(order, order)]
 
@@ -279,7 +335,7 @@ class Estimator:
         self._t_last = t
         self._calls += 1
         if not runs_filter:
-            return self.filter.estimate
+            return self.estimate
         if self.filter is None:
             self.filter = self.new_filter(t0=t)
         else:
@@ -287,7 +343,7 @@ class Estimator:
         self.last_update = self.filter.update(yk, uk, t)
         self._t_filter, self._u_filter = t, uk
         self._input_pending = u is None and self._needs_input
-        return self.filter.estimate
+        return self.estimate
 
     def set_input(self, u: Mapping[str, float] | np.ndarray) -> None:
         """Set the input applied from the latest :meth:`step`'s time on (held until the next
@@ -313,8 +369,9 @@ class Estimator:
 
     @property
     def estimate(self) -> GaussianEstimate | None:
-        """The latest estimate (None before the first :meth:`step`)."""
-        return None if self.filter is None else self.filter.estimate
+        """The latest estimate (None before the first :meth:`step`), estimated parameters in
+        physical units (:meth:`physical`; ``filter.estimate`` holds the filter's own)."""
+        return None if self.filter is None else self.physical(self.filter.estimate)
 
     # ---- offline -------------------------------------------------------------
     def arrays(self, data: Mapping[str, Any],
@@ -429,8 +486,9 @@ class Estimator:
         """
         from fmukf.isolation.model import IsolatedModel
 
-        if isinstance(self.model, IsolatedModel):
-            result, caught = self.model.call(_run_on, self.spec, dict(data), progress, source,
+        isolated = getattr(self.model, "base", self.model)   # under estimated parameters
+        if isinstance(isolated, IsolatedModel):
+            result, caught = isolated.call(_run_on, self.spec, dict(data), progress, source,
                                              allow_gaps, smooth)
             for message, category in caught:  # the worker's warnings, raised here
                 warnings.warn(message, category, stacklevel=2)
@@ -462,12 +520,20 @@ class Estimator:
             if bar is not None:
                 bar.close()
         result = parts[0] if len(parts) == 1 else _concatenate(parts)
+        output_stds = self._output_stds(result, U[rows])
+        if self.parameter_names:
+            from fmukf.models.parameters import physical_run
+
+            result = physical_run(self.model, result)
         truth = None
         true_cols = [n + TRUE_SUFFIX for n in self.state_names]
-        if all(c in data for c in true_cols):
-            truth = np.column_stack([_numeric(data[c], c, source)[rows] for c in true_cols])
+        plant_cols = true_cols[:len(true_cols) - len(self.parameter_names)]
+        for cols in (true_cols, plant_cols):   # the parameters' truth is rarely known
+            if all(c in data for c in cols):
+                truth = np.column_stack([_numeric(data[c], c, source)[rows] for c in cols])
+                break
         return EstimatorRun(result, self.state_names, self.output_names, rows, truth,
-                            self.spec.algorithm, self._output_stds(result, U[rows]))
+                            self.spec.algorithm, output_stds)
 
     def _segments(self, t: np.ndarray, source: str, allow_gaps: bool) -> list[int]:
         """Indices (into the used rows) where the filter starts: 0 and, with ``allow_gaps``,
@@ -594,7 +660,8 @@ class EstimatorRun:
         """``NEES_k`` per sample (None without the truth); computed once, on first use."""
         if self.truth is None:
             return None
-        means, covs = self.result.means, self.result.covs
+        n = self.truth.shape[1]   # the states only, where the parameters' truth is unknown
+        means, covs = self.result.means[:, :n], self.result.covs[:, :n, :n]
         err = self.truth - means
         out = np.empty(err.shape[0])
         for k in range(err.shape[0]):
@@ -652,16 +719,17 @@ class EstimatorRun:
                                           for k, n in zip(first, names)) + (" ..." if self.result.gated_rows.size > 5 else "")
         nees = self.nees
         if nees is not None:
-            nx = len(self.state_names)
+            nx = self.truth.shape[1]
             lo, hi = chi2.ppf([0.025, 0.975], nx)
             out["mean_nees"] = float(np.mean(nees))
             out["nees_in_95"] = float(np.mean((nees >= lo) & (nees <= hi)))
             after, out["settle_time"] = settled(self.result.times, settle_time)
-            for i, name in enumerate(self.state_names):
+            known = self.state_names[:nx]
+            for i, name in enumerate(known):
                 err = np.asarray(table[name])[after] - self.truth[after, i]
                 out[f"rmse:{name}"] = float(np.sqrt(np.mean(err ** 2)))
             smoothed = self.result.smoothed
-            for i, name in enumerate(self.state_names if smoothed is not None else ()):
+            for i, name in enumerate(known if smoothed is not None else ()):
                 err = smoothed.means[after, i] - self.truth[after, i]
                 out[f"rmse_smoothed:{name}"] = float(np.sqrt(np.mean(err ** 2)))
         return out

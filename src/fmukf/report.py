@@ -183,7 +183,9 @@ def _nees_series(tab: _Tables) -> tuple[np.ndarray, np.ndarray] | None:
     """``(nees, dof)`` per sample, from the ``nees`` column or from the sds."""
     with_truth = [n for n in tab.states if tab.truth(n) is not None]
     if "nees" in tab.est:
-        return np.asarray(tab.est["nees"], float), np.full(tab.time.size, len(tab.states))
+        # over the states with a known truth (an estimated parameter's is usually unknown)
+        return np.asarray(tab.est["nees"], float), np.full(tab.time.size,
+                                                           len(with_truth) or len(tab.states))
     if not with_truth:
         return None
     z = np.zeros(tab.time.size)

@@ -17,7 +17,8 @@ sample factor. Every name is an FMU variable name. On disk it is a TOML file::
     [states."x"]   init, Q, P0, min, max
     [outputs."y"]  R, column ("" = estimated but never measured), gate, R_column
     [inputs."u"]   column, or value (held constant)
-    [parameters]   name = value
+    [parameters]   name = value (a fixed override), or a table [parameters."p"] with
+                   init, P0, Q, optional min / max: the parameter is estimated
     [matrices.Q]   optional full matrices: one row per state ("x" = [..], columns in
     [matrices.P0]  the order of the [states] tables); [matrices.R] one row per output.
                    A matrix replaces the per-variable Q / P0 / R (give one or the other)
@@ -27,6 +28,14 @@ than that under the filter's own prediction is skipped and reported; default
 ``1e-9``, ``false`` = never gate; see :mod:`fmukf.filters.gating`). ``R_column``
 names a data column holding that output's measurement variance per row
 (time-varying ``R``; an empty cell falls back to ``R``).
+
+An estimated parameter (joint state and parameter estimation,
+:mod:`fmukf.models.parameters`) is appended to the filter's state: ``init`` its
+initial estimate, ``P0`` its initial variance, ``Q`` the variance of its random walk
+per filter period (0: a constant), all in physical units; ``min`` / ``max`` bound it
+(``init`` strictly inside), and the filter estimates it in an unconstrained
+coordinate (log with one bound, logit with both) so that the FMU never sees a value
+outside ``[min, max]``. Estimates of it are reported in physical units.
 
 ``Q`` is the variance added per *filter period* (discrete-time process noise, as in
 the original block), ``P0`` the variance of the initial estimate, ``R`` the variance
@@ -63,7 +72,11 @@ the filter period ``T = sample_factor * sample_time``:
   the crane's moments come out off by tens of per cent of a standard deviation, with
   ``alpha = 0.5`` by about 0.1 % (the filters' own default is ``alpha = 1``);
 * every input reads the column of its own name; every output is measured from the
-  column of its own name; every real parameter is listed at its start value.
+  column of its own name; every real parameter is listed at its start value;
+* a parameter named in ``estimate``: ``init`` = its start value, ``P0 = (0.1 s)^2``
+  with ``s`` its scale (as for a state), ``Q = 0`` (a constant), ``min`` / ``max``
+  where the FMU declares them (none is guessed: add ``min = 0`` for a parameter that
+  must stay positive).
 
 Loading keeps the TOML document (comments, order, layout); :meth:`FilterSpec.save`
 writes back only the values that changed, so load -> save reproduces the file byte
@@ -106,6 +119,7 @@ __all__ = [
     "InputSpec",
     "IntegratorSpec",
     "OutputSpec",
+    "ParameterSpec",
     "StateSpec",
     "filter_option_names",
     "integrator_names",
@@ -192,6 +206,26 @@ class StateSpec:
 
 
 @dataclass(frozen=True)
+class ParameterSpec:
+    """One estimated parameter: initial estimate, its variance ``P0``, random-walk
+    variance ``Q`` per filter period (physical units), optional bounds."""
+
+    name: str
+    init: float
+    P0: float
+    Q: float = 0.0
+    min: float | None = None
+    max: float | None = None
+
+    @property
+    def transform(self):
+        """Its :class:`~fmukf.models.parameters.ParameterTransform`."""
+        from fmukf.models.parameters import ParameterTransform
+
+        return ParameterTransform(self.min, self.max)
+
+
+@dataclass(frozen=True)
 class OutputSpec:
     """One output: measurement-noise variance ``R``; ``column`` None = never measured."""
 
@@ -245,6 +279,8 @@ class FilterSpec:
     mode: str = "auto"
     time_column: str = "time"
     isolate: bool = False
+    estimated: tuple[ParameterSpec, ...] = ()
+    """parameters estimated with the states (``[parameters."p"]`` tables)"""
     matrices: Mapping[str, tuple[tuple[float, ...], ...]] = field(default_factory=dict)
     """full ``Q`` / ``P0`` (rows and columns in :attr:`state_names` order) and ``R``
     (in :attr:`output_names` order); the diagonal equals the per-variable values"""
@@ -259,7 +295,7 @@ class FilterSpec:
         return (self.fmu_path.resolve(), self.states, self.outputs, self.inputs,
                 dict(self.parameters), self.algorithm, dict(self.options), self.sample_time,
                 self.sample_factor, self.integrator, self.mode, self.time_column, self.isolate,
-                dict(self.matrices))
+                dict(self.matrices), self.estimated)
 
     def __eq__(self, other) -> bool:
         """Same content; the FMU compared by its resolved path."""
@@ -296,6 +332,11 @@ class FilterSpec:
         return tuple(i.name for i in self.inputs)
 
     @property
+    def estimated_names(self) -> tuple[str, ...]:
+        """Names of the estimated parameters, in the spec's order."""
+        return tuple(p.name for p in self.estimated)
+
+    @property
     def filter_period(self) -> float | None:
         """``sample_factor * sample_time`` (None without a sample time)."""
         return None if self.sample_time is None else self.sample_factor * self.sample_time
@@ -324,8 +365,9 @@ class FilterSpec:
     @classmethod
     def from_fmu(cls, fmu_path: str | os.PathLike, *, algorithm: str = "ukf",
                  sample_time: float | None = None, integrator: str | None = None,
-                 step: float | None = None) -> FilterSpec:
-        """Generate a spec for any FMU with the defaults of the module docstring.
+                 step: float | None = None, estimate: tuple[str, ...] = ()) -> FilterSpec:
+        """Generate a spec for any FMU with the defaults of the module docstring;
+        the parameters named in ``estimate`` get ``[parameters."p"]`` tables.
 
         ``fmu_path`` may be a ``fmukf:examples/...`` reference; an example FMU in the
         build cache is written as its reference (never the hash-named cache file).
@@ -370,12 +412,15 @@ class FilterSpec:
         inputs = [InputSpec(v.name, column=v.name) for v in desc.inputs if v.is_real]
         parameters = {v.name: float(v.start) for v in desc.parameters
                       if v.is_real and isinstance(v.start, (int, float))}
+        estimated = tuple(_estimated_default(desc, name, fmu_path) for name in estimate)
+        for p in estimated:
+            parameters.pop(p.name, None)
         options = ({"alpha": ADAPTIVE_ALPHA}
                    if integ.method in ADAPTIVE_INTEGRATORS and algorithm in ("ukf", "ukf-sr")
                    else {})
         spec = cls(fmu=reference or str(fmu_path), states=tuple(states), outputs=tuple(outputs),
-                   inputs=tuple(inputs), parameters=parameters, algorithm=algorithm,
-                   options=options, sample_time=sample_time, integrator=integ,
+                   inputs=tuple(inputs), parameters=parameters, estimated=estimated,
+                   algorithm=algorithm, options=options, sample_time=sample_time, integrator=integ,
                    mode="cs-set-states" if integ.method == "fmu" else "auto")
         spec.check_fmu(desc)
         return replace(spec, _document=_new_document(spec, desc))
@@ -478,6 +523,23 @@ class FilterSpec:
                 raise SpecError(loc.at(("parameters", name),
                                        f"{name!r} is not a parameter of {fmu}; valid "
                                        f"parameters: {_names(description.parameter_names)}"))
+        for p in self.estimated:
+            v = description.variables.get(p.name)
+            estimable = [q.name for q in description.parameters
+                         if q.is_real and q.variability in ("fixed", "tunable")]
+            if v is None or p.name not in estimable:
+                raise SpecError(loc.at(("parameters", p.name),
+                                       f"{p.name!r} is not a real fixed or tunable parameter of "
+                                       f"{fmu}, so it cannot be estimated; estimable: "
+                                       f"{_names(estimable)}"))
+            for bound in ("min", "max"):
+                declared, given = getattr(v, bound), getattr(p, bound)
+                outside = declared is not None and given is not None and (
+                    given < declared if bound == "min" else given > declared)
+                if outside:
+                    raise SpecError(loc.at(("parameters", p.name, bound),
+                                           f"{given!r} lies outside the FMU's declared "
+                                           f"{bound} = {declared!r} for {p.name!r}"))
         if self.integrator.method != "fmu" and self.mode in ("auto", "me") \
                 and description.me_capabilities is None:
             raise SpecError(loc.at(("integrator", "method"),
@@ -552,6 +614,25 @@ def _initialized_values(desc: FmuDescription) -> tuple[dict[str, float], dict[st
         model.close()
 
 
+def _estimated_default(desc: FmuDescription, name: str, fmu_path) -> ParameterSpec:
+    """``[parameters."name"]`` of a generated spec (module docstring)."""
+    v = desc.variables.get(name)
+    if v is None or v not in desc.parameters or not v.is_real \
+            or not isinstance(v.start, (int, float)):
+        valid = [q.name for q in desc.parameters if q.is_real]
+        raise SpecError(f"{fmu_path}: --estimate {name}: not a real parameter with a start "
+                        f"value; real parameters: {_names(valid)}")
+    init = float(v.start)
+    lo, hi = v.min, v.max
+    if (lo is not None and init <= lo) or (hi is not None and init >= hi):
+        raise SpecError(f"{fmu_path}: --estimate {name}: its start value {init!r} lies on or "
+                        f"outside its declared range [{lo}, {hi}]; an estimated parameter "
+                        f"starts strictly inside it (write the table by hand with such an "
+                        f"init)")
+    return ParameterSpec(name, init=init, P0=_round((P0_FRACTION * _scale(init, v)) ** 2),
+                         Q=0.0, min=lo, max=hi)
+
+
 def _scale(value: float, v) -> float:
     """``max(|value|, nominal)`` where the FMU declares a nominal, else ``|value|``; 1 for 0."""
     s = abs(value) if v.nominal is None else max(abs(value), abs(v.nominal))
@@ -574,6 +655,7 @@ _KEYS = {
     ("outputs", "*"): ("R", "column", "gate", "R_column"),
     ("matrices",): tuple(MATRICES),
     ("inputs", "*"): ("column", "value"),
+    ("parameters", "*"): ("init", "P0", "Q", "min", "max"),
 }
 _DEFAULTS = {
     ("fmu", "mode"): "auto",
@@ -711,14 +793,27 @@ def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source:
                          default=None if value is not None else name)
         inputs.append(InputSpec(name, column=column or None, value=value))
     parameters = {}
+    estimated = []
     for name, value in _table(d, "parameters", (), loc, False).items():
-        parameters[name] = _number({name: value}, name, ("parameters",), loc)
+        p = ("parameters", name)
+        if isinstance(value, Mapping):
+            _check_keys(value, p, _KEYS[("parameters", "*")], loc)
+            estimated.append(ParameterSpec(
+                name, init=_number(value, "init", p, loc), P0=_number(value, "P0", p, loc),
+                Q=_number(value, "Q", p, loc, required=False, default=0.0),
+                min=_number(value, "min", p, loc, required=False),
+                max=_number(value, "max", p, loc, required=False)))
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SpecError(loc.at(p, f"must be a number (a fixed value) or a table with init, "
+                                      f"P0, Q, min, max (estimated), got {_short(value)}"))
+        parameters[name] = float(value)
 
     spec = FilterSpec.__new__(FilterSpec)
     fields = dict(
         fmu=_string(fmu, "path", ("fmu",), loc),
         states=tuple(states), outputs=tuple(outputs), inputs=tuple(inputs),
-        parameters=parameters,
+        parameters=parameters, estimated=tuple(estimated),
         algorithm=_string(flt, "algorithm", ("filter",), loc),
         options=dict(options),
         sample_time=_number(flt, "sample_time", ("filter",), loc, required=False),
@@ -920,6 +1015,40 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
     for name, value in spec.parameters.items():
         if not math.isfinite(value):
             raise SpecError(loc.at(("parameters", name), f"must be a finite number, got {value!r}"))
+    _validate_estimated(spec, loc)
+
+
+def _validate_estimated(spec: FilterSpec, loc: KeyLocator) -> None:
+    """The ``[parameters."p"]`` tables: numbers, bounds, no clash with states or overrides."""
+    seen = set()
+    for p in spec.estimated:
+        path = ("parameters", p.name)
+        if p.name in seen:
+            raise SpecError(loc.at(path, "listed twice"))
+        seen.add(p.name)
+        if p.name in spec.parameters:
+            raise SpecError(loc.at(path, "given as a fixed value and as estimated; keep one"))
+        if p.name in spec.state_names:
+            raise SpecError(loc.at(path, f"{p.name!r} is also a state; only parameters can "
+                                         f"be estimated here"))
+        if not math.isfinite(p.init):
+            raise SpecError(loc.at(path + ("init",), f"must be a finite number, got {p.init!r}"))
+        _positive(p.P0, path + ("P0",), loc, "a positive finite variance (physical units)")
+        _positive(p.Q, path + ("Q",), loc, "a finite random-walk variance >= 0 per filter "
+                                            "period (0: a constant)", allow_zero=True)
+        for bound in ("min", "max"):
+            b = getattr(p, bound)
+            if b is not None and not math.isfinite(b):
+                raise SpecError(loc.at(path + (bound,), f"must be a finite number, got {b!r}"))
+        if p.min is not None and p.max is not None and not p.min < p.max:
+            raise SpecError(loc.at(path + ("max",), f"max = {p.max!r} must exceed "
+                                                    f"min = {p.min!r}"))
+        if (p.min is not None and not p.init > p.min) or (p.max is not None
+                                                           and not p.init < p.max):
+            raise SpecError(loc.at(path + ("init",), f"init = {p.init!r} must lie strictly "
+                                                     f"inside (min, max) = ({p.min}, {p.max}): "
+                                                     f"the estimate's log / logit transform is "
+                                                     f"infinite on a bound"))
 
 
 def _relative_fmu(spec: FilterSpec, base_dir: Path | None) -> str:
@@ -954,7 +1083,9 @@ def _to_mapping(spec: FilterSpec, base_dir: Path | None) -> dict:
                              "column": o.column or "", "gate": o.gate, "R_column": o.R_column}
                     for o in spec.outputs},
         "inputs": {i.name: {"column": i.column, "value": i.value} for i in spec.inputs},
-        "parameters": dict(spec.parameters),
+        "parameters": {**dict(spec.parameters),
+                       **{p.name: {"init": p.init, "P0": p.P0, "Q": p.Q, "min": p.min,
+                                   "max": p.max} for p in spec.estimated}},
         "matrices": {key: {name: list(row) for name, row in zip(
             spec.state_names if MATRICES[key][0] == "states" else spec.output_names, rows)}
             for key, rows in spec.matrices.items()},
@@ -1104,11 +1235,21 @@ def _new_document(spec: FilterSpec, desc, data: dict | None = None) -> tomlkit.T
     t = tomlkit.table()
     t.add(tomlkit.comment("Plant parameters set before initialization (start values of the "
                           "FMU; edit or delete)."))
+    t.add(tomlkit.comment("A table [parameters.\"p\"] with init, P0, Q (random-walk variance "
+                          "per filter period, 0 = constant)"))
+    t.add(tomlkit.comment("and optional min / max estimates p with the states (physical "
+                          "units; add min = 0 for a positive parameter)."))
+    estimated = {}
     for k, v in data["parameters"].items():
+        if isinstance(v, Mapping):
+            estimated[k] = v
+            continue
         t.add(k, v)
         note = _unit_note(variables.get(k))
         if note:
             t[k].comment(note)
+    for k, row in _variable_tables(estimated, variables, ()).items():
+        t.add(k, row)
     doc.add("parameters", t)
     if data.get("matrices"):
         doc.add("matrices", toml_value(data["matrices"], ("matrices",), _SUPER_TABLES))
