@@ -225,3 +225,20 @@ def test_isolated_model_gives_the_same_numbers(gain_fmus, data):
             runs.append(run_filter(make_filter("ekf", model, z0, P0, Q, np.array([[R]])),
                                    times[:10], u[:10, None], y[:10, None]))
     np.testing.assert_array_equal(runs[1].means, runs[0].means)
+
+
+@pytest.mark.parametrize("fmu", ["gain_tunable", "gain_fixed"])
+def test_fmi3_event_mode_and_reinitialization_routes(data, fmu):
+    times, u, y = data
+    z0, P0 = np.array([0.0, 1.5, 0.3]), np.diag([0.1, 0.5, 0.2])
+    Q = np.diag([Q_X, 1e-6, 0.0])
+    ref_m, ref_P = kalman_reference(times, u, y, z0, P0, Q)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FmuCapabilityWarning)   # the fixed route's note
+        model = augmented(build_test_fmu(fmu, 3), ["b", "c"], [ParameterTransform()] * 2)
+    with model:
+        assert ("re-initializes" if fmu == "gain_fixed" else "event mode") in model.route
+        run = run_filter(make_filter("ekf", model, z0, P0, Q, np.array([[R]])), times,
+                         u[:, None], y[:, None])
+    np.testing.assert_allclose(run.means, ref_m, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(run.covs, ref_P, rtol=0, atol=1e-9)
