@@ -242,3 +242,34 @@ def test_fmi3_event_mode_and_reinitialization_routes(data, fmu):
                          u[:, None], y[:, None])
     np.testing.assert_allclose(run.means, ref_m, rtol=0, atol=1e-8)
     np.testing.assert_allclose(run.covs, ref_P, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("fmu,parameter,values", [
+    ("thermostat", "k", [0.3, 0.5]),      # discrete state: the snapshot restored per member,
+    ("stick_slip", "F_k", [1.0, 1.8]),    # the member's value written after it
+    ("gain_fixed", "b", [1.0, 3.0]),      # re-initialized per value
+])
+def test_each_member_runs_with_its_own_value(fmu, parameter, values):
+    """propagate_with / output_with on one mixed batch equal, member by member, a model
+    loaded with that value as its override (set before initialization)."""
+    path = build_test_fmu(fmu, 2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FmuCapabilityWarning)
+        model = load_fmu_model(path, integrator="rk4", step=0.01)
+        model.estimate_parameters([parameter])
+    with model:
+        x0 = model.initial_state
+        X = np.vstack([x0, x0 * 0.9 + 0.1, x0])
+        theta = np.array([[values[0]], [values[1]], [values[0]]])   # two share a value
+        u = np.zeros(model.nu)
+        X1 = model.propagate_with(X, theta, u, 0.0, 0.7)
+        Y = model.output_with(X1, theta, u, 0.7)
+        for i in range(3):
+            with load_fmu_model(path, integrator="rk4", step=0.01,
+                                parameters={parameter: float(theta[i, 0])}) as ref:
+                np.testing.assert_allclose(X1[i], ref.propagate(X[i], u, 0.0, 0.7),
+                                           rtol=1e-13, atol=1e-13)
+                np.testing.assert_allclose(Y[i], ref.output(X1[i], u, 0.7), rtol=1e-13,
+                                           atol=1e-13)
+        lo, hi = model.parameter_range_written
+        assert (lo[0], hi[0]) == (min(values), max(values))
