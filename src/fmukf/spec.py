@@ -32,7 +32,7 @@ names a data column holding that output's measurement variance per row
 An estimated parameter (joint state and parameter estimation,
 :mod:`fmukf.models.parameters`) is appended to the filter's state: ``init`` its
 initial estimate, ``P0`` its initial variance, ``Q`` the variance of its random walk
-per filter period (0: a constant), all in physical units; ``min`` / ``max`` bound it
+per filter period (default 0: a constant), all in physical units; ``min`` / ``max`` bound it
 (``init`` strictly inside), and the filter estimates it in an unconstrained
 coordinate (log with one bound, logit with both) so that the FMU never sees a value
 outside ``[min, max]``. Estimates of it are reported in physical units.
