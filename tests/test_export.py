@@ -1,11 +1,13 @@
-"""``fmukf export``: the filter of a spec as an FMI 2 Co-Simulation FMU, run without Python.
+"""``fmukf export``: the filter of a spec as an FMI 2 or FMI 3 Co-Simulation FMU, run
+without Python.
 
-The exported FMU, stepped by FMPy over the data of a ``fmukf simulate`` run (one
-measurement missing in some rows), must reproduce what ``Estimator.run`` (the code of
-``fmukf run``) computes on the same spec and data, to 1e-9 relative, for the four
-algorithms and sample factors 1 and 2; pass FMPy's validation; link no libpython; and
-restore a saved FMU state to bit-identical outputs. A spec the C core cannot carry is
-refused, naming what is missing.
+The exported FMU (either FMI version, nesting an FMI 2 or FMI 3 plant), stepped by FMPy
+over the data of a ``fmukf simulate`` run (one measurement missing in some rows), must
+reproduce what ``Estimator.run`` (the code of ``fmukf run``) computes on the same spec and
+data, to 1e-9 relative, for the four algorithms and sample factors 1 and 2; pass FMPy's
+validation; link no libpython; restore a saved FMU state to bit-identical outputs; and
+after a reset run as after instantiate. A spec the C core cannot carry is refused, naming
+what is missing.
 """
 
 import shutil
@@ -18,6 +20,7 @@ import pytest
 import tomlkit
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
 from conftest import build_test_fmu
@@ -28,62 +31,99 @@ from fmukf.io import read_csv, write_csv
 
 DT = 0.01
 ALGORITHMS = ("ekf", "ekf-sr", "ukf", "ukf-sr")
+FMI = pytest.mark.parametrize("fmi", [2, 3], ids=["fmi2", "fmi3"])
+
+
+def _measurements(d, stop: float, name: str) -> None:
+    assert main(["simulate", str(d / "crane.fmu"), "--stop", str(stop), "--sample-time", str(DT),
+                 "--input", "u=prbs(amplitude=5, period=0.5, seed=2, order=5)",
+                 "--noise", "s=0.005", "--noise", "phi=0.005", "--seed", "3",
+                 "-o", str(d / name)], isolate=False) == 0
+    data = read_csv(d / name)
+    data["phi"][[5, 17]] = np.nan
+    data["s"][9] = np.nan
+    write_csv(d / name, data)
 
 
 @pytest.fixture(scope="module")
-def work(tmp_path_factory, crane_fmu2):
-    """crane.fmu, 1 s of measured s and phi (phi missing in rows 5 and 17, s in row 9)."""
+def work(tmp_path_factory, crane_fmu2, crane_fmu3):
+    """crane.fmu (FMI 2) and crane3.fmu (FMI 3), a spec of each (base2.toml, base3.toml),
+    1 s of measured s and phi (phi missing in rows 5 and 17, s in row 9)."""
     d = tmp_path_factory.mktemp("export")
     shutil.copy(crane_fmu2, d / "crane.fmu")
-    assert main(["simulate", str(d / "crane.fmu"), "--stop", "1", "--sample-time", str(DT),
-                 "--input", "u=prbs(amplitude=5, period=0.5, seed=2, order=5)",
-                 "--noise", "s=0.005", "--noise", "phi=0.005", "--seed", "3",
-                 "-o", str(d / "meas.csv")], isolate=False) == 0
-    data = read_csv(d / "meas.csv")
-    data["phi"][[5, 17]] = np.nan
-    data["s"][9] = np.nan
-    write_csv(d / "meas.csv", data)
-    assert main(["init", str(d / "crane.fmu"), "-o", str(d / "base.toml"), "--sample-time",
-                 str(DT), "--integrator", "rk4", "--step", "0.005"], isolate=False) == 0
+    shutil.copy(crane_fmu3, d / "crane3.fmu")
+    _measurements(d, 1.0, "meas.csv")
+    for plant, fmu in ((2, "crane.fmu"), (3, "crane3.fmu")):
+        assert main(["init", str(d / fmu), "-o", str(d / f"base{plant}.toml"), "--sample-time",
+                     str(DT), "--integrator", "rk4", "--step", "0.005"], isolate=False) == 0
     return d
 
 
-def _spec(work, algorithm: str, factor: int, **integrator) -> str:
-    doc = tomlkit.parse((work / "base.toml").read_text())
+def _spec(work, algorithm: str, factor: int, plant: int = 2, **integrator) -> str:
+    doc = tomlkit.parse((work / f"base{plant}.toml").read_text())
     doc["filter"]["algorithm"] = algorithm
     doc["filter"]["sample_factor"] = factor
     doc["states"]["prismatic.s"]["init"] = 0.1  # a wrong initial guess the filter corrects
     for k, v in integrator.items():
         doc["integrator"][k] = v
-    path = work / f"{algorithm}-{factor}-{'-'.join(map(str, integrator.values()))}.toml"
+    path = work / f"{algorithm}-{factor}-p{plant}-{'-'.join(map(str, integrator.values()))}.toml"
     path.write_text(tomlkit.dumps(doc))
     return str(path)
 
 
 class Driven:
-    """The exported FMU in FMPy, one doStep per data row (the host's clock)."""
+    """The exported FMU (FMI 2 or 3) in FMPy, one doStep per data row (the host's clock)."""
 
     def __init__(self, fmu, parameters=None):
         self.md = read_model_description(fmu)
+        self.fmi3 = self.md.fmiVersion.startswith("3")
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.dir = extract(fmu)
-        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                               modelIdentifier=self.md.coSimulation.modelIdentifier,
-                               instanceName="estimator")
-        s = self.slave
-        s.instantiate()
-        s.setupExperiment(startTime=0.0)
-        s.enterInitializationMode()
-        for name, value in (parameters or {}).items():
-            s.setReal([self.vr[name]], [value])
-        s.exitInitializationMode()
+        cls = FMU3Slave if self.fmi3 else FMU2Slave
+        self.slave = cls(guid=self.md.guid, unzipDirectory=self.dir,
+                         modelIdentifier=self.md.coSimulation.modelIdentifier,
+                         instanceName="estimator")
+        self.slave.instantiate()
+        self.initialize(parameters)
         self.outputs = [v.name for v in self.md.modelVariables if v.causality == "output"]
 
+    def initialize(self, parameters=None):
+        s = self.slave
+        if self.fmi3:
+            s.enterInitializationMode(startTime=0.0)
+        else:
+            s.setupExperiment(startTime=0.0)
+            s.enterInitializationMode()
+        for name, value in (parameters or {}).items():
+            self.set([self.vr[name]], [value])
+        s.exitInitializationMode()
+
+    def set(self, refs, values):
+        (self.slave.setFloat64 if self.fmi3 else self.slave.setReal)(refs, values)
+
+    def get(self, refs):
+        return np.array((self.slave.getFloat64 if self.fmi3 else self.slave.getReal)(refs))
+
+    def do_step(self, t, h):
+        self.slave.doStep(t, h)
+
     def step(self, data, k):
-        s, vr = self.slave, self.vr
-        s.setReal([vr["u"], vr["m_s"], vr["m_phi"]], [data["u"][k], data["s"][k], data["phi"][k]])
-        s.doStep(float(data["time"][k]), DT)
-        return np.array(s.getReal([vr[n] for n in self.outputs]))
+        vr = self.vr
+        self.set([vr["u"], vr["m_s"], vr["m_phi"]], [data["u"][k], data["s"][k], data["phi"][k]])
+        self.do_step(float(data["time"][k]), DT)
+        return self.get([vr[n] for n in self.outputs])
+
+    def run(self, data, rows):
+        return np.array([self.step(data, k) for k in rows])
+
+    def state_calls(self):
+        """(get, set, free, serialize, deserialize) of the FMU state."""
+        s = self.slave
+        if self.fmi3:
+            return (s.getFMUState, s.setFMUState, s.freeFMUState, s.serializeFMUState,
+                    s.deserializeFMUState)
+        return (s.getFMUstate, s.setFMUstate, s.freeFMUstate, s.serializeFMUstate,
+                s.deSerializeFMUstate)
 
     def close(self):
         self.slave.terminate()
@@ -104,11 +144,14 @@ def _reference(spec, data):
     return np.column_stack([table[c] for c in cols])
 
 
+@pytest.mark.parametrize("plant", [2, 3], ids=["plant2", "plant3"])
+@FMI
 @pytest.mark.parametrize("factor", [1, 2])
 @pytest.mark.parametrize("algorithm", ALGORITHMS)
-def test_exported_fmu_equals_fmukf_run(work, algorithm, factor):
-    spec = _spec(work, algorithm, factor)
-    fmu = export_fmu(spec, work / f"{algorithm}{factor}.fmu")
+def test_exported_fmu_equals_fmukf_run(work, algorithm, factor, fmi, plant):
+    """Every pairing: an FMI 2 or FMI 3 estimator nesting an FMI 2 or FMI 3 plant."""
+    spec = _spec(work, algorithm, factor, plant)
+    fmu = export_fmu(spec, work / f"{algorithm}{factor}-{fmi}-{plant}.fmu", fmi_version=fmi)
     data = read_csv(work / "meas.csv")
     ref = _reference(spec, data)
     drv = Driven(fmu)
@@ -123,20 +166,32 @@ def test_exported_fmu_equals_fmukf_run(work, algorithm, factor):
     assert abs(got[-1, 0] - 0.1) > 1e-3
 
 
-def test_exported_fmu_validates_and_links_no_python(work):
-    fmu = export_fmu(_spec(work, "ukf", 1), work / "crane_ukf.fmu")
+@FMI
+def test_exported_fmu_validates_and_links_no_python(work, fmi):
+    import fmpy
+
+    fmu = export_fmu(_spec(work, "ukf", 1), work / f"crane_ukf{fmi}.fmu", fmi_version=fmi)
     assert validate_fmu(str(fmu)) == []
     md = read_model_description(str(fmu))
+    assert md.fmiVersion == f"{fmi}.0"
     assert md.coSimulation.canHandleVariableCommunicationStepSize
-    assert md.coSimulation.canGetAndSetFMUstate
+    assert md.coSimulation.canGetAndSetFMUstate and md.coSimulation.canSerializeFMUstate
+    assert md.defaultExperiment.stepSize == str(DT) or float(md.defaultExperiment.stepSize) == DT
     names = {v.name: v for v in md.modelVariables}
     assert names["x_prismatic_s"].description == "estimate of state prismatic.s"
     assert names["m_phi"].causality == "input"
+    assert names["x_prismatic_s"].type == ("Float64" if fmi == 3 else "Real")
+    outputs = [v for v in md.modelVariables if v.causality == "output"]
+    assert [u.variable for u in md.outputs] == outputs
+    assert [u.variable for u in md.initialUnknowns] == outputs
+    if fmi == 3:
+        assert names["time"].causality == "independent"
+    folder = fmpy.platform if fmi == 2 else fmpy.platform_tuple
     with zipfile.ZipFile(fmu) as zf:
         listed = zf.namelist()
         assert "resources/plant/modelDescription.xml" in listed
-        binary = work / "estimator.so"
-        binary.write_bytes(zf.read("binaries/linux64/crane_ukf.so"))
+        binary = work / f"estimator{fmi}.so"
+        binary.write_bytes(zf.read(f"binaries/{folder}/crane_ukf{fmi}.so"))
     readelf = shutil.which("readelf")
     if readelf is None:
         pytest.skip("readelf not installed")
@@ -146,26 +201,70 @@ def test_exported_fmu_validates_and_links_no_python(work):
     assert needed and not any("python" in n for n in needed), needed
 
 
-def test_fmu_state_round_trip_is_bit_identical(work):
-    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf.fmu")
-    data = read_csv(work / "meas.csv")
+@pytest.fixture(scope="module")
+def long_data(work):
+    """10 s of measurements (the same inputs and missing rows as meas.csv, longer)."""
+    _measurements(work, 10.0, "long.csv")
+    return read_csv(work / "long.csv")
+
+
+@FMI
+def test_fmu_state_round_trip_is_bit_identical(work, long_data, fmi):
+    """Save at t = 5 s, run to 10 s, restore (the state itself and its serialized bytes), run
+    again: the same outputs to the bit."""
+    fmu = export_fmu(_spec(work, "ekf", 1, plant=fmi), work / f"crane_ekf{fmi}.fmu",
+                     fmi_version=fmi)
+    data = long_data
     drv = Driven(fmu)
+    get_state, set_state, free_state, serialize, deserialize = drv.state_calls()
     try:
         n = data["time"].shape[0]
-        for k in range(n // 2):
-            drv.step(data, k)
-        saved = drv.slave.getFMUstate()
-        blob = drv.slave.serializeFMUstate(saved)
-        first = np.array([drv.step(data, k) for k in range(n // 2, n)])
-        drv.slave.setFMUstate(saved)
-        again = np.array([drv.step(data, k) for k in range(n // 2, n)])
-        drv.slave.setFMUstate(drv.slave.deSerializeFMUstate(blob))
-        third = np.array([drv.step(data, k) for k in range(n // 2, n)])
-        drv.slave.freeFMUstate(saved)
+        half = int(np.searchsorted(data["time"], 5.0 - 1e-9))
+        drv.run(data, range(half))
+        saved = get_state()
+        blob = serialize(saved)
+        first = drv.run(data, range(half, n))
+        set_state(saved)
+        again = drv.run(data, range(half, n))
+        restored = deserialize(blob)
+        set_state(restored)
+        third = drv.run(data, range(half, n))
+        free_state(saved)
+        free_state(restored)
+    finally:
+        drv.close()
+    assert data["time"][half] == pytest.approx(5.0) and data["time"][-1] == pytest.approx(10.0)
+    assert np.array_equal(first, again, equal_nan=True)
+    assert np.array_equal(first, third, equal_nan=True)
+    assert np.isfinite(first[-1, :-1]).all()
+
+
+@FMI
+def test_reset_returns_to_the_state_after_instantiate(work, fmi):
+    """reset + initialization + rerun: bit-identical to the first run; parameters set before
+    a reset are back at the spec's values after it."""
+    fmu = export_fmu(_spec(work, "ukf", 2, plant=fmi), work / f"reset{fmi}.fmu", fmi_version=fmi)
+    data = read_csv(work / "meas.csv")
+    rows = range(data["time"].shape[0])
+    drv = Driven(fmu)
+    try:
+        first = drv.run(data, rows)
+        drv.slave.reset()
+        drv.initialize()
+        again = drv.run(data, rows)
+        drv.slave.reset()
+        drv.initialize({"R_s": 4e-4, "init_prismatic_s": -0.05})
+        tuned = drv.run(data, rows)
+        drv.slave.reset()
+        assert drv.get([drv.vr["R_s"], drv.vr["init_prismatic_s"]]).tolist() == [
+            float(tomlkit.parse((work / "base2.toml").read_text())["outputs"]["s"]["R"]), 0.1]
+        drv.initialize()
+        untuned = drv.run(data, rows)
     finally:
         drv.close()
     assert np.array_equal(first, again, equal_nan=True)
-    assert np.array_equal(first, third, equal_nan=True)
+    assert not np.allclose(tuned, first, rtol=1e-6)
+    assert np.array_equal(untuned, first, equal_nan=True)
 
 
 def test_cvode_integrator_is_refused(work):
@@ -181,7 +280,7 @@ def test_implicit_integrator_is_refused(work):
 
 
 def test_co_simulation_plant_is_refused(work):
-    doc = tomlkit.parse((work / "base.toml").read_text())
+    doc = tomlkit.parse((work / "base2.toml").read_text())
     doc["fmu"]["mode"] = "cs"
     doc["integrator"]["method"] = "fmu"
     (work / "cs.toml").write_text(tomlkit.dumps(doc))
@@ -195,7 +294,7 @@ def test_plant_without_binary_for_the_platform_is_refused(work):
         for item in src.infolist():
             if not item.filename.startswith("binaries/"):
                 dst.writestr(item, src.read(item))
-    doc = tomlkit.parse((work / "base.toml").read_text())
+    doc = tomlkit.parse((work / "base2.toml").read_text())
     doc["fmu"]["path"] = "nobinary.fmu"
     (work / "nobinary.toml").write_text(tomlkit.dumps(doc))
     with pytest.raises(ExportError, match=r"no binary binaries/linux64/DoublePendulumCrane\.so"):
@@ -211,61 +310,76 @@ def test_plant_with_events_is_refused(tmp_path):
         export_fmu(tmp_path / "f.toml", tmp_path / "never.fmu")
 
 
-def test_cli_export_and_its_refusal(work, capsys):
+def test_cli_export_both_fmi_versions_and_a_refusal(work, capsys):
     spec = _spec(work, "ukf-sr", 1)
     assert main(["export", spec, "-o", str(work / "cli.fmu")], isolate=False) == 0
-    assert (work / "cli.fmu").is_file()
+    assert read_model_description(str(work / "cli.fmu")).fmiVersion == "2.0"
     assert "wrote" in capsys.readouterr().out
     assert main(["export", spec, "-o", str(work / "cli3.fmu"), "--fmi-version", "3"],
-                isolate=False) == 1
-    assert "only FMI 2.0" in capsys.readouterr().err
-    assert not (work / "cli3.fmu").exists()
+                isolate=False) == 0
+    assert read_model_description(str(work / "cli3.fmu")).fmiVersion == "3.0"
+    assert "FMI 3.0 Co-Simulation" in capsys.readouterr().out
+    with pytest.raises(ExportError, match="--fmi-version 4: .*use --fmi-version 2 or 3"):
+        export_fmu(spec, work / "never.fmu", fmi_version=4)
+    assert not (work / "never.fmu").exists()
 
 
-def test_plain_c_host_reproduces_fmpy_bit_for_bit(work, tmp_path):
-    """A C program built here loads the binary with dlopen: the same outputs as FMPy."""
-    from pathlib import Path
-
+@pytest.fixture(scope="module")
+def c_host(tmp_path_factory):
+    """tests/export_host/host.c built with the C compiler here."""
     import fmpy
 
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         pytest.skip("no C compiler")
-    host = tmp_path / "host"
+    host = tmp_path_factory.mktemp("host") / "host"
     here = Path(__file__).parent / "export_host"
     subprocess.run([cc, "-O2", "-o", str(host), str(here / "host.c"),
                     f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-ldl"], check=True)
-    fmu = export_fmu(_spec(work, "ukf", 2), work / "host_ukf.fmu")
+    return host
+
+
+@FMI
+def test_plain_c_host_reproduces_fmpy_bit_for_bit(work, tmp_path, c_host, fmi):
+    """A C program built here loads the binary with dlopen: the same outputs as FMPy."""
+    import fmpy
+
+    fmu = export_fmu(_spec(work, "ukf", 2), work / f"host_ukf{fmi}.fmu", fmi_version=fmi)
     data = read_csv(work / "meas.csv")
     drv = Driven(fmu)
     try:
         n = data["time"].shape[0]
-        by_fmpy = np.array([drv.step(data, k) for k in range(n)])
+        by_fmpy = drv.run(data, range(n))
         guid, nout = drv.md.guid, len(drv.outputs)
         unzipped = Path(extract(fmu, unzipdir=str(tmp_path / "unzipped")))
     finally:
         drv.close()
     rows = np.column_stack([data["time"], data["u"], data["s"], data["phi"]])
     rows.astype("<f8").tofile(tmp_path / "rows.bin")
-    binary = unzipped / "binaries" / fmpy.platform / f"host_ukf{fmpy.sharedLibraryExtension}"
-    subprocess.run([str(host), str(binary), (unzipped / "resources").as_uri(), guid, "3",
+    folder = fmpy.platform if fmi == 2 else fmpy.platform_tuple
+    binary = unzipped / "binaries" / folder / f"host_ukf{fmi}{fmpy.sharedLibraryExtension}"
+    # FMI 2 takes the resources as a URI, FMI 3 as a path ending in a separator
+    resources = (unzipped / "resources").as_uri() if fmi == 2 else f"{unzipped / 'resources'}/"
+    subprocess.run([str(c_host), str(fmi), str(binary), resources, guid, "3",
                     str(nout), repr(DT), str(tmp_path / "rows.bin"), str(tmp_path / "out.bin")],
                    check=True, timeout=60)
     by_c = np.fromfile(tmp_path / "out.bin", dtype="<f8").reshape(n, nout)
     assert np.array_equal(by_c, by_fmpy, equal_nan=True)
 
 
-def test_numerical_failure_is_fmi2_error_with_a_logged_reason(tmp_path, capfd):
-    """RK4 at 1 ms on an eigenvalue of -1e5 blows up: doStep answers Error, the logger says why."""
+@FMI
+def test_numerical_failure_is_fmi_error_with_a_logged_reason(tmp_path, capfd, fmi):
+    """RK4 at 1 ms on an eigenvalue of -1e5 blows up: doStep answers Error, the logger (FMI 2's
+    logger, FMI 3's logMessage) says why."""
     from fmpy.fmi1 import FMICallException
 
-    shutil.copy(build_test_fmu("stiff_linear", 2), tmp_path / "plant.fmu")
+    shutil.copy(build_test_fmu("stiff_linear", fmi), tmp_path / "plant.fmu")
     assert main(["init", str(tmp_path / "plant.fmu"), "-o", str(tmp_path / "f.toml"),
                  "--integrator", "rk4", "--step", "0.001", "--algorithm", "ekf"],
                 isolate=False) == 0
-    drv = Driven(export_fmu(tmp_path / "f.toml", tmp_path / "stiff.fmu"))
+    drv = Driven(export_fmu(tmp_path / "f.toml", tmp_path / "stiff.fmu", fmi_version=fmi))
     try:
-        with pytest.raises(FMICallException, match="fmi2DoStep"):
+        with pytest.raises(FMICallException, match=f"fmi{fmi}DoStep"):
             for k in range(100):
                 drv.slave.doStep(k * 0.01, 0.01)
     finally:
@@ -286,34 +400,41 @@ else:
     sys.exit("fmukf is importable here")
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Slave
 fmu, rows, out, dt = sys.argv[1], np.load(sys.argv[2]), sys.argv[3], float(sys.argv[4])
 md = read_model_description(fmu)
-s = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu),
-              modelIdentifier=md.coSimulation.modelIdentifier, instanceName="fresh")
+fmi3 = md.fmiVersion.startswith("3")
+s = (FMU3Slave if fmi3 else FMU2Slave)(guid=md.guid, unzipDirectory=extract(fmu),
+    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="fresh")
 s.instantiate()
-s.setupExperiment(startTime=0.0)
-s.enterInitializationMode()
+if fmi3:
+    s.enterInitializationMode(startTime=0.0)
+else:
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
 s.exitInitializationMode()
 outs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
+set_, get = (s.setFloat64, s.getFloat64) if fmi3 else (s.setReal, s.getReal)
 got = []
 for row in rows:
-    s.setReal([0, 1, 2], list(row[1:]))
+    set_([0, 1, 2], list(row[1:]))
     s.doStep(float(row[0]), dt)
-    got.append(s.getReal(outs))
+    got.append(get(outs))
 np.save(out, np.array(got))
 """
 
 
-def test_runs_in_a_python_without_fmukf(work, tmp_path):
+@FMI
+def test_runs_in_a_python_without_fmukf(work, tmp_path, fmi):
     """Only FMPy (and its dependencies) on the path, no site-packages processing: fmukf is
     not importable there, and the FMU gives the outputs it gives here."""
     import os
     import sys
-    from pathlib import Path
 
     import fmpy
 
-    fmu = export_fmu(_spec(work, "ekf-sr", 1), work / "fresh.fmu")
+    fmu = export_fmu(_spec(work, "ekf-sr", 1, plant=fmi), work / f"fresh{fmi}.fmu",
+                     fmi_version=fmi)
     data = read_csv(work / "meas.csv")
     rows = np.column_stack([data["time"], data["u"], data["s"], data["phi"]])
     np.save(tmp_path / "rows.npy", rows)
@@ -419,11 +540,13 @@ def test_closed_loop_of_three_fmus_moves_the_trolley_and_kills_the_sway(tmp_path
 TUNED = {"init_prismatic_s": -0.05, "Q_prismatic_v": 1e-4, "P0_rev_phi": 0.05, "R_s": 4e-4}
 
 
+@FMI
 @pytest.mark.parametrize("algorithm", ["ekf", "ukf-sr"])
-def test_parameters_set_by_the_host_act_as_the_edited_spec(work, algorithm):
+def test_parameters_set_by_the_host_act_as_the_edited_spec(work, algorithm, fmi):
     """init / Q / P0 / R are FMI parameters: set before initialization, the FMU computes
     what ``fmukf run`` computes on the spec with those values."""
-    fmu = export_fmu(_spec(work, algorithm, 1), work / f"tuned-{algorithm}.fmu")
+    fmu = export_fmu(_spec(work, algorithm, 1), work / f"tuned-{algorithm}-{fmi}.fmu",
+                     fmi_version=fmi)
     md = read_model_description(str(fmu))
     names = {v.name: v for v in md.modelVariables}
     assert names["R_s"].causality == "parameter" and names["R_s"].variability == "fixed"
@@ -433,7 +556,7 @@ def test_parameters_set_by_the_host_act_as_the_edited_spec(work, algorithm):
     doc["states"]["prismatic.v"]["Q"] = TUNED["Q_prismatic_v"]
     doc["states"]["rev.phi"]["P0"] = TUNED["P0_rev_phi"]
     doc["outputs"]["s"]["R"] = TUNED["R_s"]
-    edited = work / f"tuned-{algorithm}.toml"
+    edited = work / f"tuned-{algorithm}-{fmi}.toml"
     edited.write_text(tomlkit.dumps(doc))
     data = read_csv(work / "meas.csv")
     ref = _reference(str(edited), data)
@@ -447,11 +570,12 @@ def test_parameters_set_by_the_host_act_as_the_edited_spec(work, algorithm):
     assert not np.allclose(got, untuned, rtol=1e-6)   # the parameters did change the filter
 
 
-def test_a_non_positive_variance_parameter_is_an_fmi_error(work, capfd):
+@FMI
+def test_a_non_positive_variance_parameter_is_an_fmi_error(work, capfd, fmi):
     from fmpy.fmi1 import FMICallException
 
-    fmu = export_fmu(_spec(work, "ekf", 1), work / "bad-parameter.fmu")
-    with pytest.raises(FMICallException, match="fmi2ExitInitializationMode"):
+    fmu = export_fmu(_spec(work, "ekf", 1), work / f"bad-parameter{fmi}.fmu", fmi_version=fmi)
+    with pytest.raises(FMICallException, match=f"fmi{fmi}ExitInitializationMode"):
         Driven(fmu, {"R_s": -1.0})
     vr = read_model_description(str(fmu)).modelVariables
     ref = next(v.valueReference for v in vr if v.name == "R_s")
@@ -459,21 +583,17 @@ def test_a_non_positive_variance_parameter_is_an_fmi_error(work, capfd):
             in capfd.readouterr().out)
 
 
-def test_isolated_spec_exports_and_an_fmi3_plant_is_refused(work, crane_fmu3):
-    doc = tomlkit.parse((work / "base.toml").read_text())
+def test_isolated_spec_exports(work):
+    doc = tomlkit.parse((work / "base2.toml").read_text())
     doc["fmu"]["isolate"] = True
     (work / "isolated.toml").write_text(tomlkit.dumps(doc))
     assert validate_fmu(str(export_fmu(work / "isolated.toml", work / "isolated.fmu"))) == []
-    shutil.copy(crane_fmu3, work / "crane3.fmu")
-    doc["fmu"]["path"] = "crane3.fmu"
-    (work / "fmi3.toml").write_text(tomlkit.dumps(doc))
-    with pytest.raises(ExportError, match="crane3.fmu is an FMI 3 plant"):
-        export_fmu(work / "fmi3.toml", work / "never.fmu")
 
 
-def test_a_damaged_filter_cfg_fails_instantiate_with_a_message(work, capfd):
-    fmu = export_fmu(_spec(work, "ukf", 1), work / "damaged.fmu")
-    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(work / "damaged2.fmu", "w") as dst:
+@FMI
+def test_a_damaged_filter_cfg_fails_instantiate_with_a_message(work, capfd, fmi):
+    fmu = export_fmu(_spec(work, "ukf", 1), work / f"damaged{fmi}.fmu", fmi_version=fmi)
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(work / f"no-Qs{fmi}.fmu", "w") as dst:
         for item in src.infolist():
             data = src.read(item)
             if item.filename == "resources/filter.cfg":
@@ -481,5 +601,5 @@ def test_a_damaged_filter_cfg_fails_instantiate_with_a_message(work, capfd):
                                 if not line.startswith(b"Qs "))
             dst.writestr(item, data)
     with pytest.raises(Exception, match="Failed to instantiate"):
-        Driven(work / "damaged2.fmu")
+        Driven(work / f"no-Qs{fmi}.fmu")
     assert "item Qs is missing (needs 36 numbers)" in capfd.readouterr().out

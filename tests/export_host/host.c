@@ -1,10 +1,11 @@
 /*
  * A plain C importer of the exported estimator FMU, as a real-time target would hold it:
- * dlopen the binary, instantiate in Co-Simulation, then per row set the inputs, doStep
- * and read every output. Rows come from a file of doubles (time, inputs...), the outputs
- * go to a file of doubles.
+ * dlopen the binary, instantiate in Co-Simulation (FMI 2 or FMI 3), then per row set the
+ * inputs, doStep and read every output. Rows come from a file of doubles (time, inputs...),
+ * the outputs go to a file of doubles.
  *
- * usage: host <binary> <resource URI> <guid> <n inputs> <n outputs> <dt> <rows in> <out>
+ * usage: host <2|3> <binary> <resources> <guid> <n inputs> <n outputs> <dt> <rows in> <out>
+ * (resources: a file URI for FMI 2, a folder path ending in '/' for FMI 3)
  */
 #include <dlfcn.h>
 #include <stdarg.h>
@@ -12,9 +13,10 @@
 #include <stdlib.h>
 
 #include "fmi2Functions.h"
+#include "fmi3Functions.h"
 
-static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
-                   fmi2String category, fmi2String message, ...) {
+static void logger2(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status,
+                    fmi2String category, fmi2String message, ...) {
     va_list ap;
     (void)env;
     va_start(ap, message);
@@ -24,45 +26,90 @@ static void logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status sta
     va_end(ap);
 }
 
+static void logger3(fmi3InstanceEnvironment env, fmi3Status status, fmi3String category,
+                    fmi3String message) {
+    (void)env;
+    fprintf(stderr, "[%s, %d]: %s\n", category, (int)status, message);
+}
+
 #define FN(name) name##TYPE *name = (name##TYPE *)dlsym(lib, #name); \
     if (!name) { fprintf(stderr, "no %s\n", #name); return 2; }
 
-int main(int argc, char **argv) {
-    fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
-    int nin, nout, i;
-    double dt, row[64], out[256];
+static int run2(void *lib, const char *resources, const char *guid, int nin, int nout, double dt,
+                FILE *fin, FILE *fout) {
+    fmi2CallbackFunctions cb = {logger2, calloc, free, NULL, NULL};
     fmi2ValueReference vin[64], vout[256];
-    void *lib;
-    FILE *fin, *fout;
+    double row[65], out[256];
     fmi2Component c;
-    if (argc != 9) { fprintf(stderr, "usage: see host.c\n"); return 2; }
-    nin = atoi(argv[4]);
-    nout = atoi(argv[5]);
-    dt = atof(argv[6]);
-    lib = dlopen(argv[1], RTLD_NOW | RTLD_LOCAL);
-    if (!lib) { fprintf(stderr, "%s\n", dlerror()); return 2; }
+    int i;
     FN(fmi2Instantiate) FN(fmi2SetupExperiment) FN(fmi2EnterInitializationMode)
     FN(fmi2ExitInitializationMode) FN(fmi2SetReal) FN(fmi2GetReal) FN(fmi2DoStep)
     FN(fmi2Terminate) FN(fmi2FreeInstance)
-    c = fmi2Instantiate("host", fmi2CoSimulation, argv[3], argv[2], &cb, fmi2False, fmi2False);
+    c = fmi2Instantiate("host", fmi2CoSimulation, guid, resources, &cb, fmi2False, fmi2False);
     if (!c) return 3;
     if (fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) != fmi2OK
         || fmi2EnterInitializationMode(c) != fmi2OK || fmi2ExitInitializationMode(c) != fmi2OK)
         return 4;
     for (i = 0; i < nin; i++) vin[i] = (fmi2ValueReference)i;
     for (i = 0; i < nout; i++) vout[i] = (fmi2ValueReference)(nin + i);
-    fin = fopen(argv[7], "rb");
-    fout = fopen(argv[8], "wb");
-    if (!fin || !fout) return 5;
     while (fread(row, sizeof(double), (size_t)nin + 1, fin) == (size_t)nin + 1) {
         if (fmi2SetReal(c, vin, (size_t)nin, row + 1) != fmi2OK) return 6;
         if (fmi2DoStep(c, row[0], dt, fmi2True) != fmi2OK) return 7;
         if (fmi2GetReal(c, vout, (size_t)nout, out) != fmi2OK) return 8;
         fwrite(out, sizeof(double), (size_t)nout, fout);
     }
-    fclose(fin);
-    fclose(fout);
     fmi2Terminate(c);
     fmi2FreeInstance(c);
     return 0;
+}
+
+static int run3(void *lib, const char *resources, const char *guid, int nin, int nout, double dt,
+                FILE *fin, FILE *fout) {
+    fmi3ValueReference vin[64], vout[256];
+    double row[65], out[256], last;
+    fmi3Boolean event, terminate, early;
+    fmi3Instance c;
+    int i;
+    FN(fmi3InstantiateCoSimulation) FN(fmi3EnterInitializationMode)
+    FN(fmi3ExitInitializationMode) FN(fmi3SetFloat64) FN(fmi3GetFloat64) FN(fmi3DoStep)
+    FN(fmi3Terminate) FN(fmi3FreeInstance)
+    c = fmi3InstantiateCoSimulation("host", guid, resources, fmi3False, fmi3False, fmi3False,
+                                    fmi3False, NULL, 0, NULL, logger3, NULL);
+    if (!c) return 3;
+    if (fmi3EnterInitializationMode(c, fmi3False, 0.0, 0.0, fmi3False, 0.0) != fmi3OK
+        || fmi3ExitInitializationMode(c) != fmi3OK)
+        return 4;
+    for (i = 0; i < nin; i++) vin[i] = (fmi3ValueReference)i;
+    for (i = 0; i < nout; i++) vout[i] = (fmi3ValueReference)(nin + i);
+    while (fread(row, sizeof(double), (size_t)nin + 1, fin) == (size_t)nin + 1) {
+        if (fmi3SetFloat64(c, vin, (size_t)nin, row + 1, (size_t)nin) != fmi3OK) return 6;
+        if (fmi3DoStep(c, row[0], dt, fmi3True, &event, &terminate, &early, &last) != fmi3OK
+            || last != row[0] + dt)
+            return 7;
+        if (fmi3GetFloat64(c, vout, (size_t)nout, out, (size_t)nout) != fmi3OK) return 8;
+        fwrite(out, sizeof(double), (size_t)nout, fout);
+    }
+    fmi3Terminate(c);
+    fmi3FreeInstance(c);
+    return 0;
+}
+
+int main(int argc, char **argv) {
+    int nin, nout, rc;
+    void *lib;
+    FILE *fin, *fout;
+    if (argc != 10) { fprintf(stderr, "usage: see host.c\n"); return 2; }
+    nin = atoi(argv[5]);
+    nout = atoi(argv[6]);
+    if (nin > 64 || nout > 256) { fprintf(stderr, "too many variables\n"); return 2; }
+    lib = dlopen(argv[2], RTLD_NOW | RTLD_LOCAL);
+    if (!lib) { fprintf(stderr, "%s\n", dlerror()); return 2; }
+    fin = fopen(argv[8], "rb");
+    fout = fopen(argv[9], "wb");
+    if (!fin || !fout) return 5;
+    rc = (atoi(argv[1]) == 3 ? run3 : run2)(lib, argv[3], argv[4], nin, nout, atof(argv[7]),
+                                           fin, fout);
+    fclose(fin);
+    fclose(fout);
+    return rc;
 }

@@ -1,9 +1,11 @@
-# fmukf's exported estimator: the FMI 2 Co-Simulation wrapper with the compiled core
-# (engine.c) in one shared library (built by fmukf.export.build).
+# fmukf's exported estimator: the FMI 2 or FMI 3 Co-Simulation wrapper (cs_fmi<FMI_VERSION>.c,
+# over the shared estimator.c) with the compiled core (engine.c) in one shared library
+# (built by fmukf.export.build).
 cmake_minimum_required(VERSION 3.10)
 project(fmukf_estimator C)
-add_library(fmukf_estimator MODULE cs_fmi2.c)
-set_target_properties(fmukf_estimator PROPERTIES PREFIX "" C_VISIBILITY_PRESET hidden)
+add_library(fmukf_estimator MODULE cs_fmi${FMI_VERSION}.c)
+set_target_properties(fmukf_estimator PROPERTIES PREFIX "" OUTPUT_NAME "fmukf_estimator${FMI_VERSION}"
+                      C_VISIBILITY_PRESET hidden)
 target_include_directories(fmukf_estimator PRIVATE ${ENGINE_DIR} ${FMI_HEADERS})
 # no fused multiply-adds: the same rounding as the core behind `fmukf run`
 target_compile_options(fmukf_estimator PRIVATE -O2 -ffp-contract=off)

@@ -1,17 +1,22 @@
-"""``fmukf export``: a filter spec as an FMI 2.0 Co-Simulation FMU, with no Python at run time.
+"""``fmukf export``: a filter spec as an FMI 2.0 or 3.0 Co-Simulation FMU, with no Python at
+run time.
 
-The FMU holds the plant FMU (whole, under ``resources/plant/``), the spec's
-numbers (``resources/filter.cfg``, see :mod:`fmukf.export.config`) and one binary
-compiled from the FMI wrapper ``cs_fmi2.c`` and the compiled core ``engine.c``
-(the same C code behind ``fmukf run``). At instantiate the binary loads the
-plant's Model Exchange binary with ``dlopen``; ``fmi2DoStep`` runs the filter at
-each filter sample inside the step. Interface (value references in this order):
+The FMU holds the plant FMU (whole, under ``resources/plant/``; FMI 2 or FMI 3, in
+Model Exchange), the spec's numbers (``resources/filter.cfg``, :func:`filter_config`)
+and one binary compiled from the FMI wrapper ``cs_fmi2.c`` or ``cs_fmi3.c`` over the
+shared ``estimator.c`` and the compiled core ``engine.c`` (the same C code behind
+``fmukf run``). At instantiate the binary loads the plant's Model Exchange binary with
+``dlopen``; ``doStep`` runs the filter at each filter sample inside the step.
+Interface (value references in this order):
 
 * inputs: every plant input (``u``, start = the spec's held value or 0), then one
   measurement per output, ``m_<output>`` (start NaN; NaN = not measured);
 * outputs: ``x_<state>`` / ``sd_<state>`` (estimate and standard deviation of
   every state), ``x_<output>`` / ``sd_<output>`` (the output of the estimate and its
-  first-order standard deviation, as ``fmukf run`` writes them), ``nis``.
+  first-order standard deviation, as ``fmukf run`` writes them), ``nis``;
+* parameters: ``init_<state>``, ``Q_<state>``, ``P0_<state>`` and ``R_<output>`` (a
+  value reference each, skipped where the spec gives a full matrix);
+* FMI 3 only: the independent variable ``time`` (the last communication point).
 
 Names are the FMU names with every character outside ``[A-Za-z0-9_]`` written
 as ``_``; the descriptions hold the original names.
@@ -83,24 +88,34 @@ def _check_supported(spec, model, filt) -> None:
                           f"does not follow")
 
 
-def _plant_binary(archive: zipfile.ZipFile, model_identifier: str) -> str:
+def _binary_member(fmi_version: int, model_identifier: str) -> str:
+    """Where an FMU of ``fmi_version`` keeps its binary for this platform."""
     import fmpy
 
-    member = f"binaries/{fmpy.platform}/{model_identifier}{fmpy.sharedLibraryExtension}"
+    folder = fmpy.platform if fmi_version == 2 else fmpy.platform_tuple
+    return f"binaries/{folder}/{model_identifier}{fmpy.sharedLibraryExtension}"
+
+
+def _plant_binary(archive: zipfile.ZipFile, fmi_version: int, model_identifier: str) -> str:
+    member = _binary_member(fmi_version, model_identifier)
     if member not in archive.namelist():
         have = sorted({n.split("/")[1] for n in archive.namelist()
                        if n.startswith("binaries/") and n.count("/") >= 2})
         raise ExportError(f"{archive.filename}: the plant FMU has no binary {member} for this platform "
-                          f"({fmpy.platform}); it has binaries for {have or 'no platform'}")
+                          f"({member.split('/')[1]}); it has binaries for {have or 'no platform'}")
     return member
 
 
-def filter_config(spec, estimator, filt) -> str:
-    """The text of ``resources/filter.cfg``: one ``key numbers...`` line per item."""
+def filter_config(spec, estimator, filt, plant_binary: str) -> str:
+    """The text of ``resources/filter.cfg``: one ``key numbers...`` line per item
+    (``plant_binary``: the plant's binary inside the plant FMU)."""
     from fmukf.engine.dispatch import FilterKernel
 
     model = estimator.model
     d = model.description
+    plant_fmi = 3 if d.fmi_version.startswith("3") else 2
+    real_types = ("Float64",) if plant_fmi == 3 else ("Real",)
+    int_types = ("Int32",) if plant_fmi == 3 else ("Integer", "Enumeration")
     tab = model.integrator.tableau
     directional = bool(model.uses_directional_derivatives)
     sqrt_form = filt.name.endswith("-sr")
@@ -112,17 +127,20 @@ def filter_config(spec, estimator, filt) -> str:
     params_real, params_int = [], []
     for name, value in dict(spec.parameters).items():
         var = d.variables[name]
-        if var.is_real:
+        if var.type_name in real_types:
             params_real.append((var.value_reference, float(value)))
-        elif var.type_name in ("Integer", "Enumeration", "Int32"):
+        elif var.type_name in int_types:
             params_int.append((var.value_reference, int(value)))
         else:
             raise ExportError(f"{spec.source or 'spec'}: [parameters] {name} is of type "
-                              f"{var.type_name}, which the exported FMU does not set")
+                              f"{var.type_name}, which the exported FMU does not set (it sets "
+                              f"{', '.join(real_types + int_types)})")
     step = model.integrator.step
     lines = {
         "plant_id": d.me_model_identifier,
         "plant_guid": d.instantiation_token,
+        "plant_binary": plant_binary,
+        "plant_fmi": plant_fmi,
         "nx": model.nx, "nu": model.nu, "ny": model.ny,
         "kind": 0 if unscented else 1,
         "sqrt_form": int(sqrt_form),
@@ -169,50 +187,47 @@ def filter_config(spec, estimator, filt) -> str:
     return "\n".join(out) + "\n"
 
 
-def model_description(identifier: str, guid: str, estimator, spec, start: float) -> str:
-    """``modelDescription.xml`` of the exported FMU (FMI 2.0 Co-Simulation)."""
+@dataclasses.dataclass(frozen=True)
+class _Variable:
+    name: str
+    value_reference: int
+    causality: str
+    description: str
+    start: str | None
+
+
+def _variables(estimator, spec) -> tuple[list[_Variable], int]:
+    """The exported FMU's variables, value references in the wrapper's layout
+    (``estimator.c``, ``slot()``), and the value reference after them, that of FMI 3's
+    independent variable ``time``."""
     model = estimator.model
-    d = model.description
     inputs = {i.name: i for i in spec.inputs}
-    rows: list[str] = []
-    outputs: list[int] = []
-    next_vr = [0]   # value references follow the wrapper's layout (cs_fmi2.c, slot())
-
-    def var(name, causality, description, start=None):
-        vr = next_vr[0]
-        next_vr[0] += 1
-        variability = ('variability="fixed" initial="exact"' if causality == "parameter"
-                       else 'variability="continuous"')
-        attrs = (f'name={quoteattr(name)} valueReference="{vr}" causality="{causality}" '
-                 f'{variability} description={quoteattr(description)}')
-        real = "<Real/>" if start is None else f'<Real start="{start}"/>'
-        rows.append(f"    <ScalarVariable {attrs}>{real}</ScalarVariable>")
-        if causality == "output":
-            outputs.append(len(rows))   # 1-based index into ModelVariables
-
+    out: list[_Variable] = []
+    next_vr = [0]
     names: set[str] = set()
 
-    def unique(n):
-        if n in names:
-            raise ExportError(f"two variables of {spec.fmu_path} map to the FMI name {n!r}")
-        names.add(n)
-        return n
+    def var(name, causality, description, start=None):
+        if name in names:
+            raise ExportError(f"two variables of {spec.fmu_path} map to the FMI name {name!r}")
+        names.add(name)
+        out.append(_Variable(name, next_vr[0], causality, description, start))
+        next_vr[0] += 1
 
     for n in model.input_names:
         value = inputs[n].value if inputs[n].value is not None else 0.0
-        var(unique(_fmi_name("", n)), "input", f"plant input {n}", repr(float(value)))
+        var(_fmi_name("", n), "input", f"plant input {n}", repr(float(value)))
     for n in model.output_names:
-        var(unique(_fmi_name("m_", n)), "input", f"measurement of {n} (NaN = not measured)", "NaN")
+        var(_fmi_name("m_", n), "input", f"measurement of {n} (NaN = not measured)", "NaN")
     for n in model.state_names:
-        var(unique(_fmi_name("x_", n)), "output", f"estimate of state {n}")
+        var(_fmi_name("x_", n), "output", f"estimate of state {n}")
     for n in model.state_names:
-        var(unique(_fmi_name("sd_", n)), "output", f"standard deviation of the estimate of {n}")
+        var(_fmi_name("sd_", n), "output", f"standard deviation of the estimate of {n}")
     for n in model.output_names:
-        var(unique(_fmi_name("x_", n)), "output", f"output {n} of the estimate")
+        var(_fmi_name("x_", n), "output", f"output {n} of the estimate")
     for n in model.output_names:
-        var(unique(_fmi_name("sd_", n)), "output", f"standard deviation of output {n} (first "
-                                                   f"order, sqrt(diag(H P H^T)))")
-    var(unique("nis"), "output", "normalized innovation squared of the last update (NaN: none)")
+        var(_fmi_name("sd_", n), "output", f"standard deviation of output {n} (first "
+                                           f"order, sqrt(diag(H P H^T)))")
+    var("nis", "output", "normalized innovation squared of the last update (NaN: none)")
     states = {x.name: x for x in spec.states}
     outs = {o.name: o for o in spec.outputs}
     groups = [("init", "initial estimate of", model.state_names, lambda n: states[n].init),
@@ -224,18 +239,55 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float)
     for key, text, members, value in groups:
         for n in members:
             if key == "init" or key not in spec.matrices:
-                var(unique(_fmi_name(key + "_", n)), "parameter", f"{text} {n}",
-                    repr(float(value(n))))
+                var(_fmi_name(key + "_", n), "parameter", f"{text} {n}", repr(float(value(n))))
             else:   # a full matrix in the spec: not per-variable parameters
                 next_vr[0] += 1
-    listed = "\n".join(f'      <Unknown index="{i}" dependencies=""/>' for i in outputs)
+    if "time" in names:
+        raise ExportError(f"a variable of {spec.fmu_path} maps to the FMI name 'time', which "
+                          f"the exported FMU's independent variable holds")
+    return out, next_vr[0]
+
+
+def model_description(identifier: str, guid: str, estimator, spec, start: float,
+                      fmi_version: int = 2) -> str:
+    """``modelDescription.xml`` of the exported FMU (FMI 2.0 or 3.0 Co-Simulation)."""
+    variables, time_vr = _variables(estimator, spec)
+    d = estimator.model.description
+    text = f"{spec.algorithm} estimator of {d.model_name}, exported by fmukf"
+
+    def attrs(v: _Variable) -> str:
+        variability = ('variability="fixed" initial="exact"' if v.causality == "parameter"
+                       else 'variability="continuous"')
+        return (f'name={quoteattr(v.name)} valueReference="{v.value_reference}" '
+                f'causality="{v.causality}" {variability} description={quoteattr(v.description)}')
+
+    if fmi_version == 3:
+        root = f'fmiVersion="3.0" modelName={quoteattr(identifier)} instantiationToken="{guid}"'
+        capabilities = 'canGetAndSetFMUState="true" canSerializeFMUState="true" hasEventMode="false"'
+        rows = [f'    <Float64 name="time" valueReference="{time_vr}" causality="independent" '
+                f'variability="continuous" description="time (the last communication point)"/>']
+        rows += [f"    <Float64 {attrs(v)}" + ("" if v.start is None else f' start="{v.start}"')
+                 + "/>" for v in variables]
+        refs = [v.value_reference for v in variables if v.causality == "output"]
+        structure = ([f'    <Output valueReference="{r}" dependencies=""/>' for r in refs]
+                     + [f'    <InitialUnknown valueReference="{r}" dependencies=""/>' for r in refs])
+    else:
+        root = (f'fmiVersion="2.0" modelName={quoteattr(identifier)} guid="{guid}" '
+                f'numberOfEventIndicators="0"')
+        capabilities = ('canGetAndSetFMUstate="true" canSerializeFMUstate="true" '
+                        'canNotUseMemoryManagementFunctions="true"')
+        rows = [f"    <ScalarVariable {attrs(v)}>"
+                + ("<Real/>" if v.start is None else f'<Real start="{v.start}"/>')
+                + "</ScalarVariable>" for v in variables]
+        listed = [f'      <Unknown index="{i + 1}" dependencies=""/>'
+                  for i, v in enumerate(variables) if v.causality == "output"]
+        structure = ["    <Outputs>", *listed, "    </Outputs>",
+                     "    <InitialUnknowns>", *listed, "    </InitialUnknowns>"]
     return f"""<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="2.0" modelName={quoteattr(identifier)} guid="{guid}"
-    description={quoteattr(f"{spec.algorithm} estimator of {d.model_name}, exported by fmukf")}
-    generationTool="fmukf" variableNamingConvention="structured" numberOfEventIndicators="0">
+<fmiModelDescription {root}
+    description={quoteattr(text)} generationTool="fmukf" variableNamingConvention="structured">
   <CoSimulation modelIdentifier={quoteattr(identifier)} canHandleVariableCommunicationStepSize="true"
-      canGetAndSetFMUstate="true" canSerializeFMUstate="true"
-      canNotUseMemoryManagementFunctions="true"/>
+      {capabilities}/>
   <LogCategories>
     <Category name="logStatusError"/>
   </LogCategories>
@@ -244,12 +296,7 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float)
 {chr(10).join(rows)}
   </ModelVariables>
   <ModelStructure>
-    <Outputs>
-{listed}
-    </Outputs>
-    <InitialUnknowns>
-{listed}
-    </InitialUnknowns>
+{chr(10).join(structure)}
   </ModelStructure>
 </fmiModelDescription>
 """
@@ -269,9 +316,9 @@ def export_fmu(spec_path: str | os.PathLike, output: str | os.PathLike,
     from fmukf.fmu.description import read_description
     from fmukf.spec import FilterSpec
 
-    if fmi_version != 2:
-        raise ExportError(f"--fmi-version {fmi_version}: only FMI 2.0 Co-Simulation export is "
-                          f"available; use --fmi-version 2")
+    if fmi_version not in (2, 3):
+        raise ExportError(f"--fmi-version {fmi_version}: the exported FMU is FMI 2.0 or 3.0 "
+                          f"Co-Simulation; use --fmi-version 2 or 3")
     out = Path(output)
     identifier = re.sub(r"[^A-Za-z0-9_]", "_", out.stem) or "estimator"
     if identifier[0].isdigit():
@@ -293,13 +340,9 @@ def export_fmu(spec_path: str | os.PathLike, output: str | os.PathLike,
     if d.me_model_identifier is None:
         raise ExportError(f"{where}: {spec.fmu_path} offers no Model Exchange interface, which "
                           f"the exported FMU needs to integrate the plant itself")
-    if d.fmi_version.startswith("3"):
-        raise ExportError(f"{where}: {spec.fmu_path} is an FMI 3 plant; the exported FMU nests "
-                          f"FMI 2 Model Exchange plants only")
+    plant_fmi = 3 if d.fmi_version.startswith("3") else 2
     with zipfile.ZipFile(spec.fmu_path) as zf:
-        import fmpy
-
-        _plant_binary(zf, d.me_model_identifier)
+        plant_binary = _plant_binary(zf, plant_fmi, d.me_model_identifier)
         # in this process: the export reads the live model's instance (the command line
         # already runs in a supervised worker)
         estimator = Estimator.from_spec(dataclasses.replace(spec, isolate=False))
@@ -308,21 +351,21 @@ def export_fmu(spec_path: str | os.PathLike, output: str | os.PathLike,
             start = 0.0
             filt = estimator.new_filter(t0=start)
             _check_supported(spec, model, filt)
-            config = filter_config(spec, estimator, filt)
-            guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, config + identifier)) + "}"
-            xml = model_description(identifier, guid, estimator, spec, start)
+            config = filter_config(spec, estimator, filt, plant_binary)
+            guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL,
+                                        f"{config}{identifier}{fmi_version}")) + "}"
+            xml = model_description(identifier, guid, estimator, spec, start, fmi_version)
         finally:
             close = getattr(estimator.model, "close", None)
             if close:
                 close()
-        binary = build_estimator_binary()
+        binary = build_estimator_binary(fmi_version)
         out.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=out.parent, prefix=".export-") as tmp:
             staged = Path(tmp) / "out.fmu"
             with zipfile.ZipFile(staged, "w", zipfile.ZIP_DEFLATED) as fmu:
                 fmu.writestr("modelDescription.xml", xml)
-                fmu.write(binary, f"binaries/{fmpy.platform}/{identifier}"
-                                  f"{fmpy.sharedLibraryExtension}")
+                fmu.write(binary, _binary_member(fmi_version, identifier))
                 fmu.writestr("resources/filter.cfg", config)
                 for item in zf.infolist():
                     if not item.is_dir():

@@ -1,0 +1,863 @@
+/*
+ * fmukf's exported estimator, independent of the FMI version it is exported as: the
+ * filter-driving code shared by the FMI 2 (cs_fmi2.c) and FMI 3 (cs_fmi3.c) Co-Simulation
+ * wrappers, which include this file and add only their FMI face.
+ *
+ * est_new reads resources/filter.cfg (the spec's numbers, written by fmukf.export with 17
+ * significant digits), dlopens the nested plant FMU's binary from resources/plant/,
+ * instantiates the plant in Model Exchange (FMI 2 or FMI 3, as filter.cfg says) and binds
+ * the compiled core (engine.c, compiled into this same library) to it.
+ *
+ * est_do_step(t, h) runs the filter at each filter sample s_j = t0 + j T in [t, t + h): the
+ * sample at t updates with the measurement inputs as set (NaN = not measured); samples
+ * inside the step only predict (the host holds one measurement per step). Each predict
+ * holds the input of the previous sample, as `fmukf run` does. The outputs are the
+ * posterior at the last sample done.
+ *
+ * Statuses are FMI's numbers, the same in FMI 2 and 3: EST_OK 0, EST_WARNING 1,
+ * EST_ERROR 3. Messages go to the wrapper's logger (est_log_fn).
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <stdarg.h>
+#include <stdio.h>
+
+#include "engine.c"
+#include "fmi2FunctionTypes.h"
+#include "fmi3FunctionTypes.h"
+
+#define MAXLINE 1048576
+#define EST_OK 0
+#define EST_WARNING 1
+#define EST_ERROR 3
+
+/* The wrapper's logger: status in FMI numbers, the message formatted. */
+typedef void est_log_fn(void *env, int status, const char *category, const char *message);
+
+typedef struct {
+    /* configuration */
+    int nx, nu, ny, kind, sqrt_form, joseph, jac_route, out_route, joint, has_gate;
+    double period, *A, *b, *c, step, *Q, *Qs, *R, *Wm, *Wc, gamma, *lower, *upper, *nominals;
+    double *x0, *PL0, *gate, *u0;
+    unsigned *u_vr, *y_vr, *x_vr, *dx_vr, *pr_vr, *pi_vr;
+    double *pr_val, *pi_val;
+    int npr, npi, has_bounds, stages, par_init, par_Q, par_P0, par_R, plant_fmi;
+    double *P0d;              /* diagonal of P0 */
+    char plant_id[512], plant_guid[512], plant_binary[1024];
+    char got_key[64][16];     /* the keys read and how many numbers each held */
+    int got_n[64], n_got;
+    /* the spec's x0, Q, Q^(1/2), P0 (or its factor) and R with the parameters the host set */
+    double *t_x0, *t_Q, *t_Qs, *t_PL0, *t_R;
+    /* plant */
+    void *lib, *plant;
+    fmi2CallbackFunctions plant_cb;   /* an FMI 2 plant's callbacks (must outlive it) */
+    fe_model m;
+    /* host */
+    est_log_fn *log;
+    void *log_env;
+    char name[256];
+    int logging, initialized;
+    /* the tunable parameters init, Q, P0 (per state), R (per output) and which were set */
+    double *par;
+    unsigned char *par_set;
+    /* filter state: the last sample (row 0) and the next (row 1) */
+    double t0, tbuf[2], *U, *Y, *mean, *PL, t_comm;
+    double *means, *covs, *outs, *innov, *S, nis[2], loglik[2];
+    int dof[2];
+    unsigned char *gated;
+    long j;            /* samples done */
+    double *u_in, *y_in;   /* the exported FMU's inputs as set */
+    double *x_out, *sd_out, *y_out, *sdy_out, nis_out;
+    double *H, *Xfd, *Yfd, *hfd, *seed;   /* scratch of the output sd */
+} Est;
+
+static void est_log(Est *e, int s, const char *fmt, ...) {
+    char buf[1024];
+    va_list ap;
+    if (!e->log || (s == EST_OK && !e->logging)) return;
+    va_start(ap, fmt);
+    vsnprintf(buf, sizeof buf, fmt, ap);
+    va_end(ap);
+    e->log(e->log_env, s, "logStatusError", buf);
+}
+
+/* ---- the plant's messages, to the wrapper's logger ---------------------------------- */
+
+static void plant_logger2(fmi2ComponentEnvironment env, fmi2String name, fmi2Status s,
+                          fmi2String category, fmi2String fmt, ...) {
+    Est *e = (Est *)env;
+    char buf[1024];
+    va_list ap;
+    (void)name;
+    if (!e->log || (s == fmi2OK && !e->logging)) return;
+    va_start(ap, fmt);
+    vsnprintf(buf, sizeof buf, fmt, ap);
+    va_end(ap);
+    e->log(e->log_env, (int)s, category ? category : "", buf);
+}
+
+static void plant_logger3(fmi3InstanceEnvironment env, fmi3Status s, fmi3String category,
+                          fmi3String message) {
+    Est *e = (Est *)env;
+    if (!e->log || (s == fmi3OK && !e->logging)) return;
+    e->log(e->log_env, (int)s, category ? category : "", message ? message : "");
+}
+
+/* ---- the configuration file ------------------------------------------------ */
+
+static double *numbers(char *rest, int *count) {
+    int cap = 16, n = 0;
+    double *v = malloc(sizeof(double) * cap);
+    char *p = rest, *end;
+    for (;;) {
+        double d = strtod(p, &end);
+        if (end == p) break;
+        if (n == cap) { cap *= 2; v = realloc(v, sizeof(double) * cap); }
+        v[n++] = d;
+        p = end;
+    }
+    *count = n;
+    return v;
+}
+
+static unsigned *refs(const double *v, int n) {
+    unsigned *r = malloc(sizeof(unsigned) * (n + 1));
+    int i;
+    for (i = 0; i < n; i++) r[i] = (unsigned)v[i];
+    return r;
+}
+
+static int read_config(Est *e, const char *path) {
+    FILE *f = fopen(path, "r");
+    char *line = malloc(MAXLINE), key[64];
+    int n, off;
+    if (!f) { est_log(e, EST_ERROR, "cannot open %s", path); free(line); return 1; }
+    while (fgets(line, MAXLINE, f)) {
+        if (sscanf(line, "%63s %n", key, &off) < 1 || key[0] == '#') continue;
+        if (!strcmp(key, "plant_id")) { sscanf(line + off, "%511s", e->plant_id); continue; }
+        if (!strcmp(key, "plant_guid")) {   /* the rest of the line: a token may hold spaces */
+            sscanf(line + off, "%511[^\r\n]", e->plant_guid);
+            continue;
+        }
+        if (!strcmp(key, "plant_binary")) { sscanf(line + off, "%1023s", e->plant_binary); continue; }
+        double *v = numbers(line + off, &n);
+        if (e->n_got < 64) {
+            snprintf(e->got_key[e->n_got], sizeof e->got_key[0], "%s", key);
+            e->got_n[e->n_got++] = n;
+        }
+#define ARR(name) if (!strcmp(key, #name)) { e->name = v; continue; }
+#define INT(name) if (!strcmp(key, #name)) { if (n) e->name = (int)v[0]; free(v); continue; }
+#define DBL(name) if (!strcmp(key, #name)) { if (n) e->name = v[0]; free(v); continue; }
+#define REF(name) if (!strcmp(key, #name)) { e->name = refs(v, n); free(v); continue; }
+        INT(nx) INT(nu) INT(ny) INT(kind) INT(sqrt_form) INT(joseph) INT(jac_route)
+        INT(out_route) INT(stages) INT(par_init) INT(par_Q) INT(par_P0) INT(par_R) INT(joint)
+        INT(has_gate) INT(has_bounds) INT(npr) INT(npi) INT(plant_fmi)
+        DBL(period) DBL(step) DBL(gamma)
+        ARR(A) ARR(b) ARR(c) ARR(Q) ARR(Qs) ARR(R) ARR(Wm) ARR(Wc) ARR(lower) ARR(upper)
+        ARR(nominals) ARR(P0d) ARR(x0) ARR(PL0) ARR(gate) ARR(u0) ARR(pr_val) ARR(pi_val)
+        REF(u_vr) REF(y_vr) REF(x_vr) REF(dx_vr) REF(pr_vr) REF(pi_vr)
+        free(v);
+    }
+    fclose(f);
+    free(line);
+    return 0;
+}
+
+/* Every item the filter needs, with its length: 0 when all are there, else logged. */
+static int check_config(Est *e, const char *path) {
+    const int n = e->nx, nu = e->nu, ny = e->ny, st = e->stages;
+    const struct { const char *key; int len; } need[] = {
+        {"nx", 1}, {"ny", 1}, {"nu", 1}, {"stages", 1}, {"period", 1}, {"step", 1},
+        {"plant_fmi", 1},
+        {"A", st * st}, {"b", st}, {"c", st}, {"Q", n * n}, {"Qs", n * n}, {"R", ny * ny},
+        {"lower", n}, {"upper", n}, {"nominals", n}, {"P0d", n}, {"x0", n}, {"PL0", n * n},
+        {"u0", nu}, {"u_vr", nu}, {"y_vr", ny}, {"x_vr", n}, {"dx_vr", n},
+        {"Wm", e->kind == 0 ? 2 * n + 1 : 1}, {"Wc", e->kind == 0 ? 2 * n + 1 : 1},
+        {"pr_vr", e->npr}, {"pr_val", e->npr}, {"pi_vr", e->npi}, {"pi_val", e->npi},
+        {"gate", e->has_gate ? (e->joint ? ny + ny * ny : ny) : 0},
+    };
+    size_t i;
+    int k;
+    if (!e->plant_id[0] || !e->plant_guid[0] || !e->plant_binary[0] || n < 1 || st < 1
+        || !(e->period > 0.0)) {
+        est_log(e, EST_ERROR, "%s: no plant, states, tableau or period", path);
+        return 1;
+    }
+    for (i = 0; i < sizeof need / sizeof need[0]; i++) {
+        for (k = 0; k < e->n_got; k++)
+            if (!strcmp(e->got_key[k], need[i].key)) break;
+        if (k == e->n_got || e->got_n[k] < need[i].len) {
+            est_log(e, EST_ERROR, "%s: item %s %s (needs %d numbers)", path,
+                    need[i].key, k == e->n_got ? "is missing" : "is too short", need[i].len);
+            return 1;
+        }
+    }
+    if (e->plant_fmi != 2 && e->plant_fmi != 3) {
+        est_log(e, EST_ERROR, "%s: plant_fmi %d (must be 2 or 3)", path, e->plant_fmi);
+        return 1;
+    }
+    return 0;
+}
+
+/* ---- the plant's functions, FMI 2 or FMI 3 ------------------------------------------- */
+
+static void *sym(Est *e, const char *name) {
+    void *p = dlsym(e->lib, name);
+    if (!p) est_log(e, EST_ERROR, "the plant binary lacks %s", name);
+    return p;
+}
+
+/* The plant function `name` of the plant's FMI version ("%s" gets "fmi2" or "fmi3"). */
+static void *plant_fn(Est *e, const char *name2, const char *name3) {
+    return dlsym(e->lib, e->plant_fmi == 3 ? name3 : name2);
+}
+
+static int plant_bad(int status) { return status > EST_WARNING; }
+
+static int plant_reset(Est *e) {
+    void *f = plant_fn(e, "fmi2Reset", "fmi3Reset");
+    return e->plant_fmi == 3 ? ((fmi3ResetTYPE *)f)(e->plant) : ((fmi2ResetTYPE *)f)(e->plant);
+}
+
+static int plant_set_parameters(Est *e) {
+    int i;
+    if (e->plant_fmi == 3) {
+        fmi3SetFloat64TYPE *sr = plant_fn(e, "", "fmi3SetFloat64");
+        fmi3SetInt32TYPE *si = plant_fn(e, "", "fmi3SetInt32");
+        if (e->npr && plant_bad(sr(e->plant, e->pr_vr, (size_t)e->npr, e->pr_val,
+                                   (size_t)e->npr))) return 1;
+        for (i = 0; i < e->npi; i++) {
+            fmi3Int32 v = (fmi3Int32)e->pi_val[i];
+            if (plant_bad(si(e->plant, e->pi_vr + i, 1, &v, 1))) return 1;
+        }
+    } else {
+        fmi2SetRealTYPE *sr = plant_fn(e, "fmi2SetReal", "");
+        fmi2SetIntegerTYPE *si = plant_fn(e, "fmi2SetInteger", "");
+        if (e->npr && plant_bad(sr(e->plant, e->pr_vr, (size_t)e->npr, e->pr_val))) return 1;
+        for (i = 0; i < e->npi; i++) {
+            fmi2Integer v = (fmi2Integer)e->pi_val[i];
+            if (plant_bad(si(e->plant, e->pi_vr + i, 1, &v))) return 1;
+        }
+    }
+    return 0;
+}
+
+static int plant_enter_init(Est *e, double start) {
+    if (e->plant_fmi == 3) {
+        fmi3EnterInitializationModeTYPE *f = plant_fn(e, "", "fmi3EnterInitializationMode");
+        return plant_bad(f(e->plant, fmi3False, 0.0, start, fmi3False, 0.0));
+    } else {
+        fmi2SetupExperimentTYPE *setup = plant_fn(e, "fmi2SetupExperiment", "");
+        fmi2EnterInitializationModeTYPE *f = plant_fn(e, "fmi2EnterInitializationMode", "");
+        return plant_bad(setup(e->plant, fmi2False, 0.0, start, fmi2False, 0.0))
+            || plant_bad(f(e->plant));
+    }
+}
+
+/* Leave initialization, iterate the events at the start, enter continuous-time mode. */
+static int plant_exit_init(Est *e) {
+    int k;
+    if (e->plant_fmi == 3) {
+        fmi3ExitInitializationModeTYPE *f = plant_fn(e, "", "fmi3ExitInitializationMode");
+        fmi3UpdateDiscreteStatesTYPE *uds = plant_fn(e, "", "fmi3UpdateDiscreteStates");
+        fmi3EnterContinuousTimeModeTYPE *ect = plant_fn(e, "", "fmi3EnterContinuousTimeMode");
+        fmi3Boolean again = fmi3True, terminate, nominals, values, next_defined;
+        fmi3Float64 next;
+        if (plant_bad(f(e->plant))) return 1;
+        for (k = 0; k < 1000 && again; k++)
+            if (plant_bad(uds(e->plant, &again, &terminate, &nominals, &values, &next_defined,
+                              &next))) return 1;
+        return plant_bad(ect(e->plant));
+    } else {
+        fmi2ExitInitializationModeTYPE *f = plant_fn(e, "fmi2ExitInitializationMode", "");
+        fmi2NewDiscreteStatesTYPE *nds = plant_fn(e, "fmi2NewDiscreteStates", "");
+        fmi2EnterContinuousTimeModeTYPE *ect = plant_fn(e, "fmi2EnterContinuousTimeMode", "");
+        fmi2EventInfo info;
+        if (plant_bad(f(e->plant))) return 1;
+        info.newDiscreteStatesNeeded = fmi2True;
+        for (k = 0; k < 1000 && info.newDiscreteStatesNeeded; k++)
+            if (plant_bad(nds(e->plant, &info))) return 1;
+        return plant_bad(ect(e->plant));
+    }
+}
+
+static void plant_free(Est *e) {
+    if (e->plant_fmi == 3) {
+        ((fmi3TerminateTYPE *)plant_fn(e, "", "fmi3Terminate"))(e->plant);
+        ((fmi3FreeInstanceTYPE *)plant_fn(e, "", "fmi3FreeInstance"))(e->plant);
+    } else {
+        ((fmi2TerminateTYPE *)plant_fn(e, "fmi2Terminate", ""))(e->plant);
+        ((fmi2FreeInstanceTYPE *)plant_fn(e, "fmi2FreeInstance", ""))(e->plant);
+    }
+    e->plant = NULL;
+}
+
+/* Resolve every plant function the estimator calls, then instantiate the plant. */
+static int plant_new(Est *e, const char *root) {
+    static const char *need2[] = {
+        "fmi2Instantiate", "fmi2FreeInstance", "fmi2Terminate", "fmi2Reset", "fmi2SetTime",
+        "fmi2SetContinuousStates", "fmi2GetDerivatives", "fmi2SetReal", "fmi2GetReal",
+        "fmi2SetInteger", "fmi2SetupExperiment", "fmi2EnterInitializationMode",
+        "fmi2ExitInitializationMode", "fmi2NewDiscreteStates", "fmi2EnterContinuousTimeMode"};
+    static const char *need3[] = {
+        "fmi3InstantiateModelExchange", "fmi3FreeInstance", "fmi3Terminate", "fmi3Reset",
+        "fmi3SetTime", "fmi3SetContinuousStates", "fmi3GetContinuousStateDerivatives",
+        "fmi3SetFloat64", "fmi3GetFloat64", "fmi3SetInt32", "fmi3EnterInitializationMode",
+        "fmi3ExitInitializationMode", "fmi3UpdateDiscreteStates", "fmi3EnterContinuousTimeMode"};
+    const char **need = e->plant_fmi == 3 ? need3 : need2;
+    const size_t n_need = e->plant_fmi == 3 ? sizeof need3 / sizeof *need3
+                                            : sizeof need2 / sizeof *need2;
+    char path[4400];
+    size_t i;
+    snprintf(path, sizeof path, "%s/plant/%s", root, e->plant_binary);
+#if defined(RTLD_DEEPBIND)
+    e->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL | RTLD_DEEPBIND);
+#else
+    e->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+#endif
+    if (!e->lib) {
+        est_log(e, EST_ERROR, "cannot load the plant binary %s: %s", path, dlerror());
+        return 1;
+    }
+    for (i = 0; i < n_need; i++)
+        if (!sym(e, need[i])) return 1;
+    if (e->plant_fmi == 3) {
+        fmi3InstantiateModelExchangeTYPE *inst = plant_fn(e, "", "fmi3InstantiateModelExchange");
+        snprintf(path, sizeof path, "%s/plant/resources/", root);
+        e->plant = inst(e->name, e->plant_guid, path, fmi3False, e->logging, e, plant_logger3);
+    } else {
+        fmi2InstantiateTYPE *inst = plant_fn(e, "fmi2Instantiate", "");
+        e->plant_cb.logger = plant_logger2;
+        e->plant_cb.allocateMemory = calloc;
+        e->plant_cb.freeMemory = free;
+        e->plant_cb.componentEnvironment = e;
+        snprintf(path, sizeof path, "file://%s/plant/resources", root);
+        e->plant = inst(e->name, fmi2ModelExchange, e->plant_guid, path, &e->plant_cb, fmi2False,
+                        e->logging);
+    }
+    if (!e->plant) {
+        est_log(e, EST_ERROR, "the plant's %s returned NULL",
+                e->plant_fmi == 3 ? "fmi3InstantiateModelExchange" : "fmi2Instantiate");
+        return 1;
+    }
+    {
+        fe_model *m = &e->m;
+        m->fmi3 = e->plant_fmi == 3;
+        m->nx = e->nx; m->nu = e->nu; m->ny = e->ny;
+        m->instance = e->plant;
+        m->set_time = plant_fn(e, "fmi2SetTime", "fmi3SetTime");
+        m->set_states = plant_fn(e, "fmi2SetContinuousStates", "fmi3SetContinuousStates");
+        m->get_der = plant_fn(e, "fmi2GetDerivatives", "fmi3GetContinuousStateDerivatives");
+        m->set_real = plant_fn(e, "fmi2SetReal", "fmi3SetFloat64");
+        m->get_real = plant_fn(e, "fmi2GetReal", "fmi3GetFloat64");
+        m->get_dd = (e->jac_route == 0 || e->out_route == 0)
+            ? plant_fn(e, "fmi2GetDirectionalDerivative", "fmi3GetDirectionalDerivative") : NULL;
+        if ((e->jac_route == 0 || e->out_route == 0) && !m->get_dd) {
+            est_log(e, EST_ERROR, "the plant binary lacks its GetDirectionalDerivative");
+            return 1;
+        }
+        m->u_vr = e->u_vr; m->y_vr = e->y_vr; m->x_vr = e->x_vr; m->dx_vr = e->dx_vr;
+        m->stages = e->stages;
+        m->A = e->A; m->b = e->b; m->c = e->c; m->step = e->step;
+        m->lower = e->lower; m->upper = e->upper; m->has_bounds = e->has_bounds;
+        m->nominals = e->nominals;
+        m->err_state = calloc((size_t)e->nx + 1, sizeof(double));
+    }
+    return 0;
+}
+
+/* file:///a/b or file:/a/b -> /a/b (percent escapes decoded); a plain path stays as it is */
+static void uri_path(const char *uri, char *out, size_t cap) {
+    size_t k = 0;
+    int is_uri = !strncmp(uri, "file:", 5);
+    if (!strncmp(uri, "file://", 7)) uri += 7;
+    else if (is_uri) uri += 5;
+    if (is_uri && !strncmp(uri, "localhost/", 10)) uri += 9;
+    for (; *uri && k + 1 < cap; uri++) {
+        if (is_uri && *uri == '%' && uri[1] && uri[2]) {
+            char hex[3] = {uri[1], uri[2], 0};
+            out[k++] = (char)strtol(hex, NULL, 16);
+            uri += 2;
+        } else out[k++] = *uri;
+    }
+    out[k] = 0;
+    while (k > 1 && out[k - 1] == '/') out[--k] = 0;
+}
+
+/* ---- lifecycle -------------------------------------------------------------------- */
+
+static void est_free(Est *e) {
+    if (!e) return;
+    if (e->plant) plant_free(e);
+    if (e->lib) dlclose(e->lib);
+    fe_release(&e->m);
+    free(e->A); free(e->b); free(e->c); free(e->Q); free(e->Qs); free(e->R); free(e->Wm);
+    free(e->Wc); free(e->lower); free(e->upper); free(e->nominals); free(e->x0); free(e->PL0);
+    free(e->gate); free(e->u0); free(e->P0d); free(e->par); free(e->par_set); free(e->u_vr);
+    free(e->y_vr); free(e->x_vr); free(e->dx_vr);
+    free(e->pr_vr); free(e->pi_vr); free(e->pr_val); free(e->pi_val);
+    free(e->t_x0); free(e->t_Q); free(e->t_Qs); free(e->t_PL0); free(e->t_R);
+    free(e->U); free(e->Y); free(e->mean); free(e->PL); free(e->means); free(e->covs);
+    free(e->outs); free(e->innov); free(e->S); free(e->u_in); free(e->y_in); free(e->x_out);
+    free(e->sd_out); free(e->y_out); free(e->sdy_out); free(e->H); free(e->Xfd); free(e->Yfd);
+    free(e->hfd); free(e->seed); free(e->m.err_state); free(e->gated);
+    free(e);
+}
+
+static double *copy_of(const double *v, size_t n) {
+    double *p = malloc(sizeof(double) * (n ? n : 1));
+    if (p && n) memcpy(p, v, sizeof(double) * n);
+    return p;
+}
+
+/* The estimate shown before the first sample: x0 and the sd of P0 (its factor squared). */
+static void publish_initial(Est *e, const double *x0, const double *PL0) {
+    const int n = e->nx;
+    memcpy(e->x_out, x0, sizeof(double) * n);
+    for (int i = 0; i < n; i++) {
+        double v = e->sqrt_form ? 0.0 : PL0[i * n + i];
+        if (e->sqrt_form) for (int q = 0; q < n; q++) v += PL0[i * n + q] * PL0[i * n + q];
+        e->sd_out[i] = sqrt(v);
+    }
+    e->nis_out = NAN;
+    for (int i = 0; i < e->ny; i++) e->y_out[i] = e->sdy_out[i] = NAN;
+}
+
+/* Inputs, parameters and outputs as after instantiate. */
+static void initial_values(Est *e) {
+    const int n = e->nx, ny = e->ny;
+    for (int i = 0; i < n; i++) {
+        e->par[i] = e->x0[i];
+        e->par[n + i] = e->Q[i * n + i];
+        e->par[2 * n + i] = e->P0d[i];
+    }
+    for (int i = 0; i < ny; i++) e->par[3 * n + i] = e->R[i * ny + i];
+    memset(e->par_set, 0, 3 * (size_t)n + ny + 1);
+    memcpy(e->u_in, e->u0, sizeof(double) * e->nu);
+    for (int i = 0; i < ny; i++) e->y_in[i] = NAN;
+    publish_initial(e, e->x0, e->PL0);
+    e->initialized = 0;
+    e->j = 0;
+    e->t0 = e->t_comm = 0.0;
+}
+
+/* A new estimator from the resource folder (a path or a file URI); NULL after a logged
+ * message when something is missing. */
+static Est *est_new(const char *name, const char *resources, int logging, est_log_fn *log,
+                    void *log_env) {
+    char root[4096], path[4400];
+    Est *e = calloc(1, sizeof(Est));
+    if (!e) return NULL;
+    e->log = log;
+    e->log_env = log_env;
+    e->logging = logging;
+    snprintf(e->name, sizeof e->name, "%s", name ? name : "fmukf");
+    if (!resources) { est_log(e, EST_ERROR, "no resource location"); est_free(e); return NULL; }
+    uri_path(resources, root, sizeof root);
+    snprintf(path, sizeof path, "%s/filter.cfg", root);
+    if (read_config(e, path) || check_config(e, path) || plant_new(e, root)) {
+        est_free(e);
+        return NULL;
+    }
+    {
+        int n = e->nx, ny = e->ny, nu = e->nu;
+        e->U = calloc(2 * (size_t)nu + 1, sizeof(double));
+        e->Y = calloc(2 * (size_t)ny + 1, sizeof(double));
+        e->mean = calloc(n, sizeof(double));
+        e->PL = calloc((size_t)n * n, sizeof(double));
+        e->means = calloc(2 * (size_t)n, sizeof(double));
+        e->covs = calloc(2 * (size_t)n * n, sizeof(double));
+        e->outs = calloc(2 * (size_t)ny + 1, sizeof(double));
+        e->innov = calloc(2 * (size_t)ny + 1, sizeof(double));
+        e->S = calloc(2 * (size_t)ny * ny + 1, sizeof(double));
+        e->gated = calloc(2 * (size_t)ny + 1, 1);
+        e->u_in = calloc((size_t)nu + 1, sizeof(double));
+        e->y_in = calloc((size_t)ny + 1, sizeof(double));
+        e->x_out = calloc(n, sizeof(double));
+        e->sd_out = calloc(n, sizeof(double));
+        e->y_out = calloc((size_t)ny + 1, sizeof(double));
+        e->sdy_out = calloc((size_t)ny + 1, sizeof(double));
+        e->par = calloc(3 * (size_t)n + ny + 1, sizeof(double));
+        e->par_set = calloc(3 * (size_t)n + ny + 1, 1);
+        e->t_x0 = copy_of(e->x0, n);
+        e->t_Q = copy_of(e->Q, (size_t)n * n);
+        e->t_Qs = copy_of(e->Qs, (size_t)n * n);
+        e->t_PL0 = copy_of(e->PL0, (size_t)n * n);
+        e->t_R = copy_of(e->R, (size_t)ny * ny);
+        e->H = calloc((size_t)ny * n + 1, sizeof(double));
+        e->Xfd = calloc((size_t)(2 * n + 1) * n, sizeof(double));
+        e->Yfd = calloc((size_t)(2 * n + 1) * ny + 1, sizeof(double));
+        e->hfd = calloc(n, sizeof(double));
+        e->seed = calloc(n, sizeof(double));
+    }
+    initial_values(e);
+    return e;
+}
+
+/* Back to the state after est_new: the plant reset, parameters at the spec's values, the
+ * filter initialized anew at the next initialization. */
+static int est_reset(Est *e) {
+    if (plant_bad(plant_reset(e))) {
+        est_log(e, EST_ERROR, "the plant's %s failed", e->plant_fmi == 3 ? "fmi3Reset" : "fmi2Reset");
+        return EST_ERROR;
+    }
+    initial_values(e);
+    return EST_OK;
+}
+
+/* The plant's parameter overrides, then the plant into initialization at `start`. */
+static int est_enter_init(Est *e, double start) {
+    e->t0 = e->t_comm = start;
+    if (plant_set_parameters(e)) {
+        est_log(e, EST_ERROR, "setting the spec's parameters of the plant failed");
+        return EST_ERROR;
+    }
+    if (plant_enter_init(e, start)) {
+        est_log(e, EST_ERROR, "the plant's initialization failed");
+        return EST_ERROR;
+    }
+    return EST_OK;
+}
+
+/* The parameters the host set replace the spec's diagonal entries (Q^(1/2) and the
+ * factor of P0 follow); untouched entries keep the spec's numbers bit for bit. */
+static int apply_parameters(Est *e) {
+    const int n = e->nx, ny = e->ny;
+    static const char *what[] = {"init", "Q", "P0", "R"};
+    int i;
+    for (i = 0; i < 3 * n + ny; i++) {
+        const double v = e->par[i];
+        const int g = i < 3 * n ? i / n : 3;
+        if (!e->par_set[i]) continue;
+        if (!isfinite(v) || (g == 1 && v < 0.0) || (g >= 2 && !(v > 0.0))) {
+            est_log(e, EST_ERROR, "parameter %s[%d] (value reference %d) = %g: "
+                    "must be a %s number", what[g], g == 3 ? i - 3 * n : i % n,
+                    e->nu + 3 * ny + 2 * n + 1 + i, v,
+                    g == 0 ? "finite" : g == 1 ? "non-negative" : "positive");
+            return 1;
+        }
+    }
+    memcpy(e->t_x0, e->x0, sizeof(double) * n);
+    memcpy(e->t_Q, e->Q, sizeof(double) * n * n);
+    memcpy(e->t_Qs, e->Qs, sizeof(double) * n * n);
+    memcpy(e->t_PL0, e->PL0, sizeof(double) * n * n);
+    memcpy(e->t_R, e->R, sizeof(double) * ny * ny);
+    for (i = 0; i < n; i++) {
+        if (e->par_set[i]) e->t_x0[i] = e->par[i];
+        if (e->par_set[n + i]) {
+            e->t_Q[i * n + i] = e->par[n + i];
+            e->t_Qs[i * n + i] = sqrt(e->par[n + i]);
+        }
+        if (e->par_set[2 * n + i])
+            e->t_PL0[i * n + i] = e->sqrt_form ? sqrt(e->par[2 * n + i]) : e->par[2 * n + i];
+    }
+    for (i = 0; i < ny; i++)
+        if (e->par_set[3 * n + i]) e->t_R[i * ny + i] = e->par[3 * n + i];
+    return 0;
+}
+
+static int est_exit_init(Est *e) {
+    if (apply_parameters(e)) return EST_ERROR;
+    if (plant_exit_init(e)) {
+        est_log(e, EST_ERROR, "the plant's initialization failed");
+        return EST_ERROR;
+    }
+    e->initialized = 1;
+    memcpy(e->mean, e->t_x0, sizeof(double) * e->nx);
+    memcpy(e->PL, e->t_PL0, sizeof(double) * e->nx * e->nx);
+    publish_initial(e, e->t_x0, e->t_PL0);
+    e->j = 0;
+    return EST_OK;
+}
+
+/* ---- the filter ------------------------------------------------------------------ */
+
+/* sd of the outputs to first order, sqrt(diag(H P H^T)) with H = dh/dx at the posterior
+ * mean: by the plant's directional derivatives or central differences, as `fmukf run`. */
+static int output_sd(Est *e, int row) {
+    fe_model *m = &e->m;
+    const int n = e->nx, ny = e->ny, N = 2 * n + 1;
+    const double *x = e->means + (size_t)row * n, *P = e->covs + (size_t)row * n * n;
+    int i, j, k;
+    if (ny == 0) return FE_OK;
+    TRY(reals(m, 1, m->u_vr, m->nu, e->U + (size_t)row * e->nu, -1));
+    if (e->out_route == 0) {
+        TRY(set_time(m, e->tbuf[row]));
+        TRY(set_states(m, x, -1));
+        for (i = 0; i < n; i++) e->seed[i] = 0.0;
+        for (j = 0; j < n; j++) {
+            if (j) e->seed[j - 1] = 0.0;
+            e->seed[j] = 1.0;
+            TRY(directional(m, m->y_vr, ny, m->x_vr, n, e->seed, e->Yfd));
+            for (i = 0; i < ny; i++) e->H[i * n + j] = e->Yfd[i];
+        }
+    } else {
+        fd_steps(m, x, e->hfd);
+        fd_batch(n, x, e->hfd, e->Xfd);
+        TRY(output_batch(m, e->tbuf[row], e->Xfd, N, e->Yfd));
+        fd_jacobian(n, ny, e->Yfd, e->hfd, e->H);
+    }
+    for (i = 0; i < ny; i++) {
+        double v = 0.0;
+        for (j = 0; j < n; j++)
+            for (k = 0; k < n; k++) v += e->H[i * n + j] * P[j * n + k] * e->H[i * n + k];
+        e->sdy_out[i] = sqrt(v > 0.0 ? v : 0.0);
+    }
+    return FE_OK;
+}
+
+static void publish(Est *e, int row) {
+    int i, n = e->nx;
+    for (i = 0; i < n; i++) {
+        e->x_out[i] = e->means[(size_t)row * n + i];
+        double v = e->covs[(size_t)row * n * n + (size_t)i * n + i];
+        e->sd_out[i] = sqrt(v > 0.0 ? v : 0.0);
+    }
+    memcpy(e->y_out, e->outs + (size_t)row * e->ny, sizeof(double) * e->ny);
+    e->nis_out = e->nis[row];
+}
+
+static const char *fmi_name(const Est *e, int fn) {
+    static const char *names2[] = {"fmi2SetTime", "fmi2SetContinuousStates",
+                                   "fmi2GetDerivatives", "fmi2SetReal", "fmi2GetReal",
+                                   "fmi2GetDirectionalDerivative"};
+    static const char *names3[] = {"fmi3SetTime", "fmi3SetContinuousStates",
+                                   "fmi3GetContinuousStateDerivatives", "fmi3SetFloat64",
+                                   "fmi3GetFloat64", "fmi3GetDirectionalDerivative"};
+    if (fn < 0 || fn >= 6) return "?";
+    return e->plant_fmi == 3 ? names3[fn] : names2[fn];
+}
+
+static int failure(Est *e, double s) {
+    if (e->m.err_kind == FE_FMI)
+        est_log(e, EST_ERROR, "t = %.15g: the plant's %s returned status %d",
+                e->m.err_time, fmi_name(e, e->m.err_fn), e->m.err_status);
+    else if (e->m.err_kind == FE_NOMEM)
+        est_log(e, EST_ERROR, "t = %.15g: out of memory", s);
+    else
+        est_log(e, EST_ERROR, "t = %.15g: the covariance lost positive "
+                "definiteness or the state became non-finite", s);
+    return EST_ERROR;
+}
+
+/* One filter sample at time s; measured: use the measurement inputs (else none). */
+static int sample(Est *e, double s, int measured) {
+    int ny = e->ny, nu = e->nu, k0, done;
+    int row = e->j == 0 ? 0 : 1;
+    e->tbuf[row] = s;
+    memcpy(e->U + (size_t)row * nu, e->u_in, sizeof(double) * nu);
+    for (int i = 0; i < ny; i++) e->Y[(size_t)row * ny + i] = measured ? e->y_in[i] : NAN;
+    k0 = row;
+    done = fe_run(&e->m, e->kind, e->sqrt_form, k0, row + 1, e->tbuf, e->U, e->Y, e->Wm, e->Wc,
+                  e->gamma, e->t_Q, e->t_Qs, e->t_R, e->joseph, e->jac_route, e->out_route,
+                  e->mean, e->PL, e->means, e->covs, e->outs, e->innov, e->S, e->nis, e->dof,
+                  e->loglik, NULL, e->has_gate ? e->gate : NULL, e->gated, e->joint);
+    if (done != row + 1) return failure(e, s);
+    e->m.err_kind = FE_OK;
+    if (output_sd(e, row)) return failure(e, s);
+    publish(e, row);
+    if (row == 1) {   /* the sample done becomes row 0 */
+        e->tbuf[0] = e->tbuf[1];
+        memcpy(e->U, e->U + nu, sizeof(double) * nu);
+    }
+    e->j++;
+    return EST_OK;
+}
+
+/* Every filter sample in [t, t + h); the name of the host's call in messages. */
+static int est_do_step(Est *e, double t, double h, const char *call) {
+    const double tol = 1e-9 * e->period;
+    if (!e->initialized) {
+        est_log(e, EST_ERROR, "%s before the end of initialization", call);
+        return EST_ERROR;
+    }
+    for (;;) {
+        double s = e->t0 + (double)e->j * e->period;
+        int at_start = fabs(s - t) <= tol;
+        if (at_start) s = t;
+        if (s >= t + h - tol) break;
+        if (s < t - tol) {
+            est_log(e, EST_ERROR, "%s at t = %.15g skips the filter sample at %.15g "
+                    "(communication points must not jump over a sample)", call, t, s);
+            return EST_ERROR;
+        }
+        if (sample(e, s, at_start) != EST_OK) return EST_ERROR;
+    }
+    e->t_comm = t + h;
+    return EST_OK;
+}
+
+/* Time of the next filter sample. */
+static inline double est_next_sample(const Est *e) { return e->t0 + (double)e->j * e->period; }
+
+/* ---- variables: 0.. inputs u, then measurements, then x, sd, y estimates, y sd, nis,
+ * then the parameters init, Q, P0 per state and R per output ---- */
+
+static double *slot(Est *e, unsigned vr, int *writable) {
+    unsigned nu = e->nu, ny = e->ny, nx = e->nx;
+    *writable = 0;
+    if (vr < nu) { *writable = 1; return e->u_in + vr; }
+    vr -= nu;
+    if (vr < ny) { *writable = 1; return e->y_in + vr; }
+    vr -= ny;
+    if (vr < nx) return e->x_out + vr;
+    vr -= nx;
+    if (vr < nx) return e->sd_out + vr;
+    vr -= nx;
+    if (vr < ny) return e->y_out + vr;
+    vr -= ny;
+    if (vr < ny) return e->sdy_out + vr;
+    vr -= ny;
+    if (vr == 0) return &e->nis_out;
+    vr -= 1;
+    {   /* parameters: init, Q, P0 per state, R per output, where the spec exposes them */
+        const unsigned g = vr < 3 * nx ? vr / nx : 3;
+        const int on[] = {e->par_init, e->par_Q, e->par_P0, e->par_R};
+        if (vr < 3 * nx + ny && on[g]) {
+            *writable = e->initialized ? 0 : 2;
+            return e->par + vr;
+        }
+    }
+    vr -= 3 * nx + ny;
+    if (vr == 0) return &e->t_comm;   /* the independent variable (FMI 3 declares it) */
+    return NULL;
+}
+
+static int est_get(Est *e, const unsigned vr[], size_t n, double v[]) {
+    int w;
+    for (size_t i = 0; i < n; i++) {
+        double *p = slot(e, vr[i], &w);
+        if (!p) { est_log(e, EST_ERROR, "no variable %u", vr[i]); return EST_ERROR; }
+        v[i] = *p;
+    }
+    return EST_OK;
+}
+
+static int est_set(Est *e, const unsigned vr[], size_t n, const double v[]) {
+    int w;
+    for (size_t i = 0; i < n; i++) {
+        double *p = slot(e, vr[i], &w);
+        if (!p || !w) {
+            est_log(e, EST_ERROR, "variable %u cannot be set%s", vr[i],
+                    p ? " now (parameters: before the end of initialization)" : "");
+            return EST_ERROR;
+        }
+        *p = v[i];
+        if (w == 2) e->par_set[p - e->par] = 1;
+    }
+    return EST_OK;
+}
+
+/* ---- FMU state: the filter's estimate and its sample counter (the plant holds none
+ * between samples: the core sets its time and states before every call) ---- */
+
+typedef struct { long j; double t0, tbuf[2], t_comm, *U, *mean, *PL, *out; } Saved;
+
+static size_t out_len(const Est *e) { return 2 * (size_t)e->nx + 2 * (size_t)e->ny + 1; }
+
+static void save_to(const Est *e, Saved *s) {
+    size_t n = e->nx;
+    s->j = e->j; s->t0 = e->t0; s->tbuf[0] = e->tbuf[0]; s->tbuf[1] = e->tbuf[1];
+    s->t_comm = e->t_comm;
+    memcpy(s->U, e->U, sizeof(double) * 2 * e->nu);
+    memcpy(s->mean, e->mean, sizeof(double) * n);
+    memcpy(s->PL, e->PL, sizeof(double) * n * n);
+    memcpy(s->out, e->x_out, sizeof(double) * n);
+    memcpy(s->out + n, e->sd_out, sizeof(double) * n);
+    memcpy(s->out + 2 * n, e->y_out, sizeof(double) * e->ny);
+    memcpy(s->out + 2 * n + e->ny, e->sdy_out, sizeof(double) * e->ny);
+    s->out[2 * n + 2 * e->ny] = e->nis_out;
+}
+
+static void state_free(Saved *s) {
+    if (s) { free(s->U); free(s->mean); free(s->PL); free(s->out); free(s); }
+}
+
+/* The current state into *state (a new one when *state is NULL). */
+static int est_state_get(Est *e, void **state) {
+    Saved *s = *state;
+    if (!s) {
+        s = calloc(1, sizeof(Saved));
+        if (!s) return EST_ERROR;
+        s->U = calloc(2 * (size_t)e->nu + 1, sizeof(double));
+        s->mean = calloc(e->nx, sizeof(double));
+        s->PL = calloc((size_t)e->nx * e->nx, sizeof(double));
+        s->out = calloc(out_len(e), sizeof(double));
+        if (!s->U || !s->mean || !s->PL || !s->out) { state_free(s); return EST_ERROR; }
+    }
+    save_to(e, s);
+    *state = s;
+    return EST_OK;
+}
+
+static int est_state_set(Est *e, const void *state) {
+    const Saved *s = state;
+    size_t n = e->nx;
+    if (!s) { est_log(e, EST_ERROR, "no FMU state to set"); return EST_ERROR; }
+    e->j = s->j; e->t0 = s->t0; e->tbuf[0] = s->tbuf[0]; e->tbuf[1] = s->tbuf[1];
+    e->t_comm = s->t_comm;
+    memcpy(e->U, s->U, sizeof(double) * 2 * e->nu);
+    memcpy(e->mean, s->mean, sizeof(double) * n);
+    memcpy(e->PL, s->PL, sizeof(double) * n * n);
+    memcpy(e->x_out, s->out, sizeof(double) * n);
+    memcpy(e->sd_out, s->out + n, sizeof(double) * n);
+    memcpy(e->y_out, s->out + 2 * n, sizeof(double) * e->ny);
+    memcpy(e->sdy_out, s->out + 2 * n + e->ny, sizeof(double) * e->ny);
+    e->nis_out = s->out[2 * n + 2 * e->ny];
+    return EST_OK;
+}
+
+static void est_state_free(void **state) {
+    if (state) { state_free(*state); *state = NULL; }
+}
+
+/* Serialized: j, t0, tbuf[2], t_comm, U (2 nu), mean (nx), PL (nx^2), outputs, as doubles. */
+static size_t est_state_size(const Est *e) {
+    return sizeof(double) * (5 + 2 * (size_t)e->nu + e->nx + (size_t)e->nx * e->nx + out_len(e));
+}
+
+static int est_serialize(Est *e, const void *state, unsigned char data[], size_t size) {
+    const Saved *s = state;
+    const size_t need = est_state_size(e);
+    double *p, *d;
+    if (!s || size < need) {
+        est_log(e, EST_ERROR, "serializing the FMU state needs %zu bytes, got %zu", need, size);
+        return EST_ERROR;
+    }
+    p = malloc(need);
+    if (!p) return EST_ERROR;
+    p[0] = (double)s->j; p[1] = s->t0; p[2] = s->tbuf[0]; p[3] = s->tbuf[1]; p[4] = s->t_comm;
+    d = p + 5;
+    memcpy(d, s->U, sizeof(double) * 2 * e->nu); d += 2 * e->nu;
+    memcpy(d, s->mean, sizeof(double) * e->nx); d += e->nx;
+    memcpy(d, s->PL, sizeof(double) * e->nx * e->nx); d += (size_t)e->nx * e->nx;
+    memcpy(d, s->out, sizeof(double) * out_len(e));
+    memcpy(data, p, need);
+    free(p);
+    return EST_OK;
+}
+
+static int est_deserialize(Est *e, const unsigned char data[], size_t size, void **state) {
+    const size_t need = est_state_size(e);
+    double *p, *d;
+    Saved *s;
+    if (size < need) {
+        est_log(e, EST_ERROR, "a serialized FMU state of this estimator has %zu bytes, got %zu",
+                need, size);
+        return EST_ERROR;
+    }
+    p = malloc(need);
+    if (!p) return EST_ERROR;
+    memcpy(p, data, need);
+    *state = NULL;
+    if (est_state_get(e, state) != EST_OK) { free(p); return EST_ERROR; }
+    s = *state;
+    s->j = (long)p[0]; s->t0 = p[1]; s->tbuf[0] = p[2]; s->tbuf[1] = p[3]; s->t_comm = p[4];
+    d = p + 5;
+    memcpy(s->U, d, sizeof(double) * 2 * e->nu); d += 2 * e->nu;
+    memcpy(s->mean, d, sizeof(double) * e->nx); d += e->nx;
+    memcpy(s->PL, d, sizeof(double) * e->nx * e->nx); d += (size_t)e->nx * e->nx;
+    memcpy(s->out, d, sizeof(double) * out_len(e));
+    free(p);
+    return EST_OK;
+}
