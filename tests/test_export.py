@@ -367,6 +367,55 @@ def test_plain_c_host_reproduces_fmpy_bit_for_bit(work, tmp_path, c_host, fmi):
     assert np.array_equal(by_c, by_fmpy, equal_nan=True)
 
 
+FMIPP_MISSING = ("FMI++ (fmipp) is not installed: its PyPI sdist builds only with swig, Boost "
+                 "and SUNDIALS 3 (Debian has 6.4), or patched to build without SUNDIALS "
+                 "(docs/export.md, 'A second importer')")
+
+
+def test_second_importer_fmipp_agrees_with_fmukf_run_and_fmpy(work, tmp_path):
+    """FMI++'s Python interface, an importer independent of FMPy (its own C++ loader, name
+    look-ups and FMI 2 calls), steps the FMI 2 export over the same rows: ``fmukf run``'s
+    estimates to 1e-9, and FMPy's outputs bit for bit when FMPy is given FMI++'s clock."""
+    try:
+        import fmipp
+    except ImportError:
+        pytest.skip(FMIPP_MISSING)
+    spec = _spec(work, "ukf-sr", 2)
+    fmu = export_fmu(spec, work / "fmipp_ukf.fmu")
+    data = read_csv(work / "meas.csv")
+    n = data["time"].shape[0]
+    (tmp_path / "x").mkdir()
+    uri = fmipp.extractFMU(str(fmu), str(tmp_path / "x"))
+    slave = fmipp.FMUCoSimulationV2(uri, "fmipp_ukf", False, 1e-9)
+    assert slave.instantiate("estimator", 0.0, False, False) == 0   # fmi2OK
+    assert slave.initialize(0.0, False, 0.0) == 0
+    outputs = [v.name for v in read_model_description(str(fmu)).modelVariables
+               if v.causality == "output"]
+    by_fmipp = np.empty((n, len(outputs)))
+    for k in range(n):
+        slave.setRealValue("u", float(data["u"][k]))
+        slave.setRealValue("m_s", float(data["s"][k]))
+        slave.setRealValue("m_phi", float(data["phi"][k]))
+        assert slave.doStep(float(data["time"][k]), DT, True) == 0
+        by_fmipp[k] = [slave.getRealValue(name) for name in outputs]
+    # no slave.terminate(): FMI++ 2.1 frees the instance there and again when deleted
+    del slave
+    np.testing.assert_allclose(by_fmipp[::2], _reference(spec, data), rtol=1e-9, atol=1e-300)
+    # FMI++ passes its own clock to fmi2DoStep (the sum of the step sizes), not the caller's
+    drv = Driven(fmu)
+    try:
+        t, by_fmpy = 0.0, np.empty_like(by_fmipp)
+        for k in range(n):
+            drv.set([drv.vr["u"], drv.vr["m_s"], drv.vr["m_phi"]],
+                    [data["u"][k], data["s"][k], data["phi"][k]])
+            drv.do_step(t, DT)
+            t += DT
+            by_fmpy[k] = drv.get([drv.vr[name] for name in outputs])
+    finally:
+        drv.close()
+    assert np.array_equal(by_fmipp, by_fmpy, equal_nan=True)
+
+
 @FMI
 def test_numerical_failure_is_fmi_error_with_a_logged_reason(tmp_path, capfd, fmi):
     """RK4 at 1 ms on an eigenvalue of -1e5 blows up: doStep answers Error, the logger (FMI 2's
