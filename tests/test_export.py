@@ -249,6 +249,8 @@ def test_reset_returns_to_the_state_after_instantiate(work, fmi):
     drv = Driven(fmu)
     try:
         first = drv.run(data, rows)
+        if fmi == 3:   # the independent variable: the end of the last communication step
+            assert drv.get([drv.vr["time"]])[0] == pytest.approx(data["time"][-1] + DT)
         drv.slave.reset()
         drv.initialize()
         again = drv.run(data, rows)
@@ -652,3 +654,18 @@ def test_a_damaged_filter_cfg_fails_instantiate_with_a_message(work, capfd, fmi)
     with pytest.raises(Exception, match="Failed to instantiate"):
         Driven(work / f"no-Qs{fmi}.fmu")
     assert "item Qs is missing (needs 36 numbers)" in capfd.readouterr().out
+
+
+@FMI
+def test_a_wrong_instantiation_token_fails_instantiate_with_a_message(work, capfd, fmi):
+    fmu = export_fmu(_spec(work, "ekf", 1), work / f"token{fmi}.fmu", fmi_version=fmi)
+    md = read_model_description(str(fmu))
+    where = extract(str(fmu))
+    cls = FMU3Slave if fmi == 3 else FMU2Slave
+    slave = cls(guid="{00000000-0000-0000-0000-000000000000}", unzipDirectory=where,
+                modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        slave.instantiate()
+    shutil.rmtree(where, ignore_errors=True)
+    assert (f"instantiate: the token {{00000000-0000-0000-0000-000000000000}} is not this "
+            f"FMU's ({md.guid}, in its modelDescription.xml)") in capfd.readouterr().out

@@ -354,6 +354,7 @@ def export_fmu(spec_path: str | os.PathLike, output: str | os.PathLike,
             config = filter_config(spec, estimator, filt, plant_binary)
             guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL,
                                         f"{config}{identifier}{fmi_version}")) + "}"
+            config += f"token {guid}\n"   # the binary checks the host's copy against it
             xml = model_description(identifier, guid, estimator, spec, start, fmi_version)
         finally:
             close = getattr(estimator.model, "close", None)

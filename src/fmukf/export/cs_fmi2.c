@@ -26,7 +26,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
                               fmi2String resources, const fmi2CallbackFunctions *cb,
                               fmi2Boolean visible, fmi2Boolean logging) {
     Fmu2 *f = calloc(1, sizeof(Fmu2));
-    (void)guid; (void)visible;
+    (void)visible;
     if (!f) return NULL;
     f->cb = cb;
     snprintf(f->name, sizeof f->name, "%s", name ? name : "fmukf");
@@ -35,7 +35,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
         free(f);
         return NULL;
     }
-    f->e = est_new(f->name, resources, logging, host_log, f);
+    f->e = est_new(f->name, guid, resources, logging, host_log, f);
     if (!f->e) { free(f); return NULL; }
     return f;
 }

@@ -41,7 +41,7 @@ fmi3Instance fmi3InstantiateCoSimulation(
     const fmi3ValueReference required[], size_t n_required, fmi3InstanceEnvironment env,
     fmi3LogMessageCallback log_message, fmi3IntermediateUpdateCallback intermediate) {
     Fmu3 *f = calloc(1, sizeof(Fmu3));
-    (void)token; (void)visible; (void)early_return; (void)required; (void)intermediate;
+    (void)visible; (void)early_return; (void)required; (void)intermediate;
     if (!f) return NULL;
     f->env = env;
     f->log_message = log_message;
@@ -53,7 +53,7 @@ fmi3Instance fmi3InstantiateCoSimulation(
         free(f);
         return NULL;
     }
-    f->e = est_new(name, resources, logging, host_log, f);
+    f->e = est_new(name, token, resources, logging, host_log, f);
     if (!f->e) { free(f); return NULL; }
     return f;
 }

@@ -43,7 +43,7 @@ typedef struct {
     double *pr_val, *pi_val;
     int npr, npi, has_bounds, stages, par_init, par_Q, par_P0, par_R, plant_fmi;
     double *P0d;              /* diagonal of P0 */
-    char plant_id[512], plant_guid[512], plant_binary[1024];
+    char plant_id[512], plant_guid[512], plant_binary[1024], token[512];
     char got_key[64][16];     /* the keys read and how many numbers each held */
     int got_n[64], n_got;
     /* the spec's x0, Q, Q^(1/2), P0 (or its factor) and R with the parameters the host set */
@@ -135,8 +135,9 @@ static int read_config(Est *e, const char *path) {
     while (fgets(line, MAXLINE, f)) {
         if (sscanf(line, "%63s %n", key, &off) < 1 || key[0] == '#') continue;
         if (!strcmp(key, "plant_id")) { sscanf(line + off, "%511s", e->plant_id); continue; }
-        if (!strcmp(key, "plant_guid")) {   /* the rest of the line: a token may hold spaces */
-            sscanf(line + off, "%511[^\r\n]", e->plant_guid);
+        if (!strcmp(key, "plant_guid") || !strcmp(key, "token")) {
+            /* the rest of the line: a token may hold spaces */
+            sscanf(line + off, "%511[^\r\n]", key[0] == 't' ? e->token : e->plant_guid);
             continue;
         }
         if (!strcmp(key, "plant_binary")) { sscanf(line + off, "%1023s", e->plant_binary); continue; }
@@ -178,9 +179,9 @@ static int check_config(Est *e, const char *path) {
     };
     size_t i;
     int k;
-    if (!e->plant_id[0] || !e->plant_guid[0] || !e->plant_binary[0] || n < 1 || st < 1
-        || !(e->period > 0.0)) {
-        est_log(e, EST_ERROR, "%s: no plant, states, tableau or period", path);
+    if (!e->plant_id[0] || !e->plant_guid[0] || !e->plant_binary[0] || !e->token[0] || n < 1
+        || st < 1 || !(e->period > 0.0)) {
+        est_log(e, EST_ERROR, "%s: no plant, token, states, tableau or period", path);
         return 1;
     }
     for (i = 0; i < sizeof need / sizeof need[0]; i++) {
@@ -441,10 +442,11 @@ static void initial_values(Est *e) {
     e->t0 = e->t_comm = 0.0;
 }
 
-/* A new estimator from the resource folder (a path or a file URI); NULL after a logged
- * message when something is missing. */
-static Est *est_new(const char *name, const char *resources, int logging, est_log_fn *log,
-                    void *log_env) {
+/* A new estimator from the resource folder (a path or a file URI), for the host's copy of
+ * the model description's guid / instantiation token; NULL after a logged message when
+ * something is missing or the token is not this FMU's. */
+static Est *est_new(const char *name, const char *token, const char *resources, int logging,
+                    est_log_fn *log, void *log_env) {
     char root[4096], path[4400];
     Est *e = calloc(1, sizeof(Est));
     if (!e) return NULL;
@@ -455,10 +457,14 @@ static Est *est_new(const char *name, const char *resources, int logging, est_lo
     if (!resources) { est_log(e, EST_ERROR, "no resource location"); est_free(e); return NULL; }
     uri_path(resources, root, sizeof root);
     snprintf(path, sizeof path, "%s/filter.cfg", root);
-    if (read_config(e, path) || check_config(e, path) || plant_new(e, root)) {
+    if (read_config(e, path) || check_config(e, path)) { est_free(e); return NULL; }
+    if (!token || strcmp(token, e->token)) {
+        est_log(e, EST_ERROR, "instantiate: the token %s is not this FMU's (%s, in its "
+                "modelDescription.xml)", token ? token : "(none)", e->token);
         est_free(e);
         return NULL;
     }
+    if (plant_new(e, root)) { est_free(e); return NULL; }
     {
         int n = e->nx, ny = e->ny, nu = e->nu;
         e->U = calloc(2 * (size_t)nu + 1, sizeof(double));
