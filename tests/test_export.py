@@ -505,16 +505,11 @@ def test_runs_in_a_python_without_fmukf(work, tmp_path, fmi):
     assert np.array_equal(np.load(tmp_path / "out.npy"), here, equal_nan=True)
 
 
-def _slave(path, name):
-    md = read_model_description(str(path))
-    s = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
-                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-    return s, {v.name: v.valueReference for v in md.modelVariables}
-
-
-def test_closed_loop_of_three_fmus_moves_the_trolley_and_kills_the_sway(tmp_path):
+@FMI
+def test_closed_loop_of_three_fmus_moves_the_trolley_and_kills_the_sway(tmp_path, fmi):
     """FMPy steps the crane (its own Co-Simulation), the exported EKF and the LQR of
-    examples/crane_antisway.py as a host-side gain on the estimator's outputs only."""
+    examples/crane_antisway.py as a host-side gain on the estimator's outputs only; crane
+    and estimator both FMI 2 or both FMI 3."""
     import importlib.util
     from pathlib import Path
 
@@ -527,11 +522,11 @@ def test_closed_loop_of_three_fmus_moves_the_trolley_and_kills_the_sway(tmp_path
     ex = importlib.util.module_from_spec(loader)
     loader.loader.exec_module(ex)
     dt = ex.SAMPLE_TIME
-    shutil.copy(double_pendulum(), tmp_path / "crane.fmu")
+    shutil.copy(double_pendulum(fmi), tmp_path / "crane.fmu")
     spec = FilterSpec.from_fmu(tmp_path / "crane.fmu", algorithm="ekf", sample_time=dt)
     spec = spec.with_outputs(**{n: {"R": sd ** 2} for n, sd in ex.NOISE_SD.items()})
     spec.save(tmp_path / "ekf.toml")
-    estimator = export_fmu(tmp_path / "ekf.toml", tmp_path / "crane_ekf.fmu")
+    estimator = export_fmu(tmp_path / "ekf.toml", tmp_path / "crane_ekf.fmu", fmi_version=fmi)
     model = load_fmu_model(tmp_path / "crane.fmu", integrator="rk4", step=dt / 10,
                            parameters=dict(spec.parameters))
     names = model.state_names
@@ -548,36 +543,28 @@ def test_closed_loop_of_three_fmus_moves_the_trolley_and_kills_the_sway(tmp_path
     lengths = ex._link_lengths(spec)
 
     def run(gain, feedback):
-        plant, pvr = _slave(tmp_path / "crane.fmu", "plant")
-        est, evr = _slave(estimator, "estimator")
-        for s in (plant, est):
-            s.instantiate()
-            s.setupExperiment(startTime=0.0)
-            s.enterInitializationMode()
-        plant.setReal([pvr[n] for n in names], list(x_eq))   # at rest, hanging down
-        for s in (plant, est):
-            s.exitInitializationMode()
-        x_hat_refs = [evr["x_" + n.replace(".", "_")] for n in names]
+        plant = Driven(tmp_path / "crane.fmu", dict(zip(names, x_eq)))   # at rest, hanging down
+        est = Driven(estimator)
+        x_hat_refs = [est.vr["x_" + n.replace(".", "_")] for n in names]
         rng = np.random.default_rng(1)
-        x_hat = np.array(est.getReal(x_hat_refs))
+        x_hat = est.get(x_hat_refs)
         n = int(round(ex.DURATION / dt)) + 1
         sway, s_true = np.empty(n), np.empty(n)
         for k in range(n):
             t = k * dt
-            y = np.array(plant.getReal([pvr["s"], pvr["phi"]]))
+            y = plant.get([plant.vr["s"], plant.vr["phi"]])
             y += [ex.NOISE_SD["s"] * rng.standard_normal(), ex.NOISE_SD["phi"] * rng.standard_normal()]
             # the estimate of the previous sample: the host reads it after that doStep
             u = float(-(gain @ (x_hat - x_ref)[feedback])[0])
-            plant.setReal([pvr["u"]], [u])
-            est.setReal([evr["u"], evr["m_s"], evr["m_phi"]], [u, y[0], y[1]])
-            x = np.array(plant.getReal([pvr[n] for n in names]))
+            plant.set([plant.vr["u"]], [u])
+            est.set([est.vr["u"], est.vr["m_s"], est.vr["m_phi"]], [u, y[0], y[1]])
+            x = plant.get([plant.vr[n] for n in names])
             sway[k], s_true[k] = ex.load_offset(x, names, lengths), x[0]
-            est.doStep(t, dt)
-            plant.doStep(t, dt)
-            x_hat = np.array(est.getReal(x_hat_refs))
-        for s in (plant, est):
-            s.terminate()
-            s.freeInstance()
+            est.do_step(t, dt)
+            plant.do_step(t, dt)
+            x_hat = est.get(x_hat_refs)
+        plant.close()
+        est.close()
         return sway, s_true
 
     late = np.arange(int(round(ex.DURATION / dt)) + 1) * dt >= ex.SETTLE_TIME
