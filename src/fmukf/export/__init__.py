@@ -196,7 +196,7 @@ class _Variable:
     start: str | None
 
 
-def _variables(estimator, spec) -> tuple[list[_Variable], int]:
+def _variables(estimator, spec, fmi_version: int) -> tuple[list[_Variable], int]:
     """The exported FMU's variables, value references in the wrapper's layout
     (``estimator.c``, ``slot()``), and the value reference after them, that of FMI 3's
     independent variable ``time``."""
@@ -242,7 +242,7 @@ def _variables(estimator, spec) -> tuple[list[_Variable], int]:
                 var(_fmi_name(key + "_", n), "parameter", f"{text} {n}", repr(float(value(n))))
             else:   # a full matrix in the spec: not per-variable parameters
                 next_vr[0] += 1
-    if "time" in names:
+    if fmi_version == 3 and "time" in names:
         raise ExportError(f"a variable of {spec.fmu_path} maps to the FMI name 'time', which "
                           f"the exported FMU's independent variable holds")
     return out, next_vr[0]
@@ -251,7 +251,7 @@ def _variables(estimator, spec) -> tuple[list[_Variable], int]:
 def model_description(identifier: str, guid: str, estimator, spec, start: float,
                       fmi_version: int = 2) -> str:
     """``modelDescription.xml`` of the exported FMU (FMI 2.0 or 3.0 Co-Simulation)."""
-    variables, time_vr = _variables(estimator, spec)
+    variables, time_vr = _variables(estimator, spec, fmi_version)
     d = estimator.model.description
     text = f"{spec.algorithm} estimator of {d.model_name}, exported by fmukf"
 
