@@ -378,15 +378,7 @@ SETTLE_HELP = ("seconds skipped at the start for RMSE and consistency figures (d
 def cmd_export(args) -> int:
     from fmukf.export import export_fmu
 
-    from fmukf.spec import FilterSpec
-
     out = _output_file(args.output, [args.spec])
-    spec = FilterSpec.load(args.spec, check_fmu=False)
-    if spec.estimated:
-        raise SpecError(f"{args.spec}: [parameters] estimates {', '.join(spec.estimated_names)}; "
-                        f"the exported FMU's compiled filter carries no parameter estimation: "
-                        f"give them fixed values (name = value) to export, or run the spec "
-                        f"with fmukf run")
     path = export_fmu(args.spec, out, fmi_version=args.fmi_version)
     print(f"wrote {path}: FMI {args.fmi_version}.0 Co-Simulation estimator of {args.spec}")
     return 0
