@@ -14,8 +14,12 @@ and isolated:
 
 and prints the extra time of the isolated propagate as a fraction of the
 in-process UKF step (the project's bound: below 20 %), and the ratios of the whole
-steps. Last, the breadcrumb's cost, paid in process too: the FMI calls of one
-propagate times the time of one breadcrumb write. Each figure is the median of 5 repeats of 200 steps, the variants
+steps. Then the watchdog's cost (``call_timeout``, :mod:`fmukf.isolation.watchdog`):
+the round trip of an empty propagate (``t1 == t0``, no FMI call) with the default
+limit (the caller polls the pipe) and with ``call_timeout=0`` (a plain blocking
+read); the worker's side pays nothing per FMI call for it. Last, the breadcrumb's
+cost, paid in process too: the FMI calls of one propagate times the time of one
+breadcrumb write. Each figure is the median of 5 repeats of 200 steps, the variants
 interleaved so that a loaded machine affects them alike.
 """
 
@@ -46,6 +50,13 @@ def _ukf_step_time(model, times, u, y, x0) -> float:
     t = time.perf_counter()
     run_filter(f, times, u, y)
     return (time.perf_counter() - t) / K
+
+
+def _round_trip_time(model, x) -> float:
+    t = time.perf_counter()
+    for _ in range(20 * K):
+        model.propagate(x, [0.0], 1.0, 1.0)
+    return (time.perf_counter() - t) / (20 * K)
 
 
 def _estimator_step_time(estimator, data) -> float:
@@ -88,6 +99,14 @@ def main() -> None:
             results[key][1].append(b())
     remote.close()
     est_remote.model.close()
+    watched = load_fmu_model(fmu, integrator="rk4", step=STEP, isolate=True)
+    unwatched = load_fmu_model(fmu, integrator="rk4", step=STEP, isolate=True, call_timeout=0)
+    trips = ([], [])
+    for _ in range(REPEATS):
+        trips[0].append(_round_trip_time(unwatched, x0))
+        trips[1].append(_round_trip_time(watched, x0))
+    watched.close()
+    unwatched.close()
     med = {key: (statistics.median(a), statistics.median(b)) for key, (a, b) in results.items()}
     for key, (a, b) in med.items():
         print(f"{key:30s} {a * 1e6:8.1f} us in process, {b * 1e6:8.1f} us isolated "
@@ -96,6 +115,10 @@ def main() -> None:
     step = med["UKF step, filter on the model"][0]
     print(f"isolated propagate: +{extra * 1e6:.1f} us = {100 * extra / step:.1f} % of an "
           f"in-process UKF step")
+    plain, polled = (statistics.median(v) for v in trips)
+    print(f"round trip (empty propagate): {plain * 1e6:.1f} us without the watchdog, "
+          f"{polled * 1e6:.1f} us with it (+{(polled - plain) * 1e6:.2f} us = "
+          f"{100 * (polled - plain) / step:.1f} % of an in-process UKF step)")
     calls = local.n_fmu_calls
     local.propagate(X, u[0], 0.0, SAMPLE)
     calls = local.n_fmu_calls - calls

@@ -8,7 +8,8 @@ Every file is written atomically, so a failed command leaves no partial output.
 The commands that run FMU code (init, simulate, run, demo) run in a supervised
 worker process (:mod:`fmukf.isolation.command`): a crash of the FMU's native code
 becomes one line naming the FMU, the FMI function, the signal and the simulation
-time, with exit status 1. ``--no-isolate`` or ``FMUKF_ISOLATE=0`` run them in this
+time, with exit status 1; so does an FMI call that has not returned within
+``--call-timeout`` seconds. ``--no-isolate`` or ``FMUKF_ISOLATE=0`` run them in this
 process instead (``main(argv, isolate=False)`` from Python).
 """
 
@@ -56,6 +57,13 @@ def _positive(text: str) -> float:
     value = _finite(text)
     if value <= 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return value
+
+
+def _seconds_or_zero(text: str) -> float:
+    value = _finite(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
     return value
 
 
@@ -390,6 +398,12 @@ def build_parser() -> argparse.ArgumentParser:
                         help="run the FMU in this process, not in a supervised worker process "
                              "(also: environment FMUKF_ISOLATE=0); a crash of the FMU's code "
                              "then ends fmukf without a message")
+    common.add_argument("--call-timeout", type=_seconds_or_zero, metavar="S",
+                        default=argparse.SUPPRESS,
+                        help="stop the worker process when one FMI call has not returned "
+                             "within S seconds (an FMU stuck in an endless loop), with a "
+                             "message naming the call; 0: no limit (default 60, or the spec's "
+                             "[fmu] call_timeout)")
     parser = _Parser(prog="fmukf", parents=[common],
                      description="Kalman-type state estimation (EKF, SR-EKF, UKF, SR-UKF) "
                                  "for plant models packaged as FMUs.",
@@ -648,6 +662,9 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
         return run_command(_in_process, argv, prog=f"fmukf {words[0]}", fmu=fmu)
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "call_timeout", None) is not None:  # read by the supervisor's watchdog
+        from fmukf.isolation import breadcrumb
+        breadcrumb.current().set_limit(args.call_timeout, fixed=True)
     verbose = getattr(args, "verbose", False)
     if verbose:  # list every validation problem of a modelDescription, not the first few
         from fmukf.fmu import description

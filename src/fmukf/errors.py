@@ -95,3 +95,24 @@ class FMUCrashError(FMUError):
             where += " (before the simulation started)"
         super().__init__(f"{fmu} crashed with {signal_name}{where}; its worker process ended "
                          f"and the extracted files were removed")
+
+
+class FMUTimeoutError(FMUError):
+    """One FMI call of the FMU ran longer than the call limit, and its worker process was
+    stopped (``isolate=True``, the CLI).
+
+    Carries the FMU's file name, the FMI function, the simulation time (NaN before the
+    simulation started) and the limit in seconds; ``hint`` says how to change the limit.
+    """
+
+    def __init__(self, fmu: str, function: str, time: float, limit: float, hint: str = ""):
+        import math
+
+        self.fmu = fmu
+        self.function = function
+        self.time = time
+        self.limit = limit
+        when = f"at t = {time:.17g}" if math.isfinite(time) else "before the simulation started"
+        super().__init__(f"{fmu}: {function} did not return within {limit:g} s ({when}); its "
+                         f"worker process was stopped and the extracted files were removed"
+                         + (f"; {hint}" if hint else ""))

@@ -46,6 +46,7 @@ from fmukf.filters import (
     run_filter,
 )
 from fmukf.fmu import load_fmu_model
+from fmukf.isolation import breadcrumb
 from fmukf.isolation.process import in_worker
 from fmukf.io import check_time
 from fmukf.models.base import Model
@@ -85,7 +86,8 @@ def _load_model(spec: FilterSpec) -> Model:
                               step=integ.step, rtol=integ.rtol, atol=integ.atol,
                               parameters=dict(spec.parameters) or None,
                               inputs=list(spec.input_names), outputs=list(spec.output_names),
-                              isolate=spec.isolate and not in_worker())
+                              isolate=spec.isolate and not in_worker(),
+                              call_timeout=spec.call_timeout)
     except FmukfError as exc:
         where = f"{spec.source}: " if spec.source else ""
         raise type(exc)(f"{where}cannot load the spec's FMU {spec.fmu_path}: {exc}") from exc
@@ -466,8 +468,10 @@ class Estimator:
         true_cols = [n + TRUE_SUFFIX for n in self.state_names]
         if all(c in data for c in true_cols):
             truth = np.column_stack([_numeric(data[c], c, source)[rows] for c in true_cols])
+        stds = self._output_stds(result, U[rows])
+        breadcrumb.leave()  # FMU work done: what follows (writing, plotting) is not timed
         return EstimatorRun(result, self.state_names, self.output_names, rows, truth,
-                            self.spec.algorithm, self._output_stds(result, U[rows]))
+                            self.spec.algorithm, stds)
 
     def _segments(self, t: np.ndarray, source: str, allow_gaps: bool) -> list[int]:
         """Indices (into the used rows) where the filter starts: 0 and, with ``allow_gaps``,

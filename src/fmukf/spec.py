@@ -10,7 +10,9 @@ sample factor. Every name is an FMU variable name. On disk it is a TOML file::
 
     [fmu]          path (relative to the spec file), mode, isolate (true: run the FMU in a
                    worker process, so a crash of its code is an error, not the end of
-                   the caller; default false; the command line always isolates)
+                   the caller; default false; the command line always isolates),
+                   call_timeout (seconds one FMI call may run before the supervised
+                   worker is stopped; default 60, 0 = no limit)
     [filter]       algorithm, sample_time, sample_factor, [filter.options]
     [integrator]   method, step / rtol / atol
     [data]         time (the time column)
@@ -245,6 +247,7 @@ class FilterSpec:
     mode: str = "auto"
     time_column: str = "time"
     isolate: bool = False
+    call_timeout: float | None = None
     matrices: Mapping[str, tuple[tuple[float, ...], ...]] = field(default_factory=dict)
     """full ``Q`` / ``P0`` (rows and columns in :attr:`state_names` order) and ``R``
     (in :attr:`output_names` order); the diagonal equals the per-variable values"""
@@ -259,7 +262,7 @@ class FilterSpec:
         return (self.fmu_path.resolve(), self.states, self.outputs, self.inputs,
                 dict(self.parameters), self.algorithm, dict(self.options), self.sample_time,
                 self.sample_factor, self.integrator, self.mode, self.time_column, self.isolate,
-                dict(self.matrices))
+                self.call_timeout, dict(self.matrices))
 
     def __eq__(self, other) -> bool:
         """Same content; the FMU compared by its resolved path."""
@@ -566,7 +569,7 @@ _TOP_KEYS = ("fmu", "filter", "integrator", "data", "states", "outputs", "inputs
 MATRICES = {"Q": ("states", "state"), "P0": ("states", "state"), "R": ("outputs", "output")}
 """The full matrices a spec may give, and the table whose names index their rows."""
 _KEYS = {
-    ("fmu",): ("path", "mode", "isolate"),
+    ("fmu",): ("path", "mode", "isolate", "call_timeout"),
     ("filter",): ("algorithm", "sample_time", "sample_factor", "options"),
     ("integrator",): ("method", "step", "rtol", "atol"),
     ("data",): ("time",),
@@ -730,6 +733,7 @@ def _from_mapping(d: Mapping, loc: KeyLocator, *, base_dir: Path | None, source:
             atol=_number(integ, "atol", ("integrator",), loc, required=False)),
         mode=_string(fmu, "mode", ("fmu",), loc, required=False, default="auto"),
         isolate=_flag(fmu, "isolate", ("fmu",), loc),
+        call_timeout=_number(fmu, "call_timeout", ("fmu",), loc, required=False),
         time_column=_string(data, "time", ("data",), loc, required=False, default="time"),
         matrices=matrices, base_dir=base_dir, source=source, _document=document,
     )
@@ -815,6 +819,8 @@ def _validate(spec: FilterSpec, loc: KeyLocator) -> None:
     if not isinstance(spec.isolate, bool):
         raise SpecError(loc.at(("fmu", "isolate"), f"must be true or false, got "
                                                    f"{spec.isolate!r}"))
+    _positive(spec.call_timeout, ("fmu", "call_timeout"), loc,
+              "a number of seconds >= 0 (0: no limit)", allow_zero=True)
     if spec.algorithm not in ALGORITHMS:
         raise SpecError(loc.at(("filter", "algorithm"),
                                f"unknown algorithm {spec.algorithm!r}; valid algorithms: "
@@ -940,7 +946,7 @@ def _to_mapping(spec: FilterSpec, base_dir: Path | None) -> dict:
     integ = spec.integrator
     return {
         "fmu": {"path": _relative_fmu(spec, base_dir), "mode": spec.mode,
-                "isolate": True if spec.isolate else None},
+                "isolate": True if spec.isolate else None, "call_timeout": spec.call_timeout},
         "filter": {"algorithm": spec.algorithm, "sample_time": spec.sample_time,
                    "sample_factor": spec.sample_factor, "options": dict(spec.options)},
         "integrator": {"method": integ.method, "step": integ.step, "rtol": integ.rtol,

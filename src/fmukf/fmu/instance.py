@@ -282,6 +282,7 @@ class FmuInstance:
         finally:
             self._crumb.enter(self._crumb_fmu, f"{self._p}FreeInstance")
             self._f[f"{self._p}FreeInstance"](c)
+            self._crumb.leave()
 
     def __del__(self):
         try:

@@ -9,10 +9,19 @@ into a table in the same buffer once, when the code is first used. A supervising
 process that sees the worker die by a signal reads the last entry back with
 :meth:`Breadcrumb.read`.
 
+The code stays in place after the call returns (a second write per call would
+double the cost); where the process leaves FMU work for a while (an instance
+freed, a filter pass or a simulation finished, an isolated model's request
+answered) :meth:`Breadcrumb.leave` negates it: a negative code names the last
+call, which has returned. A supervisor's watchdog
+(:class:`~fmukf.isolation.watchdog.Watchdog`) thus knows that a positive code
+and time left unchanged for longer than :attr:`Breadcrumb.limit` seconds is one
+FMI call that does not return.
+
 Layout of the :data:`SIZE` bytes: int32 current code at offset 0, float64 time at
-offset 8, int32 number of table entries at 16, then :data:`SLOTS` slots of
-:data:`SLOT_BYTES` bytes from offset 64, each ``b"<fmu>\\0<function>"``. Code 0 is
-"no FMI call yet".
+offset 8, int32 number of table entries at 16, float64 call limit in seconds at
+24 (0: none), then :data:`SLOTS` slots of :data:`SLOT_BYTES` bytes from offset 64,
+each ``b"<fmu>\\0<function>"``. Code 0 is "no FMI call yet".
 
 In a process that nobody supervises the buffer is private (nobody reads it).
 """
@@ -26,6 +35,8 @@ SIZE = 16384
 SLOT_BYTES = 128
 _TABLE = 64
 SLOTS = (SIZE - _TABLE) // SLOT_BYTES
+#: seconds one FMI call may run in a supervised worker before the watchdog stops it
+DEFAULT_CALL_TIMEOUT = 60.0
 
 
 @dataclass(frozen=True)
@@ -41,7 +52,9 @@ class Breadcrumb:
     """The current FMI call of this process, in ``buffer`` (writable, :data:`SIZE` bytes).
 
     ``function[0] = code`` and ``time[0] = t`` are the two writes of the hot path;
-    :meth:`code` gives the code of ``(fmu, function)``.
+    :meth:`code` gives the code of ``(fmu, function)``. ``limit[0]`` is the call
+    limit the supervisor's watchdog applies (left as it is here: the supervisor
+    sets it before the worker starts, the worker may change it, :meth:`set_limit`).
     """
 
     def __init__(self, buffer=None):
@@ -52,6 +65,8 @@ class Breadcrumb:
         self.function = raw[0:4].cast("i")
         self.time = raw[8:16].cast("d")
         self._count = raw[16:20].cast("i")
+        self.limit = raw[24:32].cast("d")
+        self.limit_fixed = False
         self._codes: dict[tuple[str, str], int] = {}
         self.function[0] = 0
         self.time[0] = math.nan
@@ -81,9 +96,32 @@ class Breadcrumb:
         """Mark ``function`` of ``fmu`` as running (the slower, looked-up form of the mark)."""
         self.function[0] = self.code(fmu, function)
 
+    def leave(self) -> None:
+        """Mark the last FMI call as returned: this process leaves FMU work for a while
+        (the watchdog then does not time it; a crash report still names it)."""
+        self.function[0] = -abs(self.function[0])
+
+    def in_call(self) -> bool:
+        """Whether an FMI call was entered and no :meth:`leave` followed."""
+        return self.function[0] > 0
+
+    def snapshot(self) -> bytes:
+        """The current code and time as raw bytes (equal exactly when nothing changed, NaN
+        times included)."""
+        return bytes(self._raw[0:16])
+
+    def set_limit(self, seconds: float, *, fixed: bool = False) -> None:
+        """Let one FMI call run ``seconds`` (0: no limit) before the supervisor stops this
+        process. ``fixed`` (the command line's ``--call-timeout``) wins over later
+        requests without it (a spec's ``call_timeout``)."""
+        if self.limit_fixed and not fixed:
+            return
+        self.limit[0] = float(seconds)
+        self.limit_fixed = self.limit_fixed or fixed
+
     def read(self) -> LastCall | None:
         """The last FMI call entered, or None before the first."""
-        code = self.function[0]
+        code = abs(self.function[0])
         if not 0 < code <= SLOTS:
             return None
         start = _TABLE + (code - 1) * SLOT_BYTES
@@ -98,6 +136,11 @@ _current = Breadcrumb()
 def current() -> Breadcrumb:
     """The breadcrumb FMU instances of this process write to."""
     return _current
+
+
+def leave() -> None:
+    """:meth:`Breadcrumb.leave` on this process's breadcrumb."""
+    _current.leave()
 
 
 def install(buffer) -> Breadcrumb:

@@ -4,8 +4,10 @@ The worker runs the command body exactly as in-process (its own one-line errors,
 ``--verbose`` tracebacks, warnings, progress bar; stdout and stderr are the
 parent's), so isolation costs one process start per command and nothing per FMI
 call beyond the breadcrumb. The parent only waits: it forwards SIGINT / SIGTERM,
-removes the worker's extraction folder when it ends, and turns a death by a signal
-into one line on stderr.
+removes the worker's extraction folder when it ends, turns a death by a signal
+into one line on stderr, and stops a worker whose FMI call has not returned within
+the call limit (:mod:`fmukf.isolation.watchdog`; ``--call-timeout S``, a spec's
+``[fmu] call_timeout``, default :data:`~fmukf.isolation.breadcrumb.DEFAULT_CALL_TIMEOUT`).
 """
 
 from __future__ import annotations
@@ -15,14 +17,18 @@ import signal
 import sys
 import tempfile
 import threading
+import time
 from collections.abc import Callable, Sequence
 
 from fmukf.isolation import process, tempdirs
+from fmukf.isolation.watchdog import Watchdog
 
 #: exit status of a command whose worker crashed
 CRASH_STATUS = 1
 #: seconds an interrupted worker gets to stop before it is killed
 STOP_GRACE = 10.0
+#: how a command's call limit is changed, for the message of a stopped worker
+TIMEOUT_HINT = "allow longer calls with --call-timeout S or [fmu] call_timeout = S (0: no limit)"
 
 
 def _worker(crumb_buffer, temp_root: str, function: Callable[[list[str]], int],
@@ -37,16 +43,21 @@ def run_command(function: Callable[[list[str]], int], argv: Sequence[str], *, pr
 
     Returns its exit status; if it dies by a signal, prints ``"{prog}: error: <FMU>
     crashed with <SIGNAL> in <FMI function> at t = <time>; ..."`` and returns
-    :data:`CRASH_STATUS`. ``fmu`` names the FMU while no FMI call was made yet.
+    :data:`CRASH_STATUS`; if one FMI call runs over the call limit, kills the worker,
+    prints ``"{prog}: error: <FMU>: <FMI function> did not return within <limit> s
+    (at t = <time>); ..."`` and returns :data:`CRASH_STATUS`. ``fmu`` names the FMU
+    while no FMI call was made yet.
     """
     tempdirs.remove_stale_folders()
     buffer, crumb = process.new_breadcrumb()
     worker = process.context().Process(
         target=_worker, args=(buffer, tempfile.gettempdir(), function, list(argv)),
         name="fmukf-worker")
-    interrupted = []
+    interrupted, interrupted_at = [], []
 
     def forward(signum, frame):
+        if not interrupted:
+            interrupted_at.append(time.monotonic())
         interrupted.append(signum)
         if worker.pid is not None and worker.exitcode is None:
             try:
@@ -58,11 +69,19 @@ def run_command(function: Callable[[list[str]], int], argv: Sequence[str], *, pr
     if threading.current_thread() is not threading.main_thread():
         watched = []  # only the main thread may set handlers; signals then stay as they are
     previous = {s: signal.signal(s, forward) for s in watched}
+    watchdog = Watchdog(crumb)
+    hung = None
     try:
         worker.start()
-        worker.join()
-        if worker.exitcode is None:  # pragma: no cover - join returns only once it ended
-            worker.join(STOP_GRACE)
+        while worker.exitcode is None:
+            worker.join(watchdog.interval() or 1.0)  # no limit now: the worker may set one
+            if worker.exitcode is None and (hung := watchdog.check()) is not None:
+                limit = watchdog.limit
+                worker.kill()
+                worker.join()
+            elif interrupted and time.monotonic() - interrupted_at[0] > STOP_GRACE:
+                worker.kill()  # it does not react (stuck in the FMU's code)
+                worker.join()
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
@@ -71,6 +90,10 @@ def run_command(function: Callable[[list[str]], int], argv: Sequence[str], *, pr
             worker.join()
         process.reap(worker)
     code = worker.exitcode
+    if hung is not None:
+        print(f"{prog}: error: {process.timeout_error(hung, limit, TIMEOUT_HINT)}",
+              file=sys.stderr)
+        return CRASH_STATUS
     if interrupted and (code is None or code < 0 or code == 128 + interrupted[0]):
         # stopped by the user: no crash message; the worker printed "interrupted" unless
         # the signal ended it before it could

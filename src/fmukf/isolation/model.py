@@ -11,7 +11,11 @@ in-process model, so the numbers are the same bit for bit.
 
 If the FMU's code crashes the worker, the call raises
 :class:`~fmukf.errors.FMUCrashError` naming the FMU, the FMI function, the
-signal and the simulation time; the worker's extracted files are removed and
+signal and the simulation time; if one FMI call does not return within
+``call_timeout`` seconds (:mod:`fmukf.isolation.watchdog`; waiting for an answer
+then polls the pipe, one ``poll`` per round trip), the worker is killed and the
+call raises :class:`~fmukf.errors.FMUTimeoutError` naming the FMU, the function,
+the time and the limit. Either way the worker's extracted files are removed and
 every later call raises the same error. Other errors of the worker are raised
 in the caller with their own type and message.
 """
@@ -22,6 +26,7 @@ import atexit
 import importlib
 import math
 import os
+import select
 import signal
 import tempfile
 import traceback
@@ -31,11 +36,15 @@ from pathlib import Path
 import numpy as np
 
 from fmukf.errors import FMUCrashError, FMUError, FmukfError
-from fmukf.isolation import process
+from fmukf.isolation import breadcrumb, process
+from fmukf.isolation.watchdog import Watchdog
 from fmukf.models.base import Model
 
 #: smallest batch (rows) the shared buffers hold
 MIN_ROWS = 64
+#: how the call limit of an isolated model is changed, for the message of a stopped worker
+TIMEOUT_HINT = ("allow longer calls with load_fmu_model(..., call_timeout=S) or [fmu] "
+                "call_timeout = S (0: no limit)")
 
 _live: "weakref.WeakSet[IsolatedModel]" = weakref.WeakSet()
 
@@ -80,8 +89,10 @@ def _serve(conn, crumb_buffer, temp_root: str, p_buffer, x_buffer, y_buffer, pat
     from fmukf.models.fmu_factory import load_fmu_model
 
     fd = conn.fileno()
+    crumb = breadcrumb.current()
 
     def reply(status, value) -> None:
+        crumb.leave()  # waiting for the next request is not an FMI call
         os.write(fd, b"m")
         conn.send((status, value))
 
@@ -113,6 +124,7 @@ def _serve(conn, crumb_buffer, temp_root: str, p_buffer, x_buffer, y_buffer, pat
                 out = model.propagate(Xb, u, P[1], P[2]) if op == b"p" else \
                     model.output(Xb, u, P[1])
                 Y[:out.size] = out.reshape(-1)
+                crumb.leave()
                 os.write(fd, b"k")
                 continue
             request = conn.recv()
@@ -160,14 +172,22 @@ def _rebuild_error(module: str, qualname: str, message: str, attrs: dict, text: 
 
 class IsolatedModel(Model):
     """The model of FMU ``path`` (``load_fmu_model`` options in ``options``), run in a
-    worker process; see the module docstring."""
+    worker process; see the module docstring. ``call_timeout``: seconds one FMI call
+    may run before the worker is stopped (0: no limit)."""
 
-    def __init__(self, path: str | Path, **options):
+    def __init__(self, path: str | Path, call_timeout: float = breadcrumb.DEFAULT_CALL_TIMEOUT,
+                 **options):
         self.path = Path(path)
         ctx = process.context()
-        self._crumb_buffer, self._crumb = process.new_breadcrumb()
+        self.call_timeout = process.check_call_timeout(call_timeout)
+        self._crumb_buffer, self._crumb = process.new_breadcrumb(self.call_timeout)
+        self._watchdog = Watchdog(self._crumb)
         self._conn, child = ctx.Pipe()
         self._fd = self._conn.fileno()
+        self._poll = None
+        if self.call_timeout > 0:
+            self._poll = select.poll()
+            self._poll.register(self._fd, select.POLLIN)
         self._crashed: FmukfError | None = None
         # the shared buffers are sized before the worker tells the sizes: from the FMU's
         # description (read here, cheap)
@@ -217,9 +237,24 @@ class IsolatedModel(Model):
         return self._worker.pid if self._worker.exitcode is None else None
 
     # ---- the round trip ---------------------------------------------------------------
+    def _wait(self) -> None:
+        """Until the worker's answer can be read; kill the worker and raise
+        :class:`~fmukf.errors.FMUTimeoutError` when one of its FMI calls hangs."""
+        ms = 1000 * self._watchdog.interval()
+        while not self._poll.poll(ms):
+            hung = self._watchdog.check()
+            if hung is not None and self._worker.exitcode is None:
+                self._worker.kill()
+                self._worker.join()
+                process.reap(self._worker)
+                self._crashed = process.timeout_error(hung, self.call_timeout, TIMEOUT_HINT)
+                raise self._crashed
+
     def _answer(self):
         """Wait for the worker's answer: None (result in shared memory) or its value."""
         try:
+            if self._poll is not None:
+                self._wait()
             token = os.read(self._fd, 1)
             if token == b"k":
                 return None

@@ -4,18 +4,21 @@ Workers are started with :mod:`multiprocessing`'s ``spawn`` method (a fresh
 interpreter: nothing of the parent's FMU libraries or threads is inherited) and
 get a breadcrumb buffer (:mod:`fmukf.isolation.breadcrumb`) shared with the
 parent. When a worker dies by a signal, :func:`crash_error` turns the signal and
-the breadcrumb into an :class:`~fmukf.errors.FMUCrashError`, and
-:func:`reap` removes the worker's extraction folder.
+the breadcrumb into an :class:`~fmukf.errors.FMUCrashError`; when the watchdog
+(:mod:`fmukf.isolation.watchdog`) stops a worker whose FMI call hangs,
+:func:`timeout_error` names the call; :func:`reap` removes the worker's
+extraction folder.
 """
 
 from __future__ import annotations
 
+import math
 import multiprocessing
 import signal
 import sys
 import tempfile
 
-from fmukf.errors import FMUCrashError
+from fmukf.errors import FMUCrashError, FMUTimeoutError
 from fmukf.isolation import breadcrumb, tempdirs
 
 
@@ -24,10 +27,28 @@ def context():
     return multiprocessing.get_context("spawn")
 
 
-def new_breadcrumb():
-    """``(shared buffer for the worker, Breadcrumb reading it here)``."""
+def new_breadcrumb(call_timeout: float = breadcrumb.DEFAULT_CALL_TIMEOUT):
+    """``(shared buffer for the worker, Breadcrumb reading it here)``, with the call limit
+    ``call_timeout`` seconds (0: none) for the supervisor's watchdog."""
     buffer = context().RawArray("b", breadcrumb.SIZE)
-    return buffer, breadcrumb.Breadcrumb(buffer)
+    crumb = breadcrumb.Breadcrumb(buffer)
+    crumb.set_limit(call_timeout)
+    return buffer, crumb
+
+
+def check_call_timeout(value, what: str = "call_timeout") -> float:
+    """``value`` as a call limit in seconds (a finite number >= 0; 0: no limit), or a
+    ``ValueError`` naming ``what``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) \
+            or not math.isfinite(value) or value < 0:
+        raise ValueError(f"{what} must be a number of seconds >= 0 (0: no limit), "
+                         f"got {value!r}")
+    return float(value)
+
+
+def timeout_error(last: breadcrumb.LastCall, limit: float, hint: str) -> FMUTimeoutError:
+    """The error for a worker stopped because the FMI call ``last`` ran over ``limit``."""
+    return FMUTimeoutError(last.fmu, last.function, last.time, limit, hint)
 
 
 def signal_name(signum: int) -> str:

@@ -18,7 +18,8 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
                    step: float | None = None, rtol: float | None = None,
                    atol: float | None = None, parameters: Mapping[str, object] | None = None,
                    inputs: Sequence[str] | None = None,
-                   outputs: Sequence[str] | None = None, isolate: bool = False) -> Model:
+                   outputs: Sequence[str] | None = None, isolate: bool = False,
+                   call_timeout: float | None = None) -> Model:
     """Load the FMU at ``path`` (or the one an :class:`FmuDescription` describes) as a
     discrete-time plant.
 
@@ -34,9 +35,20 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
     (:class:`~fmukf.isolation.model.IsolatedModel`, same contract and numbers): a
     crash of the FMU's code then raises :class:`~fmukf.errors.FMUCrashError` here
     instead of ending this process. ``integrator`` must then be a name.
+    ``call_timeout``: seconds one FMI call may run before the supervisor stops the
+    worker (:class:`~fmukf.errors.FMUTimeoutError`; default 60, 0: no limit). It
+    applies where a supervisor watches: with ``isolate=True``, and inside the command
+    line's worker (where it is the spec's ``[fmu] call_timeout``; ``--call-timeout``
+    wins); a model loaded in this process without isolation has nobody to stop it.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
+    if call_timeout is not None:
+        from fmukf.isolation import breadcrumb, process
+
+        call_timeout = process.check_call_timeout(call_timeout)
+        if not isolate and process.in_worker():
+            breadcrumb.current().set_limit(call_timeout)
     if isolate:
         import sys
 
@@ -49,8 +61,11 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
         if integrator is not None and not isinstance(integrator, str):
             raise ValueError("isolate=True needs the integrator by name (it is made in the "
                              f"worker process), got {integrator!r}")
+        from fmukf.isolation.breadcrumb import DEFAULT_CALL_TIMEOUT
+
         return IsolatedModel(path.path if isinstance(path, FmuDescription) else path,
-                             mode=mode, integrator=integrator, step=step, rtol=rtol, atol=atol,
+                             call_timeout=DEFAULT_CALL_TIMEOUT if call_timeout is None
+                             else call_timeout, mode=mode, integrator=integrator, step=step, rtol=rtol, atol=atol,
                              parameters=None if parameters is None else dict(parameters),
                              inputs=None if inputs is None else list(inputs),
                              outputs=None if outputs is None else list(outputs))
