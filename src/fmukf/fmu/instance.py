@@ -102,6 +102,10 @@ class FmuInstance:
 
     Attributes ``time`` (last time set or reached), ``member`` (batch member being
     evaluated, for error messages) and ``n_calls`` (FMI calls made) are public.
+    After :meth:`free` every FMI call raises :class:`~fmukf.errors.FMUError` ("... is
+    closed") instead of reaching the freed instance: :meth:`free` swaps the bound C
+    functions (the instance's and those of its :class:`RealAccess` objects) for one
+    that raises, so the calls cost nothing more while the instance lives.
     """
 
     def __init__(self, description: FmuDescription, archive: FmuArchive, interface: Interface,
@@ -128,6 +132,7 @@ class FmuInstance:
         self._archive = archive  # keeps the extracted files alive as long as the instance
         self._component = None
         self._initialized = False
+        self._accessors: weakref.WeakSet[RealAccess] = weakref.WeakSet()
         self._fmpy = self._load(d, archive.directory, identifier, library, instance_name)
         self._f = self._fmpy._functions
         p = "fmi3" if self.fmi3 else "fmi2"
@@ -275,14 +280,39 @@ class FmuInstance:
         if self._component is None:
             return
         c, self._component = self._component, None
+        functions = self._f
         try:
             if self._initialized:  # Terminate is only allowed once initialization is done
                 self._crumb.enter(self._crumb_fmu, f"{self._p}Terminate")
-                self._f[f"{self._p}Terminate"](c)
+                functions[f"{self._p}Terminate"](c)
         finally:
             self._crumb.enter(self._crumb_fmu, f"{self._p}FreeInstance")
-            self._f[f"{self._p}FreeInstance"](c)
+            functions[f"{self._p}FreeInstance"](c)
             self._crumb.leave()
+            self._refuse_calls()
+
+    def closed_error(self) -> FMUError:
+        """The error of a call on this instance after :meth:`free`."""
+        return FMUError(f"{self.description.path.name} is closed (its FMU instance was freed); "
+                        f"load the model again to use it")
+
+    def _refuse_calls(self) -> None:
+        """From now on, every FMI call of this instance raises :meth:`closed_error`."""
+        def refuse(*args, **kwargs):
+            raise self.closed_error()
+
+        class Refused(dict):
+            def __missing__(_, name):
+                raise self.closed_error()
+
+        self._f = Refused()
+        for name in ("_set_states_fn", "_get_states_fn", "_get_der_fn", "_get_z_fn",
+                     "_set_time_fn", "_set_states_raw", "_get_der_raw", "_set_real_fn",
+                     "_get_real_fn"):
+            if hasattr(self, name):
+                setattr(self, name, refuse)
+        for access in list(self._accessors):
+            access.get = access.set = refuse
 
     def __del__(self):
         try:
@@ -378,7 +408,11 @@ class FmuInstance:
     # ---- values by value reference ------------------------------------------------------
     def make_real_access(self, refs: Sequence[int]) -> "RealAccess":
         """A preallocated accessor for a fixed list of real value references."""
-        return RealAccess(self, refs)
+        if self._component is None:
+            raise self.closed_error()
+        access = RealAccess(self, refs)
+        self._accessors.add(access)
+        return access
 
     def get_reals(self, refs: Sequence[int]) -> np.ndarray:
         return self.make_real_access(refs).get()

@@ -4,7 +4,9 @@ Both open the FMU the same way: check it has continuous states, choose the
 inputs and outputs by name, check the parameter overrides, extract it once,
 instantiate it, set the overrides, and run initialization. Both read the
 states' nominals and bounds from the description and free the instance, its
-saved FMU states and its extracted files on :meth:`FmuPlant.close`.
+saved FMU states and its extracted files on :meth:`FmuPlant.close`; a model used
+after that raises :class:`~fmukf.errors.FMUError` ("... is closed"), never a
+native call on the freed instance.
 """
 
 from __future__ import annotations
@@ -19,6 +21,21 @@ from fmukf.fmu.description import FmuDescription
 from fmukf.fmu.instance import FmuInstance
 from fmukf.fmu.selection import check_parameters, select_variables
 from fmukf.models.base import Model
+
+
+class _ClosedInstance:
+    """What a closed plant holds instead of its instance: any use raises the freed
+    instance's "is closed" error; ``n_calls`` stays readable. (A new object, so that
+    the compiled core, bound to the old instance, sees it is gone.)"""
+
+    def __init__(self, inst: FmuInstance):
+        self.__dict__.update(_error=inst.closed_error, n_calls=inst.n_calls)
+
+    def __getattr__(self, name):
+        raise self._error()
+
+    def __setattr__(self, name, value):
+        raise self._error()
 
 
 class FmuPlant(Model):
@@ -95,10 +112,10 @@ class FmuPlant(Model):
     def close(self) -> None:
         """Free the saved FMU states, the instance and the extracted files (idempotent)."""
         inst = self._inst
-        if inst is not None:
+        if isinstance(inst, FmuInstance):
             self._free_saved_states(inst)
             inst.free()
-            self._inst = None
+            self._inst = _ClosedInstance(inst)
         if self._archive is not None:
             self._archive.close()
 
