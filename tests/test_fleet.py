@@ -132,11 +132,19 @@ def _kill_a_busy_worker(client, killed: list) -> None:
         time.sleep(0.02)
 
 
-def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_path, capsys):
+def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_path, capsys,
+                                                                    monkeypatch):
     from distributed import Client, LocalCluster
+
+    import fmukf.io
 
     names = sorted(p.stem for p in (fleet / "data").glob("*.csv"))
     out = tmp_path / "out"
+    # files this (the client's) process writes; the workers are processes of their own
+    written_here: list[Path] = []
+    write_csv_here = fmukf.io.write_csv
+    monkeypatch.setattr(fmukf.io, "write_csv", lambda path, columns: (
+        written_here.append(Path(path)), write_csv_here(path, columns))[1])
     with LocalCluster(n_workers=2, threads_per_worker=1, dashboard_address=":0") as cluster, \
             Client(cluster) as client:
         killed: list = []
@@ -147,6 +155,11 @@ def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_p
         assert killed, "no worker was busy"
         assert result.failed == 0 and result.ran == len(names)
         _same_as_serial(fleet, out, names)
+        # the workers see the client's disk: they wrote every estimates file, the client
+        # only the summary; the run's marker file is gone
+        assert not [p for p in written_here if p.parent.name == "estimates"]
+        assert sorted(p.name for p in out.iterdir()) == ["estimates", "summary.csv",
+                                                         "summary.parquet"]
         # the killed worker's datasets were done by another one (but for one it may have
         # finished in the instant before the kill)
         pid, keys = killed[0]
@@ -161,8 +174,10 @@ def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_p
                                 start_new_session=True, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 60
+        # the worker writes a file before the client records it: two files mean the first
+        # is (almost surely) recorded; either way the summary must name exactly what is left
         while proc.poll() is None and time.monotonic() < deadline \
-                and not list((stopped / "estimates").glob("*.csv")):
+                and len(list((stopped / "estimates").glob("*.csv"))) < 2:
             time.sleep(0.01)
         os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=60)
@@ -194,9 +209,15 @@ def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_p
         units = run_fleet(fleet / "ukf.toml", [tmp_path / "fleet.pq"], tmp_path / "units",
                           client=client, echo=str)
         # smoothing on the workers: the same columns as Estimator.run(smooth=True) here
+        # ... where the workers do not see the client's disk (no marker file), the client
+        # writes the estimates
         two = [fleet / "data" / f"{name}.csv" for name in names[:2]]
-        smoothed = run_fleet(fleet / "ukf.toml", two, tmp_path / "smoothed", client=client,
-                             echo=str, smooth=True)
+        with monkeypatch.context() as m:
+            m.setattr(Path, "touch", lambda self, *args, **kwargs: None)
+            smoothed = run_fleet(fleet / "ukf.toml", two, tmp_path / "smoothed", client=client,
+                                 echo=str, smooth=True)
+        assert sorted(p for p in written_here if p.parent.name == "estimates") == \
+            [tmp_path / "smoothed" / "estimates" / p.name for p in two]
     assert smoothed.failed == 0
     from fmukf.estimator import Estimator
 

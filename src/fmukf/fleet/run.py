@@ -2,8 +2,12 @@
 
 One Dask task per dataset (:func:`fmukf.fleet.task.estimate`). The client keeps at
 most a few tasks per worker thread in flight (thousands of datasets are read one at
-a time), writes each dataset's estimates into ``OUT_DIR/estimates/`` atomically as
-its result arrives, and rewrites ``OUT_DIR/summary.csv`` / ``summary.parquet``
+a time). Each dataset's estimates go into ``OUT_DIR/estimates/`` atomically: written
+by the worker where it sees ``OUT_DIR`` (a marker file the client makes for the run:
+a local cluster, a shared disk), so only the summary figures travel back; else by the
+client as the result arrives. An interrupted run removes the estimates of datasets
+whose result it did not record, and leftover temporary files of killed workers, once
+the cluster is down. The client rewrites ``OUT_DIR/summary.csv`` / ``summary.parquet``
 (:mod:`fmukf.fleet.summary`) at most every :data:`SUMMARY_INTERVAL` seconds and at
 the end, so an interrupted run keeps what it finished. A task whose worker died
 ``retries + 1`` times (a native crash of the FMU, a kill, memory) is recorded as
@@ -40,6 +44,8 @@ IN_FLIGHT_PER_THREAD = 2
 FAILED_STATUS_BASE = 10
 """Exit status of a fleet run with failed datasets: this plus their number (at most 100)."""
 MAX_FAILED_STATUS = 100
+MARKER_PREFIX = ".fmukf-run-"
+"""Name of the file in OUT_DIR that tells workers they see the client's disk (one per run)."""
 
 
 @dataclass
@@ -167,11 +173,15 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
     todo = [d for d in datasets if d.name not in kept]
     estimates_dir.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict] = dict(kept)
+    marker = out.resolve() / f"{MARKER_PREFIX}{uuid.uuid4().hex}"
+    in_flight: dict[str, Dataset] = {}
+    destination = estimates_dir.resolve()
 
     def jobs():
         for d in todo:
             yield d, Job(d.name, d.source, d.payload(), d.path.name, spec_text,
-                         str(spec_path), spec_key, fmu_name, settle_time, allow_gaps, smooth)
+                         str(spec_path), spec_key, fmu_name, settle_time, allow_gaps, smooth,
+                         output=str(destination / d.output_name), marker=str(marker))
 
     def summary_rows() -> list[dict]:
         ordered = [rows[d.name] for d in datasets if d.name in rows]
@@ -182,14 +192,18 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
     try:
         if todo:
             with contextlib.ExitStack() as stack:
+                stack.callback(_remove_unrecorded, destination, todo, in_flight)
                 if client is None:
                     client = stack.enter_context(
                         fleet_client(workers=workers, scheduler=scheduler, retries=retries))
+                marker.touch()
+                stack.callback(marker.unlink, missing_ok=True)  # first: no worker writes after
                 failed, interrupted = _estimate_all(
                     client, jobs(), len(todo), rows, estimates_dir,
                     FmuShipment(spec_key, fmu_name, fmu), run_key, summary_rows, out,
                     retries=retries if scheduler is None else None, progress=progress,
-                    echo=echo, skipped=len(kept), where=scheduler or "a local cluster")
+                    echo=echo, skipped=len(kept), where=scheduler or "a local cluster",
+                    in_flight=in_flight)
     finally:
         fleet_summary.write_summary(out, summary_rows())
     return FleetResult(summary_rows(), ran=len(todo), skipped=len(kept), failed=failed,
@@ -199,9 +213,10 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
 def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
                   shipment: FmuShipment, run_key: str, summary_rows, out: Path, *,
                   retries: int | None, progress: bool, echo, skipped: int,
-                  where: str) -> tuple[int, bool]:
-    """Submit the ``jobs`` a window at a time, write each result as it arrives; return
-    ``(failed, interrupted)``."""
+                  where: str, in_flight: dict) -> tuple[int, bool]:
+    """Submit the ``jobs`` a window at a time, record (and where the worker did not, write)
+    each result as it arrives; return ``(failed, interrupted)``. ``in_flight`` holds the
+    datasets submitted and not recorded, by task key."""
     from distributed import as_completed
 
     from fmukf.io import write_csv
@@ -216,7 +231,7 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
     client.register_plugin(shipment, name=shipment.plugin_name)
     pending = iter(jobs)
     futures = as_completed()
-    datasets = {}
+    datasets = in_flight
 
     def submit() -> bool:
         item = next(pending, None)
@@ -237,7 +252,7 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
     last_write = time.monotonic()
     try:
         for future in futures:
-            dataset = datasets.pop(future.key)
+            dataset = datasets[future.key]
             try:
                 outcome = future.result()
             except Exception as exc:  # noqa: BLE001 - the worker died, or the task broke
@@ -246,10 +261,12 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
             with _sigint_deferred():   # a finished dataset: its file and its row, or neither
                 path = None
                 if outcome.status == "ok":
-                    path = write_csv(estimates_dir / dataset.output_name, outcome.table)
+                    path = Path(outcome.written) if outcome.written else \
+                        write_csv(estimates_dir / dataset.output_name, outcome.table)
                 else:
                     failed += 1
                 rows[dataset.name] = _row(dataset, outcome, path, run_key)
+                del datasets[future.key]
             submit()
             bar.update(outcome, futures.count())
             if time.monotonic() - last_write > SUMMARY_INTERVAL:
@@ -264,6 +281,24 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
         except Exception:  # noqa: BLE001 - a scheduler gone by now holds nothing
             pass
     return failed, False
+
+
+def _remove_unrecorded(destination: Path, todo: Sequence[Dataset], in_flight: dict) -> None:
+    """After the run (the cluster down): remove the estimates of the datasets still
+    ``in_flight`` (submitted, no summary row: a worker may have written them before the
+    client was interrupted) and the temporary files a killed worker left mid-write
+    (``.<file name>.<random>.tmp``, :func:`fmukf.io.atomic_open`) for datasets of ``todo``."""
+    names = {d.output_name for d in todo}
+    for d in in_flight.values():
+        (destination / d.output_name).unlink(missing_ok=True)
+    try:
+        entries = list(destination.iterdir())
+    except OSError:
+        return
+    for path in entries:
+        n = path.name
+        if n.startswith(".") and n.endswith(".tmp") and n[1:-4].rsplit(".", 1)[0] in names:
+            path.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager

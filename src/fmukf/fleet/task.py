@@ -4,8 +4,13 @@ The task carries the spec's TOML text and the dataset (file bytes or columns); t
 FMU's bytes reach every worker once, in a worker plugin (:class:`FmuShipment`), so
 the workers need no disk shared with the client. Each worker thread keeps its
 :class:`Estimator` (the loaded FMU and its integrator) across tasks, keyed by the hash
-of the spec and the FMU, so a fleet of thousands of datasets loads the FMU once per worker. A dataset's
-failure (bad data, FMU error, covariance breakdown) becomes a failed
+of the spec and the FMU, so a fleet of thousands of datasets loads the FMU once per worker. A
+worker that sees the client's output folder (its marker file, :attr:`Job.marker`: the same
+machine, or a shared disk) writes the dataset's estimates file itself, atomically
+(:func:`fmukf.io.write_csv`: a temporary file in the destination folder moved into place
+with :func:`os.replace`), and returns only the summary figures; elsewhere the table goes
+back to the client, which writes it. A dataset's
+failure (bad data, FMU error, covariance breakdown, a failed write) becomes a failed
 :class:`Outcome` with a one-line message; the worker goes on with the next task.
 """
 
@@ -72,6 +77,11 @@ class Job:
     settle_time: float | None = None
     allow_gaps: bool = False
     smooth: bool = False
+    output: str | None = None
+    """Where the estimates file goes (absolute, on the client's disk)."""
+    marker: str | None = None
+    """A file the client made for this run next to :attr:`output`'s folder: a worker that
+    sees it writes :attr:`output` itself."""
 
 
 @dataclass
@@ -84,6 +94,9 @@ class Outcome:
     error: str = ""
     figures: dict[str, Any] = field(default_factory=dict)
     table: dict[str, np.ndarray] | None = None
+    """The estimates, for the client to write (None when the worker wrote them)."""
+    written: str = ""
+    """The estimates file the worker wrote, or empty."""
     run_time: float = float("nan")
     worker: str = ""
     warnings: list[str] = field(default_factory=list)
@@ -189,10 +202,15 @@ def estimate(job: Job) -> Outcome:
                              smooth=job.smooth)
             table = result.to_table()
             figures = result.summary(job.settle_time)
+            written = ""
+            if job.output is not None and job.marker is not None and os.path.exists(job.marker):
+                from fmukf.io import write_csv
+
+                written, table = str(write_csv(job.output, table)), None
         except Exception as exc:  # noqa: BLE001 - one dataset's failure, recorded
             return Outcome(job.name, "failed", one_line(exc), run_time=time.perf_counter() - start,
                            worker=worker, warnings=[" ".join(str(w.message).split())
                                                     for w in caught])
-    return Outcome(job.name, "ok", figures=figures, table=table,
+    return Outcome(job.name, "ok", figures=figures, table=table, written=written,
                    run_time=time.perf_counter() - start, worker=worker,
                    warnings=[" ".join(str(w.message).split()) for w in caught])
