@@ -72,13 +72,30 @@ def _serial_sum(spec_path, files, values: dict[str, float]) -> float:
 
 
 @pytest.fixture(scope="module")
-def shared(crane_fleet, client):
-    return tune_fleet(crane_fleet / "start.toml", [crane_fleet / "data"], "R", client=client)
+def shared_and_bar(crane_fleet, client):
+    """The shared tuning and what its progress bar wrote."""
+    import contextlib
+    import io
+
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err):
+        res = tune_fleet(crane_fleet / "start.toml", [crane_fleet / "data"], "R", client=client,
+                         progress=True)
+    return res, err.getvalue()
 
 
-def test_fleet_tune_sums_the_serial_objective_and_recovers_r(crane_fleet, shared):
+@pytest.fixture(scope="module")
+def shared(shared_and_bar):
+    return shared_and_bar[0]
+
+
+def test_fleet_tune_sums_the_serial_objective_and_recovers_r(crane_fleet, shared_and_bar):
     files = sorted((crane_fleet / "data").glob("*.csv"))
-    res = shared
+    res, bar = shared_and_bar
+    # the bar counts every filter run of the search and shows the best log-likelihood
+    assert f"tuning over {len(files)} datasets: {res.evaluations}run" in bar
+    assert f"log_likelihood={max(res.log_likelihood_after, res.log_likelihood_before):.6g}" \
+        in bar, bar[-300:]
     assert res.objective == pytest.approx(
         _serial_sum(crane_fleet / "start.toml", files, res.optimum), rel=0, abs=1e-9)
     for name, sd in R_SD.items():
@@ -87,8 +104,12 @@ def test_fleet_tune_sums_the_serial_objective_and_recovers_r(crane_fleet, shared
     assert res.evaluations % len(files) == 0
 
 
-def test_per_unit_rows_equal_single_dataset_tune(crane_fleet, client, tmp_path):
-    res = tune_per_unit(crane_fleet / "start.toml", [crane_fleet / "data"], "R", client=client)
+def test_per_unit_rows_equal_single_dataset_tune(crane_fleet, client, tmp_path, capsys):
+    res = tune_per_unit(crane_fleet / "start.toml", [crane_fleet / "data"], "R", client=client,
+                        progress=True)
+    bar = capsys.readouterr().err   # one bar over the datasets, as for a fleet run
+    n = len(SEEDS)
+    assert f"datasets: 100%" in bar and f"{n}/{n}" in bar and f"done={n}, failed=0" in bar
     table = res.write_csv(tmp_path / "per_unit.csv")
     with open(table, newline="") as fh:
         rows = list(csv.DictReader(fh))
@@ -129,12 +150,14 @@ def test_cli_tunes_the_fleet_and_per_unit(crane_fleet, shared, tmp_path, capsys)
     assert list(rows[0])[:3] == ["dataset", "R:s", "R:phi"]
 
 
-def test_a_bad_dataset_fails_its_row_or_stops_the_shared_tune(crane_fleet, client, tmp_path):
+def test_a_bad_dataset_fails_its_row_or_stops_the_shared_tune(crane_fleet, client, tmp_path,
+                                                              capsys):
     bad = tmp_path / "bad.csv"
     bad.write_text("time,s,phi,u\n0,1,2,3\n0.05,oops,2,3\n")
     files = [crane_fleet / "data" / "unit11.csv", bad]
-    res = tune_per_unit(crane_fleet / "start.toml", files, "R", client=client)
+    res = tune_per_unit(crane_fleet / "start.toml", files, "R", client=client, progress=True)
     assert [r["status"] for r in res.rows] == ["ok", "failed"]
+    assert "done=1, failed=1" in capsys.readouterr().err
     assert str(bad) in res.rows[1]["error"] and "'oops'" in res.rows[1]["error"], res.rows[1]
     with pytest.raises(DataError, match=r"bad\.csv.*'oops'"):
         tune_fleet(crane_fleet / "start.toml", files, "R", client=client)

@@ -277,7 +277,8 @@ def _tune_fleet(args) -> int:
         raise CommandLineError(f"-o {args.output}: with --per-unit the output is the CSV table "
                                f"of the tuned values per dataset; give a .csv file name")
     out = _output_file(args.output, [args.spec, *(d.path for d in expand_inputs(args.data))])
-    options = {"workers": args.workers, "scheduler": args.scheduler}
+    options = {"workers": args.workers, "scheduler": args.scheduler,
+               "progress": _progress_wanted()}
     try:
         if args.per_unit:
             table = tune_per_unit(args.spec, args.data, args.tune, **options)

@@ -9,7 +9,8 @@
 * :mod:`fmukf.fleet.run`: :func:`run_fleet`, the orchestration behind
   ``fmukf run FILTER.toml DATA... -o OUT_DIR``;
 * :mod:`fmukf.fleet.tune`: ``fmukf tune FILTER.toml DATA...``, one ``Q`` / ``R`` shared
-  by the fleet or one per dataset (``--per-unit``).
+  by the fleet or one per dataset (``--per-unit``);
+* :mod:`fmukf.fleet.progress`: their progress bars on a terminal.
 """
 
 from fmukf.fleet.run import FAILED_STATUS_BASE, FleetResult, fleet_status, run_fleet

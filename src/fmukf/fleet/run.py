@@ -32,6 +32,7 @@ from fmukf.errors import DataError
 from fmukf.fleet import summary as fleet_summary
 from fmukf.fleet.cluster import DEFAULT_RETRIES, dashboard_link, fleet_client
 from fmukf.fleet.datasets import Dataset, expand_inputs
+from fmukf.fleet.progress import DatasetProgress
 from fmukf.fleet.task import FmuShipment, Job, Outcome, content_key, estimate, fmu_bytes, one_line
 
 __all__ = ["run_fleet", "FleetResult", "fleet_status", "FAILED_STATUS_BASE", "ESTIMATES_FOLDER"]
@@ -101,34 +102,6 @@ def _killed(dataset: Dataset, exc: BaseException, retries: int | None) -> Outcom
     else:
         message = one_line(exc)
     return Outcome(dataset.name, "failed", f"{dataset.source}: {message}")
-
-
-class _Progress:
-    """One bar over the datasets (done / failed / running, ETA), on a terminal only."""
-
-    def __init__(self, total: int, threads: int, enabled: bool):
-        self.bar = None
-        self.threads = threads
-        if enabled and total:
-            from tqdm.auto import tqdm
-
-            self.bar = tqdm(total=total, desc="datasets", unit="dataset", leave=True)
-        self.done = self.failed = 0
-
-    def update(self, outcome: Outcome | None, in_flight: int) -> None:
-        if outcome is not None:
-            if outcome.status == "ok":
-                self.done += 1
-            else:
-                self.failed += 1
-        if self.bar is not None:
-            self.bar.set_postfix(done=self.done, failed=self.failed,
-                                 running=min(in_flight, self.threads), refresh=False)
-            self.bar.update(0 if outcome is None else 1)
-
-    def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
 
 
 def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | Path, *,
@@ -247,7 +220,7 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
     for _ in range(threads * IN_FLIGHT_PER_THREAD):
         if not submit():
             break
-    bar = _Progress(total, threads, progress)
+    bar = DatasetProgress(total, threads, progress)
     failed = 0
     last_write = time.monotonic()
     try:
@@ -268,7 +241,7 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
                 rows[dataset.name] = _row(dataset, outcome, path, run_key)
                 del datasets[future.key]
             submit()
-            bar.update(outcome, futures.count())
+            bar.update(outcome.status, futures.count())
             if time.monotonic() - last_write > SUMMARY_INTERVAL:
                 fleet_summary.write_summary(out, summary_rows())
                 last_write = time.monotonic()

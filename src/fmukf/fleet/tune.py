@@ -13,6 +13,11 @@ Per unit (``per_unit``): each dataset tuned on its own by :func:`fmukf.tune`, on
 per dataset, into a table (CSV): dataset, each tuned entry, log-likelihood before and
 after, status and error. A dataset that cannot be tuned (bad data, an unidentifiable
 entry) is a failed row; the others complete.
+
+With ``progress`` (the command line, on a terminal) a bar shows the filter runs of the
+shared search (:class:`~fmukf.fleet.progress.RunProgress`) or, per unit, the datasets
+done / failed / running (:class:`~fmukf.fleet.progress.DatasetProgress`, as for
+``fmukf run`` over a fleet).
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import numpy as np
 
 from fmukf.fleet.cluster import DEFAULT_RETRIES, fleet_client
 from fmukf.fleet.datasets import expand_inputs
+from fmukf.fleet.progress import DatasetProgress, RunProgress
 from fmukf.fleet.task import FmuShipment, Job, _estimator, _read, content_key, fmu_bytes, one_line
 from fmukf.tuning import Evaluation, TuneEntry, TuneResult, checked_entries, evaluate, prepare, \
     search
@@ -79,25 +85,36 @@ def tune_task(job: Job, entries: list[str], max_evaluations: int) -> dict[str, A
 
 class DaskEvaluator:
     """The summed :class:`~fmukf.tuning.Evaluation` over the ``jobs``' datasets, their
-    filter runs in parallel on ``client`` (the jobs scattered to the cluster once)."""
+    filter runs in parallel on ``client`` (the jobs scattered to the cluster once);
+    ``progress`` counts the runs as each dataset's task of a round ends."""
 
     parallel = True
 
-    def __init__(self, client, jobs: Sequence[Job], entries: tuple[TuneEntry, ...]):
+    def __init__(self, client, jobs: Sequence[Job], entries: tuple[TuneEntry, ...],
+                 progress: RunProgress | None = None):
         self.client, self.entries = client, entries
         self.jobs = list(jobs)
         self.remote = client.scatter(self.jobs)
         self.runs = 0
+        self.progress = progress
 
     def __call__(self, thetas: Sequence[np.ndarray], gate: bool) -> list[Evaluation]:
+        from distributed import as_completed
+
         vectors = [[float(x) for x in theta] for theta in thetas]
         futures = [self.client.submit(log_likelihood_task, job, self.entries, vectors, gate,
                                       pure=False) for job in self.remote]
+        index = {f.key: i for i, f in enumerate(futures)}
+        per_dataset: list = [None] * len(futures)
         try:
-            per_dataset = self.client.gather(futures)
+            for future in as_completed(futures):
+                per_dataset[index[future.key]] = future.result()
+                if self.progress is not None:
+                    self.progress.update(len(thetas))
         except Exception as exc:  # a dataset's gated run failed, or a worker kept dying
             from fmukf.errors import DataError
 
+            self.client.cancel(futures)
             raise DataError(_failure(exc)) from None
         self.runs += len(thetas) * len(self.jobs)
         out = []
@@ -106,6 +123,8 @@ class DaskEvaluator:
             for runs in per_dataset[1:]:
                 total = total + runs[i]
             out.append(total)
+        if self.progress is not None:
+            self.progress.round_done([e.log_likelihood for e in out])
         return out
 
 
@@ -155,10 +174,11 @@ def _on_cluster(fleet: _Fleet, work: Callable, *, client, workers, scheduler, re
 def tune_fleet(spec_path: str | Path, data: Sequence[str | Path],
                tune: str | Sequence[str] | None = None, *, workers: int | None = None,
                scheduler: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
-               max_evaluations: int = 400) -> TuneResult:
+               max_evaluations: int = 400, progress: bool = False) -> TuneResult:
     """One ``Q`` / ``R`` for every dataset of ``data``: the maximum of the summed
     log-likelihood (module docstring). ``client``: an open ``distributed.Client`` (else
-    one on ``scheduler`` or a local cluster of ``workers`` processes)."""
+    one on ``scheduler`` or a local cluster of ``workers`` processes); ``progress``: a
+    bar of the filter runs."""
     from fmukf.spec import FilterSpec
 
     spec_path = Path(spec_path)
@@ -168,8 +188,12 @@ def tune_fleet(spec_path: str | Path, data: Sequence[str | Path],
     where = f"the {len(fleet.jobs)} datasets"
 
     def work(c):
-        return search(spec, entries, DaskEvaluator(c, fleet.jobs, entries), where,
-                      max_evaluations)
+        bar = RunProgress(len(fleet.jobs), progress)
+        try:
+            return search(spec, entries, DaskEvaluator(c, fleet.jobs, entries, bar), where,
+                          max_evaluations)
+        finally:
+            bar.close()
 
     return _on_cluster(fleet, work, client=client, workers=workers, scheduler=scheduler,
                        retries=retries)
@@ -206,8 +230,9 @@ class PerUnitResult:
 def tune_per_unit(spec_path: str | Path, data: Sequence[str | Path],
                   tune: str | Sequence[str] | None = None, *, workers: int | None = None,
                   scheduler: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
-                  max_evaluations: int = 400) -> PerUnitResult:
-    """Each dataset of ``data`` tuned on its own, in parallel (module docstring)."""
+                  max_evaluations: int = 400, progress: bool = False) -> PerUnitResult:
+    """Each dataset of ``data`` tuned on its own, in parallel (module docstring);
+    ``progress``: a bar of the datasets."""
     from fmukf.spec import FilterSpec
 
     spec_path = Path(spec_path)
@@ -217,15 +242,25 @@ def tune_per_unit(spec_path: str | Path, data: Sequence[str | Path],
     names = [str(e) for e in entries]
 
     def work(c):
+        from distributed import as_completed
+
         futures = [c.submit(tune_task, job, names, max_evaluations, pure=False)
                    for job in fleet.jobs]
-        rows = []
-        for job, future in zip(fleet.jobs, futures):
-            try:
-                rows.append(future.result())
-            except Exception as exc:  # noqa: BLE001 - the worker died: this row failed
-                rows.append({"dataset": job.name, "status": "failed",
-                             "error": f"{job.source}: {_failure(exc)}"})
+        index = {f.key: i for i, f in enumerate(futures)}
+        rows: list = [None] * len(futures)
+        bar = DatasetProgress(len(futures), max(1, sum(c.nthreads().values())), progress)
+        try:
+            for future in as_completed(futures):
+                i = index[future.key]
+                try:
+                    rows[i] = future.result()
+                except Exception as exc:  # noqa: BLE001 - the worker died: this row failed
+                    job = fleet.jobs[i]
+                    rows[i] = {"dataset": job.name, "status": "failed",
+                               "error": f"{job.source}: {_failure(exc)}"}
+                bar.update(rows[i]["status"], sum(r is None for r in rows))
+        finally:
+            bar.close()
         return rows
 
     rows = _on_cluster(fleet, work, client=client, workers=workers, scheduler=scheduler,
