@@ -143,3 +143,47 @@ def test_fixed_lag_is_the_smoother_of_the_data_up_to_k_plus_lag(name):
     np.testing.assert_array_equal(lagged.gains, full.gains)
     with pytest.raises(ValueError, match="lag must be a whole number of samples >= 0, got -1"):
         smooth(run, lag=-1)
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf-sr"])
+def test_gains_of_a_run_with_gaps_follow_the_steps_and_are_nan_across_a_gap(name):
+    """``Estimator.run(allow_gaps=True, smooth=True)`` restarts the filter and its smoother
+    after a gap. ``gains[k]`` is the gain of step k -> k + 1: the closed-form
+    ``G_k = P_k A^T (P-_k+1)^-1`` of the KF restarted from the spec's ``x0``, ``P0`` in
+    each segment (gains of a linear model do not depend on the data), and NaN for the
+    step across the gap, which no smoother takes."""
+    from fmukf.estimator import Estimator
+    from fmukf.spec import FilterSpec, InputSpec, OutputSpec, StateSpec
+
+    model, _, _, _, _, _, u, ys = problem(feedthrough=True)
+    A, C = model.A, model.C
+    x0, P0 = np.array([0.3, -0.2, 0.1]), np.array([1.0, 0.5, 0.25])
+    Q, R = np.array([1e-3, 2e-3, 5e-4]), np.array([0.04, 0.09])
+    spec = FilterSpec(
+        fmu="linear.fmu", algorithm=name, sample_time=0.1, options=options(name),
+        states=tuple(StateSpec(n, float(a), float(q), float(p))
+                     for n, a, q, p in zip(model.state_names, x0, Q, P0)),
+        outputs=tuple(OutputSpec(n, float(r), n, gate=False)
+                      for n, r in zip(model.output_names, R)),
+        inputs=(InputSpec("f", "f"),))
+    K1, K2 = 12, 9
+    K = K1 + K2
+    t = np.concatenate([0.1 * np.arange(K1), 1000.0 + 0.1 * np.arange(K2)])
+    data = {"time": t, "f": u[:K, 0], "yp": ys[:K, 0], "ymix": ys[:K, 1]}
+    run = Estimator(spec, model=model).run(data, allow_gaps=True, smooth=True)
+
+    def segment_gains(n):
+        P, post, prior = np.diag(P0), [], [None]
+        for k in range(n):
+            if k:
+                P = A @ P @ A.T + np.diag(Q)
+                prior.append(P)
+            gain = P @ C.T @ np.linalg.inv(C @ P @ C.T + np.diag(R))
+            P = (np.eye(3) - gain @ C) @ P
+            post.append(P)
+        return [post[k] @ A.T @ np.linalg.inv(prior[k + 1]) for k in range(n - 1)]
+
+    expected = np.array(segment_gains(K1) + [np.full((3, 3), np.nan)] + segment_gains(K2))
+    gains = run.result.smoothed.gains
+    assert gains.shape == (K - 1, 3, 3)
+    np.testing.assert_allclose(gains, expected, rtol=0, atol=1e-10)   # NaN where expected NaN

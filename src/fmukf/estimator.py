@@ -553,9 +553,15 @@ def _concatenate(parts: list[FilterRun]) -> FilterRun:
     stacked = {f: np.concatenate([getattr(p, f) for p in parts]) for f in fields}
     smoothed = None
     if all(p.smoothed is not None for p in parts):
+        # the smoother restarts at each gap: no gain links a segment's last sample to the
+        # next one's first, so that step's gain is NaN and gains[k] stays step k -> k + 1
+        nx = parts[0].means.shape[1]
+        no_gain = np.full((1, nx, nx), np.nan)
+        gains = [g for i, p in enumerate(parts) for g in ((no_gain,) if i else ())
+                 + (p.smoothed.gains,)]
         smoothed = SmoothedEstimates(**{
             f: np.concatenate([getattr(p.smoothed, f) for p in parts])
-            for f in ("times", "means", "covs", "stds", "gains")})
+            for f in ("times", "means", "covs", "stds")}, gains=np.concatenate(gains))
     return FilterRun(**stacked, state_names=parts[0].state_names,
                      output_names=parts[0].output_names,
                      gated=np.concatenate([p.gated for p in parts]), smoothed=smoothed)

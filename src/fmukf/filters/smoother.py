@@ -91,7 +91,10 @@ class SmoothedEstimates:
     """Smoothed (fixed-interval) estimates over the ``K`` samples of a run.
 
     ``means``, ``stds`` ``(K, nx)``; ``covs`` ``(K, nx, nx)``; ``gains`` ``(K-1, nx, nx)``
-    the smoother gains ``G_k``. The last sample equals the filter's posterior.
+    the smoother gains ``G_k`` of the steps ``k -> k + 1``, NaN for a step no backward
+    pass took (every one with ``lag = 0``; the step across a gap where ``Estimator.run(...,
+    allow_gaps=True)`` restarted the filter and its smoother). The last sample equals the
+    filter's posterior.
     """
 
     times: np.ndarray
