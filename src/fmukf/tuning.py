@@ -30,7 +30,6 @@ from typing import Any
 import numpy as np
 
 from fmukf.errors import DataError, FmukfError, SpecError
-from fmukf.isolation import breadcrumb
 from fmukf.spec import FilterSpec
 
 FLAT_LOG_LIKELIHOOD = 0.5 * 3.841458820694124
@@ -181,7 +180,6 @@ def evaluate(est, prepared: Prepared, entries: Sequence[TuneEntry], theta: np.nd
     finally:
         est.gate = saved
         est.Q, est.R = Q0, R0
-        breadcrumb.leave()  # the search's own work between runs is not an FMI call
     ok = np.isfinite(run.nis)
     return Evaluation(float(run.log_likelihood), float(np.sum(run.nis[ok])), int(ok.sum()),
                       int(np.sum(run.nis_dof[ok])))

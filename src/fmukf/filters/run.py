@@ -10,6 +10,7 @@ from fmukf.errors import DataError
 from fmukf.filters.base import Filter
 from fmukf.filters.smoother import SmoothedEstimates, SmoothingRecord
 from fmukf.filters.smoother import smooth as _smooth
+from fmukf.isolation import breadcrumb
 
 
 def _frozen(a) -> np.ndarray:
@@ -200,6 +201,7 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
     finally:
         if keep:   # also when a step raised: the filter does not go on recording
             filter._stop_smoothing_record()
+        breadcrumb.leave()   # the pass's FMI calls are over: the smoother's work is not one
     stds = np.sqrt(np.einsum("kii->ki", covs))
     for a in (means, covs, stds, outputs, innovations, S, nis, dof, loglik, gated):
         a.flags.writeable = False   # owned and filled here: FilterRun need not copy them

@@ -11,8 +11,8 @@ process that sees the worker die by a signal reads the last entry back with
 
 The code stays in place after the call returns (a second write per call would
 double the cost); where the process leaves FMU work for a while (an instance
-freed, a filter pass or a simulation finished, an isolated model's request
-answered) :meth:`Breadcrumb.leave` negates it: a negative code names the last
+freed, a filter pass over the data or an estimator run finished, an isolated
+model's request answered) :meth:`Breadcrumb.leave` negates it: a negative code names the last
 call, which has returned. A supervisor's watchdog
 (:class:`~fmukf.isolation.watchdog.Watchdog`) thus knows that a positive code
 and time left unchanged for longer than :attr:`Breadcrumb.limit` seconds is one
