@@ -143,3 +143,12 @@ def test_spec_call_timeout_is_validated_and_round_trips(tmp_path, crane_fmu2):
     assert loaded.call_timeout == 2.5 and loaded != spec
     loaded.save(tmp_path / "g.toml")
     assert FilterSpec.load(tmp_path / "g.toml").call_timeout == 2.5
+
+
+def test_cli_call_timeout_must_be_seconds(dirs, crane_fmu2):  # noqa: F811
+    work, tmp = dirs
+    proc = fmukf(["simulate", crane_fmu2, "--stop", 0.1, "--sample-time", 0.05, "-o", "o.csv",
+                  "--call-timeout", "-1"], tmp, work)
+    assert proc.returncode == 2
+    assert "argument --call-timeout: '-1' must be >= 0" in proc.stderr
+    assert list(work.iterdir()) == [] and list(tmp.iterdir()) == []

@@ -399,12 +399,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="run the FMU in this process, not in a supervised worker process "
                              "(also: environment FMUKF_ISOLATE=0); a crash of the FMU's code "
                              "then ends fmukf without a message")
-    common.add_argument("--call-timeout", type=_seconds_or_zero, metavar="S",
-                        default=argparse.SUPPRESS,
-                        help="stop the worker process when one FMI call has not returned "
-                             "within S seconds (an FMU stuck in an endless loop), with a "
-                             "message naming the call; 0: no limit (default 60, or the spec's "
-                             "[fmu] call_timeout)")
+    supervised = argparse.ArgumentParser(add_help=False, parents=[common])
+    supervised.add_argument("--call-timeout", type=_seconds_or_zero, metavar="S",
+                            default=argparse.SUPPRESS,
+                            help="stop the worker process when one FMI call has not "
+                                 "returned within S seconds (an FMU stuck in an endless "
+                                 "loop), with a message naming the call; 0: no limit "
+                                 "(default 60, or the spec's [fmu] call_timeout)")
     parser = _Parser(prog="fmukf", parents=[common],
                      description="Kalman-type state estimation (EKF, SR-EKF, UKF, SR-UKF) "
                                  "for plant models packaged as FMUs.",
@@ -415,7 +416,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
-    p = sub.add_parser("init", parents=[common], help="write a filter spec for an FMU",
+    p = sub.add_parser("init", parents=[supervised], help="write a filter spec for an FMU",
                        description="Generate a filter spec (TOML) for any FMU, with defaults "
                                    "scaled by the FMU's nominal and start values.")
     p.add_argument("fmu", metavar="PLANT.fmu", help=FMU_HELP)
@@ -434,7 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite an existing spec file")
     p.set_defaults(func=cmd_init)
 
-    p = sub.add_parser("simulate", parents=[common],
+    p = sub.add_parser("simulate", parents=[supervised],
                        help="simulate an FMU and write noisy measurements",
                        description="Simulate the plant with sampled inputs held over each "
                                    "sample interval (zero-order hold) and write time, inputs, "
@@ -474,7 +475,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CSV file to write")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("run", parents=[common],
+    p = sub.add_parser("run", parents=[supervised],
                        help="run a filter spec over a CSV file or a fleet of them",
                        description="Run the filter of a spec over logged data and write the "
                                    "estimates: time, every state and output, '<name>:sd', "
@@ -517,7 +518,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "of the same spec and options into OUT_DIR")
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("tune", parents=[common], help="tune Q and R by maximum likelihood",
+    p = sub.add_parser("tune", parents=[supervised], help="tune Q and R by maximum likelihood",
                        description="Maximize the filter's innovation log-likelihood on logged "
                                    "data over diagonal Q / R entries (in log space, SciPy's "
                                    "L-BFGS-B) and write the spec with the tuned values, its "
@@ -571,7 +572,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--title", help="report title")
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("demo", parents=[common], help="crane example end to end",
+    p = sub.add_parser("demo", parents=[supervised], help="crane example end to end",
                        description="Build the crane FMU (double pendulum on a trolley), "
                                    "simulate 10 s of measured s and phi under a force input "
                                    "and random disturbances, run EKF and UKF (Q and R the "
