@@ -234,8 +234,9 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
             with _sigint_deferred():   # a finished dataset: its file and its row, or neither
                 path = None
                 if outcome.status == "ok":
-                    path = Path(outcome.written) if outcome.written else \
-                        write_csv(estimates_dir / dataset.output_name, outcome.table)
+                    path = estimates_dir / dataset.output_name   # as the client names it
+                    if not outcome.written:   # a worker that does not see this disk
+                        write_csv(path, outcome.table)
                 else:
                     failed += 1
                 rows[dataset.name] = _row(dataset, outcome, path, run_key)
