@@ -8,7 +8,8 @@ Every file is written atomically, so a failed command leaves no partial output.
 The commands that run FMU code (init, simulate, run, demo) run in a supervised
 worker process (:mod:`fmukf.isolation.command`): a crash of the FMU's native code
 becomes one line naming the FMU, the FMI function, the signal and the simulation
-time, with exit status 1. ``--no-isolate`` or ``FMUKF_ISOLATE=0`` run them in this
+time, with exit status 1; so does an FMI call that has not returned within
+``--call-timeout`` seconds. ``--no-isolate`` or ``FMUKF_ISOLATE=0`` run them in this
 process instead (``main(argv, isolate=False)`` from Python).
 """
 
@@ -56,6 +57,13 @@ def _positive(text: str) -> float:
     value = _finite(text)
     if value <= 0:
         raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return value
+
+
+def _seconds_or_zero(text: str) -> float:
+    value = _finite(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
     return value
 
 
@@ -275,7 +283,8 @@ def _tune_fleet(args) -> int:
         raise CommandLineError(f"-o {args.output}: with --per-unit the output is the CSV table "
                                f"of the tuned values per dataset; give a .csv file name")
     out = _output_file(args.output, [args.spec, *(d.path for d in expand_inputs(args.data))])
-    options = {"workers": args.workers, "scheduler": args.scheduler}
+    options = {"workers": args.workers, "scheduler": args.scheduler,
+               "progress": _progress_wanted()}
     try:
         if args.per_unit:
             table = tune_per_unit(args.spec, args.data, args.tune, **options)
@@ -396,6 +405,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help="run the FMU in this process, not in a supervised worker process "
                              "(also: environment FMUKF_ISOLATE=0); a crash of the FMU's code "
                              "then ends fmukf without a message")
+    supervised = argparse.ArgumentParser(add_help=False, parents=[common])
+    supervised.add_argument("--call-timeout", type=_seconds_or_zero, metavar="S",
+                            default=argparse.SUPPRESS,
+                            help="stop the worker process when one FMI call has not "
+                                 "returned within S seconds (an FMU stuck in an endless "
+                                 "loop), with a message naming the call; 0: no limit "
+                                 "(default 60, or the spec's [fmu] call_timeout)")
     parser = _Parser(prog="fmukf", parents=[common],
                      description="Kalman-type state estimation (EKF, SR-EKF, UKF, SR-UKF) "
                                  "for plant models packaged as FMUs.",
@@ -406,7 +422,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
 
-    p = sub.add_parser("init", parents=[common], help="write a filter spec for an FMU",
+    p = sub.add_parser("init", parents=[supervised], help="write a filter spec for an FMU",
                        description="Generate a filter spec (TOML) for any FMU, with defaults "
                                    "scaled by the FMU's nominal and start values.")
     p.add_argument("fmu", metavar="PLANT.fmu", help=FMU_HELP)
@@ -429,7 +445,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="overwrite an existing spec file")
     p.set_defaults(func=cmd_init)
 
-    p = sub.add_parser("simulate", parents=[common],
+    p = sub.add_parser("simulate", parents=[supervised],
                        help="simulate an FMU and write noisy measurements",
                        description="Simulate the plant with sampled inputs held over each "
                                    "sample interval (zero-order hold) and write time, inputs, "
@@ -469,7 +485,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="CSV file to write")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("run", parents=[common],
+    p = sub.add_parser("run", parents=[supervised],
                        help="run a filter spec over a CSV file or a fleet of them",
                        description="Run the filter of a spec over logged data and write the "
                                    "estimates: time, every state and output, '<name>:sd', "
@@ -512,7 +528,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "of the same spec and options into OUT_DIR")
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("tune", parents=[common], help="tune Q and R by maximum likelihood",
+    p = sub.add_parser("tune", parents=[supervised], help="tune Q and R by maximum likelihood",
                        description="Maximize the filter's innovation log-likelihood on logged "
                                    "data over diagonal Q / R entries (in log space, SciPy's "
                                    "L-BFGS-B) and write the spec with the tuned values, its "
@@ -566,7 +582,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--title", help="report title")
     p.set_defaults(func=cmd_report)
 
-    p = sub.add_parser("demo", parents=[common], help="crane example end to end",
+    p = sub.add_parser("demo", parents=[supervised], help="crane example end to end",
                        description="Build the crane FMU (double pendulum on a trolley), "
                                    "simulate 10 s of measured s and phi under a force input "
                                    "and random disturbances, run EKF and UKF (Q and R the "
@@ -658,6 +674,9 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
         return run_command(_in_process, argv, prog=f"fmukf {words[0]}", fmu=fmu)
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "call_timeout", None) is not None:  # read by the supervisor's watchdog
+        from fmukf.isolation import breadcrumb
+        breadcrumb.current().set_limit(args.call_timeout, fixed=True)
     verbose = getattr(args, "verbose", False)
     if verbose:  # list every validation problem of a modelDescription, not the first few
         from fmukf.fmu import description

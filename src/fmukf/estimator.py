@@ -46,6 +46,7 @@ from fmukf.filters import (
     run_filter,
 )
 from fmukf.fmu import load_fmu_model
+from fmukf.isolation import breadcrumb
 from fmukf.isolation.process import in_worker
 from fmukf.io import check_time
 from fmukf.models.base import Model
@@ -87,7 +88,8 @@ def _load_model(spec: FilterSpec) -> Model:
                               step=integ.step, rtol=integ.rtol, atol=integ.atol,
                               parameters=parameters or None,
                               inputs=list(spec.input_names), outputs=list(spec.output_names),
-                              isolate=spec.isolate and not in_worker())
+                              isolate=spec.isolate and not in_worker(),
+                              call_timeout=spec.call_timeout)
     except FmukfError as exc:
         where = f"{spec.source}: " if spec.source else ""
         raise type(exc)(f"{where}cannot load the spec's FMU {spec.fmu_path}: {exc}") from exc
@@ -532,6 +534,7 @@ class Estimator:
             if all(c in data for c in cols):
                 truth = np.column_stack([_numeric(data[c], c, source)[rows] for c in cols])
                 break
+        breadcrumb.leave()  # FMU work done: what follows (writing, plotting) is not timed
         return EstimatorRun(result, self.state_names, self.output_names, rows, truth,
                             self.spec.algorithm, output_stds)
 
@@ -615,9 +618,15 @@ def _concatenate(parts: list[FilterRun]) -> FilterRun:
     stacked = {f: np.concatenate([getattr(p, f) for p in parts]) for f in fields}
     smoothed = None
     if all(p.smoothed is not None for p in parts):
+        # the smoother restarts at each gap: no gain links a segment's last sample to the
+        # next one's first, so that step's gain is NaN and gains[k] stays step k -> k + 1
+        nx = parts[0].means.shape[1]
+        no_gain = np.full((1, nx, nx), np.nan)
+        gains = [g for i, p in enumerate(parts) for g in ((no_gain,) if i else ())
+                 + (p.smoothed.gains,)]
         smoothed = SmoothedEstimates(**{
             f: np.concatenate([getattr(p.smoothed, f) for p in parts])
-            for f in ("times", "means", "covs", "stds", "gains")})
+            for f in ("times", "means", "covs", "stds")}, gains=np.concatenate(gains))
     return FilterRun(**stacked, state_names=parts[0].state_names,
                      output_names=parts[0].output_names,
                      gated=np.concatenate([p.gated for p in parts]), smoothed=smoothed)
