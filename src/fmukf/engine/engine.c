@@ -594,14 +594,19 @@ FE_API int fe_output(fe_model *m, const double *x, const double *u, double t, do
 
 /* ---- UKF -------------------------------------------------------------------- */
 
-/* Predict. PL is P (dense) or L (sqrt_form); PL_out likewise. */
-FE_API int fe_ukf_predict(fe_model *m, const double *mean, const double *PL, int sqrt_form,
-                          const double *u, double t0, double t1, const double *Wm,
-                          const double *Wc, double gamma, const double *Q, const double *Qs,
-                          double *mean_out, double *PL_out) {
+/* The dense UKF factors the covariance twice per predict and twice per update: P for the
+ * sigma points, then the result, to check it is positive definite. The check's factor is
+ * the next step's sigma-point factor (the same Cholesky of the same matrix, so the same
+ * bits), so fe_run hands it on: L_in, when not NULL, is the lower factor of PL (dense form)
+ * and spares the first; L_out, when not NULL, receives the factor of PL_out. The public
+ * fe_ukf_predict / fe_ukf_update pass NULL for both. */
+static int ukf_predict(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                       const double *u, double t0, double t1, const double *Wm,
+                       const double *Wc, double gamma, const double *Q, const double *Qs,
+                       double *mean_out, double *PL_out, const double *L_in, double *L_out) {
     const int n = m->nx, N = 2 * n + 1;
     double *L, *X, *D, *scratch;
-    int i, j, rc;
+    int i, rc;
     m->err_kind = FE_OK;
     if (arena(m, (size_t)n * n + 2 * (size_t)N * n + rk_scratch(m, N) + sqrt_dev_scratch(N, n)))
         return FE_NOMEM;
@@ -609,7 +614,8 @@ FE_API int fe_ukf_predict(fe_model *m, const double *mean, const double *PL, int
     X = take(m, (size_t)N * n);
     D = take(m, (size_t)N * n);
     scratch = take(m, rk_scratch(m, N));
-    if ((rc = factor_of(n, sqrt_form, PL, L))) return failed(m, rc);
+    if (L_in && !sqrt_form) memcpy(L, L_in, sizeof(double) * n * n);
+    else if ((rc = factor_of(n, sqrt_form, PL, L))) return failed(m, rc);
     sigma_points(m, mean, L, gamma, X);
     clip_points(m, X, N);
     TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
@@ -620,17 +626,24 @@ FE_API int fe_ukf_predict(fe_model *m, const double *mean, const double *PL, int
     weighted_outer(N, n, n, Wc, D, D, PL_out);
     for (i = 0; i < n * n; i++) PL_out[i] += Q[i];
     symmetrize(n, PL_out);
-    return failed(m, chol(n, PL_out, L));
+    return failed(m, chol(n, PL_out, L_out ? L_out : L));
 }
 
-/* Update with the measured elements mask[i] != 0 of y. Rm and Rs are the measured block
- * of R and a square root of it (mm x mm). Writes mean_out, PL_out, z_out (ny, all
- * outputs), Ls_out (mm x mm) and stats = (nis, log det S). */
-FE_API int fe_ukf_update(fe_model *m, const double *mean, const double *PL, int sqrt_form,
-                         const double *u, double t, const double *y, const int *mask,
-                         const double *Rm, const double *Rs, const double *Wm, const double *Wc,
-                         double gamma, double *mean_out, double *PL_out, double *z_out,
-                         double *Ls_out, double *stats) {
+/* Predict. PL is P (dense) or L (sqrt_form); PL_out likewise. */
+FE_API int fe_ukf_predict(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                          const double *u, double t0, double t1, const double *Wm,
+                          const double *Wc, double gamma, const double *Q, const double *Qs,
+                          double *mean_out, double *PL_out) {
+    return ukf_predict(m, mean, PL, sqrt_form, u, t0, t1, Wm, Wc, gamma, Q, Qs, mean_out, PL_out,
+                       NULL, NULL);
+}
+
+/* The update; L_in and L_out as for ukf_predict. */
+static int ukf_update(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                      const double *u, double t, const double *y, const int *mask,
+                      const double *Rm, const double *Rs, const double *Wm, const double *Wc,
+                      double gamma, double *mean_out, double *PL_out, double *z_out,
+                      double *Ls_out, double *stats, const double *L_in, double *L_out) {
     const int n = m->nx, N = 2 * n + 1, ny = m->ny;
     double *L, *X, *Z, *Dx, *Dz, *Pxz, *S, *K, *nu, *w;
     int idx[ny > 0 ? ny : 1];
@@ -652,7 +665,8 @@ FE_API int fe_ukf_update(fe_model *m, const double *mean, const double *PL, int 
     S = take(m, (size_t)mm * mm);
     nu = take(m, mm);
     w = take(m, mm);
-    if ((rc = factor_of(n, sqrt_form, PL, L))) return failed(m, rc);
+    if (L_in && !sqrt_form) memcpy(L, L_in, sizeof(double) * n * n);
+    else if ((rc = factor_of(n, sqrt_form, PL, L))) return failed(m, rc);
     sigma_points(m, mean, L, gamma, X);
     clip_points(m, X, N);
     TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
@@ -706,7 +720,19 @@ FE_API int fe_ukf_update(fe_model *m, const double *mean, const double *PL, int 
     matmul_bt(n, mm, n, Pxz, Pxz, PL_out);
     for (i = 0; i < n * n; i++) PL_out[i] = PL[i] - PL_out[i];
     symmetrize(n, PL_out);
-    return failed(m, chol(n, PL_out, L));
+    return failed(m, chol(n, PL_out, L_out ? L_out : L));
+}
+
+/* Update with the measured elements mask[i] != 0 of y. Rm and Rs are the measured block
+ * of R and a square root of it (mm x mm). Writes mean_out, PL_out, z_out (ny, all
+ * outputs), Ls_out (mm x mm) and stats = (nis, log det S). */
+FE_API int fe_ukf_update(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                         const double *u, double t, const double *y, const int *mask,
+                         const double *Rm, const double *Rs, const double *Wm, const double *Wc,
+                         double gamma, double *mean_out, double *PL_out, double *z_out,
+                         double *Ls_out, double *stats) {
+    return ukf_update(m, mean, PL, sqrt_form, u, t, y, mask, Rm, Rs, Wm, Wc, gamma, mean_out,
+                      PL_out, z_out, Ls_out, stats, NULL, NULL);
 }
 
 /* ---- EKF ---------------------------------------------------------------------- */
@@ -1002,9 +1028,18 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
     double *Ls = malloc(sizeof(double) * (ny * ny + 1)), stats[2];
     double *jw = malloc(sizeof(double) * (ny + 1));
     int *mask = malloc(sizeof(int) * (ny + 1)), *idx = malloc(sizeof(int) * (ny + 1));
+    /* dense UKF: lower factors of PL (the estimate before the row), P1 (the prior) and P2
+     * (the posterior), handed from each step's positive-definiteness check to the next
+     * step's sigma points (ukf_predict); Lc_ok, L1_ok, L2_ok: they hold them */
+    const int reuse = kind == 0 && !sqrt_form;
+    double *Lc = reuse ? malloc(sizeof(double) * n * n) : NULL;
+    double *L1 = reuse ? malloc(sizeof(double) * n * n) : NULL;
+    double *L2 = reuse ? malloc(sizeof(double) * n * n) : NULL;
+    int Lc_ok = 0, L1_ok = 0, L2_ok = 0;
     int k, i, j, rc = FE_OK;
     m->err_kind = FE_OK;
-    if (!x1 || !P1 || !x2 || !P2 || !F || !z || !Rm || !Rs || !Ls || !mask || !idx || !jw) {
+    if (!x1 || !P1 || !x2 || !P2 || !F || !z || !Rm || !Rs || !Ls || !mask || !idx || !jw
+        || (reuse && (!Lc || !L1 || !L2))) {
         rc = m->err_kind = FE_NOMEM;
         k = k0;
         goto done;
@@ -1016,13 +1051,16 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
         int mm, pass;
         memcpy(x1, mean, sizeof(double) * n);
         memcpy(P1, PL, sizeof(double) * n * n);
+        L1_ok = 0;
+        if (reuse && Lc_ok) { memcpy(L1, Lc, sizeof(double) * n * n); L1_ok = 1; }
         if (k > 0) {
             rc = kind == 0
-                ? fe_ukf_predict(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu, t[k - 1], t[k],
-                                 Wm, Wc, gamma, Q, Qs, x1, P1)
+                ? ukf_predict(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu, t[k - 1], t[k],
+                              Wm, Wc, gamma, Q, Qs, x1, P1, Lc_ok ? Lc : NULL, L1)
                 : fe_ekf_predict(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu, t[k - 1], t[k],
                                  jac_route, Q, Qs, x1, P1, F);
             if (rc) break;
+            L1_ok = reuse;   /* the predict's check factored P1 into L1 */
             clip_mean(m, x1);
         }
         for (i = 0; i < ny; i++) mask[i] = y[i] == y[i];
@@ -1035,8 +1073,8 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
             R_block(ny, mm, idx, R, r, Rm);
             if (chol(mm, Rm, Rs)) { rc = m->err_kind = FE_NOT_PD; break; }
             rc = kind == 0
-                ? fe_ukf_update(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, Wm, Wc, gamma,
-                                x2, P2, z, Ls, stats)
+                ? ukf_update(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, Wm, Wc, gamma,
+                             x2, P2, z, Ls, stats, L1_ok ? L1 : NULL, L2)
                 : fe_ekf_update(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, joseph,
                                 out_route, x2, P2, z, Ls, stats);
             if (rc || pass > 0 || !gate) break;
@@ -1064,10 +1102,13 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
         if (mm == 0) {
             memcpy(x2, x1, sizeof(double) * n);
             memcpy(P2, P1, sizeof(double) * n * n);
+            if (L1_ok) memcpy(L2, L1, sizeof(double) * n * n);   /* P2 = P1 */
+            L2_ok = L1_ok;
             nis[k] = NAN;
             dof[k] = 0;
             loglik[k] = 0.0;
         } else {
+            L2_ok = reuse;   /* the update's check factored P2 into L2 */
             clip_mean(m, x2);
             for (i = 0; i < mm; i++) innov[(size_t)k * ny + idx[i]] = y[idx[i]] - z[idx[i]];
             for (i = 0; i < mm; i++)
@@ -1085,13 +1126,14 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
         if (rc) break;
         memcpy(mean, x2, sizeof(double) * n);
         memcpy(PL, P2, sizeof(double) * n * n);
+        if (reuse) { double *sw = Lc; Lc = L2; L2 = sw; Lc_ok = L2_ok; }
         memcpy(means + (size_t)k * n, x2, sizeof(double) * n);
         if (sqrt_form) matmul_bt(n, n, n, P2, P2, covs + (size_t)k * n * n);
         else memcpy(covs + (size_t)k * n * n, P2, sizeof(double) * n * n);
     }
 done:
     free(x1); free(P1); free(x2); free(P2); free(F); free(z); free(Rm); free(Rs); free(Ls);
-    free(mask); free(idx); free(jw);
+    free(mask); free(idx); free(jw); free(Lc); free(L1); free(L2);
     (void)rc;
     return k;
 }
