@@ -20,7 +20,13 @@ filterpy UKF / EKF (kept-alive)
 filterpy UKF (simulate_fmu)
     ``fmpy.simulate_fmu`` per sigma point (crane, config A, a few steps only).
 
-The variants run interleaved, 3 repetitions, median; the table gives microseconds
+The variants run interleaved: one untimed warm-up round, then 3 repetitions, each in
+a rotated order (no variant is always first, or always right after the same other
+one), median. fmukf and the C reference run ``STEPS`` = 1000 filter steps per run (the
+crane at 20 ms: 20 s of data), so a run's fixed cost (checks, a fresh filter's set-up,
+the result arrays) weighs as it does on a realistic log; the ``ukf@50`` column is the
+fmukf UKF over a 50-step run (the fixed cost over few steps). The filterpy variants run
+fewer steps (their per-step cost dwarfs any fixed cost). The table gives microseconds
 per filter step (predict + update) and ratios. Nothing is asserted.
 """
 
@@ -54,6 +60,10 @@ from fmukf.models import load_fmu_model
 HERE = Path(__file__).parent
 ALPHA, BETA, KAPPA = 1e-3, 2.0, 0.0
 REPEATS = 3
+STEPS = 1000
+"""filter steps per timed run of fmukf and the C reference"""
+SHORT = 50
+"""filter steps of the short-run column (ukf@50)"""
 
 
 # ---- the cases -----------------------------------------------------------------------
@@ -95,14 +105,17 @@ def chain_case(n, samples):
 
 
 # ---- fmukf ----------------------------------------------------------------------------
-def fmukf_run(case, alg, online=False):
+def fmukf_run(case, alg, online=False, samples=None):
     """A fresh filter per repetition; its construction is not timed (see :func:`measure`).
 
     ``online``: one ``filter.step`` call per sample (the controller's form) instead of
-    ``run_filter`` (the offline form, one compiled loop).
+    ``run_filter`` (the offline form, one compiled loop). ``samples``: the first that
+    many samples only (default: all).
     """
     opts = dict(alpha=ALPHA, beta=BETA, kappa=KAPPA) if alg.startswith("ukf") else {}
     filters = []
+    K = case.t.size if samples is None else samples
+    t, u, y = case.t[:K], case.u[:K], case.y[:K]
 
     def prepare():
         filters.append(make_filter(alg, case.model, x0=case.x0, P0=case.P0, Q=case.Q, R=case.R,
@@ -111,15 +124,14 @@ def fmukf_run(case, alg, online=False):
     def run():
         f = filters.pop()
         if online:
-            t, u, y = case.t, case.u, case.y
             f.update(y[0], u[0], t[0])
-            for k in range(1, t.size):
+            for k in range(1, K):
                 f.step(t[k - 1], t[k], u[k - 1], y[k], u[k])
             mean = f.mean
         else:
-            mean = run_filter(f, case.t, case.u, case.y).means[-1]
-        assert f.engine_steps == 2 * case.t.size - 1, "the compiled core was not taken"
-        return mean, case.t.size - 1
+            mean = run_filter(f, t, u, y).means[-1]
+        assert f.engine_steps == 2 * K - 1, "the compiled core was not taken"
+        return mean, K - 1
     run.prepare = prepare
     return run
 
@@ -302,16 +314,25 @@ class SimulateFmu:
 
 # ---- the table --------------------------------------------------------------------------
 def measure(variants):
-    """Interleaved repetitions; ``{label: median seconds per step}`` and the final means."""
+    """An untimed warm-up round, then interleaved repetitions; ``{label: median seconds per
+    step}`` and the final means.
+
+    Repetition ``r`` starts at variant ``r * ceil(n / REPEATS)`` of the ``n`` and goes round,
+    so each variant runs at a different place in each repetition (what runs just before
+    it, warming or cooling the caches, changes too).
+    """
     times = {label: [] for label, _ in variants}
     final = {}
-    for _ in range(REPEATS):
-        for label, run in variants:
+    stride = math.ceil(len(variants) / REPEATS)
+    for rep in range(-1, REPEATS):
+        start = 0 if rep < 0 else rep * stride
+        for label, run in variants[start:] + variants[:start]:
             if hasattr(run, "prepare"):
                 run.prepare()
             t = time.perf_counter()
             x, steps = run()
-            times[label].append((time.perf_counter() - t) / steps)
+            if rep >= 0:
+                times[label].append((time.perf_counter() - t) / steps)
             final[label] = x
     return {k: statistics.median(v) for k, v in times.items()}, final
 
@@ -324,18 +345,21 @@ def main() -> None:
     print(f"bench_engine.py, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
           f"{platform.node()} ({os.cpu_count()} CPUs, {platform.processor() or platform.machine()}),"
           f" Python {platform.python_version()}, load {os.getloadavg()[0]:.1f}")
-    print("microseconds per filter step (predict + update), median of 3 interleaved runs\n")
+    steps = max(SHORT, int(STEPS * scale))
+    print(f"microseconds per filter step (predict + update), median of {REPEATS} interleaved "
+          f"runs in rotated order after a warm-up round; fmukf and C over {steps} steps per run, "
+          f"ukf@50 over {SHORT}\n")
     with tempfile.TemporaryDirectory() as tmp:
         lib = compile_reference(Path(tmp))
         for name in ("ref_ukf", "ref_ekf"):
             getattr(lib, name).restype = None
-        cases = [crane_case("crane (A) 20 ms / RK4 5 ms", 0.02, 0.005, int(101 * scale)),
-                 crane_case("crane (B) 1 kHz / RK4 1 ms", 0.001, 0.001, int(1001 * scale))]
-        cases += [chain_case(n, int(51 * scale)) for n in (2, 6, 20, 50)]
-        header = (f"{'case':28s} {'C ukf':>8s} {'ukf':>8s} {'ukf-sr':>8s} {'C ekf':>8s} "
-                  f"{'ekf':>8s} {'ekf-sr':>8s} {'step()':>8s} {'fp ukf':>9s} {'fp ekf':>9s} {'sim_fmu':>9s} | "
-                  f"{'ukf/C':>6s} {'ekf/C':>6s} {'fp/ukf':>7s} {'fpE/ekf':>7s} {'sim/ukf':>7s} "
-                  f"{'ekf/ukf':>7s} {'1kHz x':>7s}")
+        cases = [crane_case("crane (A) 20 ms / RK4 5 ms", 0.02, 0.005, steps + 1),
+                 crane_case("crane (B) 1 kHz / RK4 1 ms", 0.001, 0.001, steps + 1)]
+        cases += [chain_case(n, steps + 1) for n in (2, 6, 20, 50)]
+        header = (f"{'case':28s} {'C ukf':>8s} {'ukf':>8s} {'ukf@50':>8s} {'ukf-sr':>8s} "
+                  f"{'C ekf':>8s} {'ekf':>8s} {'ekf-sr':>8s} {'step()':>8s} {'fp ukf':>9s} "
+                  f"{'fp ekf':>9s} {'sim_fmu':>9s} | {'ukf/C':>6s} {'@50/C':>6s} {'ekf/C':>6s} "
+                  f"{'fp/ukf':>7s} {'fpE/ekf':>7s} {'sim/ukf':>7s} {'ekf/ukf':>7s} {'1kHz x':>7s}")
         print(header)
         for case in cases:
             plant = KeptAlive(case.path, case.step)
@@ -343,6 +367,7 @@ def main() -> None:
             variants = [("C ukf", reference_run(lib, plant, case, "ukf")),
                         ("C ekf", reference_run(lib, plant, case, "ekf"))]
             variants += [(alg, fmukf_run(case, alg)) for alg in ("ukf", "ukf-sr", "ekf", "ekf-sr")]
+            variants.append(("ukf@50", fmukf_run(case, "ukf", samples=SHORT + 1)))
             variants.append(("ukf step()", fmukf_run(case, "ukf", online=True)))
             variants += [("fp ukf", filterpy_ukf_run(case, plant.fx, plant.hx, few)),
                          ("fp ekf", filterpy_ekf_run(case, plant, few))]
@@ -356,11 +381,11 @@ def main() -> None:
             simratio = f"{us['sim_fmu'] / us['ukf']:7.0f}" if sim else f"{'-':>7s}"
             head = (f"{min(us['ukf'], us['ekf']) and 1000.0 / max(us['ukf'], us['ekf']):7.1f}"
                     if "1 kHz" in case.label else f"{'-':>7s}")
-            print(f"{case.label:28s} {us['C ukf']:8.1f} {us['ukf']:8.1f} {us['ukf-sr']:8.1f} "
-                  f"{us['C ekf']:8.1f} {us['ekf']:8.1f} {us['ekf-sr']:8.1f} {us['ukf step()']:8.1f} "
-                  f"{us['fp ukf']:9.0f} "
+            print(f"{case.label:28s} {us['C ukf']:8.1f} {us['ukf']:8.1f} {us['ukf@50']:8.1f} "
+                  f"{us['ukf-sr']:8.1f} {us['C ekf']:8.1f} {us['ekf']:8.1f} {us['ekf-sr']:8.1f} "
+                  f"{us['ukf step()']:8.1f} {us['fp ukf']:9.0f} "
                   f"{us['fp ekf']:9.0f} {simcol} | {us['ukf'] / us['C ukf']:6.2f} "
-                  f"{us['ekf'] / us['C ekf']:6.2f} {us['fp ukf'] / us['ukf']:7.1f} "
+                  f"{us['ukf@50'] / us['C ukf']:6.2f} {us['ekf'] / us['C ekf']:6.2f} {us['fp ukf'] / us['ukf']:7.1f} "
                   f"{us['fp ekf'] / us['ekf']:7.1f} {simratio} {us['ekf'] / us['ukf']:7.2f} {head}",
                   flush=True)
             plant.close()
@@ -372,8 +397,9 @@ def main() -> None:
         print(f"\nrun_filter over 10 s of 1 kHz crane data ({long.t.size} samples): "
               + ", ".join(f"{alg} {v * (long.t.size - 1):.3f} s" for alg, v in med.items()))
         long.model.close()
-    print("\nukf, ukf-sr, ekf, ekf-sr = run_filter (one compiled loop); step() = the UKF by one "
-          "filter.step call per sample (online form);")
+    print(f"\nukf, ukf-sr, ekf, ekf-sr = run_filter (one compiled loop) over {steps} steps; ukf@50 "
+          f"= the same UKF over {SHORT} steps; step() = the UKF by one filter.step call per sample "
+          f"(online form);")
     print("C = c_reference.c (same FMU calls and linear algebra, plain C); fp = filterpy over "
           "one kept-alive FMPy instance with a hand-written RK4 (EKF: central differences);\n"
           "sim_fmu = filterpy UKF with fmpy.simulate_fmu per sigma point (3 steps); "
