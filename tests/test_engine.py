@@ -488,3 +488,44 @@ def test_single_compiled_updates_take_each_updates_own_R(monkeypatch, crane_me, 
     for a, b in zip(out["python"][1], out["compiled"][1]):
         for x, z in zip(a, b):
             assert _rel(x, z) < 1e-10
+
+
+@pytest.mark.parametrize("plant", ["crane", "no_directional"])
+def test_output_stds_in_the_core_equal_the_python_loop(monkeypatch, crane_fmu2, plant):
+    # Estimator.run's output standard deviations sqrt(diag(H P H^T)), H = dh/dx at each
+    # posterior mean: the core's loop (directional derivatives for the crane, central
+    # differences for the FMU without them) against the Python loop over
+    # model.output_jacobian, which the compiled run must not call row by row
+    from fmukf.estimator import Estimator
+    from fmukf.spec import FilterSpec
+
+    path = crane_fmu2 if plant == "crane" else build_test_fmu("no_directional", 2)
+    spec = FilterSpec.from_fmu(path, algorithm="ukf", sample_time=0.02, integrator="rk4",
+                               step=0.005)
+    model = load_fmu_model(path, integrator="rk4", step=0.005)
+    try:
+        est = Estimator(spec, model=model)
+        t = np.arange(51) * 0.02
+        data = {"time": t, **{n: np.sin(t) for n in est.input_names}}
+        rng = np.random.default_rng(3)
+        data.update({n: 0.01 * rng.normal(size=t.size) for n in est.output_names})
+        calls = []
+        jacobian = model.output_jacobian
+
+        def counted(*args, **kwargs):
+            calls.append(1)
+            return jacobian(*args, **kwargs)
+
+        monkeypatch.setattr(model, "output_jacobian", counted)
+        out = {}
+        for engine_on in ("off", "on"):
+            monkeypatch.setenv("FMUKF_ENGINE", engine_on)
+            calls.clear()
+            out[engine_on] = (est.run(data).output_stds, len(calls))
+        (ref, python_calls), (fast, compiled_calls) = out["off"], out["on"]
+        assert python_calls >= t.size and compiled_calls < 5
+        assert np.all(np.isfinite(ref)) and ref.shape == (t.size, len(est.output_names))
+        # the same H either way; the sums H P H^T differ in their order (einsum) only
+        assert np.max(np.abs(fast - ref) / ref) < 1e-12
+    finally:
+        model.close()

@@ -501,7 +501,11 @@ class Estimator:
 
     def _output_stds(self, result: FilterRun, U: np.ndarray) -> np.ndarray:
         """``sqrt(diag(H P H^T))`` per sample, ``H = dh/dx`` at the posterior mean: the
-        first-order standard deviation of the estimated outputs (exact for linear ``h``)."""
+        first-order standard deviation of the estimated outputs (exact for linear ``h``);
+        in the compiled core (:mod:`fmukf.engine`) where the model has one."""
+        kernel = self.model.compiled_kernel()
+        if kernel is not None:
+            return kernel.output_stds(result.times, U, result.means, result.covs)
         out = np.empty((result.times.shape[0], len(self.output_names)))
         for k, (t, x, P) in enumerate(zip(result.times, result.means, result.covs)):
             _, H = self.model.output_jacobian(x, U[k], float(t))

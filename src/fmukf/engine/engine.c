@@ -768,6 +768,35 @@ static void fd_jacobian(int n, int r, const double *Y, const double *h, double *
             J[j * n + i] = (Y[(size_t)(1 + i) * r + j] - Y[(size_t)(1 + n + i) * r + j]) / (2.0 * h[i]);
 }
 
+/* yhat = h(x) and H (ny x n) = dh/dx at time t, the inputs already set, as
+ * fmukf.models.fmu_me.FmuMEModel.output_jacobian: route 0 directional derivatives (one
+ * unit seed per column), 1 central differences over the batch X (2n+1 x n) with outputs
+ * Y (2n+1 x ny). seed, h: n scratch each. */
+static int output_jacobian(fe_model *m, const double *x, double t, int route, double *H,
+                           double *yhat, double *X, double *Y, double *seed, double *h) {
+    const int n = m->nx, ny = m->ny;
+    int i, j;
+    if (route == 0) {
+        TRY(set_time(m, t));
+        TRY(set_states(m, x, -1));
+        TRY(reals(m, 0, m->y_vr, ny, yhat, -1));
+        for (i = 0; i < n; i++) seed[i] = 0.0;
+        for (j = 0; j < n; j++) {
+            if (j) seed[j - 1] = 0.0;
+            seed[j] = 1.0;
+            TRY(directional(m, m->y_vr, ny, m->x_vr, n, seed, Y));
+            for (i = 0; i < ny; i++) H[i * n + j] = Y[i];
+        }
+    } else {
+        fd_steps(m, x, h);
+        fd_batch(n, x, h, X);
+        TRY(output_batch(m, t, X, 2 * n + 1, Y));
+        memcpy(yhat, Y, ny * sizeof(double));
+        fd_jacobian(n, ny, Y, h, H);
+    }
+    return FE_OK;
+}
+
 /* route: 0 sensitivity through the RK step from directional derivatives; 1 central finite
  * differences of the whole step. F_out (n x n) receives the Jacobian. */
 FE_API int fe_ekf_predict(fe_model *m, const double *mean, const double *PL, int sqrt_form,
@@ -850,25 +879,7 @@ FE_API int fe_ekf_update(fe_model *m, const double *mean, const double *PL, int 
     X = take(m, (size_t)N * n);
     Y = take(m, (size_t)N * ny);
     TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
-    if (route == 0) {
-        double *seed = T1;
-        TRY(set_time(m, t));
-        TRY(set_states(m, mean, -1));
-        TRY(reals(m, 0, m->y_vr, ny, yhat, -1));
-        for (i = 0; i < n; i++) seed[i] = 0.0;
-        for (j = 0; j < n; j++) {
-            if (j) seed[j - 1] = 0.0;
-            seed[j] = 1.0;
-            TRY(directional(m, m->y_vr, ny, m->x_vr, n, seed, Y));
-            for (i = 0; i < ny; i++) H[i * n + j] = Y[i];
-        }
-    } else {
-        fd_steps(m, mean, h);
-        fd_batch(n, mean, h, X);
-        TRY(output_batch(m, t, X, N, Y));
-        memcpy(yhat, Y, ny * sizeof(double));
-        fd_jacobian(n, ny, Y, h, H);
-    }
+    TRY(output_jacobian(m, mean, t, route, H, yhat, X, Y, T1, h));
     for (i = 0; i < mm; i++) {
         memcpy(Hm + (size_t)i * n, H + (size_t)idx[i] * n, n * sizeof(double));
         nu[i] = y[idx[i]] - yhat[idx[i]];
@@ -933,6 +944,40 @@ FE_API int fe_ekf_update(fe_model *m, const double *mean, const double *PL, int 
     }
     symmetrize(n, PL_out);
     return failed(m, chol(n, PL_out, T1));
+}
+
+/* The first-order standard deviations of the outputs over K rows (fmukf.estimator's
+ * output_stds): sd[k, i] = sqrt(max((H P_k H^T)_ii, 0)) with H = dh/dx at means[k], inputs
+ * U[k] (nu per row), time t[k], covariance covs[k] (n x n); NaN stays NaN. route as for
+ * fe_ekf_update. Returns the rows done: K, or fewer when an FMI call failed (err_kind). */
+FE_API int fe_output_stds(fe_model *m, int K, const double *t, const double *U,
+                          const double *means, const double *covs, int route, double *sd) {
+    const int n = m->nx, ny = m->ny, N = 2 * n + 1;
+    double *H, *X, *Y, *seed, *h, *yhat;
+    int k, i, j, l;
+    m->err_kind = FE_OK;
+    if (arena(m, (size_t)ny * n + (size_t)N * n + (size_t)N * ny + 2 * (size_t)n + ny + 1))
+        return 0;
+    H = take(m, (size_t)ny * n);
+    X = take(m, (size_t)N * n);
+    Y = take(m, (size_t)N * ny);
+    seed = take(m, n);
+    h = take(m, n);
+    yhat = take(m, ny + 1);
+    for (k = 0; k < K; k++) {
+        const double *x = means + (size_t)k * n, *P = covs + (size_t)k * n * n;
+        if (reals(m, 1, m->u_vr, m->nu, (double *)(U + (size_t)k * m->nu), -1)
+            || output_jacobian(m, x, t[k], route, H, yhat, X, Y, seed, h))
+            return k;
+        for (i = 0; i < ny; i++) {
+            const double *Hi = H + (size_t)i * n;
+            double v = 0.0;
+            for (j = 0; j < n; j++)
+                for (l = 0; l < n; l++) v += Hi[j] * P[j * n + l] * Hi[l];
+            sd[(size_t)k * ny + i] = v < 0.0 ? 0.0 : sqrt(v);
+        }
+    }
+    return K;
 }
 
 /* ---- a whole run: rows k0 .. K-1 of (t, U, Y) ------------------------------------ */

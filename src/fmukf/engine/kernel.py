@@ -54,6 +54,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "fe_ekf_predict": [P, P, P, I, P, D, D, I, P, P, P, P, P],
         "fe_ekf_update": [P, P, P, I, P, D, P, P, P, P, I, I, P, P, P, P, P],
         "fe_output": [P, P, P, D, P],
+        "fe_output_stds": [P, I, P, P, P, P, I, P],
         "fe_run": [P, I, I, I, I, P, P, P, P, P, D, P, P, P, I, I, I, P, P, P, P, P, P, P, P, P,
                    P, P, P, P, I],
     }
@@ -197,6 +198,23 @@ class FmuKernel:
 
     def output(self, *args) -> bool:
         return self._done(self._lib.fe_output(self._ref, *args))
+
+    def output_stds(self, times: np.ndarray, U: np.ndarray, means: np.ndarray,
+                    covs: np.ndarray) -> np.ndarray:
+        """``sqrt(max(diag(H P_k H^T), 0))`` per row (``fe_output_stds``), ``H = dh/dx`` at
+        ``means[k]`` with ``U[k]`` at ``times[k]``, by the model's own ``output_jacobian``
+        route; a failed FMI call raises."""
+        K, ny = times.shape[0], self._model.ny
+        out = np.empty((K, ny))
+        if K == 0 or ny == 0:
+            return out
+        a = [np.ascontiguousarray(v, dtype=float) for v in (times, U, means, covs)]
+        done = self._lib.fe_output_stds(self._ref, K, *(_ptr(v) for v in a), self.output_route,
+                                        _ptr(out))
+        self._done(self._m.err_kind)
+        if done < K:   # out of memory (a failed FMI call raised above)
+            raise MemoryError("fmukf compiled core: out of memory")
+        return out
 
     def run(self, *args) -> int:
         """``fe_run``: the first row not done (a failed FMI call raises)."""
