@@ -24,7 +24,7 @@ import math
 import numpy as np
 
 from fmukf.filters.base import Correction
-from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate
+from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate, _owned
 
 
 RUN_CHUNK = 256
@@ -133,9 +133,7 @@ class FilterKernel:
         return True
 
     def _estimate(self):
-        if self.sqrt_form:
-            return SqrtGaussianEstimate(self.mean_out, self.PL_out)
-        return GaussianEstimate(self.mean_out, self.PL_out)
+        return self._estimate_from(self.mean_out, self.PL_out)
 
     def predict(self, est, u, t0: float, t1: float):
         """The prior at ``t1``, or ``None`` to take the Python path."""
@@ -214,9 +212,11 @@ class FilterKernel:
         return done
 
     def _estimate_from(self, mean, PL):
-        if self.sqrt_form:
-            return SqrtGaussianEstimate(mean, PL)
-        return GaussianEstimate(mean, PL)
+        """The estimate from copies of the core's results (a square-root factor from the
+        core is lower triangular by construction: tria and the rank-one sweeps write only
+        the lower triangle of a zeroed factor)."""
+        return _owned(SqrtGaussianEstimate if self.sqrt_form else GaussianEstimate,
+                      mean.copy(), PL.copy())
 
     def _mask_buffers(self, mask, R_m):
         """``(R_m, R^(1/2), Ls)`` buffers and pointers for this measured set, made once

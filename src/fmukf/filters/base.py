@@ -94,8 +94,10 @@ class UpdateResult:
         if self.gated is None:
             object.__setattr__(self, "gated", np.zeros(np.shape(self.measured), dtype=bool))
         for f in ("measured", "predicted_output", "innovation", "innovation_cov", "gated"):
-            a = np.array(getattr(self, f), copy=True)
-            a.flags.writeable = False
+            a = getattr(self, f)
+            if not (isinstance(a, np.ndarray) and a.base is None and not a.flags.writeable):
+                a = np.array(a, copy=True)   # an array read-only that owns its data is kept
+                a.flags.writeable = False
             object.__setattr__(self, f, a)
 
 
@@ -110,6 +112,13 @@ class Correction(NamedTuple):
     """``(m, m)`` lower Cholesky factor of the innovation covariance ``S``"""
     nis_and_log_det: tuple[float, float] | None = None
     """``(NIS, log det S)`` where the filter computed them already (the compiled core)"""
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """``np.isfinite(a).all()`` for a 1-D float array, cheaper for the short vectors of one
+    step: a sum is finite only where every element is (one that overflows to inf falls
+    back to the element test)."""
+    return math.isfinite(sum(a.tolist())) or bool(np.isfinite(a).all())
 
 
 class Filter(ABC):
@@ -258,35 +267,43 @@ class Filter(ABC):
         u = self._check_input(u)
         t = float(t)
         y = self._check_measurement(y)
-        mask = ~np.isnan(y)
+        measured = ~np.isnan(y)
+        measured.flags.writeable = False   # UpdateResult keeps it (and the arrays below) as is
+        mask = measured
         ny = self.model.ny
-        innovation = np.full(ny, np.nan)
-        S_full = np.full((ny, ny), np.nan)
+        m = int(np.count_nonzero(mask))
+        innovation = S_full = None   # made NaN-filled where not every element is used
         if R is None:
             R_full, R_key = self.R, None
         else:
             R_full = as_covariance(R, self.model.output_names, f"R at t = {t!r}", what="output",
                                    positive=True, hint=R_HINT)
             R_key = R_full.tobytes()
-        gated = np.zeros(ny, dtype=bool)
-        corr = None
-        if mask.any():
+        corr = nu = None
+        if m:
             corr = self._correct_masked(y, mask, R_full, R_key, u, t)
-            gated = self.gate.reject(y[mask] - corr.predicted_output[mask], corr.innovation_chol,
-                                     mask)
+            nu = (y - corr.predicted_output if m == ny
+                  else y[mask] - corr.predicted_output[mask])
+            gated = self.gate.reject(nu, corr.innovation_chol, mask)
             if gated.any():
+                innovation, S_full = np.full(ny, np.nan), np.full((ny, ny), np.nan)
                 L = corr.innovation_chol
                 innovation[gated] = (y - corr.predicted_output)[gated]
                 S_full[gated, gated] = np.einsum("ij,ij->i", L, L)[gated[mask]]
                 mask = mask & ~gated
-                corr = self._correct_masked(y, mask, R_full, R_key, u, t) if mask.any() else None
-        m = int(mask.sum())
+                m = int(np.count_nonzero(mask))
+                corr = self._correct_masked(y, mask, R_full, R_key, u, t) if m else None
+                nu = y[mask] - corr.predicted_output[mask] if m else None
+        else:
+            gated = np.zeros(ny, dtype=bool)
+        gated.flags.writeable = False
         if m == 0:
+            if innovation is None:
+                innovation, S_full = np.full(ny, np.nan), np.full((ny, ny), np.nan)
             y_hat = self.model.output(self._est.mean, u, t)
             self._set(self._est, u, t)
-            return UpdateResult(t, ~np.isnan(y), y_hat, innovation, S_full, math.nan, 0, 0.0,
+            return UpdateResult(t, measured, y_hat, innovation, S_full, math.nan, 0, 0.0,
                                 self.estimate, gated)
-        nu = y[mask] - corr.predicted_output[mask]
         Ls = corr.innovation_chol
         if corr.nis_and_log_det is None:
             w = whiten(Ls, nu)
@@ -294,13 +311,16 @@ class Filter(ABC):
         else:
             nis, log_det = corr.nis_and_log_det
         loglik = -0.5 * (nis + m * _LOG_2PI + log_det)
-        innovation[mask] = nu
         if m == ny:
-            S_full = Ls @ Ls.T
+            innovation, S_full = nu, Ls @ Ls.T
         else:
+            if innovation is None:
+                innovation, S_full = np.full(ny, np.nan), np.full((ny, ny), np.nan)
+            innovation[mask] = nu
             S_full[np.ix_(mask, mask)] = Ls @ Ls.T
+        innovation.flags.writeable = S_full.flags.writeable = False
         self._set(self._clip_mean(corr.estimate), u, t)
-        return UpdateResult(t, ~np.isnan(y), corr.predicted_output, innovation, S_full, nis, m,
+        return UpdateResult(t, measured, corr.predicted_output, innovation, S_full, nis, m,
                             loglik, self.estimate, gated)
 
     def _correct_masked(self, y, mask, R_full, R_key, u, t) -> Correction:
@@ -495,7 +515,7 @@ class Filter(ABC):
         if u.shape[0] != model.nu:
             raise ValueError(f"input u must have {model.nu} elements "
                              f"({', '.join(model.input_names) or 'none'}), got {u.shape[0]}")
-        if not np.isfinite(u).all():
+        if not _all_finite(u):
             bad = int(np.flatnonzero(~np.isfinite(u))[0])
             raise ValueError(f"input {model.input_names[bad]!r} must be finite, got {u[bad]}")
         return u
@@ -506,7 +526,7 @@ class Filter(ABC):
         if y.shape[0] != model.ny:
             raise ValueError(f"measurement y must have {model.ny} elements "
                              f"({', '.join(model.output_names)}), got {y.shape[0]}")
-        if np.isinf(y).any():
+        if not _all_finite(y) and np.isinf(y).any():   # NaN (not measured) is fine
             bad = int(np.flatnonzero(np.isinf(y))[0])
             raise ValueError(f"measurement of output {model.output_names[bad]!r} is infinite; "
                              f"use NaN for 'not measured'")

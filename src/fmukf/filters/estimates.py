@@ -7,6 +7,17 @@ from dataclasses import dataclass
 import numpy as np
 
 
+def _owned(cls, first: np.ndarray, second: np.ndarray):
+    """``cls(first, second)`` over two arrays the caller made for it (float, C-contiguous,
+    the right shapes, not shared), without the constructor's copies and checks: they are
+    set read-only and taken as they are (the compiled core's results, once per step)."""
+    first.flags.writeable = second.flags.writeable = False
+    est = object.__new__(cls)
+    for name, a in zip(cls.__dataclass_fields__, (first, second)):
+        object.__setattr__(est, name, a)
+    return est
+
+
 def _frozen(a, ndim: int, what: str) -> np.ndarray:
     arr = np.array(a, dtype=float, copy=True)
     if arr.ndim != ndim:
@@ -69,4 +80,4 @@ class SqrtGaussianEstimate:
 
     def to_gaussian(self) -> GaussianEstimate:
         """The same estimate as ``GaussianEstimate(mean, L L^T)``."""
-        return GaussianEstimate(self.mean, self.cov)
+        return _owned(GaussianEstimate, self.mean, self.cov)   # both read-only, cov fresh

@@ -100,12 +100,15 @@ class InnovationGate:
         out = np.zeros(mask.shape[0], dtype=bool)
         if not self.active:
             return out
-        idx = np.flatnonzero(mask)
         if self.mode == "element":
             with np.errstate(over="ignore", invalid="ignore"):
                 s_ii = np.einsum("ij,ij->i", innovation_chol, innovation_chol)
+                if nu.shape[0] == mask.shape[0]:   # every element measured
+                    return ~(nu * nu <= self._element_limits * s_ii)
+                idx = np.flatnonzero(mask)
                 out[idx] = ~(nu * nu <= self._element_limits[idx] * s_ii)
             return out
+        idx = np.flatnonzero(mask)
         p = self.probabilities[idx]
         gated = np.isfinite(p)
         if not gated.any():
