@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -112,12 +113,26 @@ def _as_samples(a, K: int, n: int, what: str, names, allow_nan: bool) -> np.ndar
     if a.shape != (K, n):
         raise DataError(f"{what} must have shape ({K}, {n}) (one row per time, columns "
                         f"{', '.join(names) or 'none'}), got {a.shape}")
+    if not allow_nan and math.isfinite(a.sum()):   # a finite sum: every element is finite
+        return a
     bad = np.isinf(a) if allow_nan else ~np.isfinite(a)
     if bad.any():
         k, j = np.argwhere(bad)[0]
         hint = "; use NaN for 'not measured'" if allow_nan else "; inputs must be finite"
         raise DataError(f"{what}: column {names[j]!r} row {k} is {a[k, j]}{hint}")
     return a
+
+
+def _check_times(times: np.ndarray) -> None:
+    """Raise the :class:`DataError` that says what is wrong with ``times``."""
+    if not np.isfinite(times).all():
+        k = int(np.flatnonzero(~np.isfinite(times))[0])
+        raise DataError(f"times must be finite; row {k} is {times[k]}")
+    steps = np.diff(times)
+    if (steps <= 0).any():
+        k = int(np.flatnonzero(steps <= 0)[0])
+        raise DataError(f"times must be strictly increasing: times[{k}] = {float(times[k])!r}, "
+                        f"times[{k + 1}] = {float(times[k + 1])!r}")
 
 
 def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
@@ -144,14 +159,10 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
     K = times.shape[0]
     if K == 0:
         raise DataError("times is empty; need at least one sample")
-    if not np.isfinite(times).all():
-        k = int(np.flatnonzero(~np.isfinite(times))[0])
-        raise DataError(f"times must be finite; row {k} is {times[k]}")
-    steps = np.diff(times)
-    if (steps <= 0).any():
-        k = int(np.flatnonzero(steps <= 0)[0])
-        raise DataError(f"times must be strictly increasing: times[{k}] = {float(times[k])!r}, "
-                        f"times[{k + 1}] = {float(times[k + 1])!r}")
+    steps = times[1:] - times[:-1]
+    # strictly increasing (NaN fails the test) between finite ends: all finite; else say why
+    if not (math.isfinite(times[0]) and math.isfinite(times[-1]) and (steps > 0).all()):
+        _check_times(times)
     U = _as_samples(inputs, K, model.nu, "inputs", model.input_names, allow_nan=False)
     Y = _as_samples(measurements, K, model.ny, "measurements", model.output_names, allow_nan=True)
     Rk = None if R is None else _as_samples(R, K, model.ny, "R", model.output_names,
