@@ -27,7 +27,9 @@ crane at 20 ms: 20 s of data), so a run's fixed cost (checks, a fresh filter's s
 the result arrays) weighs as it does on a realistic log; the ``ukf@50`` column is the
 fmukf UKF over a 50-step run (the fixed cost over few steps). The filterpy variants run
 fewer steps (their per-step cost dwarfs any fixed cost). The table gives microseconds
-per filter step (predict + update) and ratios. Nothing is asserted.
+per filter step (predict + update) and ratios. Last, 10 s of 1 kHz crane data through
+``run_filter`` and through ``Estimator.run`` (what ``fmukf run`` does after start-up).
+Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -53,9 +55,11 @@ from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Model
 
 from chain_plant import chain_fmu
+from fmukf.estimator import Estimator
 from fmukf.examples import double_pendulum
 from fmukf.filters import make_filter, run_filter
 from fmukf.models import load_fmu_model
+from fmukf.spec import FilterSpec
 
 HERE = Path(__file__).parent
 ALPHA, BETA, KAPPA = 1e-3, 2.0, 0.0
@@ -133,6 +137,18 @@ def fmukf_run(case, alg, online=False, samples=None):
         assert f.engine_steps == 2 * K - 1, "the compiled core was not taken"
         return mean, K - 1
     run.prepare = prepare
+    return run
+
+
+def estimator_run(case, alg):
+    """``Estimator.run`` on the case's data with a spec generated for the case's FMU."""
+    est = Estimator(FilterSpec.from_fmu(case.path, algorithm=alg, sample_time=case.dt,
+                                        integrator="rk4", step=case.step))
+    data = {"time": case.t, **dict(zip(est.input_names, case.u.T)),
+            **dict(zip(case.model.output_names, case.y.T))}
+
+    def run():
+        return est.run(data).result.means[-1], case.t.size - 1
     return run
 
 
@@ -395,6 +411,10 @@ def main() -> None:
         long = crane_case("crane 10 s at 1 kHz", 0.001, 0.001, 10001)
         med, _ = measure([(alg, fmukf_run(long, alg)) for alg in ("ukf", "ekf")])
         print(f"\nrun_filter over 10 s of 1 kHz crane data ({long.t.size} samples): "
+              + ", ".join(f"{alg} {v * (long.t.size - 1):.3f} s" for alg, v in med.items()))
+        med, _ = measure([(alg, estimator_run(long, alg)) for alg in ("ukf", "ekf")])
+        print(f"Estimator.run (what `fmukf run` does after start-up: the filter plus the output "
+              f"standard deviations) over the same data, spec defaults: "
               + ", ".join(f"{alg} {v * (long.t.size - 1):.3f} s" for alg, v in med.items()))
         long.model.close()
     print(f"\nukf, ukf-sr, ekf, ekf-sr = run_filter (one compiled loop) over {steps} steps; ukf@50 "
