@@ -21,8 +21,8 @@ filterpy UKF (simulate_fmu)
     ``fmpy.simulate_fmu`` per sigma point (crane, config A, a few steps only).
 
 The variants run interleaved: one untimed warm-up round, then 3 repetitions, each in
-a rotated order (no variant is always first, or always right after the same other
-one), median. fmukf and the C reference run ``STEPS`` = 1000 filter steps per run (the
+its own shuffled order (no variant is always first, or always right after the same
+other one), the garbage collector run before each timed run, median. fmukf and the C reference run ``STEPS`` = 1000 filter steps per run (the
 crane at 20 ms: 20 s of data), so a run's fixed cost (checks, a fresh filter's set-up,
 the result arrays) weighs as it does on a realistic log; the ``ukf@50`` column is the
 fmukf UKF over a 50-step run (the fixed cost over few steps). The filterpy variants run
@@ -37,6 +37,7 @@ from __future__ import annotations
 import argparse
 import ctypes
 import datetime
+import gc
 import math
 import os
 import platform
@@ -333,18 +334,26 @@ def measure(variants):
     """An untimed warm-up round, then interleaved repetitions; ``{label: median seconds per
     step}`` and the final means.
 
-    Repetition ``r`` starts at variant ``r * ceil(n / REPEATS)`` of the ``n`` and goes round,
-    so each variant runs at a different place in each repetition (what runs just before
-    it, warming or cooling the caches, changes too).
+    Each repetition runs the variants in its own shuffled order (seeded; a variant that
+    was first before is not first again), so no variant always runs first or always
+    after the same other one. Before each timed run the garbage collector runs (untimed),
+    so that no variant pays for a collection of the garbage the ones before it left.
     """
     times = {label: [] for label, _ in variants}
     final = {}
-    stride = math.ceil(len(variants) / REPEATS)
+    rng = np.random.default_rng(len(variants))
+    firsts = set()
     for rep in range(-1, REPEATS):
-        start = 0 if rep < 0 else rep * stride
-        for label, run in variants[start:] + variants[:start]:
+        order = list(range(len(variants)))
+        if rep >= 0:
+            order = [int(i) for i in rng.permutation(len(variants))]
+            while order[0] in firsts and len(firsts) < len(variants):
+                order = order[1:] + order[:1]
+            firsts.add(order[0])
+        for label, run in (variants[i] for i in order):
             if hasattr(run, "prepare"):
                 run.prepare()
+            gc.collect()
             t = time.perf_counter()
             x, steps = run()
             if rep >= 0:
@@ -363,7 +372,7 @@ def main() -> None:
           f" Python {platform.python_version()}, load {os.getloadavg()[0]:.1f}")
     steps = max(SHORT, int(STEPS * scale))
     print(f"microseconds per filter step (predict + update), median of {REPEATS} interleaved "
-          f"runs in rotated order after a warm-up round; fmukf and C over {steps} steps per run, "
+          f"runs in shuffled order after a warm-up round; fmukf and C over {steps} steps per run, "
           f"ukf@50 over {SHORT}\n")
     with tempfile.TemporaryDirectory() as tmp:
         lib = compile_reference(Path(tmp))
