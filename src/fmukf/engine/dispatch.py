@@ -35,7 +35,7 @@ def _packed(consts) -> tuple[np.ndarray, list[int]]:
     """Float arrays copied into one buffer (keep it alive) and their addresses there, so
     that they cost one ctypes look-up."""
     block = np.concatenate([c.reshape(-1) for c in consts] + [np.zeros(1)])
-    base, ptrs, off = block.ctypes.data, [], 0
+    base, ptrs, off = _addr(block), [], 0
     for c in consts:
         ptrs.append(base + 8 * off)
         off += c.size
