@@ -22,7 +22,7 @@ filterpy UKF (simulate_fmu)
 
 The variants run interleaved: one untimed warm-up round, then 3 repetitions, each in
 its own shuffled order (no variant is always first, or always right after the same
-other one), the garbage collector run before each timed run, median. fmukf and the C reference run ``STEPS`` = 1000 filter steps per run (the
+other one), the garbage collector run before each variant's set-up, median. fmukf and the C reference run ``STEPS`` = 1000 filter steps per run (the
 crane at 20 ms: 20 s of data), so a run's fixed cost (checks, a fresh filter's set-up,
 the result arrays) weighs as it does on a realistic log; the ``ukf@50`` column is the
 fmukf UKF over a 50-step run (the fixed cost over few steps). The filterpy variants run
@@ -336,8 +336,9 @@ def measure(variants):
 
     Each repetition runs the variants in its own shuffled order (seeded; a variant that
     was first before is not first again), so no variant always runs first or always
-    after the same other one. Before each timed run the garbage collector runs (untimed),
-    so that no variant pays for a collection of the garbage the ones before it left.
+    after the same other one. Before each variant's untimed set-up (a new fmukf filter)
+    the garbage collector runs, so that no variant pays for a collection of the garbage
+    the ones before it left.
     """
     times = {label: [] for label, _ in variants}
     final = {}
@@ -351,9 +352,9 @@ def measure(variants):
                 order = order[1:] + order[:1]
             firsts.add(order[0])
         for label, run in (variants[i] for i in order):
+            gc.collect()
             if hasattr(run, "prepare"):
                 run.prepare()
-            gc.collect()
             t = time.perf_counter()
             x, steps = run()
             if rep >= 0:
