@@ -2,9 +2,9 @@
 
 Run: ``python benchmarks/bench_parameters.py``. The crane FMU (FMI 2 Model Exchange,
 RK4 at 50 ms), 10 s at 20 Hz (201 samples) of a 5 N sine force, s and phi measured.
-Per filter (EKF, UKF): the plain 6-state filter on the compiled core and on the Python
-path (``FMUKF_ENGINE=off``), and the 7-state filter estimating m_load (log transform,
-always the Python path: the compiled core does not carry parameters). Interleaved, 3
+Per filter (EKF, UKF): the plain 6-state filter and the 7-state filter estimating m_load
+(log transform, tunable: written in event mode per sigma point / difference column), each
+on the compiled core and on the Python path (``FMUKF_ENGINE=off``). Interleaved, 3
 repetitions, median wall time per filter step.
 """
 
@@ -44,7 +44,8 @@ def main() -> None:
     cases = {
         "compiled core, 6 states": (plant, X0, np.eye(6) * 1e-4, Q6, "on"),
         "Python path, 6 states": (plant, X0, np.eye(6) * 1e-4, Q6, "off"),
-        "m_load estimated, 7 states": (augmented, x7, P7, Q7, "off"),
+        "m_load estimated, compiled": (augmented, x7, P7, Q7, "on"),
+        "m_load estimated, Python": (augmented, x7, P7, Q7, "off"),
     }
     for name in ("ekf", "ukf"):
         times_us = {case: [] for case in cases}

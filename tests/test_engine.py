@@ -438,6 +438,17 @@ def test_core_writes_the_isolation_breadcrumb(monkeypatch, crane_me, data):
     from fmukf.isolation import breadcrumb
 
     monkeypatch.setenv("FMUKF_ENGINE", "on")
+    # a fresh breadcrumb and instance: the process's table (127 FMU-function names) may be
+    # full from the tests before, and a full table names any further call "?"
+    monkeypatch.setattr(breadcrumb, "_current", breadcrumb.Breadcrumb())
+    crane_me = load_fmu_model(crane_me.description.path, integrator="rk4", step=0.005)
+    try:
+        _check_breadcrumb(crane_me, data, breadcrumb)
+    finally:
+        crane_me.close()
+
+
+def _check_breadcrumb(crane_me, data, breadcrumb):
     fmi = "fmi3" if crane_me.description.fmi_version.startswith("3") else "fmi2"
     der = "fmi3GetContinuousStateDerivatives" if fmi == "fmi3" else "fmi2GetDerivatives"
     get = "fmi3GetFloat64" if fmi == "fmi3" else "fmi2GetReal"

@@ -215,7 +215,8 @@ def test_unknown_or_non_parameter_is_refused(gain_fmus):
             plain.estimate_parameters(["x"])
 
 
-def test_isolated_model_gives_the_same_numbers(gain_fmus, data):
+def test_isolated_model_gives_the_same_numbers(monkeypatch, gain_fmus, data):
+    monkeypatch.setenv("FMUKF_ENGINE", "off")   # both on the Python path: bit for bit
     times, u, y = data
     z0, P0, Q = np.array([0.0, 1.5, 0.3]), np.diag([0.1, 0.5, 0.2]), np.diag([Q_X, 1e-6, 0])
     runs = []

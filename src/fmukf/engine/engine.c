@@ -46,6 +46,10 @@
 #define FN_SET_REAL 3
 #define FN_GET_REAL 4
 #define FN_DIRECTIONAL 5
+#define FN_ENTER_EVENT 6
+#define FN_DISCRETE 7
+#define FN_ENTER_CONTINUOUS 8
+#define FN_COUNT 9
 
 typedef int (*set_time_t)(void *, double);
 typedef int (*set_states_t)(void *, const double *, size_t);
@@ -54,6 +58,11 @@ typedef int (*real2_t)(void *, const unsigned *, size_t, double *);
 typedef int (*real3_t)(void *, const unsigned *, size_t, double *, size_t);
 typedef int (*dd2_t)(void *, const unsigned *, size_t, const unsigned *, size_t, const double *,
                      double *);
+typedef int (*mode_t_)(void *);
+typedef struct { int new_discrete, terminate, nominals, values, next_defined; double next; }
+    fe_event_info2;   /* fmi2EventInfo: fmi2Boolean is int */
+typedef int (*discrete2_t)(void *, fe_event_info2 *);
+typedef int (*discrete3_t)(void *, _Bool *, _Bool *, _Bool *, _Bool *, _Bool *, double *);
 typedef int (*dd3_t)(void *, const unsigned *, size_t, const unsigned *, size_t, const double *,
                      size_t, double *, size_t);
 
@@ -83,8 +92,30 @@ typedef struct {
      * code goes to *crumb_fn, and each time set to *crumb_time; NULL: none */
     int *crumb_fn;
     double *crumb_time;
-    int crumb_code[6];        /* per FN_*: "fe_run (compiled filter): fmi2GetDerivatives" */
+    int crumb_code[FN_COUNT]; /* per FN_*: "fe_run (compiled filter): fmi2GetDerivatives" */
+    /* estimated parameters (fmukf.models.parameters): np of them follow the nx plant states
+     * in every filter vector as unconstrained zeta_j, theta_j = g_j(zeta_j) by p_kind[j]
+     * (FE_P_*), written through SetReal at p_vr in event mode (Model Exchange takes a
+     * tunable parameter there). The filter's dimension is nx + np. */
+    int np;
+    const unsigned *p_vr;
+    const int *p_kind;
+    const double *p_min, *p_max;
+    double *p_force;          /* np: the values the FMU holds (NaN: unknown) */
+    double *p_lo, *p_hi;      /* np: the lowest and highest value written */
+    long long p_writes;       /* parameter writes (event-mode entries) */
+    void *enter_event, *discrete, *enter_continuous;
+    double *pwork;            /* scratch of the per-member parameter groups */
+    size_t pwork_cap;
 } fe_model;
+
+#define FE_P_IDENTITY 0
+#define FE_P_MIN 1            /* theta = min + exp(zeta) */
+#define FE_P_MAX 2            /* theta = max - exp(zeta) */
+#define FE_P_LOGIT 3          /* theta = min + (max - min) / (1 + exp(-zeta)) */
+
+/* The filter's dimension: the plant's states and the estimated parameters. */
+static int dim(const fe_model *m) { return m->nx + m->np; }
 
 #define CRUMB(m, fn) do { if ((m)->crumb_fn) *(m)->crumb_fn = (m)->crumb_code[fn]; } while (0)
 
@@ -111,6 +142,9 @@ FE_API void fe_release(fe_model *m) {
     free(m->work);
     m->work = NULL;
     m->work_cap = 0;
+    free(m->pwork);
+    m->pwork = NULL;
+    m->pwork_cap = 0;
 }
 
 /* ---- FMU calls ------------------------------------------------------------ */
@@ -257,7 +291,196 @@ static int rk_propagate(fe_model *m, double *X, int N, double t0, double t1, dou
 }
 
 static size_t rk_scratch(const fe_model *m, int N) {
-    return (size_t)(m->stages + 2) * N * m->nx;
+    return (size_t)(m->stages + 2) * N * dim(m);
+}
+
+/* ---- estimated parameters --------------------------------------------------- */
+
+/* theta = g(zeta), fmukf.models.parameters.ParameterTransform.to_physical with the same C
+ * library exp; FE_NOT_PD when a value is not finite (the estimate diverged: the Python
+ * path raises). */
+static int physical(const fe_model *m, const double *zeta, double *theta) {
+    int j;
+    for (j = 0; j < m->np; j++) {
+        const double z = zeta[j], lo = m->p_min[j], hi = m->p_max[j];
+        double v;
+        switch (m->p_kind[j]) {
+        case FE_P_MIN: v = lo + exp(z); break;
+        case FE_P_MAX: v = hi - exp(z); break;
+        case FE_P_LOGIT:
+            v = lo + (hi - lo) * (1.0 / (1.0 + exp(-z)));
+            if (v < lo) v = lo;
+            if (v > hi) v = hi;
+            break;
+        default: v = z;
+        }
+        if (!isfinite(v)) return FE_NOT_PD;
+        theta[j] = v;
+    }
+    return FE_OK;
+}
+
+static int mode_call(fe_model *m, int fn) {
+    int s;
+    CRUMB(m, fn);
+    s = ((mode_t_)(fn == FN_ENTER_EVENT ? m->enter_event : m->enter_continuous))(m->instance);
+    m->n_calls++;
+    return s > 1 ? fmi_fail(m, fn, s, -1, NULL) : FE_OK;
+}
+
+/* The discrete-state iteration of FmuInstance.event_iteration (at most 100 calls);
+ * *stop: the FMU asked to terminate, or the iteration did not converge. */
+static int discrete_iteration(fe_model *m, int *stop) {
+    int it, s, need = 0;
+    *stop = 0;
+    for (it = 0; it < 100; it++) {
+        CRUMB(m, FN_DISCRETE);
+        if (m->fmi3) {
+            _Bool a = 0, b = 0, c = 0, d = 0, e = 0;
+            double t_next = 0.0;
+            s = ((discrete3_t)m->discrete)(m->instance, &a, &b, &c, &d, &e, &t_next);
+            need = a;
+            *stop = b;
+        } else {
+            fe_event_info2 info = {0, 0, 0, 0, 0, 0.0};
+            s = ((discrete2_t)m->discrete)(m->instance, &info);
+            need = info.new_discrete;
+            *stop = info.terminate;
+        }
+        m->n_calls++;
+        if (s > 1) return fmi_fail(m, FN_DISCRETE, s, -1, NULL);
+        if (*stop || !need) return FE_OK;
+    }
+    *stop = 1;
+    return FE_OK;
+}
+
+static int same_values(int n, const double *a, const double *b) {
+    int j;
+    for (j = 0; j < n; j++)
+        if (!(a[j] == b[j])) return 0;
+    return 1;
+}
+
+/* Put theta in force as fmukf.models.fmu_me.FmuMEModel._apply_parameters does: nothing
+ * when the FMU holds it already, else event mode, SetReal, the discrete-state iteration,
+ * continuous-time mode. A termination request (or no convergence) returns FE_NOT_PD: the
+ * Python path reruns the step and raises it. */
+static int write_parameters(fe_model *m, const double *theta, int member) {
+    int j, stop;
+    if (same_values(m->np, theta, m->p_force)) return FE_OK;
+    for (j = 0; j < m->np; j++) m->p_force[j] = NAN;
+    TRY(mode_call(m, FN_ENTER_EVENT));
+    TRY(reals(m, 1, m->p_vr, m->np, (double *)theta, member));
+    m->p_writes++;
+    for (j = 0; j < m->np; j++) {
+        if (theta[j] < m->p_lo[j]) m->p_lo[j] = theta[j];
+        if (theta[j] > m->p_hi[j]) m->p_hi[j] = theta[j];
+    }
+    TRY(discrete_iteration(m, &stop));
+    TRY(mode_call(m, FN_ENTER_CONTINUOUS));
+    if (stop) { m->err_kind = FE_NOT_PD; return FE_NOT_PD; }
+    memcpy(m->p_force, theta, sizeof(double) * m->np);
+    return FE_OK;
+}
+
+/* theta at the parameter part of x (dim) put in force. */
+static int parameters_of(fe_model *m, const double *x) {
+    double theta[m->np > 0 ? m->np : 1];
+    if (m->np == 0) return FE_OK;
+    if (physical(m, x + m->nx, theta)) { m->err_kind = FE_NOT_PD; return FE_NOT_PD; }
+    return write_parameters(m, theta, -1);
+}
+
+/* The rows of X (N x dim) grouped by their parameter values, as
+ * fmukf.models.fmu_plant.FmuPlant._grouped (one write per distinct value, the values the
+ * FMU holds first; the results do not depend on the order): theta (N x np) their values,
+ * order (N) the rows group after group, start (groups + 1) where each group begins.
+ * Returns the number of groups, or -1 when a value is not finite. */
+static int group_rows(const fe_model *m, const double *X, int N, double *theta, int *order,
+                      int *start) {
+    const int n = dim(m), np_ = m->np;
+    int done[N > 0 ? N : 1];
+    int i, g = 0, placed = 0;
+    for (i = 0; i < N; i++) {
+        if (physical(m, X + (size_t)i * n + m->nx, theta + (size_t)i * np_)) return -1;
+        done[i] = 0;
+    }
+    while (placed < N) {
+        int lead = -1;
+        if (g == 0)
+            for (i = 0; i < N && lead < 0; i++)
+                if (same_values(np_, theta + (size_t)i * np_, m->p_force)) lead = i;
+        for (i = 0; i < N && lead < 0; i++)
+            if (!done[i]) lead = i;
+        start[g++] = placed;
+        for (i = lead; i < N; i++)
+            if (!done[i] && same_values(np_, theta + (size_t)i * np_, theta + (size_t)lead * np_)) {
+                done[i] = 1;
+                order[placed++] = i;
+            }
+    }
+    start[g] = placed;
+    return g;
+}
+
+static double *pscratch(fe_model *m, size_t n) {
+    if (n > m->pwork_cap) {
+        double *w = (double *)realloc(m->pwork, n * sizeof(double));
+        if (!w) { m->err_kind = FE_NOMEM; return NULL; }
+        m->pwork = w;
+        m->pwork_cap = n;
+    }
+    return m->pwork;
+}
+
+/* Per group of equal parameter values (group_rows), those values in force and the group's
+ * plant states gathered: Y == NULL: X (N x dim) from t0 to t1 in place through rk_propagate
+ * (K, Xi, acc its scratch for N rows), the parameter part a random walk (unchanged: its
+ * noise is in Q); else Y[i] = h(X[i], u, t0) (the inputs already set). */
+static int run_members(fe_model *m, double *X, int N, double t0, double t1, double *K,
+                       double *Xi, double *acc, double *Y) {
+    const int n = dim(m), nx = m->nx, ny = m->ny;
+    int order[N > 0 ? N : 1], start[N + 1];
+    double *theta, *G, *Yg;
+    int g, q, r;
+    if (!(theta = pscratch(m, (size_t)N * (m->np + nx + ny)))) return FE_NOMEM;
+    G = theta + (size_t)N * m->np;
+    Yg = G + (size_t)N * nx;
+    if ((g = group_rows(m, X, N, theta, order, start)) < 0) {
+        m->err_kind = FE_NOT_PD;
+        return FE_NOT_PD;
+    }
+    for (q = 0; q < g; q++) {
+        const int a = start[q], c = start[q + 1] - a;
+        for (r = 0; r < c; r++)
+            memcpy(G + (size_t)r * nx, X + (size_t)order[a + r] * n, nx * sizeof(double));
+        TRY(write_parameters(m, theta + (size_t)order[a] * m->np, N > 1 ? order[a] : -1));
+        if (Y) {
+            TRY(output_batch(m, t0, G, c, Yg));
+            for (r = 0; r < c; r++)
+                memcpy(Y + (size_t)order[a + r] * ny, Yg + (size_t)r * ny, ny * sizeof(double));
+        } else {
+            TRY(rk_propagate(m, G, c, t0, t1, K, Xi, acc));
+            for (r = 0; r < c; r++)
+                memcpy(X + (size_t)order[a + r] * n, G + (size_t)r * nx, nx * sizeof(double));
+        }
+    }
+    return FE_OK;
+}
+
+/* X (N x dim) from t0 to t1 in place, each member with its own parameter values. */
+static int propagate_members(fe_model *m, double *X, int N, double t0, double t1, double *K,
+                             double *Xi, double *acc) {
+    if (m->np == 0) return rk_propagate(m, X, N, t0, t1, K, Xi, acc);
+    return run_members(m, X, N, t0, t1, K, Xi, acc, NULL);
+}
+
+/* Y[i] = h(X[i], u, t) for X (N x dim), each member with its own parameter values; the
+ * inputs are already set. */
+static int output_members(fe_model *m, double t, const double *X, int N, double *Y) {
+    if (m->np == 0) return output_batch(m, t, X, N, Y);
+    return run_members(m, (double *)X, N, t, t, NULL, NULL, NULL, Y);
 }
 
 static void matmul(int r, int k, int c, const double *A, const double *B, double *C);
@@ -468,11 +691,12 @@ static int check_chol(int n, const double *L) {
 /* ---- filter pieces --------------------------------------------------------- */
 
 static void clip_points(const fe_model *m, double *X, int N) {
+    const int n = dim(m);
     int i, j;
     if (!m->has_bounds) return;
     for (i = 0; i < N; i++)
-        for (j = 0; j < m->nx; j++) {
-            double *v = X + (size_t)i * m->nx + j;
+        for (j = 0; j < n; j++) {
+            double *v = X + (size_t)i * n + j;
             if (*v < m->lower[j]) *v = m->lower[j];
             if (*v > m->upper[j]) *v = m->upper[j];
         }
@@ -481,7 +705,7 @@ static void clip_points(const fe_model *m, double *X, int N) {
 /* Merwe sigma points X (2n+1 x n) from mean and L: X_0 = x, X_i = x +/- gamma L[:, i-1]. */
 static void sigma_points(const fe_model *m, const double *mean, const double *L, double gamma,
                          double *X) {
-    const int n = m->nx;
+    const int n = dim(m);
     int i, j;
     memcpy(X, mean, n * sizeof(double));
     for (i = 0; i < n; i++)
@@ -589,7 +813,7 @@ static int failed(fe_model *m, int rc) {
 FE_API int fe_output(fe_model *m, const double *x, const double *u, double t, double *y) {
     m->err_kind = FE_OK;
     TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
-    return output_batch(m, t, x, 1, y);
+    return output_members(m, t, x, 1, y);
 }
 
 /* ---- UKF -------------------------------------------------------------------- */
@@ -604,7 +828,7 @@ static int ukf_predict(fe_model *m, const double *mean, const double *PL, int sq
                        const double *u, double t0, double t1, const double *Wm,
                        const double *Wc, double gamma, const double *Q, const double *Qs,
                        double *mean_out, double *PL_out, const double *L_in, double *L_out) {
-    const int n = m->nx, N = 2 * n + 1;
+    const int n = dim(m), N = 2 * n + 1;
     double *L, *X, *D, *scratch;
     int i, rc;
     m->err_kind = FE_OK;
@@ -619,8 +843,9 @@ static int ukf_predict(fe_model *m, const double *mean, const double *PL, int sq
     sigma_points(m, mean, L, gamma, X);
     clip_points(m, X, N);
     TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
-    TRY(failed(m, rk_propagate(m, X, N, t0, t1, scratch, scratch + (size_t)m->stages * N * n,
-                               scratch + (size_t)(m->stages + 1) * N * n)));
+    TRY(failed(m, propagate_members(m, X, N, t0, t1, scratch,
+                                    scratch + (size_t)m->stages * N * n,
+                                    scratch + (size_t)(m->stages + 1) * N * n)));
     centered_moments(N, n, Wm, X, mean_out, D);
     if (sqrt_form) return failed(m, sqrt_from_deviations(m, N, n, Wc, D, Qs, PL_out));
     weighted_outer(N, n, n, Wc, D, D, PL_out);
@@ -644,7 +869,7 @@ static int ukf_update(fe_model *m, const double *mean, const double *PL, int sqr
                       const double *Rm, const double *Rs, const double *Wm, const double *Wc,
                       double gamma, double *mean_out, double *PL_out, double *z_out,
                       double *Ls_out, double *stats, const double *L_in, double *L_out) {
-    const int n = m->nx, N = 2 * n + 1, ny = m->ny;
+    const int n = dim(m), N = 2 * n + 1, ny = m->ny;
     double *L, *X, *Z, *Dx, *Dz, *Pxz, *S, *K, *nu, *w;
     int idx[ny > 0 ? ny : 1];
     int i, j, k, mm, rc;
@@ -670,7 +895,7 @@ static int ukf_update(fe_model *m, const double *mean, const double *PL, int sqr
     sigma_points(m, mean, L, gamma, X);
     clip_points(m, X, N);
     TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
-    TRY(output_batch(m, t, X, N, Z));
+    TRY(output_members(m, t, X, N, Z));
     centered_moments(N, ny, Wm, Z, z_out, Z);  /* Z now holds the deviations */
     for (k = 0; k < N; k++) {
         for (j = 0; j < mm; j++) Dz[(size_t)k * mm + j] = Z[(size_t)k * ny + idx[j]];
@@ -737,12 +962,12 @@ FE_API int fe_ukf_update(fe_model *m, const double *mean, const double *PL, int 
 
 /* ---- EKF ---------------------------------------------------------------------- */
 
-/* Finite-difference steps of fmukf.models.base.fd_steps (central). */
-static void fd_steps(const fe_model *m, const double *x, double *h) {
+/* Finite-difference steps of fmukf.models.base.fd_steps (central) for n entries. */
+static void fd_steps(int n, const double *x, const double *nominals, double *h) {
     int i;
     const double e = pow(2.220446049250313e-16, 1.0 / 3.0);
-    for (i = 0; i < m->nx; i++) {
-        double s = fmax(fabs(x[i]), fabs(m->nominals[i]));
+    for (i = 0; i < n; i++) {
+        double s = fmax(fabs(x[i]), fabs(nominals[i]));
         double hi;
         if (!(s > 0.0)) s = 1.0;
         hi = e * s;
@@ -760,12 +985,40 @@ static void fd_batch(int n, const double *x, const double *h, double *X) {
     }
 }
 
-/* J (r x n) from the central batch results Y (2n+1 x r): J[:, i] = (Y_{1+i} - Y_{1+n+i}) / 2h_i */
-static void fd_jacobian(int n, int r, const double *Y, const double *h, double *J) {
+/* J (r x n, row stride ld) from the central batch results Y (2n+1 x r):
+ * J[:, i] = (Y_{1+i} - Y_{1+n+i}) / 2h_i */
+static void fd_jacobian(int n, int r, const double *Y, const double *h, double *J, int ld) {
     int i, j;
     for (j = 0; j < r; j++)
         for (i = 0; i < n; i++)
-            J[j * n + i] = (Y[(size_t)(1 + i) * r + j] - Y[(size_t)(1 + n + i) * r + j]) / (2.0 * h[i]);
+            J[(size_t)j * ld + i] = (Y[(size_t)(1 + i) * r + j] - Y[(size_t)(1 + n + i) * r + j])
+                                    / (2.0 * h[i]);
+}
+
+/* The central-difference rows of the parameter columns (fmukf.models.parameters,
+ * ParameterAugmentedModel._parameter_columns): X (2 np x dim) holds x with zeta_j + h_j
+ * (row j) and zeta_j - h_j (row np + j), h the steps of fd_steps with nominal 1. */
+static void parameter_rows(const fe_model *m, const double *x, double *h, double *X) {
+    const int n = dim(m), nx = m->nx, np_ = m->np;
+    int j;
+    fd_steps(np_, x + nx, m->nominals + nx, h);
+    for (j = 0; j < 2 * np_; j++) memcpy(X + (size_t)j * n, x, n * sizeof(double));
+    for (j = 0; j < np_; j++) {
+        X[(size_t)j * n + nx + j] = x[nx + j] + h[j];
+        X[(size_t)(np_ + j) * n + nx + j] = x[nx + j] - h[j];
+    }
+}
+
+/* J[:, nx + j] (rows r, row stride dim) = (Y_j - Y_{np+j}) / 2h_j for the results Y (2 np x c)
+ * of parameter_rows, c >= r columns of which the first r are taken. */
+static void parameter_columns(const fe_model *m, int r, int c, const double *Y, const double *h,
+                              double *J) {
+    const int n = dim(m), np_ = m->np;
+    int i, j;
+    for (i = 0; i < r; i++)
+        for (j = 0; j < np_; j++)
+            J[(size_t)i * n + m->nx + j] = (Y[(size_t)j * c + i] - Y[(size_t)(np_ + j) * c + i])
+                                           / (2.0 * h[j]);
 }
 
 /* yhat = h(x) and H (ny x n) = dh/dx at time t, the inputs already set, as
@@ -774,25 +1027,31 @@ static void fd_jacobian(int n, int r, const double *Y, const double *h, double *
  * Y (2n+1 x ny). seed, h: n scratch each. */
 static int output_jacobian(fe_model *m, const double *x, double t, int route, double *H,
                            double *yhat, double *X, double *Y, double *seed, double *h) {
-    const int n = m->nx, ny = m->ny;
+    const int n = dim(m), nx = m->nx, ny = m->ny;
     int i, j;
+    TRY(parameters_of(m, x));   /* the plant columns at the mean parameters */
     if (route == 0) {
         TRY(set_time(m, t));
         TRY(set_states(m, x, -1));
         TRY(reals(m, 0, m->y_vr, ny, yhat, -1));
-        for (i = 0; i < n; i++) seed[i] = 0.0;
-        for (j = 0; j < n; j++) {
+        for (i = 0; i < nx; i++) seed[i] = 0.0;
+        for (j = 0; j < nx; j++) {
             if (j) seed[j - 1] = 0.0;
             seed[j] = 1.0;
-            TRY(directional(m, m->y_vr, ny, m->x_vr, n, seed, Y));
+            TRY(directional(m, m->y_vr, ny, m->x_vr, nx, seed, Y));
             for (i = 0; i < ny; i++) H[i * n + j] = Y[i];
         }
     } else {
-        fd_steps(m, x, h);
-        fd_batch(n, x, h, X);
-        TRY(output_batch(m, t, X, 2 * n + 1, Y));
+        fd_steps(nx, x, m->nominals, h);
+        fd_batch(nx, x, h, X);
+        TRY(output_batch(m, t, X, 2 * nx + 1, Y));
         memcpy(yhat, Y, ny * sizeof(double));
-        fd_jacobian(n, ny, Y, h, H);
+        fd_jacobian(nx, ny, Y, h, H, n);
+    }
+    if (m->np) {   /* dh/dzeta by central differences */
+        parameter_rows(m, x, h, X);
+        TRY(output_members(m, t, X, 2 * m->np, Y));
+        parameter_columns(m, ny, ny, Y, h, H);
     }
     return FE_OK;
 }
@@ -802,33 +1061,50 @@ static int output_jacobian(fe_model *m, const double *x, double t, int route, do
 FE_API int fe_ekf_predict(fe_model *m, const double *mean, const double *PL, int sqrt_form,
                           const double *u, double t0, double t1, int route, const double *Q,
                           const double *Qs, double *mean_out, double *PL_out, double *F_out) {
-    const int n = m->nx, N = 2 * n + 1;
-    double *FP, *h, *X, *scratch, *A, *W;
+    const int n = dim(m), nx = m->nx, N = 2 * n + 1;
+    double *FP, *h, *X, *scratch, *A, *W, *Fx, *K, *Xi, *acc;
     int i, j;
-    const size_t need = 5 * (size_t)n * n + n + (size_t)N * n
-                        + (route ? rk_scratch(m, N) : sens_scratch(m));
+    const size_t need = 5 * (size_t)n * n + (size_t)nx * nx + n + (size_t)N * n
+                        + rk_scratch(m, N) + (route ? 0 : sens_scratch(m));
     m->err_kind = FE_OK;
     if (arena(m, need)) return FE_NOMEM;
     FP = take(m, (size_t)n * n);
     A = take(m, 2 * (size_t)n * n);
     W = take(m, 2 * (size_t)n * n);
+    Fx = take(m, (size_t)nx * nx);
     h = take(m, n);
     X = take(m, (size_t)N * n);
+    scratch = take(m, rk_scratch(m, N));
+    K = scratch;
+    Xi = scratch + (size_t)m->stages * N * n;
+    acc = scratch + (size_t)(m->stages + 1) * N * n;
     TRY(reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+    TRY(parameters_of(m, mean));   /* the plant block at the mean parameters */
     if (route == 0) {
-        scratch = take(m, sens_scratch(m));
-        memcpy(mean_out, mean, n * sizeof(double));
-        for (i = 0; i < n * n; i++) F_out[i] = 0.0;
-        for (i = 0; i < n; i++) F_out[i * n + i] = 1.0;
-        TRY(failed(m, rk_sensitivity(m, mean_out, F_out, t0, t1, scratch)));
+        memcpy(mean_out, mean, nx * sizeof(double));
+        for (i = 0; i < nx * nx; i++) Fx[i] = 0.0;
+        for (i = 0; i < nx; i++) Fx[i * nx + i] = 1.0;
+        TRY(failed(m, rk_sensitivity(m, mean_out, Fx, t0, t1, take(m, sens_scratch(m)))));
     } else {
-        scratch = take(m, rk_scratch(m, N));
-        fd_steps(m, mean, h);
-        fd_batch(n, mean, h, X);
-        TRY(failed(m, rk_propagate(m, X, N, t0, t1, scratch, scratch + (size_t)m->stages * N * n,
-                                   scratch + (size_t)(m->stages + 1) * N * n)));
-        memcpy(mean_out, X, n * sizeof(double));
-        fd_jacobian(n, n, X, h, F_out);
+        fd_steps(nx, mean, m->nominals, h);
+        fd_batch(nx, mean, h, X);
+        TRY(failed(m, rk_propagate(m, X, 2 * nx + 1, t0, t1, K, Xi, acc)));
+        memcpy(mean_out, X, nx * sizeof(double));
+        fd_jacobian(nx, nx, X, h, Fx, nx);
+    }
+    if (m->np == 0) {
+        memcpy(F_out, Fx, sizeof(double) * n * n);
+    } else {
+        /* F = [[dx1/dx, dx1/dzeta], [0, I]], dx1/dzeta by central differences */
+        for (i = 0; i < n * n; i++) F_out[i] = 0.0;
+        for (i = 0; i < nx; i++) memcpy(F_out + (size_t)i * n, Fx + (size_t)i * nx, nx * sizeof(double));
+        parameter_rows(m, mean, h, X);
+        TRY(failed(m, propagate_members(m, X, 2 * m->np, t0, t1, K, Xi, acc)));
+        parameter_columns(m, nx, n, X, h, F_out);
+        for (i = nx; i < n; i++) {
+            F_out[(size_t)i * n + i] = 1.0;
+            mean_out[i] = mean[i];
+        }
     }
     if (sqrt_form) {  /* L- = tria([F L, Qs]) */
         matmul(n, n, n, F_out, PL, FP);
@@ -853,7 +1129,7 @@ FE_API int fe_ekf_update(fe_model *m, const double *mean, const double *PL, int 
                          const double *Rm, const double *Rs, int joseph, int route,
                          double *mean_out, double *PL_out, double *yhat, double *Ls_out,
                          double *stats) {
-    const int n = m->nx, ny = m->ny, N = 2 * n + 1;
+    const int n = dim(m), ny = m->ny, N = 2 * n + 1;
     int idx[ny > 0 ? ny : 1];
     double *H, *Hm, *PHt, *S, *K, *nu, *w, *T1, *T2, *h, *X, *Y;
     int i, j, k, mm;
@@ -952,7 +1228,7 @@ FE_API int fe_ekf_update(fe_model *m, const double *mean, const double *PL, int 
  * fe_ekf_update. Returns the rows done: K, or fewer when an FMI call failed (err_kind). */
 FE_API int fe_output_stds(fe_model *m, int K, const double *t, const double *U,
                           const double *means, const double *covs, int route, double *sd) {
-    const int n = m->nx, ny = m->ny, N = 2 * n + 1;
+    const int n = dim(m), ny = m->ny, N = 2 * n + 1;
     double *H, *X, *Y, *seed, *h, *yhat;
     int k, i, j, l;
     m->err_kind = FE_OK;
@@ -1064,7 +1340,7 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
                   double *covs, double *outs, double *innov, double *Sout, double *nis, int *dof,
                   double *loglik, const double *Rrows, const double *gate,
                   unsigned char *gated, int joint) {
-    const int n = m->nx, ny = m->ny, nu = m->nu;
+    const int n = dim(m), ny = m->ny, nu = m->nu;
     const double log2pi = log(2.0 * 3.14159265358979323846);
     double *x1 = malloc(sizeof(double) * n), *P1 = malloc(sizeof(double) * n * n);
     double *x2 = malloc(sizeof(double) * n), *P2 = malloc(sizeof(double) * n * n);
@@ -1112,7 +1388,7 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
         mm = measured(ny, mask, idx);
         for (i = 0; i < ny; i++) innov[(size_t)k * ny + i] = NAN;
         for (i = 0; i < ny * ny; i++) Sk[i] = NAN;
-        if (gated) memset(gated + (size_t)k * ny, 0, (size_t)ny);
+        if (gated && ny > 0) memset(gated + (size_t)k * ny, 0, (size_t)ny);
         for (pass = 0; mm > 0; pass++) {
             int ng = 0;
             R_block(ny, mm, idx, R, r, Rm);

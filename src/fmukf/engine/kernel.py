@@ -40,8 +40,15 @@ class _FeModel(ctypes.Structure):
         ("n_calls", c_longlong),
         ("work", _dp), ("work_cap", c_size_t), ("work_used", c_size_t),
         ("t_now", c_double),
-        ("crumb_fn", POINTER(c_int)), ("crumb_time", _dp), ("crumb_code", c_int * 6),
+        ("crumb_fn", POINTER(c_int)), ("crumb_time", _dp), ("crumb_code", c_int * 9),
+        ("np", c_int), ("p_vr", _up), ("p_kind", POINTER(c_int)), ("p_min", _dp), ("p_max", _dp),
+        ("p_force", _dp), ("p_lo", _dp), ("p_hi", _dp), ("p_writes", c_longlong),
+        ("enter_event", c_void_p), ("discrete", c_void_p), ("enter_continuous", c_void_p),
+        ("pwork", _dp), ("pwork_cap", c_size_t),
     ]
+
+_KINDS = {"identity": 0, "min": 1, "max": 2, "logit": 3}
+"""``fe_model.p_kind`` per :class:`~fmukf.models.parameters.ParameterTransform`."""
 
 
 def _declare(lib: ctypes.CDLL) -> None:
@@ -83,9 +90,16 @@ class FmuKernel:
     (sensitivity through the RK step), 1 = central finite differences, the
     same choice the model's Python ``propagate_jacobian`` / ``output_jacobian``
     make.
+
+    ``augmented``: a :class:`~fmukf.models.parameters.ParameterAugmentedModel` on
+    ``model`` whose estimated parameters are tunable: the core then runs its filters
+    (plant states and unconstrained parameters), writing each member's parameter
+    values in event mode as the model does. The values the FMU holds, the count and
+    the range of the values written are handed between the core and the model at
+    each call, so both paths keep one account (``FmuPlant.parameter_range_written``).
     """
 
-    def __init__(self, lib: ctypes.CDLL, model) -> None:
+    def __init__(self, lib: ctypes.CDLL, model, augmented=None) -> None:
         _declare(lib)
         self._lib = lib
         self._model = model
@@ -109,7 +123,7 @@ class FmuKernel:
             "A": np.ascontiguousarray(tab.A, dtype=float),
             "b": np.ascontiguousarray(tab.b, dtype=float),
             "c": np.ascontiguousarray(tab.c, dtype=float),
-            "nominals": np.ascontiguousarray(model.state_nominals, dtype=float),
+            "nominals": np.ascontiguousarray((augmented or model).state_nominals, dtype=float),
             "err_state": np.zeros(max(nx, 1)),
         }
         k = self._keep
@@ -132,17 +146,69 @@ class FmuKernel:
         m.step = -1.0 if step is None else float(step)
         self._m = m
         self._ref = ctypes.byref(m)
+        self._np = 0
+        if augmented is not None:
+            self._use_parameters(augmented, addr, p)
         self.jacobian_route = 0 if self.directional else 1
         self.output_route = 0 if self.directional and model.ny > 0 else 1
         self._names = {0: "SetTime", 1: "SetContinuousStates", 2: "GetDerivatives",
                        3: "SetFloat64" if fmi3 else "SetReal",
                        4: "GetFloat64" if fmi3 else "GetReal",
-                       5: f"{p}GetDirectionalDerivative"}
+                       5: f"{p}GetDirectionalDerivative", 6: f"{p}EnterEventMode",
+                       7: "fmi3UpdateDiscreteStates" if fmi3 else "fmi2NewDiscreteStates",
+                       8: f"{p}EnterContinuousTimeMode"}
         self._mark_breadcrumb(inst, [
             f"{p}SetTime", f"{p}SetContinuousStates",
             "fmi3GetContinuousStateDerivatives" if fmi3 else "fmi2GetDerivatives",
             "fmi3SetFloat64" if fmi3 else "fmi2SetReal",
-            "fmi3GetFloat64" if fmi3 else "fmi2GetReal", f"{p}GetDirectionalDerivative"])
+            "fmi3GetFloat64" if fmi3 else "fmi2GetReal", f"{p}GetDirectionalDerivative"]
+            + ([f"{p}EnterEventMode",
+                "fmi3UpdateDiscreteStates" if fmi3 else "fmi2NewDiscreteStates",
+                f"{p}EnterContinuousTimeMode"] if self._np else []))
+
+    def _use_parameters(self, augmented, addr, p: str) -> None:
+        """The estimated parameters of ``augmented`` into ``fe_model`` (see the class)."""
+        base, m, k = self._model, self._m, self._keep
+        n = len(augmented.parameter_names)
+        kinds = [_KINDS["min" if tr.max is None else "max" if tr.min is None else "logit"]
+                 if tr.kind != "identity" else 0 for tr in augmented.transforms]
+        k["p_vr"] = _vrs([v.value_reference for v in base._estimated])
+        k["p_kind"] = np.ascontiguousarray(kinds, dtype=np.int32)
+        k["p_min"] = np.array([0.0 if tr.min is None else tr.min for tr in augmented.transforms])
+        k["p_max"] = np.array([0.0 if tr.max is None else tr.max for tr in augmented.transforms])
+        for f in ("p_force", "p_lo", "p_hi"):
+            k[f] = np.zeros(n)
+        m.np = self._np = n
+        m.p_vr = k["p_vr"].ctypes.data_as(_up)
+        m.p_kind = k["p_kind"].ctypes.data_as(POINTER(c_int))
+        for f in ("p_min", "p_max", "p_force", "p_lo", "p_hi"):
+            setattr(m, f, k[f].ctypes.data_as(_dp))
+        m.enter_event = addr(f"{p}EnterEventMode")
+        m.discrete = addr("fmi3UpdateDiscreteStates" if p == "fmi3" else "fmi2NewDiscreteStates")
+        m.enter_continuous = addr(f"{p}EnterContinuousTimeMode")
+
+    def _sync_in(self) -> None:
+        """The values the FMU holds, from the model, and a fresh account of writes."""
+        k = self._keep
+        k["p_force"][:] = self._model._parameters_in_force
+        k["p_lo"][:] = np.inf
+        k["p_hi"][:] = -np.inf
+        self._m.p_writes = 0
+
+    def _sync_out(self) -> None:
+        """The values the FMU holds now, the writes and their range, to the model."""
+        base, k = self._model, self._keep
+        base._parameters_in_force = k["p_force"].copy()
+        lo, hi = base._written
+        np.minimum(lo, k["p_lo"], out=lo)
+        np.maximum(hi, k["p_hi"], out=hi)
+        base.n_parameter_writes += int(self._m.p_writes)
+        self._m.p_writes = 0
+
+    def _call(self, fn, *args) -> int:
+        if self._np:
+            self._sync_in()
+        return fn(self._ref, *args)
 
     def _mark_breadcrumb(self, inst, functions: list[str]) -> None:
         """Let the core write the instance's isolation breadcrumb before each FMI call.
@@ -185,19 +251,19 @@ class FmuKernel:
     # ---- the four calls: pointers in, pointers out (see engine.c) --------------------
     def ukf_predict(self, *args) -> bool:
         """``fe_ukf_predict``; ``False``: rerun the step on the Python path."""
-        return self._done(self._lib.fe_ukf_predict(self._ref, *args))
+        return self._done(self._call(self._lib.fe_ukf_predict, *args))
 
     def ukf_update(self, *args) -> bool:
-        return self._done(self._lib.fe_ukf_update(self._ref, *args))
+        return self._done(self._call(self._lib.fe_ukf_update, *args))
 
     def ekf_predict(self, *args) -> bool:
-        return self._done(self._lib.fe_ekf_predict(self._ref, *args))
+        return self._done(self._call(self._lib.fe_ekf_predict, *args))
 
     def ekf_update(self, *args) -> bool:
-        return self._done(self._lib.fe_ekf_update(self._ref, *args))
+        return self._done(self._call(self._lib.fe_ekf_update, *args))
 
     def output(self, *args) -> bool:
-        return self._done(self._lib.fe_output(self._ref, *args))
+        return self._done(self._call(self._lib.fe_output, *args))
 
     def output_stds(self, times: np.ndarray, U: np.ndarray, means: np.ndarray,
                     covs: np.ndarray) -> np.ndarray:
@@ -209,8 +275,8 @@ class FmuKernel:
         if K == 0 or ny == 0:
             return out
         a = [np.ascontiguousarray(v, dtype=float) for v in (times, U, means, covs)]
-        done = self._lib.fe_output_stds(self._ref, K, *(_ptr(v) for v in a), self.output_route,
-                                        _ptr(out))
+        done = self._call(self._lib.fe_output_stds, K, *(_ptr(v) for v in a),
+                          self.output_route, _ptr(out))
         self._done(self._m.err_kind)
         if done < K:   # out of memory (a failed FMI call raised above)
             raise MemoryError("fmukf compiled core: out of memory")
@@ -218,7 +284,7 @@ class FmuKernel:
 
     def run(self, *args) -> int:
         """``fe_run``: the first row not done (a failed FMI call raises)."""
-        k = self._lib.fe_run(self._ref, *args)
+        k = self._call(self._lib.fe_run, *args)
         self._done(self._m.err_kind)
         return k
 
@@ -226,6 +292,8 @@ class FmuKernel:
     def _done(self, rc: int) -> bool:
         """True when the step ran; False when it must be rerun in Python; raises a failed FMI call."""
         m, inst = self._m, self._inst
+        if self._np:
+            self._sync_out()
         inst.n_calls += m.n_calls
         m.n_calls = 0
         inst.time = m.t_now
@@ -233,7 +301,7 @@ class FmuKernel:
             return True
         if rc == FE_FMI:
             inst.n_calls -= 1  # _check counts the failed call again
-            if m.err_fn != 3:  # the inputs go first: a failed SetReal saw no state of this call
+            if m.err_fn not in (3, 6, 7, 8):  # inputs or parameters: no state of this call set
                 inst.x_view[:] = self._keep["err_state"][:m.nx]  # the last states set
             inst.time = m.err_time
             base = inst.member
@@ -275,5 +343,26 @@ def kernel_for(model) -> FmuKernel | None:
     if lib is None:
         return None
     k = FmuKernel(lib, model)
+    model._engine_kernel = k
+    return k
+
+
+def parameter_kernel(model) -> FmuKernel | None:
+    """The core on a :class:`~fmukf.models.parameters.ParameterAugmentedModel`, else ``None``.
+
+    It applies where it applies to the base model (:func:`kernel_for`) and the estimated
+    parameters are all tunable (written in event mode); a fixed one needs the instance
+    re-initialized per value, which stays on the Python path.
+    """
+    base = model.base
+    compiled = getattr(base, "compiled_kernel", None)
+    if compiled is None or compiled() is None or getattr(base, "_fixed_route", True):
+        return None
+    k = getattr(model, "_engine_kernel", None)
+    if k is not None and k._inst is base._inst:
+        return k
+    from fmukf import engine
+
+    k = FmuKernel(engine.library(), base, augmented=model)
     model._engine_kernel = k
     return k

@@ -492,7 +492,7 @@ static Est *est_new(const char *name, const char *token, const char *resources, 
         e->t_R = copy_of(e->R, (size_t)ny * ny);
         e->H = calloc((size_t)ny * n + 1, sizeof(double));
         e->Xfd = calloc((size_t)(2 * n + 1) * n, sizeof(double));
-        e->Yfd = calloc((size_t)(2 * n + 1) * ny + 1, sizeof(double));
+        e->Yfd = calloc((size_t)(2 * n + 2) * ny + 1, sizeof(double));   /* and yhat */
         e->hfd = calloc(n, sizeof(double));
         e->seed = calloc(n, sizeof(double));
     }
@@ -587,22 +587,8 @@ static int output_sd(Est *e, int row) {
     int i, j, k;
     if (ny == 0) return FE_OK;
     TRY(reals(m, 1, m->u_vr, m->nu, e->U + (size_t)row * e->nu, -1));
-    if (e->out_route == 0) {
-        TRY(set_time(m, e->tbuf[row]));
-        TRY(set_states(m, x, -1));
-        for (i = 0; i < n; i++) e->seed[i] = 0.0;
-        for (j = 0; j < n; j++) {
-            if (j) e->seed[j - 1] = 0.0;
-            e->seed[j] = 1.0;
-            TRY(directional(m, m->y_vr, ny, m->x_vr, n, e->seed, e->Yfd));
-            for (i = 0; i < ny; i++) e->H[i * n + j] = e->Yfd[i];
-        }
-    } else {
-        fd_steps(m, x, e->hfd);
-        fd_batch(n, x, e->hfd, e->Xfd);
-        TRY(output_batch(m, e->tbuf[row], e->Xfd, N, e->Yfd));
-        fd_jacobian(n, ny, e->Yfd, e->hfd, e->H);
-    }
+    TRY(output_jacobian(m, x, e->tbuf[row], e->out_route, e->H, e->Yfd + (size_t)N * ny,
+                        e->Xfd, e->Yfd, e->seed, e->hfd));
     for (i = 0; i < ny; i++) {
         double v = 0.0;
         for (j = 0; j < n; j++)

@@ -49,6 +49,20 @@ from fmukf.models.base import FDMethod, Model, fd_steps
 __all__ = ["ParameterAugmentedModel", "ParameterTransform", "physical_run"]
 
 
+def _exp(z: np.ndarray) -> np.ndarray:
+    """``exp`` per element by the C library (:func:`math.exp`), the function the compiled
+    core calls, so that both paths write the same parameter values into the FMU (NumPy's
+    vectorized ``exp`` differs from it in the last bit for some arguments); ``inf`` on
+    overflow, as NumPy's. ``expit`` (SciPy) is ``1 / (1 + exp(-z))`` with the same ``exp``."""
+    def one(v: float) -> float:
+        try:
+            return math.exp(v)
+        except OverflowError:
+            return math.inf
+
+    return np.array([one(v) for v in z.reshape(-1)], dtype=float).reshape(z.shape)
+
+
 @dataclass(frozen=True)
 class ParameterTransform:
     """``theta = g(zeta)`` mapping the real line onto ``[min, max]`` (see the module)."""
@@ -77,9 +91,9 @@ class ParameterTransform:
             theta = self.min + (self.max - self.min) * expit(z)
             return np.clip(theta, self.min, self.max)
         if self.min is not None:
-            return self.min + np.exp(z)
+            return self.min + _exp(z)
         if self.max is not None:
-            return self.max - np.exp(z)
+            return self.max - _exp(z)
         return z.copy()
 
     def to_unconstrained(self, theta):
@@ -118,8 +132,9 @@ class ParameterAugmentedModel(Model):
     ``propagate_with`` and ``output_with`` (the FMU models do,
     :class:`~fmukf.models.fmu_plant.FmuPlant`, also through process isolation).
     ``route`` is the base model's one line on how the values reach the FMU.
-    The compiled core does not carry parameter estimation: :meth:`compiled_kernel`
-    is ``None`` and filters on this model take the Python path.
+    Filters on it run in the compiled core (:meth:`compiled_kernel`) where the base
+    model has one and the estimated parameters are tunable; fixed ones (an instance
+    re-initialized per value) take the Python path.
     """
 
     def __init__(self, base: Model, names: Sequence[str],
@@ -153,7 +168,11 @@ class ParameterAugmentedModel(Model):
                 np.concatenate([np.asarray(hi, dtype=float), np.full(n, np.inf)]))
 
     def compiled_kernel(self):
-        return None
+        """The compiled core where it applies to ``base`` and the estimated parameters are
+        tunable (:func:`fmukf.engine.kernel.parameter_kernel`), else ``None``."""
+        from fmukf.engine.kernel import parameter_kernel
+
+        return parameter_kernel(self)
 
     # ---- coordinates -------------------------------------------------------------------
     def physical(self, zeta: np.ndarray) -> np.ndarray:
