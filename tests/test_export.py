@@ -27,6 +27,7 @@ from conftest import build_test_fmu
 from fmukf.cli import main
 from fmukf.estimator import Estimator
 from fmukf.export import ExportError, export_fmu
+from fmukf.fmu.probe import FmuCapabilityWarning
 from fmukf.io import read_csv, write_csv
 
 DT = 0.01
@@ -656,3 +657,71 @@ def test_a_wrong_instantiation_token_fails_instantiate_with_a_message(work, capf
     shutil.rmtree(where, ignore_errors=True)
     assert (f"instantiate: the token {{00000000-0000-0000-0000-000000000000}} is not this "
             f"FMU's ({md.guid}, in its modelDescription.xml)") in capfd.readouterr().out
+
+
+def _estimating_spec(work, algorithm: str, fmi_plant: int = 2) -> str:
+    """The spec of ``_spec`` estimating m_load (true 20 kg) from 15 kg, min = 1."""
+    doc = tomlkit.parse(Path(_spec(work, algorithm, 1, fmi_plant)).read_text())
+    entry = tomlkit.table()
+    entry.update({"init": 15.0, "P0": 25.0, "Q": 1e-4, "min": 1.0})
+    doc.setdefault("parameters", tomlkit.table())["m_load"] = entry
+    path = work / f"estimating-{algorithm}-p{fmi_plant}.toml"
+    path.write_text(tomlkit.dumps(doc))
+    return str(path)
+
+
+@FMI
+@pytest.mark.parametrize("algorithm", ["ekf", "ukf", "ukf-sr"])
+def test_exported_fmu_estimates_parameters_as_fmukf_run(work, algorithm, fmi):
+    """An estimated parameter is a state of the exported filter: x_m_load / sd_m_load in
+    kg equal ``fmukf run``'s m_load / m_load:sd, and the rest of the run with it."""
+    spec = _estimating_spec(work, algorithm, fmi)
+    fmu = export_fmu(spec, work / f"estimating-{algorithm}-{fmi}.fmu", fmi_version=fmi)
+    names = {v.name: v for v in read_model_description(str(fmu)).modelVariables}
+    assert names["x_m_load"].description == "estimate of parameter m_load"
+    assert (names["P0_m_load"].causality, names["P0_m_load"].start) == ("parameter", "25.0")
+    data = read_csv(work / "meas.csv")
+    ref = _reference(spec, data)
+    drv = Driven(fmu)
+    try:
+        got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
+        assert drv.outputs[6] == "x_m_load" and drv.outputs[13] == "sd_m_load"
+    finally:
+        drv.close()
+    assert got.shape == ref.shape
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
+    # after 1 s the estimate moved from 15 kg to the truth (20 kg) within 3 sd
+    assert abs(got[-1, 6] - 20.0) < 3 * got[-1, 13] < 1.0
+
+
+def test_estimated_parameter_init_p0_q_set_by_the_host(work):
+    """init_m_load, P0_m_load, Q_m_load are physical, as in the spec: set by the host,
+    the FMU runs what ``fmukf run`` runs on the edited spec."""
+    spec = _estimating_spec(work, "ukf")
+    fmu = export_fmu(spec, work / "estimating-tuned.fmu", fmi_version=2)
+    doc = tomlkit.parse(Path(spec).read_text())
+    doc["parameters"]["m_load"].update({"init": 18.0, "P0": 9.0, "Q": 0.0})
+    edited = work / "estimating-tuned.toml"
+    edited.write_text(tomlkit.dumps(doc))
+    data = read_csv(work / "meas.csv")
+    ref = _reference(str(edited), data)
+    drv = Driven(fmu, {"init_m_load": 18.0, "P0_m_load": 9.0, "Q_m_load": 0.0})
+    try:
+        got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
+    finally:
+        drv.close()
+    np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
+    assert not np.allclose(got, _reference(spec, data), rtol=1e-6)
+
+
+def test_estimated_fixed_parameter_is_refused_naming_it(tmp_path):
+    # a fixed parameter takes a re-initialized plant per value, which the C core lacks
+    fmu = build_test_fmu("gain_fixed", 2)
+    spec = tmp_path / "fixed.toml"
+    assert main(["init", str(fmu), "-o", str(spec), "--sample-time", "0.1", "--integrator",
+                 "rk4", "--step", "0.01", "--estimate", "b"], isolate=False) == 0
+    with pytest.raises(ExportError, match=r"fixed parameter\(s\) b, which need a "
+                                          r"re-initialized plant"), \
+            pytest.warns(FmuCapabilityWarning, match="re-initializes"):   # the load says so
+        export_fmu(spec, tmp_path / "fixed.fmu")
+    assert not (tmp_path / "fixed.fmu").exists()

@@ -1,11 +1,12 @@
 """Estimated parameters in the spec (``[parameters."p"]`` tables), the Estimator and the
 command line: validation, lossless round trips, physical units, `init --estimate` to
-`run` and `report` in subprocesses, and `export` refusing them."""
+`run`, `report` and `export` in subprocesses."""
 
 from __future__ import annotations
 
 import dataclasses
 import shutil
+import zipfile
 
 import numpy as np
 import pytest
@@ -140,7 +141,7 @@ def cli_work(tmp_path_factory):
     return d
 
 
-def test_cli_init_estimate_run_report_and_export_refused(cli_work):
+def test_cli_init_estimate_run_report_and_export(cli_work):
     d = cli_work
     proc = fmukf("init", "crane.fmu", "-o", "f.toml", "--estimate", "m_load", "--algorithm",
                  "ekf", "--sample-time", DT, "--integrator", "rk4", "--step", DT, cwd=d)
@@ -167,6 +168,7 @@ def test_cli_init_estimate_run_report_and_export_refused(cli_work):
     meas = read_csv(d / "meas.csv")
     assert "m_load" in _read_tables(est, meas).states        # drawn like a state
     assert report_metrics(est, meas).nees.dof == 6           # NEES over the known truths
-    proc = fmukf("export", "f.toml", "-o", "est.fmu", cwd=d, check=False)
-    assert proc.returncode == 1 and "carries no parameter estimation" in proc.stderr
-    assert not (d / "est.fmu").exists()
+    fmukf("export", "f.toml", "-o", "est.fmu", cwd=d)   # tests/test_export.py runs it
+    with zipfile.ZipFile(d / "est.fmu") as z:
+        xml = z.read("modelDescription.xml").decode()
+    assert 'name="x_m_load"' in xml and 'name="sd_m_load"' in xml

@@ -12,9 +12,11 @@ Interface (value references in this order):
 * inputs: every plant input (``u``, start = the spec's held value or 0), then one
   measurement per output, ``m_<output>`` (start NaN; NaN = not measured);
 * outputs: ``x_<state>`` / ``sd_<state>`` (estimate and standard deviation of
-  every state), ``x_<output>`` / ``sd_<output>`` (the output of the estimate and its
-  first-order standard deviation, as ``fmukf run`` writes them), ``nis``;
-* parameters: ``init_<state>``, ``Q_<state>``, ``P0_<state>`` and ``R_<output>`` (a
+  every state, then of every estimated parameter in physical units, as ``fmukf run``
+  writes them), ``x_<output>`` / ``sd_<output>`` (the output of the estimate and its
+  first-order standard deviation), ``nis``;
+* parameters: ``init_<state>``, ``Q_<state>``, ``P0_<state>`` (states, then estimated
+  parameters, whose values are physical as in the spec) and ``R_<output>`` (a
   value reference each, skipped where the spec gives a full matrix);
 * FMI 3 only: the independent variable ``time`` (the last communication point).
 
@@ -61,6 +63,7 @@ def _check_supported(spec, model, filt) -> None:
     from fmukf.integrators.explicit import ExplicitRungeKutta
 
     where = spec.source or "spec"
+    model = getattr(model, "base", model)   # the plant under estimated parameters
     inst = getattr(model, "_inst", None)
     if inst is None or inst.interface != "me":
         raise ExportError(f"{where}: the exported FMU needs the plant in Model Exchange, but "
@@ -86,6 +89,12 @@ def _check_supported(spec, model, filt) -> None:
     if getattr(model, "_snapshot", None) is not None:
         raise ExportError(f"{where}: the model keeps a reference FMU state, which the C core "
                           f"does not follow")
+    fixed = [v.name for v in getattr(model, "_estimated", ()) if v.variability == "fixed"]
+    if fixed:
+        raise ExportError(f"{where}: [parameters] estimates the fixed parameter(s) "
+                          f"{', '.join(fixed)}, which need a re-initialized plant per "
+                          f"value; the C core writes tunable parameters only (in event mode): "
+                          f"use a plant that declares them tunable, or fixed values to export")
 
 
 def _binary_member(fmi_version: int, model_identifier: str) -> str:
@@ -111,13 +120,14 @@ def filter_config(spec, estimator, filt, plant_binary: str) -> str:
     (``plant_binary``: the plant's binary inside the plant FMU)."""
     from fmukf.engine.dispatch import FilterKernel
 
-    model = estimator.model
-    d = model.description
+    model = estimator.model           # the filter's: with estimated parameters, augmented
+    plant = getattr(model, "base", model)
+    d = plant.description
     plant_fmi = 3 if d.fmi_version.startswith("3") else 2
     real_types = ("Float64",) if plant_fmi == 3 else ("Real",)
     int_types = ("Int32",) if plant_fmi == 3 else ("Integer", "Enumeration")
-    tab = model.integrator.tableau
-    directional = bool(model.uses_directional_derivatives)
+    tab = plant.integrator.tableau
+    directional = bool(plant.uses_directional_derivatives)
     sqrt_form = filt.name.endswith("-sr")
     unscented = filt.name.startswith("ukf")
     gate, joint = FilterKernel._gate_table(filt.gate, lambda a: np.asarray(a, dtype=float))
@@ -125,7 +135,10 @@ def filter_config(spec, estimator, filt, plant_binary: str) -> str:
     inputs = {i.name: i for i in spec.inputs}
     u0 = [inputs[n].value if inputs[n].value is not None else 0.0 for n in model.input_names]
     params_real, params_int = [], []
-    for name, value in dict(spec.parameters).items():
+    estimated = spec.estimated
+    # the plant is initialized with each estimated parameter at its init (Estimator)
+    overrides = {**dict(spec.parameters), **{p.name: p.init for p in estimated}}
+    for name, value in overrides.items():
         var = d.variables[name]
         if var.type_name in real_types:
             params_real.append((var.value_reference, float(value)))
@@ -135,13 +148,15 @@ def filter_config(spec, estimator, filt, plant_binary: str) -> str:
             raise ExportError(f"{spec.source or 'spec'}: [parameters] {name} is of type "
                               f"{var.type_name}, which the exported FMU does not set (it sets "
                               f"{', '.join(real_types + int_types)})")
-    step = model.integrator.step
+    step = plant.integrator.step
+    kinds = [0 if p.min is None and p.max is None else 1 if p.max is None else
+             2 if p.min is None else 3 for p in estimated]   # engine.c FE_P_*
     lines = {
         "plant_id": d.me_model_identifier,
         "plant_guid": d.instantiation_token,
         "plant_binary": plant_binary,
         "plant_fmi": plant_fmi,
-        "nx": model.nx, "nu": model.nu, "ny": model.ny,
+        "nx": model.nx, "nu": model.nu, "ny": model.ny, "np": len(estimated),
         "kind": 0 if unscented else 1,
         "sqrt_form": int(sqrt_form),
         "joseph": int(bool(getattr(filt, "joseph", True))),
@@ -165,12 +180,19 @@ def filter_config(spec, estimator, filt, plant_binary: str) -> str:
         "x0": est.mean, "PL0": est.chol if sqrt_form else est.cov,
         "gate": gate if gate is not None else [0.0],
         "u0": u0 or [0.0],
-        "u_vr": [v.value_reference for v in model._inputs] or [0],
-        "y_vr": [v.value_reference for v in model._outputs] or [0],
+        "u_vr": [v.value_reference for v in plant._inputs] or [0],
+        "y_vr": [v.value_reference for v in plant._outputs] or [0],
         "x_vr": [v.value_reference for v in d.states],
         "dx_vr": [v.value_reference for v in d.derivatives],
         "pr_vr": [r for r, _ in params_real] or [0], "pr_val": [v for _, v in params_real] or [0.0],
         "pi_vr": [r for r, _ in params_int] or [0], "pi_val": [v for _, v in params_int] or [0.0],
+        "p_vr": [d.variables[p.name].value_reference for p in estimated] or [0],
+        "p_kind": kinds or [0],
+        "p_min": [0.0 if p.min is None else p.min for p in estimated] or [0.0],
+        "p_max": [0.0 if p.max is None else p.max for p in estimated] or [0.0],
+        "p_init": [p.init for p in estimated] or [0.0],
+        "p_P0": [p.P0 for p in estimated] or [0.0],
+        "p_Q": [p.Q for p in estimated] or [0.0],
     }
     out = []
     for key, value in lines.items():
@@ -180,7 +202,7 @@ def filter_config(spec, estimator, filt, plant_binary: str) -> str:
             out.append(f"{key} {int(value)}")
         elif isinstance(value, float):
             out.append(f"{key} {value!r}")
-        elif key.endswith("_vr"):
+        elif key.endswith("_vr") or key == "p_kind":
             out.append(f"{key} " + " ".join(str(int(v)) for v in value))
         else:
             out.append(f"{key} {_numbers(value)}")
@@ -218,17 +240,22 @@ def _variables(estimator, spec, fmi_version: int) -> tuple[list[_Variable], int]
         var(_fmi_name("", n), "input", f"plant input {n}", repr(float(value)))
     for n in model.output_names:
         var(_fmi_name("m_", n), "input", f"measurement of {n} (NaN = not measured)", "NaN")
+    estimated = {p.name: p for p in spec.estimated}
+
+    def what(n):
+        return f"parameter {n}" if n in estimated else f"state {n}"
+
     for n in model.state_names:
-        var(_fmi_name("x_", n), "output", f"estimate of state {n}")
+        var(_fmi_name("x_", n), "output", f"estimate of {what(n)}")
     for n in model.state_names:
-        var(_fmi_name("sd_", n), "output", f"standard deviation of the estimate of {n}")
+        var(_fmi_name("sd_", n), "output", f"standard deviation of the estimate of {what(n)}")
     for n in model.output_names:
         var(_fmi_name("x_", n), "output", f"output {n} of the estimate")
     for n in model.output_names:
         var(_fmi_name("sd_", n), "output", f"standard deviation of output {n} (first "
                                            f"order, sqrt(diag(H P H^T)))")
     var("nis", "output", "normalized innovation squared of the last update (NaN: none)")
-    states = {x.name: x for x in spec.states}
+    states = {**{x.name: x for x in spec.states}, **estimated}   # init, Q, P0 alike
     outs = {o.name: o for o in spec.outputs}
     groups = [("init", "initial estimate of", model.state_names, lambda n: states[n].init),
               ("Q", "process-noise variance per filter period of", model.state_names,
@@ -252,7 +279,7 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float,
                       fmi_version: int = 2) -> str:
     """``modelDescription.xml`` of the exported FMU (FMI 2.0 or 3.0 Co-Simulation)."""
     variables, time_vr = _variables(estimator, spec, fmi_version)
-    d = estimator.model.description
+    d = getattr(estimator.model, "base", estimator.model).description
     text = f"{spec.algorithm} estimator of {d.model_name}, exported by fmukf"
 
     def attrs(v: _Variable) -> str:
@@ -334,11 +361,6 @@ def export_fmu(spec_path: str | os.PathLike, output: str | os.PathLike,
         raise ExportError(f"{where}: [integrator] method = 'cvode' is not in the C core, which "
                           f"integrates with fixed-step explicit Runge-Kutta methods only "
                           f"(e.g. 'rk4')")
-    if spec.estimated:
-        raise ExportError(f"{where}: [parameters] estimates "
-                          f"{', '.join(spec.estimated_names)}; the exported FMU's compiled filter "
-                          f"carries no parameter estimation: give them fixed values "
-                          f"(name = value) to export, or run the spec with fmukf run")
     if spec.sample_time is None:
         raise SpecError(f"{where}: [filter] sample_time is needed for export")
     d = read_description(spec.fmu_path)

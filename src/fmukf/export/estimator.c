@@ -43,6 +43,11 @@ typedef struct {
     double *pr_val, *pi_val;
     int npr, npi, has_bounds, stages, par_init, par_Q, par_P0, par_R, plant_fmi;
     double *P0d;              /* diagonal of P0 */
+    /* estimated parameters: the last np of the nx filter states, each an unconstrained
+     * zeta with theta = g(zeta) (fe_model's p_kind); the spec's physical init, P0, Q */
+    int np;
+    unsigned *p_vr, *p_kind;
+    double *p_min, *p_max, *p_init, *p_P0, *p_Q, *p_force, *p_lo, *p_hi;
     char plant_id[512], plant_guid[512], plant_binary[1024], token[512];
     char got_key[64][16];     /* the keys read and how many numbers each held */
     int got_n[64], n_got;
@@ -152,11 +157,12 @@ static int read_config(Est *e, const char *path) {
 #define REF(name) if (!strcmp(key, #name)) { e->name = refs(v, n); free(v); continue; }
         INT(nx) INT(nu) INT(ny) INT(kind) INT(sqrt_form) INT(joseph) INT(jac_route)
         INT(out_route) INT(stages) INT(par_init) INT(par_Q) INT(par_P0) INT(par_R) INT(joint)
-        INT(has_gate) INT(has_bounds) INT(npr) INT(npi) INT(plant_fmi)
+        INT(has_gate) INT(has_bounds) INT(npr) INT(npi) INT(plant_fmi) INT(np)
         DBL(period) DBL(step) DBL(gamma)
         ARR(A) ARR(b) ARR(c) ARR(Q) ARR(Qs) ARR(R) ARR(Wm) ARR(Wc) ARR(lower) ARR(upper)
         ARR(nominals) ARR(P0d) ARR(x0) ARR(PL0) ARR(gate) ARR(u0) ARR(pr_val) ARR(pi_val)
-        REF(u_vr) REF(y_vr) REF(x_vr) REF(dx_vr) REF(pr_vr) REF(pi_vr)
+        ARR(p_min) ARR(p_max) ARR(p_init) ARR(p_P0) ARR(p_Q)
+        REF(u_vr) REF(y_vr) REF(x_vr) REF(dx_vr) REF(pr_vr) REF(pi_vr) REF(p_vr) REF(p_kind)
         free(v);
     }
     fclose(f);
@@ -166,13 +172,15 @@ static int read_config(Est *e, const char *path) {
 
 /* Every item the filter needs, with its length: 0 when all are there, else logged. */
 static int check_config(Est *e, const char *path) {
-    const int n = e->nx, nu = e->nu, ny = e->ny, st = e->stages;
+    const int n = e->nx, nu = e->nu, ny = e->ny, st = e->stages, np_ = e->np;
     const struct { const char *key; int len; } need[] = {
         {"nx", 1}, {"ny", 1}, {"nu", 1}, {"stages", 1}, {"period", 1}, {"step", 1},
         {"plant_fmi", 1},
         {"A", st * st}, {"b", st}, {"c", st}, {"Q", n * n}, {"Qs", n * n}, {"R", ny * ny},
         {"lower", n}, {"upper", n}, {"nominals", n}, {"P0d", n}, {"x0", n}, {"PL0", n * n},
-        {"u0", nu}, {"u_vr", nu}, {"y_vr", ny}, {"x_vr", n}, {"dx_vr", n},
+        {"u0", nu}, {"u_vr", nu}, {"y_vr", ny}, {"x_vr", n - np_}, {"dx_vr", n - np_},
+        {"np", 1}, {"p_vr", np_}, {"p_kind", np_}, {"p_min", np_}, {"p_max", np_},
+        {"p_init", np_}, {"p_P0", np_}, {"p_Q", np_},
         {"Wm", e->kind == 0 ? 2 * n + 1 : 1}, {"Wc", e->kind == 0 ? 2 * n + 1 : 1},
         {"pr_vr", e->npr}, {"pr_val", e->npr}, {"pi_vr", e->npi}, {"pi_val", e->npi},
         {"gate", e->has_gate ? (e->joint ? ny + ny * ny : ny) : 0},
@@ -180,7 +188,7 @@ static int check_config(Est *e, const char *path) {
     size_t i;
     int k;
     if (!e->plant_id[0] || !e->plant_guid[0] || !e->plant_binary[0] || !e->token[0] || n < 1
-        || st < 1 || !(e->period > 0.0)) {
+        || st < 1 || !(e->period > 0.0) || np_ < 0 || np_ >= n) {
         est_log(e, EST_ERROR, "%s: no plant, token, states, tableau or period", path);
         return 1;
     }
@@ -344,7 +352,7 @@ static int plant_new(Est *e, const char *root) {
     {
         fe_model *m = &e->m;
         m->fmi3 = e->plant_fmi == 3;
-        m->nx = e->nx; m->nu = e->nu; m->ny = e->ny;
+        m->nx = e->nx - e->np; m->nu = e->nu; m->ny = e->ny;
         m->instance = e->plant;
         m->set_time = plant_fn(e, "fmi2SetTime", "fmi3SetTime");
         m->set_states = plant_fn(e, "fmi2SetContinuousStates", "fmi3SetContinuousStates");
@@ -363,6 +371,25 @@ static int plant_new(Est *e, const char *root) {
         m->lower = e->lower; m->upper = e->upper; m->has_bounds = e->has_bounds;
         m->nominals = e->nominals;
         m->err_state = calloc((size_t)e->nx + 1, sizeof(double));
+        if (e->np) {   /* estimated parameters, written in event mode (engine.c) */
+            m->np = e->np;
+            m->p_vr = e->p_vr;
+            m->p_kind = (const int *)e->p_kind;
+            m->p_min = e->p_min;
+            m->p_max = e->p_max;
+            m->p_force = e->p_force = calloc((size_t)e->np, sizeof(double));
+            m->p_lo = e->p_lo = calloc((size_t)e->np, sizeof(double));
+            m->p_hi = e->p_hi = calloc((size_t)e->np, sizeof(double));
+            m->enter_event = plant_fn(e, "fmi2EnterEventMode", "fmi3EnterEventMode");
+            m->discrete = plant_fn(e, "fmi2NewDiscreteStates", "fmi3UpdateDiscreteStates");
+            m->enter_continuous = plant_fn(e, "fmi2EnterContinuousTimeMode",
+                                           "fmi3EnterContinuousTimeMode");
+            if (!m->enter_event || !m->discrete || !m->enter_continuous) {
+                est_log(e, EST_ERROR, "the plant binary lacks its event-mode functions, "
+                        "which writing the estimated parameters needs");
+                return 1;
+            }
+        }
     }
     return 0;
 }
@@ -397,6 +424,8 @@ static void est_free(Est *e) {
     free(e->gate); free(e->u0); free(e->P0d); free(e->par); free(e->par_set); free(e->u_vr);
     free(e->y_vr); free(e->x_vr); free(e->dx_vr);
     free(e->pr_vr); free(e->pi_vr); free(e->pr_val); free(e->pi_val);
+    free(e->p_vr); free(e->p_kind); free(e->p_min); free(e->p_max); free(e->p_init);
+    free(e->p_P0); free(e->p_Q); free(e->p_force); free(e->p_lo); free(e->p_hi);
     free(e->t_x0); free(e->t_Q); free(e->t_Qs); free(e->t_PL0); free(e->t_R);
     free(e->U); free(e->Y); free(e->mean); free(e->PL); free(e->means); free(e->covs);
     free(e->outs); free(e->innov); free(e->S); free(e->u_in); free(e->y_in); free(e->x_out);
@@ -411,15 +440,65 @@ static double *copy_of(const double *v, size_t n) {
     return p;
 }
 
+/* d theta / d zeta of parameter j (ParameterTransform.derivative) */
+static double theta_slope(const Est *e, int j, double z) {
+    const double lo = e->p_min[j], hi = e->p_max[j];
+    switch (e->p_kind[j]) {
+    case FE_P_MIN: return exp(z);
+    case FE_P_MAX: return -exp(z);
+    case FE_P_LOGIT: {
+        const double s = 1.0 / (1.0 + exp(-z));
+        return (hi - lo) * s * (1.0 - s);
+    }
+    default: return 1.0;
+    }
+}
+
+/* zeta = g^-1(theta) of parameter j; NaN unless theta lies strictly inside its bounds */
+static double theta_inverse(const Est *e, int j, double th) {
+    const double lo = e->p_min[j], hi = e->p_max[j];
+    switch (e->p_kind[j]) {
+    case FE_P_MIN: return th > lo ? log(th - lo) : NAN;
+    case FE_P_MAX: return th < hi ? log(hi - th) : NAN;
+    case FE_P_LOGIT: {
+        const double p = (th - lo) / (hi - lo);
+        return th > lo && th < hi ? log(p / (1.0 - p)) : NAN;
+    }
+    default: return th;
+    }
+}
+
+/* x_out and sd_out from the filter's mean x and variances var (nx each), the estimated
+ * parameters in physical units by the delta method as fmukf.models.parameters.physical_run:
+ * theta = g(zeta) and sd = sqrt(var zeta g'(zeta)^2). */
+static void publish_estimate(Est *e, const double *x, const double *var) {
+    const int n = e->nx, nxp = n - e->np;
+    double th[e->np > 0 ? e->np : 1];
+    int i, j;
+    for (i = 0; i < n; i++) {
+        e->x_out[i] = x[i];
+        e->sd_out[i] = sqrt(var[i] > 0.0 ? var[i] : 0.0);
+    }
+    if (!e->np) return;
+    if (physical(&e->m, x + nxp, th))
+        for (j = 0; j < e->np; j++) th[j] = NAN;
+    for (j = 0; j < e->np; j++) {
+        const double g = theta_slope(e, j, x[nxp + j]), v = var[nxp + j] * (g * g);
+        e->sd_out[nxp + j] = sqrt(v > 0.0 ? v : 0.0);
+        e->x_out[nxp + j] = th[j];
+    }
+}
+
 /* The estimate shown before the first sample: x0 and the sd of P0 (its factor squared). */
 static void publish_initial(Est *e, const double *x0, const double *PL0) {
     const int n = e->nx;
-    memcpy(e->x_out, x0, sizeof(double) * n);
+    double var[n];
     for (int i = 0; i < n; i++) {
         double v = e->sqrt_form ? 0.0 : PL0[i * n + i];
         if (e->sqrt_form) for (int q = 0; q < n; q++) v += PL0[i * n + q] * PL0[i * n + q];
-        e->sd_out[i] = sqrt(v);
+        var[i] = v;
     }
+    publish_estimate(e, x0, var);
     e->nis_out = NAN;
     for (int i = 0; i < e->ny; i++) e->y_out[i] = e->sdy_out[i] = NAN;
 }
@@ -431,6 +510,12 @@ static void initial_values(Est *e) {
         e->par[i] = e->x0[i];
         e->par[n + i] = e->Q[i * n + i];
         e->par[2 * n + i] = e->P0d[i];
+    }
+    for (int j = 0; j < e->np; j++) {   /* the parameters' in physical units */
+        const int i = n - e->np + j;
+        e->par[i] = e->p_init[j];
+        e->par[n + i] = e->p_Q[j];
+        e->par[2 * n + i] = e->p_P0[j];
     }
     for (int i = 0; i < ny; i++) e->par[3 * n + i] = e->R[i * ny + i];
     memset(e->par_set, 0, 3 * (size_t)n + ny + 1);
@@ -559,6 +644,26 @@ static int apply_parameters(Est *e) {
     }
     for (i = 0; i < ny; i++)
         if (e->par_set[3 * n + i]) e->t_R[i * ny + i] = e->par[3 * n + i];
+    for (int j = 0; j < e->np; j++) {
+        /* an estimated parameter's init, Q, P0 are physical: converted at init as
+         * Estimator._augmented does, zeta0 = g^-1(init), var zeta = var theta / g'(zeta0)^2 */
+        const int k = n - e->np + j;
+        double z, g;
+        if (!e->par_set[k] && !e->par_set[n + k] && !e->par_set[2 * n + k]) continue;
+        z = theta_inverse(e, j, e->par[k]);
+        if (!isfinite(z)) {
+            est_log(e, EST_ERROR, "parameter init[%d] (value reference %d) = %g: must lie "
+                    "strictly inside the estimated parameter's bounds", k,
+                    e->nu + 3 * ny + 2 * n + 1 + k, e->par[k]);
+            return 1;
+        }
+        g = theta_slope(e, j, z);
+        e->t_x0[k] = z;
+        e->t_Q[k * n + k] = e->par[n + k] / (g * g);
+        e->t_Qs[k * n + k] = sqrt(e->t_Q[k * n + k]);
+        e->t_PL0[k * n + k] = e->sqrt_form ? sqrt(e->par[2 * n + k] / (g * g))
+                                           : e->par[2 * n + k] / (g * g);
+    }
     return 0;
 }
 
@@ -567,6 +672,11 @@ static int est_exit_init(Est *e) {
     if (plant_exit_init(e)) {
         est_log(e, EST_ERROR, "the plant's initialization failed");
         return EST_ERROR;
+    }
+    for (int j = 0; j < e->np; j++) {   /* the first call writes the estimated parameters */
+        e->p_force[j] = NAN;
+        e->p_lo[j] = INFINITY;
+        e->p_hi[j] = -INFINITY;
     }
     e->initialized = 1;
     memcpy(e->mean, e->t_x0, sizeof(double) * e->nx);
@@ -600,11 +710,9 @@ static int output_sd(Est *e, int row) {
 
 static void publish(Est *e, int row) {
     int i, n = e->nx;
-    for (i = 0; i < n; i++) {
-        e->x_out[i] = e->means[(size_t)row * n + i];
-        double v = e->covs[(size_t)row * n * n + (size_t)i * n + i];
-        e->sd_out[i] = sqrt(v > 0.0 ? v : 0.0);
-    }
+    double var[n];
+    for (i = 0; i < n; i++) var[i] = e->covs[(size_t)row * n * n + (size_t)i * n + i];
+    publish_estimate(e, e->means + (size_t)row * n, var);
     memcpy(e->y_out, e->outs + (size_t)row * e->ny, sizeof(double) * e->ny);
     e->nis_out = e->nis[row];
 }
@@ -612,11 +720,14 @@ static void publish(Est *e, int row) {
 static const char *fmi_name(const Est *e, int fn) {
     static const char *names2[] = {"fmi2SetTime", "fmi2SetContinuousStates",
                                    "fmi2GetDerivatives", "fmi2SetReal", "fmi2GetReal",
-                                   "fmi2GetDirectionalDerivative"};
+                                   "fmi2GetDirectionalDerivative", "fmi2EnterEventMode",
+                                   "fmi2NewDiscreteStates", "fmi2EnterContinuousTimeMode"};
     static const char *names3[] = {"fmi3SetTime", "fmi3SetContinuousStates",
                                    "fmi3GetContinuousStateDerivatives", "fmi3SetFloat64",
-                                   "fmi3GetFloat64", "fmi3GetDirectionalDerivative"};
-    if (fn < 0 || fn >= 6) return "?";
+                                   "fmi3GetFloat64", "fmi3GetDirectionalDerivative",
+                                   "fmi3EnterEventMode", "fmi3UpdateDiscreteStates",
+                                   "fmi3EnterContinuousTimeMode"};
+    if (fn < 0 || fn >= FN_COUNT) return "?";
     return e->plant_fmi == 3 ? names3[fn] : names2[fn];
 }
 
