@@ -671,7 +671,7 @@ def _estimating_spec(work, algorithm: str, fmi_plant: int = 2) -> str:
 
 
 @FMI
-@pytest.mark.parametrize("algorithm", ["ekf", "ukf", "ukf-sr"])
+@pytest.mark.parametrize("algorithm", ALGORITHMS)
 def test_exported_fmu_estimates_parameters_as_fmukf_run(work, algorithm, fmi):
     """An estimated parameter is a state of the exported filter: x_m_load / sd_m_load in
     kg equal ``fmukf run``'s m_load / m_load:sd, and the rest of the run with it."""

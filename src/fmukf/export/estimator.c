@@ -49,8 +49,9 @@ typedef struct {
     unsigned *p_vr, *p_kind;
     double *p_min, *p_max, *p_init, *p_P0, *p_Q, *p_force, *p_lo, *p_hi;
     char plant_id[512], plant_guid[512], plant_binary[1024], token[512];
-    char got_key[64][16];     /* the keys read and how many numbers each held */
-    int got_n[64], n_got;
+#define MAX_KEYS 128
+    char got_key[MAX_KEYS][64];   /* the keys read (as long as read_config's) and how many */
+    int got_n[MAX_KEYS], n_got;   /* numbers each held */
     /* the spec's x0, Q, Q^(1/2), P0 (or its factor) and R with the parameters the host set */
     double *t_x0, *t_Q, *t_Qs, *t_PL0, *t_R;
     /* plant */
@@ -147,7 +148,7 @@ static int read_config(Est *e, const char *path) {
         }
         if (!strcmp(key, "plant_binary")) { sscanf(line + off, "%1023s", e->plant_binary); continue; }
         double *v = numbers(line + off, &n);
-        if (e->n_got < 64) {
+        if (e->n_got < MAX_KEYS) {
             snprintf(e->got_key[e->n_got], sizeof e->got_key[0], "%s", key);
             e->got_n[e->n_got++] = n;
         }
