@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-SIZE = 16384
+SIZE = 1 << 20  # 8191 (FMU, function) names: a long session loading many FMUs keeps its names
 SLOT_BYTES = 128
 _TABLE = 64
 SLOTS = (SIZE - _TABLE) // SLOT_BYTES
