@@ -7,6 +7,8 @@ process with SIGSEGV; now every entry point raises ``FMUError("... is closed ...
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -60,3 +62,32 @@ def test_a_freed_instance_refuses_its_calls(crane_fmu):
                         lambda: inst.make_real_access([0])]:
             with pytest.raises(FMUError, match=CLOSED):
                 attempt()
+
+
+def test_a_closed_isolated_model_says_it_is_closed_and_writes_nowhere(tmp_path):
+    """After ``close()`` an isolated model's pipe is closed and its descriptor number free
+    for the next file the process opens: a call must raise "is closed" without writing
+    its request token to that number (which would land in the new file)."""
+    from fmukf.examples import double_pendulum
+
+    model = load_fmu_model(double_pendulum(), integrator="rk4", step=0.01, isolate=True)
+    x = np.array([0.0, 0.0, -1.39, 0.0, 0.17, 0.0])
+    assert model.propagate(x, [0.0], 0.0, 0.02).shape == (6,)
+    fd = model._fd
+    model.close()
+    model.close()  # idempotent
+    target = tmp_path / "opened-after-close.bin"
+    reused = os.open(target, os.O_WRONLY | os.O_CREAT, 0o600)
+    try:
+        for attempt in [lambda: model.propagate(x, [0.0], 0.02, 0.04),
+                        lambda: model.output(x, [0.0], 0.02),
+                        lambda: model.propagate_jacobian(x, [0.0], 0.02, 0.04),
+                        lambda: model.call(len, [1, 2])]:
+            with pytest.raises(FMUError, match=r"^DoublePendulumCrane-\S+\.fmu is closed "
+                                               r"\(its worker process was stopped\); load "
+                                               r"the model again to use it$"):
+                attempt()
+    finally:
+        os.close(reused)
+    assert reused != fd or target.read_bytes() == b""
+    assert target.read_bytes() == b""

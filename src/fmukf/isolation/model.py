@@ -210,6 +210,7 @@ class IsolatedModel(Model):
             self._poll = select.poll()
             self._poll.register(self._fd, select.POLLIN)
         self._crashed: FmukfError | None = None
+        self._closed = False
         # the shared buffers are sized before the worker tells the sizes: from the FMU's
         # description (read here, cheap)
         from fmukf.fmu.description import read_description
@@ -388,7 +389,12 @@ class IsolatedModel(Model):
 
     # ---- lifecycle --------------------------------------------------------------------
     def close(self) -> None:
-        """Stop the worker (it frees the FMU and removes its extracted files)."""
+        """Stop the worker (it frees the FMU and removes its extracted files). Every later
+        call raises :class:`~fmukf.errors.FMUError` ("... is closed"), as for an
+        in-process model, and never writes to the closed pipe's descriptor number (which
+        the next file this process opens may hold)."""
+        if self._closed:
+            return
         if self._worker.exitcode is None and self._crashed is None:
             try:
                 os.write(self._fd, b"m")
@@ -401,6 +407,9 @@ class IsolatedModel(Model):
                 self._worker.join()
         process.reap(self._worker)
         self._conn.close()
+        self._closed = True
+        self._crashed = FMUError(f"{self.path.name} is closed (its worker process was "
+                                 f"stopped); load the model again to use it")
 
     def __enter__(self):
         return self
