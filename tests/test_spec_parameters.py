@@ -89,6 +89,17 @@ def test_init_estimate_of_an_unknown_parameter_is_refused(crane_dir):
         FilterSpec.from_fmu(crane_dir / "crane.fmu", estimate=("mass",))
 
 
+def test_init_estimate_named_twice_or_of_an_example_names_what_was_given():
+    """Errors of ``--estimate`` name the option and the FMU as the user wrote them (an
+    example's reference, not the hash-named file of the build cache)."""
+    ref = "fmukf:examples/double_pendulum"
+    with pytest.raises(SpecError, match=rf"^{ref}: --estimate m_load: given twice; name each "
+                                        rf"parameter once$"):
+        FilterSpec.from_fmu(ref, estimate=("m_load", "d_rev", "m_load"))
+    with pytest.raises(SpecError, match=rf"^{ref}: --estimate mass: not a real parameter"):
+        FilterSpec.from_fmu(ref, estimate=("mass",))
+
+
 def test_estimator_run_and_step_carry_parameters_in_physical_units(crane_dir):
     path = crane_dir / "est.toml"
     path.write_text(edited(crane_dir, {"init = 20.0 # kg": "min = 1.0\ninit = 15.0",

@@ -415,7 +415,12 @@ class FilterSpec:
         inputs = [InputSpec(v.name, column=v.name) for v in desc.inputs if v.is_real]
         parameters = {v.name: float(v.start) for v in desc.parameters
                       if v.is_real and isinstance(v.start, (int, float))}
-        estimated = tuple(_estimated_default(desc, name, fmu_path) for name in estimate)
+        named = reference or fmu_path   # in errors, the FMU as the caller gave it
+        twice = next((name for i, name in enumerate(estimate) if name in estimate[:i]), None)
+        if twice is not None:
+            raise SpecError(f"{named}: --estimate {twice}: given twice; name each parameter "
+                            f"once")
+        estimated = tuple(_estimated_default(desc, name, named) for name in estimate)
         for p in estimated:
             parameters.pop(p.name, None)
         options = ({"alpha": ADAPTIVE_ALPHA}
