@@ -76,6 +76,19 @@ def test_parse_tune_names_and_refusals(crane_problem):
         parse_tune("Q:rev.x", spec)
     with pytest.raises(ValueError, match="entries are Q, R"):
         parse_tune("P0", spec)
+    from dataclasses import replace
+
+    from fmukf.spec import ParameterSpec
+
+    fixed = {k: v for k, v in spec.parameters.items() if k != "m_load"}
+    estimating = replace(spec, parameters=fixed,
+                         estimated=(ParameterSpec("m_load", init=15.0, P0=25.0),))
+    assert len(parse_tune(None, estimating)) == 8   # Q of the states, R of the outputs
+    with pytest.raises(ValueError, match=r"'m_load' is not a state of the spec; valid states: "
+                                         r".*revolute2\.w \('m_load' is an estimated parameter: "
+                                         r"tune does not tune its Q; edit Q in "
+                                         r"\[parameters\.m_load\]\)$"):
+        parse_tune("Q:m_load", estimating)
 
 
 def test_tune_refuses_a_zero_start_value(crane_problem):

@@ -99,8 +99,11 @@ def parse_tune(text: str | Sequence[str] | None, spec: FilterSpec) -> tuple[Tune
         elif name in names:
             chosen = [name]
         else:
+            estimated = (f" ({name!r} is an estimated parameter: tune does not tune its Q; "
+                         f"edit Q in [parameters.{name}])"
+                         if kind == "Q" and name in spec.estimated_names else "")
             raise ValueError(f"--tune: {item!r}: {name!r} is not a {what} of the spec; valid "
-                             f"{what}s: {', '.join(names)}")
+                             f"{what}s: {', '.join(names)}{estimated}")
         for n in chosen:
             if TuneEntry(kind, n) not in entries:
                 entries.append(TuneEntry(kind, n))
