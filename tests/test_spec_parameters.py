@@ -181,3 +181,42 @@ def test_cli_init_estimate_run_report_and_export_refused(cli_work):
     proc = fmukf("export", "f.toml", "-o", "est.fmu", cwd=d, check=False)
     assert proc.returncode == 1 and "carries no parameter estimation" in proc.stderr
     assert not (d / "est.fmu").exists()
+
+
+# ---- the FMU's declared ranges (tests/fmus/gain_bounded) -----------------------------
+def test_declared_ranges_are_written_by_init_and_kept_by_a_spec(tmp_path):
+    """``--estimate`` copies the FMU's declared min / max (min only on a, both on b, max
+    only on c); a spec that drops one, or widens it, is refused naming the key, so the
+    estimate's transform keeps every value the FMU is handed inside the FMU's range."""
+    from conftest import build_test_fmu
+
+    fmu = tmp_path / "bounded.fmu"
+    shutil.copy(build_test_fmu("gain_bounded", 2), fmu)
+    spec = FilterSpec.from_fmu(fmu, sample_time=0.1, integrator="rk4",
+                               estimate=("a", "b", "c"))
+    got = {p.name: (p.init, p.min, p.max) for p in spec.estimated}
+    assert got == {"a": (1.0, 0.1, None), "b": (2.0, 0.5, 5.0), "c": (0.5, None, 2.0)}
+    path = tmp_path / "f.toml"
+    spec.save(path)
+    text = path.read_text()
+    assert FilterSpec.load(path).estimated == spec.estimated
+    b_table = text[text.index("[parameters.b]"):text.index("[parameters.c]")]
+    for old, new, message in [
+            ("min = 0.5", "min = 0.25", r"parameters\.b\.min: 0\.25 lies outside the FMU's "
+                                        r"declared min = 0\.5 for 'b'"),
+            ("max = 5.0", "max = 6.0", r"parameters\.b\.max: 6\.0 lies outside the FMU's "
+                                       r"declared max = 5\.0 for 'b'"),
+            ("min = 0.5", "", r"parameters\.b: bounded\.fmu declares min = 0\.5 for 'b'; give "
+                              r"min = 0\.5 \(or a bound inside the FMU's range\)"),
+            ("max = 5.0", "", r"parameters\.b: bounded\.fmu declares max = 5\.0 for 'b'; give "
+                              r"max = 5\.0")]:
+        old_line = next(line for line in b_table.splitlines() if line.startswith(old))
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text.replace(b_table, b_table.replace(old_line + "\n",
+                                                             new + "\n" if new else "")))
+        with pytest.raises(SpecError, match=message):
+            FilterSpec.load(bad)
+    narrower = tmp_path / "narrower.toml"   # a range inside the FMU's is fine
+    old_line = next(line for line in b_table.splitlines() if line.startswith("max = 5.0"))
+    narrower.write_text(text.replace(b_table, b_table.replace(old_line, "max = 3.0")))
+    assert FilterSpec.load(narrower).estimated[1].max == 3.0

@@ -35,7 +35,8 @@ An estimated parameter (joint state and parameter estimation,
 :mod:`fmukf.models.parameters`) is appended to the filter's state: ``init`` its
 initial estimate, ``P0`` its initial variance, ``Q`` the variance of its random walk
 per filter period (default 0: a constant), all in physical units; ``min`` / ``max`` bound it
-(``init`` strictly inside), and the filter estimates it in an unconstrained
+(``init`` strictly inside; where the FMU declares a min / max, the spec must give one inside
+the FMU's range), and the filter estimates it in an unconstrained
 coordinate (log with one bound, logit with both) so that the FMU never sees a value
 outside ``[min, max]``. Estimates of it are reported in physical units.
 
@@ -542,6 +543,13 @@ class FilterSpec:
                                        f"{_names(estimable)}"))
             for bound in ("min", "max"):
                 declared, given = getattr(v, bound), getattr(p, bound)
+                if declared is not None and given is None:
+                    # unbounded, a sigma point or difference column could leave the range
+                    raise SpecError(loc.at(("parameters", p.name),
+                                           f"{fmu} declares {bound} = {declared!r} for "
+                                           f"{p.name!r}; give {bound} = {declared!r} (or a "
+                                           f"bound inside the FMU's range) so that the "
+                                           f"estimate never leaves it"))
                 outside = declared is not None and given is not None and (
                     given < declared if bound == "min" else given > declared)
                 if outside:

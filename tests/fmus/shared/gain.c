@@ -4,7 +4,8 @@
  * The plant of two test FMUs for parameter estimation that differ only in
  * the variability of b: gain_tunable (tunable, set in event mode) and
  * gain_fixed (fixed, set only before initialization: estimating it takes a
- * re-initialized instance per value).
+ * re-initialized instance per value); gain_bounded declares a min on a, min and
+ * max on b and a max on c (the bounds of a spec's estimated parameters).
  */
 #include "model.h"
 
