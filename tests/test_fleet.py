@@ -318,3 +318,30 @@ def test_fleet_inputs_are_checked_before_any_cluster_starts(fleet, tmp_path, cap
         assert main(["run", spec, *data, "-o", str(tmp_path / "out")], isolate=False) == 1
         assert message in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_an_interrupted_run_removes_unrecorded_estimates_and_killed_workers_temporaries(
+        tmp_path):
+    """After an interrupted run: the estimates of datasets submitted but not recorded go
+    (a worker may have written them), and so do the temporary files of killed workers'
+    writes for this run's datasets (``fmukf.io.atomic_open``'s ``.<name>.<random>.tmp``,
+    made here by the same ``tempfile.mkstemp`` call); recorded files, other datasets'
+    temporaries and other files stay."""
+    import tempfile
+
+    from fmukf.fleet.datasets import Dataset
+    from fmukf.fleet.run import _remove_unrecorded
+
+    est = tmp_path / "estimates"
+    est.mkdir()
+    todo = [Dataset(n, f"{n}.csv", tmp_path / f"{n}.csv") for n in ("a", "b", "unit.7")]
+    for name in ("a.csv", "b.csv", "unit.7.csv", "old.csv", ".hidden"):
+        (est / name).write_text("x")
+    temporaries = {}
+    for name in ("a.csv", "unit.7.csv", "old.csv"):
+        fd, path = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=est)
+        os.close(fd)
+        temporaries[name] = Path(path).name
+    _remove_unrecorded(est, todo, {"key-a": todo[0], "key-u": todo[2]})
+    assert sorted(p.name for p in est.iterdir()) == sorted(
+        [".hidden", "b.csv", "old.csv", temporaries["old.csv"]])
