@@ -152,3 +152,32 @@ def test_cli_call_timeout_must_be_seconds(dirs, crane_fmu2):  # noqa: F811
     assert proc.returncode == 2
     assert "argument --call-timeout: '-1' must be >= 0" in proc.stderr
     assert list(work.iterdir()) == [] and list(tmp.iterdir()) == []
+
+
+@pytest.mark.parametrize("mode", ["me", "cs-set-states"])
+def test_a_loaded_model_or_estimator_leaves_no_fmi_call_in_progress(crane_fmu2, mode):
+    """The breadcrumb keeps the last call's code after it returns; loading ends FMU work
+    for a while (the command line reads the data file next, which may take longer than a
+    short call limit), so the load marks its calls as returned, as must an Estimator that
+    read its estimated parameters' values. A model's own calls still mark a call."""
+    from fmukf.estimator import Estimator
+    from fmukf.fmu import load_fmu_model
+    from fmukf.isolation import breadcrumb
+    from fmukf.spec import FilterSpec
+
+    crumb = breadcrumb.current()
+    model = load_fmu_model(crane_fmu2, mode=mode, step=0.01)
+    try:
+        assert crumb.read() is not None and not crumb.in_call()
+        model.output(np.zeros(6), [0.0], 0.0)
+        assert crumb.in_call()   # the code stays after the call (one write per call)
+    finally:
+        model.close()
+    if mode == "me":
+        spec = FilterSpec.from_fmu(crane_fmu2, sample_time=0.05, integrator="rk4",
+                                   estimate=("m_load",))
+        est = Estimator(spec)
+        try:
+            assert not crumb.in_call()
+        finally:
+            est.model.close()

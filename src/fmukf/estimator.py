@@ -138,6 +138,7 @@ class Estimator:
                                    (("P0", self.P0), ("Q", self.Q), ("R", self.R)))
         if spec.estimated:
             self.x0, self.P0, self.Q = self._augmented(self.x0, self.P0, self.Q)
+            breadcrumb.leave()   # the parameters' values were read: FMU work done for now
         default_gate = spec.options.get("gate", DEFAULT_GATE)
         self.gate = {n: default_gate if outputs[n].gate is None else outputs[n].gate
                      for n in self.output_names}

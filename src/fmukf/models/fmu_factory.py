@@ -78,9 +78,9 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
         if d.me_capabilities is None:
             raise FMUError(f"{d.path.name} does not provide Model Exchange (mode='me'); "
                            f"it provides Co-Simulation: use mode='cs' or 'cs-set-states'")
-        return FmuMEModel(d, integrator="rk4" if integrator is None else integrator,
-                          step=step, rtol=rtol, atol=atol, parameters=parameters,
-                          inputs=inputs, outputs=outputs)
+        return _loaded(FmuMEModel(d, integrator="rk4" if integrator is None else integrator,
+                                  step=step, rtol=rtol, atol=atol, parameters=parameters,
+                                  inputs=inputs, outputs=outputs))
     from fmukf.models.fmu_cs import FmuCSModel
 
     if d.cs_capabilities is None:
@@ -92,5 +92,15 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
     if rtol is not None or atol is not None:
         warnings.warn(f"mode={mode!r}: rtol/atol are ignored (the FMU's solver has its own)",
                       stacklevel=2)
-    return FmuCSModel(d, write_states=(mode == "cs-set-states"), step=step,
-                      parameters=parameters, inputs=inputs, outputs=outputs)
+    return _loaded(FmuCSModel(d, write_states=(mode == "cs-set-states"), step=step,
+                              parameters=parameters, inputs=inputs, outputs=outputs))
+
+
+def _loaded(model: Model) -> Model:
+    """``model``, its loading's FMI calls marked as returned in the isolation breadcrumb
+    (:func:`fmukf.isolation.breadcrumb.leave`): what the caller does next (reading a large
+    data file) is not one FMI call to a supervisor's watchdog."""
+    from fmukf.isolation import breadcrumb
+
+    breadcrumb.leave()
+    return model
