@@ -67,7 +67,14 @@ def test_generated_entry_and_lossless_round_trip(crane_dir):
     ({"Q = 0.0 # kg^2 per filter period": "Q = -1.0"}, r"m_load\.Q: must be a finite random-"),
     ({"Q = 0.0 # kg^2 per filter period": "sd = 1.0"}, r"m_load\.sd: unknown key; valid keys here: init, P0, Q"),
     ({"init = 20.0 # kg": "min = 20.0\ninit = 20.0"}, r"m_load\.init: init = 20.0 must lie "
-                                                      r"strictly inside \(min, max\)"),
+                                                      r"strictly above min = 20.0: the "
+                                                      r"estimate's log transform is infinite"),
+    ({"init = 20.0 # kg": "max = 20.0\ninit = 20.0"}, r"m_load\.init: init = 20.0 must lie "
+                                                      r"strictly below max = 20.0: the "
+                                                      r"estimate's log transform"),
+    ({"init = 20.0 # kg": "min = 1.0\nmax = 9.0\ninit = 20.0"},
+     r"m_load\.init: init = 20.0 must lie strictly inside \(min, max\) = \(1.0, 9.0\): the "
+     r"estimate's logit transform"),
     ({"init = 20.0 # kg": "min = 5.0\nmax = 5.0\ninit = 4.0"}, r"m_load\.max: max = 5.0 must "
                                                               r"exceed min = 5.0"),
     ({"init = 20.0 # kg\n": ""}, r"parameters\.m_load: missing required key 'init'"),

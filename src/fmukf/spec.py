@@ -1064,10 +1064,13 @@ def _validate_estimated(spec: FilterSpec, loc: KeyLocator) -> None:
                                                     f"min = {p.min!r}"))
         if (p.min is not None and not p.init > p.min) or (p.max is not None
                                                            and not p.init < p.max):
+            where = (f"inside (min, max) = ({p.min!r}, {p.max!r}): the estimate's logit "
+                     if p.min is not None and p.max is not None else
+                     f"above min = {p.min!r}: the estimate's log " if p.min is not None else
+                     f"below max = {p.max!r}: the estimate's log ")
             raise SpecError(loc.at(path + ("init",), f"init = {p.init!r} must lie strictly "
-                                                     f"inside (min, max) = ({p.min}, {p.max}): "
-                                                     f"the estimate's log / logit transform is "
-                                                     f"infinite on a bound"))
+                                                     f"{where}transform is infinite on the "
+                                                     f"bound"))
 
 
 def _relative_fmu(spec: FilterSpec, base_dir: Path | None) -> str:
