@@ -227,6 +227,33 @@ def test_isolated_model_gives_the_same_numbers(gain_fmus, data):
     np.testing.assert_array_equal(runs[1].means, runs[0].means)
 
 
+def test_the_fixed_route_warns_once_per_load_also_through_isolation(gain_fmus, data):
+    """The re-initializing route's warning comes once, at load: not again from each
+    ``Estimator.run`` on an isolated model (whose worker wraps its model again), and the
+    second run gives the first run's numbers."""
+    from dataclasses import replace
+
+    from fmukf.estimator import Estimator
+    from fmukf.spec import FilterSpec
+
+    times, u, y = data
+    spec = FilterSpec.from_fmu(gain_fmus[1], sample_time=T, integrator="rk4", step=0.01,
+                               estimate=("b",))
+    table = {"time": times[:10], "u": u[:10], "y": y[:10]}
+    for isolate in (False, True):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            est = Estimator(replace(spec, isolate=isolate))
+            try:
+                runs = [est.run(table), est.run(table)]
+            finally:
+                est.model.close()
+        routes = [w for w in caught if issubclass(w.category, FmuCapabilityWarning)]
+        assert len(routes) == 1, (isolate, [str(w.message) for w in routes])
+        assert "re-initializes the instance" in str(routes[0].message)
+        np.testing.assert_array_equal(runs[1].result.means, runs[0].result.means)
+
+
 @pytest.mark.parametrize("fmu", ["gain_tunable", "gain_fixed"])
 def test_fmi3_event_mode_and_reinitialization_routes(data, fmu):
     times, u, y = data

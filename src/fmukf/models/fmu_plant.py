@@ -99,7 +99,11 @@ class FmuPlant(Model):
         :meth:`output_with` run each batch member with its own values. Returns how
         the values reach the FMU (one line, also what :meth:`parameter_route` says);
         raises :class:`FMUError` naming the parameter where this FMU cannot take them.
+        Declaring the same names again (an isolated model's worker wrapping its model for
+        each ``Estimator.run``) keeps the declaration and its values and warns no more.
         """
+        if self._estimated and tuple(names) == tuple(v.name for v in self._estimated):
+            return self._route
         d = self.description
         by_name = {v.name: v for v in d.parameters}
         chosen = []
