@@ -411,7 +411,8 @@ def build_parser() -> argparse.ArgumentParser:
                             help="stop the worker process when one FMI call has not "
                                  "returned within S seconds (an FMU stuck in an endless "
                                  "loop), with a message naming the call; 0: no limit "
-                                 "(default 60, or the spec's [fmu] call_timeout)")
+                                 "(default 60, or the spec's [fmu] call_timeout; a fleet's "
+                                 "Dask workers are not timed)")
     parser = _Parser(prog="fmukf", parents=[common],
                      description="Kalman-type state estimation (EKF, SR-EKF, UKF, SR-UKF) "
                                  "for plant models packaged as FMUs.",
