@@ -254,6 +254,39 @@ def test_the_fixed_route_warns_once_per_load_also_through_isolation(gain_fmus, d
         np.testing.assert_array_equal(runs[1].result.means, runs[0].result.means)
 
 
+def test_nees_covers_the_states_and_the_parameters_whose_truth_is_known(gain_fmus, data):
+    """With ``x:true`` and ``b:true`` in the data and ``c``'s truth unknown, NEES is that of
+    the marginal on (x, b): ``e^T P_xb^-1 e`` from the run's physical means and covariances,
+    ``chi2(2)`` in the summary; ``rmse`` for x and b only."""
+    from scipy.stats import chi2
+
+    from fmukf.estimator import Estimator
+    from fmukf.spec import FilterSpec
+
+    times, u, y = data
+    spec = FilterSpec.from_fmu(gain_fmus[0], sample_time=T, integrator="rk4", step=0.01,
+                               estimate=("b", "c"))
+    x_true = np.linspace(0.2, 0.9, K)
+    table = {"time": times, "u": u, "y": y, "x:true": x_true, "b:true": np.full(K, B)}
+    est = Estimator(spec)
+    try:
+        run = est.run(table, smooth=True)
+    finally:
+        est.model.close()
+    assert run.result.state_names == ("x", "b", "c")
+    means, covs = run.result.means, run.result.covs
+    err = np.column_stack([x_true - means[:, 0], B - means[:, 1]])
+    expected = np.array([e @ np.linalg.solve(P[:2, :2], e) for e, P in zip(err, covs)])
+    np.testing.assert_allclose(run.nees, expected, rtol=1e-10)
+    summary = run.summary(settle_time=0.0)
+    lo, hi = chi2.ppf([0.025, 0.975], 2)
+    assert summary["nees_in_95"] == pytest.approx(np.mean((expected >= lo) & (expected <= hi)))
+    assert summary["rmse:b"] == pytest.approx(np.sqrt(np.mean((means[:, 1] - B) ** 2)))
+    assert summary["rmse_smoothed:b"] == pytest.approx(
+        np.sqrt(np.mean((run.result.smoothed.means[:, 1] - B) ** 2)))
+    assert "rmse:c" not in summary
+
+
 @pytest.mark.parametrize("fmu", ["gain_tunable", "gain_fixed"])
 def test_fmi3_event_mode_and_reinitialization_routes(data, fmu):
     times, u, y = data

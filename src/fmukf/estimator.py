@@ -528,16 +528,16 @@ class Estimator:
             from fmukf.models.parameters import physical_run
 
             result = physical_run(self.model, result)
-        truth = None
-        true_cols = [n + TRUE_SUFFIX for n in self.state_names]
-        plant_cols = true_cols[:len(true_cols) - len(self.parameter_names)]
-        for cols in (true_cols, plant_cols):   # the parameters' truth is rarely known
-            if all(c in data for c in cols):
-                truth = np.column_stack([_numeric(data[c], c, source)[rows] for c in cols])
-                break
+        truth, known = None, ()
+        plant = self.state_names[:len(self.state_names) - len(self.parameter_names)]
+        if all(n + TRUE_SUFFIX in data for n in plant):
+            # every plant state's truth, and each estimated parameter's where the data hold it
+            known = plant + tuple(n for n in self.parameter_names if n + TRUE_SUFFIX in data)
+            truth = np.column_stack([_numeric(data[n + TRUE_SUFFIX], n + TRUE_SUFFIX,
+                                              source)[rows] for n in known])
         breadcrumb.leave()  # FMU work done: what follows (writing, plotting) is not timed
         return EstimatorRun(result, self.state_names, self.output_names, rows, truth,
-                            self.spec.algorithm, output_stds)
+                            self.spec.algorithm, output_stds, known)
 
     def _segments(self, t: np.ndarray, source: str, allow_gaps: bool) -> list[int]:
         """Indices (into the used rows) where the filter starts: 0 and, with ``allow_gaps``,
@@ -668,14 +668,27 @@ class EstimatorRun:
     algorithm: str
     output_stds: np.ndarray | None = None
     """``(K, ny)`` standard deviations of the estimated outputs (first order, ``H P H^T``)."""
+    truth_names: tuple[str, ...] = ()
+    """The states whose truth the columns of :attr:`truth` hold, in their order: every
+    plant state and the estimated parameters with a known truth (empty: the first
+    ``truth.shape[1]`` states)."""
+
+    @cached_property
+    def known(self) -> tuple[str, ...]:
+        """The states with a known truth (NEES over them, ``chi2(len(known))``)."""
+        if self.truth is None:
+            return ()
+        return self.truth_names or self.state_names[:self.truth.shape[1]]
 
     @cached_property
     def nees(self) -> np.ndarray | None:
-        """``NEES_k`` per sample (None without the truth); computed once, on first use."""
+        """``NEES_k`` per sample (None without the truth) over the states with a known
+        truth (:attr:`known`; the marginal of ``N(m_k, P_k)`` on them); computed once, on
+        first use."""
         if self.truth is None:
             return None
-        n = self.truth.shape[1]   # the states only, where the parameters' truth is unknown
-        means, covs = self.result.means[:, :n], self.result.covs[:, :n, :n]
+        idx = [self.state_names.index(n) for n in self.known]
+        means, covs = self.result.means[:, idx], self.result.covs[:, idx][:, :, idx]
         err = self.truth - means
         out = np.empty(err.shape[0])
         for k in range(err.shape[0]):
@@ -733,17 +746,17 @@ class EstimatorRun:
                                           for k, n in zip(first, names)) + (" ..." if self.result.gated_rows.size > 5 else "")
         nees = self.nees
         if nees is not None:
-            nx = self.truth.shape[1]
-            lo, hi = chi2.ppf([0.025, 0.975], nx)
+            known = self.known
+            lo, hi = chi2.ppf([0.025, 0.975], len(known))
             out["mean_nees"] = float(np.mean(nees))
             out["nees_in_95"] = float(np.mean((nees >= lo) & (nees <= hi)))
             after, out["settle_time"] = settled(self.result.times, settle_time)
-            known = self.state_names[:nx]
             for i, name in enumerate(known):
                 err = np.asarray(table[name])[after] - self.truth[after, i]
                 out[f"rmse:{name}"] = float(np.sqrt(np.mean(err ** 2)))
             smoothed = self.result.smoothed
             for i, name in enumerate(known if smoothed is not None else ()):
-                err = smoothed.means[after, i] - self.truth[after, i]
+                j = self.state_names.index(name)
+                err = smoothed.means[after, j] - self.truth[after, i]
                 out[f"rmse_smoothed:{name}"] = float(np.sqrt(np.mean(err ** 2)))
         return out
