@@ -68,7 +68,14 @@ def test_generated_entry_and_lossless_round_trip(crane_dir):
     ({"Q = 0.0 # kg^2 per filter period": "Q = -1.0"}, r"m_load\.Q: must be a finite random-"),
     ({"Q = 0.0 # kg^2 per filter period": "sd = 1.0"}, r"m_load\.sd: unknown key; valid keys here: init, P0, Q"),
     ({"init = 20.0 # kg": "min = 20.0\ninit = 20.0"}, r"m_load\.init: init = 20.0 must lie "
-                                                      r"strictly inside \(min, max\)"),
+                                                      r"strictly above min = 20.0: the "
+                                                      r"estimate's log transform is infinite"),
+    ({"init = 20.0 # kg": "max = 20.0\ninit = 20.0"}, r"m_load\.init: init = 20.0 must lie "
+                                                      r"strictly below max = 20.0: the "
+                                                      r"estimate's log transform"),
+    ({"init = 20.0 # kg": "min = 1.0\nmax = 9.0\ninit = 20.0"},
+     r"m_load\.init: init = 20.0 must lie strictly inside \(min, max\) = \(1.0, 9.0\): the "
+     r"estimate's logit transform"),
     ({"init = 20.0 # kg": "min = 5.0\nmax = 5.0\ninit = 4.0"}, r"m_load\.max: max = 5.0 must "
                                                               r"exceed min = 5.0"),
     ({"init = 20.0 # kg\n": ""}, r"parameters\.m_load: missing required key 'init'"),
@@ -88,6 +95,17 @@ def test_bad_estimated_parameter_names_file_key_and_fix(crane_dir, replace, mess
 def test_init_estimate_of_an_unknown_parameter_is_refused(crane_dir):
     with pytest.raises(SpecError, match=r"--estimate mass: not a real parameter.*'m_load'"):
         FilterSpec.from_fmu(crane_dir / "crane.fmu", estimate=("mass",))
+
+
+def test_init_estimate_named_twice_or_of_an_example_names_what_was_given():
+    """Errors of ``--estimate`` name the option and the FMU as the user wrote them (an
+    example's reference, not the hash-named file of the build cache)."""
+    ref = "fmukf:examples/double_pendulum"
+    with pytest.raises(SpecError, match=rf"^{ref}: --estimate m_load: given twice; name each "
+                                        rf"parameter once$"):
+        FilterSpec.from_fmu(ref, estimate=("m_load", "d_rev", "m_load"))
+    with pytest.raises(SpecError, match=rf"^{ref}: --estimate mass: not a real parameter"):
+        FilterSpec.from_fmu(ref, estimate=("mass",))
 
 
 def test_estimator_run_and_step_carry_parameters_in_physical_units(crane_dir):
@@ -172,3 +190,42 @@ def test_cli_init_estimate_run_report_and_export(cli_work):
     with zipfile.ZipFile(d / "est.fmu") as z:
         xml = z.read("modelDescription.xml").decode()
     assert 'name="x_m_load"' in xml and 'name="sd_m_load"' in xml
+
+
+# ---- the FMU's declared ranges (tests/fmus/gain_bounded) -----------------------------
+def test_declared_ranges_are_written_by_init_and_kept_by_a_spec(tmp_path):
+    """``--estimate`` copies the FMU's declared min / max (min only on a, both on b, max
+    only on c); a spec that drops one, or widens it, is refused naming the key, so the
+    estimate's transform keeps every value the FMU is handed inside the FMU's range."""
+    from conftest import build_test_fmu
+
+    fmu = tmp_path / "bounded.fmu"
+    shutil.copy(build_test_fmu("gain_bounded", 2), fmu)
+    spec = FilterSpec.from_fmu(fmu, sample_time=0.1, integrator="rk4",
+                               estimate=("a", "b", "c"))
+    got = {p.name: (p.init, p.min, p.max) for p in spec.estimated}
+    assert got == {"a": (1.0, 0.1, None), "b": (2.0, 0.5, 5.0), "c": (0.5, None, 2.0)}
+    path = tmp_path / "f.toml"
+    spec.save(path)
+    text = path.read_text()
+    assert FilterSpec.load(path).estimated == spec.estimated
+    b_table = text[text.index("[parameters.b]"):text.index("[parameters.c]")]
+    for old, new, message in [
+            ("min = 0.5", "min = 0.25", r"parameters\.b\.min: 0\.25 lies outside the FMU's "
+                                        r"declared min = 0\.5 for 'b'"),
+            ("max = 5.0", "max = 6.0", r"parameters\.b\.max: 6\.0 lies outside the FMU's "
+                                       r"declared max = 5\.0 for 'b'"),
+            ("min = 0.5", "", r"parameters\.b: bounded\.fmu declares min = 0\.5 for 'b'; give "
+                              r"min = 0\.5 \(or a bound inside the FMU's range\)"),
+            ("max = 5.0", "", r"parameters\.b: bounded\.fmu declares max = 5\.0 for 'b'; give "
+                              r"max = 5\.0")]:
+        old_line = next(line for line in b_table.splitlines() if line.startswith(old))
+        bad = tmp_path / "bad.toml"
+        bad.write_text(text.replace(b_table, b_table.replace(old_line + "\n",
+                                                             new + "\n" if new else "")))
+        with pytest.raises(SpecError, match=message):
+            FilterSpec.load(bad)
+    narrower = tmp_path / "narrower.toml"   # a range inside the FMU's is fine
+    old_line = next(line for line in b_table.splitlines() if line.startswith("max = 5.0"))
+    narrower.write_text(text.replace(b_table, b_table.replace(old_line, "max = 3.0")))
+    assert FilterSpec.load(narrower).estimated[1].max == 3.0

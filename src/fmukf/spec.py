@@ -35,7 +35,8 @@ An estimated parameter (joint state and parameter estimation,
 :mod:`fmukf.models.parameters`) is appended to the filter's state: ``init`` its
 initial estimate, ``P0`` its initial variance, ``Q`` the variance of its random walk
 per filter period (default 0: a constant), all in physical units; ``min`` / ``max`` bound it
-(``init`` strictly inside), and the filter estimates it in an unconstrained
+(``init`` strictly inside; where the FMU declares a min / max, the spec must give one inside
+the FMU's range), and the filter estimates it in an unconstrained
 coordinate (log with one bound, logit with both) so that the FMU never sees a value
 outside ``[min, max]``. Estimates of it are reported in physical units.
 
@@ -415,7 +416,12 @@ class FilterSpec:
         inputs = [InputSpec(v.name, column=v.name) for v in desc.inputs if v.is_real]
         parameters = {v.name: float(v.start) for v in desc.parameters
                       if v.is_real and isinstance(v.start, (int, float))}
-        estimated = tuple(_estimated_default(desc, name, fmu_path) for name in estimate)
+        named = reference or fmu_path   # in errors, the FMU as the caller gave it
+        twice = next((name for i, name in enumerate(estimate) if name in estimate[:i]), None)
+        if twice is not None:
+            raise SpecError(f"{named}: --estimate {twice}: given twice; name each parameter "
+                            f"once")
+        estimated = tuple(_estimated_default(desc, name, named) for name in estimate)
         for p in estimated:
             parameters.pop(p.name, None)
         options = ({"alpha": ADAPTIVE_ALPHA}
@@ -537,6 +543,13 @@ class FilterSpec:
                                        f"{_names(estimable)}"))
             for bound in ("min", "max"):
                 declared, given = getattr(v, bound), getattr(p, bound)
+                if declared is not None and given is None:
+                    # unbounded, a sigma point or difference column could leave the range
+                    raise SpecError(loc.at(("parameters", p.name),
+                                           f"{fmu} declares {bound} = {declared!r} for "
+                                           f"{p.name!r}; give {bound} = {declared!r} (or a "
+                                           f"bound inside the FMU's range) so that the "
+                                           f"estimate never leaves it"))
                 outside = declared is not None and given is not None and (
                     given < declared if bound == "min" else given > declared)
                 if outside:
@@ -1051,10 +1064,13 @@ def _validate_estimated(spec: FilterSpec, loc: KeyLocator) -> None:
                                                     f"min = {p.min!r}"))
         if (p.min is not None and not p.init > p.min) or (p.max is not None
                                                            and not p.init < p.max):
+            where = (f"inside (min, max) = ({p.min!r}, {p.max!r}): the estimate's logit "
+                     if p.min is not None and p.max is not None else
+                     f"above min = {p.min!r}: the estimate's log " if p.min is not None else
+                     f"below max = {p.max!r}: the estimate's log ")
             raise SpecError(loc.at(path + ("init",), f"init = {p.init!r} must lie strictly "
-                                                     f"inside (min, max) = ({p.min}, {p.max}): "
-                                                     f"the estimate's log / logit transform is "
-                                                     f"infinite on a bound"))
+                                                     f"{where}transform is infinite on the "
+                                                     f"bound"))
 
 
 def _relative_fmu(spec: FilterSpec, base_dir: Path | None) -> str:
