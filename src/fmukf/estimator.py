@@ -116,11 +116,13 @@ class Estimator:
             try:
                 model = ParameterAugmentedModel(model, spec.estimated_names,
                                                 [p.transform for p in spec.estimated])
-            except FmukfError as exc:
+            except BaseException as exc:
                 close = getattr(model, "close", None)
                 if close is not None:
                     close()
-                raise SpecError(f"{spec.source or 'spec'}: [parameters]: {exc}") from exc
+                if isinstance(exc, FmukfError):
+                    raise SpecError(f"{spec.source or 'spec'}: [parameters]: {exc}") from exc
+                raise
         self.model = model
         self.parameter_names: tuple[str, ...] = spec.estimated_names
         self.state_names: tuple[str, ...] = tuple(self.model.state_names)

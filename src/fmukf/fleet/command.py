@@ -10,6 +10,7 @@ command-line mistake).
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 from fmukf.fleet.cluster import DEFAULT_RETRIES
 from fmukf.fleet.run import fleet_status, run_fleet
@@ -28,7 +29,7 @@ def run_fleet_command(args, progress: bool = False) -> int:
                        resume=args.resume, settle_time=args.settle_time,
                        allow_gaps=args.allow_gaps, smooth=args.smooth, progress=progress)
     ok = sum(r["status"] == "ok" for r in result.rows)
-    print(f"wrote {args.output}/summary.csv and summary.parquet: {ok} of {len(result.rows)} "
+    print(f"wrote {Path(args.output) / 'summary.csv'} and summary.parquet: {ok} of {len(result.rows)} "
           f"dataset(s) estimated ({result.skipped} skipped as complete), {result.failed} "
           f"failed")
     if result.outliers:
