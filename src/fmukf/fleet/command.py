@@ -29,7 +29,8 @@ def run_fleet_command(args, progress: bool = False) -> int:
                        resume=args.resume, settle_time=args.settle_time,
                        allow_gaps=args.allow_gaps, smooth=args.smooth, progress=progress)
     ok = sum(r["status"] == "ok" for r in result.rows)
-    print(f"wrote {Path(args.output) / 'summary.csv'} and summary.parquet: {ok} of {len(result.rows)} "
+    summary = Path(args.output) / "summary.csv"
+    print(f"wrote {summary} and summary.parquet: {ok} of {len(result.rows)} "
           f"dataset(s) estimated ({result.skipped} skipped as complete), {result.failed} "
           f"failed")
     if result.outliers:
