@@ -181,3 +181,34 @@ def test_a_loaded_model_or_estimator_leaves_no_fmi_call_in_progress(crane_fmu2, 
             assert not crumb.in_call()
         finally:
             est.model.close()
+
+
+def test_ctrl_c_during_a_hanging_call_is_an_interruption_not_a_timeout(dirs):  # noqa: F811
+    """The worker stuck in the FMU's code does not react to SIGINT; the watchdog stops it
+    at the limit, before the grace period for an interrupted worker ends: the user asked
+    for the stop, so the exit is 130 with "interrupted", not the timeout's exit 1."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    work, tmp = dirs
+    fmu = build_test_fmu("hang_derivatives", 2)
+    env = {k: v for k, v in os.environ.items() if k != "FMUKF_ISOLATE"}
+    env["TMPDIR"] = str(tmp)
+    proc = subprocess.Popen([sys.executable, "-m", "fmukf", "simulate", str(fmu), "--stop", "1",
+                             "--sample-time", str(H), "--integrator", "rk4", "--step", str(H),
+                             "-o", "out.csv", "--call-timeout", "3"],
+                            cwd=work, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    deadline = time.monotonic() + 60
+    while not any(tmp.glob("fmukf-*/fmu_*")) and time.monotonic() < deadline:
+        time.sleep(0.1)  # the worker has extracted the FMU; call 100 follows at once
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert err.strip() == "fmukf simulate: interrupted"
+    assert not (work / "out.csv").exists()
+    assert list(tmp.iterdir()) == []

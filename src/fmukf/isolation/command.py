@@ -90,7 +90,7 @@ def run_command(function: Callable[[list[str]], int], argv: Sequence[str], *, pr
             worker.join()
         process.reap(worker)
     code = worker.exitcode
-    if hung is not None:
+    if hung is not None and not interrupted:  # after a Ctrl-C the stop is the user's
         print(f"{prog}: error: {process.timeout_error(hung, limit, TIMEOUT_HINT)}",
               file=sys.stderr)
         return CRASH_STATUS
