@@ -241,6 +241,111 @@ def test_fmu_state_round_trip_is_bit_identical(work, long_data, fmi):
 
 
 @FMI
+def test_a_serialized_state_of_another_size_or_header_is_refused(work, capfd, fmi):
+    """Deserialize takes exactly the bytes serialize wrote: a state one double short or
+    long, or with a damaged header (not this estimator's version or dimensions), is an FMI
+    error with a message; the intact bytes still restore."""
+    from fmpy.fmi1 import FMICallException
+
+    fmu = export_fmu(_spec(work, "ekf", 1, plant=fmi), work / f"crane_ekf{fmi}.fmu",
+                     fmi_version=fmi)
+    data = read_csv(work / "meas.csv")
+    drv = Driven(fmu)
+    get_state, set_state, free_state, serialize, deserialize = drv.state_calls()
+    try:
+        first = drv.run(data, range(10))
+        saved = get_state()
+        blob = bytes(serialize(saved))
+        free_state(saved)
+        header = np.frombuffer(blob[:40], dtype=np.float64).copy()
+        other = header.copy()
+        other[2] += 1.0      # a state of an estimator with one more state
+        for bad, size in ((blob[:-8], len(blob) - 8), (blob + bytes(8), len(blob) + 8)):
+            with pytest.raises(FMICallException):
+                deserialize(bad)
+            assert (f"a serialized FMU state of this estimator has {len(blob)} bytes, got "
+                    f"{size}") in capfd.readouterr().out
+        with pytest.raises(FMICallException):
+            deserialize(other.tobytes() + blob[40:])
+        assert "the serialized FMU state is not one of this estimator" in capfd.readouterr().out
+        restored = deserialize(blob)
+        set_state(restored)
+        free_state(restored)
+        again = drv.get([drv.vr[n] for n in drv.outputs])
+    finally:
+        drv.close()
+    assert header[:2].tolist() == [1179473227.0, 1.0]
+    np.testing.assert_array_equal(again, first[-1])
+
+
+@FMI
+def test_non_finite_input_or_time_is_an_fmi_error_naming_the_time(work, capfd, fmi):
+    """A NaN input (the force) is not carried into silent NaN estimates, an infinite
+    measurement neither, a NaN communication time does not loop: each an FMI error."""
+    from fmpy.fmi1 import FMICallException
+
+    fmu = export_fmu(_spec(work, "ekf", 1, plant=fmi), work / f"crane_ekf{fmi}.fmu",
+                     fmi_version=fmi)
+    data = read_csv(work / "meas.csv")
+    for values, t, message in (
+            ([np.nan, 0.0, 0.0], 0.0, "t = 0: input 0 (value reference 0) is nan: it must be "
+                                      "finite"),
+            ([0.0, np.inf, 0.0], 0.0, "t = 0: measurement 0 (value reference 1) is inf"),
+            ([0.0, 0.0, 0.0], np.nan, "at t = nan with step 0.01: both must be finite")):
+        drv = Driven(fmu)
+        try:
+            drv.run(data, range(3))
+            drv.set([drv.vr["u"], drv.vr["m_s"], drv.vr["m_phi"]], values)
+            with pytest.raises(FMICallException, match="DoStep"):
+                drv.do_step(float(data["time"][3]) if t == 0.0 else t, DT)
+        finally:
+            drv.close()
+        assert message.replace("t = 0:", f"t = {data['time'][3]:.15g}:") in capfd.readouterr().out
+
+
+@FMI
+def test_two_instances_in_one_process_run_independently(work, fmi):
+    """Two instances of one unzipped FMU (one estimator library, one nested plant library)
+    stepped in turn on different data: each gives what it gives alone."""
+    fmu = export_fmu(_spec(work, "ukf", 2, plant=fmi), work / f"twice{fmi}.fmu", fmi_version=fmi)
+    data = read_csv(work / "meas.csv")
+    other = {k: v.copy() for k, v in data.items()}
+    other["u"] = -other["u"]
+    rows = range(data["time"].shape[0])
+    alone = Driven(fmu)
+    try:
+        ref_a, ref_b = alone.run(data, rows), None
+    finally:
+        alone.close()
+    alone = Driven(fmu)
+    try:
+        ref_b = alone.run(other, rows)
+    finally:
+        alone.close()
+    a, b = Driven(fmu), Driven(fmu)
+    b.slave.freeInstance()    # b again, on a's unzipped folder: the same libraries
+    cls = FMU3Slave if a.fmi3 else FMU2Slave
+    shutil.rmtree(b.dir, ignore_errors=True)
+    b.dir = a.dir
+    b.slave = cls(guid=a.md.guid, unzipDirectory=a.dir,
+                  modelIdentifier=a.md.coSimulation.modelIdentifier, instanceName="second")
+    b.slave.instantiate()
+    b.initialize()
+    try:
+        got_a, got_b = [], []
+        for k in rows:
+            got_a.append(a.step(data, k))
+            got_b.append(b.step(other, k))
+    finally:
+        b.slave.terminate()
+        b.slave.freeInstance()
+        a.close()
+    assert not np.allclose(ref_a, ref_b)
+    assert np.array_equal(np.array(got_a), ref_a, equal_nan=True)
+    assert np.array_equal(np.array(got_b), ref_b, equal_nan=True)
+
+
+@FMI
 def test_reset_returns_to_the_state_after_instantiate(work, fmi):
     """reset + initialization + rerun: bit-identical to the first run; parameters set before
     a reset are back at the spec's values after it."""
@@ -642,6 +747,39 @@ def test_a_damaged_filter_cfg_fails_instantiate_with_a_message(work, capfd, fmi)
     with pytest.raises(Exception, match="Failed to instantiate"):
         Driven(work / f"no-Qs{fmi}.fmu")
     assert "item Qs is missing (needs 36 numbers)" in capfd.readouterr().out
+
+
+def _damaged(work, name: str, edit) -> Path:
+    """The UKF FMU (FMI 2) with filter.cfg's lines replaced by edit(lines)."""
+    fmu = export_fmu(_spec(work, "ukf", 1), work / "damage-base.fmu")
+    out = work / f"{name}.fmu"
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "resources/filter.cfg":
+                data = b"".join(edit(data.splitlines(keepends=True)))
+            dst.writestr(item, data)
+    return out
+
+
+def _with(lines, key: bytes, new: bytes):
+    return [new if line.startswith(key + b" ") else line for line in lines]
+
+
+@pytest.mark.parametrize("name, edit, message", [
+    # a second, shorter Q after the full one: it would replace the array the count was read for
+    ("twice", lambda ls: ls + [b"Q 1 2\n"], ": item Q is given twice"),
+    ("huge-nx", lambda ls: _with(ls, b"nx", b"nx 100000\n"), "item nx is 100000 (must be 1 to 10000)"),
+    ("negative-ny", lambda ls: _with(ls, b"ny", b"ny -1\n"), "item ny is -1 (must be 0 to 10000)"),
+    ("nan-nu", lambda ls: _with(ls, b"nu", b"nu nan\n"), "item nu holds a number that is not a whole"),
+    ("negative-ref", lambda ls: _with(ls, b"u_vr", b"u_vr -1\n"), "item u_vr holds a number"),
+    ("long-line", lambda ls: ls + [b"x" * (1 << 20) + b"\n"], "is longer than 1048574 characters"),
+])
+def test_a_malformed_filter_cfg_fails_instantiate_naming_the_line_or_item(work, capfd, name,
+                                                                            edit, message):
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        Driven(_damaged(work, name, edit))
+    assert message in capfd.readouterr().out
 
 
 @FMI

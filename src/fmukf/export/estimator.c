@@ -52,6 +52,7 @@ typedef struct {
 #define MAX_KEYS 128
     char got_key[MAX_KEYS][64];   /* the keys read (as long as read_config's) and how many */
     int got_n[MAX_KEYS], n_got;   /* numbers each held */
+    char bad_key[64];             /* the first key holding a count or reference out of range */
     /* the spec's x0, Q, Q^(1/2), P0 (or its factor) and R with the parameters the host set */
     double *t_x0, *t_Q, *t_Qs, *t_PL0, *t_R;
     /* plant */
@@ -111,14 +112,22 @@ static void plant_logger3(fmi3InstanceEnvironment env, fmi3Status s, fmi3String 
 
 /* ---- the configuration file ------------------------------------------------ */
 
+/* The numbers of one item's line; NULL when out of memory. */
 static double *numbers(char *rest, int *count) {
     int cap = 16, n = 0;
     double *v = malloc(sizeof(double) * cap);
     char *p = rest, *end;
+    *count = 0;
+    if (!v) return NULL;
     for (;;) {
         double d = strtod(p, &end);
         if (end == p) break;
-        if (n == cap) { cap *= 2; v = realloc(v, sizeof(double) * cap); }
+        if (n == cap) {
+            double *w = cap < (1 << 28) ? realloc(v, sizeof(double) * 2 * (size_t)cap) : NULL;
+            if (!w) { free(v); return NULL; }
+            v = w;
+            cap *= 2;
+        }
         v[n++] = d;
         p = end;
     }
@@ -126,20 +135,63 @@ static double *numbers(char *rest, int *count) {
     return v;
 }
 
-static unsigned *refs(const double *v, int n) {
-    unsigned *r = malloc(sizeof(unsigned) * (n + 1));
+/* A count, flag or value reference read as a double: a whole number in [lo, hi]. */
+static int whole_in(double d, double lo, double hi) {
+    return d >= lo && d <= hi && d == floor(d);
+}
+
+/* Value references; NULL (the key noted in bad_key) when one is not a whole number in
+ * [0, 2^32 - 1], or out of memory. */
+static unsigned *refs(Est *e, const char *key, const double *v, int n) {
+    unsigned *r = malloc(sizeof(unsigned) * ((size_t)n + 1));
     int i;
-    for (i = 0; i < n; i++) r[i] = (unsigned)v[i];
+    if (!r) return NULL;
+    for (i = 0; i < n; i++) {
+        if (!whole_in(v[i], 0.0, 4294967295.0)) {
+            if (!e->bad_key[0]) snprintf(e->bad_key, sizeof e->bad_key, "%s", key);
+            free(r);
+            return NULL;
+        }
+        r[i] = (unsigned)v[i];
+    }
     return r;
 }
 
+/* Each line "key numbers..." (or "key text" for the plant's names and the token); 0 when
+ * read, else logged: a line longer than MAXLINE, an item given twice, more than MAX_KEYS
+ * items, out of memory. What the items hold is check_config's. */
 static int read_config(Est *e, const char *path) {
     FILE *f = fopen(path, "r");
     char *line = malloc(MAXLINE), key[64];
-    int n, off;
-    if (!f) { est_log(e, EST_ERROR, "cannot open %s", path); free(line); return 1; }
+    int n, off, k;
+    long lineno = 0;
+    if (!f || !line) {
+        est_log(e, EST_ERROR, "cannot %s %s", f ? "read" : "open", path);
+        if (f) fclose(f);
+        free(line);
+        return 1;
+    }
     while (fgets(line, MAXLINE, f)) {
+        const size_t len = strlen(line);
+        lineno++;
+        if (len == MAXLINE - 1 && line[len - 1] != '\n') {
+            est_log(e, EST_ERROR, "%s: line %ld is longer than %d characters", path, lineno,
+                    MAXLINE - 2);
+            goto fail;
+        }
         if (sscanf(line, "%63s %n", key, &off) < 1 || key[0] == '#') continue;
+        for (k = 0; k < e->n_got; k++)
+            if (!strcmp(e->got_key[k], key)) break;
+        if (k < e->n_got) {
+            est_log(e, EST_ERROR, "%s: line %ld: item %s is given twice", path, lineno, key);
+            goto fail;
+        }
+        if (e->n_got == MAX_KEYS) {
+            est_log(e, EST_ERROR, "%s: line %ld: more than %d items", path, lineno, MAX_KEYS);
+            goto fail;
+        }
+        snprintf(e->got_key[e->n_got], sizeof e->got_key[0], "%s", key);
+        e->got_n[e->n_got++] = 1;
         if (!strcmp(key, "plant_id")) { sscanf(line + off, "%511s", e->plant_id); continue; }
         if (!strcmp(key, "plant_guid") || !strcmp(key, "token")) {
             /* the rest of the line: a token may hold spaces */
@@ -148,14 +200,18 @@ static int read_config(Est *e, const char *path) {
         }
         if (!strcmp(key, "plant_binary")) { sscanf(line + off, "%1023s", e->plant_binary); continue; }
         double *v = numbers(line + off, &n);
-        if (e->n_got < MAX_KEYS) {
-            snprintf(e->got_key[e->n_got], sizeof e->got_key[0], "%s", key);
-            e->got_n[e->n_got++] = n;
-        }
+        if (!v) { est_log(e, EST_ERROR, "%s: out of memory", path); goto fail; }
+        e->got_n[e->n_got - 1] = n;
 #define ARR(name) if (!strcmp(key, #name)) { e->name = v; continue; }
-#define INT(name) if (!strcmp(key, #name)) { if (n) e->name = (int)v[0]; free(v); continue; }
+#define INT(name) if (!strcmp(key, #name)) {                                            \
+            if (n && whole_in(v[0], -1e6, 1e6)) e->name = (int)v[0];                      \
+            else if (n && !e->bad_key[0]) snprintf(e->bad_key, sizeof e->bad_key, "%s", key); \
+            free(v); continue; }
 #define DBL(name) if (!strcmp(key, #name)) { if (n) e->name = v[0]; free(v); continue; }
-#define REF(name) if (!strcmp(key, #name)) { e->name = refs(v, n); free(v); continue; }
+#define REF(name) if (!strcmp(key, #name)) {                                            \
+            e->name = refs(e, key, v, n); free(v);                                        \
+            if (!e->name && !e->bad_key[0]) { est_log(e, EST_ERROR, "%s: out of memory", path); goto fail; } \
+            continue; }
         INT(nx) INT(nu) INT(ny) INT(kind) INT(sqrt_form) INT(joseph) INT(jac_route)
         INT(out_route) INT(stages) INT(par_init) INT(par_Q) INT(par_P0) INT(par_R) INT(joint)
         INT(has_gate) INT(has_bounds) INT(npr) INT(npi) INT(plant_fmi) INT(np)
@@ -164,15 +220,48 @@ static int read_config(Est *e, const char *path) {
         ARR(nominals) ARR(P0d) ARR(x0) ARR(PL0) ARR(gate) ARR(u0) ARR(pr_val) ARR(pi_val)
         ARR(p_min) ARR(p_max) ARR(p_init) ARR(p_P0) ARR(p_Q)
         REF(u_vr) REF(y_vr) REF(x_vr) REF(dx_vr) REF(pr_vr) REF(pi_vr) REF(p_vr) REF(p_kind)
+#undef ARR
+#undef INT
+#undef DBL
+#undef REF
         free(v);
     }
     fclose(f);
     free(line);
     return 0;
+fail:
+    fclose(f);
+    free(line);
+    return 1;
+}
+
+/* The counts in range (the sizes that follow from them cannot overflow): 0, else logged. */
+#define MAX_DIM 10000
+static int check_counts(Est *e, const char *path) {
+    const struct { const char *key; int v, lo, hi; } count[] = {
+        {"nx", e->nx, 1, MAX_DIM}, {"nu", e->nu, 0, MAX_DIM}, {"ny", e->ny, 0, MAX_DIM},
+        {"np", e->np, 0, e->nx - 1}, {"stages", e->stages, 1, 64},
+        {"npr", e->npr, 0, 1000000}, {"npi", e->npi, 0, 1000000},
+        {"kind", e->kind, 0, 1}, {"plant_fmi", e->plant_fmi, 2, 3},
+    };
+    size_t i;
+    if (e->bad_key[0]) {
+        est_log(e, EST_ERROR, "%s: item %s holds a number that is not a whole number in its "
+                "range", path, e->bad_key);
+        return 1;
+    }
+    for (i = 0; i < sizeof count / sizeof count[0]; i++)
+        if (count[i].v < count[i].lo || count[i].v > count[i].hi) {
+            est_log(e, EST_ERROR, "%s: item %s is %d (must be %d to %d)", path, count[i].key,
+                    count[i].v, count[i].lo, count[i].hi);
+            return 1;
+        }
+    return 0;
 }
 
 /* Every item the filter needs, with its length: 0 when all are there, else logged. */
 static int check_config(Est *e, const char *path) {
+    if (check_counts(e, path)) return 1;
     const int n = e->nx, nu = e->nu, ny = e->ny, st = e->stages, np_ = e->np;
     const struct { const char *key; int len; } need[] = {
         {"nx", 1}, {"ny", 1}, {"nu", 1}, {"stages", 1}, {"period", 1}, {"step", 1},
@@ -189,7 +278,8 @@ static int check_config(Est *e, const char *path) {
     size_t i;
     int k;
     if (!e->plant_id[0] || !e->plant_guid[0] || !e->plant_binary[0] || !e->token[0] || n < 1
-        || st < 1 || !(e->period > 0.0) || np_ < 0 || np_ >= n) {
+        || st < 1 || !(e->period > 0.0) || !isfinite(e->period) || !isfinite(e->step)
+        || np_ < 0 || np_ >= n) {
         est_log(e, EST_ERROR, "%s: no plant, token, states, tableau or period", path);
         return 1;
     }
@@ -202,10 +292,12 @@ static int check_config(Est *e, const char *path) {
             return 1;
         }
     }
-    if (e->plant_fmi != 2 && e->plant_fmi != 3) {
-        est_log(e, EST_ERROR, "%s: plant_fmi %d (must be 2 or 3)", path, e->plant_fmi);
-        return 1;
-    }
+    for (k = 0; k < np_; k++)
+        if (e->p_kind[k] > FE_P_LOGIT) {
+            est_log(e, EST_ERROR, "%s: item p_kind holds %u (must be 0 to %d)", path,
+                    e->p_kind[k], FE_P_LOGIT);
+            return 1;
+        }
     return 0;
 }
 
@@ -320,7 +412,7 @@ static int plant_new(Est *e, const char *root) {
     char path[4400];
     size_t i;
     snprintf(path, sizeof path, "%s/plant/%s", root, e->plant_binary);
-#if defined(RTLD_DEEPBIND)
+#if defined(RTLD_DEEPBIND) && !defined(__SANITIZE_ADDRESS__)   /* ASan refuses DEEPBIND */
     e->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL | RTLD_DEEPBIND);
 #else
     e->lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
@@ -372,6 +464,7 @@ static int plant_new(Est *e, const char *root) {
         m->lower = e->lower; m->upper = e->upper; m->has_bounds = e->has_bounds;
         m->nominals = e->nominals;
         m->err_state = calloc((size_t)e->nx + 1, sizeof(double));
+        if (!m->err_state) { est_log(e, EST_ERROR, "instantiate: out of memory"); return 1; }
         if (e->np) {   /* estimated parameters, written in event mode (engine.c) */
             m->np = e->np;
             m->p_vr = e->p_vr;
@@ -381,6 +474,10 @@ static int plant_new(Est *e, const char *root) {
             m->p_force = e->p_force = calloc((size_t)e->np, sizeof(double));
             m->p_lo = e->p_lo = calloc((size_t)e->np, sizeof(double));
             m->p_hi = e->p_hi = calloc((size_t)e->np, sizeof(double));
+            if (!e->p_force || !e->p_lo || !e->p_hi) {
+                est_log(e, EST_ERROR, "instantiate: out of memory");
+                return 1;
+            }
             m->enter_event = plant_fn(e, "fmi2EnterEventMode", "fmi3EnterEventMode");
             m->discrete = plant_fn(e, "fmi2NewDiscreteStates", "fmi3UpdateDiscreteStates");
             m->enter_continuous = plant_fn(e, "fmi2EnterContinuousTimeMode",
@@ -581,6 +678,15 @@ static Est *est_new(const char *name, const char *token, const char *resources, 
         e->Yfd = calloc((size_t)(2 * n + 2) * ny + 1, sizeof(double));   /* and yhat */
         e->hfd = calloc(n, sizeof(double));
         e->seed = calloc(n, sizeof(double));
+        if (!e->U || !e->Y || !e->mean || !e->PL || !e->means || !e->covs || !e->outs
+            || !e->innov || !e->S || !e->gated || !e->u_in || !e->y_in || !e->x_out
+            || !e->sd_out || !e->y_out || !e->sdy_out || !e->par || !e->par_set || !e->t_x0
+            || !e->t_Q || !e->t_Qs || !e->t_PL0 || !e->t_R || !e->H || !e->Xfd || !e->Yfd
+            || !e->hfd || !e->seed) {
+            est_log(e, EST_ERROR, "instantiate: out of memory");
+            est_free(e);
+            return NULL;
+        }
     }
     initial_values(e);
     return e;
@@ -748,6 +854,16 @@ static int failure(Est *e, double s) {
 static int sample(Est *e, double s, int measured) {
     int ny = e->ny, nu = e->nu, k0, done;
     int row = e->j == 0 ? 0 : 1;
+    for (int i = 0; i < nu + (measured ? ny : 0); i++) {
+        /* inputs finite; a measurement NaN (not measured) or finite */
+        const double v = i < nu ? e->u_in[i] : e->y_in[i - nu];
+        if (i < nu ? !isfinite(v) : isinf(v)) {
+            est_log(e, EST_ERROR, "t = %.15g: %s %d (value reference %d) is %g: it must be "
+                    "%s", s, i < nu ? "input" : "measurement", i < nu ? i : i - nu, i, v,
+                    i < nu ? "finite" : "finite or NaN (not measured)");
+            return EST_ERROR;
+        }
+    }
     e->tbuf[row] = s;
     memcpy(e->U + (size_t)row * nu, e->u_in, sizeof(double) * nu);
     for (int i = 0; i < ny; i++) e->Y[(size_t)row * ny + i] = measured ? e->y_in[i] : NAN;
@@ -773,6 +889,11 @@ static int est_do_step(Est *e, double t, double h, const char *call) {
     const double tol = 1e-9 * e->period;
     if (!e->initialized) {
         est_log(e, EST_ERROR, "%s before the end of initialization", call);
+        return EST_ERROR;
+    }
+    if (!isfinite(t) || !isfinite(h) || h < 0.0) {
+        est_log(e, EST_ERROR, "%s at t = %.15g with step %.15g: both must be finite, the step "
+                ">= 0", call, t, h);
         return EST_ERROR;
     }
     for (;;) {
@@ -855,7 +976,8 @@ static int est_set(Est *e, const unsigned vr[], size_t n, const double v[]) {
 /* ---- FMU state: the filter's estimate and its sample counter (the plant holds none
  * between samples: the core sets its time and states before every call) ---- */
 
-typedef struct { long j; double t0, tbuf[2], t_comm, *U, *mean, *PL, *out; } Saved;
+/* nx, nu, ny: the instance's dimensions, which a state set into it must have */
+typedef struct { int nx, nu, ny; long j; double t0, tbuf[2], t_comm, *U, *mean, *PL, *out; } Saved;
 
 static size_t out_len(const Est *e) { return 2 * (size_t)e->nx + 2 * (size_t)e->ny + 1; }
 
@@ -877,17 +999,32 @@ static void state_free(Saved *s) {
     if (s) { free(s->U); free(s->mean); free(s->PL); free(s->out); free(s); }
 }
 
+/* 1 (logged) when the state s was not made by an instance of this FMU's dimensions */
+static int foreign_state(Est *e, const Saved *s, const char *call) {
+    if (s->nx == e->nx && s->nu == e->nu && s->ny == e->ny) return 0;
+    est_log(e, EST_ERROR, "%s: the FMU state is of an estimator with %d states, %d inputs "
+            "and %d outputs, this one has %d, %d, %d", call, s->nx, s->nu, s->ny, e->nx,
+            e->nu, e->ny);
+    return 1;
+}
+
 /* The current state into *state (a new one when *state is NULL). */
 static int est_state_get(Est *e, void **state) {
     Saved *s = *state;
+    if (s && foreign_state(e, s, "getting the FMU state")) return EST_ERROR;
     if (!s) {
         s = calloc(1, sizeof(Saved));
-        if (!s) return EST_ERROR;
+        if (!s) { est_log(e, EST_ERROR, "out of memory"); return EST_ERROR; }
+        s->nx = e->nx; s->nu = e->nu; s->ny = e->ny;
         s->U = calloc(2 * (size_t)e->nu + 1, sizeof(double));
         s->mean = calloc(e->nx, sizeof(double));
         s->PL = calloc((size_t)e->nx * e->nx, sizeof(double));
         s->out = calloc(out_len(e), sizeof(double));
-        if (!s->U || !s->mean || !s->PL || !s->out) { state_free(s); return EST_ERROR; }
+        if (!s->U || !s->mean || !s->PL || !s->out) {
+            state_free(s);
+            est_log(e, EST_ERROR, "out of memory");
+            return EST_ERROR;
+        }
     }
     save_to(e, s);
     *state = s;
@@ -898,6 +1035,7 @@ static int est_state_set(Est *e, const void *state) {
     const Saved *s = state;
     size_t n = e->nx;
     if (!s) { est_log(e, EST_ERROR, "no FMU state to set"); return EST_ERROR; }
+    if (foreign_state(e, s, "setting the FMU state")) return EST_ERROR;
     e->j = s->j; e->t0 = s->t0; e->tbuf[0] = s->tbuf[0]; e->tbuf[1] = s->tbuf[1];
     e->t_comm = s->t_comm;
     memcpy(e->U, s->U, sizeof(double) * 2 * e->nu);
@@ -915,23 +1053,31 @@ static void est_state_free(void **state) {
     if (state) { state_free(*state); *state = NULL; }
 }
 
-/* Serialized: j, t0, tbuf[2], t_comm, U (2 nu), mean (nx), PL (nx^2), outputs, as doubles. */
+/* Serialized, as doubles: a header (STATE_MAGIC, STATE_VERSION, nx, nu, ny), then j, t0,
+ * tbuf[2], t_comm, U (2 nu), mean (nx), PL (nx^2), the outputs. */
+#define STATE_MAGIC 1179473227.0   /* "FMUK" */
+#define STATE_VERSION 1.0
+#define STATE_HEADER 5
 static size_t est_state_size(const Est *e) {
-    return sizeof(double) * (5 + 2 * (size_t)e->nu + e->nx + (size_t)e->nx * e->nx + out_len(e));
+    return sizeof(double) * (STATE_HEADER + 5 + 2 * (size_t)e->nu + e->nx
+                             + (size_t)e->nx * e->nx + out_len(e));
 }
 
 static int est_serialize(Est *e, const void *state, unsigned char data[], size_t size) {
     const Saved *s = state;
     const size_t need = est_state_size(e);
     double *p, *d;
-    if (!s || size < need) {
+    if (!s || !data || size < need) {
         est_log(e, EST_ERROR, "serializing the FMU state needs %zu bytes, got %zu", need, size);
         return EST_ERROR;
     }
+    if (foreign_state(e, s, "serializing the FMU state")) return EST_ERROR;
     p = malloc(need);
-    if (!p) return EST_ERROR;
-    p[0] = (double)s->j; p[1] = s->t0; p[2] = s->tbuf[0]; p[3] = s->tbuf[1]; p[4] = s->t_comm;
-    d = p + 5;
+    if (!p) { est_log(e, EST_ERROR, "out of memory"); return EST_ERROR; }
+    p[0] = STATE_MAGIC; p[1] = STATE_VERSION; p[2] = e->nx; p[3] = e->nu; p[4] = e->ny;
+    d = p + STATE_HEADER;
+    d[0] = (double)s->j; d[1] = s->t0; d[2] = s->tbuf[0]; d[3] = s->tbuf[1]; d[4] = s->t_comm;
+    d += 5;
     memcpy(d, s->U, sizeof(double) * 2 * e->nu); d += 2 * e->nu;
     memcpy(d, s->mean, sizeof(double) * e->nx); d += e->nx;
     memcpy(d, s->PL, sizeof(double) * e->nx * e->nx); d += (size_t)e->nx * e->nx;
@@ -941,23 +1087,34 @@ static int est_serialize(Est *e, const void *state, unsigned char data[], size_t
     return EST_OK;
 }
 
+/* A serialized state of exactly this estimator's size, header and dimensions, with a sample
+ * counter that is a whole number >= 0; else logged and refused. */
 static int est_deserialize(Est *e, const unsigned char data[], size_t size, void **state) {
     const size_t need = est_state_size(e);
     double *p, *d;
     Saved *s;
-    if (size < need) {
+    if (!data || size != need) {
         est_log(e, EST_ERROR, "a serialized FMU state of this estimator has %zu bytes, got %zu",
                 need, size);
         return EST_ERROR;
     }
     p = malloc(need);
-    if (!p) return EST_ERROR;
+    if (!p) { est_log(e, EST_ERROR, "out of memory"); return EST_ERROR; }
     memcpy(p, data, need);
+    if (p[0] != STATE_MAGIC || p[1] != STATE_VERSION || p[2] != e->nx || p[3] != e->nu
+        || p[4] != e->ny || !whole_in(p[STATE_HEADER], 0.0, sizeof(long) >= 8 ? 9007199254740992.0 : 2147483647.0)) {
+        est_log(e, EST_ERROR, "the serialized FMU state is not one of this estimator (version "
+                "%g, %g states, %g inputs, %g outputs, expected version %g with %d, %d, %d)",
+                p[1], p[2], p[3], p[4], STATE_VERSION, e->nx, e->nu, e->ny);
+        free(p);
+        return EST_ERROR;
+    }
     *state = NULL;
     if (est_state_get(e, state) != EST_OK) { free(p); return EST_ERROR; }
     s = *state;
-    s->j = (long)p[0]; s->t0 = p[1]; s->tbuf[0] = p[2]; s->tbuf[1] = p[3]; s->t_comm = p[4];
-    d = p + 5;
+    d = p + STATE_HEADER;
+    s->j = (long)d[0]; s->t0 = d[1]; s->tbuf[0] = d[2]; s->tbuf[1] = d[3]; s->t_comm = d[4];
+    d += 5;
     memcpy(s->U, d, sizeof(double) * 2 * e->nu); d += 2 * e->nu;
     memcpy(s->mean, d, sizeof(double) * e->nx); d += e->nx;
     memcpy(s->PL, d, sizeof(double) * e->nx * e->nx); d += (size_t)e->nx * e->nx;
