@@ -6,6 +6,11 @@
  *
  * usage: host <2|3> <binary> <resources> <guid> <n inputs> <n outputs> <dt> <rows in> <out>
  * (resources: a file URI for FMI 2, a folder path ending in '/' for FMI 3)
+ *
+ * After row 10 the FMU state makes a round trip (get, serialize, free, deserialize, set,
+ * free), which must leave the outputs as they are; a second instance lives alongside the
+ * first from instantiate to the end, initialized and stepped once (instances are
+ * independent).
  */
 #include <dlfcn.h>
 #include <stdarg.h>
@@ -40,26 +45,48 @@ static int run2(void *lib, const char *resources, const char *guid, int nin, int
     fmi2CallbackFunctions cb = {logger2, calloc, free, NULL, NULL};
     fmi2ValueReference vin[64], vout[256];
     double row[65], out[256];
-    fmi2Component c;
     int i;
+    fmi2Component c, other;
+    long k = 0;
     FN(fmi2Instantiate) FN(fmi2SetupExperiment) FN(fmi2EnterInitializationMode)
     FN(fmi2ExitInitializationMode) FN(fmi2SetReal) FN(fmi2GetReal) FN(fmi2DoStep)
-    FN(fmi2Terminate) FN(fmi2FreeInstance)
+    FN(fmi2Terminate) FN(fmi2FreeInstance) FN(fmi2GetFMUstate) FN(fmi2SetFMUstate)
+    FN(fmi2FreeFMUstate) FN(fmi2SerializedFMUstateSize) FN(fmi2SerializeFMUstate)
+    FN(fmi2DeSerializeFMUstate)
     c = fmi2Instantiate("host", fmi2CoSimulation, guid, resources, &cb, fmi2False, fmi2False);
-    if (!c) return 3;
+    other = fmi2Instantiate("other", fmi2CoSimulation, guid, resources, &cb, fmi2False, fmi2False);
+    if (!c || !other) return 3;
     if (fmi2SetupExperiment(c, fmi2False, 0.0, 0.0, fmi2False, 0.0) != fmi2OK
-        || fmi2EnterInitializationMode(c) != fmi2OK || fmi2ExitInitializationMode(c) != fmi2OK)
+        || fmi2EnterInitializationMode(c) != fmi2OK || fmi2ExitInitializationMode(c) != fmi2OK
+        || fmi2SetupExperiment(other, fmi2False, 0.0, 0.0, fmi2False, 0.0) != fmi2OK
+        || fmi2EnterInitializationMode(other) != fmi2OK
+        || fmi2ExitInitializationMode(other) != fmi2OK
+        || fmi2DoStep(other, 0.0, dt, fmi2True) != fmi2OK)
         return 4;
     for (i = 0; i < nin; i++) vin[i] = (fmi2ValueReference)i;
     for (i = 0; i < nout; i++) vout[i] = (fmi2ValueReference)(nin + i);
     while (fread(row, sizeof(double), (size_t)nin + 1, fin) == (size_t)nin + 1) {
         if (fmi2SetReal(c, vin, (size_t)nin, row + 1) != fmi2OK) return 6;
         if (fmi2DoStep(c, row[0], dt, fmi2True) != fmi2OK) return 7;
+        if (++k == 10) {   /* the FMU state's round trip */
+            fmi2FMUstate s = NULL, back = NULL;
+            size_t size;
+            char *bytes;
+            if (fmi2GetFMUstate(c, &s) != fmi2OK || fmi2SerializedFMUstateSize(c, s, &size)
+                != fmi2OK || !(bytes = malloc(size))) return 9;
+            if (fmi2SerializeFMUstate(c, s, bytes, size) != fmi2OK
+                || fmi2FreeFMUstate(c, &s) != fmi2OK
+                || fmi2DeSerializeFMUstate(c, bytes, size, &back) != fmi2OK
+                || fmi2SetFMUstate(c, back) != fmi2OK || fmi2FreeFMUstate(c, &back) != fmi2OK)
+                return 9;
+            free(bytes);
+        }
         if (fmi2GetReal(c, vout, (size_t)nout, out) != fmi2OK) return 8;
         fwrite(out, sizeof(double), (size_t)nout, fout);
     }
-    fmi2Terminate(c);
+    if (fmi2Terminate(c) != fmi2OK || fmi2Terminate(other) != fmi2OK) return 10;
     fmi2FreeInstance(c);
+    fmi2FreeInstance(other);
     return 0;
 }
 
@@ -68,16 +95,24 @@ static int run3(void *lib, const char *resources, const char *guid, int nin, int
     fmi3ValueReference vin[64], vout[256];
     double row[65], out[256], last;
     fmi3Boolean event, terminate, early;
-    fmi3Instance c;
+    fmi3Instance c, other;
+    long k = 0;
     int i;
     FN(fmi3InstantiateCoSimulation) FN(fmi3EnterInitializationMode)
     FN(fmi3ExitInitializationMode) FN(fmi3SetFloat64) FN(fmi3GetFloat64) FN(fmi3DoStep)
-    FN(fmi3Terminate) FN(fmi3FreeInstance)
+    FN(fmi3Terminate) FN(fmi3FreeInstance) FN(fmi3GetFMUState) FN(fmi3SetFMUState)
+    FN(fmi3FreeFMUState) FN(fmi3SerializedFMUStateSize) FN(fmi3SerializeFMUState)
+    FN(fmi3DeserializeFMUState)
     c = fmi3InstantiateCoSimulation("host", guid, resources, fmi3False, fmi3False, fmi3False,
                                     fmi3False, NULL, 0, NULL, logger3, NULL);
-    if (!c) return 3;
+    other = fmi3InstantiateCoSimulation("other", guid, resources, fmi3False, fmi3False,
+                                        fmi3False, fmi3False, NULL, 0, NULL, logger3, NULL);
+    if (!c || !other) return 3;
     if (fmi3EnterInitializationMode(c, fmi3False, 0.0, 0.0, fmi3False, 0.0) != fmi3OK
-        || fmi3ExitInitializationMode(c) != fmi3OK)
+        || fmi3ExitInitializationMode(c) != fmi3OK
+        || fmi3EnterInitializationMode(other, fmi3False, 0.0, 0.0, fmi3False, 0.0) != fmi3OK
+        || fmi3ExitInitializationMode(other) != fmi3OK
+        || fmi3DoStep(other, 0.0, dt, fmi3True, &event, &terminate, &early, &last) != fmi3OK)
         return 4;
     for (i = 0; i < nin; i++) vin[i] = (fmi3ValueReference)i;
     for (i = 0; i < nout; i++) vout[i] = (fmi3ValueReference)(nin + i);
@@ -86,11 +121,25 @@ static int run3(void *lib, const char *resources, const char *guid, int nin, int
         if (fmi3DoStep(c, row[0], dt, fmi3True, &event, &terminate, &early, &last) != fmi3OK
             || last != row[0] + dt)
             return 7;
+        if (++k == 10) {   /* the FMU state's round trip */
+            fmi3FMUState s = NULL, back = NULL;
+            size_t size;
+            fmi3Byte *bytes;
+            if (fmi3GetFMUState(c, &s) != fmi3OK || fmi3SerializedFMUStateSize(c, s, &size)
+                != fmi3OK || !(bytes = malloc(size))) return 9;
+            if (fmi3SerializeFMUState(c, s, bytes, size) != fmi3OK
+                || fmi3FreeFMUState(c, &s) != fmi3OK
+                || fmi3DeserializeFMUState(c, bytes, size, &back) != fmi3OK
+                || fmi3SetFMUState(c, back) != fmi3OK || fmi3FreeFMUState(c, &back) != fmi3OK)
+                return 9;
+            free(bytes);
+        }
         if (fmi3GetFloat64(c, vout, (size_t)nout, out, (size_t)nout) != fmi3OK) return 8;
         fwrite(out, sizeof(double), (size_t)nout, fout);
     }
-    fmi3Terminate(c);
+    if (fmi3Terminate(c) != fmi3OK || fmi3Terminate(other) != fmi3OK) return 10;
     fmi3FreeInstance(c);
+    fmi3FreeInstance(other);
     return 0;
 }
 
