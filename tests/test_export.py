@@ -336,6 +336,9 @@ def test_two_instances_in_one_process_run_independently(work, fmi):
         for k in rows:
             got_a.append(a.step(data, k))
             got_b.append(b.step(other, k))
+            if k == 0 and fmi == 2:   # the end of that step, not the next sample (0.02 s)
+                from fmpy.fmi2 import fmi2LastSuccessfulTime
+                assert a.slave.getRealStatus(fmi2LastSuccessfulTime) == pytest.approx(DT)
     finally:
         b.slave.terminate()
         b.slave.freeInstance()
@@ -357,6 +360,10 @@ def test_reset_returns_to_the_state_after_instantiate(work, fmi):
         first = drv.run(data, rows)
         if fmi == 3:   # the independent variable: the end of the last communication step
             assert drv.get([drv.vr["time"]])[0] == pytest.approx(data["time"][-1] + DT)
+        else:          # fmi2GetRealStatus(fmi2LastSuccessfulTime), the same
+            from fmpy.fmi2 import fmi2LastSuccessfulTime
+            assert drv.slave.getRealStatus(fmi2LastSuccessfulTime) == pytest.approx(
+                data["time"][-1] + DT)
         drv.slave.reset()
         drv.initialize()
         again = drv.run(data, rows)

@@ -170,9 +170,11 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *v) {
     (void)c; (void)s; *v = fmi2OK; return fmi2OK;
 }
+/* fmi2LastSuccessfulTime: the end of the last communication step done (the only real
+ * status FMI 2 defines) */
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *v) {
-    (void)s;
-    *v = est_next_sample(EST(c));
+    if (s != fmi2LastSuccessfulTime) return fmi2Discard;
+    *v = EST(c)->t_comm;
     return fmi2OK;
 }
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *v) {

@@ -912,9 +912,6 @@ static int est_do_step(Est *e, double t, double h, const char *call) {
     return EST_OK;
 }
 
-/* Time of the next filter sample. */
-static inline double est_next_sample(const Est *e) { return e->t0 + (double)e->j * e->period; }
-
 /* ---- variables: 0.. inputs u, then measurements, then x, sd, y estimates, y sd, nis,
  * then the parameters init, Q, P0 per state and R per output ---- */
 
