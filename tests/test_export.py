@@ -773,6 +773,22 @@ def _with(lines, key: bytes, new: bytes):
     return [new if line.startswith(key + b" ") else line for line in lines]
 
 
+def test_a_filter_cfg_line_of_any_length_is_read_whole(work):
+    """Q's line padded past 2 MiB (a large filter's matrices make such lines): read whole,
+    the same outputs as the FMU as exported."""
+    data = read_csv(work / "meas.csv")
+    padded = _damaged(work, "padded", lambda ls: [
+        line.replace(b" ", b" " * (1 << 21), 1) if line.startswith(b"Q ") else line for line in ls])
+    outs = []
+    for fmu in (work / "damage-base.fmu", padded):
+        drv = Driven(fmu)
+        try:
+            outs.append(drv.run(data, range(5)))
+        finally:
+            drv.close()
+    assert np.array_equal(outs[0], outs[1], equal_nan=True)
+
+
 @pytest.mark.parametrize("name, edit, message", [
     # a second, shorter Q after the full one: it would replace the array the count was read for
     ("twice", lambda ls: ls + [b"Q 1 2\n"], ": item Q is given twice"),
@@ -780,7 +796,6 @@ def _with(lines, key: bytes, new: bytes):
     ("negative-ny", lambda ls: _with(ls, b"ny", b"ny -1\n"), "item ny is -1 (must be 0 to 10000)"),
     ("nan-nu", lambda ls: _with(ls, b"nu", b"nu nan\n"), "item nu holds a number that is not a whole"),
     ("negative-ref", lambda ls: _with(ls, b"u_vr", b"u_vr -1\n"), "item u_vr holds a number"),
-    ("long-line", lambda ls: ls + [b"x" * (1 << 20) + b"\n"], "is longer than 1048574 characters"),
 ])
 def test_a_malformed_filter_cfg_fails_instantiate_naming_the_line_or_item(work, capfd, name,
                                                                             edit, message):

@@ -26,7 +26,6 @@
 #include "fmi2FunctionTypes.h"
 #include "fmi3FunctionTypes.h"
 
-#define MAXLINE 1048576
 #define EST_OK 0
 #define EST_WARNING 1
 #define EST_ERROR 3
@@ -157,28 +156,21 @@ static unsigned *refs(Est *e, const char *key, const double *v, int n) {
     return r;
 }
 
-/* Each line "key numbers..." (or "key text" for the plant's names and the token); 0 when
- * read, else logged: a line longer than MAXLINE, an item given twice, more than MAX_KEYS
- * items, out of memory. What the items hold is check_config's. */
+/* Each line "key numbers..." (or "key text" for the plant's names and the token), of any
+ * length; 0 when read, else logged: an item given twice, more than MAX_KEYS items, out of
+ * memory. What the items hold is check_config's. */
 static int read_config(Est *e, const char *path) {
     FILE *f = fopen(path, "r");
-    char *line = malloc(MAXLINE), key[64];
+    char *line = NULL, key[64];
+    size_t cap = 0;
     int n, off, k;
     long lineno = 0;
-    if (!f || !line) {
-        est_log(e, EST_ERROR, "cannot %s %s", f ? "read" : "open", path);
-        if (f) fclose(f);
-        free(line);
+    if (!f) {
+        est_log(e, EST_ERROR, "cannot open %s", path);
         return 1;
     }
-    while (fgets(line, MAXLINE, f)) {
-        const size_t len = strlen(line);
+    while (getline(&line, &cap, f) != -1) {
         lineno++;
-        if (len == MAXLINE - 1 && line[len - 1] != '\n') {
-            est_log(e, EST_ERROR, "%s: line %ld is longer than %d characters", path, lineno,
-                    MAXLINE - 2);
-            goto fail;
-        }
         if (sscanf(line, "%63s %n", key, &off) < 1 || key[0] == '#') continue;
         for (k = 0; k < e->n_got; k++)
             if (!strcmp(e->got_key[k], key)) break;
@@ -225,6 +217,10 @@ static int read_config(Est *e, const char *path) {
 #undef DBL
 #undef REF
         free(v);
+    }
+    if (ferror(f)) {
+        est_log(e, EST_ERROR, "%s: cannot read line %ld", path, lineno + 1);
+        goto fail;
     }
     fclose(f);
     free(line);
@@ -770,6 +766,12 @@ static int apply_parameters(Est *e) {
         e->t_Qs[k * n + k] = sqrt(e->t_Q[k * n + k]);
         e->t_PL0[k * n + k] = e->sqrt_form ? sqrt(e->par[2 * n + k] / (g * g))
                                            : e->par[2 * n + k] / (g * g);
+        if (!isfinite(e->t_Q[k * n + k]) || !isfinite(e->t_PL0[k * n + k])) {
+            est_log(e, EST_ERROR, "parameter init[%d] (value reference %d) = %.17g lies so near "
+                    "a bound of the estimated parameter that its Q and P0 in the unconstrained "
+                    "coordinate are not finite", k, e->nu + 3 * ny + 2 * n + 1 + k, e->par[k]);
+            return 1;
+        }
     }
     return 0;
 }
