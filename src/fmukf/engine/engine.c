@@ -132,9 +132,15 @@ static int arena(fe_model *m, size_t n) {
     return FE_OK;
 }
 
+/* n doubles of the arena reserved by the last arena(); with -DFE_CHECK_ARENA (the sanitizer
+ * build, tests/sanitize.sh) taking more than was reserved aborts, which ASan alone misses
+ * inside the one allocation. */
 static double *take(fe_model *m, size_t n) {
     double *p = m->work + m->work_used;
     m->work_used += n;
+#ifdef FE_CHECK_ARENA
+    if (m->work_used > m->work_cap) abort();
+#endif
     return p;
 }
 
