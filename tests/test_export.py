@@ -278,6 +278,25 @@ def test_a_serialized_state_of_another_size_or_header_is_refused(work, capfd, fm
     np.testing.assert_array_equal(again, first[-1])
 
 
+def test_a_state_of_an_estimator_of_other_dimensions_is_refused(work, capfd):
+    """An FMU state got from one estimator (6 states) set into one that also estimates a
+    parameter (7 states): an FMI error naming both, not a read past the smaller state."""
+    from fmpy.fmi1 import FMICallException
+
+    small = Driven(export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu"))
+    large = Driven(export_fmu(_estimating_spec(work, "ekf"), work / "estimating-ekf-2.fmu"))
+    try:
+        state = small.slave.getFMUstate()
+        with pytest.raises(FMICallException, match="fmi2SetFMUstate"):
+            large.slave.setFMUstate(state)
+        small.slave.freeFMUstate(state)
+    finally:
+        small.close()
+        large.close()
+    assert ("setting the FMU state: the FMU state is of an estimator with 6 states, 1 inputs "
+            "and 2 outputs, this one has 7, 1, 2") in capfd.readouterr().out
+
+
 @FMI
 def test_non_finite_input_or_time_is_an_fmi_error_naming_the_time(work, capfd, fmi):
     """A NaN input (the force) is not carried into silent NaN estimates, an infinite
