@@ -56,6 +56,7 @@ typedef struct {
     double *t_x0, *t_Q, *t_Qs, *t_PL0, *t_R;
     /* plant */
     void *lib, *plant;
+    int plant_live;           /* the plant entered initialization (may be terminated) */
     fmi2CallbackFunctions plant_cb;   /* an FMI 2 plant's callbacks (must outlive it) */
     fe_model m;
     /* host */
@@ -352,6 +353,11 @@ static int plant_enter_init(Est *e, double start) {
     }
 }
 
+static int events_unsettled(Est *e, const char *what) {
+    est_log(e, EST_ERROR, "the plant's event iteration at initialization %s", what);
+    return 1;
+}
+
 /* Leave initialization, iterate the events at the start, enter continuous-time mode. */
 static int plant_exit_init(Est *e) {
     int k;
@@ -362,9 +368,12 @@ static int plant_exit_init(Est *e) {
         fmi3Boolean again = fmi3True, terminate, nominals, values, next_defined;
         fmi3Float64 next;
         if (plant_bad(f(e->plant))) return 1;
-        for (k = 0; k < 1000 && again; k++)
+        for (k = 0; k < 1000 && again; k++) {
             if (plant_bad(uds(e->plant, &again, &terminate, &nominals, &values, &next_defined,
                               &next))) return 1;
+            if (terminate) return events_unsettled(e, "asked to terminate");
+        }
+        if (again) return events_unsettled(e, "iterated 1000 times");
         return plant_bad(ect(e->plant));
     } else {
         fmi2ExitInitializationModeTYPE *f = plant_fn(e, "fmi2ExitInitializationMode", "");
@@ -373,18 +382,24 @@ static int plant_exit_init(Est *e) {
         fmi2EventInfo info;
         if (plant_bad(f(e->plant))) return 1;
         info.newDiscreteStatesNeeded = fmi2True;
-        for (k = 0; k < 1000 && info.newDiscreteStatesNeeded; k++)
+        for (k = 0; k < 1000 && info.newDiscreteStatesNeeded; k++) {
             if (plant_bad(nds(e->plant, &info))) return 1;
+            if (info.terminateSimulation) return events_unsettled(e, "asked to terminate");
+        }
+        if (info.newDiscreteStatesNeeded) return events_unsettled(e, "iterated 1000 times");
         return plant_bad(ect(e->plant));
     }
 }
 
+/* Terminate (where the plant was initialized: FMI allows it only then) and free the plant. */
 static void plant_free(Est *e) {
-    if (e->plant_fmi == 3) {
+    if (e->plant_live && e->plant_fmi == 3)
         ((fmi3TerminateTYPE *)plant_fn(e, "", "fmi3Terminate"))(e->plant);
+    else if (e->plant_live)
+        ((fmi2TerminateTYPE *)plant_fn(e, "fmi2Terminate", ""))(e->plant);
+    if (e->plant_fmi == 3) {
         ((fmi3FreeInstanceTYPE *)plant_fn(e, "", "fmi3FreeInstance"))(e->plant);
     } else {
-        ((fmi2TerminateTYPE *)plant_fn(e, "fmi2Terminate", ""))(e->plant);
         ((fmi2FreeInstanceTYPE *)plant_fn(e, "fmi2FreeInstance", ""))(e->plant);
     }
     e->plant = NULL;
@@ -695,6 +710,7 @@ static int est_reset(Est *e) {
         est_log(e, EST_ERROR, "the plant's %s failed", e->plant_fmi == 3 ? "fmi3Reset" : "fmi2Reset");
         return EST_ERROR;
     }
+    e->plant_live = 0;
     initial_values(e);
     return EST_OK;
 }
@@ -706,6 +722,7 @@ static int est_enter_init(Est *e, double start) {
         est_log(e, EST_ERROR, "setting the spec's parameters of the plant failed");
         return EST_ERROR;
     }
+    e->plant_live = 1;
     if (plant_enter_init(e, start)) {
         est_log(e, EST_ERROR, "the plant's initialization failed");
         return EST_ERROR;
