@@ -7,8 +7,8 @@
 # would drown them); the C host (tests/export_host/host.c) built with -fsanitize=address
 # checks them over an exported FMU:
 #   ASAN_OPTIONS=detect_leaks=1 host 2 <binary> <resources> <guid> ...
-# usage: tests/sanitize.sh [pytest arguments]   (from the repository root; with arguments,
-# name the tests too, or pytest runs them all). The whole suite passes this way but
+# usage: tests/sanitize.sh [pytest arguments] [tests]   (from the repository root; `tests`
+# runs the whole suite). The whole suite passes this way but
 # tests/test_isolation.py, whose FMUs crash on purpose: ASan reports their SIGSEGV itself.
 set -euo pipefail
 export FMUKF_CACHE_DIR="${FMUKF_SANITIZE_CACHE:-${TMPDIR:-/tmp}/fmukf-sanitize-cache}"
@@ -17,7 +17,9 @@ export ASAN_OPTIONS="detect_leaks=0:halt_on_error=1"
 export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1"
 CC_BIN="${CC:-gcc}"
 export LD_PRELOAD="$("$CC_BIN" -print-file-name=libasan.so):$("$CC_BIN" -print-file-name=libubsan.so)"
-if [ $# -eq 0 ]; then
-    set -- tests/test_engine.py tests/test_engine_parameters.py tests/test_export.py
+named=0
+for a in "$@"; do [ -e "${a%%::*}" ] && named=1; done
+if [ $named -eq 0 ]; then
+    set -- "$@" tests/test_engine.py tests/test_engine_parameters.py tests/test_export.py
 fi
 exec "${PYTHON:-.venv/bin/python}" -m pytest -p no:cacheprovider -q "$@"
