@@ -37,12 +37,12 @@ def crane_me(request, crane_fmu2, crane_fmu3):
     model.close()
 
 
-@pytest.fixture(scope="module")
-def data(crane_fmu2):
-    """1 s at 20 ms of the crane under a push, noisy s and phi, one phi missing."""
-    model = load_fmu_model(crane_fmu2, integrator="rk4", step=0.005)
+def crane_push_data(crane_fmu, parameters=None, u_after: float = 0.0):
+    """1 s at 20 ms of the crane (with ``parameters``) under a 5 N push for 0.5 s, then
+    ``u_after``; noisy s and phi, one phi missing: ``(t, u, y)``."""
+    model = load_fmu_model(crane_fmu, integrator="rk4", step=0.005, parameters=parameters)
     t = np.arange(51) * 0.02
-    u = np.where(t < 0.5, 5.0, 0.0)[:, None]
+    u = np.where(t < 0.5, 5.0, u_after)[:, None]
     rng = np.random.default_rng(0)
     x, y = X_TRUE.copy(), []
     for k in range(t.size):
@@ -53,6 +53,12 @@ def data(crane_fmu2):
     y = np.array(y)
     y[7, 1] = np.nan
     return t, u, y
+
+
+@pytest.fixture(scope="module")
+def data(crane_fmu2):
+    """1 s at 20 ms of the crane under a push, noisy s and phi, one phi missing."""
+    return crane_push_data(crane_fmu2)
 
 
 def _run(monkeypatch, path, model, alg, data, **options):

@@ -24,6 +24,7 @@ from conftest import build_test_fmu
 from fmukf.filters import make_filter, run_filter
 from fmukf.models import load_fmu_model
 from fmukf.models.parameters import ParameterAugmentedModel, ParameterTransform
+from test_engine import crane_push_data
 
 X_TRUE = np.array([0.0, 0.0, np.deg2rad(-80), 0.0, np.deg2rad(10), 0.0])
 Q = [1e-8, 1e-6] * 3
@@ -41,20 +42,7 @@ RUNS = [(c, alg) for c in CASES for alg in ("ukf", "ukf-sr", "ekf", "ekf-sr")]
 def data(crane_fmu2):
     """1 s at 20 ms of the crane (m_load 20 kg, d_prismatic 2 N.s/m) under a push, noisy s
     and phi, one phi missing."""
-    model = load_fmu_model(crane_fmu2, integrator="rk4", step=0.005,
-                           parameters={"m_load": 20.0, "d_prismatic": 2.0})
-    t = np.arange(51) * 0.02
-    u = np.where(t < 0.5, 5.0, -2.0)[:, None]
-    rng = np.random.default_rng(0)
-    x, y = X_TRUE.copy(), []
-    for k in range(t.size):
-        if k:
-            x = model.propagate(x, u[k - 1], t[k - 1], t[k])
-        y.append(model.output(x, u[k], t[k]) + rng.normal(0.0, 0.005, 2))
-    model.close()
-    y = np.array(y)
-    y[7, 1] = np.nan
-    return t, u, y
+    return crane_push_data(crane_fmu2, {"m_load": 20.0, "d_prismatic": 2.0}, u_after=-2.0)
 
 
 def _augmented(case, crane_fmu2, crane_fmu3):
