@@ -345,3 +345,35 @@ def test_an_interrupted_run_removes_unrecorded_estimates_and_killed_workers_temp
     _remove_unrecorded(est, todo, {"key-a": todo[0], "key-u": todo[2]})
     assert sorted(p.name for p in est.iterdir()) == sorted(
         [".hidden", "b.csv", "old.csv", temporaries["old.csv"]])
+
+
+def test_a_hanging_fmi_call_stops_its_worker_and_the_dataset_is_recorded_failed(tmp_path):
+    """A worker's FMU call that never returns (hang_derivatives: its 100th get derivatives)
+    is over the spec's call_timeout: the worker's hang watch prints the reason and kills
+    the process, the nanny replaces it, and the dataset ends failed like a crash, while
+    the run ends (a subprocess with a generous bound: without the watch it would hang)."""
+    from conftest import build_test_fmu
+
+    fmu = build_test_fmu("hang_derivatives", 2)
+    t = np.arange(0.0, 2.0, 0.01)
+    write_csv(tmp_path / "log.csv", {"time": t, "u": 0 * t, "y": np.cos(2 * t)})
+    assert main(["init", str(fmu), "-o", str(tmp_path / "f.toml"), "--integrator", "rk4"],
+                isolate=False) == 0
+    spec = tmp_path / "f.toml"
+    spec.write_text(spec.read_text().replace("[fmu]\n", "[fmu]\ncall_timeout = 1.5\n"))
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    proc = subprocess.run([sys.executable, "-m", "fmukf", "run", str(spec),
+                           str(tmp_path / "log.csv"), "-o", str(tmp_path / "out"),
+                           "--workers", "1", "--retries", "0"],
+                          capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "TMPDIR": str(tmp)})
+    assert proc.returncode == FAILED_STATUS_BASE + 1, proc.stderr
+    (row,) = read_summary(tmp_path / "out")
+    assert row["status"] == "failed"
+    assert "worker estimating it died 1 times" in row["error"]
+    assert re.search(r"fmukf fleet worker \d+: error: HangDerivatives-fmi2-\w+\.fmu: "
+                     r"fmi2GetDerivatives(?: \(compiled filter core\))? did not return within "
+                     r"1\.5 s \(at t = [0-9.e-]+\)", proc.stderr), proc.stderr
+    assert not any((tmp_path / "out" / "estimates").iterdir())
+    assert not list(tmp.glob("fmukf-*/fmu_*"))   # no extracted FMU left behind

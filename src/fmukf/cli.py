@@ -412,7 +412,7 @@ def build_parser() -> argparse.ArgumentParser:
                                  "returned within S seconds (an FMU stuck in an endless "
                                  "loop), with a message naming the call; 0: no limit "
                                  "(default 60, or the spec's [fmu] call_timeout; a fleet's "
-                                 "Dask workers are not timed)")
+                                 "Dask workers take the spec's)")
     parser = _Parser(prog="fmukf", parents=[common],
                      description="Kalman-type state estimation (EKF, SR-EKF, UKF, SR-UKF) "
                                  "for plant models packaged as FMUs.",

@@ -97,8 +97,9 @@ def _killed(dataset: Dataset, exc: BaseException, retries: int | None) -> Outcom
 
     if isinstance(exc, KilledWorker):
         tries = "" if retries is None else f" {retries + 1} times"
-        message = (f"the Dask worker estimating it died{tries} (a native crash of the FMU, a "
-                   f"kill, or too little memory); the dataset was given up")
+        message = (f"the Dask worker estimating it died{tries} (a native crash of the FMU, an "
+                   f"FMI call over the spec's call_timeout, a kill, or too little memory; "
+                   f"the workers' stderr says which); the dataset was given up")
     else:
         message = one_line(exc)
     return Outcome(dataset.name, "failed", f"{dataset.source}: {message}")

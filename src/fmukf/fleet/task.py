@@ -147,8 +147,56 @@ class FmuShipment(WorkerPlugin):
         _store_fmu(self.key, self.name, self.data)
 
 
+_hang_watch = threading.Lock()
+_hang_watch_started = False
+
+
+def _watch_for_hangs(limit: float) -> None:
+    """Stop this worker process once one FMI call has run longer than ``limit`` seconds
+    (0: never). A worker runs FMU code in its own threads, where nothing can stop a call
+    that does not return; so a thread of the worker polls the process's breadcrumb
+    (:class:`~fmukf.isolation.watchdog.Watchdog`), removes the process's extracted FMUs,
+    prints the one-line reason on the worker's stderr and kills the process: its nanny starts a new one, and the fleet
+    retries the dataset, then records it failed, as after a crash. The watch is exact
+    with one thread per worker (the local cluster's); with several, another thread's
+    FMU work can hide a hung call until that work ends."""
+    global _hang_watch_started
+    from fmukf.isolation import breadcrumb
+
+    crumb = breadcrumb.current()
+    crumb.set_limit(limit)
+    with _hang_watch:
+        if _hang_watch_started:
+            return
+        _hang_watch_started = True
+    threading.Thread(target=_hang_watch_loop, args=(crumb,), name="fmukf-hang-watch",
+                     daemon=True).start()
+
+
+def _hang_watch_loop(crumb) -> None:
+    import signal
+    import sys
+
+    from fmukf.isolation.process import timeout_error
+    from fmukf.isolation.tempdirs import remove_process_folder
+    from fmukf.isolation.watchdog import Watchdog
+
+    dog = Watchdog(crumb)
+    while True:
+        time.sleep(dog.interval() or 1.0)
+        hung = dog.check()
+        if hung is not None:
+            error = timeout_error(hung, dog.limit, "allow longer calls with [fmu] call_timeout "
+                                                   "= S in the spec (0: no limit)")
+            remove_process_folder(os.getpid())   # the extracted FMUs, as the message says
+            print(f"fmukf fleet worker {os.getpid()}: error: {error}", file=sys.stderr,
+                  flush=True)
+            os.kill(os.getpid(), signal.SIGKILL)
+
+
 def _estimator(job: Job):
     from fmukf.estimator import Estimator
+    from fmukf.isolation.breadcrumb import DEFAULT_CALL_TIMEOUT
     from fmukf.isolation.process import mark_supervised
     from fmukf.spec import FilterSpec
 
@@ -162,6 +210,8 @@ def _estimator(job: Job):
             if close is not None:
                 close()
         spec = FilterSpec.from_toml(job.spec_text, source=job.spec_source)
+        _watch_for_hangs(DEFAULT_CALL_TIMEOUT if spec.call_timeout is None
+                         else spec.call_timeout)
         fmu = _fmu_path(job.spec_key, job.fmu_name)
         if not fmu.is_file():
             raise FileNotFoundError(f"the FMU {job.fmu_name} did not reach this worker (its "
