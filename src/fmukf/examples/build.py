@@ -168,12 +168,7 @@ def build_fmu(plant: str | os.PathLike, fmi_version: int = 2, *, cache: str | os
             raise BuildError(f"plant {str(plant)!r} is neither a bundled plant ({sorted(BUNDLED_PLANTS)}) "
                              f"nor an existing plant folder")
     p = desc.load_plant(folder)
-    root = Path(cache) if cache is not None else cache_dir()
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise BuildError(f"cannot create the FMU cache folder {root} ({e}); set FMUKF_CACHE_DIR to a "
-                         f"writable folder") from e
+    root = _cache_root(cache, "FMU cache folder")
     target = root / f"{p.name}-fmi{fmi_version}-{_build_key(p, fmi_version)}.fmu"
     if target.is_file() and not force:
         return target
@@ -189,6 +184,17 @@ def build_fmu(plant: str | os.PathLike, fmi_version: int = 2, *, cache: str | os
             _zip(unzipdir, archive)
             os.replace(archive, target)
     return target
+
+
+def _cache_root(cache: str | os.PathLike | None, what: str) -> Path:
+    """The cache folder ``cache`` (default :func:`cache_dir`), created if missing."""
+    root = Path(cache) if cache is not None else cache_dir()
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise BuildError(f"cannot create the {what} {root} ({e}); set FMUKF_CACHE_DIR to a "
+                         f"writable folder") from e
+    return root
 
 
 def build_fmu_from_dir(path: str | os.PathLike, fmi_version: int = 2, **kwargs) -> Path:
@@ -211,12 +217,7 @@ def build_cached_library(source_dir: Path, key_files: list[Path], library: str, 
     h = hashlib.sha256(f"{_platform()}|{os.environ.get('CC', '')}".encode())
     for path in key_files:
         h.update(Path(path).read_bytes())
-    root = Path(cache) if cache is not None else cache_dir()
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise BuildError(f"cannot create the cache folder {root} ({e}); set FMUKF_CACHE_DIR to "
-                         f"a writable folder") from e
+    root = _cache_root(cache, "cache folder")
     target = root / f"{label}-{h.hexdigest()[:20]}-{library}"
     if target.is_file():
         return target
