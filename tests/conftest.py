@@ -62,6 +62,25 @@ def crane_fmu3() -> Path:
     return _crane(3)
 
 
+def crane_cli_folder(folder: Path, algorithm: str, stop: float) -> Path:
+    """``folder`` with crane.fmu, filter.toml (``algorithm`` at 0.05 s) and meas.csv
+    (``stop`` s of simulated data: u = 1 N, s and phi with sd 0.01): what the command-line
+    tests start from."""
+    import shutil
+
+    from fmukf.io import write_csv
+    from fmukf.simulate import simulate
+    from fmukf.spec import FilterSpec
+
+    shutil.copy(_crane(2), folder / "crane.fmu")
+    FilterSpec.from_fmu(folder / "crane.fmu", algorithm=algorithm, sample_time=0.05).save(
+        folder / "filter.toml")
+    table = simulate(folder / "crane.fmu", stop=stop, sample_time=0.05, inputs={"u": 1.0},
+                     noise={"s": 0.01, "phi": 0.01}, seed=0)
+    write_csv(folder / "meas.csv", table)
+    return folder
+
+
 class FmiInstance:
     """One FMU instance through FMPy, with the same calls for FMI 2 and FMI 3.
 

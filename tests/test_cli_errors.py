@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import crane_cli_folder
+
 from fmukf.cli import main
 from fmukf.errors import DataError
 from fmukf.io import read_csv, write_csv
@@ -22,18 +24,7 @@ STATES = ["prismatic.s", "prismatic.v", "rev.phi", "rev.w", "revolute2.phi", "re
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     """crane.fmu, a good spec (filter.toml) and good measurements (meas.csv)."""
-    from fmukf.examples import double_pendulum
-    from fmukf.simulate import simulate
-    from fmukf.spec import FilterSpec
-
-    d = tmp_path_factory.mktemp("cli_errors")
-    shutil.copy(double_pendulum(), d / "crane.fmu")
-    FilterSpec.from_fmu(d / "crane.fmu", algorithm="ekf", sample_time=0.05).save(
-        d / "filter.toml")
-    table = simulate(d / "crane.fmu", stop=0.5, sample_time=0.05, inputs={"u": 1.0},
-                     noise={"s": 0.01, "phi": 0.01}, seed=0)
-    write_csv(d / "meas.csv", table)
-    return d
+    return crane_cli_folder(tmp_path_factory.mktemp("cli_errors"), "ekf", 0.5)
 
 
 @pytest.fixture

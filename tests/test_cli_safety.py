@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import crane_cli_folder
+
 from fmukf.io import read_csv, write_csv
 
 BOUND = 30.0
@@ -31,18 +33,7 @@ BOUND = 30.0
 @pytest.fixture(scope="module")
 def folder(tmp_path_factory):
     """crane.fmu, filter.toml (UKF, 0.05 s) and meas.csv (2 s of simulated data)."""
-    from fmukf.examples import double_pendulum
-    from fmukf.simulate import simulate
-    from fmukf.spec import FilterSpec
-
-    d = tmp_path_factory.mktemp("cli_safety")
-    shutil.copy(double_pendulum(), d / "crane.fmu")
-    FilterSpec.from_fmu(d / "crane.fmu", algorithm="ukf", sample_time=0.05).save(
-        d / "filter.toml")
-    table = simulate(d / "crane.fmu", stop=2.0, sample_time=0.05, inputs={"u": 1.0},
-                     noise={"s": 0.01, "phi": 0.01}, seed=0)
-    write_csv(d / "meas.csv", table)
-    return d
+    return crane_cli_folder(tmp_path_factory.mktemp("cli_safety"), "ukf", 2.0)
 
 
 @pytest.fixture
