@@ -21,6 +21,7 @@ import tomlkit
 
 from fmukf.cli import main
 from fmukf.fleet import FAILED_STATUS_BASE, run_fleet
+from fmukf.fleet.run import IN_FLIGHT_PER_THREAD
 from fmukf.fleet.summary import read_summary
 from fmukf.io import write_csv
 
@@ -174,11 +175,14 @@ def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_p
                                 start_new_session=True, stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 60
-        # the worker writes a file before the client records it: two files mean the first
-        # is (almost surely) recorded; either way the summary must name exactly what is left
+        # the worker writes a file before the client records it; one worker thread holds at
+        # most IN_FLIGHT_PER_THREAD tasks and the client submits the next only after recording
+        # one, so one file more than that window means at least one is recorded
+        window = IN_FLIGHT_PER_THREAD
         while proc.poll() is None and time.monotonic() < deadline \
-                and len(list((stopped / "estimates").glob("*.csv"))) < 2:
+                and len(list((stopped / "estimates").glob("*.csv"))) <= window:
             time.sleep(0.01)
+        assert proc.poll() is None, "the run ended before it could be interrupted"
         os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 130, err
