@@ -315,15 +315,20 @@ def filterpy_ekf_run(case, plant, samples):
 
 
 class SimulateFmu:
-    def __init__(self, path, step):
+    """``fmpy.simulate_fmu`` over one sample per sigma point: with ``extracted``, on a folder
+    extracted once and its model description read once; without, on the ``.fmu`` file
+    itself, as FMPy's documentation calls it (extracted and read again on every call)."""
+
+    def __init__(self, path, step, extracted: bool = True):
         self.folder = extract(str(path))
         self.md = read_model_description(self.folder)
         self.states = [d.variable.derivative.name for d in self.md.derivatives]
         self.step = step
+        self.target, self.given_md = (self.folder, self.md) if extracted else (str(path), None)
 
     def fx(self, x, dt, u, t0):
         start = dict(zip(self.states, map(float, x)), u=u, cs_step=self.step)
-        res = simulate_fmu(self.folder, model_description=self.md, fmi_type="CoSimulation",
+        res = simulate_fmu(self.target, model_description=self.given_md, fmi_type="CoSimulation",
                            start_time=t0, stop_time=t0 + dt, output_interval=dt,
                            start_values=start, output=self.states)
         return np.array(res[-1].tolist()[1:])
@@ -384,8 +389,9 @@ def main() -> None:
         cases += [chain_case(n, steps + 1) for n in (2, 6, 20, 50)]
         header = (f"{'case':28s} {'C ukf':>8s} {'ukf':>8s} {'ukf@50':>8s} {'ukf-sr':>8s} "
                   f"{'C ekf':>8s} {'ekf':>8s} {'ekf-sr':>8s} {'step()':>8s} {'fp ukf':>9s} "
-                  f"{'fp ekf':>9s} {'sim_fmu':>9s} | {'ukf/C':>6s} {'@50/C':>6s} {'ekf/C':>6s} "
-                  f"{'fp/ukf':>7s} {'fpE/ekf':>7s} {'sim/ukf':>7s} {'ekf/ukf':>7s} {'1kHz x':>7s}")
+                  f"{'fp ekf':>9s} {'sim_fmu':>9s} {'sim_file':>9s} | {'ukf/C':>6s} {'@50/C':>6s} "
+                  f"{'ekf/C':>6s} {'fp/ukf':>7s} {'fpE/ekf':>7s} {'sim/ukf':>7s} {'simF/ukf':>8s} "
+                  f"{'ekf/ukf':>7s} {'1kHz x':>7s}")
         print(header)
         for case in cases:
             plant = KeptAlive(case.path, case.step)
@@ -397,14 +403,17 @@ def main() -> None:
             variants.append(("ukf step()", fmukf_run(case, "ukf", online=True)))
             variants += [("fp ukf", filterpy_ukf_run(case, plant.fx, plant.hx, few)),
                          ("fp ekf", filterpy_ekf_run(case, plant, few))]
-            sim = None
+            sims = []
             if case.label.startswith("crane (A)"):
-                sim = SimulateFmu(case.path, case.step)
-                variants.append(("sim_fmu", filterpy_ukf_run(case, sim.fx, plant.hx, 3)))
+                sims = [SimulateFmu(case.path, case.step), SimulateFmu(case.path, case.step, False)]
+                variants += [(label, filterpy_ukf_run(case, sim.fx, plant.hx, 3))
+                             for label, sim in zip(("sim_fmu", "sim_file"), sims)]
             med, _ = measure(variants)
             us = {k: v * 1e6 for k, v in med.items()}
-            simcol = f"{us['sim_fmu']:9.0f}" if sim else f"{'-':>9s}"
-            simratio = f"{us['sim_fmu'] / us['ukf']:7.0f}" if sim else f"{'-':>7s}"
+            simcol = (f"{us['sim_fmu']:9.0f} {us['sim_file']:9.0f}" if sims
+                      else f"{'-':>9s} {'-':>9s}")
+            simratio = (f"{us['sim_fmu'] / us['ukf']:7.0f} {us['sim_file'] / us['ukf']:8.0f}"
+                        if sims else f"{'-':>7s} {'-':>8s}")
             head = (f"{min(us['ukf'], us['ekf']) and 1000.0 / max(us['ukf'], us['ekf']):7.1f}"
                     if "1 kHz" in case.label else f"{'-':>7s}")
             print(f"{case.label:28s} {us['C ukf']:8.1f} {us['ukf']:8.1f} {us['ukf@50']:8.1f} "
@@ -415,7 +424,7 @@ def main() -> None:
                   f"{us['fp ekf'] / us['ekf']:7.1f} {simratio} {us['ekf'] / us['ukf']:7.2f} {head}",
                   flush=True)
             plant.close()
-            if sim:
+            for sim in sims:
                 shutil.rmtree(sim.folder, ignore_errors=True)
             case.model.close()
         long = crane_case("crane 10 s at 1 kHz", 0.001, 0.001, 10001)
@@ -432,7 +441,8 @@ def main() -> None:
           f"(online form);")
     print("C = c_reference.c (same FMU calls and linear algebra, plain C); fp = filterpy over "
           "one kept-alive FMPy instance with a hand-written RK4 (EKF: central differences);\n"
-          "sim_fmu = filterpy UKF with fmpy.simulate_fmu per sigma point (3 steps); "
+          "sim_fmu = filterpy UKF with fmpy.simulate_fmu per sigma point (3 steps) on a folder "
+          "extracted once; sim_file = the same on the .fmu file (extracted on every call);\n"
           "1kHz x = 1 ms / slower of the fmukf UKF and EKF steps (real-time headroom).")
 
 
