@@ -322,6 +322,114 @@ def test_non_finite_input_or_time_is_an_fmi_error_naming_the_time(work, capfd, f
         assert message.replace("t = 0:", f"t = {data['time'][3]:.15g}:") in capfd.readouterr().out
 
 
+def _fmi2_status(slave, function: str, kind: int, ctype):
+    """(status, value) of fmi2Get*Status(kind): FMPy raises on a status above fmi2Warning,
+    whose status the exception holds (the value is then not defined)."""
+    from ctypes import byref
+
+    from fmpy.fmi1 import FMICallException
+
+    value = ctype()
+    try:
+        return getattr(slave, function)(slave.component, kind, byref(value)), value.value
+    except FMICallException as e:
+        return e.status, None
+
+
+def test_fmi2_status_kinds_answer_as_the_standard_says(work, capfd):
+    """FMI 2.0 section 4.2.3: fmi2LastSuccessfulTime (fmi2GetRealStatus) is the end of the last
+    communication step done, also after a failed one; fmi2Terminated (fmi2GetBooleanStatus) is
+    fmi2False, the slave never asks to terminate; fmi2DoStepStatus and fmi2PendingStatus
+    concern an asynchronous doStep that returned fmi2Pending, which this synchronous one never
+    does, so the slave cannot give them: fmi2Discard, as for a kind a function does not answer
+    and for a kind FMI 2 does not define; each fmi2Discard comes with a message."""
+    from ctypes import c_char_p, c_double, c_int
+
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import (fmi2DoStepStatus, fmi2LastSuccessfulTime, fmi2PendingStatus,
+                           fmi2Terminated)
+
+    OK, DISCARD = 0, 2
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
+    data = read_csv(work / "meas.csv")
+    kinds = (fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated, 7)
+    functions = (("fmi2GetStatus", c_int, None), ("fmi2GetRealStatus", c_double,
+                 fmi2LastSuccessfulTime), ("fmi2GetIntegerStatus", c_int, None),
+                 ("fmi2GetBooleanStatus", c_int, fmi2Terminated),
+                 ("fmi2GetStringStatus", c_char_p, None))
+    drv = Driven(fmu)
+    s = drv.slave
+    try:
+        answers = []
+        for rows in (range(0), range(3)):
+            drv.run(data, rows)
+            answers.append({(f, k): _fmi2_status(s, f, k, ctype)
+                            for f, ctype, _ in functions for k in kinds})
+        end = float(data["time"][2]) + DT      # the end of the third step, t + h
+        drv.set([drv.vr["u"]], [np.nan])       # a non-finite input: the next step fails
+        with pytest.raises(FMICallException, match="fmi2DoStep"):
+            drv.do_step(float(data["time"][3]), DT)
+        drv.set([drv.vr["u"]], [0.0])          # a step that jumps over the sample at `end`
+        with pytest.raises(FMICallException, match="fmi2DoStep"):
+            drv.do_step(end + DT / 2, DT)
+        answers.append({(f, k): _fmi2_status(s, f, k, ctype)
+                        for f, ctype, _ in functions for k in kinds})
+    finally:
+        drv.close()
+    for answer, last in zip(answers, (0.0, end, end)):
+        for f, _, answered in functions:
+            for k in kinds:
+                expected = {fmi2LastSuccessfulTime: (OK, last), fmi2Terminated: (OK, 0)}.get(
+                    k, (DISCARD, None)) if k == answered else (DISCARD, None)
+                assert answer[f, k] == expected, (f, k)
+    out = capfd.readouterr().out
+    assert ("fmi2GetStatus(fmi2DoStepStatus): fmi2DoStep runs synchronously and never returns "
+            "fmi2Pending, so there is no asynchronous step to report on") in out
+    assert "fmi2GetStringStatus(fmi2PendingStatus): fmi2DoStep runs synchronously" in out
+    assert ("fmi2GetRealStatus(fmi2Terminated): not a status of fmi2GetRealStatus (it answers "
+            "fmi2LastSuccessfulTime)") in out
+    assert ("fmi2GetIntegerStatus(fmi2LastSuccessfulTime): FMI 2 defines no status for "
+            "fmi2GetIntegerStatus") in out
+    assert "fmi2GetBooleanStatus: status kind 7 is not one of FMI 2's (0 to 3)" in out
+
+
+def test_fmi3_do_step_tells_the_last_successful_time_also_after_a_failed_step(work):
+    """fmi3DoStep's output arguments (FMI 3 has no fmi2Get*Status): no event handling, no
+    termination, no early return, and lastSuccessfulTime = t + h after a step done; after a
+    failed step (a non-finite input, a step that jumps over a sample) the end of the last
+    step done, not the failed step's t."""
+    from ctypes import byref
+
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi3 import fmi3Boolean, fmi3Float64
+
+    fmu = export_fmu(_spec(work, "ekf", 1, plant=3), work / "crane_ekf3.fmu", fmi_version=3)
+    data = read_csv(work / "meas.csv")
+    drv = Driven(fmu)
+    s = drv.slave
+    t = [float(v) for v in data["time"][:4]]
+
+    def failed_step(t, h):
+        flags, last = [fmi3Boolean(True) for _ in range(3)], fmi3Float64(-1.0)
+        with pytest.raises(FMICallException, match="fmi3DoStep"):
+            s.fmi3DoStep(s.component, t, h, fmi3Boolean(True), *map(byref, flags), byref(last))
+        return last.value
+
+    try:
+        for k in range(3):
+            drv.set([drv.vr["u"], drv.vr["m_s"], drv.vr["m_phi"]],
+                    [data["u"][k], data["s"][k], data["phi"][k]])
+            assert s.doStep(t[k], DT) == (False, False, False, t[k] + DT)
+        drv.set([drv.vr["u"]], [np.nan])
+        after_nan = failed_step(t[3], 2 * DT)
+        drv.set([drv.vr["u"]], [0.0])
+        after_jump = failed_step(t[2] + 1.5 * DT, DT)
+        time_variable = drv.get([drv.vr["time"]])[0]
+    finally:
+        drv.close()
+    assert after_nan == after_jump == time_variable == t[2] + DT
+
+
 @FMI
 def test_two_instances_in_one_process_run_independently(work, fmi):
     """Two instances of one unzipped FMU (one estimator library, one nested plant library)

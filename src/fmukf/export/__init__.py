@@ -316,6 +316,7 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float,
   <CoSimulation modelIdentifier={quoteattr(identifier)} canHandleVariableCommunicationStepSize="true"
       {capabilities}/>
   <LogCategories>
+    <Category name="logStatusDiscard"/>
     <Category name="logStatusError"/>
   </LogCategories>
   <DefaultExperiment startTime="{start!r}" stepSize="{spec.sample_time!r}"/>

@@ -71,7 +71,11 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_pr
     return ST(est_do_step(EST(c), t, h, "fmi2DoStep"));
 }
 
-fmi2Status fmi2CancelStep(fmi2Component c) { (void)c; return fmi2Error; }
+fmi2Status fmi2CancelStep(fmi2Component c) {
+    est_log(EST(c), EST_ERROR, "fmi2CancelStep: fmi2DoStep runs synchronously, there is no "
+            "step in progress to cancel");
+    return fmi2Error;
+}
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
     return ST(est_get(EST(c), vr, n, v));
@@ -167,22 +171,65 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
     est_log(EST(c), EST_ERROR, "no output derivatives");
     return fmi2Error;
 }
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *v) {
-    (void)c; (void)s; *v = fmi2OK; return fmi2OK;
+/* ---- status (FMI 2.0 section 4.2.3) ----
+ * The slave's fmi2DoStep is synchronous (canRunAsynchronuously is not declared): it never
+ * returns fmi2Pending, so there is no asynchronous step whose fmi2DoStepStatus or
+ * fmi2PendingStatus could be told; it never returns fmi2Discard either, so it never asks to
+ * terminate (fmi2Terminated: fmi2False). fmi2LastSuccessfulTime is the end of the last
+ * communication step done. A status the slave cannot give is fmi2Discard, with a message. */
+
+static const char *kind_name(fmi2StatusKind s) {
+    static const char *names[] = {"fmi2DoStepStatus", "fmi2PendingStatus",
+                                  "fmi2LastSuccessfulTime", "fmi2Terminated"};
+    return (unsigned)s < 4 ? names[s] : NULL;
 }
-/* fmi2LastSuccessfulTime: the end of the last communication step done (the only real
- * status FMI 2 defines) */
+
+/* fmi2Discard after a message: kind s asked of `call`, which answers the kind `defined` (NULL:
+ * FMI 2 defines no status for `call`); s == defined here only for the asynchronous kinds. */
+static fmi2Status no_status(fmi2Component c, const char *call, fmi2StatusKind s,
+                            const char *defined) {
+    const char *name = kind_name(s);
+    if (!name)
+        est_log(EST(c), EST_DISCARD, "%s: status kind %d is not one of FMI 2's (0 to 3)", call,
+                (int)s);
+    else if (defined && !strcmp(name, defined))
+        est_log(EST(c), EST_DISCARD, "%s(%s): fmi2DoStep runs synchronously and never returns "
+                "fmi2Pending, so there is no asynchronous step to report on", call, name);
+    else if (defined)
+        est_log(EST(c), EST_DISCARD, "%s(%s): not a status of %s (it answers %s)", call, name,
+                call, defined);
+    else
+        est_log(EST(c), EST_DISCARD, "%s(%s): FMI 2 defines no status for %s", call, name, call);
+    return fmi2Discard;
+}
+
+static fmi2Status null_value(fmi2Component c, const char *call) {
+    est_log(EST(c), EST_ERROR, "%s: the value pointer is NULL", call);
+    return fmi2Error;
+}
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *v) {
+    (void)v;
+    return no_status(c, "fmi2GetStatus", s, "fmi2DoStepStatus");
+}
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *v) {
-    if (s != fmi2LastSuccessfulTime) return fmi2Discard;
+    if (!v) return null_value(c, "fmi2GetRealStatus");
+    if (s != fmi2LastSuccessfulTime)
+        return no_status(c, "fmi2GetRealStatus", s, "fmi2LastSuccessfulTime");
     *v = EST(c)->t_comm;
     return fmi2OK;
 }
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *v) {
-    (void)c; (void)s; (void)v; return fmi2Discard;
+    (void)v;
+    return no_status(c, "fmi2GetIntegerStatus", s, NULL);
 }
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v) {
-    (void)c; (void)s; (void)v; return fmi2Discard;
+    if (!v) return null_value(c, "fmi2GetBooleanStatus");
+    if (s != fmi2Terminated) return no_status(c, "fmi2GetBooleanStatus", s, "fmi2Terminated");
+    *v = fmi2False;
+    return fmi2OK;
 }
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) {
-    (void)c; (void)s; (void)v; return fmi2Discard;
+    (void)v;
+    return no_status(c, "fmi2GetStringStatus", s, "fmi2PendingStatus");
 }

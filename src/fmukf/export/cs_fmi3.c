@@ -109,7 +109,8 @@ fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h, fmi3Boolean 
     if (event_handling_needed) *event_handling_needed = fmi3False;
     if (terminate) *terminate = fmi3False;
     if (early_return) *early_return = fmi3False;
-    if (last_successful_time) *last_successful_time = s == EST_OK ? t + h : t;
+    /* the end of the last communication step done: t + h after this one, else unchanged */
+    if (last_successful_time) *last_successful_time = EST(c)->t_comm;
     return ST(s);
 }
 

@@ -15,7 +15,7 @@
  * posterior at the last sample done.
  *
  * Statuses are FMI's numbers, the same in FMI 2 and 3: EST_OK 0, EST_WARNING 1,
- * EST_ERROR 3. Messages go to the wrapper's logger (est_log_fn).
+ * EST_DISCARD 2, EST_ERROR 3. Messages go to the wrapper's logger (est_log_fn).
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
@@ -28,6 +28,7 @@
 
 #define EST_OK 0
 #define EST_WARNING 1
+#define EST_DISCARD 2
 #define EST_ERROR 3
 
 /* The wrapper's logger: status in FMI numbers, the message formatted. */
@@ -85,7 +86,7 @@ static void est_log(Est *e, int s, const char *fmt, ...) {
     va_start(ap, fmt);
     vsnprintf(buf, sizeof buf, fmt, ap);
     va_end(ap);
-    e->log(e->log_env, s, "logStatusError", buf);
+    e->log(e->log_env, s, s == EST_DISCARD ? "logStatusDiscard" : "logStatusError", buf);
 }
 
 /* ---- the plant's messages, to the wrapper's logger ---------------------------------- */
