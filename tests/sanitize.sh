@@ -3,10 +3,10 @@
 # under AddressSanitizer and UndefinedBehaviorSanitizer, driven by the tests given (default:
 # the engine and export tests): the libraries build into their own cache with the sanitizer
 # flags (and -DFE_CHECK_ARENA, the core's scratch-arena bound), Python runs with the runtimes
-# preloaded, and the first report fails the run. Leaks are not checked here (Python's own
-# would drown them); the C host (tests/export_host/host.c) built with -fsanitize=address
-# checks them over an exported FMU:
-#   ASAN_OPTIONS=detect_leaks=1 host 2 <binary> <resources> <guid> ...
+# preloaded, and the first report fails the run. Leaks are not checked in Python (its own
+# would drown them); tests/test_export.py builds the C host (tests/export_host/host.c) with
+# these flags and runs it with detect_leaks=1, so its runs over exported FMUs check them (also
+# after a failed instantiate).
 # usage: tests/sanitize.sh [pytest arguments] [tests]   (from the repository root; `tests`
 # runs the whole suite). The whole suite passes this way but
 # tests/test_isolation.py, whose FMUs crash on purpose: ASan reports their SIGSEGV itself.

@@ -566,9 +566,15 @@ def test_cli_export_both_fmi_versions_and_a_refusal(work, capsys):
     assert not (work / "never.fmu").exists()
 
 
+SANITIZING = "-fsanitize=address" in __import__("os").environ.get("CFLAGS", "")
+
+
 @pytest.fixture(scope="module")
 def c_host(tmp_path_factory):
-    """tests/export_host/host.c built with the C compiler here."""
+    """tests/export_host/host.c built with the C compiler here (under tests/sanitize.sh with
+    its CFLAGS, so that the host's runs check leaks)."""
+    import os
+
     import fmpy
 
     cc = shutil.which("cc") or shutil.which("gcc")
@@ -576,37 +582,68 @@ def c_host(tmp_path_factory):
         pytest.skip("no C compiler")
     host = tmp_path_factory.mktemp("host") / "host"
     here = Path(__file__).parent / "export_host"
-    subprocess.run([cc, "-O2", "-o", str(host), str(here / "host.c"),
+    flags = os.environ["CFLAGS"].split() if SANITIZING else ["-O2"]
+    subprocess.run([cc, *flags, "-o", str(host), str(here / "host.c"),
                     f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-ldl"], check=True)
     return host
+
+
+def _run_c_host(c_host, fmu, tmp_path, fmi, rows, *extra, check=True):
+    """The C host over the unzipped ``fmu``: rows (time, u, m_s, m_phi) in, the outputs
+    back (n rows x outputs), with the completed process; under the sanitizers with leak
+    detection."""
+    import os
+
+    import fmpy
+
+    md = read_model_description(str(fmu))
+    nout = sum(v.causality == "output" for v in md.modelVariables)
+    unzipped = Path(extract(str(fmu), unzipdir=str(tmp_path / "unzipped")))
+    rows.astype("<f8").tofile(tmp_path / "rows.bin")
+    folder = fmpy.platform if fmi == 2 else fmpy.platform_tuple
+    binary = (unzipped / "binaries" / folder
+              / f"{md.coSimulation.modelIdentifier}{fmpy.sharedLibraryExtension}")
+    # FMI 2 takes the resources as a URI, FMI 3 as a path ending in a separator
+    resources = (unzipped / "resources").as_uri() if fmi == 2 else f"{unzipped / 'resources'}/"
+    env = dict(os.environ)
+    if SANITIZING:
+        env["ASAN_OPTIONS"] = "detect_leaks=1:halt_on_error=1"
+    proc = subprocess.run([str(c_host), str(fmi), str(binary), resources, md.guid, "3",
+                           str(nout), repr(DT), str(tmp_path / "rows.bin"),
+                           str(tmp_path / "out.bin"), *extra],
+                          capture_output=True, text=True, env=env, timeout=60)
+    assert "LeakSanitizer" not in proc.stderr, proc.stderr[-3000:]
+    if check:
+        assert proc.returncode == 0, proc.stderr[-2000:]
+    return np.fromfile(tmp_path / "out.bin", dtype="<f8").reshape(-1, nout), proc
 
 
 @FMI
 def test_plain_c_host_reproduces_fmpy_bit_for_bit(work, tmp_path, c_host, fmi):
     """A C program built here loads the binary with dlopen: the same outputs as FMPy."""
-    import fmpy
-
     fmu = export_fmu(_spec(work, "ukf", 2), work / f"host_ukf{fmi}.fmu", fmi_version=fmi)
     data = read_csv(work / "meas.csv")
     drv = Driven(fmu)
     try:
-        n = data["time"].shape[0]
-        by_fmpy = drv.run(data, range(n))
-        guid, nout = drv.md.guid, len(drv.outputs)
-        unzipped = Path(extract(fmu, unzipdir=str(tmp_path / "unzipped")))
+        by_fmpy = drv.run(data, range(data["time"].shape[0]))
     finally:
         drv.close()
     rows = np.column_stack([data["time"], data["u"], data["s"], data["phi"]])
-    rows.astype("<f8").tofile(tmp_path / "rows.bin")
-    folder = fmpy.platform if fmi == 2 else fmpy.platform_tuple
-    binary = unzipped / "binaries" / folder / f"host_ukf{fmi}{fmpy.sharedLibraryExtension}"
-    # FMI 2 takes the resources as a URI, FMI 3 as a path ending in a separator
-    resources = (unzipped / "resources").as_uri() if fmi == 2 else f"{unzipped / 'resources'}/"
-    subprocess.run([str(c_host), str(fmi), str(binary), resources, guid, "3",
-                    str(nout), repr(DT), str(tmp_path / "rows.bin"), str(tmp_path / "out.bin")],
-                   check=True, timeout=60)
-    by_c = np.fromfile(tmp_path / "out.bin", dtype="<f8").reshape(n, nout)
+    by_c, _ = _run_c_host(c_host, fmu, tmp_path, fmi, rows)
     assert np.array_equal(by_c, by_fmpy, equal_nan=True)
+
+
+@FMI
+def test_plain_c_host_frees_the_first_instance_when_the_second_fails(work, tmp_path, c_host,
+                                                                     fmi):
+    """The second instance given a wrong token: its instantiate fails, the host exits 3 after
+    freeing the first (under tests/sanitize.sh the leak check of the host's run says so)."""
+    fmu = export_fmu(_spec(work, "ukf", 2), work / f"host_ukf{fmi}.fmu", fmi_version=fmi)
+    wrong = "{00000000-0000-0000-0000-000000000000}"
+    out, proc = _run_c_host(c_host, fmu, tmp_path, fmi, np.zeros((1, 4)), wrong, check=False)
+    assert proc.returncode == 3, proc.stderr[-2000:]
+    assert f"instantiate: the token {wrong} is not this FMU's" in proc.stderr
+    assert out.size == 0
 
 
 FMIPP_MISSING = ("FMI++ (fmipp) is not installed: its PyPI sdist builds only with swig, Boost "
