@@ -983,6 +983,67 @@ def test_a_wrong_instantiation_token_fails_instantiate_with_a_message(work, capf
             f"FMU's ({md.guid}, in its modelDescription.xml)") in capfd.readouterr().out
 
 
+def test_fmi2_resource_location_takes_local_file_uris_and_refuses_others(work, tmp_path, capfd):
+    """fmuResourceLocation is a URI (FMI 2.0 section 2.1.5): file:///path, file:/path and
+    file://localhost/path, percent escapes decoded (the folder's name holds a space, %20),
+    instantiate; another host, another scheme, a relative path, a query or a bad escape fail
+    instantiate with a message naming the URI (not a misread folder); a plain path (no
+    scheme) is taken as a path."""
+    from ctypes import byref
+    from urllib.parse import quote
+
+    from fmpy.fmi2 import defaultCallbacks, fmi2CoSimulation, fmi2False
+
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
+    md = read_model_description(str(fmu))
+    where = Path(extract(str(fmu), unzipdir=str(tmp_path / "un zipped")))
+    path = quote(str(where / "resources"))
+    assert "%20" in path
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(where),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+
+    def instantiate(location: str):
+        return slave.fmi2Instantiate(b"estimator", fmi2CoSimulation, md.guid.encode(),
+                                     location.encode(), byref(defaultCallbacks), fmi2False,
+                                     fmi2False)
+
+    try:
+        for location in ((where / "resources").as_uri(), "file:" + path,
+                         "file://localhost" + path, "FILE://LocalHost" + path + "/",
+                         str(where / "resources")):
+            component = instantiate(location)
+            assert component is not None, (location, capfd.readouterr().out)
+            slave.fmi2FreeInstance(component)
+        refused = {
+            "file://somehost" + path: "names the host somehost: only local file URIs",
+            "http://example.org" + path: "is a http: URI: only local file URIs",
+            "file:resources": "is not a local file URI of an absolute path",
+            "file://" + path + "?x=1": "is not a local file URI of an absolute path",
+            "file://" + path.replace("%20", "%2x"): "holds %2x, which is not a percent escape",
+        }
+        for location, message in refused.items():
+            assert instantiate(location) is None, location
+            out = capfd.readouterr().out
+            assert f"instantiate: the resource location {location} {message}" in out, out
+            assert "cannot open" not in out
+    finally:
+        slave.freeLibrary()
+        shutil.rmtree(where, ignore_errors=True)
+
+
+def test_fmi3_resource_path_is_a_path_not_decoded(work, tmp_path):
+    """FMI 3 passes resourcePath as a file path: a folder whose name holds '%20' is that
+    folder, not one with a space."""
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf-fmi3-literal.fmu", fmi_version=3)
+    md = read_model_description(str(fmu))
+    where = extract(str(fmu), unzipdir=str(tmp_path / "un%20zipped"))
+    slave = FMU3Slave(guid=md.guid, unzipDirectory=where,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    slave.instantiate()
+    slave.freeInstance()
+    assert not (tmp_path / "un zipped").exists()
+
+
 def _estimating_spec(work, algorithm: str, fmi_plant: int = 2) -> str:
     """The spec of ``_spec`` estimating m_load (true 20 kg) from 15 kg, min = 1."""
     doc = tomlkit.parse(Path(_spec(work, algorithm, 1, fmi_plant)).read_text())

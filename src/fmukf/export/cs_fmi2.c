@@ -35,7 +35,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
         free(f);
         return NULL;
     }
-    f->e = est_new(f->name, guid, resources, logging, host_log, f);
+    f->e = est_new(f->name, guid, resources, 1, logging, host_log, f);
     if (!f->e) { free(f); return NULL; }
     return f;
 }

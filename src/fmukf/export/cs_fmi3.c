@@ -53,7 +53,7 @@ fmi3Instance fmi3InstantiateCoSimulation(
         free(f);
         return NULL;
     }
-    f->e = est_new(name, token, resources, logging, host_log, f);
+    f->e = est_new(name, token, resources, 0, logging, host_log, f);
     if (!f->e) { free(f); return NULL; }
     return f;
 }

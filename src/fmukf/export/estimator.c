@@ -18,9 +18,11 @@
  * EST_DISCARD 2, EST_ERROR 3. Messages go to the wrapper's logger (est_log_fn).
  */
 #define _GNU_SOURCE
+#include <ctype.h>
 #include <dlfcn.h>
 #include <stdarg.h>
 #include <stdio.h>
+#include <strings.h>
 
 #include "engine.c"
 #include "fmi2FunctionTypes.h"
@@ -504,22 +506,74 @@ static int plant_new(Est *e, const char *root) {
     return 0;
 }
 
-/* file:///a/b or file:/a/b -> /a/b (percent escapes decoded); a plain path stays as it is */
-static void uri_path(const char *uri, char *out, size_t cap) {
+static int hex_digit(char ch) {
+    return ch >= '0' && ch <= '9' ? ch - '0' : ch >= 'a' && ch <= 'f' ? ch - 'a' + 10
+         : ch >= 'A' && ch <= 'F' ? ch - 'A' + 10 : -1;
+}
+
+/* The resource folder from the host's resource location into out (cap bytes, trailing '/'
+ * removed); 0, else logged. FMI 3 gives a path, taken as it is. FMI 2 gives a URI (RFC 3986,
+ * RFC 8089): a local file URI, file:///path, file:/path or file://localhost/path (scheme and
+ * host in any case), with its percent escapes decoded; another scheme, another host, a
+ * relative path, a query or fragment, or a malformed escape is refused naming the URI. A
+ * location without a scheme is taken as a path (some FMI 2 importers pass one). */
+static int resource_root(Est *e, const char *loc, int is_uri, char *out, size_t cap) {
+    const char *p = loc, *q;
     size_t k = 0;
-    int is_uri = !strncmp(uri, "file:", 5);
-    if (!strncmp(uri, "file://", 7)) uri += 7;
-    else if (is_uri) uri += 5;
-    if (is_uri && !strncmp(uri, "localhost/", 10)) uri += 9;
-    for (; *uri && k + 1 < cap; uri++) {
-        if (is_uri && *uri == '%' && uri[1] && uri[2]) {
-            char hex[3] = {uri[1], uri[2], 0};
-            out[k++] = (char)strtol(hex, NULL, 16);
-            uri += 2;
-        } else out[k++] = *uri;
+    int decode = 0;
+    if (is_uri) {
+        for (q = loc; isalnum((unsigned char)*q) || *q == '+' || *q == '-' || *q == '.'; q++) {}
+        if (*q == ':' && q > loc && isalpha((unsigned char)loc[0])) {   /* a scheme */
+            if (q - loc != 4 || strncasecmp(loc, "file", 4)) {
+                est_log(e, EST_ERROR, "instantiate: the resource location %s is a %.*s: URI: "
+                        "only local file URIs (file:///path, file:/path, "
+                        "file://localhost/path) are supported", loc, (int)(q - loc), loc);
+                return 1;
+            }
+            p = q + 1;
+            if (!strncmp(p, "//", 2)) {   /* an authority: empty or localhost */
+                const char *host = p + 2, *end = strchr(host, '/');
+                size_t n = end ? (size_t)(end - host) : strlen(host);
+                if (n && !(n == 9 && !strncasecmp(host, "localhost", 9))) {
+                    est_log(e, EST_ERROR, "instantiate: the resource location %s names the "
+                            "host %.*s: only local file URIs (file:///path, file:/path, "
+                            "file://localhost/path) are supported", loc, (int)n, host);
+                    return 1;
+                }
+                p = host + n;
+            }
+            if (*p != '/' || strpbrk(p, "?#")) {
+                est_log(e, EST_ERROR, "instantiate: the resource location %s is not a local "
+                        "file URI of an absolute path without query or fragment (file:///path, "
+                        "file:/path, file://localhost/path)", loc);
+                return 1;
+            }
+            decode = 1;
+        }
+    }
+    for (; *p; p++) {
+        char ch = *p;
+        if (decode && ch == '%') {
+            const int hi = hex_digit(p[1]), lo = hi < 0 ? -1 : hex_digit(p[2]);
+            if (lo < 0 || (hi == 0 && lo == 0)) {
+                est_log(e, EST_ERROR, "instantiate: the resource location %s holds %.3s, which "
+                        "is not a percent escape of a character (%%XX, XX hexadecimal, not 00)",
+                        loc, p);
+                return 1;
+            }
+            ch = (char)(hi * 16 + lo);
+            p += 2;
+        }
+        if (k + 1 >= cap) {
+            est_log(e, EST_ERROR, "instantiate: the resource location %s is longer than %zu "
+                    "characters", loc, cap - 1);
+            return 1;
+        }
+        out[k++] = ch;
     }
     out[k] = 0;
     while (k > 1 && out[k - 1] == '/') out[--k] = 0;
+    return 0;
 }
 
 /* ---- lifecycle -------------------------------------------------------------------- */
@@ -637,11 +691,11 @@ static void initial_values(Est *e) {
     e->t0 = e->t_comm = 0.0;
 }
 
-/* A new estimator from the resource folder (a path or a file URI), for the host's copy of
- * the model description's guid / instantiation token; NULL after a logged message when
- * something is missing or the token is not this FMU's. */
-static Est *est_new(const char *name, const char *token, const char *resources, int logging,
-                    est_log_fn *log, void *log_env) {
+/* A new estimator from the resource folder (resources_uri: given as a URI, FMI 2; else as a
+ * path, FMI 3), for the host's copy of the model description's guid / instantiation token;
+ * NULL after a logged message when something is missing or the token is not this FMU's. */
+static Est *est_new(const char *name, const char *token, const char *resources,
+                    int resources_uri, int logging, est_log_fn *log, void *log_env) {
     char root[4096], path[4400];
     Est *e = calloc(1, sizeof(Est));
     if (!e) return NULL;
@@ -650,7 +704,10 @@ static Est *est_new(const char *name, const char *token, const char *resources, 
     e->logging = logging;
     snprintf(e->name, sizeof e->name, "%s", name ? name : "fmukf");
     if (!resources) { est_log(e, EST_ERROR, "no resource location"); est_free(e); return NULL; }
-    uri_path(resources, root, sizeof root);
+    if (resource_root(e, resources, resources_uri, root, sizeof root)) {
+        est_free(e);
+        return NULL;
+    }
     snprintf(path, sizeof path, "%s/filter.cfg", root);
     if (read_config(e, path) || check_config(e, path)) { est_free(e); return NULL; }
     if (!token || strcmp(token, e->token)) {
