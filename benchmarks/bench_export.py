@@ -1,15 +1,18 @@
-"""Cost of one ``doStep`` of the exported estimator FMU, driven by FMPy, beside ``fmukf run``.
+"""Cost of one ``doStep`` of the exported estimator FMU (FMI 2 and FMI 3), driven by FMPy,
+beside ``fmukf run``.
 
-Exports the crane's UKF (20 ms sample, RK4 at 5 ms) with ``fmukf export``, steps it with
-FMPy's ``FMU2Slave`` over the same simulated data (one ``doStep`` per sample, inputs and
-measurements set before each), and times the in-process ``Estimator.run`` on the same data
-(the compiled core's whole-run loop). Three repetitions, median; CPU time per sample.
+Exports the crane's UKF (20 ms sample, RK4 at 5 ms, the FMI 2 crane as plant) with
+``fmukf export`` as FMI 2 and as FMI 3, steps each with FMPy (``FMU2Slave`` / ``FMU3Slave``)
+over the same simulated data (one ``doStep`` per sample, inputs and measurements set before
+each), and times the in-process ``Estimator.run`` on the same data (the compiled core's
+whole-run loop). The three interleaved, five repetitions, median; CPU time per sample.
 
 Run: ``python benchmarks/bench_export.py``
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import statistics
 import tempfile
@@ -19,6 +22,7 @@ from pathlib import Path
 import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Slave
 
 from fmukf.cli import main
 from fmukf.estimator import Estimator
@@ -28,24 +32,31 @@ from fmukf.io import read_csv
 
 DT = 0.02
 STOP = 40.0
+REPEATS = 5
 
 
 def _drive(fmu: Path, data: dict) -> float:
-    """CPU seconds for stepping the exported FMU over ``data``."""
+    """CPU seconds for stepping the exported FMU (FMI 2 or 3) over ``data``."""
     md = read_model_description(str(fmu))
+    fmi3 = md.fmiVersion.startswith("3")
     vr = {v.name: v.valueReference for v in md.modelVariables}
     where = extract(str(fmu))
-    s = FMU2Slave(guid=md.guid, unzipDirectory=where,
-                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    s = (FMU3Slave if fmi3 else FMU2Slave)(guid=md.guid, unzipDirectory=where,
+                                           modelIdentifier=md.coSimulation.modelIdentifier,
+                                           instanceName="estimator")
     s.instantiate()
-    s.setupExperiment(startTime=0.0)
-    s.enterInitializationMode()
+    if fmi3:
+        s.enterInitializationMode(startTime=0.0)
+    else:
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
     s.exitInitializationMode()
     refs = [vr["u"], vr["m_s"], vr["m_phi"]]
     rows = np.column_stack([data["u"], data["s"], data["phi"]])
+    set_inputs = s.setFloat64 if fmi3 else s.setReal
     start = time.process_time()
     for k, t in enumerate(data["time"]):
-        s.setReal(refs, list(rows[k]))
+        set_inputs(refs, list(rows[k]))
         s.doStep(float(t), DT)
     elapsed = time.process_time() - start
     s.terminate()
@@ -75,19 +86,25 @@ def main_bench() -> None:
         assert main(["init", str(crane), "-o", str(d / "ukf.toml"), "--sample-time", str(DT),
                      "--integrator", "rk4", "--step", "0.005"], isolate=False) == 0
         export_fmu(d / "ukf.toml", d / "crane_ukf.fmu")
+        export_fmu(d / "ukf.toml", d / "crane_ukf3.fmu", fmi_version=3)
         data = read_csv(d / "meas.csv")
         n = data["time"].size
-        exported, offline = [], []
-        for _ in range(3):   # interleaved
-            exported.append(_drive(d / "crane_ukf.fmu", data))
+        fmi2, fmi3, offline = [], [], []
+        load_before = os.getloadavg()[0]
+        for _ in range(REPEATS):   # interleaved
+            fmi2.append(_drive(d / "crane_ukf.fmu", data))
+            fmi3.append(_drive(d / "crane_ukf3.fmu", data))
             offline.append(_run(d / "ukf.toml", data))
-        fmu_us = statistics.median(exported) / n * 1e6
-        run_us = statistics.median(offline) / n * 1e6
-        print(f"crane UKF, {n} samples at {DT} s, RK4 5 ms (CPU time per sample, median of 3)")
-        print(f"  exported FMU, FMPy doStep + setReal : {fmu_us:8.1f} us")
-        print(f"  Estimator.run (compiled core)       : {run_us:8.1f} us")
-        print(f"  ratio                               : {fmu_us / run_us:8.2f}x")
-
+        fmi2_us, fmi3_us, run_us = (statistics.median(v) / n * 1e6 for v in (fmi2, fmi3, offline))
+        print(f"crane UKF, {n} samples at {DT} s, RK4 5 ms, FMI 2 plant "
+              f"(CPU time per sample, median of {REPEATS})")
+        print(f"  exported FMI 2 FMU, FMPy doStep + setReal    : {fmi2_us:8.1f} us")
+        print(f"  exported FMI 3 FMU, FMPy doStep + setFloat64 : {fmi3_us:8.1f} us")
+        print(f"  Estimator.run (compiled core)                : {run_us:8.1f} us")
+        print(f"  ratio FMI 2 / run, FMI 3 / run               : {fmi2_us / run_us:8.2f}x "
+              f"{fmi3_us / run_us:5.2f}x")
+        print(f"  load average (1 min) before, after           : {load_before:8.2f} "
+              f"{os.getloadavg()[0]:5.2f}")
 
 if __name__ == "__main__":
     main_bench()
