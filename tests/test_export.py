@@ -353,10 +353,9 @@ def test_fmi2_status_kinds_answer_as_the_standard_says(work, capfd):
     fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
     data = read_csv(work / "meas.csv")
     kinds = (fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated, 7)
-    functions = (("fmi2GetStatus", c_int, None), ("fmi2GetRealStatus", c_double,
-                 fmi2LastSuccessfulTime), ("fmi2GetIntegerStatus", c_int, None),
-                 ("fmi2GetBooleanStatus", c_int, fmi2Terminated),
-                 ("fmi2GetStringStatus", c_char_p, None))
+    functions = (("fmi2GetStatus", c_int), ("fmi2GetRealStatus", c_double),
+                 ("fmi2GetIntegerStatus", c_int), ("fmi2GetBooleanStatus", c_int),
+                 ("fmi2GetStringStatus", c_char_p))
     drv = Driven(fmu)
     s = drv.slave
     try:
@@ -364,7 +363,7 @@ def test_fmi2_status_kinds_answer_as_the_standard_says(work, capfd):
         for rows in (range(0), range(3)):
             drv.run(data, rows)
             answers.append({(f, k): _fmi2_status(s, f, k, ctype)
-                            for f, ctype, _ in functions for k in kinds})
+                            for f, ctype in functions for k in kinds})
         end = float(data["time"][2]) + DT      # the end of the third step, t + h
         drv.set([drv.vr["u"]], [np.nan])       # a non-finite input: the next step fails
         with pytest.raises(FMICallException, match="fmi2DoStep"):
@@ -373,15 +372,14 @@ def test_fmi2_status_kinds_answer_as_the_standard_says(work, capfd):
         with pytest.raises(FMICallException, match="fmi2DoStep"):
             drv.do_step(end + DT / 2, DT)
         answers.append({(f, k): _fmi2_status(s, f, k, ctype)
-                        for f, ctype, _ in functions for k in kinds})
+                        for f, ctype in functions for k in kinds})
     finally:
         drv.close()
-    for answer, last in zip(answers, (0.0, end, end)):
-        for f, _, answered in functions:
-            for k in kinds:
-                expected = {fmi2LastSuccessfulTime: (OK, last), fmi2Terminated: (OK, 0)}.get(
-                    k, (DISCARD, None)) if k == answered else (DISCARD, None)
-                assert answer[f, k] == expected, (f, k)
+    for answer, last in zip(answers, (0.0, end, end)):   # before a step, after 3, after failures
+        given = {("fmi2GetRealStatus", fmi2LastSuccessfulTime): (OK, last),
+                 ("fmi2GetBooleanStatus", fmi2Terminated): (OK, 0)}   # 0: fmi2False
+        for key, got in answer.items():
+            assert got == given.get(key, (DISCARD, None)), key
     out = capfd.readouterr().out
     assert ("fmi2GetStatus(fmi2DoStepStatus): fmi2DoStep runs synchronously and never returns "
             "fmi2Pending, so there is no asynchronous step to report on") in out
