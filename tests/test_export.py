@@ -322,6 +322,112 @@ def test_non_finite_input_or_time_is_an_fmi_error_naming_the_time(work, capfd, f
         assert message.replace("t = 0:", f"t = {data['time'][3]:.15g}:") in capfd.readouterr().out
 
 
+def _fmi2_status(slave, function: str, kind: int, ctype):
+    """(status, value) of fmi2Get*Status(kind): FMPy raises on a status above fmi2Warning,
+    whose status the exception holds (the value is then not defined)."""
+    from ctypes import byref
+
+    from fmpy.fmi1 import FMICallException
+
+    value = ctype()
+    try:
+        return getattr(slave, function)(slave.component, kind, byref(value)), value.value
+    except FMICallException as e:
+        return e.status, None
+
+
+def test_fmi2_status_kinds_answer_as_the_standard_says(work, capfd):
+    """FMI 2.0 section 4.2.3: fmi2LastSuccessfulTime (fmi2GetRealStatus) is the end of the last
+    communication step done, also after a failed one; fmi2Terminated (fmi2GetBooleanStatus) is
+    fmi2False, the slave never asks to terminate; fmi2DoStepStatus and fmi2PendingStatus
+    concern an asynchronous doStep that returned fmi2Pending, which this synchronous one never
+    does, so the slave cannot give them: fmi2Discard, as for a kind a function does not answer
+    and for a kind FMI 2 does not define; each fmi2Discard comes with a message."""
+    from ctypes import c_char_p, c_double, c_int
+
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import (fmi2DoStepStatus, fmi2LastSuccessfulTime, fmi2PendingStatus,
+                           fmi2Terminated)
+
+    OK, DISCARD = 0, 2
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
+    data = read_csv(work / "meas.csv")
+    kinds = (fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated, 7)
+    functions = (("fmi2GetStatus", c_int), ("fmi2GetRealStatus", c_double),
+                 ("fmi2GetIntegerStatus", c_int), ("fmi2GetBooleanStatus", c_int),
+                 ("fmi2GetStringStatus", c_char_p))
+    drv = Driven(fmu)
+    s = drv.slave
+    try:
+        answers = []
+        for rows in (range(0), range(3)):
+            drv.run(data, rows)
+            answers.append({(f, k): _fmi2_status(s, f, k, ctype)
+                            for f, ctype in functions for k in kinds})
+        end = float(data["time"][2]) + DT      # the end of the third step, t + h
+        drv.set([drv.vr["u"]], [np.nan])       # a non-finite input: the next step fails
+        with pytest.raises(FMICallException, match="fmi2DoStep"):
+            drv.do_step(float(data["time"][3]), DT)
+        drv.set([drv.vr["u"]], [0.0])          # a step that jumps over the sample at `end`
+        with pytest.raises(FMICallException, match="fmi2DoStep"):
+            drv.do_step(end + DT / 2, DT)
+        answers.append({(f, k): _fmi2_status(s, f, k, ctype)
+                        for f, ctype in functions for k in kinds})
+    finally:
+        drv.close()
+    for answer, last in zip(answers, (0.0, end, end)):   # before a step, after 3, after failures
+        given = {("fmi2GetRealStatus", fmi2LastSuccessfulTime): (OK, last),
+                 ("fmi2GetBooleanStatus", fmi2Terminated): (OK, 0)}   # 0: fmi2False
+        for key, got in answer.items():
+            assert got == given.get(key, (DISCARD, None)), key
+    out = capfd.readouterr().out
+    assert ("fmi2GetStatus(fmi2DoStepStatus): fmi2DoStep runs synchronously and never returns "
+            "fmi2Pending, so there is no asynchronous step to report on") in out
+    assert "fmi2GetStringStatus(fmi2PendingStatus): fmi2DoStep runs synchronously" in out
+    assert ("fmi2GetRealStatus(fmi2Terminated): not a status of fmi2GetRealStatus (it answers "
+            "fmi2LastSuccessfulTime)") in out
+    assert ("fmi2GetIntegerStatus(fmi2LastSuccessfulTime): FMI 2 defines no status for "
+            "fmi2GetIntegerStatus") in out
+    assert "fmi2GetBooleanStatus: status kind 7 is not one of FMI 2's (0 to 3)" in out
+
+
+def test_fmi3_do_step_tells_the_last_successful_time_also_after_a_failed_step(work):
+    """fmi3DoStep's output arguments (FMI 3 has no fmi2Get*Status): no event handling, no
+    termination, no early return, and lastSuccessfulTime = t + h after a step done; after a
+    failed step (a non-finite input, a step that jumps over a sample) the end of the last
+    step done, not the failed step's t."""
+    from ctypes import byref
+
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi3 import fmi3Boolean, fmi3Float64
+
+    fmu = export_fmu(_spec(work, "ekf", 1, plant=3), work / "crane_ekf3.fmu", fmi_version=3)
+    data = read_csv(work / "meas.csv")
+    drv = Driven(fmu)
+    s = drv.slave
+    t = [float(v) for v in data["time"][:4]]
+
+    def failed_step(t, h):
+        flags, last = [fmi3Boolean(True) for _ in range(3)], fmi3Float64(-1.0)
+        with pytest.raises(FMICallException, match="fmi3DoStep"):
+            s.fmi3DoStep(s.component, t, h, fmi3Boolean(True), *map(byref, flags), byref(last))
+        return last.value
+
+    try:
+        for k in range(3):
+            drv.set([drv.vr["u"], drv.vr["m_s"], drv.vr["m_phi"]],
+                    [data["u"][k], data["s"][k], data["phi"][k]])
+            assert s.doStep(t[k], DT) == (False, False, False, t[k] + DT)
+        drv.set([drv.vr["u"]], [np.nan])
+        after_nan = failed_step(t[3], 2 * DT)
+        drv.set([drv.vr["u"]], [0.0])
+        after_jump = failed_step(t[2] + 1.5 * DT, DT)
+        time_variable = drv.get([drv.vr["time"]])[0]
+    finally:
+        drv.close()
+    assert after_nan == after_jump == time_variable == t[2] + DT
+
+
 @FMI
 def test_two_instances_in_one_process_run_independently(work, fmi):
     """Two instances of one unzipped FMU (one estimator library, one nested plant library)
@@ -458,9 +564,15 @@ def test_cli_export_both_fmi_versions_and_a_refusal(work, capsys):
     assert not (work / "never.fmu").exists()
 
 
+SANITIZING = "-fsanitize=address" in __import__("os").environ.get("CFLAGS", "")
+
+
 @pytest.fixture(scope="module")
 def c_host(tmp_path_factory):
-    """tests/export_host/host.c built with the C compiler here."""
+    """tests/export_host/host.c built with the C compiler here (under tests/sanitize.sh with
+    its CFLAGS, so that the host's runs check leaks)."""
+    import os
+
     import fmpy
 
     cc = shutil.which("cc") or shutil.which("gcc")
@@ -468,37 +580,68 @@ def c_host(tmp_path_factory):
         pytest.skip("no C compiler")
     host = tmp_path_factory.mktemp("host") / "host"
     here = Path(__file__).parent / "export_host"
-    subprocess.run([cc, "-O2", "-o", str(host), str(here / "host.c"),
+    flags = os.environ["CFLAGS"].split() if SANITIZING else ["-O2"]
+    subprocess.run([cc, *flags, "-o", str(host), str(here / "host.c"),
                     f"-I{Path(fmpy.__file__).parent / 'c-code'}", "-ldl"], check=True)
     return host
+
+
+def _run_c_host(c_host, fmu, tmp_path, fmi, rows, *extra, check=True):
+    """The C host over the unzipped ``fmu``: rows (time, u, m_s, m_phi) in, the outputs
+    back (n rows x outputs), with the completed process; under the sanitizers with leak
+    detection."""
+    import os
+
+    import fmpy
+
+    md = read_model_description(str(fmu))
+    nout = sum(v.causality == "output" for v in md.modelVariables)
+    unzipped = Path(extract(str(fmu), unzipdir=str(tmp_path / "unzipped")))
+    rows.astype("<f8").tofile(tmp_path / "rows.bin")
+    folder = fmpy.platform if fmi == 2 else fmpy.platform_tuple
+    binary = (unzipped / "binaries" / folder
+              / f"{md.coSimulation.modelIdentifier}{fmpy.sharedLibraryExtension}")
+    # FMI 2 takes the resources as a URI, FMI 3 as a path ending in a separator
+    resources = (unzipped / "resources").as_uri() if fmi == 2 else f"{unzipped / 'resources'}/"
+    env = dict(os.environ)
+    if SANITIZING:
+        env["ASAN_OPTIONS"] = "detect_leaks=1:halt_on_error=1"
+    proc = subprocess.run([str(c_host), str(fmi), str(binary), resources, md.guid, "3",
+                           str(nout), repr(DT), str(tmp_path / "rows.bin"),
+                           str(tmp_path / "out.bin"), *extra],
+                          capture_output=True, text=True, env=env, timeout=60)
+    assert "LeakSanitizer" not in proc.stderr, proc.stderr[-3000:]
+    if check:
+        assert proc.returncode == 0, proc.stderr[-2000:]
+    return np.fromfile(tmp_path / "out.bin", dtype="<f8").reshape(-1, nout), proc
 
 
 @FMI
 def test_plain_c_host_reproduces_fmpy_bit_for_bit(work, tmp_path, c_host, fmi):
     """A C program built here loads the binary with dlopen: the same outputs as FMPy."""
-    import fmpy
-
     fmu = export_fmu(_spec(work, "ukf", 2), work / f"host_ukf{fmi}.fmu", fmi_version=fmi)
     data = read_csv(work / "meas.csv")
     drv = Driven(fmu)
     try:
-        n = data["time"].shape[0]
-        by_fmpy = drv.run(data, range(n))
-        guid, nout = drv.md.guid, len(drv.outputs)
-        unzipped = Path(extract(fmu, unzipdir=str(tmp_path / "unzipped")))
+        by_fmpy = drv.run(data, range(data["time"].shape[0]))
     finally:
         drv.close()
     rows = np.column_stack([data["time"], data["u"], data["s"], data["phi"]])
-    rows.astype("<f8").tofile(tmp_path / "rows.bin")
-    folder = fmpy.platform if fmi == 2 else fmpy.platform_tuple
-    binary = unzipped / "binaries" / folder / f"host_ukf{fmi}{fmpy.sharedLibraryExtension}"
-    # FMI 2 takes the resources as a URI, FMI 3 as a path ending in a separator
-    resources = (unzipped / "resources").as_uri() if fmi == 2 else f"{unzipped / 'resources'}/"
-    subprocess.run([str(c_host), str(fmi), str(binary), resources, guid, "3",
-                    str(nout), repr(DT), str(tmp_path / "rows.bin"), str(tmp_path / "out.bin")],
-                   check=True, timeout=60)
-    by_c = np.fromfile(tmp_path / "out.bin", dtype="<f8").reshape(n, nout)
+    by_c, _ = _run_c_host(c_host, fmu, tmp_path, fmi, rows)
     assert np.array_equal(by_c, by_fmpy, equal_nan=True)
+
+
+@FMI
+def test_plain_c_host_frees_the_first_instance_when_the_second_fails(work, tmp_path, c_host,
+                                                                     fmi):
+    """The second instance given a wrong token: its instantiate fails, the host exits 3 after
+    freeing the first (under tests/sanitize.sh the leak check of the host's run says so)."""
+    fmu = export_fmu(_spec(work, "ukf", 2), work / f"host_ukf{fmi}.fmu", fmi_version=fmi)
+    wrong = "{00000000-0000-0000-0000-000000000000}"
+    out, proc = _run_c_host(c_host, fmu, tmp_path, fmi, np.zeros((1, 4)), wrong, check=False)
+    assert proc.returncode == 3, proc.stderr[-2000:]
+    assert f"instantiate: the token {wrong} is not this FMU's" in proc.stderr
+    assert out.size == 0
 
 
 FMIPP_MISSING = ("FMI++ (fmipp) is not installed: its PyPI sdist builds only with swig, Boost "
@@ -836,6 +979,67 @@ def test_a_wrong_instantiation_token_fails_instantiate_with_a_message(work, capf
     shutil.rmtree(where, ignore_errors=True)
     assert (f"instantiate: the token {{00000000-0000-0000-0000-000000000000}} is not this "
             f"FMU's ({md.guid}, in its modelDescription.xml)") in capfd.readouterr().out
+
+
+def test_fmi2_resource_location_takes_local_file_uris_and_refuses_others(work, tmp_path, capfd):
+    """fmuResourceLocation is a URI (FMI 2.0 section 2.1.5): file:///path, file:/path and
+    file://localhost/path, percent escapes decoded (the folder's name holds a space, %20),
+    instantiate; another host, another scheme, a relative path, a query or a bad escape fail
+    instantiate with a message naming the URI (not a misread folder); a plain path (no
+    scheme) is taken as a path."""
+    from ctypes import byref
+    from urllib.parse import quote
+
+    from fmpy.fmi2 import defaultCallbacks, fmi2CoSimulation, fmi2False
+
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
+    md = read_model_description(str(fmu))
+    where = Path(extract(str(fmu), unzipdir=str(tmp_path / "un zipped")))
+    path = quote(str(where / "resources"))
+    assert "%20" in path
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(where),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+
+    def instantiate(location: str):
+        return slave.fmi2Instantiate(b"estimator", fmi2CoSimulation, md.guid.encode(),
+                                     location.encode(), byref(defaultCallbacks), fmi2False,
+                                     fmi2False)
+
+    try:
+        for location in ((where / "resources").as_uri(), "file:" + path,
+                         "file://localhost" + path, "FILE://LocalHost" + path + "/",
+                         str(where / "resources")):
+            component = instantiate(location)
+            assert component is not None, (location, capfd.readouterr().out)
+            slave.fmi2FreeInstance(component)
+        refused = {
+            "file://somehost" + path: "names the host somehost: only local file URIs",
+            "http://example.org" + path: "is a http: URI: only local file URIs",
+            "file:resources": "is not a local file URI of an absolute path",
+            "file://" + path + "?x=1": "is not a local file URI of an absolute path",
+            "file://" + path.replace("%20", "%2x"): "holds %2x, which is not a percent escape",
+        }
+        for location, message in refused.items():
+            assert instantiate(location) is None, location
+            out = capfd.readouterr().out
+            assert f"instantiate: the resource location {location} {message}" in out, out
+            assert "cannot open" not in out
+    finally:
+        slave.freeLibrary()
+        shutil.rmtree(where, ignore_errors=True)
+
+
+def test_fmi3_resource_path_is_a_path_not_decoded(work, tmp_path):
+    """FMI 3 passes resourcePath as a file path: a folder whose name holds '%20' is that
+    folder, not one with a space."""
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf-fmi3-literal.fmu", fmi_version=3)
+    md = read_model_description(str(fmu))
+    where = extract(str(fmu), unzipdir=str(tmp_path / "un%20zipped"))
+    slave = FMU3Slave(guid=md.guid, unzipDirectory=where,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    slave.instantiate()
+    slave.freeInstance()
+    assert not (tmp_path / "un zipped").exists()
 
 
 def _estimating_spec(work, algorithm: str, fmi_plant: int = 2) -> str:
