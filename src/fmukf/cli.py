@@ -506,9 +506,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "and summary.csv / summary.parquet")
     p.add_argument("--settle-time", type=_finite, metavar="S", help=SETTLE_HELP)
     p.add_argument("--allow-gaps", action="store_true",
-                   help="restart the filter from the spec's initial estimate after each time "
-                        "gap of more than 100 filter periods (default: such data are refused "
-                        "before integration, naming the rows)")
+                   help="restart the filter after each time gap of more than 100 filter "
+                        "periods, the states from the spec's initial estimate, estimated "
+                        "parameters from their estimate before the gap (default: such data "
+                        "are refused before integration, naming the rows)")
     p.add_argument("--smooth", action="store_true",
                    help="add the fixed-interval smoothed estimates (RTS for ekf / ekf-sr, "
                         "unscented RTS for ukf / ukf-sr) as '<state>:smoothed' and "

@@ -230,12 +230,16 @@ class Estimator:
         integration noise in each sigma point, amplified by weights of about
         ``1 / (n alpha^2)``, then distorts the mean and covariance.
         """
+        return self._new_filter(t0, self.x0, self.P0)
+
+    def _new_filter(self, t0: float, x0: np.ndarray, P0: np.ndarray) -> Filter:
+        """:meth:`new_filter` from the initial estimate ``(x0, P0)``."""
         options = dict(self.spec.options)
         self._check_sigma_point_spread(options)
         options.setdefault("bounds", self.bounds)
         options["gate"] = self.gate
         try:
-            return make_filter(self.spec.algorithm, self.model, self.x0, self.P0, self.Q, self.R,
+            return make_filter(self.spec.algorithm, self.model, x0, P0, self.Q, self.R,
                                t0=t0, **options)
         except (TypeError, ValueError) as exc:
             raise SpecError(f"{self.spec.source or 'spec'}: [filter] algorithm "
@@ -483,7 +487,9 @@ class Estimator:
         Before any integration, a time gap between used rows of more than
         :data:`GAP_FACTOR` filter periods raises :class:`DataError` naming the rows and
         the integrator steps it would take; with ``allow_gaps`` the filter restarts
-        from the spec's initial estimate after each gap instead. With an isolated model
+        after each gap instead: the plant states from the spec's initial estimate, the
+        estimated parameters from their estimate before the gap
+        (:meth:`_restart_after_gap`). With an isolated model
         (``[fmu] isolate = true``) the whole pass runs in the model's worker process:
         one round trip, the same numbers. ``smooth`` adds the fixed-interval smoothed
         estimates (:mod:`fmukf.filters.smoother`; each gap-separated segment on its own)
@@ -517,7 +523,12 @@ class Estimator:
             parts = []
             for a, b in zip(starts, list(starts[1:]) + [rows.shape[0]]):
                 seg = rows[a:b]
-                flt = self.new_filter(t0=float(time[seg[0]]))
+                t0 = float(time[seg[0]])
+                if parts and self.parameter_names:
+                    flt = self._new_filter(t0, *self._restart_after_gap(
+                        parts[-1], t0, self._period(time[rows])))
+                else:
+                    flt = self.new_filter(t0=t0)
                 parts.append(run_filter(flt if bar is None else _CountingFilter(flt, bar),
                                         time[seg], U[seg], Y[seg], None if R is None else R[a:b],
                                         smooth=smooth))
@@ -541,13 +552,41 @@ class Estimator:
         return EstimatorRun(result, self.state_names, self.output_names, rows, truth,
                             self.spec.algorithm, output_stds, known)
 
+    def _period(self, t: np.ndarray) -> float:
+        """The filter period: the spec's, else the median step of the used rows ``t``."""
+        return self.spec.filter_period or float(np.median(np.diff(t)))
+
+    def _restart_after_gap(self, before: FilterRun, t0: float,
+                           period: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(x0, P0)`` of the filter restarted at ``t0`` after a gap in the data.
+
+        The plant states restart from the spec's ``init`` and ``P0``. The estimated
+        parameters carry over: a plant's load or damping does not change because the
+        logger lost data. They keep the mean ``m_p`` and the marginal covariance block
+        ``P_pp`` of the last estimate before the gap (filter coordinates ``zeta``), with
+        no correlation to the restarted states, plus the random walk over the gap: ``Q``
+        is added once per filter period by each predict, so a gap of ``dt`` adds
+        ``Q_pp dt / period`` (a Wiener process of intensity ``Q_pp / period``)::
+
+            x0 = [x0_plant, m_p],   P0 = [[P0_plant, 0], [0, P_pp + Q_pp dt / period]]
+        """
+        n = len(self.state_names) - len(self.parameter_names)
+        x0 = np.array(self.x0, dtype=float)
+        x0[n:] = before.means[-1, n:]
+        P0 = np.array(self.P0 if self.P0.ndim == 2 else np.diag(self.P0), dtype=float)
+        Q = self.Q if self.Q.ndim == 2 else np.diag(self.Q)
+        P0[n:, :] = 0.0
+        P0[:, n:] = 0.0
+        P0[n:, n:] = before.covs[-1, n:, n:] + Q[n:, n:] * ((t0 - before.times[-1]) / period)
+        return x0, P0
+
     def _segments(self, t: np.ndarray, source: str, allow_gaps: bool) -> list[int]:
         """Indices (into the used rows) where the filter starts: 0 and, with ``allow_gaps``,
         after each gap; without it a gap raises :class:`DataError`."""
         if t.shape[0] < 2:
             return [0]
         dt = np.diff(t)
-        period = self.spec.filter_period or float(np.median(dt))
+        period = self._period(t)
         step = self.spec.integrator.step
         if step and period / step > MAX_STEPS:
             raise DataError(f"{source}: the data's filter period {period:g} s with "
