@@ -7,6 +7,16 @@
   (300 samples, seed 2; seeds 1 and 3 recover R within 5 % and Q within 0.54 to 1.51.)
 * A plant with a state no output sees (tests/fmus/unobserved_state): its Q is
   reported as unidentifiable, by name, and nothing is returned.
+* An estimated parameter's random walk (``Q:m_load``), on 20 s of crane data whose
+  m_load (20 kg at the start) follows a random walk of variance q* = 0.01 kg^2 per
+  period (simulated as the filter's own augmented model, no transform, so the physical
+  Q is q*), tuned from 30 q*: q* lies inside the likelihood-ratio 95 % interval of the
+  tuned value (log-likelihood within chi2(1, 0.95) / 2 = 1.92 of the optimum), and the
+  tuned value within a factor of 2 of q* (seeds 1 to 11: 0.65 to 1.79 q*; seed 9 here:
+  1.00, and q* / 10 is 47 below the optimum).
+  On the same data with a constant m_load the likelihood is largest at Q = 0: the entry
+  is written as 0 and reported as constant (boundary test, fmukf.tuning), and the file
+  differs from the spec only in that key.
 """
 
 import numpy as np
@@ -84,11 +94,11 @@ def test_parse_tune_names_and_refusals(crane_problem):
     estimating = replace(spec, parameters=fixed,
                          estimated=(ParameterSpec("m_load", init=15.0, P0=25.0),))
     assert len(parse_tune(None, estimating)) == 8   # Q of the states, R of the outputs
-    with pytest.raises(ValueError, match=r"'m_load' is not a state of the spec; valid states: "
-                                         r".*revolute2\.w \('m_load' is an estimated parameter: "
-                                         r"tune does not tune its Q; edit Q in "
-                                         r"\[parameters\.m_load\]\)$"):
-        parse_tune("Q:m_load", estimating)
+    assert [str(e) for e in parse_tune("Q:m_load,R:s", estimating)] == ["Q:m_load", "R:s"]
+    with pytest.raises(ValueError, match=r"'m_trolley' is not a state of the spec; valid "
+                                         r"states: .*revolute2\.w; estimated parameters: "
+                                         r"m_load$"):
+        parse_tune("Q:m_trolley", estimating)
 
 
 def test_tune_refuses_a_zero_start_value(crane_problem):
@@ -97,3 +107,86 @@ def test_tune_refuses_a_zero_start_value(crane_problem):
     with pytest.raises(SpecError, match=r"Q of 'rev.w' is 0.0; tuning starts from a positive "
                                         r"value"):
         tune(spec, data, "Q:rev.w")
+
+
+RW_Q, RW_SEED = 0.01, 9     # kg^2 per filter period
+
+
+def _walk_problem(tmp_path, q):
+    """20 s of crane data with m_load walking at variance ``q`` per period (0: constant),
+    and a saved spec estimating it (true start, P0 = 4, Q = 30 q* to start)."""
+    from fmukf.fmu import load_fmu_model
+    from fmukf.models.parameters import ParameterAugmentedModel, ParameterTransform
+
+    fmu = double_pendulum(2)
+    base = FilterSpec.from_fmu(fmu, algorithm="ekf", sample_time=DT, integrator="rk4", step=DT,
+                               estimate=("m_load",))
+    plant = load_fmu_model(fmu, integrator="rk4", step=DT, parameters={"m_load": 20.0})
+    with ParameterAugmentedModel(plant, ["m_load"], [ParameterTransform()]) as truth:
+        x0 = [base.state(n).init for n in plant.state_names] + [20.0]
+        data = simulate(truth, stop=20.0, sample_time=DT,
+                        inputs={"u": "sine(amplitude=5, frequency=0.3)"}, noise=R_SD,
+                        process_noise={"m_load": np.sqrt(q)} if q else None, seed=RW_SEED, x0=x0)
+    spec = (base.with_estimated(m_load={"init": 20.0, "P0": 4.0, "Q": 30 * RW_Q})
+            .with_outputs(**{n: {"R": R_SD[n] ** 2} for n in R_SD})
+            .with_states(**{n: {"Q": 1e-10} for n in base.state_names}))
+    spec.save(tmp_path / "filter.toml")
+    return FilterSpec.load(tmp_path / "filter.toml"), data
+
+
+def _gateless_log_likelihood(spec, data, q):
+    from fmukf.estimator import Estimator
+
+    spec = spec.with_estimated(m_load={"Q": q}).with_outputs(
+        **{n: {"gate": False} for n in spec.output_names})
+    est = Estimator(spec)
+    try:
+        return est.run(data).result.log_likelihood
+    finally:
+        est.model.close()
+
+
+def test_tune_recovers_a_parameters_random_walk(tmp_path):
+    spec, data = _walk_problem(tmp_path, RW_Q)
+    assert np.ptp(data["m_load:true"]) > 1.0                  # it walked (kg)
+    res = tune(spec, data, "Q:m_load")
+    q = res.after["Q:m_load"]
+    assert res.spec.estimated_parameter("m_load").Q == q and not res.constant
+    assert 0.5 < q / RW_Q < 2.0, q
+    # q* inside the likelihood-ratio 95 % interval around the optimum
+    assert res.objective - _gateless_log_likelihood(spec, data, RW_Q) < 0.5 * 3.841458820694124
+    assert res.objective - _gateless_log_likelihood(spec, data, RW_Q / 10) > 0.5 * 3.841458820694124
+    assert res.log_likelihood_after > res.log_likelihood_before
+
+
+def test_tune_writes_zero_for_a_constant_parameter(tmp_path):
+    from fmukf.tuning import BOUNDARY_LOG_LIKELIHOOD
+
+    spec, data = _walk_problem(tmp_path, 0.0)
+    res = tune(spec, data, "Q:m_load")
+    assert res.after == {"Q:m_load": 0.0}
+    assert 0.0 <= res.constant["Q:m_load"] < BOUNDARY_LOG_LIKELIHOOD
+    assert res.optimum["Q:m_load"] < 1e-3 * RW_Q          # the search went down, not to 0
+    # Q = 0 written into [parameters.m_load], nothing else of the file changed
+    res.spec.save(tmp_path / "tuned.toml")
+    before = (tmp_path / "filter.toml").read_text().splitlines()
+    after = (tmp_path / "tuned.toml").read_text().splitlines()
+    changed = [(a, b) for a, b in zip(before, after) if a != b]
+    assert len(before) == len(after) and len(changed) == 1, changed
+    assert changed[0][0].startswith("Q = 0.3") and changed[0][1].startswith("Q = 0.0"), changed
+    assert FilterSpec.load(tmp_path / "tuned.toml").estimated_parameter("m_load").Q == 0.0
+
+
+def test_tune_refuses_a_parameter_starting_at_zero_q(crane_problem):
+    from dataclasses import replace
+
+    from fmukf.spec import ParameterSpec
+
+    spec, data = crane_problem
+    fixed = {k: v for k, v in spec.parameters.items() if k != "m_load"}
+    spec = replace(spec, parameters=fixed, estimated=(ParameterSpec("m_load", 15.0, 25.0),))
+    with pytest.raises(SpecError, match=r"^spec: \[parameters\.m_load\] Q = 0\.0: tuning "
+                                        r"Q:m_load searches in log space and starts from a "
+                                        r"positive random-walk variance; give a rough guess "
+                                        r"there, e\.g\. Q = 0\.0025 \(its P0 / 1e4"):
+        tune(spec, data, "Q:m_load")

@@ -306,6 +306,8 @@ def _tune_fleet(args) -> int:
 
 
 def _print_tuned(out: Path, res) -> None:
+    from fmukf.tuning import BOUNDARY_LOG_LIKELIHOOD
+
     lo, hi = res.nis_bounds
     print(f"wrote {out}")
     print(f"log-likelihood {res.log_likelihood_before:.6g} -> {res.log_likelihood_after:.6g} "
@@ -314,7 +316,10 @@ def _print_tuned(out: Path, res) -> None:
           f"(95 % bounds {lo:.4g} to {hi:.4g})")
     width = max(len(k) for k in res.after)
     for key in res.after:
-        print(f"  {key:<{width}}  {res.before[key]:.4g} -> {res.after[key]:.4g}")
+        note = (f"  (no drift seen: the best Q > 0 beats Q = 0 by {res.constant[key]:.2g} in "
+                f"log-likelihood, below the boundary test's {BOUNDARY_LOG_LIKELIHOOD:.3g}: a "
+                f"constant parameter)" if key in res.constant else "")
+        print(f"  {key:<{width}}  {res.before[key]:.4g} -> {res.after[key]:.4g}{note}")
 
 
 def _print_metrics(metrics) -> None:
@@ -552,7 +557,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "each tuned entry, log-likelihood before / after, status, error)")
     p.add_argument("--tune", action="append", metavar="ENTRIES",
                    help="what to tune: Q (every state), R (every output), Q:<state>, "
-                        "R:<output>, comma-separated or repeated (default Q,R)")
+                        "Q:<estimated parameter> (its random-walk variance), R:<output>, "
+                        "comma-separated or repeated (default Q,R)")
     fleet = p.add_argument_group("fleet (several datasets on a Dask cluster)")
     fleet.add_argument("--per-unit", action="store_true",
                        help="tune each dataset on its own and write a table, instead of one "

@@ -354,6 +354,10 @@ class FilterSpec:
     def input(self, name: str) -> InputSpec:
         return _by_name(self.inputs, name, "input")
 
+    def estimated_parameter(self, name: str) -> ParameterSpec:
+        """The ``[parameters."name"]`` table of an estimated parameter."""
+        return _by_name(self.estimated, name, "estimated parameter")
+
     def with_states(self, **changes: Mapping[str, Any]) -> FilterSpec:
         """Copy with some state fields changed.
 
@@ -364,6 +368,11 @@ class FilterSpec:
     def with_outputs(self, **changes: Mapping[str, Any]) -> FilterSpec:
         """Copy with some output fields changed: ``spec.with_outputs(s={"R": 1e-4})``."""
         return replace(self, outputs=_changed(self.outputs, changes, "output"))
+
+    def with_estimated(self, **changes: Mapping[str, Any]) -> FilterSpec:
+        """Copy with some estimated parameters' fields changed:
+        ``spec.with_estimated(m_load={"Q": 1e-4})``."""
+        return replace(self, estimated=_changed(self.estimated, changes, "estimated parameter"))
 
     # ---- construction from an FMU -------------------------------------------
     @classmethod

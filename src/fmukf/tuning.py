@@ -18,6 +18,19 @@ changes a hundredfold either way: the log-likelihood ratio stays below
 ``FLAT_LOG_LIKELIHOOD`` (half the 95 % chi-square(1) quantile, the likelihood-ratio
 test's threshold for one parameter), so the data cannot tell its value. That
 raises :class:`~fmukf.errors.DataError` naming the entry.
+
+An estimated parameter's random-walk variance (``Q:m_load``, the ``Q`` of its
+``[parameters."m_load"]`` table, physical units per filter period) is tuned like a
+state's, converted to the filter's coordinate as the spec's ``Q`` is
+(``Q / g'(zeta0)^2``, :mod:`fmukf.models.parameters`); ``Q`` alone means the states
+only. A constant parameter's likelihood is largest at ``Q = 0``, which the log-space
+search cannot reach: after the search each such entry is also run at exactly 0, and
+when the optimum beats it by less than ``BOUNDARY_LOG_LIKELIHOOD`` (the
+likelihood-ratio test of ``Q = 0``, a value on the boundary, whose statistic is
+``0.5 chi2(0) + 0.5 chi2(1)`` under it: Self & Liang, JASA 82, 1987; 95 % threshold
+``chi2(1)``'s 90 % quantile, halved), the data show no drift: ``Q = 0`` (a constant
+parameter) is written and reported in :attr:`TuneResult.constant`, instead of
+refusing a likelihood that is flat there.
 """
 
 from __future__ import annotations
@@ -31,6 +44,7 @@ import numpy as np
 
 from fmukf.errors import DataError, FmukfError, SpecError
 from fmukf.spec import FilterSpec
+from fmukf.toml_document import format_key
 
 FLAT_LOG_LIKELIHOOD = 0.5 * 3.841458820694124
 """log-likelihood change below which a hundredfold change of an entry counts as none"""
@@ -38,11 +52,15 @@ FLAT_FACTOR = 100.0
 """how far (a factor either way) an entry is moved to test whether the data see it"""
 SEARCH_DECADES = 8.0
 """the search keeps each entry within this many decades of its start value, either way"""
+BOUNDARY_LOG_LIKELIHOOD = 0.5 * 2.705543454095404
+"""log-likelihood gain over ``Q = 0`` below which a parameter's random walk is not seen:
+half the 90 % quantile of chi2(1), the 95 % threshold of the boundary test (module)"""
 
 
 @dataclass(frozen=True)
 class TuneEntry:
-    """One tuned diagonal entry: ``kind`` ``"Q"`` (a state) or ``"R"`` (an output)."""
+    """One tuned diagonal entry: ``kind`` ``"Q"`` (a state, or an estimated parameter's
+    random walk) or ``"R"`` (an output)."""
 
     kind: str
     name: str
@@ -73,12 +91,17 @@ class TuneResult:
     """the optimizer's values, before rounding to four digits"""
     objective: float = math.nan
     """the (summed) log-likelihood, gate off, at ``optimum``"""
+    constant: dict[str, float] = field(default_factory=dict)
+    """estimated parameters' ``Q`` entries written as 0 (no drift seen), each with the
+    log-likelihood gain of the search's optimum over ``Q = 0`` (below
+    ``BOUNDARY_LOG_LIKELIHOOD``; 0 where ``Q = 0`` itself did better)"""
 
 
 def parse_tune(text: str | Sequence[str] | None, spec: FilterSpec) -> tuple[TuneEntry, ...]:
     """Entries from ``"Q,R"``, ``"R"``, ``"R:s,Q:prismatic.v"`` (or a list of such items).
 
-    ``Q`` alone means every state, ``R`` every output. Unknown names raise
+    ``Q`` alone means every state, ``R`` every output; ``Q:<parameter>`` names an
+    estimated parameter's random-walk variance. Unknown names raise
     :class:`ValueError` listing the valid ones.
     """
     items: list[str] = []
@@ -96,26 +119,33 @@ def parse_tune(text: str | Sequence[str] | None, spec: FilterSpec) -> tuple[Tune
         what = "state" if kind == "Q" else "output"
         if not name:
             chosen = list(names)
-        elif name in names:
+        elif name in names or (kind == "Q" and name in spec.estimated_names):
             chosen = [name]
         else:
-            estimated = (f" ({name!r} is an estimated parameter: tune does not tune its Q; "
-                         f"edit Q in [parameters.{name}])"
-                         if kind == "Q" and name in spec.estimated_names else "")
+            estimated = (f"; estimated parameters: {', '.join(spec.estimated_names)}"
+                         if kind == "Q" and spec.estimated else "")
             raise ValueError(f"--tune: {item!r}: {name!r} is not a {what} of the spec; valid "
                              f"{what}s: {', '.join(names)}{estimated}")
         for n in chosen:
             if TuneEntry(kind, n) not in entries:
                 entries.append(TuneEntry(kind, n))
-    for kind in ("Q", "R"):
-        if kind in {e.kind for e in entries} and kind in spec.matrices:
+    for kind in ("Q", "R"):   # [matrices.Q] covers the states, not the parameters
+        if any(e.kind == kind and not _is_parameter(spec, e) for e in entries) \
+                and kind in spec.matrices:
             raise ValueError(f"--tune: the spec gives a full {kind} ([matrices.{kind}]); tuning "
                              f"works on diagonal entries only: remove [matrices.{kind}] or do "
                              f"not tune {kind}")
     return tuple(entries)
 
 
+def _is_parameter(spec: FilterSpec, e: TuneEntry) -> bool:
+    """Whether ``e`` is an estimated parameter's random-walk variance."""
+    return e.kind == "Q" and e.name in spec.estimated_names
+
+
 def _value(spec: FilterSpec, e: TuneEntry) -> float:
+    if _is_parameter(spec, e):
+        return spec.estimated_parameter(e.name).Q
     return spec.state(e.name).Q if e.kind == "Q" else spec.output(e.name).R
 
 
@@ -165,6 +195,10 @@ def evaluate(est, prepared: Prepared, entries: Sequence[TuneEntry], theta: np.nd
     for e, v in zip(entries, np.exp(theta)):
         M = Q if e.kind == "Q" else R
         i = (est.state_names if e.kind == "Q" else est.output_names).index(e.name)
+        if e.kind == "Q" and e.name in est.parameter_names:   # physical -> filter coordinate
+            j = est.parameter_names.index(e.name)
+            n = len(est.state_names) - len(est.parameter_names)
+            v = v / est.model.derivative(est.x0[n:])[j] ** 2
         if M.ndim == 1:
             M[i] = v
         else:
@@ -216,6 +250,13 @@ def checked_entries(spec: FilterSpec, tune: str | Sequence[str] | None) -> tuple
     """The entries of ``tune`` (see :func:`parse_tune`), each starting positive."""
     entries = parse_tune(tune, spec)
     for e in entries:
+        if _is_parameter(spec, e) and not _value(spec, e) > 0:
+            p = spec.estimated_parameter(e.name)
+            raise SpecError(f"{spec.source or 'spec'}: [parameters.{format_key((e.name,))}] "
+                            f"Q = {p.Q!r}: tuning {e} searches in log space and starts from a "
+                            f"positive random-walk variance; give a rough guess there, e.g. "
+                            f"Q = {_round(p.P0 * 1e-4):g} (its P0 / 1e4: the prior sd walked "
+                            f"in 1e4 filter periods)")
         if not _value(spec, e) > 0:
             raise SpecError(f"{spec.source or 'spec'}: {e.kind} of {e.name!r} is "
                             f"{_value(spec, e)!r}; tuning starts from a positive value (it "
@@ -277,10 +318,21 @@ def search(spec: FilterSpec, entries: tuple[TuneEntry, ...], evaluator, source: 
             t = theta.copy()
             t[j] = t[j] + sign * h
             moves.append(t)
+    walks = [j for j, e in enumerate(entries) if _is_parameter(spec, e)]
+    for j in walks:   # each parameter's random walk at exactly 0 (module docstring)
+        t = theta.copy()
+        t[j] = -math.inf
+        moves.append(t)
     costs = [_cost(e) for e in evaluator([theta, *moves], False)]
     best = -costs[0]
+    constant = {}
+    for j, c in zip(walks, costs[1 + 2 * len(entries):]):
+        if best - (-c) < BOUNDARY_LOG_LIKELIHOOD:   # 0 where Q = 0 itself is better
+            constant[str(entries[j])] = max(best - (-c), 0.0)
     flat = []
     for j, e in enumerate(entries):
+        if str(e) in constant:
+            continue
         moved = [best - (-c) for c in costs[1 + 2 * j:3 + 2 * j]]
         if max(abs(m) for m in moved) < FLAT_LOG_LIKELIHOOD:
             flat.append((e, max(abs(m) for m in moved)))
@@ -294,14 +346,20 @@ def search(spec: FilterSpec, entries: tuple[TuneEntry, ...], evaluator, source: 
                         f"{'it' if len(flat) == 1 else 'them'} out of --tune) or use data "
                         f"that excite {'it' if len(flat) == 1 else 'them'}")
     values = np.exp(theta)
+    written = [0.0 if str(e) in constant else _round(v) for e, v in zip(entries, values)]
     new = spec
-    q = {e.name: {"Q": float(_round(v))} for e, v in zip(entries, values) if e.kind == "Q"}
-    r = {e.name: {"R": float(_round(v))} for e, v in zip(entries, values) if e.kind == "R"}
+    q = {e.name: {"Q": v} for e, v in zip(entries, written)
+         if e.kind == "Q" and not _is_parameter(spec, e)}
+    p = {e.name: {"Q": v} for e, v in zip(entries, written) if _is_parameter(spec, e)}
+    r = {e.name: {"R": v} for e, v in zip(entries, written) if e.kind == "R"}
     if q:
         new = new.with_states(**q)
+    if p:
+        new = new.with_estimated(**p)
     if r:
         new = new.with_outputs(**r)
-    final_theta = np.log([_value(new, e) for e in entries])
+    with np.errstate(divide="ignore"):   # log 0 = -inf: a constant parameter
+        final_theta = np.log([_value(new, e) for e in entries])
     last = evaluator([final_theta], True)[0]
     from scipy.stats import chi2
 
@@ -315,7 +373,8 @@ def search(spec: FilterSpec, entries: tuple[TuneEntry, ...], evaluator, source: 
         log_likelihood_before=first.log_likelihood, log_likelihood_after=last.log_likelihood,
         mean_nis_before=_mean_nis(first), mean_nis_after=_mean_nis(last), nis_bounds=bounds95,
         evaluations=evaluator.runs, message=str(opt.message),
-        optimum={str(e): float(v) for e, v in zip(entries, values)}, objective=best)
+        optimum={str(e): float(v) for e, v in zip(entries, values)}, objective=best,
+        constant=constant)
 
 
 def _cost_and_gradient(evaluator, theta: np.ndarray, bounds, eps: float):
