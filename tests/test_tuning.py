@@ -159,7 +159,9 @@ def test_tune_recovers_a_parameters_random_walk(tmp_path):
     assert res.log_likelihood_after > res.log_likelihood_before
 
 
-def test_tune_writes_zero_for_a_constant_parameter(tmp_path):
+def test_tune_writes_zero_for_a_constant_parameter(tmp_path, capsys):
+    from fmukf.cli import main
+    from fmukf.io import write_csv
     from fmukf.tuning import BOUNDARY_LOG_LIKELIHOOD
 
     spec, data = _walk_problem(tmp_path, 0.0)
@@ -167,8 +169,15 @@ def test_tune_writes_zero_for_a_constant_parameter(tmp_path):
     assert res.after == {"Q:m_load": 0.0}
     assert 0.0 <= res.constant["Q:m_load"] < BOUNDARY_LOG_LIKELIHOOD
     assert res.optimum["Q:m_load"] < 1e-3 * RW_Q          # the search went down, not to 0
-    # Q = 0 written into [parameters.m_load], nothing else of the file changed
-    res.spec.save(tmp_path / "tuned.toml")
+    # the command line: Q = 0 written into [parameters.m_load], nothing else of the file
+    # changed, and said why
+    write_csv(tmp_path / "data.csv", data)
+    capsys.readouterr()
+    assert main(["tune", str(tmp_path / "filter.toml"), str(tmp_path / "data.csv"), "-o",
+                 str(tmp_path / "tuned.toml"), "--tune", "Q:m_load"], isolate=False) == 0
+    out = capsys.readouterr().out
+    assert "Q:m_load  0.3 -> 0  (no drift seen: the best Q > 0 beats Q = 0 by " in out, out
+    assert "a constant parameter)" in out
     before = (tmp_path / "filter.toml").read_text().splitlines()
     after = (tmp_path / "tuned.toml").read_text().splitlines()
     changed = [(a, b) for a, b in zip(before, after) if a != b]
