@@ -351,26 +351,41 @@ def test_an_interrupted_run_removes_unrecorded_estimates_and_killed_workers_temp
         [".hidden", "b.csv", "old.csv", temporaries["old.csv"]])
 
 
-def test_a_hanging_fmi_call_stops_its_worker_and_the_dataset_is_recorded_failed(tmp_path):
-    """A worker's FMU call that never returns (hang_derivatives: its 100th get derivatives)
-    is over the spec's call_timeout: the worker's hang watch prints the reason and kills
-    the process, the nanny replaces it, and the dataset ends failed like a crash, while
-    the run ends (a subprocess with a generous bound: without the watch it would hang)."""
+@pytest.fixture(scope="module")
+def hang_case(tmp_path_factory):
+    """hang_derivatives (its 100th get derivatives never returns), a log of 200 samples
+    and an EKF spec without ``call_timeout``."""
     from conftest import build_test_fmu
 
+    d = tmp_path_factory.mktemp("hang")
     fmu = build_test_fmu("hang_derivatives", 2)
     t = np.arange(0.0, 2.0, 0.01)
-    write_csv(tmp_path / "log.csv", {"time": t, "u": 0 * t, "y": np.cos(2 * t)})
-    assert main(["init", str(fmu), "-o", str(tmp_path / "f.toml"), "--integrator", "rk4"],
+    write_csv(d / "log.csv", {"time": t, "u": 0 * t, "y": np.cos(2 * t)})
+    assert main(["init", str(fmu), "-o", str(d / "f.toml"), "--integrator", "rk4"],
                 isolate=False) == 0
+    assert "call_timeout" not in (d / "f.toml").read_text()
+    return d
+
+
+@pytest.mark.parametrize("spec_limit, option", [("call_timeout = 1.5\n", []),
+                                                ("", ["--call-timeout", "1.5"])],
+                         ids=["spec", "command-line"])
+def test_a_hanging_fmi_call_stops_its_worker_and_the_dataset_is_recorded_failed(
+        hang_case, tmp_path, spec_limit, option):
+    """A worker's FMU call that never returns is over the call limit, the spec's ``[fmu]
+    call_timeout`` or, for a spec without one (default 60 s), the command line's
+    ``--call-timeout``: the worker's hang watch prints the reason and kills the process,
+    the nanny replaces it, and the dataset ends failed like a crash, while the run ends
+    (a subprocess with a generous bound: without the watch it would hang)."""
     spec = tmp_path / "f.toml"
-    spec.write_text(spec.read_text().replace("[fmu]\n", "[fmu]\ncall_timeout = 1.5\n"))
+    spec.write_text((hang_case / "f.toml").read_text().replace("[fmu]\n",
+                                                               f"[fmu]\n{spec_limit}"))
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     proc = subprocess.run([sys.executable, "-m", "fmukf", "run", str(spec),
-                           str(tmp_path / "log.csv"), "-o", str(tmp_path / "out"),
-                           "--workers", "1", "--retries", "0"],
-                          capture_output=True, text=True, timeout=120,
+                           str(hang_case / "log.csv"), "-o", str(tmp_path / "out"),
+                           "--workers", "1", "--retries", "0", *option],
+                          capture_output=True, text=True, timeout=50,
                           env={**os.environ, "TMPDIR": str(tmp)})
     assert proc.returncode == FAILED_STATUS_BASE + 1, proc.stderr
     (row,) = read_summary(tmp_path / "out")
@@ -381,3 +396,17 @@ def test_a_hanging_fmi_call_stops_its_worker_and_the_dataset_is_recorded_failed(
                      r"1\.5 s \(at t = [0-9.e-]+\)", proc.stderr), proc.stderr
     assert not any((tmp_path / "out" / "estimates").iterdir())
     assert not list(tmp.glob("fmukf-*/fmu_*"))   # no extracted FMU left behind
+
+
+def test_a_hanging_fmi_call_fails_its_row_of_a_per_unit_tuning(hang_case, tmp_path):
+    """``call_timeout`` reaches the workers of a fleet tuning too: the per-unit row of the
+    hanging dataset fails within a generous bound instead of the default 60 s."""
+    from fmukf.fleet.tune import tune_per_unit
+
+    start = time.monotonic()
+    table = tune_per_unit(hang_case / "f.toml", [hang_case / "log.csv"], "R", workers=1,
+                          retries=0, call_timeout=1.5)
+    assert time.monotonic() - start < 40
+    (row,) = table.rows
+    assert row["status"] == "failed"
+    assert "died" in row["error"]

@@ -284,7 +284,7 @@ def _tune_fleet(args) -> int:
                                f"of the tuned values per dataset; give a .csv file name")
     out = _output_file(args.output, [args.spec, *(d.path for d in expand_inputs(args.data))])
     options = {"workers": args.workers, "scheduler": args.scheduler,
-               "progress": _progress_wanted()}
+               "progress": _progress_wanted(), "call_timeout": getattr(args, "call_timeout", None)}
     try:
         if args.per_unit:
             table = tune_per_unit(args.spec, args.data, args.tune, **options)
@@ -411,8 +411,8 @@ def build_parser() -> argparse.ArgumentParser:
                             help="stop the worker process when one FMI call has not "
                                  "returned within S seconds (an FMU stuck in an endless "
                                  "loop), with a message naming the call; 0: no limit "
-                                 "(default 60, or the spec's [fmu] call_timeout; a fleet's "
-                                 "Dask workers take the spec's)")
+                                 "(default 60, or the spec's [fmu] call_timeout; it holds "
+                                 "in a fleet's Dask workers too)")
     parser = _Parser(prog="fmukf", parents=[common],
                      description="Kalman-type state estimation (EKF, SR-EKF, UKF, SR-UKF) "
                                  "for plant models packaged as FMUs.",

@@ -33,7 +33,8 @@ from fmukf.fleet import summary as fleet_summary
 from fmukf.fleet.cluster import DEFAULT_RETRIES, dashboard_link, fleet_client
 from fmukf.fleet.datasets import Dataset, expand_inputs
 from fmukf.fleet.progress import DatasetProgress
-from fmukf.fleet.task import FmuShipment, Job, Outcome, content_key, estimate, fmu_bytes, one_line
+from fmukf.fleet.task import FmuShipment, Job, Outcome, call_limit, content_key, estimate, \
+    fmu_bytes, one_line
 
 __all__ = ["run_fleet", "FleetResult", "fleet_status", "FAILED_STATUS_BASE", "ESTIMATES_FOLDER"]
 
@@ -98,7 +99,7 @@ def _killed(dataset: Dataset, exc: BaseException, retries: int | None) -> Outcom
     if isinstance(exc, KilledWorker):
         tries = "" if retries is None else f" {retries + 1} times"
         message = (f"the Dask worker estimating it died{tries} (a native crash of the FMU, an "
-                   f"FMI call over the spec's call_timeout, a kill, or too little memory; "
+                   f"FMI call over the call timeout, a kill, or too little memory; "
                    f"the workers' stderr says which); the dataset was given up")
     else:
         message = one_line(exc)
@@ -110,18 +111,22 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
               retries: int = DEFAULT_RETRIES, resume: bool = False,
               settle_time: float | None = None, allow_gaps: bool = False,
               smooth: bool = False, progress: bool = False,
+              call_timeout: float | None = None,
               echo: Callable[[str], None] = print) -> FleetResult:
     """Estimate every dataset of ``data`` with the spec's filter, in parallel on Dask.
 
     ``client``: an open ``distributed.Client`` to use (else one on ``scheduler`` or on a
-    local cluster of ``workers`` processes, closed at the end). Returns the summary
-    rows; failures of single datasets are in them, not raised.
+    local cluster of ``workers`` processes, closed at the end). ``call_timeout``: seconds
+    one FMI call may run before its worker is stopped (0: no limit; default: the spec's
+    ``[fmu] call_timeout``, else 60; :func:`fmukf.fleet.task.call_limit`). Returns the
+    summary rows; failures of single datasets are in them, not raised.
     """
     from fmukf.io import check_output_not_input
     from fmukf.spec import FilterSpec
 
     spec_path = Path(spec_path)
     spec = FilterSpec.load(spec_path)
+    limit = call_limit(call_timeout, spec)
     datasets = expand_inputs(data)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -155,7 +160,8 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
         for d in todo:
             yield d, Job(d.name, d.source, d.payload(), d.path.name, spec_text,
                          str(spec_path), spec_key, fmu_name, settle_time, allow_gaps, smooth,
-                         output=str(destination / d.output_name), marker=str(marker))
+                         output=str(destination / d.output_name), marker=str(marker),
+                         call_timeout=limit)
 
     def summary_rows() -> list[dict]:
         ordered = [rows[d.name] for d in datasets if d.name in rows]

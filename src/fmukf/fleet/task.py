@@ -33,8 +33,9 @@ import numpy as np
 from distributed import WorkerPlugin
 
 from fmukf.errors import FmukfError
+from fmukf.isolation.breadcrumb import DEFAULT_CALL_TIMEOUT
 
-__all__ = ["Job", "Outcome", "FmuShipment", "estimate", "fmu_bytes", "content_key"]
+__all__ = ["Job", "Outcome", "FmuShipment", "estimate", "fmu_bytes", "content_key", "call_limit"]
 
 CACHE_SIZE = 2
 """Estimators (specs) each worker thread keeps alive; the oldest is dropped beyond that."""
@@ -82,6 +83,9 @@ class Job:
     marker: str | None = None
     """A file the client made for this run next to :attr:`output`'s folder: a worker that
     sees it writes :attr:`output` itself."""
+    call_timeout: float = DEFAULT_CALL_TIMEOUT
+    """Seconds one FMI call may run before the worker's hang watch stops the worker (0:
+    no limit): :func:`call_limit` of the run."""
 
 
 @dataclass
@@ -113,6 +117,22 @@ def one_line(exc: BaseException) -> str:
 
 
 _local = threading.local()
+
+HANG_HINT = ("allow longer calls with --call-timeout S (Python: call_timeout=S) or [fmu] "
+             "call_timeout = S in the spec (0: no limit)")
+
+
+def call_limit(call_timeout: float | None, spec) -> float:
+    """The seconds one FMI call of a fleet's worker may run, with the precedence of a
+    single run: ``call_timeout`` (the command line's ``--call-timeout``) when given, else
+    the spec's ``[fmu] call_timeout``, else
+    :data:`~fmukf.isolation.breadcrumb.DEFAULT_CALL_TIMEOUT`; a ``ValueError`` for a
+    negative or non-finite value."""
+    from fmukf.isolation.process import check_call_timeout
+
+    if call_timeout is not None:
+        return check_call_timeout(call_timeout)
+    return DEFAULT_CALL_TIMEOUT if spec.call_timeout is None else float(spec.call_timeout)
 
 
 def _fmu_path(key: str, name: str) -> Path:
@@ -186,8 +206,7 @@ def _hang_watch_loop(crumb) -> None:
         time.sleep(dog.interval() or 1.0)
         hung = dog.check()
         if hung is not None:
-            error = timeout_error(hung, dog.limit, "allow longer calls with [fmu] call_timeout "
-                                                   "= S in the spec (0: no limit)")
+            error = timeout_error(hung, dog.limit, HANG_HINT)
             remove_process_folder(os.getpid())   # the extracted FMUs, as the message says
             print(f"fmukf fleet worker {os.getpid()}: error: {error}", file=sys.stderr,
                   flush=True)
@@ -196,12 +215,13 @@ def _hang_watch_loop(crumb) -> None:
 
 def _estimator(job: Job):
     from fmukf.estimator import Estimator
-    from fmukf.isolation.breadcrumb import DEFAULT_CALL_TIMEOUT
     from fmukf.isolation.process import mark_supervised
     from fmukf.spec import FilterSpec
 
+    _watch_for_hangs(job.call_timeout)   # this task's limit (runs may differ on one worker)
     cache: dict = _local.__dict__.setdefault("estimators", {})
-    est = cache.get(job.spec_key)
+    key = (job.spec_key, job.call_timeout)
+    est = cache.get(key)
     if est is None:
         mark_supervised()  # this worker is the isolation: its nanny restarts it on a crash
         while len(cache) >= CACHE_SIZE:
@@ -210,14 +230,12 @@ def _estimator(job: Job):
             if close is not None:
                 close()
         spec = FilterSpec.from_toml(job.spec_text, source=job.spec_source)
-        _watch_for_hangs(DEFAULT_CALL_TIMEOUT if spec.call_timeout is None
-                         else spec.call_timeout)
         fmu = _fmu_path(job.spec_key, job.fmu_name)
         if not fmu.is_file():
             raise FileNotFoundError(f"the FMU {job.fmu_name} did not reach this worker (its "
                                     f"plugin {FmuShipment.__name__} was not set up)")
-        spec = replace(spec, fmu=str(fmu))
-        est = cache[job.spec_key] = Estimator.from_spec(spec)
+        spec = replace(spec, fmu=str(fmu), call_timeout=job.call_timeout)  # as loading sets it
+        est = cache[key] = Estimator.from_spec(spec)
     return est
 
 

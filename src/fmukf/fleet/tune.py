@@ -35,7 +35,8 @@ import numpy as np
 from fmukf.fleet.cluster import DEFAULT_RETRIES, fleet_client
 from fmukf.fleet.datasets import expand_inputs
 from fmukf.fleet.progress import DatasetProgress, RunProgress
-from fmukf.fleet.task import FmuShipment, Job, _estimator, _read, content_key, fmu_bytes, one_line
+from fmukf.fleet.task import FmuShipment, Job, _estimator, _read, call_limit, content_key, \
+    fmu_bytes, one_line
 from fmukf.tuning import Evaluation, TuneEntry, TuneResult, checked_entries, evaluate, prepare, \
     search
 
@@ -143,14 +144,16 @@ class _Fleet:
     shipment: FmuShipment
 
 
-def _fleet(spec_path: Path, spec, data: Sequence[str | Path]) -> _Fleet:
+def _fleet(spec_path: Path, spec, data: Sequence[str | Path],
+           call_timeout: float | None) -> _Fleet:
     datasets = expand_inputs(data)
     fmu = fmu_bytes(spec.fmu_path)
     spec_text = spec_path.read_text(encoding="utf-8")
     spec_key = content_key(spec_text, fmu)
     fmu_name = spec.fmu_path.name if spec.fmu_path.is_file() else f"{spec.fmu_path.name}.fmu"
+    limit = call_limit(call_timeout, spec)
     jobs = [Job(d.name, d.source, d.payload(), d.path.name, spec_text, str(spec_path),
-                spec_key, fmu_name) for d in datasets]
+                spec_key, fmu_name, call_timeout=limit) for d in datasets]
     return _Fleet(jobs, FmuShipment(spec_key, fmu_name, fmu))
 
 
@@ -174,17 +177,18 @@ def _on_cluster(fleet: _Fleet, work: Callable, *, client, workers, scheduler, re
 def tune_fleet(spec_path: str | Path, data: Sequence[str | Path],
                tune: str | Sequence[str] | None = None, *, workers: int | None = None,
                scheduler: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
-               max_evaluations: int = 400, progress: bool = False) -> TuneResult:
+               max_evaluations: int = 400, progress: bool = False,
+               call_timeout: float | None = None) -> TuneResult:
     """One ``Q`` / ``R`` for every dataset of ``data``: the maximum of the summed
     log-likelihood (module docstring). ``client``: an open ``distributed.Client`` (else
     one on ``scheduler`` or a local cluster of ``workers`` processes); ``progress``: a
-    bar of the filter runs."""
+    bar of the filter runs; ``call_timeout``: as for :func:`fmukf.fleet.run_fleet`."""
     from fmukf.spec import FilterSpec
 
     spec_path = Path(spec_path)
     spec = FilterSpec.load(spec_path)
     entries = checked_entries(spec, tune)
-    fleet = _fleet(spec_path, spec, data)
+    fleet = _fleet(spec_path, spec, data, call_timeout)
     where = f"the {len(fleet.jobs)} datasets"
 
     def work(c):
@@ -230,15 +234,17 @@ class PerUnitResult:
 def tune_per_unit(spec_path: str | Path, data: Sequence[str | Path],
                   tune: str | Sequence[str] | None = None, *, workers: int | None = None,
                   scheduler: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
-                  max_evaluations: int = 400, progress: bool = False) -> PerUnitResult:
+                  max_evaluations: int = 400, progress: bool = False,
+                  call_timeout: float | None = None) -> PerUnitResult:
     """Each dataset of ``data`` tuned on its own, in parallel (module docstring);
-    ``progress``: a bar of the datasets."""
+    ``progress``: a bar of the datasets; ``call_timeout``: as for
+    :func:`fmukf.fleet.run_fleet`."""
     from fmukf.spec import FilterSpec
 
     spec_path = Path(spec_path)
     spec = FilterSpec.load(spec_path)
     entries = checked_entries(spec, tune)
-    fleet = _fleet(spec_path, spec, data)
+    fleet = _fleet(spec_path, spec, data, call_timeout)
     names = [str(e) for e in entries]
 
     def work(c):
