@@ -253,7 +253,8 @@ def test_a_crashing_fmu_is_retried_then_recorded_failed(tmp_path, capsys):
     assert status == FAILED_STATUS_BASE + 1
     (row,) = read_summary(tmp_path / "out")
     assert row["status"] == "failed"
-    assert "worker estimating it died 2 times" in row["error"]
+    assert re.search(r"worker estimating it died 2 times \(worker process \d+ was killed by "
+                     r"signal 11 \(SIGSEGV\)\)", row["error"]), row["error"]
     assert "log: " in capsys.readouterr().err
     assert not any((tmp_path / "out" / "estimates").iterdir())
 
@@ -388,12 +389,15 @@ def test_a_hanging_fmi_call_stops_its_worker_and_the_dataset_is_recorded_failed(
                           capture_output=True, text=True, timeout=50,
                           env={**os.environ, "TMPDIR": str(tmp)})
     assert proc.returncode == FAILED_STATUS_BASE + 1, proc.stderr
+    reason = (r"HangDerivatives-fmi2-\w+\.fmu: fmi2GetDerivatives(?: \(compiled filter "
+              r"core\))? did not return within 1\.5 s \(at t = [0-9.e-]+\)")
+    assert re.search(rf"fmukf fleet worker \d+: error: {reason}", proc.stderr), proc.stderr
     (row,) = read_summary(tmp_path / "out")
     assert row["status"] == "failed"
-    assert "worker estimating it died 1 times" in row["error"]
-    assert re.search(r"fmukf fleet worker \d+: error: HangDerivatives-fmi2-\w+\.fmu: "
-                     r"fmi2GetDerivatives(?: \(compiled filter core\))? did not return within "
-                     r"1\.5 s \(at t = [0-9.e-]+\)", proc.stderr), proc.stderr
+    assert re.fullmatch(rf"{re.escape(str(hang_case / 'log.csv'))}: the Dask worker estimating "
+                        rf"it died 1 times \(stopped by its hang watch: {reason}; .*allow longer "
+                        rf"calls with --call-timeout S .*\); the dataset was given up",
+                        row["error"]), row["error"]
     assert not any((tmp_path / "out" / "estimates").iterdir())
     assert not list(tmp.glob("fmukf-*/fmu_*"))   # no extracted FMU left behind
 
@@ -409,4 +413,6 @@ def test_a_hanging_fmi_call_fails_its_row_of_a_per_unit_tuning(hang_case, tmp_pa
     assert time.monotonic() - start < 40
     (row,) = table.rows
     assert row["status"] == "failed"
-    assert "died" in row["error"]
+    assert re.search(r"died repeatedly \(stopped by its hang watch: HangDerivatives-fmi2-\w+"
+                     r"\.fmu: fmi2GetDerivatives.* did not return within 1\.5 s", row["error"]), \
+        row["error"]

@@ -10,8 +10,10 @@ whose result it did not record, and leftover temporary files of killed workers, 
 the cluster is down. The client rewrites ``OUT_DIR/summary.csv`` / ``summary.parquet``
 (:mod:`fmukf.fleet.summary`) at most every :data:`SUMMARY_INTERVAL` seconds and at
 the end, so an interrupted run keeps what it finished. A task whose worker died
-``retries + 1`` times (a native crash of the FMU, a kill, memory) is recorded as
-failed with that message; other failures are the dataset's own one-line error.
+``retries + 1`` times (a native crash of the FMU, a hang, a kill, memory) is recorded
+as failed with what ended it where that is known (the hang watch's reason, or the
+signal or exit status the worker's nanny logged: :mod:`fmukf.fleet.deaths`); other
+failures are the dataset's own one-line error.
 With ``resume``, datasets whose estimates file exists and whose summary row is
 ``ok`` with the same run key are skipped.
 """
@@ -32,6 +34,7 @@ from fmukf.errors import DataError
 from fmukf.fleet import summary as fleet_summary
 from fmukf.fleet.cluster import DEFAULT_RETRIES, dashboard_link, fleet_client
 from fmukf.fleet.datasets import Dataset, expand_inputs
+from fmukf.fleet.deaths import GENERIC_DEATH, death_cause
 from fmukf.fleet.progress import DatasetProgress
 from fmukf.fleet.task import FmuShipment, Job, Outcome, call_limit, content_key, estimate, \
     fmu_bytes, one_line
@@ -93,14 +96,15 @@ def _row(dataset: Dataset, outcome: Outcome, estimates: Path | None, run_key: st
     return row
 
 
-def _killed(dataset: Dataset, exc: BaseException, retries: int | None) -> Outcome:
+def _killed(dataset: Dataset, exc: BaseException, retries: int | None, client,
+            run: str) -> Outcome:
     from distributed import KilledWorker
 
     if isinstance(exc, KilledWorker):
         tries = "" if retries is None else f" {retries + 1} times"
-        message = (f"the Dask worker estimating it died{tries} (a native crash of the FMU, an "
-                   f"FMI call over the call timeout, a kill, or too little memory; "
-                   f"the workers' stderr says which); the dataset was given up")
+        cause = death_cause(client, exc, run, dataset.name) or \
+            f"{GENERIC_DEATH}; the workers' stderr says which"
+        message = f"the Dask worker estimating it died{tries} ({cause}); the dataset was given up"
     else:
         message = one_line(exc)
     return Outcome(dataset.name, "failed", f"{dataset.source}: {message}")
@@ -152,7 +156,8 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
     todo = [d for d in datasets if d.name not in kept]
     estimates_dir.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict] = dict(kept)
-    marker = out.resolve() / f"{MARKER_PREFIX}{uuid.uuid4().hex}"
+    run = uuid.uuid4().hex
+    marker = out.resolve() / f"{MARKER_PREFIX}{run}"
     in_flight: dict[str, Dataset] = {}
     destination = estimates_dir.resolve()
 
@@ -161,7 +166,7 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
             yield d, Job(d.name, d.source, d.payload(), d.path.name, spec_text,
                          str(spec_path), spec_key, fmu_name, settle_time, allow_gaps, smooth,
                          output=str(destination / d.output_name), marker=str(marker),
-                         call_timeout=limit)
+                         call_timeout=limit, run=run)
 
     def summary_rows() -> list[dict]:
         ordered = [rows[d.name] for d in datasets if d.name in rows]
@@ -183,7 +188,7 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
                     FmuShipment(spec_key, fmu_name, fmu), run_key, summary_rows, out,
                     retries=retries if scheduler is None else None, progress=progress,
                     echo=echo, skipped=len(kept), where=scheduler or "a local cluster",
-                    in_flight=in_flight)
+                    in_flight=in_flight, run=run)
     finally:
         fleet_summary.write_summary(out, summary_rows())
     return FleetResult(summary_rows(), ran=len(todo), skipped=len(kept), failed=failed,
@@ -193,10 +198,11 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
 def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
                   shipment: FmuShipment, run_key: str, summary_rows, out: Path, *,
                   retries: int | None, progress: bool, echo, skipped: int,
-                  where: str, in_flight: dict) -> tuple[int, bool]:
+                  where: str, in_flight: dict, run: str) -> tuple[int, bool]:
     """Submit the ``jobs`` a window at a time, record (and where the worker did not, write)
     each result as it arrives; return ``(failed, interrupted)``. ``in_flight`` holds the
-    datasets submitted and not recorded, by task key."""
+    datasets submitted and not recorded, by task key; ``run``: the run's id (its hang
+    reports' topic)."""
     from distributed import as_completed
 
     from fmukf.io import write_csv
@@ -236,7 +242,7 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
             try:
                 outcome = future.result()
             except Exception as exc:  # noqa: BLE001 - the worker died, or the task broke
-                outcome = _killed(dataset, exc, retries)
+                outcome = _killed(dataset, exc, retries, client, run)
             future.release()
             with _sigint_deferred():   # a finished dataset: its file and its row, or neither
                 path = None

@@ -11,7 +11,9 @@ machine, or a shared disk) writes the dataset's estimates file itself, atomicall
 with :func:`os.replace`), and returns only the summary figures; elsewhere the table goes
 back to the client, which writes it. A dataset's
 failure (bad data, FMU error, covariance breakdown, a failed write) becomes a failed
-:class:`Outcome` with a one-line message; the worker goes on with the next task.
+:class:`Outcome` with a one-line message; the worker goes on with the next task. An
+FMI call over the run's call limit (:func:`call_limit`) is stopped by the worker's
+hang watch (:func:`fmukf.fleet.deaths.watch`), which kills the process.
 """
 
 from __future__ import annotations
@@ -86,6 +88,9 @@ class Job:
     call_timeout: float = DEFAULT_CALL_TIMEOUT
     """Seconds one FMI call may run before the worker's hang watch stops the worker (0:
     no limit): :func:`call_limit` of the run."""
+    run: str = ""
+    """The run's random id: its hang watches' reports are scheduler events under it
+    (:mod:`fmukf.fleet.deaths`)."""
 
 
 @dataclass
@@ -117,10 +122,6 @@ def one_line(exc: BaseException) -> str:
 
 
 _local = threading.local()
-
-HANG_HINT = ("allow longer calls with --call-timeout S (Python: call_timeout=S) or [fmu] "
-             "call_timeout = S in the spec (0: no limit)")
-
 
 def call_limit(call_timeout: float | None, spec) -> float:
     """The seconds one FMI call of a fleet's worker may run, with the precedence of a
@@ -167,58 +168,14 @@ class FmuShipment(WorkerPlugin):
         _store_fmu(self.key, self.name, self.data)
 
 
-_hang_watch = threading.Lock()
-_hang_watch_started = False
-
-
-def _watch_for_hangs(limit: float) -> None:
-    """Stop this worker process once one FMI call has run longer than ``limit`` seconds
-    (0: never). A worker runs FMU code in its own threads, where nothing can stop a call
-    that does not return; so a thread of the worker polls the process's breadcrumb
-    (:class:`~fmukf.isolation.watchdog.Watchdog`), removes the process's extracted FMUs,
-    prints the one-line reason on the worker's stderr and kills the process: its nanny starts a new one, and the fleet
-    retries the dataset, then records it failed, as after a crash. The watch is exact
-    with one thread per worker (the local cluster's); with several, another thread's
-    FMU work can hide a hung call until that work ends."""
-    global _hang_watch_started
-    from fmukf.isolation import breadcrumb
-
-    crumb = breadcrumb.current()
-    crumb.set_limit(limit)
-    with _hang_watch:
-        if _hang_watch_started:
-            return
-        _hang_watch_started = True
-    threading.Thread(target=_hang_watch_loop, args=(crumb,), name="fmukf-hang-watch",
-                     daemon=True).start()
-
-
-def _hang_watch_loop(crumb) -> None:
-    import signal
-    import sys
-
-    from fmukf.isolation.process import timeout_error
-    from fmukf.isolation.tempdirs import remove_process_folder
-    from fmukf.isolation.watchdog import Watchdog
-
-    dog = Watchdog(crumb)
-    while True:
-        time.sleep(dog.interval() or 1.0)
-        hung = dog.check()
-        if hung is not None:
-            error = timeout_error(hung, dog.limit, HANG_HINT)
-            remove_process_folder(os.getpid())   # the extracted FMUs, as the message says
-            print(f"fmukf fleet worker {os.getpid()}: error: {error}", file=sys.stderr,
-                  flush=True)
-            os.kill(os.getpid(), signal.SIGKILL)
-
-
 def _estimator(job: Job):
     from fmukf.estimator import Estimator
     from fmukf.isolation.process import mark_supervised
     from fmukf.spec import FilterSpec
 
-    _watch_for_hangs(job.call_timeout)   # this task's limit (runs may differ on one worker)
+    from fmukf.fleet.deaths import watch
+
+    watch(job)   # this task's call limit, on this thread (runs may differ on one worker)
     cache: dict = _local.__dict__.setdefault("estimators", {})
     key = (job.spec_key, job.call_timeout)
     est = cache.get(key)

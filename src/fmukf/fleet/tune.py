@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import threading
+import uuid
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -34,6 +35,7 @@ import numpy as np
 
 from fmukf.fleet.cluster import DEFAULT_RETRIES, fleet_client
 from fmukf.fleet.datasets import expand_inputs
+from fmukf.fleet.deaths import GENERIC_DEATH, death_cause
 from fmukf.fleet.progress import DatasetProgress, RunProgress
 from fmukf.fleet.task import FmuShipment, Job, _estimator, _read, call_limit, content_key, \
     fmu_bytes, one_line
@@ -107,8 +109,10 @@ class DaskEvaluator:
                                       pure=False) for job in self.remote]
         index = {f.key: i for i, f in enumerate(futures)}
         per_dataset: list = [None] * len(futures)
+        job = None
         try:
             for future in as_completed(futures):
+                job = self.jobs[index[future.key]]
                 per_dataset[index[future.key]] = future.result()
                 if self.progress is not None:
                     self.progress.update(len(thetas))
@@ -116,7 +120,7 @@ class DaskEvaluator:
             from fmukf.errors import DataError
 
             self.client.cancel(futures)
-            raise DataError(_failure(exc)) from None
+            raise DataError(_failure(exc, self.client, job)) from None
         self.runs += len(thetas) * len(self.jobs)
         out = []
         for i in range(len(thetas)):
@@ -129,12 +133,14 @@ class DaskEvaluator:
         return out
 
 
-def _failure(exc: BaseException) -> str:
+def _failure(exc: BaseException, client=None, job: Job | None = None) -> str:
     from distributed import KilledWorker
 
     if isinstance(exc, KilledWorker):
-        return ("a Dask worker running a filter for the tuning died repeatedly (a native "
-                "crash of the FMU, a kill, or too little memory)")
+        cause = None if client is None or job is None else \
+            death_cause(client, exc, job.run, job.name)
+        return (f"a Dask worker running a filter for the tuning died repeatedly ("
+                f"{cause or GENERIC_DEATH})")
     return one_line(exc)
 
 
@@ -151,9 +157,9 @@ def _fleet(spec_path: Path, spec, data: Sequence[str | Path],
     spec_text = spec_path.read_text(encoding="utf-8")
     spec_key = content_key(spec_text, fmu)
     fmu_name = spec.fmu_path.name if spec.fmu_path.is_file() else f"{spec.fmu_path.name}.fmu"
-    limit = call_limit(call_timeout, spec)
+    limit, run = call_limit(call_timeout, spec), uuid.uuid4().hex
     jobs = [Job(d.name, d.source, d.payload(), d.path.name, spec_text, str(spec_path),
-                spec_key, fmu_name, call_timeout=limit) for d in datasets]
+                spec_key, fmu_name, call_timeout=limit, run=run) for d in datasets]
     return _Fleet(jobs, FmuShipment(spec_key, fmu_name, fmu))
 
 
@@ -263,7 +269,7 @@ def tune_per_unit(spec_path: str | Path, data: Sequence[str | Path],
                 except Exception as exc:  # noqa: BLE001 - the worker died: this row failed
                     job = fleet.jobs[i]
                     rows[i] = {"dataset": job.name, "status": "failed",
-                               "error": f"{job.source}: {_failure(exc)}"}
+                               "error": f"{job.source}: {_failure(exc, c, job)}"}
                 bar.update(rows[i]["status"], sum(r is None for r in rows))
         finally:
             bar.close()

@@ -23,12 +23,16 @@ offset 8, int32 number of table entries at 16, float64 call limit in seconds at
 24 (0: none), then :data:`SLOTS` slots of :data:`SLOT_BYTES` bytes from offset 64,
 each ``b"<fmu>\\0<function>"``. Code 0 is "no FMI call yet".
 
-In a process that nobody supervises the buffer is private (nobody reads it).
+In a process that nobody supervises the buffer is private (nobody reads it). A
+process whose threads each run their own FMUs under one watchdog (a fleet's Dask
+worker with several threads) gives each thread a breadcrumb of its own
+(:func:`use_in_thread`), so that one thread's progress cannot hide another's hung call.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 
 SIZE = 1 << 20  # 8191 (FMU, function) names: a long session loading many FMUs keeps its names
@@ -131,16 +135,26 @@ class Breadcrumb:
 
 
 _current = Breadcrumb()
+_thread = threading.local()
 
 
 def current() -> Breadcrumb:
-    """The breadcrumb FMU instances of this process write to."""
-    return _current
+    """The breadcrumb FMU instances created in this thread write to: the thread's own
+    (:func:`use_in_thread`), else the process's."""
+    crumb = getattr(_thread, "crumb", None)
+    return _current if crumb is None else crumb
+
+
+def use_in_thread(crumb: Breadcrumb | None) -> None:
+    """Make ``crumb`` this thread's breadcrumb (None: the process's again). Call it
+    before the thread loads its first FMU: instances keep the breadcrumb they were
+    created with."""
+    _thread.crumb = crumb
 
 
 def leave() -> None:
-    """:meth:`Breadcrumb.leave` on this process's breadcrumb."""
-    _current.leave()
+    """:meth:`Breadcrumb.leave` on this thread's breadcrumb (:func:`current`)."""
+    current().leave()
 
 
 def install(buffer) -> Breadcrumb:

@@ -1,0 +1,194 @@
+"""Why a fleet's Dask worker died, for the row of the dataset it was running.
+
+Worker side, :func:`watch`: a Dask worker runs FMU code in its own threads, where
+nothing can stop a call that does not return. So each task thread gets a breadcrumb
+of its own (:func:`fmukf.isolation.breadcrumb.use_in_thread`) with its task's call
+limit, and one hang-watch thread per worker process polls them all
+(:class:`~fmukf.isolation.watchdog.Watchdog`). Once one FMI call has run longer than
+its limit, the watch removes the process's extracted FMUs, prints the one-line reason
+on the worker's stderr, logs it on the scheduler as an event (topic
+:func:`hang_topic` of the run; it waits at most :data:`REPORT_TIMEOUT` seconds for the
+scheduler to store it) and kills the process: the nanny starts a new one, and the
+fleet retries the dataset, then records it failed, as after a crash. Each thread's
+call is timed on its own, so the watch is exact for any number of threads per
+worker; the kill ends the datasets of the other threads too (they are retried like
+the hung one, and a row they fail names the dataset that hung).
+
+Client side, :func:`death_cause`: the hang event of the run for the dataset, else the
+line in which the dead worker's nanny logged how the process ended ("Worker process
+4787 was killed by signal 11"), asked from the nanny (best effort: a nanny that is
+gone, with its machine, tells nothing).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+__all__ = ["watch", "hang_topic", "death_cause", "HANG_HINT", "GENERIC_DEATH", "REPORT_TIMEOUT"]
+
+HANG_HINT = ("allow longer calls with --call-timeout S (Python: call_timeout=S) or [fmu] "
+             "call_timeout = S in the spec (0: no limit)")
+GENERIC_DEATH = ("a native crash of the FMU, an FMI call over the call timeout, a kill, or "
+                 "too little memory")
+"""The causes a death can have, for a row whose worker's death is not known better."""
+REPORT_TIMEOUT = 5.0
+"""Seconds the hang watch waits for the scheduler to store its event, and the client
+for a nanny's log."""
+HANG_TOPIC = "fmukf-hang-"
+
+
+def hang_topic(run: str) -> str:
+    """The scheduler-event topic of the hang watches' reports for the run ``run``."""
+    return f"{HANG_TOPIC}{run}"
+
+
+@dataclass
+class _Thread:
+    """A task thread of this worker: its breadcrumb, the watchdog polling it, its task."""
+
+    crumb: Any
+    dog: Any
+    job: Any = None
+
+
+_lock = threading.Lock()
+_threads: list[_Thread] = []
+_local = threading.local()
+_worker: list = []   # the Dask worker of this process, once a task has seen it
+
+
+def watch(job) -> None:
+    """Time this thread's FMI calls against ``job.call_timeout`` (0: no limit) from now
+    on, reporting a hang as the ``job``'s (module docstring); start the process's
+    hang-watch thread with the first call."""
+    from fmukf.isolation import breadcrumb
+    from fmukf.isolation.watchdog import Watchdog
+
+    mine = getattr(_local, "thread", None)
+    if mine is None:
+        crumb = breadcrumb.Breadcrumb()
+        breadcrumb.use_in_thread(crumb)
+        mine = _local.thread = _Thread(crumb, Watchdog(crumb))
+        with _lock:
+            first = not _threads
+            _threads.append(mine)
+            if not _worker:
+                _worker.append(_dask_worker())
+        if first:
+            threading.Thread(target=_watch_loop, name="fmukf-hang-watch", daemon=True).start()
+    mine.job = job
+    mine.crumb.set_limit(job.call_timeout)
+
+
+def _dask_worker():
+    try:
+        from distributed import get_worker
+
+        return get_worker()
+    except (ImportError, ValueError):   # not in a Dask task: the stderr line alone
+        return None
+
+
+def _watch_loop() -> None:
+    while True:
+        with _lock:
+            threads = list(_threads)
+        intervals = [i for t in threads if (i := t.dog.interval()) is not None]
+        time.sleep(min(intervals, default=1.0))
+        for t in threads:
+            hung = t.dog.check()
+            if hung is not None:
+                _stop(t, hung, [o.job.name for o in threads
+                                if o is not t and o.job is not None and o.crumb.in_call()])
+
+
+def _stop(hung_thread: _Thread, call, others: list[str]) -> None:
+    """Remove the extracted FMUs, say why on stderr and to the scheduler, kill the process."""
+    import signal
+
+    from fmukf.isolation.process import timeout_error
+    from fmukf.isolation.tempdirs import remove_process_folder
+
+    job = hung_thread.job
+    reason = " ".join(str(timeout_error(call, hung_thread.dog.limit, HANG_HINT)).split())
+    remove_process_folder(os.getpid())   # the extracted FMUs, as the message says
+    print(f"fmukf fleet worker {os.getpid()}: error: {reason}", file=sys.stderr, flush=True)
+    worker = _worker[0] if _worker else None
+    if worker is not None and job is not None and getattr(job, "run", ""):
+        _report(worker, hang_topic(job.run), {"dataset": job.name, "reason": reason,
+                                              "others": others})
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _report(worker, topic: str, msg: dict) -> None:
+    """Log ``msg`` under ``topic`` on the scheduler and wait until it is stored."""
+    import asyncio
+
+    try:
+        call = worker.scheduler.log_event(topic=topic, msg=msg)
+        asyncio.run_coroutine_threadsafe(call, worker.loop.asyncio_loop).result(REPORT_TIMEOUT)
+    except Exception:  # noqa: BLE001 - the stderr line stays; the row names the usual causes
+        pass
+
+
+def death_cause(client, exc: BaseException, run: str, dataset: str) -> str | None:
+    """What ended the Dask worker that ran ``dataset`` of the run ``run`` (``exc``: the
+    ``KilledWorker`` the client got): the hang watch's reason, the nanny's word on the
+    last worker's process (signal or exit status), or None when neither is known."""
+    events = []
+    if run:
+        try:
+            events = [msg for _, msg in client.get_events(hang_topic(run))]
+        except Exception:  # noqa: BLE001 - a scheduler that cannot answer: no reason
+            events = []
+    for msg in reversed(events):
+        if msg.get("dataset") == dataset:
+            return f"stopped by its hang watch: {msg.get('reason')}"
+    for msg in reversed(events):
+        if dataset in msg.get("others", ()):
+            return (f"stopped by the hang watch for dataset {msg.get('dataset')}, on another "
+                    f"thread of the worker: {msg.get('reason')}")
+    return _nanny_word(client, getattr(exc, "last_worker", None))
+
+
+_DEATH = re.compile(r"Worker process (\d+) (was killed by signal (\d+)|exited with status -?\d+"
+                    r"|was killed by unknown signal)")
+
+
+def _nanny_word(client, worker) -> str | None:
+    """The nanny's log line on how ``worker``'s (a scheduler's WorkerState) process ended."""
+    import asyncio
+
+    from distributed.core import rpc
+
+    nanny, pid = getattr(worker, "nanny", None), getattr(worker, "pid", None)
+    if not nanny or not pid:
+        return None
+
+    async def ask():
+        r = rpc(nanny, connection_args=client.security.get_connection_args("client"))
+        try:
+            return await asyncio.wait_for(r.get_logs(), REPORT_TIMEOUT)
+        finally:
+            await r.close_rpc()
+
+    try:
+        logs = client.sync(ask)
+    except Exception:  # noqa: BLE001 - the nanny is gone or does not answer: no word
+        return None
+    for _level, line in reversed(list(logs)):
+        found = _DEATH.search(str(line))
+        if found and int(found.group(1)) == pid:
+            if found.group(3):
+                from fmukf.isolation.process import signal_name
+
+                n = int(found.group(3))
+                return f"worker process {pid} was killed by signal {n} ({signal_name(n)})"
+            return f"worker process {pid} {found.group(2)}"
+    return None
