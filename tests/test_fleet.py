@@ -416,3 +416,59 @@ def test_a_hanging_fmi_call_fails_its_row_of_a_per_unit_tuning(hang_case, tmp_pa
     assert re.search(r"died repeatedly \(stopped by its hang watch: HangDerivatives-fmi2-\w+"
                      r"\.fmu: fmi2GetDerivatives.* did not return within 1\.5 s", row["error"]), \
         row["error"]
+
+
+def test_a_hang_on_one_thread_of_a_worker_is_stopped_while_another_thread_works(
+        fleet, hang_case, tmp_path):
+    """One worker process with two threads: one estimates the crane fleet over and over
+    (FMI calls all the time, each run's last call marked returned) until the other, hung
+    in hang_derivatives, is stopped. Each thread's calls are timed on a breadcrumb of its
+    own, so the crane thread's progress hides nothing (on one breadcrumb per process its
+    writes would, and its next "returned" mark would for good: the run would never end):
+    the watch stops the hung call, and a crane dataset killed with the process names the
+    dataset that hung or the kill."""
+    import logging
+
+    import dask
+    from distributed import Client, LocalCluster
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        cluster = LocalCluster(n_workers=1, threads_per_worker=2, processes=True,
+                               dashboard_address=":0", silence_logs=logging.ERROR)
+    results: dict = {"crane": []}
+    files = sorted((fleet / "data").glob("*.csv"))[:8]
+
+    def crane_runs():
+        while "hang" not in results:
+            out = tmp_path / f"crane{len(results['crane'])}"
+            results["crane"].append(run_fleet(fleet / "ukf.toml", files, out, client=client,
+                                              echo=lambda line: None))
+
+    try:
+        with Client(cluster) as client:
+            crane = threading.Thread(target=crane_runs)
+            crane.start()
+            deadline = time.monotonic() + 60
+            while not list((tmp_path / "crane0").glob("estimates/*.csv")):
+                assert time.monotonic() < deadline, "the crane fleet did not start"
+                time.sleep(0.05)
+            hang = threading.Thread(target=lambda: results.update(hang=run_fleet(
+                hang_case / "f.toml", [hang_case / "log.csv"], tmp_path / "hang",
+                client=client, call_timeout=1.5, echo=lambda line: None)))
+            hang.start()
+            hang.join(40)
+            stopped = not hang.is_alive()
+            results.setdefault("hang", None)   # the crane loop ends either way
+            crane.join(60)
+            assert stopped, "the hung call was not stopped"
+            assert not crane.is_alive()
+    finally:
+        cluster.close()
+    (row,) = results["hang"].rows
+    assert "(stopped by its hang watch: HangDerivatives" in row["error"], row["error"]
+    rows = [r for res in results["crane"] for r in res.rows]
+    for r in rows:
+        assert r["status"] == "ok" or re.search(
+            r"died \((stopped by the hang watch for dataset log, on another thread of the "
+            r"worker: HangDerivatives|worker process \d+ was killed by signal 9 \(SIGKILL\))",
+            r["error"]), r["error"]

@@ -5,6 +5,8 @@
 * :mod:`fmukf.fleet.cluster`: a Dask client on a local cluster or a running scheduler;
 * :mod:`fmukf.fleet.task`: what a Dask worker does for one dataset (FMU shipped with
   the task, the Estimator kept alive across tasks);
+* :mod:`fmukf.fleet.deaths`: the workers' hang watch, and why a worker died, for the
+  row of its dataset;
 * :mod:`fmukf.fleet.summary`: the one-row-per-dataset summary, NIS outliers, resume;
 * :mod:`fmukf.fleet.run`: :func:`run_fleet`, the orchestration behind
   ``fmukf run FILTER.toml DATA... -o OUT_DIR``;

@@ -6,18 +6,18 @@ of its own (:func:`fmukf.isolation.breadcrumb.use_in_thread`) with its task's ca
 limit, and one hang-watch thread per worker process polls them all
 (:class:`~fmukf.isolation.watchdog.Watchdog`). Once one FMI call has run longer than
 its limit, the watch removes the process's extracted FMUs, prints the one-line reason
-on the worker's stderr, logs it on the scheduler as an event (topic
-:func:`hang_topic` of the run; it waits at most :data:`REPORT_TIMEOUT` seconds for the
-scheduler to store it) and kills the process: the nanny starts a new one, and the
-fleet retries the dataset, then records it failed, as after a crash. Each thread's
-call is timed on its own, so the watch is exact for any number of threads per
-worker; the kill ends the datasets of the other threads too (they are retried like
-the hung one, and a row they fail names the dataset that hung).
+on the worker's stderr, logs it on the scheduler as an event (:data:`HANG_TOPIC`,
+waiting at most :data:`REPORT_TIMEOUT` seconds for the scheduler to store it) and kills
+the process: the nanny starts a new one, and the fleet retries the dataset, then
+records it failed, as after a crash. Each thread's calls are timed on their own, so
+the watch is exact for any number of threads per worker; the kill ends the datasets
+of the other threads too (they are retried like the hung one, and a row they fail
+names the dataset that hung).
 
-Client side, :func:`death_cause`: the hang event of the run for the dataset, else the
-line in which the dead worker's nanny logged how the process ended ("Worker process
-4787 was killed by signal 11"), asked from the nanny (best effort: a nanny that is
-gone, with its machine, tells nothing).
+Client side, :func:`death_cause`: the hang event of the run for the dataset (or of a
+task the kill ended), else the line in which the dead worker's nanny logged how the
+process ended ("Worker process 4787 was killed by signal 11"), asked from the nanny
+(best effort: a nanny that is gone, with its machine, tells nothing).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["watch", "hang_topic", "death_cause", "HANG_HINT", "GENERIC_DEATH", "REPORT_TIMEOUT"]
+__all__ = ["watch", "death_cause", "HANG_TOPIC", "HANG_HINT", "GENERIC_DEATH", "REPORT_TIMEOUT"]
 
 HANG_HINT = ("allow longer calls with --call-timeout S (Python: call_timeout=S) or [fmu] "
              "call_timeout = S in the spec (0: no limit)")
@@ -40,12 +40,9 @@ GENERIC_DEATH = ("a native crash of the FMU, an FMI call over the call timeout, 
 REPORT_TIMEOUT = 5.0
 """Seconds the hang watch waits for the scheduler to store its event, and the client
 for a nanny's log."""
-HANG_TOPIC = "fmukf-hang-"
-
-
-def hang_topic(run: str) -> str:
-    """The scheduler-event topic of the hang watches' reports for the run ``run``."""
-    return f"{HANG_TOPIC}{run}"
+HANG_TOPIC = "fmukf-hang"
+"""The scheduler-event topic of the hang watches' reports (each names its run, its
+dataset and the keys of the tasks the kill ends)."""
 
 
 @dataclass
@@ -104,11 +101,10 @@ def _watch_loop() -> None:
         for t in threads:
             hung = t.dog.check()
             if hung is not None:
-                _stop(t, hung, [o.job.name for o in threads
-                                if o is not t and o.job is not None and o.crumb.in_call()])
+                _stop(t, hung)
 
 
-def _stop(hung_thread: _Thread, call, others: list[str]) -> None:
+def _stop(hung_thread: _Thread, call) -> None:
     """Remove the extracted FMUs, say why on stderr and to the scheduler, kill the process."""
     import signal
 
@@ -121,9 +117,17 @@ def _stop(hung_thread: _Thread, call, others: list[str]) -> None:
     print(f"fmukf fleet worker {os.getpid()}: error: {reason}", file=sys.stderr, flush=True)
     worker = _worker[0] if _worker else None
     if worker is not None and job is not None and getattr(job, "run", ""):
-        _report(worker, hang_topic(job.run), {"dataset": job.name, "reason": reason,
-                                              "others": others})
+        _report(worker, HANG_TOPIC, {"run": job.run, "dataset": job.name, "reason": reason,
+                                     "tasks": _executing(worker)})
     os.kill(os.getpid(), signal.SIGKILL)
+
+
+def _executing(worker) -> list[str]:
+    """The keys of the tasks ``worker`` executes (the kill ends them all)."""
+    try:
+        return [str(ts.key) for ts in list(worker.state.executing)]
+    except Exception:  # noqa: BLE001 - the set changed meanwhile: name none
+        return []
 
 
 def _report(worker, topic: str, msg: dict) -> None:
@@ -141,34 +145,39 @@ def death_cause(client, exc: BaseException, run: str, dataset: str) -> str | Non
     """What ended the Dask worker that ran ``dataset`` of the run ``run`` (``exc``: the
     ``KilledWorker`` the client got): the hang watch's reason, the nanny's word on the
     last worker's process (signal or exit status), or None when neither is known."""
-    events = []
-    if run:
-        try:
-            events = [msg for _, msg in client.get_events(hang_topic(run))]
-        except Exception:  # noqa: BLE001 - a scheduler that cannot answer: no reason
-            events = []
+    try:
+        events = [msg for _, msg in client.get_events(HANG_TOPIC)]
+    except Exception:  # noqa: BLE001 - a scheduler that cannot answer: no reason
+        events = []
     for msg in reversed(events):
-        if msg.get("dataset") == dataset:
+        if run and msg.get("run") == run and msg.get("dataset") == dataset:
             return f"stopped by its hang watch: {msg.get('reason')}"
+    task = str(getattr(exc, "task", ""))
     for msg in reversed(events):
-        if dataset in msg.get("others", ()):
+        if task in msg.get("tasks", ()):
             return (f"stopped by the hang watch for dataset {msg.get('dataset')}, on another "
                     f"thread of the worker: {msg.get('reason')}")
     return _nanny_word(client, getattr(exc, "last_worker", None))
 
 
+NANNY_WAIT = 2.0
+"""Seconds the client asks a nanny again for its word on a worker's end."""
+_silent: set[str] = set()
+"""Nannies that did not answer (not asked again)."""
 _DEATH = re.compile(r"Worker process (\d+) (was killed by signal (\d+)|exited with status -?\d+"
                     r"|was killed by unknown signal)")
 
 
 def _nanny_word(client, worker) -> str | None:
-    """The nanny's log line on how ``worker``'s (a scheduler's WorkerState) process ended."""
+    """The nanny's log line on how ``worker``'s (a scheduler's WorkerState) process ended:
+    asked again for up to :data:`NANNY_WAIT` seconds (the scheduler can learn of the death
+    before the nanny does), at most :data:`REPORT_TIMEOUT` seconds for each answer."""
     import asyncio
 
     from distributed.core import rpc
 
     nanny, pid = getattr(worker, "nanny", None), getattr(worker, "pid", None)
-    if not nanny or not pid:
+    if not nanny or not pid or nanny in _silent:
         return None
 
     async def ask():
@@ -178,17 +187,22 @@ def _nanny_word(client, worker) -> str | None:
         finally:
             await r.close_rpc()
 
-    try:
-        logs = client.sync(ask)
-    except Exception:  # noqa: BLE001 - the nanny is gone or does not answer: no word
-        return None
-    for _level, line in reversed(list(logs)):
-        found = _DEATH.search(str(line))
-        if found and int(found.group(1)) == pid:
-            if found.group(3):
-                from fmukf.isolation.process import signal_name
+    deadline = time.monotonic() + NANNY_WAIT
+    while True:
+        try:
+            logs = client.sync(ask)
+        except Exception:  # noqa: BLE001 - the nanny is gone or does not answer: no word
+            _silent.add(nanny)
+            return None
+        for _level, line in reversed(list(logs)):
+            found = _DEATH.search(str(line))
+            if found and int(found.group(1)) == pid:
+                if found.group(3):
+                    from fmukf.isolation.process import signal_name
 
-                n = int(found.group(3))
-                return f"worker process {pid} was killed by signal {n} ({signal_name(n)})"
-            return f"worker process {pid} {found.group(2)}"
-    return None
+                    n = int(found.group(3))
+                    return f"worker process {pid} was killed by signal {n} ({signal_name(n)})"
+                return f"worker process {pid} {found.group(2)}"
+        if time.monotonic() > deadline:
+            return None
+        time.sleep(0.1)

@@ -178,7 +178,8 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
         if todo:
             with contextlib.ExitStack() as stack:
                 stack.callback(_remove_unrecorded, destination, todo, in_flight)
-                if client is None:
+                own_cluster = client is None   # else its own allowed-failures hold
+                if own_cluster:
                     client = stack.enter_context(
                         fleet_client(workers=workers, scheduler=scheduler, retries=retries))
                 marker.touch()
@@ -186,7 +187,8 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
                 failed, interrupted = _estimate_all(
                     client, jobs(), len(todo), rows, estimates_dir,
                     FmuShipment(spec_key, fmu_name, fmu), run_key, summary_rows, out,
-                    retries=retries if scheduler is None else None, progress=progress,
+                    retries=retries if scheduler is None and own_cluster else None,
+                    progress=progress,
                     echo=echo, skipped=len(kept), where=scheduler or "a local cluster",
                     in_flight=in_flight, run=run)
     finally:
