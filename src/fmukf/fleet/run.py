@@ -216,7 +216,7 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
     link = dashboard_link(client, local=retries is not None)
     if link:
         echo(f"Dask dashboard: {link}")
-    client.register_plugin(shipment, name=shipment.plugin_name)
+    shipment.register(client)
     pending = iter(jobs)
     futures = as_completed()
     datasets = in_flight

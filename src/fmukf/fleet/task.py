@@ -167,6 +167,17 @@ class FmuShipment(WorkerPlugin):
     def setup(self, worker) -> None:
         _store_fmu(self.key, self.name, self.data)
 
+    def register(self, client) -> None:
+        """Hand the plugin to ``client``'s scheduler, which keeps it for every worker that
+        joins and sends it to those running: a worker that dies meanwhile (its connection
+        closed) gets it again when its nanny restarts it."""
+        from distributed.comm.core import CommClosedError
+
+        try:
+            client.register_plugin(self, name=self.plugin_name)
+        except CommClosedError:   # stored on the scheduler before it was sent
+            pass
+
 
 def _estimator(job: Job):
     from fmukf.estimator import Estimator

@@ -170,7 +170,7 @@ def _on_cluster(fleet: _Fleet, work: Callable, *, client, workers, scheduler, re
         if client is None:
             client = stack.enter_context(
                 fleet_client(workers=workers, scheduler=scheduler, retries=retries))
-        client.register_plugin(fleet.shipment, name=fleet.shipment.plugin_name)
+        fleet.shipment.register(client)
         try:
             return work(client)
         finally:
