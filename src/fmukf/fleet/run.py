@@ -203,8 +203,8 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
                   where: str, in_flight: dict, run: str) -> tuple[int, bool]:
     """Submit the ``jobs`` a window at a time, record (and where the worker did not, write)
     each result as it arrives; return ``(failed, interrupted)``. ``in_flight`` holds the
-    datasets submitted and not recorded, by task key; ``run``: the run's id (its hang
-    reports' topic)."""
+    datasets submitted and not recorded, by task key; ``run``: the run's id (named in
+    its hang reports)."""
     from distributed import as_completed
 
     from fmukf.io import write_csv

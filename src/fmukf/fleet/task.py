@@ -89,8 +89,8 @@ class Job:
     """Seconds one FMI call may run before the worker's hang watch stops the worker (0:
     no limit): :func:`call_limit` of the run."""
     run: str = ""
-    """The run's random id: its hang watches' reports are scheduler events under it
-    (:mod:`fmukf.fleet.deaths`)."""
+    """The run's random id, named in its hang watches' reports (scheduler events,
+    :mod:`fmukf.fleet.deaths`)."""
 
 
 @dataclass
@@ -122,6 +122,7 @@ def one_line(exc: BaseException) -> str:
 
 
 _local = threading.local()
+
 
 def call_limit(call_timeout: float | None, spec) -> float:
     """The seconds one FMI call of a fleet's worker may run, with the precedence of a
@@ -181,10 +182,9 @@ class FmuShipment(WorkerPlugin):
 
 def _estimator(job: Job):
     from fmukf.estimator import Estimator
+    from fmukf.fleet.deaths import watch
     from fmukf.isolation.process import mark_supervised
     from fmukf.spec import FilterSpec
-
-    from fmukf.fleet.deaths import watch
 
     watch(job)   # this task's call limit, on this thread (runs may differ on one worker)
     cache: dict = _local.__dict__.setdefault("estimators", {})
