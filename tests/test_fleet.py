@@ -253,7 +253,8 @@ def test_a_crashing_fmu_is_retried_then_recorded_failed(tmp_path, capsys):
     assert status == FAILED_STATUS_BASE + 1
     (row,) = read_summary(tmp_path / "out")
     assert row["status"] == "failed"
-    assert "worker estimating it died 2 times" in row["error"]
+    assert re.search(r"worker estimating it died 2 times \(worker process \d+ was killed by "
+                     r"signal 11 \(SIGSEGV\)\)", row["error"]), row["error"]
     assert "log: " in capsys.readouterr().err
     assert not any((tmp_path / "out" / "estimates").iterdir())
 
@@ -351,33 +352,123 @@ def test_an_interrupted_run_removes_unrecorded_estimates_and_killed_workers_temp
         [".hidden", "b.csv", "old.csv", temporaries["old.csv"]])
 
 
-def test_a_hanging_fmi_call_stops_its_worker_and_the_dataset_is_recorded_failed(tmp_path):
-    """A worker's FMU call that never returns (hang_derivatives: its 100th get derivatives)
-    is over the spec's call_timeout: the worker's hang watch prints the reason and kills
-    the process, the nanny replaces it, and the dataset ends failed like a crash, while
-    the run ends (a subprocess with a generous bound: without the watch it would hang)."""
+@pytest.fixture(scope="module")
+def hang_case(tmp_path_factory):
+    """hang_derivatives (its 100th get derivatives never returns), a log of 200 samples
+    and an EKF spec without ``call_timeout``."""
     from conftest import build_test_fmu
 
+    d = tmp_path_factory.mktemp("hang")
     fmu = build_test_fmu("hang_derivatives", 2)
     t = np.arange(0.0, 2.0, 0.01)
-    write_csv(tmp_path / "log.csv", {"time": t, "u": 0 * t, "y": np.cos(2 * t)})
-    assert main(["init", str(fmu), "-o", str(tmp_path / "f.toml"), "--integrator", "rk4"],
+    write_csv(d / "log.csv", {"time": t, "u": 0 * t, "y": np.cos(2 * t)})
+    assert main(["init", str(fmu), "-o", str(d / "f.toml"), "--integrator", "rk4"],
                 isolate=False) == 0
+    assert "call_timeout" not in (d / "f.toml").read_text()
+    return d
+
+
+@pytest.mark.parametrize("spec_limit, option", [("call_timeout = 1.5\n", []),
+                                                ("", ["--call-timeout", "1.5"])],
+                         ids=["spec", "command-line"])
+def test_a_hanging_fmi_call_stops_its_worker_and_the_dataset_is_recorded_failed(
+        hang_case, tmp_path, spec_limit, option):
+    """A worker's FMU call that never returns is over the call limit, the spec's ``[fmu]
+    call_timeout`` or, for a spec without one (default 60 s), the command line's
+    ``--call-timeout``: the worker's hang watch prints the reason and kills the process,
+    the nanny replaces it, and the dataset ends failed like a crash, while the run ends
+    (a subprocess with a generous bound: without the watch it would hang)."""
     spec = tmp_path / "f.toml"
-    spec.write_text(spec.read_text().replace("[fmu]\n", "[fmu]\ncall_timeout = 1.5\n"))
+    spec.write_text((hang_case / "f.toml").read_text().replace("[fmu]\n",
+                                                               f"[fmu]\n{spec_limit}"))
     tmp = tmp_path / "tmp"
     tmp.mkdir()
     proc = subprocess.run([sys.executable, "-m", "fmukf", "run", str(spec),
-                           str(tmp_path / "log.csv"), "-o", str(tmp_path / "out"),
-                           "--workers", "1", "--retries", "0"],
-                          capture_output=True, text=True, timeout=120,
+                           str(hang_case / "log.csv"), "-o", str(tmp_path / "out"),
+                           "--workers", "1", "--retries", "0", *option],
+                          capture_output=True, text=True, timeout=50,
                           env={**os.environ, "TMPDIR": str(tmp)})
     assert proc.returncode == FAILED_STATUS_BASE + 1, proc.stderr
+    reason = (r"HangDerivatives-fmi2-\w+\.fmu: fmi2GetDerivatives(?: \(compiled filter "
+              r"core\))? did not return within 1\.5 s \(at t = [0-9.e-]+\)")
+    assert re.search(rf"fmukf fleet worker \d+: error: {reason}", proc.stderr), proc.stderr
     (row,) = read_summary(tmp_path / "out")
     assert row["status"] == "failed"
-    assert "worker estimating it died 1 times" in row["error"]
-    assert re.search(r"fmukf fleet worker \d+: error: HangDerivatives-fmi2-\w+\.fmu: "
-                     r"fmi2GetDerivatives(?: \(compiled filter core\))? did not return within "
-                     r"1\.5 s \(at t = [0-9.e-]+\)", proc.stderr), proc.stderr
+    assert re.fullmatch(rf"{re.escape(str(hang_case / 'log.csv'))}: the Dask worker estimating "
+                        rf"it died 1 times \(stopped by its hang watch: {reason}; .*allow longer "
+                        rf"calls with --call-timeout S .*\); the dataset was given up",
+                        row["error"]), row["error"]
     assert not any((tmp_path / "out" / "estimates").iterdir())
     assert not list(tmp.glob("fmukf-*/fmu_*"))   # no extracted FMU left behind
+
+
+def test_a_hanging_fmi_call_fails_its_row_of_a_per_unit_tuning(hang_case, tmp_path):
+    """``call_timeout`` reaches the workers of a fleet tuning too: the per-unit row of the
+    hanging dataset fails within a generous bound instead of the default 60 s."""
+    from fmukf.fleet.tune import tune_per_unit
+
+    start = time.monotonic()
+    table = tune_per_unit(hang_case / "f.toml", [hang_case / "log.csv"], "R", workers=1,
+                          retries=0, call_timeout=1.5)
+    assert time.monotonic() - start < 40
+    (row,) = table.rows
+    assert row["status"] == "failed"
+    assert re.search(r"died repeatedly \(stopped by its hang watch: HangDerivatives-fmi2-\w+"
+                     r"\.fmu: fmi2GetDerivatives.* did not return within 1\.5 s", row["error"]), \
+        row["error"]
+
+
+def test_a_hang_on_one_thread_of_a_worker_is_stopped_while_another_thread_works(
+        fleet, hang_case, tmp_path):
+    """One worker process with two threads: one estimates the crane fleet over and over
+    (FMI calls all the time, each run's last call marked returned) until the other, hung
+    in hang_derivatives, is stopped. Each thread's calls are timed on a breadcrumb of its
+    own, so the crane thread's progress hides nothing (on one breadcrumb per process its
+    writes would, and its next "returned" mark would for good: the run would never end):
+    the watch stops the hung call, and a crane dataset killed with the process names the
+    dataset that hung or the kill."""
+    import logging
+
+    import dask
+    from distributed import Client, LocalCluster
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        cluster = LocalCluster(n_workers=1, threads_per_worker=2, processes=True,
+                               dashboard_address=":0", silence_logs=logging.ERROR)
+    results: dict = {"crane": []}
+    files = sorted((fleet / "data").glob("*.csv"))[:8]
+
+    def crane_runs():
+        while "hang" not in results:
+            out = tmp_path / f"crane{len(results['crane'])}"
+            results["crane"].append(run_fleet(fleet / "ukf.toml", files, out, client=client,
+                                              echo=lambda line: None))
+
+    try:
+        with Client(cluster) as client:
+            crane = threading.Thread(target=crane_runs)
+            crane.start()
+            deadline = time.monotonic() + 60
+            while not list((tmp_path / "crane0").glob("estimates/*.csv")):
+                assert time.monotonic() < deadline, "the crane fleet did not start"
+                time.sleep(0.05)
+            hang = threading.Thread(target=lambda: results.update(hang=run_fleet(
+                hang_case / "f.toml", [hang_case / "log.csv"], tmp_path / "hang",
+                client=client, call_timeout=1.5, echo=lambda line: None)))
+            hang.start()
+            hang.join(40)
+            stopped = not hang.is_alive()
+            results.setdefault("hang", None)   # the crane loop ends either way
+            crane.join(60)
+            assert stopped, "the hung call was not stopped"
+            assert not crane.is_alive()
+    finally:
+        cluster.close()
+    (row,) = results["hang"].rows
+    assert "(stopped by its hang watch: HangDerivatives" in row["error"], row["error"]
+    rows = [r for res in results["crane"] for r in res.rows]
+    for r in rows:
+        assert r["status"] == "ok" or re.search(
+            r"died \((stopped by the hang watch for dataset log, on another thread of the "
+            r"worker: HangDerivatives|worker process \d+ was killed by signal 9 \(SIGKILL\))",
+            r["error"]), r["error"]

@@ -10,8 +10,10 @@ whose result it did not record, and leftover temporary files of killed workers, 
 the cluster is down. The client rewrites ``OUT_DIR/summary.csv`` / ``summary.parquet``
 (:mod:`fmukf.fleet.summary`) at most every :data:`SUMMARY_INTERVAL` seconds and at
 the end, so an interrupted run keeps what it finished. A task whose worker died
-``retries + 1`` times (a native crash of the FMU, a kill, memory) is recorded as
-failed with that message; other failures are the dataset's own one-line error.
+``retries + 1`` times (a native crash of the FMU, a hang, a kill, memory) is recorded
+as failed with what ended it where that is known (the hang watch's reason, or the
+signal or exit status the worker's nanny logged: :mod:`fmukf.fleet.deaths`); other
+failures are the dataset's own one-line error.
 With ``resume``, datasets whose estimates file exists and whose summary row is
 ``ok`` with the same run key are skipped.
 """
@@ -32,8 +34,10 @@ from fmukf.errors import DataError
 from fmukf.fleet import summary as fleet_summary
 from fmukf.fleet.cluster import DEFAULT_RETRIES, dashboard_link, fleet_client
 from fmukf.fleet.datasets import Dataset, expand_inputs
+from fmukf.fleet.deaths import GENERIC_DEATH, death_cause
 from fmukf.fleet.progress import DatasetProgress
-from fmukf.fleet.task import FmuShipment, Job, Outcome, content_key, estimate, fmu_bytes, one_line
+from fmukf.fleet.task import FmuShipment, Job, Outcome, call_limit, content_key, estimate, \
+    fmu_bytes, one_line
 
 __all__ = ["run_fleet", "FleetResult", "fleet_status", "FAILED_STATUS_BASE", "ESTIMATES_FOLDER"]
 
@@ -92,14 +96,15 @@ def _row(dataset: Dataset, outcome: Outcome, estimates: Path | None, run_key: st
     return row
 
 
-def _killed(dataset: Dataset, exc: BaseException, retries: int | None) -> Outcome:
+def _killed(dataset: Dataset, exc: BaseException, retries: int | None, client,
+            run: str) -> Outcome:
     from distributed import KilledWorker
 
     if isinstance(exc, KilledWorker):
         tries = "" if retries is None else f" {retries + 1} times"
-        message = (f"the Dask worker estimating it died{tries} (a native crash of the FMU, an "
-                   f"FMI call over the spec's call_timeout, a kill, or too little memory; "
-                   f"the workers' stderr says which); the dataset was given up")
+        cause = death_cause(client, exc, run, dataset.name) or \
+            f"{GENERIC_DEATH}; the workers' stderr says which"
+        message = f"the Dask worker estimating it died{tries} ({cause}); the dataset was given up"
     else:
         message = one_line(exc)
     return Outcome(dataset.name, "failed", f"{dataset.source}: {message}")
@@ -110,18 +115,22 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
               retries: int = DEFAULT_RETRIES, resume: bool = False,
               settle_time: float | None = None, allow_gaps: bool = False,
               smooth: bool = False, progress: bool = False,
+              call_timeout: float | None = None,
               echo: Callable[[str], None] = print) -> FleetResult:
     """Estimate every dataset of ``data`` with the spec's filter, in parallel on Dask.
 
     ``client``: an open ``distributed.Client`` to use (else one on ``scheduler`` or on a
-    local cluster of ``workers`` processes, closed at the end). Returns the summary
-    rows; failures of single datasets are in them, not raised.
+    local cluster of ``workers`` processes, closed at the end). ``call_timeout``: seconds
+    one FMI call may run before its worker is stopped (0: no limit; default: the spec's
+    ``[fmu] call_timeout``, else 60; :func:`fmukf.fleet.task.call_limit`). Returns the
+    summary rows; failures of single datasets are in them, not raised.
     """
     from fmukf.io import check_output_not_input
     from fmukf.spec import FilterSpec
 
     spec_path = Path(spec_path)
     spec = FilterSpec.load(spec_path)
+    limit = call_limit(call_timeout, spec)
     datasets = expand_inputs(data)
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -147,7 +156,8 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
     todo = [d for d in datasets if d.name not in kept]
     estimates_dir.mkdir(parents=True, exist_ok=True)
     rows: dict[str, dict] = dict(kept)
-    marker = out.resolve() / f"{MARKER_PREFIX}{uuid.uuid4().hex}"
+    run = uuid.uuid4().hex
+    marker = out.resolve() / f"{MARKER_PREFIX}{run}"
     in_flight: dict[str, Dataset] = {}
     destination = estimates_dir.resolve()
 
@@ -155,7 +165,8 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
         for d in todo:
             yield d, Job(d.name, d.source, d.payload(), d.path.name, spec_text,
                          str(spec_path), spec_key, fmu_name, settle_time, allow_gaps, smooth,
-                         output=str(destination / d.output_name), marker=str(marker))
+                         output=str(destination / d.output_name), marker=str(marker),
+                         call_timeout=limit, run=run)
 
     def summary_rows() -> list[dict]:
         ordered = [rows[d.name] for d in datasets if d.name in rows]
@@ -167,7 +178,8 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
         if todo:
             with contextlib.ExitStack() as stack:
                 stack.callback(_remove_unrecorded, destination, todo, in_flight)
-                if client is None:
+                own_cluster = client is None   # else its own allowed-failures hold
+                if own_cluster:
                     client = stack.enter_context(
                         fleet_client(workers=workers, scheduler=scheduler, retries=retries))
                 marker.touch()
@@ -175,9 +187,10 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
                 failed, interrupted = _estimate_all(
                     client, jobs(), len(todo), rows, estimates_dir,
                     FmuShipment(spec_key, fmu_name, fmu), run_key, summary_rows, out,
-                    retries=retries if scheduler is None else None, progress=progress,
+                    retries=retries if scheduler is None and own_cluster else None,
+                    progress=progress,
                     echo=echo, skipped=len(kept), where=scheduler or "a local cluster",
-                    in_flight=in_flight)
+                    in_flight=in_flight, run=run)
     finally:
         fleet_summary.write_summary(out, summary_rows())
     return FleetResult(summary_rows(), ran=len(todo), skipped=len(kept), failed=failed,
@@ -187,10 +200,11 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
 def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
                   shipment: FmuShipment, run_key: str, summary_rows, out: Path, *,
                   retries: int | None, progress: bool, echo, skipped: int,
-                  where: str, in_flight: dict) -> tuple[int, bool]:
+                  where: str, in_flight: dict, run: str) -> tuple[int, bool]:
     """Submit the ``jobs`` a window at a time, record (and where the worker did not, write)
     each result as it arrives; return ``(failed, interrupted)``. ``in_flight`` holds the
-    datasets submitted and not recorded, by task key."""
+    datasets submitted and not recorded, by task key; ``run``: the run's id (named in
+    its hang reports)."""
     from distributed import as_completed
 
     from fmukf.io import write_csv
@@ -202,7 +216,7 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
     link = dashboard_link(client, local=retries is not None)
     if link:
         echo(f"Dask dashboard: {link}")
-    client.register_plugin(shipment, name=shipment.plugin_name)
+    shipment.register(client)
     pending = iter(jobs)
     futures = as_completed()
     datasets = in_flight
@@ -230,7 +244,7 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
             try:
                 outcome = future.result()
             except Exception as exc:  # noqa: BLE001 - the worker died, or the task broke
-                outcome = _killed(dataset, exc, retries)
+                outcome = _killed(dataset, exc, retries, client, run)
             future.release()
             with _sigint_deferred():   # a finished dataset: its file and its row, or neither
                 path = None

@@ -11,7 +11,9 @@ machine, or a shared disk) writes the dataset's estimates file itself, atomicall
 with :func:`os.replace`), and returns only the summary figures; elsewhere the table goes
 back to the client, which writes it. A dataset's
 failure (bad data, FMU error, covariance breakdown, a failed write) becomes a failed
-:class:`Outcome` with a one-line message; the worker goes on with the next task.
+:class:`Outcome` with a one-line message; the worker goes on with the next task. An
+FMI call over the run's call limit (:func:`call_limit`) is stopped by the worker's
+hang watch (:func:`fmukf.fleet.deaths.watch`), which kills the process.
 """
 
 from __future__ import annotations
@@ -33,8 +35,9 @@ import numpy as np
 from distributed import WorkerPlugin
 
 from fmukf.errors import FmukfError
+from fmukf.isolation.breadcrumb import DEFAULT_CALL_TIMEOUT
 
-__all__ = ["Job", "Outcome", "FmuShipment", "estimate", "fmu_bytes", "content_key"]
+__all__ = ["Job", "Outcome", "FmuShipment", "estimate", "fmu_bytes", "content_key", "call_limit"]
 
 CACHE_SIZE = 2
 """Estimators (specs) each worker thread keeps alive; the oldest is dropped beyond that."""
@@ -82,6 +85,12 @@ class Job:
     marker: str | None = None
     """A file the client made for this run next to :attr:`output`'s folder: a worker that
     sees it writes :attr:`output` itself."""
+    call_timeout: float = DEFAULT_CALL_TIMEOUT
+    """Seconds one FMI call may run before the worker's hang watch stops the worker (0:
+    no limit): :func:`call_limit` of the run."""
+    run: str = ""
+    """The run's random id, named in its hang watches' reports (scheduler events,
+    :mod:`fmukf.fleet.deaths`)."""
 
 
 @dataclass
@@ -115,6 +124,19 @@ def one_line(exc: BaseException) -> str:
 _local = threading.local()
 
 
+def call_limit(call_timeout: float | None, spec) -> float:
+    """The seconds one FMI call of a fleet's worker may run, with the precedence of a
+    single run: ``call_timeout`` (the command line's ``--call-timeout``) when given, else
+    the spec's ``[fmu] call_timeout``, else
+    :data:`~fmukf.isolation.breadcrumb.DEFAULT_CALL_TIMEOUT`; a ``ValueError`` for a
+    negative or non-finite value."""
+    from fmukf.isolation.process import check_call_timeout
+
+    if call_timeout is not None:
+        return check_call_timeout(call_timeout)
+    return DEFAULT_CALL_TIMEOUT if spec.call_timeout is None else float(spec.call_timeout)
+
+
 def _fmu_path(key: str, name: str) -> Path:
     return Path(tempfile.gettempdir()) / f"fmukf-fleet-{os.getuid()}-{key}" / name
 
@@ -146,62 +168,28 @@ class FmuShipment(WorkerPlugin):
     def setup(self, worker) -> None:
         _store_fmu(self.key, self.name, self.data)
 
+    def register(self, client) -> None:
+        """Hand the plugin to ``client``'s scheduler, which keeps it for every worker that
+        joins and sends it to those running: a worker that dies meanwhile (its connection
+        closed) gets it again when its nanny restarts it."""
+        from distributed.comm.core import CommClosedError
 
-_hang_watch = threading.Lock()
-_hang_watch_started = False
-
-
-def _watch_for_hangs(limit: float) -> None:
-    """Stop this worker process once one FMI call has run longer than ``limit`` seconds
-    (0: never). A worker runs FMU code in its own threads, where nothing can stop a call
-    that does not return; so a thread of the worker polls the process's breadcrumb
-    (:class:`~fmukf.isolation.watchdog.Watchdog`), removes the process's extracted FMUs,
-    prints the one-line reason on the worker's stderr and kills the process: its nanny starts a new one, and the fleet
-    retries the dataset, then records it failed, as after a crash. The watch is exact
-    with one thread per worker (the local cluster's); with several, another thread's
-    FMU work can hide a hung call until that work ends."""
-    global _hang_watch_started
-    from fmukf.isolation import breadcrumb
-
-    crumb = breadcrumb.current()
-    crumb.set_limit(limit)
-    with _hang_watch:
-        if _hang_watch_started:
-            return
-        _hang_watch_started = True
-    threading.Thread(target=_hang_watch_loop, args=(crumb,), name="fmukf-hang-watch",
-                     daemon=True).start()
-
-
-def _hang_watch_loop(crumb) -> None:
-    import signal
-    import sys
-
-    from fmukf.isolation.process import timeout_error
-    from fmukf.isolation.tempdirs import remove_process_folder
-    from fmukf.isolation.watchdog import Watchdog
-
-    dog = Watchdog(crumb)
-    while True:
-        time.sleep(dog.interval() or 1.0)
-        hung = dog.check()
-        if hung is not None:
-            error = timeout_error(hung, dog.limit, "allow longer calls with [fmu] call_timeout "
-                                                   "= S in the spec (0: no limit)")
-            remove_process_folder(os.getpid())   # the extracted FMUs, as the message says
-            print(f"fmukf fleet worker {os.getpid()}: error: {error}", file=sys.stderr,
-                  flush=True)
-            os.kill(os.getpid(), signal.SIGKILL)
+        try:
+            client.register_plugin(self, name=self.plugin_name)
+        except CommClosedError:   # stored on the scheduler before it was sent
+            pass
 
 
 def _estimator(job: Job):
     from fmukf.estimator import Estimator
-    from fmukf.isolation.breadcrumb import DEFAULT_CALL_TIMEOUT
+    from fmukf.fleet.deaths import watch
     from fmukf.isolation.process import mark_supervised
     from fmukf.spec import FilterSpec
 
+    watch(job)   # this task's call limit, on this thread (runs may differ on one worker)
     cache: dict = _local.__dict__.setdefault("estimators", {})
-    est = cache.get(job.spec_key)
+    key = (job.spec_key, job.call_timeout)
+    est = cache.get(key)
     if est is None:
         mark_supervised()  # this worker is the isolation: its nanny restarts it on a crash
         while len(cache) >= CACHE_SIZE:
@@ -210,14 +198,12 @@ def _estimator(job: Job):
             if close is not None:
                 close()
         spec = FilterSpec.from_toml(job.spec_text, source=job.spec_source)
-        _watch_for_hangs(DEFAULT_CALL_TIMEOUT if spec.call_timeout is None
-                         else spec.call_timeout)
         fmu = _fmu_path(job.spec_key, job.fmu_name)
         if not fmu.is_file():
             raise FileNotFoundError(f"the FMU {job.fmu_name} did not reach this worker (its "
                                     f"plugin {FmuShipment.__name__} was not set up)")
-        spec = replace(spec, fmu=str(fmu))
-        est = cache[job.spec_key] = Estimator.from_spec(spec)
+        spec = replace(spec, fmu=str(fmu), call_timeout=job.call_timeout)  # as loading sets it
+        est = cache[key] = Estimator.from_spec(spec)
     return est
 
 

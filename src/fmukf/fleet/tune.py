@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import threading
+import uuid
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -34,8 +35,10 @@ import numpy as np
 
 from fmukf.fleet.cluster import DEFAULT_RETRIES, fleet_client
 from fmukf.fleet.datasets import expand_inputs
+from fmukf.fleet.deaths import GENERIC_DEATH, death_cause
 from fmukf.fleet.progress import DatasetProgress, RunProgress
-from fmukf.fleet.task import FmuShipment, Job, _estimator, _read, content_key, fmu_bytes, one_line
+from fmukf.fleet.task import FmuShipment, Job, _estimator, _read, call_limit, content_key, \
+    fmu_bytes, one_line
 from fmukf.tuning import Evaluation, TuneEntry, TuneResult, checked_entries, evaluate, prepare, \
     search
 
@@ -106,8 +109,10 @@ class DaskEvaluator:
                                       pure=False) for job in self.remote]
         index = {f.key: i for i, f in enumerate(futures)}
         per_dataset: list = [None] * len(futures)
+        job = None
         try:
             for future in as_completed(futures):
+                job = self.jobs[index[future.key]]
                 per_dataset[index[future.key]] = future.result()
                 if self.progress is not None:
                     self.progress.update(len(thetas))
@@ -115,7 +120,7 @@ class DaskEvaluator:
             from fmukf.errors import DataError
 
             self.client.cancel(futures)
-            raise DataError(_failure(exc)) from None
+            raise DataError(_failure(exc, self.client, job)) from None
         self.runs += len(thetas) * len(self.jobs)
         out = []
         for i in range(len(thetas)):
@@ -128,12 +133,14 @@ class DaskEvaluator:
         return out
 
 
-def _failure(exc: BaseException) -> str:
+def _failure(exc: BaseException, client=None, job: Job | None = None) -> str:
     from distributed import KilledWorker
 
     if isinstance(exc, KilledWorker):
-        return ("a Dask worker running a filter for the tuning died repeatedly (a native "
-                "crash of the FMU, a kill, or too little memory)")
+        cause = None if client is None or job is None else \
+            death_cause(client, exc, job.run, job.name)
+        return (f"a Dask worker running a filter for the tuning died repeatedly ("
+                f"{cause or GENERIC_DEATH})")
     return one_line(exc)
 
 
@@ -143,14 +150,16 @@ class _Fleet:
     shipment: FmuShipment
 
 
-def _fleet(spec_path: Path, spec, data: Sequence[str | Path]) -> _Fleet:
+def _fleet(spec_path: Path, spec, data: Sequence[str | Path],
+           call_timeout: float | None) -> _Fleet:
     datasets = expand_inputs(data)
     fmu = fmu_bytes(spec.fmu_path)
     spec_text = spec_path.read_text(encoding="utf-8")
     spec_key = content_key(spec_text, fmu)
     fmu_name = spec.fmu_path.name if spec.fmu_path.is_file() else f"{spec.fmu_path.name}.fmu"
+    limit, run = call_limit(call_timeout, spec), uuid.uuid4().hex
     jobs = [Job(d.name, d.source, d.payload(), d.path.name, spec_text, str(spec_path),
-                spec_key, fmu_name) for d in datasets]
+                spec_key, fmu_name, call_timeout=limit, run=run) for d in datasets]
     return _Fleet(jobs, FmuShipment(spec_key, fmu_name, fmu))
 
 
@@ -161,7 +170,7 @@ def _on_cluster(fleet: _Fleet, work: Callable, *, client, workers, scheduler, re
         if client is None:
             client = stack.enter_context(
                 fleet_client(workers=workers, scheduler=scheduler, retries=retries))
-        client.register_plugin(fleet.shipment, name=fleet.shipment.plugin_name)
+        fleet.shipment.register(client)
         try:
             return work(client)
         finally:
@@ -174,17 +183,18 @@ def _on_cluster(fleet: _Fleet, work: Callable, *, client, workers, scheduler, re
 def tune_fleet(spec_path: str | Path, data: Sequence[str | Path],
                tune: str | Sequence[str] | None = None, *, workers: int | None = None,
                scheduler: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
-               max_evaluations: int = 400, progress: bool = False) -> TuneResult:
+               max_evaluations: int = 400, progress: bool = False,
+               call_timeout: float | None = None) -> TuneResult:
     """One ``Q`` / ``R`` for every dataset of ``data``: the maximum of the summed
     log-likelihood (module docstring). ``client``: an open ``distributed.Client`` (else
     one on ``scheduler`` or a local cluster of ``workers`` processes); ``progress``: a
-    bar of the filter runs."""
+    bar of the filter runs; ``call_timeout``: as for :func:`fmukf.fleet.run_fleet`."""
     from fmukf.spec import FilterSpec
 
     spec_path = Path(spec_path)
     spec = FilterSpec.load(spec_path)
     entries = checked_entries(spec, tune)
-    fleet = _fleet(spec_path, spec, data)
+    fleet = _fleet(spec_path, spec, data, call_timeout)
     where = f"the {len(fleet.jobs)} datasets"
 
     def work(c):
@@ -230,15 +240,17 @@ class PerUnitResult:
 def tune_per_unit(spec_path: str | Path, data: Sequence[str | Path],
                   tune: str | Sequence[str] | None = None, *, workers: int | None = None,
                   scheduler: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
-                  max_evaluations: int = 400, progress: bool = False) -> PerUnitResult:
+                  max_evaluations: int = 400, progress: bool = False,
+                  call_timeout: float | None = None) -> PerUnitResult:
     """Each dataset of ``data`` tuned on its own, in parallel (module docstring);
-    ``progress``: a bar of the datasets."""
+    ``progress``: a bar of the datasets; ``call_timeout``: as for
+    :func:`fmukf.fleet.run_fleet`."""
     from fmukf.spec import FilterSpec
 
     spec_path = Path(spec_path)
     spec = FilterSpec.load(spec_path)
     entries = checked_entries(spec, tune)
-    fleet = _fleet(spec_path, spec, data)
+    fleet = _fleet(spec_path, spec, data, call_timeout)
     names = [str(e) for e in entries]
 
     def work(c):
@@ -257,7 +269,7 @@ def tune_per_unit(spec_path: str | Path, data: Sequence[str | Path],
                 except Exception as exc:  # noqa: BLE001 - the worker died: this row failed
                     job = fleet.jobs[i]
                     rows[i] = {"dataset": job.name, "status": "failed",
-                               "error": f"{job.source}: {_failure(exc)}"}
+                               "error": f"{job.source}: {_failure(exc, c, job)}"}
                 bar.update(rows[i]["status"], sum(r is None for r in rows))
         finally:
             bar.close()
