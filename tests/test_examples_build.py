@@ -130,6 +130,8 @@ BASE = 'name = "P"\nsources = ["model.c"]\n'
     (BASE + '[[variable]]\nname = "a.b"\nkind = "input"\nstart = 0.0\n[[variable]]\nname = "a_b"\n'
             'kind = "input"\nstart = 0.0\n', "map to the same C macro VR_a_b"),
     (BASE + '[[variable]]\nname = "x"\nkind = "state"\nstart = 0.0\nnominal = 0.0\n', "'nominal' must be positive"),
+    (BASE + 'resources = ["table.txt"]\n', "resource file 'table.txt' listed in 'resources' does not exist"),
+    (BASE + 'resources = "model.c"\n', "key 'resources' must be a list of file names"),
 ])
 def test_plant_description_errors_name_the_key(plant_copy, text, expected):
     write_toml(plant_copy, text)

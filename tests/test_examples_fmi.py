@@ -272,3 +272,55 @@ def test_cs_errors_name_the_problem(crane_fmu, fmi_instance, capsys):
     with pytest.raises(FMICallException):
         cs.do_step(0.01)
     assert "cs_step = 0 must be positive" in capsys.readouterr().out
+
+
+@VERSIONS
+def test_a_plant_reads_its_resources_from_the_folder_it_is_given(version, tmp_path, capfd):
+    """reads_resources takes its gain k from resources/gain.txt (3.0) at instantiate, in the
+    folder FMPy names (FMI 2: a percent-encoded file URI, here of a folder named with a space,
+    '%' and '#'; FMI 3: the path); without the file, instantiate fails naming it."""
+    import shutil
+
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Model
+    from fmpy.fmi3 import FMU3Model
+
+    path = build_test_fmu("reads_resources", version)
+    md = read_model_description(str(path))
+    where = extract(str(path), unzipdir=str(tmp_path / "un 50% #zipped"))
+    cls = FMU2Model if version == 2 else FMU3Model
+    fmu = cls(guid=md.guid, unzipDirectory=where,
+              modelIdentifier=md.modelExchange.modelIdentifier, instanceName="plant")
+    k = {v.name: v.valueReference for v in md.modelVariables}["k"]
+    fmu.instantiate()
+    assert (fmu.getReal if version == 2 else fmu.getFloat64)([k]) == [3.0]
+    getattr(fmu, f"fmi{version}FreeInstance")(fmu.component)   # the library stays loaded
+    (tmp_path / "un 50% #zipped" / "resources" / "gain.txt").unlink()
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        fmu.instantiate()
+    fmu.freeLibrary()
+    assert (f"instantiate: cannot open the gain table {where}/resources/"
+            in capfd.readouterr().out)
+    shutil.rmtree(where)
+
+
+def test_an_fmi2_plant_reading_resources_refuses_a_location_not_a_file_uri(capfd):
+    from ctypes import byref
+
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Model, defaultCallbacks, fmi2False, fmi2ModelExchange
+
+    path = build_test_fmu("reads_resources", 2)
+    md = read_model_description(str(path))
+    fmu = FMU2Model(guid=md.guid, unzipDirectory=extract(str(path)),
+                    modelIdentifier=md.modelExchange.modelIdentifier, instanceName="plant")
+    try:
+        for location in ("http://example.org/resources", "file://somehost/resources",
+                         "file:///a%2xb"):
+            assert fmu.fmi2Instantiate(b"plant", fmi2ModelExchange, md.guid.encode(),
+                                       location.encode(), byref(defaultCallbacks), fmi2False,
+                                       fmi2False) is None
+            assert (f"fmi2Instantiate: fmuResourceLocation {location} is not a local file URI "
+                    f"(file:///path, percent-encoded)" in capfd.readouterr().out)
+    finally:
+        fmu.freeLibrary()

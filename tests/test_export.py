@@ -75,11 +75,11 @@ def _spec(work, algorithm: str, factor: int, plant: int = 2, **integrator) -> st
 class Driven:
     """The exported FMU (FMI 2 or 3) in FMPy, one doStep per data row (the host's clock)."""
 
-    def __init__(self, fmu, parameters=None):
+    def __init__(self, fmu, parameters=None, unzipdir=None):
         self.md = read_model_description(fmu)
         self.fmi3 = self.md.fmiVersion.startswith("3")
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.dir = extract(fmu)
+        self.dir = extract(fmu, unzipdir=None if unzipdir is None else str(unzipdir))
         cls = FMU3Slave if self.fmi3 else FMU2Slave
         self.slave = cls(guid=self.md.guid, unzipDirectory=self.dir,
                          modelIdentifier=self.md.coSimulation.modelIdentifier,
@@ -1108,3 +1108,100 @@ def test_estimated_fixed_parameter_is_refused_naming_it(tmp_path):
             pytest.warns(FmuCapabilityWarning, match="re-initializes"):   # the load says so
         export_fmu(spec, tmp_path / "fixed.fmu")
     assert not (tmp_path / "fixed.fmu").exists()
+
+
+#: a folder name that a file URI must percent-encode: a space, '%', '#' and a UTF-8 letter
+ODD_NAME = "odd 50% #\u00e9"
+
+
+@pytest.fixture(scope="module", params=[2, 3], ids=["plant2", "plant3"])
+def resources_plant(request, tmp_path_factory):
+    """The plant ``reads_resources`` (its gain k = 3 read at instantiate from
+    resources/gain.txt) extracted under a folder named ODD_NAME, a spec over that folder
+    (folder.toml) and one over the .fmu (fmu.toml, which export needs), and 1 s of its
+    simulated y, both made by fmukf loading the plant from the odd folder."""
+    d = tmp_path_factory.mktemp("resources") / ODD_NAME
+    d.mkdir()
+    fmu = Path(shutil.copy(build_test_fmu("reads_resources", request.param), d / "plant.fmu"))
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(d / "plant")
+    assert main(["simulate", str(d / "plant"), "--stop", "1", "--sample-time", str(DT),
+                 "--input", "u=prbs(amplitude=1, period=0.2, seed=2, order=5)",
+                 "--noise", "y=0.01", "--seed", "4", "-o", str(d / "meas.csv")],
+                isolate=False) == 0
+    assert main(["init", str(d / "plant"), "-o", str(d / "folder.toml"), "--sample-time",
+                 str(DT), "--integrator", "rk4", "--step", "0.005"], isolate=False) == 0
+    doc = tomlkit.parse((d / "folder.toml").read_text())
+    doc["states"]["x"]["init"] = 0.5   # a wrong initial guess the filter corrects
+    (d / "folder.toml").write_text(tomlkit.dumps(doc))
+    doc["fmu"]["path"] = "plant.fmu"
+    (d / "fmu.toml").write_text(tomlkit.dumps(doc))
+    return d
+
+
+def test_fmukf_loads_a_plant_reading_its_resources_from_an_odd_folder(resources_plant):
+    """FMPy hands the plant its resource folder (FMI 2: the percent-encoded file URI it
+    builds; FMI 3: the path): one RK4 step of x' = -a x + k u from x = 0 with u = 1 over
+    h = 0.1 s is k (1 - e^(-a h)) / a with the gain k = 3 the plant read from its file."""
+    from fmukf.models.fmu_factory import load_fmu_model
+
+    folder = resources_plant / "plant"
+    assert "%20" in folder.as_uri() and "%25" in folder.as_uri()
+    model = load_fmu_model(folder, integrator="rk4", step=0.1)
+    try:
+        x1 = model.propagate(np.array([0.0]), np.array([1.0]), 0.0, 0.1)
+    finally:
+        model.close()
+    np.testing.assert_allclose(x1, [3.0 * (1.0 - np.exp(-0.1))], rtol=1e-5)
+
+
+@FMI
+def test_exported_fmu_nests_a_plant_reading_its_resources_from_an_odd_folder(
+        resources_plant, tmp_path, fmi):
+    """The exported estimator, extracted under a folder whose name a URI must
+    percent-encode, instantiates its plant with a resource location that names that folder
+    (FMI 2 plant: file URI, percent-encoded; FMI 3: the path), so the plant finds its gain
+    table; its outputs equal ``fmukf run`` on the same spec and data (the plant loaded by
+    fmukf from an odd folder as well)."""
+    d = resources_plant
+    fmu = export_fmu(d / "fmu.toml", tmp_path / "estimator.fmu", fmi_version=fmi)
+    data = read_csv(d / "meas.csv")
+    out = tmp_path / "run.csv"
+    assert main(["run", str(d / "folder.toml"), str(d / "meas.csv"), "-o", str(out)],
+                isolate=False) == 0
+    table = read_csv(out)
+    ref = np.column_stack([table[c] for c in ("x", "x:sd", "y", "y:sd", "nis")])
+    drv = Driven(str(fmu), unzipdir=tmp_path / ODD_NAME / "estimator")
+    try:
+        vr = drv.vr
+        got = []
+        for k in range(data["time"].shape[0]):
+            drv.set([vr["u"], vr["m_y"]], [data["u"][k], data["y"][k]])
+            drv.do_step(float(data["time"][k]), DT)
+            got.append(drv.get([vr[n] for n in drv.outputs]))
+    finally:
+        drv.close()
+    assert drv.outputs == ["x_x", "sd_x", "x_y", "sd_y", "nis"]
+    np.testing.assert_allclose(np.array(got), ref, rtol=1e-9, atol=1e-300)
+    # the filter moved the wrong initial guess onto the simulated truth
+    assert abs(got[-1][0] - data["x:true"][-1]) < 3 * got[-1][1] < 0.1
+
+
+@pytest.mark.parametrize("resources_plant", [2], ids=["plant2"], indirect=True)
+def test_a_plant_resource_uri_too_long_to_pass_fails_instantiate_with_a_message(
+        resources_plant, tmp_path, capfd):
+    """A folder whose FMI 2 plant's file URI (each '%' three bytes) would exceed the 4095
+    bytes the estimator passes the plant fails instantiate, naming the limit and folder."""
+    fmu = export_fmu(resources_plant / "fmu.toml", tmp_path / "estimator.fmu")
+    deep = tmp_path.joinpath(*["%" * 200] * 7) / "estimator"
+    md = read_model_description(str(fmu))
+    where = extract(str(fmu), unzipdir=str(deep))
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=where,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    try:
+        with pytest.raises(Exception, match="Failed to instantiate"):
+            slave.instantiate()
+    finally:
+        slave.freeLibrary()
+    assert ("[ERROR] instantiate: the plant's resource folder needs a file URI longer than "
+            f"the 4095 bytes it can be given: {str(where)[:500]}" in capfd.readouterr().out)

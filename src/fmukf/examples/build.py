@@ -114,6 +114,9 @@ def write_source_fmu(plant: desc.Plant, fmi_version: int, folder: Path) -> None:
     for name in plant.sources:
         shutil.copyfile(plant.folder / name, sources / Path(name).name)
     c_files = [Path(f).name for f in c_files]
+    for name in plant.resources:
+        (folder / "resources").mkdir(exist_ok=True)
+        shutil.copyfile(plant.folder / name, folder / "resources" / Path(name).name)
     (sources / "plant_config.h").write_text(desc.plant_config_h(plant, fmi_version), encoding="utf-8")
     if fmi_version == 2:
         xml = desc.model_description_fmi2(plant, c_files)

@@ -12,6 +12,8 @@ value references, start values and capability switches for the wrappers.
     name = "DoublePendulumCrane"          # model name and model identifier
     description = "..."
     sources = ["model.c"]                 # C files next to plant.toml
+    resources = ["gain.txt"]              # optional: files next to plant.toml, shipped
+                                          # in the FMU's resources/ folder
     cs_step = 1e-3                        # optional: default of parameter cs_step
     [capabilities]                        # all optional; defaults shown
     model_exchange = true
@@ -30,6 +32,8 @@ value references, start values and capability switches for the wrappers.
     directional_derivative_fails = false  # test double: declared, but every call is an Error
     fmu_state_fails = false               # test double: declared, but GetFMUstate is an Error
     completed_step_fails = false          # test double: CompletedIntegratorStep is an Error
+    reads_resources = false               # model.c defines model_read_resources, called
+                                          # at instantiate with the resource folder
     [experiment]                          # optional DefaultExperiment
     start_time = 0.0
     stop_time = 10.0
@@ -106,6 +110,7 @@ _CAPABILITY_DEFAULTS = {
     "directional_derivative_fails": False,
     "fmu_state_fails": False,
     "completed_step_fails": False,
+    "reads_resources": False,
 }
 
 DEFAULT_CS_STEP = 1e-3
@@ -186,6 +191,7 @@ class Plant:
     capabilities: dict[str, bool]
     experiment: dict[str, float]
     variables: list[Variable] = field(default_factory=list)
+    resources: tuple[str, ...] = ()
 
     # ---- views ---------------------------------------------------------------
     def by_name(self, name: str) -> Variable:
@@ -221,6 +227,9 @@ class Plant:
         for src in self.sources:
             h.update(src.encode())
             h.update((self.folder / src).read_bytes())
+        for name in self.resources:
+            h.update(b"resource:" + name.encode())
+            h.update((self.folder / name).read_bytes())
         return h.hexdigest()
 
     def token(self, fmi_version: int) -> str:
@@ -255,6 +264,14 @@ def load_plant(folder: str | Path) -> Plant:
     for src in sources:
         if not (folder / src).is_file():
             raise BuildError(f"{path}: source file {src!r} listed in 'sources' does not exist in {folder}")
+    resources = data.get("resources", [])
+    if not isinstance(resources, list):
+        raise BuildError(f"{path}: key 'resources' must be a list of file names, got {resources!r}")
+    resources = tuple(resources)
+    for res in resources:
+        if not isinstance(res, str) or not (folder / res).is_file():
+            raise BuildError(f"{path}: resource file {res!r} listed in 'resources' does not exist "
+                             f"in {folder}")
     caps = dict(_CAPABILITY_DEFAULTS)
     for key, value in data.get("capabilities", {}).items():
         if key not in caps:
@@ -272,7 +289,8 @@ def load_plant(folder: str | Path) -> Plant:
             raise BuildError(f"{path}: unknown [experiment] key {k!r}; valid: start_time, stop_time, "
                              f"step_size, tolerance")
 
-    plant = Plant(folder, name, str(data.get("description", "")), sources, caps, experiment)
+    plant = Plant(folder, name, str(data.get("description", "")), sources, caps, experiment,
+                  resources=resources)
     variables: list[Variable] = [Variable("time", 0, "independent", unit="s",
                                           description="Simulation time")]
     raw_vars = data.get("variable", [])
@@ -406,6 +424,7 @@ def plant_config_h(plant: Plant, fmi_version: int) -> str:
         f"#define DIRECTIONAL_DERIVATIVE_FAILS {int(caps['directional_derivative_fails'])}",
         f"#define FMU_STATE_FAILS {int(caps['fmu_state_fails'])}",
         f"#define COMPLETED_STEP_FAILS {int(caps['completed_step_fails'])}",
+        f"#define READS_RESOURCES {int(caps['reads_resources'])}",
         "",
     ]
     lines += [f"#define VR_{c_identifier(v.name)} {v.vr}" for v in plant.variables]

@@ -23,6 +23,7 @@
 #include <stdarg.h>
 #include <stdio.h>
 #include <strings.h>
+#include <unistd.h>
 
 #include "engine.c"
 #include "fmi2FunctionTypes.h"
@@ -408,6 +409,33 @@ static void plant_free(Est *e) {
     e->plant = NULL;
 }
 
+/* The file URI (RFC 8089) of the absolute path `path` into out (cap bytes): file:// and the
+ * path with every byte outside RFC 3986's unreserved characters (A-Z a-z 0-9 - . _ ~) and '/'
+ * percent-encoded (RFC 3986 section 2.1), so a space, '%', '#' or a UTF-8 byte stays the
+ * path's and /a b becomes file:///a%20b; 0, else 1 (it does not fit). */
+static int file_uri(const char *path, char *out, size_t cap) {
+    static const char hex[] = "0123456789ABCDEF";
+    const unsigned char *p;
+    size_t k = 7;
+    if (cap <= k) return 1;
+    memcpy(out, "file://", k);
+    for (p = (const unsigned char *)path; *p; p++) {
+        const int keep = (*p >= 'A' && *p <= 'Z') || (*p >= 'a' && *p <= 'z')
+                      || (*p >= '0' && *p <= '9') || *p == '-' || *p == '.' || *p == '_'
+                      || *p == '~' || *p == '/';
+        if (k + (keep ? 1 : 3) >= cap) return 1;
+        if (keep) {
+            out[k++] = (char)*p;
+        } else {
+            out[k++] = '%';
+            out[k++] = hex[*p >> 4];
+            out[k++] = hex[*p & 15];
+        }
+    }
+    out[k] = 0;
+    return 0;
+}
+
 /* Resolve every plant function the estimator calls, then instantiate the plant. */
 static int plant_new(Est *e, const char *root) {
     static const char *need2[] = {
@@ -443,12 +471,18 @@ static int plant_new(Est *e, const char *root) {
         e->plant = inst(e->name, e->plant_guid, path, fmi3False, e->logging, e, plant_logger3);
     } else {
         fmi2InstantiateTYPE *inst = plant_fn(e, "fmi2Instantiate", "");
+        char uri[4096];
         e->plant_cb.logger = plant_logger2;
         e->plant_cb.allocateMemory = calloc;
         e->plant_cb.freeMemory = free;
         e->plant_cb.componentEnvironment = e;
-        snprintf(path, sizeof path, "file://%s/plant/resources", root);
-        e->plant = inst(e->name, fmi2ModelExchange, e->plant_guid, path, &e->plant_cb, fmi2False,
+        snprintf(path, sizeof path, "%s/plant/resources", root);
+        if (file_uri(path, uri, sizeof uri)) {
+            est_log(e, EST_ERROR, "instantiate: the plant's resource folder needs a file URI "
+                    "longer than the %zu bytes it can be given: %s", sizeof uri - 1, path);
+            return 1;
+        }
+        e->plant = inst(e->name, fmi2ModelExchange, e->plant_guid, uri, &e->plant_cb, fmi2False,
                         e->logging);
     }
     if (!e->plant) {
@@ -573,6 +607,18 @@ static int resource_root(Est *e, const char *loc, int is_uri, char *out, size_t 
     }
     out[k] = 0;
     while (k > 1 && out[k - 1] == '/') out[--k] = 0;
+    if (out[0] != '/') {   /* a relative path (a location without a scheme): from the cwd */
+        char cwd[4096];
+        const size_t n = getcwd(cwd, sizeof cwd) ? strlen(cwd) : 0;
+        if (!n || n + 1 + k + 1 > cap) {
+            est_log(e, EST_ERROR, "instantiate: the resource location %s is relative and the "
+                    "current folder cannot be prefixed to it", loc);
+            return 1;
+        }
+        memmove(out + n + 1, out, k + 1);
+        memcpy(out, cwd, n);
+        out[n] = '/';
+    }
     return 0;
 }
 

@@ -82,7 +82,11 @@ static void compute_indicators(Core *c, double *z) {
 #endif
 }
 
-Core *core_new(int is_cs, const char *name, CoreLogger log, void *log_env, int logging_on) {
+/* A new instance; resources: the FMU's resource folder as a path (NULL: the host gave none),
+ * passed to the model's model_read_resources where it has one. NULL after a logged message
+ * when that fails. */
+Core *core_new(int is_cs, const char *name, const char *resources, CoreLogger log, void *log_env,
+               int logging_on) {
     Core *c;
     FAULT_HOOK("instantiate");
     c = (Core *)calloc(1, sizeof(Core));
@@ -97,6 +101,20 @@ Core *core_new(int is_cs, const char *name, CoreLogger log, void *log_env, int l
         return NULL;
     }
     strcpy(c->name, name ? name : "");
+    memcpy(c->start, REAL_START, sizeof c->start);
+#if READS_RESOURCES
+    {
+        char msg[768] = "";
+        if (!resources || model_read_resources(resources, c->start, msg, sizeof msg)) {
+            core_log(c, CORE_ERROR, "logStatusError", "instantiate: %s",
+                     resources ? msg : "no resource location given; this model reads its resources");
+            core_free(c);
+            return NULL;
+        }
+    }
+#else
+    (void)resources;
+#endif
     core_reset(c);
     return c;
 }
@@ -108,7 +126,7 @@ void core_free(Core *c) {
 }
 
 int core_reset(Core *c) {
-    memcpy(c->s.r, REAL_START, sizeof(c->s.r));
+    memcpy(c->s.r, c->start, sizeof(c->s.r));
     memset(c->s.z_prev, 0, sizeof(c->s.z_prev));
     c->s.next_time_defined = 0;
     c->s.next_time = 0.0;

@@ -44,6 +44,8 @@ typedef void (*CoreLogger)(void *env, const char *instance_name, int status,
 
 typedef struct {
     CoreState s;
+    double start[N_REALS];   /* r at instantiate and reset: REAL_START, changed by the model's
+                              * model_read_resources where it has one */
     int is_cs;
     CorePhase phase;
     int logging_on;
@@ -53,7 +55,8 @@ typedef struct {
     void *log_env;
 } Core;
 
-Core *core_new(int is_cs, const char *name, CoreLogger log, void *log_env, int logging_on);
+Core *core_new(int is_cs, const char *name, const char *resources, CoreLogger log, void *log_env,
+               int logging_on);
 void core_free(Core *c);
 void core_log(Core *c, int status, const char *category, const char *fmt, ...);
 

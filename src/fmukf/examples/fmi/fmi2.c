@@ -8,6 +8,7 @@
  */
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 
 #include "fmi2Functions.h"
 #include "core.h"
@@ -38,10 +39,50 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
     return fmi2OK;
 }
 
+#if READS_RESOURCES
+static int hex_value(char ch) {
+    return ch >= '0' && ch <= '9' ? ch - '0' : ch >= 'a' && ch <= 'f' ? ch - 'a' + 10
+         : ch >= 'A' && ch <= 'F' ? ch - 'A' + 10 : -1;
+}
+
+/* The path of the local file URI uri (file:///path, file:/path, file://localhost/path; RFC
+ * 8089), percent escapes decoded, into out (cap bytes); NULL if uri is not one. */
+static const char *uri_path(const char *uri, char *out, size_t cap) {
+    const char *p = uri;
+    size_t k = 0;
+    if (!uri || strncasecmp(p, "file:", 5)) return NULL;
+    p += 5;
+    if (!strncmp(p, "//", 2)) {
+        p += 2;
+        if (!strncasecmp(p, "localhost", 9)) p += 9;
+    }
+    if (*p != '/') return NULL;
+    for (; *p; p++) {
+        int ch = (unsigned char)*p;
+        if (ch == '%') {
+            const int hi = hex_value(p[1]), lo = hi < 0 ? -1 : hex_value(p[2]);
+            if (lo < 0 || (hi == 0 && lo == 0)) return NULL;
+            ch = hi * 16 + lo;
+            p += 2;
+        } else if (ch == '?' || ch == '#') {
+            return NULL;
+        }
+        if (k + 1 >= cap) return NULL;
+        out[k++] = (char)ch;
+    }
+    out[k] = 0;
+    return out;
+}
+#endif
+
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     Instance2 *inst;
+    const char *resources = NULL;
+#if READS_RESOURCES
+    char folder[4096];
+#endif
     (void)fmuResourceLocation; (void)visible;
     if (!functions) return NULL;
     if (!fmuGUID || strcmp(fmuGUID, INSTANTIATION_TOKEN) != 0) {
@@ -58,10 +99,22 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                                   : "fmi2Instantiate: this FMU does not support Co-Simulation");
         return NULL;
     }
+#if READS_RESOURCES
+    resources = uri_path(fmuResourceLocation, folder, sizeof folder);
+    if (!resources) {
+        if (functions->logger)
+            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
+                              "fmi2Instantiate: fmuResourceLocation %s is not a local file URI "
+                              "(file:///path, percent-encoded) of at most %d bytes",
+                              fmuResourceLocation ? fmuResourceLocation : "(null)", (int)sizeof folder - 1);
+        return NULL;
+    }
+#endif
     inst = (Instance2 *)calloc(1, sizeof(Instance2));
     if (!inst) return NULL;
     inst->cb = *functions;
-    inst->core = core_new(fmuType == fmi2CoSimulation, instanceName, forward_log, inst, loggingOn);
+    inst->core = core_new(fmuType == fmi2CoSimulation, instanceName, resources, forward_log, inst,
+                          loggingOn);
     if (!inst->core) {
         free(inst);
         return NULL;

@@ -44,8 +44,8 @@ fmi3Status fmi3SetDebugLogging(fmi3Instance instance, fmi3Boolean loggingOn, siz
     return fmi3OK;
 }
 
-static fmi3Instance instantiate(fmi3String instanceName, fmi3String token, int is_cs, int supported,
-                                fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
+static fmi3Instance instantiate(fmi3String instanceName, fmi3String token, fmi3String resourcePath,
+                                int is_cs, int supported, fmi3Boolean loggingOn, fmi3InstanceEnvironment env,
                                 fmi3LogMessageCallback logMessage) {
     Instance3 *inst;
     if (!token || strcmp(token, INSTANTIATION_TOKEN) != 0) {
@@ -65,7 +65,7 @@ static fmi3Instance instantiate(fmi3String instanceName, fmi3String token, int i
     if (!inst) return NULL;
     inst->env = env;
     inst->log_message = logMessage;
-    inst->core = core_new(is_cs, instanceName, forward_log, inst, loggingOn);
+    inst->core = core_new(is_cs, instanceName, resourcePath, forward_log, inst, loggingOn);
     if (!inst->core) {
         free(inst);
         return NULL;
@@ -77,8 +77,8 @@ fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String in
                                           fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
                                           fmi3InstanceEnvironment instanceEnvironment,
                                           fmi3LogMessageCallback logMessage) {
-    (void)resourcePath; (void)visible;
-    return instantiate(instanceName, instantiationToken, 0, HAS_MODEL_EXCHANGE, loggingOn, instanceEnvironment,
+    (void)visible;
+    return instantiate(instanceName, instantiationToken, resourcePath, 0, HAS_MODEL_EXCHANGE, loggingOn, instanceEnvironment,
                        logMessage);
 }
 
@@ -90,7 +90,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                                          fmi3InstanceEnvironment instanceEnvironment,
                                          fmi3LogMessageCallback logMessage,
                                          fmi3IntermediateUpdateCallback intermediateUpdate) {
-    (void)resourcePath; (void)visible; (void)earlyReturnAllowed; (void)requiredIntermediateVariables;
+    (void)visible; (void)earlyReturnAllowed; (void)requiredIntermediateVariables;
     (void)nRequiredIntermediateVariables; (void)intermediateUpdate;
     if (eventModeUsed) {
         if (logMessage)
@@ -99,7 +99,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                        "events are handled inside fmi3DoStep");
         return NULL;
     }
-    return instantiate(instanceName, instantiationToken, 1, HAS_CO_SIMULATION, loggingOn, instanceEnvironment,
+    return instantiate(instanceName, instantiationToken, resourcePath, 1, HAS_CO_SIMULATION, loggingOn, instanceEnvironment,
                        logMessage);
 }
 

@@ -39,6 +39,13 @@
  *                              event iteration at that time (a step event)
  *                              with st->enter_event_mode or for the end of
  *                              the simulation with st->terminate.
+ * Required when READS_RESOURCES:
+ *   model_read_resources(folder, start, msg, cap)  called at instantiation with the
+ *                              FMU's resource folder as a path (FMI 2: decoded from the
+ *                              file URI fmuResourceLocation; FMI 3: resourcePath as
+ *                              given); may change the start values start[] (r after
+ *                              instantiate and reset); returns 0, else writes why into
+ *                              msg (cap bytes) and instantiation fails with it logged.
  * Required when HAS_FAULT_HOOK (test doubles of FMUs that crash):
  *   model_fault_hook(where)    called on entry of instantiation ("instantiate"),
  *                              get FMU state ("get_fmu_state") and get
@@ -91,6 +98,11 @@ void model_event_update(double *r, ModelEvent *ev);
 
 #if NEEDS_COMPLETED_STEP
 void model_completed_step(double *r, ModelStep *st);
+#endif
+
+#if READS_RESOURCES
+#include <stddef.h>
+int model_read_resources(const char *folder, double *start, char *msg, size_t cap);
 #endif
 
 #if HAS_FAULT_HOOK
