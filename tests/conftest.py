@@ -32,6 +32,32 @@ def build_test_fmu(name: str, fmi_version: int) -> Path:
     return build_fmu_from_dir(TEST_FMU_DIR / name, fmi_version)
 
 
+def fmi2_status(slave, function: str, kind: int, ctype):
+    """(status, value) of fmi2Get*Status(kind): FMPy raises on a status above fmi2Warning,
+    whose status the exception holds (the value is then not defined)."""
+    from ctypes import byref
+
+    from fmpy.fmi1 import FMICallException
+
+    value = ctype()
+    try:
+        return getattr(slave, function)(slave.component, kind, byref(value)), value.value
+    except FMICallException as e:
+        return e.status, None
+
+
+def fmi2_status_table(slave) -> dict:
+    """{(function, kind): (status, value)} of the five fmi2Get*Status functions of an FMPy
+    FMU2Slave for FMI 2's four status kinds (0 to 3) and one it does not define (7)."""
+    from ctypes import c_char_p, c_double, c_int
+
+    functions = (("fmi2GetStatus", c_int), ("fmi2GetRealStatus", c_double),
+                 ("fmi2GetIntegerStatus", c_int), ("fmi2GetBooleanStatus", c_int),
+                 ("fmi2GetStringStatus", c_char_p))
+    return {(f, k): fmi2_status(slave, f, k, ctype)
+            for f, ctype in functions for k in (0, 1, 2, 3, 7)}
+
+
 @pytest.fixture(params=["compiled", "python"])
 def filter_path(request, monkeypatch) -> str:
     """Run a test on the compiled core (fmukf.engine) and on the Python path."""

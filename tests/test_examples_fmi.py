@@ -8,7 +8,7 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
-from conftest import TEST_FMU_NAMES, build_test_fmu
+from conftest import TEST_FMU_NAMES, build_test_fmu, fmi2_status_table
 from crane_reference import STATE_NAMES, crane_rhs
 
 VERSIONS = pytest.mark.parametrize("version", [2, 3], ids=["fmi2", "fmi3"])
@@ -324,3 +324,40 @@ def test_an_fmi2_plant_reading_resources_refuses_a_location_not_a_file_uri(capfd
                     f"(file:///path, percent-encoded)" in capfd.readouterr().out)
     finally:
         fmu.freeLibrary()
+
+
+def test_fmi2_status_kinds_of_an_example_slave_answer_as_the_standard_says(fmi_instance, capfd):
+    """FMI 2.0 section 4.2.3 on the Co-Simulation slave ``terminates`` (x' = 2 from 0; the
+    model asks to terminate at x = 0.5, t = 0.25): fmi2LastSuccessfulTime is the time
+    reached, the end of the last step or, after a step cut short with fmi2Discard, where the
+    model terminated; fmi2Terminated tells whether it did; fmi2DoStepStatus and
+    fmi2PendingStatus concern an asynchronous doStep, which this one never is, and every
+    other pair is not defined: fmi2Discard with a message, under a log category the model
+    description declares (FMI 2: logStatusDiscard and logStatusError)."""
+    OK, DISCARD = 0, 2
+    LAST, TERMINATED = 2, 3   # fmi2LastSuccessfulTime, fmi2Terminated
+    path = build_test_fmu("terminates", 2)
+    categories = [c.name for c in read_model_description(str(path)).logCategories]
+    assert categories == ["logStatusDiscard", "logStatusError"]
+    assert [c.name for c in read_model_description(
+        str(build_test_fmu("terminates", 3))).logCategories] == ["logStatusError"]
+    cs = fmi_instance(path, "CS").initialize()
+    answers = [fmi2_status_table(cs.fmu)]
+    cs.do_step(0.1)
+    cs.do_step(0.1)
+    answers.append(fmi2_status_table(cs.fmu))
+    with pytest.raises(FMICallException) as info:
+        cs.do_step(0.1)
+    assert info.value.status == DISCARD
+    answers.append(fmi2_status_table(cs.fmu))
+    for answer, (last, terminated) in zip(answers, ((0.0, 0), (0.2, 0), (0.25, 1))):
+        assert answer.pop(("fmi2GetRealStatus", LAST)) == (OK, pytest.approx(last, rel=1e-12))
+        assert answer.pop(("fmi2GetBooleanStatus", TERMINATED)) == (OK, terminated)
+        assert set(answer.values()) == {(DISCARD, None)}
+    out = capfd.readouterr().out
+    assert ("fmi2GetStatus(fmi2DoStepStatus): fmi2DoStep runs synchronously and never returns "
+            "fmi2Pending, so there is no asynchronous step to report on") in out
+    assert ("fmi2GetRealStatus(fmi2Terminated): not a status of fmi2GetRealStatus (it answers "
+            "fmi2LastSuccessfulTime)") in out
+    assert "fmi2GetIntegerStatus(fmi2DoStepStatus): FMI 2 defines no status for" in out
+    assert "fmi2GetBooleanStatus: status kind 7 is not one of FMI 2's (0 to 3)" in out

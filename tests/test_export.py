@@ -23,7 +23,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
-from conftest import build_test_fmu
+from conftest import build_test_fmu, fmi2_status_table
 from fmukf.cli import main
 from fmukf.estimator import Estimator
 from fmukf.export import ExportError, export_fmu
@@ -322,20 +322,6 @@ def test_non_finite_input_or_time_is_an_fmi_error_naming_the_time(work, capfd, f
         assert message.replace("t = 0:", f"t = {data['time'][3]:.15g}:") in capfd.readouterr().out
 
 
-def _fmi2_status(slave, function: str, kind: int, ctype):
-    """(status, value) of fmi2Get*Status(kind): FMPy raises on a status above fmi2Warning,
-    whose status the exception holds (the value is then not defined)."""
-    from ctypes import byref
-
-    from fmpy.fmi1 import FMICallException
-
-    value = ctype()
-    try:
-        return getattr(slave, function)(slave.component, kind, byref(value)), value.value
-    except FMICallException as e:
-        return e.status, None
-
-
 def test_fmi2_status_kinds_answer_as_the_standard_says(work, capfd):
     """FMI 2.0 section 4.2.3: fmi2LastSuccessfulTime (fmi2GetRealStatus) is the end of the last
     communication step done, also after a failed one; fmi2Terminated (fmi2GetBooleanStatus) is
@@ -343,27 +329,19 @@ def test_fmi2_status_kinds_answer_as_the_standard_says(work, capfd):
     concern an asynchronous doStep that returned fmi2Pending, which this synchronous one never
     does, so the slave cannot give them: fmi2Discard, as for a kind a function does not answer
     and for a kind FMI 2 does not define; each fmi2Discard comes with a message."""
-    from ctypes import c_char_p, c_double, c_int
-
     from fmpy.fmi1 import FMICallException
-    from fmpy.fmi2 import (fmi2DoStepStatus, fmi2LastSuccessfulTime, fmi2PendingStatus,
-                           fmi2Terminated)
+    from fmpy.fmi2 import fmi2LastSuccessfulTime, fmi2Terminated
 
     OK, DISCARD = 0, 2
     fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
     data = read_csv(work / "meas.csv")
-    kinds = (fmi2DoStepStatus, fmi2PendingStatus, fmi2LastSuccessfulTime, fmi2Terminated, 7)
-    functions = (("fmi2GetStatus", c_int), ("fmi2GetRealStatus", c_double),
-                 ("fmi2GetIntegerStatus", c_int), ("fmi2GetBooleanStatus", c_int),
-                 ("fmi2GetStringStatus", c_char_p))
     drv = Driven(fmu)
     s = drv.slave
     try:
         answers = []
         for rows in (range(0), range(3)):
             drv.run(data, rows)
-            answers.append({(f, k): _fmi2_status(s, f, k, ctype)
-                            for f, ctype in functions for k in kinds})
+            answers.append(fmi2_status_table(s))
         end = float(data["time"][2]) + DT      # the end of the third step, t + h
         drv.set([drv.vr["u"]], [np.nan])       # a non-finite input: the next step fails
         with pytest.raises(FMICallException, match="fmi2DoStep"):
@@ -371,8 +349,7 @@ def test_fmi2_status_kinds_answer_as_the_standard_says(work, capfd):
         drv.set([drv.vr["u"]], [0.0])          # a step that jumps over the sample at `end`
         with pytest.raises(FMICallException, match="fmi2DoStep"):
             drv.do_step(end + DT / 2, DT)
-        answers.append({(f, k): _fmi2_status(s, f, k, ctype)
-                        for f, ctype in functions for k in kinds})
+        answers.append(fmi2_status_table(s))
     finally:
         drv.close()
     for answer, last in zip(answers, (0.0, end, end)):   # before a step, after 3, after failures
@@ -1205,3 +1182,4 @@ def test_a_plant_resource_uri_too_long_to_pass_fails_instantiate_with_a_message(
         slave.freeLibrary()
     assert ("[ERROR] instantiate: the plant's resource folder needs a file URI longer than "
             f"the 4095 bytes it can be given: {str(where)[:500]}" in capfd.readouterr().out)
+

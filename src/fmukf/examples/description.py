@@ -528,10 +528,19 @@ def _output_dependencies(v: Variable) -> tuple[str, ...] | None:
     return (v.name,) if v.kind == "state" else v.dependencies
 
 
-def _log_categories_xml(indent: str) -> list[str]:
-    return [f"{indent}<LogCategories>",
-            f'{indent}  <Category name="logStatusError" description="errors of FMI calls"/>',
-            f"{indent}</LogCategories>"]
+#: log categories the wrappers log under: FMI 2's fmi2DoStep and fmi2Get*Status also
+#: answer fmi2Discard with a message
+_LOG_CATEGORIES = {
+    2: (("logStatusDiscard", "discarded FMI calls"), ("logStatusError", "errors of FMI calls")),
+    3: (("logStatusError", "errors of FMI calls"),),
+}
+
+
+def _log_categories_xml(indent: str, fmi_version: int) -> list[str]:
+    return ([f"{indent}<LogCategories>"]
+            + [f'{indent}  <Category name="{name}" description="{text}"/>'
+               for name, text in _LOG_CATEGORIES[fmi_version]]
+            + [f"{indent}</LogCategories>"])
 
 
 def _flag(b: bool) -> str:
@@ -561,7 +570,7 @@ def model_description_fmi2(plant: Plant, source_files: list[str]) -> str:
                 f' canHandleVariableCommunicationStepSize="true"{common}>',
                 f"    <SourceFiles>{files}</SourceFiles>", "  </CoSimulation>"]
     out += _units_xml(plant, "  ")
-    out += _log_categories_xml("  ")
+    out += _log_categories_xml("  ", 2)
     out += _experiment_xml(plant, "  ")
     out.append("  <ModelVariables>")
     for v in plant.variables:
@@ -610,7 +619,7 @@ def model_description_fmi3(plant: Plant) -> str:
         out.append(f'  <CoSimulation modelIdentifier="{plant.name}" canHandleVariableCommunicationStepSize="true"'
                    f' hasEventMode="false"{common}/>')
     out += _units_xml(plant, "  ")
-    out += _log_categories_xml("  ")
+    out += _log_categories_xml("  ", 3)
     out += _experiment_xml(plant, "  ")
     out.append("  <ModelVariables>")
     vr = {v.name: v.vr for v in plant.variables}

@@ -358,39 +358,74 @@ fmi2Status fmi2CancelStep(fmi2Component c) {
     return fmi2Error;
 }
 
+/* ---- status (FMI 2.0 section 4.2.3) ----
+ * fmi2DoStep is synchronous (canRunAsynchronuously is not declared): it never returns
+ * fmi2Pending, so there is no asynchronous step whose fmi2DoStepStatus or fmi2PendingStatus
+ * could be told. fmi2LastSuccessfulTime is the time the slave reached: the end of the last
+ * communication step, or where the model asked to terminate inside one (fmi2DoStep then
+ * returned fmi2Discard); fmi2Terminated tells whether it did. A status the slave cannot give
+ * is fmi2Discard, with a message. */
+
+static const char *kind_name(fmi2StatusKind s) {
+    static const char *names[] = {"fmi2DoStepStatus", "fmi2PendingStatus",
+                                  "fmi2LastSuccessfulTime", "fmi2Terminated"};
+    return (unsigned)s < 4 ? names[s] : NULL;
+}
+
+/* fmi2Discard after a message: kind s asked of `call`, which answers the kind `defined` (NULL:
+ * FMI 2 defines no status for `call`); s == defined here only for the asynchronous kinds. */
+static fmi2Status no_status(fmi2Component c, const char *call, fmi2StatusKind s, const char *defined) {
+    const char *name = kind_name(s);
+    if (!name)
+        core_log(CORE(c), CORE_DISCARD, "logStatusDiscard", "%s: status kind %d is not one of FMI 2's (0 to 3)",
+                 call, (int)s);
+    else if (defined && !strcmp(name, defined))
+        core_log(CORE(c), CORE_DISCARD, "logStatusDiscard", "%s(%s): fmi2DoStep runs synchronously and never "
+                 "returns fmi2Pending, so there is no asynchronous step to report on", call, name);
+    else if (defined)
+        core_log(CORE(c), CORE_DISCARD, "logStatusDiscard", "%s(%s): not a status of %s (it answers %s)", call,
+                 name, call, defined);
+    else
+        core_log(CORE(c), CORE_DISCARD, "logStatusDiscard", "%s(%s): FMI 2 defines no status for %s", call, name,
+                 call);
+    return fmi2Discard;
+}
+
+static fmi2Status null_value(fmi2Component c, const char *call) {
+    core_log(CORE(c), CORE_ERROR, "logStatusError", "%s: the value pointer is NULL", call);
+    return fmi2Error;
+}
+
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
-    (void)s;
+    (void)value;
     CHECK(c);
-    *value = fmi2OK;
-    return fmi2OK;
+    return no_status(c, "fmi2GetStatus", s, "fmi2DoStepStatus");
 }
 
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
     CHECK(c);
-    if (s == fmi2LastSuccessfulTime) {
-        *value = CORE(c)->s.r[VR_time];
-        return fmi2OK;
-    }
-    return fmi2Discard;
+    if (!value) return null_value(c, "fmi2GetRealStatus");
+    if (s != fmi2LastSuccessfulTime) return no_status(c, "fmi2GetRealStatus", s, "fmi2LastSuccessfulTime");
+    *value = CORE(c)->s.r[VR_time];
+    return fmi2OK;
 }
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
-    (void)s; (void)value;
+    (void)value;
     CHECK(c);
-    return fmi2Discard;
+    return no_status(c, "fmi2GetIntegerStatus", s, NULL);
 }
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
     CHECK(c);
-    if (s == fmi2Terminated) {
-        *value = CORE(c)->s.terminated_by_model ? fmi2True : fmi2False;
-        return fmi2OK;
-    }
-    return fmi2Discard;
+    if (!value) return null_value(c, "fmi2GetBooleanStatus");
+    if (s != fmi2Terminated) return no_status(c, "fmi2GetBooleanStatus", s, "fmi2Terminated");
+    *value = CORE(c)->s.terminated_by_model ? fmi2True : fmi2False;
+    return fmi2OK;
 }
 
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
-    (void)s; (void)value;
+    (void)value;
     CHECK(c);
-    return fmi2Discard;
+    return no_status(c, "fmi2GetStringStatus", s, "fmi2PendingStatus");
 }
