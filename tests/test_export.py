@@ -1183,3 +1183,29 @@ def test_a_plant_resource_uri_too_long_to_pass_fails_instantiate_with_a_message(
     assert ("[ERROR] instantiate: the plant's resource folder needs a file URI longer than "
             f"the 4095 bytes it can be given: {str(where)[:500]}" in capfd.readouterr().out)
 
+
+@pytest.mark.parametrize("resources_plant", [2], ids=["plant2"], indirect=True)
+def test_a_relative_resource_location_gives_the_plant_an_absolute_uri(
+        resources_plant, tmp_path, monkeypatch, capfd):
+    """A location without a scheme and relative ('resources', as some FMI 2 importers pass)
+    is taken from the current folder: the FMI 2 plant gets file:///<cwd>/resources/plant/
+    resources (not file://resources/..., a URI naming the host 'resources') and reads its
+    gain table there."""
+    from ctypes import byref
+
+    from fmpy.fmi2 import defaultCallbacks, fmi2CoSimulation, fmi2False
+
+    fmu = export_fmu(resources_plant / "fmu.toml", tmp_path / "estimator.fmu")
+    md = read_model_description(str(fmu))
+    where = Path(extract(str(fmu), unzipdir=str(tmp_path / ODD_NAME)))
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(where),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    monkeypatch.chdir(where)
+    try:
+        component = slave.fmi2Instantiate(b"estimator", fmi2CoSimulation, md.guid.encode(),
+                                          b"resources", byref(defaultCallbacks), fmi2False,
+                                          fmi2False)
+        assert component is not None, capfd.readouterr().out
+        slave.fmi2FreeInstance(component)
+    finally:
+        slave.freeLibrary()
