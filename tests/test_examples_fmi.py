@@ -8,7 +8,7 @@ from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
-from conftest import TEST_FMU_NAMES, build_test_fmu
+from conftest import TEST_FMU_NAMES, build_test_fmu, fmi2_status_table
 from crane_reference import STATE_NAMES, crane_rhs
 
 VERSIONS = pytest.mark.parametrize("version", [2, 3], ids=["fmi2", "fmi3"])
@@ -272,3 +272,92 @@ def test_cs_errors_name_the_problem(crane_fmu, fmi_instance, capsys):
     with pytest.raises(FMICallException):
         cs.do_step(0.01)
     assert "cs_step = 0 must be positive" in capsys.readouterr().out
+
+
+@VERSIONS
+def test_a_plant_reads_its_resources_from_the_folder_it_is_given(version, tmp_path, capfd):
+    """reads_resources takes its gain k from resources/gain.txt (3.0) at instantiate, in the
+    folder FMPy names (FMI 2: a percent-encoded file URI, here of a folder named with a space,
+    '%' and '#'; FMI 3: the path); without the file, instantiate fails naming it."""
+    import shutil
+
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Model
+    from fmpy.fmi3 import FMU3Model
+
+    path = build_test_fmu("reads_resources", version)
+    md = read_model_description(str(path))
+    where = extract(str(path), unzipdir=str(tmp_path / "un 50% #zipped"))
+    cls = FMU2Model if version == 2 else FMU3Model
+    fmu = cls(guid=md.guid, unzipDirectory=where,
+              modelIdentifier=md.modelExchange.modelIdentifier, instanceName="plant")
+    k = {v.name: v.valueReference for v in md.modelVariables}["k"]
+    fmu.instantiate()
+    assert (fmu.getReal if version == 2 else fmu.getFloat64)([k]) == [3.0]
+    getattr(fmu, f"fmi{version}FreeInstance")(fmu.component)   # the library stays loaded
+    (tmp_path / "un 50% #zipped" / "resources" / "gain.txt").unlink()
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        fmu.instantiate()
+    fmu.freeLibrary()
+    assert (f"instantiate: cannot open the gain table {where}/resources/"
+            in capfd.readouterr().out)
+    shutil.rmtree(where)
+
+
+def test_an_fmi2_plant_reading_resources_refuses_a_location_not_a_file_uri(capfd):
+    from ctypes import byref
+
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Model, defaultCallbacks, fmi2False, fmi2ModelExchange
+
+    path = build_test_fmu("reads_resources", 2)
+    md = read_model_description(str(path))
+    fmu = FMU2Model(guid=md.guid, unzipDirectory=extract(str(path)),
+                    modelIdentifier=md.modelExchange.modelIdentifier, instanceName="plant")
+    try:
+        for location in ("http://example.org/resources", "file://somehost/resources",
+                         "file:///a%2xb"):
+            assert fmu.fmi2Instantiate(b"plant", fmi2ModelExchange, md.guid.encode(),
+                                       location.encode(), byref(defaultCallbacks), fmi2False,
+                                       fmi2False) is None
+            assert (f"fmi2Instantiate: fmuResourceLocation {location} is not a local file URI "
+                    f"(file:///path, percent-encoded)" in capfd.readouterr().out)
+    finally:
+        fmu.freeLibrary()
+
+
+def test_fmi2_status_kinds_of_an_example_slave_answer_as_the_standard_says(fmi_instance, capfd):
+    """FMI 2.0 section 4.2.3 on the Co-Simulation slave ``terminates`` (x' = 2 from 0; the
+    model asks to terminate at x = 0.5, t = 0.25): fmi2LastSuccessfulTime is the time
+    reached, the end of the last step or, after a step cut short with fmi2Discard, where the
+    model terminated; fmi2Terminated tells whether it did; fmi2DoStepStatus and
+    fmi2PendingStatus concern an asynchronous doStep, which this one never is, and every
+    other pair is not defined: fmi2Discard with a message, under a log category the model
+    description declares (FMI 2: logStatusDiscard and logStatusError)."""
+    OK, DISCARD = 0, 2
+    LAST, TERMINATED = 2, 3   # fmi2LastSuccessfulTime, fmi2Terminated
+    path = build_test_fmu("terminates", 2)
+    categories = [c.name for c in read_model_description(str(path)).logCategories]
+    assert categories == ["logStatusDiscard", "logStatusError"]
+    assert [c.name for c in read_model_description(
+        str(build_test_fmu("terminates", 3))).logCategories] == ["logStatusError"]
+    cs = fmi_instance(path, "CS").initialize()
+    answers = [fmi2_status_table(cs.fmu)]
+    cs.do_step(0.1)
+    cs.do_step(0.1)
+    answers.append(fmi2_status_table(cs.fmu))
+    with pytest.raises(FMICallException) as info:
+        cs.do_step(0.1)
+    assert info.value.status == DISCARD
+    answers.append(fmi2_status_table(cs.fmu))
+    for answer, (last, terminated) in zip(answers, ((0.0, 0), (0.2, 0), (0.25, 1))):
+        assert answer.pop(("fmi2GetRealStatus", LAST)) == (OK, pytest.approx(last, rel=1e-12))
+        assert answer.pop(("fmi2GetBooleanStatus", TERMINATED)) == (OK, terminated)
+        assert set(answer.values()) == {(DISCARD, None)}
+    out = capfd.readouterr().out
+    assert ("fmi2GetStatus(fmi2DoStepStatus): fmi2DoStep runs synchronously and never returns "
+            "fmi2Pending, so there is no asynchronous step to report on") in out
+    assert ("fmi2GetRealStatus(fmi2Terminated): not a status of fmi2GetRealStatus (it answers "
+            "fmi2LastSuccessfulTime)") in out
+    assert "fmi2GetIntegerStatus(fmi2DoStepStatus): FMI 2 defines no status for" in out
+    assert "fmi2GetBooleanStatus: status kind 7 is not one of FMI 2's (0 to 3)" in out

@@ -8,6 +8,7 @@
  */
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 
 #include "fmi2Functions.h"
 #include "core.h"
@@ -38,10 +39,50 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
     return fmi2OK;
 }
 
+#if READS_RESOURCES
+static int hex_value(char ch) {
+    return ch >= '0' && ch <= '9' ? ch - '0' : ch >= 'a' && ch <= 'f' ? ch - 'a' + 10
+         : ch >= 'A' && ch <= 'F' ? ch - 'A' + 10 : -1;
+}
+
+/* The path of the local file URI uri (file:///path, file:/path, file://localhost/path; RFC
+ * 8089), percent escapes decoded, into out (cap bytes); NULL if uri is not one. */
+static const char *uri_path(const char *uri, char *out, size_t cap) {
+    const char *p = uri;
+    size_t k = 0;
+    if (!uri || strncasecmp(p, "file:", 5)) return NULL;
+    p += 5;
+    if (!strncmp(p, "//", 2)) {
+        p += 2;
+        if (!strncasecmp(p, "localhost", 9)) p += 9;
+    }
+    if (*p != '/') return NULL;
+    for (; *p; p++) {
+        int ch = (unsigned char)*p;
+        if (ch == '%') {
+            const int hi = hex_value(p[1]), lo = hi < 0 ? -1 : hex_value(p[2]);
+            if (lo < 0 || (hi == 0 && lo == 0)) return NULL;
+            ch = hi * 16 + lo;
+            p += 2;
+        } else if (ch == '?' || ch == '#') {
+            return NULL;
+        }
+        if (k + 1 >= cap) return NULL;
+        out[k++] = (char)ch;
+    }
+    out[k] = 0;
+    return out;
+}
+#endif
+
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     Instance2 *inst;
+    const char *resources = NULL;
+#if READS_RESOURCES
+    char folder[4096];
+#endif
     (void)fmuResourceLocation; (void)visible;
     if (!functions) return NULL;
     if (!fmuGUID || strcmp(fmuGUID, INSTANTIATION_TOKEN) != 0) {
@@ -58,10 +99,22 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                                   : "fmi2Instantiate: this FMU does not support Co-Simulation");
         return NULL;
     }
+#if READS_RESOURCES
+    resources = uri_path(fmuResourceLocation, folder, sizeof folder);
+    if (!resources) {
+        if (functions->logger)
+            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
+                              "fmi2Instantiate: fmuResourceLocation %s is not a local file URI "
+                              "(file:///path, percent-encoded) of at most %d bytes",
+                              fmuResourceLocation ? fmuResourceLocation : "(null)", (int)sizeof folder - 1);
+        return NULL;
+    }
+#endif
     inst = (Instance2 *)calloc(1, sizeof(Instance2));
     if (!inst) return NULL;
     inst->cb = *functions;
-    inst->core = core_new(fmuType == fmi2CoSimulation, instanceName, forward_log, inst, loggingOn);
+    inst->core = core_new(fmuType == fmi2CoSimulation, instanceName, resources, forward_log, inst,
+                          loggingOn);
     if (!inst->core) {
         free(inst);
         return NULL;
@@ -305,39 +358,74 @@ fmi2Status fmi2CancelStep(fmi2Component c) {
     return fmi2Error;
 }
 
+/* ---- status (FMI 2.0 section 4.2.3) ----
+ * fmi2DoStep is synchronous (canRunAsynchronuously is not declared): it never returns
+ * fmi2Pending, so there is no asynchronous step whose fmi2DoStepStatus or fmi2PendingStatus
+ * could be told. fmi2LastSuccessfulTime is the time the slave reached: the end of the last
+ * communication step, or where the model asked to terminate inside one (fmi2DoStep then
+ * returned fmi2Discard); fmi2Terminated tells whether it did. A status the slave cannot give
+ * is fmi2Discard, with a message. */
+
+static const char *kind_name(fmi2StatusKind s) {
+    static const char *names[] = {"fmi2DoStepStatus", "fmi2PendingStatus",
+                                  "fmi2LastSuccessfulTime", "fmi2Terminated"};
+    return (unsigned)s < 4 ? names[s] : NULL;
+}
+
+/* fmi2Discard after a message: kind s asked of `call`, which answers the kind `defined` (NULL:
+ * FMI 2 defines no status for `call`); s == defined here only for the asynchronous kinds. */
+static fmi2Status no_status(fmi2Component c, const char *call, fmi2StatusKind s, const char *defined) {
+    const char *name = kind_name(s);
+    if (!name)
+        core_log(CORE(c), CORE_DISCARD, "logStatusDiscard", "%s: status kind %d is not one of FMI 2's (0 to 3)",
+                 call, (int)s);
+    else if (defined && !strcmp(name, defined))
+        core_log(CORE(c), CORE_DISCARD, "logStatusDiscard", "%s(%s): fmi2DoStep runs synchronously and never "
+                 "returns fmi2Pending, so there is no asynchronous step to report on", call, name);
+    else if (defined)
+        core_log(CORE(c), CORE_DISCARD, "logStatusDiscard", "%s(%s): not a status of %s (it answers %s)", call,
+                 name, call, defined);
+    else
+        core_log(CORE(c), CORE_DISCARD, "logStatusDiscard", "%s(%s): FMI 2 defines no status for %s", call, name,
+                 call);
+    return fmi2Discard;
+}
+
+static fmi2Status null_value(fmi2Component c, const char *call) {
+    core_log(CORE(c), CORE_ERROR, "logStatusError", "%s: the value pointer is NULL", call);
+    return fmi2Error;
+}
+
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
-    (void)s;
+    (void)value;
     CHECK(c);
-    *value = fmi2OK;
-    return fmi2OK;
+    return no_status(c, "fmi2GetStatus", s, "fmi2DoStepStatus");
 }
 
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
     CHECK(c);
-    if (s == fmi2LastSuccessfulTime) {
-        *value = CORE(c)->s.r[VR_time];
-        return fmi2OK;
-    }
-    return fmi2Discard;
+    if (!value) return null_value(c, "fmi2GetRealStatus");
+    if (s != fmi2LastSuccessfulTime) return no_status(c, "fmi2GetRealStatus", s, "fmi2LastSuccessfulTime");
+    *value = CORE(c)->s.r[VR_time];
+    return fmi2OK;
 }
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
-    (void)s; (void)value;
+    (void)value;
     CHECK(c);
-    return fmi2Discard;
+    return no_status(c, "fmi2GetIntegerStatus", s, NULL);
 }
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
     CHECK(c);
-    if (s == fmi2Terminated) {
-        *value = CORE(c)->s.terminated_by_model ? fmi2True : fmi2False;
-        return fmi2OK;
-    }
-    return fmi2Discard;
+    if (!value) return null_value(c, "fmi2GetBooleanStatus");
+    if (s != fmi2Terminated) return no_status(c, "fmi2GetBooleanStatus", s, "fmi2Terminated");
+    *value = CORE(c)->s.terminated_by_model ? fmi2True : fmi2False;
+    return fmi2OK;
 }
 
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
-    (void)s; (void)value;
+    (void)value;
     CHECK(c);
-    return fmi2Discard;
+    return no_status(c, "fmi2GetStringStatus", s, "fmi2PendingStatus");
 }
