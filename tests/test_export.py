@@ -1006,6 +1006,50 @@ def test_fmi2_resource_location_takes_local_file_uris_and_refuses_others(work, t
         shutil.rmtree(where, ignore_errors=True)
 
 
+def test_fmi2_resource_location_edge_cases_fail_instantiate_saying_why(work, tmp_path, capfd):
+    """The edges of the URI parse: an escape cut off at the end ('%', '%4'), '%' before a
+    non-hex digit, %00 (an embedded NUL), 'file:' alone and 'file://' with an empty path fail
+    instantiate with the reason; a location far longer than the 4095 characters a folder may
+    take (and than one log message) is named abbreviated, so the reason stays in the message."""
+    from ctypes import byref
+
+    from fmpy.fmi2 import defaultCallbacks, fmi2CoSimulation, fmi2False
+
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
+    md = read_model_description(str(fmu))
+    where = Path(extract(str(fmu), unzipdir=str(tmp_path / "unzipped")))
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(where),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+
+    def instantiate(location: str):
+        return slave.fmi2Instantiate(b"estimator", fmi2CoSimulation, md.guid.encode(),
+                                     location.encode(), byref(defaultCallbacks), fmi2False,
+                                     fmi2False)
+
+    base = (where / "resources").as_uri()
+    long = "file:///" + "a" * 5000
+    try:
+        refused = {
+            base + "%": f"the resource location {base}% holds %, which is not a percent escape",
+            base + "%4": f"the resource location {base}%4 holds %4, which is not a percent escape",
+            base + "%g0": "holds %g0, which is not a percent escape of a character",
+            base + "%00x": "holds %00, which is not a percent escape of a character (%XX, XX "
+                           "hexadecimal, not 00)",
+            "file:": "the resource location file: is not a local file URI of an absolute path",
+            "file://": "the resource location file:// is not a local file URI of an absolute path",
+            long: f"the resource location {long[:256]}... (5008 characters) is longer than 4095 "
+                  "characters",
+            "http://" + "h" * 5000: "(5007 characters) is a http: URI: only local file URIs",
+            "file://" + "h" * 5000 + "/x": "(5009 characters) names the host " + "h" * 64,
+        }
+        for location, message in refused.items():
+            assert instantiate(location) is None, location[:100]
+            out = capfd.readouterr().out
+            assert "instantiate: " in out and message in out, (message, out[:2000])
+    finally:
+        slave.freeLibrary()
+
+
 def test_fmi3_resource_path_is_a_path_not_decoded(work, tmp_path):
     """FMI 3 passes resourcePath as a file path: a folder whose name holds '%20' is that
     folder, not one with a space."""

@@ -545,6 +545,12 @@ static int hex_digit(char ch) {
          : ch >= 'A' && ch <= 'F' ? ch - 'A' + 10 : -1;
 }
 
+/* A location in a message: itself, or where it is longer than SHOWN characters (a folder may
+ * take 4095, more than one message holds) its first SHOWN and then `tail` (its length), so
+ * the reason after it stays in the message. Three printf arguments for "%.*s%s". */
+#define SHOWN 256
+#define SHOWN_ARGS(s) (int)(strlen(s) > SHOWN ? SHOWN : strlen(s)), (s), tail
+
 /* The resource folder from the host's resource location into out (cap bytes, trailing '/'
  * removed); 0, else logged. FMI 3 gives a path, taken as it is. FMI 2 gives a URI (RFC 3986,
  * RFC 8089): a local file URI, file:///path, file:/path or file://localhost/path (scheme and
@@ -555,13 +561,16 @@ static int resource_root(Est *e, const char *loc, int is_uri, char *out, size_t 
     const char *p = loc, *q;
     size_t k = 0;
     int decode = 0;
+    char tail[48] = "";
+    if (strlen(loc) > SHOWN) snprintf(tail, sizeof tail, "... (%zu characters)", strlen(loc));
     if (is_uri) {
         for (q = loc; isalnum((unsigned char)*q) || *q == '+' || *q == '-' || *q == '.'; q++) {}
         if (*q == ':' && q > loc && isalpha((unsigned char)loc[0])) {   /* a scheme */
             if (q - loc != 4 || strncasecmp(loc, "file", 4)) {
-                est_log(e, EST_ERROR, "instantiate: the resource location %s is a %.*s: URI: "
-                        "only local file URIs (file:///path, file:/path, "
-                        "file://localhost/path) are supported", loc, (int)(q - loc), loc);
+                est_log(e, EST_ERROR, "instantiate: the resource location %.*s%s is a %.*s: "
+                        "URI: only local file URIs (file:///path, file:/path, "
+                        "file://localhost/path) are supported", SHOWN_ARGS(loc),
+                        (int)(q - loc > 64 ? 64 : q - loc), loc);
                 return 1;
             }
             p = q + 1;
@@ -569,17 +578,18 @@ static int resource_root(Est *e, const char *loc, int is_uri, char *out, size_t 
                 const char *host = p + 2, *end = strchr(host, '/');
                 size_t n = end ? (size_t)(end - host) : strlen(host);
                 if (n && !(n == 9 && !strncasecmp(host, "localhost", 9))) {
-                    est_log(e, EST_ERROR, "instantiate: the resource location %s names the "
-                            "host %.*s: only local file URIs (file:///path, file:/path, "
-                            "file://localhost/path) are supported", loc, (int)n, host);
+                    est_log(e, EST_ERROR, "instantiate: the resource location %.*s%s names "
+                            "the host %.*s%s: only local file URIs (file:///path, file:/path, "
+                            "file://localhost/path) are supported", SHOWN_ARGS(loc),
+                            (int)(n > 64 ? 64 : n), host, n > 64 ? "..." : "");
                     return 1;
                 }
                 p = host + n;
             }
             if (*p != '/' || strpbrk(p, "?#")) {
-                est_log(e, EST_ERROR, "instantiate: the resource location %s is not a local "
-                        "file URI of an absolute path without query or fragment (file:///path, "
-                        "file:/path, file://localhost/path)", loc);
+                est_log(e, EST_ERROR, "instantiate: the resource location %.*s%s is not a "
+                        "local file URI of an absolute path without query or fragment "
+                        "(file:///path, file:/path, file://localhost/path)", SHOWN_ARGS(loc));
                 return 1;
             }
             decode = 1;
@@ -590,17 +600,17 @@ static int resource_root(Est *e, const char *loc, int is_uri, char *out, size_t 
         if (decode && ch == '%') {
             const int hi = hex_digit(p[1]), lo = hi < 0 ? -1 : hex_digit(p[2]);
             if (lo < 0 || (hi == 0 && lo == 0)) {
-                est_log(e, EST_ERROR, "instantiate: the resource location %s holds %.3s, which "
-                        "is not a percent escape of a character (%%XX, XX hexadecimal, not 00)",
-                        loc, p);
+                est_log(e, EST_ERROR, "instantiate: the resource location %.*s%s holds %.3s, "
+                        "which is not a percent escape of a character (%%XX, XX hexadecimal, "
+                        "not 00)", SHOWN_ARGS(loc), p);
                 return 1;
             }
             ch = (char)(hi * 16 + lo);
             p += 2;
         }
         if (k + 1 >= cap) {
-            est_log(e, EST_ERROR, "instantiate: the resource location %s is longer than %zu "
-                    "characters", loc, cap - 1);
+            est_log(e, EST_ERROR, "instantiate: the resource location %.*s%s is longer than "
+                    "%zu characters", SHOWN_ARGS(loc), cap - 1);
             return 1;
         }
         out[k++] = ch;
@@ -611,8 +621,8 @@ static int resource_root(Est *e, const char *loc, int is_uri, char *out, size_t 
         char cwd[4096];
         const size_t n = getcwd(cwd, sizeof cwd) ? strlen(cwd) : 0;
         if (!n || n + 1 + k + 1 > cap) {
-            est_log(e, EST_ERROR, "instantiate: the resource location %s is relative and the "
-                    "current folder cannot be prefixed to it", loc);
+            est_log(e, EST_ERROR, "instantiate: the resource location %.*s%s is relative and "
+                    "the current folder cannot be prefixed to it", SHOWN_ARGS(loc));
             return 1;
         }
         memmove(out + n + 1, out, k + 1);
