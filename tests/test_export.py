@@ -368,6 +368,38 @@ def test_fmi2_status_kinds_answer_as_the_standard_says(work, capfd):
     assert "fmi2GetBooleanStatus: status kind 7 is not one of FMI 2's (0 to 3)" in out
 
 
+def test_fmi2_instance_keeps_its_own_copy_of_the_callback_functions(work, capfd):
+    """fmi2Instantiate's callback struct may be gone after the call (an importer's stack
+    variable): the instance logs through its copy, so a message still reaches the logger
+    after the importer's struct is zeroed."""
+    from ctypes import byref, c_int, memset, sizeof
+
+    from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CoSimulation, fmi2False
+
+    from conftest import fmi2_status
+
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
+    md = read_model_description(str(fmu))
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = defaultCallbacks.logger
+    callbacks.allocateMemory = defaultCallbacks.allocateMemory
+    callbacks.freeMemory = defaultCallbacks.freeMemory
+    try:
+        slave.component = slave.fmi2Instantiate(b"estimator", fmi2CoSimulation, md.guid.encode(),
+                                                Path(slave.unzipDirectory, "resources").as_uri()
+                                                .encode(), byref(callbacks), fmi2False, fmi2False)
+        assert slave.component is not None, capfd.readouterr().out
+        memset(byref(callbacks), 0, sizeof(callbacks))
+        assert fmi2_status(slave, "fmi2GetStatus", 0, c_int)[0] == 2   # fmi2Discard
+        slave.fmi2FreeInstance(slave.component)
+    finally:
+        slave.freeLibrary()
+        shutil.rmtree(slave.unzipDirectory, ignore_errors=True)
+    assert "fmi2GetStatus(fmi2DoStepStatus): fmi2DoStep runs synchronously" in capfd.readouterr().out
+
+
 def test_fmi3_do_step_tells_the_last_successful_time_also_after_a_failed_step(work):
     """fmi3DoStep's output arguments (FMI 3 has no fmi2Get*Status): no event handling, no
     termination, no early return, and lastSuccessfulTime = t + h after a step done; after a

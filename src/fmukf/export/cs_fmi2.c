@@ -7,16 +7,16 @@
 
 typedef struct {
     Est *e;
-    const fmi2CallbackFunctions *cb;
+    fmi2CallbackFunctions cb;   /* a copy: the host's struct may be gone after instantiate */
     char name[256];
     double start;
 } Fmu2;
 
 static void host_log(void *env, int status, const char *category, const char *message) {
     Fmu2 *f = (Fmu2 *)env;
-    if (f->cb && f->cb->logger)
-        f->cb->logger(f->cb->componentEnvironment, f->name, (fmi2Status)status, category, "%s",
-                      message);
+    if (f->cb.logger)
+        f->cb.logger(f->cb.componentEnvironment, f->name, (fmi2Status)status, category, "%s",
+                     message);
 }
 
 #define EST(c) (((Fmu2 *)(c))->e)
@@ -28,7 +28,7 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
     Fmu2 *f = calloc(1, sizeof(Fmu2));
     (void)visible;
     if (!f) return NULL;
-    f->cb = cb;
+    if (cb) memcpy(&f->cb, cb, sizeof f->cb);
     snprintf(f->name, sizeof f->name, "%s", name ? name : "fmukf");
     if (type != fmi2CoSimulation) {
         host_log(f, fmi2Error, "logStatusError", "the estimator is a Co-Simulation FMU only");
