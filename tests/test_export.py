@@ -640,6 +640,18 @@ def test_plain_c_host_reproduces_fmpy_bit_for_bit(work, tmp_path, c_host, fmi):
     assert np.array_equal(by_c, by_fmpy, equal_nan=True)
 
 
+def test_plain_c_host_refuses_variable_counts_out_of_its_arrays(c_host, tmp_path):
+    """A negative input count (which made the row read take 0 doubles, forever) or an output
+    count outside 1 to 256 is a usage error naming both counts, before the binary is opened."""
+    for nin, nout in (("-1", "5"), ("3", "0"), ("65", "5"), ("3", "257")):
+        proc = subprocess.run([str(c_host), "2", str(tmp_path / "none.so"), "file:///r", "g",
+                               nin, nout, "0.01", "in.bin", "out.bin"],
+                              capture_output=True, text=True, timeout=30)
+        assert proc.returncode == 2
+        assert (f"<n inputs> must be 0 to 64 and <n outputs> 1 to 256, got {nin} and {nout}"
+                in proc.stderr), proc.stderr
+
+
 @FMI
 def test_plain_c_host_frees_the_first_instance_when_the_second_fails(work, tmp_path, c_host,
                                                                      fmi):

@@ -168,7 +168,11 @@ int main(int argc, char **argv) {
     if (argc != 10 && argc != 11) { fprintf(stderr, "usage: see host.c\n"); return 2; }
     nin = atoi(argv[5]);
     nout = atoi(argv[6]);
-    if (nin > 64 || nout > 256) { fprintf(stderr, "too many variables\n"); return 2; }
+    if (nin < 0 || nin > 64 || nout < 1 || nout > 256) {
+        fprintf(stderr, "<n inputs> must be 0 to 64 and <n outputs> 1 to 256, got %s and %s\n",
+                argv[5], argv[6]);
+        return 2;
+    }
     lib = dlopen(argv[2], RTLD_NOW | RTLD_LOCAL);
     if (!lib) { fprintf(stderr, "%s\n", dlerror()); return 2; }
     fin = fopen(argv[8], "rb");
