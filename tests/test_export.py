@@ -1094,6 +1094,32 @@ def test_fmi2_resource_location_edge_cases_fail_instantiate_saying_why(work, tmp
         slave.freeLibrary()
 
 
+def test_a_message_naming_a_long_folder_keeps_its_reason(work, tmp_path, capfd):
+    """Under a folder whose path fills more than a log line of 1024 bytes, a message that
+    names the file first still says what is wrong: an item given twice in filter.cfg, and
+    a filter.cfg missing (why it cannot be opened)."""
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
+    md = read_model_description(str(fmu))
+    where = Path(extract(str(fmu), unzipdir=str(tmp_path.joinpath(*["d" * 200] * 6))))
+    cfg = where / "resources" / "filter.cfg"
+    lines = cfg.read_text().splitlines()
+    first = next(line for line in lines if line.strip() and not line.startswith("#"))
+    cfg.write_text("\n".join([*lines, first]) + "\n")
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(where),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    try:
+        with pytest.raises(Exception, match="Failed to instantiate"):
+            slave.instantiate()
+        assert (f"{cfg}: line {len(lines) + 1}: item {first.split()[0]} is given twice"
+                in capfd.readouterr().out)
+        cfg.unlink()
+        with pytest.raises(Exception, match="Failed to instantiate"):
+            slave.instantiate()
+        assert f"cannot open {cfg}: No such file or directory" in capfd.readouterr().out
+    finally:
+        slave.freeLibrary()
+
+
 def test_fmi3_resource_path_is_a_path_not_decoded(work, tmp_path):
     """FMI 3 passes resourcePath as a file path: a folder whose name holds '%20' is that
     folder, not one with a space."""

@@ -19,6 +19,7 @@
  */
 #define _GNU_SOURCE
 #include <ctype.h>
+#include <errno.h>
 #include <dlfcn.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -82,14 +83,31 @@ typedef struct {
     double *H, *Xfd, *Yfd, *hfd, *seed;   /* scratch of the output sd */
 } Est;
 
+/* The message fmt / ap to the wrapper's logger, whole: formatted on the stack, or on the
+ * heap where it is longer (a path may take 4095 bytes, and the reason follows it); cut to
+ * the stack's 1024 bytes only when out of memory. */
+static void log_v(Est *e, int s, const char *category, const char *fmt, va_list ap) {
+    char small[1024], *buf = small;
+    va_list again;
+    int n;
+    small[0] = 0;
+    va_copy(again, ap);
+    n = vsnprintf(small, sizeof small, fmt, ap);
+    if (n >= (int)sizeof small && (buf = malloc((size_t)n + 1)) != NULL)
+        vsnprintf(buf, (size_t)n + 1, fmt, again);
+    else
+        buf = small;
+    va_end(again);
+    e->log(e->log_env, s, category, buf);
+    if (buf != small) free(buf);
+}
+
 static void est_log(Est *e, int s, const char *fmt, ...) {
-    char buf[1024];
     va_list ap;
     if (!e->log || (s == EST_OK && !e->logging)) return;
     va_start(ap, fmt);
-    vsnprintf(buf, sizeof buf, fmt, ap);
+    log_v(e, s, s == EST_DISCARD ? "logStatusDiscard" : "logStatusError", fmt, ap);
     va_end(ap);
-    e->log(e->log_env, s, s == EST_DISCARD ? "logStatusDiscard" : "logStatusError", buf);
 }
 
 /* ---- the plant's messages, to the wrapper's logger ---------------------------------- */
@@ -97,14 +115,12 @@ static void est_log(Est *e, int s, const char *fmt, ...) {
 static void plant_logger2(fmi2ComponentEnvironment env, fmi2String name, fmi2Status s,
                           fmi2String category, fmi2String fmt, ...) {
     Est *e = (Est *)env;
-    char buf[1024];
     va_list ap;
     (void)name;
-    if (!e->log || (s == fmi2OK && !e->logging)) return;
+    if (!e->log || !fmt || (s == fmi2OK && !e->logging)) return;
     va_start(ap, fmt);
-    vsnprintf(buf, sizeof buf, fmt, ap);
+    log_v(e, (int)s, category ? category : "", fmt, ap);
     va_end(ap);
-    e->log(e->log_env, (int)s, category ? category : "", buf);
 }
 
 static void plant_logger3(fmi3InstanceEnvironment env, fmi3Status s, fmi3String category,
@@ -171,7 +187,7 @@ static int read_config(Est *e, const char *path) {
     int n, off, k;
     long lineno = 0;
     if (!f) {
-        est_log(e, EST_ERROR, "cannot open %s", path);
+        est_log(e, EST_ERROR, "cannot open %s: %s", path, strerror(errno));
         return 1;
     }
     while (getline(&line, &cap, f) != -1) {
