@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from fmpy import read_model_description
@@ -302,6 +304,32 @@ def test_a_plant_reads_its_resources_from_the_folder_it_is_given(version, tmp_pa
     assert (f"instantiate: cannot open the gain table {where}/resources/"
             in capfd.readouterr().out)
     shutil.rmtree(where)
+
+
+def test_a_plant_reading_resources_under_a_long_folder_says_why_it_fails(tmp_path, capfd):
+    """Under a folder whose path fills more than a log line of 1024 bytes, the model's
+    message naming its missing gain table still ends with the reason (FMI 2 and FMI 3)."""
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Model
+    from fmpy.fmi3 import FMU3Model
+
+    for version, cls in ((2, FMU2Model), (3, FMU3Model)):
+        path = build_test_fmu("reads_resources", version)
+        md = read_model_description(str(path))
+        where = extract(str(path), unzipdir=str(tmp_path.joinpath(f"v{version}",
+                                                                  *["d" * 200] * 6)))
+        (Path(where) / "resources" / "gain.txt").unlink()
+        fmu = cls(guid=md.guid, unzipDirectory=where,
+                  modelIdentifier=md.modelExchange.modelIdentifier, instanceName="plant")
+        try:
+            with pytest.raises(Exception, match="Failed to instantiate"):
+                fmu.instantiate()
+        finally:
+            fmu.freeLibrary()
+        line = next(line for line in capfd.readouterr().out.splitlines()
+                    if "cannot open the gain table" in line)
+        assert f"instantiate: cannot open the gain table {where}/resources/" in line, version
+        assert line.endswith("gain.txt: No such file or directory"), (version, line[-200:])
 
 
 def test_an_fmi2_plant_reading_resources_refuses_a_location_not_a_file_uri(capfd):

@@ -47,15 +47,28 @@
 
 static const char SERIAL_MAGIC[8] = {'F', 'M', 'U', 'K', 'F', 'S', 'T', '1'};
 
+/* The message whole: formatted on the stack, or on the heap where it is longer (a message
+ * may name a path of 4095 bytes before its reason); cut to 1024 bytes only when out of
+ * memory. */
 void core_log(Core *c, int status, const char *category, const char *fmt, ...) {
-    char msg[1024];
+    char small[1024], *msg = small;
     va_list ap;
+    int n;
     if (!c || !c->log) return;
     if (!c->logging_on && status == CORE_OK) return;
+    small[0] = 0;
     va_start(ap, fmt);
-    vsnprintf(msg, sizeof msg, fmt, ap);
+    n = vsnprintf(small, sizeof small, fmt, ap);
     va_end(ap);
+    if (n >= (int)sizeof small && (msg = (char *)malloc((size_t)n + 1)) != NULL) {
+        va_start(ap, fmt);
+        vsnprintf(msg, (size_t)n + 1, fmt, ap);
+        va_end(ap);
+    } else {
+        msg = small;
+    }
     c->log(c->log_env, c->name, status, category, msg);
+    if (msg != small) free(msg);
 }
 
 #define FAIL(c, ...) do { core_log((c), CORE_ERROR, "logStatusError", __VA_ARGS__); return CORE_ERROR; } while (0)
@@ -104,7 +117,7 @@ Core *core_new(int is_cs, const char *name, const char *resources, CoreLogger lo
     memcpy(c->start, REAL_START, sizeof c->start);
 #if READS_RESOURCES
     {
-        char msg[768] = "";
+        char msg[8192] = "";   /* room for a path of 4095 bytes and the reason */
         if (!resources || model_read_resources(resources, c->start, msg, sizeof msg)) {
             core_log(c, CORE_ERROR, "logStatusError", "instantiate: %s",
                      resources ? msg : "no resource location given; this model reads its resources");
