@@ -368,6 +368,38 @@ def test_fmi2_status_kinds_answer_as_the_standard_says(work, capfd):
     assert "fmi2GetBooleanStatus: status kind 7 is not one of FMI 2's (0 to 3)" in out
 
 
+def test_fmi2_instance_keeps_its_own_copy_of_the_callback_functions(work, capfd):
+    """fmi2Instantiate's callback struct may be gone after the call (an importer's stack
+    variable): the instance logs through its copy, so a message still reaches the logger
+    after the importer's struct is zeroed."""
+    from ctypes import byref, c_int, memset, sizeof
+
+    from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CoSimulation, fmi2False
+
+    from conftest import fmi2_status
+
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
+    md = read_model_description(str(fmu))
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu)),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = defaultCallbacks.logger
+    callbacks.allocateMemory = defaultCallbacks.allocateMemory
+    callbacks.freeMemory = defaultCallbacks.freeMemory
+    try:
+        slave.component = slave.fmi2Instantiate(b"estimator", fmi2CoSimulation, md.guid.encode(),
+                                                Path(slave.unzipDirectory, "resources").as_uri()
+                                                .encode(), byref(callbacks), fmi2False, fmi2False)
+        assert slave.component is not None, capfd.readouterr().out
+        memset(byref(callbacks), 0, sizeof(callbacks))
+        assert fmi2_status(slave, "fmi2GetStatus", 0, c_int)[0] == 2   # fmi2Discard
+        slave.fmi2FreeInstance(slave.component)
+    finally:
+        slave.freeLibrary()
+        shutil.rmtree(slave.unzipDirectory, ignore_errors=True)
+    assert "fmi2GetStatus(fmi2DoStepStatus): fmi2DoStep runs synchronously" in capfd.readouterr().out
+
+
 def test_fmi3_do_step_tells_the_last_successful_time_also_after_a_failed_step(work):
     """fmi3DoStep's output arguments (FMI 3 has no fmi2Get*Status): no event handling, no
     termination, no early return, and lastSuccessfulTime = t + h after a step done; after a
@@ -606,6 +638,18 @@ def test_plain_c_host_reproduces_fmpy_bit_for_bit(work, tmp_path, c_host, fmi):
     rows = np.column_stack([data["time"], data["u"], data["s"], data["phi"]])
     by_c, _ = _run_c_host(c_host, fmu, tmp_path, fmi, rows)
     assert np.array_equal(by_c, by_fmpy, equal_nan=True)
+
+
+def test_plain_c_host_refuses_variable_counts_out_of_its_arrays(c_host, tmp_path):
+    """A negative input count (which made the row read take 0 doubles, forever) or an output
+    count outside 1 to 256 is a usage error naming both counts, before the binary is opened."""
+    for nin, nout in (("-1", "5"), ("3", "0"), ("65", "5"), ("3", "257")):
+        proc = subprocess.run([str(c_host), "2", str(tmp_path / "none.so"), "file:///r", "g",
+                               nin, nout, "0.01", "in.bin", "out.bin"],
+                              capture_output=True, text=True, timeout=30)
+        assert proc.returncode == 2
+        assert (f"<n inputs> must be 0 to 64 and <n outputs> 1 to 256, got {nin} and {nout}"
+                in proc.stderr), proc.stderr
 
 
 @FMI
@@ -1004,6 +1048,76 @@ def test_fmi2_resource_location_takes_local_file_uris_and_refuses_others(work, t
     finally:
         slave.freeLibrary()
         shutil.rmtree(where, ignore_errors=True)
+
+
+def test_fmi2_resource_location_edge_cases_fail_instantiate_saying_why(work, tmp_path, capfd):
+    """The edges of the URI parse: an escape cut off at the end ('%', '%4'), '%' before a
+    non-hex digit, %00 (an embedded NUL), 'file:' alone and 'file://' with an empty path fail
+    instantiate with the reason; a location far longer than the 4095 characters a folder may
+    take (and than one log message) is named abbreviated, so the reason stays in the message."""
+    from ctypes import byref
+
+    from fmpy.fmi2 import defaultCallbacks, fmi2CoSimulation, fmi2False
+
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
+    md = read_model_description(str(fmu))
+    where = Path(extract(str(fmu), unzipdir=str(tmp_path / "unzipped")))
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(where),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+
+    def instantiate(location: str):
+        return slave.fmi2Instantiate(b"estimator", fmi2CoSimulation, md.guid.encode(),
+                                     location.encode(), byref(defaultCallbacks), fmi2False,
+                                     fmi2False)
+
+    base = (where / "resources").as_uri()
+    long = "file:///" + "a" * 5000
+    try:
+        refused = {
+            base + "%": f"the resource location {base}% holds %, which is not a percent escape",
+            base + "%4": f"the resource location {base}%4 holds %4, which is not a percent escape",
+            base + "%g0": "holds %g0, which is not a percent escape of a character",
+            base + "%00x": "holds %00, which is not a percent escape of a character (%XX, XX "
+                           "hexadecimal, not 00)",
+            "file:": "the resource location file: is not a local file URI of an absolute path",
+            "file://": "the resource location file:// is not a local file URI of an absolute path",
+            long: f"the resource location {long[:256]}... (5008 characters) is longer than 4095 "
+                  "characters",
+            "http://" + "h" * 5000: "(5007 characters) is a http: URI: only local file URIs",
+            "file://" + "h" * 5000 + "/x": "(5009 characters) names the host " + "h" * 64,
+        }
+        for location, message in refused.items():
+            assert instantiate(location) is None, location[:100]
+            out = capfd.readouterr().out
+            assert "instantiate: " in out and message in out, (message, out[:2000])
+    finally:
+        slave.freeLibrary()
+
+
+def test_a_message_naming_a_long_folder_keeps_its_reason(work, tmp_path, capfd):
+    """Under a folder whose path fills more than a log line of 1024 bytes, a message that
+    names the file first still says what is wrong: an item given twice in filter.cfg, and
+    a filter.cfg missing (why it cannot be opened)."""
+    fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
+    md = read_model_description(str(fmu))
+    where = Path(extract(str(fmu), unzipdir=str(tmp_path.joinpath(*["d" * 200] * 6))))
+    cfg = where / "resources" / "filter.cfg"
+    lines = cfg.read_text().splitlines()
+    first = next(line for line in lines if line.strip() and not line.startswith("#"))
+    cfg.write_text("\n".join([*lines, first]) + "\n")
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(where),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    try:
+        with pytest.raises(Exception, match="Failed to instantiate"):
+            slave.instantiate()
+        assert (f"{cfg}: line {len(lines) + 1}: item {first.split()[0]} is given twice"
+                in capfd.readouterr().out)
+        cfg.unlink()
+        with pytest.raises(Exception, match="Failed to instantiate"):
+            slave.instantiate()
+        assert f"cannot open {cfg}: No such file or directory" in capfd.readouterr().out
+    finally:
+        slave.freeLibrary()
 
 
 def test_fmi3_resource_path_is_a_path_not_decoded(work, tmp_path):

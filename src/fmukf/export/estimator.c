@@ -19,6 +19,7 @@
  */
 #define _GNU_SOURCE
 #include <ctype.h>
+#include <errno.h>
 #include <dlfcn.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -82,14 +83,31 @@ typedef struct {
     double *H, *Xfd, *Yfd, *hfd, *seed;   /* scratch of the output sd */
 } Est;
 
+/* The message fmt / ap to the wrapper's logger, whole: formatted on the stack, or on the
+ * heap where it is longer (a path may take 4095 bytes, and the reason follows it); cut to
+ * the stack's 1024 bytes only when out of memory. */
+static void log_v(Est *e, int s, const char *category, const char *fmt, va_list ap) {
+    char small[1024], *buf = small;
+    va_list again;
+    int n;
+    small[0] = 0;
+    va_copy(again, ap);
+    n = vsnprintf(small, sizeof small, fmt, ap);
+    if (n >= (int)sizeof small && (buf = malloc((size_t)n + 1)) != NULL)
+        vsnprintf(buf, (size_t)n + 1, fmt, again);
+    else
+        buf = small;
+    va_end(again);
+    e->log(e->log_env, s, category, buf);
+    if (buf != small) free(buf);
+}
+
 static void est_log(Est *e, int s, const char *fmt, ...) {
-    char buf[1024];
     va_list ap;
     if (!e->log || (s == EST_OK && !e->logging)) return;
     va_start(ap, fmt);
-    vsnprintf(buf, sizeof buf, fmt, ap);
+    log_v(e, s, s == EST_DISCARD ? "logStatusDiscard" : "logStatusError", fmt, ap);
     va_end(ap);
-    e->log(e->log_env, s, s == EST_DISCARD ? "logStatusDiscard" : "logStatusError", buf);
 }
 
 /* ---- the plant's messages, to the wrapper's logger ---------------------------------- */
@@ -97,14 +115,12 @@ static void est_log(Est *e, int s, const char *fmt, ...) {
 static void plant_logger2(fmi2ComponentEnvironment env, fmi2String name, fmi2Status s,
                           fmi2String category, fmi2String fmt, ...) {
     Est *e = (Est *)env;
-    char buf[1024];
     va_list ap;
     (void)name;
-    if (!e->log || (s == fmi2OK && !e->logging)) return;
+    if (!e->log || !fmt || (s == fmi2OK && !e->logging)) return;
     va_start(ap, fmt);
-    vsnprintf(buf, sizeof buf, fmt, ap);
+    log_v(e, (int)s, category ? category : "", fmt, ap);
     va_end(ap);
-    e->log(e->log_env, (int)s, category ? category : "", buf);
 }
 
 static void plant_logger3(fmi3InstanceEnvironment env, fmi3Status s, fmi3String category,
@@ -171,7 +187,7 @@ static int read_config(Est *e, const char *path) {
     int n, off, k;
     long lineno = 0;
     if (!f) {
-        est_log(e, EST_ERROR, "cannot open %s", path);
+        est_log(e, EST_ERROR, "cannot open %s: %s", path, strerror(errno));
         return 1;
     }
     while (getline(&line, &cap, f) != -1) {
@@ -545,6 +561,12 @@ static int hex_digit(char ch) {
          : ch >= 'A' && ch <= 'F' ? ch - 'A' + 10 : -1;
 }
 
+/* A location in a message: itself, or where it is longer than SHOWN characters (a folder may
+ * take 4095, more than one message holds) its first SHOWN and then `tail` (its length), so
+ * the reason after it stays in the message. Three printf arguments for "%.*s%s". */
+#define SHOWN 256
+#define SHOWN_ARGS(s) (int)(strlen(s) > SHOWN ? SHOWN : strlen(s)), (s), tail
+
 /* The resource folder from the host's resource location into out (cap bytes, trailing '/'
  * removed); 0, else logged. FMI 3 gives a path, taken as it is. FMI 2 gives a URI (RFC 3986,
  * RFC 8089): a local file URI, file:///path, file:/path or file://localhost/path (scheme and
@@ -555,13 +577,16 @@ static int resource_root(Est *e, const char *loc, int is_uri, char *out, size_t 
     const char *p = loc, *q;
     size_t k = 0;
     int decode = 0;
+    char tail[48] = "";
+    if (strlen(loc) > SHOWN) snprintf(tail, sizeof tail, "... (%zu characters)", strlen(loc));
     if (is_uri) {
         for (q = loc; isalnum((unsigned char)*q) || *q == '+' || *q == '-' || *q == '.'; q++) {}
         if (*q == ':' && q > loc && isalpha((unsigned char)loc[0])) {   /* a scheme */
             if (q - loc != 4 || strncasecmp(loc, "file", 4)) {
-                est_log(e, EST_ERROR, "instantiate: the resource location %s is a %.*s: URI: "
-                        "only local file URIs (file:///path, file:/path, "
-                        "file://localhost/path) are supported", loc, (int)(q - loc), loc);
+                est_log(e, EST_ERROR, "instantiate: the resource location %.*s%s is a %.*s: "
+                        "URI: only local file URIs (file:///path, file:/path, "
+                        "file://localhost/path) are supported", SHOWN_ARGS(loc),
+                        (int)(q - loc > 64 ? 64 : q - loc), loc);
                 return 1;
             }
             p = q + 1;
@@ -569,17 +594,18 @@ static int resource_root(Est *e, const char *loc, int is_uri, char *out, size_t 
                 const char *host = p + 2, *end = strchr(host, '/');
                 size_t n = end ? (size_t)(end - host) : strlen(host);
                 if (n && !(n == 9 && !strncasecmp(host, "localhost", 9))) {
-                    est_log(e, EST_ERROR, "instantiate: the resource location %s names the "
-                            "host %.*s: only local file URIs (file:///path, file:/path, "
-                            "file://localhost/path) are supported", loc, (int)n, host);
+                    est_log(e, EST_ERROR, "instantiate: the resource location %.*s%s names "
+                            "the host %.*s%s: only local file URIs (file:///path, file:/path, "
+                            "file://localhost/path) are supported", SHOWN_ARGS(loc),
+                            (int)(n > 64 ? 64 : n), host, n > 64 ? "..." : "");
                     return 1;
                 }
                 p = host + n;
             }
             if (*p != '/' || strpbrk(p, "?#")) {
-                est_log(e, EST_ERROR, "instantiate: the resource location %s is not a local "
-                        "file URI of an absolute path without query or fragment (file:///path, "
-                        "file:/path, file://localhost/path)", loc);
+                est_log(e, EST_ERROR, "instantiate: the resource location %.*s%s is not a "
+                        "local file URI of an absolute path without query or fragment "
+                        "(file:///path, file:/path, file://localhost/path)", SHOWN_ARGS(loc));
                 return 1;
             }
             decode = 1;
@@ -590,17 +616,17 @@ static int resource_root(Est *e, const char *loc, int is_uri, char *out, size_t 
         if (decode && ch == '%') {
             const int hi = hex_digit(p[1]), lo = hi < 0 ? -1 : hex_digit(p[2]);
             if (lo < 0 || (hi == 0 && lo == 0)) {
-                est_log(e, EST_ERROR, "instantiate: the resource location %s holds %.3s, which "
-                        "is not a percent escape of a character (%%XX, XX hexadecimal, not 00)",
-                        loc, p);
+                est_log(e, EST_ERROR, "instantiate: the resource location %.*s%s holds %.3s, "
+                        "which is not a percent escape of a character (%%XX, XX hexadecimal, "
+                        "not 00)", SHOWN_ARGS(loc), p);
                 return 1;
             }
             ch = (char)(hi * 16 + lo);
             p += 2;
         }
         if (k + 1 >= cap) {
-            est_log(e, EST_ERROR, "instantiate: the resource location %s is longer than %zu "
-                    "characters", loc, cap - 1);
+            est_log(e, EST_ERROR, "instantiate: the resource location %.*s%s is longer than "
+                    "%zu characters", SHOWN_ARGS(loc), cap - 1);
             return 1;
         }
         out[k++] = ch;
@@ -611,8 +637,8 @@ static int resource_root(Est *e, const char *loc, int is_uri, char *out, size_t 
         char cwd[4096];
         const size_t n = getcwd(cwd, sizeof cwd) ? strlen(cwd) : 0;
         if (!n || n + 1 + k + 1 > cap) {
-            est_log(e, EST_ERROR, "instantiate: the resource location %s is relative and the "
-                    "current folder cannot be prefixed to it", loc);
+            est_log(e, EST_ERROR, "instantiate: the resource location %.*s%s is relative and "
+                    "the current folder cannot be prefixed to it", SHOWN_ARGS(loc));
             return 1;
         }
         memmove(out + n + 1, out, k + 1);
