@@ -323,3 +323,41 @@ def test_output_standard_deviations_follow_the_output_equations(offline):
     np.testing.assert_allclose(table["phi:sd"], table["rev.phi:sd"], rtol=1e-12)
     names = list(table)
     assert names[names.index("s"):names.index("s") + 4] == ["s", "s:sd", "phi", "phi:sd"]
+
+
+def test_a_run_failing_after_its_fmi_calls_marks_the_last_call_returned(estimator, data):
+    """A non-numeric truth column fails the run after its filter pass and output standard
+    deviations (FMI calls): the breadcrumb's last call is marked returned all the same, so
+    a supervisor's watchdog (a fleet worker's hang watch) does not take the idle process
+    for one hung in that call."""
+    from fmukf.isolation import breadcrumb
+
+    bad = dict(data)
+    bad["rev.w:true"] = np.array(["x"] * len(data["time"]), dtype=object)
+    with pytest.raises(DataError, match="column 'rev.w:true' is not numeric"):
+        estimator.run(bad)
+    assert breadcrumb.current().read() is not None   # FMI calls were made
+    assert not breadcrumb.current().in_call()
+
+
+def test_an_fmi_call_failing_while_the_spec_loads_its_fmu_names_the_fmu_s_reason(tmp_path):
+    """reads_resources without its resources/gain.txt: fmi2Instantiate fails; the error
+    is the FMU error with the spec's FMU and the FMU's own message (not a TypeError from
+    re-making an FMICallError from a message)."""
+    import zipfile
+
+    from conftest import build_test_fmu
+
+    from fmukf import FMUError
+
+    fmu = build_test_fmu("reads_resources", 2)
+    broken = tmp_path / "broken.fmu"
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(broken, "w") as dst:
+        for item in src.infolist():
+            if not item.filename.endswith("gain.txt"):
+                dst.writestr(item, src.read(item))
+    spec = replace(FilterSpec.from_fmu(fmu), fmu=str(broken), source="f.toml")
+    with pytest.raises(FMUError, match=r"^f\.toml: cannot load the spec's FMU .*broken\.fmu: "
+                                       r"fmi2Instantiate returned status NULL instance: .*"
+                                       r"cannot open the gain table .*gain\.txt"):
+        Estimator(spec)

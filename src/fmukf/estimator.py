@@ -92,7 +92,20 @@ def _load_model(spec: FilterSpec) -> Model:
                               call_timeout=spec.call_timeout)
     except FmukfError as exc:
         where = f"{spec.source}: " if spec.source else ""
-        raise type(exc)(f"{where}cannot load the spec's FMU {spec.fmu_path}: {exc}") from exc
+        raise _with_message(exc, f"{where}cannot load the spec's FMU {spec.fmu_path}: "
+                                 f"{exc}") from exc
+
+
+def _with_message(exc: FmukfError, message: str) -> FmukfError:
+    """``message`` as an error of ``exc``'s class, else (a class made from more than a
+    message: FMICallError, FMUCrashError, FMUTimeoutError) of its nearest base class
+    that is made from a message alone."""
+    for cls in type(exc).__mro__:
+        try:
+            return cls(message)
+        except TypeError:
+            continue
+    return FmukfError(message)
 
 
 class Estimator:
@@ -504,6 +517,13 @@ class Estimator:
             for message, category in caught:  # the worker's warnings, raised here
                 warnings.warn(message, category, stacklevel=2)
             return result
+        try:
+            return self._run_here(data, progress, source, allow_gaps, smooth)
+        finally:   # FMU work done, or failed: what follows (writing, an idle worker) is not timed
+            breadcrumb.leave()
+
+    def _run_here(self, data: Mapping[str, np.ndarray], progress: bool, source: str,
+                  allow_gaps: bool, smooth: bool) -> EstimatorRun:
         time, U, Y, R = self._arrays(data, source)
         factor = self.spec.sample_factor
         if factor > time.shape[0]:
@@ -548,7 +568,6 @@ class Estimator:
             known = plant + tuple(n for n in self.parameter_names if n + TRUE_SUFFIX in data)
             truth = np.column_stack([_numeric(data[n + TRUE_SUFFIX], n + TRUE_SUFFIX,
                                               source)[rows] for n in known])
-        breadcrumb.leave()  # FMU work done: what follows (writing, plotting) is not timed
         return EstimatorRun(result, self.state_names, self.output_names, rows, truth,
                             self.spec.algorithm, output_stds, known)
 
