@@ -472,3 +472,51 @@ def test_a_hang_on_one_thread_of_a_worker_is_stopped_while_another_thread_works(
             r"died \((stopped by the hang watch for dataset log, on another thread of the "
             r"worker: HangDerivatives|worker process \d+ was killed by signal 9 \(SIGKILL\))",
             r["error"]), r["error"]
+
+
+def test_a_worker_idle_after_a_failed_dataset_is_not_taken_for_hung(tmp_path):
+    """reads_resources shipped without its resources/gain.txt: fmi2Instantiate fails, so
+    the dataset fails with the FMU's reason. The task's FMI work is over then, so its
+    thread's last call counts as returned: with a call limit of 0.5 s, the worker idle
+    for 3 s afterwards is neither stopped nor reported by its hang watch (where the
+    failed call counted as still running, the watch killed the idle worker within about
+    0.5 s of the task's end)."""
+    import logging
+    import zipfile
+
+    import dask
+    from conftest import build_test_fmu
+    from distributed import Client, LocalCluster
+
+    from fmukf.fleet.deaths import HANG_TOPIC
+
+    fmu = build_test_fmu("reads_resources", 2)
+    assert main(["init", str(fmu), "-o", str(tmp_path / "f.toml")], isolate=False) == 0
+    broken = tmp_path / "broken.fmu"
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(broken, "w") as dst:
+        for item in src.infolist():
+            if not item.filename.endswith("gain.txt"):
+                dst.writestr(item, src.read(item))
+    spec = tmp_path / "f.toml"
+    text = spec.read_text()
+    assert str(fmu) in text or fmu.name in text, text
+    spec.write_text(text.replace(str(fmu), str(broken)).replace(fmu.name, broken.name))
+    t = np.arange(0.0, 0.5, 0.05)
+    write_csv(tmp_path / "log.csv", {"time": t, "u": 0 * t, "y": 0 * t})
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+        cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                               dashboard_address=":0", silence_logs=logging.ERROR)
+    try:
+        with Client(cluster) as client:
+            before = client.run(os.getpid)
+            result = run_fleet(spec, [tmp_path / "log.csv"], tmp_path / "out", client=client,
+                               call_timeout=0.5, echo=lambda line: None)
+            (row,) = result.rows
+            assert row["status"] == "failed" and "cannot open the gain table" in row["error"], \
+                row["error"]
+            time.sleep(3.0)
+            assert client.get_events(HANG_TOPIC) == ()
+            assert client.run(os.getpid) == before
+    finally:
+        cluster.close()

@@ -22,11 +22,13 @@ process ended ("Worker process 4787 was killed by signal 11"), asked from the na
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,10 +62,13 @@ _local = threading.local()
 _worker: list = []   # the Dask worker of this process, once a task has seen it
 
 
-def watch(job) -> None:
-    """Time this thread's FMI calls against ``job.call_timeout`` (0: no limit) from now
-    on, reporting a hang as the ``job``'s (module docstring); start the process's
-    hang-watch thread with the first call."""
+@contextlib.contextmanager
+def watch(job) -> Iterator[None]:
+    """Time this thread's FMI calls against ``job.call_timeout`` (0: no limit) while the
+    task ``job`` runs, reporting a hang as the ``job``'s (module docstring); start the
+    process's hang-watch thread with the first call. At the end, whatever the outcome,
+    the thread's last FMI call is marked returned: a thread idle after a failed call
+    (fmi2Instantiate answering NULL) is not one hung in it."""
     from fmukf.isolation import breadcrumb
     from fmukf.isolation.watchdog import Watchdog
 
@@ -81,6 +86,10 @@ def watch(job) -> None:
             threading.Thread(target=_watch_loop, name="fmukf-hang-watch", daemon=True).start()
     mine.job = job
     mine.crumb.set_limit(job.call_timeout)
+    try:
+        yield
+    finally:
+        mine.crumb.leave()
 
 
 def _dask_worker():

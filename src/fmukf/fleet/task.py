@@ -35,6 +35,7 @@ import numpy as np
 from distributed import WorkerPlugin
 
 from fmukf.errors import FmukfError
+from fmukf.fleet.deaths import watch
 from fmukf.isolation.breadcrumb import DEFAULT_CALL_TIMEOUT
 
 __all__ = ["Job", "Outcome", "FmuShipment", "estimate", "fmu_bytes", "content_key", "call_limit"]
@@ -182,11 +183,9 @@ class FmuShipment(WorkerPlugin):
 
 def _estimator(job: Job):
     from fmukf.estimator import Estimator
-    from fmukf.fleet.deaths import watch
     from fmukf.isolation.process import mark_supervised
     from fmukf.spec import FilterSpec
 
-    watch(job)   # this task's call limit, on this thread (runs may differ on one worker)
     cache: dict = _local.__dict__.setdefault("estimators", {})
     key = (job.spec_key, job.call_timeout)
     est = cache.get(key)
@@ -230,7 +229,7 @@ def estimate(job: Job) -> Outcome:
     """Run the spec's filter over the job's dataset (the Dask task)."""
     worker = f"{socket.gethostname()}:{os.getpid()}"
     start = time.perf_counter()
-    with warnings.catch_warnings(record=True) as caught:
+    with warnings.catch_warnings(record=True) as caught, watch(job):
         warnings.simplefilter("always")
         try:
             est = _estimator(job)

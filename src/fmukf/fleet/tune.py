@@ -35,7 +35,7 @@ import numpy as np
 
 from fmukf.fleet.cluster import DEFAULT_RETRIES, fleet_client
 from fmukf.fleet.datasets import expand_inputs
-from fmukf.fleet.deaths import GENERIC_DEATH, death_cause
+from fmukf.fleet.deaths import GENERIC_DEATH, death_cause, watch
 from fmukf.fleet.progress import DatasetProgress, RunProgress
 from fmukf.fleet.task import FmuShipment, Job, _estimator, _read, call_limit, content_key, \
     fmu_bytes, one_line
@@ -64,10 +64,11 @@ def _prepared(job: Job, est):
 def log_likelihood_task(job: Job, entries: tuple[TuneEntry, ...], thetas: list[list[float]],
                         gate: bool) -> list[Evaluation]:
     """One filter run over the job's dataset per vector of ``thetas`` (the Dask task)."""
-    est = _estimator(job)
-    prepared = _prepared(job, est)
-    return [evaluate(est, prepared, entries, np.asarray(theta, dtype=float), gate)
-            for theta in thetas]
+    with watch(job):
+        est = _estimator(job)
+        prepared = _prepared(job, est)
+        return [evaluate(est, prepared, entries, np.asarray(theta, dtype=float), gate)
+                for theta in thetas]
 
 
 def tune_task(job: Job, entries: list[str], max_evaluations: int) -> dict[str, Any]:
@@ -76,9 +77,10 @@ def tune_task(job: Job, entries: list[str], max_evaluations: int) -> dict[str, A
 
     row: dict[str, Any] = {"dataset": job.name}
     try:
-        est = _estimator(job)
-        res = tune(est.spec, _read(job), entries, source=job.source,
-                   max_evaluations=max_evaluations, estimator=est)
+        with watch(job):
+            est = _estimator(job)
+            res = tune(est.spec, _read(job), entries, source=job.source,
+                       max_evaluations=max_evaluations, estimator=est)
     except Exception as exc:  # noqa: BLE001 - one dataset's failure, recorded
         return {**row, "status": "failed", "error": one_line(exc)}
     return {**row, **res.after, "log_likelihood_before": res.log_likelihood_before,
