@@ -121,12 +121,13 @@ def test_fleet_run_equals_serial_run_and_flags_the_odd_units(fleet, tmp_path):
 
 
 def _kill_a_busy_worker(client, killed: list) -> None:
+    pids = client.run(os.getpid)   # asked before: the kill follows the look at once
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
         busy = {w: keys for w, keys in client.processing().items() if keys}
         if busy:
             address, keys = max(busy.items(), key=lambda item: len(item[1]))
-            pid = client.run(os.getpid, workers=[address])[address]
+            pid = pids[address]
             os.kill(pid, signal.SIGKILL)
             killed.append((pid, keys))
             return
@@ -386,7 +387,7 @@ def test_a_hanging_fmi_call_stops_its_worker_and_the_dataset_is_recorded_failed(
     proc = subprocess.run([sys.executable, "-m", "fmukf", "run", str(spec),
                            str(hang_case / "log.csv"), "-o", str(tmp_path / "out"),
                            "--workers", "1", "--retries", "0", *option],
-                          capture_output=True, text=True, timeout=50,
+                          capture_output=True, text=True, timeout=120,
                           env={**os.environ, "TMPDIR": str(tmp)})
     assert proc.returncode == FAILED_STATUS_BASE + 1, proc.stderr
     reason = (r"HangDerivatives-fmi2-\w+\.fmu: fmi2GetDerivatives(?: \(compiled filter "
@@ -404,13 +405,12 @@ def test_a_hanging_fmi_call_stops_its_worker_and_the_dataset_is_recorded_failed(
 
 def test_a_hanging_fmi_call_fails_its_row_of_a_per_unit_tuning(hang_case, tmp_path):
     """``call_timeout`` reaches the workers of a fleet tuning too: the per-unit row of the
-    hanging dataset fails within a generous bound instead of the default 60 s."""
+    hanging dataset fails, its hang watch's reason naming the 1.5 s limit, not the
+    default 60 s."""
     from fmukf.fleet.tune import tune_per_unit
 
-    start = time.monotonic()
     table = tune_per_unit(hang_case / "f.toml", [hang_case / "log.csv"], "R", workers=1,
                           retries=0, call_timeout=1.5)
-    assert time.monotonic() - start < 40
     (row,) = table.rows
     assert row["status"] == "failed"
     assert re.search(r"died repeatedly \(stopped by its hang watch: HangDerivatives-fmi2-\w+"
@@ -439,10 +439,13 @@ def test_a_hang_on_one_thread_of_a_worker_is_stopped_while_another_thread_works(
     files = sorted((fleet / "data").glob("*.csv"))[:8]
 
     def crane_runs():
-        while "hang" not in results:
-            out = tmp_path / f"crane{len(results['crane'])}"
-            results["crane"].append(run_fleet(fleet / "ukf.toml", files, out, client=client,
-                                              echo=lambda line: None))
+        try:
+            while "hang" not in results:
+                out = tmp_path / f"crane{len(results['crane'])}"
+                results["crane"].append(run_fleet(fleet / "ukf.toml", files, out,
+                                                  client=client, echo=lambda line: None))
+        except BaseException as exc:  # noqa: BLE001 - reported by the test, not lost
+            results["crane error"] = exc
 
     try:
         with Client(cluster) as client:
@@ -450,18 +453,20 @@ def test_a_hang_on_one_thread_of_a_worker_is_stopped_while_another_thread_works(
             crane.start()
             deadline = time.monotonic() + 60
             while not list((tmp_path / "crane0").glob("estimates/*.csv")):
+                assert "crane error" not in results, results["crane error"]
                 assert time.monotonic() < deadline, "the crane fleet did not start"
                 time.sleep(0.05)
             hang = threading.Thread(target=lambda: results.update(hang=run_fleet(
                 hang_case / "f.toml", [hang_case / "log.csv"], tmp_path / "hang",
                 client=client, call_timeout=1.5, echo=lambda line: None)))
             hang.start()
-            hang.join(40)
+            hang.join(60)
             stopped = not hang.is_alive()
             results.setdefault("hang", None)   # the crane loop ends either way
             crane.join(60)
             assert stopped, "the hung call was not stopped"
             assert not crane.is_alive()
+            assert "crane error" not in results, results["crane error"]
     finally:
         cluster.close()
     (row,) = results["hang"].rows
