@@ -132,6 +132,9 @@ BASE = 'name = "P"\nsources = ["model.c"]\n'
     (BASE + '[[variable]]\nname = "x"\nkind = "state"\nstart = 0.0\nnominal = 0.0\n', "'nominal' must be positive"),
     (BASE + 'resources = ["table.txt"]\n', "resource file 'table.txt' listed in 'resources' does not exist"),
     (BASE + 'resources = "model.c"\n', "key 'resources' must be a list of file names"),
+    (BASE + 'resources = [1]\n', "key 'resources' must be a list of file names, got 1 in it"),
+    (BASE + 'resources = ["model.c", "./model.c"]\n',
+     "resource files 'model.c' and './model.c' listed in 'resources' have the same name"),
 ])
 def test_plant_description_errors_name_the_key(plant_copy, text, expected):
     write_toml(plant_copy, text)

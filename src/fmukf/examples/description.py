@@ -268,10 +268,19 @@ def load_plant(folder: str | Path) -> Plant:
     if not isinstance(resources, list):
         raise BuildError(f"{path}: key 'resources' must be a list of file names, got {resources!r}")
     resources = tuple(resources)
+    shipped: dict[str, str] = {}
     for res in resources:
-        if not isinstance(res, str) or not (folder / res).is_file():
+        if not isinstance(res, str):
+            raise BuildError(f"{path}: key 'resources' must be a list of file names, got "
+                             f"{res!r} in it")
+        if not (folder / res).is_file():
             raise BuildError(f"{path}: resource file {res!r} listed in 'resources' does not exist "
                              f"in {folder}")
+        other = shipped.setdefault(Path(res).name, res)
+        if other != res:   # both would be resources/<name>
+            raise BuildError(f"{path}: resource files {other!r} and {res!r} listed in "
+                             f"'resources' have the same name; the FMU's resources/ folder "
+                             f"holds each file by its name")
     caps = dict(_CAPABILITY_DEFAULTS)
     for key, value in data.get("capabilities", {}).items():
         if key not in caps:
