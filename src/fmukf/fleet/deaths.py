@@ -169,8 +169,9 @@ def death_cause(client, exc: BaseException, run: str, dataset: str) -> str | Non
     return _nanny_word(client, getattr(exc, "last_worker", None))
 
 
-NANNY_WAIT = 2.0
-"""Seconds the client asks a nanny again for its word on a worker's end."""
+NANNY_WAIT = 5.0
+"""Seconds the client asks a nanny again for its word on a worker's end (on a loaded
+machine the nanny can log it seconds after the scheduler learnt of it)."""
 _silent: set[str] = set()
 """Nannies that did not answer (not asked again)."""
 _DEATH = re.compile(r"Worker process (\d+) (was killed by signal (\d+)|exited with status -?\d+"
