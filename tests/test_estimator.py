@@ -342,13 +342,13 @@ def test_a_run_failing_after_its_fmi_calls_marks_the_last_call_returned(estimato
 
 def test_an_fmi_call_failing_while_the_spec_loads_its_fmu_names_the_fmu_s_reason(tmp_path):
     """reads_resources without its resources/gain.txt: fmi2Instantiate fails; the error
-    is the FMU error with the spec's FMU and the FMU's own message (not a TypeError from
-    re-making an FMICallError from a message)."""
+    is the FMICallError, its function kept, with the spec's FMU and the FMU's own message
+    (not a TypeError from re-making an FMICallError from a message)."""
     import zipfile
 
     from conftest import build_test_fmu
 
-    from fmukf import FMUError
+    from fmukf.errors import FMICallError
 
     fmu = build_test_fmu("reads_resources", 2)
     broken = tmp_path / "broken.fmu"
@@ -357,7 +357,8 @@ def test_an_fmi_call_failing_while_the_spec_loads_its_fmu_names_the_fmu_s_reason
             if not item.filename.endswith("gain.txt"):
                 dst.writestr(item, src.read(item))
     spec = replace(FilterSpec.from_fmu(fmu), fmu=str(broken), source="f.toml")
-    with pytest.raises(FMUError, match=r"^f\.toml: cannot load the spec's FMU .*broken\.fmu: "
-                                       r"fmi2Instantiate returned status NULL instance: .*"
-                                       r"cannot open the gain table .*gain\.txt"):
+    with pytest.raises(FMICallError, match=r"^f\.toml: cannot load the spec's FMU .*broken\.fmu: "
+                                           r"fmi2Instantiate returned status NULL instance: .*"
+                                           r"cannot open the gain table .*gain\.txt") as caught:
         Estimator(spec)
+    assert (caught.value.function, caught.value.status) == ("fmi2Instantiate", "NULL instance")

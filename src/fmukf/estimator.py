@@ -97,15 +97,12 @@ def _load_model(spec: FilterSpec) -> Model:
 
 
 def _with_message(exc: FmukfError, message: str) -> FmukfError:
-    """``message`` as an error of ``exc``'s class, else (a class made from more than a
-    message: FMICallError, FMUCrashError, FMUTimeoutError) of its nearest base class
-    that is made from a message alone."""
-    for cls in type(exc).__mro__:
-        try:
-            return cls(message)
-        except TypeError:
-            continue
-    return FmukfError(message)
+    """``exc`` with the message ``message``: its class and attributes (an FMICallError's
+    function and status) kept, also for a class made from more than a message
+    (FMICallError, FMUCrashError, FMUTimeoutError), whose ``__init__`` is not called."""
+    new = type(exc).__new__(type(exc), message)
+    new.__dict__.update(exc.__dict__)
+    return new
 
 
 class Estimator:
