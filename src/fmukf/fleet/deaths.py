@@ -5,9 +5,9 @@ nothing can stop a call that does not return. So each task thread gets a breadcr
 of its own (:func:`fmukf.isolation.breadcrumb.use_in_thread`) with its task's call
 limit, and one hang-watch thread per worker process polls them all
 (:class:`~fmukf.isolation.watchdog.Watchdog`). Once one FMI call has run longer than
-its limit, the watch removes the process's extracted FMUs, prints the one-line reason
-on the worker's stderr, logs it on the scheduler as an event (:data:`HANG_TOPIC`,
-waiting at most :data:`REPORT_TIMEOUT` seconds for the scheduler to store it) and kills
+its limit, the watch prints the one-line reason on the worker's stderr, logs it on the
+scheduler as an event (:data:`HANG_TOPIC`, waiting at most :data:`REPORT_TIMEOUT`
+seconds for the scheduler to store it), removes the process's extracted FMUs and kills
 the process: the nanny starts a new one, and the fleet retries the dataset, then
 records it failed, as after a crash. Each thread's calls are timed on their own, so
 the watch is exact for any number of threads per worker; the kill ends the datasets
@@ -114,7 +114,7 @@ def _watch_loop() -> None:
 
 
 def _stop(hung_thread: _Thread, call) -> None:
-    """Remove the extracted FMUs, say why on stderr and to the scheduler, kill the process."""
+    """Say why on stderr and to the scheduler, remove the extracted FMUs, kill the process."""
     import signal
 
     from fmukf.isolation.process import timeout_error
@@ -122,12 +122,14 @@ def _stop(hung_thread: _Thread, call) -> None:
 
     job = hung_thread.job
     reason = " ".join(str(timeout_error(call, hung_thread.dog.limit, HANG_HINT)).split())
-    remove_process_folder(os.getpid())   # the extracted FMUs, as the message says
     print(f"fmukf fleet worker {os.getpid()}: error: {reason}", file=sys.stderr, flush=True)
     worker = _worker[0] if _worker else None
     if worker is not None and job is not None and getattr(job, "run", ""):
         _report(worker, HANG_TOPIC, {"run": job.run, "dataset": job.name, "reason": reason,
                                      "tasks": _executing(worker)})
+    # the extracted FMUs, as the message says; only now: the other threads go on while the
+    # report waits, and one extracting an FMU meanwhile would fail its dataset
+    remove_process_folder(os.getpid())
     os.kill(os.getpid(), signal.SIGKILL)
 
 
