@@ -5,9 +5,9 @@ nothing can stop a call that does not return. So each task thread gets a breadcr
 of its own (:func:`fmukf.isolation.breadcrumb.use_in_thread`) with its task's call
 limit, and one hang-watch thread per worker process polls them all
 (:class:`~fmukf.isolation.watchdog.Watchdog`). Once one FMI call has run longer than
-its limit, the watch removes the process's extracted FMUs, prints the one-line reason
-on the worker's stderr, logs it on the scheduler as an event (:data:`HANG_TOPIC`,
-waiting at most :data:`REPORT_TIMEOUT` seconds for the scheduler to store it) and kills
+its limit, the watch prints the one-line reason on the worker's stderr, logs it on the
+scheduler as an event (:data:`HANG_TOPIC`, waiting at most :data:`REPORT_TIMEOUT`
+seconds for the scheduler to store it), removes the process's extracted FMUs and kills
 the process: the nanny starts a new one, and the fleet retries the dataset, then
 records it failed, as after a crash. Each thread's calls are timed on their own, so
 the watch is exact for any number of threads per worker; the kill ends the datasets
@@ -22,11 +22,13 @@ process ended ("Worker process 4787 was killed by signal 11"), asked from the na
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,10 +62,13 @@ _local = threading.local()
 _worker: list = []   # the Dask worker of this process, once a task has seen it
 
 
-def watch(job) -> None:
-    """Time this thread's FMI calls against ``job.call_timeout`` (0: no limit) from now
-    on, reporting a hang as the ``job``'s (module docstring); start the process's
-    hang-watch thread with the first call."""
+@contextlib.contextmanager
+def watch(job) -> Iterator[None]:
+    """Time this thread's FMI calls against ``job.call_timeout`` (0: no limit) while the
+    task ``job`` runs, reporting a hang as the ``job``'s (module docstring); start the
+    process's hang-watch thread with the first call. At the end, whatever the outcome,
+    the thread's last FMI call is marked returned: a thread idle after a failed call
+    (fmi2Instantiate answering NULL) is not one hung in it."""
     from fmukf.isolation import breadcrumb
     from fmukf.isolation.watchdog import Watchdog
 
@@ -81,6 +86,10 @@ def watch(job) -> None:
             threading.Thread(target=_watch_loop, name="fmukf-hang-watch", daemon=True).start()
     mine.job = job
     mine.crumb.set_limit(job.call_timeout)
+    try:
+        yield
+    finally:
+        mine.crumb.leave()
 
 
 def _dask_worker():
@@ -105,7 +114,7 @@ def _watch_loop() -> None:
 
 
 def _stop(hung_thread: _Thread, call) -> None:
-    """Remove the extracted FMUs, say why on stderr and to the scheduler, kill the process."""
+    """Say why on stderr and to the scheduler, remove the extracted FMUs, kill the process."""
     import signal
 
     from fmukf.isolation.process import timeout_error
@@ -113,12 +122,14 @@ def _stop(hung_thread: _Thread, call) -> None:
 
     job = hung_thread.job
     reason = " ".join(str(timeout_error(call, hung_thread.dog.limit, HANG_HINT)).split())
-    remove_process_folder(os.getpid())   # the extracted FMUs, as the message says
     print(f"fmukf fleet worker {os.getpid()}: error: {reason}", file=sys.stderr, flush=True)
     worker = _worker[0] if _worker else None
     if worker is not None and job is not None and getattr(job, "run", ""):
         _report(worker, HANG_TOPIC, {"run": job.run, "dataset": job.name, "reason": reason,
                                      "tasks": _executing(worker)})
+    # the extracted FMUs, as the message says; only now: the other threads go on while the
+    # report waits, and one extracting an FMU meanwhile would fail its dataset
+    remove_process_folder(os.getpid())
     os.kill(os.getpid(), signal.SIGKILL)
 
 
@@ -160,8 +171,9 @@ def death_cause(client, exc: BaseException, run: str, dataset: str) -> str | Non
     return _nanny_word(client, getattr(exc, "last_worker", None))
 
 
-NANNY_WAIT = 2.0
-"""Seconds the client asks a nanny again for its word on a worker's end."""
+NANNY_WAIT = 5.0
+"""Seconds the client asks a nanny again for its word on a worker's end (on a loaded
+machine the nanny can log it seconds after the scheduler learnt of it)."""
 _silent: set[str] = set()
 """Nannies that did not answer (not asked again)."""
 _DEATH = re.compile(r"Worker process (\d+) (was killed by signal (\d+)|exited with status -?\d+"
