@@ -503,9 +503,9 @@ def test_a_worker_idle_after_a_failed_dataset_is_not_taken_for_hung(tmp_path):
             if not item.filename.endswith("gain.txt"):
                 dst.writestr(item, src.read(item))
     spec = tmp_path / "f.toml"
-    text = spec.read_text()
-    assert str(fmu) in text or fmu.name in text, text
-    spec.write_text(text.replace(str(fmu), str(broken)).replace(fmu.name, broken.name))
+    doc = tomlkit.parse(spec.read_text())
+    doc["fmu"]["path"] = str(broken)   # init may write the path relative to the spec
+    spec.write_text(tomlkit.dumps(doc))
     t = np.arange(0.0, 0.5, 0.05)
     write_csv(tmp_path / "log.csv", {"time": t, "u": 0 * t, "y": 0 * t})
 
