@@ -437,6 +437,87 @@ def test_fmi3_do_step_tells_the_last_successful_time_also_after_a_failed_step(wo
     assert after_nan == after_jump == time_variable == t[2] + DT
 
 
+NULL_SCRIPT = r"""
+import json, sys
+from ctypes import byref, c_bool, c_double, c_int32, c_size_t, c_uint, c_void_p
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+from fmpy.fmi3 import FMU3Slave
+
+fmu, fmi = sys.argv[1], int(sys.argv[2])
+md = read_model_description(fmu)
+slave = (FMU3Slave if fmi == 3 else FMU2Slave)(
+    guid=md.guid, unzipDirectory=extract(fmu), instanceName="estimator",
+    modelIdentifier=md.coSimulation.modelIdentifier)
+slave.instantiate()
+raw, c = slave._functions, slave.component   # the library's functions, no status check
+vr, v, i, state, size = (c_uint * 1)(0), (c_double * 1)(), (c_int32 * 1)(), c_void_p(), c_size_t()
+flag, last = c_int32(), c_double()
+if fmi == 2:
+    without = {"fmi2SetupExperiment": (0, 0.0, 0.0, 0, 1.0), "fmi2EnterInitializationMode": (),
+               "fmi2ExitInitializationMode": (), "fmi2DoStep": (0.0, 0.01, 1),
+               "fmi2GetReal": (vr, 1, v), "fmi2SetReal": (vr, 1, v),
+               "fmi2GetInteger": (vr, 1, i), "fmi2SetDebugLogging": (1, 0, None),
+               "fmi2GetFMUstate": (byref(state),), "fmi2GetRealStatus": (2, byref(last)),
+               "fmi2CancelStep": (), "fmi2Reset": (), "fmi2Terminate": ()}
+    arrays = {"fmi2GetReal": (None, 1, v), "fmi2SetReal": (vr, 1, None),
+              "fmi2GetFMUstate": (None,), "fmi2SerializedFMUstateSize": (state, None)}
+    empty = ("fmi2GetReal", (None, 0, None))
+else:
+    b = [c_bool() for _ in range(3)]
+    without = {"fmi3EnterInitializationMode": (0, 0.0, 0.0, 0, 0.0),
+               "fmi3ExitInitializationMode": (),
+               "fmi3DoStep": (0.0, 0.01, 1, *map(byref, b), byref(last)),
+               "fmi3GetFloat64": (vr, 1, v, 1), "fmi3SetFloat64": (vr, 1, v, 1),
+               "fmi3GetInt32": (vr, 1, i, 1), "fmi3SetDebugLogging": (1, 0, None),
+               "fmi3GetFMUState": (byref(state),), "fmi3EnterEventMode": (),
+               "fmi3Reset": (), "fmi3Terminate": ()}
+    arrays = {"fmi3GetFloat64": (None, 1, v, 1), "fmi3SetFloat64": (vr, 1, None, 1),
+              "fmi3GetFMUState": (None,), "fmi3SerializedFMUStateSize": (state, None)}
+    empty = ("fmi3GetFloat64", (None, 0, None, 0))
+got = {"null instance": {f: raw[f](None, *args) for f, args in without.items()},
+       "null array": {f: raw[f](c, *args) for f, args in arrays.items()},
+       "empty": raw[empty[0]](c, *empty[1])}
+raw["fmi%dFreeInstance" % fmi](None)      # a no-op
+slave.freeInstance()
+print("RESULT " + json.dumps(got))
+"""
+
+
+@FMI
+def test_a_null_instance_or_array_is_an_fmi_error_not_a_crash(work, tmp_path, fmi):
+    """Every API function given a NULL instance answers fmiError (there is no logger to tell
+    why); freeing NULL does nothing; a NULL value-reference or value array with a nonzero
+    count, or a NULL pointer to write a state or size to, is fmiError with a message naming
+    the function, and NULL arrays with a count of 0 are fine. Run in a child process, where
+    the old unguarded functions' segfault is a failed run, not a dead test session."""
+    import json
+    import sys
+
+    fmu = export_fmu(_spec(work, "ekf", 1, plant=fmi), work / f"crane_ekf{fmi}.fmu",
+                     fmi_version=fmi)
+    (tmp_path / "null.py").write_text(NULL_SCRIPT)
+    proc = subprocess.run([sys.executable, str(tmp_path / "null.py"), str(fmu), str(fmi)],
+                          capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    assert proc.returncode == 0, (proc.returncode, proc.stdout[-2000:], proc.stderr[-2000:])
+    got = json.loads(proc.stdout.split("RESULT ")[-1])
+    ERROR = 3
+    assert got["null instance"] == dict.fromkeys(got["null instance"], ERROR)
+    assert len(got["null instance"]) >= 11
+    assert got["null array"] == dict.fromkeys(got["null array"], ERROR)
+    assert got["empty"] == 0
+    p = f"fmi{fmi}"
+    for message in (f"{p}GetReal: the value-reference array is NULL with 1 values"
+                    if fmi == 2 else f"{p}GetFloat64: the value-reference array is NULL with 1 "
+                                     f"values",
+                    f"{p}SetReal: the value array is NULL with 1 values"
+                    if fmi == 2 else f"{p}SetFloat64: the value array is NULL with 1 values",
+                    f"{p}GetFMU{'s' if fmi == 2 else 'S'}tate: the FMU state pointer is NULL",
+                    f"{p}SerializedFMU{'s' if fmi == 2 else 'S'}tateSize: the size pointer is "
+                    f"NULL"):
+        assert message in proc.stdout, proc.stdout[-2000:]
+
+
 @FMI
 def test_two_instances_in_one_process_run_independently(work, fmi):
     """Two instances of one unzipped FMU (one estimator library, one nested plant library)

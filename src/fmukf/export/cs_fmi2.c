@@ -21,6 +21,24 @@ static void host_log(void *env, int status, const char *category, const char *me
 
 #define EST(c) (((Fmu2 *)(c))->e)
 #define ST(s) ((fmi2Status)(s))
+/* An instance the host must give: NULL is fmi2Error (there is no logger to say why). */
+#define LIVE(c) do { if (!(c)) return fmi2Error; } while (0)
+
+/* 1, after a message naming `call`, when n values are asked for but vr or v is NULL. */
+static int null_arrays(fmi2Component c, const char *call, size_t n, const void *vr,
+                       const void *v) {
+    if (n == 0 || (vr && v)) return 0;
+    est_log(EST(c), EST_ERROR, "%s: the %s array is NULL with %zu values", call,
+            vr ? "value" : "value-reference", n);
+    return 1;
+}
+
+/* 1, after a message naming `call`, when the pointer p it writes through is NULL. */
+static int null_out(fmi2Component c, const char *call, const void *p, const char *what) {
+    if (p) return 0;
+    est_log(EST(c), EST_ERROR, "%s: %s is NULL", call, what);
+    return 1;
+}
 
 fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid,
                               fmi2String resources, const fmi2CallbackFunctions *cb,
@@ -48,40 +66,55 @@ void fmi2FreeInstance(fmi2Component c) {
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean tol_defined, fmi2Real tol,
                                fmi2Real start, fmi2Boolean stop_defined, fmi2Real stop) {
+    LIVE(c);
     (void)tol_defined; (void)tol; (void)stop_defined; (void)stop;
     ((Fmu2 *)c)->start = start;
     return fmi2OK;
 }
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    LIVE(c);
     return ST(est_enter_init(EST(c), ((Fmu2 *)c)->start));
 }
 
-fmi2Status fmi2ExitInitializationMode(fmi2Component c) { return ST(est_exit_init(EST(c))); }
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    LIVE(c);
+    return ST(est_exit_init(EST(c)));
+}
 
-fmi2Status fmi2Terminate(fmi2Component c) { (void)c; return fmi2OK; }
+fmi2Status fmi2Terminate(fmi2Component c) {
+    LIVE(c);
+    return fmi2OK;
+}
 
 fmi2Status fmi2Reset(fmi2Component c) {
+    LIVE(c);
     ((Fmu2 *)c)->start = 0.0;
     return ST(est_reset(EST(c)));
 }
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_prior) {
+    LIVE(c);
     (void)no_prior;
     return ST(est_do_step(EST(c), t, h, "fmi2DoStep"));
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c) {
+    LIVE(c);
     est_log(EST(c), EST_ERROR, "fmi2CancelStep: fmi2DoStep runs synchronously, there is no "
             "step in progress to cancel");
     return fmi2Error;
 }
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
+    LIVE(c);
+    if (null_arrays(c, "fmi2GetReal", n, vr, v)) return fmi2Error;
     return ST(est_get(EST(c), vr, n, v));
 }
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Real v[]) {
+    LIVE(c);
+    if (null_arrays(c, "fmi2SetReal", n, vr, v)) return fmi2Error;
     return ST(est_set(EST(c), vr, n, v));
 }
 
@@ -92,21 +125,27 @@ static fmi2Status none(fmi2Component c, const char *what, size_t n) {
 }
 
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Integer v[]) {
+    LIVE(c);
     (void)vr; (void)v; return none(c, "Integer", n);
 }
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Integer v[]) {
+    LIVE(c);
     (void)vr; (void)v; return none(c, "Integer", n);
 }
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Boolean v[]) {
+    LIVE(c);
     (void)vr; (void)v; return none(c, "Boolean", n);
 }
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2Boolean v[]) {
+    LIVE(c);
     (void)vr; (void)v; return none(c, "Boolean", n);
 }
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2String v[]) {
+    LIVE(c);
     (void)vr; (void)v; return none(c, "String", n);
 }
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t n, const fmi2String v[]) {
+    LIVE(c);
     (void)vr; (void)v; return none(c, "String", n);
 }
 
@@ -114,6 +153,7 @@ const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]) {
+    LIVE(c);
     (void)n; (void)cats;
     EST(c)->logging = on;
     return fmi2OK;
@@ -122,31 +162,40 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const 
 /* ---- FMU state ---- */
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *state) {
+    LIVE(c);
+    if (null_out(c, "fmi2GetFMUstate", state, "the FMU state pointer")) return fmi2Error;
     return ST(est_state_get(EST(c), state));
 }
 
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state) {
+    LIVE(c);
     return ST(est_state_set(EST(c), state));
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
+    LIVE(c);
     (void)c;
     est_state_free(state);
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size) {
+    LIVE(c);
     (void)state;
+    if (null_out(c, "fmi2SerializedFMUstateSize", size, "the size pointer")) return fmi2Error;
     *size = est_state_size(EST(c));
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte data[], size_t size) {
+    LIVE(c);
     return ST(est_serialize(EST(c), state, (unsigned char *)data, size));
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte data[], size_t size,
                                    fmi2FMUstate *state) {
+    LIVE(c);
+    if (null_out(c, "fmi2DeSerializeFMUstate", state, "the FMU state pointer")) return fmi2Error;
     return ST(est_deserialize(EST(c), (const unsigned char *)data, size, state));
 }
 
@@ -155,18 +204,21 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte data[], size_
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference a[], size_t na,
                                         const fmi2ValueReference b[], size_t nb,
                                         const fmi2Real dv[], fmi2Real out[]) {
+    LIVE(c);
     (void)a; (void)na; (void)b; (void)nb; (void)dv; (void)out;
     est_log(EST(c), EST_ERROR, "no directional derivatives");
     return fmi2Error;
 }
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                        const fmi2Integer o[], const fmi2Real v[]) {
+    LIVE(c);
     (void)vr; (void)n; (void)o; (void)v;
     est_log(EST(c), EST_ERROR, "no input derivatives");
     return fmi2Error;
 }
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                         const fmi2Integer o[], fmi2Real v[]) {
+    LIVE(c);
     (void)vr; (void)n; (void)o; (void)v;
     est_log(EST(c), EST_ERROR, "no output derivatives");
     return fmi2Error;
@@ -209,10 +261,12 @@ static fmi2Status null_value(fmi2Component c, const char *call) {
 }
 
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *v) {
+    LIVE(c);
     (void)v;
     return no_status(c, "fmi2GetStatus", s, "fmi2DoStepStatus");
 }
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *v) {
+    LIVE(c);
     if (!v) return null_value(c, "fmi2GetRealStatus");
     if (s != fmi2LastSuccessfulTime)
         return no_status(c, "fmi2GetRealStatus", s, "fmi2LastSuccessfulTime");
@@ -220,16 +274,19 @@ fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *
     return fmi2OK;
 }
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *v) {
+    LIVE(c);
     (void)v;
     return no_status(c, "fmi2GetIntegerStatus", s, NULL);
 }
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *v) {
+    LIVE(c);
     if (!v) return null_value(c, "fmi2GetBooleanStatus");
     if (s != fmi2Terminated) return no_status(c, "fmi2GetBooleanStatus", s, "fmi2Terminated");
     *v = fmi2False;
     return fmi2OK;
 }
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *v) {
+    LIVE(c);
     (void)v;
     return no_status(c, "fmi2GetStringStatus", s, "fmi2PendingStatus");
 }
