@@ -631,6 +631,52 @@ def test_plant_without_binary_for_the_platform_is_refused(work):
         export_fmu(work / "nobinary.toml", work / "never.fmu")
 
 
+def _plant_with_log_category(work, plant: int) -> Path:
+    """A spec on a copy of the crane plant (FMI ``plant``) whose model description declares
+    one more log category, ``logPlantSteps`` (and again one the estimator declares too)."""
+    name = "crane.fmu" if plant == 2 else "crane3.fmu"
+    with zipfile.ZipFile(work / name) as src, \
+            zipfile.ZipFile(work / f"categories{plant}.fmu", "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename == "modelDescription.xml":
+                text = data.decode()
+                assert text.count("<LogCategories>") == 1
+                data = text.replace("<LogCategories>", '<LogCategories>\n    <Category '
+                                    'name="logPlantSteps" description="steps of the plant"/>\n'
+                                    '    <Category name="logStatusError"/>').encode()
+            dst.writestr(item, data)
+    doc = tomlkit.parse((work / f"base{plant}.toml").read_text())
+    doc["fmu"]["path"] = f"categories{plant}.fmu"
+    spec = work / f"categories{plant}.toml"
+    spec.write_text(tomlkit.dumps(doc))
+    return spec
+
+
+@FMI
+def test_the_plant_s_log_categories_are_declared_too_without_duplicates(work, fmi):
+    """The estimator passes the plant's messages on under the plant's categories: its model
+    description declares its own (logStatusDiscard, logStatusError) and then every category
+    the plant declares that is not among them, once; FMPy's validation passes, and the FMU
+    runs."""
+    from fmpy import read_model_description as read
+
+    spec = _plant_with_log_category(work, fmi)
+    plant = [c.name for c in read(str(work / f"categories{fmi}.fmu")).logCategories]
+    assert "logPlantSteps" in plant and plant.count("logStatusError") == 2
+    fmu = export_fmu(spec, work / f"categories_ukf{fmi}.fmu", fmi_version=fmi)
+    assert validate_fmu(str(fmu)) == []
+    declared = [c.name for c in read(str(fmu)).logCategories]
+    assert declared == ["logStatusDiscard", "logStatusError", "logPlantSteps"]
+    assert {c.name: c.description for c in read(str(fmu)).logCategories}["logPlantSteps"] == \
+        "steps of the plant"
+    drv = Driven(fmu)
+    try:
+        assert np.isfinite(drv.run(read_csv(work / "meas.csv"), range(3))[:, :-1]).all()
+    finally:
+        drv.close()
+
+
 def test_plant_with_events_is_refused(tmp_path):
     fmu = build_test_fmu("thermostat", 2)
     shutil.copy(fmu, tmp_path / "plant.fmu")

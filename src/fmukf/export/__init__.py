@@ -34,6 +34,7 @@ import tempfile
 import uuid
 import zipfile
 from pathlib import Path
+from xml.etree import ElementTree
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
@@ -275,9 +276,37 @@ def _variables(estimator, spec, fmi_version: int) -> tuple[list[_Variable], int]
     return out, next_vr[0]
 
 
+#: the log categories the estimator's own messages use (estimator.c, est_log)
+_OWN_CATEGORIES = (("logStatusDiscard", None), ("logStatusError", None))
+
+
+def plant_log_categories(archive: zipfile.ZipFile) -> list[tuple[str, str | None]]:
+    """(name, description) of each log category the plant FMU in ``archive`` declares: the
+    estimator passes the plant's messages on under the plant's own categories."""
+    root = ElementTree.fromstring(archive.read("modelDescription.xml"))
+    return [(c.get("name"), c.get("description"))
+            for c in root.findall("LogCategories/Category") if c.get("name")]
+
+
+def _log_categories(plant: list[tuple[str, str | None]]) -> list[str]:
+    """The ``<Category>`` rows: the estimator's own, then the plant's not among them."""
+    rows, seen = [], set()
+    for name, description in [*_OWN_CATEGORIES, *plant]:
+        if name in seen:
+            continue
+        seen.add(name)
+        rows.append(f"    <Category name={quoteattr(name)}"
+                    + ("" if description is None else f" description={quoteattr(description)}")
+                    + "/>")
+    return rows
+
+
 def model_description(identifier: str, guid: str, estimator, spec, start: float,
-                      fmi_version: int = 2) -> str:
-    """``modelDescription.xml`` of the exported FMU (FMI 2.0 or 3.0 Co-Simulation)."""
+                      fmi_version: int = 2,
+                      plant_categories: list[tuple[str, str | None]] = ()) -> str:
+    """``modelDescription.xml`` of the exported FMU (FMI 2.0 or 3.0 Co-Simulation);
+    ``plant_categories``: the nested plant's log categories (:func:`plant_log_categories`),
+    declared too, after the estimator's own."""
     variables, time_vr = _variables(estimator, spec, fmi_version)
     d = getattr(estimator.model, "base", estimator.model).description
     text = f"{spec.algorithm} estimator of {d.model_name}, exported by fmukf"
@@ -316,8 +345,7 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float,
   <CoSimulation modelIdentifier={quoteattr(identifier)} canHandleVariableCommunicationStepSize="true"
       {capabilities}/>
   <LogCategories>
-    <Category name="logStatusDiscard"/>
-    <Category name="logStatusError"/>
+{chr(10).join(_log_categories(list(plant_categories)))}
   </LogCategories>
   <DefaultExperiment startTime="{start!r}" stepSize="{spec.sample_time!r}"/>
   <ModelVariables>
@@ -383,7 +411,8 @@ def export_fmu(spec_path: str | os.PathLike, output: str | os.PathLike,
             guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL,
                                         f"{config}{identifier}{fmi_version}")) + "}"
             config += f"token {guid}\n"   # the binary checks the host's copy against it
-            xml = model_description(identifier, guid, estimator, spec, start, fmi_version)
+            xml = model_description(identifier, guid, estimator, spec, start, fmi_version,
+                                    plant_log_categories(zf))
         finally:
             close = getattr(estimator.model, "close", None)
             if close:
