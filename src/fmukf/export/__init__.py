@@ -34,6 +34,7 @@ import tempfile
 import uuid
 import zipfile
 from pathlib import Path
+from urllib.parse import quote
 from xml.etree import ElementTree
 from xml.sax.saxutils import quoteattr
 
@@ -288,17 +289,27 @@ def plant_log_categories(archive: zipfile.ZipFile) -> list[tuple[str, str | None
             for c in root.findall("LogCategories/Category") if c.get("name")]
 
 
-def _log_categories(plant: list[tuple[str, str | None]]) -> list[str]:
-    """The ``<Category>`` rows: the estimator's own, then the plant's not among them."""
-    rows, seen = [], set()
+def _declared_categories(plant: list[tuple[str, str | None]]) -> list[tuple[str, str | None]]:
+    """The exported FMU's log categories: the estimator's own, then the plant's not among
+    them, once each."""
+    out: dict[str, str | None] = {}
     for name, description in [*_OWN_CATEGORIES, *plant]:
-        if name in seen:
-            continue
-        seen.add(name)
-        rows.append(f"    <Category name={quoteattr(name)}"
-                    + ("" if description is None else f" description={quoteattr(description)}")
-                    + "/>")
-    return rows
+        out.setdefault(name, description)
+    return list(out.items())
+
+
+def categories_config(plant: list[tuple[str, str | None]]) -> str:
+    """The ``log_categories`` line of ``filter.cfg``: the declared category names (which
+    fmi2SetDebugLogging / fmi3SetDebugLogging may name), each percent-escaped."""
+    return "log_categories " + " ".join(quote(name, safe="")
+                                         for name, _ in _declared_categories(plant)) + "\n"
+
+
+def _log_categories(plant: list[tuple[str, str | None]]) -> list[str]:
+    """The ``<Category>`` rows of the model description."""
+    return [f"    <Category name={quoteattr(name)}"
+            + ("" if description is None else f" description={quoteattr(description)}") + "/>"
+            for name, description in _declared_categories(plant)]
 
 
 def model_description(identifier: str, guid: str, estimator, spec, start: float,
@@ -407,12 +418,14 @@ def export_fmu(spec_path: str | os.PathLike, output: str | os.PathLike,
             start = 0.0
             filt = estimator.new_filter(t0=start)
             _check_supported(spec, model, filt)
+            categories = plant_log_categories(zf)
             config = filter_config(spec, estimator, filt, plant_binary)
+            config += categories_config(categories)
             guid = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL,
                                         f"{config}{identifier}{fmi_version}")) + "}"
             config += f"token {guid}\n"   # the binary checks the host's copy against it
             xml = model_description(identifier, guid, estimator, spec, start, fmi_version,
-                                    plant_log_categories(zf))
+                                    categories)
         finally:
             close = getattr(estimator.model, "close", None)
             if close:

@@ -154,9 +154,7 @@ const char *fmi2GetVersion(void) { return fmi2Version; }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]) {
     LIVE(c);
-    (void)n; (void)cats;
-    EST(c)->logging = on;
-    return fmi2OK;
+    return ST(est_debug_logging(EST(c), on, n, cats, "fmi2SetDebugLogging"));
 }
 
 /* ---- FMU state ---- */

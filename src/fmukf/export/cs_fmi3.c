@@ -50,9 +50,7 @@ const char *fmi3GetVersion(void) { return fmi3Version; }
 fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_t n,
                                const fmi3String categories[]) {
     LIVE(c);
-    (void)n; (void)categories;
-    EST(c)->logging = on;
-    return fmi3OK;
+    return ST(est_debug_logging(EST(c), on, n, categories, "fmi3SetDebugLogging"));
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(

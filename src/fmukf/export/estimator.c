@@ -69,6 +69,12 @@ typedef struct {
     void *log_env;
     char name[256];
     int logging, initialized;
+    /* the log categories the model description declares (filter.cfg's log_categories),
+     * whether each is logged, and whether the host named the ones to log (then a category
+     * not declared is not logged either) */
+    char *cat_buf, **cat_name;
+    unsigned char *cat_on;
+    int n_cat, cat_named;
     /* the tunable parameters init, Q, P0 (per state), R (per output) and which were set */
     double *par;
     unsigned char *par_set;
@@ -102,12 +108,54 @@ static void log_v(Est *e, int s, const char *category, const char *fmt, va_list 
     if (buf != small) free(buf);
 }
 
+/* Whether messages of `category` are logged (est_debug_logging). */
+static int category_on(const Est *e, const char *category) {
+    for (int i = 0; i < e->n_cat; i++)
+        if (!strcmp(e->cat_name[i], category)) return e->cat_on[i];
+    return !e->cat_named;
+}
+
 static void est_log(Est *e, int s, const char *fmt, ...) {
+    const char *category = s == EST_DISCARD ? "logStatusDiscard" : "logStatusError";
     va_list ap;
-    if (!e->log || (s == EST_OK && !e->logging)) return;
+    if (!e->log || (s == EST_OK && !e->logging) || !category_on(e, category)) return;
     va_start(ap, fmt);
-    log_v(e, s, s == EST_DISCARD ? "logStatusDiscard" : "logStatusError", fmt, ap);
+    log_v(e, s, category, fmt, ap);
     va_end(ap);
+}
+
+/* fmi2SetDebugLogging / fmi3SetDebugLogging (FMI 2.0 section 2.1.5, FMI 3.0 section 3.2.1):
+ * with no categories, debug messages on or off and every category logged again; with
+ * categories and on, only those logged (debug messages among them); with categories and
+ * off, those no longer logged. A name the model description does not declare is an error
+ * naming it, which changes nothing; `call` names the host's call in messages. */
+static int est_debug_logging(Est *e, int on, size_t n, const char *const cats[],
+                             const char *call) {
+    size_t i;
+    int k;
+    if (n && !cats) {
+        est_log(e, EST_ERROR, "%s: the categories array is NULL with %zu categories", call, n);
+        return EST_ERROR;
+    }
+    for (i = 0; i < n; i++) {
+        for (k = 0; cats[i] && k < e->n_cat; k++)
+            if (!strcmp(e->cat_name[k], cats[i])) break;
+        if (!cats[i] || k == e->n_cat) {
+            est_log(e, EST_ERROR, "%s: log category %s%s%s is not one the model description "
+                    "declares", call, cats[i] ? "'" : "", cats[i] ? cats[i] : "NULL",
+                    cats[i] ? "'" : "");
+            return EST_ERROR;
+        }
+    }
+    if (n == 0 || on) {
+        e->logging = on;
+        e->cat_named = n > 0;
+        for (k = 0; k < e->n_cat; k++) e->cat_on[k] = n == 0;
+    }
+    for (i = 0; i < n; i++)
+        for (k = 0; k < e->n_cat; k++)
+            if (!strcmp(e->cat_name[k], cats[i])) e->cat_on[k] = (unsigned char)(on != 0);
+    return EST_OK;
 }
 
 /* ---- the plant's messages, to the wrapper's logger ---------------------------------- */
@@ -117,7 +165,8 @@ static void plant_logger2(fmi2ComponentEnvironment env, fmi2String name, fmi2Sta
     Est *e = (Est *)env;
     va_list ap;
     (void)name;
-    if (!e->log || !fmt || (s == fmi2OK && !e->logging)) return;
+    if (!e->log || !fmt || (s == fmi2OK && !e->logging)
+        || !category_on(e, category ? category : "")) return;
     va_start(ap, fmt);
     log_v(e, (int)s, category ? category : "", fmt, ap);
     va_end(ap);
@@ -126,7 +175,8 @@ static void plant_logger2(fmi2ComponentEnvironment env, fmi2String name, fmi2Sta
 static void plant_logger3(fmi3InstanceEnvironment env, fmi3Status s, fmi3String category,
                           fmi3String message) {
     Est *e = (Est *)env;
-    if (!e->log || (s == fmi3OK && !e->logging)) return;
+    if (!e->log || (s == fmi3OK && !e->logging) || !category_on(e, category ? category : ""))
+        return;
     e->log(e->log_env, (int)s, category ? category : "", message ? message : "");
 }
 
@@ -177,6 +227,39 @@ static unsigned *refs(Est *e, const char *key, const double *v, int n) {
     return r;
 }
 
+static int hex_digit(char ch);
+
+/* The names of log_categories, each percent-escaped (%XX, as fmukf.export writes them;
+ * whitespace separates them): 0, else 1 (out of memory). */
+static int read_categories(Est *e, const char *text) {
+    const size_t len = strlen(text);
+    size_t k = 0;
+    int n = 0;
+    free(e->cat_buf); free(e->cat_name); free(e->cat_on);
+    e->cat_buf = malloc(len + 1);                      /* each name and its NUL */
+    e->cat_name = malloc(sizeof(char *) * (len / 2 + 1));
+    e->cat_on = malloc(len / 2 + 1);
+    if (!e->cat_buf || !e->cat_name || !e->cat_on) return 1;
+    for (const char *p = text;;) {
+        while (*p && isspace((unsigned char)*p)) p++;
+        if (!*p) break;
+        e->cat_name[n] = e->cat_buf + k;
+        e->cat_on[n++] = 1;
+        for (; *p && !isspace((unsigned char)*p); p++) {
+            const int hi = *p == '%' ? hex_digit(p[1]) : -1, lo = hi < 0 ? -1 : hex_digit(p[2]);
+            if (lo >= 0 && (hi || lo)) {
+                e->cat_buf[k++] = (char)(16 * hi + lo);
+                p += 2;
+            } else {
+                e->cat_buf[k++] = *p;
+            }
+        }
+        e->cat_buf[k++] = 0;
+    }
+    e->n_cat = n;
+    return 0;
+}
+
 /* Each line "key numbers..." (or "key text" for the plant's names and the token), of any
  * length; 0 when read, else logged: an item given twice, more than MAX_KEYS items, out of
  * memory. What the items hold is check_config's. */
@@ -212,6 +295,13 @@ static int read_config(Est *e, const char *path) {
             continue;
         }
         if (!strcmp(key, "plant_binary")) { sscanf(line + off, "%1023s", e->plant_binary); continue; }
+        if (!strcmp(key, "log_categories")) {
+            if (read_categories(e, line + off)) {
+                est_log(e, EST_ERROR, "%s: out of memory", path);
+                goto fail;
+            }
+            continue;
+        }
         double *v = numbers(line + off, &n);
         if (!v) { est_log(e, EST_ERROR, "%s: out of memory", path); goto fail; }
         e->got_n[e->n_got - 1] = n;
@@ -655,6 +745,7 @@ static void est_free(Est *e) {
     if (e->plant) plant_free(e);
     if (e->lib) dlclose(e->lib);
     fe_release(&e->m);
+    free(e->cat_buf); free(e->cat_name); free(e->cat_on);
     free(e->A); free(e->b); free(e->c); free(e->Q); free(e->Qs); free(e->R); free(e->Wm);
     free(e->Wc); free(e->lower); free(e->upper); free(e->nominals); free(e->x0); free(e->PL0);
     free(e->gate); free(e->u0); free(e->P0d); free(e->par); free(e->par_set); free(e->u_vr);
