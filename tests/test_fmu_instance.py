@@ -111,3 +111,22 @@ def test_freed_fmi2_instances_leave_fmpy_logging_intact(crane_fmu2, fmi_instance
     with pytest.raises(FMICallException):
         plain.set(["der(rev.w)"], [1.0])
     assert "der(rev.w)" in capsys.readouterr().out
+
+
+def test_fmu_messages_reach_fmukf_after_fmpy_was_given_another_logger():
+    """``fmpy.simulate_fmu(..., logger=)`` points FMPy's one process-wide formatting proxy
+    at the caller's logger; an fmukf instance made afterwards still gets its FMU's own
+    messages: gain_fixed logs why it refuses a fixed parameter after initialization,
+    and the error names it (where the proxy stayed on the caller's logger, the error said
+    'no log message')."""
+    from conftest import build_test_fmu
+    from fmpy import simulate_fmu
+
+    from fmukf.models import load_fmu_model
+
+    fmu = build_test_fmu("gain_fixed", 2)
+    load_fmu_model(fmu, integrator="rk4", step=0.01).close()   # fmukf's logger in place
+    simulate_fmu(str(fmu), stop_time=0.1, logger=lambda *args: None)
+    with load_fmu_model(fmu, integrator="rk4", step=0.01) as plain:
+        with pytest.raises(FMICallError, match="fixed parameter"):
+            plain._inst.set_reals([plain.description.variables["b"].value_reference], [1.0])

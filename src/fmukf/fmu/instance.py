@@ -37,11 +37,13 @@ STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: 
 
 # FMI 2 log messages are printf formats with variadic arguments, which ctypes
 # cannot receive; FMPy's native proxy (``fmpy.logging.addLoggerProxy``) formats
-# them but forwards to ONE process-wide Python callback. So fmukf registers one
-# callback for the life of the process and routes each message to its instance
-# by ``componentEnvironment``; a per-instance callback would leave the proxy
-# pointing at freed memory once that instance is gone. Messages of other FMPy
-# users that reach it go on to FMPy's own printer.
+# them but forwards to ONE process-wide Python callback, the last one given to it
+# (``fmpy.simulate_fmu(..., logger=)`` gives it the caller's). So fmukf keeps one
+# callback for the life of the process, points the proxy at it again before each
+# fmi2Instantiate, and routes each message to its instance by
+# ``componentEnvironment``; a per-instance callback would leave the proxy pointing
+# at freed memory once that instance is gone. Messages of other FMPy users that
+# reach it go on to FMPy's own printer.
 _LOG_KEYS = itertools.count(1)
 _LOG_TARGETS: "weakref.WeakValueDictionary[int, collections.deque]" = weakref.WeakValueDictionary()
 _FMI2_LOGGER = None
@@ -57,21 +59,21 @@ def _fmi2_dispatch(env, instance_name, status, category, message) -> None:
 
 
 def _fmi2_logger():
-    """The process-wide FMI 2 logger (formatting proxy in front of :func:`_fmi2_dispatch`)."""
+    """The FMI 2 logger for an instance about to be made: FMPy's formatting proxy, pointed
+    (again: another FMPy user may have pointed it elsewhere) at :func:`_fmi2_dispatch`."""
     global _FMI2_LOGGER
-    if _FMI2_LOGGER is None:
-        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+    from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
-        holder = fmi2CallbackFunctions()
-        holder.logger = fmi2CallbackLoggerTYPE(_fmi2_dispatch)
-        keep = holder.logger
-        try:
-            from fmpy.logging import addLoggerProxy
-            addLoggerProxy(byref(holder))
-        except (ImportError, OSError, AttributeError):  # no proxy: formats arrive unformatted
-            pass
-        _FMI2_LOGGER = (holder, keep)
-    return _FMI2_LOGGER[0].logger
+    keep = _FMI2_LOGGER[1] if _FMI2_LOGGER else fmi2CallbackLoggerTYPE(_fmi2_dispatch)
+    holder = fmi2CallbackFunctions()
+    holder.logger = keep
+    try:
+        from fmpy.logging import addLoggerProxy
+        addLoggerProxy(byref(holder))   # holder.logger becomes the proxy, forwarding to keep
+    except (ImportError, OSError, AttributeError):  # no proxy: formats arrive unformatted
+        pass
+    _FMI2_LOGGER = (holder, keep)
+    return holder.logger
 
 
 @dataclass(frozen=True)
