@@ -1218,35 +1218,46 @@ def test_a_wrong_instantiation_token_fails_instantiate_with_a_message(work, capf
             f"FMU's ({md.guid}, in its modelDescription.xml)") in capfd.readouterr().out
 
 
+def _estimator_slave(fmu: Path, folder: Path):
+    """The exported FMI 2 FMU ``fmu`` extracted into ``folder``: its ``FMU2Slave`` (library
+    loaded, not instantiated) and the folder."""
+    md = read_model_description(str(fmu))
+    where = Path(extract(str(fmu), unzipdir=str(folder)))
+    return FMU2Slave(guid=md.guid, unzipDirectory=str(where),
+                     modelIdentifier=md.coSimulation.modelIdentifier,
+                     instanceName="estimator"), where
+
+
+def _instantiate_at(slave, location: str):
+    """``fmi2Instantiate`` of ``slave`` as Co-Simulation with ``location`` as its
+    fmuResourceLocation: the component, or None."""
+    from ctypes import byref
+
+    from fmpy.fmi2 import defaultCallbacks, fmi2CoSimulation, fmi2False
+
+    return slave.fmi2Instantiate(b"estimator", fmi2CoSimulation, slave.guid.encode(),
+                                 location.encode(), byref(defaultCallbacks), fmi2False,
+                                 fmi2False)
+
+
 def test_fmi2_resource_location_takes_local_file_uris_and_refuses_others(work, tmp_path, capfd):
     """fmuResourceLocation is a URI (FMI 2.0 section 2.1.5): file:///path, file:/path and
     file://localhost/path, percent escapes decoded (the folder's name holds a space, %20),
     instantiate; another host, another scheme, a relative path, a query or a bad escape fail
     instantiate with a message naming the URI (not a misread folder); a plain path (no
     scheme) is taken as a path."""
-    from ctypes import byref
     from urllib.parse import quote
 
-    from fmpy.fmi2 import defaultCallbacks, fmi2CoSimulation, fmi2False
-
     fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
-    md = read_model_description(str(fmu))
-    where = Path(extract(str(fmu), unzipdir=str(tmp_path / "un zipped")))
+    slave, where = _estimator_slave(fmu, tmp_path / "un zipped")
     path = quote(str(where / "resources"))
     assert "%20" in path
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(where),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
-
-    def instantiate(location: str):
-        return slave.fmi2Instantiate(b"estimator", fmi2CoSimulation, md.guid.encode(),
-                                     location.encode(), byref(defaultCallbacks), fmi2False,
-                                     fmi2False)
 
     try:
         for location in ((where / "resources").as_uri(), "file:" + path,
                          "file://localhost" + path, "FILE://LocalHost" + path + "/",
                          str(where / "resources")):
-            component = instantiate(location)
+            component = _instantiate_at(slave, location)
             assert component is not None, (location, capfd.readouterr().out)
             slave.fmi2FreeInstance(component)
         refused = {
@@ -1257,7 +1268,7 @@ def test_fmi2_resource_location_takes_local_file_uris_and_refuses_others(work, t
             "file://" + path.replace("%20", "%2x"): "holds %2x, which is not a percent escape",
         }
         for location, message in refused.items():
-            assert instantiate(location) is None, location
+            assert _instantiate_at(slave, location) is None, location
             out = capfd.readouterr().out
             assert f"instantiate: the resource location {location} {message}" in out, out
             assert "cannot open" not in out
@@ -1271,20 +1282,8 @@ def test_fmi2_resource_location_edge_cases_fail_instantiate_saying_why(work, tmp
     non-hex digit, %00 (an embedded NUL), 'file:' alone and 'file://' with an empty path fail
     instantiate with the reason; a location far longer than the 4095 characters a folder may
     take (and than one log message) is named abbreviated, so the reason stays in the message."""
-    from ctypes import byref
-
-    from fmpy.fmi2 import defaultCallbacks, fmi2CoSimulation, fmi2False
-
     fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
-    md = read_model_description(str(fmu))
-    where = Path(extract(str(fmu), unzipdir=str(tmp_path / "unzipped")))
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(where),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
-
-    def instantiate(location: str):
-        return slave.fmi2Instantiate(b"estimator", fmi2CoSimulation, md.guid.encode(),
-                                     location.encode(), byref(defaultCallbacks), fmi2False,
-                                     fmi2False)
+    slave, where = _estimator_slave(fmu, tmp_path / "unzipped")
 
     base = (where / "resources").as_uri()
     long = "file:///" + "a" * 5000
@@ -1303,7 +1302,7 @@ def test_fmi2_resource_location_edge_cases_fail_instantiate_saying_why(work, tmp
             "file://" + "h" * 5000 + "/x": "(5009 characters) names the host " + "h" * 64,
         }
         for location, message in refused.items():
-            assert instantiate(location) is None, location[:100]
+            assert _instantiate_at(slave, location) is None, location[:100]
             out = capfd.readouterr().out
             assert "instantiate: " in out and message in out, (message, out[:2000])
     finally:
@@ -1315,14 +1314,11 @@ def test_a_message_naming_a_long_folder_keeps_its_reason(work, tmp_path, capfd):
     names the file first still says what is wrong: an item given twice in filter.cfg, and
     a filter.cfg missing (why it cannot be opened)."""
     fmu = export_fmu(_spec(work, "ekf", 1), work / "crane_ekf2.fmu")
-    md = read_model_description(str(fmu))
-    where = Path(extract(str(fmu), unzipdir=str(tmp_path.joinpath(*["d" * 200] * 6))))
+    slave, where = _estimator_slave(fmu, tmp_path.joinpath(*["d" * 200] * 6))
     cfg = where / "resources" / "filter.cfg"
     lines = cfg.read_text().splitlines()
     first = next(line for line in lines if line.strip() and not line.startswith("#"))
     cfg.write_text("\n".join([*lines, first]) + "\n")
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(where),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
     try:
         with pytest.raises(Exception, match="Failed to instantiate"):
             slave.instantiate()
@@ -1500,11 +1496,7 @@ def test_a_plant_resource_uri_too_long_to_pass_fails_instantiate_with_a_message(
     """A folder whose FMI 2 plant's file URI (each '%' three bytes) would exceed the 4095
     bytes the estimator passes the plant fails instantiate, naming the limit and folder."""
     fmu = export_fmu(resources_plant / "fmu.toml", tmp_path / "estimator.fmu")
-    deep = tmp_path.joinpath(*["%" * 200] * 7) / "estimator"
-    md = read_model_description(str(fmu))
-    where = extract(str(fmu), unzipdir=str(deep))
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=where,
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    slave, where = _estimator_slave(fmu, tmp_path.joinpath(*["%" * 200] * 7) / "estimator")
     try:
         with pytest.raises(Exception, match="Failed to instantiate"):
             slave.instantiate()
@@ -1521,20 +1513,11 @@ def test_a_relative_resource_location_gives_the_plant_an_absolute_uri(
     is taken from the current folder: the FMI 2 plant gets file:///<cwd>/resources/plant/
     resources (not file://resources/..., a URI naming the host 'resources') and reads its
     gain table there."""
-    from ctypes import byref
-
-    from fmpy.fmi2 import defaultCallbacks, fmi2CoSimulation, fmi2False
-
     fmu = export_fmu(resources_plant / "fmu.toml", tmp_path / "estimator.fmu")
-    md = read_model_description(str(fmu))
-    where = Path(extract(str(fmu), unzipdir=str(tmp_path / ODD_NAME)))
-    slave = FMU2Slave(guid=md.guid, unzipDirectory=str(where),
-                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="estimator")
+    slave, where = _estimator_slave(fmu, tmp_path / ODD_NAME)
     monkeypatch.chdir(where)
     try:
-        component = slave.fmi2Instantiate(b"estimator", fmi2CoSimulation, md.guid.encode(),
-                                          b"resources", byref(defaultCallbacks), fmi2False,
-                                          fmi2False)
+        component = _instantiate_at(slave, "resources")
         assert component is not None, capfd.readouterr().out
         slave.fmi2FreeInstance(component)
     finally:
