@@ -18,7 +18,7 @@ import numpy as np
 
 from fmukf.examples import double_pendulum
 from fmukf.filters import make_filter, run_filter
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 
 CASES = {
     "rk4 h=5ms": ("rk4", dict(step=0.005)),

@@ -13,7 +13,7 @@ import numpy as np
 
 from fmukf.examples import double_pendulum
 from fmukf.filters import FILTERS, make_filter, run_filter
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 
 
 class _Timed:

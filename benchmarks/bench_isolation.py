@@ -32,7 +32,7 @@ import numpy as np
 
 from fmukf.examples import double_pendulum
 from fmukf.filters import make_filter, run_filter
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 from fmukf.isolation import breadcrumb
 
 SAMPLE, STEP, K, REPEATS = 0.02, 0.005, 200, 5

@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from fmukf.examples import double_pendulum
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 
 
 def _time(label: str, model, X, u, repeats: int = 20) -> None:

@@ -38,7 +38,7 @@ import scipy.linalg
 
 from fmukf.estimator import Estimator
 from fmukf.examples import double_pendulum
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 from fmukf.spec import FilterSpec
 
 SAMPLE_TIME = 0.02

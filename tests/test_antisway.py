@@ -35,7 +35,7 @@ def test_closed_loop_moves_1_m_and_kills_the_sway(example, tmp_path):
 
 def test_lqr_design_on_the_fmu_linearization_is_stable(example):
     from fmukf.examples import double_pendulum
-    from fmukf.fmu import load_fmu_model
+    from fmukf.models import load_fmu_model
 
     model = load_fmu_model(double_pendulum(), integrator="rk4", step=example.SAMPLE_TIME / 10)
     x_eq = example.hanging_equilibrium(model)

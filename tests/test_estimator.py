@@ -13,7 +13,7 @@ from scipy import stats
 
 from fmukf import DataError, SpecError
 from fmukf.estimator import Estimator
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 from fmukf.spec import FilterSpec, InputSpec
 
 DT = 0.02

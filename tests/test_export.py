@@ -1026,7 +1026,7 @@ def test_closed_loop_of_three_fmus_moves_the_trolley_and_kills_the_sway(tmp_path
     from pathlib import Path
 
     from fmukf.examples import double_pendulum
-    from fmukf.fmu import load_fmu_model
+    from fmukf.models import load_fmu_model
     from fmukf.spec import FilterSpec
 
     where = Path(__file__).resolve().parents[1] / "examples" / "crane_antisway.py"

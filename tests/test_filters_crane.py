@@ -18,7 +18,7 @@ from scipy.stats import chi2
 
 from crane_reference import X0, crane_outputs, crane_rhs
 from fmukf.examples import double_pendulum
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 from fmukf.filters import make_filter, run_filter
 
 pytestmark = pytest.mark.usefixtures("filter_path")   # compiled core and Python path

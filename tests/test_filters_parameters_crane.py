@@ -22,7 +22,7 @@ import pytest
 
 from fmukf.examples import double_pendulum
 from fmukf.filters import make_filter, run_filter
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 from fmukf.models.parameters import ParameterAugmentedModel, ParameterTransform
 
 DT, K, STEP = 0.05, 201, 0.05

@@ -15,7 +15,7 @@ from scipy.stats import chi2
 
 from fmukf.examples import double_pendulum
 from fmukf.filters import make_filter, run_filter
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 
 DT = 0.05
 Q = np.diag([1e-8, 1e-6, 1e-8, 1e-6, 1e-8, 1e-6])

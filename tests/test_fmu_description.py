@@ -84,7 +84,7 @@ def test_zip_slip_member_is_refused_by_name(crane_fmu2, tmp_path):
 def test_missing_binary_names_expected_and_present_platforms(crane_fmu2, tmp_path):
     import fmpy
 
-    from fmukf.fmu import load_fmu_model
+    from fmukf.models import load_fmu_model
 
     other = _rewrite(crane_fmu2, tmp_path / "win.fmu",
                      rename=lambda n: n.replace(f"binaries/{fmpy.platform}/", "binaries/win64/"))

@@ -158,7 +158,7 @@ def private_tmp(tmp_path, monkeypatch):
 ])
 def test_python_caller_survives_a_crash_and_gets_the_error(private_tmp, plant, fmi, function,
                                                            sig, t):
-    from fmukf.fmu import load_fmu_model
+    from fmukf.models import load_fmu_model
 
     fmu = build_test_fmu(plant, fmi)
     with pytest.raises(FMUCrashError) as info:
@@ -180,7 +180,7 @@ def test_python_caller_survives_a_crash_and_gets_the_error(private_tmp, plant, f
 
 
 def test_python_cs_get_fmu_state_crash(private_tmp):
-    from fmukf.fmu import load_fmu_model
+    from fmukf.models import load_fmu_model
 
     fmu = build_test_fmu("crash_fmu_state", 3)
     with pytest.raises(FMUCrashError, match=r"SIGSEGV in fmi3GetFMUState at t = 0;"):
@@ -190,7 +190,7 @@ def test_python_cs_get_fmu_state_crash(private_tmp):
 
 
 def test_isolated_model_errors_keep_their_type_and_message(private_tmp, crane_fmu2):
-    from fmukf.fmu import load_fmu_model
+    from fmukf.models import load_fmu_model
 
     with pytest.raises(FMUError) as inproc:
         load_fmu_model(crane_fmu2, inputs=["nope"])
@@ -205,7 +205,7 @@ def test_isolated_crane_equals_in_process_bit_for_bit(private_tmp, crane_fmu):
     """The same model code in the worker: propagate, output and both Jacobians, and an
     Estimator run (UKF, RK4 5 ms over 20 ms) through a spec with [fmu] isolate = true."""
     from fmukf import Estimator
-    from fmukf.fmu import load_fmu_model
+    from fmukf.models import load_fmu_model
     from fmukf.simulate import simulate
     from fmukf.spec import FilterSpec
 
@@ -317,7 +317,7 @@ def test_breadcrumb_names_the_last_call_and_survives_a_full_table():
 def test_a_script_that_exits_without_closing_leaves_nothing(dirs, crane_fmu2):
     work, tmp = dirs
     script = work / "script.py"
-    script.write_text("import sys\nimport numpy as np\nfrom fmukf.fmu import load_fmu_model\n"
+    script.write_text("import sys\nimport numpy as np\nfrom fmukf.models import load_fmu_model\n"
                       "if __name__ == '__main__':\n"
                       "    m = load_fmu_model(sys.argv[1], isolate=True)\n"
                       "    print(m.propagate(np.zeros(6), [0.0], 0.0, 0.01).shape)\n")

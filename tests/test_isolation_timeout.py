@@ -75,7 +75,7 @@ def test_cli_run_takes_the_limit_from_the_spec_or_the_command_line(dirs, spec_li
 
 
 def test_python_caller_gets_a_timeout_error_and_goes_on(private_tmp):  # noqa: F811
-    from fmukf.fmu import load_fmu_model
+    from fmukf.models import load_fmu_model
 
     fmu = build_test_fmu("hang_derivatives", 3)
     model = load_fmu_model(fmu, isolate=True, integrator="rk4", step=H, call_timeout=1.0)
@@ -161,7 +161,7 @@ def test_a_loaded_model_or_estimator_leaves_no_fmi_call_in_progress(crane_fmu2, 
     short call limit), so the load marks its calls as returned, as must an Estimator that
     read its estimated parameters' values. A model's own calls still mark a call."""
     from fmukf.estimator import Estimator
-    from fmukf.fmu import load_fmu_model
+    from fmukf.models import load_fmu_model
     from fmukf.isolation import breadcrumb
     from fmukf.spec import FilterSpec
 

@@ -14,7 +14,8 @@ import pytest
 
 from fmukf.errors import FMUError
 from fmukf.filters import make_filter
-from fmukf.fmu import FmuArchive, FmuInstance, load_fmu_model, read_description
+from fmukf.fmu import FmuArchive, FmuInstance, read_description
+from fmukf.models import load_fmu_model
 
 CLOSED = r"is closed \(its FMU instance was freed\); load the model again to use it"
 

@@ -11,7 +11,7 @@ from conftest import build_test_fmu
 from crane_reference import X0
 
 from fmukf.errors import FMUError
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 from fmukf.models.fmu_cs import FmuCSModel
 
 DT = 0.1

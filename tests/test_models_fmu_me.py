@@ -12,7 +12,7 @@ from crane_reference import X0, crane_outputs, crane_rhs
 from scipy.integrate import solve_ivp
 
 from fmukf.errors import FMUError, IntegrationError
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 from fmukf.models.fmu_me import FmuMEModel
 from fmukf.models.jacobian_check import check_jacobian
 

@@ -21,7 +21,8 @@ from conftest import build_test_fmu
 from crane_reference import X0
 
 from fmukf.errors import FMUError
-from fmukf.fmu import load_fmu_model, read_description
+from fmukf.fmu import read_description
+from fmukf.models import load_fmu_model
 from fmukf.integrators import Cvode, substeps
 
 VERSIONS = pytest.mark.parametrize("fmi_version", [2, 3], ids=["fmi2", "fmi3"])

@@ -20,7 +20,7 @@ import pytest
 from conftest import build_test_fmu
 from fmukf.errors import FMICallError, FMUError
 from fmukf.filters import make_filter, run_filter
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 from fmukf.fmu.probe import FmuCapabilityWarning
 from fmukf.models.parameters import ParameterAugmentedModel, ParameterTransform
 

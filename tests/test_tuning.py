@@ -115,7 +115,7 @@ RW_Q, RW_SEED = 0.01, 9     # kg^2 per filter period
 def _walk_problem(tmp_path, q):
     """20 s of crane data with m_load walking at variance ``q`` per period (0: constant),
     and a saved spec estimating it (true start, P0 = 4, Q = 30 q* to start)."""
-    from fmukf.fmu import load_fmu_model
+    from fmukf.models import load_fmu_model
     from fmukf.models.parameters import ParameterAugmentedModel, ParameterTransform
 
     fmu = double_pendulum(2)

@@ -45,7 +45,7 @@ from fmukf.filters import (
     make_filter,
     run_filter,
 )
-from fmukf.fmu import load_fmu_model
+from fmukf.models import load_fmu_model
 from fmukf.isolation import breadcrumb
 from fmukf.isolation.process import in_worker
 from fmukf.io import check_time
@@ -505,7 +505,7 @@ class Estimator:
         estimates (:mod:`fmukf.filters.smoother`; each gap-separated segment on its own)
         as ``result.smoothed`` and ``<state>:smoothed`` / ``<state>:smoothed_sd`` columns.
         """
-        from fmukf.isolation.model import IsolatedModel
+        from fmukf.models.isolated import IsolatedModel
 
         isolated = getattr(self.model, "base", self.model)   # under estimated parameters
         if isinstance(isolated, IsolatedModel):

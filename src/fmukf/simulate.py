@@ -83,7 +83,8 @@ def load_plant(fmu: str | os.PathLike, *, integrator: str | None = None,
     ``integrator`` defaults to CVODE (``DEFAULT_RTOL``, ``DEFAULT_ATOL`` x nominal)
     for Model Exchange, else the Co-Simulation FMU's own solver.
     """
-    from fmukf.fmu import load_fmu_model, read_description
+    from fmukf.fmu import read_description
+    from fmukf.models import load_fmu_model
 
     description = read_description(Path(fmu))
     if integrator is None:  # CVODE where we own the integrator, else the FMU's solver
@@ -203,7 +204,7 @@ def simulate(plant: Model | str | os.PathLike, *, stop: float, sample_time: floa
              progress: bool = False) -> dict[str, np.ndarray]:
     """Simulate ``plant`` and return the measurement table (see the module docstring).
 
-    ``plant`` is an FMU path (loaded with :func:`fmukf.fmu.load_fmu_model` using
+    ``plant`` is an FMU path (loaded with :func:`fmukf.models.load_fmu_model` using
     ``integrator`` — default ``"cvode"`` with ``rtol = 1e-11``, ``atol = 1e-13`` times
     each state's nominal for a Model Exchange FMU, else the Co-Simulation FMU's own solver ``"fmu"`` — its
     ``step`` [s] (fixed-step methods; default ``sample_time / 10``) or ``rtol`` /

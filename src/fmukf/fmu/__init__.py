@@ -22,13 +22,13 @@ __all__ = [
     "FmuInstance",
     "FmuValidationWarning",
     "Variable",
-    "load_fmu_model",
     "read_description",
 ]
 
 
 def __getattr__(name: str):
-    if name == "load_fmu_model":  # lazy: the model backends import this package
-        from fmukf.models.fmu_factory import load_fmu_model
-        return load_fmu_model
+    if name == "load_fmu_model":
+        raise AttributeError("fmukf.fmu has no load_fmu_model: loading an FMU as a model is "
+                             "the models layer's; use fmukf.load_fmu_model or "
+                             "fmukf.models.load_fmu_model")
     raise AttributeError(f"module 'fmukf.fmu' has no attribute {name!r}")

@@ -32,7 +32,7 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
     and ``step`` is the communication step.
 
     ``isolate=True`` runs the FMU in a worker process
-    (:class:`~fmukf.isolation.model.IsolatedModel`, same contract and numbers): a
+    (:class:`~fmukf.models.isolated.IsolatedModel`, same contract and numbers): a
     crash of the FMU's code then raises :class:`~fmukf.errors.FMUCrashError` here
     instead of ending this process. ``integrator`` must then be a name.
     ``call_timeout``: seconds one FMI call may run before the supervisor stops the
@@ -52,7 +52,7 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
     if isolate:
         import sys
 
-        from fmukf.isolation.model import IsolatedModel
+        from fmukf.models.isolated import IsolatedModel
 
         if sys.platform == "win32":
             raise FMUError("isolate=True needs Linux or macOS (its worker talks through a "
@@ -63,12 +63,24 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
                              f"worker process), got {integrator!r}")
         from fmukf.isolation.breadcrumb import DEFAULT_CALL_TIMEOUT
 
-        return IsolatedModel(path.path if isinstance(path, FmuDescription) else path,
+        return IsolatedModel(load_in_process,
+                             path.path if isinstance(path, FmuDescription) else path,
                              call_timeout=DEFAULT_CALL_TIMEOUT if call_timeout is None
-                             else call_timeout, mode=mode, integrator=integrator, step=step, rtol=rtol, atol=atol,
+                             else call_timeout, mode=mode, integrator=integrator, step=step,
+                             rtol=rtol, atol=atol,
                              parameters=None if parameters is None else dict(parameters),
                              inputs=None if inputs is None else list(inputs),
                              outputs=None if outputs is None else list(outputs))
+    return load_in_process(path, mode=mode, integrator=integrator, step=step, rtol=rtol,
+                           atol=atol, parameters=parameters, inputs=inputs, outputs=outputs)
+
+
+def load_in_process(path: str | Path | FmuDescription, *, mode: Mode = "auto", integrator=None,
+                    step: float | None = None, rtol: float | None = None,
+                    atol: float | None = None, parameters: Mapping[str, object] | None = None,
+                    inputs: Sequence[str] | None = None,
+                    outputs: Sequence[str] | None = None) -> Model:
+    """:func:`load_fmu_model` in this process (what an isolated model's worker runs)."""
     d = path if isinstance(path, FmuDescription) else read_description(path)
     if mode == "auto":
         mode = "me" if d.me_capabilities is not None else "cs"
@@ -88,10 +100,10 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
                        f"use mode='me'")
     if integrator not in (None, "fmu"):
         warnings.warn(f"mode={mode!r} steps the FMU with its own solver; "
-                      f"integrator={integrator!r} is ignored", stacklevel=2)
+                      f"integrator={integrator!r} is ignored", stacklevel=3)
     if rtol is not None or atol is not None:
         warnings.warn(f"mode={mode!r}: rtol/atol are ignored (the FMU's solver has its own)",
-                      stacklevel=2)
+                      stacklevel=3)
     return _loaded(FmuCSModel(d, write_states=(mode == "cs-set-states"), step=step,
                               parameters=parameters, inputs=inputs, outputs=outputs))
 

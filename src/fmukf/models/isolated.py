@@ -1,4 +1,4 @@
-"""An FMU model that runs in a worker process: ``load_fmu_model(..., isolate=True)``.
+"""A model that runs in a worker process: ``load_fmu_model(..., isolate=True)``.
 
 :class:`IsolatedModel` keeps the model contract (names, nominals, bounds,
 batched ``propagate`` / ``output``, ``propagate_jacobian`` / ``output_jacobian``
@@ -32,6 +32,7 @@ import tempfile
 import traceback
 import weakref
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -74,7 +75,7 @@ def _describe_error(exc: BaseException) -> tuple:
             "".join(traceback.format_exception(exc)))
 
 
-def _serve(conn, crumb_buffer, temp_root: str, p_buffer, x_buffer, y_buffer, path: str,
+def _serve(conn, crumb_buffer, temp_root: str, p_buffer, x_buffer, y_buffer, load, path: str,
            options: dict) -> None:
     """The worker's loop: load the model, then answer requests until told to stop.
 
@@ -86,8 +87,6 @@ def _serve(conn, crumb_buffer, temp_root: str, p_buffer, x_buffer, y_buffer, pat
     """
     process.start_worker(crumb_buffer, temp_root)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the caller handles Ctrl-C and stops us
-    from fmukf.models.fmu_factory import load_fmu_model
-
     fd = conn.fileno()
     crumb = breadcrumb.current()
 
@@ -97,7 +96,7 @@ def _serve(conn, crumb_buffer, temp_root: str, p_buffer, x_buffer, y_buffer, pat
         conn.send((status, value))
 
     try:
-        model = load_fmu_model(path, **options)
+        model = load(path, **options)
     except BaseException as exc:  # noqa: BLE001 - every failure goes back to the caller
         reply("error", _describe_error(exc))
         return
@@ -192,12 +191,14 @@ def _output_with(model, X, theta, u, t):
 
 
 class IsolatedModel(Model):
-    """The model of FMU ``path`` (``load_fmu_model`` options in ``options``), run in a
-    worker process; see the module docstring. ``call_timeout``: seconds one FMI call
-    may run before the worker is stopped (0: no limit)."""
+    """The model ``load(path, **options)`` makes, run in a worker process; see the module
+    docstring. ``load`` is a module-level function (the worker imports it by name), in
+    practice the in-process loader of :func:`~fmukf.models.fmu_factory.load_fmu_model`.
+    ``call_timeout``: seconds one FMI call may run before the worker is stopped (0: no
+    limit)."""
 
-    def __init__(self, path: str | Path, call_timeout: float = breadcrumb.DEFAULT_CALL_TIMEOUT,
-                 **options):
+    def __init__(self, load: Callable[..., Model], path: str | Path,
+                 call_timeout: float = breadcrumb.DEFAULT_CALL_TIMEOUT, **options):
         self.path = Path(path)
         ctx = process.context()
         self.call_timeout = process.check_call_timeout(call_timeout)
@@ -229,7 +230,7 @@ class IsolatedModel(Model):
         self._worker = ctx.Process(
             target=_serve, name=f"fmukf-worker {self.path.name}", daemon=True,
             args=(child, self._crumb_buffer, tempfile.gettempdir(), self._p_buffer,
-                  self._x_buffer, self._y_buffer, str(self.path), options))
+                  self._x_buffer, self._y_buffer, load, str(self.path), options))
         self._worker.start()
         child.close()
         _live.add(self)
