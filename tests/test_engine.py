@@ -416,7 +416,7 @@ def test_core_uses_directional_derivatives_only_where_probed(monkeypatch, plant)
 
 
 def test_no_core_for_discrete_state_or_an_isolated_model(monkeypatch, crane_fmu2, crane_me):
-    from fmukf.isolation.model import IsolatedModel
+    from fmukf.models.isolated import IsolatedModel
 
     monkeypatch.setenv("FMUKF_ENGINE", "on")
     # where the core applies, the model has no discrete state and follow() is a no-op,
@@ -475,10 +475,10 @@ def _check_breadcrumb(crane_me, data, breadcrumb):
 def test_compiled_run_in_chunks_equals_one_call(monkeypatch, crane_me, data):
     # fe_run is called per RUN_CHUNK rows (Ctrl-C is checked between calls): a chunk
     # boundary at every 7th row changes nothing
-    from fmukf.engine import dispatch
+    from fmukf.filters import compiled
 
     _, whole = _run(monkeypatch, "compiled", crane_me, "ukf", data)
-    monkeypatch.setattr(dispatch, "RUN_CHUNK", 7)
+    monkeypatch.setattr(compiled, "RUN_CHUNK", 7)
     f, chunked = _run(monkeypatch, "compiled", crane_me, "ukf", data)
     assert f.engine_rows == data[0].size
     assert np.array_equal(whole.means, chunked.means)

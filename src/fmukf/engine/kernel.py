@@ -237,6 +237,11 @@ class FmuKernel:
         except Exception:  # interpreter shutdown
             pass
 
+    @property
+    def live(self) -> bool:
+        """False once the model's instance is gone (closed, or replaced by a new one)."""
+        return self._model._inst is self._inst
+
     def use_bounds(self, owner, lower_ptr: int, upper_ptr: int, has_bounds: bool) -> None:
         """Clip sigma points into ``[lower, upper]`` (pointers to ``nx`` doubles) for ``owner``."""
         if self._owner is not owner:

@@ -120,8 +120,6 @@ def _plant_binary(archive: zipfile.ZipFile, fmi_version: int, model_identifier: 
 def filter_config(spec, estimator, filt, plant_binary: str) -> str:
     """The text of ``resources/filter.cfg``: one ``key numbers...`` line per item
     (``plant_binary``: the plant's binary inside the plant FMU)."""
-    from fmukf.engine.dispatch import FilterKernel
-
     model = estimator.model           # the filter's: with estimated parameters, augmented
     plant = getattr(model, "base", model)
     d = plant.description
@@ -132,7 +130,7 @@ def filter_config(spec, estimator, filt, plant_binary: str) -> str:
     directional = bool(plant.uses_directional_derivatives)
     sqrt_form = filt.name.endswith("-sr")
     unscented = filt.name.startswith("ukf")
-    gate, joint = FilterKernel._gate_table(filt.gate, lambda a: np.asarray(a, dtype=float))
+    gate, joint = filt.gate.table()
     est = filt._est
     inputs = {i.name: i for i in spec.inputs}
     u0 = [inputs[n].value if inputs[n].value is not None else 0.0 for n in model.input_names]

@@ -24,12 +24,12 @@ import dataclasses
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar, Literal, NamedTuple
+from typing import ClassVar, Literal
 
 import numpy as np
 
 from fmukf.errors import CovarianceError, IntegrationError
-from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate
+from fmukf.filters.estimates import Correction, Estimate, GaussianEstimate, SqrtGaussianEstimate
 from fmukf.filters.gating import DEFAULT_GATE, GateLike, GateMode, InnovationGate
 from fmukf.filters.linalg import (
     cholesky_lower,
@@ -41,7 +41,6 @@ from fmukf.filters.noise import CovarianceLike, as_covariance, psd_sqrt
 from fmukf.models.base import Model
 
 Repair = Literal["raise", "clip"]
-Estimate = GaussianEstimate | SqrtGaussianEstimate
 
 _LOG_2PI = math.log(2.0 * math.pi)
 
@@ -101,19 +100,6 @@ class UpdateResult:
             object.__setattr__(self, f, a)
 
 
-class Correction(NamedTuple):
-    """What a filter's :meth:`Filter._correct` returns."""
-
-    estimate: Estimate
-    """the posterior"""
-    predicted_output: np.ndarray
-    """``(ny,)`` predicted output (all outputs, measured or not)"""
-    innovation_chol: np.ndarray
-    """``(m, m)`` lower Cholesky factor of the innovation covariance ``S``"""
-    nis_and_log_det: tuple[float, float] | None = None
-    """``(NIS, log det S)`` where the filter computed them already (the compiled core)"""
-
-
 def _all_finite(a: np.ndarray) -> bool:
     """``np.isfinite(a).all()`` for a 1-D float array, cheaper for the short vectors of one
     step: a sum is finite only where every element is (one that overflows to inf falls
@@ -157,6 +143,9 @@ class Filter(ABC):
     """
 
     name: ClassVar[str] = ""
+    compiled_core: ClassVar[bool] = False
+    """Set in the body of the stock filters whose steps the compiled core implements; a
+    subclass is not one of them (it may change a hook) unless its own body sets it again."""
     options: ClassVar[tuple[str, ...]] = ()
     engine_steps: int = 0
     """predicts and updates run by the compiled core (:mod:`fmukf.engine`)"""
@@ -404,7 +393,7 @@ class Filter(ABC):
         try:
             return self._engine
         except AttributeError:
-            from fmukf.engine.dispatch import filter_kernel
+            from fmukf.filters.compiled import filter_kernel
 
             self._engine = filter_kernel(self)
             return self._engine

@@ -34,6 +34,7 @@ class EKF(Filter):
     """
 
     name: ClassVar[str] = "ekf"
+    compiled_core: ClassVar[bool] = True
     options: ClassVar[tuple[str, ...]] = ("joseph",)
 
     def __init__(self, model, x0, P0, Q, R, *, joseph: bool = True, **common):
@@ -102,6 +103,7 @@ class SquareRootEKF(EKF):
     """
 
     name: ClassVar[str] = "ekf-sr"
+    compiled_core: ClassVar[bool] = True
     options: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, model, x0, P0, Q, R, *, bounds=None, repair="raise", t0: float = 0.0,

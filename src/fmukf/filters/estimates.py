@@ -1,8 +1,10 @@
-"""Immutable Gaussian estimates: ``x ~ N(mean, cov)`` and its square-root form."""
+"""Immutable Gaussian estimates: ``x ~ N(mean, cov)`` and its square-root form, and what a
+correction step gives."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -81,3 +83,19 @@ class SqrtGaussianEstimate:
     def to_gaussian(self) -> GaussianEstimate:
         """The same estimate as ``GaussianEstimate(mean, L L^T)``."""
         return _owned(GaussianEstimate, self.mean, self.cov)   # both read-only, cov fresh
+
+
+Estimate = GaussianEstimate | SqrtGaussianEstimate
+
+
+class Correction(NamedTuple):
+    """What a filter's :meth:`~fmukf.filters.base.Filter._correct` returns."""
+
+    estimate: Estimate
+    """the posterior"""
+    predicted_output: np.ndarray
+    """``(ny,)`` predicted output (all outputs, measured or not)"""
+    innovation_chol: np.ndarray
+    """``(m, m)`` lower Cholesky factor of the innovation covariance ``S``"""
+    nis_and_log_det: tuple[float, float] | None = None
+    """``(NIS, log det S)`` where the filter computed them already (the compiled core)"""

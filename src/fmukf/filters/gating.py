@@ -92,6 +92,23 @@ class InnovationGate:
             self._thresholds[key] = float(chdtri(dof, p))
         return self._thresholds[key]
 
+    def table(self) -> tuple[np.ndarray | None, bool]:
+        """The gate as the compiled core and the exported estimator take it: ``(table,
+        joint)``, ``table`` ``None`` where no output is gated.
+
+        Element mode: the per-output chi2(1) limits. Joint mode: the probabilities
+        ``p`` (NaN: no gate), then ``T[d - 1, j] = chi2.isf(p_j, d)`` for ``d = 1 .. ny``.
+        """
+        if not self.active:
+            return None, False
+        if self.mode == "element":
+            return np.asarray(self._element_limits, dtype=float), False
+        p = self.probabilities
+        ny = p.shape[0]
+        T = np.array([[self.threshold(d, float(pj)) if np.isfinite(pj) else np.nan
+                       for pj in p] for d in range(1, ny + 1)])
+        return np.concatenate([p, T.reshape(-1)]), True
+
     def reject(self, nu: np.ndarray, innovation_chol: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Boolean ``(ny,)``: the measured elements (``mask``) to skip.
 

@@ -227,7 +227,16 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
 
 
 def _fused(filter: Filter):
-    """The compiled core's whole-run loop for ``filter`` (:mod:`fmukf.engine`), or ``None``."""
-    from fmukf.engine.dispatch import fused_run
+    """The compiled core's whole-run loop for ``filter`` (:mod:`fmukf.filters.compiled`), or
+    ``None``.
+
+    Only while the shared filter base has exactly the options the compiled loop
+    implements (bounds, repair, t0, gate, gate_mode): a new common option turns the
+    loop off until it learns it, and rows go through ``Filter.update`` (still on the
+    compiled single steps).
+    """
+    if Filter.common_options != ("bounds", "repair", "t0", "gate", "gate_mode"):
+        return None
+    from fmukf.filters.compiled import fused_run
 
     return fused_run(filter)

@@ -56,6 +56,7 @@ class UKF(Filter):
     """
 
     name: ClassVar[str] = "ukf"
+    compiled_core: ClassVar[bool] = True
     options: ClassVar[tuple[str, ...]] = ("alpha", "beta", "kappa", "points")
 
     def __init__(self, model, x0, P0, Q, R, *, alpha: float = 1.0, beta: float = 2.0,
@@ -148,6 +149,7 @@ class SquareRootUKF(UKF):
     """
 
     name: ClassVar[str] = "ukf-sr"
+    compiled_core: ClassVar[bool] = True
 
     def _initial_estimate(self, x0, P0):
         _, L = self._factor(P0, "P0")

@@ -122,8 +122,9 @@ class Model(ABC):
     def compiled_kernel(self):
         """The compiled core bound to this model (:mod:`fmukf.engine`), or ``None``.
 
-        Filters run whole steps through it where it applies; a backend that has
-        none keeps the Python path.
+        An object of the :class:`~fmukf.filters.compiled.CompiledKernel` protocol:
+        filters run whole steps through it where it applies; a backend that has none
+        keeps the Python path.
         """
         return None
 

@@ -1,5 +1,8 @@
 """Filters' side of the compiled core: one call per predict or update where it applies.
 
+The filters know the core only through :class:`CompiledKernel`, the object a model
+offers with :meth:`~fmukf.models.Model.compiled_kernel` (the engine's
+:class:`~fmukf.engine.kernel.FmuKernel` is one; nothing here imports the engine).
 :func:`filter_kernel` gives a stock filter (:class:`~fmukf.filters.UKF`,
 :class:`~fmukf.filters.SquareRootUKF`, :class:`~fmukf.filters.EKF`,
 :class:`~fmukf.filters.SquareRootEKF`) whose model has a compiled kernel a
@@ -12,7 +15,7 @@ again) and a per-update ``R`` work on single steps unchanged.
 
 :func:`fused_run` gives the same kernel for whole runs of
 :func:`~fmukf.filters.run_filter` (``fe_run``), which does the per-element gate
-and the joint gate (thresholds from :class:`~fmukf.filters.gating.InnovationGate`,
+and the joint gate (thresholds from :meth:`~fmukf.filters.gating.InnovationGate.table`,
 computed once) and per-row ``R`` in C.
 """
 
@@ -20,11 +23,43 @@ from __future__ import annotations
 
 import ctypes
 import math
+import weakref
+from typing import Protocol
 
 import numpy as np
 
-from fmukf.filters.base import Correction
-from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate, _owned
+from fmukf.filters.estimates import Correction, GaussianEstimate, SqrtGaussianEstimate, _owned
+
+
+class CompiledKernel(Protocol):
+    """Compiled whole-step calls on one model's live instance (what
+    :meth:`~fmukf.models.Model.compiled_kernel` returns).
+
+    Every call takes addresses of C-contiguous float64 buffers (argument order as in
+    the core's ``fe_*`` functions) and returns ``True`` when the step ran, ``False``
+    when it must be rerun on the Python path (numerical trouble); a failed FMI call
+    raises. ``run`` returns the first row not done.
+    """
+
+    jacobian_route: int
+    """0: directional derivatives (sensitivity through the RK step); 1: finite differences."""
+    output_route: int
+    """The same choice for the output Jacobian."""
+
+    @property
+    def live(self) -> bool:
+        """False once the model's instance is gone (closed or replaced)."""
+
+    def use_bounds(self, owner: object, lower_ptr: int, upper_ptr: int,
+                   has_bounds: bool) -> None: ...
+    def ukf_predict(self, *args) -> bool: ...
+    def ukf_update(self, *args) -> bool: ...
+    def ekf_predict(self, *args) -> bool: ...
+    def ekf_update(self, *args) -> bool: ...
+    def output(self, *args) -> bool: ...
+    def run(self, *args) -> int: ...
+    def output_stds(self, times: np.ndarray, U: np.ndarray, means: np.ndarray,
+                    covs: np.ndarray) -> np.ndarray: ...
 
 
 RUN_CHUNK = 256
@@ -42,10 +77,13 @@ def _packed(consts) -> tuple[np.ndarray, list[int]]:
     return block, ptrs
 
 
-def _io_buffers(kernel, nx: int, ny: int, nu: int) -> tuple:
+_IO_BUFFERS: "weakref.WeakKeyDictionary[CompiledKernel, tuple]" = weakref.WeakKeyDictionary()
+
+
+def _io_buffers(kernel: CompiledKernel, nx: int, ny: int, nu: int) -> tuple:
     """The step calls' argument and result buffers, made once per compiled model and shared
     by its filters (each call fills them and its caller copies the results out)."""
-    io = getattr(kernel, "_filter_io", None)
+    io = _IO_BUFFERS.get(kernel)
     if io is None:
         shapes = [(nx,), (nx, nx), (max(nu, 1),), (max(ny, 1),), (nx,), (nx, nx), (nx, nx),
                   (max(ny, 1),), (2,)]
@@ -57,7 +95,7 @@ def _io_buffers(kernel, nx: int, ny: int, nu: int) -> tuple:
             ptrs.append(block.ctypes.data + 8 * off)
             off += n
         mask = np.zeros(max(ny, 1), dtype=np.int32)
-        io = kernel._filter_io = (block, views + [mask], ptrs + [mask.ctypes.data])
+        io = _IO_BUFFERS[kernel] = (block, views + [mask], ptrs + [mask.ctypes.data])
     return io
 
 
@@ -71,19 +109,20 @@ def _addr(a: np.ndarray) -> int:
 
 
 class FilterKernel:
-    """The compiled steps of one filter on one model's :class:`~fmukf.engine.kernel.FmuKernel`.
+    """The compiled steps of one filter on its model's :class:`CompiledKernel`.
 
     Arguments go in and results come out through buffers allocated once per compiled
     model, so a step costs one ctypes call and a few array copies.
     """
 
-    def __init__(self, filt, kernel) -> None:
+    def __init__(self, filt, kernel: CompiledKernel) -> None:
         self.filter = filt
         self.kernel = kernel
         self.sqrt_form = filt.name.endswith("-sr")
         self.unscented = filt.name.startswith("ukf")
         nx, ny, nu = filt.model.nx, filt.model.ny, filt.model.nu
-        gate, self._joint = self._gate_table(filt.gate, lambda a: np.asarray(a, dtype=float))
+        gate, joint = filt.gate.table()
+        self._joint = int(joint)
         pts = filt.points if self.unscented else None
         consts = [filt.Q, filt.Q_sqrt, filt.lower, filt.upper, filt.R]
         if pts is not None:
@@ -104,27 +143,10 @@ class FilterKernel:
          self._F_out, self._z_out, self._stats, self._mask_in) = ptrs
         self._per_mask: dict[bytes, tuple] = {}
 
-    @staticmethod
-    def _gate_table(gate, const) -> tuple[int | None, int]:
-        """``fe_run``'s gate argument (pointer or None) and its joint flag.
-
-        Element mode: the per-output chi2(1) limits. Joint mode: the probabilities
-        ``p`` (NaN: no gate), then ``T[d - 1, j] = chi2.isf(p_j, d)`` for ``d = 1 .. ny``.
-        """
-        if not gate.active:
-            return None, 0
-        if gate.mode == "element":
-            return const(gate._element_limits), 0
-        p = gate.probabilities
-        ny = p.shape[0]
-        T = np.array([[gate.threshold(d, float(pj)) if np.isfinite(pj) else np.nan
-                       for pj in p] for d in range(1, ny + 1)])
-        return const(np.concatenate([p, T.reshape(-1)])), 1
-
     def _load(self, est, u) -> bool:
         """Arguments into the buffers; False once the model's instance is gone (closed)."""
         k = self.kernel
-        if k._model._inst is not k._inst:
+        if not k.live:
             return False
         k.use_bounds(self, self._lower, self._upper, self._has_bounds)
         self.mean_in[:] = est.mean
@@ -155,7 +177,7 @@ class FilterKernel:
 
     def output(self, x, u, t: float):
         """``h(x, u, t)`` for one state, or ``None`` to take the Python path."""
-        if self.kernel._model._inst is not self.kernel._inst:
+        if not self.kernel.live:
             return None
         self.mean_in[:] = x
         self.u_in[:u.shape[0]] = u
@@ -260,29 +282,22 @@ class FilterKernel:
 
 
 def fused_run(filt) -> FilterKernel | None:
-    """The kernel for a whole :func:`~fmukf.filters.run_filter` loop, or ``None``.
-
-    Only while the shared filter base has exactly the options the compiled loop
-    implements (bounds, repair, t0, gate, gate_mode): a new common option turns the
-    loop off until it learns it, and rows go through ``Filter.update`` (still on
-    the compiled single steps).
-    """
-    from fmukf.filters.base import Filter
-
-    if Filter.common_options != ("bounds", "repair", "t0", "gate", "gate_mode"):
-        return None
+    """The kernel for a whole :func:`~fmukf.filters.run_filter` loop, or ``None``
+    (:func:`fmukf.filters.run._fused` first checks that the shared filter base has exactly
+    the options the compiled loop implements)."""
     return filt._compiled()
 
 
 def filter_kernel(filt) -> FilterKernel | None:
-    """A :class:`FilterKernel` for a stock filter whose model has a compiled kernel, else ``None``."""
-    from fmukf.filters.ekf import EKF, SquareRootEKF
+    """A :class:`FilterKernel` for a stock filter (``compiled_core`` set in its own class
+    body; for the UKFs with Merwe's scaled sigma points) whose model has a compiled kernel,
+    else ``None``."""
     from fmukf.filters.sigma_points import MerweScaledSigmaPoints
-    from fmukf.filters.ukf import UKF, SquareRootUKF
 
-    if type(filt) not in (UKF, SquareRootUKF, EKF, SquareRootEKF):
+    if not vars(type(filt)).get("compiled_core", False):
         return None
-    if isinstance(filt, UKF) and type(filt.points) is not MerweScaledSigmaPoints:
+    points = getattr(filt, "points", None)
+    if points is not None and type(points) is not MerweScaledSigmaPoints:
         return None
     kernel = filt.model.compiled_kernel()
     return None if kernel is None else FilterKernel(filt, kernel)
