@@ -105,9 +105,10 @@ def test_cli_removes_stale_folders_of_dead_processes_only(dirs, crane_fmu2):
     work, tmp = dirs
     dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
                           capture_output=True, text=True).stdout.strip()
-    (tmp / f"fmukf-{dead}" / "fmu_left").mkdir(parents=True)
-    alive = tmp / f"fmukf-{os.getpid()}"
-    alive.mkdir()
+    (tmp / f"fmukf-{dead}-x1" / "fmu_left").mkdir(parents=True)
+    os.chmod(tmp / f"fmukf-{dead}-x1", 0o700)
+    alive = tmp / f"fmukf-{os.getpid()}-x2"
+    alive.mkdir(mode=0o700)
     other = tmp / "someone-elses"
     other.mkdir()
     proc = fmukf(["simulate", crane_fmu2, "--stop", 0.1, "--sample-time", 0.05, "-o", "o.csv"],
@@ -239,7 +240,8 @@ def test_isolated_crane_equals_in_process_bit_for_bit(private_tmp, crane_fmu):
         np.testing.assert_array_equal(isolated[name], plain[name], err_msg=name)
     estimator.model.close()
     # the workers' folders are gone; this process's in-process models keep theirs
-    assert [p.name for p in private_tmp.iterdir() if p.name != f"fmukf-{os.getpid()}"] == []
+    assert [p.name for p in private_tmp.iterdir()
+            if not p.name.startswith(f"fmukf-{os.getpid()}-")] == []
 
 
 def test_spec_isolate_key_is_validated_and_round_trips(tmp_path, crane_fmu2):

@@ -1,11 +1,14 @@
-"""Temporary folders of one process: FMUs are extracted under ``$TMPDIR/fmukf-<pid>``.
+"""Temporary folders of one process: FMUs are extracted under ``$TMPDIR/fmukf-<pid>-<random>``.
 
+The folder is made new with a random name and mode 0700 (:func:`tempfile.mkdtemp`),
+never reused: a folder another user made beforehand under a name fmukf could choose
+is never written into, so nobody else can place a library where fmukf loads one.
 A process that ends normally removes its folder (each extraction is removed when
 its archive is closed or collected, the folder itself at exit). One that dies by a
 signal cannot: its supervisor removes the folder (:func:`remove_process_folder`),
 and the first extraction of any later fmukf process removes the folders of
 processes that no longer run (:func:`remove_stale_folders`). Only folders owned
-by the current user are touched.
+by the current user, mode 0700, are touched.
 """
 
 from __future__ import annotations
@@ -14,18 +17,24 @@ import atexit
 import os
 import re
 import shutil
+import stat
 import tempfile
 from pathlib import Path
 
 PREFIX = "fmukf-"
-_NAME = re.compile(re.escape(PREFIX) + r"(\d+)")
+_NAME = re.compile(re.escape(PREFIX) + r"(\d+)-[A-Za-z0-9_]+")
 
 _made: dict[int, Path] = {}
 
 
-def folder_of(pid: int) -> Path:
-    """The extraction folder of process ``pid`` (which may not exist)."""
-    return Path(tempfile.gettempdir()) / f"{PREFIX}{pid}"
+def folders_of(pid: int) -> list[Path]:
+    """The extraction folders of process ``pid`` that this user owns (usually one)."""
+    try:
+        entries = list(Path(tempfile.gettempdir()).iterdir())
+    except OSError:
+        return []
+    return [p for p in entries if _NAME.fullmatch(p.name) and
+            int(_NAME.fullmatch(p.name).group(1)) == pid and _private(p)]
 
 
 def _alive(pid: int) -> bool:
@@ -38,16 +47,21 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _owned(path: Path) -> bool:
+def _private(path: Path) -> bool:
+    """A real folder (not a link) of this user that only this user can enter."""
     try:
-        return path.stat().st_uid == os.getuid()
-    except (OSError, AttributeError):  # gone, or no uid on this platform
+        st = path.lstat()
+    except OSError:   # gone
         return False
+    uid = getattr(os, "getuid", None)
+    return (stat.S_ISDIR(st.st_mode) and (uid is None or st.st_uid == uid())
+            and stat.S_IMODE(st.st_mode) & 0o077 == 0)
 
 
 def remove_process_folder(pid: int) -> None:
-    """Remove the extraction folder of process ``pid`` (a process that has ended)."""
-    shutil.rmtree(folder_of(pid), ignore_errors=True)
+    """Remove the extraction folders of process ``pid`` (a process that has ended)."""
+    for folder in folders_of(pid):
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 def remove_stale_folders() -> list[Path]:
@@ -59,7 +73,7 @@ def remove_stale_folders() -> list[Path]:
         return removed
     for path in entries:
         m = _NAME.fullmatch(path.name)
-        if m is None or not path.is_dir() or not _owned(path):
+        if m is None or not _private(path):
             continue
         pid = int(m.group(1))
         if pid != os.getpid() and not _alive(pid):
@@ -69,15 +83,13 @@ def remove_stale_folders() -> list[Path]:
 
 
 def process_folder() -> Path:
-    """This process's extraction folder, made (after removing stale ones) on first use."""
+    """This process's extraction folder, made new (after removing stale ones) on first use."""
     pid = os.getpid()
     folder = _made.get(pid)
     if folder is None or not folder.is_dir():
         if not _made:
             remove_stale_folders()
-        folder = folder_of(pid)
-        folder.mkdir(mode=0o700, exist_ok=True)
-        if pid not in _made:
-            atexit.register(shutil.rmtree, str(folder), True)
+        folder = Path(tempfile.mkdtemp(prefix=f"{PREFIX}{pid}-"))
+        atexit.register(shutil.rmtree, str(folder), True)
         _made[pid] = folder
     return folder
