@@ -297,7 +297,7 @@ def test_scheduler_address_with_workers_in_their_own_folder(fleet, tmp_path):
         started = {c.pid for p in procs[1:] for c in psutil.Process(p.pid).children()}
         workers = {int(r["worker"].rsplit(":", 1)[1]) for r in read_summary(client_dir / "out")}
         assert workers and workers <= started
-        assert list(own.glob("fmukf-fleet-*/crane.fmu")), "the FMU was not shipped"
+        assert list(own.glob("fmukf-*-*/fleet-*/crane.fmu")), "the FMU was not shipped"
     finally:
         for p in reversed(procs):
             p.terminate()

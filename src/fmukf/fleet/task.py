@@ -139,16 +139,22 @@ def call_limit(call_timeout: float | None, spec) -> float:
 
 
 def _fmu_path(key: str, name: str) -> Path:
-    return Path(tempfile.gettempdir()) / f"fmukf-fleet-{os.getuid()}-{key}" / name
+    """Where this worker process keeps the FMU of spec key ``key``: inside its private
+    extraction folder (:func:`fmukf.isolation.tempdirs.process_folder`: a new folder of
+    random name, mode 0700, removed with the process), so no other local user can place
+    or read a file there."""
+    from fmukf.isolation.tempdirs import process_folder
+
+    return process_folder() / f"fleet-{key}" / name
 
 
 def _store_fmu(key: str, name: str, data: bytes) -> Path:
-    """The FMU's bytes as a file in this worker's temp folder (written once per key)."""
+    """The FMU's bytes as a file in this worker's private folder (written once per key)."""
     path = _fmu_path(key, name)
     folder = path.parent
     if not path.is_file():
-        folder.mkdir(parents=True, exist_ok=True)
-        tmp = folder / f".{name}.{os.getpid()}.{threading.get_ident()}.tmp"
+        folder.mkdir(mode=0o700, exist_ok=True)
+        tmp = folder / f".{name}.{threading.get_ident()}.tmp"
         tmp.write_bytes(data)
         os.replace(tmp, path)
     return path
