@@ -1,8 +1,9 @@
 """A Dask client for a fleet: a local cluster of worker processes, or a running scheduler.
 
 Local (no address): a ``LocalCluster`` of ``workers`` processes with one thread each
-(an FMU instance is used by one thread at a time), so a native crash of the FMU ends
-one worker process, whose nanny starts a new one; the scheduler gives the task to
+(an FMU instance is used by one thread at a time), its scheduler, workers and dashboard
+listening on the loopback interface only (:data:`LOCAL_HOST`). A native crash of the FMU
+ends one worker process, whose nanny starts a new one; the scheduler gives the task to
 another worker and, after ``retries`` such deaths, gives up on it (Dask's
 ``distributed.scheduler.allowed-failures``). With a scheduler address (``dask
 scheduler`` / ``dask worker ADDRESS``, as Dask documents), the scheduler's own
@@ -28,6 +29,10 @@ DEFAULT_RETRIES = 2
 
 CONNECT_TIMEOUT = 10.0
 """Seconds to reach a scheduler given by address."""
+
+LOCAL_HOST = "127.0.0.1"
+"""The interface a local cluster's scheduler, workers and dashboard listen on: this machine
+only (task names, logs and call stacks are not served to other hosts)."""
 
 
 class ClusterError(FmukfError):
@@ -63,7 +68,8 @@ def fleet_client(workers: int | None = None, scheduler: str | None = None,
     with dask.config.set({"distributed.scheduler.allowed-failures": retries}), \
             _sigint_ignored():
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=":0", silence_logs=logging.ERROR)
+                               host=LOCAL_HOST, dashboard_address=f"{LOCAL_HOST}:0",
+                               silence_logs=logging.ERROR)
     try:
         with Client(cluster) as client:
             yield client
