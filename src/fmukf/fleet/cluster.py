@@ -48,8 +48,9 @@ def fleet_client(workers: int | None = None, scheduler: str | None = None,
     from distributed import Client, LocalCluster
 
     if scheduler is not None:
+        scheduler, security = _checked_address(scheduler)
         try:
-            client = Client(scheduler, timeout=CONNECT_TIMEOUT)
+            client = Client(scheduler, timeout=CONNECT_TIMEOUT, security=security)
         except (OSError, TimeoutError) as exc:
             raise ClusterError(f"cannot reach the Dask scheduler at {scheduler} within "
                                f"{CONNECT_TIMEOUT:g} s ({' '.join(str(exc).split())}); start "
@@ -75,6 +76,41 @@ def fleet_client(workers: int | None = None, scheduler: str | None = None,
             yield client
     finally:
         cluster.close()
+
+
+def _checked_address(scheduler: str):
+    """``(address, security)`` for a scheduler given as ``tcp://HOST:PORT`` or
+    ``tls://HOST:PORT`` (a bare ``HOST:PORT`` is tcp), ``security`` from Dask's
+    configuration (``distributed.comm.tls.*``); else a :class:`ClusterError` saying what
+    would be valid."""
+    from distributed.comm import parse_address
+    from distributed.comm.addressing import parse_host_port
+    from distributed.security import Security
+
+    address = scheduler.strip()
+    example = "e.g. tcp://10.0.0.5:8786, or tls://HOST:PORT with Dask's TLS configuration"
+    if not address:
+        raise ClusterError(f"the scheduler address is empty; give the address the scheduler "
+                           f"prints ({example})")
+    scheme, location = parse_address(address)
+    if scheme not in ("tcp", "tls"):
+        raise ClusterError(f"scheduler address {address!r}: {scheme}:// is not supported; "
+                           f"use tcp:// or tls:// ({example})")
+    try:
+        parse_host_port(location)
+    except ValueError:
+        raise ClusterError(f"scheduler address {address!r} is not [tcp:// or tls://]HOST:PORT "
+                           f"({example})") from None
+    security = Security()
+    if scheme == "tls" and security.get_connection_args("client").get("ssl_context") is None:
+        raise ClusterError(
+            f"scheduler address {address!r} asks for TLS, but Dask's configuration has no "
+            f"client certificate: set distributed.comm.tls.ca-file, "
+            f"distributed.comm.tls.client.cert and distributed.comm.tls.client.key (for "
+            f"example DASK_DISTRIBUTED__COMM__TLS__CA_FILE=ca.pem, "
+            f"DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT=client.pem, "
+            f"DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY=client-key.pem)")
+    return address, security
 
 
 @contextlib.contextmanager
