@@ -4,13 +4,20 @@ An operand is a data file (CSV, or Parquet for ``.parquet`` / ``.pq``), a glob
 pattern (``logs/*.csv``), a folder (its data files, not recursive) or a Parquet
 dataset partitioned by a ``unit`` column (a folder of ``unit=<value>`` folders,
 Hive style): one dataset per unit. A dataset is named by its file's stem or its
-unit value; two datasets of the same name are refused.
+unit value, the text after ``unit=`` as it is on disk (percent escapes kept, so a name
+is always a file name): unit values are names, never numbers, so ``unit=1`` and
+``unit=01`` are two units, each folder read on its own (the Parquet files under it are
+its rows). Two datasets of the same name are refused, and so are two whose names
+differ only in case or Unicode normalization (``A`` and ``a``): the estimates files are
+named after the datasets, and a case-insensitive file system (macOS, Windows) would
+make them one file.
 """
 
 from __future__ import annotations
 
 import glob
 import os
+import unicodedata
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,11 +55,21 @@ class Dataset:
         """The estimates file's name: the dataset name with the input's format."""
         return f"{self.name}{'.parquet' if self.parquet else '.csv'}"
 
+    @property
+    def unit_folder(self) -> Path | None:
+        """The unit's ``unit=<value>`` folder, or None for a file."""
+        return None if self.unit is None else self.path / f"{UNIT_COLUMN}={self.unit}"
+
+    @property
+    def where(self) -> str:
+        """The file or the unit's folder, as messages name it."""
+        return str(self.path if self.unit is None else self.unit_folder)
+
     def payload(self) -> bytes | dict[str, np.ndarray]:
         """What the worker gets: the file's bytes, or the unit's columns as floats."""
         if self.unit is None:
             return self.path.read_bytes()
-        return _unit_columns(self.path, self.unit, self.source)
+        return _unit_columns(self.unit_folder, self.source)
 
 
 def _has_magic(text: str) -> bool:
@@ -60,10 +77,20 @@ def _has_magic(text: str) -> bool:
 
 
 def _partition_units(folder: Path) -> list[str] | None:
+    """The unit values of ``folder``'s ``unit=<value>`` folders, as text (None: none)."""
     prefix = f"{UNIT_COLUMN}="
     units = sorted(p.name[len(prefix):] for p in folder.iterdir()
                    if p.is_dir() and p.name.startswith(prefix))
+    if "" in units:
+        raise DataError(f"{folder / prefix}: a partition folder without a unit value; name "
+                        f"it {prefix}<value>")
     return units or None
+
+
+def _file_key(name: str) -> str:
+    """``name`` as a case- and normalization-insensitive file system compares it (the
+    canonical caseless form of Unicode, sec. 3.13)."""
+    return unicodedata.normalize("NFD", unicodedata.normalize("NFD", name).casefold())
 
 
 def _files_in(folder: Path) -> list[Path]:
@@ -100,22 +127,29 @@ def expand_inputs(operands: Iterable[str | os.PathLike]) -> list[Dataset]:
         raise DataError("no datasets given")
     seen: dict[str, Dataset] = {}
     for d in out:
-        if d.name in seen:
-            raise DataError(f"two datasets are named {d.name!r}: {seen[d.name].source} and "
-                            f"{d.source}; the estimates file is named after the dataset, so "
+        other = seen.get(_file_key(d.name))
+        if other is not None and other.name == d.name:
+            raise DataError(f"two datasets are named {d.name!r}: {other.where} and "
+                            f"{d.where}; the estimates file is named after the dataset, so "
                             f"rename one")
-        seen[d.name] = d
+        if other is not None:
+            raise DataError(f"two datasets are named {other.name!r} and {d.name!r}, "
+                            f"different only in case or Unicode normalization: {other.where} "
+                            f"and {d.where}; their estimates files would be one file on a "
+                            f"case-insensitive file system (macOS, Windows), so rename one")
+        seen[_file_key(d.name)] = d
     return out
 
 
-def _unit_columns(folder: Path, unit: str, source: str) -> dict[str, np.ndarray]:
-    """The rows of one unit of a partitioned Parquet dataset, ``unit`` column dropped."""
+def _unit_columns(folder: Path, source: str) -> dict[str, np.ndarray]:
+    """The rows of one unit of a partitioned Parquet dataset: the Parquet files under its
+    ``unit=<value>`` folder ``folder``, read on their own (no partitioning inferred, so no
+    other unit's rows), a ``unit`` column dropped."""
     import pyarrow as pa
     import pyarrow.dataset as ds
 
     try:
-        table = ds.dataset(folder, format="parquet", partitioning="hive").to_table(
-            filter=ds.field(UNIT_COLUMN).cast(pa.string()) == unit)
+        table = ds.dataset(folder, format="parquet").to_table()
     except (pa.ArrowException, OSError) as exc:
         raise DataError(f"{source}: not a readable Parquet dataset "
                         f"({' '.join(str(exc).split())})") from None
