@@ -158,10 +158,10 @@ def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_p
         assert result.failed == 0 and result.ran == len(names)
         _same_as_serial(fleet, out, names)
         # the workers see the client's disk: they wrote every estimates file, the client
-        # only the summary; the run's marker file is gone
+        # only the summary; the run's marker file is gone (the folder's own stays)
         assert not [p for p in written_here if p.parent.name == "estimates"]
-        assert sorted(p.name for p in out.iterdir()) == ["estimates", "summary.csv",
-                                                         "summary.parquet"]
+        assert sorted(p.name for p in out.iterdir()) == [".fmukf-fleet", "estimates",
+                                                         "summary.csv", "summary.parquet"]
         # the killed worker's datasets were done by another one (but for one it may have
         # finished in the instant before the kill)
         pid, keys = killed[0]

@@ -8,6 +8,8 @@
 * :mod:`fmukf.fleet.deaths`: the workers' hang watch, and why a worker died, for the
   row of its dataset;
 * :mod:`fmukf.fleet.summary`: the one-row-per-dataset summary, NIS outliers, resume;
+* :mod:`fmukf.fleet.folder`: the output folder, made or adopted with its marker file,
+  refused without one;
 * :mod:`fmukf.fleet.run`: :func:`run_fleet`, the orchestration behind
   ``fmukf run FILTER.toml DATA... -o OUT_DIR``;
 * :mod:`fmukf.fleet.tune`: ``fmukf tune FILTER.toml DATA...``, one ``Q`` / ``R`` shared

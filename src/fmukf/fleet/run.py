@@ -16,6 +16,10 @@ signal or exit status the worker's nanny logged: :mod:`fmukf.fleet.deaths`); oth
 failures are the dataset's own one-line error.
 With ``resume``, datasets whose estimates file exists and whose summary row is
 ``ok`` with the same run key are skipped.
+
+``OUT_DIR`` is made, or adopted where it is empty, with the marker file ``.fmukf-fleet``;
+an existing folder without it is refused before anything is written
+(:mod:`fmukf.fleet.folder`).
 """
 
 from __future__ import annotations
@@ -30,11 +34,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from fmukf.errors import DataError
 from fmukf.fleet import summary as fleet_summary
 from fmukf.fleet.cluster import DEFAULT_RETRIES, dashboard_link, fleet_client
 from fmukf.fleet.datasets import Dataset, expand_inputs
 from fmukf.fleet.deaths import GENERIC_DEATH, death_cause
+from fmukf.fleet.folder import check_fleet_folder, claim_fleet_folder
 from fmukf.fleet.progress import DatasetProgress
 from fmukf.fleet.task import FmuShipment, Job, Outcome, call_limit, content_key, estimate, \
     fmu_bytes, one_line
@@ -133,11 +137,8 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
     limit = call_limit(call_timeout, spec)
     datasets = expand_inputs(data)
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise DataError(f"output {out} is a file; a fleet writes into a folder")
-    if not out.parent.is_dir():
-        raise DataError(f"cannot write {out}: folder {out.parent} does not exist")
     check_output_not_input(out, [spec_path, spec.fmu_path, *(d.path for d in datasets)])
+    check_fleet_folder(out, resume)   # fmukf's own folder, or one with nothing to lose
     fmu = fmu_bytes(spec.fmu_path)
     spec_text = spec_path.read_text(encoding="utf-8")
     spec_key = content_key(spec_text, fmu)
@@ -154,7 +155,8 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
                     and (estimates_dir / d.output_name).is_file():
                 kept[d.name] = row
     todo = [d for d in datasets if d.name not in kept]
-    estimates_dir.mkdir(parents=True, exist_ok=True)
+    claim_fleet_folder(out, resume)
+    estimates_dir.mkdir(exist_ok=True)
     rows: dict[str, dict] = dict(kept)
     run = uuid.uuid4().hex
     marker = out.resolve() / f"{MARKER_PREFIX}{run}"
