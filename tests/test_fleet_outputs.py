@@ -1,9 +1,11 @@
 """A fleet run's output folder: fmukf writes only into a folder marked as its own (or a
-new or empty one). One one-worker local cluster for the whole module; the refusals
-need none (they come before a cluster starts)."""
+new or empty one), and ``--resume`` runs again a dataset whose data changed. One
+one-worker local cluster for the whole module; the refusals need none (they come
+before a cluster starts)."""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import shutil
 from pathlib import Path
@@ -116,3 +118,57 @@ def test_a_new_or_empty_folder_is_marked_and_a_marked_one_is_used_again(case, cl
     again = run_fleet(spec, [data / "a.csv"], empty, client=client, echo=str)
     assert (again.ran, again.failed) == (1, 0)
     assert [r["dataset"] for r in read_summary(empty)] == ["a"]
+
+
+def test_resume_runs_again_exactly_the_dataset_whose_file_changed(case, client, tmp_path):
+    """b.csv replaced by another log between two runs (its modification time set back to
+    the old one): ``--resume`` estimates b again, its estimates those of a single run of
+    the new file, and leaves a and c (and their files) alone; each summary row holds the
+    SHA-256 of its file as ``sha256sum`` computes it."""
+    data = _data(case, tmp_path / "data")
+    spec = case / "filter.toml"
+    out = tmp_path / "out"
+    first = run_fleet(spec, [data], out, client=client, echo=str)
+    assert (first.ran, first.skipped, first.failed) == (3, 0, 0)
+    digests = {n: hashlib.sha256((data / f"{n}.csv").read_bytes()).hexdigest()
+               for n in ("a", "b", "c")}
+    first_rows = {r["dataset"]: r for r in read_summary(out)}
+    kept = {n: (out / "estimates" / f"{n}.csv").stat() for n in ("a", "c")}
+    old_b = (out / "estimates" / "b.csv").read_bytes()
+    stamp = (data / "b.csv").stat()
+    shutil.copy(case / "changed.csv", data / "b.csv")
+    os.utime(data / "b.csv", ns=(stamp.st_atime_ns, stamp.st_mtime_ns))
+    assert (data / "b.csv").stat().st_size != stamp.st_size or \
+        (data / "b.csv").read_bytes() != (case / "b.csv").read_bytes()
+    second = run_fleet(spec, [data], out, client=client, resume=True, echo=str)
+    assert (second.ran, second.skipped, second.failed) == (1, 2, 0)
+    assert main(["run", str(spec), str(data / "b.csv"), "-o", str(tmp_path / "single.csv")],
+                isolate=False) == 0
+    new_b = (out / "estimates" / "b.csv").read_bytes()
+    assert new_b == (tmp_path / "single.csv").read_bytes() and new_b != old_b
+    for name, stat in kept.items():
+        now = (out / "estimates" / f"{name}.csv").stat()
+        assert (now.st_ino, now.st_mtime_ns) == (stat.st_ino, stat.st_mtime_ns), name
+    rows = {r["dataset"]: r for r in read_summary(out)}
+    assert sorted(rows) == ["a", "b", "c"] and all(r["status"] == "ok" for r in rows.values())
+    assert {n: r.get("input_sha256") for n, r in first_rows.items()} == digests
+    assert rows["b"]["input_sha256"] == hashlib.sha256(
+        (case / "changed.csv").read_bytes()).hexdigest()
+    assert rows["a"] == first_rows["a"] and rows["c"] == first_rows["c"]
+
+
+def test_a_units_digest_changes_with_its_folder_and_only_its_own(tmp_path):
+    """A unit of a partitioned Parquet dataset is keyed by the files under its folder:
+    rewriting one unit's rows changes its digest and not the other unit's."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from fmukf.fleet.datasets import expand_inputs
+
+    table = pa.table({"unit": ["x", "x", "y"], "time": [0.0, 1.0, 0.0], "s": [1.0, 2.0, 3.0]})
+    pq.write_to_dataset(table, tmp_path / "fleet", partition_cols=["unit"])
+    before = {d.name: d.digest() for d in expand_inputs([tmp_path / "fleet"])}
+    (part,) = (tmp_path / "fleet" / "unit=x").iterdir()
+    pq.write_table(pa.table({"time": [0.0, 1.0], "s": [1.0, 2.5]}), part)
+    after = {d.name: d.digest() for d in expand_inputs([tmp_path / "fleet"])}
+    assert after["y"] == before["y"] and after["x"] != before["x"]

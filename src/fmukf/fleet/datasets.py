@@ -16,6 +16,7 @@ make them one file.
 from __future__ import annotations
 
 import glob
+import hashlib
 import os
 import unicodedata
 from collections.abc import Iterable
@@ -70,6 +71,39 @@ class Dataset:
         if self.unit is None:
             return self.path.read_bytes()
         return _unit_columns(self.unit_folder, self.source)
+
+    def digest(self, data: bytes | None = None) -> str:
+        """The SHA-256 (hex) of the dataset's content: of the file's bytes (``data``: those
+        bytes already read), as ``sha256sum`` prints it; for a unit, of every file under
+        its folder, in sorted order, each as its path relative to the folder, its size and
+        its bytes. What ``--resume`` compares to tell a changed dataset."""
+        if self.unit is None:
+            return hashlib.sha256(self.path.read_bytes() if data is None else data).hexdigest()
+        return _folder_digest(self.unit_folder, self.source)
+
+
+def _folder_digest(folder: Path, source: str) -> str:
+    h = hashlib.sha256()
+    try:
+        for root, dirs, files in os.walk(folder, onerror=_raise):
+            dirs.sort()
+            for name in sorted(files):
+                path = Path(root, name)
+                with open(path, "rb") as fh:
+                    size = os.fstat(fh.fileno()).st_size
+                    h.update(path.relative_to(folder).as_posix().encode("utf-8",
+                                                                        "surrogateescape"))
+                    h.update(b"\0%d\0" % size)
+                    while chunk := fh.read(1 << 20):
+                        h.update(chunk)
+    except OSError as exc:
+        raise DataError(f"{source}: cannot read {exc.filename or folder} "
+                        f"({exc.strerror or exc})") from None
+    return h.hexdigest()
+
+
+def _raise(exc: OSError) -> None:
+    raise exc
 
 
 def _has_magic(text: str) -> bool:

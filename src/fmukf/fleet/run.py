@@ -15,7 +15,9 @@ as failed with what ended it where that is known (the hang watch's reason, or th
 signal or exit status the worker's nanny logged: :mod:`fmukf.fleet.deaths`); other
 failures are the dataset's own one-line error.
 With ``resume``, datasets whose estimates file exists and whose summary row is
-``ok`` with the same run key are skipped.
+``ok`` with the same run key and the same content digest of the dataset (its
+``input_sha256``: :meth:`fmukf.fleet.datasets.Dataset.digest`) are skipped; a dataset
+changed since is run again.
 
 ``OUT_DIR`` is made, or adopted where it is empty, with the marker file ``.fmukf-fleet``;
 an existing folder without it is refused before anything is written
@@ -79,7 +81,8 @@ def fleet_status(result: FleetResult) -> int:
     return FAILED_STATUS_BASE + min(result.failed, MAX_FAILED_STATUS)
 
 
-def _row(dataset: Dataset, outcome: Outcome, estimates: Path | None, run_key: str) -> dict:
+def _row(dataset: Dataset, outcome: Outcome, estimates: Path | None, run_key: str,
+         digest: str) -> dict:
     row: dict[str, Any] = {"dataset": dataset.name, "status": outcome.status,
                            "error": outcome.error,
                            "input": dataset.source if dataset.unit is not None
@@ -96,7 +99,8 @@ def _row(dataset: Dataset, outcome: Outcome, estimates: Path | None, run_key: st
                                 f"{100 * GATED_WARNING:g} % of the samples: the filter may "
                                 f"have lost track")
     row.update(run_time_s=outcome.run_time, worker=outcome.worker,
-               warnings=" | ".join(dict.fromkeys(outcome.warnings)), run_key=run_key)
+               warnings=" | ".join(dict.fromkeys(outcome.warnings)), run_key=run_key,
+               **{fleet_summary.DIGEST_COLUMN: digest})
     return row
 
 
@@ -152,7 +156,8 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
         for row in fleet_summary.read_summary(out):
             d = by_name.get(row.get("dataset"))
             if d is not None and row.get("status") == "ok" and row.get("run_key") == run_key \
-                    and (estimates_dir / d.output_name).is_file():
+                    and (estimates_dir / d.output_name).is_file() \
+                    and row.get(fleet_summary.DIGEST_COLUMN) == d.digest():
                 kept[d.name] = row
     todo = [d for d in datasets if d.name not in kept]
     claim_fleet_folder(out, resume)
@@ -163,9 +168,17 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
     in_flight: dict[str, Dataset] = {}
     destination = estimates_dir.resolve()
 
+    digests: dict[str, str] = {}
+
     def jobs():
         for d in todo:
-            yield d, Job(d.name, d.source, d.payload(), d.path.name, spec_text,
+            if d.unit is None:
+                payload = d.payload()
+                digests[d.name] = d.digest(payload)   # of the very bytes the worker gets
+            else:
+                digests[d.name] = d.digest()   # before the read: a change meanwhile reruns
+                payload = d.payload()
+            yield d, Job(d.name, d.source, payload, d.path.name, spec_text,
                          str(spec_path), spec_key, fmu_name, settle_time, allow_gaps, smooth,
                          output=str(destination / d.output_name), marker=str(marker),
                          call_timeout=limit, run=run)
@@ -188,7 +201,7 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
                 stack.callback(marker.unlink, missing_ok=True)  # first: no worker writes after
                 failed, interrupted = _estimate_all(
                     client, jobs(), len(todo), rows, estimates_dir,
-                    FmuShipment(spec_key, fmu_name, fmu), run_key, summary_rows, out,
+                    FmuShipment(spec_key, fmu_name, fmu), run_key, digests, summary_rows, out,
                     retries=retries if scheduler is None and own_cluster else None,
                     progress=progress,
                     echo=echo, skipped=len(kept), where=scheduler or "a local cluster",
@@ -200,13 +213,15 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
 
 
 def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
-                  shipment: FmuShipment, run_key: str, summary_rows, out: Path, *,
+                  shipment: FmuShipment, run_key: str, digests: dict[str, str],
+                  summary_rows, out: Path, *,
                   retries: int | None, progress: bool, echo, skipped: int,
                   where: str, in_flight: dict, run: str) -> tuple[int, bool]:
     """Submit the ``jobs`` a window at a time, record (and where the worker did not, write)
     each result as it arrives; return ``(failed, interrupted)``. ``in_flight`` holds the
     datasets submitted and not recorded, by task key; ``run``: the run's id (named in
-    its hang reports)."""
+    its hang reports); ``digests``: each dataset's :meth:`Dataset.digest`, by name, set
+    as its job is made."""
     from distributed import as_completed
 
     from fmukf.io import write_csv
@@ -256,7 +271,8 @@ def _estimate_all(client, jobs, total: int, rows: dict, estimates_dir: Path,
                         write_csv(path, outcome.table)
                 else:
                     failed += 1
-                rows[dataset.name] = _row(dataset, outcome, path, run_key)
+                rows[dataset.name] = _row(dataset, outcome, path, run_key,
+                                          digests[dataset.name])
                 del datasets[future.key]
             submit()
             bar.update(outcome.status, futures.count())

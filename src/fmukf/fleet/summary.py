@@ -5,9 +5,11 @@
 figures of :meth:`fmukf.estimator.EstimatorRun.summary` (samples, mean NIS and its
 degrees of freedom, share inside the 95 % chi-square interval, gated updates,
 log-likelihood, and with the truth known mean NEES and ``rmse:<state>`` after
-settling), ``nis_outlier``, the run time, the worker, warnings and ``run_key`` (a
-hash of the spec, the FMU and the run options: ``--resume`` keeps only rows of the
-same key).
+settling), ``nis_outlier``, the run time, the worker, warnings, ``run_key`` (a
+hash of the spec, the FMU and the run options) and ``input_sha256`` (the SHA-256 of the
+dataset's content, :meth:`fmukf.fleet.datasets.Dataset.digest`: for a file, of its
+bytes, as ``sha256sum`` prints it): ``--resume`` keeps only rows of the same run key
+whose dataset has the same digest now.
 
 A dataset is a NIS outlier when its mean NIS is far from the fleet's: with
 ``x_i = log(mean NIS_i)`` over the datasets that ran, the modified z-score
@@ -28,8 +30,8 @@ import numpy as np
 
 from fmukf.io import atomic_open
 
-__all__ = ["SUMMARY_CSV", "SUMMARY_PARQUET", "mark_outliers", "write_summary", "read_summary",
-           "OUTLIER_Z", "OUTLIER_MIN_DATASETS"]
+__all__ = ["SUMMARY_CSV", "SUMMARY_PARQUET", "DIGEST_COLUMN", "mark_outliers", "write_summary",
+           "read_summary", "OUTLIER_Z", "OUTLIER_MIN_DATASETS"]
 
 SUMMARY_CSV = "summary.csv"
 SUMMARY_PARQUET = "summary.parquet"
@@ -41,9 +43,11 @@ OUTLIER_MIN_DATASETS = 5
 HEAD = ("dataset", "status", "error", "input", "estimates", "samples", "mean_nis", "nis_dof",
         "nis_in_95", "nis_outlier", "gated", "log_likelihood", "mean_nees", "nees_in_95",
         "settle_time")
-TAIL = ("run_time_s", "worker", "warnings", "run_key")
+DIGEST_COLUMN = "input_sha256"
+"""The summary column of each dataset's content digest (what ``--resume`` compares)."""
+TAIL = ("run_time_s", "worker", "warnings", "run_key", DIGEST_COLUMN)
 TEXT_COLUMNS = ("dataset", "status", "error", "input", "estimates", "worker", "warnings",
-                "run_key")
+                "run_key", DIGEST_COLUMN)
 FLAG_COLUMNS = ("nis_outlier",)
 COUNT_COLUMNS = ("samples", "nis_dof", "gated")
 DROPPED_FIGURES = ("algorithm", "gated_rows")
