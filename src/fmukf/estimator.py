@@ -26,54 +26,39 @@ import math
 import os
 import warnings
 from collections.abc import Mapping
-from dataclasses import dataclass
-from functools import cached_property
 from typing import Any
 
 import numpy as np
 
-from fmukf import chi2
 from fmukf.errors import DataError, FmukfError, SpecError
+from fmukf.estimator_data import TRUE_SUFFIX, table_arrays, true_states
+from fmukf.estimator_gaps import concatenate, filter_period, restart_after_gap, segments
+from fmukf.estimator_run import EstimatorRun
 from fmukf.filters import (
     DEFAULT_GATE,
     UKF,
     Filter,
-    FilterRun,
     GaussianEstimate,
-    SmoothedEstimates,
     UpdateResult,
     make_filter,
     run_filter,
 )
+from fmukf.filters.output_stds import output_stds
 from fmukf.fmu import load_fmu_model
 from fmukf.isolation import breadcrumb
 from fmukf.isolation.process import in_worker
-from fmukf.io import check_time
 from fmukf.models.base import Model
-from fmukf.settling import settled
 from fmukf.spec import (
     ADAPTIVE_ALPHA,
     ADAPTIVE_INTEGRATORS,
-    MAX_STEPS,
     MIN_ADAPTIVE_ALPHA,
     FilterSpec,
 )
-from fmukf.toml_document import format_key
 
 __all__ = ["Estimator", "EstimatorRun", "TRUE_SUFFIX"]
 
-TRUE_SUFFIX = ":true"
-"""Columns ``<state>:true`` hold the true state (simulated data); they enable NEES."""
-
 DEFAULT_ALPHA = inspect.signature(UKF).parameters["alpha"].default
 """The unscented filters' own default ``alpha``."""
-
-SAMPLE_TIME_TOLERANCE = 0.01
-"""Relative mismatch between the data's median time step and ``sample_time`` that warns."""
-
-GAP_FACTOR = 100.0
-"""A time step between the rows a filter uses longer than this many filter periods is a gap:
-reported before integration (:meth:`Estimator.run`), or, when allowed, a filter restart."""
 
 
 def _load_model(spec: FilterSpec) -> Model:
@@ -149,7 +134,12 @@ class Estimator:
         self.P0, self.Q, self.R = (self._full(key, v) for key, v in
                                    (("P0", self.P0), ("Q", self.Q), ("R", self.R)))
         if spec.estimated:
-            self.x0, self.P0, self.Q = self._augmented(self.x0, self.P0, self.Q)
+            from fmukf.models.parameter_prior import augmented_prior
+
+            est = spec.estimated
+            self.x0, self.P0, self.Q = augmented_prior(
+                self.model, self.x0, self.P0, self.Q, [p.init for p in est],
+                [p.P0 for p in est], [p.Q for p in est])
             breadcrumb.leave()   # the parameters' values were read: FMU work done for now
         default_gate = spec.options.get("gate", DEFAULT_GATE)
         self.gate = {n: default_gate if outputs[n].gate is None else outputs[n].gate
@@ -178,29 +168,6 @@ class Estimator:
             raise TypeError(f"from_spec needs a FilterSpec or a spec file path, got "
                             f"{type(spec_or_path).__name__}")
         return cls(spec)
-
-    def _augmented(self, x0, P0, Q):
-        """``x0``, ``P0``, ``Q`` with the estimated parameters appended in their
-        unconstrained coordinates: ``zeta0 = g^-1(init)`` and the spec's physical variances
-        divided by ``g'(zeta0)^2`` (delta method, :mod:`fmukf.models.parameters`)."""
-        model = self.model
-        est = self.spec.estimated
-        zeta0 = model.unconstrained([p.init for p in est])
-        scale = model.derivative(zeta0) ** 2
-        n, m = x0.shape[0], len(est)
-
-        def block(A, diag):
-            A = np.asarray(A, dtype=float)
-            if A.ndim == 1:
-                return np.concatenate([A, diag])
-            out = np.zeros((n + m, n + m))
-            out[:n, :n] = A
-            out[n:, n:] = np.diag(diag)
-            return out
-
-        return (np.concatenate([x0, zeta0]),
-                block(P0, np.array([p.P0 for p in est]) / scale),
-                block(Q, np.array([p.Q for p in est]) / scale))
 
     def physical(self, estimate: GaussianEstimate) -> GaussianEstimate:
         """``estimate`` of the filter's state in physical units: estimated parameters
@@ -400,94 +367,7 @@ class Estimator:
         Raises :class:`DataError` for missing columns (listing those present),
         non-numeric or non-finite time and inputs, and non-increasing time.
         """
-        return self._arrays(data, source)[:3]
-
-    def _arrays(self, data: Mapping[str, Any], source: str):
-        """:meth:`arrays` plus the per-row measurement variances (None without R_column)."""
-        spec = self.spec
-        keys = {spec.time_column: "data.time"}
-        for n in self.input_names:
-            if self._inputs[n].column is not None:
-                keys.setdefault(self._inputs[n].column, f"inputs.{format_key((n,))}.column")
-        for o in spec.outputs:
-            if o.column is not None:
-                keys.setdefault(o.column, f"outputs.{format_key((o.name,))}.column")
-            if o.R_column is not None:
-                keys.setdefault(o.R_column, f"outputs.{format_key((o.name,))}.R_column")
-        missing = [c for c in keys if c not in data]
-        if missing:
-            named = ", ".join(f"{c!r} (the spec's {keys[c]})" for c in missing)
-            raise DataError(f"{source} lacks column(s) {named}; columns present: "
-                            f"{', '.join(repr(c) for c in data) or 'none'}. Rename the "
-                            f"column or edit the spec{f' {spec.source}' if spec.source else ''}")
-        cols = list(keys)
-        table = {c: _numeric(data[c], c, source) for c in cols}
-        lengths = {c: a.shape[0] for c, a in table.items()}
-        if len(set(lengths.values())) > 1:
-            raise DataError(f"{source}: columns have different lengths {lengths}")
-        time = check_time(table[spec.time_column], source, spec.time_column)
-        n = time.shape[0]
-        U = np.empty((n, len(self.input_names)))
-        for j, name in enumerate(self.input_names):
-            ins = self._inputs[name]
-            if ins.column is None:
-                U[:, j] = ins.value
-                continue
-            col = table[ins.column]
-            bad = np.flatnonzero(~np.isfinite(col))
-            if bad.size:
-                raise DataError(f"{source}: input column {ins.column!r} (input {name!r}) has "
-                                f"the non-finite value {col[bad[0]]} in data row {bad[0] + 1}; "
-                                f"inputs must be given at every sample")
-            U[:, j] = col
-        Y = np.full((n, len(self.output_names)), np.nan)
-        outputs = {o.name: o for o in spec.outputs}
-        for j, name in enumerate(self.output_names):
-            column = outputs[name].column
-            if column is not None:
-                col = table[column]
-                if np.any(np.isinf(col)):
-                    row = int(np.flatnonzero(np.isinf(col))[0])
-                    raise DataError(f"{source}: measurement column {column!r} has an infinite "
-                                    f"value in data row {row + 1}; leave the cell empty or NaN "
-                                    f"for 'not measured'")
-                Y[:, j] = col
-        R = self._measurement_variances(table, source, n)
-        self._check_sample_time(time, source)
-        return time, U, Y, R
-
-    def _measurement_variances(self, table, source: str, n: int) -> np.ndarray | None:
-        """``(n, ny)`` variances from the spec's ``R_column`` columns (NaN = the spec's R)."""
-        outputs = {o.name: o for o in self.spec.outputs}
-        if all(outputs[name].R_column is None for name in self.output_names):
-            return None
-        if self.spec.matrices.get("R") is not None:
-            raise SpecError(f"{self.spec.source or 'spec'}: R_column needs a diagonal R; "
-                            f"remove [matrices.R] or the R_column keys")
-        R = np.full((n, len(self.output_names)), np.nan)
-        for j, name in enumerate(self.output_names):
-            column = outputs[name].R_column
-            if column is None:
-                continue
-            col = table[column]
-            bad = np.flatnonzero(~(np.isnan(col) | (np.isfinite(col) & (col > 0))))
-            if bad.size:
-                raise DataError(f"{source}: R column {column!r} (output {name!r}) has "
-                                f"{col[bad[0]]} in data row {bad[0] + 1}; a measurement "
-                                f"variance must be positive and finite (empty = the spec's R)")
-            R[:, j] = col
-        return R
-
-    def _check_sample_time(self, time: np.ndarray, source: str) -> None:
-        dt_spec = self.spec.sample_time
-        if dt_spec is None or time.shape[0] < 2:
-            return
-        dt = float(np.median(np.diff(time)))
-        if abs(dt - dt_spec) > SAMPLE_TIME_TOLERANCE * dt_spec:
-            warnings.warn(f"{source}: the data's time step ({dt:.6g} s) differs from the spec's "
-                          f"sample_time ({dt_spec:.6g} s); the filter still uses every "
-                          f"sample_factor-th row (sample_factor = {self.spec.sample_factor}) "
-                          f"and adds Q once per filter period", RuntimeWarning, stacklevel=3)
+        return table_arrays(self.spec, self.input_names, self.output_names, data, source)[:3]
 
     def run(self, data: Mapping[str, np.ndarray], progress: bool = False,
             source: str = "data", allow_gaps: bool = False, smooth: bool = False
@@ -495,11 +375,11 @@ class Estimator:
         """Offline pass over a table (columns by name); does not touch the online state.
 
         Before any integration, a time gap between used rows of more than
-        :data:`GAP_FACTOR` filter periods raises :class:`DataError` naming the rows and
-        the integrator steps it would take; with ``allow_gaps`` the filter restarts
-        after each gap instead: the plant states from the spec's initial estimate, the
-        estimated parameters from their estimate before the gap
-        (:meth:`_restart_after_gap`). With an isolated model
+        :data:`~fmukf.estimator_gaps.GAP_FACTOR` filter periods raises :class:`DataError`
+        naming the rows and the integrator steps it would take; with ``allow_gaps`` the
+        filter restarts after each gap instead: the plant states from the spec's initial
+        estimate, the estimated parameters from their estimate before the gap
+        (:func:`~fmukf.estimator_gaps.restart_after_gap`). With an isolated model
         (``[fmu] isolate = true``) the whole pass runs in the model's worker process:
         one round trip, the same numbers. ``smooth`` adds the fixed-interval smoothed
         estimates (:mod:`fmukf.filters.smoother`; each gap-separated segment on its own)
@@ -521,14 +401,16 @@ class Estimator:
 
     def _run_here(self, data: Mapping[str, np.ndarray], progress: bool, source: str,
                   allow_gaps: bool, smooth: bool) -> EstimatorRun:
-        time, U, Y, R = self._arrays(data, source)
+        time, U, Y, R = table_arrays(self.spec, self.input_names, self.output_names, data,
+                                     source)
         factor = self.spec.sample_factor
         if factor > time.shape[0]:
             raise DataError(f"{source}: sample_factor = {factor} (the spec's [filter] "
                             f"sample_factor) exceeds the data's {time.shape[0]} rows; the "
                             f"filter would use only the first row")
         rows = np.arange(0, time.shape[0], factor)
-        starts = self._segments(time[rows], source, allow_gaps)
+        plant = self.state_names[:len(self.state_names) - len(self.parameter_names)]
+        starts = segments(self.spec, time[rows], source, allow_gaps)
         R = None if R is None else R[rows]
         bar = None
         if progress:
@@ -542,8 +424,9 @@ class Estimator:
                 seg = rows[a:b]
                 t0 = float(time[seg[0]])
                 if parts and self.parameter_names:
-                    flt = self._new_filter(t0, *self._restart_after_gap(
-                        parts[-1], t0, self._period(time[rows])))
+                    flt = self._new_filter(t0, *restart_after_gap(
+                        self.x0, self.P0, self.Q, len(plant), parts[-1], t0,
+                        filter_period(self.spec, time[rows])))
                 else:
                     flt = self.new_filter(t0=t0)
                 parts.append(run_filter(flt if bar is None else _CountingFilter(flt, bar),
@@ -552,93 +435,15 @@ class Estimator:
         finally:
             if bar is not None:
                 bar.close()
-        result = parts[0] if len(parts) == 1 else _concatenate(parts)
-        output_stds = self._output_stds(result, U[rows])
+        result = parts[0] if len(parts) == 1 else concatenate(parts)
+        stds = output_stds(self.model, result, U[rows])
         if self.parameter_names:
             from fmukf.models.parameters import physical_run
 
             result = physical_run(self.model, result)
-        truth, known = None, ()
-        plant = self.state_names[:len(self.state_names) - len(self.parameter_names)]
-        if all(n + TRUE_SUFFIX in data for n in plant):
-            # every plant state's truth, and each estimated parameter's where the data hold it
-            known = plant + tuple(n for n in self.parameter_names if n + TRUE_SUFFIX in data)
-            truth = np.column_stack([_numeric(data[n + TRUE_SUFFIX], n + TRUE_SUFFIX,
-                                              source)[rows] for n in known])
+        truth, known = true_states(data, plant, self.parameter_names, rows, source)
         return EstimatorRun(result, self.state_names, self.output_names, rows, truth,
-                            self.spec.algorithm, output_stds, known)
-
-    def _period(self, t: np.ndarray) -> float:
-        """The filter period: the spec's, else the median step of the used rows ``t``."""
-        return self.spec.filter_period or float(np.median(np.diff(t)))
-
-    def _restart_after_gap(self, before: FilterRun, t0: float,
-                           period: float) -> tuple[np.ndarray, np.ndarray]:
-        """``(x0, P0)`` of the filter restarted at ``t0`` after a gap in the data.
-
-        The plant states restart from the spec's ``init`` and ``P0``. The estimated
-        parameters carry over: a plant's load or damping does not change because the
-        logger lost data. They keep the mean ``m_p`` and the marginal covariance block
-        ``P_pp`` of the last estimate before the gap (filter coordinates ``zeta``), with
-        no correlation to the restarted states, plus the random walk over the gap: ``Q``
-        is added once per filter period by each predict, so a gap of ``dt`` adds
-        ``Q_pp dt / period`` (a Wiener process of intensity ``Q_pp / period``)::
-
-            x0 = [x0_plant, m_p],   P0 = [[P0_plant, 0], [0, P_pp + Q_pp dt / period]]
-        """
-        n = len(self.state_names) - len(self.parameter_names)
-        x0 = np.array(self.x0, dtype=float)
-        x0[n:] = before.means[-1, n:]
-        P0 = np.array(self.P0 if self.P0.ndim == 2 else np.diag(self.P0), dtype=float)
-        Q = self.Q if self.Q.ndim == 2 else np.diag(self.Q)
-        P0[n:, :] = 0.0
-        P0[:, n:] = 0.0
-        P0[n:, n:] = before.covs[-1, n:, n:] + Q[n:, n:] * ((t0 - before.times[-1]) / period)
-        return x0, P0
-
-    def _segments(self, t: np.ndarray, source: str, allow_gaps: bool) -> list[int]:
-        """Indices (into the used rows) where the filter starts: 0 and, with ``allow_gaps``,
-        after each gap; without it a gap raises :class:`DataError`."""
-        if t.shape[0] < 2:
-            return [0]
-        dt = np.diff(t)
-        period = self._period(t)
-        step = self.spec.integrator.step
-        if step and period / step > MAX_STEPS:
-            raise DataError(f"{source}: the data's filter period {period:g} s with "
-                            f"integrator.step = {step:g} s makes {period / step:.3g} integrator "
-                            f"steps per sample, more than {MAX_STEPS:g}; use a step near "
-                            f"{period / 10:g} s in {self.spec.source or 'the spec'}")
-        gaps = np.flatnonzero(dt > GAP_FACTOR * period)
-        if gaps.size == 0:
-            return [0]
-        if allow_gaps:
-            return [0] + [int(k) + 1 for k in gaps]
-        k = int(gaps[0])
-        f = self.spec.sample_factor
-        cost = (f"; predicting across it would take {dt[k] / step:.3g} integrator steps "
-                f"(integrator.step = {step:g} s)" if step else "")
-        raise DataError(f"{source}: a time gap of {dt[k]:.6g} s between data rows "
-                        f"{k * f + 1} and {(k + 1) * f + 1} (t = {t[k]:.6g} s and "
-                        f"{t[k + 1]:.6g} s), {dt[k] / period:.3g} times the filter period "
-                        f"{period:g} s{cost}; {gaps.size} such gap(s) in all. Remove or "
-                        f"split the data there, or allow gaps (--allow-gaps on the command "
-                        f"line, Estimator.run(allow_gaps=True)) to restart the filter after "
-                        f"each")
-
-    def _output_stds(self, result: FilterRun, U: np.ndarray) -> np.ndarray:
-        """``sqrt(diag(H P H^T))`` per sample, ``H = dh/dx`` at the posterior mean: the
-        first-order standard deviation of the estimated outputs (exact for linear ``h``);
-        in the compiled core (:mod:`fmukf.engine`) where the model has one."""
-        kernel = self.model.compiled_kernel()
-        if kernel is not None:
-            return kernel.output_stds(result.times, U, result.means, result.covs)
-        out = np.empty((result.times.shape[0], len(self.output_names)))
-        for k, (t, x, P) in enumerate(zip(result.times, result.means, result.covs)):
-            _, H = self.model.output_jacobian(x, U[k], float(t))
-            H = np.asarray(H, dtype=float)
-            out[k] = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", H, P, H), 0.0))
-        return out
+                            self.spec.algorithm, stds, known)
 
 
 def _run_on(model: Model, spec: FilterSpec, data, progress: bool, source: str,
@@ -671,149 +476,3 @@ class _CountingFilter:
         res = self._filter.step(*args, **kwargs)
         self._bar.update(1)
         return res
-
-
-def _concatenate(parts: list[FilterRun]) -> FilterRun:
-    """One :class:`FilterRun` from consecutive runs (a filter restarted after gaps)."""
-    fields = ("times", "means", "covs", "stds", "outputs", "innovations", "innovation_covs",
-              "nis", "nis_dof", "log_likelihoods")
-    stacked = {f: np.concatenate([getattr(p, f) for p in parts]) for f in fields}
-    smoothed = None
-    if all(p.smoothed is not None for p in parts):
-        # the smoother restarts at each gap: no gain links a segment's last sample to the
-        # next one's first, so that step's gain is NaN and gains[k] stays step k -> k + 1
-        nx = parts[0].means.shape[1]
-        no_gain = np.full((1, nx, nx), np.nan)
-        gains = [g for i, p in enumerate(parts) for g in ((no_gain,) if i else ())
-                 + (p.smoothed.gains,)]
-        smoothed = SmoothedEstimates(**{
-            f: np.concatenate([getattr(p.smoothed, f) for p in parts])
-            for f in ("times", "means", "covs", "stds")}, gains=np.concatenate(gains))
-    return FilterRun(**stacked, state_names=parts[0].state_names,
-                     output_names=parts[0].output_names,
-                     gated=np.concatenate([p.gated for p in parts]), smoothed=smoothed)
-
-
-def _numeric(values, column: str, source: str) -> np.ndarray:
-    try:
-        arr = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        raise DataError(f"{source}: column {column!r} is not numeric") from None
-    if arr.ndim != 1:
-        raise DataError(f"{source}: column {column!r} must be 1-D, got shape {arr.shape}")
-    return arr
-
-
-@dataclass(frozen=True, eq=False)
-class EstimatorRun:
-    """The offline pass: the filter runner's result plus NEES where the truth is known.
-
-    ``rows`` are the data rows the filter used (every ``sample_factor``-th).
-    With the true states ``x_k`` known,
-
-        NEES_k = (x_k - m_k)^T P_k^-1 (x_k - m_k)   ~ chi2(nx) for a consistent filter
-
-    (Bar-Shalom, Li & Kirubarajan, Estimation with Applications to Tracking and
-    Navigation, 2001, sec. 5.4).
-    """
-
-    result: FilterRun
-    state_names: tuple[str, ...]
-    output_names: tuple[str, ...]
-    rows: np.ndarray
-    truth: np.ndarray | None
-    algorithm: str
-    output_stds: np.ndarray | None = None
-    """``(K, ny)`` standard deviations of the estimated outputs (first order, ``H P H^T``)."""
-    truth_names: tuple[str, ...] = ()
-    """The states whose truth the columns of :attr:`truth` hold, in their order: every
-    plant state and the estimated parameters with a known truth (empty: the first
-    ``truth.shape[1]`` states)."""
-
-    @cached_property
-    def known(self) -> tuple[str, ...]:
-        """The states with a known truth (NEES over them, ``chi2(len(known))``)."""
-        if self.truth is None:
-            return ()
-        return self.truth_names or self.state_names[:self.truth.shape[1]]
-
-    @cached_property
-    def nees(self) -> np.ndarray | None:
-        """``NEES_k`` per sample (None without the truth) over the states with a known
-        truth (:attr:`known`; the marginal of ``N(m_k, P_k)`` on them); computed once, on
-        first use."""
-        if self.truth is None:
-            return None
-        idx = [self.state_names.index(n) for n in self.known]
-        means, covs = self.result.means[:, idx], self.result.covs[:, idx][:, :, idx]
-        err = self.truth - means
-        out = np.empty(err.shape[0])
-        for k in range(err.shape[0]):
-            L = np.linalg.cholesky(covs[k])
-            w = np.linalg.solve(L, err[k])
-            out[k] = w @ w
-        return out
-
-    def to_table(self) -> dict[str, np.ndarray]:
-        """Columns ``time``, states, ``<state>:sd``, outputs, ``<output>:sd`` (with
-        :attr:`output_stds`), ``<output>:innovation``, ``nis`` and, with the truth known,
-        ``nees``."""
-        table = dict(self.result.to_table())
-        if self.output_stds is not None:
-            taken = {"time", "nis", *self.state_names}
-            columns = [f"{n}:output" if n in taken else n for n in self.output_names]
-            ordered: dict[str, np.ndarray] = {}
-            for key, values in table.items():
-                ordered[key] = values
-                if key in columns:
-                    ordered[f"{key}:sd"] = self.output_stds[:, columns.index(key)]
-            table = ordered
-        nees = self.nees
-        if nees is not None:
-            table["nees"] = nees
-        return table
-
-    def summary(self, settle_time: float | None = None) -> dict[str, Any]:
-        """Figures of the run: ``samples``, ``mean_nis`` (``nis_dof`` = most outputs measured
-        at once), ``nis_in_95`` (share of samples inside the two-sided 95 % chi-square
-        interval of their measured count), ``log_likelihood``, ``gated`` (measurements the
-        innovation gate skipped; with ``gated_rows``, the first data rows) and, with the
-        truth known, ``mean_nees``, ``nees_in_95`` and ``rmse:<state>`` after settling
-        (:mod:`fmukf.settling`; ``settle_time`` in the result), and ``rmse_smoothed:<state>``
-        over the same samples for a smoothed run."""
-        table = self.result.to_table()
-        out: dict[str, Any] = {"algorithm": self.algorithm, "samples": int(len(table["time"]))}
-        nis = np.asarray(table["nis"], dtype=float)
-        ok = np.isfinite(nis)
-        dof = int(np.max(self.result.nis_dof[ok])) if ok.any() else 0
-        out["mean_nis"] = float(np.mean(nis[ok])) if ok.any() else math.nan
-        out["nis_dof"] = dof
-        if ok.any() and dof:
-            dofs = self.result.nis_dof[ok]
-            lo, hi = chi2.ppf(0.025, dofs), chi2.ppf(0.975, dofs)
-            out["nis_in_95"] = float(np.mean((nis[ok] >= lo) & (nis[ok] <= hi)))
-        out["log_likelihood"] = self.result.log_likelihood
-        gated = self.result.gated
-        out["gated"] = int(gated.sum())
-        if out["gated"]:
-            first = self.result.gated_rows[:5]
-            names = ["/".join(self.output_names[j] for j in np.flatnonzero(gated[k]))
-                     for k in first]
-            out["gated_rows"] = ", ".join(f"{int(self.rows[k]) + 1} ({n})"
-                                          for k, n in zip(first, names)) + (" ..." if self.result.gated_rows.size > 5 else "")
-        nees = self.nees
-        if nees is not None:
-            known = self.known
-            lo, hi = chi2.ppf([0.025, 0.975], len(known))
-            out["mean_nees"] = float(np.mean(nees))
-            out["nees_in_95"] = float(np.mean((nees >= lo) & (nees <= hi)))
-            after, out["settle_time"] = settled(self.result.times, settle_time)
-            for i, name in enumerate(known):
-                err = np.asarray(table[name])[after] - self.truth[after, i]
-                out[f"rmse:{name}"] = float(np.sqrt(np.mean(err ** 2)))
-            smoothed = self.result.smoothed
-            for i, name in enumerate(known if smoothed is not None else ()):
-                j = self.state_names.index(name)
-                err = smoothed.means[after, j] - self.truth[after, i]
-                out[f"rmse_smoothed:{name}"] = float(np.sqrt(np.mean(err ** 2)))
-        return out

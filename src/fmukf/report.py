@@ -1,6 +1,6 @@
 """An estimation report: figures, consistency tests and an ``index.html``.
 
-Reads an estimate table as :meth:`fmukf.estimator.EstimatorRun.to_table` writes
+Reads an estimate table as :meth:`fmukf.estimator_run.EstimatorRun.to_table` writes
 it (``time``, each state and output, ``<name>:sd``, ``<output>:innovation``,
 ``nis``, optionally ``nees`` and, from ``fmukf run --smooth``, ``<state>:smoothed`` /
 ``<state>:smoothed_sd``, drawn as a second band beside the filtered one) and, optionally, the measurement table (measured

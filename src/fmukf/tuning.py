@@ -177,9 +177,12 @@ class Evaluation:
 
 def prepare(est, data: Mapping[str, Any], source: str) -> Prepared:
     """``data``'s columns for ``est``'s filter; a time gap is refused (naming the rows)."""
-    time, U, Y, Rk = est._arrays(data, source)
+    from fmukf.estimator_data import table_arrays
+    from fmukf.estimator_gaps import segments
+
+    time, U, Y, Rk = table_arrays(est.spec, est.input_names, est.output_names, data, source)
     rows = np.arange(0, time.shape[0], est.spec.sample_factor)
-    est._segments(time[rows], source, allow_gaps=False)
+    segments(est.spec, time[rows], source, allow_gaps=False)
     return Prepared(time[rows], U[rows], Y[rows], None if Rk is None else Rk[rows])
 
 

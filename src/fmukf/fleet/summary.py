@@ -2,7 +2,7 @@
 
 ``summary.csv`` and ``summary.parquet`` hold the same rows: the dataset, its status
 (``ok`` / ``failed``) and one-line error, the input and estimates files, the
-figures of :meth:`fmukf.estimator.EstimatorRun.summary` (samples, mean NIS and its
+figures of :meth:`fmukf.estimator_run.EstimatorRun.summary` (samples, mean NIS and its
 degrees of freedom, share inside the 95 % chi-square interval, gated updates,
 log-likelihood, and with the truth known mean NEES and ``rmse:<state>`` after
 settling), ``nis_outlier``, the run time, the worker, warnings and ``run_key`` (a
