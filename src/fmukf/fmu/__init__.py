@@ -9,7 +9,8 @@ from fmukf.fmu.description import (
     Variable,
     read_description,
 )
-from fmukf.fmu.instance import EventInfo, FmuInstance
+from fmukf.fmu.events import EventInfo
+from fmukf.fmu.instance import FmuInstance
 from fmukf.fmu.probe import FmuCapabilityWarning
 
 __all__ = [

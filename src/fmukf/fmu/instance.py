@@ -1,95 +1,36 @@
 """One live FMU instance (FMI 2.0 or 3.0, Model Exchange or Co-Simulation) with numpy calls.
 
-FMPy loads the shared library and declares the C signatures
-(:class:`fmpy.fmi2.FMU2Model`, :class:`~fmpy.fmi2.FMU2Slave`,
-:class:`fmpy.fmi3.FMU3Model`, :class:`~fmpy.fmi3.FMU3Slave`); this adapter calls
-the bound C function pointers directly with preallocated buffers that numpy
-arrays view, so the hot calls (set states, get derivatives, get event indicators)
-cost one ctypes call each. Every status goes through :meth:`FmuInstance._check`,
-the one place that turns an FMI error into :class:`~fmukf.errors.FMICallError`
-carrying the function, status, time, state and batch member. Before each call the
-instance marks the function (and, as it changes, the time) in this process's
-:mod:`~fmukf.isolation.breadcrumb`, so that a supervisor can name the call in
-which the FMU's code crashed the process.
+The instance calls the C function pointers of FMPy's binding
+(:mod:`fmukf.fmu.versions`) directly with preallocated buffers that numpy arrays
+view, so the hot calls (set states, get derivatives, get event indicators) cost one
+ctypes call each. Every status goes through :meth:`FmuInstance._check`, the one place
+that turns an FMI error into :class:`~fmukf.errors.FMICallError` carrying the
+function, status, time, state, batch member and the FMU's last log messages
+(:mod:`fmukf.fmu.logger`). Before each call the instance marks the function (and,
+as it changes, the time) in this process's :mod:`~fmukf.isolation.breadcrumb`, so
+that a supervisor can name the call in which the FMU's code crashed the process.
 """
 
 from __future__ import annotations
 
 import collections
 import ctypes
-import itertools
 import weakref
-from ctypes import byref, c_bool, c_double, c_int, c_size_t, c_uint32, c_void_p
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Literal, Sequence
+from ctypes import byref, c_bool, c_double, c_int, c_size_t, c_void_p
+from typing import Sequence
 
 import numpy as np
 
 from fmukf.errors import FMICallError, FMUError
 from fmukf.fmu.archive import FmuArchive
 from fmukf.fmu.description import FmuDescription, Variable
+from fmukf.fmu.events import EventInfo
+from fmukf.fmu.logger import STATUS_NAMES, log_line, register
+from fmukf.fmu.real_access import RealAccess, vr_array
+from fmukf.fmu.versions import FMI2, FMI3, Interface, bind, instantiate
 from fmukf.isolation import breadcrumb
 
-Interface = Literal["me", "cs"]
-
-STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
-
-# FMI 2 log messages are printf formats with variadic arguments, which ctypes
-# cannot receive; FMPy's native proxy (``fmpy.logging.addLoggerProxy``) formats
-# them but forwards to ONE process-wide Python callback, the last one given to it
-# (``fmpy.simulate_fmu(..., logger=)`` gives it the caller's). So fmukf keeps one
-# callback for the life of the process, points the proxy at it again before each
-# fmi2Instantiate, and routes each message to its instance by
-# ``componentEnvironment``; a per-instance callback would leave the proxy pointing
-# at freed memory once that instance is gone. Messages of other FMPy users that
-# reach it go on to FMPy's own printer.
-_LOG_KEYS = itertools.count(1)
-_LOG_TARGETS: "weakref.WeakValueDictionary[int, collections.deque]" = weakref.WeakValueDictionary()
-_FMI2_LOGGER = None
-
-
-def _fmi2_dispatch(env, instance_name, status, category, message) -> None:
-    log = _LOG_TARGETS.get(env or 0)
-    if log is None:
-        from fmpy.fmi1 import printLogMessage
-        printLogMessage(env, instance_name, status, category, message)
-        return
-    log.append(f"[{STATUS_NAMES.get(status, status)}] {(message or b'').decode('utf-8', 'replace')}")
-
-
-def _fmi2_logger():
-    """The FMI 2 logger for an instance about to be made: FMPy's formatting proxy, pointed
-    (again: another FMPy user may have pointed it elsewhere) at :func:`_fmi2_dispatch`."""
-    global _FMI2_LOGGER
-    from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-
-    keep = _FMI2_LOGGER[1] if _FMI2_LOGGER else fmi2CallbackLoggerTYPE(_fmi2_dispatch)
-    holder = fmi2CallbackFunctions()
-    holder.logger = keep
-    try:
-        from fmpy.logging import addLoggerProxy
-        addLoggerProxy(byref(holder))   # holder.logger becomes the proxy, forwarding to keep
-    except (ImportError, OSError, AttributeError):  # no proxy: formats arrive unformatted
-        pass
-    _FMI2_LOGGER = (holder, keep)
-    return holder.logger
-
-
-@dataclass(frozen=True)
-class EventInfo:
-    """Outcome of ``fmi2NewDiscreteStates`` / ``fmi3UpdateDiscreteStates``."""
-
-    new_discrete_states_needed: bool
-    terminate_simulation: bool
-    nominals_changed: bool
-    values_changed: bool
-    next_event_time_defined: bool
-    next_event_time: float
-
-
-def _vr_array(refs: Sequence[int]):
-    return (c_uint32 * len(refs))(*[int(r) for r in refs])
+__all__ = ["FmuInstance"]
 
 
 class FmuInstance:
@@ -106,8 +47,9 @@ class FmuInstance:
     evaluated, for error messages) and ``n_calls`` (FMI calls made) are public.
     After :meth:`free` every FMI call raises :class:`~fmukf.errors.FMUError` ("... is
     closed") instead of reaching the freed instance: :meth:`free` swaps the bound C
-    functions (the instance's and those of its :class:`RealAccess` objects) for one
-    that raises, so the calls cost nothing more while the instance lives.
+    functions (the instance's and those of its
+    :class:`~fmukf.fmu.real_access.RealAccess` objects) for one that raises, so the
+    calls cost nothing more while the instance lives.
     """
 
     def __init__(self, description: FmuDescription, archive: FmuArchive, interface: Interface,
@@ -129,22 +71,20 @@ class FmuInstance:
         self.member: int | None = None
         self.n_calls = 0
         self.log: collections.deque[str] = collections.deque(maxlen=20)
-        self._log_key = next(_LOG_KEYS)
-        _LOG_TARGETS[self._log_key] = self.log
+        self._log_key = register(self.log)
         self._archive = archive  # keeps the extracted files alive as long as the instance
         self._component = None
         self._initialized = False
         self._accessors: weakref.WeakSet[RealAccess] = weakref.WeakSet()
-        self._fmpy = self._load(d, archive.directory, identifier, library, instance_name)
+        self._fmpy = bind(d, interface, archive.directory, identifier, library, instance_name)
         self._f = self._fmpy._functions
-        p = "fmi3" if self.fmi3 else "fmi2"
-        self._p = p
+        names = self._names = FMI3 if self.fmi3 else FMI2
+        p = self._p = names.prefix
         mark = self._crumb.code
         self._k_set_time = mark(self._crumb_fmu, f"{p}SetTime")
         self._k_set_states = mark(self._crumb_fmu, f"{p}SetContinuousStates")
         self._k_get_states = mark(self._crumb_fmu, f"{p}GetContinuousStates")
-        self._k_get_der = mark(self._crumb_fmu, "fmi3GetContinuousStateDerivatives" if self.fmi3
-                               else "fmi2GetDerivatives")
+        self._k_get_der = mark(self._crumb_fmu, names.get_derivatives)
         self._k_get_z = mark(self._crumb_fmu, f"{p}GetEventIndicators")
 
         nx = len(d.states)
@@ -156,25 +96,23 @@ class FmuInstance:
         self.x_view = np.frombuffer(self._x_buf, dtype=np.float64)[:nx]
         self.dx_view = np.frombuffer(self._dx_buf, dtype=np.float64)[:nx]
         self.z_view = np.frombuffer(self._z_buf, dtype=np.float64)[:nz]
-        self._state_vrs = _vr_array([v.value_reference for v in d.states])
-        self._deriv_vrs = _vr_array([v.value_reference for v in d.derivatives])
+        self._state_vrs = vr_array([v.value_reference for v in d.states])
+        self._deriv_vrs = vr_array([v.value_reference for v in d.derivatives])
         self._dd_seed = (c_double * max(nx, 1))()
         self._dd_seed_view = np.frombuffer(self._dd_seed, dtype=np.float64)[:nx]
 
         if interface == "me":
             self._set_states_fn = self._f[f"{p}SetContinuousStates"]
             self._get_states_fn = self._f[f"{p}GetContinuousStates"]
-            self._get_der_fn = self._f["fmi3GetContinuousStateDerivatives" if self.fmi3
-                                       else "fmi2GetDerivatives"]
+            self._get_der_fn = self._f[names.get_derivatives]
             self._get_z_fn = self._f[f"{p}GetEventIndicators"]
             self._set_time_fn = self._f[f"{p}SetTime"]
             # the same two calls again, declared on plain addresses so that
             # derivatives_batch passes the rows of a numpy batch without copies
             self._set_states_raw = self._raw_function(f"{p}SetContinuousStates")
-            self._get_der_raw = self._raw_function(
-                "fmi3GetContinuousStateDerivatives" if self.fmi3 else "fmi2GetDerivatives")
-        self._set_real_fn = self._f["fmi3SetFloat64" if self.fmi3 else "fmi2SetReal"]
-        self._get_real_fn = self._f["fmi3GetFloat64" if self.fmi3 else "fmi2GetReal"]
+            self._get_der_raw = self._raw_function(names.get_derivatives)
+        self._set_real_fn = self._f[names.set_real]
+        self._get_real_fn = self._f[names.get_real]
         self._instantiate()
 
     @property
@@ -194,64 +132,18 @@ class FmuInstance:
         fn.restype = c_int
         return fn
 
-    # ---- loading and lifecycle ----------------------------------------------------------
-    def _load(self, d: FmuDescription, directory: Path, identifier: str, library: Path,
-              instance_name: str | None):
-        kwargs = dict(guid=d.instantiation_token, modelIdentifier=identifier,
-                      unzipDirectory=str(directory), instanceName=instance_name or identifier)
-        try:
-            if self.fmi3:
-                from fmpy.fmi3 import FMU3Model, FMU3Slave
-                cls = FMU3Model if self.interface == "me" else FMU3Slave
-            else:
-                from fmpy.fmi2 import FMU2Model, FMU2Slave
-                cls = FMU2Model if self.interface == "me" else FMU2Slave
-                kwargs["libraryPath"] = str(library)
-            return cls(**kwargs)
-        except AttributeError as exc:
-            raise FMUError(f"{d.path}: the binary {library} lacks an FMI function: {exc}") from exc
-        except OSError as exc:
-            raise FMUError(f"{d.path}: cannot load the binary {library}: {exc}") from exc
-
+    # ---- lifecycle ----------------------------------------------------------------------
     def _logger3(self, env, status, category, message):
-        self.log.append(f"[{STATUS_NAMES.get(status, status)}] "
-                        f"{(message or b'').decode('utf-8', 'replace')}")
+        self.log.append(log_line(status, message))
 
     def _instantiate(self) -> None:
         d = self.description
-        name = self._fmpy.instanceName.encode()
-        token = (d.instantiation_token or "").encode()
-        if self.fmi3:
-            from fmpy.fmi3 import fmi3IntermediateUpdateCallback, fmi3LogMessageCallback
-            self._log_cb = fmi3LogMessageCallback(self._logger3)
-            resources = (str(Path(self._fmpy.unzipDirectory, "resources")) + "/").encode()
-            if self.interface == "me":
-                self._crumb.enter(self._crumb_fmu, "fmi3InstantiateModelExchange")
-                c = self._f["fmi3InstantiateModelExchange"](
-                    name, token, resources, False, False, None, self._log_cb)
-            else:
-                self._iu_cb = fmi3IntermediateUpdateCallback()
-                self._crumb.enter(self._crumb_fmu, "fmi3InstantiateCoSimulation")
-                c = self._f["fmi3InstantiateCoSimulation"](
-                    name, token, resources, False, False, False, False,
-                    (c_uint32 * 0)(), 0, None, self._log_cb, self._iu_cb)
-        else:
-            from fmpy import calloc, free
-            from fmpy.fmi2 import (
-                fmi2CallbackAllocateMemoryTYPE,
-                fmi2CallbackFreeMemoryTYPE,
-                fmi2CallbackFunctions,
-            )
-            cb = fmi2CallbackFunctions()
-            cb.logger = _fmi2_logger()
-            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-            cb.componentEnvironment = c_void_p(self._log_key)
-            self._callbacks = cb
-            resources = Path(self._fmpy.unzipDirectory, "resources").as_uri().encode()
-            kind = 0 if self.interface == "me" else 1
-            self._crumb.enter(self._crumb_fmu, "fmi2Instantiate")
-            c = self._f["fmi2Instantiate"](name, kind, token, resources, byref(cb), False, False)
+
+        def enter(function: str) -> None:
+            self._crumb.enter(self._crumb_fmu, function)
+
+        c, self._callbacks = instantiate(self._fmpy, d, self.interface, enter, self._log_key,
+                                         self._logger3)
         self.n_calls += 1
         if not c:
             raise FMICallError(f"{self._p}Instantiate", "NULL instance",
@@ -431,7 +323,7 @@ class FmuInstance:
     def set_variable(self, variable: Variable, value) -> None:
         """Set one variable of any scalar type (parameters, start values)."""
         t = variable.type_name
-        vr = _vr_array([variable.value_reference])
+        vr = vr_array([variable.value_reference])
         c = self._component
         if t in ("Real", "Float64", "Float32"):
             if t == "Float32":
@@ -517,33 +409,29 @@ class FmuInstance:
     def get_fmu_state(self, state: c_void_p | None = None) -> c_void_p:
         """Snapshot the FMU state (into ``state`` if given, reusing its memory)."""
         s = state if state is not None else c_void_p()
-        self._call("fmi3GetFMUState" if self.fmi3 else "fmi2GetFMUstate", self._component,
-                   byref(s))
+        self._call(self._names.get_fmu_state, self._component, byref(s))
         return s
 
     def set_fmu_state(self, state: c_void_p) -> None:
-        self._call("fmi3SetFMUState" if self.fmi3 else "fmi2SetFMUstate", self._component, state)
+        self._call(self._names.set_fmu_state, self._component, state)
 
     def free_fmu_state(self, state: c_void_p) -> None:
         if self._component is None or not state:
             return
-        self._call("fmi3FreeFMUState" if self.fmi3 else "fmi2FreeFMUstate", self._component,
-                   byref(state))
+        self._call(self._names.free_fmu_state, self._component, byref(state))
 
     def serialize_fmu_state(self, state: c_void_p) -> bytes:
         size = c_size_t()
-        p = "fmi3" if self.fmi3 else "fmi2"
-        name = "FMUState" if self.fmi3 else "FMUstate"
-        self._call(f"{p}Serialized{name}Size", self._component, state, byref(size))
+        self._call(self._names.serialized_fmu_state_size, self._component, state, byref(size))
         buf = ctypes.create_string_buffer(size.value)
-        fn = f"{p}Serialize{name}"
+        fn = self._names.serialize_fmu_state
         self._call(fn, self._component, state, ctypes.cast(buf, self._f[fn].argtypes[2]), size)
         return buf.raw
 
     def deserialize_fmu_state(self, data: bytes) -> c_void_p:
         state = c_void_p()
         buf = ctypes.create_string_buffer(data, len(data))
-        fn = "fmi3DeserializeFMUState" if self.fmi3 else "fmi2DeSerializeFMUstate"
+        fn = self._names.deserialize_fmu_state
         self._call(fn, self._component, ctypes.cast(buf, self._f[fn].argtypes[1]), len(data),
                    byref(state))
         return state
@@ -551,7 +439,7 @@ class FmuInstance:
     # ---- directional derivatives --------------------------------------------------------
     def directional_jacobian(self, unknowns: Sequence[int], knowns: Sequence[int]) -> np.ndarray:
         """``d unknowns / d knowns`` by one directional derivative per known (column)."""
-        return self._directional(_vr_array(unknowns), len(unknowns), _vr_array(knowns),
+        return self._directional(vr_array(unknowns), len(unknowns), vr_array(knowns),
                                  len(knowns))
 
     def _directional(self, u_vr, nu: int, k_vr, nk: int) -> np.ndarray:
@@ -597,44 +485,3 @@ class FmuInstance:
         else:
             self._call("fmi2DoStep", c, t, h, no_set_prior)
         self.time = t + h
-
-
-class RealAccess:
-    """Get/set a fixed list of real variables through preallocated buffers."""
-
-    def __init__(self, instance: FmuInstance, refs: Sequence[int]):
-        self._inst = instance
-        self.n = len(refs)
-        self._vrs = _vr_array(refs)
-        self._buf = (c_double * max(self.n, 1))()
-        self.view = np.frombuffer(self._buf, dtype=np.float64)[:self.n]
-        c = instance._component
-        fmi3 = instance.fmi3
-        get_fn, set_fn, check = instance._get_real_fn, instance._set_real_fn, instance._check
-        vrs, buf, n = self._vrs, self._buf, self.n
-        mark = instance._crumb.function
-        k_get = instance._crumb.code(instance._crumb_fmu, "fmi3GetFloat64" if fmi3 else "fmi2GetReal")
-        k_set = instance._crumb.code(instance._crumb_fmu, "fmi3SetFloat64" if fmi3 else "fmi2SetReal")
-
-        if fmi3:
-            def get():
-                mark[0] = k_get
-                check("GetFloat64", get_fn(c, vrs, n, buf, n))
-                return self.view.copy()
-
-            def set_(values):
-                self.view[:] = values
-                mark[0] = k_set
-                check("SetFloat64", set_fn(c, vrs, n, buf, n))
-        else:
-            def get():
-                mark[0] = k_get
-                check("GetReal", get_fn(c, vrs, n, buf))
-                return self.view.copy()
-
-            def set_(values):
-                self.view[:] = values
-                mark[0] = k_set
-                check("SetReal", set_fn(c, vrs, n, buf))
-        self.get = get if self.n else (lambda: np.empty(0))
-        self.set = set_ if self.n else (lambda values: None)
