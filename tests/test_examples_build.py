@@ -12,7 +12,8 @@ from fmpy import simulate_fmu
 from conftest import TEST_FMU_DIR
 from fmukf import BuildError
 from fmukf.examples import build_fmu, build_fmu_from_dir, cache_dir, double_pendulum
-from fmukf.examples.description import load_plant, unit_exponents
+from fmukf.examples.plant import load_plant
+from fmukf.examples.units import unit_exponents
 
 INSTALL_HINT = "apt-get install cmake gcc"
 

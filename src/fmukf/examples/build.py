@@ -1,6 +1,6 @@
 """Build binary FMUs from plant folders, with a content-addressed cache.
 
-A plant folder (``plant.toml`` + C sources, see :mod:`fmukf.examples.description`)
+A plant folder (``plant.toml`` + C sources, see :mod:`fmukf.examples.plant`)
 becomes a source FMU in a temporary folder: the generated XML and
 ``plant_config.h``, the generic wrapper (``fmi/``), the plant's sources and
 the standard FMI headers shipped with FMPy. FMPy's CMake project
@@ -30,7 +30,9 @@ import fmpy
 import fmpy.build
 
 from fmukf.errors import BuildError
-from fmukf.examples import description as desc
+from fmukf.examples import model_description, plant_config, units
+from fmukf.examples import plant as plant_toml
+from fmukf.examples.plant import Plant, load_plant
 
 WRAPPER_DIR = Path(__file__).parent / "fmi"
 PLANTS_DIR = Path(__file__).parent
@@ -46,6 +48,10 @@ _INSTALL_HINT = "install cmake and a C compiler (e.g. apt-get install cmake gcc)
 #: Bundled plants by short name.
 BUNDLED_PLANTS = {"crane": PLANTS_DIR / "crane"}
 
+#: The modules that read a plant description and generate the source FMU from it: a
+#: change in any of them rebuilds the cached FMUs.
+_GENERATORS = (plant_toml, units, plant_config, model_description)
+
 
 def cache_dir() -> Path:
     """The folder holding built FMUs (see the module docstring)."""
@@ -59,7 +65,7 @@ def _platform() -> str:
     return f"{fmpy.platform}|{fmpy.platform_tuple}"
 
 
-def _build_key(plant: desc.Plant, fmi_version: int) -> str:
+def _build_key(plant: Plant, fmi_version: int) -> str:
     h = hashlib.sha256()
     h.update(f"fmi{fmi_version}|{_platform()}|{os.environ.get('CC', '')}".encode())
     h.update(plant.digest().encode())
@@ -67,7 +73,8 @@ def _build_key(plant: desc.Plant, fmi_version: int) -> str:
         h.update((WRAPPER_DIR / name).read_bytes())
     for name in _STANDARD_HEADERS[fmi_version] + ["CMakeLists.txt"]:
         h.update((_FMPY_C_CODE / name).read_bytes())
-    h.update(Path(desc.__file__).read_bytes())
+    for module in _GENERATORS:
+        h.update(Path(module.__file__).read_bytes())
     h.update(Path(__file__).read_bytes())
     return h.hexdigest()[:20]
 
@@ -102,7 +109,7 @@ def _run(command: list[str], what: str) -> None:
                          f"If the compiler or cmake is missing: {_INSTALL_HINT}.")
 
 
-def write_source_fmu(plant: desc.Plant, fmi_version: int, folder: Path) -> None:
+def write_source_fmu(plant: Plant, fmi_version: int, folder: Path) -> None:
     """Lay out the extracted source FMU of ``plant`` for ``fmi_version`` in ``folder``."""
     sources = folder / "sources"
     sources.mkdir(parents=True)
@@ -117,13 +124,14 @@ def write_source_fmu(plant: desc.Plant, fmi_version: int, folder: Path) -> None:
     for name in plant.resources:
         (folder / "resources").mkdir(exist_ok=True)
         shutil.copyfile(plant.folder / name, folder / "resources" / Path(name).name)
-    (sources / "plant_config.h").write_text(desc.plant_config_h(plant, fmi_version), encoding="utf-8")
+    (sources / "plant_config.h").write_text(plant_config.plant_config_h(plant, fmi_version),
+                                            encoding="utf-8")
     if fmi_version == 2:
-        xml = desc.model_description_fmi2(plant, c_files)
+        xml = model_description.model_description_fmi2(plant, c_files)
     else:
-        xml = desc.model_description_fmi3(plant)
-        (sources / "buildDescription.xml").write_text(desc.build_description_fmi3(plant, c_files),
-                                                       encoding="utf-8")
+        xml = model_description.model_description_fmi3(plant)
+        (sources / "buildDescription.xml").write_text(
+            model_description.build_description_fmi3(plant, c_files), encoding="utf-8")
     (folder / "modelDescription.xml").write_text(xml, encoding="utf-8")
 
 
@@ -170,7 +178,7 @@ def build_fmu(plant: str | os.PathLike, fmi_version: int = 2, *, cache: str | os
         if not folder.is_dir():
             raise BuildError(f"plant {str(plant)!r} is neither a bundled plant ({sorted(BUNDLED_PLANTS)}) "
                              f"nor an existing plant folder")
-    p = desc.load_plant(folder)
+    p = load_plant(folder)
     root = _cache_root(cache, "FMU cache folder")
     target = root / f"{p.name}-fmi{fmi_version}-{_build_key(p, fmi_version)}.fmu"
     if target.is_file() and not force:

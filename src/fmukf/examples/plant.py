@@ -1,11 +1,12 @@
-"""One plant description (``plant.toml``) and what is generated from it.
+"""One plant description (``plant.toml``): its keys, and reading and checking it.
 
 A plant folder holds ``plant.toml`` and the C sources of its model (see
-``fmi/model.h``). From the description this module generates, for FMI 2.0 and
-3.0 alike, ``modelDescription.xml`` (variables, units, ModelStructure,
-capability flags, FMI 2 ``SourceFiles``), FMI 3's
-``sources/buildDescription.xml`` and the C header ``plant_config.h`` holding
-value references, start values and capability switches for the wrappers.
+``fmi/model.h``). :func:`load_plant` reads the description into a :class:`Plant`;
+from it :mod:`fmukf.examples.model_description` generates, for FMI 2.0 and 3.0
+alike, ``modelDescription.xml`` (variables, units, ModelStructure, capability
+flags, FMI 2 ``SourceFiles``) and FMI 3's ``sources/buildDescription.xml``, and
+:mod:`fmukf.examples.plant_config` the C header ``plant_config.h`` holding value
+references, start values and capability switches for the wrappers.
 
 ``plant.toml`` keys::
 
@@ -68,29 +69,13 @@ import tomllib
 import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
-from xml.sax.saxutils import quoteattr
 
 from fmukf.errors import BuildError
+from fmukf.examples.units import per_second, unit_exponents
+
+__all__ = ["DEFAULT_CS_STEP", "KINDS", "Plant", "Variable", "c_identifier", "load_plant"]
 
 KINDS = ("state", "input", "output", "parameter", "discrete", "local")
-
-#: C-side kind codes (fmi/model.h).
-_C_KIND = {"independent": 0, "state": 1, "derivative": 2, "input": 3, "output": 4,
-           "parameter": 5, "discrete": 6, "local": 7}
-
-def _c_kind(v) -> int:
-    """The C-side kind code of a variable; a fixed parameter has its own (8)."""
-    if v.kind == "parameter" and v.variability == "fixed":
-        return 8
-    return _C_KIND[v.kind]
-
-
-#: SI base-unit exponents of the unit symbols a plant may combine.
-_UNIT_SYMBOLS: dict[str, dict[str, int]] = {
-    "m": {"m": 1}, "s": {"s": 1}, "kg": {"kg": 1}, "rad": {"rad": 1}, "K": {"K": 1},
-    "N": {"kg": 1, "m": 1, "s": -2}, "J": {"kg": 1, "m": 2, "s": -2},
-    "W": {"kg": 1, "m": 2, "s": -3},
-}
 
 _VARIABLE_KEYS = {"name", "kind", "start", "unit", "nominal", "min", "max", "description",
                   "output", "reinit", "dependencies", "derivative_dependencies",
@@ -114,41 +99,6 @@ _CAPABILITY_DEFAULTS = {
 }
 
 DEFAULT_CS_STEP = 1e-3
-
-
-def unit_exponents(unit: str, where: str = "unit") -> dict[str, int]:
-    """SI base-unit exponents of a unit string such as ``"N.m.s/rad"`` or ``"m/s2"``."""
-    if unit == "1":
-        return {}
-    num, _, den = unit.partition("/")
-    exps: dict[str, int] = {}
-    for sign, part in ((1, num), (-1, den)):
-        if not part:
-            continue
-        for token in part.split("."):
-            if token == "1":
-                continue
-            m = re.fullmatch(r"([A-Za-z]+)(-?\d+)?", token)
-            if not m or m.group(1) not in _UNIT_SYMBOLS:
-                raise BuildError(f"{where}: unit {unit!r} has the unknown factor {token!r}; "
-                                 f"use {sorted(_UNIT_SYMBOLS)} with integer powers, e.g. 'm/s2'")
-            power = sign * int(m.group(2) or 1)
-            for base, e in _UNIT_SYMBOLS[m.group(1)].items():
-                exps[base] = exps.get(base, 0) + power * e
-    return {k: v for k, v in exps.items() if v}
-
-
-def _per_second(unit: str | None) -> str:
-    """Unit of a time derivative: ``m`` -> ``m/s``, ``m/s`` -> ``m/s2``, ``m/s2`` -> ``m/s3``."""
-    if unit is None or unit == "1":
-        return "1/s"
-    if "/" not in unit:
-        return unit + "/s"
-    num, den = unit.split("/", 1)
-    m = re.fullmatch(r"s(\d*)", den)
-    if m:
-        return f"{num}/s{int(m.group(1) or 1) + 1}"
-    return f"{num}/{den}.s"
 
 
 def c_identifier(name: str) -> str:
@@ -356,7 +306,7 @@ def load_plant(folder: str | Path) -> Plant:
                                   event_indicator=bool(raw.get("event_indicator", False)),
                                   initial=initial, **common))
         if kind == "state":
-            dunit = raw.get("derivative_unit", _per_second(unit))
+            dunit = raw.get("derivative_unit", per_second(unit))
             unit_exponents(dunit, where)
             dd = raw.get("derivative_dependencies")
             variables.append(Variable(f"der({vname})", len(variables), "derivative", unit=dunit,
@@ -391,278 +341,3 @@ def load_plant(folder: str | Path) -> Plant:
     if caps["has_event_update"] is False and any(v.reinit for v in variables):
         raise BuildError(f"{path}: a state has reinit = true but capabilities.has_event_update is false")
     return plant
-
-
-# ---- generated C header ---------------------------------------------------------
-
-def _c_double(x: float) -> str:
-    return repr(float(x)) if x == x else "NAN"
-
-
-def _c_array(ctype: str, name: str, values: list, fmt=str) -> str:
-    body = ", ".join(fmt(v) for v in values) if values else "0"
-    return f"static const {ctype} {name}[{max(1, len(values))}] = {{{body}}};"
-
-
-def plant_config_h(plant: Plant, fmi_version: int) -> str:
-    """The C header ``plant_config.h`` for ``fmi/model.h``."""
-    caps = plant.capabilities
-    lines = [
-        "/* Generated from plant.toml by fmukf.examples.description; do not edit. */",
-        "#ifndef FMUKF_PLANT_CONFIG_H",
-        "#define FMUKF_PLANT_CONFIG_H",
-        "",
-        f'#define MODEL_IDENTIFIER_STRING "{plant.name}"',
-        f'#define INSTANTIATION_TOKEN "{plant.token(fmi_version)}"',
-        f"#define FMI_VERSION_MAJOR {fmi_version}",
-        f"#define N_REALS {len(plant.variables)}",
-        f"#define N_STATES {len(plant.states)}",
-        f"#define N_INPUTS {len(plant.inputs)}",
-        f"#define N_OUTPUTS {len(plant.outputs)}",
-        f"#define N_EVENT_INDICATORS {len(plant.event_indicators)}",
-        f"#define HAS_MODEL_EXCHANGE {int(caps['model_exchange'])}",
-        f"#define HAS_CO_SIMULATION {int(caps['co_simulation'])}",
-        f"#define CAN_GET_AND_SET_FMU_STATE {int(caps['can_get_and_set_fmu_state'])}",
-        f"#define CAN_SERIALIZE_FMU_STATE {int(caps['can_serialize_fmu_state'])}",
-        f"#define PROVIDES_DIRECTIONAL_DERIVATIVE {int(caps['provides_directional_derivative'])}",
-        f"#define PARTIALS_BY_COLUMN {int(caps['partials_by_column'])}",
-        f"#define HAS_EVENT_UPDATE {int(caps['has_event_update'])}",
-        f"#define NEEDS_COMPLETED_STEP {int(caps['needs_completed_integrator_step'])}",
-        f"#define CS_IGNORES_STATE_WRITES {int(caps['cs_ignores_state_writes'])}",
-        f"#define HAS_FAULT_HOOK {int(caps['has_fault_hook'])}",
-        f"#define DIRECTIONAL_DERIVATIVE_FAILS {int(caps['directional_derivative_fails'])}",
-        f"#define FMU_STATE_FAILS {int(caps['fmu_state_fails'])}",
-        f"#define COMPLETED_STEP_FAILS {int(caps['completed_step_fails'])}",
-        f"#define READS_RESOURCES {int(caps['reads_resources'])}",
-        "",
-    ]
-    lines += [f"#define VR_{c_identifier(v.name)} {v.vr}" for v in plant.variables]
-    lines += [
-        "",
-        _c_array("double", "REAL_START", [v.start if v.start is not None else 0.0
-                                          for v in plant.variables], _c_double),
-        _c_array("unsigned char", "REAL_KIND", [_c_kind(v) for v in plant.variables]),
-        _c_array("char *const", "REAL_NAMES", [v.name for v in plant.variables], lambda s: f'"{s}"'),
-        _c_array("unsigned int", "STATE_VRS", [v.vr for v in plant.states]),
-        _c_array("unsigned int", "DERIVATIVE_VRS", [v.vr for v in plant.derivatives]),
-        _c_array("unsigned int", "INPUT_VRS", [v.vr for v in plant.inputs]),
-        _c_array("unsigned int", "OUTPUT_VRS", [v.vr for v in plant.outputs]),
-        _c_array("unsigned int", "EVENT_INDICATOR_VRS", [v.vr for v in plant.event_indicators]),
-        _c_array("double", "STATE_NOMINALS", [v.nominal if v.nominal is not None else 1.0
-                                              for v in plant.states], _c_double),
-        "",
-        "#endif",
-        "",
-    ]
-    return "\n".join(lines)
-
-
-# ---- modelDescription.xml -------------------------------------------------------
-
-def _fmt(x: float) -> str:
-    return repr(float(x))
-
-
-def _units_xml(plant: Plant, indent: str) -> list[str]:
-    units = sorted({v.unit for v in plant.variables if v.unit is not None})
-    if not units:
-        return []
-    out = [f"{indent}<UnitDefinitions>"]
-    for u in units:
-        exps = unit_exponents(u)
-        attrs = "".join(f' {k}="{e}"' for k, e in exps.items())
-        out.append(f'{indent}  <Unit name={quoteattr(u)}><BaseUnit{attrs}/></Unit>')
-    out.append(f"{indent}</UnitDefinitions>")
-    return out
-
-
-def _experiment_xml(plant: Plant, indent: str) -> list[str]:
-    if not plant.experiment:
-        return []
-    names = {"start_time": "startTime", "stop_time": "stopTime", "step_size": "stepSize",
-             "tolerance": "tolerance"}
-    attrs = "".join(f' {names[k]}="{_fmt(v)}"' for k, v in plant.experiment.items())
-    return [f"{indent}<DefaultExperiment{attrs}/>"]
-
-
-def _causality(v: Variable) -> tuple[str, str, str | None]:
-    """(causality, variability, initial) of a variable."""
-    if v.kind == "independent":
-        return "independent", "continuous", None
-    if v.kind == "state":
-        return ("output" if v.is_output else "local"), "continuous", v.initial or "exact"
-    if v.kind == "derivative":
-        return "local", "continuous", "calculated"
-    if v.kind == "input":
-        return "input", "continuous", None
-    if v.kind == "output":
-        return "output", "continuous", "calculated"
-    if v.kind == "parameter":
-        return "parameter", v.variability or "tunable", "exact"
-    if v.kind == "discrete":
-        return "local", "discrete", "exact"
-    return "local", "continuous", "calculated"
-
-
-def _common_attrs(v: Variable) -> str:
-    causality, variability, initial = _causality(v)
-    s = f'name={quoteattr(v.name)} valueReference="{v.vr}"'
-    if v.description:
-        s += f" description={quoteattr(v.description)}"
-    s += f' causality="{causality}" variability="{variability}"'
-    if initial is not None:
-        s += f' initial="{initial}"'
-    return s
-
-
-def _type_attrs(v: Variable, derivative_ref: int | None) -> str:
-    s = ""
-    if v.unit is not None:
-        s += f" unit={quoteattr(v.unit)}"
-    for key in ("min", "max", "nominal"):
-        val = getattr(v, key)
-        if val is not None:
-            s += f' {key}="{_fmt(val)}"'
-    if v.start is not None and v.kind != "independent" and v.initial != "calculated":
-        s += f' start="{_fmt(v.start)}"'
-    if derivative_ref is not None:
-        s += f' derivative="{derivative_ref}"'
-    if v.reinit:
-        s += ' reinit="true"'
-    return s
-
-
-def _output_dependencies(v: Variable) -> tuple[str, ...] | None:
-    """Dependencies in ModelStructure: a state that is an output depends on itself only."""
-    return (v.name,) if v.kind == "state" else v.dependencies
-
-
-#: log categories the wrappers log under: FMI 2's fmi2DoStep and fmi2Get*Status also
-#: answer fmi2Discard with a message
-_LOG_CATEGORIES = {
-    2: (("logStatusDiscard", "discarded FMI calls"), ("logStatusError", "errors of FMI calls")),
-    3: (("logStatusError", "errors of FMI calls"),),
-}
-
-
-def _log_categories_xml(indent: str, fmi_version: int) -> list[str]:
-    return ([f"{indent}<LogCategories>"]
-            + [f'{indent}  <Category name="{name}" description="{text}"/>'
-               for name, text in _LOG_CATEGORIES[fmi_version]]
-            + [f"{indent}</LogCategories>"])
-
-
-def _flag(b: bool) -> str:
-    return "true" if b else "false"
-
-
-def model_description_fmi2(plant: Plant, source_files: list[str]) -> str:
-    """``modelDescription.xml`` for FMI 2.0 (ScalarVariable indices are 1-based)."""
-    caps = plant.capabilities
-    index = {v.name: i + 1 for i, v in enumerate(plant.variables)}
-    files = "".join(f'<File name="{f}"/>' for f in source_files)
-    common = (f' canGetAndSetFMUstate="{_flag(caps["can_get_and_set_fmu_state"])}"'
-              f' canSerializeFMUstate="{_flag(caps["can_serialize_fmu_state"])}"'
-              f' providesDirectionalDerivative="{_flag(caps["provides_directional_derivative"])}"')
-    out = ['<?xml version="1.0" encoding="UTF-8"?>',
-           f'<fmiModelDescription fmiVersion="2.0" modelName="{plant.name}" guid="{plant.token(2)}"'
-           f" description={quoteattr(plant.description)} generationTool=\"fmukf\""
-           f' variableNamingConvention="structured"'
-           f' numberOfEventIndicators="{len(plant.event_indicators)}">']
-    if caps["model_exchange"]:
-        not_needed = _flag(not caps["needs_completed_integrator_step"])
-        out += [f'  <ModelExchange modelIdentifier="{plant.name}"'
-                f' completedIntegratorStepNotNeeded="{not_needed}"{common}>',
-                f"    <SourceFiles>{files}</SourceFiles>", "  </ModelExchange>"]
-    if caps["co_simulation"]:
-        out += [f'  <CoSimulation modelIdentifier="{plant.name}"'
-                f' canHandleVariableCommunicationStepSize="true"{common}>',
-                f"    <SourceFiles>{files}</SourceFiles>", "  </CoSimulation>"]
-    out += _units_xml(plant, "  ")
-    out += _log_categories_xml("  ", 2)
-    out += _experiment_xml(plant, "  ")
-    out.append("  <ModelVariables>")
-    for v in plant.variables:
-        dref = index[v.derivative_of] if v.derivative_of else None
-        out.append(f"    <ScalarVariable {_common_attrs(v)}><Real{_type_attrs(v, dref)}/></ScalarVariable>")
-    out.append("  </ModelVariables>")
-
-    def unknown(v: Variable, with_deps: bool = True) -> str:
-        s = f'<Unknown index="{index[v.name]}"'
-        deps = _output_dependencies(v)
-        if with_deps and deps is not None:
-            s += f' dependencies="{" ".join(str(index[d]) for d in deps)}"'
-        return s + "/>"
-
-    out.append("  <ModelStructure>")
-    if plant.outputs:
-        out.append("    <Outputs>" + "".join(unknown(v) for v in plant.outputs)
-                   + "</Outputs>")
-    if plant.states:
-        out.append("    <Derivatives>" + "".join(unknown(v) for v in plant.derivatives) + "</Derivatives>")
-    initial = sorted([v for v in plant.outputs if v.kind == "output"] + plant.derivatives
-                     + [v for v in plant.states if v.initial == "calculated"], key=lambda v: v.vr)
-    if initial:
-        out.append("    <InitialUnknowns>" + "".join(unknown(v, False) for v in initial)
-                   + "</InitialUnknowns>")
-    out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
-    return "\n".join(out)
-
-
-def model_description_fmi3(plant: Plant) -> str:
-    """``modelDescription.xml`` for FMI 3.0 (structure refers to value references)."""
-    caps = plant.capabilities
-    common = (f' canGetAndSetFMUState="{_flag(caps["can_get_and_set_fmu_state"])}"'
-              f' canSerializeFMUState="{_flag(caps["can_serialize_fmu_state"])}"'
-              f' providesDirectionalDerivatives="{_flag(caps["provides_directional_derivative"])}"'
-              f' providesAdjointDerivatives="{_flag(caps["provides_directional_derivative"])}"')
-    out = ['<?xml version="1.0" encoding="UTF-8"?>',
-           f'<fmiModelDescription fmiVersion="3.0" modelName="{plant.name}"'
-           f' instantiationToken="{plant.token(3)}" description={quoteattr(plant.description)}'
-           f' generationTool="fmukf" variableNamingConvention="structured">']
-    if caps["model_exchange"]:
-        needs = _flag(caps["needs_completed_integrator_step"])
-        out.append(f'  <ModelExchange modelIdentifier="{plant.name}"'
-                   f' needsCompletedIntegratorStep="{needs}"{common}/>')
-    if caps["co_simulation"]:
-        out.append(f'  <CoSimulation modelIdentifier="{plant.name}" canHandleVariableCommunicationStepSize="true"'
-                   f' hasEventMode="false"{common}/>')
-    out += _units_xml(plant, "  ")
-    out += _log_categories_xml("  ", 3)
-    out += _experiment_xml(plant, "  ")
-    out.append("  <ModelVariables>")
-    vr = {v.name: v.vr for v in plant.variables}
-    for v in plant.variables:
-        dref = vr[v.derivative_of] if v.derivative_of else None
-        out.append(f"    <Float64 {_common_attrs(v)}{_type_attrs(v, dref)}/>")
-    out.append("  </ModelVariables>")
-
-    def unknown(tag: str, v: Variable, with_deps: bool = True) -> str:
-        s = f'    <{tag} valueReference="{v.vr}"'
-        deps = _output_dependencies(v)
-        if with_deps and deps is not None:
-            s += f' dependencies="{" ".join(str(vr[d]) for d in deps)}"'
-        return s + "/>"
-
-    out.append("  <ModelStructure>")
-    out += [unknown("Output", v) for v in plant.outputs]
-    out += [unknown("ContinuousStateDerivative", v) for v in plant.derivatives]
-    initial = sorted([v for v in plant.outputs if v.kind == "output"] + plant.derivatives
-                     + [v for v in plant.states if v.initial == "calculated"], key=lambda v: v.vr)
-    out += [unknown("InitialUnknown", v, False) for v in initial]
-    out += [unknown("EventIndicator", v, False) for v in plant.event_indicators]
-    out += ["  </ModelStructure>", "</fmiModelDescription>", ""]
-    return "\n".join(out)
-
-
-def build_description_fmi3(plant: Plant, source_files: list[str]) -> str:
-    """``sources/buildDescription.xml`` of an FMI 3.0 source FMU."""
-    files = "\n".join(f'      <SourceFile name="{f}"/>' for f in source_files)
-    return ('<?xml version="1.0" encoding="UTF-8"?>\n'
-            '<fmiBuildDescription fmiVersion="3.0">\n'
-            f'  <BuildConfiguration modelIdentifier="{plant.name}">\n'
-            '    <SourceFileSet language="C99">\n'
-            f"{files}\n"
-            "    </SourceFileSet>\n"
-            "  </BuildConfiguration>\n"
-            "</fmiBuildDescription>\n")
