@@ -25,6 +25,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from fmukf.errors import DataError, FmukfError, SpecError
+from fmukf.messages import failure_line, gated_warning, one_line
 
 __all__ = ["main", "build_parser"]
 
@@ -179,10 +180,6 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-GATED_WARNING = 0.05
-"""Share of samples with gated measurements above which ``run`` warns of a lost track."""
-
-
 def _print_run_summary(summary: dict) -> None:
     from fmukf.settling import describe
 
@@ -195,10 +192,10 @@ def _print_run_summary(summary: dict) -> None:
     if summary.get("gated"):
         print(f"innovation gate: skipped {summary['gated']} implausible measurement(s), data "
               f"rows {summary['gated_rows']} (marked in the '<output>:gated' columns)")
-        if summary["gated"] > GATED_WARNING * summary["samples"]:
-            print(f"fmukf: warning: the innovation gate skipped measurements in more than "
-                  f"{100 * GATED_WARNING:g} % of the samples: the filter may have lost track "
-                  f"(check init, P0, Q and R) rather than met outliers", file=sys.stderr)
+        warning = gated_warning(summary["gated"], summary["samples"])
+        if warning is not None:
+            print(f"fmukf: warning: {warning} (check init, P0, Q and R) rather than met "
+                  f"outliers", file=sys.stderr)
     rmse = {k[len("rmse:"):]: v for k, v in summary.items() if k.startswith("rmse:")}
     if rmse:
         width = max(len(k) for k in rmse)
@@ -619,18 +616,6 @@ def _version() -> str:
     return f"fmukf {__version__}"
 
 
-MAX_MESSAGE = 1500
-"""Longest error line printed; a longer one (a huge offending value) is cut in the middle."""
-
-
-def _one_line(exc: BaseException) -> str:
-    text = " ".join((str(exc) or type(exc).__name__).split())
-    if len(text) > MAX_MESSAGE:
-        half = MAX_MESSAGE // 2
-        text = f"{text[:half]} ... {text[-half:]}"
-    return text
-
-
 def _inputs_of(args) -> str:
     """The files a command was given, for messages about failures fmukf did not foresee."""
     files = [" ".join(map(str, v)) if isinstance(v, list) else str(v)
@@ -701,18 +686,18 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
     except CommandLineError as exc:
         if verbose:
             traceback.print_exc()
-        print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except (FmukfError, OSError) as exc:
         if verbose:
             traceback.print_exc()
-        print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
         return 1
     except Exception as exc:  # a failure fmukf did not anticipate: say so, briefly
         if verbose:
             traceback.print_exc()
-        print(f"{prog}: error: unexpected {type(exc).__name__}: {_one_line(exc)}"
-              f"{_inputs_of(args)}; run with --verbose for the traceback", file=sys.stderr)
+        print(f"{prog}: error: {failure_line(exc)}{_inputs_of(args)}; run with --verbose "
+              f"for the traceback", file=sys.stderr)
         return 1
 
 

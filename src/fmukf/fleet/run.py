@@ -37,7 +37,8 @@ from fmukf.fleet.datasets import Dataset, expand_inputs
 from fmukf.fleet.deaths import GENERIC_DEATH, death_cause
 from fmukf.fleet.progress import DatasetProgress
 from fmukf.fleet.task import FmuShipment, Job, Outcome, call_limit, content_key, estimate, \
-    fmu_bytes, one_line
+    fmu_bytes
+from fmukf.messages import failure_line, gated_warning
 
 __all__ = ["run_fleet", "FleetResult", "fleet_status", "FAILED_STATUS_BASE", "ESTIMATES_FOLDER"]
 
@@ -84,13 +85,9 @@ def _row(dataset: Dataset, outcome: Outcome, estimates: Path | None, run_key: st
     for key, value in outcome.figures.items():
         if key not in fleet_summary.DROPPED_FIGURES:
             row[key] = value
-    from fmukf.cli import GATED_WARNING
-
-    gated, samples = row.get("gated") or 0, row.get("samples") or 0
-    if gated > GATED_WARNING * samples:
-        outcome.warnings.append(f"the innovation gate skipped measurements in more than "
-                                f"{100 * GATED_WARNING:g} % of the samples: the filter may "
-                                f"have lost track")
+    warning = gated_warning(row.get("gated") or 0, row.get("samples") or 0)
+    if warning is not None:
+        outcome.warnings.append(warning)
     row.update(run_time_s=outcome.run_time, worker=outcome.worker,
                warnings=" | ".join(dict.fromkeys(outcome.warnings)), run_key=run_key)
     return row
@@ -106,7 +103,7 @@ def _killed(dataset: Dataset, exc: BaseException, retries: int | None, client,
             f"{GENERIC_DEATH}; the workers' stderr says which"
         message = f"the Dask worker estimating it died{tries} ({cause}); the dataset was given up"
     else:
-        message = one_line(exc)
+        message = failure_line(exc)
     return Outcome(dataset.name, "failed", f"{dataset.source}: {message}")
 
 

@@ -37,6 +37,7 @@ from distributed import WorkerPlugin
 from fmukf.errors import FmukfError
 from fmukf.fleet.deaths import watch
 from fmukf.isolation.breadcrumb import DEFAULT_CALL_TIMEOUT
+from fmukf.messages import failure_line
 
 __all__ = ["Job", "Outcome", "FmuShipment", "estimate", "fmu_bytes", "content_key", "call_limit"]
 
@@ -110,16 +111,6 @@ class Outcome:
     run_time: float = float("nan")
     worker: str = ""
     warnings: list[str] = field(default_factory=list)
-
-
-def one_line(exc: BaseException) -> str:
-    """The exception as one line (type named for failures fmukf does not raise itself)."""
-    from fmukf.cli import _one_line
-
-    text = _one_line(exc)
-    if not isinstance(exc, (FmukfError, OSError)):
-        text = f"unexpected {type(exc).__name__}: {text}"
-    return text
 
 
 _local = threading.local()
@@ -243,9 +234,9 @@ def estimate(job: Job) -> Outcome:
 
                 written, table = str(write_csv(job.output, table)), None
         except Exception as exc:  # noqa: BLE001 - one dataset's failure, recorded
-            return Outcome(job.name, "failed", one_line(exc), run_time=time.perf_counter() - start,
-                           worker=worker, warnings=[" ".join(str(w.message).split())
-                                                    for w in caught])
+            return Outcome(job.name, "failed", failure_line(exc),
+                           run_time=time.perf_counter() - start, worker=worker,
+                           warnings=[" ".join(str(w.message).split()) for w in caught])
     return Outcome(job.name, "ok", figures=figures, table=table, written=written,
                    run_time=time.perf_counter() - start, worker=worker,
                    warnings=[" ".join(str(w.message).split()) for w in caught])

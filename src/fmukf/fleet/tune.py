@@ -38,7 +38,8 @@ from fmukf.fleet.datasets import expand_inputs
 from fmukf.fleet.deaths import GENERIC_DEATH, death_cause, watch
 from fmukf.fleet.progress import DatasetProgress, RunProgress
 from fmukf.fleet.task import FmuShipment, Job, _estimator, _read, call_limit, content_key, \
-    fmu_bytes, one_line
+    fmu_bytes
+from fmukf.messages import failure_line
 from fmukf.tuning import Evaluation, TuneEntry, TuneResult, checked_entries, evaluate, prepare, \
     search
 
@@ -82,7 +83,7 @@ def tune_task(job: Job, entries: list[str], max_evaluations: int) -> dict[str, A
             res = tune(est.spec, _read(job), entries, source=job.source,
                        max_evaluations=max_evaluations, estimator=est)
     except Exception as exc:  # noqa: BLE001 - one dataset's failure, recorded
-        return {**row, "status": "failed", "error": one_line(exc)}
+        return {**row, "status": "failed", "error": failure_line(exc)}
     return {**row, **res.after, "log_likelihood_before": res.log_likelihood_before,
             "log_likelihood_after": res.log_likelihood_after,
             "mean_nis_after": res.mean_nis_after, "status": "ok", "error": ""}
@@ -143,7 +144,7 @@ def _failure(exc: BaseException, client=None, job: Job | None = None) -> str:
             death_cause(client, exc, job.run, job.name)
         return (f"a Dask worker running a filter for the tuning died repeatedly ("
                 f"{cause or GENERIC_DEATH})")
-    return one_line(exc)
+    return failure_line(exc)
 
 
 @dataclass
