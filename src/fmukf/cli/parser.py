@@ -1,0 +1,36 @@
+"""The ``fmukf`` argument parser: the top-level options and one sub-command per module."""
+
+from __future__ import annotations
+
+import argparse
+
+from fmukf.cli import demo, export, init, report, run, simulate, tune
+from fmukf.cli.options import Parser, parent_parsers
+
+COMMANDS = (init, simulate, run, tune, report, demo, export)
+"""The command modules, in the order ``fmukf --help`` lists them; each has
+``add_parser(sub, parents)`` and ``command(args) -> int``."""
+
+
+def version() -> str:
+    """``fmukf <version>``."""
+    from fmukf import __version__
+
+    return f"fmukf {__version__}"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``fmukf`` argument parser with its sub-commands."""
+    parents = parent_parsers()
+    parser = Parser(prog="fmukf", parents=[parents.common],
+                    description="Kalman-type state estimation (EKF, SR-EKF, UKF, SR-UKF) "
+                                "for plant models packaged as FMUs.",
+                    epilog="Typical use: fmukf init plant.fmu -o filter.toml; edit it; "
+                           "fmukf run filter.toml data.csv -o estimates.csv; "
+                           "fmukf report estimates.csv -o report/. Try: fmukf demo")
+    parser.add_argument("--version", action="version", version=version())
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
+    sub.required = True
+    for module in COMMANDS:
+        module.add_parser(sub, parents)
+    return parser

@@ -1,0 +1,113 @@
+"""``fmukf run FILTER.toml DATA... -o ESTIMATES.csv|OUT_DIR``: a filter over logged data,
+one dataset here or a fleet of them on Dask (:mod:`fmukf.fleet.command`)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from fmukf.cli.options import FLEET_GROUP, ParentParsers, add_cluster_options, \
+    add_settle_time, count_or_zero, data_file, names_a_fleet, output_file, progress_wanted
+from fmukf.messages import gated_warning
+
+
+def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
+    """The ``run`` sub-command's parser."""
+    p = sub.add_parser("run", parents=[parents.supervised],
+                       help="run a filter spec over a CSV file or a fleet of them",
+                       description="Run the filter of a spec over logged data and write the "
+                                   "estimates: time, every state and output, '<name>:sd', "
+                                   "'<output>:innovation', nis (and nees when the data hold "
+                                   "'<state>:true' columns).",
+                       epilog="Exit status of a fleet: 0 when every dataset was estimated, "
+                              "10 + N when N datasets failed (at most 110; each is a row of "
+                              "the summary with its error), 130 when interrupted (rerun with "
+                              "--resume).")
+    p.add_argument("spec", metavar="FILTER.toml", help="filter spec")
+    p.add_argument("data", metavar="DATA", nargs="+",
+                   help="data: a CSV (or Parquet) file with the columns the spec names; "
+                        "several files, globs or folders (or a Parquet dataset partitioned "
+                        "by a 'unit' column) estimate a fleet in parallel on Dask")
+    p.add_argument("-o", "--output", required=True, metavar="ESTIMATES.csv|OUT_DIR",
+                   help="file to write; for a fleet, the folder for estimates/<dataset>.csv "
+                        "and summary.csv / summary.parquet")
+    add_settle_time(p)
+    p.add_argument("--allow-gaps", action="store_true",
+                   help="restart the filter after each time gap of more than 100 filter "
+                        "periods, the states from the spec's initial estimate, estimated "
+                        "parameters from their estimate before the gap (default: such data "
+                        "are refused before integration, naming the rows)")
+    p.add_argument("--smooth", action="store_true",
+                   help="add the fixed-interval smoothed estimates (RTS for ekf / ekf-sr, "
+                        "unscented RTS for ukf / ukf-sr) as '<state>:smoothed' and "
+                        "'<state>:smoothed_sd' columns")
+    fleet = p.add_argument_group(FLEET_GROUP)
+    add_cluster_options(fleet, scheduler_example="tcp://host:8786, from 'dask scheduler' with "
+                                                 "'dask worker ADDRESS' on each machine")
+    fleet.add_argument("--retries", type=count_or_zero, metavar="N",
+                       help="deaths of a worker running a dataset before the dataset is "
+                            "recorded as failed (local cluster; default 2)")
+    fleet.add_argument("--resume", action="store_true",
+                       help="skip datasets whose estimates are complete from an earlier run "
+                            "of the same spec and options into OUT_DIR")
+    p.set_defaults(func=command)
+
+
+def fleet_wanted(args: argparse.Namespace) -> bool:
+    """Whether ``run`` estimates a fleet: several DATA, a folder or glob, or a fleet option."""
+    return bool(args.workers or args.scheduler or args.resume or args.retries is not None) \
+        or names_a_fleet(args.data)
+
+
+def command(args: argparse.Namespace) -> int:
+    """Estimate, write the estimates; print the run's summary."""
+    if fleet_wanted(args):
+        from fmukf.fleet.command import run_fleet_command
+
+        return run_fleet_command(args, progress=progress_wanted())
+    from fmukf.estimator import Estimator
+    from fmukf.io import read_csv, write_csv
+
+    args.data = args.data[0]
+    out = output_file(args.output, [args.spec, args.data])
+    data_path = data_file(args.data)
+    estimator = Estimator.from_spec(args.spec)
+    output_file(args.output, [estimator.spec.fmu_path])
+    data = read_csv(data_path)
+    result = estimator.run(data, progress=progress_wanted(), source=str(args.data),
+                           allow_gaps=args.allow_gaps, smooth=args.smooth)
+    write_csv(out, result.to_table())
+    print(f"wrote {out}")
+    route = getattr(estimator.model, "route", None)   # estimated parameters: how they were set
+    if route:
+        print(route)
+    print_summary(result.summary(args.settle_time))
+    return 0
+
+
+def print_summary(summary: dict) -> None:
+    """The run's figures: mean NIS / NEES, gated measurements, RMSE after settling."""
+    from fmukf.settling import describe
+
+    parts = [f"{summary.get('algorithm', '?')}: {summary.get('samples', '?')} samples"]
+    if "mean_nis" in summary and math.isfinite(summary["mean_nis"]):
+        parts.append(f"mean NIS {summary['mean_nis']:.3g} (dof {summary.get('nis_dof', '?')})")
+    if "mean_nees" in summary:
+        parts.append(f"mean NEES {summary['mean_nees']:.3g}")
+    print(", ".join(parts))
+    if summary.get("gated"):
+        print(f"innovation gate: skipped {summary['gated']} implausible measurement(s), data "
+              f"rows {summary['gated_rows']} (marked in the '<output>:gated' columns)")
+        warning = gated_warning(summary["gated"], summary["samples"])
+        if warning is not None:
+            print(f"fmukf: warning: {warning} (check init, P0, Q and R) rather than met "
+                  f"outliers", file=sys.stderr)
+    rmse = {k[len("rmse:"):]: v for k, v in summary.items() if k.startswith("rmse:")}
+    if rmse:
+        width = max(len(k) for k in rmse)
+        print(f"RMSE {describe(summary['settle_time'])}:")
+        for name, value in rmse.items():
+            smoothed = summary.get(f"rmse_smoothed:{name}")
+            tail = "" if smoothed is None else f"  (smoothed {smoothed:.4g})"
+            print(f"  {name:<{width}}  {value:.4g}{tail}")

@@ -1,0 +1,124 @@
+"""``fmukf tune FILTER.toml DATA... -o TUNED.toml``: Q and R by maximum likelihood, on one
+dataset, a fleet sharing them, or each dataset on its own (``--per-unit``)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from fmukf.cli.options import FLEET_GROUP, CommandLineError, ParentParsers, \
+    add_cluster_options, data_file, names_a_fleet, output_file, progress_wanted
+from fmukf.errors import SpecError
+
+
+def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
+    """The ``tune`` sub-command's parser."""
+    p = sub.add_parser("tune", parents=[parents.supervised],
+                       help="tune Q and R by maximum likelihood",
+                       description="Maximize the filter's innovation log-likelihood on logged "
+                                   "data over diagonal Q / R entries (in log space, SciPy's "
+                                   "L-BFGS-B) and write the spec with the tuned values, its "
+                                   "comments and layout kept. An entry the likelihood is flat "
+                                   "in is refused as unidentifiable, by name. Several "
+                                   "datasets tune one shared Q / R (the summed "
+                                   "log-likelihood), or each its own with --per-unit, in "
+                                   "parallel on Dask.",
+                       epilog="Exit status with --per-unit: 0 when every dataset was tuned, "
+                              "10 + N when N datasets failed (at most 110; each is a row of "
+                              "the table with its error).")
+    p.add_argument("spec", metavar="FILTER.toml", help="filter spec (the start values)")
+    p.add_argument("data", metavar="DATA", nargs="+",
+                   help="data: a CSV (or Parquet) file with the columns the spec names; "
+                        "several files, globs or folders (or a Parquet dataset partitioned "
+                        "by a 'unit' column) tune over a fleet")
+    p.add_argument("-o", "--output", required=True, metavar="TUNED.toml|TABLE.csv",
+                   help="spec file to write; with --per-unit, the CSV table to write (dataset, "
+                        "each tuned entry, log-likelihood before / after, status, error)")
+    p.add_argument("--tune", action="append", metavar="ENTRIES",
+                   help="what to tune: Q (every state), R (every output), Q:<state>, "
+                        "Q:<estimated parameter> (its random-walk variance), R:<output>, "
+                        "comma-separated or repeated (default Q,R)")
+    fleet = p.add_argument_group(FLEET_GROUP)
+    fleet.add_argument("--per-unit", action="store_true",
+                       help="tune each dataset on its own and write a table, instead of one "
+                            "Q / R shared by the fleet")
+    add_cluster_options(fleet)
+    p.set_defaults(func=command)
+
+
+def fleet_wanted(args: argparse.Namespace) -> bool:
+    """Whether ``tune`` works on a fleet: several DATA, a folder or glob, or a fleet option."""
+    return bool(args.workers or args.scheduler or args.per_unit) or names_a_fleet(args.data)
+
+
+def command(args: argparse.Namespace) -> int:
+    """Tune, write the tuned spec; print the entries before and after."""
+    if fleet_wanted(args):
+        return _tune_fleet(args)
+    from fmukf.estimator import Estimator
+    from fmukf.io import read_csv
+    from fmukf.tuning import parse_tune, tune
+
+    args.data = args.data[0]
+    out = output_file(args.output, [args.spec, args.data])
+    data_path = data_file(args.data)
+    estimator = Estimator.from_spec(args.spec)
+    try:
+        entries = parse_tune(args.tune, estimator.spec)
+    except ValueError as exc:
+        raise SpecError(str(exc)) from None
+    data = read_csv(data_path)
+    res = tune(estimator.spec, data, [str(e) for e in entries], source=str(args.data),
+               estimator=estimator)
+    res.spec.save(out)
+    _print_tuned(out, res)
+    return 0
+
+
+def _tune_fleet(args: argparse.Namespace) -> int:
+    from fmukf.fleet import FAILED_STATUS_BASE
+    from fmukf.fleet.datasets import expand_inputs
+    from fmukf.fleet.tune import tune_fleet, tune_per_unit
+
+    if args.per_unit and Path(args.output).suffix.lower() != ".csv":
+        raise CommandLineError(f"-o {args.output}: with --per-unit the output is the CSV table "
+                               f"of the tuned values per dataset; give a .csv file name")
+    out = output_file(args.output, [args.spec, *(d.path for d in expand_inputs(args.data))])
+    options = {"workers": args.workers, "scheduler": args.scheduler,
+               "progress": progress_wanted(), "call_timeout": getattr(args, "call_timeout", None)}
+    try:
+        if args.per_unit:
+            table = tune_per_unit(args.spec, args.data, args.tune, **options)
+        else:
+            res = tune_fleet(args.spec, args.data, args.tune, **options)
+    except ValueError as exc:
+        raise SpecError(str(exc)) from None
+    if args.per_unit:
+        table.write_csv(out)
+        print(f"wrote {out}: {len(table.rows) - table.failed} of {len(table.rows)} dataset(s) "
+              f"tuned, {table.failed} failed")
+        for r in table.rows:
+            if r["status"] != "ok":
+                print(f"fmukf tune: failed: {r['dataset']}: {r['error']}", file=sys.stderr)
+        return FAILED_STATUS_BASE + min(table.failed, 100) if table.failed else 0
+    res.spec.save(out)
+    _print_tuned(out, res)
+    return 0
+
+
+def _print_tuned(out: Path, res) -> None:
+    from fmukf.tuning import BOUNDARY_LOG_LIKELIHOOD
+
+    lo, hi = res.nis_bounds
+    print(f"wrote {out}")
+    print(f"log-likelihood {res.log_likelihood_before:.6g} -> {res.log_likelihood_after:.6g} "
+          f"({res.evaluations} filter runs)")
+    print(f"mean NIS {res.mean_nis_before:.4g} -> {res.mean_nis_after:.4g} "
+          f"(95 % bounds {lo:.4g} to {hi:.4g})")
+    width = max(len(k) for k in res.after)
+    for key in res.after:
+        note = (f"  (no drift seen: the best Q > 0 beats Q = 0 by {res.constant[key]:.2g} in "
+                f"log-likelihood, below the boundary test's {BOUNDARY_LOG_LIKELIHOOD:.3g}: a "
+                f"constant parameter)" if key in res.constant else "")
+        print(f"  {key:<{width}}  {res.before[key]:.4g} -> {res.after[key]:.4g}{note}")
