@@ -16,6 +16,7 @@ demo: $(STAMP)
 	$(BIN)/fmukf demo
 
 test: $(STAMP)
+	$(BIN)/lint-imports --no-cache
 	$(BIN)/python -m pytest -n 2 -q
 
 clean:
