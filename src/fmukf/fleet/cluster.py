@@ -9,6 +9,12 @@ another worker and, after ``retries`` such deaths, gives up on it (Dask's
 scheduler`` / ``dask worker ADDRESS``, as Dask documents), the scheduler's own
 configuration sets that bound, and the workers need fmukf installed but no shared
 disk: the FMU and the data travel with the tasks.
+
+A local cluster does not outlive its client: each worker process runs this module as
+its Dask preload (:func:`dask_setup`), which ties it to the client's process
+(:func:`fmukf.isolation.lifeline.die_with_parent`: on Linux the kernel kills it with
+SIGKILL when the client dies, however it dies, even while a task holds the GIL;
+elsewhere Dask's own watch of a pipe from the client ends it).
 """
 
 from __future__ import annotations
@@ -67,14 +73,40 @@ def fleet_client(workers: int | None = None, scheduler: str | None = None,
     n = workers or os.cpu_count() or 1
     with dask.config.set({"distributed.scheduler.allowed-failures": retries}), \
             _sigint_ignored():
+        preload, preload_argv = _worker_preloads()
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                host=LOCAL_HOST, dashboard_address=f"{LOCAL_HOST}:0",
-                               silence_logs=logging.ERROR)
+                               silence_logs=logging.ERROR, preload=preload,
+                               preload_argv=preload_argv)
     try:
         with Client(cluster) as client:
             yield client
     finally:
         cluster.close()
+
+
+def _worker_preloads() -> tuple[list, list]:
+    """The local workers' preloads: the configured ones (``distributed.worker.preload``) and
+    this module (:func:`dask_setup`), with their argument lists."""
+    import dask
+
+    preload = dask.config.get("distributed.worker.preload", None) or []
+    argv = dask.config.get("distributed.worker.preload-argv", None) or []
+    preload = [preload] if isinstance(preload, str) else list(preload)
+    argv = [list(argv)] * len(preload) if argv and isinstance(argv[0], str) else \
+        (list(argv) or [[]] * len(preload))
+    return [*preload, __name__], [*argv, []]
+
+
+def dask_setup(worker) -> None:
+    """Dask's preload hook, run in each worker process of a local cluster as it starts:
+    the process ends with the client's process that started it. Its parent is the client
+    (a nanny of a ``LocalCluster`` lives in the client), and the client's thread that
+    started it lasts until the process has ended, so the kernel's parent-death signal
+    is used; where there is none, Dask's own pipe watch does the same."""
+    from fmukf.isolation.lifeline import die_with_parent
+
+    die_with_parent(watch=False)
 
 
 @contextlib.contextmanager

@@ -8,6 +8,8 @@ removes the worker's extraction folder when it ends, turns a death by a signal
 into one line on stderr, and stops a worker whose FMI call has not returned within
 the call limit (:mod:`fmukf.isolation.watchdog`; ``--call-timeout S``, a spec's
 ``[fmu] call_timeout``, default :data:`~fmukf.isolation.breadcrumb.DEFAULT_CALL_TIMEOUT`).
+The worker ends with the parent (:mod:`fmukf.isolation.lifeline`): a parent killed
+with SIGKILL leaves no worker running on, unsupervised, to write its output.
 """
 
 from __future__ import annotations

@@ -3,8 +3,9 @@
 Workers are started with :mod:`multiprocessing`'s ``spawn`` method (a fresh
 interpreter: nothing of the parent's FMU libraries or threads is inherited) and
 get a breadcrumb buffer (:mod:`fmukf.isolation.breadcrumb`) shared with the
-parent. When a worker dies by a signal, :func:`crash_error` turns the signal and
-the breadcrumb into an :class:`~fmukf.errors.FMUCrashError`; when the watchdog
+parent, and end with the parent (:mod:`fmukf.isolation.lifeline`). When a worker
+dies by a signal, :func:`crash_error` turns the signal and the breadcrumb into an
+:class:`~fmukf.errors.FMUCrashError`; when the watchdog
 (:mod:`fmukf.isolation.watchdog`) stops a worker whose FMI call hangs,
 :func:`timeout_error` names the call; :func:`reap` removes the worker's
 extraction folder.
@@ -19,7 +20,7 @@ import sys
 import tempfile
 
 from fmukf.errors import FMUCrashError, FMUTimeoutError
-from fmukf.isolation import breadcrumb, tempdirs
+from fmukf.isolation import breadcrumb, lifeline, tempdirs
 
 
 def context():
@@ -89,12 +90,16 @@ def mark_supervised() -> None:
     _in_worker = True
 
 
-def start_worker(crumb_buffer, temp_root: str) -> None:
-    """First thing a worker does: write its breadcrumb into the shared ``crumb_buffer``,
-    extract under the parent's temp directory ``temp_root`` (where the parent will
-    look for its folder), and let only the first SIGINT interrupt it (a terminal's
-    Ctrl-C reaches it both directly and forwarded by the parent)."""
+def start_worker(crumb_buffer, temp_root: str, *, pdeathsig: bool = True) -> None:
+    """First thing a worker does: end with its parent
+    (:func:`~fmukf.isolation.lifeline.die_with_parent`: a worker whose supervisor was
+    killed does no more work and writes nothing; ``pdeathsig``: the parent's thread
+    that started it outlives it), write its breadcrumb into the shared
+    ``crumb_buffer``, extract under the parent's temp directory ``temp_root`` (where
+    the parent will look for its folder), and let only the first SIGINT interrupt it
+    (a terminal's Ctrl-C reaches it both directly and forwarded by the parent)."""
     global _in_worker
+    lifeline.die_with_parent(pdeathsig=pdeathsig)
     _in_worker = True
     tempfile.tempdir = temp_root
     breadcrumb.install(crumb_buffer)

@@ -17,7 +17,10 @@ then polls the pipe, one ``poll`` per round trip), the worker is killed and the
 call raises :class:`~fmukf.errors.FMUTimeoutError` naming the FMU, the function,
 the time and the limit. Either way the worker's extracted files are removed and
 every later call raises the same error. Other errors of the worker are raised
-in the caller with their own type and message.
+in the caller with their own type and message. The worker ends with the caller's
+process, however that dies (:mod:`fmukf.isolation.lifeline`; the kernel's
+parent-death signal where the model is loaded in the main thread, else a watch of
+the pipe from the caller).
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ import os
 import select
 import signal
 import tempfile
+import threading
 import traceback
 import weakref
 from pathlib import Path
@@ -75,9 +79,10 @@ def _describe_error(exc: BaseException) -> tuple:
             "".join(traceback.format_exception(exc)))
 
 
-def _serve(conn, crumb_buffer, temp_root: str, p_buffer, x_buffer, y_buffer, load, path: str,
-           options: dict) -> None:
-    """The worker's loop: load the model, then answer requests until told to stop.
+def _serve(conn, crumb_buffer, temp_root: str, pdeathsig: bool, p_buffer, x_buffer, y_buffer,
+           load, path: str, options: dict) -> None:
+    """The worker's loop: load the model, then answer requests until told to stop (or until
+    the caller's process is gone: :func:`~fmukf.isolation.process.start_worker`).
 
     Protocol (one byte each way through the pipe's socket, then maybe a pickled
     message): ``p`` / ``o`` = propagate / output of the batch in shared memory with
@@ -85,7 +90,7 @@ def _serve(conn, crumb_buffer, temp_root: str, p_buffer, x_buffer, y_buffer, loa
     memory); ``m`` = a pickled request follows, answered ``m`` + a pickled
     ``(status, value)``. Errors are always answered ``m`` + ``("error", ...)``.
     """
-    process.start_worker(crumb_buffer, temp_root)
+    process.start_worker(crumb_buffer, temp_root, pdeathsig=pdeathsig)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the caller handles Ctrl-C and stops us
     fd = conn.fileno()
     crumb = breadcrumb.current()
@@ -227,10 +232,14 @@ class IsolatedModel(Model):
         self._P = np.frombuffer(self._p_buffer, dtype=np.float64)
         self._X = np.frombuffer(self._x_buffer, dtype=np.float64)
         self._Y = np.frombuffer(self._y_buffer, dtype=np.float64)
+        # the kernel's parent-death signal follows the thread that starts the worker: only
+        # the main thread is sure to outlive the model (others: the worker watches a pipe)
+        pdeathsig = threading.current_thread() is threading.main_thread()
         self._worker = ctx.Process(
             target=_serve, name=f"fmukf-worker {self.path.name}", daemon=True,
-            args=(child, self._crumb_buffer, tempfile.gettempdir(), self._p_buffer,
-                  self._x_buffer, self._y_buffer, load, str(self.path), options))
+            args=(child, self._crumb_buffer, tempfile.gettempdir(), pdeathsig,
+                  self._p_buffer, self._x_buffer, self._y_buffer, load, str(self.path),
+                  options))
         self._worker.start()
         child.close()
         _live.add(self)

@@ -1,0 +1,272 @@
+"""Worker processes end with their parent.
+
+Real processes killed with SIGKILL (issue 19, item 12):
+
+- ``fmukf run``'s supervisor killed: its worker (no watchdog any more) must end within
+  a second and write nothing; an isolated model's worker likewise when the Python
+  process that uses it is killed, whichever thread loaded the model; a fleet client
+  killed: its local Dask cluster's processes must end, even a worker busy in code that
+  holds the GIL (Dask's own watch of its parent is a Python thread).
+
+The filter runs a first-order lag (the gain_fixed test FMU, EKF) over 100 000 samples:
+long enough to be killed in the middle of its work, short enough for seconds per test.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import psutil
+import pytest
+
+from conftest import build_test_fmu
+
+pytestmark = pytest.mark.skipif(sys.platform == "win32", reason="POSIX signals and pids")
+
+ROWS = 100_000
+DT = 0.01
+
+
+@pytest.fixture(scope="module")
+def lag(tmp_path_factory) -> Path:
+    """A folder with ``f.toml`` (EKF on gain_fixed, RK4), ``big.csv`` (:data:`ROWS` samples)
+    and ``small.csv`` (100 samples)."""
+    import shutil
+
+    from fmukf.cli import main
+
+    d = tmp_path_factory.mktemp("lag")
+    shutil.copy(build_test_fmu("gain_fixed", 2), d / "lag.fmu")
+    assert main(["init", str(d / "lag.fmu"), "-o", str(d / "f.toml"), "--algorithm", "ekf",
+                 "--sample-time", str(DT), "--integrator", "rk4", "--step", str(DT)],
+                isolate=False) == 0
+    rng = np.random.default_rng(0)
+    for name, n in (("big.csv", ROWS), ("small.csv", 100)):
+        t = np.arange(n) * DT
+        u = np.sign(np.sin(0.5 * t))
+        y = 0.5 + rng.normal(scale=0.01, size=n)
+        (d / name).write_text("time,u,y\n" + "".join(
+            f"{a!r},{b!r},{c!r}\n" for a, b, c in zip(t.tolist(), u.tolist(), y.tolist())))
+    return d
+
+
+@pytest.fixture
+def dirs(tmp_path, lag):
+    """``(work folder holding the lag case, private temp folder)``."""
+    import shutil
+
+    work, tmp = tmp_path / "work", tmp_path / "tmp"
+    shutil.copytree(lag, work)
+    tmp.mkdir()
+    return work, tmp
+
+
+def _env(tmp: Path) -> dict:
+    env = {k: v for k, v in os.environ.items() if k != "FMUKF_ISOLATE"}
+    env["TMPDIR"] = str(tmp)
+    return env
+
+
+def _start(args, work: Path, tmp: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "fmukf", *map(str, args)], cwd=work,
+                            env=_env(tmp), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+
+
+def _wait_for(condition, what: str, proc: subprocess.Popen | None = None, limit: float = 60.0):
+    deadline = time.monotonic() + limit
+    while True:
+        value = condition()
+        if value:
+            return value
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the command ended (status {proc.returncode}) before {what}: "
+                                 f"{proc.stderr.read()}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"no {what} within {limit:g} s")
+        time.sleep(0.005)
+
+
+def _worker_of(proc: subprocess.Popen) -> psutil.Process | None:
+    """The supervisor's ``spawn`` worker (not multiprocessing's resource tracker)."""
+    try:
+        children = psutil.Process(proc.pid).children()
+    except psutil.NoSuchProcess:
+        return None
+    for child in children:
+        try:
+            if "spawn_main" in " ".join(child.cmdline()):
+                return child
+        except psutil.NoSuchProcess:
+            pass
+    return None
+
+
+def _ended(process: psutil.Process) -> bool:
+    """Gone, or a zombie (dead; its new parent has not reaped it yet)."""
+    try:
+        return process.status() == psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
+        return True
+
+
+def _seconds_until_ended(processes, limit: float) -> float | None:
+    """Seconds until every one of ``processes`` has ended, None if not within ``limit``."""
+    start = time.monotonic()
+    while time.monotonic() - start < limit:
+        if all(_ended(p) for p in processes):
+            return time.monotonic() - start
+        time.sleep(0.005)
+    return None
+
+
+def _kill_all(processes) -> None:
+    for p in processes:
+        try:
+            p.kill()
+        except psutil.NoSuchProcess:
+            pass
+
+
+def _temporaries(folder: Path) -> list[str]:
+    return sorted(p.name for p in folder.iterdir() if p.name.endswith(".tmp"))
+
+
+# ---- item 12: a worker ends with its parent ------------------------------------------------
+
+
+def test_a_killed_supervisor_takes_its_worker_with_it_and_nothing_is_written(dirs):
+    work, tmp = dirs
+    proc = _start(["run", "f.toml", "big.csv", "-o", "est.csv"], work, tmp)
+    worker = None
+    try:
+        worker = _wait_for(lambda: _worker_of(proc), "worker", proc)
+        # the worker has loaded the FMU (past its start): the filter run is ahead of it
+        _wait_for(lambda: list(tmp.glob(f"fmukf-{worker.pid}-*/fmu_*")), "extracted FMU", proc)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        took = _seconds_until_ended([worker], 1.0)
+        assert took is not None, "the worker runs on, unsupervised, after its supervisor died"
+        time.sleep(0.5)
+        assert not (work / "est.csv").exists()
+        assert _temporaries(work) == []
+    finally:
+        if worker is not None:
+            _kill_all([worker])
+        proc.kill()
+        proc.communicate()
+
+
+SCRIPT_MODEL = """
+import sys, threading, time
+import numpy as np
+from fmukf.models import load_fmu_model
+
+
+def spin(model):
+    x, u = np.zeros(1), np.ones(1)
+    while True:   # FMU work, until someone stops this process
+        x = model.propagate(x, u, 0.0, 0.01)
+
+
+if __name__ == "__main__":
+    made = []
+    load = lambda: made.append(load_fmu_model(sys.argv[1], isolate=True, integrator="rk4",
+                                              step=0.01))
+    if sys.argv[2] == "thread":   # loaded by a thread that has ended when the model works
+        thread = threading.Thread(target=load)
+        thread.start()
+        thread.join()
+    else:
+        load()
+    model = made[0]
+    print(model.worker_pid, flush=True)
+    model.call(spin)
+"""
+
+
+@pytest.mark.parametrize("loaded_by", ["main", "thread"])
+def test_an_isolated_models_worker_ends_with_the_python_process(tmp_path, loaded_by):
+    """The worker is busy in the model's FMU (a request that never returns) when the
+    Python process that uses it is killed: it must end too, not spin on forever."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    script = tmp_path / "script.py"
+    script.write_text(SCRIPT_MODEL)
+    fmu = build_test_fmu("gain_fixed", 2)
+    proc = subprocess.Popen([sys.executable, str(script), str(fmu), loaded_by], cwd=tmp_path,
+                            env=_env(tmp), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    worker = None
+    try:
+        line = proc.stdout.readline()
+        assert line.strip().isdigit(), proc.stderr.read()
+        worker = psutil.Process(int(line))
+        time.sleep(0.3)   # the worker is in spin()
+        assert not _ended(worker)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        assert _seconds_until_ended([worker], 1.0) is not None, \
+            "the isolated model's worker runs on after the process that used it died"
+    finally:
+        if worker is not None:
+            _kill_all([worker])
+        proc.kill()
+        proc.communicate()
+
+
+SCRIPT_FLEET = """
+import os, sys, time
+import psutil
+from fmukf.fleet.cluster import fleet_client
+
+
+def hold_the_gil(marker):
+    import re
+    open(marker, "w").close()
+    # a long match in C that never releases the GIL: no Python thread of this process runs
+    return re.match(r"(a|aa)+$", "a" * 40 + "b")
+
+
+if __name__ == "__main__":
+    with fleet_client(workers=1) as client:
+        busy = client.submit(hold_the_gil, sys.argv[1])
+        while not os.path.exists(sys.argv[1]):
+            time.sleep(0.01)
+        processes = psutil.Process().children(recursive=True)
+        print(*[p.pid for p in processes], flush=True)
+        busy.result()
+"""
+
+
+def test_a_killed_fleet_client_leaves_no_cluster_process_running(tmp_path):
+    """The fleet's local cluster: its worker and every other process the client started
+    end once the client is killed, even while a task holds the GIL."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    script = tmp_path / "client.py"
+    script.write_text(SCRIPT_FLEET)
+    marker = tmp_path / "task-started"
+    proc = subprocess.Popen([sys.executable, str(script), str(marker)], cwd=tmp_path,
+                            env=_env(tmp), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    processes = []
+    try:
+        line = proc.stdout.readline()
+        pids = [int(p) for p in line.split()]
+        assert pids, proc.stderr.read()
+        processes = [psutil.Process(p) for p in pids]
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        assert _seconds_until_ended(processes, 5.0) is not None, \
+            f"left running: {[p.cmdline() for p in processes if not _ended(p)]}"
+    finally:
+        _kill_all(processes)
+        proc.kill()
+        proc.communicate()
