@@ -1,15 +1,20 @@
-"""Worker processes end with their parent.
+"""Worker processes end with their parent, and a death mid-write leaves nothing behind.
 
-Real processes killed with SIGKILL (issue 19, item 12):
+Real processes killed with SIGKILL (issue 19, items 12 and 13):
 
 - ``fmukf run``'s supervisor killed: its worker (no watchdog any more) must end within
   a second and write nothing; an isolated model's worker likewise when the Python
   process that uses it is killed, whichever thread loaded the model; a fleet client
   killed: its local Dask cluster's processes must end, even a worker busy in code that
-  holds the GIL (Dask's own watch of its parent is a Python thread).
+  holds the GIL (Dask's own watch of its parent is a Python thread);
+- the worker killed while it writes the output: the one-line message names the output
+  being written (not the FMU's last FMI call), and the partial temporary file is gone;
+  a temporary file left by processes that all died is removed by the next write into
+  that folder, and nothing else is.
 
 The filter runs a first-order lag (the gain_fixed test FMU, EKF) over 100 000 samples:
-long enough to be killed in the middle of its work, short enough for seconds per test.
+long enough to be killed in the middle of its work or of its output's write (about
+9 MB of CSV), short enough for seconds per test.
 """
 
 from __future__ import annotations
@@ -270,3 +275,69 @@ def test_a_killed_fleet_client_leaves_no_cluster_process_running(tmp_path):
         _kill_all(processes)
         proc.kill()
         proc.communicate()
+
+
+# ---- item 13: a death mid-write --------------------------------------------------------------
+
+
+def test_a_worker_killed_while_writing_is_named_as_such_and_leaves_no_partial_file(dirs):
+    work, tmp = dirs
+    proc = _start(["run", "f.toml", "big.csv", "-o", "est.csv"], work, tmp)
+    try:
+        worker = _wait_for(lambda: _worker_of(proc), "worker", proc)
+        _wait_for(lambda: _temporaries(work), "temporary output file", proc)
+        worker.kill()
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 1, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("fmukf run: error: "), lines[0]
+    assert "SIGKILL while writing est.csv" in lines[0], lines[0]
+    assert "crashed" not in lines[0] and "fmi2" not in lines[0], lines[0]   # not the FMU's
+    assert not (work / "est.csv").exists()
+    assert _temporaries(work) == []
+    assert list(tmp.iterdir()) == []
+
+
+def test_the_next_write_removes_the_partial_file_of_dead_processes_and_nothing_else(dirs):
+    """Supervisor and worker killed together mid-write: nobody was left to remove the
+    partial file. The next run writing into that folder removes it; a file of the same
+    name with a live process's pid, one without a pid (another program's or an older
+    fmukf's), a link named like a stale one, the same name in another folder, another
+    user's file of that name (as root only) and other files stay."""
+    work, tmp = dirs
+    proc = _start(["run", "f.toml", "big.csv", "-o", "est.csv"], work, tmp)
+    try:
+        worker = _wait_for(lambda: _worker_of(proc), "worker", proc)
+        (stale,) = _wait_for(lambda: _temporaries(work), "temporary output file", proc)
+        os.killpg(proc.pid, signal.SIGKILL)   # both at once: no clean-up
+        proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert _seconds_until_ended([worker], 5.0) is not None
+    assert _temporaries(work) == [stale] and f"-{worker.pid}-" in stale
+    keep = work / "precious.txt"
+    keep.write_text("mine")
+    live = stale.replace(f"-{worker.pid}-", f"-{os.getpid()}-")
+    (work / live).write_text("a live process's")
+    (work / ".est.csv.ab3x_k9q.tmp").write_text("no pid in the name")
+    (work / "notes.tmp").write_text("notes")
+    link = stale.replace(".tmp", "x.tmp").replace(".est.csv.", ".other.csv.")
+    (work / link).symlink_to(keep)
+    (work / "other").mkdir()
+    (work / "other" / stale).write_text("another folder")
+    expected = sorted([live, ".est.csv.ab3x_k9q.tmp", "notes.tmp", link])
+    if os.geteuid() == 0:   # another user's file of a dead process's name
+        someone = stale.replace(".est.csv.", ".theirs.csv.")
+        (work / someone).write_text("theirs")
+        os.chown(work / someone, 65534, 65534)
+        expected = sorted([*expected, someone])
+    out = subprocess.run([sys.executable, "-m", "fmukf", "run", "f.toml", "small.csv", "-o",
+                          "est.csv"], cwd=work, env=_env(tmp), capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert _temporaries(work) == expected
+    assert keep.read_text() == "mine" and (work / "other" / stale).exists()
+    assert (work / "est.csv").stat().st_size > 0

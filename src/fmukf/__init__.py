@@ -11,6 +11,7 @@ from fmukf.errors import (
     FmukfError,
     IntegrationError,
     SpecError,
+    WriteCrashError,
 )
 
 __version__ = "0.1.0"

@@ -116,3 +116,22 @@ class FMUTimeoutError(FMUError):
         super().__init__(f"{fmu}: {function} did not return within {limit:g} s ({when}); its "
                          f"worker process was stopped and the extracted files were removed"
                          + (f"; {hint}" if hint else ""))
+
+
+class WriteCrashError(FmukfError):
+    """A worker process (``isolate=True``, the CLI) ended by a signal while it wrote an
+    output file, not in the FMU's code.
+
+    Carries the output's path and the signal's name. The write is atomic: the output
+    is as it was before (absent, or its previous version) unless ``in_place`` (the
+    process ended right after the complete file was moved into place).
+    """
+
+    def __init__(self, output: str, signal_name: str, in_place: bool = False):
+        self.output = output
+        self.signal_name = signal_name
+        self.in_place = in_place
+        after = (f"right after writing {output} (the file is complete)" if in_place else
+                 f"while writing {output}, not in the FMU's code; {output} was left as it "
+                 f"was before the write")
+        super().__init__(f"the worker process ended with {signal_name} {after}")

@@ -28,6 +28,11 @@ place with :func:`os.replace`, so a reader never sees a half-written file and a
 failed write leaves the destination as it was (absent, or the previous version).
 Folders of results (a report, the demo) are built the same way with
 :func:`atomic_folder`.
+
+A process killed mid-write cannot remove its temporary file: the file's name says
+whose it is, and the next write into the folder removes those of processes that no
+longer run (:mod:`fmukf.tempfiles`). A watch (:func:`watch_writes`, a supervised
+worker's breadcrumb) is told which output is being written.
 """
 
 from __future__ import annotations
@@ -40,6 +45,7 @@ import os
 import re
 import shutil
 import tempfile
+import threading
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import IO
@@ -47,6 +53,7 @@ from typing import IO
 import numpy as np
 from numpy.typing import ArrayLike
 
+from fmukf import tempfiles
 from fmukf.errors import DataError
 
 __all__ = [
@@ -60,6 +67,7 @@ __all__ = [
     "output_folder",
     "read_csv",
     "require_columns",
+    "watch_writes",
     "write_csv",
 ]
 
@@ -158,6 +166,11 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs) -> Iterator[
     untouched. ``mode`` is ``"w"`` (text, UTF-8 unless ``encoding`` is given) or
     ``"wb"``.
     """
+    with _writing(Path(path)):
+        yield from _atomic_open(path, mode, **kwargs)
+
+
+def _atomic_open(path: str | os.PathLike, mode: str, **kwargs) -> Iterator[IO]:
     if mode not in ("w", "wb"):
         raise ValueError(f"atomic_open mode must be 'w' or 'wb', got {mode!r}")
     path = Path(path)
@@ -165,7 +178,8 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs) -> Iterator[
     if mode == "w":
         kwargs.setdefault("encoding", "utf-8")
         kwargs.setdefault("newline", "")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    tempfiles.remove_stale_once(folder)
+    fd, tmp = tempfile.mkstemp(prefix=tempfiles.prefix(path.name), suffix=".tmp", dir=folder)
     try:
         os.chmod(tmp, FILE_MODE)
         with os.fdopen(fd, mode, **kwargs) as fh:
@@ -173,10 +187,41 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs) -> Iterator[
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+        if _write_watch is not None:
+            _write_watch.written()
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+_write_watch = None
+_writes = threading.local()
+
+
+def watch_writes(watch) -> None:
+    """Tell ``watch`` (None: nobody) which output this process writes:
+    ``watch.writing(path)``, a context manager, encloses each write of a file from its
+    first formatted byte until it is in place (or given up), and ``watch.written()``
+    follows the :func:`os.replace` that put it in place. A supervised worker's breadcrumb
+    watches (:mod:`fmukf.isolation.breadcrumb`): a death mid-write is named as such."""
+    global _write_watch
+    _write_watch = watch
+
+
+@contextlib.contextmanager
+def _writing(path: Path) -> Iterator[None]:
+    """The write of ``path`` (once, where writes of the same file are nested)."""
+    watch, previous = _write_watch, getattr(_writes, "path", None)
+    if watch is None or previous == path:
+        yield
+        return
+    _writes.path = path
+    try:
+        with watch.writing(path):
+            yield
+    finally:
+        _writes.path = previous
 
 
 @contextlib.contextmanager
@@ -266,14 +311,15 @@ def write_csv(path: str | os.PathLike, columns: Mapping[str, ArrayLike]) -> Path
     if len(set(lengths.values())) > 1:
         listing = ", ".join(f"{n!r}: {k}" for n, k in lengths.items())
         raise DataError(f"cannot write {path}: columns have different lengths ({listing})")
-    if is_parquet(path):
-        _write_parquet(path, arrays)
-        return path
-    cells = [_format_column(a) for a in arrays.values()]
-    with atomic_open(path, "w") as fh:
-        writer = csv.writer(fh, lineterminator="\n")
-        writer.writerow(list(arrays))
-        writer.writerows(zip(*cells))
+    with _writing(path):   # formatting the cells is part of the write
+        if is_parquet(path):
+            _write_parquet(path, arrays)
+            return path
+        cells = [_format_column(a) for a in arrays.values()]
+        with atomic_open(path, "w") as fh:
+            writer = csv.writer(fh, lineterminator="\n")
+            writer.writerow(list(arrays))
+            writer.writerows(zip(*cells))
     return path
 
 

@@ -18,10 +18,19 @@ call, which has returned. A supervisor's watchdog
 and time left unchanged for longer than :attr:`Breadcrumb.limit` seconds is one
 FMI call that does not return.
 
+While the process writes an output file (:func:`fmukf.io.watch_writes`; from its
+first formatted cell until the file is in place), the breadcrumb names that file
+(:meth:`Breadcrumb.writing`, read back with :meth:`Breadcrumb.output`): a death
+then is the write's, not the last FMI call's, and the supervisor removes the
+partial temporary file (:func:`fmukf.tempfiles.remove_stale`).
+
 Layout of the :data:`SIZE` bytes: int32 current code at offset 0, float64 time at
 offset 8, int32 number of table entries at 16, float64 call limit in seconds at
-24 (0: none), then :data:`SLOTS` slots of :data:`SLOT_BYTES` bytes from offset 64,
-each ``b"<fmu>\\0<function>"``. Code 0 is "no FMI call yet".
+24 (0: none), int32 output state at 32 (0: none, 1: writing, 2: in place), int32
+length of the output's text at 36, then :data:`SLOTS` slots of :data:`SLOT_BYTES`
+bytes from offset 64, each ``b"<fmu>\\0<function>"``, and in the last
+:data:`OUTPUT_BYTES` the output's text ``b"<path as given>\\0<absolute path>"``.
+Code 0 is "no FMI call yet".
 
 In a process that nobody supervises the buffer is private (nobody reads it). A
 process whose threads each run their own FMUs under one watchdog (a fleet's Dask
@@ -31,14 +40,19 @@ worker with several threads) gives each thread a breadcrumb of its own
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import threading
+from collections.abc import Iterator
 from dataclasses import dataclass
 
-SIZE = 1 << 20  # 8191 (FMU, function) names: a long session loading many FMUs keeps its names
+SIZE = 1 << 20  # 8127 (FMU, function) names: a long session loading many FMUs keeps its names
 SLOT_BYTES = 128
+OUTPUT_BYTES = 8192
 _TABLE = 64
-SLOTS = (SIZE - _TABLE) // SLOT_BYTES
+SLOTS = (SIZE - _TABLE - OUTPUT_BYTES) // SLOT_BYTES
+_WRITING, _WRITTEN = 1, 2
 #: seconds one FMI call may run in a supervised worker before the watchdog stops it
 DEFAULT_CALL_TIMEOUT = 60.0
 
@@ -50,6 +64,16 @@ class LastCall:
     fmu: str
     function: str
     time: float
+
+
+@dataclass(frozen=True)
+class Output:
+    """The output file a process was writing: its path as given and as an absolute path
+    (empty where it did not fit), and whether it was already in place."""
+
+    path: str
+    absolute: str
+    in_place: bool
 
 
 class Breadcrumb:
@@ -70,11 +94,13 @@ class Breadcrumb:
         self.time = raw[8:16].cast("d")
         self._count = raw[16:20].cast("i")
         self.limit = raw[24:32].cast("d")
+        self._output = raw[32:40].cast("i")
         self.limit_fixed = False
         self._codes: dict[tuple[str, str], int] = {}
         self.function[0] = 0
         self.time[0] = math.nan
         self._count[0] = 0
+        self._output[0] = self._output[1] = 0
 
     def code(self, fmu: str, function: str) -> int:
         """The code of ``function`` of ``fmu`` (added to the table on first use)."""
@@ -123,6 +149,43 @@ class Breadcrumb:
         self.limit[0] = float(seconds)
         self.limit_fixed = self.limit_fixed or fixed
 
+    @contextlib.contextmanager
+    def writing(self, path) -> Iterator[None]:
+        """Name the output file ``path`` as being written while the block runs (this
+        process's FMI calls have returned: :meth:`leave`)."""
+        shown, absolute = os.fsencode(path), os.fsencode(os.path.abspath(path))
+        if len(absolute) >= OUTPUT_BYTES:
+            absolute = b""
+        text = shown[:OUTPUT_BYTES - 1 - len(absolute)] + b"\0" + absolute
+        previous = self._output[0], bytes(self._raw[SIZE - OUTPUT_BYTES:
+                                                    SIZE - OUTPUT_BYTES + self._output[1]])
+        self.leave()
+        self._set_output(_WRITING, text)
+        try:
+            yield
+        finally:
+            self._set_output(*previous)
+
+    def written(self) -> None:
+        """The output named by :meth:`writing` is in place."""
+        if self._output[0] == _WRITING:
+            self._output[0] = _WRITTEN
+
+    def _set_output(self, state: int, text: bytes) -> None:
+        self._output[0] = 0   # the text changes while no state claims it
+        self._raw[SIZE - OUTPUT_BYTES:SIZE - OUTPUT_BYTES + len(text)] = text
+        self._output[1] = len(text)
+        self._output[0] = state
+
+    def output(self) -> Output | None:
+        """The output file being written, or None."""
+        state, n = self._output[0], self._output[1]
+        if state not in (_WRITING, _WRITTEN) or not 0 < n <= OUTPUT_BYTES:
+            return None
+        shown, _, absolute = bytes(self._raw[SIZE - OUTPUT_BYTES:
+                                             SIZE - OUTPUT_BYTES + n]).partition(b"\0")
+        return Output(os.fsdecode(shown), os.fsdecode(absolute), state == _WRITTEN)
+
     def read(self) -> LastCall | None:
         """The last FMI call entered, or None before the first."""
         code = abs(self.function[0])
@@ -157,12 +220,26 @@ def leave() -> None:
     current().leave()
 
 
+class _OutputWatch:
+    """The watch of :func:`fmukf.io.watch_writes`: this thread's breadcrumb names the output."""
+
+    def writing(self, path):
+        return current().writing(path)
+
+    def written(self) -> None:
+        current().written()
+
+
 def install(buffer) -> Breadcrumb:
-    """Make ``buffer`` (shared with a supervisor) this process's breadcrumb.
+    """Make ``buffer`` (shared with a supervisor) this process's breadcrumb, naming also
+    the outputs this process writes.
 
     Call it before the first FMU is loaded: instances keep the breadcrumb they
     were created with.
     """
+    from fmukf import io
+
     global _current
     _current = Breadcrumb(buffer)
+    io.watch_writes(_OutputWatch())
     return _current

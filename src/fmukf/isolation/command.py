@@ -4,10 +4,12 @@ The worker runs the command body exactly as in-process (its own one-line errors,
 ``--verbose`` tracebacks, warnings, progress bar; stdout and stderr are the
 parent's), so isolation costs one process start per command and nothing per FMI
 call beyond the breadcrumb. The parent only waits: it forwards SIGINT / SIGTERM,
-removes the worker's extraction folder when it ends, turns a death by a signal
-into one line on stderr, and stops a worker whose FMI call has not returned within
-the call limit (:mod:`fmukf.isolation.watchdog`; ``--call-timeout S``, a spec's
-``[fmu] call_timeout``, default :data:`~fmukf.isolation.breadcrumb.DEFAULT_CALL_TIMEOUT`).
+removes the worker's extraction folder (and the partial file of a write the worker
+did not finish) when it ends, turns a death by a signal into one line on stderr
+(naming the output where the worker was writing one), and stops a worker whose FMI
+call has not returned within the call limit (:mod:`fmukf.isolation.watchdog`;
+``--call-timeout S``, a spec's ``[fmu] call_timeout``, default
+:data:`~fmukf.isolation.breadcrumb.DEFAULT_CALL_TIMEOUT`).
 The worker ends with the parent (:mod:`fmukf.isolation.lifeline`): a parent killed
 with SIGKILL leaves no worker running on, unsupervised, to write its output.
 """
@@ -90,7 +92,7 @@ def run_command(function: Callable[[list[str]], int], argv: Sequence[str], *, pr
         if worker.exitcode is None and worker.pid is not None:
             worker.kill()
             worker.join()
-        process.reap(worker)
+        process.reap(worker, crumb)
     code = worker.exitcode
     if hung is not None and not interrupted:  # after a Ctrl-C the stop is the user's
         print(f"{prog}: error: {process.timeout_error(hung, limit, TIMEOUT_HINT)}",

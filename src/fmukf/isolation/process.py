@@ -5,21 +5,24 @@ interpreter: nothing of the parent's FMU libraries or threads is inherited) and
 get a breadcrumb buffer (:mod:`fmukf.isolation.breadcrumb`) shared with the
 parent, and end with the parent (:mod:`fmukf.isolation.lifeline`). When a worker
 dies by a signal, :func:`crash_error` turns the signal and the breadcrumb into an
-:class:`~fmukf.errors.FMUCrashError`; when the watchdog
-(:mod:`fmukf.isolation.watchdog`) stops a worker whose FMI call hangs,
-:func:`timeout_error` names the call; :func:`reap` removes the worker's
-extraction folder.
+:class:`~fmukf.errors.FMUCrashError` (a :class:`~fmukf.errors.WriteCrashError` where
+it was writing an output); when the watchdog (:mod:`fmukf.isolation.watchdog`)
+stops a worker whose FMI call hangs, :func:`timeout_error` names the call;
+:func:`reap` removes the worker's extraction folder and the partial file of a write
+it did not finish.
 """
 
 from __future__ import annotations
 
 import math
 import multiprocessing
+import os
 import signal
 import sys
 import tempfile
 
-from fmukf.errors import FMUCrashError, FMUTimeoutError
+from fmukf import tempfiles
+from fmukf.errors import FMUCrashError, FmukfError, FMUTimeoutError, WriteCrashError
 from fmukf.isolation import breadcrumb, lifeline, tempdirs
 
 
@@ -60,19 +63,29 @@ def signal_name(signum: int) -> str:
         return f"signal {signum}"
 
 
-def crash_error(exitcode: int, crumb: breadcrumb.Breadcrumb, fmu: str) -> FMUCrashError:
-    """The error for a worker that ended by signal ``-exitcode``; ``fmu`` names the FMU
-    when the breadcrumb holds no call yet."""
+def crash_error(exitcode: int, crumb: breadcrumb.Breadcrumb, fmu: str) -> FmukfError:
+    """The error for a worker that ended by signal ``-exitcode``: a
+    :class:`~fmukf.errors.WriteCrashError` naming the output it was writing, else an
+    :class:`~fmukf.errors.FMUCrashError` naming its last FMI call (``fmu`` names the
+    FMU when the breadcrumb holds no call yet)."""
+    output = crumb.output()
+    if output is not None:
+        return WriteCrashError(output.path, signal_name(-exitcode), output.in_place)
     last = crumb.read()
     if last is None:
         return FMUCrashError(fmu, None, signal_name(-exitcode), float("nan"))
     return FMUCrashError(last.fmu, last.function, signal_name(-exitcode), last.time)
 
 
-def reap(process) -> None:
-    """Remove the extraction folder of an ended worker ``process``."""
-    if process.pid is not None:
-        tempdirs.remove_process_folder(process.pid)
+def reap(process, crumb: breadcrumb.Breadcrumb | None = None) -> None:
+    """Remove the extraction folder of an ended worker ``process`` and, where its breadcrumb
+    ``crumb`` names an output it was writing, the partial temporary file of that write."""
+    if process.pid is None:
+        return
+    tempdirs.remove_process_folder(process.pid)
+    output = crumb.output() if crumb is not None else None
+    if output is not None and output.absolute:
+        tempfiles.remove_stale(os.path.dirname(output.absolute), pid=process.pid)
 
 
 _in_worker = False
@@ -95,9 +108,10 @@ def start_worker(crumb_buffer, temp_root: str, *, pdeathsig: bool = True) -> Non
     (:func:`~fmukf.isolation.lifeline.die_with_parent`: a worker whose supervisor was
     killed does no more work and writes nothing; ``pdeathsig``: the parent's thread
     that started it outlives it), write its breadcrumb into the shared
-    ``crumb_buffer``, extract under the parent's temp directory ``temp_root`` (where
-    the parent will look for its folder), and let only the first SIGINT interrupt it
-    (a terminal's Ctrl-C reaches it both directly and forwarded by the parent)."""
+    ``crumb_buffer`` (which also names the output being written), extract under the
+    parent's temp directory ``temp_root`` (where the parent will look for its folder),
+    and let only the first SIGINT interrupt it (a terminal's Ctrl-C reaches it both
+    directly and forwarded by the parent)."""
     global _in_worker
     lifeline.die_with_parent(pdeathsig=pdeathsig)
     _in_worker = True

@@ -278,7 +278,7 @@ class IsolatedModel(Model):
             if hung is not None and self._worker.exitcode is None:
                 self._worker.kill()
                 self._worker.join()
-                process.reap(self._worker)
+                process.reap(self._worker, self._crumb)
                 self._crashed = process.timeout_error(hung, self.call_timeout, TIMEOUT_HINT)
                 raise self._crashed
 
@@ -301,7 +301,7 @@ class IsolatedModel(Model):
             # the answer in flight would answer the next request: stop the worker
             self._worker.kill()
             self._worker.join()
-            process.reap(self._worker)
+            process.reap(self._worker, self._crumb)
             self._crashed = FMUError(f"{self.path.name}: its worker process was stopped by an "
                                      f"interrupt; load the model again")
             raise
@@ -324,7 +324,7 @@ class IsolatedModel(Model):
     def _worker_died(self) -> FmukfError:
         self._worker.join(5.0)
         code = self._worker.exitcode
-        process.reap(self._worker)
+        process.reap(self._worker, self._crumb)
         if code is not None and code < 0:
             self._crashed = process.crash_error(code, self._crumb, self.path.name)
             return self._crashed
@@ -415,7 +415,7 @@ class IsolatedModel(Model):
             if self._worker.exitcode is None:
                 self._worker.kill()
                 self._worker.join()
-        process.reap(self._worker)
+        process.reap(self._worker, self._crumb)
         self._conn.close()
         self._closed = True
         self._crashed = FMUError(f"{self.path.name} is closed (its worker process was "
