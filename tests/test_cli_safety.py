@@ -272,3 +272,68 @@ def test_absurd_step_without_a_sample_time_is_caught_from_the_data(work):
     assert_refused(work, ["run", "nodt.toml", "meas.csv", "-o", "est.csv"],
                    ["meas.csv: the data's filter period 0.05 s with integrator.step = 1e-08 s "
                     "makes 5e+06 integrator steps per sample"])
+
+
+# ---- outputs that fmukf did not make: never replaced ---------------------------------------
+def test_report_and_demo_never_replace_a_users_folder_that_holds_an_index_html(work):
+    site = work / "site"
+    site.mkdir()
+    (site / "index.html").write_text("<p>my homepage</p>")
+    (site / "notes.txt").write_text("keep me")
+    (site / "photo.jpg").write_bytes(b"\xff\xd8\xff")
+    proc, _ = fmukf("run", "filter.toml", "meas.csv", "-o", "est.csv", cwd=work)
+    assert proc.returncode == 0, proc.stderr
+    before = {p.name: p.read_bytes() for p in site.iterdir()}
+    for args in (["report", "est.csv", "-o", "site"], ["demo", "-o", "site"]):
+        proc, _ = fmukf(*args, cwd=work)
+        assert proc.returncode == 1, (args, proc.stderr)
+        assert "site exists and does not hold a previous" in proc.stderr, proc.stderr
+        assert {p.name: p.read_bytes() for p in site.iterdir()} == before
+    # a report fmukf made is replaced by the next one
+    proc, _ = fmukf("report", "est.csv", "-o", "rep", cwd=work)
+    assert proc.returncode == 0, proc.stderr
+    (work / "rep" / "stale.txt").write_text("from the last report")
+    proc, _ = fmukf("report", "est.csv", "-o", "rep", cwd=work)
+    assert proc.returncode == 0, proc.stderr
+    assert not (work / "rep" / "stale.txt").exists() and (work / "rep" / "index.html").is_file()
+
+
+def test_report_and_demo_into_the_current_folder_are_refused_and_leave_nothing(work):
+    proc, _ = fmukf("run", "filter.toml", "meas.csv", "-o", "est.csv", cwd=work)
+    assert proc.returncode == 0, proc.stderr
+    empty = work / "empty"
+    empty.mkdir()
+    for cwd, args in ((work, ["demo", "-o", "."]), (empty, ["demo", "-o", "."]),
+                      (empty, ["report", "../est.csv", "-o", "."]),
+                      (empty, ["demo", "-o", ".."])):
+        before = digest(cwd)
+        proc, _ = fmukf(*args, cwd=cwd)
+        assert proc.returncode == 1, (args, proc.stderr)
+        assert "is the current folder or holds it" in proc.stderr or (
+            "does not hold a previous" in proc.stderr and cwd == work), proc.stderr
+        assert digest(cwd) == before   # no ..old-* or .tmp-* folder left behind
+
+
+def test_an_output_that_is_a_link_fifo_or_device_is_never_replaced(work, tmp_path_factory):
+    elsewhere = tmp_path_factory.mktemp("elsewhere") / "target.csv"
+    elsewhere.write_text("the link's target")
+    os.symlink(elsewhere, work / "link.csv")
+    os.mkfifo(work / "pipe.csv")
+    outputs = {"link.csv": "is a symbolic link", "pipe.csv": "is a FIFO (named pipe)"}
+    if os.getuid() == 0:   # a device node of our own (as /dev/null is), safe to test on
+        os.mknod(work / "null.csv", 0o666 | __import__("stat").S_IFCHR, os.makedev(1, 3))
+        outputs["null.csv"] = "is a character device"
+    for name, fragment in outputs.items():
+        assert_refused(work, ["run", "filter.toml", "meas.csv", "-o", name],
+                       [f"-o {name} {fragment}", "nothing was written"])
+        assert_refused(work, ["simulate", "crane.fmu", "--stop", "0.2", "--sample-time",
+                              "0.05", "-o", name], [f"-o {name} {fragment}"])
+    assert elsewhere.read_text() == "the link's target"
+
+
+def test_export_and_tune_never_write_over_the_specs_own_fmu(work):
+    assert_refused(work, ["export", "filter.toml", "-o", "crane.fmu"],
+                   ["-o crane.fmu is the input ", "crane.fmu; writing there would destroy it",
+                    "nothing was written"])
+    assert_refused(work, ["tune", "filter.toml", "meas.csv", "-o", "crane.fmu"],
+                   ["-o crane.fmu is the input ", "crane.fmu; writing there would destroy it"])

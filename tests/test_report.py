@@ -61,7 +61,8 @@ def test_report_files_and_links_exist(tmp_path):
     est, meas = synthetic()
     out = write_report(est, meas, tmp_path / "report")
     names = sorted(p.name for p in out.iterdir())
-    assert names == ["consistency.png", "errors.png", "index.html", "outputs.png", "states.png"]
+    assert names == [".fmukf-folder", "consistency.png", "errors.png", "index.html", "outputs.png",
+                     "states.png"]
     refs = html_references(out / "index.html")
     assert sorted(refs) == ["consistency.png", "errors.png", "outputs.png", "states.png"]
     for ref in refs:

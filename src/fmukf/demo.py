@@ -87,7 +87,7 @@ def run_demo(out_dir: Path, *, echo: Callable[[str], Any] = print,
     """
     t_start = time.perf_counter()
     out_dir = Path(out_dir)
-    with atomic_folder(out_dir, "index.html", "demo folder") as work:
+    with atomic_folder(out_dir, "demo folder") as work:
         results, lines = _run(work, out_dir, echo, progress)
     for line in lines:
         echo(line)

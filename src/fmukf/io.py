@@ -135,6 +135,33 @@ def check_input_file(path: str | os.PathLike, what: str = "input file",
     raise DataError(f"{what} {path} is {kind}, not a regular file; refusing to read it")
 
 
+def check_replaceable(path: str | os.PathLike, option: str = "-o", folder: bool = False) -> None:
+    """Refuse an output ``path`` that exists and is not a regular file (``folder``: not a
+    real folder): a symbolic link, a device, a FIFO or a socket is never replaced nor
+    followed. :class:`DataError` before any write."""
+    import stat
+
+    path = Path(path)
+    try:
+        mode = os.lstat(path).st_mode
+    except FileNotFoundError:
+        return
+    except OSError as exc:
+        raise DataError(f"cannot write {option} {path}: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(mode) if folder else stat.S_ISREG(mode):
+        return
+    kind = ("a symbolic link" if stat.S_ISLNK(mode) else
+            "a folder" if stat.S_ISDIR(mode) else
+            "a character device" if stat.S_ISCHR(mode) else
+            "a block device" if stat.S_ISBLK(mode) else
+            "a FIFO (named pipe)" if stat.S_ISFIFO(mode) else
+            "a socket" if stat.S_ISSOCK(mode) else "a regular file" if stat.S_ISREG(mode)
+            else "not a regular file")
+    wanted = "a new or fmukf's own folder" if folder else "a new file or a regular file"
+    raise DataError(f"{option} {path} is {kind}; fmukf writes only {wanted}, never replacing "
+                    f"or following anything else: give another name (nothing was written)")
+
+
 def check_output_not_input(output: str | os.PathLike, inputs: Iterable[str | os.PathLike],
                            option: str = "-o") -> None:
     """Refuse an output that is one of the inputs (same path, hard link or symlink) or, for
@@ -175,6 +202,7 @@ def _atomic_open(path: str | os.PathLike, mode: str, **kwargs) -> Iterator[IO]:
         raise ValueError(f"atomic_open mode must be 'w' or 'wb', got {mode!r}")
     path = Path(path)
     folder = output_folder(path)
+    check_replaceable(path, "output")
     if mode == "w":
         kwargs.setdefault("encoding", "utf-8")
         kwargs.setdefault("newline", "")
@@ -224,28 +252,52 @@ def _writing(path: Path) -> Iterator[None]:
         _writes.path = previous
 
 
+FOLDER_MARKER = ".fmukf-folder"
+"""The file that proves a folder is a result fmukf wrote (a report, a demo): only such a
+folder, or an empty one, is replaced."""
+
+
+def _is_fmukf_folder(path: Path) -> bool:
+    marker = path / FOLDER_MARKER
+    try:
+        import stat
+
+        if not stat.S_ISREG(os.lstat(marker).st_mode):
+            return False
+        with open(marker, encoding="utf-8", errors="replace") as fh:
+            return fh.readline().startswith("fmukf ")
+    except OSError:
+        return False
+
+
 @contextlib.contextmanager
-def atomic_folder(path: str | os.PathLike, marker: str,
-                  what: str = "result folder") -> Iterator[Path]:
+def atomic_folder(path: str | os.PathLike, what: str = "result folder") -> Iterator[Path]:
     """Build a folder under a temporary name beside ``path``; move it onto ``path`` on success.
 
-    ``path`` may be absent, empty, or a previous result, recognized by its file
-    ``marker`` (e.g. ``index.html``); anything else raises :class:`DataError`
-    before anything is written, so no unrelated folder is replaced. If the ``with``
-    body raises, the temporary folder is removed and ``path`` is left as it was.
+    ``path`` may be absent, empty, or a previous result of fmukf, recognized by its file
+    :data:`FOLDER_MARKER` (written into every folder made here); anything else (a
+    user's folder, a link, the current folder or one holding it) raises
+    :class:`DataError` before anything is written, so no unrelated folder is replaced.
+    If the ``with`` body raises, the temporary folder is removed and ``path`` is left as
+    it was.
     """
     path = Path(path)
+    kind = what.removesuffix(" folder")
+    check_replaceable(path, what, folder=True)
     if path.exists():
-        if not path.is_dir():
-            raise DataError(f"{what} {path} exists and is not a folder")
-        if any(path.iterdir()) and not (path / marker).is_file():
-            kind = what.removesuffix(" folder")
+        here = Path.cwd().resolve()
+        if path.resolve() == here or path.resolve() in here.parents:
+            raise DataError(f"{what} {path} is the current folder or holds it; give a new "
+                            f"folder name (nothing was written)")
+        if any(path.iterdir()) and not _is_fmukf_folder(path):
             raise DataError(f"{what} {path} exists and does not hold a previous {kind} (no "
-                            f"{marker}); choose a new or empty folder")
+                            f"{FOLDER_MARKER} of fmukf); choose a new or empty folder")
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.tmp-", dir=path.parent))
     try:
         os.chmod(tmp, FOLDER_MODE)
+        (tmp / FOLDER_MARKER).write_text(f"fmukf {kind}: a folder fmukf wrote and may "
+                                         f"replace as a whole\n", encoding="utf-8")
         yield tmp
         _replace_folder(tmp, path)
     except BaseException:

@@ -462,7 +462,7 @@ def write_report(estimates: Mapping[str, np.ndarray],
     tab = dataclasses.replace(_read_tables(estimates, measurements, sources),
                               units=dict(units or {}))
     metrics = _metrics(tab, settle_time)
-    with atomic_folder(out_dir, "index.html", "report folder") as tmp:
+    with atomic_folder(out_dir, "report folder") as tmp:
         figures: list[tuple[str, str]] = []
         if tab.outputs:
             _plot_estimates(tab, tab.outputs, tmp / "outputs.png", color="C0",

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import argparse
 
-from fmukf.cli.options import ParentParsers, output_file
+from fmukf.cli.options import ParentParsers, output_file, spec_files
 
 
 def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
@@ -26,7 +26,7 @@ def command(args: argparse.Namespace) -> int:
     """Write the FMU; print what it is."""
     from fmukf.export import export_fmu
 
-    out = output_file(args.output, [args.spec])
+    out = output_file(args.output, spec_files(args.spec))
     path = export_fmu(args.spec, out, fmi_version=args.fmi_version)
     print(f"wrote {path}: FMI {args.fmi_version}.0 Co-Simulation estimator of {args.spec}")
     return 0

@@ -159,15 +159,33 @@ def pairs(items: Iterable[tuple[str, str]] | None, option: str, numeric: bool) -
 
 
 def output_file(path: str, inputs: Sequence = ()) -> Path:
-    """The ``-o`` file: its folder must exist, it must not be a folder nor one of ``inputs``."""
-    from fmukf.io import check_output_not_input, output_folder
+    """The ``-o`` file: its folder must exist, it must not be a folder, a link or a device
+    (only a new or a regular file is written), nor one of ``inputs``."""
+    from fmukf.io import check_output_not_input, check_replaceable, output_folder
 
     p = Path(path)
-    if p.is_dir():
+    if p.is_dir() and not p.is_symlink():
         raise DataError(f"output {p} is a folder; give a file name")
     output_folder(p)
     check_output_not_input(p, inputs)
+    check_replaceable(p)
     return p
+
+
+def spec_files(spec: str | Path) -> list[Path]:
+    """The spec file and the files it names (its FMU), none of which an output may replace;
+    a spec that cannot be read names only itself (its own error comes later, in context)."""
+    from fmukf.errors import FmukfError
+    from fmukf.spec import FilterSpec
+
+    files = [Path(spec)]
+    try:
+        loaded = FilterSpec.load(spec)
+    except (FmukfError, OSError):
+        return files
+    if not loaded.fmu.startswith("fmukf:"):
+        files.append(loaded.fmu_path)
+    return files
 
 
 def data_file(path: str, what: str = "data file") -> Path:

@@ -6,7 +6,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fmukf.cli.options import CommandLineError, ParentParsers, add_settle_time, data_file
+from fmukf.cli.options import CommandLineError, ParentParsers, add_settle_time, data_file, \
+    spec_files
 
 
 def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
@@ -46,7 +47,8 @@ def command(args: argparse.Namespace) -> int:
     from fmukf.io import check_output_not_input, read_csv
     from fmukf.report import report_metrics, units_of, write_report
 
-    check_output_not_input(args.output, [args.estimates, args.measurements, args.spec])
+    check_output_not_input(args.output, [args.estimates, args.measurements,
+                                         *([] if args.spec is None else spec_files(args.spec))])
     estimates = read_csv(data_file(args.estimates, "estimates file"))
     measurements = (None if args.measurements is None
                     else read_csv(data_file(args.measurements, "measurements file")))

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from fmukf.cli.options import FLEET_GROUP, CommandLineError, ParentParsers, \
-    add_cluster_options, data_file, names_a_fleet, output_file, progress_wanted
+    add_cluster_options, data_file, names_a_fleet, output_file, progress_wanted, spec_files
 from fmukf.errors import SpecError
 
 
@@ -61,7 +61,7 @@ def command(args: argparse.Namespace) -> int:
     from fmukf.tuning import parse_tune, tune
 
     args.data = args.data[0]
-    out = output_file(args.output, [args.spec, args.data])
+    out = output_file(args.output, [*spec_files(args.spec), args.data])
     data_path = data_file(args.data)
     estimator = Estimator.from_spec(args.spec)
     try:
@@ -84,7 +84,8 @@ def _tune_fleet(args: argparse.Namespace) -> int:
     if args.per_unit and Path(args.output).suffix.lower() != ".csv":
         raise CommandLineError(f"-o {args.output}: with --per-unit the output is the CSV table "
                                f"of the tuned values per dataset; give a .csv file name")
-    out = output_file(args.output, [args.spec, *(d.path for d in expand_inputs(args.data))])
+    out = output_file(args.output, [*spec_files(args.spec),
+                                    *(d.path for d in expand_inputs(args.data))])
     options = {"workers": args.workers, "scheduler": args.scheduler,
                "progress": progress_wanted(), "call_timeout": getattr(args, "call_timeout", None)}
     try:

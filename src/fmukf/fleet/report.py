@@ -132,7 +132,7 @@ def write_fleet_report(fleet_dir: str | os.PathLike, out_dir: str | os.PathLike 
     out = Path(out_dir) if out_dir is not None else fleet / REPORT_FOLDER
     rmse = sorted({k for r in ok for k in r if k.startswith("rmse:")})
     detailed = {r["dataset"] for r in _detailed(ok)}
-    with atomic_folder(out, "index.html", "report folder") as tmp:
+    with atomic_folder(out, "report folder") as tmp:
         if ok:
             _plot(ok, rmse, tmp / "fleet.png")
         for row in ok:
