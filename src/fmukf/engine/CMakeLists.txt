@@ -1,7 +1,8 @@
 # fmukf's compiled core as one shared library (built by fmukf.engine.build).
 cmake_minimum_required(VERSION 3.10)
 project(fmukf_engine C)
-add_library(fmukf_engine SHARED engine.c)
+include(${CMAKE_CURRENT_SOURCE_DIR}/sources.cmake)
+add_library(fmukf_engine SHARED ${FMUKF_ENGINE_SOURCES})
 set_target_properties(fmukf_engine PROPERTIES C_VISIBILITY_PRESET hidden)
 if(MSVC)
   target_compile_options(fmukf_engine PRIVATE /O2 /fp:precise)

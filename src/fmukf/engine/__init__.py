@@ -2,12 +2,13 @@
 
 A UKF, SR-UKF, EKF or SR-EKF step (predict or update) on an FMU in Model
 Exchange with a fixed-step explicit Runge-Kutta integrator and no discrete
-state runs in ``engine.c``: sigma points (or Jacobian columns) through every
-stage by the FMU's C function pointers, then the step's linear algebra, with
-no Python between FMI calls (also with estimated tunable parameters appended to
-the state, :mod:`fmukf.models.parameters`, each member's values written in event
-mode); :func:`fmukf.filters.run_filter` runs whole runs
-in it (``fe_run``, with the innovation gate and per-row ``R``),
+state runs in C (this package's units, ``engine.h`` their header: ``ukf.c`` and
+``ekf.c`` the steps, ``run.c`` whole runs): sigma points (or Jacobian columns)
+through every stage by the FMU's C function pointers, then the step's linear
+algebra, with no Python between FMI calls (also with estimated tunable
+parameters appended to the state, :mod:`fmukf.models.parameters`, each
+member's values written in event mode); :func:`fmukf.filters.run_filter` runs
+whole runs in it (``fe_run``, with the innovation gate and per-row ``R``),
 handing single rows back to the Python path where they need it. Directional
 derivatives are used only where the load-time probe found them working; an FMU
 with discrete state (whose ``follow`` would matter) keeps the Python path. The

@@ -1,6 +1,6 @@
 """The compiled core bound to one live Model Exchange FMU instance.
 
-:class:`FmuKernel` fills the core's ``fe_model`` (``engine.c``) with the FMU's C
+:class:`FmuKernel` fills the core's ``fe_model`` (``engine.h``) with the FMU's C
 function pointers (taken from the library FMPy loaded), its instance pointer,
 the value references of states, derivatives, inputs and outputs, and the
 integrator's Butcher tableau and step. Its four calls run one whole filter step
@@ -25,7 +25,7 @@ _up = POINTER(c_uint)
 
 
 class _FeModel(ctypes.Structure):
-    """Mirror of ``fe_model`` in engine.c (same field order)."""
+    """Mirror of ``fe_model`` in engine.h (same field order)."""
 
     _fields_ = [
         ("fmi3", c_int), ("nx", c_int), ("nu", c_int), ("ny", c_int),
@@ -248,7 +248,7 @@ class FmuKernel:
 
     _owner = None
 
-    # ---- the four calls: pointers in, pointers out (see engine.c) --------------------
+    # ---- the four calls: pointers in, pointers out (see ukf.c, ekf.c) ----------------
     def ukf_predict(self, *args) -> bool:
         """``fe_ukf_predict``; ``False``: rerun the step on the Python path."""
         return self._done(self._call(self._lib.fe_ukf_predict, *args))

@@ -1,5 +1,5 @@
 """Build the exported estimator's binary (``cs_fmi2.c`` or ``cs_fmi3.c`` over ``estimator.c``
-and ``engine.c``), cached by content.
+and the compiled core's units), cached by content.
 
 The route of the compiled core (:mod:`fmukf.engine.build`): CMake, the cache
 folder, a lock file and an atomic move. The binary is the same for every spec
@@ -12,11 +12,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from fmukf.engine.build import _SOURCES as _ENGINE_SOURCES
 from fmukf.engine.build import SOURCE_DIR as ENGINE_DIR
 from fmukf.examples.build import _FMPY_C_CODE, _STANDARD_HEADERS, build_cached_library
 
 SOURCE_DIR = Path(__file__).parent
-_SOURCES = [SOURCE_DIR / "estimator.c", SOURCE_DIR / "CMakeLists.txt", ENGINE_DIR / "engine.c"]
+_SOURCES = [SOURCE_DIR / "estimator.c", SOURCE_DIR / "CMakeLists.txt", *_ENGINE_SOURCES]
 # the plant may be FMI 2 or FMI 3 whatever the wrapper is: both versions' headers
 _HEADERS = _STANDARD_HEADERS[2] + _STANDARD_HEADERS[3]
 

@@ -6,7 +6,7 @@
  * est_new reads resources/filter.cfg (the spec's numbers, written by fmukf.export with 17
  * significant digits), dlopens the nested plant FMU's binary from resources/plant/,
  * instantiates the plant in Model Exchange (FMI 2 or FMI 3, as filter.cfg says) and binds
- * the compiled core (engine.c, compiled into this same library) to it.
+ * the compiled core (fmukf/engine, compiled into this same library) to it.
  *
  * est_do_step(t, h) runs the filter at each filter sample s_j = t0 + j T in [t, t + h): the
  * sample at t updates with the measurement inputs as set (NaN = not measured); samples
@@ -21,12 +21,18 @@
 #include <ctype.h>
 #include <errno.h>
 #include <dlfcn.h>
+#include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
 #include <strings.h>
 #include <unistd.h>
 
-#include "engine.c"
+#include "ekf.h"
+#include "engine.h"
+#include "fmu_calls.h"
+#include "parameters.h"
 #include "fmi2FunctionTypes.h"
 #include "fmi3FunctionTypes.h"
 
@@ -619,7 +625,7 @@ static int plant_new(Est *e, const char *root) {
         m->nominals = e->nominals;
         m->err_state = calloc((size_t)e->nx + 1, sizeof(double));
         if (!m->err_state) { est_log(e, EST_ERROR, "instantiate: out of memory"); return 1; }
-        if (e->np) {   /* estimated parameters, written in event mode (engine.c) */
+        if (e->np) {   /* estimated parameters, written in event mode (parameters.c) */
             m->np = e->np;
             m->p_vr = e->p_vr;
             m->p_kind = (const int *)e->p_kind;
@@ -767,34 +773,6 @@ static double *copy_of(const double *v, size_t n) {
     return p;
 }
 
-/* d theta / d zeta of parameter j (ParameterTransform.derivative) */
-static double theta_slope(const Est *e, int j, double z) {
-    const double lo = e->p_min[j], hi = e->p_max[j];
-    switch (e->p_kind[j]) {
-    case FE_P_MIN: return exp(z);
-    case FE_P_MAX: return -exp(z);
-    case FE_P_LOGIT: {
-        const double s = 1.0 / (1.0 + exp(-z));
-        return (hi - lo) * s * (1.0 - s);
-    }
-    default: return 1.0;
-    }
-}
-
-/* zeta = g^-1(theta) of parameter j; NaN unless theta lies strictly inside its bounds */
-static double theta_inverse(const Est *e, int j, double th) {
-    const double lo = e->p_min[j], hi = e->p_max[j];
-    switch (e->p_kind[j]) {
-    case FE_P_MIN: return th > lo ? log(th - lo) : NAN;
-    case FE_P_MAX: return th < hi ? log(hi - th) : NAN;
-    case FE_P_LOGIT: {
-        const double p = (th - lo) / (hi - lo);
-        return th > lo && th < hi ? log(p / (1.0 - p)) : NAN;
-    }
-    default: return th;
-    }
-}
-
 /* x_out and sd_out from the filter's mean x and variances var (nx each), the estimated
  * parameters in physical units by the delta method as fmukf.models.parameters.physical_run:
  * theta = g(zeta) and sd = sqrt(var zeta g'(zeta)^2). */
@@ -807,10 +785,10 @@ static void publish_estimate(Est *e, const double *x, const double *var) {
         e->sd_out[i] = sqrt(var[i] > 0.0 ? var[i] : 0.0);
     }
     if (!e->np) return;
-    if (physical(&e->m, x + nxp, th))
+    if (fe_physical(&e->m, x + nxp, th))
         for (j = 0; j < e->np; j++) th[j] = NAN;
     for (j = 0; j < e->np; j++) {
-        const double g = theta_slope(e, j, x[nxp + j]), v = var[nxp + j] * (g * g);
+        const double g = fe_theta_slope(&e->m, j, x[nxp + j]), v = var[nxp + j] * (g * g);
         e->sd_out[nxp + j] = sqrt(v > 0.0 ? v : 0.0);
         e->x_out[nxp + j] = th[j];
     }
@@ -991,14 +969,14 @@ static int apply_parameters(Est *e) {
         const int k = n - e->np + j;
         double z, g;
         if (!e->par_set[k] && !e->par_set[n + k] && !e->par_set[2 * n + k]) continue;
-        z = theta_inverse(e, j, e->par[k]);
+        z = fe_theta_inverse(&e->m, j, e->par[k]);
         if (!isfinite(z)) {
             est_log(e, EST_ERROR, "parameter init[%d] (value reference %d) = %g: must lie "
                     "strictly inside the estimated parameter's bounds", k,
                     e->nu + 3 * ny + 2 * n + 1 + k, e->par[k]);
             return 1;
         }
-        g = theta_slope(e, j, z);
+        g = fe_theta_slope(&e->m, j, z);
         e->t_x0[k] = z;
         e->t_Q[k * n + k] = e->par[n + k] / (g * g);
         e->t_Qs[k * n + k] = sqrt(e->t_Q[k * n + k]);
@@ -1043,9 +1021,9 @@ static int output_sd(Est *e, int row) {
     const double *x = e->means + (size_t)row * n, *P = e->covs + (size_t)row * n * n;
     int i, j, k;
     if (ny == 0) return FE_OK;
-    TRY(reals(m, 1, m->u_vr, m->nu, e->U + (size_t)row * e->nu, -1));
-    TRY(output_jacobian(m, x, e->tbuf[row], e->out_route, e->H, e->Yfd + (size_t)N * ny,
-                        e->Xfd, e->Yfd, e->seed, e->hfd));
+    TRY(fe_reals(m, 1, m->u_vr, m->nu, e->U + (size_t)row * e->nu, -1));
+    TRY(fe_output_jacobian(m, x, e->tbuf[row], e->out_route, e->H, e->Yfd + (size_t)N * ny,
+                           e->Xfd, e->Yfd, e->seed, e->hfd));
     for (i = 0; i < ny; i++) {
         double v = 0.0;
         for (j = 0; j < n; j++)

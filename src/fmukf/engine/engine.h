@@ -1,0 +1,155 @@
+/*
+ * fmukf's compiled core: whole filter steps on a Model Exchange FMU.
+ *
+ * One step of a UKF, SR-UKF, EKF or SR-EKF (predict or update) runs here with no
+ * Python between FMI calls: the sigma points (or finite-difference columns, or
+ * sensitivity seeds) go through every stage of an explicit Runge-Kutta method by
+ * the FMU's own C functions, then the step's linear algebra (Cholesky, triangular
+ * solves, Householder QR, rank-one updates) forms the next estimate. The
+ * arithmetic mirrors fmukf's Python filters operation by operation (same
+ * sub-steps, same stage sums, same symmetrization), so both agree to rounding.
+ *
+ * The units, each with its header:
+ *   model.c       the filter's dimension, the bounds, scratch memory (fe_release)
+ *   fmu_calls.c   the FMI 2 / FMI 3 calls, their count, breadcrumb and error record
+ *   rk.c          explicit Runge-Kutta: propagation and its sensitivity
+ *   parameters.c  estimated parameters: transforms, event-mode writes, member groups
+ *   linalg.c      dense linear algebra
+ *   ukf.c         the UKF and SR-UKF steps (fe_ukf_predict, fe_ukf_update)
+ *   ekf.c         the EKF and SR-EKF steps, output Jacobians (fe_ekf_*, fe_output_stds)
+ *   gate.c        a row's measured set, its R block and the innovation gates
+ *   run.c         the outputs (fe_output) and a whole run (fe_run)
+ * This header holds what they share and the API the Python face (fmukf.engine.kernel)
+ * calls; internal functions are prefixed fe_ and hidden in the shared library.
+ *
+ * All matrices are dense, row-major. Lower Cholesky factors: P = L L^T.
+ *
+ * Return codes (fe_model.err_kind holds the same):
+ *   FE_OK        the outputs are written
+ *   FE_FMI       an FMI call failed: err_fn, err_status, err_time, err_member and
+ *                err_state say which, when and where (the Python face raises it
+ *                through the FMU instance's error choke point)
+ *   FE_NOT_PD    a covariance lost positive definiteness, or a state became
+ *                non-finite: nothing is written; the caller reruns the step on
+ *                the Python path, which raises or repairs exactly as it always does
+ *   FE_NOMEM     out of memory
+ *
+ * Compile with -ffp-contract=off: fused multiply-adds would change the rounding
+ * against the Python reference.
+ */
+#ifndef FMUKF_ENGINE_H
+#define FMUKF_ENGINE_H
+
+#include <stddef.h>
+
+#if defined(_WIN32)
+#define FE_API __declspec(dllexport)
+#else
+#define FE_API __attribute__((visibility("default")))
+#endif
+
+#define FE_OK 0
+#define FE_FMI 1
+#define FE_NOT_PD 2
+#define FE_NOMEM 3
+
+/* err_fn: which FMI function failed */
+#define FN_SET_TIME 0
+#define FN_SET_STATES 1
+#define FN_GET_DERIVATIVES 2
+#define FN_SET_REAL 3
+#define FN_GET_REAL 4
+#define FN_DIRECTIONAL 5
+#define FN_ENTER_EVENT 6
+#define FN_DISCRETE 7
+#define FN_ENTER_CONTINUOUS 8
+#define FN_COUNT 9
+
+/* The FMU, its variables and the integrator; filled in by the Python face
+ * (fmukf.engine.kernel._FeModel mirrors it field by field) or by the exported
+ * estimator (fmukf/export/plant.c). */
+typedef struct {
+    int fmi3;
+    int nx, nu, ny;
+    /* the FMU's functions, called as FMI 2 or FMI 3 spells them (fmu_calls.c) */
+    void *instance;
+    void *set_time, *set_states, *get_der, *set_real, *get_real, *get_dd;
+    const unsigned *u_vr, *y_vr, *x_vr, *dx_vr;
+    int stages;
+    const double *A, *b, *c;  /* Butcher tableau, A row-major stages x stages */
+    double step;              /* nominal step; <= 0: one step per interval */
+    const double *lower, *upper;
+    int has_bounds;
+    const double *nominals;
+    /* what went wrong */
+    int err_kind, err_fn, err_status, err_member;
+    double err_time;
+    double *err_state;        /* nx */
+    long long n_calls;
+    /* scratch (model.c) */
+    double *work;
+    size_t work_cap, work_used;
+    double t_now;             /* last time set */
+    /* the isolation breadcrumb (fmukf.isolation.breadcrumb): before each FMI call its
+     * code goes to *crumb_fn, and each time set to *crumb_time; NULL: none */
+    int *crumb_fn;
+    double *crumb_time;
+    int crumb_code[FN_COUNT]; /* per FN_*: "fe_run (compiled filter): fmi2GetDerivatives" */
+    /* estimated parameters (fmukf.models.parameters, parameters.c): np of them follow the
+     * nx plant states in every filter vector as unconstrained zeta_j, theta_j = g_j(zeta_j)
+     * by p_kind[j] (FE_P_*), written through SetReal at p_vr in event mode (Model Exchange
+     * takes a tunable parameter there). The filter's dimension is nx + np. */
+    int np;
+    const unsigned *p_vr;
+    const int *p_kind;
+    const double *p_min, *p_max;
+    double *p_force;          /* np: the values the FMU holds (NaN: unknown) */
+    double *p_lo, *p_hi;      /* np: the lowest and highest value written */
+    long long p_writes;       /* parameter writes (event-mode entries) */
+    void *enter_event, *discrete, *enter_continuous;
+    double *pwork;            /* scratch of the per-member parameter groups */
+    size_t pwork_cap;
+} fe_model;
+
+#define FE_P_IDENTITY 0
+#define FE_P_MIN 1            /* theta = min + exp(zeta) */
+#define FE_P_MAX 2            /* theta = max - exp(zeta) */
+#define FE_P_LOGIT 3          /* theta = min + (max - min) / (1 + exp(-zeta)) */
+
+/* Return the nonzero code of expr. */
+#define TRY(expr) do { int rc_ = (expr); if (rc_) return rc_; } while (0)
+
+/* ---- the API (argument conventions at each definition) ---- */
+
+FE_API void fe_release(fe_model *m);                                            /* model.c */
+FE_API int fe_ukf_predict(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                          const double *u, double t0, double t1, const double *Wm,
+                          const double *Wc, double gamma, const double *Q, const double *Qs,
+                          double *mean_out, double *PL_out);                    /* ukf.c */
+FE_API int fe_ukf_update(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                         const double *u, double t, const double *y, const int *mask,
+                         const double *Rm, const double *Rs, const double *Wm, const double *Wc,
+                         double gamma, double *mean_out, double *PL_out, double *z_out,
+                         double *Ls_out, double *stats);
+FE_API int fe_ekf_predict(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                          const double *u, double t0, double t1, int route, const double *Q,
+                          const double *Qs, double *mean_out, double *PL_out,
+                          double *F_out);                                       /* ekf.c */
+FE_API int fe_ekf_update(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                         const double *u, double t, const double *y, const int *mask,
+                         const double *Rm, const double *Rs, int joseph, int route,
+                         double *mean_out, double *PL_out, double *yhat, double *Ls_out,
+                         double *stats);
+FE_API int fe_output_stds(fe_model *m, int K, const double *t, const double *U,
+                          const double *means, const double *covs, int route, double *sd);
+FE_API int fe_output(fe_model *m, const double *x, const double *u, double t,
+                     double *y);                                                /* run.c */
+FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const double *t,
+                  const double *U, const double *Y, const double *Wm, const double *Wc,
+                  double gamma, const double *Q, const double *Qs, const double *R, int joseph,
+                  int jac_route, int out_route, double *mean, double *PL, double *means,
+                  double *covs, double *outs, double *innov, double *Sout, double *nis, int *dof,
+                  double *loglik, const double *Rrows, const double *gate,
+                  unsigned char *gated, int joint);
+
+#endif

@@ -1,0 +1,28 @@
+/* The FMU's functions as the core calls them (fmu_calls.c): each returns FE_OK, or FE_FMI
+ * with the failure recorded in the model (err_fn, err_status, err_time, err_member,
+ * err_state). member: the ensemble member the call is for, -1 for none. */
+#ifndef FMUKF_ENGINE_FMU_CALLS_H
+#define FMUKF_ENGINE_FMU_CALLS_H
+
+#include "engine.h"
+
+int fe_set_time(fe_model *m, double t);
+int fe_set_states(fe_model *m, const double *x, int member);
+/* dx = f(t, x) at the time and states set; x: the states, for the error record */
+int fe_get_der(fe_model *m, double *dx, int member, const double *x);
+/* set != 0: SetReal of v at the n value references vr, else GetReal into v */
+int fe_reals(fe_model *m, int set, const unsigned *vr, int n, double *v, int member);
+/* sens = d(unknowns)/d(knowns) . seed */
+int fe_directional(fe_model *m, const unsigned *unk, int nunk, const unsigned *kn, int nkn,
+                   const double *seed, double *sens);
+/* fn FN_ENTER_EVENT or FN_ENTER_CONTINUOUS: that mode entered */
+int fe_mode_call(fe_model *m, int fn);
+/* The discrete-state iteration of FmuInstance.event_iteration (at most 100 calls);
+ * *stop: the FMU asked to terminate, or the iteration did not converge. */
+int fe_discrete_iteration(fe_model *m, int *stop);
+/* out[i] = f(t, X[i]) for N rows */
+int fe_rhs_batch(fe_model *m, double t, const double *X, int N, double *out);
+/* Y[i] = h(X[i], u, t); the inputs are already set. */
+int fe_output_batch(fe_model *m, double t, const double *X, int N, double *Y);
+
+#endif

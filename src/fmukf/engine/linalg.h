@@ -1,0 +1,31 @@
+/* Dense linear algebra, row-major; lower factors L with P = L L^T (linalg.c). */
+#ifndef FMUKF_ENGINE_LINALG_H
+#define FMUKF_ENGINE_LINALG_H
+
+#include <stddef.h>
+
+int fe_all_finite(const double *x, size_t n);
+/* L (n x n, lower) with A = L L^T; FE_NOT_PD when A is not positive definite */
+int fe_chol(int n, const double *A, double *L);
+/* x := L^-1 x */
+void fe_solve_lower(int n, const double *L, double *x);
+/* x := L^-T x */
+void fe_solve_lower_t(int n, const double *L, double *x);
+/* P := (P + P^T) / 2 */
+void fe_symmetrize(int n, double *P);
+/* C (r x c) = A (r x k) B (k x c) */
+void fe_matmul(int r, int k, int c, const double *A, const double *B, double *C);
+/* C (r x c) = A (r x k) B^T (B c x k) */
+void fe_matmul_bt(int r, int k, int c, const double *A, const double *B, double *C);
+/* L (n x n, lower, non-negative diagonal) with L L^T = A A^T, A n x p; W: n x p scratch */
+void fe_tria(int n, int p, const double *A, double *L, double *W);
+/* L := chol(L L^T + sign x x^T); x is overwritten */
+int fe_rank_one(int n, double *L, double *x, double sign);
+/* FE_NOT_PD unless L is finite with a positive diagonal */
+int fe_check_chol(int n, const double *L);
+/* K (n x mm) = Pxz S^-1, S = Ls Ls^T */
+void fe_gain(int n, int mm, const double *Pxz, const double *Ls, double *K);
+/* out = (|Ls^-1 nu|^2, log det S); w: mm scratch, Ls^-1 nu on return */
+void fe_nis_logdet(int mm, const double *Ls, const double *nu, double *w, double *out);
+
+#endif

@@ -1,0 +1,165 @@
+/*
+ * The outputs at one state (fe_output) and a whole run of rows (fe_run): the loop of
+ * fmukf.filters.run_filter without Python between rows.
+ */
+#include "engine.h"
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include "ekf.h"
+#include "fmu_calls.h"
+#include "gate.h"
+#include "linalg.h"
+#include "model.h"
+#include "parameters.h"
+#include "ukf.h"
+
+/* y = h(x, u, t) for one state. */
+FE_API int fe_output(fe_model *m, const double *x, const double *u, double t, double *y) {
+    m->err_kind = FE_OK;
+    TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+    return fe_output_members(m, t, x, 1, y);
+}
+
+static void clip_mean(const fe_model *m, double *x) { fe_clip_points(m, x, 1); }
+
+/* fmukf.filters.run_filter's loop without Python between rows: row 0 (when k0 == 0) is an
+ * update only, row k > 0 predicts from t[k-1] with U[k-1] then updates with Y[k] (NaN: not
+ * measured), the means clipped into the bounds after each. Each row's posterior mean, its
+ * covariance, the outputs at that mean, innovation (NaN where unmeasured), its covariance
+ * S, NIS, measured count and log-likelihood go to the row's slots. mean / PL hold the
+ * estimate before row k0 on entry and after the last row done on return. Returns the
+ * first row not done: K, or a row whose step met trouble (mean / PL then hold the
+ * estimate before it, for the Python path to redo it); err_kind says which. kind: 0 UKF,
+ * 1 EKF; jac_route, out_route as for fe_ekf_predict / fe_ekf_update.
+ *
+ * Rrows (K x ny, or NULL: R for every row) holds each row's measurement variances (R is
+ * then diag(Rrows[k])). gate (ny, or NULL: no gate) holds the innovation gate's per-output
+ * chi2(1) limits (INFINITY: not gated), the element test of fmukf.filters.gating
+ * (fe_element_reject): a measured element with !(nu_i^2 <= gate_i S_ii) is skipped, the
+ * update redone without it, its innovation and S_ii kept, and gated[k * ny + i] set (0 or
+ * 1). joint != 0: gate holds the joint gate's probabilities and limits instead
+ * (fe_joint_reject). */
+FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const double *t,
+                  const double *U, const double *Y, const double *Wm, const double *Wc,
+                  double gamma, const double *Q, const double *Qs, const double *R, int joseph,
+                  int jac_route, int out_route, double *mean, double *PL, double *means,
+                  double *covs, double *outs, double *innov, double *Sout, double *nis, int *dof,
+                  double *loglik, const double *Rrows, const double *gate,
+                  unsigned char *gated, int joint) {
+    const int n = fe_dim(m), ny = m->ny, nu = m->nu;
+    const double log2pi = log(2.0 * 3.14159265358979323846);
+    double *x1 = malloc(sizeof(double) * n), *P1 = malloc(sizeof(double) * n * n);
+    double *x2 = malloc(sizeof(double) * n), *P2 = malloc(sizeof(double) * n * n);
+    double *F = malloc(sizeof(double) * n * n), *z = malloc(sizeof(double) * (ny + 1));
+    double *Rm = malloc(sizeof(double) * (ny * ny + 1));
+    double *Rs = malloc(sizeof(double) * (ny * ny + 1));
+    double *Ls = malloc(sizeof(double) * (ny * ny + 1)), stats[2];
+    double *jw = malloc(sizeof(double) * (ny + 1));
+    int *mask = malloc(sizeof(int) * (ny + 1)), *idx = malloc(sizeof(int) * (ny + 1));
+    /* dense UKF: lower factors of PL (the estimate before the row), P1 (the prior) and P2
+     * (the posterior), handed from each step's positive-definiteness check to the next
+     * step's sigma points (ukf_predict); Lc_ok, L1_ok, L2_ok: they hold them */
+    const int reuse = kind == 0 && !sqrt_form;
+    double *Lc = reuse ? malloc(sizeof(double) * n * n) : NULL;
+    double *L1 = reuse ? malloc(sizeof(double) * n * n) : NULL;
+    double *L2 = reuse ? malloc(sizeof(double) * n * n) : NULL;
+    int Lc_ok = 0, L1_ok = 0, L2_ok = 0;
+    int k, i, j, rc = FE_OK;
+    m->err_kind = FE_OK;
+    if (!x1 || !P1 || !x2 || !P2 || !F || !z || !Rm || !Rs || !Ls || !mask || !idx || !jw
+        || (reuse && (!Lc || !L1 || !L2))) {
+        rc = m->err_kind = FE_NOMEM;
+        k = k0;
+        goto done;
+    }
+    for (k = k0; k < K; k++) {
+        const double *y = Y + (size_t)k * ny, *u = U + (size_t)k * nu;
+        const double *r = Rrows ? Rrows + (size_t)k * ny : NULL;
+        double *Sk = Sout + (size_t)k * ny * ny;
+        int mm, pass;
+        memcpy(x1, mean, sizeof(double) * n);
+        memcpy(P1, PL, sizeof(double) * n * n);
+        L1_ok = 0;
+        if (reuse && Lc_ok) { memcpy(L1, Lc, sizeof(double) * n * n); L1_ok = 1; }
+        if (k > 0) {
+            rc = kind == 0
+                ? fe_ukf_predict_factors(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu,
+                                         t[k - 1], t[k], Wm, Wc, gamma, Q, Qs, x1, P1,
+                                         Lc_ok ? Lc : NULL, L1)
+                : fe_ekf_predict(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu, t[k - 1], t[k],
+                                 jac_route, Q, Qs, x1, P1, F);
+            if (rc) break;
+            L1_ok = reuse;   /* the predict's check factored P1 into L1 */
+            clip_mean(m, x1);
+        }
+        for (i = 0; i < ny; i++) mask[i] = y[i] == y[i];
+        mm = fe_measured(ny, mask, idx);
+        for (i = 0; i < ny; i++) innov[(size_t)k * ny + i] = NAN;
+        for (i = 0; i < ny * ny; i++) Sk[i] = NAN;
+        if (gated && ny > 0) memset(gated + (size_t)k * ny, 0, (size_t)ny);
+        for (pass = 0; mm > 0; pass++) {
+            int ng = 0;
+            fe_R_block(ny, mm, idx, R, r, Rm);
+            if (fe_chol(mm, Rm, Rs)) { rc = m->err_kind = FE_NOT_PD; break; }
+            rc = kind == 0
+                ? fe_ukf_update_factors(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, Wm, Wc,
+                                        gamma, x2, P2, z, Ls, stats, L1_ok ? L1 : NULL, L2)
+                : fe_ekf_update(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, joseph,
+                                out_route, x2, P2, z, Ls, stats);
+            if (rc || pass > 0 || !gate) break;
+            if (joint) {
+                if (fe_joint_reject(ny, mm, idx, y, z, Ls, gate, jw)) ng = mm;
+            } else {
+                ng = fe_element_reject(mm, idx, y, z, Ls, gate, jw);
+            }
+            for (i = 0; i < mm && ng; i++) {
+                if (jw[i] == 0.0) continue;
+                gated[(size_t)k * ny + idx[i]] = 1;
+                innov[(size_t)k * ny + idx[i]] = y[idx[i]] - z[idx[i]];
+                Sk[idx[i] * ny + idx[i]] = fe_row_sq(mm, Ls, i);
+            }
+            for (i = 0; i < mm && ng; i++)
+                if (jw[i] != 0.0) mask[idx[i]] = 0;
+            if (ng == 0) break;
+            mm = fe_measured(ny, mask, idx);
+        }
+        if (rc) break;
+        if (mm == 0) {
+            memcpy(x2, x1, sizeof(double) * n);
+            memcpy(P2, P1, sizeof(double) * n * n);
+            if (L1_ok) memcpy(L2, L1, sizeof(double) * n * n);   /* P2 = P1 */
+            L2_ok = L1_ok;
+            nis[k] = NAN;
+            dof[k] = 0;
+            loglik[k] = 0.0;
+        } else {
+            L2_ok = reuse;   /* the update's check factored P2 into L2 */
+            clip_mean(m, x2);
+            for (i = 0; i < mm; i++) innov[(size_t)k * ny + idx[i]] = y[idx[i]] - z[idx[i]];
+            for (i = 0; i < mm; i++)
+                for (j = 0; j < mm; j++) {
+                    double s = 0.0;
+                    int q;
+                    for (q = 0; q < mm; q++) s += Ls[i * mm + q] * Ls[j * mm + q];
+                    Sk[idx[i] * ny + idx[j]] = s;
+                }
+            nis[k] = stats[0];
+            dof[k] = mm;
+            loglik[k] = -0.5 * (stats[0] + mm * log2pi + stats[1]);
+        }
+        rc = fe_output(m, x2, u, t[k], outs + (size_t)k * ny);
+        if (rc) break;
+        memcpy(mean, x2, sizeof(double) * n);
+        memcpy(PL, P2, sizeof(double) * n * n);
+        if (reuse) { double *sw = Lc; Lc = L2; L2 = sw; Lc_ok = L2_ok; }
+        memcpy(means + (size_t)k * n, x2, sizeof(double) * n);
+        if (sqrt_form) fe_matmul_bt(n, n, n, P2, P2, covs + (size_t)k * n * n);
+        else memcpy(covs + (size_t)k * n * n, P2, sizeof(double) * n * n);
+    }
+done:
+    free(x1); free(P1); free(x2); free(P2); free(F); free(z); free(Rm); free(Rs); free(Ls);
+    free(mask); free(idx); free(jw); free(Lc); free(L1); free(L2);
+    (void)rc;
+    return k;
+}

@@ -1,0 +1,227 @@
+/*
+ * The unscented steps (UKF and SR-UKF): Merwe sigma points through the RK map or the
+ * outputs, their moments, and the dense or square-root covariance of the result.
+ */
+#include "ukf.h"
+#include <math.h>
+#include <string.h>
+#include "fmu_calls.h"
+#include "gate.h"
+#include "linalg.h"
+#include "model.h"
+#include "parameters.h"
+#include "rk.h"
+
+/* Merwe sigma points X (2n+1 x n) from mean and L: X_0 = x, X_i = x +/- gamma L[:, i-1]. */
+static void sigma_points(const fe_model *m, const double *mean, const double *L, double gamma,
+                         double *X) {
+    const int n = fe_dim(m);
+    int i, j;
+    memcpy(X, mean, n * sizeof(double));
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
+            const double d = gamma * L[j * n + i];
+            X[(size_t)(1 + i) * n + j] = mean[j] + d;
+            X[(size_t)(1 + n + i) * n + j] = mean[j] - d;
+        }
+}
+
+/* The moments of MerweScaledSigmaPoints.centered_moments over N rows of Y (N x c), centered
+ * on the first point: dm = sum_(k >= 1) W_k (Y_k - Y_0), mean = Y_0 + dm and
+ * D_k = (Y_k - Y_0) - dm. D may be Y itself (overwritten, row 0 last). */
+static void centered_moments(int N, int c, const double *W, const double *Y, double *mean,
+                             double *D) {
+    int k, j;
+    for (j = 0; j < c; j++) {
+        double v = 0.0;
+        for (k = 1; k < N; k++) v += W[k] * (Y[(size_t)k * c + j] - Y[j]);
+        mean[j] = Y[j] + v;
+        for (k = N - 1; k >= 0; k--) D[(size_t)k * c + j] = (Y[(size_t)k * c + j] - Y[j]) - v;
+    }
+}
+
+/* P (a x b) = sum_k W_k (Da_k Db_k^T), in point order (MerweScaledSigmaPoints.cov_of) */
+static void weighted_outer(int N, int a, int b, const double *W, const double *Da,
+                           const double *Db, double *P) {
+    int k, i, j;
+    memset(P, 0, sizeof(double) * a * b);
+    for (k = 0; k < N; k++) {
+        const double *x = Da + (size_t)k * a, *y = Db + (size_t)k * b;
+        for (i = 0; i < a; i++)
+            for (j = 0; j < b; j++) P[i * b + j] += W[k] * (x[i] * y[j]);
+    }
+}
+
+/* L from deviations D (N x n) by the square-root UKF rule:
+ * fe_tria([sqrt(Wc_i) D_i (i >= 1), noise_sqrt]), then the i = 0 term as a rank-one update
+ * (Wc_0 > 0) or downdate (Wc_0 < 0). */
+static int sqrt_from_deviations(fe_model *m, int N, int n, const double *Wc, const double *D,
+                                const double *noise_sqrt, double *L) {
+    const int p = (N - 1) + n;
+    double *A = fe_take(m, (size_t)n * p), *W = fe_take(m, (size_t)n * p), *v = fe_take(m, n);
+    int i, k;
+    for (i = 0; i < n; i++) {
+        for (k = 1; k < N; k++) A[(size_t)i * p + (k - 1)] = sqrt(Wc[k]) * D[(size_t)k * n + i];
+        for (k = 0; k < n; k++) A[(size_t)i * p + (N - 1) + k] = noise_sqrt[i * n + k];
+    }
+    fe_tria(n, p, A, L, W);
+    if (Wc[0] != 0.0) {
+        const double w = sqrt(fabs(Wc[0]));
+        for (i = 0; i < n; i++) v[i] = w * D[i];
+        TRY(fe_rank_one(n, L, v, Wc[0] > 0.0 ? 1.0 : -1.0));
+    }
+    return fe_check_chol(n, L);
+}
+
+static size_t sqrt_dev_scratch(int N, int n) {
+    return 2 * (size_t)n * ((N - 1) + n) + n;
+}
+
+/* The factor of the current estimate: sqrt form holds it, dense form factors P. */
+static int factor_of(int n, int sqrt_form, const double *PL, double *L) {
+    if (sqrt_form) { memcpy(L, PL, sizeof(double) * n * n); return FE_OK; }
+    return fe_chol(n, PL, L);
+}
+
+/* The dense UKF factors the covariance twice per predict and twice per update: P for the
+ * sigma points, then the result, to check it is positive definite. The check's factor is
+ * the next step's sigma-point factor (the same Cholesky of the same matrix, so the same
+ * bits), so fe_run hands it on: L_in, when not NULL, is the lower factor of PL (dense form)
+ * and spares the first; L_out, when not NULL, receives the factor of PL_out. The public
+ * fe_ukf_predict / fe_ukf_update pass NULL for both. */
+int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                           const double *u, double t0, double t1, const double *Wm,
+                           const double *Wc, double gamma, const double *Q, const double *Qs,
+                           double *mean_out, double *PL_out, const double *L_in, double *L_out) {
+    const int n = fe_dim(m), N = 2 * n + 1;
+    double *L, *X, *D, *scratch;
+    int i, rc;
+    m->err_kind = FE_OK;
+    if (fe_arena(m, (size_t)n * n + 2 * (size_t)N * n + fe_rk_scratch(m, N)
+                        + sqrt_dev_scratch(N, n)))
+        return FE_NOMEM;
+    L = fe_take(m, (size_t)n * n);
+    X = fe_take(m, (size_t)N * n);
+    D = fe_take(m, (size_t)N * n);
+    scratch = fe_take(m, fe_rk_scratch(m, N));
+    if (L_in && !sqrt_form) memcpy(L, L_in, sizeof(double) * n * n);
+    else if ((rc = factor_of(n, sqrt_form, PL, L))) return fe_failed(m, rc);
+    sigma_points(m, mean, L, gamma, X);
+    fe_clip_points(m, X, N);
+    TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+    TRY(fe_failed(m, fe_propagate_members(m, X, N, t0, t1, scratch,
+                                          scratch + (size_t)m->stages * N * n,
+                                          scratch + (size_t)(m->stages + 1) * N * n)));
+    centered_moments(N, n, Wm, X, mean_out, D);
+    if (sqrt_form) return fe_failed(m, sqrt_from_deviations(m, N, n, Wc, D, Qs, PL_out));
+    weighted_outer(N, n, n, Wc, D, D, PL_out);
+    for (i = 0; i < n * n; i++) PL_out[i] += Q[i];
+    fe_symmetrize(n, PL_out);
+    return fe_failed(m, fe_chol(n, PL_out, L_out ? L_out : L));
+}
+
+/* Predict. PL is P (dense) or L (sqrt_form); PL_out likewise. */
+FE_API int fe_ukf_predict(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                          const double *u, double t0, double t1, const double *Wm,
+                          const double *Wc, double gamma, const double *Q, const double *Qs,
+                          double *mean_out, double *PL_out) {
+    return fe_ukf_predict_factors(m, mean, PL, sqrt_form, u, t0, t1, Wm, Wc, gamma, Q, Qs,
+                                  mean_out, PL_out, NULL, NULL);
+}
+
+/* The update; L_in and L_out as for fe_ukf_predict_factors. */
+int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                          const double *u, double t, const double *y, const int *mask,
+                          const double *Rm, const double *Rs, const double *Wm, const double *Wc,
+                          double gamma, double *mean_out, double *PL_out, double *z_out,
+                          double *Ls_out, double *stats, const double *L_in, double *L_out) {
+    const int n = fe_dim(m), N = 2 * n + 1, ny = m->ny;
+    double *L, *X, *Z, *Dx, *Dz, *Pxz, *S, *K, *nu, *w;
+    int idx[ny > 0 ? ny : 1];
+    int i, j, k, mm, rc;
+    m->err_kind = FE_OK;
+    mm = fe_measured(ny, mask, idx);
+    if (fe_arena(m, 2 * (size_t)n * n + 2 * (size_t)N * n + (size_t)N * ny + (size_t)N * mm
+                     + 2 * (size_t)n * mm + (size_t)mm * mm + 2 * (size_t)mm
+                     + sqrt_dev_scratch(N, mm) + sqrt_dev_scratch(N + mm, n)
+                     + (size_t)n * (N + mm)))
+        return FE_NOMEM;
+    L = fe_take(m, (size_t)n * n);
+    X = fe_take(m, (size_t)N * n);
+    Z = fe_take(m, (size_t)N * ny);
+    Dx = fe_take(m, (size_t)N * n);
+    Dz = fe_take(m, (size_t)N * mm);
+    Pxz = fe_take(m, (size_t)n * mm);
+    K = fe_take(m, (size_t)n * mm);
+    S = fe_take(m, (size_t)mm * mm);
+    nu = fe_take(m, mm);
+    w = fe_take(m, mm);
+    if (L_in && !sqrt_form) memcpy(L, L_in, sizeof(double) * n * n);
+    else if ((rc = factor_of(n, sqrt_form, PL, L))) return fe_failed(m, rc);
+    sigma_points(m, mean, L, gamma, X);
+    fe_clip_points(m, X, N);
+    TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+    TRY(fe_output_members(m, t, X, N, Z));
+    centered_moments(N, ny, Wm, Z, z_out, Z);  /* Z now holds the deviations */
+    for (k = 0; k < N; k++) {
+        for (j = 0; j < mm; j++) Dz[(size_t)k * mm + j] = Z[(size_t)k * ny + idx[j]];
+        for (j = 0; j < n; j++) Dx[(size_t)k * n + j] = X[(size_t)k * n + j] - mean[j];
+    }
+    weighted_outer(N, n, mm, Wc, Dx, Dz, Pxz);
+    if (sqrt_form) {
+        TRY(fe_failed(m, sqrt_from_deviations(m, N, mm, Wc, Dz, Rs, Ls_out)));
+    } else {
+        weighted_outer(N, mm, mm, Wc, Dz, Dz, S);
+        for (i = 0; i < mm * mm; i++) S[i] += Rm[i];
+        fe_symmetrize(mm, S);
+        TRY(fe_failed(m, fe_chol(mm, S, Ls_out)));
+    }
+    fe_gain(n, mm, Pxz, Ls_out, K);
+    /* issue a per-element innovation gate here: it would drop entries of idx */
+    for (j = 0; j < mm; j++) nu[j] = y[idx[j]] - z_out[idx[j]];
+    for (i = 0; i < n; i++) {
+        double v = 0.0;
+        for (j = 0; j < mm; j++) v += K[(size_t)i * mm + j] * nu[j];
+        mean_out[i] = mean[i] + v;
+    }
+    fe_nis_logdet(mm, Ls_out, nu, w, stats);
+    if (sqrt_form) {
+        /* L+ = fe_tria([sqrt(Wc_i) E_i (i >= 1), K Rs]) then the i = 0 term, E = Dx - Dz K^T */
+        double *E = fe_take(m, (size_t)N * n), *KR = fe_take(m, (size_t)n * mm);
+        double *A = fe_take(m, (size_t)n * (N - 1 + mm)), *W = fe_take(m, (size_t)n * (N - 1 + mm));
+        double *v = fe_take(m, n);
+        const int p = N - 1 + mm;
+        fe_matmul_bt(N, mm, n, Dz, K, E);
+        for (i = 0; i < N * n; i++) E[i] = Dx[i] - E[i];
+        fe_matmul(n, mm, mm, K, Rs, KR);
+        for (i = 0; i < n; i++) {
+            for (k = 1; k < N; k++) A[(size_t)i * p + k - 1] = sqrt(Wc[k]) * E[(size_t)k * n + i];
+            for (k = 0; k < mm; k++) A[(size_t)i * p + N - 1 + k] = KR[(size_t)i * mm + k];
+        }
+        fe_tria(n, p, A, PL_out, W);
+        if (Wc[0] != 0.0) {
+            const double ws = sqrt(fabs(Wc[0]));
+            for (i = 0; i < n; i++) v[i] = ws * E[i];
+            TRY(fe_failed(m, fe_rank_one(n, PL_out, v, Wc[0] > 0.0 ? 1.0 : -1.0)));
+        }
+        return fe_failed(m, fe_check_chol(n, PL_out));
+    }
+    /* P+ = P- - U U^T, U = K Ls */
+    fe_matmul(n, mm, mm, K, Ls_out, Pxz);  /* Pxz now holds U */
+    fe_matmul_bt(n, mm, n, Pxz, Pxz, PL_out);
+    for (i = 0; i < n * n; i++) PL_out[i] = PL[i] - PL_out[i];
+    fe_symmetrize(n, PL_out);
+    return fe_failed(m, fe_chol(n, PL_out, L_out ? L_out : L));
+}
+
+/* Update with the measured elements mask[i] != 0 of y. Rm and Rs are the measured block
+ * of R and a square root of it (mm x mm). Writes mean_out, PL_out, z_out (ny, all
+ * outputs), Ls_out (mm x mm) and stats = (nis, log det S). */
+FE_API int fe_ukf_update(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                         const double *u, double t, const double *y, const int *mask,
+                         const double *Rm, const double *Rs, const double *Wm, const double *Wc,
+                         double gamma, double *mean_out, double *PL_out, double *z_out,
+                         double *Ls_out, double *stats) {
+    return fe_ukf_update_factors(m, mean, PL, sqrt_form, u, t, y, mask, Rm, Rs, Wm, Wc, gamma,
+                                 mean_out, PL_out, z_out, Ls_out, stats, NULL, NULL);
+}

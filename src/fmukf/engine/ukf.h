@@ -1,0 +1,20 @@
+/* The unscented steps (ukf.c); fe_ukf_predict / fe_ukf_update are in engine.h. */
+#ifndef FMUKF_ENGINE_UKF_H
+#define FMUKF_ENGINE_UKF_H
+
+#include "engine.h"
+
+/* fe_ukf_predict handing covariance factors on: L_in (or NULL) the lower factor of PL
+ * (dense form), L_out (or NULL) receives that of PL_out. */
+int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                           const double *u, double t0, double t1, const double *Wm,
+                           const double *Wc, double gamma, const double *Q, const double *Qs,
+                           double *mean_out, double *PL_out, const double *L_in, double *L_out);
+/* fe_ukf_update with L_in and L_out as for fe_ukf_predict_factors */
+int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int sqrt_form,
+                          const double *u, double t, const double *y, const int *mask,
+                          const double *Rm, const double *Rs, const double *Wm, const double *Wc,
+                          double gamma, double *mean_out, double *PL_out, double *z_out,
+                          double *Ls_out, double *stats, const double *L_in, double *L_out);
+
+#endif
