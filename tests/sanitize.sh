@@ -1,5 +1,5 @@
 #!/bin/bash
-# The compiled core (src/fmukf/engine/*.c) and the exported estimator (estimator.c, cs_fmi2.c, cs_fmi3.c)
+# The compiled core (src/fmukf/engine/*.c) and the exported estimator (src/fmukf/export/*.c)
 # under AddressSanitizer and UndefinedBehaviorSanitizer, driven by the tests given (default:
 # the engine and export tests): the libraries build into their own cache with the sanitizer
 # flags (and -DFE_CHECK_ARENA, the core's scratch-arena bound), Python runs with the runtimes

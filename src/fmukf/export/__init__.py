@@ -4,8 +4,8 @@ run time.
 The FMU holds the plant FMU (whole, under ``resources/plant/``; FMI 2 or FMI 3, in
 Model Exchange), the spec's numbers (``resources/filter.cfg``, :func:`filter_config`)
 and one binary compiled from the FMI wrapper ``cs_fmi2.c`` or ``cs_fmi3.c`` over the
-shared ``estimator.c`` and the compiled core ``engine.c`` (the same C code behind
-``fmukf run``). At instantiate the binary loads the plant's Model Exchange binary with
+shared estimator's units (``estimator.c`` and those it calls) and the compiled core's
+(the same C code behind ``fmukf run``). At instantiate the binary loads the plant's Model Exchange binary with
 ``dlopen``; ``doStep`` runs the filter at each filter sample inside the step.
 Interface (value references in this order):
 
@@ -152,7 +152,7 @@ def filter_config(spec, estimator, filt, plant_binary: str) -> str:
                               f"{', '.join(real_types + int_types)})")
     step = plant.integrator.step
     kinds = [0 if p.min is None and p.max is None else 1 if p.max is None else
-             2 if p.min is None else 3 for p in estimated]   # engine.c FE_P_*
+             2 if p.min is None else 3 for p in estimated]   # engine.h FE_P_*
     lines = {
         "plant_id": d.me_model_identifier,
         "plant_guid": d.instantiation_token,
@@ -277,7 +277,7 @@ def _variables(estimator, spec, fmi_version: int) -> tuple[list[_Variable], int]
     return out, next_vr[0]
 
 
-#: the log categories the estimator's own messages use (estimator.c, est_log)
+#: the log categories the estimator's own messages use (messages.c, est_log)
 _OWN_CATEGORIES = (("logStatusDiscard", None), ("logStatusError", None))
 
 

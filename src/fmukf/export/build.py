@@ -1,8 +1,9 @@
-"""Build the exported estimator's binary (``cs_fmi2.c`` or ``cs_fmi3.c`` over ``estimator.c``
-and the compiled core's units), cached by content.
+"""Build the exported estimator's binary (the face ``cs_fmi2.c`` or ``cs_fmi3.c`` over the
+shared estimator's units and the compiled core's), cached by content.
 
 The route of the compiled core (:mod:`fmukf.engine.build`): CMake, the cache
-folder, a lock file and an atomic move. The binary is the same for every spec
+folder, a lock file and an atomic move; the key hashes every C source and header of
+both, the face and the CMake files. The binary is the same for every spec
 (the spec's numbers travel in ``resources/filter.cfg``), so one build per FMI
 version serves all exports on a platform.
 """
@@ -17,7 +18,8 @@ from fmukf.engine.build import SOURCE_DIR as ENGINE_DIR
 from fmukf.examples.build import _FMPY_C_CODE, _STANDARD_HEADERS, build_cached_library
 
 SOURCE_DIR = Path(__file__).parent
-_SOURCES = [SOURCE_DIR / "estimator.c", SOURCE_DIR / "CMakeLists.txt", *_ENGINE_SOURCES]
+_SOURCES = [*(p for p in sorted(SOURCE_DIR.glob("*.[ch]")) if not p.name.startswith("cs_fmi")),
+            SOURCE_DIR / "CMakeLists.txt", *_ENGINE_SOURCES]
 # the plant may be FMI 2 or FMI 3 whatever the wrapper is: both versions' headers
 _HEADERS = _STANDARD_HEADERS[2] + _STANDARD_HEADERS[3]
 

@@ -1,8 +1,14 @@
 /*
  * fmukf's exported estimator as an FMI 2.0 Co-Simulation FMU: the FMI 2 face of the shared
- * estimator (estimator.c, which holds the filter, the nested plant and the FMU state).
+ * estimator (estimator.h: the filter and the nested plant; fmu_state.h: the FMU state).
  */
-#include "estimator.c"
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "estimator.h"
+#include "fmu_state.h"
+#include "messages.h"
 #include "fmi2Functions.h"
 
 typedef struct {
@@ -20,6 +26,7 @@ static void host_log(void *env, int status, const char *category, const char *me
 }
 
 #define EST(c) (((Fmu2 *)(c))->e)
+#define LOG(c) (&EST(c)->log)
 #define ST(s) ((fmi2Status)(s))
 /* An instance the host must give: NULL is fmi2Error (there is no logger to say why). */
 #define LIVE(c) do { if (!(c)) return fmi2Error; } while (0)
@@ -28,7 +35,7 @@ static void host_log(void *env, int status, const char *category, const char *me
 static int null_arrays(fmi2Component c, const char *call, size_t n, const void *vr,
                        const void *v) {
     if (n == 0 || (vr && v)) return 0;
-    est_log(EST(c), EST_ERROR, "%s: the %s array is NULL with %zu values", call,
+    est_log(LOG(c), EST_ERROR, "%s: the %s array is NULL with %zu values", call,
             vr ? "value" : "value-reference", n);
     return 1;
 }
@@ -36,7 +43,7 @@ static int null_arrays(fmi2Component c, const char *call, size_t n, const void *
 /* 1, after a message naming `call`, when the pointer p it writes through is NULL. */
 static int null_out(fmi2Component c, const char *call, const void *p, const char *what) {
     if (p) return 0;
-    est_log(EST(c), EST_ERROR, "%s: %s is NULL", call, what);
+    est_log(LOG(c), EST_ERROR, "%s: %s is NULL", call, what);
     return 1;
 }
 
@@ -101,7 +108,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_pr
 
 fmi2Status fmi2CancelStep(fmi2Component c) {
     LIVE(c);
-    est_log(EST(c), EST_ERROR, "fmi2CancelStep: fmi2DoStep runs synchronously, there is no "
+    est_log(LOG(c), EST_ERROR, "fmi2CancelStep: fmi2DoStep runs synchronously, there is no "
             "step in progress to cancel");
     return fmi2Error;
 }
@@ -120,7 +127,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n,
 
 static fmi2Status none(fmi2Component c, const char *what, size_t n) {
     if (n == 0) return fmi2OK;
-    est_log(EST(c), EST_ERROR, "the estimator has no %s variables", what);
+    est_log(LOG(c), EST_ERROR, "the estimator has no %s variables", what);
     return fmi2Error;
 }
 
@@ -154,7 +161,7 @@ const char *fmi2GetVersion(void) { return fmi2Version; }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean on, size_t n, const fmi2String cats[]) {
     LIVE(c);
-    return ST(est_debug_logging(EST(c), on, n, cats, "fmi2SetDebugLogging"));
+    return ST(est_debug_logging(LOG(c), on, n, cats, "fmi2SetDebugLogging"));
 }
 
 /* ---- FMU state ---- */
@@ -204,21 +211,21 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReferenc
                                         const fmi2Real dv[], fmi2Real out[]) {
     LIVE(c);
     (void)a; (void)na; (void)b; (void)nb; (void)dv; (void)out;
-    est_log(EST(c), EST_ERROR, "no directional derivatives");
+    est_log(LOG(c), EST_ERROR, "no directional derivatives");
     return fmi2Error;
 }
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                        const fmi2Integer o[], const fmi2Real v[]) {
     LIVE(c);
     (void)vr; (void)n; (void)o; (void)v;
-    est_log(EST(c), EST_ERROR, "no input derivatives");
+    est_log(LOG(c), EST_ERROR, "no input derivatives");
     return fmi2Error;
 }
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,
                                         const fmi2Integer o[], fmi2Real v[]) {
     LIVE(c);
     (void)vr; (void)n; (void)o; (void)v;
-    est_log(EST(c), EST_ERROR, "no output derivatives");
+    est_log(LOG(c), EST_ERROR, "no output derivatives");
     return fmi2Error;
 }
 /* ---- status (FMI 2.0 section 4.2.3) ----
@@ -240,21 +247,21 @@ static fmi2Status no_status(fmi2Component c, const char *call, fmi2StatusKind s,
                             const char *defined) {
     const char *name = kind_name(s);
     if (!name)
-        est_log(EST(c), EST_DISCARD, "%s: status kind %d is not one of FMI 2's (0 to 3)", call,
+        est_log(LOG(c), EST_DISCARD, "%s: status kind %d is not one of FMI 2's (0 to 3)", call,
                 (int)s);
     else if (defined && !strcmp(name, defined))
-        est_log(EST(c), EST_DISCARD, "%s(%s): fmi2DoStep runs synchronously and never returns "
+        est_log(LOG(c), EST_DISCARD, "%s(%s): fmi2DoStep runs synchronously and never returns "
                 "fmi2Pending, so there is no asynchronous step to report on", call, name);
     else if (defined)
-        est_log(EST(c), EST_DISCARD, "%s(%s): not a status of %s (it answers %s)", call, name,
+        est_log(LOG(c), EST_DISCARD, "%s(%s): not a status of %s (it answers %s)", call, name,
                 call, defined);
     else
-        est_log(EST(c), EST_DISCARD, "%s(%s): FMI 2 defines no status for %s", call, name, call);
+        est_log(LOG(c), EST_DISCARD, "%s(%s): FMI 2 defines no status for %s", call, name, call);
     return fmi2Discard;
 }
 
 static fmi2Status null_value(fmi2Component c, const char *call) {
-    est_log(EST(c), EST_ERROR, "%s: the value pointer is NULL", call);
+    est_log(LOG(c), EST_ERROR, "%s: the value pointer is NULL", call);
     return fmi2Error;
 }
 

@@ -1,10 +1,16 @@
 /*
  * fmukf's exported estimator as an FMI 3.0 Co-Simulation FMU: the FMI 3 face of the shared
- * estimator (estimator.c, which holds the filter, the nested plant and the FMU state).
+ * estimator (estimator.h: the filter and the nested plant; fmu_state.h: the FMU state).
  * Float64 variables only; no event mode, clocks, intermediate update, early return or
  * configuration mode (each answers fmi3Error with a message).
  */
-#include "estimator.c"
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "estimator.h"
+#include "fmu_state.h"
+#include "messages.h"
 #include "fmi3Functions.h"
 
 typedef struct {
@@ -19,6 +25,7 @@ static void host_log(void *env, int status, const char *category, const char *me
 }
 
 #define EST(c) (((Fmu3 *)(c))->e)
+#define LOG(c) (&EST(c)->log)
 #define ST(s) ((fmi3Status)(s))
 /* An instance the host must give: NULL is fmi3Error (there is no logger to say why). */
 #define LIVE(c) do { if (!(c)) return fmi3Error; } while (0)
@@ -27,7 +34,7 @@ static void host_log(void *env, int status, const char *category, const char *me
 static int null_arrays(fmi3Instance c, const char *call, size_t n, const void *vr,
                        const void *v) {
     if (n == 0 || (vr && v)) return 0;
-    est_log(EST(c), EST_ERROR, "%s: the %s array is NULL with %zu values", call,
+    est_log(LOG(c), EST_ERROR, "%s: the %s array is NULL with %zu values", call,
             vr ? "value" : "value-reference", n);
     return 1;
 }
@@ -35,13 +42,13 @@ static int null_arrays(fmi3Instance c, const char *call, size_t n, const void *v
 /* 1, after a message naming `call`, when the pointer p it writes through is NULL. */
 static int null_out(fmi3Instance c, const char *call, const void *p, const char *what) {
     if (p) return 0;
-    est_log(EST(c), EST_ERROR, "%s: %s is NULL", call, what);
+    est_log(LOG(c), EST_ERROR, "%s: %s is NULL", call, what);
     return 1;
 }
 
 static fmi3Status unsupported(fmi3Instance c, const char *what) {
     LIVE(c);
-    est_log(EST(c), EST_ERROR, "%s: not supported by the estimator FMU", what);
+    est_log(LOG(c), EST_ERROR, "%s: not supported by the estimator FMU", what);
     return fmi3Error;
 }
 
@@ -50,7 +57,7 @@ const char *fmi3GetVersion(void) { return fmi3Version; }
 fmi3Status fmi3SetDebugLogging(fmi3Instance c, fmi3Boolean on, size_t n,
                                const fmi3String categories[]) {
     LIVE(c);
-    return ST(est_debug_logging(EST(c), on, n, categories, "fmi3SetDebugLogging"));
+    return ST(est_debug_logging(LOG(c), on, n, categories, "fmi3SetDebugLogging"));
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(
@@ -148,7 +155,7 @@ fmi3Status fmi3DoStep(fmi3Instance c, fmi3Float64 t, fmi3Float64 h, fmi3Boolean 
 
 static fmi3Status scalars(fmi3Instance c, const char *call, size_t nvr, size_t n) {
     if (nvr == n) return fmi3OK;
-    est_log(EST(c), EST_ERROR, "%s: nValues = %zu must equal nValueReferences = %zu (all "
+    est_log(LOG(c), EST_ERROR, "%s: nValues = %zu must equal nValueReferences = %zu (all "
             "variables are scalars)", call, n, nvr);
     return fmi3Error;
 }
@@ -172,7 +179,7 @@ fmi3Status fmi3SetFloat64(fmi3Instance c, const fmi3ValueReference vr[], size_t 
 static fmi3Status none(fmi3Instance c, const char *type, size_t nvr) {
     LIVE(c);
     if (nvr == 0) return fmi3OK;
-    est_log(EST(c), EST_ERROR, "the estimator has no %s variables", type);
+    est_log(LOG(c), EST_ERROR, "the estimator has no %s variables", type);
     return fmi3Error;
 }
 

@@ -1,0 +1,166 @@
+/*
+ * The FMU state (fmi2GetFMUstate ... fmi3DeserializeFMUState): the filter's estimate, its
+ * sample counter and the outputs shown (the plant holds none between samples: the core
+ * sets its time and states before every call), copied, restored and serialized.
+ */
+#include "fmu_state.h"
+#include <stdlib.h>
+#include <string.h>
+#include "config.h"
+#include "messages.h"
+
+/* nx, nu, ny: the instance's dimensions, which a state set into it must have */
+typedef struct {
+    int nx, nu, ny;
+    long j;
+    double t0, tbuf[2], t_comm, *U, *mean, *PL, *out;
+} Saved;
+
+static size_t out_len(const Est *e) {
+    return 2 * (size_t)e->cfg.nx + 2 * (size_t)e->cfg.ny + 1;
+}
+
+static void save_to(const Est *e, Saved *s) {
+    size_t n = e->cfg.nx;
+    s->j = e->j; s->t0 = e->t0; s->tbuf[0] = e->tbuf[0]; s->tbuf[1] = e->tbuf[1];
+    s->t_comm = e->t_comm;
+    memcpy(s->U, e->U, sizeof(double) * 2 * e->cfg.nu);
+    memcpy(s->mean, e->mean, sizeof(double) * n);
+    memcpy(s->PL, e->PL, sizeof(double) * n * n);
+    memcpy(s->out, e->x_out, sizeof(double) * n);
+    memcpy(s->out + n, e->sd_out, sizeof(double) * n);
+    memcpy(s->out + 2 * n, e->y_out, sizeof(double) * e->cfg.ny);
+    memcpy(s->out + 2 * n + e->cfg.ny, e->sdy_out, sizeof(double) * e->cfg.ny);
+    s->out[2 * n + 2 * e->cfg.ny] = e->nis_out;
+}
+
+static void state_free(Saved *s) {
+    if (s) { free(s->U); free(s->mean); free(s->PL); free(s->out); free(s); }
+}
+
+/* 1 (logged) when the state s was not made by an instance of this FMU's dimensions */
+static int foreign_state(Est *e, const Saved *s, const char *call) {
+    if (s->nx == e->cfg.nx && s->nu == e->cfg.nu && s->ny == e->cfg.ny) return 0;
+    est_log(&e->log, EST_ERROR, "%s: the FMU state is of an estimator with %d states, %d inputs "
+            "and %d outputs, this one has %d, %d, %d", call, s->nx, s->nu, s->ny, e->cfg.nx,
+            e->cfg.nu, e->cfg.ny);
+    return 1;
+}
+
+/* The current state into *state (a new one when *state is NULL). */
+int est_state_get(Est *e, void **state) {
+    Saved *s = *state;
+    if (s && foreign_state(e, s, "getting the FMU state")) return EST_ERROR;
+    if (!s) {
+        s = calloc(1, sizeof(Saved));
+        if (!s) { est_log(&e->log, EST_ERROR, "out of memory"); return EST_ERROR; }
+        s->nx = e->cfg.nx; s->nu = e->cfg.nu; s->ny = e->cfg.ny;
+        s->U = calloc(2 * (size_t)e->cfg.nu + 1, sizeof(double));
+        s->mean = calloc(e->cfg.nx, sizeof(double));
+        s->PL = calloc((size_t)e->cfg.nx * e->cfg.nx, sizeof(double));
+        s->out = calloc(out_len(e), sizeof(double));
+        if (!s->U || !s->mean || !s->PL || !s->out) {
+            state_free(s);
+            est_log(&e->log, EST_ERROR, "out of memory");
+            return EST_ERROR;
+        }
+    }
+    save_to(e, s);
+    *state = s;
+    return EST_OK;
+}
+
+int est_state_set(Est *e, const void *state) {
+    const Saved *s = state;
+    size_t n = e->cfg.nx;
+    if (!s) { est_log(&e->log, EST_ERROR, "no FMU state to set"); return EST_ERROR; }
+    if (foreign_state(e, s, "setting the FMU state")) return EST_ERROR;
+    e->j = s->j; e->t0 = s->t0; e->tbuf[0] = s->tbuf[0]; e->tbuf[1] = s->tbuf[1];
+    e->t_comm = s->t_comm;
+    memcpy(e->U, s->U, sizeof(double) * 2 * e->cfg.nu);
+    memcpy(e->mean, s->mean, sizeof(double) * n);
+    memcpy(e->PL, s->PL, sizeof(double) * n * n);
+    memcpy(e->x_out, s->out, sizeof(double) * n);
+    memcpy(e->sd_out, s->out + n, sizeof(double) * n);
+    memcpy(e->y_out, s->out + 2 * n, sizeof(double) * e->cfg.ny);
+    memcpy(e->sdy_out, s->out + 2 * n + e->cfg.ny, sizeof(double) * e->cfg.ny);
+    e->nis_out = s->out[2 * n + 2 * e->cfg.ny];
+    return EST_OK;
+}
+
+void est_state_free(void **state) {
+    if (state) { state_free(*state); *state = NULL; }
+}
+
+/* Serialized, as doubles: a header (STATE_MAGIC, STATE_VERSION, nx, nu, ny), then j, t0,
+ * tbuf[2], t_comm, U (2 nu), mean (nx), PL (nx^2), the outputs. */
+#define STATE_MAGIC 1179473227.0   /* "FMUK" */
+#define STATE_VERSION 1.0
+#define STATE_HEADER 5
+size_t est_state_size(const Est *e) {
+    return sizeof(double) * (STATE_HEADER + 5 + 2 * (size_t)e->cfg.nu + e->cfg.nx
+                             + (size_t)e->cfg.nx * e->cfg.nx + out_len(e));
+}
+
+int est_serialize(Est *e, const void *state, unsigned char data[], size_t size) {
+    const Saved *s = state;
+    const size_t need = est_state_size(e);
+    double *p, *d;
+    if (!s || !data || size < need) {
+        est_log(&e->log, EST_ERROR, "serializing the FMU state needs %zu bytes, got %zu", need,
+                size);
+        return EST_ERROR;
+    }
+    if (foreign_state(e, s, "serializing the FMU state")) return EST_ERROR;
+    p = malloc(need);
+    if (!p) { est_log(&e->log, EST_ERROR, "out of memory"); return EST_ERROR; }
+    p[0] = STATE_MAGIC; p[1] = STATE_VERSION; p[2] = e->cfg.nx; p[3] = e->cfg.nu; p[4] = e->cfg.ny;
+    d = p + STATE_HEADER;
+    d[0] = (double)s->j; d[1] = s->t0; d[2] = s->tbuf[0]; d[3] = s->tbuf[1]; d[4] = s->t_comm;
+    d += 5;
+    memcpy(d, s->U, sizeof(double) * 2 * e->cfg.nu); d += 2 * e->cfg.nu;
+    memcpy(d, s->mean, sizeof(double) * e->cfg.nx); d += e->cfg.nx;
+    memcpy(d, s->PL, sizeof(double) * e->cfg.nx * e->cfg.nx); d += (size_t)e->cfg.nx * e->cfg.nx;
+    memcpy(d, s->out, sizeof(double) * out_len(e));
+    memcpy(data, p, need);
+    free(p);
+    return EST_OK;
+}
+
+/* A serialized state of exactly this estimator's size, header and dimensions, with a sample
+ * counter that is a whole number >= 0; else logged and refused. */
+int est_deserialize(Est *e, const unsigned char data[], size_t size, void **state) {
+    const size_t need = est_state_size(e);
+    double *p, *d;
+    Saved *s;
+    if (!data || size != need) {
+        est_log(&e->log, EST_ERROR, "a serialized FMU state of this estimator has %zu bytes, got "
+                "%zu", need, size);
+        return EST_ERROR;
+    }
+    p = malloc(need);
+    if (!p) { est_log(&e->log, EST_ERROR, "out of memory"); return EST_ERROR; }
+    memcpy(p, data, need);
+    if (p[0] != STATE_MAGIC || p[1] != STATE_VERSION || p[2] != e->cfg.nx || p[3] != e->cfg.nu
+        || p[4] != e->cfg.ny
+        || !est_whole_in(p[STATE_HEADER], 0.0,
+                         sizeof(long) >= 8 ? 9007199254740992.0 : 2147483647.0)) {
+        est_log(&e->log, EST_ERROR, "the serialized FMU state is not one of this estimator "
+                "(version %g, %g states, %g inputs, %g outputs, expected version %g with %d, %d, "
+                "%d)", p[1], p[2], p[3], p[4], STATE_VERSION, e->cfg.nx, e->cfg.nu, e->cfg.ny);
+        free(p);
+        return EST_ERROR;
+    }
+    *state = NULL;
+    if (est_state_get(e, state) != EST_OK) { free(p); return EST_ERROR; }
+    s = *state;
+    d = p + STATE_HEADER;
+    s->j = (long)d[0]; s->t0 = d[1]; s->tbuf[0] = d[2]; s->tbuf[1] = d[3]; s->t_comm = d[4];
+    d += 5;
+    memcpy(s->U, d, sizeof(double) * 2 * e->cfg.nu); d += 2 * e->cfg.nu;
+    memcpy(s->mean, d, sizeof(double) * e->cfg.nx); d += e->cfg.nx;
+    memcpy(s->PL, d, sizeof(double) * e->cfg.nx * e->cfg.nx); d += (size_t)e->cfg.nx * e->cfg.nx;
+    memcpy(s->out, d, sizeof(double) * out_len(e));
+    free(p);
+    return EST_OK;
+}
