@@ -14,11 +14,10 @@ import sys
 import tempfile
 import weakref
 import zipfile
-import zlib
 from pathlib import Path, PurePosixPath
 
 from fmukf.errors import FMUError
-from fmukf.fmu.limits import check_fmu_path, check_members, corrupt
+from fmukf.fmu.limits import ZIP_ERRORS, check_fmu_path, corrupt, open_checked
 from fmukf.isolation.tempdirs import process_folder
 
 
@@ -48,10 +47,10 @@ def check_member_name(archive: Path, name: str) -> None:
 
 
 def safe_extract(archive: Path, target: Path) -> None:
-    """Extract ``archive`` into ``target``, checking every member name first."""
+    """Extract ``archive`` into ``target``, checking every member name and the archive's
+    limits (:mod:`fmukf.fmu.limits`) first."""
     target = target.resolve()
-    with zipfile.ZipFile(archive) as zf:
-        check_members(archive, zf)
+    with open_checked(archive) as zf:
         infos = zf.infolist()
         for info in infos:
             check_member_name(archive, info.filename)
@@ -59,11 +58,14 @@ def safe_extract(archive: Path, target: Path) -> None:
             if dest != target and target not in dest.parents:
                 raise FMUError(f"{archive}: archive member {info.filename!r} resolves to {dest}, "
                                f"outside the extraction folder {target}")
-        try:
-            for info in infos:
+        for info in infos:
+            try:
                 zf.extract(info, target)
-        except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
-            raise corrupt(archive, exc) from exc
+            except OSError as exc:  # the disk, or a member that is a file and a folder
+                raise FMUError(f"{archive}: cannot extract archive member {info.filename!r} "
+                               f"to {target}: {exc.strerror or exc}") from exc
+            except ZIP_ERRORS as exc:
+                raise corrupt(archive, exc) from exc
 
 
 class FmuArchive:

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import warnings
 import zipfile
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -23,7 +22,9 @@ from typing import Any, Mapping
 from xml.etree import ElementTree
 
 from fmukf.errors import FMUError
-from fmukf.fmu.limits import check_fmu_path, check_members, corrupt
+from fmukf.fmu.limits import (
+    ZIP_ERRORS, check_description_size, check_fmu_path, corrupt, open_checked,
+)
 
 REAL_TYPES = ("Real", "Float64", "Float32")
 
@@ -180,13 +181,14 @@ def _variable(sv) -> Variable:
 
 def _xml_root(path: Path) -> ElementTree.Element:
     if path.is_dir():
-        return ElementTree.parse(path / "modelDescription.xml").getroot()
-    with zipfile.ZipFile(path) as zf:
-        check_members(path, zf)
+        xml = path / "modelDescription.xml"
+        check_description_size(path, xml.stat().st_size)
+        return ElementTree.parse(xml).getroot()
+    with open_checked(path) as zf:
         try:
             with zf.open("modelDescription.xml") as f:
                 return ElementTree.parse(f).getroot()
-        except (zipfile.BadZipFile, EOFError, zlib.error) as exc:
+        except ZIP_ERRORS as exc:
             raise corrupt(path, exc) from exc
 
 
