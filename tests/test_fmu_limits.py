@@ -202,7 +202,7 @@ def test_the_description_limit_applies_to_folders_and_can_be_lowered(crane_fmu2,
     assert read_description(crane_fmu2).state_names
 
 
-# ---- item 16: members zipfile cannot read ---------------------------------------------------
+# ---- item 16: members zipfile cannot read, binaries that cannot load, deep XML -------------
 def test_encrypted_and_deflate64_members_are_refused_naming_the_member(crane_fmu2, tmp_path,
                                                                        tmpdir_env):
     binary = "binaries/linux64/DoublePendulumCrane.so"
@@ -216,6 +216,44 @@ def test_encrypted_and_deflate64_members_are_refused_naming_the_member(crane_fmu
                 load(fmu)
             assert f"{fmu}: archive member {binary!r} {fragment}" in str(info.value)
     assert extracted_bytes(tmpdir_env) == 0
+
+
+@pytest.mark.parametrize("content", [b"", b"\x7fELF" + bytes(range(256)) * 40],
+                         ids=["empty", "garbage"])
+def test_a_binary_that_cannot_load_is_an_fmu_error_and_keeps_the_cwd(crane_fmu2, tmp_path,
+                                                                     tmpdir_env, monkeypatch,
+                                                                     content):
+    from fmukf import load_fmu_model
+
+    binary = "binaries/linux64/DoublePendulumCrane.so"
+    fmu = tmp_path / "bad.fmu"
+    write_zip(fmu, crane_members(crane_fmu2, {binary: content}))
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    with pytest.raises(FMUError) as info:
+        load_fmu_model(fmu)
+    msg = str(info.value)
+    assert msg.startswith(f"{fmu}: cannot load its binary {binary} (") and "\n" not in msg, msg
+    # FMPy changes into the binary's folder to load it and stays there when dlopen fails
+    assert Path.cwd() == work
+    assert extracted_bytes(tmpdir_env) == 0
+
+
+def test_a_description_nested_2000_deep_is_one_error_without_a_warning(crane_fmu2, tmp_path,
+                                                                       tmpdir_env):
+    with zipfile.ZipFile(crane_fmu2) as zf:
+        md = zf.read("modelDescription.xml").decode()
+    md = md.replace("</fmiModelDescription>", "<VendorAnnotations><Tool name='x'>" + "<a>" * 2000
+                    + "</a>" * 2000 + "</Tool></VendorAnnotations></fmiModelDescription>")
+    fmu = tmp_path / "deep.fmu"
+    write_zip(fmu, crane_members(crane_fmu2, {"modelDescription.xml": md.encode()}))
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(FMUError, match=r"deep.fmu: cannot read modelDescription.xml: "
+                                           r"Excessive depth in document"):
+            read_description(fmu)
 
 
 def test_the_command_line_reports_unreadable_fmus_on_one_line(crane_fmu2, tmp_path):

@@ -280,15 +280,17 @@ def _read_fmpy_description(path: Path):
     try:
         return read_model_description(str(path), validate=True)
     except ValidationError as exc:
-        _warn_invalid(path, list(getattr(exc, "problems", None) or [str(exc)]),
-                      "modelDescription.xml failed validation")
+        problems = list(getattr(exc, "problems", None) or [str(exc)])
+        what = "modelDescription.xml failed validation"
     except Exception as exc:  # schema or parser trouble of FMPy's own: read leniently
-        _warn_invalid(path, str(exc).splitlines() or [type(exc).__name__],
-                      "strict reading of modelDescription.xml failed")
+        problems = str(exc).splitlines() or [type(exc).__name__]
+        what = "strict reading of modelDescription.xml failed"
     try:
-        return read_model_description(str(path), validate=False)
-    except Exception as exc:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:  # one error, without a warning that it would be read anyway
         raise FMUError(f"{path}: cannot read modelDescription.xml: {exc}") from exc
+    _warn_invalid(path, problems, what)
+    return md
 
 
 def read_description(path: str | Path) -> FmuDescription:

@@ -10,6 +10,7 @@ version's arguments and callbacks.
 
 from __future__ import annotations
 
+import os
 from ctypes import byref, c_uint32, c_void_p
 from dataclasses import dataclass
 from pathlib import Path
@@ -55,6 +56,7 @@ def bind(d: FmuDescription, interface: Interface, directory: Path, identifier: s
     """FMPy's binding of the FMU's shared library ``library`` (not yet instantiated)."""
     kwargs = dict(guid=d.instantiation_token, modelIdentifier=identifier,
                   unzipDirectory=str(directory), instanceName=instance_name or identifier)
+    cwd = os.getcwd()  # FMPy leaves the process in the binary's folder when dlopen fails
     try:
         if d.fmi_version == "3.0":
             from fmpy.fmi3 import FMU3Model, FMU3Slave
@@ -66,8 +68,12 @@ def bind(d: FmuDescription, interface: Interface, directory: Path, identifier: s
         return cls(**kwargs)
     except AttributeError as exc:
         raise FMUError(f"{d.path}: the binary {library} lacks an FMI function: {exc}") from exc
-    except OSError as exc:
-        raise FMUError(f"{d.path}: cannot load the binary {library}: {exc}") from exc
+    except Exception as exc:  # dlopen's OSError, which FMPy raises as a bare Exception
+        why = str(exc.__context__ or exc).replace(f"{library}: ", "")
+        raise FMUError(f"{d.path}: cannot load its binary {library.relative_to(directory)} "
+                       f"({why}): a damaged binary, or one for another platform") from exc
+    finally:
+        os.chdir(cwd)
 
 
 def instantiate(binding, d: FmuDescription, interface: Interface, enter: Callable[[str], None],
