@@ -67,7 +67,7 @@ CSV_TEXT = ("\ufeff# rig 3, 2026-12-16\n"
             "   # a comment in the middle\n"
             "0.1, NaN ,2e-3\n"
             "0.2,-inf,+nan\n"
-            "0.3,1_000,.5\n")
+            "0.3,1E3,.5\n")
 
 
 def _reference(text):
@@ -207,3 +207,77 @@ def test_cli_runs_on_parquet_like_on_csv(tmp_path, monkeypatch, capsys):
     for name in a:
         np.testing.assert_array_equal(a[name], b[name])
     capsys.readouterr()
+
+
+# ---- one grammar of numbers in both readers (issue 19, item 17) ----------------------------
+GOOD_CELLS = ["1.5", " -2e-3 ", "\t+.5", "1.", "00012", "1E+05", "inf", "-Infinity", "+INF",
+              "NAN", "-nan", "+NaN", "", "  ", "5e-324", "2.4703282292062328e-324", "1e400",
+              "-1e-400", "1.7976931348623159e308", "0." + "0" * 300 + "1", "9" * 400]
+BAD_CELLS = ["nan(123)", "nan()", "NaN(0x1)", "1_000", "1_0.5", "\u0661\u0662\u0663",
+             "\uff11\uff12\uff13", "\u0967", "0x10", "1.5\xa0", "\u20031.5", "1.5\x0c",
+             "snan", "nana", "infinit", "infinityy", "1e", "e5", ".", "-", "+-1", "1.2.3",
+             "1 000", "1d5", "1;5", "\u0130nf", "\u212a"]
+
+
+def _expected(cell: str) -> float:
+    """The value the documented grammar gives a good cell: Python's float of it."""
+    word = cell.strip(" \t")
+    return float("nan") if word.lower() in ("", "nan", "+nan", "-nan") else float(word)
+
+
+def _outcome(read, path):
+    try:
+        return read(path)
+    except DataError as exc:
+        return str(exc)
+
+
+@pytest.mark.parametrize("cell", GOOD_CELLS + BAD_CELLS)
+def test_both_readers_take_the_same_numbers_and_refuse_the_same_cells(tmp_path, monkeypatch,
+                                                                     cell):
+    path = tmp_path / "m.csv"
+    path.write_text(f"time,x\n0,1\n0.1,{cell}\n0.2,3\n", encoding="utf-8")
+    lines = _outcome(lambda p: fio._read_csv_lines(p, p.read_bytes()), path)
+    monkeypatch.setattr(fio, "ARROW_MIN_BYTES", 0)
+    arrow = _outcome(read_csv, path)
+    if cell in BAD_CELLS:
+        valid = "(valid: a decimal number in ASCII digits"
+        assert lines == arrow == f"{path}, line 3, column 'x': {cell!r} is not a number " + \
+            lines[lines.index(valid):], (lines, arrow)
+    else:
+        assert isinstance(lines, dict) and isinstance(arrow, dict), (lines, arrow)
+        want = np.array([1.0, _expected(cell), 3.0])
+        for got in (lines["x"], arrow["x"]):
+            assert got.tobytes() == want.tobytes(), (cell, got)   # bit for bit, NaN included
+
+
+def test_a_big_file_reads_alike_through_arrow_and_line_by_line(tmp_path):
+    """From 2 MiB on read_csv takes Arrow; with nan(123) or 1_000 in it, the same error."""
+    rows = "".join(f"{i * 0.01!r},{i % 7}.25\n" for i in range(200_000))
+    for cell in ("nan(123)", "1_000", "-nan", "1e400"):
+        path = tmp_path / "big.csv"
+        path.write_text("time,x\n" + rows + f"2000,{cell}\n", encoding="utf-8")
+        assert path.stat().st_size >= fio.ARROW_MIN_BYTES
+        big = _outcome(read_csv, path)
+        lines = _outcome(lambda p: fio._read_csv_lines(p, p.read_bytes()), path)
+        if isinstance(lines, str):
+            assert big == lines and f"line 200002, column 'x': {cell!r} is not a number" in big
+        else:
+            assert isinstance(big, dict), big
+            assert big["x"][-1:].tobytes() == np.array([_expected(cell)]).tobytes()
+            np.testing.assert_array_equal(big["x"], lines["x"])
+
+
+@pytest.mark.parametrize("big", [False, True], ids=["small", "arrow-sized"])
+def test_a_cell_over_128_kib_is_one_clear_error(tmp_path, big):
+    """A valid number of 200 000 digits: refused by both readers, naming the line."""
+    pad = "".join(f"{i},{i}\n" for i in range(250_000)) if big else ""
+    path = tmp_path / "long.csv"
+    path.write_text("time,x\n" + pad + "1e9,0." + "0" * 200_000 + "1\n", encoding="utf-8")
+    assert (path.stat().st_size >= fio.ARROW_MIN_BYTES) == big
+    with pytest.raises(DataError) as info:
+        read_csv(path)
+    msg = str(info.value)
+    line = 2 + (250_000 if big else 0)
+    assert msg.startswith(f"{path}, line {line}: a cell longer than 131072 characters"), msg
+    assert "\n" not in msg and len(msg) < 400
