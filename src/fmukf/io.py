@@ -11,14 +11,10 @@ which the filters take as "not measured at this sample". Lines starting with ``#
 are comments. Numbers are written with 17 significant digits (the shortest repr that
 round-trips), so a write followed by a read returns the same floats bit for bit.
 
-A number is what :data:`NUMBER` matches, the same in both readers: ASCII decimal
-digits with an optional sign, decimal point and exponent (``1``, ``-2.5``, ``.5``,
-``1.``, ``6.02e23``, ``1E-05``), ``inf`` or ``infinity`` with an optional sign, or a
-NaN word, any case, with spaces or tabs around it; the value is Python's
-:class:`float` of it. Nothing else: no underscores (``1_000``), no other digits
-(Arabic-Indic, full-width), no ``nan(123)``, no other white space, and no cell of more
-than :data:`MAX_CELL_CHARS` characters. A cell that is not a number is a
-:class:`DataError` naming the file, line, column and value.
+A number is what :data:`fmukf.csv_cells.NUMBER` matches, the same in both readers
+(ASCII decimal numbers, ``inf``, the NaN words; no ``1_000``, no ``nan(123)``, no other
+digits); a cell that is not one is a :class:`DataError` naming the file, line, column
+and value.
 
 CSV files from 2 MiB on (:data:`ARROW_MIN_BYTES`) are parsed by Apache Arrow's
 multi-threaded C++ reader (``pyarrow.csv``): one dependency that also reads and
@@ -27,14 +23,11 @@ Linux, macOS and Windows with no further dependencies, and numbers parsed straig
 into float64 buffers (a 1e6-row, 4-column file of 70 MB in 0.84 s with 1.8x its
 size in extra memory, against 7 s and 12x line by line; ``benchmarks/bench_io.py``),
 where pandas needs pyarrow for Parquet anyway and polars would add a second
-columnar runtime. Smaller files, and any file Arrow refuses (a bad cell, a ragged
-row, an odd spelling Python's :class:`float` still accepts), are read by the
-line-by-line reader, which names the file, line and column of the first mistake. Arrow
-parses a file itself only where every byte of its data lines is one a number, a
-separator or a line end uses and no cell is longer than :data:`MAX_CELL_CHARS`
-(:func:`_numbers_only`); over those bytes Arrow's float parser takes exactly
-:data:`NUMBER` (``nan(123)``, which it would take too, has parentheses), so the two
-readers give the same values and the same errors.
+columnar runtime. Smaller files, and any file Arrow refuses or is not given (a bad
+cell, a ragged row, a byte no number has), are read by the line-by-line reader, which names the file, line and column of the first mistake. Arrow
+parses a file itself only where :func:`fmukf.csv_cells.numbers_only` says its data lines
+hold nothing its float parser would read otherwise than :data:`~fmukf.csv_cells.NUMBER`,
+so the two readers give the same values and the same errors.
 
 Every write goes to a temporary file in the destination's folder and is moved into
 place with :func:`os.replace`, so a reader never sees a half-written file and a
@@ -67,6 +60,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from fmukf import tempfiles
+from fmukf.csv_cells import (
+    MAX_CELL_CHARS, NAN_WORDS, NUMBER, VALID, bad_cell, numbers_only, parse_cell,
+)
 from fmukf.errors import DataError
 
 __all__ = [
@@ -84,16 +80,6 @@ __all__ = [
     "write_csv",
 ]
 
-_NAN_WORDS = {"", "nan", "+nan", "-nan"}
-#: What a CSV cell may hold (:func:`re.fullmatch`): a decimal number in ASCII digits,
-#: ``inf`` / ``infinity`` or a NaN word (any case, optional sign), or nothing (NaN),
-#: with spaces or tabs around it.
-NUMBER = re.compile(r"[ \t]*(?:[+-]?(?:(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?"
-                    r"|inf|infinity|nan))?[ \t]*", re.IGNORECASE | re.ASCII)
-#: The longest CSV cell, in characters (Python's :mod:`csv` default field limit).
-MAX_CELL_CHARS = 131072
-_VALID = ("a decimal number in ASCII digits such as 1.5, -2e-3 or 1E+05, or inf / -inf; an "
-          "empty cell or 'nan' for 'not measured'")
 #: File name endings read and written as Parquet.
 PARQUET_SUFFIXES = (".parquet", ".pq")
 
@@ -397,22 +383,6 @@ def write_csv(path: str | os.PathLike, columns: Mapping[str, ArrayLike]) -> Path
     return path
 
 
-def _bad_cell(path: Path, line: int, column: str, text: str) -> DataError:
-    if len(text) > MAX_CELL_CHARS:
-        return DataError(f"{path}, line {line}, column {column!r}: a cell of {len(text)} "
-                         f"characters ({text[:20]!r}...), more than the {MAX_CELL_CHARS} a "
-                         f"cell may have (valid: {_VALID})")
-    shown = repr(text) if len(text) <= 80 else f"{text[:60]!r}... ({len(text)} characters)"
-    return DataError(f"{path}, line {line}, column {column!r}: {shown} is not a number "
-                     f"(valid: {_VALID})")
-
-
-def _parse_cell(text: str) -> float:
-    """The value of a cell :data:`NUMBER` matched."""
-    word = text.strip(" \t")
-    return float("nan") if word.lower() in _NAN_WORDS else float(word)
-
-
 def _data_lines(fh: Iterable[str]) -> Iterator[tuple[int, str]]:
     for lineno, line in enumerate(fh, start=1):
         stripped = line.strip()
@@ -448,39 +418,16 @@ ARROW_MIN_BYTES = 1 << 21
 _BOM = b"\xef\xbb\xbf"
 _BLANK_LINE = re.compile(rb"\n[ \t\f\v]+\r?\n")
 """A line of white space only, which the fast reader removes before parsing."""
-_NAN_CELLS = sorted({"".join(w) for word in _NAN_WORDS
+_NAN_CELLS = sorted({"".join(w) for word in NAN_WORDS
                      for w in itertools.product(*({c, c.upper()} for c in word))})
-"""Every spelling of :data:`_NAN_WORDS` in any case: Arrow's null values."""
+"""Every spelling of :data:`~fmukf.csv_cells.NAN_WORDS` in any case: Arrow's null values."""
 _CHUNK = 1 << 22
-
-
-_CELL_BYTES = bytes(ord("x") if chr(b) in "0123456789+-.eEnNaAiIfFtTyY \t" else
-                    ord(",") if chr(b) in ",\r\n" else ord("!") for b in range(256))
-"""A byte table: ``x`` for a byte of a number (:data:`NUMBER`'s), ``,`` for a separator
-or line end, ``!`` for any other byte."""
-_LONG_CELL = b"x" * (MAX_CELL_CHARS + 1)
-
-
-def _numbers_only(data: bytes, run: int = 0) -> int | None:
-    """``None`` unless ``data`` (data lines, or a piece of them after ``run`` bytes of a
-    cell) holds only bytes of numbers, separators and line ends, and no cell longer than
-    :data:`MAX_CELL_CHARS`: over those bytes Arrow's float parser takes exactly
-    :data:`NUMBER`. Else the length of the cell ``data`` ends in, so far."""
-    mapped = data.translate(_CELL_BYTES)
-    if b"!" in mapped:
-        return None
-    first = mapped.find(b",")
-    if first < 0:
-        return run + len(mapped) if run + len(mapped) <= MAX_CELL_CHARS else None
-    if run + first > MAX_CELL_CHARS or _LONG_CELL in mapped:
-        return None
-    return len(mapped) - 1 - mapped.rfind(b",")
 
 
 def _scan(path: Path) -> bool | None:
     """One pass over the file in chunks: ``None`` where it may hold a comment, a leading
     empty line or a blank line with white space (Arrow skips only empty lines, and not
-    before the header); else whether its data lines are :func:`_numbers_only`."""
+    before the header); else whether its data lines are :func:`numbers_only`."""
     numbers, run, in_header = True, 0, True
     with open(path, "rb") as fh:
         head = fh.read(len(_BOM))
@@ -495,7 +442,7 @@ def _scan(path: Path) -> bool | None:
             if in_header and b"\n" in body:
                 in_header, body = False, body[body.index(b"\n") + 1:]
             if numbers and not in_header:
-                run = _numbers_only(body, run)
+                run = numbers_only(body, run)
                 numbers = run is not None
             if not chunk:
                 last = buf.rsplit(b"\n", 1)[-1]
@@ -521,7 +468,7 @@ def _read_csv_arrow(path: Path) -> dict[str, np.ndarray] | None:
         data = b"\n".join(line for line in data.split(b"\n")
                           if line.strip() and not line.lstrip().startswith(b"#"))
         header_line, _, body = data.partition(b"\n")
-        if _numbers_only(body) is None:
+        if numbers_only(body) is None:
             return None
         source = pa.py_buffer(data)
     elif not numbers:
@@ -634,7 +581,7 @@ def _read_csv_lines(path: Path, data: bytes) -> dict[str, np.ndarray]:
         what = (f"a cell longer than {csv.field_size_limit()} characters" if "field limit" in
                 str(exc) else f"not CSV ({exc})")
         raise DataError(f"{path}, line {linenos[reader.line_num - 1]}: {what} (valid: "
-                        f"{_VALID})") from None
+                        f"{VALID})") from None
     header = [h.strip() for h in rows[0]]
     header_line = linenos[0]
     for i, name in enumerate(header):
@@ -658,11 +605,11 @@ def _read_csv_lines(path: Path, data: bytes) -> dict[str, np.ndarray]:
         for row, lineno in zip(body, linenos[1:]):
             for c, cell in enumerate(row):
                 if len(cell) > MAX_CELL_CHARS or not match(cell):
-                    raise _bad_cell(path, lineno, header[c], cell)
+                    raise bad_cell(path, lineno, header[c], cell)
     try:  # fast path: every cell a number numpy reads as float() does
         data = np.array(body, dtype=float).reshape(len(body), len(header))
     except ValueError:  # empty cells
-        data = np.array([[_parse_cell(cell) for cell in row] for row in body],
+        data = np.array([[parse_cell(cell) for cell in row] for row in body],
                         dtype=float).reshape(len(body), len(header))
     return {name: _canonical_nan(data[:, c].copy()) for c, name in enumerate(header)}
 
