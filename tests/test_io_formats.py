@@ -151,6 +151,13 @@ def test_both_paths_report_bad_files_alike(tmp_path, reader, text, fragments):
      ["column 2 has an empty name"]),
     (lambda p: pq.write_table(pa.table({"time": [0.0], "s": ["abc"]}), p),
      ["column 's'", "is not a number"]),
+    # float64 holds every integer up to 2^53 only (issue 19, item 16)
+    (lambda p: pq.write_table(pa.table({"time": pa.array([0, 2**53 + 1], pa.int64())}), p),
+     ["column 'time': integer 9007199254740993 in data row 2 is beyond +-2^53"]),
+    (lambda p: pq.write_table(pa.table({"t": pa.array([0, None, -2**53 - 5], pa.int64())}), p),
+     ["column 't': integer -9007199254740997 in data row 3 is beyond +-2^53"]),
+    (lambda p: pq.write_table(pa.table({"time": pa.array([2**64 - 1], pa.uint64())}), p),
+     ["column 'time': integer 18446744073709551615 in data row 1", "seconds, not nano"]),
 ])
 def test_bad_parquet_files_name_file_and_column(tmp_path, make, fragments):
     p = tmp_path / "bad.parquet"
@@ -161,6 +168,15 @@ def test_bad_parquet_files_name_file_and_column(tmp_path, make, fragments):
     assert str(p) in msg and "\n" not in msg
     for fragment in fragments:
         assert fragment in msg
+
+
+def test_parquet_integers_up_to_2_53_read_exactly(tmp_path):
+    p = tmp_path / "ints.parquet"
+    pq.write_table(pa.table({"a": pa.array([-2**53, 2**53, None], pa.int64()),
+                             "b": pa.array([2**53, 0, 1], pa.uint64())}), p)
+    data = read_csv(p)
+    np.testing.assert_array_equal(data["a"], [-9007199254740992.0, 9007199254740992.0, np.nan])
+    np.testing.assert_array_equal(data["b"], [9007199254740992.0, 0.0, 1.0])
 
 
 def test_parquet_write_refuses_bad_columns_and_leaves_nothing(tmp_path):

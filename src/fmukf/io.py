@@ -554,8 +554,33 @@ def _read_parquet(path: Path) -> dict[str, np.ndarray]:
             raise DataError(f"{path}, column {name!r}: type {kind} is not a number (use "
                             f"float or integer columns; a null or NaN reads as 'not "
                             f"measured')")
-        out[name] = _float_column(column.cast(pa.float64()))
+        if pa.types.is_integer(kind):  # float64 holds every integer up to 2^53 only
+            _check_exact(path, name, column)
+        try:
+            out[name] = _float_column(column.cast(pa.float64()))
+        except pa.ArrowException as exc:
+            raise DataError(f"{path}, column {name!r}: cannot read {kind} as float64 "
+                            f"({_first_line(exc)})") from None
     return out
+
+
+def _check_exact(path: Path, name: str, column) -> None:
+    """Raise :class:`DataError` naming the first integer float64 may not hold (beyond 2^53)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    kind, limit = column.type, 1 << 53
+    if kind.bit_width <= 53:
+        return
+    beyond = pc.greater(column, pa.scalar(limit, kind))
+    if pa.types.is_signed_integer(kind):
+        beyond = pc.or_(beyond, pc.less(column, pa.scalar(-limit, kind)))
+    row = pc.index(beyond, True).as_py()
+    if row >= 0:
+        raise DataError(f"{path}, column {name!r}: integer {column[row].as_py()} in data row "
+                        f"{row + 1} is beyond +-2^53 = {limit}, where float64 (what fmukf "
+                        f"computes in) no longer holds every integer; store the column as "
+                        f"float64, or in coarser units (seconds, not nanoseconds)")
 
 
 def _first_line(exc: BaseException) -> str:
