@@ -256,6 +256,21 @@ def test_a_description_nested_2000_deep_is_one_error_without_a_warning(crane_fmu
             read_description(fmu)
 
 
+def test_a_member_that_cannot_be_written_names_the_member(crane_fmu2, tmp_path, tmpdir_env):
+    """A file 'resources' and a member 'resources/x.txt' below it: the write fails (as on a
+    full disk) and the error names the FMU, the member and the folder."""
+    fmu = tmp_path / "clash.fmu"
+    extra = [(n, 8, deflate(b"x"), zlib.crc32(b"x"), 1, 0) for n in ("resources",
+                                                                      "resources/x.txt")]
+    write_zip(fmu, crane_members(crane_fmu2) + extra)
+    with pytest.raises(FMUError) as info:
+        FmuArchive(fmu)
+    msg = str(info.value)
+    assert msg.startswith(f"{fmu}: cannot extract archive member 'resources/x.txt' to "), msg
+    assert "Not a directory" in msg and "\n" not in msg, msg
+    assert extracted_bytes(tmpdir_env) == 0
+
+
 def test_the_command_line_reports_unreadable_fmus_on_one_line(crane_fmu2, tmp_path):
     """``fmukf init`` in its own process: one error line, exit 1, no 'unexpected'."""
     binary = "binaries/linux64/DoublePendulumCrane.so"
