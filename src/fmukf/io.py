@@ -24,10 +24,11 @@ into float64 buffers (a 1e6-row, 4-column file of 70 MB in 0.84 s with 1.8x its
 size in extra memory, against 7 s and 12x line by line; ``benchmarks/bench_io.py``),
 where pandas needs pyarrow for Parquet anyway and polars would add a second
 columnar runtime. Smaller files, and any file Arrow refuses or is not given (a bad
-cell, a ragged row, a byte no number has), are read by the line-by-line reader, which names the file, line and column of the first mistake. Arrow
-parses a file itself only where :func:`fmukf.csv_cells.numbers_only` says its data lines
-hold nothing its float parser would read otherwise than :data:`~fmukf.csv_cells.NUMBER`,
-so the two readers give the same values and the same errors.
+cell, a ragged row, a byte no number has), are read by the line-by-line reader, which
+names the file, line and column of the first mistake. Arrow parses a file itself only
+where :func:`fmukf.csv_cells.numbers_only` says its data lines hold nothing its float
+parser would read otherwise than :data:`~fmukf.csv_cells.NUMBER`, so the two readers
+give the same values and the same errors.
 
 Every write goes to a temporary file in the destination's folder and is moved into
 place with :func:`os.replace`, so a reader never sees a half-written file and a
@@ -530,7 +531,7 @@ def _read_parquet(path: Path) -> dict[str, np.ndarray]:
     try:
         file = pq.ParquetFile(path)
         names = file.schema_arrow.names
-    except (pa.ArrowException, OSError) as exc:
+    except (pa.ArrowException, OSError, UnicodeDecodeError) as exc:  # names not UTF-8
         raise DataError(f"{path} is not a readable Parquet file ({_first_line(exc)})") from None
     if not names:
         raise DataError(f"Parquet file {path} is empty (expected named numeric columns)")
@@ -544,7 +545,7 @@ def _read_parquet(path: Path) -> dict[str, np.ndarray]:
         seen.add(name)
     try:
         table = file.read()
-    except (pa.ArrowException, OSError) as exc:
+    except (pa.ArrowException, OSError, UnicodeDecodeError) as exc:  # names not UTF-8
         raise DataError(f"{path} is not a readable Parquet file ({_first_line(exc)})") from None
     out: dict[str, np.ndarray] = {}
     for name, column in zip(names, table.columns):

@@ -114,6 +114,20 @@ def _key_path(line: str) -> KeyPath | None:
     return _walk_single(parsed) or None
 
 
+def huge_integer(data, path: KeyPath = ()) -> tuple[KeyPath, int] | None:
+    """The first integer in ``data`` (nested tables and lists) beyond what a float holds
+    (about 1.8e308), with its key path; ``None`` if there is none."""
+    if isinstance(data, int) and not isinstance(data, bool):
+        return (path, data) if abs(data) >= 2**1024 else None
+    items = data.items() if isinstance(data, Mapping) else (
+        ((None, v) for v in data) if isinstance(data, list) else ())
+    for key, value in items:
+        found = huge_integer(value, path if key is None else path + (key,))
+        if found:
+            return found
+    return None
+
+
 def same_value(a, b) -> bool:
     """Equal as TOML values: ``true`` is not ``1``."""
     if isinstance(a, bool) or isinstance(b, bool):

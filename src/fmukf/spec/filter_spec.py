@@ -157,7 +157,13 @@ class FilterSpec:
         path = Path(path)
         if not path.is_file():
             raise SpecError(f"spec file {path} does not exist")
-        text = path.read_text(encoding="utf-8")
+        data = path.read_bytes()
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError as exc:  # TOML is UTF-8
+            line = data.count(b"\n", 0, exc.start) + 1
+            raise SpecError(f"{path}, line {line}: byte {data[exc.start]:#04x} is not UTF-8 "
+                            f"text (a TOML spec is UTF-8; save it as UTF-8)") from None
         return cls.from_toml(text, base_dir=path.resolve().parent, source=path,
                              check_fmu=check_fmu)
 

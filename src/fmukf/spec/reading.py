@@ -17,7 +17,7 @@ from fmukf.spec.parts import InputSpec, IntegratorSpec, OutputSpec, ParameterSpe
 from fmukf.spec.schema import KEYS, TOP_KEYS
 from fmukf.spec.validation import validate
 from fmukf.spec.values import short
-from fmukf.toml_document import KeyLocator, format_key, parse_error_message
+from fmukf.toml_document import KeyLocator, format_key, huge_integer, parse_error_message
 
 if TYPE_CHECKING:
     from fmukf.spec.filter_spec import FilterSpec
@@ -33,8 +33,15 @@ def read_toml(cls: type[FilterSpec], text: str, *, base_dir: str | os.PathLike |
     except tomlkit.exceptions.ParseError as exc:
         raise SpecError(f"{where}, line {exc.line}, column {exc.col}: malformed TOML: "
                         f"{parse_error_message(exc)}") from None
+    except tomlkit.exceptions.TOMLKitError as exc:  # a key twice in an inline table
+        raise SpecError(f"{where}: malformed TOML: {exc}") from None
     loc = KeyLocator(text, where)
-    spec = from_mapping(cls, doc.unwrap(), loc,
+    data = doc.unwrap()
+    if huge := huge_integer(data):  # float() of it would raise OverflowError
+        raise SpecError(loc.at(huge[0], f"an integer of {huge[1].bit_length()} bits is beyond "
+                                        f"what a number may be (a float, of magnitude below "
+                                        f"about 1.8e308)"))
+    spec = from_mapping(cls, data, loc,
                         base_dir=None if base_dir is None else Path(base_dir),
                         source=None if source is None else Path(source), document=doc)
     if check_fmu:
