@@ -6,7 +6,7 @@ type, a traceback in the message, a hang, or (CSV) a result that differs between
 line-by-line reader and the Arrow reader. The inputs start from real ones: the crane's
 spec as ``fmukf init`` writes it, tables ``write_csv`` writes, the crane FMU's archive.
 
-Runs are reproducible (``derandomize=True``, no example database) and bounded: about a
+Runs are reproducible (``derandomize=True``, no example database) and bounded: under a
 minute in all on a 2-core machine. Examples that once failed are kept as ``@example``s.
 """
 
@@ -145,7 +145,7 @@ def test_mutated_specs_parse_or_name_what_is_wrong(base):
 
     text = (base / "filter.toml").read_text()
 
-    @settings(max_examples=examples(150), **FUZZ)
+    @settings(max_examples=examples(300), **FUZZ)
     @given(mutated_spec(text))
     @example(text.replace("init = 0.0 # m\n", "init = 1" + "0" * 400 + "\n", 1))  # OverflowError
     @example(text.replace("m_load = 20.0", "m_load = 0x" + "f" * 4000, 1))        # > 4300 digits
@@ -163,7 +163,7 @@ def test_spec_files_of_mutated_bytes_load_or_name_the_file(base):
 
     raw = (base / "filter.toml").read_bytes()
 
-    @settings(max_examples=examples(60), **FUZZ)
+    @settings(max_examples=examples(120), **FUZZ)
     @given(st.data())
     @example(data=None)
     def check(data):
@@ -243,7 +243,7 @@ def test_csv_readers_agree_on_every_file(tmp_path_factory):
     folder = tmp_path_factory.mktemp("csv")
     parsed_by_arrow = []
 
-    @settings(max_examples=examples(250), **FUZZ)
+    @settings(max_examples=examples(500), **FUZZ)
     @given(csv_files())
     @example((b"time,x\n0,nan(123)\n", ["time", "x"], [["0", "nan(123)"]], True))
     @example((b"time,x\n0,1_000\n", ["time", "x"], [["0", "1_000"]], True))
@@ -266,7 +266,7 @@ def test_csv_readers_agree_on_every_file(tmp_path_factory):
         path.unlink()
 
     check()
-    assert len(parsed_by_arrow) >= examples(250) // 10  # Arrow itself read a fair share
+    assert len(parsed_by_arrow) >= examples(500) // 10  # Arrow itself read a fair share
 
 
 # ---- Parquet --------------------------------------------------------------------------------
@@ -322,7 +322,7 @@ def parquet_tables(draw):
     return pa.Table.from_arrays(arrays, names=names)
 
 
-@settings(max_examples=examples(120), **FUZZ)
+@settings(max_examples=examples(240), **FUZZ)
 @given(parquet_tables())
 def test_parquet_tables_of_any_type_read_or_name_the_column(tmp_path_factory, table):
     path = fresh(tmp_path_factory.getbasetemp(), "t.parquet")
@@ -348,7 +348,7 @@ def parquet_bytes(tmp_path_factory):
 
 def test_parquet_files_of_mutated_bytes_read_or_name_the_file(tmp_path_factory,
                                                               parquet_bytes):
-    @settings(max_examples=examples(150), **FUZZ)
+    @settings(max_examples=examples(300), **FUZZ)
     @given(st.data())
     @example(data=None)     # a column name that is not UTF-8: pyarrow's UnicodeDecodeError
     def check(data):
@@ -390,7 +390,7 @@ def test_fmu_archives_of_mutated_bytes_load_or_name_the_fmu(base):
     raw = (base / "crane.fmu").read_bytes()
     central, end = zip_regions(raw)
 
-    @settings(max_examples=examples(150), **FUZZ)
+    @settings(max_examples=examples(300), **FUZZ)
     @given(st.data())
     def check(data):
         mutated = bytearray(raw)
@@ -457,7 +457,7 @@ def test_fmus_with_a_mutated_model_description_load_or_name_the_fmu(base):
         members = {i.filename: zf.read(i) for i in zf.infolist()}
     md = members["modelDescription.xml"].decode()
 
-    @settings(max_examples=examples(100), **FUZZ)
+    @settings(max_examples=examples(200), **FUZZ)
     @given(st.lists(st.tuples(st.sampled_from(XML_EDITS), st.integers(0, 5)), min_size=1,
                     max_size=4))
     def check(edits):
