@@ -11,7 +11,7 @@ which the filters take as "not measured at this sample". Lines starting with ``#
 are comments. Numbers are written with 17 significant digits (the shortest repr that
 round-trips), so a write followed by a read returns the same floats bit for bit.
 
-A number is what :data:`fmukf.csv_cells.NUMBER` matches, the same in both readers
+A number is what :data:`fmukf.csv_readers.NUMBER` matches, the same in both readers
 (ASCII decimal numbers, ``inf``, the NaN words; no ``1_000``, no ``nan(123)``, no other
 digits); a cell that is not one is a :class:`DataError` naming the file, line, column
 and value.
@@ -26,8 +26,8 @@ where pandas needs pyarrow for Parquet anyway and polars would add a second
 columnar runtime. Smaller files, and any file Arrow refuses or is not given (a bad
 cell, a ragged row, a byte no number has), are read by the line-by-line reader, which
 names the file, line and column of the first mistake. Arrow parses a file itself only
-where :func:`fmukf.csv_cells.numbers_only` says its data lines hold nothing its float
-parser would read otherwise than :data:`~fmukf.csv_cells.NUMBER`, so the two readers
+where :func:`fmukf.csv_readers.numbers_only` says its data lines hold nothing its float
+parser would read otherwise than :data:`~fmukf.csv_readers.NUMBER`, so the two readers
 give the same values and the same errors.
 
 Every write goes to a temporary file in the destination's folder and is moved into
@@ -46,10 +46,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
-import io
-import itertools
 import os
-import re
 import shutil
 import tempfile
 import threading
@@ -61,9 +58,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from fmukf import tempfiles
-from fmukf.csv_cells import (
-    MAX_CELL_CHARS, NAN_WORDS, NUMBER, VALID, bad_cell, numbers_only, parse_cell,
-)
+from fmukf.csv_readers import float_column as _float_column
+from fmukf.csv_readers import read_arrow as _read_csv_arrow
+from fmukf.csv_readers import read_lines as _read_csv_lines
 from fmukf.errors import DataError
 
 __all__ = [
@@ -384,13 +381,6 @@ def write_csv(path: str | os.PathLike, columns: Mapping[str, ArrayLike]) -> Path
     return path
 
 
-def _data_lines(fh: Iterable[str]) -> Iterator[tuple[int, str]]:
-    for lineno, line in enumerate(fh, start=1):
-        stripped = line.strip()
-        if stripped and not stripped.startswith("#"):
-            yield lineno, line
-
-
 def read_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """Read a CSV file with one header row (a Parquet file for ``.parquet`` / ``.pq``)
     into ordered float columns.
@@ -414,102 +404,6 @@ def read_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
 #: CSV files from this size on go through Arrow; smaller ones are read line by line
 #: sooner than pyarrow is imported (about 0.2 s).
 ARROW_MIN_BYTES = 1 << 21
-
-
-_BOM = b"\xef\xbb\xbf"
-_BLANK_LINE = re.compile(rb"\n[ \t\f\v]+\r?\n")
-"""A line of white space only, which the fast reader removes before parsing."""
-_NAN_CELLS = sorted({"".join(w) for word in NAN_WORDS
-                     for w in itertools.product(*({c, c.upper()} for c in word))})
-"""Every spelling of :data:`~fmukf.csv_cells.NAN_WORDS` in any case: Arrow's null values."""
-_CHUNK = 1 << 22
-
-
-def _scan(path: Path) -> bool | None:
-    """One pass over the file in chunks: ``None`` where it may hold a comment, a leading
-    empty line or a blank line with white space (Arrow skips only empty lines, and not
-    before the header); else whether its data lines are :func:`numbers_only`."""
-    numbers, run, in_header = True, 0, True
-    with open(path, "rb") as fh:
-        head = fh.read(len(_BOM))
-        pending = head if head != _BOM else b""
-        tail = b"\n" + pending
-        while True:
-            chunk = fh.read(_CHUNK)
-            buf = tail + chunk
-            if b"#" in buf or _BLANK_LINE.search(buf) or buf.startswith((b"\n\n", b"\n\r\n")):
-                return None
-            body, pending = pending + chunk, b""
-            if in_header and b"\n" in body:
-                in_header, body = False, body[body.index(b"\n") + 1:]
-            if numbers and not in_header:
-                run = numbers_only(body, run)
-                numbers = run is not None
-            if not chunk:
-                last = buf.rsplit(b"\n", 1)[-1]
-                return None if last and not last.strip() else numbers
-            tail = buf[buf.rfind(b"\n"):] if b"\n" in buf else buf
-            tail = tail if tail.startswith(b"\n") else b"\n" + tail
-
-
-def _read_csv_arrow(path: Path) -> dict[str, np.ndarray] | None:
-    """The table parsed by Arrow, or ``None`` where it needs the line-by-line reader.
-
-    The file streams through Arrow's block reader; one with comment or blank lines is
-    first read whole and filtered.
-    """
-    import pyarrow as pa
-    import pyarrow.csv as pa_csv
-
-    numbers = _scan(path)
-    if numbers is None:
-        data = path.read_bytes().removeprefix(_BOM)
-        if data.count(b"\r") != data.count(b"\r\n"):
-            return None  # a lone CR ends a line there too: not one to filter by b"\n"
-        data = b"\n".join(line for line in data.split(b"\n")
-                          if line.strip() and not line.lstrip().startswith(b"#"))
-        header_line, _, body = data.partition(b"\n")
-        if numbers_only(body) is None:
-            return None
-        source = pa.py_buffer(data)
-    elif not numbers:
-        return None  # the line-by-line reader takes or names what Arrow must not parse
-    else:
-        with open(path, "rb") as fh:
-            header_line = fh.readline().removeprefix(_BOM)
-        source = str(path)
-    try:
-        header = next(csv.reader([header_line.decode("utf-8")]))
-    except (UnicodeDecodeError, StopIteration, csv.Error):
-        return None
-    names = [h.strip() for h in header]
-    if not names or not all(names) or len(set(names)) != len(names):
-        return None  # the line-by-line reader says what is wrong
-    keys = [str(i) for i in range(len(names))]
-    try:
-        table = pa_csv.read_csv(
-            source,
-            read_options=pa_csv.ReadOptions(column_names=keys, skip_rows=1),
-            parse_options=pa_csv.ParseOptions(newlines_in_values=False),
-            convert_options=pa_csv.ConvertOptions(
-                column_types={k: pa.float64() for k in keys}, null_values=_NAN_CELLS,
-                quoted_strings_can_be_null=True))
-    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
-        return None
-    if table.num_rows == 0:
-        return None  # a header-only file: the line-by-line reader, as before
-    columns = table.columns
-    del table
-    out: dict[str, np.ndarray] = {}
-    for i, name in enumerate(names):  # release each Arrow column once converted
-        out[name], columns[i] = _canonical_nan(_float_column(columns[i])), None
-    return out
-
-
-def _float_column(column) -> np.ndarray:
-    """A float64 Arrow column as a writable numpy array, nulls as NaN."""
-    values = column.to_numpy()  # Arrow writes NaN for the nulls of a float column
-    return values if values.flags.writeable else values.copy()
 
 
 def _write_parquet(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
@@ -586,64 +480,6 @@ def _check_exact(path: Path, name: str, column) -> None:
 
 def _first_line(exc: BaseException) -> str:
     return (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-
-
-def _read_csv_lines(path: Path, data: bytes) -> dict[str, np.ndarray]:
-    """The line-by-line reader: Python's :mod:`csv` and :class:`float`, with messages."""
-    try:
-        text = data.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise DataError(f"{path} is not a UTF-8 text file ({exc})") from None
-    lines = list(_data_lines(io.StringIO(text, newline=None)))
-    if not lines:
-        raise DataError(f"CSV file {path} is empty (expected a header row of column names)")
-    linenos = [n for n, _ in lines]
-    reader = csv.reader(line for _, line in lines)
-    rows = []
-    try:
-        for row in reader:
-            rows.append(row)
-    except csv.Error as exc:  # a field beyond csv's limit (MAX_CELL_CHARS unless changed)
-        what = (f"a cell longer than {csv.field_size_limit()} characters" if "field limit" in
-                str(exc) else f"not CSV ({exc})")
-        raise DataError(f"{path}, line {linenos[reader.line_num - 1]}: {what} (valid: "
-                        f"{VALID})") from None
-    header = [h.strip() for h in rows[0]]
-    header_line = linenos[0]
-    for i, name in enumerate(header):
-        if not name:
-            raise DataError(f"{path}, line {header_line}: header cell {i + 1} is empty "
-                            f"(every column needs a name)")
-    seen: set[str] = set()
-    for name in header:
-        if name in seen:
-            raise DataError(f"{path}, line {header_line}: column {name!r} appears more than "
-                            f"once in the header")
-        seen.add(name)
-    body = rows[1:]
-    for row, lineno in zip(body, linenos[1:]):
-        if len(row) != len(header):
-            raise DataError(f"{path}, line {lineno}: {len(row)} cells, but the header has "
-                            f"{len(header)} columns")
-    match = NUMBER.fullmatch
-    if not all(len(cell) <= MAX_CELL_CHARS and match(cell)
-               for cell in itertools.chain.from_iterable(body)):
-        for row, lineno in zip(body, linenos[1:]):
-            for c, cell in enumerate(row):
-                if len(cell) > MAX_CELL_CHARS or not match(cell):
-                    raise bad_cell(path, lineno, header[c], cell)
-    try:  # fast path: every cell a number numpy reads as float() does
-        data = np.array(body, dtype=float).reshape(len(body), len(header))
-    except ValueError:  # empty cells
-        data = np.array([[parse_cell(cell) for cell in row] for row in body],
-                        dtype=float).reshape(len(body), len(header))
-    return {name: _canonical_nan(data[:, c].copy()) for c, name in enumerate(header)}
-
-
-def _canonical_nan(values: np.ndarray) -> np.ndarray:
-    """``values`` with every NaN the one ``float('nan')`` is (``-nan`` has its sign bit)."""
-    np.copyto(values, np.nan, where=np.isnan(values))
-    return values
 
 
 def require_columns(data: Mapping[str, np.ndarray], names: Iterable[str],
