@@ -47,6 +47,23 @@ class FMICallError(FMUError):
         super().__init__(msg)
 
 
+class NonFiniteValueError(FMUError):
+    """An FMI call returned a NaN or an infinity (with an OK status): the FMU's equations
+    failed. Carries the function, the variable, the value, the time and the batch member."""
+
+    def __init__(self, fmu: str, function: str, variable: str, value: float, *,
+                 time: float | None = None, member: int | None = None):
+        self.function = function
+        self.variable = variable
+        self.value = value
+        self.time = time
+        self.member = member
+        at = "" if time is None else f" at t = {time:.17g}"
+        who = "" if member is None else f" for batch member {member}"
+        super().__init__(f"{fmu}: {function} returned {value!r} for {variable}{at}{who} (a "
+                         f"non-finite value: the FMU's equations failed there)")
+
+
 class IntegrationError(FmukfError):
     """Numerical integration failed; carries the time and state at which it failed."""
 

@@ -28,7 +28,8 @@
  *   FE_OK        the outputs are written
  *   FE_FMI       an FMI call failed: err_fn, err_status, err_time, err_member and
  *                err_state say which, when and where (the Python face raises it
- *                through the FMU instance's error choke point)
+ *                through the FMU instance's error choke point); or it returned a
+ *                non-finite value: err_status FE_NON_FINITE, err_ref its variable
  *   FE_NOT_PD    a covariance lost positive definiteness, or a state became
  *                non-finite: nothing is written; the caller reruns the step on
  *                the Python path, which raises or repairs exactly as it always does
@@ -64,6 +65,11 @@
 #define FN_DISCRETE 7
 #define FN_ENTER_CONTINUOUS 8
 #define FN_COUNT 9
+
+/* err_status when a call returned a NaN or an infinity with an OK status (err_ref names the
+ * variable): the FMU's equations failed, which the Python face raises as a
+ * NonFiniteValueError */
+#define FE_NON_FINITE (-2)
 
 /* The FMU, its variables and the integrator; filled in by the Python face
  * (fmukf.engine.kernel._FeModel mirrors it field by field) or by the exported
@@ -109,6 +115,8 @@ typedef struct {
     void *enter_event, *discrete, *enter_continuous;
     double *pwork;            /* scratch of the per-member parameter groups */
     size_t pwork_cap;
+    unsigned err_ref;         /* FE_NON_FINITE: the value reference of the value */
+    double err_value;         /* FE_NON_FINITE: the value */
 } fe_model;
 
 #define FE_P_IDENTITY 0

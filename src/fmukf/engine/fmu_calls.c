@@ -8,7 +8,10 @@
  * discrete-state update) through one table per version, chosen by fe_model.fmi3.
  */
 #include "fmu_calls.h"
+#include <math.h>
 #include <string.h>
+
+#include "linalg.h"
 
 typedef int (*set_time_t)(void *, double);
 typedef int (*set_states_t)(void *, const double *, size_t);
@@ -90,6 +93,33 @@ static int fmi_fail(fe_model *m, int fn, int status, int member, const double *x
     return FE_FMI;
 }
 
+static int record_non_finite(fe_model *m, int fn, const double *v, size_t i,
+                             const unsigned *vr, int member, const double *x) {
+    m->err_ref = vr[i];
+    m->err_value = v[i];
+    return fmi_fail(m, fn, FE_NON_FINITE, member, x);
+}
+
+/* The first non-finite of the n values a call returned, recorded as a failure of that call
+ * (FE_NON_FINITE, the value reference of its variable in err_ref); FE_OK when all are finite. */
+static int non_finite(fe_model *m, int fn, const double *v, size_t n, const unsigned *vr,
+                      int member, const double *x) {
+    size_t i;
+    if (fe_all_finite(v, n)) return FE_OK;
+    for (i = 0; i < n && isfinite(v[i]); i++) {}
+    return record_non_finite(m, fn, v, i, vr, member, x);
+}
+
+/* Derivatives: a NaN at a finite state is the FMU's failure; an infinity (a diverging state
+ * overflows) or a NaN at a non-finite state is the integration's, which reports it. */
+static int nan_derivative(fe_model *m, const double *dx, int member, const double *x) {
+    size_t i, n = (size_t)m->nx;
+    if (fe_all_finite(dx, n) || !fe_all_finite(x, n)) return FE_OK;
+    for (i = 0; i < n && !isnan(dx[i]); i++) {}
+    return i < n ? record_non_finite(m, FN_GET_DERIVATIVES, dx, i, m->dx_vr, member, x) : FE_OK;
+}
+
+
 int fe_set_time(fe_model *m, double t) {
     int s;
     CRUMB(m, FN_SET_TIME);
@@ -114,7 +144,8 @@ int fe_get_der(fe_model *m, double *dx, int member, const double *x) {
     CRUMB(m, FN_GET_DERIVATIVES);
     s = ((get_der_t)m->get_der)(m->instance, dx, (size_t)m->nx);
     m->n_calls++;
-    return s > 1 ? fmi_fail(m, FN_GET_DERIVATIVES, s, member, x) : FE_OK;
+    if (s > 1) return fmi_fail(m, FN_GET_DERIVATIVES, s, member, x);
+    return nan_derivative(m, dx, member, x);
 }
 
 int fe_reals(fe_model *m, int set, const unsigned *vr, int n, double *v, int member) {
@@ -123,7 +154,8 @@ int fe_reals(fe_model *m, int set, const unsigned *vr, int n, double *v, int mem
     CRUMB(m, set ? FN_SET_REAL : FN_GET_REAL);
     s = calls(m)->reals(m, set ? m->set_real : m->get_real, vr, (size_t)n, v);
     m->n_calls++;
-    return s > 1 ? fmi_fail(m, set ? FN_SET_REAL : FN_GET_REAL, s, member, NULL) : FE_OK;
+    if (s > 1) return fmi_fail(m, set ? FN_SET_REAL : FN_GET_REAL, s, member, NULL);
+    return set ? FE_OK : non_finite(m, FN_GET_REAL, v, (size_t)n, vr, member, NULL);
 }
 
 int fe_directional(fe_model *m, const unsigned *unk, int nunk, const unsigned *kn, int nkn,
@@ -132,7 +164,8 @@ int fe_directional(fe_model *m, const unsigned *unk, int nunk, const unsigned *k
     CRUMB(m, FN_DIRECTIONAL);
     s = calls(m)->directional(m, unk, (size_t)nunk, kn, (size_t)nkn, seed, sens);
     m->n_calls++;
-    return s > 1 ? fmi_fail(m, FN_DIRECTIONAL, s, -1, NULL) : FE_OK;
+    if (s > 1) return fmi_fail(m, FN_DIRECTIONAL, s, -1, NULL);
+    return non_finite(m, FN_DIRECTIONAL, sens, (size_t)nunk, unk, -1, NULL);
 }
 
 int fe_mode_call(fe_model *m, int fn) {

@@ -19,6 +19,8 @@ from ctypes import POINTER, c_double, c_int, c_longlong, c_size_t, c_uint, c_voi
 import numpy as np
 
 FE_OK, FE_FMI, FE_NOT_PD, FE_NOMEM = 0, 1, 2, 3
+FE_NON_FINITE = -2
+"""``err_status`` of a call that returned a NaN or an infinity (``err_ref`` its variable)."""
 
 _dp = POINTER(c_double)
 _up = POINTER(c_uint)
@@ -45,6 +47,7 @@ class _FeModel(ctypes.Structure):
         ("p_force", _dp), ("p_lo", _dp), ("p_hi", _dp), ("p_writes", c_longlong),
         ("enter_event", c_void_p), ("discrete", c_void_p), ("enter_continuous", c_void_p),
         ("pwork", _dp), ("pwork_cap", c_size_t),
+        ("err_ref", c_uint), ("err_value", c_double),
     ]
 
 _KINDS = {"identity": 0, "min": 1, "max": 2, "logit": 3}
@@ -294,6 +297,13 @@ class FmuKernel:
         return k
 
     # ---- outcome -------------------------------------------------------------------------
+    @staticmethod
+    def _non_finite(inst, m) -> None:
+        """Raise the :class:`~fmukf.errors.NonFiniteValueError` the core recorded."""
+        function = {2: inst._der_name, 4: "GetFloat64" if inst.fmi3 else "GetReal",
+                    5: "GetDirectionalDerivative"}.get(m.err_fn, "call")
+        inst.check_finite(function, np.array([m.err_value]), [m.err_ref])
+
     def _done(self, rc: int) -> bool:
         """True when the step ran; False when it must be rerun in Python; raises a failed FMI call."""
         m, inst = self._m, self._inst
@@ -312,6 +322,9 @@ class FmuKernel:
             base = inst.member
             inst.member = None if m.err_member < 0 else m.err_member
             try:
+                if m.err_status == FE_NON_FINITE:
+                    inst.n_calls += 1
+                    self._non_finite(inst, m)
                 inst._check(self._names[m.err_fn], m.err_status)
             finally:
                 inst.member = base

@@ -330,7 +330,11 @@ static const char *fmi_name(const Est *e, int fn) {
 }
 
 static int failure(Est *e, double s) {
-    if (e->m.err_kind == FE_FMI)
+    if (e->m.err_kind == FE_FMI && e->m.err_status == FE_NON_FINITE)
+        est_log(&e->log, EST_ERROR, "t = %.15g: the plant's %s returned %g for the variable "
+                "of value reference %u (a non-finite value: the plant's equations failed)",
+                e->m.err_time, fmi_name(e, e->m.err_fn), e->m.err_value, e->m.err_ref);
+    else if (e->m.err_kind == FE_FMI)
         est_log(&e->log, EST_ERROR, "t = %.15g: the plant's %s returned status %d",
                 e->m.err_time, fmi_name(e, e->m.err_fn), e->m.err_status);
     else if (e->m.err_kind == FE_NOMEM)

@@ -15,13 +15,14 @@ from __future__ import annotations
 
 import collections
 import ctypes
+import math
 import weakref
 from ctypes import byref, c_bool, c_double, c_int, c_size_t, c_void_p
 from typing import Sequence
 
 import numpy as np
 
-from fmukf.errors import FMICallError, FMUError
+from fmukf.errors import FMICallError, FMUError, NonFiniteValueError
 from fmukf.fmu.archive import FmuArchive
 from fmukf.fmu.description import FmuDescription, Variable
 from fmukf.fmu.events import EventInfo
@@ -80,6 +81,7 @@ class FmuInstance:
         self._f = self._fmpy._functions
         names = self._names = FMI3 if self.fmi3 else FMI2
         p = self._p = names.prefix
+        self._der_name = "GetContinuousStateDerivatives" if p == "fmi3" else "GetDerivatives"
         mark = self._crumb.code
         self._k_set_time = mark(self._crumb_fmu, f"{p}SetTime")
         self._k_set_states = mark(self._crumb_fmu, f"{p}SetContinuousStates")
@@ -234,6 +236,40 @@ class FmuInstance:
                                time=self.time, state=state, member=self.member,
                                detail=f"{self.description.path.name}: {self._log_text()}")
 
+    def check_finite(self, function: str, values: np.ndarray, refs, member: int | None = None
+                     ) -> None:
+        """Raise :class:`NonFiniteValueError` naming the variable (value reference
+        ``refs[i]``) of the first NaN or infinity in ``values`` that ``function`` returned."""
+        if math.isfinite(sum(values.reshape(-1).tolist())) or np.isfinite(values).all():
+            return
+        i = int(np.flatnonzero(~np.isfinite(values.reshape(-1)))[0])
+        ref = int(refs[i % len(refs)])
+        name = self._names_by_ref().get(ref, f"value reference {ref}")
+        raise NonFiniteValueError(self.description.path.name, self._p + function, name,
+                                  float(values.reshape(-1)[i]), time=self.time,
+                                  member=self.member if member is None else member)
+
+    def _check_derivatives(self, dx: np.ndarray, x: np.ndarray, member: int | None = None
+                           ) -> None:
+        """A NaN derivative at a finite state is the FMU's failure
+        (:class:`NonFiniteValueError`); an infinity (a diverging state overflows) or a NaN at
+        a non-finite state is the integration's, which reports it with the time and state."""
+        if math.isfinite(sum(dx.tolist())) or not np.isfinite(x).all() or \
+                not np.isnan(dx).any():
+            return
+        self.x_view[:] = x
+        self.check_finite(self._der_name, np.where(np.isnan(dx), dx, 0.0), self._deriv_vrs,
+                          member=member)
+
+    def _names_by_ref(self) -> dict[int, str]:
+        names = getattr(self, "_ref_names", None)
+        if names is None:
+            names = self._ref_names = {}
+            for v in self.description.variables.values():
+                if v.type_name in ("Real", "Float64", "Float32"):
+                    names.setdefault(v.value_reference, v.name)
+        return names
+
     def _call(self, function: str, *args) -> None:
         self._crumb.enter(self._crumb_fmu, function)
         self._check(function, self._f[function](*args))
@@ -259,6 +295,7 @@ class FmuInstance:
     def get_derivatives(self, out: np.ndarray | None = None) -> np.ndarray:
         self._crumb.function[0] = self._k_get_der
         self._check("GetDerivatives", self._get_der_fn(self._component, self._dx_buf, self.nx))
+        self._check_derivatives(self.dx_view, self.x_view)
         if out is None:
             return self.dx_view.copy()
         out[:] = self.dx_view
@@ -293,12 +330,21 @@ class FmuInstance:
                 finally:
                     self.member = base
         self.n_calls += 2 * n
+        if not math.isfinite(float(out.sum())):
+            for i in np.flatnonzero(~np.all(np.isfinite(out), axis=1)):
+                self._check_derivatives(out[i], X[i], member=int(i) if n > 1 else None)
 
     def get_event_indicators(self) -> np.ndarray:
         self._crumb.function[0] = self._k_get_z
         self._check("GetEventIndicators",
                     self._get_z_fn(self._component, self._z_buf, self.nz))
-        return self.z_view.copy()
+        z = self.z_view
+        if not (math.isfinite(sum(z.tolist())) or np.isfinite(z).all()):
+            i = int(np.flatnonzero(~np.isfinite(z))[0])
+            raise NonFiniteValueError(self.description.path.name, f"{self._p}GetEventIndicators",
+                                      f"event indicator {i}", float(z[i]), time=self.time,
+                                      member=self.member)
+        return z.copy()
 
     def get_nominals_of_continuous_states(self) -> np.ndarray:
         buf = (c_double * max(self.nx, 1))()
@@ -457,6 +503,7 @@ class FmuInstance:
                            sens, nu)
             else:
                 self._call("fmi2GetDirectionalDerivative", c, u_vr, nu, k_vr, nk, seed, sens)
+            self.check_finite("GetDirectionalDerivative", sens_view, u_vr)
             J[:, j] = sens_view
         return J
 

@@ -30,6 +30,7 @@ class RealAccess:
         c = instance._component
         fmi3 = instance.fmi3
         get_fn, set_fn, check = instance._get_real_fn, instance._set_real_fn, instance._check
+        finite = instance.check_finite
         vrs, buf, n = self._vrs, self._buf, self.n
         mark = instance._crumb.function
         k_get = instance._crumb.code(instance._crumb_fmu, instance._names.get_real)
@@ -39,6 +40,7 @@ class RealAccess:
             def get():
                 mark[0] = k_get
                 check("GetFloat64", get_fn(c, vrs, n, buf, n))
+                finite("GetFloat64" if fmi3 else "GetReal", self.view, vrs)
                 return self.view.copy()
 
             def set_(values):
@@ -49,6 +51,7 @@ class RealAccess:
             def get():
                 mark[0] = k_get
                 check("GetReal", get_fn(c, vrs, n, buf))
+                finite("GetFloat64" if fmi3 else "GetReal", self.view, vrs)
                 return self.view.copy()
 
             def set_(values):
