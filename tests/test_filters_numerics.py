@@ -1,6 +1,7 @@
 """Shared numerics: PSD linear algebra, sigma points, estimate types, ill-conditioning."""
 
 import logging
+import re
 
 import mpmath
 import numpy as np
@@ -199,3 +200,13 @@ def test_repair_clip_is_logged(caplog):
     assert np.linalg.eigvalsh(f.cov)[0] > 0
     assert "posterior covariance is not positive definite" in caplog.text
     assert "eigenvalues clipped" in caplog.text
+
+
+@pytest.mark.parametrize("alpha", [1e-300, 1e-170, 1e300])
+def test_sigma_points_refuse_an_alpha_out_of_floating_point_range(alpha):
+    # alpha^2 (n + kappa) underflows to 0 (weights 1 / 0) or overflows: a clear error
+    # naming alpha, never a ZeroDivisionError or OverflowError
+    from fmukf.filters.sigma_points import MerweScaledSigmaPoints
+
+    with pytest.raises(ValueError, match=re.escape(f"alpha = {alpha!r} puts alpha^2 (n + kappa)")):
+        MerweScaledSigmaPoints(6, alpha=alpha)

@@ -138,3 +138,25 @@ def test_check_time(t, fragment):
 
 def test_check_time_accepts_increasing():
     np.testing.assert_array_equal(check_time([0, 1, 3]), [0.0, 1.0, 3.0])
+
+
+def test_a_write_over_the_file_size_limit_names_the_file_and_leaves_it_as_it_was(tmp_path):
+    """RLIMIT_FSIZE makes the write fail with EFBIG, as a full disk fails with ENOSPC: one
+    error naming the output, the previous file unchanged, no temporary file left."""
+    import subprocess
+    import sys
+
+    (tmp_path / "out.csv").write_text("previous\n")
+    script = ("import resource, signal\nimport numpy as np\n"
+              "signal.signal(signal.SIGXFSZ, signal.SIG_IGN)\n"
+              "resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))\n"
+              "from fmukf.errors import DataError\nfrom fmukf.io import write_csv\n"
+              "try:\n    write_csv('out.csv', {'time': np.arange(100000.0)})\n"
+              "except DataError as e:\n    print(e)\n")
+    proc = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == ("cannot write out.csv: File too large (nothing was written; "
+                                   "out.csv is as it was)")
+    assert [p.name for p in tmp_path.iterdir()] == ["out.csv"]
+    assert (tmp_path / "out.csv").read_text() == "previous\n"

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import os
 import shutil
 import tempfile
@@ -223,11 +224,17 @@ def _atomic_open(path: str | os.PathLike, mode: str, **kwargs) -> Iterator[IO]:
         os.replace(tmp, path)
         if _write_watch is not None:
             _write_watch.written()
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.errno in _FULL:
+            raise DataError(f"cannot write {path}: {exc.strerror} (nothing was written; "
+                            f"{path.name} is as it was)") from None
         raise
 
+
+_FULL = {errno.ENOSPC, errno.EFBIG, getattr(errno, "EDQUOT", errno.ENOSPC)}
+"""Errors of a write that ran out of room: disk full, file-size limit, quota."""
 
 _write_watch = None
 _writes = threading.local()

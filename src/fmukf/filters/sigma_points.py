@@ -53,6 +53,14 @@ class MerweScaledSigmaPoints:
         if not self.n + self.kappa > 0:
             raise ValueError(f"sigma points: n + kappa must be > 0, got n = {self.n}, "
                              f"kappa = {self.kappa}")
+        try:
+            spread = self.alpha ** 2 * (self.n + self.kappa)   # n + lambda
+        except OverflowError:
+            spread = np.inf
+        if not (np.isfinite(spread) and spread > 0 and np.isfinite(0.5 / spread)
+                and np.isfinite(self.n / spread)):
+            raise ValueError(f"sigma points: alpha = {self.alpha!r} puts alpha^2 (n + kappa) "
+                             f"= {spread!r} out of floating-point range; use alpha in 1e-4 .. 1")
         n, lam = self.n, self.lambda_
         Wm = np.full(2 * n + 1, 0.5 / (n + lam))
         Wc = Wm.copy()
