@@ -62,3 +62,33 @@ def test_init_without_a_usable_binary_falls_back_to_start_values_and_says_so(tmp
     with pytest.warns(RuntimeWarning, match=r"cannot initialize the FMU here .*start values"):
         spec = FilterSpec.from_fmu(other)
     assert (spec.state("x").init, spec.state("v").init) == (1.0, 0.0)
+
+
+@pytest.mark.parametrize("damage", ["garbage binary", "zip slip member", "empty binary"])
+def test_init_on_an_fmu_that_cannot_be_loaded_here_is_an_error_and_writes_no_spec(tmp_path,
+                                                                                  damage):
+    """Only an FMU without a binary for this platform falls back to the start values; one
+    whose archive or binary is damaged fails at init (its run would fail the same way)."""
+    import subprocess
+    import sys
+    import zipfile
+
+    import fmpy
+
+    src = build_test_fmu("no_directional", 2)
+    bad = tmp_path / "bad.fmu"
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(bad, "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info.filename)
+            if info.filename.startswith(f"binaries/{fmpy.platform}/"):
+                data = {"garbage binary": b"\x7fELF not really" * 64,
+                        "empty binary": b""}.get(damage, data)
+            zout.writestr(info.filename, data)
+        if damage == "zip slip member":
+            zout.writestr("../../escaped.txt", "outside")
+    proc = subprocess.run([sys.executable, "-m", "fmukf", "init", "bad.fmu", "-o", "f.toml"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, (proc.returncode, proc.stderr)
+    assert "bad.fmu" in proc.stderr and "warning" not in proc.stderr.lower(), proc.stderr
+    assert not (tmp_path / "f.toml").exists()
+    assert not (tmp_path.parent / "escaped.txt").exists()

@@ -30,6 +30,22 @@ def platform_folders(fmi_version: str) -> tuple[str, ...]:
     return (fmpy.platform_tuple,)
 
 
+def has_platform_binary(path: Path, fmi_version: str) -> bool:
+    """Whether the FMU at ``path`` (a ``.fmu`` file or an extracted folder) holds anything
+    under ``binaries/`` for this platform; an archive that cannot be listed counts as
+    holding one (its damage is then the error to report, not a missing platform)."""
+    folders = platform_folders(fmi_version)
+    path = Path(path)
+    if path.is_dir():
+        return any((path / "binaries" / f).is_dir() for f in folders)
+    try:
+        with open_checked(path) as zf:
+            names = zf.namelist()
+    except Exception:  # noqa: BLE001 - damaged: the loader's own error says how
+        return True
+    return any(n.startswith(f"binaries/{f}/") for f in folders for n in names)
+
+
 def shared_library_extension() -> str:
     import fmpy
 

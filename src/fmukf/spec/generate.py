@@ -132,9 +132,14 @@ def _initialized_values(desc: FmuDescription) -> tuple[dict[str, float], dict[st
     :func:`fmukf.simulate.load_plant`, which gives ``fmukf simulate`` the same state)."""
     from fmukf.simulate import load_plant
 
+    from fmukf.fmu.archive import has_platform_binary
+
     try:
         model, u_start, x0 = load_plant(desc.path)
-    except FmukfError as exc:   # e.g. no binary for this platform: the declared starts
+    except FmukfError as exc:
+        if has_platform_binary(desc.path, desc.fmi_version):
+            raise   # a damaged archive or binary: the spec's run would fail the same way
+        # no binary for this platform (an FMU for another machine): the declared starts
         warnings.warn(f"{desc.path.name}: cannot initialize the FMU here ({exc}); the "
                       f"spec's init values are the modelDescription's start values (0 "
                       f"where absent)", RuntimeWarning, stacklevel=4)
