@@ -158,6 +158,7 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
                   int jac_route, int out_route, double *mean, double *PL, double *means,
                   double *covs, double *outs, double *innov, double *Sout, double *nis, int *dof,
                   double *loglik, const double *Rrows, const double *gate,
-                  unsigned char *gated, int joint);
+                  unsigned char *gated, int joint, int *gate_run, unsigned char *gate_off,
+                  int gate_limit);
 
 #endif

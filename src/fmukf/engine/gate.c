@@ -84,3 +84,21 @@ int fe_element_reject(int mm, const int *idx, const double *y, const double *z,
     }
     return ng;
 }
+
+/* The gate's recovery rule (fmukf.filters.gating.InnovationGate.follow) on one row's flags
+ * (of mm measured elements): an output whose innovation passes is gated again (run 0, off
+ * 0); one that is off is taken (its flag cleared); any other flagged one stays rejected,
+ * and when its run of rejections reaches limit it is off from the next row on (*lost = 1).
+ * Returns how many stay rejected. */
+int fe_gate_follow(int mm, const int *idx, double *flag, int *run, unsigned char *off,
+                   int limit, int *lost) {
+    int i, ng = 0;
+    for (i = 0; i < mm; i++) {
+        const int o = idx[i];
+        if (flag[i] == 0.0) { run[o] = 0; off[o] = 0; continue; }
+        if (off[o]) { flag[i] = 0.0; continue; }
+        ng++;
+        if (++run[o] >= limit) { off[o] = 1; run[o] = 0; *lost = 1; }
+    }
+    return ng;
+}

@@ -16,4 +16,7 @@ int fe_joint_reject(int ny, int mm, const int *idx, const double *y, const doubl
 int fe_element_reject(int mm, const int *idx, const double *y, const double *z,
                       const double *Ls, const double *gate, double *flag);
 
+int fe_gate_follow(int mm, const int *idx, double *flag, int *run, unsigned char *off,
+                   int limit, int *lost);
+
 #endif

@@ -66,7 +66,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "fe_output": [P, P, P, D, P],
         "fe_output_stds": [P, I, P, P, P, P, I, P],
         "fe_run": [P, I, I, I, I, P, P, P, P, P, D, P, P, P, I, I, I, P, P, P, P, P, P, P, P, P,
-                   P, P, P, P, I],
+                   P, P, P, P, I, P, P, I],
     }
     for name, args in sig.items():
         fn = getattr(lib, name)

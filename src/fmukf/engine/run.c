@@ -39,14 +39,18 @@ static void clip_mean(const fe_model *m, double *x) { fe_clip_points(m, x, 1); }
  * (fe_element_reject): a measured element with !(nu_i^2 <= gate_i S_ii) is skipped, the
  * update redone without it, its innovation and S_ii kept, and gated[k * ny + i] set (0 or
  * 1). joint != 0: gate holds the joint gate's probabilities and limits instead
- * (fe_joint_reject). */
+ * (fe_joint_reject). gate_run / gate_off (ny, or NULL: no recovery rule) carry the gate's
+ * recovery rule across rows and calls (fe_gate_follow, with gate_limit): a row at which an
+ * output's rejections reach gate_limit ends the call after it, so that the caller can say
+ * so; the rows after it go on with that output taken ungated. */
 FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const double *t,
                   const double *U, const double *Y, const double *Wm, const double *Wc,
                   double gamma, const double *Q, const double *Qs, const double *R, int joseph,
                   int jac_route, int out_route, double *mean, double *PL, double *means,
                   double *covs, double *outs, double *innov, double *Sout, double *nis, int *dof,
                   double *loglik, const double *Rrows, const double *gate,
-                  unsigned char *gated, int joint) {
+                  unsigned char *gated, int joint, int *gate_run, unsigned char *gate_off,
+                  int gate_limit) {
     const int n = fe_dim(m), ny = m->ny, nu = m->nu;
     const double log2pi = log(2.0 * 3.14159265358979323846);
     double *x1 = malloc(sizeof(double) * n), *P1 = malloc(sizeof(double) * n * n);
@@ -77,7 +81,7 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
         const double *y = Y + (size_t)k * ny, *u = U + (size_t)k * nu;
         const double *r = Rrows ? Rrows + (size_t)k * ny : NULL;
         double *Sk = Sout + (size_t)k * ny * ny;
-        int mm, pass;
+        int mm, pass, lost = 0;
         memcpy(x1, mean, sizeof(double) * n);
         memcpy(P1, PL, sizeof(double) * n * n);
         L1_ok = 0;
@@ -113,6 +117,7 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
             } else {
                 ng = fe_element_reject(mm, idx, y, z, Ls, gate, jw);
             }
+            if (gate_run) ng = fe_gate_follow(mm, idx, jw, gate_run, gate_off, gate_limit, &lost);
             for (i = 0; i < mm && ng; i++) {
                 if (jw[i] == 0.0) continue;
                 gated[(size_t)k * ny + idx[i]] = 1;
@@ -156,6 +161,7 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
         memcpy(means + (size_t)k * n, x2, sizeof(double) * n);
         if (sqrt_form) fe_matmul_bt(n, n, n, P2, P2, covs + (size_t)k * n * n);
         else memcpy(covs + (size_t)k * n * n, P2, sizeof(double) * n * n);
+        if (lost) { k++; break; }
     }
 done:
     free(x1); free(P1); free(x2); free(P2); free(F); free(z); free(Rm); free(Rs); free(Ls);

@@ -367,7 +367,8 @@ static int sample(Est *e, double s, int measured) {
     done = fe_run(&e->m, c->kind, c->sqrt_form, k0, row + 1, e->tbuf, e->U, e->Y, c->Wm, c->Wc,
                   c->gamma, e->t_Q, e->t_Qs, e->t_R, c->joseph, c->jac_route, c->out_route,
                   e->mean, e->PL, e->means, e->covs, e->outs, e->innov, e->S, e->nis, e->dof,
-                  e->loglik, NULL, c->has_gate ? c->gate : NULL, e->gated, c->joint);
+                  e->loglik, NULL, c->has_gate ? c->gate : NULL, e->gated, c->joint, NULL, NULL,
+                  0);
     if (done != row + 1) return failure(e, s);
     e->m.err_kind = FE_OK;
     if (output_sd(e, row)) return failure(e, s);

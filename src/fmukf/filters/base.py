@@ -30,7 +30,8 @@ import numpy as np
 
 from fmukf.errors import CovarianceError, IntegrationError
 from fmukf.filters.estimates import Correction, Estimate, GaussianEstimate, SqrtGaussianEstimate
-from fmukf.filters.gating import DEFAULT_GATE, GateLike, GateMode, InnovationGate
+from fmukf.filters.gating import DEFAULT_GATE, DEFAULT_GATE_LIMIT, GateLike, GateMode, \
+    InnovationGate
 from fmukf.filters.linalg import (
     cholesky_lower,
     clip_to_positive_definite,
@@ -138,6 +139,10 @@ class Filter(ABC):
         innovation gate (:class:`~fmukf.filters.gating.InnovationGate`): a measured
         element whose innovation is less likely than ``gate`` under the filter's own
         ``S`` is skipped and marked in :attr:`UpdateResult.gated`. Default 1e-9.
+    gate_limit : int
+        consecutive rejections of one output after which its measurements are taken
+        ungated until one lies inside the gate again, with a warning (the gate cannot
+        lock the filter out). Default 50.
     gate_mode : "element" or "joint"
         test each measured element on its own (default) or the sample's NIS at once.
     """
@@ -151,11 +156,13 @@ class Filter(ABC):
     """predicts and updates run by the compiled core (:mod:`fmukf.engine`)"""
     engine_rows: int = 0
     """rows of :func:`~fmukf.filters.run_filter` run whole by the core's loop (``fe_run``)"""
-    common_options: ClassVar[tuple[str, ...]] = ("bounds", "repair", "t0", "gate", "gate_mode")
+    common_options: ClassVar[tuple[str, ...]] = ("bounds", "repair", "t0", "gate", "gate_mode",
+                                                 "gate_limit")
 
     def __init__(self, model: Model, x0, P0: CovarianceLike, Q: CovarianceLike, R: CovarianceLike,
                  *, bounds: tuple[np.ndarray, np.ndarray] | None = None, repair: Repair = "raise",
-                 t0: float = 0.0, gate: GateLike = DEFAULT_GATE, gate_mode: GateMode = "element"):
+                 t0: float = 0.0, gate: GateLike = DEFAULT_GATE, gate_mode: GateMode = "element",
+                 gate_limit: int = DEFAULT_GATE_LIMIT):
         if not isinstance(model, Model):
             raise TypeError(f"model must be a fmukf.models.Model, got {type(model).__name__}")
         self.model = model
@@ -170,7 +177,9 @@ class Filter(ABC):
         self.Q = as_covariance(Q, model.state_names, "Q", what="state")
         self.R = as_covariance(R, model.output_names, "R", what="output", positive=True,
                                hint=R_HINT)
-        self.gate = InnovationGate(gate, model.output_names, gate_mode)
+        self.gate = InnovationGate(gate, model.output_names, gate_mode, gate_limit)
+        self._gate_run = np.zeros(model.ny, dtype=np.int32)
+        self._gate_off = np.zeros(model.ny, dtype=np.uint8)
         self.Q_sqrt = psd_sqrt(self.Q)
         for a in (self.Q, self.R, self.Q_sqrt):
             a.flags.writeable = False
@@ -274,6 +283,10 @@ class Filter(ABC):
             nu = (y - corr.predicted_output if m == ny
                   else y[mask] - corr.predicted_output[mask])
             gated = self.gate.reject(nu, corr.innovation_chol, mask)
+            if gated.any() or self._gate_run.any() or self._gate_off.any():
+                gated, lost = self.gate.follow(gated, measured, self._gate_run, self._gate_off)
+                if lost.any():
+                    self._warn_lost(lost, t)
             if gated.any():
                 innovation, S_full = np.full(ny, np.nan), np.full((ny, ny), np.nan)
                 L = corr.innovation_chol
@@ -311,6 +324,16 @@ class Filter(ABC):
         self._set(self._clip_mean(corr.estimate), u, t)
         return UpdateResult(t, measured, corr.predicted_output, innovation, S_full, nis, m,
                             loglik, self.estimate, gated)
+
+    def _warn_lost(self, lost: np.ndarray, t: float) -> None:
+        """Say that the gate stopped rejecting the outputs ``lost`` at ``t``."""
+        import warnings
+
+        names = ", ".join(repr(self.model.output_names[i]) for i in np.flatnonzero(lost))
+        warnings.warn(f"{self.name}: the innovation gate rejected {names} {self.gate.limit} "
+                      f"samples in a row (to t = {t!r}): the filter may have lost track, so "
+                      f"those measurements are taken ungated until one lies inside the gate "
+                      f"again (check init, P0, Q and R)", RuntimeWarning, stacklevel=3)
 
     def _correct_masked(self, y, mask, R_full, R_key, u, t) -> Correction:
         self._R_key = R_key

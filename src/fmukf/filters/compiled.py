@@ -217,12 +217,16 @@ class FilterKernel:
                 getattr(f, "joseph", True), k.jacobian_route, k.output_route,
                 self._mean_in, self._PL_in, *ptr, _addr(dof32), _addr(loglik),
                 None if R_rows is None else _addr(R_rows), self._gate, _addr(gated),
-                self._joint)
+                self._joint, _addr(f._gate_run), _addr(f._gate_off), f.gate.limit)
         done = k0
         while done < K:   # in chunks, so that Ctrl-C (checked between them) stops a long run
             stop = min(K, done + RUN_CHUNK)
+            off = f._gate_off.copy()
             done = k.run(0 if self.unscented else 1, self.sqrt_form, done, stop, *args)
-            if done < stop:
+            lost = (f._gate_off != 0) & (off == 0)
+            if lost.any():   # the gate's recovery rule started at row done - 1: say so
+                f._warn_lost(lost, float(times[done - 1]))
+            elif done < stop:
                 break
         dof[k0:done] = dof32[k0:done]
         if done > k0:

@@ -17,7 +17,7 @@ from typing import ClassVar
 import numpy as np
 
 from fmukf.filters.base import Correction, Filter
-from fmukf.filters.gating import DEFAULT_GATE
+from fmukf.filters.gating import DEFAULT_GATE, DEFAULT_GATE_LIMIT
 from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate
 from fmukf.filters.linalg import chol_solve_right, joseph_update, symmetrize, tria, whiten
 
@@ -107,9 +107,9 @@ class SquareRootEKF(EKF):
     options: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, model, x0, P0, Q, R, *, bounds=None, repair="raise", t0: float = 0.0,
-                 gate=DEFAULT_GATE, gate_mode="element"):
+                 gate=DEFAULT_GATE, gate_mode="element", gate_limit=DEFAULT_GATE_LIMIT):
         super().__init__(model, x0, P0, Q, R, bounds=bounds, repair=repair, t0=t0, gate=gate,
-                         gate_mode=gate_mode)
+                         gate_mode=gate_mode, gate_limit=gate_limit)
 
     def _initial_estimate(self, x0, P0):
         _, L = self._factor(P0, "P0")

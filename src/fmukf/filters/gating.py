@@ -13,6 +13,15 @@ gated element of the sample) whose statistic exceeds the chi-square quantile
 rejected with probability ``p``. The default ``p = 1e-9`` (a 6.1 sd gate for one
 element) rejects only gross outliers (a sensor spike, a stuck value, a unit mix-up)
 and leaves every plausible sample alone.
+
+A gate must not lock a filter out: once the estimate has drifted, every measurement looks
+like an outlier and the filter, updated by none, drifts on. So an output whose measurement
+was rejected ``limit`` samples in a row (default :data:`DEFAULT_GATE_LIMIT`, 50: a burst of
+bad samples shorter than that, a stuck sensor for a moment, stays gated whole; a lost track
+lasts for ever) is taken ungated from the next sample on, until its innovation lies inside
+the gate again; the filter warns when that starts (:meth:`InnovationGate.follow`). Single
+outliers are rejected as before. Choose ``limit`` above the longest sensor fault to ride
+out, in samples.
 """
 
 from __future__ import annotations
@@ -25,6 +34,10 @@ import numpy as np
 
 DEFAULT_GATE = 1e-9
 """Default false-rejection probability of the innovation gate."""
+
+DEFAULT_GATE_LIMIT = 50
+"""Consecutive rejections of one output after which the gate stops rejecting it (see
+:meth:`InnovationGate.follow`)."""
 
 GateMode = Literal["element", "joint"]
 GateLike = float | bool | None | Sequence[float | bool | None] | Mapping[str, float | bool | None]
@@ -57,8 +70,13 @@ class InnovationGate:
     of their probabilities, and rejects all of them when it fails.
     """
 
-    def __init__(self, gate: GateLike, output_names: Sequence[str], mode: GateMode = "element"):
+    def __init__(self, gate: GateLike, output_names: Sequence[str], mode: GateMode = "element",
+                 limit: int = DEFAULT_GATE_LIMIT):
         names = tuple(output_names)
+        if isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit < 1:
+            raise ValueError(f"gate_limit must be a whole number >= 1 (consecutive rejections "
+                             f"of an output after which it is taken ungated), got {limit!r}")
+        self.limit = int(limit)
         if mode not in ("element", "joint"):
             raise ValueError(f"gate_mode must be 'element' or 'joint', got {mode!r}")
         self.mode = mode
@@ -108,6 +126,27 @@ class InnovationGate:
         T = np.array([[self.threshold(d, float(pj)) if np.isfinite(pj) else np.nan
                        for pj in p] for d in range(1, ny + 1)])
         return np.concatenate([p, T.reshape(-1)]), True
+
+    def follow(self, rejected: np.ndarray, measured: np.ndarray, run: np.ndarray,
+               off: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The recovery rule on one sample: ``(gated, lost)``, both boolean ``(ny,)``.
+
+        ``rejected``: what :meth:`reject` says; ``run`` (int) and ``off`` (uint8) ``(ny,)``,
+        updated in place, count each output's consecutive rejections and mark the outputs
+        taken ungated. A measured output whose innovation passes is gated again (``run``
+        0, ``off`` 0); one that is ``off`` is taken (not gated); any other rejected one is
+        gated, and ``lost`` marks those whose run reached :attr:`limit` (``off`` from the
+        next sample on). The compiled core applies the same rule (``fe_gate_follow``).
+        """
+        passed = measured & ~rejected
+        run[passed] = 0
+        off[passed] = 0
+        gated = rejected & (off == 0)
+        run[gated] += 1
+        lost = gated & (run >= self.limit)
+        off[lost] = 1
+        run[lost] = 0
+        return gated, lost
 
     def reject(self, nu: np.ndarray, innovation_chol: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """Boolean ``(ny,)``: the measured elements (``mask``) to skip.

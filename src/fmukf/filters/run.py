@@ -231,11 +231,11 @@ def _fused(filter: Filter):
     ``None``.
 
     Only while the shared filter base has exactly the options the compiled loop
-    implements (bounds, repair, t0, gate, gate_mode): a new common option turns the
+    implements (bounds, repair, t0, gate, gate_mode, gate_limit): a new common option turns the
     loop off until it learns it, and rows go through ``Filter.update`` (still on the
     compiled single steps).
     """
-    if Filter.common_options != ("bounds", "repair", "t0", "gate", "gate_mode"):
+    if Filter.common_options != ("bounds", "repair", "t0", "gate", "gate_mode", "gate_limit"):
         return None
     from fmukf.filters.compiled import fused_run
 
