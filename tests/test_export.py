@@ -133,7 +133,9 @@ class Driven:
 
 
 def _reference(spec, data):
-    """Columns of ``fmukf run`` in the order of the exported FMU's outputs, per filter row."""
+    """Columns of ``fmukf run`` in the order of the exported FMU's first outputs (the
+    posterior: x, sd, y, sd y, nis; the FMU's nis is 0 where ``fmukf run``'s is NaN, no
+    update), per filter row."""
     est = Estimator.from_spec(spec)
     try:
         table = est.run(data).to_table()
@@ -142,7 +144,9 @@ def _reference(spec, data):
     states = list(est.state_names)
     outputs = list(est.output_names)
     cols = states + [n + ":sd" for n in states] + outputs + [n + ":sd" for n in outputs] + ["nis"]
-    return np.column_stack([table[c] for c in cols])
+    ref = np.column_stack([table[c] for c in cols])
+    ref[:, -1] = np.nan_to_num(ref[:, -1], nan=0.0)
+    return ref
 
 
 @pytest.mark.parametrize("plant", [2, 3], ids=["plant2", "plant3"])
@@ -160,7 +164,7 @@ def test_exported_fmu_equals_fmukf_run(work, algorithm, factor, fmi, plant):
         got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
     finally:
         drv.close()
-    got = got[::factor]   # the outputs hold the posterior of the last filter sample
+    got = got[::factor, :ref.shape[1]]   # the posterior of the last filter sample
     assert got.shape == ref.shape
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
     # the filter did work: it moved the estimate of the wrong initial guess
@@ -274,7 +278,7 @@ def test_a_serialized_state_of_another_size_or_header_is_refused(work, capfd, fm
         again = drv.get([drv.vr[n] for n in drv.outputs])
     finally:
         drv.close()
-    assert header[:2].tolist() == [1179473227.0, 1.0]
+    assert header[:2].tolist() == [1179473227.0, 2.0]
     np.testing.assert_array_equal(again, first[-1])
 
 
@@ -771,8 +775,13 @@ def test_plant_with_events_is_refused(tmp_path):
     shutil.copy(fmu, tmp_path / "plant.fmu")
     assert main(["init", str(tmp_path / "plant.fmu"), "-o", str(tmp_path / "f.toml"),
                  "--integrator", "rk4"], isolate=False) == 0
-    with pytest.raises(ExportError, match="events or discrete state"):
+    with pytest.raises(ExportError, match="events or discrete state") as refused:
         export_fmu(tmp_path / "f.toml", tmp_path / "never.fmu")
+    # the exact reasons: the attribute and the variables, not a list of possible causes
+    message = str(refused.value)
+    assert 'numberOfEventIndicators="1"' in message
+    assert "discrete local or output variables heater" in message
+    assert "time event" not in message and "CompletedIntegratorStep" not in message
 
 
 def test_cli_export_both_fmi_versions_and_a_refusal(work, capsys):
@@ -914,7 +923,8 @@ def test_second_importer_fmipp_agrees_with_fmukf_run_and_fmpy(work, tmp_path):
         by_fmipp[k] = [slave.getRealValue(name) for name in outputs]
     # no slave.terminate(): FMI++ 2.1 frees the instance there and again when deleted
     del slave
-    np.testing.assert_allclose(by_fmipp[::2], _reference(spec, data), rtol=1e-9, atol=1e-300)
+    ref = _reference(spec, data)
+    np.testing.assert_allclose(by_fmipp[::2, :ref.shape[1]], ref, rtol=1e-9, atol=1e-300)
     # FMI++ passes its own clock to fmi2DoStep (the sum of the step sizes), not the caller's
     drv = Driven(fmu)
     try:
@@ -1115,6 +1125,7 @@ def test_parameters_set_by_the_host_act_as_the_edited_spec(work, algorithm, fmi)
         got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
     finally:
         drv.close()
+    got = got[:, :ref.shape[1]]
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
     untuned = _reference(_spec(work, algorithm, 1), data)
     assert not np.allclose(got, untuned, rtol=1e-6)   # the parameters did change the filter
@@ -1374,6 +1385,7 @@ def test_exported_fmu_estimates_parameters_as_fmukf_run(work, algorithm, fmi):
         assert drv.outputs[6] == "x_m_load" and drv.outputs[13] == "sd_m_load"
     finally:
         drv.close()
+    got = got[:, :ref.shape[1]]
     assert got.shape == ref.shape
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
     # after 1 s the estimate moved from 15 kg to the truth (20 kg) within 3 sd
@@ -1396,6 +1408,7 @@ def test_estimated_parameter_init_p0_q_set_by_the_host(work):
         got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
     finally:
         drv.close()
+    got = got[:, :ref.shape[1]]
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
     assert not np.allclose(got, _reference(spec, data), rtol=1e-6)
 
@@ -1474,6 +1487,7 @@ def test_exported_fmu_nests_a_plant_reading_its_resources_from_an_odd_folder(
                 isolate=False) == 0
     table = read_csv(out)
     ref = np.column_stack([table[c] for c in ("x", "x:sd", "y", "y:sd", "nis")])
+    ref[:, -1] = np.nan_to_num(ref[:, -1], nan=0.0)   # the FMU's nis: 0 without an update
     drv = Driven(str(fmu), unzipdir=tmp_path / ODD_NAME / "estimator")
     try:
         vr = drv.vr
@@ -1484,8 +1498,8 @@ def test_exported_fmu_nests_a_plant_reading_its_resources_from_an_odd_folder(
             got.append(drv.get([vr[n] for n in drv.outputs]))
     finally:
         drv.close()
-    assert drv.outputs == ["x_x", "sd_x", "x_y", "sd_y", "nis"]
-    np.testing.assert_allclose(np.array(got), ref, rtol=1e-9, atol=1e-300)
+    assert drv.outputs == ["x_x", "sd_x", "x_y", "sd_y", "nis", "updated", "xp_x"]
+    np.testing.assert_allclose(np.array(got)[:, :5], ref, rtol=1e-9, atol=1e-300)
     # the filter moved the wrong initial guess onto the simulated truth
     assert abs(got[-1][0] - data["x:true"][-1]) < 3 * got[-1][1] < 0.1
 

@@ -14,7 +14,9 @@ Interface (value references in this order):
 * outputs: ``x_<state>`` / ``sd_<state>`` (estimate and standard deviation of
   every state, then of every estimated parameter in physical units, as ``fmukf run``
   writes them), ``x_<output>`` / ``sd_<output>`` (the output of the estimate and its
-  first-order standard deviation), ``nis``;
+  first-order standard deviation), ``nis`` (0 without an update), ``updated`` (the
+  measurements the last update used), ``xp_<state>`` (the estimate predicted to the end of
+  the communication step); all finite from initialization on;
 * parameters: ``init_<state>``, ``Q_<state>``, ``P0_<state>`` (states, then estimated
   parameters, whose values are physical as in the spec) and ``R_<output>`` (a
   value reference each, skipped where the spec gives a full matrix);
@@ -76,10 +78,11 @@ def _check_supported(spec, model, filt) -> None:
         raise ExportError(f"{where}: [integrator] method = {spec.integrator.method!r} is not in "
                           f"the C core, which integrates with fixed-step explicit Runge-Kutta "
                           f"methods only (e.g. 'rk4')")
-    if model.has_discrete_state or model.needs_completed_integrator_step:
-        raise ExportError(f"{where}: {spec.fmu_path} has events or discrete state (event "
-                          f"indicators, time events, discrete variables or "
-                          f"CompletedIntegratorStep), which the C core does not handle")
+    reasons = _event_reasons(model)
+    if reasons:
+        raise ExportError(f"{where}: the exported FMU's C core integrates plants without events "
+                          f"or discrete state, but {spec.fmu_path} " + "; and ".join(reasons)
+                          + "; `fmukf run` estimates it on the Python path")
     if type(filt) not in (UKF, SquareRootUKF, EKF, SquareRootEKF) or (
             isinstance(filt, UKF) and type(filt.points) is not MerweScaledSigmaPoints):
         raise ExportError(f"{where}: [filter] algorithm = {spec.algorithm!r} is not in the C "
@@ -97,6 +100,36 @@ def _check_supported(spec, model, filt) -> None:
                           f"{', '.join(fixed)}, which need a re-initialized plant per "
                           f"value; the C core writes tunable parameters only (in event mode): "
                           f"use a plant that declares them tunable, or fixed values to export")
+
+
+def _event_reasons(model) -> list[str]:
+    """What makes the plant ``model`` (an :class:`~fmukf.models.fmu_me.FmuMEModel`) one with
+    events or discrete state, each with what would export: the declared attribute or the
+    variables by name."""
+    d = model.description
+    fmi3 = d.fmi_version.startswith("3")
+    out = []
+    if d.n_event_indicators:
+        out.append(f'declares numberOfEventIndicators="{d.n_event_indicators}" (state events; '
+                   f'a plant with "0" would export)')
+    if model.needs_completed_integrator_step:
+        out.append('declares needsCompletedIntegratorStep="true" in <ModelExchange> (an FMU with '
+                   '"false" would export)' if fmi3 else
+                   'does not declare completedIntegratorStepNotNeeded="true" in <ModelExchange>, '
+                   'so FMI 2 requires fmi2CompletedIntegratorStep after every integrator step '
+                   '(an FMU exported with completedIntegratorStepNotNeeded="true", where its '
+                   'CompletedIntegratorStep does nothing, would export)')
+    if model.has_events and not d.n_event_indicators and not model.needs_completed_integrator_step:
+        out.append("announces a time event at initialization (nextEventTimeDefined after its "
+                   "event iteration; a plant without time events would export)")
+    discrete = [v.name for v in d.variables.values()
+                if v.variability == "discrete" and v.causality in ("local", "output")]
+    if discrete:
+        out.append(f'has the discrete local or output variables '
+                   f'{", ".join(discrete)} (variability="discrete", state the C core does not '
+                   f'carry between samples; a plant whose discrete variables are parameters or '
+                   f'inputs would export)')
+    return out
 
 
 def _binary_member(fmi_version: int, model_identifier: str) -> str:
@@ -216,6 +249,9 @@ class _Variable:
     causality: str
     description: str
     start: str | None
+    #: after initialization, the output follows these parameters (their names): the
+    #: ModelStructure's InitialUnknown dependencies
+    initial_dependencies: tuple[str, ...] = ()
 
 
 def _variables(estimator, spec, fmi_version: int) -> tuple[list[_Variable], int]:
@@ -228,33 +264,52 @@ def _variables(estimator, spec, fmi_version: int) -> tuple[list[_Variable], int]
     next_vr = [0]
     names: set[str] = set()
 
-    def var(name, causality, description, start=None):
+    def var(name, causality, description, start=None, depends=()):
         if name in names:
             raise ExportError(f"two variables of {spec.fmu_path} map to the FMI name {name!r}")
         names.add(name)
-        out.append(_Variable(name, next_vr[0], causality, description, start))
+        out.append(_Variable(name, next_vr[0], causality, description, start, tuple(depends)))
         next_vr[0] += 1
+
+    # the parameters each output follows after initialization: x and xp of a state its
+    # init, its sd its P0 (an estimated parameter's also its init: the slope of its
+    # transform), an output and its sd every init and P0 (H at x0, H P0 H^T)
+    estimated = {p.name: p for p in spec.estimated}
+    per_state = {key: key == "init" or key not in spec.matrices for key in ("init", "P0")}
+
+    def params(key, members):
+        return [_fmi_name(key + "_", n) for n in members] if per_state[key] else []
 
     for n in model.input_names:
         value = inputs[n].value if inputs[n].value is not None else 0.0
         var(_fmi_name("", n), "input", f"plant input {n}", repr(float(value)))
     for n in model.output_names:
         var(_fmi_name("m_", n), "input", f"measurement of {n} (NaN = not measured)", "NaN")
-    estimated = {p.name: p for p in spec.estimated}
 
     def what(n):
         return f"parameter {n}" if n in estimated else f"state {n}"
 
+    every = params("init", model.state_names) + params("P0", model.state_names)
     for n in model.state_names:
-        var(_fmi_name("x_", n), "output", f"estimate of {what(n)}")
+        var(_fmi_name("x_", n), "output", f"estimate of {what(n)}",
+            depends=params("init", [n]))
     for n in model.state_names:
-        var(_fmi_name("sd_", n), "output", f"standard deviation of the estimate of {what(n)}")
+        var(_fmi_name("sd_", n), "output", f"standard deviation of the estimate of {what(n)}",
+            depends=params("init", [n] if n in estimated else []) + params("P0", [n]))
     for n in model.output_names:
-        var(_fmi_name("x_", n), "output", f"output {n} of the estimate")
+        var(_fmi_name("x_", n), "output", f"output {n} of the estimate",
+            depends=params("init", model.state_names))
     for n in model.output_names:
         var(_fmi_name("sd_", n), "output", f"standard deviation of output {n} (first "
-                                           f"order, sqrt(diag(H P H^T)))")
-    var("nis", "output", "normalized innovation squared of the last update (NaN: none)")
+                                           f"order, sqrt(diag(H P H^T)))", depends=every)
+    var("nis", "output", "normalized innovation squared of the last sample's update (0: no "
+                         "update, see updated)")
+    var("updated", "output", "number of measurements the last sample's update used (0: "
+                             "none, the estimate is the prediction)")
+    for n in model.state_names:
+        var(_fmi_name("xp_", n), "output", f"estimate of {what(n)} predicted to the end of "
+                                           f"the last communication step",
+            depends=params("init", [n]))
     states = {**{x.name: x for x in spec.states}, **estimated}   # init, Q, P0 alike
     outs = {o.name: o for o in spec.outputs}
     groups = [("init", "initial estimate of", model.state_names, lambda n: states[n].init),
@@ -310,6 +365,11 @@ def _log_categories(plant: list[tuple[str, str | None]]) -> list[str]:
             for name, description in _declared_categories(plant)]
 
 
+def _refs(v: _Variable, ref) -> str:
+    """The InitialUnknown dependencies of output ``v``, each named by ``ref(name)``."""
+    return " ".join(str(ref(n)) for n in v.initial_dependencies)
+
+
 def model_description(identifier: str, guid: str, estimator, spec, start: float,
                       fmi_version: int = 2,
                       plant_categories: list[tuple[str, str | None]] = ()) -> str:
@@ -317,6 +377,8 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float,
     ``plant_categories``: the nested plant's log categories (:func:`plant_log_categories`),
     declared too, after the estimator's own."""
     variables, time_vr = _variables(estimator, spec, fmi_version)
+    by_name = {v.name: v for v in variables}
+    index = {v.name: i + 1 for i, v in enumerate(variables)}   # FMI 2: ScalarVariable index
     d = getattr(estimator.model, "base", estimator.model).description
     text = f"{spec.algorithm} estimator of {d.model_name}, exported by fmukf"
 
@@ -333,9 +395,12 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float,
                 f'variability="continuous" description="time (the last communication point)"/>']
         rows += [f"    <Float64 {attrs(v)}" + ("" if v.start is None else f' start="{v.start}"')
                  + "/>" for v in variables]
-        refs = [v.value_reference for v in variables if v.causality == "output"]
-        structure = ([f'    <Output valueReference="{r}" dependencies=""/>' for r in refs]
-                     + [f'    <InitialUnknown valueReference="{r}" dependencies=""/>' for r in refs])
+        outputs = [v for v in variables if v.causality == "output"]
+        structure = ([f'    <Output valueReference="{v.value_reference}" dependencies=""/>'
+                      for v in outputs]
+                     + [f'    <InitialUnknown valueReference="{v.value_reference}" '
+                        f'dependencies="{_refs(v, lambda n: by_name[n].value_reference)}"/>'
+                        for v in outputs])
     else:
         root = (f'fmiVersion="2.0" modelName={quoteattr(identifier)} guid="{guid}" '
                 f'numberOfEventIndicators="0"')
@@ -344,10 +409,13 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float,
         rows = [f"    <ScalarVariable {attrs(v)}>"
                 + ("<Real/>" if v.start is None else f'<Real start="{v.start}"/>')
                 + "</ScalarVariable>" for v in variables]
-        listed = [f'      <Unknown index="{i + 1}" dependencies=""/>'
-                  for i, v in enumerate(variables) if v.causality == "output"]
+        outputs = [v for v in variables if v.causality == "output"]
+        listed = [f'      <Unknown index="{index[v.name]}" dependencies=""/>' for v in outputs]
+        initial = [f'      <Unknown index="{index[v.name]}" '
+                   f'dependencies="{_refs(v, index.get)}"/>'
+                   for v in outputs]
         structure = ["    <Outputs>", *listed, "    </Outputs>",
-                     "    <InitialUnknowns>", *listed, "    </InitialUnknowns>"]
+                     "    <InitialUnknowns>", *initial, "    </InitialUnknowns>"]
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription {root}
     description={quoteattr(text)} generationTool="fmukf" variableNamingConvention="structured">

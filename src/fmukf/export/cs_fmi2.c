@@ -228,6 +228,44 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
     est_log(LOG(c), EST_ERROR, "no output derivatives");
     return fmi2Error;
 }
+/* ---- Model Exchange: not this FMU's interface (fmi2Instantiate refuses it), exported
+ * because importers such as fmuloader resolve every FMI 2 function at load; each answers
+ * fmi2Error with a message ---- */
+
+static fmi2Status not_me(fmi2Component c, const char *call) {
+    LIVE(c);
+    est_log(LOG(c), EST_ERROR, "%s: the estimator is a Co-Simulation FMU, it has no Model "
+            "Exchange interface", call);
+    return fmi2Error;
+}
+fmi2Status fmi2EnterEventMode(fmi2Component c) { return not_me(c, "fmi2EnterEventMode"); }
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) {
+    (void)info;
+    return not_me(c, "fmi2NewDiscreteStates");
+}
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) {
+    return not_me(c, "fmi2EnterContinuousTimeMode");
+}
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean no_prior,
+                                       fmi2Boolean *enter_event_mode, fmi2Boolean *terminate) {
+    (void)no_prior; (void)enter_event_mode; (void)terminate;
+    return not_me(c, "fmi2CompletedIntegratorStep");
+}
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real t) {
+    (void)t;
+    return not_me(c, "fmi2SetTime");
+}
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t n) {
+    (void)x; (void)n;
+    return not_me(c, "fmi2SetContinuousStates");
+}
+#define NO_ME_ARRAY(F)                                                                        \
+    fmi2Status F(fmi2Component c, fmi2Real v[], size_t n) {                                   \
+        (void)v; (void)n; return not_me(c, #F);                                               \
+    }
+NO_ME_ARRAY(fmi2GetDerivatives) NO_ME_ARRAY(fmi2GetEventIndicators)
+NO_ME_ARRAY(fmi2GetContinuousStates) NO_ME_ARRAY(fmi2GetNominalsOfContinuousStates)
+
 /* ---- status (FMI 2.0 section 4.2.3) ----
  * The slave's fmi2DoStep is synchronous (canRunAsynchronuously is not declared): it never
  * returns fmi2Pending, so there is no asynchronous step whose fmi2DoStepStatus or

@@ -10,9 +10,18 @@
 #include "ekf.h"
 #include "fmu_calls.h"
 #include "location.h"
+#include "model.h"
 #include "parameters.h"
 
 /* ---- lifecycle -------------------------------------------------------------------- */
+
+static int output_sd_at(Est *e, const double *x, const double *P, const double *u, double t);
+static int failure(Est *e, double s);
+
+/* The value reference of parameter i (init, Q, P0 per state, then R per output). */
+static int par_vr(const Est *e, int i) {
+    return e->cfg.nu + 3 * e->cfg.ny + 3 * e->cfg.nx + 2 + i;
+}
 
 void est_free(Est *e) {
     if (!e) return;
@@ -25,7 +34,8 @@ void est_free(Est *e) {
     free(e->U); free(e->Y); free(e->mean); free(e->PL); free(e->means); free(e->covs);
     free(e->outs); free(e->innov); free(e->S); free(e->u_in); free(e->y_in); free(e->x_out);
     free(e->sd_out); free(e->y_out); free(e->sdy_out); free(e->H); free(e->Xfd); free(e->Yfd);
-    free(e->hfd); free(e->seed); free(e->gated);
+    free(e->hfd); free(e->seed); free(e->gated); free(e->xp_out); free(e->xp_mean);
+    free(e->xp_PL); free(e->xp_F);
     free(e);
 }
 
@@ -56,18 +66,38 @@ static void publish_estimate(Est *e, const double *x, const double *var) {
     }
 }
 
-/* The estimate shown before the first sample: x0 and the sd of P0 (its factor squared). */
+/* out (nx) = the filter's mean x with the estimated parameters in physical units. */
+static void physical_mean(Est *e, const double *x, double *out) {
+    const int n = e->cfg.nx, nxp = n - e->cfg.np;
+    memcpy(out, x, sizeof(double) * n);
+    if (e->cfg.np && fe_physical(&e->m, x + nxp, out + nxp))
+        for (int j = 0; j < e->cfg.np; j++) out[nxp + j] = NAN;
+}
+
+/* P (nx x nx, dense) of the initial estimate's P0 or its factor PL0. */
+static void full_P0(const Est *e, const double *PL0, double *P) {
+    const int n = e->cfg.nx;
+    for (int i = 0; i < n; i++)
+        for (int k = 0; k < n; k++) {
+            double v = 0.0;
+            if (!e->cfg.sqrt_form) v = PL0[i * n + k];
+            else for (int q = 0; q < n; q++) v += PL0[i * n + q] * PL0[k * n + q];
+            P[i * n + k] = v;
+        }
+}
+
+/* The estimate shown before the first sample: x0 and the sd of P0 (its factor squared),
+ * nis 0 and no update, the prediction x0 (that of the first sample); the outputs of the
+ * estimate are left to est_publish_initial, which needs the initialized plant. */
 static void publish_initial(Est *e, const double *x0, const double *PL0) {
     const int n = e->cfg.nx;
     double var[n];
-    for (int i = 0; i < n; i++) {
-        double v = e->cfg.sqrt_form ? 0.0 : PL0[i * n + i];
-        if (e->cfg.sqrt_form) for (int q = 0; q < n; q++) v += PL0[i * n + q] * PL0[i * n + q];
-        var[i] = v;
-    }
+    full_P0(e, PL0, e->xp_PL);
+    for (int i = 0; i < n; i++) var[i] = e->xp_PL[i * n + i];
     publish_estimate(e, x0, var);
-    e->nis_out = NAN;
-    for (int i = 0; i < e->cfg.ny; i++) e->y_out[i] = e->sdy_out[i] = NAN;
+    physical_mean(e, x0, e->xp_out);
+    e->nis_out = 0.0;
+    e->upd_out = 0.0;
 }
 
 /* Inputs, parameters and outputs as after instantiate. */
@@ -89,6 +119,7 @@ static void initial_values(Est *e) {
     memcpy(e->u_in, e->cfg.u0, sizeof(double) * e->cfg.nu);
     for (int i = 0; i < ny; i++) e->y_in[i] = NAN;
     publish_initial(e, e->cfg.x0, e->cfg.PL0);
+    for (int i = 0; i < ny; i++) e->y_out[i] = e->sdy_out[i] = NAN;   /* no plant yet */
     e->initialized = 0;
     e->j = 0;
     e->t0 = e->t_comm = 0.0;
@@ -161,7 +192,12 @@ Est *est_new(const char *name, const char *token, const char *resources, int res
         e->Yfd = calloc((size_t)(2 * n + 2) * ny + 1, sizeof(double));   /* and yhat */
         e->hfd = calloc(n, sizeof(double));
         e->seed = calloc(n, sizeof(double));
-        if (!e->U || !e->Y || !e->mean || !e->PL || !e->means || !e->covs || !e->outs
+        e->xp_out = calloc(n, sizeof(double));
+        e->xp_mean = calloc(n, sizeof(double));
+        e->xp_PL = calloc((size_t)n * n, sizeof(double));
+        e->xp_F = calloc((size_t)n * n, sizeof(double));
+        if (!e->xp_out || !e->xp_mean || !e->xp_PL || !e->xp_F
+            || !e->U || !e->Y || !e->mean || !e->PL || !e->means || !e->covs || !e->outs
             || !e->innov || !e->S || !e->gated || !e->u_in || !e->y_in || !e->x_out
             || !e->sd_out || !e->y_out || !e->sdy_out || !e->par || !e->par_set || !e->t_x0
             || !e->t_Q || !e->t_Qs || !e->t_PL0 || !e->t_R || !e->H || !e->Xfd || !e->Yfd
@@ -187,23 +223,44 @@ int est_reset(Est *e) {
     return EST_OK;
 }
 
-/* The plant's parameter overrides, then the plant into initialization at `start`. */
+/* The outputs of the estimate x0 (filter coordinates) with P0 of factor PL0 at the start:
+ * y = h(x0) with the inputs as set, sd = sqrt(diag(H P0 H^T)); the plant initialized. */
+static int publish_initial_outputs(Est *e, const double *x0, const double *PL0) {
+    publish_initial(e, x0, PL0);   /* P0 in xp_PL */
+    if (e->cfg.ny == 0) return EST_OK;
+    if (fe_output(&e->m, x0, e->u_in, e->t0, e->y_out)
+        || output_sd_at(e, x0, e->xp_PL, e->u_in, e->t0)) {
+        failure(e, e->t0);
+        return EST_ERROR;
+    }
+    e->m.err_kind = FE_OK;
+    return EST_OK;
+}
+
+/* The plant's parameter overrides, then the plant initialized at `start` (event iteration,
+ * continuous-time mode): its initialization does not depend on the estimator's parameters,
+ * so the outputs of the spec's initial estimate are there from initialization mode on. */
 int est_enter_init(Est *e, double start) {
     e->t0 = e->t_comm = start;
     if (est_plant_set_parameters(&e->plant, &e->cfg)) {
         est_log(&e->log, EST_ERROR, "setting the spec's parameters of the plant failed");
         return EST_ERROR;
     }
-    if (est_plant_enter_init(&e->plant, start)) {
+    if (est_plant_enter_init(&e->plant, start) || est_plant_exit_init(&e->plant, &e->log)) {
         est_log(&e->log, EST_ERROR, "the plant's initialization failed");
         return EST_ERROR;
     }
-    return EST_OK;
+    for (int j = 0; j < e->cfg.np; j++) {   /* the first call writes the estimated parameters */
+        e->m.p_force[j] = NAN;
+        e->m.p_lo[j] = INFINITY;
+        e->m.p_hi[j] = -INFINITY;
+    }
+    return publish_initial_outputs(e, e->cfg.x0, e->cfg.PL0);
 }
 
 /* The parameters the host set replace the spec's diagonal entries (Q^(1/2) and the
  * factor of P0 follow); untouched entries keep the spec's numbers bit for bit. */
-static int apply_parameters(Est *e) {
+int est_apply_parameters(Est *e) {
     const int n = e->cfg.nx, ny = e->cfg.ny;
     static const char *what[] = {"init", "Q", "P0", "R"};
     int i;
@@ -214,7 +271,7 @@ static int apply_parameters(Est *e) {
         if (!isfinite(v) || (g == 1 && v < 0.0) || (g >= 2 && !(v > 0.0))) {
             est_log(&e->log, EST_ERROR, "parameter %s[%d] (value reference %d) = %g: "
                     "must be a %s number", what[g], g == 3 ? i - 3 * n : i % n,
-                    e->cfg.nu + 3 * ny + 2 * n + 1 + i, v,
+                    par_vr(e, i), v,
                     g == 0 ? "finite" : g == 1 ? "non-negative" : "positive");
             return 1;
         }
@@ -245,7 +302,7 @@ static int apply_parameters(Est *e) {
         if (!isfinite(z)) {
             est_log(&e->log, EST_ERROR, "parameter init[%d] (value reference %d) = %g: must lie "
                     "strictly inside the estimated parameter's bounds", k,
-                    e->cfg.nu + 3 * ny + 2 * n + 1 + k, e->par[k]);
+                    par_vr(e, k), e->par[k]);
             return 1;
         }
         g = fe_theta_slope(&e->m, j, z);
@@ -258,7 +315,7 @@ static int apply_parameters(Est *e) {
             est_log(&e->log, EST_ERROR, "parameter init[%d] (value reference %d) = %.17g lies so "
                     "near a bound of the estimated parameter that its Q and P0 in the "
                     "unconstrained coordinate are not finite", k,
-                    e->cfg.nu + 3 * ny + 2 * n + 1 + k, e->par[k]);
+                    par_vr(e, k), e->par[k]);
             return 1;
         }
     }
@@ -266,36 +323,32 @@ static int apply_parameters(Est *e) {
 }
 
 int est_exit_init(Est *e) {
-    if (apply_parameters(e)) return EST_ERROR;
-    if (est_plant_exit_init(&e->plant, &e->log)) {
-        est_log(&e->log, EST_ERROR, "the plant's initialization failed");
+    if (!e->plant.live) {
+        est_log(&e->log, EST_ERROR, "leaving initialization mode before entering it");
         return EST_ERROR;
     }
-    for (int j = 0; j < e->cfg.np; j++) {   /* the first call writes the estimated parameters */
-        e->m.p_force[j] = NAN;
-        e->m.p_lo[j] = INFINITY;
-        e->m.p_hi[j] = -INFINITY;
-    }
+    if (est_apply_parameters(e)) return EST_ERROR;
     e->initialized = 1;
     memcpy(e->mean, e->t_x0, sizeof(double) * e->cfg.nx);
     memcpy(e->PL, e->t_PL0, sizeof(double) * e->cfg.nx * e->cfg.nx);
-    publish_initial(e, e->t_x0, e->t_PL0);
     e->j = 0;
-    return EST_OK;
+    return est_publish_initial(e);
 }
+
+int est_publish_initial(Est *e) { return publish_initial_outputs(e, e->t_x0, e->t_PL0); }
 
 /* ---- the filter ------------------------------------------------------------------ */
 
-/* sd of the outputs to first order, sqrt(diag(H P H^T)) with H = dh/dx at the posterior
- * mean: by the plant's directional derivatives or central differences, as `fmukf run`. */
-static int output_sd(Est *e, int row) {
+/* sd of the outputs to first order, sqrt(diag(H P H^T)) with H = dh/dx at the mean x
+ * (inputs u, time t): by the plant's directional derivatives or central differences, as
+ * `fmukf run`. */
+static int output_sd_at(Est *e, const double *x, const double *P, const double *u, double t) {
     fe_model *m = &e->m;
     const int n = e->cfg.nx, ny = e->cfg.ny, N = 2 * n + 1;
-    const double *x = e->means + (size_t)row * n, *P = e->covs + (size_t)row * n * n;
     int i, j, k;
     if (ny == 0) return FE_OK;
-    TRY(fe_reals(m, 1, m->u_vr, m->nu, e->U + (size_t)row * e->cfg.nu, -1));
-    TRY(fe_output_jacobian(m, x, e->tbuf[row], e->cfg.out_route, e->H, e->Yfd + (size_t)N * ny,
+    TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+    TRY(fe_output_jacobian(m, x, t, e->cfg.out_route, e->H, e->Yfd + (size_t)N * ny,
                            e->Xfd, e->Yfd, e->seed, e->hfd));
     for (i = 0; i < ny; i++) {
         double v = 0.0;
@@ -306,13 +359,44 @@ static int output_sd(Est *e, int row) {
     return FE_OK;
 }
 
+/* the sd of the outputs at the posterior of row `row` */
+static int output_sd(Est *e, int row) {
+    const int n = e->cfg.nx;
+    return output_sd_at(e, e->means + (size_t)row * n, e->covs + (size_t)row * n * n,
+                        e->U + (size_t)row * e->cfg.nu, e->tbuf[row]);
+}
+
 static void publish(Est *e, int row) {
     int i, n = e->cfg.nx;
     double var[n];
     for (i = 0; i < n; i++) var[i] = e->covs[(size_t)row * n * n + (size_t)i * n + i];
     publish_estimate(e, e->means + (size_t)row * n, var);
     memcpy(e->y_out, e->outs + (size_t)row * e->cfg.ny, sizeof(double) * e->cfg.ny);
-    e->nis_out = e->nis[row];
+    /* no update (nothing measured, or every measurement gated): nis 0, updated 0 */
+    e->nis_out = e->dof[row] > 0 ? e->nis[row] : 0.0;
+    e->upd_out = (double)e->dof[row];
+}
+
+/* xp_out: the posterior of the last sample done predicted to t1 with its input held (the
+ * filter's prior at t1, clipped into the bounds, estimated parameters in physical units);
+ * before the first sample, or at the sample itself, the estimate. */
+static int predict_to(Est *e, double t1) {
+    const est_config *c = &e->cfg;
+    int rc;
+    if (!e->initialized || e->j == 0 || t1 <= e->tbuf[0] + 1e-9 * c->period) {
+        physical_mean(e, e->mean, e->xp_out);
+        return EST_OK;
+    }
+    rc = c->kind == 0
+        ? fe_ukf_predict(&e->m, e->mean, e->PL, c->sqrt_form, e->U, e->tbuf[0], t1, c->Wm,
+                         c->Wc, c->gamma, e->t_Q, e->t_Qs, e->xp_mean, e->xp_PL)
+        : fe_ekf_predict(&e->m, e->mean, e->PL, c->sqrt_form, e->U, e->tbuf[0], t1,
+                         c->jac_route, e->t_Q, e->t_Qs, e->xp_mean, e->xp_PL, e->xp_F);
+    if (rc) return failure(e, t1);
+    e->m.err_kind = FE_OK;
+    fe_clip_points(&e->m, e->xp_mean, 1);
+    physical_mean(e, e->xp_mean, e->xp_out);
+    return EST_OK;
 }
 
 static const char *fmi_name(const Est *e, int fn) {
@@ -400,12 +484,13 @@ int est_do_step(Est *e, double t, double h, const char *call) {
         }
         if (sample(e, s, at_start) != EST_OK) return EST_ERROR;
     }
+    if (predict_to(e, t + h) != EST_OK) return EST_ERROR;
     e->t_comm = t + h;
     return EST_OK;
 }
 
 /* ---- variables: 0.. inputs u, then measurements, then x, sd, y estimates, y sd, nis,
- * then the parameters init, Q, P0 per state and R per output ---- */
+ * updated, xp, then the parameters init, Q, P0 per state and R per output ---- */
 
 static double *slot(Est *e, unsigned vr, int *writable) {
     unsigned nu = e->cfg.nu, ny = e->cfg.ny, nx = e->cfg.nx;
@@ -424,6 +509,10 @@ static double *slot(Est *e, unsigned vr, int *writable) {
     vr -= ny;
     if (vr == 0) return &e->nis_out;
     vr -= 1;
+    if (vr == 0) return &e->upd_out;
+    vr -= 1;
+    if (vr < nx) return e->xp_out + vr;
+    vr -= nx;
     {   /* parameters: init, Q, P0 per state, R per output, where the spec exposes them */
         const unsigned g = vr < 3 * nx ? vr / nx : 3;
         const int on[] = {e->cfg.par_init, e->cfg.par_Q, e->cfg.par_P0, e->cfg.par_R};

@@ -13,7 +13,7 @@
  * sample at t updates with the measurement inputs as set (NaN = not measured); samples
  * inside the step only predict (the host holds one measurement per step). Each predict
  * holds the input of the previous sample, as `fmukf run` does. The outputs are the
- * posterior at the last sample done.
+ * posterior at the last sample done, and (xp_out) its prediction to t + h.
  *
  * Statuses are FMI's numbers, the same in FMI 2 and 3 (EST_OK ... EST_ERROR, messages.h).
  * Messages go to the wrapper's logger (est_log_fn).
@@ -47,8 +47,10 @@ typedef struct {
     unsigned char *gated;
     long j;            /* samples done */
     double *u_in, *y_in;   /* the exported FMU's inputs as set */
-    double *x_out, *sd_out, *y_out, *sdy_out, nis_out;
+    double *x_out, *sd_out, *y_out, *sdy_out, nis_out, upd_out;
+    double *xp_out;    /* the one-step prediction to the end of the last communication step */
     double *H, *Xfd, *Yfd, *hfd, *seed;   /* scratch of the output sd */
+    double *xp_mean, *xp_PL, *xp_F;       /* scratch of the prediction */
 } Est;
 
 /* A new estimator from the resource location `resources` (resources_uri: a URI, FMI 2;
@@ -58,7 +60,13 @@ Est *est_new(const char *name, const char *token, const char *resources, int res
 void est_free(Est *e);
 /* back to the state after est_new */
 int est_reset(Est *e);
-/* the plant's parameter overrides set, the plant into initialization at `start` */
+/* the parameters the host set (par, par_set) into the filter's x0, Q, P0, R; 1 after a
+ * message naming a bad one */
+int est_apply_parameters(Est *e);
+/* the outputs of the initial estimate (x0 and P0 as applied): h(x0), sd from P0 */
+int est_publish_initial(Est *e);
+/* the plant's parameter overrides set, the plant initialized at `start` (its
+ * initialization does not depend on the estimator's parameters) */
 int est_enter_init(Est *e, double start);
 /* the parameters the host set applied, the plant initialized, the filter at its start */
 int est_exit_init(Est *e);

@@ -1,7 +1,11 @@
 /*
- * The FMU state (fmi2GetFMUstate ... fmi3DeserializeFMUState): the filter's estimate, its
- * sample counter and the outputs shown (the plant holds none between samples: the core
- * sets its time and states before every call), copied, restored and serialized.
+ * The FMU state (fmi2GetFMUstate ... fmi3DeserializeFMUState): whether the instance was
+ * initialized, the parameters the host set, the filter's estimate, its sample counter and
+ * the outputs shown (the plant holds none between samples: the core sets its time and
+ * states before every call), copied, restored and serialized. A state of an initialized
+ * instance set into one that is not (just instantiated, as a resume from a saved state
+ * does) initializes its plant first; a state of one not initialized set into one that is
+ * resets its plant.
  */
 #include "fmu_state.h"
 #include <stdlib.h>
@@ -11,19 +15,28 @@
 
 /* nx, nu, ny: the instance's dimensions, which a state set into it must have */
 typedef struct {
-    int nx, nu, ny;
+    int nx, nu, ny, initialized;
     long j;
-    double t0, tbuf[2], t_comm, *U, *mean, *PL, *out;
+    double t0, tbuf[2], t_comm, *U, *mean, *PL, *par, *par_set, *out;
 } Saved;
 
+/* the outputs: x, sd (nx each), y, sd y (ny each), nis, updated, xp (nx) */
 static size_t out_len(const Est *e) {
-    return 2 * (size_t)e->cfg.nx + 2 * (size_t)e->cfg.ny + 1;
+    return 3 * (size_t)e->cfg.nx + 2 * (size_t)e->cfg.ny + 2;
 }
+
+/* the parameters init, Q, P0 (nx each), R (ny) */
+static size_t par_len(const Est *e) { return 3 * (size_t)e->cfg.nx + e->cfg.ny; }
 
 static void save_to(const Est *e, Saved *s) {
     size_t n = e->cfg.nx;
     s->j = e->j; s->t0 = e->t0; s->tbuf[0] = e->tbuf[0]; s->tbuf[1] = e->tbuf[1];
     s->t_comm = e->t_comm;
+    s->initialized = e->initialized;
+    for (size_t i = 0; i < par_len(e); i++) {
+        s->par[i] = e->par[i];
+        s->par_set[i] = e->par_set[i];
+    }
     memcpy(s->U, e->U, sizeof(double) * 2 * e->cfg.nu);
     memcpy(s->mean, e->mean, sizeof(double) * n);
     memcpy(s->PL, e->PL, sizeof(double) * n * n);
@@ -32,10 +45,15 @@ static void save_to(const Est *e, Saved *s) {
     memcpy(s->out + 2 * n, e->y_out, sizeof(double) * e->cfg.ny);
     memcpy(s->out + 2 * n + e->cfg.ny, e->sdy_out, sizeof(double) * e->cfg.ny);
     s->out[2 * n + 2 * e->cfg.ny] = e->nis_out;
+    s->out[2 * n + 2 * e->cfg.ny + 1] = e->upd_out;
+    memcpy(s->out + 2 * n + 2 * e->cfg.ny + 2, e->xp_out, sizeof(double) * n);
 }
 
 static void state_free(Saved *s) {
-    if (s) { free(s->U); free(s->mean); free(s->PL); free(s->out); free(s); }
+    if (s) {
+        free(s->U); free(s->mean); free(s->PL); free(s->par); free(s->par_set); free(s->out);
+        free(s);
+    }
 }
 
 /* 1 (logged) when the state s was not made by an instance of this FMU's dimensions */
@@ -59,7 +77,9 @@ int est_state_get(Est *e, void **state) {
         s->mean = calloc(e->cfg.nx, sizeof(double));
         s->PL = calloc((size_t)e->cfg.nx * e->cfg.nx, sizeof(double));
         s->out = calloc(out_len(e), sizeof(double));
-        if (!s->U || !s->mean || !s->PL || !s->out) {
+        s->par = calloc(par_len(e), sizeof(double));
+        s->par_set = calloc(par_len(e), sizeof(double));
+        if (!s->U || !s->mean || !s->PL || !s->out || !s->par || !s->par_set) {
             state_free(s);
             est_log(&e->log, EST_ERROR, "out of memory");
             return EST_ERROR;
@@ -75,6 +95,23 @@ int est_state_set(Est *e, const void *state) {
     size_t n = e->cfg.nx;
     if (!s) { est_log(&e->log, EST_ERROR, "no FMU state to set"); return EST_ERROR; }
     if (foreign_state(e, s, "setting the FMU state")) return EST_ERROR;
+    if (s->initialized && !e->initialized && !e->plant.live
+        && est_enter_init(e, s->t0) != EST_OK) {   /* the plant initialized at the state's start */
+        est_log(&e->log, EST_ERROR, "setting the FMU state: initializing the plant failed");
+        return EST_ERROR;
+    }
+    if (!s->initialized && e->initialized && est_plant_reset(&e->plant)) {
+        est_log(&e->log, EST_ERROR, "setting the FMU state of an instance not initialized: "
+                "the plant's %s failed", e->plant.fmi3 ? "fmi3Reset" : "fmi2Reset");
+        return EST_ERROR;
+    }
+    for (size_t i = 0; i < par_len(e); i++) {
+        e->par[i] = s->par[i];
+        e->par_set[i] = s->par_set[i] != 0.0;
+    }
+    /* the parameters were valid where the state's instance was initialized */
+    if (s->initialized && est_apply_parameters(e)) return EST_ERROR;
+    e->initialized = s->initialized;
     e->j = s->j; e->t0 = s->t0; e->tbuf[0] = s->tbuf[0]; e->tbuf[1] = s->tbuf[1];
     e->t_comm = s->t_comm;
     memcpy(e->U, s->U, sizeof(double) * 2 * e->cfg.nu);
@@ -85,6 +122,8 @@ int est_state_set(Est *e, const void *state) {
     memcpy(e->y_out, s->out + 2 * n, sizeof(double) * e->cfg.ny);
     memcpy(e->sdy_out, s->out + 2 * n + e->cfg.ny, sizeof(double) * e->cfg.ny);
     e->nis_out = s->out[2 * n + 2 * e->cfg.ny];
+    e->upd_out = s->out[2 * n + 2 * e->cfg.ny + 1];
+    memcpy(e->xp_out, s->out + 2 * n + 2 * e->cfg.ny + 2, sizeof(double) * n);
     return EST_OK;
 }
 
@@ -93,13 +132,15 @@ void est_state_free(void **state) {
 }
 
 /* Serialized, as doubles: a header (STATE_MAGIC, STATE_VERSION, nx, nu, ny), then j, t0,
- * tbuf[2], t_comm, U (2 nu), mean (nx), PL (nx^2), the outputs. */
+ * tbuf[2], t_comm, initialized (0 or 1), U (2 nu), mean (nx), PL (nx^2), the parameters
+ * (3 nx + ny) and which were set (0 or 1 each), the outputs. */
 #define STATE_MAGIC 1179473227.0   /* "FMUK" */
-#define STATE_VERSION 1.0
+#define STATE_VERSION 2.0
 #define STATE_HEADER 5
+#define STATE_SCALARS 6
 size_t est_state_size(const Est *e) {
-    return sizeof(double) * (STATE_HEADER + 5 + 2 * (size_t)e->cfg.nu + e->cfg.nx
-                             + (size_t)e->cfg.nx * e->cfg.nx + out_len(e));
+    return sizeof(double) * (STATE_HEADER + STATE_SCALARS + 2 * (size_t)e->cfg.nu + e->cfg.nx
+                             + (size_t)e->cfg.nx * e->cfg.nx + 2 * par_len(e) + out_len(e));
 }
 
 int est_serialize(Est *e, const void *state, unsigned char data[], size_t size) {
@@ -117,10 +158,13 @@ int est_serialize(Est *e, const void *state, unsigned char data[], size_t size) 
     p[0] = STATE_MAGIC; p[1] = STATE_VERSION; p[2] = e->cfg.nx; p[3] = e->cfg.nu; p[4] = e->cfg.ny;
     d = p + STATE_HEADER;
     d[0] = (double)s->j; d[1] = s->t0; d[2] = s->tbuf[0]; d[3] = s->tbuf[1]; d[4] = s->t_comm;
-    d += 5;
+    d[5] = s->initialized ? 1.0 : 0.0;
+    d += STATE_SCALARS;
     memcpy(d, s->U, sizeof(double) * 2 * e->cfg.nu); d += 2 * e->cfg.nu;
     memcpy(d, s->mean, sizeof(double) * e->cfg.nx); d += e->cfg.nx;
     memcpy(d, s->PL, sizeof(double) * e->cfg.nx * e->cfg.nx); d += (size_t)e->cfg.nx * e->cfg.nx;
+    memcpy(d, s->par, sizeof(double) * par_len(e)); d += par_len(e);
+    memcpy(d, s->par_set, sizeof(double) * par_len(e)); d += par_len(e);
     memcpy(d, s->out, sizeof(double) * out_len(e));
     memcpy(data, p, need);
     free(p);
@@ -144,7 +188,8 @@ int est_deserialize(Est *e, const unsigned char data[], size_t size, void **stat
     if (p[0] != STATE_MAGIC || p[1] != STATE_VERSION || p[2] != e->cfg.nx || p[3] != e->cfg.nu
         || p[4] != e->cfg.ny
         || !est_whole_in(p[STATE_HEADER], 0.0,
-                         sizeof(long) >= 8 ? 9007199254740992.0 : 2147483647.0)) {
+                         sizeof(long) >= 8 ? 9007199254740992.0 : 2147483647.0)
+        || !(p[STATE_HEADER + 5] == 0.0 || p[STATE_HEADER + 5] == 1.0)) {
         est_log(&e->log, EST_ERROR, "the serialized FMU state is not one of this estimator "
                 "(version %g, %g states, %g inputs, %g outputs, expected version %g with %d, %d, "
                 "%d)", p[1], p[2], p[3], p[4], STATE_VERSION, e->cfg.nx, e->cfg.nu, e->cfg.ny);
@@ -156,10 +201,14 @@ int est_deserialize(Est *e, const unsigned char data[], size_t size, void **stat
     s = *state;
     d = p + STATE_HEADER;
     s->j = (long)d[0]; s->t0 = d[1]; s->tbuf[0] = d[2]; s->tbuf[1] = d[3]; s->t_comm = d[4];
-    d += 5;
+    s->initialized = d[5] != 0.0;
+    d += STATE_SCALARS;
     memcpy(s->U, d, sizeof(double) * 2 * e->cfg.nu); d += 2 * e->cfg.nu;
     memcpy(s->mean, d, sizeof(double) * e->cfg.nx); d += e->cfg.nx;
     memcpy(s->PL, d, sizeof(double) * e->cfg.nx * e->cfg.nx); d += (size_t)e->cfg.nx * e->cfg.nx;
+    memcpy(s->par, d, sizeof(double) * par_len(e)); d += par_len(e);
+    for (size_t i = 0; i < par_len(e); i++) s->par_set[i] = d[i] != 0.0;
+    d += par_len(e);
     memcpy(s->out, d, sizeof(double) * out_len(e));
     free(p);
     return EST_OK;
