@@ -96,6 +96,7 @@ static void publish_initial(Est *e, const double *x0, const double *PL0) {
     for (int i = 0; i < n; i++) var[i] = e->xp_PL[i * n + i];
     publish_estimate(e, x0, var);
     physical_mean(e, x0, e->xp_out);
+    e->xp_stale = 0;
     e->nis_out = 0.0;
     e->upd_out = 0.0;
 }
@@ -379,7 +380,9 @@ static void publish(Est *e, int row) {
 
 /* xp_out: the posterior of the last sample done predicted to t1 with its input held (the
  * filter's prior at t1, clipped into the bounds, estimated parameters in physical units);
- * before the first sample, or at the sample itself, the estimate. */
+ * before the first sample, or at the sample itself, the estimate. Run when the host reads
+ * an xp_ output after a doStep (xp_stale), so a host that does not read them pays nothing;
+ * the same numbers whenever it runs, since it depends only on the filter's state. */
 static int predict_to(Est *e, double t1) {
     const est_config *c = &e->cfg;
     int rc;
@@ -484,8 +487,8 @@ int est_do_step(Est *e, double t, double h, const char *call) {
         }
         if (sample(e, s, at_start) != EST_OK) return EST_ERROR;
     }
-    if (predict_to(e, t + h) != EST_OK) return EST_ERROR;
     e->t_comm = t + h;
+    e->xp_stale = 1;   /* predicted to t + h when the host first reads an xp_ output */
     return EST_OK;
 }
 
@@ -527,10 +530,15 @@ static double *slot(Est *e, unsigned vr, int *writable) {
 }
 
 int est_get(Est *e, const unsigned vr[], size_t n, double v[]) {
+    const unsigned xp0 = (unsigned)(e->cfg.nu + 3 * e->cfg.ny + 2 * e->cfg.nx + 2);   /* xp_ */
     int w;
     for (size_t i = 0; i < n; i++) {
         double *p = slot(e, vr[i], &w);
         if (!p) { est_log(&e->log, EST_ERROR, "no variable %u", vr[i]); return EST_ERROR; }
+        if (e->xp_stale && vr[i] >= xp0 && vr[i] < xp0 + (unsigned)e->cfg.nx) {
+            if (predict_to(e, e->t_comm) != EST_OK) return EST_ERROR;
+            e->xp_stale = 0;
+        }
         v[i] = *p;
     }
     return EST_OK;

@@ -13,7 +13,7 @@
  * sample at t updates with the measurement inputs as set (NaN = not measured); samples
  * inside the step only predict (the host holds one measurement per step). Each predict
  * holds the input of the previous sample, as `fmukf run` does. The outputs are the
- * posterior at the last sample done, and (xp_out) its prediction to t + h.
+ * posterior at the last sample done, and (xp_out, when read) its prediction to t + h.
  *
  * Statuses are FMI's numbers, the same in FMI 2 and 3 (EST_OK ... EST_ERROR, messages.h).
  * Messages go to the wrapper's logger (est_log_fn).
@@ -49,6 +49,7 @@ typedef struct {
     double *u_in, *y_in;   /* the exported FMU's inputs as set */
     double *x_out, *sd_out, *y_out, *sdy_out, nis_out, upd_out;
     double *xp_out;    /* the one-step prediction to the end of the last communication step */
+    int xp_stale;      /* xp_out is not yet predicted for the last doStep (est_get does it) */
     double *H, *Xfd, *Yfd, *hfd, *seed;   /* scratch of the output sd */
     double *xp_mean, *xp_PL, *xp_F;       /* scratch of the prediction */
 } Est;

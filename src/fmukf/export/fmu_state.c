@@ -124,6 +124,7 @@ int est_state_set(Est *e, const void *state) {
     e->nis_out = s->out[2 * n + 2 * e->cfg.ny];
     e->upd_out = s->out[2 * n + 2 * e->cfg.ny + 1];
     memcpy(e->xp_out, s->out + 2 * n + 2 * e->cfg.ny + 2, sizeof(double) * n);
+    e->xp_stale = s->initialized && s->j > 0;   /* predicted again when read: the same numbers */
     return EST_OK;
 }
 
