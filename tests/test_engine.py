@@ -157,17 +157,24 @@ def test_blow_up_is_reported_as_on_the_python_path(monkeypatch, alg):
         model.close()
 
 
-@pytest.mark.parametrize("case", ["thermostat", "cvode", "radau5", "cs"])
-def test_python_path_where_the_core_does_not_apply(monkeypatch, case):
+@pytest.mark.parametrize("case, reason", [
+    ("no_fmu_state", "events or discrete state but no working FMU state"),
+    ("cvode", "the integrator 'cvode' is not a fixed-step explicit Runge-Kutta method"),
+    ("radau5", "the integrator 'radau5' is not a fixed-step explicit Runge-Kutta method"),
+    ("cs", "the plant runs as Co-Simulation")])
+def test_python_path_where_the_core_does_not_apply(monkeypatch, case, reason):
     monkeypatch.setenv("FMUKF_ENGINE", "on")
-    if case == "thermostat":                         # discrete state: events, modes
-        model = load_fmu_model(build_test_fmu("thermostat", 2), integrator="rk4", step=0.01)
+    if case == "no_fmu_state":   # discrete state that members cannot start from
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            model = load_fmu_model(build_test_fmu(case, 2), integrator="rk4", step=0.01)
     elif case == "cs":                               # Co-Simulation: the FMU's own solver
         model = load_fmu_model(build_test_fmu("stiff_linear", 2), mode="cs", step=0.01)
     else:
         model = load_fmu_model(build_test_fmu("stiff_linear", 2), integrator=case, step=0.01)
     try:
         assert model.compiled_kernel() is None
+        assert reason in model.compiled_refusal()
         if case == "cs":
             return
         f = make_filter("ukf", model, x0=model.initial_state, P0=[1e-2] * model.nx, Q=[1e-6] * model.nx,
@@ -419,14 +426,22 @@ def test_no_core_for_discrete_state_or_an_isolated_model(monkeypatch, crane_fmu2
     from fmukf.models.isolated import IsolatedModel
 
     monkeypatch.setenv("FMUKF_ENGINE", "on")
-    # where the core applies, the model has no discrete state and follow() is a no-op,
-    # so skipping it in the compiled loop loses nothing
-    assert crane_me.compiled_kernel() is not None
+    assert crane_me.compiled_kernel() is not None and crane_me.compiled_refusal() is None
     assert not crane_me.has_discrete_state and crane_me._snapshot is None
-    # an FMU with discrete state (the stick-slip oscillator's mode) keeps the Python path
+    # an FMU with discrete state (the stick-slip oscillator's mode) runs on the core from
+    # its reference FMU state (tests/test_engine_events.py)
     model = load_fmu_model(build_test_fmu("stick_slip", 2), integrator="rk4", step=0.01)
     try:
+        assert model.has_discrete_state and model.compiled_kernel() is not None
+    finally:
+        model.close()
+    # without a working FMU state the members cannot start from it: the Python path, and why
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = load_fmu_model(build_test_fmu("no_fmu_state", 2), integrator="rk4", step=0.01)
+    try:
         assert model.has_discrete_state and model.compiled_kernel() is None
+        assert "no working FMU state" in model.compiled_refusal()
     finally:
         model.close()
     # an isolated model proxies a worker's model: no core in this process

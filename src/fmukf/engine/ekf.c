@@ -4,6 +4,7 @@
  * differences, and the first-order output standard deviations of a run.
  */
 #include "ekf.h"
+#include "events.h"
 #include <math.h>
 #include <string.h>
 #include "fmu_calls.h"
@@ -82,8 +83,14 @@ int fe_output_jacobian(fe_model *m, const double *x, double t, int route, double
     int i, j;
     TRY(fe_parameters_of(m, x));   /* the plant columns at the mean parameters */
     if (route == 0) {
-        TRY(fe_set_time(m, t));
-        TRY(fe_set_states(m, x, -1));
+        if (m->events) {   /* as FmuMEModel._place: the member made ready at (t, x) */
+            double t_next;
+            TRY(fe_prepare_member(m, t, x, h, &t_next, -1));
+            TRY(fe_set_states(m, h, -1));
+        } else {
+            TRY(fe_set_time(m, t));
+            TRY(fe_set_states(m, x, -1));
+        }
         TRY(fe_reals(m, 0, m->y_vr, ny, yhat, -1));
         for (i = 0; i < nx; i++) seed[i] = 0.0;
         for (j = 0; j < nx; j++) {
@@ -118,6 +125,7 @@ FE_API int fe_ekf_predict(fe_model *m, const double *mean, const double *PL, int
     const size_t need = 5 * (size_t)n * n + (size_t)nx * nx + n + (size_t)N * n
                         + fe_rk_scratch(m, N) + (route ? 0 : fe_sens_scratch(m));
     m->err_kind = FE_OK;
+    if (m->events) route = 1;   /* sensitivities are not valid across events: FD of the step */
     if (fe_arena(m, need)) return FE_NOMEM;
     FP = fe_take(m, (size_t)n * n);
     A = fe_take(m, 2 * (size_t)n * n);

@@ -19,6 +19,8 @@
  *   ekf.c         the EKF and SR-EKF steps, output Jacobians (fe_ekf_*, fe_output_stds)
  *   gate.c        a row's measured set, its R block and the innovation gates
  *   run.c         the outputs (fe_output) and a whole run (fe_run)
+ *   events.c      the event protocol: each member from the reference FMU state, event
+ *                 indicators, CompletedIntegratorStep, time events (fe_follow)
  * This header holds what they share and the API the Python face (fmukf.engine.kernel)
  * calls; internal functions are prefixed fe_ and hidden in the shared library.
  *
@@ -33,6 +35,9 @@
  *                non-finite: nothing is written; the caller reruns the step on
  *                the Python path, which raises or repairs exactly as it always does
  *   FE_NOMEM     out of memory
+ *   FE_EVENT     an event inside the step (a crossed indicator, a time event in the
+ *                interval, a step event, termination asked): nothing is written; the
+ *                caller reruns the step on the Python path, which locates and handles it
  *
  * Compile with -ffp-contract=off: fused multiply-adds would change the rounding
  * against the Python reference.
@@ -52,6 +57,7 @@
 #define FE_FMI 1
 #define FE_NOT_PD 2
 #define FE_NOMEM 3
+#define FE_EVENT 4
 
 /* err_fn: which FMI function failed */
 #define FN_SET_TIME 0
@@ -63,7 +69,12 @@
 #define FN_ENTER_EVENT 6
 #define FN_DISCRETE 7
 #define FN_ENTER_CONTINUOUS 8
-#define FN_COUNT 9
+#define FN_EVENT_INDICATORS 9
+#define FN_COMPLETED_STEP 10
+#define FN_GET_STATES 11
+#define FN_SET_FMU_STATE 12
+#define FN_GET_FMU_STATE 13
+#define FN_COUNT 14
 
 /* The FMU, its variables and the integrator; filled in by the Python face
  * (fmukf.engine.kernel._FeModel mirrors it field by field) or by the exported
@@ -109,6 +120,20 @@ typedef struct {
     void *enter_event, *discrete, *enter_continuous;
     double *pwork;            /* scratch of the per-member parameter groups */
     size_t pwork_cap;
+    /* the event protocol (events.c). events != 0: the plant has event indicators, time
+     * events, discrete state or a CompletedIntegratorStep need, as
+     * fmukf.models.fmu_me.FmuMEModel handles them: each member runs alone, started from the
+     * reference FMU state (*snapshot, NULL: none) with the inputs u_keep and the event
+     * iteration at its own (t0, x); after each RK step its nz indicators are compared
+     * with those before it and CompletedIntegratorStep is called (needs_completed); an
+     * event (a sign change, a time event in the interval, a step event) ends the step with
+     * FE_EVENT. follow != 0: fe_run advances the reference state along the mean (fe_follow). */
+    int events, nz, needs_completed, follow;
+    void *get_z, *completed, *get_states, *set_fmu_state, *get_fmu_state;
+    void **snapshot;
+    double *u_keep;           /* nu: the inputs last set */
+    double *z_work;           /* 2 nz + nx scratch */
+    long long n_restores;     /* reference-state restores (SetFMUstate) */
 } fe_model;
 
 #define FE_P_IDENTITY 0
@@ -144,6 +169,8 @@ FE_API int fe_output_stds(fe_model *m, int K, const double *t, const double *U,
                           const double *means, const double *covs, int route, double *sd);
 FE_API int fe_output(fe_model *m, const double *x, const double *u, double t,
                      double *y);                                                /* run.c */
+FE_API int fe_follow(fe_model *m, const double *x, const double *u, double t0, double t1,
+                     double *x1);                                            /* events.c */
 FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const double *t,
                   const double *U, const double *Y, const double *Wm, const double *Wc,
                   double gamma, const double *Q, const double *Qs, const double *R, int joseph,

@@ -8,6 +8,7 @@
  * discrete-state update) through one table per version, chosen by fe_model.fmi3.
  */
 #include "fmu_calls.h"
+#include "events.h"
 #include <string.h>
 
 typedef int (*set_time_t)(void *, double);
@@ -120,6 +121,8 @@ int fe_get_der(fe_model *m, double *dx, int member, const double *x) {
 int fe_reals(fe_model *m, int set, const unsigned *vr, int n, double *v, int member) {
     int s;
     if (n == 0) return FE_OK;
+    if (set && vr == m->u_vr && m->u_keep && v != m->u_keep)   /* re-set after a restore */
+        memcpy(m->u_keep, v, sizeof(double) * (size_t)n);
     CRUMB(m, set ? FN_SET_REAL : FN_GET_REAL);
     s = calls(m)->reals(m, set ? m->set_real : m->get_real, vr, (size_t)n, v);
     m->n_calls++;
@@ -172,6 +175,7 @@ int fe_rhs_batch(fe_model *m, double t, const double *X, int N, double *out) {
 
 int fe_output_batch(fe_model *m, double t, const double *X, int N, double *Y) {
     int i;
+    if (m->events) return fe_events_outputs(m, t, X, N, Y);
     TRY(fe_set_time(m, t));
     for (i = 0; i < N; i++) {
         TRY(fe_set_states(m, X + (size_t)i * m->nx, N > 1 ? i : -1));

@@ -18,7 +18,8 @@ from ctypes import POINTER, c_double, c_int, c_longlong, c_size_t, c_uint, c_voi
 
 import numpy as np
 
-FE_OK, FE_FMI, FE_NOT_PD, FE_NOMEM = 0, 1, 2, 3
+FE_OK, FE_FMI, FE_NOT_PD, FE_NOMEM, FE_EVENT = 0, 1, 2, 3, 4
+FN_COUNT = 14
 
 _dp = POINTER(c_double)
 _up = POINTER(c_uint)
@@ -40,11 +41,16 @@ class _FeModel(ctypes.Structure):
         ("n_calls", c_longlong),
         ("work", _dp), ("work_cap", c_size_t), ("work_used", c_size_t),
         ("t_now", c_double),
-        ("crumb_fn", POINTER(c_int)), ("crumb_time", _dp), ("crumb_code", c_int * 9),
+        ("crumb_fn", POINTER(c_int)), ("crumb_time", _dp), ("crumb_code", c_int * FN_COUNT),
         ("np", c_int), ("p_vr", _up), ("p_kind", POINTER(c_int)), ("p_min", _dp), ("p_max", _dp),
         ("p_force", _dp), ("p_lo", _dp), ("p_hi", _dp), ("p_writes", c_longlong),
         ("enter_event", c_void_p), ("discrete", c_void_p), ("enter_continuous", c_void_p),
         ("pwork", _dp), ("pwork_cap", c_size_t),
+        ("events", c_int), ("nz", c_int), ("needs_completed", c_int), ("follow", c_int),
+        ("get_z", c_void_p), ("completed", c_void_p), ("get_states", c_void_p),
+        ("set_fmu_state", c_void_p), ("get_fmu_state", c_void_p),
+        ("snapshot", POINTER(c_void_p)), ("u_keep", _dp), ("z_work", _dp),
+        ("n_restores", c_longlong),
     ]
 
 _KINDS = {"identity": 0, "min": 1, "max": 2, "logit": 3}
@@ -61,6 +67,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "fe_ekf_predict": [P, P, P, I, P, D, D, I, P, P, P, P, P],
         "fe_ekf_update": [P, P, P, I, P, D, P, P, P, P, I, I, P, P, P, P, P],
         "fe_output": [P, P, P, D, P],
+        "fe_follow": [P, P, P, D, D, P],
         "fe_output_stds": [P, I, P, P, P, P, I, P],
         "fe_run": [P, I, I, I, I, P, P, P, P, P, D, P, P, P, I, I, I, P, P, P, P, P, P, P, P, P,
                    P, P, P, P, I],
@@ -84,7 +91,13 @@ def _ptr(a: np.ndarray) -> int:
 
 
 class FmuKernel:
-    """The core on one :class:`~fmukf.models.fmu_me.FmuMEModel` (explicit RK, no discrete state).
+    """The core on one :class:`~fmukf.models.fmu_me.FmuMEModel` with an explicit RK integrator.
+
+    A plant with events (event indicators, time events, discrete state, a
+    ``CompletedIntegratorStep`` need) runs the event protocol of the model
+    (``events.c``): each member from the reference FMU state, indicators checked after
+    every RK step, :meth:`follow` advancing the reference state along the mean; a step
+    that holds an event is rerun on the Python path, which locates and handles it.
 
     ``jacobian_route`` / ``output_route``: 0 = directional derivatives
     (sensitivity through the RK step), 1 = central finite differences, the
@@ -144,27 +157,54 @@ class FmuKernel:
             setattr(m, f, k[f].ctypes.data_as(_dp))
         step = model.integrator.step
         m.step = -1.0 if step is None else float(step)
+        if model.has_discrete_state:
+            self._use_events(m, addr, p)
         self._m = m
         self._ref = ctypes.byref(m)
         self._np = 0
         if augmented is not None:
             self._use_parameters(augmented, addr, p)
-        self.jacobian_route = 0 if self.directional else 1
+        self.jacobian_route = 0 if self.directional and not model.has_events else 1
         self.output_route = 0 if self.directional and model.ny > 0 else 1
         self._names = {0: "SetTime", 1: "SetContinuousStates", 2: "GetDerivatives",
                        3: "SetFloat64" if fmi3 else "SetReal",
                        4: "GetFloat64" if fmi3 else "GetReal",
                        5: f"{p}GetDirectionalDerivative", 6: f"{p}EnterEventMode",
                        7: "fmi3UpdateDiscreteStates" if fmi3 else "fmi2NewDiscreteStates",
-                       8: f"{p}EnterContinuousTimeMode"}
+                       8: f"{p}EnterContinuousTimeMode", 9: f"{p}GetEventIndicators",
+                       10: f"{p}CompletedIntegratorStep", 11: f"{p}GetContinuousStates",
+                       12: inst._names.set_fmu_state, 13: inst._names.get_fmu_state}
         self._mark_breadcrumb(inst, [
             f"{p}SetTime", f"{p}SetContinuousStates",
             "fmi3GetContinuousStateDerivatives" if fmi3 else "fmi2GetDerivatives",
             "fmi3SetFloat64" if fmi3 else "fmi2SetReal",
             "fmi3GetFloat64" if fmi3 else "fmi2GetReal", f"{p}GetDirectionalDerivative"]
-            + ([f"{p}EnterEventMode",
-                "fmi3UpdateDiscreteStates" if fmi3 else "fmi2NewDiscreteStates",
-                f"{p}EnterContinuousTimeMode"] if self._np else []))
+            + [f"{p}EnterEventMode",
+               "fmi3UpdateDiscreteStates" if fmi3 else "fmi2NewDiscreteStates",
+               f"{p}EnterContinuousTimeMode", f"{p}GetEventIndicators",
+               f"{p}CompletedIntegratorStep", f"{p}GetContinuousStates",
+               inst._names.set_fmu_state, inst._names.get_fmu_state])
+
+    def _use_events(self, m: _FeModel, addr, p: str) -> None:
+        """The event protocol's functions and buffers into ``fe_model`` (see the class)."""
+        model, inst, k = self._model, self._inst, self._keep
+        nz = model.description.n_event_indicators
+        m.events, m.nz = 1, nz
+        m.needs_completed = int(model.needs_completed_integrator_step)
+        m.follow = int(model.follow_estimate)
+        m.get_z = addr(f"{p}GetEventIndicators") if nz else None
+        m.completed = addr(f"{p}CompletedIntegratorStep") if m.needs_completed else None
+        m.get_states = addr(f"{p}GetContinuousStates")
+        m.set_fmu_state = addr(inst._names.set_fmu_state)
+        m.get_fmu_state = addr(inst._names.get_fmu_state)
+        m.snapshot = ctypes.pointer(model._snapshot)
+        m.enter_event = addr(f"{p}EnterEventMode")
+        m.discrete = addr("fmi3UpdateDiscreteStates" if p == "fmi3" else "fmi2NewDiscreteStates")
+        m.enter_continuous = addr(f"{p}EnterContinuousTimeMode")
+        k["u_keep"] = np.zeros(max(model.nu, 1))
+        k["z_work"] = np.zeros(2 * nz + model.nx)
+        m.u_keep = k["u_keep"].ctypes.data_as(_dp)
+        m.z_work = k["z_work"].ctypes.data_as(_dp)
 
     def _use_parameters(self, augmented, addr, p: str) -> None:
         """The estimated parameters of ``augmented`` into ``fe_model`` (see the class)."""
@@ -208,6 +248,9 @@ class FmuKernel:
     def _call(self, fn, *args) -> int:
         if self._np:
             self._sync_in()
+        if self._m.events:   # the Python path may have found the call not working
+            self._m.needs_completed = int(self._model.needs_completed_integrator_step
+                                          and self._model._completed_step_works)
         return fn(self._ref, *args)
 
     def _mark_breadcrumb(self, inst, functions: list[str]) -> None:
@@ -287,6 +330,18 @@ class FmuKernel:
             raise MemoryError("fmukf compiled core: out of memory")
         return out
 
+    def follow(self, x: np.ndarray, u: np.ndarray, t0: float, t1: float) -> bool:
+        """``fe_follow``: the reference FMU state advanced along ``x`` from ``t0`` to ``t1``;
+        ``False`` (nothing changed): an event inside, for the Python path."""
+        k = self._keep
+        xin = k.setdefault("follow_x", np.zeros(self._model.nx))
+        uin = k.setdefault("follow_u", np.zeros(max(self._model.nu, 1)))
+        x1 = k.setdefault("follow_x1", np.zeros(self._model.nx))
+        xin[:] = x
+        uin[:u.shape[0]] = u
+        return self._done(self._call(self._lib.fe_follow, _ptr(xin), _ptr(uin), float(t0),
+                                     float(t1), _ptr(x1)))
+
     def run(self, *args) -> int:
         """``fe_run``: the first row not done (a failed FMI call raises)."""
         k = self._call(self._lib.fe_run, *args)
@@ -301,6 +356,9 @@ class FmuKernel:
             self._sync_out()
         inst.n_calls += m.n_calls
         m.n_calls = 0
+        if m.n_restores:
+            self._model.n_state_restores += m.n_restores
+            m.n_restores = 0
         inst.time = m.t_now
         if rc == FE_OK:
             return True
@@ -320,34 +378,51 @@ class FmuKernel:
         return False
 
 
-def kernel_for(model) -> FmuKernel | None:
-    """The core bound to ``model`` where it applies, else ``None``.
+def refusal(model) -> str | None:
+    """Why the core does not apply to ``model``, in one phrase (``None``: it applies).
 
-    It applies to a Model Exchange plant with an explicit Runge-Kutta integrator
-    and no discrete state (no event indicators, time events or
-    ``CompletedIntegratorStep`` need; so ``model.follow`` is a no-op and the
-    compiled loop may skip it), while the core is enabled and builds.
+    It applies to a Model Exchange plant with continuous states and an explicit
+    Runge-Kutta integrator, while the core is enabled and builds; a plant with events
+    or discrete state also needs a working FMU state (``canGetAndSetFMUstate``, probed
+    at load), from which each batch member starts.
     """
     from fmukf import engine
     from fmukf.integrators.explicit import ExplicitRungeKutta
 
     inst = getattr(model, "_inst", None)
-    if inst is None or not engine.enabled():
-        return None
-    k = getattr(model, "_engine_kernel", None)
-    if k is not None and k._inst is inst:
-        return k
+    if not engine.enabled():
+        return "the compiled core is turned off (FMUKF_ENGINE=off)"
+    if inst is None:
+        return "the model has no live FMU instance"
+    if inst.interface != "me":
+        return "the plant runs as Co-Simulation (the core integrates Model Exchange FMUs)"
+    if model.nx == 0:
+        return "the FMU has no continuous states"
     integ = model.integrator
-    if (inst.interface != "me" or model.has_discrete_state
-            or model._snapshot is not None   # follow() would advance it: Python path
-            or model.needs_completed_integrator_step or model.nx == 0
-            or not isinstance(integ, ExplicitRungeKutta)
+    if (not isinstance(integ, ExplicitRungeKutta)
             or type(integ)._step is not ExplicitRungeKutta._step):
+        return (f"the integrator {integ.name!r} is not a fixed-step explicit Runge-Kutta "
+                f"method (the core runs euler, rk2, rk3, rk4 and explicit tableaus)")
+    if model.has_discrete_state and model._snapshot is None:
+        return ("the FMU has events or discrete state but no working FMU state "
+                "(canGetAndSetFMUstate), so batch members cannot start from the "
+                "reference state")
+    if engine.library() is None:
+        return f"the compiled core could not be built ({engine.unavailable_reason()})"
+    return None
+
+
+def kernel_for(model) -> FmuKernel | None:
+    """The core bound to ``model`` where it applies (see :func:`refusal`), else ``None``."""
+    from fmukf import engine
+
+    inst = getattr(model, "_inst", None)
+    k = getattr(model, "_engine_kernel", None)
+    if k is not None and inst is not None and k._inst is inst and engine.enabled():
+        return k
+    if refusal(model) is not None:
         return None
-    lib = engine.library()
-    if lib is None:
-        return None
-    k = FmuKernel(lib, model)
+    k = FmuKernel(engine.library(), model)
     model._engine_kernel = k
     return k
 
@@ -359,10 +434,9 @@ def parameter_kernel(model) -> FmuKernel | None:
     parameters are all tunable (written in event mode); a fixed one needs the instance
     re-initialized per value, which stays on the Python path.
     """
-    base = model.base
-    compiled = getattr(base, "compiled_kernel", None)
-    if compiled is None or compiled() is None or getattr(base, "_fixed_route", True):
+    if parameter_refusal(model) is not None:
         return None
+    base = model.base
     k = getattr(model, "_engine_kernel", None)
     if k is not None and k._inst is base._inst:
         return k
@@ -371,3 +445,20 @@ def parameter_kernel(model) -> FmuKernel | None:
     k = FmuKernel(engine.library(), base, augmented=model)
     model._engine_kernel = k
     return k
+
+
+def parameter_refusal(model) -> str | None:
+    """Why the core does not apply to the parameter-augmented ``model`` (``None``: it does)."""
+    base = model.base
+    compiled = getattr(base, "compiled_kernel", None)
+    if compiled is None:
+        return "the plant is not an FMU in Model Exchange"
+    if compiled() is None:
+        return refusal(base)
+    if getattr(base, "_fixed_route", True):
+        return ("an estimated parameter is fixed (variability=\"fixed\"): each value "
+                "re-initializes the instance, which the core does not do")
+    if base.has_discrete_state:
+        return ("estimated parameters on an FMU with events or discrete state stay on the "
+                "Python path (each member's values with its restored FMU state)")
+    return None

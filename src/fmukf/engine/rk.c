@@ -9,48 +9,62 @@
 #include "fmu_calls.h"
 #include "linalg.h"
 #include "model.h"
+#include "events.h"
 
-static int n_substeps(const fe_model *m, double t0, double t1) {
+int fe_rk_substeps(const fe_model *m, double t0, double t1) {
     if (!(m->step > 0.0)) return 1;
     double n = ceil((t1 - t0) / m->step - 1e-9);
     return n < 1.0 ? 1 : (int)n;
 }
 
-static double substep_time(double t0, double t1, int n, int k) {
+double fe_rk_substep_time(double t0, double t1, int n, int k) {
     return k == n ? t1 : t0 + (t1 - t0) / n * (double)k;
 }
 
-/* X (N x nx) from t0 to t1 in place; scratch K (stages x N x nx) and Xi (N x nx). */
+#define n_substeps fe_rk_substeps
+#define substep_time fe_rk_substep_time
+
+/* One RK step of length h from t for X (N x nx) in place; scratch K (stages x N x nx),
+ * Xi and acc (N x nx). */
+int fe_rk_substep(fe_model *m, double *X, int N, double t, double h, double *K, double *Xi,
+                  double *acc) {
+    const int nx = m->nx, s = m->stages;
+    const size_t len = (size_t)N * nx;
+    int i, j, first = 1;
+    size_t e;
+    for (i = 0; i < s; i++) {
+        memcpy(Xi, X, len * sizeof(double));
+        for (j = 0; j < i; j++) {
+            const double a = m->A[i * s + j];
+            if (a != 0.0) {
+                const double ha = h * a, *Kj = K + (size_t)j * len;
+                for (e = 0; e < len; e++) Xi[e] = Xi[e] + ha * Kj[e];
+            }
+        }
+        TRY(fe_rhs_batch(m, t + m->c[i] * h, Xi, N, K + (size_t)i * len));
+    }
+    for (i = 0; i < s; i++) {
+        const double bi = m->b[i], *Ki = K + (size_t)i * len;
+        if (bi == 0.0) continue;
+        if (first) { for (e = 0; e < len; e++) acc[e] = bi * Ki[e]; first = 0; }
+        else for (e = 0; e < len; e++) acc[e] = acc[e] + bi * Ki[e];
+    }
+    for (e = 0; e < len; e++) acc[e] = X[e] + h * acc[e];
+    if (!fe_all_finite(acc, len)) { m->err_kind = FE_NOT_PD; return FE_NOT_PD; }
+    memcpy(X, acc, len * sizeof(double));
+    return FE_OK;
+}
+
+/* X (N x nx) from t0 to t1 in place; scratch K (stages x N x nx) and Xi (N x nx). A plant
+ * with events runs each member alone through the event protocol (events.c). */
 int fe_rk_propagate(fe_model *m, double *X, int N, double t0, double t1, double *K,
                     double *Xi, double *acc) {
-    const int nx = m->nx, s = m->stages, n = n_substeps(m, t0, t1);
-    const size_t len = (size_t)N * nx;
-    int k, i, j;
-    size_t e;
+    const int n = n_substeps(m, t0, t1);
+    int k;
+    if (m->events) return fe_events_propagate(m, X, N, t0, t1, K, Xi, acc);
     for (k = 0; k < n; k++) {
         const double t = substep_time(t0, t1, n, k);
-        const double h = substep_time(t0, t1, n, k + 1) - t;
-        int first = 1;
-        for (i = 0; i < s; i++) {
-            memcpy(Xi, X, len * sizeof(double));
-            for (j = 0; j < i; j++) {
-                const double a = m->A[i * s + j];
-                if (a != 0.0) {
-                    const double ha = h * a, *Kj = K + (size_t)j * len;
-                    for (e = 0; e < len; e++) Xi[e] = Xi[e] + ha * Kj[e];
-                }
-            }
-            TRY(fe_rhs_batch(m, t + m->c[i] * h, Xi, N, K + (size_t)i * len));
-        }
-        for (i = 0; i < s; i++) {
-            const double bi = m->b[i], *Ki = K + (size_t)i * len;
-            if (bi == 0.0) continue;
-            if (first) { for (e = 0; e < len; e++) acc[e] = bi * Ki[e]; first = 0; }
-            else for (e = 0; e < len; e++) acc[e] = acc[e] + bi * Ki[e];
-        }
-        for (e = 0; e < len; e++) acc[e] = X[e] + h * acc[e];
-        if (!fe_all_finite(acc, len)) { m->err_kind = FE_NOT_PD; return FE_NOT_PD; }
-        memcpy(X, acc, len * sizeof(double));
+        TRY(fe_rk_substep(m, X, N, t, substep_time(t0, t1, n, k + 1) - t, K, Xi, acc));
     }
     return FE_OK;
 }

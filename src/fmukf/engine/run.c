@@ -90,6 +90,9 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
                 : fe_ekf_predict(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu, t[k - 1], t[k],
                                  jac_route, Q, Qs, x1, P1, F);
             if (rc) break;
+            if (m->follow   /* Filter.predict: the reference FMU state along the mean */
+                && (rc = fe_follow(m, mean, U + (size_t)(k - 1) * nu, t[k - 1], t[k], x2)))
+                break;
             L1_ok = reuse;   /* the predict's check factored P1 into L1 */
             clip_mean(m, x1);
         }

@@ -128,6 +128,13 @@ class Model(ABC):
         """
         return None
 
+    def compiled_refusal(self) -> str | None:
+        """Why :meth:`compiled_kernel` is ``None``, in one phrase; ``None`` where it is not."""
+        if self.compiled_kernel() is not None:
+            return None
+        return (f"the model is a {type(self).__name__}, not an FMU in Model Exchange (the "
+                f"compiled core runs those)")
+
     def follow(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float) -> None:
         """Carry the model's own hidden state (an FMU's discrete state) along the filter's
         mean ``x``, predicted from ``t0`` to ``t1`` with ``u`` held. Filters call it after

@@ -95,6 +95,10 @@ class FmuCSModel(FmuPlant):
         if self._can_restore:
             self._remember(self.start_time, self.initial_state)
 
+    def compiled_refusal(self) -> str | None:
+        return ("the plant runs as Co-Simulation (mode='cs'); the compiled core integrates "
+                "Model Exchange FMUs")
+
     def _probe_fmu_state(self, caps) -> tuple[bool, str]:
         """``(works, why not)``: FMU state used only where declared and a round trip works."""
         if not caps.can_get_and_set_fmu_state:

@@ -468,10 +468,16 @@ class FmuMEModel(FmuPlant):
         return y, H
 
     def compiled_kernel(self):
-        """The compiled core on this instance (explicit RK, no discrete state), else ``None``."""
+        """The compiled core on this instance (explicit RK; with events, a working FMU
+        state), else ``None``."""
         from fmukf.engine.kernel import kernel_for
 
         return kernel_for(self)
+
+    def compiled_refusal(self) -> str | None:
+        from fmukf.engine.kernel import refusal
+
+        return refusal(self)
 
     def _place(self, x: np.ndarray, u: np.ndarray, t: float) -> None:
         """Instance at ``(t, x, u)`` as a batch member sees it: for an FMU with discrete
@@ -500,6 +506,10 @@ class FmuMEModel(FmuPlant):
         (:meth:`advance`); a no-op with ``follow_estimate=False`` (every member then starts
         from the FMU state after initialization) or without a working FMU state."""
         if self.follow_estimate and self._snapshot is not None:
+            kernel = self.compiled_kernel()
+            if kernel is not None and t1 > t0 and kernel.follow(
+                    np.asarray(x, dtype=float), self._check_u(u), float(t0), float(t1)):
+                return   # in the core, which hands an interval with an event back here
             self.advance(x, u, t0, t1)
 
     def variables_at(self, x: np.ndarray, u: np.ndarray | None, t: float,

@@ -202,6 +202,10 @@ class IsolatedModel(Model):
     ``call_timeout``: seconds one FMI call may run before the worker is stopped (0: no
     limit)."""
 
+    def compiled_refusal(self) -> str | None:
+        return ("the model runs in an isolated worker process (isolate=True), where the "
+                "compiled core is not bound")
+
     def __init__(self, load: Callable[..., Model], path: str | Path,
                  call_timeout: float = breadcrumb.DEFAULT_CALL_TIMEOUT, **options):
         self.path = Path(path)

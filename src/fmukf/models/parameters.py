@@ -174,6 +174,11 @@ class ParameterAugmentedModel(Model):
 
         return parameter_kernel(self)
 
+    def compiled_refusal(self) -> str | None:
+        from fmukf.engine.kernel import parameter_refusal
+
+        return parameter_refusal(self)
+
     # ---- coordinates -------------------------------------------------------------------
     def physical(self, zeta: np.ndarray) -> np.ndarray:
         """``theta = g(zeta)`` for ``(np,)`` or ``(N, np)``; an infinite value (``exp``
