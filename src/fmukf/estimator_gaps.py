@@ -104,6 +104,9 @@ def concatenate(parts: list[FilterRun]) -> FilterRun:
         smoothed = SmoothedEstimates(**{
             f: np.concatenate([getattr(p.smoothed, f) for p in parts])
             for f in ("times", "means", "covs", "stds")}, gains=np.concatenate(gains))
+    slow = [p for p in parts if p.path == "python"] or [p for p in parts if p.path_reason]
     return FilterRun(**stacked, state_names=parts[0].state_names,
                      output_names=parts[0].output_names,
-                     gated=np.concatenate([p.gated for p in parts]), smoothed=smoothed)
+                     gated=np.concatenate([p.gated for p in parts]), smoothed=smoothed,
+                     path=slow[0].path if slow else parts[0].path,
+                     path_reason=slow[0].path_reason if slow else None)

@@ -42,6 +42,22 @@ class EstimatorRun:
     plant state and the estimated parameters with a known truth (empty: the first
     ``truth.shape[1]`` states)."""
 
+    @property
+    def path(self) -> str:
+        """Which path ran the filter: ``"compiled core"`` or ``"python"`` (:class:`FilterRun`)."""
+        return self.result.path
+
+    @property
+    def path_reason(self) -> str | None:
+        """Why the Python path ran, or which steps the core handed back; ``None``: none."""
+        return self.result.path_reason
+
+    def path_line(self) -> str:
+        """One line naming the path taken, and why where it is the Python path."""
+        if self.path == "python":
+            return f"path: Python (slower): {self.path_reason}"
+        return "path: compiled core" + (f" ({self.path_reason})" if self.path_reason else "")
+
     @cached_property
     def known(self) -> tuple[str, ...]:
         """The states with a known truth (NEES over them, ``chi2(len(known))``)."""
@@ -86,7 +102,7 @@ class EstimatorRun:
         return table
 
     def summary(self, settle_time: float | None = None) -> dict[str, Any]:
-        """Figures of the run: ``samples``, ``mean_nis`` (``nis_dof`` = most outputs measured
+        """Figures of the run: ``samples``, ``path`` and ``path_reason``, ``mean_nis`` (``nis_dof`` = most outputs measured
         at once), ``nis_in_95`` (share of samples inside the two-sided 95 % chi-square
         interval of their measured count), ``log_likelihood``, ``gated`` (measurements the
         innovation gate skipped; with ``gated_rows``, the first data rows) and, with the
@@ -94,7 +110,8 @@ class EstimatorRun:
         (:mod:`fmukf.settling`; ``settle_time`` in the result), and ``rmse_smoothed:<state>``
         over the same samples for a smoothed run."""
         table = self.result.to_table()
-        out: dict[str, Any] = {"algorithm": self.algorithm, "samples": int(len(table["time"]))}
+        out: dict[str, Any] = {"algorithm": self.algorithm, "samples": int(len(table["time"])),
+                               "path": self.path, "path_reason": self.path_reason}
         nis = np.asarray(table["nis"], dtype=float)
         ok = np.isfinite(nis)
         dof = int(np.max(self.result.nis_dof[ok])) if ok.any() else 0

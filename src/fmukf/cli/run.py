@@ -79,6 +79,7 @@ def command(args: argparse.Namespace) -> int:
                            allow_gaps=args.allow_gaps, smooth=args.smooth)
     write_csv(out, result.to_table())
     print(f"wrote {out}")
+    print(result.path_line())
     route = getattr(estimator.model, "route", None)   # estimated parameters: how they were set
     if route:
         print(route)

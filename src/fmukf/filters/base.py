@@ -398,6 +398,15 @@ class Filter(ABC):
             self._engine = filter_kernel(self)
             return self._engine
 
+    def compiled_refusal(self) -> str | None:
+        """Why this filter's steps take the Python path (one phrase), ``None`` where they
+        run on the compiled core."""
+        if self._compiled() is not None:
+            return None
+        from fmukf.filters.compiled import refusal
+
+        return refusal(self)
+
     def _factor(self, P: np.ndarray, what: str) -> tuple[np.ndarray, np.ndarray]:
         """``(P, L)``, ``P = L L^T``, repairing ``P`` first if asked to; else raise."""
         try:

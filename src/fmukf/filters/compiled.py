@@ -301,3 +301,20 @@ def filter_kernel(filt) -> FilterKernel | None:
         return None
     kernel = filt.model.compiled_kernel()
     return None if kernel is None else FilterKernel(filt, kernel)
+
+
+def refusal(filt) -> str | None:
+    """Why :func:`filter_kernel` gives ``filt`` no compiled steps, in one phrase (``None``:
+    it does)."""
+    from fmukf.filters.sigma_points import MerweScaledSigmaPoints
+
+    if not vars(type(filt)).get("compiled_core", False):
+        return (f"the filter {type(filt).__name__} has no compiled steps (the core runs "
+                f"ukf, ukf-sr, ekf and ekf-sr)")
+    points = getattr(filt, "points", None)
+    if points is not None and type(points) is not MerweScaledSigmaPoints:
+        return (f"the UKF's sigma points are {type(points).__name__}, not Merwe's scaled "
+                f"points (the core's)")
+    if filt._smoothing_links is not None:
+        return "a smoothing record is kept, which the Python steps write"
+    return filt.model.compiled_refusal()

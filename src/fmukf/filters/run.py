@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,7 @@ class FilterRun:
     ``(K,)`` measured elements, ``log_likelihoods`` ``(K,)`` increments
     ``-0.5 (NIS + log det(2 pi S))``; :attr:`log_likelihood` is their sum.
     ``gated`` ``(K, ny)``: measured elements the innovation gate rejected.
+    ``path`` / ``path_reason``: which path ran the steps and why (see the fields).
     ``smoothing_record``: what the smoother needs (``run_filter(..., keep_for_smoothing=True)``),
     else None; ``smoothed``: the smoothed estimates (``run_filter(..., smooth=True)``), else None.
     """
@@ -54,6 +56,11 @@ class FilterRun:
     gated: np.ndarray | None = None
     smoothing_record: SmoothingRecord | None = None
     smoothed: SmoothedEstimates | None = None
+    path: str = "python"
+    """Which path ran the filter's steps: ``"compiled core"`` or ``"python"``."""
+    path_reason: str | None = None
+    """Why the Python path ran (one phrase), or for the core how many samples it handed
+    back (steps that held an event); ``None`` where the core ran every step."""
 
     def __post_init__(self):
         if self.gated is None:
@@ -183,6 +190,7 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
     links = filter._start_smoothing_record() if keep else None
     posteriors = []
     fast = None if keep else _fused(filter)   # a smoothing record is kept by the Python steps
+    steps0 = filter.engine_steps
     if fast is not None:
         times, U, Y = (np.ascontiguousarray(a, dtype=float) for a in (times, U, Y))
         if R_rows is not None:
@@ -222,8 +230,48 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
         record = SmoothingRecord(filter.name, times, tuple(posteriors), tuple(links),
                                  filter.Q, filter.Q_sqrt, None if points is None else points.Wc)
         smoothed = _smooth(record) if smooth else None
+    path, reason = _path(filter, keep, K, filter.engine_steps - steps0)
+    if path == "python" and K > PYTHON_PATH_WARN_SAMPLES:
+        _warn_python_path(reason)
     return FilterRun(times, means, covs, stds, outputs, innovations, S, nis, dof, loglik,
-                     model.state_names, model.output_names, gated, record, smoothed)
+                     model.state_names, model.output_names, gated, record, smoothed, path,
+                     reason)
+
+
+PYTHON_PATH_WARN_SAMPLES = 1000
+"""A Python-path run of more samples than this warns (once per reason and process)."""
+
+_WARNED: set[str] = set()
+
+
+class PythonPathWarning(UserWarning):
+    """A long filter run took the Python path (10-1000x slower than the compiled core)."""
+
+
+def _warn_python_path(reason: str) -> None:
+    if reason in _WARNED:
+        return
+    _WARNED.add(reason)
+    warnings.warn(f"fmukf: the filter ran on the Python path (10-1000x slower than the "
+                  f"compiled core): {reason}", PythonPathWarning, stacklevel=3)
+
+
+def _path(filter: Filter, keep: bool, K: int, steps: int) -> tuple[str, str | None]:
+    """``(path, reason)`` of a run of ``K`` samples in which the core ran ``steps`` steps
+    (:attr:`FilterRun.path`)."""
+    if keep:
+        reason = ("a smoothing record is kept (keep_for_smoothing / smooth), which the "
+                  "Python steps write")
+        return "python", reason
+    if filter._compiled() is None:
+        return "python", filter.compiled_refusal()
+    total = 2 * K - 1
+    if steps >= total:
+        return "compiled core", None
+    if steps == 0:
+        return "python", "every step needed the Python path (numerical trouble or events)"
+    return "compiled core", (f"{total - steps} of {total} predict/update steps ran on the "
+                             f"Python path (steps that held an event, or numerical trouble)")
 
 
 def _fused(filter: Filter):

@@ -2,6 +2,7 @@
 
 ``summary.csv`` and ``summary.parquet`` hold the same rows: the dataset, its status
 (``ok`` / ``failed``) and one-line error, the input and estimates files, the
+``path`` that ran the filter (``compiled core`` or ``python``), the
 figures of :meth:`fmukf.estimator_run.EstimatorRun.summary` (samples, mean NIS and its
 degrees of freedom, share inside the 95 % chi-square interval, gated updates,
 log-likelihood, and with the truth known mean NEES and ``rmse:<state>`` after
@@ -40,18 +41,19 @@ OUTLIER_Z = 3.5
 OUTLIER_MIN_DATASETS = 5
 """Fewer datasets that ran than this mark no outliers (no fleet to compare with)."""
 
-HEAD = ("dataset", "status", "error", "input", "estimates", "samples", "mean_nis", "nis_dof",
-        "nis_in_95", "nis_outlier", "gated", "log_likelihood", "mean_nees", "nees_in_95",
-        "settle_time")
+HEAD = ("dataset", "status", "error", "input", "estimates", "path", "samples", "mean_nis",
+        "nis_dof", "nis_in_95", "nis_outlier", "gated", "log_likelihood", "mean_nees",
+        "nees_in_95", "settle_time")
 DIGEST_COLUMN = "input_sha256"
 """The summary column of each dataset's content digest (what ``--resume`` compares)."""
 TAIL = ("run_time_s", "worker", "warnings", "run_key", DIGEST_COLUMN)
-TEXT_COLUMNS = ("dataset", "status", "error", "input", "estimates", "worker", "warnings",
+TEXT_COLUMNS = ("dataset", "status", "error", "input", "estimates", "path", "worker", "warnings",
                 "run_key", DIGEST_COLUMN)
 FLAG_COLUMNS = ("nis_outlier",)
 COUNT_COLUMNS = ("samples", "nis_dof", "gated")
-DROPPED_FIGURES = ("algorithm", "gated_rows")
-"""Figures of the per-dataset summary not kept (the spec's algorithm; the row list)."""
+DROPPED_FIGURES = ("algorithm", "gated_rows", "path_reason")
+"""Figures of the per-dataset summary not kept (the spec's algorithm; the row list; the
+path's reason, which ``fmukf run`` on one dataset prints)."""
 
 
 def mark_outliers(rows: Sequence[dict[str, Any]]) -> None:
