@@ -10,8 +10,13 @@ parameters appended to the state, :mod:`fmukf.models.parameters`, each
 member's values written in event mode); :func:`fmukf.filters.run_filter` runs
 whole runs in it (``fe_run``, with the innovation gate and per-row ``R``),
 handing single rows back to the Python path where they need it. Directional
-derivatives are used only where the load-time probe found them working; an FMU
-with discrete state (whose ``follow`` would matter) keeps the Python path. The
+derivatives are used only where the load-time probe found them working. An FMU
+with events or discrete state (event indicators, time events, a
+``CompletedIntegratorStep`` need) runs there too where its FMU state works
+(``events.c``): each member from the reference FMU state, indicators checked
+after every RK step, the reference state advanced along the mean; a step that
+holds an event goes to the Python path, which locates and handles it
+(:func:`fmukf.engine.kernel.refusal` names why the core does not apply). The
 core writes the isolation breadcrumb (:mod:`fmukf.isolation.breadcrumb`) before
 each FMI call it makes, naming it ``"<FMI function> (compiled filter core)"``,
 and each time it sets, so a crash inside it is named to the call and time. Models and filters dispatch to it where it applies
