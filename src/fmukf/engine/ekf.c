@@ -85,8 +85,7 @@ int fe_output_jacobian(fe_model *m, const double *x, double t, int route, double
     if (route == 0) {
         if (m->events) {   /* as FmuMEModel._place: the member made ready at (t, x) */
             double t_next;
-            TRY(fe_prepare_member(m, t, x, h, &t_next, -1));
-            TRY(fe_set_states(m, h, -1));
+            TRY(fe_prepare_member(m, t, x, h, &t_next, -1));   /* the FMU holds h */
         } else {
             TRY(fe_set_time(m, t));
             TRY(fe_set_states(m, x, -1));

@@ -138,11 +138,7 @@ static int member_propagate(fe_model *m, double *x, double t0, double t1, int me
     int k, i;
     TRY(fe_prepare_member(m, t0, x, x, &t_next, member));
     if (t_next <= t1) return event(m);
-    if (nz) {
-        TRY(fe_set_time(m, t0));
-        TRY(fe_set_states(m, x, member));
-        TRY(indicators(m, g0, member, x));
-    }
+    if (nz) TRY(indicators(m, g0, member, x));   /* the FMU is at (t0, x) */
     for (k = 0; k < n; k++) {
         const double t = fe_rk_substep_time(t0, t1, n, k);
         const double tk = fe_rk_substep_time(t0, t1, n, k + 1);
@@ -178,7 +174,6 @@ int fe_events_outputs(fe_model *m, double t, const double *X, int N, double *Y) 
     for (i = 0; i < N; i++) {
         const int member = N > 1 ? i : -1;
         TRY(fe_prepare_member(m, t, X + (size_t)i * m->nx, xe, &t_next, member));
-        TRY(fe_set_states(m, xe, member));
         TRY(fe_reals(m, 0, m->y_vr, m->ny, Y + (size_t)i * m->ny, member));
     }
     return FE_OK;
