@@ -124,3 +124,39 @@ def test_the_ball_bounces_several_times_and_twice_in_one_interval(plant):
     assert len(impacts) >= 5
     bins = np.searchsorted(t, impacts)
     assert np.any(np.bincount(bins) >= 2)
+
+
+def test_a_long_python_path_run_warns_once_with_the_reason(monkeypatch):
+    from fmukf.filters import run as run_module
+
+    monkeypatch.setattr(run_module, "_WARNED", set())
+    monkeypatch.setenv("FMUKF_ENGINE", "off")
+    model = load_fmu_model(build_test_fmu("plain_pendulum", 2), integrator="euler", step=0.01)
+    try:
+        t = np.arange(run_module.PYTHON_PATH_WARN_SAMPLES + 1) * 0.01
+        Y = np.full((t.size, 1), np.nan)
+        for expected in (1, 0):   # once per reason
+            f = make_filter("ekf", model, x0=model.initial_state, P0=[0.01] * 2,
+                            Q=[1e-6] * 2, R=[1e-4])
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                res = run_filter(f, t, None, Y)
+            got = [w for w in caught if issubclass(w.category, run_module.PythonPathWarning)]
+            assert len(got) == expected
+            assert res.path == "python" and res.path_reason == (
+                "the compiled core is turned off (FMUKF_ENGINE=off)")
+            if expected:
+                assert res.path_reason in str(got[0].message)
+        # a short run does not warn; the core's runs say no reason
+        monkeypatch.setattr(run_module, "_WARNED", set())
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            run_filter(make_filter("ekf", model, x0=model.initial_state, P0=[0.01] * 2,
+                                   Q=[1e-6] * 2, R=[1e-4]), t[:50], None, Y[:50])
+        assert not [w for w in caught if issubclass(w.category, run_module.PythonPathWarning)]
+        monkeypatch.setenv("FMUKF_ENGINE", "on")
+        fast = run_filter(make_filter("ekf", model, x0=model.initial_state, P0=[0.01] * 2,
+                                      Q=[1e-6] * 2, R=[1e-4]), t, None, Y)
+        assert fast.path == "compiled core" and fast.path_reason is None
+    finally:
+        model.close()
