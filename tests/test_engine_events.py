@@ -82,7 +82,8 @@ def _run(monkeypatch, path, fmu, step, alg, t, U, Y, sd):
     model = load_fmu_model(fmu, integrator="rk4", step=step)
     try:
         f = make_filter(alg, model, x0=model.initial_state + 0.01, P0=[0.01] * model.nx,
-                        Q=[1e-6] * model.nx, R=[sd**2] * model.ny, gate=0.999)
+                        Q=[1e-6] * model.nx, R=[sd**2] * model.ny, gate=0.999,
+                        gate_limit=10**6)   # gate nearly every sample, never recover
         return run_filter(f, t, U, Y), model.has_events
     finally:
         model.close()
