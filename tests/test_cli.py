@@ -7,6 +7,7 @@ import shutil
 import subprocess
 import sys
 from html.parser import HTMLParser
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -133,6 +134,43 @@ def test_help_on_every_command(tmp_path, capsys):
         assert text.startswith(f"usage: fmukf {cmd}")
         if cmd == "simulate":  # the signal syntax is documented where it is used
             assert "sine(amplitude, frequency [Hz]" in " ".join(text.split())
+
+
+def _option_help(command: str, option: str) -> str:
+    from fmukf.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command").choices[command]
+    action = next(a for a in sub._actions if option in a.option_strings)
+    return " ".join(action.help.split())
+
+
+def test_help_says_the_defaults_and_names_pages_not_paths(tmp_path):
+    """What the options do when left out, as the code does it: init's integrator, simulate's
+    step (not used by its default integrator, cvode) and seed (new noise every run); the
+    export help names its documentation page by its title, no help a repository path."""
+    from fmukf.cli import build_parser
+    from fmukf.examples import double_pendulum
+    from fmukf.simulate import simulate
+    from fmukf.spec import FilterSpec
+
+    assert "(default: rk4 for an FMU with Model Exchange, else fmu)" in _option_help(
+        "init", "--integrator")
+    assert FilterSpec.from_fmu(double_pendulum()).integrator.method == "rk4"
+    step = _option_help("simulate", "--step")
+    assert "cvode, the default, chooses its own steps and ignores it" in step
+    assert "default: cvode" in _option_help("simulate", "--integrator")
+    assert "(default: none, so every run draws new noise)" in _option_help("simulate", "--seed")
+    noisy = [simulate(double_pendulum(), stop=0.1, sample_time=0.05, noise={"s": 0.01},
+                      seed=seed)["s"] for seed in (None, None, 4, 4)]
+    assert not np.array_equal(noisy[0], noisy[1]) and np.array_equal(noisy[2], noisy[3])
+    export = " ".join(next(a for a in build_parser()._actions if a.dest == "command")
+                      .choices["export"].description.split())
+    pages = (Path(__file__).parents[1] / "docs").rglob("*.md")   # the page exists
+    assert any(p.read_text().startswith("# The filter as an FMU") for p in pages)
+    assert "the documentation's page \"The filter as an FMU\"" in export
+    for command in ("init", "simulate", "run", "tune", "report", "demo", "export"):
+        text = fmukf(command, "--help", cwd=tmp_path).stdout
+        assert "docs/" not in text and ".md" not in text, command
 
 
 def autocorrelation(x: np.ndarray, lag: int) -> float:

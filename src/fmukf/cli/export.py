@@ -13,7 +13,8 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
     p = sub.add_parser("export", parents=[parents.common], help="write the filter as an FMU",
                        description="Write the filter of a spec as a Co-Simulation FMU that "
                                    "holds the plant FMU and runs the compiled filter with no "
-                                   "Python (docs/export.md).")
+                                   "Python (the documentation's page \"The filter as an "
+                                   "FMU\": its inputs, outputs, parameters and limits).")
     p.add_argument("spec", metavar="FILTER.toml", help="filter spec")
     p.add_argument("-o", "--output", required=True, metavar="ESTIMATOR.fmu",
                    help="FMU file to write")

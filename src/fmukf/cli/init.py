@@ -26,9 +26,12 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
                         "else 0.01)")
     p.add_argument("--integrator", metavar="NAME",
                    help=f"integrator: {', '.join(integrator_names()[:-1])}, or fmu (a "
-                        f"Co-Simulation FMU's own solver)")
+                        f"Co-Simulation FMU's own solver) (default: rk4 for an FMU with "
+                        f"Model Exchange, else fmu)")
     p.add_argument("--step", type=positive, metavar="H",
-                   help="integrator step in s (default: sample time / 10)")
+                   help="integrator step in s: the fixed step of every method but cvode, "
+                        "or the communication step of fmu (default: sample time / 10; none "
+                        "for cvode, which chooses its own steps)")
     p.add_argument("--estimate", action="append", metavar="PARAMETER",
                    help="estimate this FMU parameter with the states (repeatable): writes "
                         "[parameters.\"PARAMETER\"] with init = its start value, P0 from its "

@@ -37,7 +37,9 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
     p.add_argument("--process-noise", type=assignment, action="append", metavar="STATE=SD",
                    help="standard deviation of Gaussian noise added to a state at every sample "
                         "(the discrete-time disturbance a filter's Q = SD^2 models; repeatable)")
-    p.add_argument("--seed", type=int, default=None, metavar="N", help="noise seed")
+    p.add_argument("--seed", type=int, default=None, metavar="N",
+                   help="seed of the measurement and process noise: the same N gives the "
+                        "same noise (default: none, so every run draws new noise)")
     p.add_argument("--initial", type=assignment, action="append", metavar="STATE=VALUE",
                    help="override a state's start value (repeatable)")
     p.add_argument("--parameter", type=assignment, action="append", metavar="NAME=VALUE",
@@ -46,7 +48,10 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
                    help="truth integrator (default: cvode with rtol 1e-11, atol 1e-13 x "
                         "nominal; fmu for a Co-Simulation-only FMU)")
     p.add_argument("--step", type=positive, metavar="H",
-                   help="integrator step in s (default: sample time / 10)")
+                   help="integrator step in s for an --integrator other than cvode: the "
+                        "fixed step (default: sample time / 10), or the communication step "
+                        "of fmu (default: one per sample); cvode, the default, chooses its "
+                        "own steps and ignores it")
     p.add_argument("--rtol", type=positive, help="relative tolerance (cvode)")
     p.add_argument("--atol", type=positive, help="absolute tolerance (cvode)")
     p.add_argument("-o", "--output", required=True, metavar="MEASUREMENTS.csv",
