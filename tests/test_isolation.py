@@ -274,6 +274,27 @@ def test_no_isolate_runs_in_process_and_help_says_so(dirs):
     assert "--no-isolate" in helptext and "FMUKF_ISOLATE=0" in helptext
 
 
+def test_export_runs_the_plant_in_a_supervised_worker_and_report_runs_none(dirs):
+    """``export`` loads and initializes the plant FMU: like every command that runs FMU
+    code it does so in a supervised worker (a crash is one line, no FMU written) and takes
+    ``--call-timeout``; ``report`` runs no FMU code and takes neither option."""
+    work, tmp = dirs
+    proc = fmukf(["init", build_test_fmu("crash_derivatives", 2), "-o", "f.toml"], tmp, work)
+    assert proc.returncode == 0, proc.stderr
+    fmu = build_test_fmu("crash_instantiate", 2)   # the same variables, crashing at load
+    spec = work / "f.toml"
+    spec.write_text(re.sub(r'(?m)^path = .*$', f"path = {str(fmu)!r}", spec.read_text()))
+    proc = fmukf(["export", "f.toml", "-o", "est.fmu", "--call-timeout", 30], tmp, work)
+    assert_crash_line(proc, fmu, INSTANTIATE[2], "SIGSEGV", None, tmp, prog="fmukf export")
+    assert not (work / "est.fmu").exists()
+    for command, options in (("export", True), ("report", False)):
+        helptext = fmukf([command, "--help"], tmp, work).stdout
+        assert ("--no-isolate" in helptext) is options
+        assert ("--call-timeout" in helptext) is options
+    proc = fmukf(["report", "est.csv", "-o", "r", "--no-isolate"], tmp, work)
+    assert proc.returncode == 2 and "unrecognized arguments: --no-isolate" in proc.stderr
+
+
 def test_isolated_estimator_run_reports_data_errors_and_warnings_in_the_caller(private_tmp,
                                                                              crane_fmu2):
     """Estimator.run of an isolated spec runs in the worker; its errors and warnings are

@@ -5,12 +5,13 @@ failures of the work (bad files, names, data, numerical trouble) with status 1;
 both print one line on stderr and no traceback unless ``--verbose`` is given.
 Every file is written atomically, so a failed command leaves no partial output.
 
-The commands that run FMU code (init, simulate, run, tune, demo) run in a supervised
+The commands that run FMU code (init, simulate, run, tune, demo, export) run in a supervised
 worker process (:mod:`fmukf.isolation.command`): a crash of the FMU's native code
 becomes one line naming the FMU, the FMI function, the signal and the simulation
 time, with exit status 1; so does an FMI call that has not returned within
 ``--call-timeout`` seconds. ``--no-isolate`` or ``FMUKF_ISOLATE=0`` run them in this
-process instead (``main(argv, isolate=False)`` from Python).
+process instead (``main(argv, isolate=False)`` from Python). ``report`` runs no FMU code
+and has neither option.
 
 Each command is a module here (its parser and its body: :mod:`fmukf.cli.run`, ...);
 :mod:`fmukf.cli.options` holds what they share, :mod:`fmukf.cli.parser` assembles

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from fmukf.errors import FmukfError
 from fmukf.messages import failure_line, one_line
 
-ISOLATED_COMMANDS = ("init", "simulate", "run", "tune", "demo")
+ISOLATED_COMMANDS = ("init", "simulate", "run", "tune", "demo", "export")
 """The commands that run FMU code, and so run in a worker process unless told otherwise."""
 
 
@@ -28,7 +28,7 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
 
         words = _operands(argv)
         fmu = "the FMU" if len(words) < 2 else \
-            f"the FMU of {words[1]}" if words[0] == "run" else words[1]
+            f"the FMU of {words[1]}" if words[0] in ("run", "tune", "export") else words[1]
         return run_command(_in_process, argv, prog=f"fmukf {words[0]}", fmu=fmu)
     from fmukf.cli.options import CommandLineError
     from fmukf.cli.parser import build_parser

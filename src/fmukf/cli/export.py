@@ -10,7 +10,7 @@ from fmukf.cli.options import ParentParsers, output_file
 
 def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
     """The ``export`` sub-command's parser."""
-    p = sub.add_parser("export", parents=[parents.common], help="write the filter as an FMU",
+    p = sub.add_parser("export", parents=[parents.supervised], help="write the filter as an FMU",
                        description="Write the filter of a spec as a Co-Simulation FMU that "
                                    "holds the plant FMU and runs the compiled filter with no "
                                    "Python (the documentation's page \"The filter as an "

@@ -31,24 +31,29 @@ class Parser(argparse.ArgumentParser):
 
 
 class ParentParsers(NamedTuple):
-    """The options a command inherits: ``common`` (every command), ``supervised`` (the
-    commands that run FMU code in a worker process: ``common`` and ``--call-timeout``)."""
+    """The options a command inherits: ``common`` (every command: ``--verbose``),
+    ``supervised`` (the commands that run FMU code in a worker process: ``common``,
+    ``--no-isolate`` and ``--call-timeout``) and ``top`` (``fmukf`` itself: ``--verbose``
+    and ``--no-isolate``, which may come before the command)."""
 
     common: argparse.ArgumentParser
     supervised: argparse.ArgumentParser
+    top: argparse.ArgumentParser
 
 
 def parent_parsers() -> ParentParsers:
-    """``--verbose`` and ``--no-isolate`` for every command; ``--call-timeout`` too for
-    the supervised ones."""
+    """``--verbose`` for every command; ``--no-isolate`` and ``--call-timeout`` for those
+    that run FMU code (report runs none: it reads the FMU's modelDescription only)."""
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
                         help="show the full traceback on errors")
-    common.add_argument("--no-isolate", action="store_true", default=argparse.SUPPRESS,
-                        help="run the FMU in this process, not in a supervised worker process "
-                             "(also: environment FMUKF_ISOLATE=0); a crash of the FMU's code "
-                             "then ends fmukf without a message")
+    top = argparse.ArgumentParser(add_help=False, parents=[common])
     supervised = argparse.ArgumentParser(add_help=False, parents=[common])
+    for parser in (top, supervised):
+        parser.add_argument("--no-isolate", action="store_true", default=argparse.SUPPRESS,
+                            help="run the FMU in this process, not in a supervised worker "
+                                 "process (also: environment FMUKF_ISOLATE=0); a crash of the "
+                                 "FMU's code then ends fmukf without a message")
     supervised.add_argument("--call-timeout", type=seconds_or_zero, metavar="S",
                             default=argparse.SUPPRESS,
                             help="stop the worker process when one FMI call has not "
@@ -56,7 +61,7 @@ def parent_parsers() -> ParentParsers:
                                  "loop), with a message naming the call; 0: no limit "
                                  "(default 60, or the spec's [fmu] call_timeout; it holds "
                                  "in a fleet's Dask workers too)")
-    return ParentParsers(common, supervised)
+    return ParentParsers(common, supervised, top)
 
 
 def add_settle_time(parser: argparse.ArgumentParser) -> None:

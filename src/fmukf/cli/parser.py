@@ -22,7 +22,7 @@ def version() -> str:
 def build_parser() -> argparse.ArgumentParser:
     """The ``fmukf`` argument parser with its sub-commands."""
     parents = parent_parsers()
-    parser = Parser(prog="fmukf", parents=[parents.common],
+    parser = Parser(prog="fmukf", parents=[parents.top],
                     description="Kalman-type state estimation (EKF, SR-EKF, UKF, SR-UKF) "
                                 "for plant models packaged as FMUs.",
                     epilog="Typical use: fmukf init plant.fmu -o filter.toml; edit it; "
