@@ -179,10 +179,10 @@ def test_fixed_parameter_is_estimated_by_reinitializing(gain_fmus, data):
                                    times, u[:, None], y[:, None]))
             if path == gain_fmus[1]:
                 assert len(notes) == 1 and "re-initializes the instance" in notes[0], notes
-                assert "fixed b" in model.route
+                assert "fixed b" in model.route and model.route_warned
                 assert model.base.n_parameter_writes > K
             else:
-                assert notes == [] and "event mode" in model.route
+                assert notes == [] and "event mode" in model.route and not model.route_warned
     np.testing.assert_allclose(runs[1].means, runs[0].means, rtol=0, atol=1e-12)
 
 
@@ -247,12 +247,41 @@ def test_the_fixed_route_warns_once_per_load_also_through_isolation(gain_fmus, d
             est = Estimator(replace(spec, isolate=isolate))
             try:
                 runs = [est.run(table), est.run(table)]
+                assert est.model.route_warned   # said: a caller need not print it again
             finally:
                 est.model.close()
         routes = [w for w in caught if issubclass(w.category, FmuCapabilityWarning)]
         assert len(routes) == 1, (isolate, [str(w.message) for w in routes])
         assert "re-initializes the instance" in str(routes[0].message)
         np.testing.assert_array_equal(runs[1].result.means, runs[0].result.means)
+
+
+@pytest.mark.parametrize("isolate", [False, True])
+def test_run_says_the_parameter_route_once(gain_fmus, tmp_path, isolate):
+    """``fmukf run`` with an estimated parameter says how its values reach the FMU once:
+    the fixed parameter's costly route as the one warning on stderr (not again on stdout),
+    the tunable one's on stdout; with ``[fmu] isolate = true`` too."""
+    import shutil
+
+    from test_cli import fmukf
+
+    for fmu, name in zip(gain_fmus, ("tunable", "fixed")):
+        shutil.copy(fmu, tmp_path / f"{name}.fmu")
+        fmukf("init", f"{name}.fmu", "-o", f"{name}.toml", "--estimate", "b", cwd=tmp_path)
+        if isolate:
+            spec = tmp_path / f"{name}.toml"
+            spec.write_text(spec.read_text().replace("[fmu]\n", "[fmu]\nisolate = true\n", 1))
+    fmukf("simulate", "tunable.fmu", "--stop", 2, "--sample-time", T, "--noise", "y=0.02",
+          "--input", "u=sine(amplitude=1, frequency=0.5)", "--seed", 1, "-o", "d.csv",
+          cwd=tmp_path)
+    fixed = fmukf("run", "fixed.toml", "d.csv", "-o", "e.csv", cwd=tmp_path)
+    assert (fixed.stdout + fixed.stderr).count("re-initializes the instance") == 1
+    assert fixed.stderr.count("fmukf: warning: fixed.fmu: estimated parameter(s) include "
+                              "fixed b: each new value re-initializes the instance") == 1
+    tunable = fmukf("run", "tunable.toml", "d.csv", "-o", "e.csv", cwd=tmp_path)
+    assert tunable.stdout.count("estimated tunable parameter(s) b are written in event "
+                                "mode") == 1
+    assert "warning" not in tunable.stderr
 
 
 def test_nees_covers_the_states_and_the_parameters_whose_truth_is_known(gain_fmus, data):

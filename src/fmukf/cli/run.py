@@ -80,7 +80,7 @@ def command(args: argparse.Namespace) -> int:
     write_csv(out, result.to_table())
     print(f"wrote {out}")
     route = getattr(estimator.model, "route", None)   # estimated parameters: how they were set
-    if route:
+    if route and not getattr(estimator.model, "route_warned", False):   # else said on stderr
         print(route)
     print_summary(result.summary(args.settle_time))
     return 0

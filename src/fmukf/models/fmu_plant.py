@@ -128,11 +128,17 @@ class FmuPlant(Model):
         self._written = (np.full(len(chosen), np.inf), np.full(len(chosen), -np.inf))
         fixed = tuple(v for v in chosen if v.variability == "fixed")
         self._route = self._parameter_route(fixed)
+        self.route_warned = bool(fixed)
         if fixed:   # a costly fallback: said like the other capability fallbacks
             warnings.warn(self._route, FmuCapabilityWarning, stacklevel=3)
         else:
             logger.info(self._route)
         return self._route
+
+    route_warned = False
+    """Whether :meth:`estimate_parameters` said its route as a
+    :class:`~fmukf.fmu.probe.FmuCapabilityWarning` (a fixed parameter's costly route; a
+    tunable one's goes to the log), so that a caller need not print it again."""
 
     def parameter_route(self) -> str:
         """How the estimated parameters reach the FMU (see :meth:`estimate_parameters`)."""

@@ -177,7 +177,8 @@ def _estimate_parameters(model, names):
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         route = model.estimate_parameters(names)
-    return route, [(str(w.message), w.category) for w in caught]
+    return route, [(str(w.message), w.category) for w in caught], \
+        bool(getattr(model, "route_warned", False))
 
 
 def _set_parameters(model, values) -> None:
@@ -380,11 +381,15 @@ class IsolatedModel(Model):
     def estimate_parameters(self, names):
         """The worker model's ``estimate_parameters``; its route line (and a warning
         it gave) come back here."""
-        route, caught = self.call(_estimate_parameters, list(names))
+        route, caught, self.route_warned = self.call(_estimate_parameters, list(names))
         for message, category in caught:
             import warnings
             warnings.warn(message, category, stacklevel=2)
         return route
+
+    route_warned = False
+    """Whether the worker model's :meth:`estimate_parameters` said its route as a warning
+    (:attr:`fmukf.models.fmu_plant.FmuPlant.route_warned`)."""
 
     def set_parameters(self, values) -> None:
         self.call(_set_parameters, np.asarray(values, dtype=float))

@@ -131,7 +131,8 @@ class ParameterAugmentedModel(Model):
     ``base`` must offer ``estimate_parameters``, ``set_parameters``,
     ``propagate_with`` and ``output_with`` (the FMU models do,
     :class:`~fmukf.models.fmu_plant.FmuPlant`, also through process isolation).
-    ``route`` is the base model's one line on how the values reach the FMU.
+    ``route`` is the base model's one line on how the values reach the FMU;
+    ``route_warned``: whether the base model said it as a warning already.
     Filters on it run in the compiled core (:meth:`compiled_kernel`) where the base
     model has one and the estimated parameters are tunable; fixed ones (an instance
     re-initialized per value) take the Python path.
@@ -149,6 +150,7 @@ class ParameterAugmentedModel(Model):
         self.parameter_names = names
         self.transforms = tuple(transforms)
         self.route = base.estimate_parameters(list(names))
+        self.route_warned = bool(getattr(base, "route_warned", False))
         self.n_base = base.nx
         self.state_names = tuple(base.state_names) + names
         self.input_names = tuple(base.input_names)
