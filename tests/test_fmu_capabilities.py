@@ -54,6 +54,11 @@ def test_broken_directional_derivatives_fall_back_to_finite_differences(fmi_vers
     assert f"fmi{fmi_version}GetDirectionalDerivative" in notes[0]
     import re
     assert re.search(why, notes[0]) and "finite differences" in notes[0]
+    # what fmukf does about it, and whether the user must act
+    assert notes[0].endswith("fmukf does not use them and takes every Jacobian (integrator, "
+                             "Newton, EKF sensitivities, outputs) by finite differences "
+                             "instead, which costs more FMU calls, not accuracy: nothing to "
+                             "do, unless you can fix the FMU's directional derivatives")
     assert not model.uses_directional_derivatives
     x, u = np.array([1.0, -0.5]), 0.3
     x1 = model.propagate(x, [u], 0.0, 0.5)       # CVODE / Newton without the FMU's Jacobian

@@ -160,9 +160,11 @@ class FmuMEModel(FmuPlant):
                                     self._output_refs)
             self._directional = why is None
             if why is not None:
-                notes.append(f"directional derivatives are declared but {why}; Jacobians "
-                             f"(integrator, Newton, EKF sensitivities, outputs) use finite "
-                             f"differences")
+                notes.append(f"directional derivatives are declared but {why}; fmukf does "
+                             f"not use them and takes every Jacobian (integrator, Newton, EKF "
+                             f"sensitivities, outputs) by finite differences instead, which "
+                             f"costs more FMU calls, not accuracy: nothing to do, unless you "
+                             f"can fix the FMU's directional derivatives")
         self.has_working_fmu_state = False
         if caps.can_get_and_set_fmu_state:
             state, why = probe_fmu_state(inst)
