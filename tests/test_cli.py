@@ -230,6 +230,31 @@ def test_demo_end_to_end(tmp_path):
         assert "outside bounds" not in report and report.count(">consistent<") == 2
 
 
+def test_demo_loads_the_compiled_core_before_it_times_the_filters(tmp_path, monkeypatch):
+    """The first demo on a machine builds the compiled core: before the filters' timed runs
+    (and says so), not inside the first filter's run time. Seen from ``Estimator.run``: the
+    core is loaded whenever it is called."""
+    from fmukf import engine
+    from fmukf.demo import run_demo
+    from fmukf.estimator import Estimator
+
+    if not engine.enabled():
+        pytest.skip("FMUKF_ENGINE turns the compiled core off")
+    monkeypatch.setattr(engine, "_LIB", None)     # as in a fresh process
+    monkeypatch.setattr(engine, "_FAILED", None)
+    loaded, run = [], Estimator.run
+
+    def watched(self, *args, **kwargs):
+        loaded.append(engine._LIB is not None)
+        return run(self, *args, **kwargs)
+
+    monkeypatch.setattr(Estimator, "run", watched)
+    lines: list[str] = []
+    run_demo(tmp_path / "demo", echo=lines.append)
+    assert loaded == [True, True]
+    assert [ln for ln in lines if ln.startswith("compiled filter core: ready in ")]
+
+
 def _rmse_after(est, meas, settle):
     keep = est["time"] >= settle
     names = ["prismatic.s", "prismatic.v", "rev.phi", "rev.w", "revolute2.phi", "revolute2.w"]

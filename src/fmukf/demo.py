@@ -117,11 +117,12 @@ def _run(work: Path, out_dir: Path, echo, progress: bool):
     echo("filters: Q and R are the variances of that noise, P0 covers the wrong initial guess")
     x_true = {k[:-len(":true")]: float(v[0]) for k, v in data.items() if k.endswith(":true")}
     spec = demo_spec(fmu, x_true)
+    echo(_prepare_core())
     results: dict[str, dict] = {}
     for algorithm in ("ekf", "ukf"):
         spec_file = dataclasses.replace(spec, algorithm=algorithm).save(
             work / f"filter-{algorithm}.toml")
-        estimator = Estimator.from_spec(spec_file)
+        estimator = Estimator.from_spec(spec_file)   # loads the FMU: not in the run time
         tic = time.perf_counter()
         run = estimator.run(data, progress=progress, source="measurements.csv")
         runtime = time.perf_counter() - tic
@@ -134,6 +135,21 @@ def _run(work: Path, out_dir: Path, echo, progress: bool):
                               "metrics": report_metrics(table, data, settle_time=SETTLE_TIME)}
     atomic_write_text(work / "index.html", _index_html(spec.state_names, results))
     return results, summary_lines(spec.state_names, x_true, spec, results)
+
+
+def _prepare_core() -> str:
+    """Build (on a machine's first run; then cached) and load the compiled filter core, so
+    that the filters' run times hold no one-off compile; one line saying how it went."""
+    from fmukf import engine
+
+    if not engine.enabled():
+        return "compiled filter core: off (FMUKF_ENGINE); the filters run in Python"
+    tic = time.perf_counter()
+    if engine.library() is None:
+        return (f"compiled filter core: unavailable ({engine.unavailable_reason()}); the "
+                f"filters run in Python")
+    return (f"compiled filter core: ready in {time.perf_counter() - tic:.1f} s (built on a "
+            f"machine's first run, then cached; not part of the run times below)")
 
 
 def summary_lines(states, x_true, spec, results) -> list[str]:
