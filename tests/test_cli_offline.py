@@ -59,6 +59,47 @@ def test_run_smooth_adds_smoothed_columns_and_report_draws_them(work):
     assert (work / "report" / "states.png").stat().st_size > 0
 
 
+def test_run_lag_writes_the_apis_fixed_lag_estimates(work):
+    """``--lag 8`` (no --smooth needed) writes what ``Estimator.run(data, lag=8)`` gives,
+    which is the fixed-lag smoother of the run's record, not the fixed-interval one."""
+    from fmukf.estimator import Estimator
+    from fmukf.filters import smooth
+
+    proc = fmukf("run", "ukf.toml", "meas.csv", "-o", "est-lag.csv", "--lag", 8, cwd=work)
+    assert f"fixed lag of 8 filter sample(s) ({8 * DT:g} s)" in proc.stdout
+    assert "(smoothed " in proc.stdout
+    cli = read_csv(work / "est-lag.csv")
+    data = read_csv(work / "meas.csv")
+    api = Estimator.from_spec(work / "ukf.toml").run(data, lag=8)
+    assert list(cli) == list(api.to_table())
+    for key, column in api.to_table().items():
+        np.testing.assert_array_equal(cli[key], column, err_msg=key)
+    full = Estimator.from_spec(work / "ukf.toml").run(data, smooth=True)
+    lagged = smooth(full.result, lag=8)
+    for i, name in enumerate(STATES):
+        np.testing.assert_allclose(cli[f"{name}:smoothed"], lagged.means[:, i], rtol=0,
+                                   atol=1e-12)
+    gap = np.abs(cli["rev.w:smoothed"] - full.result.smoothed.means[:, STATES.index("rev.w")])
+    assert gap.max() > 1e-4   # not the fixed-interval estimates
+    bad = fmukf("run", "ukf.toml", "meas.csv", "-o", "x.csv", "--lag", -1, cwd=work,
+                check=False)
+    assert bad.returncode == 2 and "argument --lag: '-1' must be >= 0" in bad.stderr
+    assert not (work / "x.csv").exists()
+
+
+def test_run_first_predict_writes_the_apis_predict_first_estimates(work):
+    from fmukf.estimator import Estimator
+
+    fmukf("run", "ukf.toml", "meas.csv", "-o", "est-first.csv", "--first", "predict", cwd=work)
+    cli = read_csv(work / "est-first.csv")
+    data = read_csv(work / "meas.csv")
+    api = Estimator.from_spec(work / "ukf.toml").run(data, first="predict").to_table()
+    default = Estimator.from_spec(work / "ukf.toml").run(data).to_table()
+    for key, column in api.items():
+        np.testing.assert_array_equal(cli[key], column, err_msg=key)
+    assert np.max(np.abs(cli["prismatic.s"] - default["prismatic.s"])) > 1e-6
+
+
 def test_tune_writes_the_spec_back_with_its_comments(work):
     """From R = 100 R* the tuned R lands near the simulated noise (0.005^2 = 2.5e-5); the
     edit is confined to the tuned values, comments and layout stay."""

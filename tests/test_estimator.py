@@ -204,6 +204,28 @@ def test_estimates_converge_from_the_wrong_start(offline, data, estimator):
     assert first_error < WRONG_START["prismatic.s"]
 
 
+def test_first_predict_equals_a_hand_made_first_row(estimator, data, offline):
+    """``first="predict"`` takes the spec's initial estimate one filter period before the
+    first row, predicts to it and updates: what a prepended row at t0 - T with nothing
+    measured gave, bit for bit (the first row on the Python path, the rest in the compiled
+    core), and not what the default gives. After a gap the restarted filter does the
+    same: each segment equals a run over it alone."""
+    run = estimator.run(data, first="predict")
+    padded = {k: np.concatenate([[np.nan if k in NOISE_SD else v[0]], v])
+              for k, v in data.items()}
+    padded["time"][0] = data["time"][0] - DT
+    ref = estimator.run(padded).to_table()
+    for key, column in run.to_table().items():
+        np.testing.assert_array_equal(column, ref[key][1:], err_msg=key)
+    assert np.max(np.abs(run.result.means[0] - offline.result.means[0])) > 1e-4
+    gap = {k: np.array(v, copy=True) for k, v in data.items()}
+    gap["time"][75:] += 1000 * DT
+    both = estimator.run(gap, allow_gaps=True, first="predict").result.means
+    for part in (slice(0, 75), slice(75, None)):
+        alone = estimator.run({k: v[part] for k, v in gap.items()}, first="predict")
+        np.testing.assert_array_equal(both[part], alone.result.means)
+
+
 def test_nees_needs_every_true_state(estimator, data):
     partial = {k: v for k, v in data.items() if k != "rev.w:true"}
     table = estimator.run(partial).to_table()

@@ -110,6 +110,24 @@ def test_matches_filterpy_kalman_filter(name):
     np.testing.assert_allclose(run.covs, covs, rtol=0, atol=TOL)
 
 
+@pytest.mark.parametrize("name", list(FILTERS))
+def test_first_predict_matches_filterpy_batch_filter(name):
+    """``first="predict"`` is filterpy's ``batch_filter`` (predict, then update, for every
+    measurement; no hand-made first row), given the inputs fmukf holds over each step:
+    the previous sample's, and the first one's before it."""
+    model, x0, P0, Q, R, times, u, ys = problem(feedthrough=False)
+    dt = times[1] - times[0]
+    flt = make_filter(name, model, x0, P0, Q, R, t0=times[0] - dt, **options(name))
+    run = run_filter(flt, times, u, ys, first="predict")
+    kf = KalmanFilter(dim_x=3, dim_z=2, dim_u=1)
+    kf.F, kf.B, kf.H, kf.Q, kf.R = model.A, model.B, model.C, Q, R
+    kf.x, kf.P = x0.copy(), P0.copy()
+    held = np.concatenate([u[:1], u[:-1]])
+    means, covs, _, _ = kf.batch_filter(list(ys), us=list(held))
+    np.testing.assert_allclose(run.means, means, rtol=0, atol=TOL)
+    np.testing.assert_allclose(run.covs, covs, rtol=0, atol=TOL)
+
+
 def test_nis_is_chi_square_on_average():
     """The data follow the model, so the mean NIS over 200 steps lies in the 99.9% chi2 band."""
     from scipy.stats import chi2

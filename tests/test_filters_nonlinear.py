@@ -135,3 +135,57 @@ def test_ukf_propagates_all_sigma_points_in_one_batched_call():
     calls.clear()       # construction checks R against H P0 H^T (one output Jacobian)
     f.step(0.0, DT, u[0], ys[1])
     assert calls == [("f", (7, 3)), ("h", (7, 3))]
+
+
+def filterpy_predict_first(flt, model, u, ys, ekf: bool):
+    """filterpy's own convention: ``x``, ``P`` before the first measurement, then predict
+    and update for every sample (the input held over a step is the previous sample's, the
+    first one held before it too)."""
+    means, covs = [], []
+    for k in range(len(ys)):
+        uk = u[k - 1] if k else u[0]
+        if ekf:
+            flt.F = model.F_jac(flt.x)
+            flt.predict(u=uk)
+            flt.update(ys[k], HJacobian=model.H_jac, Hx=lambda x, u_: model.output(x, u_, 0.0),
+                       hx_args=(u[k],))
+        else:
+            flt.predict(u=uk)
+            flt.update(ys[k], u=u[k])
+        means.append(flt.x.copy())
+        covs.append(flt.P.copy())
+    return np.array(means), np.array(covs)
+
+
+@pytest.mark.parametrize("name", ["ukf", "ukf-sr", "ekf", "ekf-sr"])
+def test_first_predict_matches_filterpy_predict_then_update(name):
+    """``first="predict"`` with the filter's t0 one step before the first sample is
+    filterpy's loop with no hand-made first row; the default differs from it."""
+    model, x0, P0, Q, R, times, u, ys = problem()
+    cls = {"ukf": UKF, "ukf-sr": SquareRootUKF, "ekf": EKF, "ekf-sr": SquareRootEKF}[name]
+    run = run_filter(cls(model, x0, P0, Q, R, t0=times[0] - DT), times, u, ys, first="predict")
+    if name.startswith("ukf"):
+        ref = UnscentedKalmanFilter(dim_x=3, dim_z=2, dt=DT,
+                                    points=MerweScaledSigmaPoints(3, alpha=1.0, beta=2.0,
+                                                                  kappa=0.0),
+                                    fx=lambda x, dt, u: model.propagate(x, u, 0.0, dt),
+                                    hx=lambda x, u: model.output(x, u, 0.0))
+    else:
+        ref = _NonlinearEKF(dim_x=3, dim_z=2)
+        ref.fx = lambda x, uk: model.propagate(x, uk, 0.0, DT)
+    ref.x, ref.P, ref.Q, ref.R = x0.copy(), P0.copy(), Q, R
+    means, covs = filterpy_predict_first(ref, model, u, ys, ekf=name.startswith("ekf"))
+    tol = 1e-10 if name in ("ukf", "ekf") else 1e-9
+    np.testing.assert_allclose(run.means, means, rtol=0, atol=tol)
+    np.testing.assert_allclose(run.covs, covs, rtol=0, atol=tol)
+    default = run_filter(cls(model, x0, P0, Q, R), times, u, ys)
+    assert np.max(np.abs(default.means[0] - means[0])) > 1e-3
+
+
+def test_first_predict_needs_the_filter_before_the_first_sample():
+    model, x0, P0, Q, R, times, u, ys = problem()
+    with pytest.raises(ValueError, match=r"first='predict' .* the filter's estimate is at "
+                                         r"t = 0\.0; make the filter with an earlier t0"):
+        run_filter(UKF(model, x0, P0, Q, R), times, u, ys, first="predict")
+    with pytest.raises(ValueError, match="first must be 'update' or 'predict', got 'x'"):
+        run_filter(UKF(model, x0, P0, Q, R), times, u, ys, first="x")

@@ -94,6 +94,40 @@ def test_smoother_matches_filterpy_rts(name):
     np.testing.assert_allclose(run.smoothed.covs, Ps, rtol=0, atol=TOL)
 
 
+@pytest.mark.parametrize("name", ["ekf", "ukf-sr"])
+def test_first_predict_smoother_matches_filterpy_batch_filter_and_rts(name):
+    """With ``first="predict"`` the run is filterpy's own ``batch_filter`` (predict first),
+    and its smoother filterpy's ``rts_smoother`` over that: the step into sample 0 is no
+    smoothing link."""
+    model, x0, P0, Q, R, times, u, ys = problem(feedthrough=False)
+    u = np.zeros_like(u)
+    flt = make_filter(name, model, x0, P0, Q, R, t0=times[0] - (times[1] - times[0]),
+                      **options(name))
+    run = run_filter(flt, times, u, ys, smooth=True, first="predict")
+    kf = KalmanFilter(dim_x=3, dim_z=2)
+    kf.F, kf.H, kf.Q, kf.R = model.A, model.C, Q, R
+    kf.x, kf.P = x0.copy(), P0.copy()
+    means, covs, _, _ = kf.batch_filter(list(ys))
+    xs, Ps, _, _ = kf.rts_smoother(means, covs)
+    np.testing.assert_allclose(run.means, means, rtol=0, atol=TOL)
+    np.testing.assert_allclose(run.smoothed.means, xs, rtol=0, atol=TOL)
+    np.testing.assert_allclose(run.smoothed.covs, Ps, rtol=0, atol=TOL)
+
+
+def test_run_filter_lag_is_the_fixed_lag_smoother_of_its_record():
+    """``run_filter(..., lag=N)`` (no ``smooth`` needed) holds ``smooth(record, lag=N)``."""
+    model, x0, P0, Q, R, times, u, ys = problem(feedthrough=True)
+    run = run_filter(make_filter("ekf", model, x0, P0, Q, R), times[:40], u[:40], ys[:40],
+                     lag=5)
+    ref = smooth(run.smoothing_record, lag=5)
+    np.testing.assert_array_equal(run.smoothed.means, ref.means)
+    np.testing.assert_array_equal(run.smoothed.covs, ref.covs)
+    assert run.smoothed.lag == 5 and smooth(run).lag is None
+    assert np.max(np.abs(run.smoothed.means - smooth(run).means)) > 1e-3
+    with pytest.raises(ValueError, match="lag must be a whole number of samples >= 0, got 2.5"):
+        run_filter(make_filter("ekf", model, x0, P0, Q, R), times[:5], u[:5], ys[:5], lag=2.5)
+
+
 @pytest.mark.parametrize("dense, sqrt", [("ekf", "ekf-sr"), ("ukf", "ukf-sr")])
 def test_square_root_smoother_equals_dense(dense, sqrt):
     """Off the linear case too: a UKF with alpha = 0.5 (negative Wc_0 downdate path)."""

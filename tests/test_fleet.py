@@ -223,7 +223,10 @@ def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_p
                                  echo=str, smooth=True)
         assert sorted(p for p in written_here if p.parent.name == "estimates") == \
             [tmp_path / "smoothed" / "estimates" / p.name for p in two]
-    assert smoothed.failed == 0
+        # fixed-lag smoothing and the predict-first convention reach the workers too
+        lagged = run_fleet(fleet / "ukf.toml", two, tmp_path / "lagged", client=client,
+                           echo=str, lag=4, first="predict")
+    assert smoothed.failed == 0 and lagged.failed == 0
     from fmukf.estimator import Estimator
 
     est = Estimator.from_spec(fleet / "ukf.toml")
@@ -233,6 +236,10 @@ def test_killed_worker_is_replaced_and_resume_does_only_the_missing(fleet, tmp_p
         smooth_cols = [k for k in ref if k.endswith((":smoothed", ":smoothed_sd"))]
         assert smooth_cols and all(np.allclose(got[k], ref[k], rtol=1e-12, atol=0)
                                    for k in smooth_cols)
+        ref = est.run(read_csv(path), lag=4, first="predict").to_table()
+        got = read_csv(tmp_path / "lagged" / "estimates" / path.name)
+        assert list(got) == list(ref) and all(
+            np.allclose(got[k], ref[k], rtol=1e-12, atol=0, equal_nan=True) for k in ref)
     assert [r["dataset"] for r in units.rows] == names[:2] and units.failed == 0
     for name in names[:2]:
         est, ref = (read_csv(tmp_path / "units" / "estimates" / f"{name}.parquet"),

@@ -44,6 +44,8 @@ from fmukf.filters import (
     run_filter,
 )
 from fmukf.filters.output_stds import output_stds
+from fmukf.filters.run import FIRST_STEPS
+from fmukf.filters.smoother import check_lag
 from fmukf.isolation import breadcrumb
 from fmukf.isolation.process import in_worker
 from fmukf.models import load_fmu_model
@@ -370,8 +372,8 @@ class Estimator:
         return table_arrays(self.spec, self.input_names, self.output_names, data, source)[:3]
 
     def run(self, data: Mapping[str, np.ndarray], progress: bool = False,
-            source: str = "data", allow_gaps: bool = False, smooth: bool = False
-            ) -> EstimatorRun:
+            source: str = "data", allow_gaps: bool = False, smooth: bool = False,
+            lag: int | None = None, first: str = "update") -> EstimatorRun:
         """Offline pass over a table (columns by name); does not touch the online state.
 
         Before any integration, a time gap between used rows of more than
@@ -383,24 +385,34 @@ class Estimator:
         (``[fmu] isolate = true``) the whole pass runs in the model's worker process:
         one round trip, the same numbers. ``smooth`` adds the fixed-interval smoothed
         estimates (:mod:`fmukf.filters.smoother`; each gap-separated segment on its own)
-        as ``result.smoothed`` and ``<state>:smoothed`` / ``<state>:smoothed_sd`` columns.
+        as ``result.smoothed`` and ``<state>:smoothed`` / ``<state>:smoothed_sd`` columns;
+        ``lag`` ``N`` (implies ``smooth``) makes them fixed-lag estimates, each sample given
+        the data up to ``N`` filter samples later (:func:`fmukf.filters.smoother.smooth`).
+        ``first``: ``"update"`` (default) takes the spec's initial estimate as the prior at
+        the first used row; ``"predict"`` as the estimate one filter period earlier, so that
+        the first row is predicted to and then updated like every other (filterpy's
+        convention; after a gap the restarted filter does the same).
         """
         from fmukf.models.isolated import IsolatedModel
 
         isolated = getattr(self.model, "base", self.model)   # under estimated parameters
         if isinstance(isolated, IsolatedModel):
             result, caught = isolated.call(_run_on, self.spec, dict(data), progress, source,
-                                             allow_gaps, smooth)
+                                             allow_gaps, smooth, lag, first)
             for message, category in caught:  # the worker's warnings, raised here
                 warnings.warn(message, category, stacklevel=2)
             return result
         try:
-            return self._run_here(data, progress, source, allow_gaps, smooth)
+            return self._run_here(data, progress, source, allow_gaps, smooth, lag, first)
         finally:   # FMU work done, or failed: what follows (writing, an idle worker) is not timed
             breadcrumb.leave()
 
     def _run_here(self, data: Mapping[str, np.ndarray], progress: bool, source: str,
-                  allow_gaps: bool, smooth: bool) -> EstimatorRun:
+                  allow_gaps: bool, smooth: bool, lag: int | None = None,
+                  first: str = "update") -> EstimatorRun:
+        if first not in FIRST_STEPS:
+            raise ValueError(f"first must be 'update' or 'predict', got {first!r}")
+        check_lag(lag)
         time, U, Y, R = table_arrays(self.spec, self.input_names, self.output_names, data,
                                      source)
         factor = self.spec.sample_factor
@@ -412,6 +424,14 @@ class Estimator:
         plant = self.state_names[:len(self.state_names) - len(self.parameter_names)]
         starts = segments(self.spec, time[rows], source, allow_gaps)
         R = None if R is None else R[rows]
+        before = 0.0   # how long before its first row a filter's initial estimate holds
+        if first == "predict":
+            before = filter_period(self.spec, time[rows]) if rows.shape[0] > 1 \
+                else self.spec.filter_period
+            if not before:
+                raise DataError(f"{source}: first = 'predict' starts one filter period before "
+                                f"the first row, but one row gives no period; set [filter] "
+                                f"sample_time in {self.spec.source or 'the spec'}")
         bar = None
         if progress:
             from tqdm.auto import tqdm
@@ -422,7 +442,7 @@ class Estimator:
             parts = []
             for a, b in zip(starts, list(starts[1:]) + [rows.shape[0]]):
                 seg = rows[a:b]
-                t0 = float(time[seg[0]])
+                t0 = float(time[seg[0]]) - before
                 if parts and self.parameter_names:
                     flt = self._new_filter(t0, *restart_after_gap(
                         self.x0, self.P0, self.Q, len(plant), parts[-1], t0,
@@ -431,7 +451,7 @@ class Estimator:
                     flt = self.new_filter(t0=t0)
                 parts.append(run_filter(flt if bar is None else _CountingFilter(flt, bar),
                                         time[seg], U[seg], Y[seg], None if R is None else R[a:b],
-                                        smooth=smooth))
+                                        smooth=smooth, lag=lag, first=first))
         finally:
             if bar is not None:
                 bar.close()
@@ -447,13 +467,15 @@ class Estimator:
 
 
 def _run_on(model: Model, spec: FilterSpec, data, progress: bool, source: str,
-            allow_gaps: bool = False, smooth: bool = False):
+            allow_gaps: bool = False, smooth: bool = False, lag: int | None = None,
+            first: str = "update"):
     """``(Estimator.run on model, [(warning message, category)])``, in an isolated model's
     worker process."""
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         result = Estimator(spec, model=model).run(data, progress=progress, source=source,
-                                                   allow_gaps=allow_gaps, smooth=smooth)
+                                                   allow_gaps=allow_gaps, smooth=smooth,
+                                                   lag=lag, first=first)
     return result, [(str(w.message), w.category) for w in caught]
 
 

@@ -103,7 +103,8 @@ def concatenate(parts: list[FilterRun]) -> FilterRun:
                  + (p.smoothed.gains,)]
         smoothed = SmoothedEstimates(**{
             f: np.concatenate([getattr(p.smoothed, f) for p in parts])
-            for f in ("times", "means", "covs", "stds")}, gains=np.concatenate(gains))
+            for f in ("times", "means", "covs", "stds")}, gains=np.concatenate(gains),
+            lag=parts[0].smoothed.lag)
     return FilterRun(**stacked, state_names=parts[0].state_names,
                      output_names=parts[0].output_names,
                      gated=np.concatenate([p.gated for p in parts]), smoothed=smoothed)

@@ -130,7 +130,13 @@ def count(text: str) -> int:
 
 def count_or_zero(text: str) -> int:
     """A whole number >= 0."""
-    return 0 if text.strip() == "0" else count(text)
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be >= 0")
+    return value
 
 
 def assignment(text: str) -> tuple[str, str]:

@@ -42,6 +42,16 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
                    help="add the fixed-interval smoothed estimates (RTS for ekf / ekf-sr, "
                         "unscented RTS for ukf / ukf-sr) as '<state>:smoothed' and "
                         "'<state>:smoothed_sd' columns")
+    p.add_argument("--lag", type=count_or_zero, metavar="N",
+                   help="fixed-lag smoothing (implies --smooth): each sample's smoothed "
+                        "estimate given the data up to N filter samples later, as an "
+                        "online smoother N samples behind would have it (default: fixed "
+                        "interval, all the data; 0 gives the filter's own estimates)")
+    p.add_argument("--first", choices=("update", "predict"), default="update",
+                   help="the first sample: 'update' takes the spec's init / P0 as the prior "
+                        "at the first row (default); 'predict' as the estimate one filter "
+                        "period earlier, predicted to the first row and then updated, like "
+                        "every later sample (filterpy's convention)")
     fleet = p.add_argument_group(FLEET_GROUP)
     add_cluster_options(fleet, scheduler_example="tcp://host:8786, from 'dask scheduler' with "
                                                  "'dask worker ADDRESS' on each machine")
@@ -76,12 +86,18 @@ def command(args: argparse.Namespace) -> int:
     output_file(args.output, [estimator.spec.fmu_path])
     data = read_csv(data_path)
     result = estimator.run(data, progress=progress_wanted(), source=str(args.data),
-                           allow_gaps=args.allow_gaps, smooth=args.smooth)
+                           allow_gaps=args.allow_gaps, smooth=args.smooth, lag=args.lag,
+                           first=args.first)
     write_csv(out, result.to_table())
     print(f"wrote {out}")
     route = getattr(estimator.model, "route", None)   # estimated parameters: how they were set
     if route and not getattr(estimator.model, "route_warned", False):   # else said on stderr
         print(route)
+    if args.lag is not None:
+        period = estimator.spec.filter_period
+        span = f" ({args.lag * period:g} s)" if period else ""
+        print(f"smoothed columns: fixed lag of {args.lag} filter sample(s){span}, each sample "
+              f"given the data up to that much later")
     print_summary(result.summary(args.settle_time))
     return 0
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from fmukf.errors import DataError
 from fmukf.filters.base import Filter
-from fmukf.filters.smoother import SmoothedEstimates, SmoothingRecord
+from fmukf.filters.smoother import SmoothedEstimates, SmoothingRecord, check_lag
 from fmukf.filters.smoother import smooth as _smooth
 from fmukf.isolation import breadcrumb
 
@@ -136,30 +136,53 @@ def _check_times(times: np.ndarray) -> None:
                         f"times[{k + 1}] = {float(times[k + 1])!r}")
 
 
+FIRST_STEPS = ("update", "predict")
+"""What :func:`run_filter` does at sample 0 (its ``first`` argument)."""
+
+
 def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
-               keep_for_smoothing: bool = False, smooth: bool = False) -> FilterRun:
+               keep_for_smoothing: bool = False, smooth: bool = False,
+               lag: int | None = None, first: str = "update") -> FilterRun:
     """Run ``filter`` over samples ``k = 0..K-1`` and collect every step.
 
     ``times`` ``(K,)`` strictly increasing; ``inputs`` ``(K, nu)`` (``None`` when the
     model has no inputs); ``measurements`` ``(K, ny)``, NaN = not measured.
-    Sample 0 is an update only: the filter's current estimate is taken as the prior
-    at ``times[0]``. Sample ``k >= 1`` predicts from ``times[k-1]`` to ``times[k]``
-    with ``inputs[k-1]`` held, then updates with ``measurements[k]`` (and
-    ``inputs[k]`` for outputs with direct feedthrough). ``R`` ``(K, ny)``, optional:
-    a measurement-noise variance per sample (time-varying ``R``; NaN = the filter's own).
+    Sample ``k >= 1`` predicts from ``times[k-1]`` to ``times[k]`` with ``inputs[k-1]``
+    held, then updates with ``measurements[k]`` (and ``inputs[k]`` for outputs with
+    direct feedthrough). ``R`` ``(K, ny)``, optional: a measurement-noise variance per
+    sample (time-varying ``R``; NaN = the filter's own).
+
+    ``first``: sample 0 with ``"update"`` (default) is an update only: the filter's
+    current estimate is taken as the prior at ``times[0]``. With ``"predict"`` it is a
+    predict and an update like every other sample (filterpy's convention: ``x``, ``P``
+    are the estimate before the first measurement): it predicts from the filter's time
+    (its ``t0``, which must be earlier than ``times[0]``) to ``times[0]`` with
+    ``inputs[0]`` held.
 
     ``keep_for_smoothing`` keeps each step's prior and Jacobian (EKFs) or sigma-point
     deviations (UKFs) in :attr:`FilterRun.smoothing_record` (memory ``~ K (2 nx + 1) nx``
     floats) for :func:`fmukf.filters.smoother.smooth`; ``smooth`` implies it and fills
-    :attr:`FilterRun.smoothed` with the fixed-interval smoothed estimates. Recording
-    needs the filter's own ``predict`` at every step, so a run that records goes step by
-    step through this loop (a compiled whole-run path, where there is one, does not record).
+    :attr:`FilterRun.smoothed` with the fixed-interval smoothed estimates, or with a
+    ``lag`` of ``N`` samples (which implies ``smooth``) the fixed-lag ones: each sample
+    given the data up to ``N`` samples later. Recording needs the filter's own
+    ``predict`` at every step, so a run that records goes step by step through this
+    loop (a compiled whole-run path, where there is one, does not record).
     """
+    if first not in FIRST_STEPS:
+        raise ValueError(f"first must be 'update' or 'predict', got {first!r}")
+    check_lag(lag)
+    smooth = smooth or lag is not None
     model = filter.model
     times = np.asarray(times, dtype=float).reshape(-1)
     K = times.shape[0]
     if K == 0:
         raise DataError("times is empty; need at least one sample")
+    predict_first = first == "predict"
+    if predict_first and not filter.time < times[0]:
+        raise ValueError(f"first='predict' predicts from the filter's time to times[0] = "
+                         f"{float(times[0])!r}, but the filter's estimate is at t = "
+                         f"{filter.time!r}; make the filter with an earlier t0 (e.g. times[0] "
+                         f"minus the sample period)")
     steps = times[1:] - times[:-1]
     # strictly increasing (NaN fails the test) between finite ends: all finite; else say why
     if not (math.isfinite(times[0]) and math.isfinite(times[-1]) and (steps > 0).all()):
@@ -191,12 +214,15 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
     try:
         k = 0
         while k < K:
-            if fast is not None:   # the compiled core runs rows until one needs the Python path
+            if fast is not None and (k or not predict_first):
+                # the compiled core runs rows until one needs the Python path
                 k = fast.run_rows(k, times, U, Y, R_rows, columns)
                 if k == K:
                     break
             r = None if R_rows is None else R_rows[k]
-            if k == 0:
+            if k == 0 and predict_first:
+                res = filter.step(filter.time, times[0], U[0], Y[0], U[0], r)
+            elif k == 0:
                 res = filter.update(Y[0], U[0], times[0], r)
             else:
                 res = filter.step(times[k - 1], times[k], U[k - 1], Y[k], U[k], r)
@@ -219,9 +245,10 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
     record = smoothed = None
     if keep:
         points = getattr(filter, "points", None)
+        links = links[1:] if predict_first else links   # the step into sample 0 smooths none
         record = SmoothingRecord(filter.name, times, tuple(posteriors), tuple(links),
                                  filter.Q, filter.Q_sqrt, None if points is None else points.Wc)
-        smoothed = _smooth(record) if smooth else None
+        smoothed = _smooth(record, lag) if smooth else None
     return FilterRun(times, means, covs, stds, outputs, innovations, S, nis, dof, loglik,
                      model.state_names, model.output_names, gated, record, smoothed)
 

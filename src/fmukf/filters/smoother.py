@@ -94,7 +94,8 @@ class SmoothedEstimates:
     the smoother gains ``G_k`` of the steps ``k -> k + 1``, NaN for a step no backward
     pass took (every one with ``lag = 0``; the step across a gap where ``Estimator.run(...,
     allow_gaps=True)`` restarted the filter and its smoother). The last sample equals the
-    filter's posterior.
+    filter's posterior. ``lag``: the fixed lag in samples the estimates were made with
+    (None: fixed interval, every sample given all the data).
     """
 
     times: np.ndarray
@@ -102,12 +103,20 @@ class SmoothedEstimates:
     covs: np.ndarray
     stds: np.ndarray
     gains: np.ndarray
+    lag: int | None = None
 
     def __post_init__(self):
         for f in ("times", "means", "covs", "stds", "gains"):
             a = np.array(getattr(self, f), dtype=float, copy=True)
             a.flags.writeable = False
             object.__setattr__(self, f, a)
+
+
+def check_lag(lag) -> None:
+    """Raise ``ValueError`` unless ``lag`` is None or a whole number of samples ``>= 0``."""
+    if lag is not None and (isinstance(lag, bool) or not isinstance(lag, (int, np.integer))
+                            or lag < 0):
+        raise ValueError(f"smooth: lag must be a whole number of samples >= 0, got {lag!r}")
 
 
 def smooth(run_or_record, lag: int | None = None) -> SmoothedEstimates:
@@ -131,9 +140,7 @@ def smooth(run_or_record, lag: int | None = None) -> SmoothedEstimates:
     K = len(record.posteriors)
     if K == 0:
         raise ValueError("smooth: the record is empty")
-    if lag is not None and (isinstance(lag, bool) or not isinstance(lag, (int, np.integer))
-                            or lag < 0):
-        raise ValueError(f"smooth: lag must be a whole number of samples >= 0, got {lag!r}")
+    check_lag(lag)
     backward = _Backward(record)
     if lag is None or lag >= K - 1:
         means, covs, gains = backward.run(K - 1, 0)
@@ -145,7 +152,8 @@ def smooth(run_or_record, lag: int | None = None) -> SmoothedEstimates:
             means[k], covs[k] = m[0], P[0]
         gains = backward.gains
     stds = np.sqrt(np.maximum(np.einsum("kii->ki", covs), 0.0))
-    return SmoothedEstimates(record.times, means, covs, stds, gains)
+    return SmoothedEstimates(record.times, means, covs, stds, gains,
+                             None if lag is None else int(lag))
 
 
 class _Backward:

@@ -27,7 +27,8 @@ def run_fleet_command(args, progress: bool = False) -> int:
                        scheduler=args.scheduler,
                        retries=DEFAULT_RETRIES if args.retries is None else args.retries,
                        resume=args.resume, settle_time=args.settle_time,
-                       allow_gaps=args.allow_gaps, smooth=args.smooth, progress=progress,
+                       allow_gaps=args.allow_gaps, smooth=args.smooth, lag=args.lag,
+                       first=args.first, progress=progress,
                        call_timeout=getattr(args, "call_timeout", None))
     ok = sum(r["status"] == "ok" for r in result.rows)
     summary = Path(args.output) / "summary.csv"

@@ -119,7 +119,8 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
               workers: int | None = None, scheduler: str | None = None, client=None,
               retries: int = DEFAULT_RETRIES, resume: bool = False,
               settle_time: float | None = None, allow_gaps: bool = False,
-              smooth: bool = False, progress: bool = False,
+              smooth: bool = False, lag: int | None = None, first: str = "update",
+              progress: bool = False,
               call_timeout: float | None = None,
               echo: Callable[[str], None] = print) -> FleetResult:
     """Estimate every dataset of ``data`` with the spec's filter, in parallel on Dask.
@@ -127,8 +128,9 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
     ``client``: an open ``distributed.Client`` to use (else one on ``scheduler`` or on a
     local cluster of ``workers`` processes, closed at the end). ``call_timeout``: seconds
     one FMI call may run before its worker is stopped (0: no limit; default: the spec's
-    ``[fmu] call_timeout``, else 60; :func:`fmukf.fleet.task.call_limit`). Returns the
-    summary rows; failures of single datasets are in them, not raised.
+    ``[fmu] call_timeout``, else 60; :func:`fmukf.fleet.task.call_limit`). ``allow_gaps``,
+    ``smooth``, ``lag`` and ``first`` are those of :meth:`fmukf.estimator.Estimator.run`.
+    Returns the summary rows; failures of single datasets are in them, not raised.
     """
     from fmukf.io import check_output_not_input
     from fmukf.spec import FilterSpec
@@ -143,7 +145,8 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
     fmu = fmu_bytes(spec.fmu_path)
     spec_text = spec_path.read_text(encoding="utf-8")
     spec_key = content_key(spec_text, fmu)
-    run_key = content_key(spec_key, repr(settle_time), repr(allow_gaps), repr(smooth))
+    run_key = content_key(spec_key, repr(settle_time), repr(allow_gaps), repr(smooth),
+                          *((repr(lag), first) if lag is not None or first != "update" else ()))
     estimates_dir = out / ESTIMATES_FOLDER
     fmu_name = spec.fmu_path.name if spec.fmu_path.is_file() else f"{spec.fmu_path.name}.fmu"
 
@@ -177,6 +180,7 @@ def run_fleet(spec_path: str | Path, data: Sequence[str | Path], out_dir: str | 
                 payload = d.payload()
             yield d, Job(d.name, d.source, payload, d.path.name, spec_text,
                          str(spec_path), spec_key, fmu_name, settle_time, allow_gaps, smooth,
+                         lag=lag, first=first,
                          output=str(destination / d.output_name), marker=str(marker),
                          call_timeout=limit, run=run)
 

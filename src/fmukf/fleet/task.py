@@ -82,6 +82,10 @@ class Job:
     settle_time: float | None = None
     allow_gaps: bool = False
     smooth: bool = False
+    lag: int | None = None
+    """Fixed-lag smoothing over this many samples (None: fixed interval)."""
+    first: str = "update"
+    """The first sample: ``"update"`` or ``"predict"`` (:meth:`fmukf.estimator.Estimator.run`)."""
     output: str | None = None
     """Where the estimates file goes (absolute, on the client's disk)."""
     marker: str | None = None
@@ -231,7 +235,7 @@ def estimate(job: Job) -> Outcome:
         try:
             est = _estimator(job)
             result = est.run(_read(job), source=job.source, allow_gaps=job.allow_gaps,
-                             smooth=job.smooth)
+                             smooth=job.smooth, lag=job.lag, first=job.first)
             table = result.to_table()
             figures = result.summary(job.settle_time)
             written = ""
