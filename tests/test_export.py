@@ -278,7 +278,7 @@ def test_a_serialized_state_of_another_size_or_header_is_refused(work, capfd, fm
         again = drv.get([drv.vr[n] for n in drv.outputs])
     finally:
         drv.close()
-    assert header[:2].tolist() == [1179473227.0, 2.0]
+    assert header[:2].tolist() == [1179473227.0, 3.0]
     np.testing.assert_array_equal(again, first[-1])
 
 
@@ -1536,3 +1536,28 @@ def test_a_relative_resource_location_gives_the_plant_an_absolute_uri(
         slave.fmi2FreeInstance(component)
     finally:
         slave.freeLibrary()
+
+
+@FMI
+def test_the_exported_gate_recovers_a_lost_track_as_fmukf_run_does(work, fmi):
+    """s measured with noise of sd 0.3 by a filter that assumes R tiny: the gate rejects
+    runs of samples; after gate_limit = 5 in a row the output is taken ungated, in the
+    exported FMU as in fmukf run (same estimates, so the same samples gated)."""
+    import warnings
+
+    doc = tomlkit.parse(Path(_spec(work, "ukf", 1)).read_text())
+    doc["filter"]["options"]["gate_limit"] = 5
+    spec = work / f"gate-recovery-{fmi}.toml"
+    spec.write_text(tomlkit.dumps(doc))
+    data = {k: np.array(v, copy=True) for k, v in read_csv(work / "meas.csv").items()}
+    data["s"] += np.random.default_rng(7).normal(0.0, 0.3, data["s"].shape)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        ref = _reference(str(spec), data)
+    assert any("5 samples in a row" in str(w.message) for w in caught)
+    drv = Driven(export_fmu(str(spec), work / f"gate-recovery-{fmi}.fmu", fmi_version=fmi))
+    try:
+        got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
+    finally:
+        drv.close()
+    np.testing.assert_allclose(got[:, :ref.shape[1]], ref, rtol=1e-9, atol=1e-300)

@@ -197,7 +197,7 @@ def filter_config(spec, estimator, filt, plant_binary: str) -> str:
         "out_route": 0 if directional and model.ny > 0 else 1,
         "stages": tab.stages,
         **{f"par_{k}": int(k == "init" or k not in spec.matrices) for k in ("init", "Q", "P0", "R")},
-        "joint": int(joint), "has_gate": int(gate is not None),
+        "joint": int(joint), "has_gate": int(gate is not None), "gate_limit": filt.gate.limit,
         "has_bounds": int(bool(filt._has_bounds)),
         "npr": len(params_real), "npi": len(params_int),
         "period": spec.filter_period,

@@ -155,7 +155,7 @@ int est_read_config(est_config *cfg, est_logger *lg, const char *path) {
             continue; }
         INT(nx) INT(nu) INT(ny) INT(kind) INT(sqrt_form) INT(joseph) INT(jac_route)
         INT(out_route) INT(stages) INT(par_init) INT(par_Q) INT(par_P0) INT(par_R) INT(joint)
-        INT(has_gate) INT(has_bounds) INT(npr) INT(npi) INT(plant_fmi) INT(np)
+        INT(has_gate) INT(gate_limit) INT(has_bounds) INT(npr) INT(npi) INT(plant_fmi) INT(np)
         DBL(period) DBL(step) DBL(gamma)
         ARR(A) ARR(b) ARR(c) ARR(Q) ARR(Qs) ARR(R) ARR(Wm) ARR(Wc) ARR(lower) ARR(upper)
         ARR(nominals) ARR(P0d) ARR(x0) ARR(PL0) ARR(gate) ARR(u0) ARR(pr_val) ARR(pi_val)
@@ -188,6 +188,7 @@ static int check_counts(const est_config *cfg, est_logger *lg, const char *path)
         {"np", cfg->np, 0, cfg->nx - 1}, {"stages", cfg->stages, 1, 64},
         {"npr", cfg->npr, 0, 1000000}, {"npi", cfg->npi, 0, 1000000},
         {"kind", cfg->kind, 0, 1}, {"plant_fmi", cfg->plant_fmi, 2, 3},
+        {"gate_limit", cfg->gate_limit, 1, 1000000},
     };
     size_t i;
     if (cfg->bad_key[0]) {
@@ -218,7 +219,7 @@ int est_check_config(const est_config *cfg, est_logger *lg, const char *path) {
         {"p_init", np_}, {"p_P0", np_}, {"p_Q", np_},
         {"Wm", cfg->kind == 0 ? 2 * n + 1 : 1}, {"Wc", cfg->kind == 0 ? 2 * n + 1 : 1},
         {"pr_vr", cfg->npr}, {"pr_val", cfg->npr}, {"pi_vr", cfg->npi}, {"pi_val", cfg->npi},
-        {"gate", cfg->has_gate ? (cfg->joint ? ny + ny * ny : ny) : 0},
+        {"gate", cfg->has_gate ? (cfg->joint ? ny + ny * ny : ny) : 0}, {"gate_limit", 1},
     };
     size_t i;
     int k;

@@ -8,6 +8,7 @@
 
 typedef struct {
     int nx, nu, ny, kind, sqrt_form, joseph, jac_route, out_route, joint, has_gate;
+    int gate_limit;   /* the gate's recovery rule: rejections in a row of one output */
     double period, *A, *b, *c, step, *Q, *Qs, *R, *Wm, *Wc, gamma, *lower, *upper, *nominals;
     double *x0, *PL0, *gate, *u0;
     unsigned *u_vr, *y_vr, *x_vr, *dx_vr, *pr_vr, *pi_vr;

@@ -34,7 +34,8 @@ void est_free(Est *e) {
     free(e->U); free(e->Y); free(e->mean); free(e->PL); free(e->means); free(e->covs);
     free(e->outs); free(e->innov); free(e->S); free(e->u_in); free(e->y_in); free(e->x_out);
     free(e->sd_out); free(e->y_out); free(e->sdy_out); free(e->H); free(e->Xfd); free(e->Yfd);
-    free(e->hfd); free(e->seed); free(e->gated); free(e->xp_out); free(e->xp_mean);
+    free(e->hfd); free(e->seed); free(e->gated); free(e->gate_run); free(e->gate_off);
+    free(e->xp_out); free(e->xp_mean);
     free(e->xp_PL); free(e->xp_F);
     free(e);
 }
@@ -175,6 +176,8 @@ Est *est_new(const char *name, const char *token, const char *resources, int res
         e->innov = calloc(2 * (size_t)ny + 1, sizeof(double));
         e->S = calloc(2 * (size_t)ny * ny + 1, sizeof(double));
         e->gated = calloc(2 * (size_t)ny + 1, 1);
+        e->gate_run = calloc((size_t)ny + 1, sizeof(int));
+        e->gate_off = calloc((size_t)ny + 1, 1);
         e->u_in = calloc((size_t)nu + 1, sizeof(double));
         e->y_in = calloc((size_t)ny + 1, sizeof(double));
         e->x_out = calloc(n, sizeof(double));
@@ -333,6 +336,8 @@ int est_exit_init(Est *e) {
     memcpy(e->mean, e->t_x0, sizeof(double) * e->cfg.nx);
     memcpy(e->PL, e->t_PL0, sizeof(double) * e->cfg.nx * e->cfg.nx);
     e->j = 0;
+    memset(e->gate_run, 0, sizeof(int) * (size_t)e->cfg.ny);
+    memset(e->gate_off, 0, (size_t)e->cfg.ny);
     return est_publish_initial(e);
 }
 
@@ -454,9 +459,14 @@ static int sample(Est *e, double s, int measured) {
     done = fe_run(&e->m, c->kind, c->sqrt_form, k0, row + 1, e->tbuf, e->U, e->Y, c->Wm, c->Wc,
                   c->gamma, e->t_Q, e->t_Qs, e->t_R, c->joseph, c->jac_route, c->out_route,
                   e->mean, e->PL, e->means, e->covs, e->outs, e->innov, e->S, e->nis, e->dof,
-                  e->loglik, NULL, c->has_gate ? c->gate : NULL, e->gated, c->joint, NULL, NULL,
-                  0);
+                  e->loglik, NULL, c->has_gate ? c->gate : NULL, e->gated, c->joint,
+                  e->gate_run, e->gate_off, c->gate_limit);
     if (done != row + 1) return failure(e, s);
+    for (int i = 0; i < ny; i++)   /* the gate's recovery rule started at this sample */
+        if (e->gate_off[i] && e->gate_run[i] == 0 && e->gated[(size_t)row * ny + i])
+            est_log(&e->log, EST_WARNING, "t = %.15g: the innovation gate rejected measurement "
+                    "%d %d samples in a row: the filter may have lost track, so it is taken "
+                    "ungated until one lies inside the gate again", s, i, c->gate_limit);
     e->m.err_kind = FE_OK;
     if (output_sd(e, row)) return failure(e, s);
     publish(e, row);

@@ -45,6 +45,8 @@ typedef struct {
     double *means, *covs, *outs, *innov, *S, nis[2], loglik[2];
     int dof[2];
     unsigned char *gated;
+    int *gate_run;          /* ny: the gate's recovery rule (fe_gate_follow) */
+    unsigned char *gate_off;
     long j;            /* samples done */
     double *u_in, *y_in;   /* the exported FMU's inputs as set */
     double *x_out, *sd_out, *y_out, *sdy_out, nis_out, upd_out;

@@ -20,10 +20,13 @@ typedef struct {
     double t0, tbuf[2], t_comm, *U, *mean, *PL, *par, *par_set, *out;
 } Saved;
 
-/* the outputs: x, sd (nx each), y, sd y (ny each), nis, updated, xp (nx) */
+/* the outputs: x, sd (nx each), y, sd y (ny each), nis, updated, xp (nx); then the gate's
+ * recovery rule: each output's rejections in a row and whether it is taken ungated (ny each) */
 static size_t out_len(const Est *e) {
-    return 3 * (size_t)e->cfg.nx + 2 * (size_t)e->cfg.ny + 2;
+    return 3 * (size_t)e->cfg.nx + 4 * (size_t)e->cfg.ny + 2;
 }
+
+static size_t gate_at(const Est *e) { return 3 * (size_t)e->cfg.nx + 2 * (size_t)e->cfg.ny + 2; }
 
 /* the parameters init, Q, P0 (nx each), R (ny) */
 static size_t par_len(const Est *e) { return 3 * (size_t)e->cfg.nx + e->cfg.ny; }
@@ -47,6 +50,10 @@ static void save_to(const Est *e, Saved *s) {
     s->out[2 * n + 2 * e->cfg.ny] = e->nis_out;
     s->out[2 * n + 2 * e->cfg.ny + 1] = e->upd_out;
     memcpy(s->out + 2 * n + 2 * e->cfg.ny + 2, e->xp_out, sizeof(double) * n);
+    for (int i = 0; i < e->cfg.ny; i++) {
+        s->out[gate_at(e) + i] = e->gate_run[i];
+        s->out[gate_at(e) + e->cfg.ny + i] = e->gate_off[i];
+    }
 }
 
 static void state_free(Saved *s) {
@@ -124,6 +131,10 @@ int est_state_set(Est *e, const void *state) {
     e->nis_out = s->out[2 * n + 2 * e->cfg.ny];
     e->upd_out = s->out[2 * n + 2 * e->cfg.ny + 1];
     memcpy(e->xp_out, s->out + 2 * n + 2 * e->cfg.ny + 2, sizeof(double) * n);
+    for (int i = 0; i < e->cfg.ny; i++) {
+        e->gate_run[i] = (int)s->out[gate_at(e) + i];
+        e->gate_off[i] = s->out[gate_at(e) + e->cfg.ny + i] != 0.0;
+    }
     e->xp_stale = s->initialized && s->j > 0;   /* predicted again when read: the same numbers */
     return EST_OK;
 }
@@ -136,7 +147,7 @@ void est_state_free(void **state) {
  * tbuf[2], t_comm, initialized (0 or 1), U (2 nu), mean (nx), PL (nx^2), the parameters
  * (3 nx + ny) and which were set (0 or 1 each), the outputs. */
 #define STATE_MAGIC 1179473227.0   /* "FMUK" */
-#define STATE_VERSION 2.0
+#define STATE_VERSION 3.0
 #define STATE_HEADER 5
 #define STATE_SCALARS 6
 size_t est_state_size(const Est *e) {
