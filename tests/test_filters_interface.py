@@ -235,7 +235,7 @@ def test_table_keeps_an_output_named_like_a_state():
     run = run_filter(EKF(model, [0.0, 0.0], [1.0, 1.0], [0.1, 0.1], [0.1]), [0.0, 1.0], None,
                      [[1.0], [2.0]])
     table = run.to_table()
-    assert list(table) == ["time", "a", "b", "a:sd", "b:sd", "a:output", "a:innovation", "a:gated",
-                           "nis"]
+    assert list(table) == ["time", "a", "b", "a:sd", "b:sd", "a:output", "a:output:innovation",
+                           "a:output:gated", "nis"]
     np.testing.assert_array_equal(table["a"], run.means[:, 0])
     np.testing.assert_array_equal(table["a:output"], run.outputs[:, 0])

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from fmukf.columns import TRUE, estimate_columns
 from fmukf.errors import DataError, SpecError
 from fmukf.io import check_time
 from fmukf.spec import FilterSpec
@@ -21,7 +22,7 @@ from fmukf.toml_document import format_key
 
 __all__ = ["SAMPLE_TIME_TOLERANCE", "TRUE_SUFFIX", "numeric", "table_arrays", "true_states"]
 
-TRUE_SUFFIX = ":true"
+TRUE_SUFFIX = TRUE
 """Columns ``<state>:true`` hold the true state (simulated data); they enable NEES."""
 
 SAMPLE_TIME_TOLERANCE = 0.01
@@ -144,11 +145,14 @@ def true_states(data: Mapping[str, Any], plant_states: Sequence[str],
                 source: str) -> tuple[np.ndarray | None, tuple[str, ...]]:
     """``(truth, known)``: the ``<state>:true`` columns at ``rows`` and the states they
     hold, where the data hold every plant state's truth (each estimated parameter's where
-    they hold it); else ``(None, ())``."""
-    plant_states = tuple(plant_states)
-    if not all(n + TRUE_SUFFIX in data for n in plant_states):
+    they hold it); else ``(None, ())``. Columns by :func:`fmukf.columns.estimate_columns`
+    (a state's own name where nothing clashes)."""
+    plant_states, parameter_names = tuple(plant_states), tuple(parameter_names)
+    columns, _ = estimate_columns(plant_states + parameter_names, (), parameter_names)
+    column = dict(zip(plant_states + parameter_names, columns))
+    if not all(column[n] + TRUE_SUFFIX in data for n in plant_states):
         return None, ()
-    known = plant_states + tuple(n for n in parameter_names if n + TRUE_SUFFIX in data)
-    truth = np.column_stack([numeric(data[n + TRUE_SUFFIX], n + TRUE_SUFFIX, source)[rows]
-                             for n in known])
+    known = plant_states + tuple(n for n in parameter_names if column[n] + TRUE_SUFFIX in data)
+    truth = np.column_stack([numeric(data[column[n] + TRUE_SUFFIX], column[n] + TRUE_SUFFIX,
+                                     source)[rows] for n in known])
     return truth, known

@@ -13,7 +13,8 @@ system. The process noise ``w_k`` (zero unless ``process_noise`` names states) i
 the discrete-time disturbance a filter's ``Q`` models: per sample, in the unit of
 its state, so ``Q_i = sd_w,i^2`` makes the filter's model of the truth exact. The
 result is a table: ``time``, each input, each output as measured, and
-``<name>:true`` for every state and every output.
+``<name>:true`` for every state and every output (names as :mod:`fmukf.columns` gives
+them: an output that shares a state's name has its truth in ``<name>:output:true``).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from typing import Union
 import numpy as np
 from numpy.typing import ArrayLike
 
+from fmukf.columns import TRUE, data_input_columns, estimate_columns
 from fmukf.errors import IntegrationError, SpecError
 from fmukf.models.base import Model
 from fmukf.signals import Signal, parse_signal
@@ -253,12 +255,13 @@ def simulate(plant: Model | str | os.PathLike, *, stop: float, sample_time: floa
             model.close()
     measured = Y + V
     table: dict[str, np.ndarray] = {"time": times}
-    for j, name in enumerate(model.input_names):
+    for j, name in enumerate(data_input_columns(model.input_names, model.output_names)):
         table[name] = U[:, j]
     for j, name in enumerate(model.output_names):
         table[name] = measured[:, j]
-    for j, name in enumerate(model.state_names):
-        table[f"{name}:true"] = X[:, j]
-    for j, name in enumerate(model.output_names):
-        table.setdefault(f"{name}:true", Y[:, j])  # an output that is also a state: once
+    states, outputs = estimate_columns(model.state_names, model.output_names)
+    for j, name in enumerate(states):
+        table[name + TRUE] = X[:, j]
+    for j, name in enumerate(outputs):   # an output that is also a state: '<name>:output:true'
+        table[name + TRUE] = Y[:, j]
     return table

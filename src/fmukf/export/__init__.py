@@ -21,7 +21,11 @@ Interface (value references in this order):
 * FMI 3 only: the independent variable ``time`` (the last communication point).
 
 Names are the FMU names with every character outside ``[A-Za-z0-9_]`` written
-as ``_``; the descriptions hold the original names.
+as ``_``, the estimates named after ``fmukf run``'s columns (:mod:`fmukf.columns`: an
+output that shares a state's name is ``x_<output>_output`` / ``sd_<output>_output``); a
+name still taken (by an earlier variable, or the FMU's own ``nis`` and FMI 3's
+``time``) gets the first free ``_2``, ``_3``, ...; the descriptions hold the original
+names.
 """
 
 from __future__ import annotations
@@ -40,6 +44,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from fmukf.columns import estimate_columns
 from fmukf.errors import FmukfError, SpecError
 
 __all__ = ["ExportError", "export_fmu"]
@@ -51,6 +56,14 @@ class ExportError(FmukfError):
 
 def _fmi_name(prefix: str, name: str) -> str:
     return prefix + re.sub(r"[^A-Za-z0-9_]", "_", name)
+
+
+def free_name(name: str, taken: set[str]) -> str:
+    """``name``, or where it is ``taken`` the first free ``<name>_2``, ``<name>_3``, ..."""
+    base, k = name, 2
+    while name in taken:
+        name, k = f"{base}_{k}", k + 1
+    return name
 
 
 def _numbers(values) -> str:
@@ -226,11 +239,10 @@ def _variables(estimator, spec, fmi_version: int) -> tuple[list[_Variable], int]
     inputs = {i.name: i for i in spec.inputs}
     out: list[_Variable] = []
     next_vr = [0]
-    names: set[str] = set()
+    names: set[str] = {"nis", "time"} if fmi_version == 3 else {"nis"}   # the FMU's own
 
-    def var(name, causality, description, start=None):
-        if name in names:
-            raise ExportError(f"two variables of {spec.fmu_path} map to the FMI name {name!r}")
+    def var(name, causality, description, start=None, own=False):
+        name = name if own else free_name(name, names)
         names.add(name)
         out.append(_Variable(name, next_vr[0], causality, description, start))
         next_vr[0] += 1
@@ -241,20 +253,24 @@ def _variables(estimator, spec, fmi_version: int) -> tuple[list[_Variable], int]
     for n in model.output_names:
         var(_fmi_name("m_", n), "input", f"measurement of {n} (NaN = not measured)", "NaN")
     estimated = {p.name: p for p in spec.estimated}
+    # the columns of 'fmukf run': an output named like a state is '<name>:output'
+    state_columns, output_columns = estimate_columns(model.state_names, model.output_names,
+                                                     tuple(estimated))
 
     def what(n):
         return f"parameter {n}" if n in estimated else f"state {n}"
 
-    for n in model.state_names:
-        var(_fmi_name("x_", n), "output", f"estimate of {what(n)}")
-    for n in model.state_names:
-        var(_fmi_name("sd_", n), "output", f"standard deviation of the estimate of {what(n)}")
-    for n in model.output_names:
-        var(_fmi_name("x_", n), "output", f"output {n} of the estimate")
-    for n in model.output_names:
-        var(_fmi_name("sd_", n), "output", f"standard deviation of output {n} (first "
+    for n, c in zip(model.state_names, state_columns):
+        var(_fmi_name("x_", c), "output", f"estimate of {what(n)}")
+    for n, c in zip(model.state_names, state_columns):
+        var(_fmi_name("sd_", c), "output", f"standard deviation of the estimate of {what(n)}")
+    for n, c in zip(model.output_names, output_columns):
+        var(_fmi_name("x_", c), "output", f"output {n} of the estimate")
+    for n, c in zip(model.output_names, output_columns):
+        var(_fmi_name("sd_", c), "output", f"standard deviation of output {n} (first "
                                            f"order, sqrt(diag(H P H^T)))")
-    var("nis", "output", "normalized innovation squared of the last update (NaN: none)")
+    var("nis", "output", "normalized innovation squared of the last update (NaN: none)",
+        own=True)
     states = {**{x.name: x for x in spec.states}, **estimated}   # init, Q, P0 alike
     outs = {o.name: o for o in spec.outputs}
     groups = [("init", "initial estimate of", model.state_names, lambda n: states[n].init),
@@ -269,9 +285,6 @@ def _variables(estimator, spec, fmi_version: int) -> tuple[list[_Variable], int]
                 var(_fmi_name(key + "_", n), "parameter", f"{text} {n}", repr(float(value(n))))
             else:   # a full matrix in the spec: not per-variable parameters
                 next_vr[0] += 1
-    if fmi_version == 3 and "time" in names:
-        raise ExportError(f"a variable of {spec.fmu_path} maps to the FMI name 'time', which "
-                          f"the exported FMU's independent variable holds")
     return out, next_vr[0]
 
 

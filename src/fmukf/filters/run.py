@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from fmukf.columns import GATED, INNOVATION, SD, SMOOTHED, SMOOTHED_SD, estimate_columns
 from fmukf.errors import DataError
 from fmukf.filters.base import Filter
 from fmukf.filters.smoother import SmoothedEstimates, SmoothingRecord
@@ -74,31 +76,34 @@ class FilterRun:
         """Indices of the samples where the gate rejected at least one element."""
         return np.flatnonzero(np.any(self.gated, axis=1))
 
-    def to_table(self) -> dict[str, np.ndarray]:
+    def to_table(self, parameters: Sequence[str] = ()) -> dict[str, np.ndarray]:
         """Columns ``time``, states, ``<state>:sd``, outputs, ``<output>:innovation``,
         ``<output>:gated`` (1 where the gate rejected that measurement, else 0), ``nis``;
         with :attr:`smoothed`, ``<state>:smoothed`` and ``<state>:smoothed_sd`` after the
         ``<state>:sd`` columns.
 
-        An output named like a state (or ``time``, ``nis``) gets the column ``<output>:output``.
+        Names as :func:`fmukf.columns.estimate_columns` gives them (``parameters``: the
+        estimated parameters among the states): an output named like a state (or
+        ``time``, ``nis``) has the columns ``<output>:output``,
+        ``<output>:output:innovation`` and ``<output>:output:gated``.
         """
-        taken = {"time", "nis", *self.state_names}
+        states, outputs = estimate_columns(self.state_names, self.output_names, parameters)
         table: dict[str, np.ndarray] = {"time": self.times}
-        for i, name in enumerate(self.state_names):
+        for i, name in enumerate(states):
             table[name] = self.means[:, i]
-        for i, name in enumerate(self.state_names):
-            table[f"{name}:sd"] = self.stds[:, i]
+        for i, name in enumerate(states):
+            table[name + SD] = self.stds[:, i]
         if self.smoothed is not None:
-            for i, name in enumerate(self.state_names):
-                table[f"{name}:smoothed"] = self.smoothed.means[:, i]
-            for i, name in enumerate(self.state_names):
-                table[f"{name}:smoothed_sd"] = self.smoothed.stds[:, i]
-        for i, name in enumerate(self.output_names):
-            table[f"{name}:output" if name in taken else name] = self.outputs[:, i]
-        for i, name in enumerate(self.output_names):
-            table[f"{name}:innovation"] = self.innovations[:, i]
-        for i, name in enumerate(self.output_names):
-            table[f"{name}:gated"] = self.gated[:, i].astype(float)
+            for i, name in enumerate(states):
+                table[name + SMOOTHED] = self.smoothed.means[:, i]
+            for i, name in enumerate(states):
+                table[name + SMOOTHED_SD] = self.smoothed.stds[:, i]
+        for i, name in enumerate(outputs):
+            table[name] = self.outputs[:, i]
+        for i, name in enumerate(outputs):
+            table[name + INNOVATION] = self.innovations[:, i]
+        for i, name in enumerate(outputs):
+            table[name + GATED] = self.gated[:, i].astype(float)
         table["nis"] = self.nis
         return table
 

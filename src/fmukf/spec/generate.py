@@ -24,8 +24,10 @@ where not (1 where that is 0), and the filter period ``T = sample_factor * sampl
   sigma-point weights, about ``1 / (n alpha^2)``, amplify it: with ``alpha = 1e-3``
   the crane's moments come out off by tens of per cent of a standard deviation, with
   ``alpha = 0.5`` by about 0.1 % (the filters' own default is ``alpha = 1``);
-* every input reads the column of its own name; every output is measured from the
-  column of its own name; every real parameter is listed at its start value;
+* every input reads the column of its own name (``<name>:input`` where an output or
+  ``time`` has that name, :func:`fmukf.columns.data_input_columns`); every output is
+  measured from the column of its own name; every real parameter is listed at its start
+  value;
 * a parameter named in ``estimate``: ``init`` = its start value, ``P0 = (0.1 s)^2``
   with ``s`` its scale (as for a state), ``Q = 0`` (a constant), ``min`` / ``max``
   where the FMU declares them (none is guessed: add ``min = 0`` for a parameter that
@@ -40,6 +42,7 @@ import warnings
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
+from fmukf.columns import data_input_columns
 from fmukf.errors import FmukfError, SpecError
 from fmukf.fmu import FmuDescription, read_description
 from fmukf.spec.choices import ADAPTIVE_INTEGRATORS
@@ -100,7 +103,9 @@ def spec_from_fmu(cls: type[FilterSpec], fmu_path: str | os.PathLike, *, algorit
     if not outputs:
         raise SpecError(f"{fmu_path}: the FMU declares no real outputs, so a filter has "
                         f"nothing to measure")
-    inputs = [InputSpec(v.name, column=v.name) for v in desc.inputs if v.is_real]
+    real_inputs = [v.name for v in desc.inputs if v.is_real]
+    inputs = [InputSpec(n, column=c) for n, c in
+              zip(real_inputs, data_input_columns(real_inputs, [o.name for o in outputs]))]
     parameters = {v.name: float(v.start) for v in desc.parameters
                   if v.is_real and isinstance(v.start, (int, float))}
     named = reference or fmu_path   # in errors, the FMU as the caller gave it
