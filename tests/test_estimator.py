@@ -145,14 +145,23 @@ def test_nees_column_and_consistency(offline, data, estimator):
 
     summary = offline.summary()
     assert summary["samples"] == len(data["time"])
-    assert summary["mean_nees"] == pytest.approx(np.mean(table["nees"]))
-    assert summary["nis_dof"] == 2
-    assert summary["log_likelihood"] == pytest.approx(float(np.sum(run.log_likelihoods)))
-    lo, hi = stats.chi2.ppf([0.025, 0.975], 2)
-    inside = (table["nis"] >= lo) & (table["nis"] <= hi)
-    assert summary["nis_in_95"] == pytest.approx(np.mean(inside))
     t = table["time"]
     after = t >= t[0] + 0.2 * (t[-1] - t[0])         # the default settling: 20 % of the run
+    K = int(after.sum())
+    # means after settling, against chi2(K dof) / K: NEES over the 6 states with truth
+    assert summary["mean_nees"] == pytest.approx(np.mean(table["nees"][after]), rel=1e-12)
+    assert summary["nees_dof"] == 6 and summary["nees_samples"] == K
+    assert (summary["nees_low"], summary["nees_high"]) == pytest.approx(
+        tuple(stats.chi2.ppf([0.025, 0.975], 6 * K) / K), rel=1e-12)
+    np.testing.assert_array_equal(table["nees_dof"], 6.0)
+    assert summary["nis_dof"] == 2 and summary["nis_samples"] == K
+    assert summary["mean_nis"] == pytest.approx(np.mean(table["nis"][after]), rel=1e-12)
+    assert (summary["nis_low"], summary["nis_high"]) == pytest.approx(
+        tuple(stats.chi2.ppf([0.025, 0.975], 2 * K) / K), rel=1e-12)
+    assert summary["log_likelihood"] == pytest.approx(float(np.sum(run.log_likelihoods)))
+    lo, hi = stats.chi2.ppf([0.025, 0.975], 2)
+    inside = (table["nis"][after] >= lo) & (table["nis"][after] <= hi)
+    assert summary["nis_in_95"] == pytest.approx(np.mean(inside))
     err = table["rev.w"][after] - data["rev.w:true"][after]
     assert summary["settle_time"] == pytest.approx(0.2 * (t[-1] - t[0]))
     assert summary["rmse:rev.w"] == pytest.approx(np.sqrt(np.mean(err ** 2)))

@@ -99,7 +99,9 @@ def test_fleet_run_equals_serial_run_and_flags_the_odd_units(fleet, tmp_path):
     from fmukf.io import read_csv
 
     est = read_csv(fleet / "serial" / "unit03.csv")
-    assert rows["unit03"]["mean_nis"] == pytest.approx(np.nanmean(est["nis"]), rel=1e-12)
+    t = est["time"]
+    after = t >= t[0] + 0.2 * (t[-1] - t[0])   # after settling, as `fmukf run` prints it
+    assert rows["unit03"]["mean_nis"] == pytest.approx(np.nanmean(est["nis"][after]), rel=1e-12)
     assert rows["unit03"]["rmse:prismatic.s"] < 0.01
     assert rows["unit03"]["status"] == "ok" and rows["unit03"]["samples"] == 101
     import pyarrow.parquet as pq

@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from fmukf.io import atomic_folder
-from fmukf.settling import DEFAULT_SETTLE_FRACTION, describe
+from fmukf.settling import DEFAULT_SETTLE_FRACTION, describe, number
 
 __all__ = ["run_demo", "STOP", "SAMPLE_TIME", "STEP", "FORCE", "NOISE", "PROCESS_NOISE",
            "GUESS_ERROR", "SETTLE_TIME"]
@@ -143,7 +143,7 @@ def summary_lines(states, x_true, spec, results) -> list[str]:
     head = f"  {'state':<{width}}  {'true x0':>9}  {'guess':>9}"
     for alg in results:
         head += f"  {alg.upper() + ' RMSE':>10}"
-    lines = [f"RMSE {describe(SETTLE_TIME)}:", head]
+    lines = [f"RMSE and mean NEES / NIS {describe(SETTLE_TIME)}:", head]
     for n in states:
         line = f"  {n:<{width}}  {x_true[n]:>9.4g}  {spec.state(n).init:>9.4g}"
         for alg in results:
@@ -153,12 +153,18 @@ def summary_lines(states, x_true, spec, results) -> list[str]:
     for alg in results:
         line += f"  {results[alg]['runtime']:>10.2f}"
     lines.append(line)
-    for stat, dof in (("nees", len(states)), ("nis", len(spec.outputs))):
+    for stat in ("nees", "nis"):
         line = f"  {'mean ' + stat.upper():<{width}}  {'':>9}  {'':>9}"
+        found = None
         for alg in results:
             s = getattr(results[alg]["metrics"], stat)
-            line += f"  {s.mean if s else float('nan'):>10.3g}"
-        lines.append(line + f"   (consistent filter: about {dof}, the chi2({dof}) mean)")
+            found = found or s
+            line += f"  {number(s.mean) if s else '-':>10}"
+        if found is not None:   # the same samples and dof for both filters
+            lo, hi = found.mean_bounds
+            line += (f"   (dof {found.dof}, {found.samples} samples; 95 % bounds of the mean "
+                     f"[{number(lo)}, {number(hi)}])")
+        lines.append(line)
     return lines
 
 

@@ -443,7 +443,7 @@ class Estimator:
             result = physical_run(self.model, result)
         truth, known = true_states(data, plant, self.parameter_names, rows, source)
         return EstimatorRun(result, self.state_names, self.output_names, rows, truth,
-                            self.spec.algorithm, stds, known)
+                            self.spec.algorithm, stds, known, self.parameter_names)
 
 
 def _run_on(model: Model, spec: FilterSpec, data, progress: bool, source: str,

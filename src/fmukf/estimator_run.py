@@ -9,9 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from fmukf import chi2
+from fmukf.columns import SD, estimate_columns
 from fmukf.filters import FilterRun
-from fmukf.settling import settled
+from fmukf.settling import ConsistencyStat, consistency, settled
 
 __all__ = ["EstimatorRun"]
 
@@ -41,6 +41,8 @@ class EstimatorRun:
     """The states whose truth the columns of :attr:`truth` hold, in their order: every
     plant state and the estimated parameters with a known truth (empty: the first
     ``truth.shape[1]`` states)."""
+    parameter_names: tuple[str, ...] = ()
+    """The estimated parameters among :attr:`state_names` (after the plant states)."""
 
     @cached_property
     def known(self) -> tuple[str, ...]:
@@ -69,41 +71,54 @@ class EstimatorRun:
     def to_table(self) -> dict[str, np.ndarray]:
         """Columns ``time``, states, ``<state>:sd``, outputs, ``<output>:sd`` (with
         :attr:`output_stds`), ``<output>:innovation``, ``nis`` and, with the truth known,
-        ``nees``."""
-        table = dict(self.result.to_table())
+        ``nees`` and ``nees_dof`` (the states it is over); names as
+        :func:`fmukf.columns.estimate_columns` gives them (docs/outputs.md)."""
+        table = dict(self.result.to_table(self.parameter_names))
         if self.output_stds is not None:
-            taken = {"time", "nis", *self.state_names}
-            columns = [f"{n}:output" if n in taken else n for n in self.output_names]
+            _, columns = estimate_columns(self.state_names, self.output_names,
+                                          self.parameter_names)
             ordered: dict[str, np.ndarray] = {}
             for key, values in table.items():
                 ordered[key] = values
                 if key in columns:
-                    ordered[f"{key}:sd"] = self.output_stds[:, columns.index(key)]
+                    ordered[key + SD] = self.output_stds[:, columns.index(key)]
             table = ordered
         nees = self.nees
         if nees is not None:
             table["nees"] = nees
+            table["nees_dof"] = np.full(nees.shape, float(len(self.known)))
         return table
 
+    def consistency(self, settle_time: float | None = None
+                    ) -> tuple[ConsistencyStat | None, ConsistencyStat | None]:
+        """``(NIS, NEES)`` after settling (:func:`fmukf.settling.consistency`; NEES None
+        without the truth), the figures every command prints."""
+        times = self.result.times
+        nis = consistency("NIS", self.result.nis, self.result.nis_dof, times, settle_time)
+        nees = self.nees
+        return nis, (None if nees is None else
+                     consistency("NEES", nees, len(self.known), times, settle_time))
+
     def summary(self, settle_time: float | None = None) -> dict[str, Any]:
-        """Figures of the run: ``samples``, ``mean_nis`` (``nis_dof`` = most outputs measured
-        at once), ``nis_in_95`` (share of samples inside the two-sided 95 % chi-square
-        interval of their measured count), ``log_likelihood``, ``gated`` (measurements the
-        innovation gate skipped; with ``gated_rows``, the first data rows) and, with the
-        truth known, ``mean_nees``, ``nees_in_95`` and ``rmse:<state>`` after settling
-        (:mod:`fmukf.settling`; ``settle_time`` in the result), and ``rmse_smoothed:<state>``
-        over the same samples for a smoothed run."""
-        table = self.result.to_table()
+        """Figures of the run, after settling (:mod:`fmukf.settling`; ``settle_time`` in the
+        result) where they are means: ``samples``, ``mean_nis`` over ``nis_samples``
+        (``nis_dof`` per sample, 95 % bounds of the mean ``nis_low`` / ``nis_high``,
+        ``nis_in_95`` the share of samples inside their own 95 % interval),
+        ``log_likelihood`` (all samples), ``gated`` (measurements the innovation gate
+        skipped; with ``gated_rows``, the first data rows), ``parameter:<p>`` and
+        ``parameter_sd:<p>`` (each estimated parameter at the last sample) and, with the
+        truth known, ``mean_nees`` (likewise with ``nees_dof`` = the states with a known
+        truth, ``nees_samples``, ``nees_low`` / ``nees_high``, ``nees_in_95``), ``rmse:<state>`` and, for a smoothed run, ``rmse_smoothed:<state>``."""
+        table = self.result.to_table(self.parameter_names)
         out: dict[str, Any] = {"algorithm": self.algorithm, "samples": int(len(table["time"]))}
-        nis = np.asarray(table["nis"], dtype=float)
-        ok = np.isfinite(nis)
-        dof = int(np.max(self.result.nis_dof[ok])) if ok.any() else 0
-        out["mean_nis"] = float(np.mean(nis[ok])) if ok.any() else math.nan
-        out["nis_dof"] = dof
-        if ok.any() and dof:
-            dofs = self.result.nis_dof[ok]
-            lo, hi = chi2.ppf(0.025, dofs), chi2.ppf(0.975, dofs)
-            out["nis_in_95"] = float(np.mean((nis[ok] >= lo) & (nis[ok] <= hi)))
+        after, out["settle_time"] = settled(self.result.times, settle_time)
+        nis, nees = self.consistency(out["settle_time"])
+        out["mean_nis"] = nis.mean if nis else math.nan
+        out["nis_dof"] = nis.dof if nis else 0
+        out["nis_samples"] = nis.samples if nis else 0
+        out["nis_low"], out["nis_high"] = nis.mean_bounds if nis else (math.nan, math.nan)
+        if nis:
+            out["nis_in_95"] = nis.inside_fraction
         out["log_likelihood"] = self.result.log_likelihood
         gated = self.result.gated
         out["gated"] = int(gated.sum())
@@ -113,18 +128,22 @@ class EstimatorRun:
                      for k in first]
             out["gated_rows"] = ", ".join(f"{int(self.rows[k]) + 1} ({n})"
                                           for k, n in zip(first, names)) + (" ..." if self.result.gated_rows.size > 5 else "")
-        nees = self.nees
+        for name in self.parameter_names:
+            j = self.state_names.index(name)
+            out[f"parameter:{name}"] = float(self.result.means[-1, j])
+            out[f"parameter_sd:{name}"] = float(self.result.stds[-1, j])
         if nees is not None:
-            known = self.known
-            lo, hi = chi2.ppf([0.025, 0.975], len(known))
-            out["mean_nees"] = float(np.mean(nees))
-            out["nees_in_95"] = float(np.mean((nees >= lo) & (nees <= hi)))
-            after, out["settle_time"] = settled(self.result.times, settle_time)
-            for i, name in enumerate(known):
-                err = np.asarray(table[name])[after] - self.truth[after, i]
+            out["mean_nees"] = nees.mean
+            out["nees_dof"] = nees.dof
+            out["nees_samples"] = nees.samples
+            out["nees_low"], out["nees_high"] = nees.mean_bounds
+            out["nees_in_95"] = nees.inside_fraction
+            for i, name in enumerate(self.known):
+                j = self.state_names.index(name)
+                err = self.result.means[after, j] - self.truth[after, i]
                 out[f"rmse:{name}"] = float(np.sqrt(np.mean(err ** 2)))
             smoothed = self.result.smoothed
-            for i, name in enumerate(known if smoothed is not None else ()):
+            for i, name in enumerate(self.known if smoothed is not None else ()):
                 j = self.state_names.index(name)
                 err = smoothed.means[after, j] - self.truth[after, i]
                 out[f"rmse_smoothed:{name}"] = float(np.sqrt(np.mean(err ** 2)))

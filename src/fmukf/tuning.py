@@ -95,6 +95,11 @@ class TuneResult:
     """estimated parameters' ``Q`` entries written as 0 (no drift seen), each with the
     log-likelihood gain of the search's optimum over ``Q = 0`` (below
     ``BOUNDARY_LOG_LIKELIHOOD``; 0 where ``Q = 0`` itself did better)"""
+    settle_time: float | None = None
+    """the mean NIS is over the samples after it (:mod:`fmukf.settling`); None: each
+    dataset's default"""
+    nis_dof: int = 0
+    """degrees of freedom per sample of the mean NIS after tuning (their mean, rounded)"""
 
 
 def parse_tune(text: str | Sequence[str] | None, spec: FilterSpec) -> tuple[TuneEntry, ...]:
@@ -151,12 +156,16 @@ def _value(spec: FilterSpec, e: TuneEntry) -> float:
 
 @dataclass(frozen=True)
 class Prepared:
-    """One dataset's arrays as the filter reads them (every ``sample_factor``-th row)."""
+    """One dataset's arrays as the filter reads them (every ``sample_factor``-th row);
+    ``after``: the samples after settling, over which the printed mean NIS is taken
+    (:mod:`fmukf.settling`; None: all)."""
 
     time: np.ndarray
     U: np.ndarray
     Y: np.ndarray
     Rk: np.ndarray | None
+    after: np.ndarray | None = None
+    settle_time: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -175,15 +184,21 @@ class Evaluation:
                           self.nis_dof + other.nis_dof)
 
 
-def prepare(est, data: Mapping[str, Any], source: str) -> Prepared:
-    """``data``'s columns for ``est``'s filter; a time gap is refused (naming the rows)."""
+def prepare(est, data: Mapping[str, Any], source: str,
+            settle_time: float | None = None) -> Prepared:
+    """``data``'s columns for ``est``'s filter; a time gap is refused (naming the rows).
+    ``settle_time`` (default: the rule of :mod:`fmukf.settling`) marks the samples the
+    mean NIS is taken over."""
     from fmukf.estimator_data import table_arrays
     from fmukf.estimator_gaps import segments
+    from fmukf.settling import settled
 
     time, U, Y, Rk = table_arrays(est.spec, est.input_names, est.output_names, data, source)
     rows = np.arange(0, time.shape[0], est.spec.sample_factor)
     segments(est.spec, time[rows], source, allow_gaps=False)
-    return Prepared(time[rows], U[rows], Y[rows], None if Rk is None else Rk[rows])
+    after, settle = settled(time[rows], settle_time)
+    return Prepared(time[rows], U[rows], Y[rows], None if Rk is None else Rk[rows], after,
+                    settle)
 
 
 def evaluate(est, prepared: Prepared, entries: Sequence[TuneEntry], theta: np.ndarray,
@@ -220,7 +235,9 @@ def evaluate(est, prepared: Prepared, entries: Sequence[TuneEntry], theta: np.nd
     finally:
         est.gate = saved
         est.Q, est.R = Q0, R0
-    ok = np.isfinite(run.nis)
+    ok = np.isfinite(run.nis) & (run.nis_dof > 0)   # the rule of fmukf.settling.consistency
+    if prepared.after is not None:
+        ok &= prepared.after
     return Evaluation(float(run.log_likelihood), float(np.sum(run.nis[ok])), int(ok.sum()),
                       int(np.sum(run.nis_dof[ok])))
 
@@ -232,10 +249,12 @@ class SerialEvaluator:
     parallel = False
 
     def __init__(self, est, datasets: Sequence[tuple[Mapping[str, Any], str]],
-                 entries: Sequence[TuneEntry]):
+                 entries: Sequence[TuneEntry], settle_time: float | None = None):
         self.est, self.entries = est, tuple(entries)
-        self.prepared = [prepare(est, data, source) for data, source in datasets]
+        self.prepared = [prepare(est, data, source, settle_time) for data, source in datasets]
         self.runs = 0
+        self.settle_time = (self.prepared[0].settle_time if len(self.prepared) == 1
+                            else settle_time)
 
     def __call__(self, thetas: Sequence[np.ndarray], gate: bool) -> list[Evaluation]:
         out = []
@@ -268,14 +287,17 @@ def checked_entries(spec: FilterSpec, tune: str | Sequence[str] | None) -> tuple
 
 
 def tune(spec: FilterSpec | str, data: Mapping[str, Any], tune: str | Sequence[str] | None = None,
-         *, source: str = "data", max_evaluations: int = 400, estimator=None) -> TuneResult:
+         *, source: str = "data", max_evaluations: int = 400, estimator=None,
+         settle_time: float | None = None) -> TuneResult:
     """Maximum-likelihood ``Q`` / ``R`` entries for ``spec`` on ``data`` (module docstring).
 
     ``spec``: a :class:`~fmukf.spec.FilterSpec` or a spec file; ``data``: columns by
     name, as :meth:`fmukf.Estimator.run` reads them; ``tune``: the entries (see
     :func:`parse_tune`; default every ``Q`` and ``R``). Returns a :class:`TuneResult`
     whose ``spec`` holds the tuned values (``result.spec.save(path)`` keeps the
-    original file's comments and layout). Each entry must start positive.
+    original file's comments and layout). Each entry must start positive. The mean NIS
+    it reports is over the samples after ``settle_time`` (:mod:`fmukf.settling`, the rule
+    of ``fmukf run``); the likelihood is over every sample.
     """
     from fmukf.estimator import Estimator
 
@@ -283,8 +305,8 @@ def tune(spec: FilterSpec | str, data: Mapping[str, Any], tune: str | Sequence[s
         spec = FilterSpec.load(spec)
     entries = checked_entries(spec, tune)
     est = estimator if estimator is not None else Estimator(spec)
-    return search(spec, entries, SerialEvaluator(est, [(data, source)], entries), source,
-                  max_evaluations)
+    return search(spec, entries, SerialEvaluator(est, [(data, source)], entries, settle_time),
+                  source, max_evaluations)
 
 
 def _cost(evaluation: Evaluation) -> float:
@@ -377,7 +399,8 @@ def search(spec: FilterSpec, entries: tuple[TuneEntry, ...], evaluator, source: 
         mean_nis_before=_mean_nis(first), mean_nis_after=_mean_nis(last), nis_bounds=bounds95,
         evaluations=evaluator.runs, message=str(opt.message),
         optimum={str(e): float(v) for e, v in zip(entries, values)}, objective=best,
-        constant=constant)
+        constant=constant, settle_time=getattr(evaluator, "settle_time", None),
+        nis_dof=int(round(dof / n)) if n else 0)
 
 
 def _cost_and_gradient(evaluator, theta: np.ndarray, bounds, eps: float):

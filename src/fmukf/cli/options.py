@@ -14,8 +14,9 @@ from fmukf.errors import DataError, FmukfError
 
 FMU_HELP = ("the plant FMU (a .fmu file or an extracted FMU folder), or "
             "fmukf:examples/double_pendulum for the example crane")
-SETTLE_HELP = ("seconds skipped at the start for RMSE and consistency figures (default: the "
-               "first 20 %% of the run; the same rule in run, report and demo)")
+SETTLE_HELP = ("seconds skipped at the start for the mean NIS / NEES and RMSE (default: the "
+               "first 20 %% of the run; the same rule in run, report, tune, demo and a "
+               "fleet's summary, printed with each figure)")
 FLEET_GROUP = "fleet (several datasets on a Dask cluster)"
 
 
@@ -60,7 +61,7 @@ def parent_parsers() -> ParentParsers:
 
 
 def add_settle_time(parser: argparse.ArgumentParser) -> None:
-    """``--settle-time S`` (run, report)."""
+    """``--settle-time S`` (run, report, tune)."""
     parser.add_argument("--settle-time", type=finite, metavar="S", help=SETTLE_HELP)
 
 

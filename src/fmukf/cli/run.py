@@ -18,8 +18,10 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
                        help="run a filter spec over a CSV file or a fleet of them",
                        description="Run the filter of a spec over logged data and write the "
                                    "estimates: time, every state and output, '<name>:sd', "
-                                   "'<output>:innovation', nis (and nees when the data hold "
-                                   "'<state>:true' columns).",
+                                   "'<output>:innovation', nis (and nees, nees_dof when the "
+                                   "data hold '<state>:true' columns); an output named like "
+                                   "a state has '<output>:output' columns. It prints mean "
+                                   "NIS / NEES and RMSE after settling.",
                        epilog="Exit status of a fleet: 0 when every dataset was estimated, "
                               "10 + N when N datasets failed (at most 110; each is a row of "
                               "the summary with its error), 130 when interrupted (rerun with "
@@ -82,20 +84,39 @@ def command(args: argparse.Namespace) -> int:
     route = getattr(estimator.model, "route", None)   # estimated parameters: how they were set
     if route:
         print(route)
-    print_summary(result.summary(args.settle_time))
+    units = {}
+    if estimator.parameter_names:
+        from fmukf.report import units_of
+
+        units = units_of(estimator.spec.fmu_path)
+    print_summary(result.summary(args.settle_time), units)
     return 0
 
 
-def print_summary(summary: dict) -> None:
-    """The run's figures: mean NIS / NEES, gated measurements, RMSE after settling."""
-    from fmukf.settling import describe
+def summary_stat(summary: dict, name: str):
+    """The :class:`~fmukf.settling.ConsistencyStat` of ``name`` (``nis`` / ``nees``) that
+    a run's summary holds, or None."""
+    from fmukf.settling import ConsistencyStat
 
-    parts = [f"{summary.get('algorithm', '?')}: {summary.get('samples', '?')} samples"]
-    if "mean_nis" in summary and math.isfinite(summary["mean_nis"]):
-        parts.append(f"mean NIS {summary['mean_nis']:.3g} (dof {summary.get('nis_dof', '?')})")
-    if "mean_nees" in summary:
-        parts.append(f"mean NEES {summary['mean_nees']:.3g}")
-    print(", ".join(parts))
+    mean = summary.get(f"mean_{name}")
+    if mean is None or not math.isfinite(mean) or not summary.get(f"{name}_samples"):
+        return None
+    return ConsistencyStat(name.upper(), summary[f"{name}_dof"], summary[f"{name}_samples"],
+                           mean, (summary[f"{name}_low"], summary[f"{name}_high"]),
+                           summary.get(f"{name}_in_95", math.nan), summary["settle_time"])
+
+
+def print_summary(summary: dict, units: dict | None = None) -> None:
+    """The run's figures: mean NIS / NEES after settling, gated measurements, the
+    estimated parameters, RMSE after settling."""
+    from fmukf.settling import describe, number, stat_line
+
+    units = units or {}
+    print(f"{summary.get('algorithm', '?')}: {summary.get('samples', '?')} samples")
+    for name in ("nis", "nees"):
+        stat = summary_stat(summary, name)
+        if stat is not None:
+            print(stat_line(stat))
     if summary.get("gated"):
         print(f"innovation gate: skipped {summary['gated']} implausible measurement(s), data "
               f"rows {summary['gated_rows']} (marked in the '<output>:gated' columns)")
@@ -103,11 +124,20 @@ def print_summary(summary: dict) -> None:
         if warning is not None:
             print(f"fmukf: warning: {warning} (check init, P0, Q and R) rather than met "
                   f"outliers", file=sys.stderr)
+    params = {k[len("parameter:"):]: v for k, v in summary.items()
+              if k.startswith("parameter:")}
+    if params:
+        width = max(len(k) for k in params)
+        print("estimated parameters (at the last sample):")
+        for name, value in params.items():
+            unit = f" {units[name]}" if name in units else ""
+            print(f"  {name:<{width}}  {number(value)} "
+                  f"(sd {number(summary[f'parameter_sd:{name}'])}){unit}")
     rmse = {k[len("rmse:"):]: v for k, v in summary.items() if k.startswith("rmse:")}
     if rmse:
         width = max(len(k) for k in rmse)
         print(f"RMSE {describe(summary['settle_time'])}:")
         for name, value in rmse.items():
             smoothed = summary.get(f"rmse_smoothed:{name}")
-            tail = "" if smoothed is None else f"  (smoothed {smoothed:.4g})"
-            print(f"  {name:<{width}}  {value:.4g}{tail}")
+            tail = "" if smoothed is None else f"  (smoothed {number(smoothed)})"
+            print(f"  {name:<{width}}  {number(value)}{tail}")

@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 
 from fmukf.cli.options import FLEET_GROUP, CommandLineError, ParentParsers, \
-    add_cluster_options, data_file, names_a_fleet, output_file, progress_wanted
+    add_cluster_options, add_settle_time, data_file, names_a_fleet, output_file, \
+    progress_wanted
 from fmukf.errors import SpecError
 
 
@@ -39,6 +40,7 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
                    help="what to tune: Q (every state), R (every output), Q:<state>, "
                         "Q:<estimated parameter> (its random-walk variance), R:<output>, "
                         "comma-separated or repeated (default Q,R)")
+    add_settle_time(p)
     fleet = p.add_argument_group(FLEET_GROUP)
     fleet.add_argument("--per-unit", action="store_true",
                        help="tune each dataset on its own and write a table, instead of one "
@@ -70,7 +72,7 @@ def command(args: argparse.Namespace) -> int:
         raise SpecError(str(exc)) from None
     data = read_csv(data_path)
     res = tune(estimator.spec, data, [str(e) for e in entries], source=str(args.data),
-               estimator=estimator)
+               estimator=estimator, settle_time=args.settle_time)
     res.spec.save(out)
     _print_tuned(out, res)
     return 0
@@ -86,7 +88,8 @@ def _tune_fleet(args: argparse.Namespace) -> int:
                                f"of the tuned values per dataset; give a .csv file name")
     out = output_file(args.output, [args.spec, *(d.path for d in expand_inputs(args.data))])
     options = {"workers": args.workers, "scheduler": args.scheduler,
-               "progress": progress_wanted(), "call_timeout": getattr(args, "call_timeout", None)}
+               "progress": progress_wanted(), "call_timeout": getattr(args, "call_timeout", None),
+               "settle_time": args.settle_time}
     try:
         if args.per_unit:
             table = tune_per_unit(args.spec, args.data, args.tune, **options)
@@ -110,12 +113,16 @@ def _tune_fleet(args: argparse.Namespace) -> int:
 def _print_tuned(out: Path, res) -> None:
     from fmukf.tuning import BOUNDARY_LOG_LIKELIHOOD
 
+    from fmukf.settling import DEFAULT_SETTLE_FRACTION, describe, number
+
     lo, hi = res.nis_bounds
     print(f"wrote {out}")
     print(f"log-likelihood {res.log_likelihood_before:.6g} -> {res.log_likelihood_after:.6g} "
           f"({res.evaluations} filter runs)")
-    print(f"mean NIS {res.mean_nis_before:.4g} -> {res.mean_nis_after:.4g} "
-          f"(95 % bounds {lo:.4g} to {hi:.4g})")
+    settled = (describe(res.settle_time) if res.settle_time is not None else
+               f"after settling (the first {DEFAULT_SETTLE_FRACTION:.0%} of each dataset)")
+    print(f"mean NIS {number(res.mean_nis_before)} -> {number(res.mean_nis_after)} (dof "
+          f"{res.nis_dof}, {settled}; 95 % bounds of the mean [{number(lo)}, {number(hi)}])")
     width = max(len(k) for k in res.after)
     for key in res.after:
         note = (f"  (no drift seen: the best Q > 0 beats Q = 0 by {res.constant[key]:.2g} in "

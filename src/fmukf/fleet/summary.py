@@ -2,10 +2,11 @@
 
 ``summary.csv`` and ``summary.parquet`` hold the same rows: the dataset, its status
 (``ok`` / ``failed``) and one-line error, the input and estimates files, the
-figures of :meth:`fmukf.estimator_run.EstimatorRun.summary` (samples, mean NIS and its
-degrees of freedom, share inside the 95 % chi-square interval, gated updates,
-log-likelihood, and with the truth known mean NEES and ``rmse:<state>`` after
-settling), ``nis_outlier``, the run time, the worker, warnings, ``run_key`` (a
+figures of :meth:`fmukf.estimator_run.EstimatorRun.summary` (samples; mean NIS after
+settling with its degrees of freedom, samples, 95 % bounds and the share inside the
+per-sample interval; gated updates; log-likelihood; each estimated parameter's
+``parameter:<p>`` / ``parameter_sd:<p>``; with the truth known mean NEES likewise and
+``rmse:<state>`` after settling), ``nis_outlier``, the run time, the worker, warnings, ``run_key`` (a
 hash of the spec, the FMU and the run options) and ``input_sha256`` (the SHA-256 of the
 dataset's content, :meth:`fmukf.fleet.datasets.Dataset.digest`: for a file, of its
 bytes, as ``sha256sum`` prints it): ``--resume`` keeps only rows of the same run key
@@ -13,9 +14,13 @@ whose dataset has the same digest now.
 
 A dataset is a NIS outlier when its mean NIS is far from the fleet's: with
 ``x_i = log(mean NIS_i)`` over the datasets that ran, the modified z-score
-``0.6745 (x_i - median x) / MAD`` exceeds 3.5 in magnitude (Iglewicz & Hoaglin,
-How to Detect and Handle Outliers, 1993, sec. 3.3). The logarithm makes a filter
-that is twice too confident as odd as one that is twice too cautious.
+``(x_i - median x) / s_i`` exceeds 3.5 in magnitude, with ``s_i = MAD / 0.6745``
+(Iglewicz & Hoaglin, How to Detect and Handle Outliers, 1993, sec. 3.3) but at least
+``sqrt(2 / (K_i m_i))``, the sd of a consistent filter's ``log(mean NIS)`` over the
+dataset's ``K_i`` samples of ``m_i`` measured elements: a fleet whose means happen to
+agree more closely than chance allows does not turn chance into outliers. The
+logarithm makes a filter that is twice too confident as odd as one that is twice too
+cautious.
 """
 
 from __future__ import annotations
@@ -41,15 +46,16 @@ OUTLIER_MIN_DATASETS = 5
 """Fewer datasets that ran than this mark no outliers (no fleet to compare with)."""
 
 HEAD = ("dataset", "status", "error", "input", "estimates", "samples", "mean_nis", "nis_dof",
-        "nis_in_95", "nis_outlier", "gated", "log_likelihood", "mean_nees", "nees_in_95",
-        "settle_time")
+        "nis_samples", "nis_low", "nis_high", "nis_in_95", "nis_outlier", "gated",
+        "log_likelihood", "mean_nees", "nees_dof", "nees_samples", "nees_low", "nees_high",
+        "nees_in_95", "settle_time")
 DIGEST_COLUMN = "input_sha256"
 """The summary column of each dataset's content digest (what ``--resume`` compares)."""
 TAIL = ("run_time_s", "worker", "warnings", "run_key", DIGEST_COLUMN)
 TEXT_COLUMNS = ("dataset", "status", "error", "input", "estimates", "worker", "warnings",
                 "run_key", DIGEST_COLUMN)
 FLAG_COLUMNS = ("nis_outlier",)
-COUNT_COLUMNS = ("samples", "nis_dof", "gated")
+COUNT_COLUMNS = ("samples", "nis_dof", "nis_samples", "gated", "nees_dof", "nees_samples")
 DROPPED_FIGURES = ("algorithm", "gated_rows")
 """Figures of the per-dataset summary not kept (the spec's algorithm; the row list)."""
 
@@ -64,10 +70,19 @@ def mark_outliers(rows: Sequence[dict[str, Any]]) -> None:
     for i, r in enumerate(rows):
         if i not in x:
             r["nis_outlier"] = None
-        elif values.size < OUTLIER_MIN_DATASETS or mad == 0.0:
+        elif values.size < OUTLIER_MIN_DATASETS:
             r["nis_outlier"] = False
         else:
-            r["nis_outlier"] = bool(abs(0.6745 * (x[i] - np.median(values)) / mad) > OUTLIER_Z)
+            spread = max(mad / 0.6745, _sampling_sd(r))
+            r["nis_outlier"] = bool(spread > 0 and
+                                    abs(x[i] - np.median(values)) / spread > OUTLIER_Z)
+
+
+def _sampling_sd(row: Mapping[str, Any]) -> float:
+    """The sd of ``log(mean NIS)`` of a consistent filter over the row's samples,
+    ``sqrt(2 / (K m))`` (``K`` samples of ``m`` measured elements; 0 where unknown)."""
+    K, m = row.get("nis_samples"), row.get("nis_dof")
+    return math.sqrt(2.0 / (K * m)) if K and m else 0.0
 
 
 def columns_of(rows: Iterable[Mapping[str, Any]]) -> list[str]:

@@ -57,7 +57,7 @@ def _prepared(job: Job, est):
     if key not in cache:
         while len(cache) >= PREPARED_CACHE:
             cache.popitem(last=False)
-        cache[key] = prepare(est, _read(job), job.source)
+        cache[key] = prepare(est, _read(job), job.source, job.settle_time)
     cache.move_to_end(key)
     return cache[key]
 
@@ -81,7 +81,8 @@ def tune_task(job: Job, entries: list[str], max_evaluations: int) -> dict[str, A
         with watch(job):
             est = _estimator(job)
             res = tune(est.spec, _read(job), entries, source=job.source,
-                       max_evaluations=max_evaluations, estimator=est)
+                       max_evaluations=max_evaluations, estimator=est,
+                       settle_time=job.settle_time)
     except Exception as exc:  # noqa: BLE001 - one dataset's failure, recorded
         return {**row, "status": "failed", "error": failure_line(exc)}
     return {**row, **res.after, "log_likelihood_before": res.log_likelihood_before,
@@ -103,6 +104,7 @@ class DaskEvaluator:
         self.remote = client.scatter(self.jobs)
         self.runs = 0
         self.progress = progress
+        self.settle_time: float | None = None   # the datasets' mean NIS after it (None: default)
 
     def __call__(self, thetas: Sequence[np.ndarray], gate: bool) -> list[Evaluation]:
         from distributed import as_completed
@@ -154,7 +156,7 @@ class _Fleet:
 
 
 def _fleet(spec_path: Path, spec, data: Sequence[str | Path],
-           call_timeout: float | None) -> _Fleet:
+           call_timeout: float | None, settle_time: float | None = None) -> _Fleet:
     datasets = expand_inputs(data)
     fmu = fmu_bytes(spec.fmu_path)
     spec_text = spec_path.read_text(encoding="utf-8")
@@ -162,7 +164,8 @@ def _fleet(spec_path: Path, spec, data: Sequence[str | Path],
     fmu_name = spec.fmu_path.name if spec.fmu_path.is_file() else f"{spec.fmu_path.name}.fmu"
     limit, run = call_limit(call_timeout, spec), uuid.uuid4().hex
     jobs = [Job(d.name, d.source, d.payload(), d.path.name, spec_text, str(spec_path),
-                spec_key, fmu_name, call_timeout=limit, run=run) for d in datasets]
+                spec_key, fmu_name, settle_time=settle_time, call_timeout=limit, run=run)
+            for d in datasets]
     return _Fleet(jobs, FmuShipment(spec_key, fmu_name, fmu))
 
 
@@ -187,24 +190,28 @@ def tune_fleet(spec_path: str | Path, data: Sequence[str | Path],
                tune: str | Sequence[str] | None = None, *, workers: int | None = None,
                scheduler: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
                max_evaluations: int = 400, progress: bool = False,
-               call_timeout: float | None = None) -> TuneResult:
+               call_timeout: float | None = None,
+               settle_time: float | None = None) -> TuneResult:
     """One ``Q`` / ``R`` for every dataset of ``data``: the maximum of the summed
     log-likelihood (module docstring). ``client``: an open ``distributed.Client`` (else
     one on ``scheduler`` or a local cluster of ``workers`` processes); ``progress``: a
-    bar of the filter runs; ``call_timeout``: as for :func:`fmukf.fleet.run_fleet`."""
+    bar of the filter runs; ``call_timeout``: as for :func:`fmukf.fleet.run_fleet`;
+    ``settle_time``: the mean NIS is over each dataset's samples after it
+    (:mod:`fmukf.settling`)."""
     from fmukf.spec import FilterSpec
 
     spec_path = Path(spec_path)
     spec = FilterSpec.load(spec_path)
     entries = checked_entries(spec, tune)
-    fleet = _fleet(spec_path, spec, data, call_timeout)
+    fleet = _fleet(spec_path, spec, data, call_timeout, settle_time)
     where = f"the {len(fleet.jobs)} datasets"
 
     def work(c):
         bar = RunProgress(len(fleet.jobs), progress)
         try:
-            return search(spec, entries, DaskEvaluator(c, fleet.jobs, entries, bar), where,
-                          max_evaluations)
+            evaluator = DaskEvaluator(c, fleet.jobs, entries, bar)
+            evaluator.settle_time = settle_time
+            return search(spec, entries, evaluator, where, max_evaluations)
         finally:
             bar.close()
 
@@ -244,16 +251,17 @@ def tune_per_unit(spec_path: str | Path, data: Sequence[str | Path],
                   tune: str | Sequence[str] | None = None, *, workers: int | None = None,
                   scheduler: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
                   max_evaluations: int = 400, progress: bool = False,
-                  call_timeout: float | None = None) -> PerUnitResult:
+                  call_timeout: float | None = None,
+                  settle_time: float | None = None) -> PerUnitResult:
     """Each dataset of ``data`` tuned on its own, in parallel (module docstring);
-    ``progress``: a bar of the datasets; ``call_timeout``: as for
-    :func:`fmukf.fleet.run_fleet`."""
+    ``progress``: a bar of the datasets; ``call_timeout``, ``settle_time``: as for
+    :func:`tune_fleet`."""
     from fmukf.spec import FilterSpec
 
     spec_path = Path(spec_path)
     spec = FilterSpec.load(spec_path)
     entries = checked_entries(spec, tune)
-    fleet = _fleet(spec_path, spec, data, call_timeout)
+    fleet = _fleet(spec_path, spec, data, call_timeout, settle_time)
     names = [str(e) for e in entries]
 
     def work(c):
