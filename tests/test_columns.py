@@ -10,6 +10,7 @@ import pytest
 from fmukf.columns import RESERVED, data_input_columns, estimate_columns, read_estimate_columns
 from fmukf.filters import EKF, run_filter
 from fmukf.models import LinearModel
+from fmukf.report.tables import read_tables
 from fmukf.simulate import simulate
 
 CRANE = ("prismatic.s", "prismatic.v", "rev.phi", "rev.w", "revolute2.phi", "revolute2.w")
@@ -40,7 +41,7 @@ def test_an_input_named_like_an_output_or_time_gets_its_kind():
 
 def test_a_run_table_reads_back_into_its_variables():
     """A linear plant whose output 'a' is another quantity than its state 'a' (y = a + b):
-    the table holds both, and reading it back finds the state, the output and its columns."""
+    the table holds both, and the report finds the state, the output and its columns."""
     model = LinearModel(np.eye(2), np.array([[1.0, 1.0]]), state_names=["a", "b"],
                         output_names=["a"])
     run = run_filter(EKF(model, [0.0, 0.0], [1.0, 1.0], [0.1, 0.1], [0.1]), [0.0, 1.0, 2.0],
@@ -51,6 +52,9 @@ def test_a_run_table_reads_back_into_its_variables():
     np.testing.assert_array_equal(table["a:output"], run.outputs[:, 0])
     states, outputs = read_estimate_columns(table)
     assert states == ["a", "b"] and outputs == [("a", "a:output")]
+    tab = read_tables({**table, "a:output:sd": np.ones(3)}, None)
+    assert [(v.name, v.kind, v.column) for v in tab.states + tab.outputs] == [
+        ("a", "state", "a"), ("b", "state", "b"), ("a", "output", "a:output")]
 
 
 def test_simulate_keeps_a_state_and_an_output_of_one_name_apart():

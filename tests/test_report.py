@@ -11,9 +11,10 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-import fmukf.report as report_module
+import fmukf.report.figures as figures_module
 from fmukf.errors import DataError
 from fmukf.report import report_metrics, write_report
+from fmukf.report.tables import nis_series, read_tables
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
@@ -84,7 +85,7 @@ def test_gated_measurements_are_marked_and_leave_the_nis_dof(tmp_path):
     assert "&plusmn;3 sd" in text
     labelled = write_report(est, meas, tmp_path / "u", units={"a": "m", "y": "V"})
     assert "<td>a</td><td>state</td><td>m</td>" in (labelled / "index.html").read_text()
-    t, dof = report_module._nis_series(report_module._read_tables(est, meas))
+    t, dof = nis_series(read_tables(est, meas))
     assert dof[50] == 0 and dof[51] == 1
     assert "Innovation gate" not in (write_report(synthetic()[0], None, tmp_path / "s")
                                      / "index.html").read_text()
@@ -156,14 +157,14 @@ def test_failed_report_leaves_nothing_and_keeps_previous(tmp_path, monkeypatch):
     def broken(*args, **kwargs):
         raise RuntimeError("plot failed")
 
-    monkeypatch.setattr(report_module, "_plot_errors", broken)
+    monkeypatch.setattr(figures_module, "plot_errors", broken)
     with pytest.raises(RuntimeError, match="plot failed"):
         write_report(est, meas, out)
     assert list(tmp_path.iterdir()) == []
     monkeypatch.undo()
     write_report(est, meas, out)
     before = {p.name: p.read_bytes() for p in out.iterdir()}
-    monkeypatch.setattr(report_module, "_plot_errors", broken)
+    monkeypatch.setattr(figures_module, "plot_errors", broken)
     with pytest.raises(RuntimeError, match="plot failed"):
         write_report(est, meas, out)
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before

@@ -3,6 +3,7 @@
 import numpy as np
 
 from fmukf import report
+from fmukf.report import figures
 
 
 def test_states_figure_has_filtered_and_smoothed_bands(tmp_path, monkeypatch):
@@ -14,7 +15,7 @@ def test_states_figure_has_filtered_and_smoothed_bands(tmp_path, monkeypatch):
 
     def keep(fig, path):
         drawn[path.name] = fig
-    monkeypatch.setattr(report, "_save", keep)
+    monkeypatch.setattr(figures, "save", keep)
     report.write_report(est, None, tmp_path / "r")
     ax = drawn["states.png"].axes[0]
     labels = ax.get_legend_handles_labels()[1]
@@ -30,6 +31,6 @@ def test_plain_estimates_keep_their_label(tmp_path, monkeypatch):
     t = np.linspace(0.0, 1.0, 11)
     est = {"time": t, "x": np.sin(t), "x:sd": np.full(11, 0.2)}
     drawn = {}
-    monkeypatch.setattr(report, "_save", lambda fig, path: drawn.setdefault(path.name, fig))
+    monkeypatch.setattr(figures, "save", lambda fig, path: drawn.setdefault(path.name, fig))
     report.write_report(est, None, tmp_path / "r")
     assert drawn["states.png"].axes[0].get_legend_handles_labels()[1][0] == "estimate"

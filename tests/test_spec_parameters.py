@@ -17,7 +17,8 @@ from fmukf.estimator import Estimator
 from fmukf.filters import make_filter, run_filter
 from fmukf.io import read_csv
 from fmukf.models.parameters import ParameterAugmentedModel
-from fmukf.report import _read_tables, report_metrics
+from fmukf.report import report_metrics
+from fmukf.report.tables import read_tables
 from fmukf.spec import FilterSpec, ParameterSpec
 from test_cli import fmukf
 
@@ -184,8 +185,12 @@ def test_cli_init_estimate_run_report_and_export(cli_work):
     fmukf("report", "est.csv", "--measurements", "meas.csv", "-o", "report", cwd=d)
     assert (d / "report" / "states.png").stat().st_size > 0
     meas = read_csv(d / "meas.csv")
-    assert "m_load" in _read_tables(est, meas).states        # drawn like a state
+    # without the spec's names drawn like a state, with them as a parameter
+    assert "m_load" in [v.name for v in read_tables(est, meas).states]
+    assert [v.name for v in read_tables(est, meas, parameters=["m_load"]).parameters] == \
+        ["m_load"]
     assert report_metrics(est, meas).nees.dof == 6           # NEES over the known truths
+    assert report_metrics(est).nees.dof == 6                 # ... from nees_dof, no truth at hand
     fmukf("export", "f.toml", "-o", "est.fmu", cwd=d)   # tests/test_export.py runs it
     with zipfile.ZipFile(d / "est.fmu") as z:
         xml = z.read("modelDescription.xml").decode()

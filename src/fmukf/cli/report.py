@@ -27,7 +27,9 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
                         "OUT_DIR/report)")
     add_settle_time(p)
     p.add_argument("--spec", metavar="FILTER.toml",
-                   help="the filter spec of the run: its FMU's units label the axes and tables")
+                   help="the filter spec of the run: its FMU's units label the axes and "
+                        "tables, its estimated parameters get their own figure and table, "
+                        "its output columns find the measurements")
     p.add_argument("--title", help="report title")
     p.set_defaults(func=command)
 
@@ -37,7 +39,13 @@ def command(args: argparse.Namespace) -> int:
     if Path(args.estimates).is_dir():
         from fmukf.fleet.report import write_fleet_report
 
-        out = write_fleet_report(args.estimates, args.output, settle_time=args.settle_time)
+        spec = None
+        if args.spec is not None:
+            from fmukf.spec import FilterSpec
+
+            spec = FilterSpec.load(args.spec)
+        out = write_fleet_report(args.estimates, args.output, settle_time=args.settle_time,
+                                 spec=spec)
         print(f"wrote {out / 'index.html'}")
         return 0
     if args.output is None:
@@ -51,34 +59,50 @@ def command(args: argparse.Namespace) -> int:
     measurements = (None if args.measurements is None
                     else read_csv(data_file(args.measurements, "measurements file")))
     sources = (str(args.estimates), str(args.measurements))
-    metrics = report_metrics(estimates, measurements, settle_time=args.settle_time,
-                             sources=sources)
-    units = {}
+    units, parameters, columns = {}, (), None
     if args.spec is not None:
         from fmukf.spec import FilterSpec
 
-        units = units_of(FilterSpec.load(args.spec).fmu_path)
+        spec = FilterSpec.load(args.spec)
+        units = units_of(spec.fmu_path)
+        parameters = tuple(p.name for p in spec.estimated)
+        columns = {o.name: o.column for o in spec.outputs}
+    metrics = report_metrics(estimates, measurements, settle_time=args.settle_time,
+                             sources=sources, parameters=parameters)
     out = write_report(estimates, measurements, args.output, settle_time=args.settle_time,
                        title=args.title or f"fmukf report: {Path(args.estimates).name}",
-                       sources=sources, units=units)
+                       sources=sources, units=units, parameters=parameters,
+                       measured_columns=columns)
     print(f"wrote {out / 'index.html'}")
-    print_metrics(metrics)
+    print_metrics(metrics, units)
     return 0
 
 
-def print_metrics(metrics) -> None:
-    """RMSE, mean sd and share inside ±3 sd per variable; mean NEES / NIS and verdicts."""
-    from fmukf.settling import describe
+def print_metrics(metrics, units=None) -> None:
+    """Estimated parameters; RMSE, mean sd and share inside ±3 sd per variable; mean NEES /
+    NIS and verdicts, all after settling (:mod:`fmukf.settling`)."""
+    from fmukf.settling import describe, number, stat_line
 
+    units = units or {}
+    if metrics.parameters:
+        print("estimated parameters (at the last sample):")
+        width = max(len(p.name) for p in metrics.parameters)
+        for p in metrics.parameters:
+            unit = f" {units[p.name]}" if p.name in units else ""
+            true = f"  (true {number(p.true)})" if p.true == p.true else ""
+            print(f"  {p.name:<{width}}  {number(p.value)} (sd {number(p.sd)}){unit}{true}")
+    print(f"{describe(metrics.settle_time)}:")
     if metrics.variables:
-        width = max(len(v.name) for v in metrics.variables)
-        print(f"{describe(metrics.settle_time)}:")
-        print(f"  {'variable':<{width}}  {'RMSE':>10}  {'mean sd':>10}  {'in ±3 sd':>8}")
+        smoothed = any(v.rmse_smoothed == v.rmse_smoothed for v in metrics.variables)
+        width = max(len("variable"), *(len(v.name) for v in metrics.variables))
+        head = f"  {'RMSE smoothed':>13}" if smoothed else ""
+        print(f"  {'variable':<{width}}  {'kind':<9}  {'RMSE':>10}  {'mean sd':>10}  "
+              f"{'in ±3 sd':>8}{head}")
         for v in metrics.variables:
-            print(f"  {v.name:<{width}}  {v.rmse:>10.4g}  {v.mean_sd:>10.4g}  "
-                  f"{100 * v.inside_3sd:>7.1f}%")
+            cell = number(v.rmse_smoothed) if v.rmse_smoothed == v.rmse_smoothed else "-"
+            tail = f"  {cell:>13}" if smoothed else ""
+            print(f"  {v.name:<{width}}  {v.kind:<9}  {number(v.rmse):>10}  "
+                  f"{number(v.mean_sd):>10}  {100 * v.inside_3sd:>7.1f}%{tail}")
     for s in (metrics.nees, metrics.nis):
         if s is not None:
-            verdict = "consistent" if s.consistent else "outside the 95% bounds"
-            print(f"  mean {s.name} {s.mean:.3g} (dof {s.dof}; 95% bounds of the mean "
-                  f"[{s.mean_bounds[0]:.3g}, {s.mean_bounds[1]:.3g}]): {verdict}")
+            print(f"  {stat_line(s)}")
