@@ -51,6 +51,11 @@ def lag(tmp_path_factory) -> Path:
     assert main(["init", str(d / "lag.fmu"), "-o", str(d / "f.toml"), "--algorithm", "ekf",
                  "--sample-time", str(DT), "--integrator", "rk4", "--step", str(DT)],
                 isolate=False) == 0
+    # the constant y is no output of the lag: the gate rejects it throughout, which is not
+    # what these tests are about (no recovery, so no warning beside the lines they read)
+    spec = d / "f.toml"
+    spec.write_text(spec.read_text().replace("[filter.options]\n",
+                                             "[filter.options]\ngate_limit = 1000000\n", 1))
     rng = np.random.default_rng(0)
     for name, n in (("big.csv", ROWS), ("small.csv", 100)):
         t = np.arange(n) * DT

@@ -469,8 +469,8 @@ def parameter_refusal(model) -> str | None:
     if compiled() is None:
         return refusal(base)
     if getattr(base, "_fixed_route", True):
-        return ("an estimated parameter is fixed (variability=\"fixed\"): each value "
-                "re-initializes the instance, which the core does not do")
+        return ("an estimated parameter is fixed (variability=\"fixed\"): the core writes "
+                "only tunable ones")
     if base.has_discrete_state:
         return ("estimated parameters on an FMU with events or discrete state stay on the "
                 "Python path (each member's values with its restored FMU state)")
