@@ -27,18 +27,6 @@ typedef struct { int new_discrete, terminate, nominals, values, next_defined; do
 typedef int (*update2_t)(void *, event_info2 *);
 typedef int (*update3_t)(void *, _Bool *, _Bool *, _Bool *, _Bool *, _Bool *, double *);
 
-#define CRUMB(m, fn) do { if ((m)->crumb_fn) *(m)->crumb_fn = (m)->crumb_code[fn]; } while (0)
-
-static int failed(fe_model *m, int fn, int status, int member, const double *x) {
-    m->err_kind = FE_FMI;
-    m->err_fn = fn;
-    m->err_status = status;
-    m->err_member = member;
-    m->err_time = m->t_now;
-    if (x) memcpy(m->err_state, x, sizeof(double) * m->nx);
-    return FE_FMI;
-}
-
 static int event(fe_model *m) {
     m->err_kind = FE_EVENT;
     return FE_EVENT;
@@ -67,21 +55,21 @@ int fe_prepare_member(fe_model *m, double t, const double *x, double *xe, double
     int s, it, need = 0, stop = 0, values = 0, any_values = 0, defined = 0;
     double next = 0.0;
     if (m->snapshot) {
-        CRUMB(m, FN_SET_FMU_STATE);
+        FE_CRUMB(m, FN_SET_FMU_STATE);
         s = ((fmu_state_set_t)m->set_fmu_state)(m->instance, *m->snapshot);
         m->n_calls++;
         m->n_restores++;
-        if (s > 1) return failed(m, FN_SET_FMU_STATE, s, member, x);
+        if (s > 1) return fe_fmi_fail(m, FN_SET_FMU_STATE, s, member, x);
     }
     TRY(fe_reals(m, 1, m->u_vr, m->nu, m->u_keep, member));
     TRY(fe_set_time(m, t));
     TRY(fe_set_states(m, x, member));
     TRY(fe_mode_call(m, FN_ENTER_EVENT));
     for (it = 0; it < 100; it++) {
-        CRUMB(m, FN_DISCRETE);
+        FE_CRUMB(m, FN_DISCRETE);
         s = update(m, &need, &stop, &values, &defined, &next);
         m->n_calls++;
-        if (s > 1) return failed(m, FN_DISCRETE, s, member, x);
+        if (s > 1) return fe_fmi_fail(m, FN_DISCRETE, s, member, x);
         any_values |= values;
         if (stop) return event(m);   /* the Python path raises the FMU's request */
         if (!need) break;
@@ -89,10 +77,10 @@ int fe_prepare_member(fe_model *m, double t, const double *x, double *xe, double
     if (need) return event(m);
     TRY(fe_mode_call(m, FN_ENTER_CONTINUOUS));
     if (any_values) {
-        CRUMB(m, FN_GET_STATES);
+        FE_CRUMB(m, FN_GET_STATES);
         s = ((get_z_t)m->get_states)(m->instance, xe, (size_t)m->nx);
         m->n_calls++;
-        if (s > 1) return failed(m, FN_GET_STATES, s, member, x);
+        if (s > 1) return fe_fmi_fail(m, FN_GET_STATES, s, member, x);
     } else if (xe != x) {
         memcpy(xe, x, sizeof(double) * m->nx);
     }
@@ -103,10 +91,10 @@ int fe_prepare_member(fe_model *m, double t, const double *x, double *xe, double
 /* the indicators at the time and states set */
 static int indicators(fe_model *m, double *z, int member, const double *x) {
     int s, i;
-    CRUMB(m, FN_EVENT_INDICATORS);
+    FE_CRUMB(m, FN_EVENT_INDICATORS);
     s = ((get_z_t)m->get_z)(m->instance, z, (size_t)m->nz);
     m->n_calls++;
-    if (s > 1) return failed(m, FN_EVENT_INDICATORS, s, member, x);
+    if (s > 1) return fe_fmi_fail(m, FN_EVENT_INDICATORS, s, member, x);
     for (i = 0; i < m->nz; i++)
         if (!isfinite(z[i])) return event(m);   /* the Python path reports it */
     return FE_OK;
@@ -116,7 +104,7 @@ static int indicators(fe_model *m, double *z, int member, const double *x) {
  * termination, or for a failing call (the Python path decides what that means) */
 static int completed(fe_model *m) {
     int s, enter, stop;
-    CRUMB(m, FN_COMPLETED_STEP);
+    FE_CRUMB(m, FN_COMPLETED_STEP);
     if (m->fmi3) {
         _Bool a = 0, b = 0;
         s = ((completed3_t)m->completed)(m->instance, m->snapshot == NULL, &a, &b);
@@ -196,10 +184,10 @@ FE_API int fe_follow(fe_model *m, const double *x, const double *u, double t0, d
     memcpy(x1, x, sizeof(double) * nx);
     TRY(member_propagate(m, x1, t0, t1, -1, K, Xi, acc));
     if (m->snapshot) {
-        CRUMB(m, FN_GET_FMU_STATE);
+        FE_CRUMB(m, FN_GET_FMU_STATE);
         s = ((fmu_state_get_t)m->get_fmu_state)(m->instance, m->snapshot);
         m->n_calls++;
-        if (s > 1) return failed(m, FN_GET_FMU_STATE, s, -1, x1);
+        if (s > 1) return fe_fmi_fail(m, FN_GET_FMU_STATE, s, -1, x1);
     }
     return FE_OK;
 }

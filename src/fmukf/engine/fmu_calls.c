@@ -1,6 +1,6 @@
 /*
  * The FMU's functions as the core calls them. Each call sets the isolation breadcrumb
- * before it, counts itself (n_calls) and goes through fmi_fail, the one place where a
+ * before it, counts itself (n_calls) and goes through fe_fmi_fail, the one place where a
  * failed call (status above fmiWarning) is recorded: which function, its status, the
  * time, the member and its state. The calls FMI 2 and FMI 3 spell alike (SetTime,
  * SetContinuousStates, the derivatives, the mode changes) go straight to the FMU's
@@ -82,9 +82,7 @@ static const fmi_calls *calls(const fe_model *m) { return m->fmi3 ? &fmi3_calls 
 
 /* ---- each call: the breadcrumb, the count and the error record ----------------------- */
 
-#define CRUMB(m, fn) do { if ((m)->crumb_fn) *(m)->crumb_fn = (m)->crumb_code[fn]; } while (0)
-
-static int fmi_fail(fe_model *m, int fn, int status, int member, const double *x) {
+int fe_fmi_fail(fe_model *m, int fn, int status, int member, const double *x) {
     m->err_kind = FE_FMI;
     m->err_fn = fn;
     m->err_status = status;
@@ -98,7 +96,7 @@ static int record_non_finite(fe_model *m, int fn, const double *v, size_t i,
                              const unsigned *vr, int member, const double *x) {
     m->err_ref = vr[i];
     m->err_value = v[i];
-    return fmi_fail(m, fn, FE_NON_FINITE, member, x);
+    return fe_fmi_fail(m, fn, FE_NON_FINITE, member, x);
 }
 
 /* The first non-finite of the n values a call returned, recorded as a failure of that call
@@ -123,29 +121,29 @@ static int nan_derivative(fe_model *m, const double *dx, int member, const doubl
 
 int fe_set_time(fe_model *m, double t) {
     int s;
-    CRUMB(m, FN_SET_TIME);
+    FE_CRUMB(m, FN_SET_TIME);
     if (m->crumb_time) *m->crumb_time = t;
     s = ((set_time_t)m->set_time)(m->instance, t);
     m->t_now = t;
     m->n_calls++;
-    return s > 1 ? fmi_fail(m, FN_SET_TIME, s, -1, NULL) : FE_OK;
+    return s > 1 ? fe_fmi_fail(m, FN_SET_TIME, s, -1, NULL) : FE_OK;
 }
 
 int fe_set_states(fe_model *m, const double *x, int member) {
     int s;
-    CRUMB(m, FN_SET_STATES);
+    FE_CRUMB(m, FN_SET_STATES);
     s = ((set_states_t)m->set_states)(m->instance, x, (size_t)m->nx);
     m->n_calls++;
     memcpy(m->err_state, x, sizeof(double) * m->nx);
-    return s > 1 ? fmi_fail(m, FN_SET_STATES, s, member, x) : FE_OK;
+    return s > 1 ? fe_fmi_fail(m, FN_SET_STATES, s, member, x) : FE_OK;
 }
 
 int fe_get_der(fe_model *m, double *dx, int member, const double *x) {
     int s;
-    CRUMB(m, FN_GET_DERIVATIVES);
+    FE_CRUMB(m, FN_GET_DERIVATIVES);
     s = ((get_der_t)m->get_der)(m->instance, dx, (size_t)m->nx);
     m->n_calls++;
-    if (s > 1) return fmi_fail(m, FN_GET_DERIVATIVES, s, member, x);
+    if (s > 1) return fe_fmi_fail(m, FN_GET_DERIVATIVES, s, member, x);
     return nan_derivative(m, dx, member, x);
 }
 
@@ -154,39 +152,39 @@ int fe_reals(fe_model *m, int set, const unsigned *vr, int n, double *v, int mem
     if (n == 0) return FE_OK;
     if (set && vr == m->u_vr && m->u_keep && v != m->u_keep)   /* re-set after a restore */
         memcpy(m->u_keep, v, sizeof(double) * (size_t)n);
-    CRUMB(m, set ? FN_SET_REAL : FN_GET_REAL);
+    FE_CRUMB(m, set ? FN_SET_REAL : FN_GET_REAL);
     s = calls(m)->reals(m, set ? m->set_real : m->get_real, vr, (size_t)n, v);
     m->n_calls++;
-    if (s > 1) return fmi_fail(m, set ? FN_SET_REAL : FN_GET_REAL, s, member, NULL);
+    if (s > 1) return fe_fmi_fail(m, set ? FN_SET_REAL : FN_GET_REAL, s, member, NULL);
     return set ? FE_OK : non_finite(m, FN_GET_REAL, v, (size_t)n, vr, member, NULL);
 }
 
 int fe_directional(fe_model *m, const unsigned *unk, int nunk, const unsigned *kn, int nkn,
                    const double *seed, double *sens) {
     int s;
-    CRUMB(m, FN_DIRECTIONAL);
+    FE_CRUMB(m, FN_DIRECTIONAL);
     s = calls(m)->directional(m, unk, (size_t)nunk, kn, (size_t)nkn, seed, sens);
     m->n_calls++;
-    if (s > 1) return fmi_fail(m, FN_DIRECTIONAL, s, -1, NULL);
+    if (s > 1) return fe_fmi_fail(m, FN_DIRECTIONAL, s, -1, NULL);
     return non_finite(m, FN_DIRECTIONAL, sens, (size_t)nunk, unk, -1, NULL);
 }
 
 int fe_mode_call(fe_model *m, int fn) {
     int s;
-    CRUMB(m, fn);
+    FE_CRUMB(m, fn);
     s = ((mode_t_)(fn == FN_ENTER_EVENT ? m->enter_event : m->enter_continuous))(m->instance);
     m->n_calls++;
-    return s > 1 ? fmi_fail(m, fn, s, -1, NULL) : FE_OK;
+    return s > 1 ? fe_fmi_fail(m, fn, s, -1, NULL) : FE_OK;
 }
 
 int fe_discrete_iteration(fe_model *m, int *stop) {
     int it, s, need = 0;
     *stop = 0;
     for (it = 0; it < 100; it++) {
-        CRUMB(m, FN_DISCRETE);
+        FE_CRUMB(m, FN_DISCRETE);
         s = calls(m)->discrete(m, &need, stop);
         m->n_calls++;
-        if (s > 1) return fmi_fail(m, FN_DISCRETE, s, -1, NULL);
+        if (s > 1) return fe_fmi_fail(m, FN_DISCRETE, s, -1, NULL);
         if (*stop || !need) return FE_OK;
     }
     *stop = 1;

@@ -6,6 +6,13 @@
 
 #include "engine.h"
 
+/* Before each FMI call: the isolation breadcrumb names it (crumb_code[fn]). */
+#define FE_CRUMB(m, fn) do { if ((m)->crumb_fn) *(m)->crumb_fn = (m)->crumb_code[fn]; } while (0)
+
+/* The one place a failed call (status above fmiWarning) is recorded: which function, its
+ * status, the time, the member and its state x (NULL: none). Returns FE_FMI. */
+int fe_fmi_fail(fe_model *m, int fn, int status, int member, const double *x);
+
 int fe_set_time(fe_model *m, double t);
 int fe_set_states(fe_model *m, const double *x, int member);
 /* dx = f(t, x) at the time and states set; x: the states, for the error record */
