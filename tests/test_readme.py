@@ -1,80 +1,74 @@
-"""The README's examples run as printed: the Python filter example ends consistent with the
-truth, the command-line block runs without a warning, the Estimator example runs on its files."""
+"""The README runs as printed: every block (fences as in :mod:`doc_blocks`: ``sh`` and
+``python`` blocks run, ``output`` blocks must be what the block above printed, ``console``
+blocks are shown only), the command line without a warning, its quick start ending with a
+filter whose mean NIS lies inside the 95 % bounds it prints, and the Python block giving
+online what it gives offline."""
 
 from __future__ import annotations
 
 import re
-import shlex
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
+from doc_blocks import ROOT, run_page
 
-README = Path(__file__).resolve().parents[1] / "README.md"
-
-
-def _python_blocks() -> list[str]:
-    return re.findall(r"```python\n(.*?)```", README.read_text(encoding="utf-8"), flags=re.S)
-
-
-def test_readme_filter_example_runs_and_its_error_lies_within_four_sd(capsys):
-    block = next(b for b in _python_blocks() if "make_filter" in b)
-    ns: dict = {}
-    exec(compile(block, str(README), "exec"), ns)
-    run, x_true = ns["run"], ns["x"]
-    # final estimation error against the filter's own standard deviation: a
-    # consistent filter is inside 4 sd with probability > 0.9999 per state
-    z = np.abs(run.means[-1] - x_true) / run.stds[-1]
-    assert np.all(z < 4.0), z
-    assert ns["F"].shape == (6, 6) and np.all(np.isfinite(ns["F"]))
-    assert set(ns["table"]) >= {"time", "prismatic.s", "prismatic.s:sd", "s:innovation", "nis"}
-
-
-def _command_line_block() -> list[str]:
-    """The commands of the README's "Command line" block, continuation lines joined."""
-    text = README.read_text(encoding="utf-8")
-    section = text[text.index("## Command line"):]
-    block = re.search(r"```sh\n(.*?)```", section, flags=re.S).group(1)
-    return [line.strip() for line in block.replace("\\\n", " ").splitlines() if line.strip()]
+README = ROOT / "README.md"
+MEAN_NIS = re.compile(r"mean NIS ([-+.\deE]+) \(dof (\d+); 95% bounds of the mean "
+                      r"\[([-+.\deE]+), ([-+.\deE]+)\]\)")
 
 
 @pytest.fixture(scope="module")
-def cli_folder(tmp_path_factory):
-    """A folder where the README's command-line block has run, command by command."""
-    folder = tmp_path_factory.mktemp("readme_cli")
-    runs = []
-    for command in _command_line_block():
-        argv = shlex.split(command)
-        assert argv[0] == "fmukf", command
-        proc = subprocess.run([sys.executable, "-m", "fmukf", *argv[1:]], cwd=folder,
-                              capture_output=True, text=True, timeout=300)
-        runs.append((command, proc))
-    return folder, runs
+def readme(tmp_path_factory):
+    """The README's blocks run in a new folder: (folder, what they printed)."""
+    folder = tmp_path_factory.mktemp("readme")
+    return folder, run_page(README, folder)
 
 
-def test_readme_command_line_runs_as_written_without_warnings(cli_folder):
-    folder, runs = cli_folder
-    assert [c.split()[1] for c, _ in runs] == ["init", "simulate", "run", "report"]
-    for command, proc in runs:
-        assert proc.returncode == 0, (command, proc.stderr)
-        assert "warning" not in proc.stderr.lower(), (command, proc.stderr)
+def test_the_readme_is_the_front_page_of_at_most_250_lines():
+    text = README.read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 250
+    for command in ("make demo", "make test"):
+        assert command in text
+    assert "docs/demo-states.png" in text and "docs/demo-outputs.png" in text
+    ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
+    assert [line for line in ci.splitlines() if line.startswith("make")] == ["make test"]
+
+
+def test_the_command_line_runs_as_written_without_warnings(readme):
+    folder, ran = readme
+    block = next(i for i, b in enumerate(ran.blocks) if b.kind == "sh")
+    commands = [line.split()[1] for line in ran.blocks[block].text.replace("\\\n", " ")
+                .splitlines() if line.strip()]
+    assert commands == ["init", "simulate", "tune", "run", "report"]
+    assert "warning" not in ran.stderr[block].lower(), ran.stderr[block]
     assert "<td>rad/s</td>" in (folder / "report" / "index.html").read_text()
-    assert 'path = "fmukf:examples/double_pendulum"' in (folder / "filter.toml").read_text()
-    assert "RMSE after settling (t >= t0 + 2 s)" in runs[2][1].stdout
+    assert 'path = "fmukf:examples/double_pendulum"' in (folder / "tuned.toml").read_text()
+    assert "RMSE after settling (t >= t0 + 2 s)" in ran.stdout[block]
 
 
-def test_readme_estimator_example_runs_on_the_command_line_files(cli_folder, monkeypatch,
-                                                                capsys):
-    folder, _ = cli_folder
-    monkeypatch.chdir(folder)
-    block = next(b for b in _python_blocks() if "Estimator.from_spec" in b)
-    ns: dict = {}
-    exec(compile(block, str(README), "exec"), ns)
-    assert capsys.readouterr().out.strip() == "(6,) (6, 6)"
+def test_the_quick_start_ends_with_a_mean_nis_inside_its_printed_bounds(readme):
+    _, ran = readme
+    printed = ran.output_of("sh", "fmukf report")
+    found = MEAN_NIS.findall(printed)
+    assert len(found) == 1, printed
+    mean, dof, lo, hi = found[0]
+    assert int(dof) == 2   # s and phi are measured
+    assert float(lo) < float(mean) < float(hi), printed
+    # the bounds printed are those of a consistent filter's mean NIS over the samples after
+    # settling: chi2(dof n) / n around dof, independent of fmukf's own chi-square code
+    from scipy.stats import chi2
+
+    n = 401   # 10 s at 20 ms, 501 rows, the last 80 % (t >= 2 s)
+    assert float(lo) == pytest.approx(chi2.ppf(0.025, 2 * n) / n, abs=0.006)
+    assert float(hi) == pytest.approx(chi2.ppf(0.975, 2 * n) / n, abs=0.006)
+
+
+def test_the_python_block_steps_online_to_what_run_gives_offline(readme):
+    _, ran = readme
+    ns = ran.namespace
     offline = ns["offline"]
     assert offline.result.means.shape == (501, 6)
     # step() once per row gives what run() gives on the table
     np.testing.assert_allclose(ns["estimate"].mean, offline.result.means[-1], rtol=0,
                                atol=1e-12)
+    assert ns["smoothed"].result.smoothed.means.shape == (501, 6)
