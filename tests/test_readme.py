@@ -7,6 +7,7 @@ online what it gives offline."""
 from __future__ import annotations
 
 import re
+import tomllib
 
 import numpy as np
 import pytest
@@ -32,6 +33,21 @@ def test_the_readme_is_the_front_page_of_at_most_250_lines():
     assert "docs/demo-states.png" in text and "docs/demo-outputs.png" in text
     ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
     assert [line for line in ci.splitlines() if line.startswith("make")] == ["make test"]
+
+
+def test_the_readme_s_table_of_what_is_where_draws_the_contract_layers():
+    """The first column of "What is where", top to bottom, is import-linter's layers
+    contract in pyproject.toml (which tests/test_layers.py holds to fmukf's modules)."""
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))
+    contract = next(c for c in config["tool"]["importlinter"]["contracts"]
+                    if c["type"] == "layers")
+    layers = [" | ".join(part.strip() for part in layer.split("|"))
+              for layer in contract["layers"]]
+    text = README.read_text(encoding="utf-8")
+    table = text[text.index("## What is where"):text.index("## Documentation")]
+    rows = [" | ".join(re.findall(r"`fmukf\.([\w.]+)`", re.split(r"(?<!\\)\|", row)[1]))
+            for row in table.splitlines() if row.startswith("| `")]
+    assert rows == layers
 
 
 def test_the_command_line_runs_as_written_without_warnings(readme):
