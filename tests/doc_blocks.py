@@ -14,6 +14,11 @@ A fence's word (after the three backticks) says what its block is:
 
 A fence without a word is refused: every block says what it is. A page runs in a folder of
 its own, its blocks in order, so a block may read what an earlier block of the page wrote.
+
+``python tests/doc_blocks.py PAGE.md ...`` runs pages and rewrites the figures of their
+``output`` blocks where the code now prints other numbers on lines of the same shape (the
+text with its numbers masked), and names the lines it could not match: after a change that
+moves figures, rerun it and read the diff.
 """
 
 from __future__ import annotations
@@ -78,9 +83,9 @@ def pages() -> list[Path]:
     return [ROOT / "README.md", *docs]
 
 
-def run_page(page: Path, folder: Path, timeout: float = 600) -> Ran:
+def run_page(page: Path, folder: Path, timeout: float = 600, check_outputs: bool = True) -> Ran:
     """Run ``page``'s blocks in ``folder``, in order; fail naming the page, line and output
-    of the first block that fails."""
+    of the first block that fails (``output`` blocks unchecked without ``check_outputs``)."""
     ran = Ran(namespace={"__name__": "__main__"})
     env = dict(os.environ)
     env["PATH"] = f"{Path(sys.executable).parent}{os.pathsep}{env.get('PATH', '')}"
@@ -104,7 +109,9 @@ def run_page(page: Path, folder: Path, timeout: float = 600) -> Ran:
                                          f"--- stdout\n{buffer.getvalue()}") from exc
             out = buffer.getvalue()
         elif block.kind == "output":
-            _check_output(where, block, ran)
+            out = _printed_before(where, ran)
+            if check_outputs:
+                _check_output(where, block, out)
         elif block.kind in PARSED:
             try:
                 tomllib.loads(block.text)
@@ -116,12 +123,17 @@ def run_page(page: Path, folder: Path, timeout: float = 600) -> Ran:
     return ran
 
 
-def _check_output(where: str, block: Block, ran: Ran) -> None:
-    """Each line of an ``output`` block is a line the run block before it printed."""
+def _printed_before(where: str, ran: Ran) -> str:
+    """What the last run block so far printed."""
     before = next((o for b, o in zip(reversed(ran.blocks), reversed(ran.stdout))
                    if b.kind in RUN), None)
     if before is None:
         raise AssertionError(f"{where}: an output block with no run block before it")
+    return before
+
+
+def _check_output(where: str, block: Block, before: str) -> None:
+    """Each line of an ``output`` block is a line the run block before it printed."""
     printed = {line.rstrip() for line in before.splitlines()}
     for line in block.text.splitlines():
         if line.strip() and line.strip() != "..." and line.rstrip() not in printed:
@@ -137,3 +149,47 @@ def _cwd(folder: Path):
         yield
     finally:
         os.chdir(previous)
+
+
+NUMBER = re.compile(r"[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?")
+
+
+def refresh(page: Path, folder: Path) -> list[str]:
+    """Run ``page`` and rewrite its ``output`` blocks' lines that the code now prints with
+    other numbers (the same line with its numbers masked); return the lines left unmatched."""
+    ran = run_page(page, folder, check_outputs=False)
+    text = page.read_text(encoding="utf-8")
+    spans = [m.span(2) for m in FENCE.finditer(text)]
+    missing, pieces, end = [], [], 0
+    for (start, stop), block, printed in zip(spans, ran.blocks, ran.stdout):
+        if block.kind != "output":
+            continue
+        lines = [line.rstrip() for line in printed.splitlines()]
+        new = []
+        for line in block.text.splitlines():
+            if not line.strip() or line.strip() == "..." or line.rstrip() in lines:
+                new.append(line)
+                continue
+            shape = NUMBER.sub("#", line.rstrip())
+            same = [p for p in lines if NUMBER.sub("#", p) == shape]
+            if len(same) == 1:
+                new.append(same[0])
+            else:
+                new.append(line)
+                missing.append(f"{page.relative_to(ROOT)}:{block.line}: {line.strip()}")
+        pieces += [text[end:start], "\n".join(new) + "\n"]
+        end = stop
+    page.write_text("".join(pieces) + text[end:], encoding="utf-8")
+    return missing
+
+
+if __name__ == "__main__":
+    import tempfile
+
+    left = []
+    for name in sys.argv[1:]:
+        with tempfile.TemporaryDirectory() as tmp:
+            left += refresh(Path(name).resolve(), Path(tmp))
+    for line in left:
+        print(f"not matched, edit by hand: {line}")
+    sys.exit(1 if left else 0)
