@@ -14,8 +14,9 @@ import pytest
 from doc_blocks import ROOT, run_page
 
 README = ROOT / "README.md"
-MEAN_NIS = re.compile(r"mean NIS ([-+.\deE]+) \(dof (\d+); 95% bounds of the mean "
+MEAN_NIS = re.compile(r"mean NIS ([-+.\deE]+) \(dof (\d+)[,;][^\n]*?95 ?% bounds of the mean "
                       r"\[([-+.\deE]+), ([-+.\deE]+)\]\)")
+"""The report's line of the mean NIS: the mean, its dof and the 95 % bounds of the mean."""
 
 
 @pytest.fixture(scope="module")
@@ -66,17 +67,17 @@ def test_the_quick_start_ends_with_a_mean_nis_inside_its_printed_bounds(readme):
     _, ran = readme
     printed = ran.output_of("sh", "fmukf report")
     found = MEAN_NIS.findall(printed)
-    assert len(found) == 1, printed
-    mean, dof, lo, hi = found[0]
-    assert int(dof) == 2   # s and phi are measured
-    assert float(lo) < float(mean) < float(hi), printed
-    # the bounds printed are those of a consistent filter's mean NIS over the samples after
-    # settling: chi2(dof n) / n around dof, independent of fmukf's own chi-square code
+    assert found, printed   # the report's line (and any other command's that prints one)
     from scipy.stats import chi2
 
     n = 401   # 10 s at 20 ms, 501 rows, the last 80 % (t >= 2 s)
-    assert float(lo) == pytest.approx(chi2.ppf(0.025, 2 * n) / n, abs=0.006)
-    assert float(hi) == pytest.approx(chi2.ppf(0.975, 2 * n) / n, abs=0.006)
+    for mean, dof, lo, hi in found:
+        assert int(dof) == 2   # s and phi are measured
+        assert float(lo) < float(mean) < float(hi), printed
+        # the bounds printed are those of a consistent filter's mean NIS over the samples
+        # after settling: chi2(dof n) / n, independent of fmukf's own chi-square code
+        assert float(lo) == pytest.approx(chi2.ppf(0.025, 2 * n) / n, abs=0.006)
+        assert float(hi) == pytest.approx(chi2.ppf(0.975, 2 * n) / n, abs=0.006)
 
 
 def test_the_python_block_steps_online_to_what_run_gives_offline(readme):
