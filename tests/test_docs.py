@@ -107,3 +107,24 @@ def test_the_python_guide_s_filter_ends_within_four_sd_of_the_truth(tmp_path):
     assert ran.namespace["F"].shape == (6, 6) and np.all(np.isfinite(ran.namespace["F"]))
     assert set(ran.namespace["table"]) >= {"time", "prismatic.s", "prismatic.s:sd",
                                            "s:innovation", "nis"}
+
+
+def test_the_spec_page_documents_every_table_key_and_filter_option():
+    """docs/spec.md has a section per top-level table of fmukf.spec.schema, naming each of
+    its keys (and each option of [filter.options]) in backticks."""
+    from fmukf.spec.choices import filter_option_names
+    from fmukf.spec.schema import KEYS, TOP_KEYS
+
+    text = (ROOT / "docs" / "spec.md").read_text(encoding="utf-8")
+    sections = {}
+    for part in re.split(r"^## ", text, flags=re.M)[1:]:
+        heading, _, body = part.partition("\n")
+        for table in re.findall(r"`\[(\w+)", heading):
+            sections.setdefault(table, "")
+            sections[table] += body
+    assert set(TOP_KEYS) <= set(sections), set(TOP_KEYS) - set(sections)
+    for path, keys in KEYS.items():
+        for key in keys:
+            assert f"`{key}`" in sections[path[0]], (path, key)
+    for option in filter_option_names():
+        assert f"`{option}`" in sections["filter"], option
