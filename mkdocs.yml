@@ -4,6 +4,8 @@ docs_dir: docs
 site_dir: site
 theme:
   name: mkdocs
+extra_css:
+  - stylesheets/extra.css
 exclude_docs: |
   hooks/
 hooks:
@@ -20,7 +22,6 @@ plugins:
               - docs/hooks/griffe_roles.py:SphinxRolesAsCode
             docstring_style: sphinx
             show_source: false
-            show_if_no_docstring: true
             show_root_heading: true
             show_root_full_path: false
             members_order: source
