@@ -168,7 +168,7 @@ def test_tune_writes_zero_for_a_constant_parameter(tmp_path, capsys):
     res = tune(spec, data, "Q:m_load")
     assert res.after == {"Q:m_load": 0.0}
     assert 0.0 <= res.constant["Q:m_load"] < BOUNDARY_LOG_LIKELIHOOD
-    assert res.optimum["Q:m_load"] < 1e-3 * RW_Q          # the search went down, not to 0
+    assert res.optimum["Q:m_load"] < 1e-3 * RW_Q          # the search went down (or to 0)
     # the command line: Q = 0 written into [parameters.m_load], nothing else of the file
     # changed, and said why
     write_csv(tmp_path / "data.csv", data)
@@ -176,8 +176,10 @@ def test_tune_writes_zero_for_a_constant_parameter(tmp_path, capsys):
     assert main(["tune", str(tmp_path / "filter.toml"), str(tmp_path / "data.csv"), "-o",
                  str(tmp_path / "tuned.toml"), "--tune", "Q:m_load"], isolate=False) == 0
     out = capsys.readouterr().out
-    assert "Q:m_load  0.3 -> 0  (no drift seen: the best Q > 0 beats Q = 0 by " in out, out
-    assert "a constant parameter)" in out
+    assert "Q:m_load  0.3 -> 0  (no drift seen: a constant parameter; " in out, out
+    gain = res.constant["Q:m_load"]
+    assert (f"the best Q > 0 beats Q = 0 by {gain:.2g}" if gain else
+            "the likelihood is largest at Q = 0") in out, out
     before = (tmp_path / "filter.toml").read_text().splitlines()
     after = (tmp_path / "tuned.toml").read_text().splitlines()
     changed = [(a, b) for a, b in zip(before, after) if a != b]

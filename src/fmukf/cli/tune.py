@@ -11,6 +11,8 @@ from fmukf.cli.options import FLEET_GROUP, CommandLineError, ParentParsers, \
     add_cluster_options, data_file, names_a_fleet, output_file, progress_wanted
 from fmukf.errors import SpecError
 
+SPELLING = "--tune"
+
 
 def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
     """The ``tune`` sub-command's parser."""
@@ -58,19 +60,15 @@ def command(args: argparse.Namespace) -> int:
         return _tune_fleet(args)
     from fmukf.estimator import Estimator
     from fmukf.io import read_csv
-    from fmukf.tuning import parse_tune, tune
+    from fmukf.tuning import checked_entries, tune
 
     args.data = args.data[0]
     out = output_file(args.output, [args.spec, args.data])
     data_path = data_file(args.data)
     estimator = Estimator.from_spec(args.spec)
-    try:
-        entries = parse_tune(args.tune, estimator.spec)
-    except ValueError as exc:
-        raise SpecError(str(exc)) from None
+    checked_entries(estimator.spec, args.tune, SPELLING)   # before reading the data
     data = read_csv(data_path)
-    res = tune(estimator.spec, data, [str(e) for e in entries], source=str(args.data),
-               estimator=estimator)
+    res = tune(estimator, data, args.tune, source=str(args.data), spelling=SPELLING)
     res.spec.save(out)
     _print_tuned(out, res)
     return 0
@@ -89,9 +87,10 @@ def _tune_fleet(args: argparse.Namespace) -> int:
                "progress": progress_wanted(), "call_timeout": getattr(args, "call_timeout", None)}
     try:
         if args.per_unit:
-            table = tune_per_unit(args.spec, args.data, args.tune, **options)
+            table = tune_per_unit(args.spec, args.data, args.tune, spelling=SPELLING,
+                                  **options)
         else:
-            res = tune_fleet(args.spec, args.data, args.tune, **options)
+            res = tune_fleet(args.spec, args.data, args.tune, spelling=SPELLING, **options)
     except ValueError as exc:
         raise SpecError(str(exc)) from None
     if args.per_unit:
@@ -113,12 +112,21 @@ def _print_tuned(out: Path, res) -> None:
     lo, hi = res.nis_bounds
     print(f"wrote {out}")
     print(f"log-likelihood {res.log_likelihood_before:.6g} -> {res.log_likelihood_after:.6g} "
-          f"({res.evaluations} filter runs)")
+          f"(innovation gate off; {res.evaluations} filter runs)")
+    print(f"search: {res.message}")
     print(f"mean NIS {res.mean_nis_before:.4g} -> {res.mean_nis_after:.4g} "
           f"(95 % bounds {lo:.4g} to {hi:.4g})")
     width = max(len(k) for k in res.after)
+    parameters = set(res.spec.estimated_names)
     for key in res.after:
-        note = (f"  (no drift seen: the best Q > 0 beats Q = 0 by {res.constant[key]:.2g} in "
-                f"log-likelihood, below the boundary test's {BOUNDARY_LOG_LIKELIHOOD:.3g}: a "
-                f"constant parameter)" if key in res.constant else "")
+        note = ""
+        if key in res.constant:
+            what = "no drift seen: a constant parameter" \
+                if key.partition(":")[2] in parameters else "no process noise seen"
+            gain = res.constant[key]
+            note = (f"  ({what}; the best Q > 0 beats Q = 0 by {gain:.2g} in log-likelihood, "
+                    f"below the boundary test's {BOUNDARY_LOG_LIKELIHOOD:.3g})" if gain > 0
+                    else f"  ({what}; the likelihood is largest at Q = 0)")
         print(f"  {key:<{width}}  {res.before[key]:.4g} -> {res.after[key]:.4g}{note}")
+    if not res.converged:
+        print(f"fmukf tune: warning: {res.message}", file=sys.stderr)

@@ -3,8 +3,10 @@
 Shared (default): one ``Q`` / ``R`` for every dataset, maximizing the summed innovation
 log-likelihood ``sum_d log p(y^d | theta)`` (the datasets independent given the noise)
 with :func:`fmukf.tuning.search`. Each round of the search is one Dask task per
-dataset (:func:`log_likelihood_task`) running every parameter vector of the round (a
-gradient's ``len(entries) + 1``), all datasets' tasks submitted at once; each worker keeps
+dataset: a scoring step's score and Fisher information (:func:`derivatives_task`, the
+free entries + 1 filter runs, reduced to ``n`` numbers and an ``n x n`` matrix on the
+worker) or the log-likelihoods of trial points (:func:`log_likelihood_task`), all
+datasets' tasks submitted at once; each worker keeps
 its Estimator and the dataset's prepared arrays across tasks, and the datasets are
 sent to the cluster once. The sum is taken on the client in the datasets' order, so it
 equals the serial sum (:class:`fmukf.tuning.SerialEvaluator`) term for term.
@@ -40,8 +42,8 @@ from fmukf.fleet.progress import DatasetProgress, RunProgress
 from fmukf.fleet.task import FmuShipment, Job, _estimator, _read, call_limit, content_key, \
     fmu_bytes
 from fmukf.messages import failure_line
-from fmukf.tuning import Evaluation, TuneEntry, TuneResult, checked_entries, evaluate, prepare, \
-    search
+from fmukf.tuning import Evaluation, Spelling, TuneEntry, TuneResult, checked_entries, \
+    derivatives, evaluate, prepare, search
 
 __all__ = ["tune_fleet", "tune_per_unit", "DaskEvaluator", "PerUnitResult"]
 
@@ -72,7 +74,18 @@ def log_likelihood_task(job: Job, entries: tuple[TuneEntry, ...], thetas: list[l
                 for theta in thetas]
 
 
-def tune_task(job: Job, entries: list[str], max_evaluations: int) -> dict[str, Any]:
+def derivatives_task(job: Job, entries: tuple[TuneEntry, ...], theta: list[float],
+                     moves: list[tuple[int, float, float]]) -> Evaluation:
+    """The run at ``theta`` over the job's dataset with its score and Fisher information
+    for ``moves`` (:func:`fmukf.tuning.derivatives`; the Dask task)."""
+    with watch(job):
+        est = _estimator(job)
+        prepared = _prepared(job, est)
+        return derivatives(est, prepared, entries, np.asarray(theta, dtype=float), moves)
+
+
+def tune_task(job: Job, entries: list[str], max_evaluations: int,
+              spelling: str = "tune") -> dict[str, Any]:
     """:func:`fmukf.tune` on the job's dataset alone: a row of the per-unit table."""
     from fmukf.tuning import tune
 
@@ -80,8 +93,8 @@ def tune_task(job: Job, entries: list[str], max_evaluations: int) -> dict[str, A
     try:
         with watch(job):
             est = _estimator(job)
-            res = tune(est.spec, _read(job), entries, source=job.source,
-                       max_evaluations=max_evaluations, estimator=est)
+            res = tune(est, _read(job), entries, source=job.source,
+                       max_evaluations=max_evaluations, spelling=spelling)
     except Exception as exc:  # noqa: BLE001 - one dataset's failure, recorded
         return {**row, "status": "failed", "error": failure_line(exc)}
     return {**row, **res.after, "log_likelihood_before": res.log_likelihood_before,
@@ -105,25 +118,8 @@ class DaskEvaluator:
         self.progress = progress
 
     def __call__(self, thetas: Sequence[np.ndarray], gate: bool) -> list[Evaluation]:
-        from distributed import as_completed
-
         vectors = [[float(x) for x in theta] for theta in thetas]
-        futures = [self.client.submit(log_likelihood_task, job, self.entries, vectors, gate,
-                                      pure=False) for job in self.remote]
-        index = {f.key: i for i, f in enumerate(futures)}
-        per_dataset: list = [None] * len(futures)
-        job = None
-        try:
-            for future in as_completed(futures):
-                job = self.jobs[index[future.key]]
-                per_dataset[index[future.key]] = future.result()
-                if self.progress is not None:
-                    self.progress.update(len(thetas))
-        except Exception as exc:  # a dataset's gated run failed, or a worker kept dying
-            from fmukf.errors import DataError
-
-            self.client.cancel(futures)
-            raise DataError(_failure(exc, self.client, job)) from None
+        per_dataset = self._round(log_likelihood_task, len(thetas), vectors, gate)
         self.runs += len(thetas) * len(self.jobs)
         out = []
         for i in range(len(thetas)):
@@ -134,6 +130,42 @@ class DaskEvaluator:
         if self.progress is not None:
             self.progress.round_done([e.log_likelihood for e in out])
         return out
+
+    def derivatives(self, theta: np.ndarray, moves: Sequence[tuple[int, float, float]]
+                    ) -> Evaluation:
+        """The summed :func:`fmukf.tuning.derivatives` over the datasets, one task each."""
+        runs = len(moves) + 1
+        per_dataset = self._round(derivatives_task, runs, [float(x) for x in theta],
+                                  [(int(j), float(t), float(h)) for j, t, h in moves])
+        self.runs += runs * len(self.jobs)
+        total = per_dataset[0]
+        for e in per_dataset[1:]:
+            total = total + e
+        if self.progress is not None:
+            self.progress.round_done([total.log_likelihood])
+        return total
+
+    def _round(self, task, runs: int, *args) -> list:
+        """``task(job, entries, *args)`` for every dataset at once, results in order."""
+        from distributed import as_completed
+
+        futures = [self.client.submit(task, job, self.entries, *args, pure=False)
+                   for job in self.remote]
+        index = {f.key: i for i, f in enumerate(futures)}
+        per_dataset: list = [None] * len(futures)
+        job = None
+        try:
+            for future in as_completed(futures):
+                job = self.jobs[index[future.key]]
+                per_dataset[index[future.key]] = future.result()
+                if self.progress is not None:
+                    self.progress.update(runs)
+        except Exception as exc:  # a dataset's gated run failed, or a worker kept dying
+            from fmukf.errors import DataError
+
+            self.client.cancel(futures)
+            raise DataError(_failure(exc, self.client, job)) from None
+        return per_dataset
 
 
 def _failure(exc: BaseException, client=None, job: Job | None = None) -> str:
@@ -187,16 +219,18 @@ def tune_fleet(spec_path: str | Path, data: Sequence[str | Path],
                tune: str | Sequence[str] | None = None, *, workers: int | None = None,
                scheduler: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
                max_evaluations: int = 400, progress: bool = False,
-               call_timeout: float | None = None) -> TuneResult:
+               call_timeout: float | None = None,
+               spelling: Spelling | str = "tune") -> TuneResult:
     """One ``Q`` / ``R`` for every dataset of ``data``: the maximum of the summed
     log-likelihood (module docstring). ``client``: an open ``distributed.Client`` (else
     one on ``scheduler`` or a local cluster of ``workers`` processes); ``progress``: a
-    bar of the filter runs; ``call_timeout``: as for :func:`fmukf.fleet.run_fleet`."""
+    bar of the filter runs; ``call_timeout``: as for :func:`fmukf.fleet.run_fleet`;
+    ``spelling``: how messages name the entries' argument (as for :func:`fmukf.tune`)."""
     from fmukf.spec import FilterSpec
 
     spec_path = Path(spec_path)
     spec = FilterSpec.load(spec_path)
-    entries = checked_entries(spec, tune)
+    entries = checked_entries(spec, tune, spelling)
     fleet = _fleet(spec_path, spec, data, call_timeout)
     where = f"the {len(fleet.jobs)} datasets"
 
@@ -204,7 +238,7 @@ def tune_fleet(spec_path: str | Path, data: Sequence[str | Path],
         bar = RunProgress(len(fleet.jobs), progress)
         try:
             return search(spec, entries, DaskEvaluator(c, fleet.jobs, entries, bar), where,
-                          max_evaluations)
+                          max_evaluations, spelling)
         finally:
             bar.close()
 
@@ -244,22 +278,24 @@ def tune_per_unit(spec_path: str | Path, data: Sequence[str | Path],
                   tune: str | Sequence[str] | None = None, *, workers: int | None = None,
                   scheduler: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
                   max_evaluations: int = 400, progress: bool = False,
-                  call_timeout: float | None = None) -> PerUnitResult:
+                  call_timeout: float | None = None,
+                  spelling: Spelling | str = "tune") -> PerUnitResult:
     """Each dataset of ``data`` tuned on its own, in parallel (module docstring);
     ``progress``: a bar of the datasets; ``call_timeout``: as for
-    :func:`fmukf.fleet.run_fleet`."""
+    :func:`fmukf.fleet.run_fleet`; ``spelling``: as for :func:`fmukf.tune`."""
     from fmukf.spec import FilterSpec
 
     spec_path = Path(spec_path)
     spec = FilterSpec.load(spec_path)
-    entries = checked_entries(spec, tune)
+    entries = checked_entries(spec, tune, spelling)
     fleet = _fleet(spec_path, spec, data, call_timeout)
     names = [str(e) for e in entries]
+    option = spelling.option if isinstance(spelling, Spelling) else spelling
 
     def work(c):
         from distributed import as_completed
 
-        futures = [c.submit(tune_task, job, names, max_evaluations, pure=False)
+        futures = [c.submit(tune_task, job, names, max_evaluations, option, pure=False)
                    for job in fleet.jobs]
         index = {f.key: i for i, f in enumerate(futures)}
         rows: list = [None] * len(futures)

@@ -1,10 +1,11 @@
 /*
  * Damped oscillator:  x' = v,  v' = -omega^2 x - 2 zeta omega v + u,  y = x.
- * The plant of four test FMUs that differ only in their capabilities (see
+ * The plant of five test FMUs that differ only in their capabilities (see
  * each one's plant.toml): cs_only_no_state (Co-Simulation without FMU state),
  * directional_error (directional derivatives declared but failing),
  * ignores_states (Co-Simulation that drops states written between doStep
- * calls) and no_directional (no directional derivatives).
+ * calls), no_directional (no directional derivatives) and oscillator (every
+ * capability: the 2-state plant of tests/test_tuning_defaults.py).
  */
 #include "model.h"
 
