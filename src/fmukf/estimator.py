@@ -62,6 +62,10 @@ DEFAULT_ALPHA = inspect.signature(UKF).parameters["alpha"].default
 
 
 def _load_model(spec: FilterSpec) -> Model:
+    if spec.python_model:
+        raise SpecError(f"{spec.source or 'spec'}: [fmu] path = {spec.fmu!r} names a Python "
+                        f"model, which a spec cannot load: pass the model with it, "
+                        f"Estimator(spec, model=...)")
     integ = spec.integrator
     # a filter sets arbitrary states (sigma points, perturbations): a Co-Simulation FMU must
     # accept written states for that
@@ -168,6 +172,16 @@ class Estimator:
             raise TypeError(f"from_spec needs a FilterSpec or a spec file path, got "
                             f"{type(spec_or_path).__name__}")
         return cls(spec)
+
+    @classmethod
+    def for_model(cls, model: Model, **spec: Any) -> Estimator:
+        """An estimator on a plant given as a Python model (a
+        :class:`~fmukf.models.PythonModel`, :class:`~fmukf.models.LinearModel`), its spec
+        from :meth:`fmukf.spec.FilterSpec.for_model` with the keywords ``spec`` (``init``,
+        ``P0``, ``Q``, ``R``, ``algorithm``, ``sample_time``, ``estimate``, ...). With
+        ``estimate``, the model must take parameters (``PythonModel(parameters=...)``,
+        ``LinearModel(parameters=...)``). :func:`fmukf.tune` tunes it as it tunes a spec."""
+        return cls(FilterSpec.for_model(model, **spec), model=model)
 
     def physical(self, estimate: GaussianEstimate) -> GaussianEstimate:
         """``estimate`` of the filter's state in physical units: estimated parameters

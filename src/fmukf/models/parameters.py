@@ -130,7 +130,8 @@ class ParameterAugmentedModel(Model):
 
     ``base`` must offer ``estimate_parameters``, ``set_parameters``,
     ``propagate_with`` and ``output_with`` (the FMU models do,
-    :class:`~fmukf.models.fmu_plant.FmuPlant`, also through process isolation).
+    :class:`~fmukf.models.fmu_plant.FmuPlant`, also through process isolation, and the
+    Python plants built with ``parameters``, :mod:`fmukf.models.named_parameters`).
     ``route`` is the base model's one line on how the values reach the FMU.
     Filters on it run in the compiled core (:meth:`compiled_kernel`) where the base
     model has one and the estimated parameters are tunable; fixed ones (an instance
@@ -145,6 +146,10 @@ class ParameterAugmentedModel(Model):
         clash = [n for n in names if n in base.state_names]
         if clash:
             raise ValueError(f"parameter name(s) {clash} are also states of the model")
+        if not callable(getattr(base, "estimate_parameters", None)):
+            raise TypeError(f"{type(base).__name__} takes no parameters to estimate; an FMU "
+                            f"model, a PythonModel or a LinearModel built with "
+                            f"parameters={{name: value}} does")
         self.base = base
         self.parameter_names = names
         self.transforms = tuple(transforms)

@@ -15,6 +15,7 @@ import numpy as np
 from fmukf.errors import IntegrationError
 from fmukf.integrators import Integrator, get_integrator
 from fmukf.models.base import FDMethod, Model, check_names
+from fmukf.models.named_parameters import NamedParameters
 
 
 def _per_state(values, names: tuple[str, ...], what: str) -> np.ndarray:
@@ -32,7 +33,7 @@ def _per_state(values, names: tuple[str, ...], what: str) -> np.ndarray:
     return out
 
 
-class PythonModel(Model):
+class PythonModel(NamedParameters, Model):
     """Model from user callables.
 
     Exactly one of ``f(t, x, u) -> xdot`` and ``F(x, u, t0, t1) -> x1`` must be
@@ -46,6 +47,12 @@ class PythonModel(Model):
     :meth:`output_jacobian` returns it instead of finite differences (check it once
     with :func:`fmukf.models.check_jacobian`). ``nominals`` and
     ``bounds = (lower, upper)`` are per state, as sequences or ``{name: value}`` mappings.
+
+    With ``parameters`` (``{name: value}``) every callable takes them as a last argument
+    ``p``, a dict by name: ``f(t, x, u, p)``, ``F(x, u, t0, t1, p)``, ``h(t, x, u, p)``,
+    ``jac(t, x, u, p)``, ``h_jac(t, x, u, p)``; they can then be estimated with the
+    states (:mod:`fmukf.models.named_parameters`, ``estimate=`` of
+    :meth:`fmukf.Estimator.for_model`).
     """
 
     def __init__(self, *, state_names: Sequence[str], output_names: Sequence[str],
@@ -54,7 +61,8 @@ class PythonModel(Model):
                  step: float | None = None, rtol: float | None = None, atol: float | None = None,
                  jac: Callable | None = None, h_jac: Callable | None = None,
                  vectorized: bool = False,
-                 nominals=None, bounds=None) -> None:
+                 nominals=None, bounds=None,
+                 parameters: Mapping[str, float] | None = None) -> None:
         self.state_names = check_names(state_names, "state_names", allow_empty=False)
         self.output_names = check_names(output_names, "output_names")
         self.input_names = check_names(input_names, "input_names")
@@ -69,6 +77,8 @@ class PythonModel(Model):
             raise ValueError("h(t, x, u) -> y is required")
         self.f, self.F, self.h, self.jac, self.h_jac = f, F, h, jac, h_jac
         self.vectorized = bool(vectorized)
+        self._init_parameters(parameters)
+        self._takes_p = parameters is not None
 
         if F is not None:
             if jac is not None:
@@ -140,31 +150,39 @@ class PythonModel(Model):
             raise IntegrationError(f"{what} returned a non-finite value", time=t, state=x)
         return out
 
+    def _p(self) -> tuple:
+        """The callables' last argument: the parameters by name, where the model has them."""
+        return (dict(self._parameters),) if self._takes_p else ()
+
     def _rhs(self, u: np.ndarray) -> Callable[[float, np.ndarray], np.ndarray]:
-        f, nx = self.f, self.nx
+        f, nx, p = self.f, self.nx, self._p()
         if self.vectorized:
-            return lambda t, X: self._checked(f(t, X, u), X.shape, "f(t, X, u)", t, X)
-        return lambda t, X: np.stack([self._checked(f(t, x, u), (nx,), "f(t, x, u)", t, x)
+            return lambda t, X: self._checked(f(t, X, u, *p), X.shape, "f(t, X, u)", t, X)
+        return lambda t, X: np.stack([self._checked(f(t, x, u, *p), (nx,), "f(t, x, u)", t, x)
                                       for x in X])
 
     def _jac(self, u: np.ndarray):
-        nx = self.nx
-        return lambda t, x: self._checked(self.jac(t, x, u), (nx, nx), "jac(t, x, u)", t, x)
+        nx, p = self.nx, self._p()
+        return lambda t, x: self._checked(self.jac(t, x, u, *p), (nx, nx), "jac(t, x, u)",
+                                          t, x)
 
     # ---- the contract --------------------------------------------------------------
     def _propagate_batch(self, X: np.ndarray, u: np.ndarray, t0: float, t1: float) -> np.ndarray:
         if t1 == t0:
             return X.copy()
         if self.F is not None:
+            p = self._p()
             if self.vectorized:
-                return self._checked(self.F(X, u, t0, t1), X.shape, "F(X, u, t0, t1)", t0, X)
-            return np.stack([self._checked(self.F(x, u, t0, t1), (self.nx,), "F(x, u, t0, t1)",
-                                           t0, x) for x in X])
+                return self._checked(self.F(X, u, t0, t1, *p), X.shape, "F(X, u, t0, t1)", t0,
+                                     X)
+            return np.stack([self._checked(self.F(x, u, t0, t1, *p), (self.nx,),
+                                           "F(x, u, t0, t1)", t0, x) for x in X])
         jac = None if self.jac is None else self._jac(u)
         return self.integrator.integrate(self._rhs(u), t0, t1, X, jac=jac).X
 
     def _output_batch(self, X: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
-        return np.stack([self._checked(self.h(t, x, u), (self.ny,), "h(t, x, u)", t, x)
+        p = self._p()
+        return np.stack([self._checked(self.h(t, x, u, *p), (self.ny,), "h(t, x, u)", t, x)
                          for x in X]).reshape(X.shape[0], self.ny)
 
     def output_jacobian(self, x: np.ndarray, u: np.ndarray | None, t: float,
@@ -178,7 +196,8 @@ class PythonModel(Model):
         u = self._check_u(u)
         t = float(t)
         y = self._output_batch(x[None, :], u, t)[0]
-        H = self._checked(self.h_jac(t, x, u), (self.ny, self.nx), "h_jac(t, x, u)", t, x)
+        H = self._checked(self.h_jac(t, x, u, *self._p()), (self.ny, self.nx),
+                          "h_jac(t, x, u)", t, x)
         return y, H
 
     def propagate_jacobian(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float,

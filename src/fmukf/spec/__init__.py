@@ -8,7 +8,8 @@ measured output a measurement-noise variance ``R`` and the data column it reads 
 override, the algorithm and its options, the integrator, the sample time and the
 sample factor. Every name is an FMU variable name. On disk it is a TOML file::
 
-    [fmu]          path (relative to the spec file), mode, isolate (true: run the FMU in a
+    [fmu]          path (relative to the spec file; python:<name> for a plant given as a
+                   Python model, FilterSpec.for_model), mode, isolate (true: run the FMU in a
                    worker process, so a crash of its code is an error, not the end of
                    the caller; default false; the command line always isolates),
                    call_timeout (seconds one FMI call may run before the supervised
@@ -63,7 +64,8 @@ The modules: :mod:`~fmukf.spec.filter_spec` (:class:`FilterSpec`), :mod:`~fmukf.
 and keys), :mod:`~fmukf.spec.reading` (TOML to spec), :mod:`~fmukf.spec.validation`,
 :mod:`~fmukf.spec.matrices`, :mod:`~fmukf.spec.parameters` (estimated parameters),
 :mod:`~fmukf.spec.fmu_check` (the spec against its FMU), :mod:`~fmukf.spec.generate` (a spec
-from an FMU), :mod:`~fmukf.spec.writing` (spec to TOML) and :mod:`~fmukf.spec.values`
+from an FMU), :mod:`~fmukf.spec.model_spec` (a spec for a plant given as a Python model,
+``python:<name>``), :mod:`~fmukf.spec.writing` (spec to TOML) and :mod:`~fmukf.spec.values`
 (names and values quoted in messages).
 """
 

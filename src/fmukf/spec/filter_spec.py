@@ -14,6 +14,7 @@ from fmukf.fmu import FmuDescription
 from fmukf.io import atomic_write_text
 from fmukf.spec.fmu_check import check_against_fmu
 from fmukf.spec.generate import spec_from_fmu
+from fmukf.spec.model_spec import is_python_model, spec_for_model
 from fmukf.spec.parts import InputSpec, IntegratorSpec, OutputSpec, ParameterSpec, StateSpec
 from fmukf.spec.reading import read_toml
 from fmukf.spec.validation import validate
@@ -27,7 +28,8 @@ class FilterSpec:
     """A complete filter specification (see :mod:`fmukf.spec` for the file layout).
 
     ``fmu`` is the FMU path as written in the spec (relative to ``base_dir``, the
-    folder of the spec file; absolute for a spec that was never saved).
+    folder of the spec file; absolute for a spec that was never saved), or
+    ``python:<name>`` for a plant given as a Python model (:meth:`for_model`).
     Equality compares the content, not the file it came from.
     """
 
@@ -81,9 +83,17 @@ class FilterSpec:
 
             return resolve_fmu(self.fmu)
         p = Path(self.fmu)
+        if self.python_model:
+            return p
         if p.is_absolute() or self.base_dir is None:
             return p
         return self.base_dir / p
+
+    @property
+    def python_model(self) -> bool:
+        """Whether the plant is a Python model (``python:<name>``), given to the
+        :class:`~fmukf.Estimator` with the spec, rather than an FMU file."""
+        return is_python_model(self.fmu)
 
     @property
     def state_names(self) -> tuple[str, ...]:
@@ -149,6 +159,26 @@ class FilterSpec:
         """
         return spec_from_fmu(cls, fmu_path, algorithm=algorithm, sample_time=sample_time,
                              integrator=integrator, step=step, estimate=estimate)
+
+    @classmethod
+    def for_model(cls, model, *, init, P0, Q, R, algorithm: str = "ukf",
+                  sample_time: float | None = None, sample_factor: int = 1,
+                  options: Mapping[str, Any] | None = None,
+                  columns: Mapping[str, str | None] | None = None,
+                  inputs: Mapping[str, str | float] | None = None,
+                  estimate: Mapping[str, Mapping[str, float]] | None = None,
+                  time_column: str = "time") -> FilterSpec:
+        """A spec for a plant given as a Python model (a
+        :class:`~fmukf.models.PythonModel`, :class:`~fmukf.models.LinearModel`):
+        ``init``, ``P0``, ``Q`` per state and ``R`` per output (mappings by name,
+        sequences or one number), the data ``columns`` of the outputs and ``inputs``
+        (default: their names), and the parameters to ``estimate`` with their
+        ``init``, ``P0``, ``Q``, ``min``, ``max`` (see :mod:`fmukf.spec.model_spec`).
+        Make it live with ``Estimator(spec, model=model)``."""
+        return spec_for_model(cls, model, init=init, P0=P0, Q=Q, R=R, algorithm=algorithm,
+                              sample_time=sample_time, sample_factor=sample_factor,
+                              options=options, columns=columns, inputs=inputs,
+                              estimate=estimate, time_column=time_column)
 
     # ---- files ----------------------------------------------------------------
     @classmethod

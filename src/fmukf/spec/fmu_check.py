@@ -20,8 +20,11 @@ if TYPE_CHECKING:
 def check_against_fmu(spec: FilterSpec, description: FmuDescription | None = None, *,
                       locator: KeyLocator | None = None) -> None:
     """Raise :class:`SpecError` unless every name of ``spec`` matches the FMU's declarations
-    (``description``; read from the spec's FMU when None)."""
+    (``description``; read from the spec's FMU when None; nothing to check for a spec of a
+    Python model, ``python:<name>``)."""
     loc = locator or KeyLocator(None, str(spec.source) if spec.source else None)
+    if description is None and spec.python_model:
+        return   # no FMU: the Estimator compares the names with the model it is given
     if description is None:
         try:
             fmu_path = spec.fmu_path

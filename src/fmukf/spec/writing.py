@@ -41,9 +41,10 @@ def synced_document(spec: FilterSpec, base_dir: str | os.PathLike | None
 
 def _relative_fmu(spec: FilterSpec, base_dir: Path | None) -> str:
     """The FMU path to write for a file in ``base_dir``: as given without a ``base_dir``, for a
-    ``fmukf:`` reference or where the spec was read from that folder, else relative to it
+    ``fmukf:`` reference or a ``python:`` model, or where the spec was read from that folder,
+    else relative to it
     (absolute where no relative path leads there)."""
-    if base_dir is None or spec.fmu.startswith("fmukf:"):
+    if base_dir is None or spec.fmu.startswith("fmukf:") or spec.python_model:
         return spec.fmu
     target = spec.fmu_path.resolve()
     if spec.base_dir is not None and not Path(spec.fmu).is_absolute() \
