@@ -19,16 +19,20 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
     p = sub.add_parser("tune", parents=[parents.supervised],
                        help="tune Q and R by maximum likelihood",
                        description="Maximize the filter's innovation log-likelihood on logged "
-                                   "data over diagonal Q / R entries (in log space, SciPy's "
-                                   "L-BFGS-B) and write the spec with the tuned values, its "
-                                   "comments and layout kept. An entry the likelihood is flat "
-                                   "in is refused as unidentifiable, by name. Several "
-                                   "datasets tune one shared Q / R (the summed "
+                                   "data (innovation gate off) over diagonal Q / R entries by "
+                                   "Fisher scoring, each entry positive or, for a Q, 0 (no "
+                                   "process noise seen), and write the spec with the tuned "
+                                   "values, its comments and layout kept. An entry the "
+                                   "likelihood is flat in is refused as unidentifiable, by "
+                                   "name. Several datasets tune one shared Q / R (the summed "
                                    "log-likelihood), or each its own with --per-unit, in "
-                                   "parallel on Dask.",
-                       epilog="Exit status with --per-unit: 0 when every dataset was tuned, "
-                              "10 + N when N datasets failed (at most 110; each is a row of "
-                              "the table with its error).")
+                                   "parallel on Dask. See docs/tuning.md.",
+                       epilog="Exit status: 0 when the tuned values raise the log-likelihood; "
+                              "1, with nothing written, when they do not (the start is "
+                              "already the maximum, no step raised it, or --max-runs ran "
+                              "out) or an entry is unidentifiable. With --per-unit: 0 when "
+                              "every dataset was tuned, 10 + N when N datasets failed (at "
+                              "most 110; each is a row of the table with its error).")
     p.add_argument("spec", metavar="FILTER.toml", help="filter spec (the start values)")
     p.add_argument("data", metavar="DATA", nargs="+",
                    help="data: a CSV (or Parquet) file with the columns the spec names; "
@@ -38,9 +42,12 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
                    help="spec file to write; with --per-unit, the CSV table to write (dataset, "
                         "each tuned entry, log-likelihood before / after, status, error)")
     p.add_argument("--tune", action="append", metavar="ENTRIES",
-                   help="what to tune: Q (every state), R (every output), Q:<state>, "
-                        "Q:<estimated parameter> (its random-walk variance), R:<output>, "
-                        "comma-separated or repeated (default Q,R)")
+                   help="what to tune: Q (every state with Q > 0), R (every measured "
+                        "output), Q:<state>, Q:<estimated parameter> (its random-walk "
+                        "variance), R:<output>, comma-separated or repeated (default Q,R)")
+    p.add_argument("--max-runs", type=int, default=400, metavar="N",
+                   help="most filter runs the scoring search may take (default: 400; "
+                        "the probes of its conclusions, about 2 per entry, come on top)")
     fleet = p.add_argument_group(FLEET_GROUP)
     fleet.add_argument("--per-unit", action="store_true",
                        help="tune each dataset on its own and write a table, instead of one "
@@ -62,13 +69,15 @@ def command(args: argparse.Namespace) -> int:
     from fmukf.io import read_csv
     from fmukf.tuning import checked_entries, tune
 
+    budget = _max_runs(args)
     args.data = args.data[0]
     out = output_file(args.output, [args.spec, args.data])
     data_path = data_file(args.data)
     estimator = Estimator.from_spec(args.spec)
     checked_entries(estimator.spec, args.tune, SPELLING)   # before reading the data
     data = read_csv(data_path)
-    res = tune(estimator, data, args.tune, source=str(args.data), spelling=SPELLING)
+    res = tune(estimator, data, args.tune, source=str(args.data), spelling=SPELLING,
+               max_evaluations=budget)
     res.spec.save(out)
     _print_tuned(out, res)
     return 0
@@ -84,6 +93,7 @@ def _tune_fleet(args: argparse.Namespace) -> int:
                                f"of the tuned values per dataset; give a .csv file name")
     out = output_file(args.output, [args.spec, *(d.path for d in expand_inputs(args.data))])
     options = {"workers": args.workers, "scheduler": args.scheduler,
+               "max_evaluations": _max_runs(args),
                "progress": progress_wanted(), "call_timeout": getattr(args, "call_timeout", None)}
     try:
         if args.per_unit:
@@ -106,12 +116,19 @@ def _tune_fleet(args: argparse.Namespace) -> int:
     return 0
 
 
+def _max_runs(args: argparse.Namespace) -> int:
+    if args.max_runs < 1:
+        raise CommandLineError(f"--max-runs {args.max_runs}: give a positive number of filter "
+                               f"runs (default 400)")
+    return args.max_runs
+
+
 def _print_tuned(out: Path, res) -> None:
     from fmukf.tuning import BOUNDARY_LOG_LIKELIHOOD
 
     lo, hi = res.nis_bounds
     print(f"wrote {out}")
-    print(f"log-likelihood {res.log_likelihood_before:.6g} -> {res.log_likelihood_after:.6g} "
+    print(f"log-likelihood {res.log_likelihood_before:.2f} -> {res.log_likelihood_after:.2f} "
           f"(innovation gate off; {res.evaluations} filter runs)")
     print(f"search: {res.message}")
     print(f"mean NIS {res.mean_nis_before:.4g} -> {res.mean_nis_after:.4g} "

@@ -32,6 +32,13 @@ class Spelling:
     ``"tune"`` (the Python argument of :func:`fmukf.tune`)."""
 
     option: str = "tune"
+    budget: str = ""
+    """the name of the run budget's option (default: ``--max-runs`` on the command line,
+    ``max_evaluations`` in Python)"""
+
+    @property
+    def budget_option(self) -> str:
+        return self.budget or ("--max-runs" if self.cli else "max_evaluations")
 
     @property
     def cli(self) -> bool:

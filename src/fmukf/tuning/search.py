@@ -381,8 +381,8 @@ def _no_gain_message(source: str, path: _Path, after, entries, runs: int, budget
         why = (f"the start values are already its maximum over {names} (another scoring "
                f"step would gain less than {TOLERANCE:g})")
     elif path.reason == "budget":
-        why = (f"the budget of {budget} filter runs ran out first; raise max_evaluations"
-               if not spelling.cli else f"the budget of {budget} filter runs ran out first")
+        why = (f"the budget of {budget} filter runs ran out first; raise "
+               f"{spelling.budget_option}")
     else:
         why = ("no step from there raised it, however short (the last trial's filter run: "
                f"{path.last_failure})" if path.last_failure else
