@@ -8,7 +8,7 @@ The filter's innovations give the data's log-likelihood in prediction-error form
 with ``nu_k``, ``S_k`` the innovations and their covariances of a filter run with
 noise ``theta``. :func:`tune` maximizes it over the chosen diagonal entries of ``Q``
 (per state, and an estimated parameter's random walk) and ``R`` (per measured output)
-by Fisher scoring (:mod:`fmukf.tuning.search`), each entry positive or, for a ``Q``,
+by Fisher scoring (:mod:`fmukf.tuning.scoring`), each entry positive or, for a ``Q``,
 exactly 0. The innovation gate is off while tuning (a gate would make the likelihood
 jump as measurements enter and leave it); the mean NIS reported before and after
 comes from the spec's own filter, gate included.
@@ -21,7 +21,7 @@ only.
 
 The modules: :mod:`~fmukf.tuning.entries` (what is tuned, how messages spell the
 caller's argument), :mod:`~fmukf.tuning.evaluation` (filter runs, score and Fisher
-information) and :mod:`~fmukf.tuning.search` (the search and its conclusions).
+information) and :mod:`~fmukf.tuning.scoring` (the search and its conclusions).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from fmukf.tuning.entries import Spelling, TuneEntry, checked_entries, is_parame
     parse_tune, value
 from fmukf.tuning.evaluation import Evaluation, Prepared, SerialEvaluator, derivatives, \
     evaluate, prepare
-from fmukf.tuning.search import BOUNDARY_LOG_LIKELIHOOD, FLAT_FACTOR, FLAT_LOG_LIKELIHOOD, \
+from fmukf.tuning.scoring import BOUNDARY_LOG_LIKELIHOOD, FLAT_FACTOR, FLAT_LOG_LIKELIHOOD, \
     SEARCH_DECADES, STEP_FACTOR, TOLERANCE, TuneResult, search
 
 __all__ = ["tune", "TuneResult", "TuneEntry", "Spelling", "parse_tune", "checked_entries",

@@ -12,7 +12,7 @@ Shumway & Stoffer, Time Series Analysis, 4th ed., sec. 6.3)::
 :func:`derivatives` takes both from forward differences of whole runs, one run per
 entry: ``g`` from the log-likelihoods, ``dnu`` and ``dS`` from the runs' arrays.
 ``F`` is positive semi-definite whatever the data, which makes the scoring step of
-:mod:`fmukf.tuning.search` an ascent direction; it is computed where the runs are
+:mod:`fmukf.tuning.scoring` an ascent direction; it is computed where the runs are
 (a fleet's worker), so only ``n`` numbers and an ``n x n`` matrix travel.
 """
 
