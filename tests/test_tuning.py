@@ -4,7 +4,7 @@
   prismatic.v and rev.w and sensor noise R*; tuning R:s, R:phi, Q:prismatic.v and
   Q:rev.w from Q = 100 Q*, R = 0.01 R* recovers each R within 20 % and each Q within a
   factor of 2, and the tuned filter's mean NIS lies inside its 95 % chi-square bounds.
-  (300 samples, seed 2; seeds 1 and 3 recover R within 5 % and Q within 0.54 to 1.51.)
+  (300 samples, seed 2; seeds 1 and 3 recover R within 5 % and Q within 0.53 to 1.51.)
 * A plant with a state no output sees (tests/fmus/unobserved_state): its Q is
   reported as unidentifiable, by name, and nothing is returned.
 * An estimated parameter's random walk (``Q:m_load``), on 20 s of crane data whose
@@ -12,8 +12,8 @@
   period (simulated as the filter's own augmented model, no transform, so the physical
   Q is q*), tuned from 30 q*: q* lies inside the likelihood-ratio 95 % interval of the
   tuned value (log-likelihood within chi2(1, 0.95) / 2 = 1.92 of the optimum), and the
-  tuned value within a factor of 2 of q* (seeds 1 to 11: 0.65 to 1.79 q*; seed 9 here:
-  1.00, and q* / 10 is 47 below the optimum).
+  tuned value within a factor of 2 of q* (seeds 1 to 11: 0.65 to 1.80 q*; seed 9 here:
+  0.99, and q* / 10 is 47 below the optimum).
   On the same data with a constant m_load the likelihood is largest at Q = 0: the entry
   is written as 0 and reported as constant (boundary test, fmukf.tuning), and the file
   differs from the spec only in that key.
