@@ -228,3 +228,20 @@ def test_messages_name_the_callers_spelling(quick_start, capsys):
     err = capsys.readouterr().err
     assert "flat in Q:z" in err and "leave it out of --tune)" in err, err
     assert not (quick_start / "u.toml").exists()
+
+
+def test_an_entry_on_the_search_bound_says_so(quick_start, capsys):
+    """A noise-free measurement: its R goes down to the search's bound, 8 decades below its
+    start, where the likelihood no longer falls; that is said, not called a convergence
+    of R, nor refused as unidentifiable (a hundredfold of the start moves it)."""
+    data = read_csv(quick_start / "measurements.csv")
+    data = dict(data, phi=data["phi:true"])
+    res = fmukf.tune(quick_start / "filter.toml", data, "R")
+    assert res.at_bound == {"R:phi": "lower"}, res.after
+    assert res.after["R:phi"] == pytest.approx(1e-8 * 3.05e-6)
+    write_csv(quick_start / "noise_free.csv", data)
+    capsys.readouterr()
+    assert main(["tune", str(quick_start / "filter.toml"), str(quick_start / "noise_free.csv"),
+                 "-o", str(quick_start / "nf.toml"), "--tune", "R"], isolate=False) == 0
+    assert "R:phi  3.05e-06 -> 3.05e-14  (on the search's lower bound, 1e-8 times the start: " \
+        "the likelihood does not fall below it)" in capsys.readouterr().out

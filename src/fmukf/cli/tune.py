@@ -144,6 +144,13 @@ def _print_tuned(out: Path, res) -> None:
             note = (f"  ({what}; the best Q > 0 beats Q = 0 by {gain:.2g} in log-likelihood, "
                     f"below the boundary test's {BOUNDARY_LOG_LIKELIHOOD:.3g})" if gain > 0
                     else f"  ({what}; the likelihood is largest at Q = 0)")
+        if key in res.at_bound:
+            from fmukf.tuning import SEARCH_DECADES
+
+            lower = res.at_bound[key] == "lower"
+            note = (f"  (on the search's {res.at_bound[key]} bound, 1e{'-' if lower else ''}"
+                    f"{SEARCH_DECADES:g} times the start: the likelihood does not fall "
+                    f"{'below' if lower else 'above'} it)")
         print(f"  {key:<{width}}  {res.before[key]:.4g} -> {res.after[key]:.4g}{note}")
     if not res.converged:
         print(f"fmukf tune: warning: {res.message}", file=sys.stderr)

@@ -26,8 +26,8 @@ gives it that variance again. The search ends when the undamped step's expected 
 or an accepted step's gain, is below :data:`TOLERANCE` in log-likelihood.
 
 **Conclusions.** At the optimum each entry is moved to probe the likelihood: an ``R``
-to a hundredth and a hundredfold, a ``Q`` to 0 and a hundredfold of the larger of its
-optimum and its start. Where neither probe moves the log-likelihood by
+to a hundredth of its optimum, a ``Q`` to 0, and either to a hundredfold of the larger
+of its optimum and its start. Where neither probe moves the log-likelihood by
 ``FLAT_LOG_LIKELIHOOD`` (half the 95 % chi-square(1) quantile, the likelihood-ratio
 test's threshold for one parameter) the data cannot tell the entry's value: that
 raises :class:`~fmukf.errors.DataError` naming it. A positive ``Q`` that beats 0 by
@@ -107,6 +107,9 @@ class TuneResult:
     ``BOUNDARY_LOG_LIKELIHOOD``; 0 where 0 itself did better)"""
     converged: bool = True
     iterations: int = 0
+    at_bound: dict[str, str] = field(default_factory=dict)
+    """entries whose optimum lies on a bound of the search (``SEARCH_DECADES`` from the
+    start), each with ``"lower"`` or ``"upper"``: the likelihood does not fall beyond it"""
 
 
 @dataclass
@@ -259,6 +262,10 @@ def search(spec: FilterSpec, entries: tuple[TuneEntry, ...], evaluator, source: 
     zero_ok = np.array([e.kind == "Q" for e in entries])
     path = _scoring(evaluator, start, zero_ok, max_evaluations, source)
     theta, best = path.theta, path.log_likelihood
+    reach = SEARCH_DECADES * math.log(10.0) * (1 - 1e-9)
+    at_bound = {str(e): ("lower" if theta[j] < start[j] else "upper")
+                for j, e in enumerate(entries)
+                if math.isfinite(theta[j]) and abs(theta[j] - start[j]) >= reach}
     probes, where = _probes(spec, entries, start, theta)
     lls = [_ll(e) for e in evaluator(probes, False)] if probes else []
     moved = {}
@@ -298,7 +305,8 @@ def search(spec: FilterSpec, entries: tuple[TuneEntry, ...], evaluator, source: 
         mean_nis_before=_mean_nis(first), mean_nis_after=_mean_nis(last), nis_bounds=bounds95,
         evaluations=evaluator.runs, message=_end_message(path, max_evaluations),
         optimum={str(e): float(v) for e, v in zip(entries, values)}, objective=best,
-        constant=constant, converged=path.reason == "converged", iterations=path.iterations)
+        constant=constant, converged=path.reason == "converged", iterations=path.iterations,
+        at_bound={k: v for k, v in at_bound.items() if k not in constant})
 
 
 def _probes(spec: FilterSpec, entries, start: np.ndarray, theta: np.ndarray):
@@ -309,7 +317,7 @@ def _probes(spec: FilterSpec, entries, start: np.ndarray, theta: np.ndarray):
     for j, e in enumerate(entries):
         at = theta[j]
         if e.kind == "R":
-            moves = {"down": at - h, "up": at + h}
+            moves = {"down": at - h, "up": max(at, start[j]) + h}
         else:
             moves = {"up": max(at, start[j]) + h}
             if math.isfinite(at):
