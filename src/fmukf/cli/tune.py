@@ -46,8 +46,9 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
                         "output), Q:<state>, Q:<estimated parameter> (its random-walk "
                         "variance), R:<output>, comma-separated or repeated (default Q,R)")
     p.add_argument("--max-runs", type=int, default=400, metavar="N",
-                   help="most filter runs the scoring search may take (default: 400; "
-                        "the probes of its conclusions, about 2 per entry, come on top)")
+                   help="most filter runs the scoring search may take per dataset "
+                        "(default: 400; the probes of its conclusions, about 2 per entry, "
+                        "come on top)")
     fleet = p.add_argument_group(FLEET_GROUP)
     fleet.add_argument("--per-unit", action="store_true",
                        help="tune each dataset on its own and write a table, instead of one "

@@ -113,6 +113,7 @@ class DaskEvaluator:
                  progress: RunProgress | None = None):
         self.client, self.entries = client, entries
         self.jobs = list(jobs)
+        self.datasets = len(self.jobs)
         self.remote = client.scatter(self.jobs)
         self.runs = 0
         self.progress = progress

@@ -58,7 +58,7 @@ def tune(spec, data: Mapping[str, Any], tune: str | Sequence[str] | None = None,
     ``R``; an output with no finite value in ``data`` is left out, or refused where
     named). Returns a :class:`TuneResult` whose ``spec`` holds the tuned values
     (``result.spec.save(path)`` keeps the original file's comments and layout). Each
-    entry must start positive. ``max_evaluations`` bounds the filter runs;
+    entry must start positive. ``max_evaluations`` bounds the search's filter runs;
     ``spelling`` is how messages name the entries' argument (the command line passes
     ``"--tune"``). A search that does not raise the log-likelihood raises
     :class:`~fmukf.errors.DataError` saying why.

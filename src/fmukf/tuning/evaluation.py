@@ -210,6 +210,7 @@ class SerialEvaluator:
                  entries: Sequence[TuneEntry]):
         self.est, self.entries = est, tuple(entries)
         self.prepared = [prepare(est, data, source) for data, source in datasets]
+        self.datasets = len(self.prepared)
         self.runs = 0
 
     def __call__(self, thetas: Sequence[np.ndarray], gate: bool) -> list[Evaluation]:

@@ -128,6 +128,11 @@ def _finite(e) -> bool:
     return math.isfinite(e.log_likelihood)
 
 
+def _used(evaluator) -> int:
+    """The filter runs taken so far per dataset (what ``max_evaluations`` bounds)."""
+    return evaluator.runs // max(getattr(evaluator, "datasets", 1), 1)
+
+
 def _scoring(evaluator, start: np.ndarray, zero_ok: np.ndarray, budget: int,
              source: str) -> _Path:
     """The damped, projected scoring iterations from ``start`` (module docstring)."""
@@ -144,7 +149,7 @@ def _scoring(evaluator, start: np.ndarray, zero_ok: np.ndarray, budget: int,
         moves = [(j, theta[j] + h, h) for j in free] + \
                 [(j, math.log(ZERO_PROBE * scale[j]), ZERO_PROBE * scale[j])
                  for j in range(n) if not math.isfinite(theta[j])]
-        if iterations and evaluator.runs + len(moves) + 2 > budget:
+        if iterations and _used(evaluator) + len(moves) + 2 > budget:
             return _Path(theta, ll, ll0, "budget", iterations, failure)
         d = evaluator.derivatives(theta, moves)
         if not _finite(d):
@@ -167,7 +172,7 @@ def _scoring(evaluator, start: np.ndarray, zero_ok: np.ndarray, budget: int,
             return _Path(theta, ll, ll0, "converged", iterations, failure)
         accepted = None
         while damping <= DAMPING[2]:
-            if evaluator.runs + 1 > budget:
+            if _used(evaluator) + 1 > budget:
                 return _Path(theta, ll, ll0, "budget", iterations, failure)
             step = np.linalg.solve(F + damping * np.diag(D), g)
             trial = _moved(theta, [moves[k][0] for k in keep], step,
@@ -183,7 +188,7 @@ def _scoring(evaluator, start: np.ndarray, zero_ok: np.ndarray, budget: int,
             return _Path(theta, ll, ll0, "stalled", iterations, failure)
         further = _extrapolated(theta, trial, g, [moves[k][0] for k in keep], ll,
                                 accepted.log_likelihood, lo, hi)
-        if further is not None and evaluator.runs + 1 <= budget:
+        if further is not None and _used(evaluator) + 1 <= budget:
             e = evaluator([further], False)[0]
             if _finite(e) and e.log_likelihood > accepted.log_likelihood:
                 trial, accepted = further, e
@@ -254,8 +259,9 @@ def search(spec: FilterSpec, entries: tuple[TuneEntry, ...], evaluator, source: 
     parameter vector (log values of ``entries``; ``-inf``: 0),
     ``evaluator.derivatives(theta, moves)`` the summed run at ``theta`` with its score and
     Fisher information for the difference ``moves`` (:func:`fmukf.tuning.derivatives`),
-    and ``evaluator.runs`` counts the filter runs. ``max_evaluations`` bounds them; ``spelling`` names the caller's
-    argument in messages."""
+    ``evaluator.runs`` counts the filter runs and ``evaluator.datasets`` the datasets.
+    ``max_evaluations`` bounds the search's runs per dataset; ``spelling`` names the
+    caller's argument in messages."""
     spelling = spelling if isinstance(spelling, Spelling) else Spelling(spelling)
     start = np.log([value(spec, e) for e in entries])
     first = evaluator([start], True)[0]   # the spec's own filter, gate included
@@ -287,7 +293,7 @@ def search(spec: FilterSpec, entries: tuple[TuneEntry, ...], evaluator, source: 
     after = evaluator([final_theta], False)[0]
     if not _finite(after) or after.log_likelihood - path.start_log_likelihood < TOLERANCE:
         raise DataError(_no_gain_message(source, path, after, entries, evaluator.runs,
-                                         max_evaluations, spelling))
+                                         _budget(max_evaluations, evaluator), spelling))
     last = evaluator([final_theta], True)[0]
     n, dof = last.nis_count, last.nis_dof
     if n and dof:
@@ -303,7 +309,7 @@ def search(spec: FilterSpec, entries: tuple[TuneEntry, ...], evaluator, source: 
         log_likelihood_before=path.start_log_likelihood,
         log_likelihood_after=after.log_likelihood,
         mean_nis_before=_mean_nis(first), mean_nis_after=_mean_nis(last), nis_bounds=bounds95,
-        evaluations=evaluator.runs, message=_end_message(path, max_evaluations),
+        evaluations=evaluator.runs, message=_end_message(path, _budget(max_evaluations, evaluator)),
         optimum={str(e): float(v) for e, v in zip(entries, values)}, objective=best,
         constant=constant, converged=path.reason == "converged", iterations=path.iterations,
         at_bound={k: v for k, v in at_bound.items() if k not in constant})
@@ -378,7 +384,13 @@ def _flat_message(source: str, flat, spelling: Spelling) -> str:
             f"out of {spelling.container}) or use data that excite {'it' if one else 'them'}")
 
 
-def _no_gain_message(source: str, path: _Path, after, entries, runs: int, budget: int,
+def _budget(max_evaluations: int, evaluator) -> str:
+    """``400 filter runs``, with ``per dataset`` for several."""
+    several = getattr(evaluator, "datasets", 1) > 1
+    return f"{max_evaluations} filter runs{' per dataset' if several else ''}"
+
+
+def _no_gain_message(source: str, path: _Path, after, entries, runs: int, budget: str,
                      spelling: Spelling) -> str:
     names = ", ".join(map(str, entries))
     at = (f"{path.start_log_likelihood:.6g} at the start, {after.log_likelihood:.6g} at the "
@@ -389,7 +401,7 @@ def _no_gain_message(source: str, path: _Path, after, entries, runs: int, budget
         why = (f"the start values are already its maximum over {names} (another scoring "
                f"step would gain less than {TOLERANCE:g})")
     elif path.reason == "budget":
-        why = (f"the budget of {budget} filter runs ran out first; raise "
+        why = (f"the budget of {budget} ran out first; raise "
                f"{spelling.budget_option}")
     else:
         why = ("no step from there raised it, however short (the last trial's filter run: "
@@ -399,13 +411,13 @@ def _no_gain_message(source: str, path: _Path, after, entries, runs: int, budget
             f"runs): {why}; the spec is left as it is")
 
 
-def _end_message(path: _Path, budget: int) -> str:
+def _end_message(path: _Path, budget: str) -> str:
     if path.reason == "converged":
         return (f"converged after {path.iterations} scoring step(s): another would gain less "
                 f"than {TOLERANCE:g} in log-likelihood")
     if path.reason == "budget":
         return (f"stopped after {path.iterations} scoring step(s): the budget of {budget} "
-                f"filter runs ran out before the search converged")
+                f"ran out before the search converged")
     return (f"stopped after {path.iterations} scoring step(s): no further step raised the "
             f"log-likelihood")
 
