@@ -116,6 +116,11 @@ def test_crane_defaults_end_consistent_at_the_best_maximum(quick_start, capsys):
     tuned = _defaults_reach_the_best_maximum(quick_start, capsys, seed=1)
     for name in ("s", "phi"):   # the data's noise, from init's 1e-4 and 3.05e-6
         assert tuned.output(name).R == pytest.approx(R_TRUE, rel=0.1)
+    assert all(tuned.state(n).Q == 0.0 for n in tuned.state_names)   # none was simulated
+    # tuned again from its defaults (Q = 0 is kept, R tuned): nothing left to gain
+    with pytest.raises(DataError, match=r"the start values are already its maximum over "
+                                        r"R:s, R:phi"):
+        fmukf.tune(tuned, read_csv(quick_start / "measurements.csv"))
 
 
 def test_oscillator_defaults_end_consistent_at_the_best_maximum(oscillator, capsys):

@@ -91,6 +91,8 @@ def parse_tune(text: str | Sequence[str] | None, spec: FilterSpec,
         if not name:
             chosen = ([n for n in names if spec.state(n).Q > 0] if kind == "Q"
                       else list(measured))
+            if not chosen and text is None:   # the default Q,R: take what can be tuned
+                continue
             if not chosen:
                 raise ValueError(f"{spelling.item(item)}: no {what} to tune: "
                                  + ("every state has Q = 0; give the ones to tune a "
@@ -120,6 +122,9 @@ def parse_tune(text: str | Sequence[str] | None, spec: FilterSpec,
                              f"([matrices.{kind}]); tuning works on diagonal entries only: "
                              f"remove [matrices.{kind}] or leave {kind} out of "
                              f"{spelling.container}")
+    if not entries:
+        raise ValueError(f"{spelling.option}: nothing to tune: every state has Q = 0 and no "
+                         f"output is measured")
     return tuple(entries)
 
 

@@ -35,7 +35,8 @@ less than ``BOUNDARY_LOG_LIKELIHOOD`` (the likelihood-ratio test of a variance o
 boundary, whose statistic is ``0.5 chi2(0) + 0.5 chi2(1)`` under it: Self & Liang,
 JASA 82, 1987; 95 % threshold ``chi2(1)``'s 90 % quantile, halved) is written as 0,
 one entry after another from the least loss, each tested against the point with the
-earlier ones at 0. A search whose written values do not raise the log-likelihood by
+earlier ones at 0, and the search then runs again over the others with those held at 0.
+A search whose written values do not raise the log-likelihood by
 :data:`TOLERANCE` over the start raises :class:`~fmukf.errors.DataError` saying why
 (the start is already the maximum; no step raised it; the run budget ran out):
 it never reports a success with nothing changed.
@@ -134,21 +135,25 @@ def _used(evaluator) -> int:
 
 
 def _scoring(evaluator, start: np.ndarray, zero_ok: np.ndarray, budget: int,
-             source: str) -> _Path:
-    """The damped, projected scoring iterations from ``start`` (module docstring)."""
+             source: str, theta: np.ndarray | None = None) -> _Path:
+    """The damped, projected scoring iterations from ``theta`` (default ``start``, which
+    sets the search's bounds; module docstring). Entries at 0 in a given ``theta`` stay
+    there."""
     from fmukf.tuning.evaluation import DIFFERENCE_STEP as h
 
     n = start.size
     lo = start - SEARCH_DECADES * math.log(10.0)
     hi = start + SEARCH_DECADES * math.log(10.0)
-    theta, ll, ll0 = start.copy(), math.nan, math.nan
+    held = set() if theta is None else {j for j in range(n) if not math.isfinite(theta[j])}
+    theta = start.copy() if theta is None else theta.copy()
+    ll, ll0 = math.nan, math.nan
     damping, iterations, failure = DAMPING[0], 0, ""
     scale = np.exp(start)   # per entry its last positive value: the scale of a probe from 0
     while True:
         free = [j for j in range(n) if math.isfinite(theta[j])]
         moves = [(j, theta[j] + h, h) for j in free] + \
                 [(j, math.log(ZERO_PROBE * scale[j]), ZERO_PROBE * scale[j])
-                 for j in range(n) if not math.isfinite(theta[j])]
+                 for j in range(n) if not math.isfinite(theta[j]) and j not in held]
         if iterations and _used(evaluator) + len(moves) + 2 > budget:
             return _Path(theta, ll, ll0, "budget", iterations, failure)
         d = evaluator.derivatives(theta, moves)
@@ -284,7 +289,14 @@ def search(spec: FilterSpec, entries: tuple[TuneEntry, ...], evaluator, source: 
             flat.append((e, change))
     if flat:
         raise DataError(_flat_message(source, flat, spelling))
+    zeros = int(np.sum(~np.isfinite(theta)))
     theta, best, constant = _zeroed(evaluator, entries, theta, best, moved)
+    if np.sum(~np.isfinite(theta)) > zeros and np.isfinite(theta).any():
+        # the others again, with the entries the boundary test set to 0 held there
+        again = _scoring(evaluator, start, zero_ok, max_evaluations, source, theta)
+        if again.log_likelihood > best:
+            theta, best = again.theta, again.log_likelihood
+            path.iterations += again.iterations
     values = np.exp(theta)
     written = [0.0 if not math.isfinite(t) else _round(v) for t, v in zip(theta, values)]
     new = _with_values(spec, entries, written)
@@ -378,7 +390,8 @@ def _flat_message(source: str, flat, spelling: Spelling) -> str:
     one = len(flat) == 1
     names = ", ".join(f"{e} (log-likelihood moves by {d:.2g})" for e, d in flat)
     return (f"{source}: the likelihood is flat in {names} when "
-            f"{'it changes' if one else 'they change'} {FLAT_FACTOR:g}-fold (a Q also to 0): the data do not identify "
+            f"{'it changes' if one else 'they change'} {FLAT_FACTOR:g}-fold (a Q also to 0): "
+            f"the data do not identify "
             f"{'this entry' if one else 'these entries'}; keep "
             f"{'its value' if one else 'their values'} fixed (leave {'it' if one else 'them'} "
             f"out of {spelling.container}) or use data that excite {'it' if one else 'them'}")
