@@ -4,8 +4,10 @@ Each plant runs every filter twice, with ``FMUKF_ENGINE=off`` and on the core: t
 estimates agree relative to each state's largest sd over the run (UKFs 1e-9; EKFs,
 whose Jacobians here are central differences of the whole step on both paths,
 1e-10 except the SR-EKF, see below), the innovation gate marks the same samples,
-and the core ran the steps without an event itself (``path`` says so), handing back
-to the Python path only the samples whose interval holds an event.
+and the core ran every sample itself, those holding state, time and step events too
+(``path`` says so, with no reason). The event protocol itself (location, event mode,
+the reference state) is compared member by member: the core's ``follow`` against the
+model's ``advance``, bit for bit, with the same event times.
 
 A central-difference Jacobian turns a one-ulp difference in the mean (LAPACK's QR
 against the core's) into about ``eps |x| / h_fd ~ 1e-8`` of ``F``; over a run of
@@ -51,6 +53,7 @@ PLANTS = {
     "bouncing_ball": (0.005, 0.1, 45, 0.01),
     "stick_slip": (0.01, 0.05, 81, 0.01),
     "time_event": (0.005, 0.02, 51, 0.01),
+    "kicked_ball": (0.005, 0.1, 30, 0.01),
 }
 
 
@@ -105,10 +108,7 @@ def test_core_equals_the_python_path_on_event_plants(monkeypatch, plant, alg):
     err_sd = np.max(np.abs(ref.stds - fast.stds) / scale)
     assert err_sd <= TOL[alg], err_sd
     assert np.array_equal(ref.gated, fast.gated) and ref.gated[5].all()
-    if name == "om_shaped":   # indicators never cross: every step on the core
-        assert fast.path_reason is None
-    elif name == "bouncing_ball":   # the samples holding a bounce went to the Python path
-        assert "ran on the Python path" in fast.path_reason
+    assert fast.path_reason is None   # every sample on the core, those holding events too
 
 
 def test_the_ball_bounces_several_times_and_twice_in_one_interval(plant):
@@ -161,3 +161,124 @@ def test_a_long_python_path_run_warns_once_with_the_reason(monkeypatch):
         assert fast.path == "compiled core" and fast.path_reason is None
     finally:
         model.close()
+
+
+@pytest.mark.parametrize("name", ["bouncing_ball", "kicked_ball", "time_event", "stick_slip"])
+@pytest.mark.parametrize("fmi_version", [2, 3])
+def test_core_follow_equals_advance_bit_for_bit(name, fmi_version):
+    """The reference state along a trajectory: FmuMEModel.advance (Python: integrate,
+    locate by scipy's brentq, event mode) against the core's fe_follow on a twin instance,
+    over intervals holding state events, two of them at times, and a time event."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = load_fmu_model(build_test_fmu(name, fmi_version), integrator="rk4", step=0.005)
+        twin = load_fmu_model(build_test_fmu(name, fmi_version), integrator="rk4", step=0.005)
+    try:
+        kernel = twin.compiled_kernel()
+        assert kernel is not None
+        x = ref.initial_state.copy()
+        events = []
+        for i in range(40):
+            t0, t1 = i * 0.1, (i + 1) * 0.1
+            u = np.full(ref.nu, 0.3 * np.sin(i))
+            x1 = ref.advance(x, u, t0, t1)
+            assert kernel.follow(x, u, t0, t1)
+            assert np.array_equal(kernel._keep["follow_x1"][:ref.nx], x1), i
+            assert twin.last_event_times == ref.last_event_times, i
+            events += ref.last_event_times
+            x = x1
+        assert np.array_equal(twin.output(x, np.zeros(ref.nu), 4.0),
+                              ref.output(x, np.zeros(ref.nu), 4.0))
+    finally:
+        ref.close()
+        twin.close()
+    if name in ("bouncing_ball", "kicked_ball"):
+        assert len(events) >= 8
+    if name == "kicked_ball":
+        assert 0.73 in events   # the time event, between the 0.1 s samples
+    if name == "time_event":
+        assert events == [0.35]
+
+
+def test_brent_root_finder_equals_scipy_brentq():
+    """fe_brentq (brent.c) against scipy.optimize.brentq on random brackets of smooth
+    functions with one sign change: the same root to the last bit."""
+    import ctypes
+
+    from scipy.optimize import brentq
+
+    from fmukf import engine
+
+    lib = engine.library()
+    fn_type = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_double,
+                               ctypes.POINTER(ctypes.c_double))
+    lib.fe_brentq.argtypes = [fn_type, ctypes.c_void_p, ctypes.c_double, ctypes.c_double,
+                              ctypes.c_double, ctypes.c_double, ctypes.c_int,
+                              ctypes.POINTER(ctypes.c_double)]
+    lib.fe_brentq.restype = ctypes.c_int
+    rng = np.random.default_rng(7)
+    eps4 = 4 * np.finfo(float).eps
+    compared = 0
+    for _ in range(400):
+        c, shift = rng.normal(size=2), rng.uniform(0.1, 0.9)
+        kind = rng.integers(3)
+        if kind == 0:
+            def f(x, c=c, shift=shift):
+                return c[0] * (x - shift) + c[1] * (x - shift) ** 3
+        elif kind == 1:
+            def f(x, c=c, shift=shift):
+                return np.sin(5 * c[0] * (x - shift)) + 0.1 * (x - shift)
+        else:
+            def f(x, c=c, shift=shift):
+                return 1.0 - 4.905 * x * x * (abs(c[0]) + 1.1) + c[1] * 1e-3 * x
+        if np.sign(f(0.0)) == np.sign(f(1.0)):
+            continue
+        expected = brentq(f, 0.0, 1.0, xtol=1e-13, rtol=eps4)
+        root = ctypes.c_double()
+        callback = fn_type(lambda ctx, x, out, f=f: (out.__setitem__(0, float(f(x))), 0)[1])
+        assert lib.fe_brentq(callback, None, 0.0, 1.0, 1e-13, eps4, 100,
+                             ctypes.byref(root)) == 0
+        assert root.value == expected
+        compared += 1
+    assert compared > 200
+
+
+def test_estimated_parameter_on_a_plant_with_state_and_time_events(monkeypatch):
+    """The kicked ball (bounces and a kick at 0.73 s, between samples) with its tunable
+    restitution e estimated from a start of 0.6 (truth 0.8): the core runs every sample
+    and equals the Python path, and the estimate moves to the truth."""
+    from fmukf.models.parameters import ParameterAugmentedModel, ParameterTransform
+
+    fmu = build_test_fmu("kicked_ball", 3)
+    t = np.arange(31) * 0.1
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        truth = load_fmu_model(fmu, integrator="rk4", step=0.005)
+    x, Y = truth.initial_state.copy(), []
+    rng = np.random.default_rng(5)
+    for k in range(t.size):
+        if k:
+            x = truth.advance(x, None, t[k - 1], t[k])
+        Y.append(truth.output(x, None, t[k]) + rng.normal(0.0, 0.01, truth.ny))
+    truth.close()
+    Y = np.array(Y)
+    out = {}
+    for path in ("off", "on"):
+        monkeypatch.setenv("FMUKF_ENGINE", path)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            base = load_fmu_model(fmu, integrator="rk4", step=0.005)
+        model = ParameterAugmentedModel(base, ["e"], [ParameterTransform(0.0, 1.0)])
+        with model:
+            z0 = model.unconstrained([0.6])[0]
+            f = make_filter("ukf", model, x0=[1.0, 0.0, z0], P0=[1e-4, 1e-4, 1.0],
+                            Q=[1e-6, 1e-6, 1e-6], R=[1e-4])
+            run = run_filter(f, t, None, Y)
+            out[path] = (run, f.engine_steps, model.physical(run.means[-1, 2:])[0])
+    (ref, steps_ref, e_ref), (fast, steps_fast, e_fast) = out["off"], out["on"]
+    assert steps_ref == 0 and steps_fast == 2 * (t.size - 1) + 1
+    assert fast.path == "compiled core" and fast.path_reason is None
+    scale = np.max(ref.stds, axis=0)
+    assert np.max(np.abs(ref.means - fast.means) / scale) <= 1e-9
+    assert np.max(np.abs(ref.stds - fast.stds) / scale) <= 1e-9
+    assert abs(e_fast - 0.8) < 0.05 and abs(e_ref - e_fast) < 1e-9

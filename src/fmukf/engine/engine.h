@@ -20,7 +20,8 @@
  *   gate.c        a row's measured set, its R block and the innovation gates
  *   run.c         the outputs (fe_output) and a whole run (fe_run)
  *   events.c      the event protocol: each member from the reference FMU state, event
- *                 indicators, CompletedIntegratorStep, time events (fe_follow)
+ *                 indicators, state events located, time and step events (fe_follow)
+ *   brent.c       Brent's root finder, as scipy.optimize.brentq (fe_brentq)
  * This header holds what they share and the API the Python face (fmukf.engine.kernel)
  * calls; internal functions are prefixed fe_ and hidden in the shared library.
  *
@@ -36,9 +37,10 @@
  *                non-finite: nothing is written; the caller reruns the step on
  *                the Python path, which raises or repairs exactly as it always does
  *   FE_NOMEM     out of memory
- *   FE_EVENT     an event inside the step (a crossed indicator, a time event in the
- *                interval, a step event, termination asked): nothing is written; the
- *                caller reruns the step on the Python path, which locates and handles it
+ *   FE_EVENT     an event the core does not handle itself (termination asked, an event
+ *                iteration that does not settle, more than max_events events, a failing
+ *                CompletedIntegratorStep; see events.c): nothing is written; the caller
+ *                reruns the step on the Python path, which raises or decides as always
  *
  * Compile with -ffp-contract=off: fused multiply-adds would change the rounding
  * against the Python reference.
@@ -133,15 +135,23 @@ typedef struct {
      * fmukf.models.fmu_me.FmuMEModel handles them: each member runs alone, started from the
      * reference FMU state (*snapshot, NULL: none) with the inputs u_keep and the event
      * iteration at its own (t0, x); after each RK step its nz indicators are compared
-     * with those before it and CompletedIntegratorStep is called (needs_completed); an
-     * event (a sign change, a time event in the interval, a step event) ends the step with
-     * FE_EVENT. follow != 0: fe_run advances the reference state along the mean (fe_follow). */
+     * with those before it and CompletedIntegratorStep is called (needs_completed); a
+     * state event (located), a time event or a step event is handled in event mode and
+     * integration resumes after it. follow != 0: fe_run advances the reference state along
+     * the mean (fe_follow). */
     int events, nz, needs_completed, follow;
     void *get_z, *completed, *get_states, *set_fmu_state, *get_fmu_state;
     void **snapshot;
     double *u_keep;           /* nu: the inputs last set */
-    double *z_work;           /* 2 nz + nx scratch */
+    double *z_work;           /* 5 nz + 3 nx scratch */
     long long n_restores;     /* reference-state restores (SetFMUstate) */
+    /* events handled in place (events.c): at most max_events within one member's
+     * propagation (the Zeno guard; more end the step with FE_EVENT); the times of those in
+     * the last member's propagation (last_event_times, max_events, or NULL: not kept), their
+     * count, and the count over all calls */
+    int max_events, n_last_events;
+    double *last_event_times;
+    long long n_events;
 } fe_model;
 
 #define FE_P_IDENTITY 0

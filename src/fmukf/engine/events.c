@@ -1,20 +1,38 @@
 /*
  * The event protocol, as fmukf.models.fmu_me.FmuMEModel runs it on the Python path (the
- * reference): every member (sigma point, finite-difference column, the mean) alone,
- * started from the reference FMU state with the event iteration at its own (t0, x); after
- * every RK step its event indicators against those before the step and, where the FMU
- * needs it, CompletedIntegratorStep. Steps without events (the common case: indicators
- * that never cross, a CompletedIntegratorStep that never asks for event mode) finish here;
- * a step holding an event (a sign change, a time event inside the interval, a step event)
- * ends with FE_EVENT and the caller reruns it on the Python path, which locates and
- * handles the event. Nothing here changes the reference state but fe_follow, and only on
- * success, so the rerun starts from the state the step started from.
+ * reference), call for call: every member (sigma point, finite-difference column, the
+ * mean) alone, started from the reference FMU state with the event iteration at its own
+ * (t0, x); then fixed RK sub-steps towards the next stop, min(t1, next time event), each
+ * followed by its event indicators and, where the FMU needs it, CompletedIntegratorStep.
+ *
+ * A sign change of an indicator over a sub-step [s_k, s_k+1] is a state event. Its time
+ * is the earliest root of the crossed indicators, g_i evaluated at the state one RK step
+ * of length tau - s_k from (s_k, x_k) reaches (FixedStepIntegrator._locate): Brent's
+ * method to event_xtol (brent.c, the same iterates as scipy.optimize.brentq), then the
+ * first of r, r + tol, r + 2 tol at which g_i has changed sign, and a few steps past it
+ * where the FMU would not yet see the crossing (FmuMEModel._past_crossing). There, as at
+ * a time event or a step event (enterEventMode from CompletedIntegratorStep), the FMU
+ * enters event mode, iterates its discrete states and hands back its continuous states;
+ * the sub-steps then start afresh from the event towards the next stop.
+ *
+ * What the Python path reports as an error (termination asked, an iteration that does
+ * not settle, more than max_events events, a time event not after the current one, a
+ * non-finite indicator, a failing CompletedIntegratorStep) ends the step with FE_EVENT:
+ * the caller reruns it on the Python path, which raises or decides exactly as always.
+ * Nothing here changes the reference state but fe_follow, and only on success, so the
+ * rerun starts from the state the step started from.
+ *
+ * Scratch (fe_model.z_work, 5 nz + 3 nx): the indicators at the segment's start, before
+ * and after the sub-step and at a trial time, the crossed ones (0 / 1); the sub-step's
+ * start state, a trial state and the member made ready for its outputs.
  */
 #include "events.h"
 #include <math.h>
 #include <string.h>
+#include "brent.h"
 #include "fmu_calls.h"
 #include "model.h"
+#include "parameters.h"
 #include "rk.h"
 
 typedef int (*get_z_t)(void *, double *, size_t);
@@ -22,61 +40,27 @@ typedef int (*completed2_t)(void *, int, int *, int *);
 typedef int (*completed3_t)(void *, _Bool, _Bool *, _Bool *);
 typedef int (*fmu_state_set_t)(void *, void *);
 typedef int (*fmu_state_get_t)(void *, void **);
-typedef struct { int new_discrete, terminate, nominals, values, next_defined; double next; }
-    event_info2;
-typedef int (*update2_t)(void *, event_info2 *);
-typedef int (*update3_t)(void *, _Bool *, _Bool *, _Bool *, _Bool *, _Bool *, double *);
+
+#define EVENT_XTOL 1e-13                      /* FixedStepIntegrator's event_xtol */
+#define EVENT_RTOL (4 * 2.220446049250313e-16) /* brentq's rtol there: 4 eps */
 
 static int event(fe_model *m) {
     m->err_kind = FE_EVENT;
     return FE_EVENT;
 }
 
-/* one fmi2NewDiscreteStates / fmi3UpdateDiscreteStates: status */
-static int update(fe_model *m, int *need, int *stop, int *values, int *next_defined,
-                  double *next) {
-    if (m->fmi3) {
-        _Bool a = 0, b = 0, c = 0, d = 0, e = 0;
-        double tn = 0.0;
-        int s = ((update3_t)m->discrete)(m->instance, &a, &b, &c, &d, &e, &tn);
-        *need = a; *stop = b; *values = d; *next_defined = e; *next = tn;
-        return s;
-    } else {
-        event_info2 info = {0, 0, 0, 0, 0, 0.0};
-        int s = ((update2_t)m->discrete)(m->instance, &info);
-        *need = info.new_discrete; *stop = info.terminate; *values = info.values;
-        *next_defined = info.next_defined; *next = info.next;
-        return s;
-    }
-}
-
-int fe_prepare_member(fe_model *m, double t, const double *x, double *xe, double *t_next,
-                      int member) {
-    int s, it, need = 0, stop = 0, values = 0, any_values = 0, defined = 0;
-    double next = 0.0;
-    if (m->snapshot) {
-        FE_CRUMB(m, FN_SET_FMU_STATE);
-        s = ((fmu_state_set_t)m->set_fmu_state)(m->instance, *m->snapshot);
-        m->n_calls++;
-        m->n_restores++;
-        if (s > 1) return fe_fmi_fail(m, FN_SET_FMU_STATE, s, member, x);
-    }
-    TRY(fe_reals(m, 1, m->u_vr, m->nu, m->u_keep, member));
-    TRY(fe_set_time(m, t));
-    TRY(fe_set_states(m, x, member));
+/* FmuMEModel._handle_event at the time and states set: event mode, the event iteration,
+ * continuous-time mode; xe (nx) the states after it (x where they did not change),
+ * *t_next the next time event (INFINITY: none). */
+static int handle_event(fe_model *m, const double *x, double *xe, double *t_next,
+                        int member) {
+    fe_event_flags info;
+    int s;
     TRY(fe_mode_call(m, FN_ENTER_EVENT));
-    for (it = 0; it < 100; it++) {
-        FE_CRUMB(m, FN_DISCRETE);
-        s = update(m, &need, &stop, &values, &defined, &next);
-        m->n_calls++;
-        if (s > 1) return fe_fmi_fail(m, FN_DISCRETE, s, member, x);
-        any_values |= values;
-        if (stop) return event(m);   /* the Python path raises the FMU's request */
-        if (!need) break;
-    }
-    if (need) return event(m);
+    TRY(fe_event_iteration(m, member, x, &info));
+    if (info.stop || info.need) return event(m);   /* the Python path raises it */
     TRY(fe_mode_call(m, FN_ENTER_CONTINUOUS));
-    if (any_values) {
+    if (info.values) {
         FE_CRUMB(m, FN_GET_STATES);
         s = ((get_z_t)m->get_states)(m->instance, xe, (size_t)m->nx);
         m->n_calls++;
@@ -84,13 +68,32 @@ int fe_prepare_member(fe_model *m, double t, const double *x, double *xe, double
     } else if (xe != x) {
         memcpy(xe, x, sizeof(double) * m->nx);
     }
-    *t_next = defined ? next : INFINITY;
+    *t_next = info.next_defined ? info.next : INFINITY;
     return FE_OK;
 }
 
-/* the indicators at the time and states set */
-static int indicators(fe_model *m, double *z, int member, const double *x) {
+int fe_prepare_member(fe_model *m, double t, const double *x, double *xe, double *t_next,
+                      int member) {
+    int s;
+    if (m->snapshot) {
+        FE_CRUMB(m, FN_SET_FMU_STATE);
+        s = ((fmu_state_set_t)m->set_fmu_state)(m->instance, *m->snapshot);
+        m->n_calls++;
+        m->n_restores++;
+        if (s > 1) return fe_fmi_fail(m, FN_SET_FMU_STATE, s, member, x);
+        TRY(fe_parameters_restored(m, member));
+    }
+    TRY(fe_reals(m, 1, m->u_vr, m->nu, m->u_keep, member));
+    TRY(fe_set_time(m, t));
+    TRY(fe_set_states(m, x, member));
+    return handle_event(m, x, xe, t_next, member);
+}
+
+/* the indicators z (nz) at (t, x), set first */
+static int indicators_at(fe_model *m, double t, const double *x, double *z, int member) {
     int s, i;
+    TRY(fe_set_time(m, t));
+    TRY(fe_set_states(m, x, member));
     FE_CRUMB(m, FN_EVENT_INDICATORS);
     s = ((get_z_t)m->get_z)(m->instance, z, (size_t)m->nz);
     m->n_calls++;
@@ -100,51 +103,194 @@ static int indicators(fe_model *m, double *z, int member, const double *x) {
     return FE_OK;
 }
 
-/* CompletedIntegratorStep at the time and states set: FE_EVENT for a step event, for
- * termination, or for a failing call (the Python path decides what that means) */
-static int completed(fe_model *m) {
-    int s, enter, stop;
+/* CompletedIntegratorStep at (t, x), set first; *enter: a step event. FE_EVENT for
+ * termination or a failing call (the Python path decides what that means). */
+static int completed_at(fe_model *m, double t, const double *x, int member, int *enter) {
+    int s, stop;
+    TRY(fe_set_time(m, t));
+    TRY(fe_set_states(m, x, member));
     FE_CRUMB(m, FN_COMPLETED_STEP);
     if (m->fmi3) {
         _Bool a = 0, b = 0;
         s = ((completed3_t)m->completed)(m->instance, m->snapshot == NULL, &a, &b);
-        enter = a; stop = b;
+        *enter = a; stop = b;
     } else {
         int a = 0, b = 0;
         s = ((completed2_t)m->completed)(m->instance, m->snapshot == NULL, &a, &b);
-        enter = a; stop = b;
+        *enter = a; stop = b;
     }
     m->n_calls++;
-    return s > 1 || enter || stop ? event(m) : FE_OK;
+    return s > 1 || stop ? event(m) : FE_OK;
 }
 
-/* one member x (nx) from t0 to t1 in place */
-static int member_propagate(fe_model *m, double *x, double t0, double t1, int member,
-                            double *K, double *Xi, double *acc) {
-    const int nx = m->nx, nz = m->nz, n = fe_rk_substeps(m, t0, t1);
-    double *g0 = m->z_work, *g1 = g0 + nz, t_next;
-    int k, i;
-    TRY(fe_prepare_member(m, t0, x, x, &t_next, member));
-    if (t_next <= t1) return event(m);
-    if (nz) TRY(indicators(m, g0, member, x));   /* the FMU is at (t0, x) */
+/* fixed_step._sign_changed: g left a strict sign, + -> <= 0 or - -> >= 0 */
+static int sign_changed(double before, double after) {
+    return (before > 0.0 && after <= 0.0) || (before < 0.0 && after >= 0.0);
+}
+
+/* the member's work: its buffers and the RK scratch */
+typedef struct {
+    fe_model *m;
+    int member;
+    double *K, *Xi, *acc;
+    double *g_start, *g_prev, *g_new, *g_try;   /* nz each */
+    double *xa, *xs;                              /* nx each */
+    double ta;                                    /* the sub-step's start; xa its state */
+    int which;                                    /* the indicator Brent's method follows */
+} member_work;
+
+/* xs = the state one RK step of length tau - ta from (ta, xa) reaches (xa for tau <= ta) */
+static int state_at(member_work *w, double tau) {
+    memcpy(w->xs, w->xa, sizeof(double) * w->m->nx);
+    if (tau <= w->ta) return FE_OK;
+    return fe_rk_substep(w->m, w->xs, 1, w->ta, tau - w->ta, w->K, w->Xi, w->acc);
+}
+
+/* g_try = the indicators at (tau, state_at(tau)) */
+static int g_at(member_work *w, double tau) {
+    TRY(state_at(w, tau));
+    return indicators_at(w->m, tau, w->xs, w->g_try, w->member);
+}
+
+static int g_which(void *ctx, double tau, double *g) {
+    member_work *w = (member_work *)ctx;
+    TRY(g_at(w, tau));
+    *g = w->g_try[w->which];
+    return FE_OK;
+}
+
+/* FixedStepIntegrator._locate: the earliest crossing in (ta, tb] of the indicators that
+ * changed sign between g_prev (at ta) and g_new (at tb); *te the located time, xs its
+ * state, g_try its indicators. */
+static int locate(member_work *w, double tb, double *te) {
+    fe_model *m = w->m;
+    double best = tb, r, probes[4];
+    int i, p, rc;
+    for (i = 0; i < m->nz; i++) {
+        if (!sign_changed(w->g_prev[i], w->g_new[i])) continue;
+        if (best - w->ta <= EVENT_XTOL) break;
+        TRY(g_at(w, best));
+        if (!sign_changed(w->g_prev[i], w->g_try[i])) continue;   /* crosses later */
+        w->which = i;
+        rc = fe_brentq(g_which, w, w->ta, best, EVENT_XTOL, EVENT_RTOL, 100, &r);
+        if (rc == FE_BRENT_SIGNS || rc == FE_BRENT_NO_ROOT) return event(m);
+        TRY(rc);
+        probes[0] = r; probes[1] = r + EVENT_XTOL; probes[2] = r + 2 * EVENT_XTOL;
+        probes[3] = best;
+        for (p = 0; p < 4; p++) {
+            const double tau = probes[p] <= best ? probes[p] : best;
+            TRY(g_at(w, tau));
+            if (sign_changed(w->g_prev[i], w->g_try[i])) { best = tau; break; }
+        }
+    }
+    *te = best;
+    return g_at(w, best);
+}
+
+/* x from t0 to t1 in place in fixed RK sub-steps, no events (Integrator.integrate) */
+static int plain(member_work *w, double *x, double t0, double t1) {
+    const int n = fe_rk_substeps(w->m, t0, t1);
+    int k;
     for (k = 0; k < n; k++) {
         const double t = fe_rk_substep_time(t0, t1, n, k);
-        const double tk = fe_rk_substep_time(t0, t1, n, k + 1);
-        TRY(fe_rk_substep(m, x, 1, t, tk - t, K, Xi, acc));
-        if (!nz && !m->needs_completed) continue;
-        TRY(fe_set_time(m, tk));
-        TRY(fe_set_states(m, x, member));
-        if (nz) {
-            double *sw;
-            TRY(indicators(m, g1, member, x));
-            for (i = 0; i < nz; i++)
-                if ((g0[i] > 0.0 && g1[i] <= 0.0) || (g0[i] < 0.0 && g1[i] >= 0.0))
-                    return event(m);
-            sw = g0; g0 = g1; g1 = sw;
-        }
-        if (m->needs_completed) TRY(completed(m));
+        TRY(fe_rk_substep(w->m, x, 1, t, fe_rk_substep_time(t0, t1, n, k + 1) - t, w->K,
+                          w->Xi, w->acc));
     }
-    (void)nx;
+    return FE_OK;
+}
+
+/* FmuMEModel._past_crossing: (t, x) moved a few steps past a located root until every
+ * indicator of mask (those crossed at t, against g_start) is seen crossed, or to t_max */
+static int past_crossing(member_work *w, double *t, double *x, const double *mask,
+                         double t_max) {
+    fe_model *m = w->m;
+    double dt = 4 * 2.220446049250313e-16 * fabs(*t);
+    int it, i, all;
+    if (dt < 1e-13) dt = 1e-13;
+    for (it = -1; it < 30; it++) {
+        if (it >= 0) {
+            if (*t + dt >= t_max) {
+                if (t_max > *t) TRY(plain(w, x, *t, t_max));
+                *t = t_max;
+                return FE_OK;
+            }
+            memcpy(w->xs, x, sizeof(double) * m->nx);
+            TRY(plain(w, w->xs, *t, *t + dt));
+        } else {
+            memcpy(w->xs, x, sizeof(double) * m->nx);
+        }
+        TRY(indicators_at(m, it >= 0 ? *t + dt : *t, w->xs, w->g_try, w->member));
+        for (i = 0, all = 1; i < m->nz && all; i++)
+            if (mask[i] != 0.0 && w->g_start[i] != 0.0) all = sign_changed(w->g_start[i], w->g_try[i]);
+        if (all) {
+            if (it >= 0) { *t = *t + dt; memcpy(x, w->xs, sizeof(double) * m->nx); }
+            return FE_OK;
+        }
+        if (it >= 0) dt *= 2.0;
+    }
+    return FE_OK;
+}
+
+/* FmuMEModel._propagate_member: one member x (nx) from t0 to t1 in place */
+static int member_propagate(fe_model *m, double *x, double t0, double t1, int member,
+                            double *K, double *Xi, double *acc) {
+    const int nx = m->nx, nz = m->nz;
+    member_work w = {m, member, K, Xi, acc, m->z_work, m->z_work + nz, m->z_work + 2 * nz,
+                     m->z_work + 3 * nz, m->z_work + 4 * nz, m->z_work + 4 * nz + nx, 0.0, 0};
+    double *mask = m->z_work + 4 * nz + 3 * nx, t = t0, t_next;
+    int n_events = 0, i;
+    TRY(fe_prepare_member(m, t0, x, x, &t_next, member));
+    m->n_last_events = 0;
+    while (t < t1) {
+        const double t_end = t1 < t_next ? t1 : t_next;
+        if (t_end > t) {
+            const int n = fe_rk_substeps(m, t, t_end);
+            const double ts = t;
+            int k, crossed = 0, step_event = 0;
+            if (nz) {
+                TRY(indicators_at(m, t, x, w.g_start, member));
+                memcpy(w.g_prev, w.g_start, sizeof(double) * nz);
+            }
+            for (k = 0; k < n; k++) {
+                const double s0 = fe_rk_substep_time(ts, t_end, n, k);
+                const double s1 = fe_rk_substep_time(ts, t_end, n, k + 1);
+                memcpy(w.xa, x, sizeof(double) * nx);
+                TRY(fe_rk_substep(m, x, 1, s0, s1 - s0, K, Xi, acc));
+                if (nz) {
+                    TRY(indicators_at(m, s1, x, w.g_new, member));
+                    for (i = 0; i < nz && !crossed; i++)
+                        crossed = sign_changed(w.g_prev[i], w.g_new[i]);
+                }
+                if (crossed) {
+                    double te;
+                    w.ta = s0;
+                    TRY(locate(&w, s1, &te));
+                    for (i = 0; i < nz; i++) mask[i] = sign_changed(w.g_prev[i], w.g_try[i]);
+                    memcpy(x, w.xs, sizeof(double) * nx);
+                    t = te;
+                    if (m->needs_completed) TRY(completed_at(m, t, x, member, &step_event));
+                    TRY(past_crossing(&w, &t, x, mask, t_end));
+                    break;
+                }
+                if (nz) memcpy(w.g_prev, w.g_new, sizeof(double) * nz);
+                t = s1;
+                if (m->needs_completed) {
+                    TRY(completed_at(m, t, x, member, &step_event));
+                    if (step_event) break;
+                }
+            }
+            if (!crossed && t < t_next && !step_event) continue;   /* reached t1 */
+        }
+        if (++n_events > m->max_events) return event(m);   /* the Python path raises it */
+        if (m->last_event_times && n_events <= m->max_events)
+            m->last_event_times[n_events - 1] = t;
+        m->n_last_events = n_events;
+        m->n_events++;
+        TRY(fe_set_time(m, t));
+        TRY(fe_set_states(m, x, member));
+        TRY(handle_event(m, x, x, &t_next, member));
+        if (t_next <= t && t_next < t1) return event(m);   /* the Python path raises it */
+    }
     return FE_OK;
 }
 
@@ -157,7 +303,7 @@ int fe_events_propagate(fe_model *m, double *X, int N, double t0, double t1, dou
 }
 
 int fe_events_outputs(fe_model *m, double t, const double *X, int N, double *Y) {
-    double *xe = m->z_work + 2 * (size_t)m->nz, t_next;
+    double *xe = m->z_work + 4 * (size_t)m->nz + 2 * (size_t)m->nx, t_next;
     int i;
     for (i = 0; i < N; i++) {
         const int member = N > 1 ? i : -1;
@@ -167,9 +313,10 @@ int fe_events_outputs(fe_model *m, double t, const double *X, int N, double *Y) 
     return FE_OK;
 }
 
-/* FmuMEModel.follow in one call: x (nx) from t0 to t1 with the inputs u as one member, into
- * x1, and the FMU state there taken as the new reference state. FE_EVENT (the reference
- * state unchanged): an event inside the interval, for the Python path to handle. */
+/* FmuMEModel.follow in one call: x (dim; its parameters put in force first) from t0 to t1
+ * with the inputs u as one member, its plant states into x1 (nx), and the FMU state there
+ * taken as the new reference state. FE_EVENT (the reference state unchanged): an interval
+ * the Python path must handle. */
 FE_API int fe_follow(fe_model *m, const double *x, const double *u, double t0, double t1,
                      double *x1) {
     const int nx = m->nx;
@@ -180,6 +327,7 @@ FE_API int fe_follow(fe_model *m, const double *x, const double *u, double t0, d
     K = fe_take(m, (size_t)m->stages * nx);
     Xi = fe_take(m, nx);
     acc = fe_take(m, nx);
+    TRY(fe_parameters_of(m, x));
     TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
     memcpy(x1, x, sizeof(double) * nx);
     TRY(member_propagate(m, x1, t0, t1, -1, K, Xi, acc));

@@ -35,7 +35,8 @@ typedef struct {
     int (*reals)(const fe_model *m, void *fn, const unsigned *vr, size_t n, double *v);
     int (*directional)(const fe_model *m, const unsigned *unk, size_t nunk, const unsigned *kn,
                        size_t nkn, const double *seed, double *sens);
-    int (*discrete)(const fe_model *m, int *need, int *stop);
+    /* one discrete-state update: the FMU's fmi2EventInfo / fmi3UpdateDiscreteStates flags */
+    int (*discrete)(const fe_model *m, fe_event_flags *out);
 } fmi_calls;
 
 /* FMI 2 */
@@ -48,11 +49,14 @@ static int directional2(const fe_model *m, const unsigned *unk, size_t nunk, con
     return ((dd2_t)m->get_dd)(m->instance, unk, nunk, kn, nkn, seed, sens);
 }
 
-static int discrete2(const fe_model *m, int *need, int *stop) {
+static int discrete2(const fe_model *m, fe_event_flags *out) {
     fe_event_info2 info = {0, 0, 0, 0, 0, 0.0};
     int s = ((discrete2_t)m->discrete)(m->instance, &info);
-    *need = info.new_discrete;
-    *stop = info.terminate;
+    out->need = info.new_discrete;
+    out->stop = info.terminate;
+    out->values = info.values;
+    out->next_defined = info.next_defined;
+    out->next = info.next;
     return s;
 }
 
@@ -66,12 +70,15 @@ static int directional3(const fe_model *m, const unsigned *unk, size_t nunk, con
     return ((dd3_t)m->get_dd)(m->instance, unk, nunk, kn, nkn, seed, nkn, sens, nunk);
 }
 
-static int discrete3(const fe_model *m, int *need, int *stop) {
+static int discrete3(const fe_model *m, fe_event_flags *out) {
     _Bool a = 0, b = 0, c = 0, d = 0, e = 0;
     double t_next = 0.0;
     int s = ((discrete3_t)m->discrete)(m->instance, &a, &b, &c, &d, &e, &t_next);
-    *need = a;
-    *stop = b;
+    out->need = a;
+    out->stop = b;
+    out->values = d;
+    out->next_defined = e;
+    out->next = t_next;
     return s;
 }
 
@@ -177,17 +184,26 @@ int fe_mode_call(fe_model *m, int fn) {
     return s > 1 ? fe_fmi_fail(m, fn, s, -1, NULL) : FE_OK;
 }
 
-int fe_discrete_iteration(fe_model *m, int *stop) {
-    int it, s, need = 0;
-    *stop = 0;
+int fe_event_iteration(fe_model *m, int member, const double *x, fe_event_flags *out) {
+    fe_event_flags one;
+    int it, s, values = 0;
     for (it = 0; it < 100; it++) {
         FE_CRUMB(m, FN_DISCRETE);
-        s = calls(m)->discrete(m, &need, stop);
+        s = calls(m)->discrete(m, &one);
         m->n_calls++;
-        if (s > 1) return fe_fmi_fail(m, FN_DISCRETE, s, -1, NULL);
-        if (*stop || !need) return FE_OK;
+        if (s > 1) return fe_fmi_fail(m, FN_DISCRETE, s, member, x);
+        values |= one.values;
+        if (one.stop || !one.need) break;
     }
-    *stop = 1;
+    *out = one;
+    out->values = values;
+    return FE_OK;
+}
+
+int fe_discrete_iteration(fe_model *m, int *stop) {
+    fe_event_flags info;
+    TRY(fe_event_iteration(m, -1, NULL, &info));
+    *stop = info.stop || info.need;
     return FE_OK;
 }
 

@@ -24,8 +24,14 @@ int fe_directional(fe_model *m, const unsigned *unk, int nunk, const unsigned *k
                    const double *seed, double *sens);
 /* fn FN_ENTER_EVENT or FN_ENTER_CONTINUOUS: that mode entered */
 int fe_mode_call(fe_model *m, int fn);
-/* The discrete-state iteration of FmuInstance.event_iteration (at most 100 calls);
- * *stop: the FMU asked to terminate, or the iteration did not converge. */
+/* What an event iteration ended with: need (the discrete states did not settle within
+ * its 100 updates), stop (the FMU asked to terminate), values (the continuous states
+ * changed in any update), next_defined and next (the next time event). */
+typedef struct { int need, stop, values, next_defined; double next; } fe_event_flags;
+/* The discrete-state iteration of FmuInstance.event_iteration (at most 100 updates),
+ * event mode entered; a failed update recorded for member and its state x. */
+int fe_event_iteration(fe_model *m, int member, const double *x, fe_event_flags *out);
+/* The same, *stop: the FMU asked to terminate, or the iteration did not converge. */
 int fe_discrete_iteration(fe_model *m, int *stop);
 /* out[i] = f(t, X[i]) for N rows */
 int fe_rhs_batch(fe_model *m, double t, const double *X, int N, double *out);

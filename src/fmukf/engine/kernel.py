@@ -54,6 +54,8 @@ class _FeModel(ctypes.Structure):
         ("set_fmu_state", c_void_p), ("get_fmu_state", c_void_p),
         ("snapshot", POINTER(c_void_p)), ("u_keep", _dp), ("z_work", _dp),
         ("n_restores", c_longlong),
+        ("max_events", c_int), ("n_last_events", c_int), ("last_event_times", _dp),
+        ("n_events", c_longlong),
     ]
 
 _KINDS = {"identity": 0, "min": 1, "max": 2, "logit": 3}
@@ -205,9 +207,12 @@ class FmuKernel:
         m.discrete = addr("fmi3UpdateDiscreteStates" if p == "fmi3" else "fmi2NewDiscreteStates")
         m.enter_continuous = addr(f"{p}EnterContinuousTimeMode")
         k["u_keep"] = np.zeros(max(model.nu, 1))
-        k["z_work"] = np.zeros(2 * nz + model.nx)
+        k["z_work"] = np.zeros(5 * nz + 3 * model.nx)
+        k["event_times"] = np.zeros(max(model.max_events, 1))
         m.u_keep = k["u_keep"].ctypes.data_as(_dp)
         m.z_work = k["z_work"].ctypes.data_as(_dp)
+        m.max_events = model.max_events
+        m.last_event_times = k["event_times"].ctypes.data_as(_dp)
 
     def _use_parameters(self, augmented, addr, p: str) -> None:
         """The estimated parameters of ``augmented`` into ``fe_model`` (see the class)."""
@@ -334,12 +339,14 @@ class FmuKernel:
         return out
 
     def follow(self, x: np.ndarray, u: np.ndarray, t0: float, t1: float) -> bool:
-        """``fe_follow``: the reference FMU state advanced along ``x`` from ``t0`` to ``t1``;
-        ``False`` (nothing changed): an event inside, for the Python path."""
+        """``fe_follow``: the reference FMU state advanced along ``x`` (the filter's vector:
+        plant states, then the unconstrained parameters of an augmented model, whose values
+        are put in force first) from ``t0`` to ``t1``; ``False`` (nothing changed): an
+        interval for the Python path (see ``events.c``)."""
         k = self._keep
-        xin = k.setdefault("follow_x", np.zeros(self._model.nx))
+        xin = k.setdefault("follow_x", np.zeros(self._model.nx + self._np))
         uin = k.setdefault("follow_u", np.zeros(max(self._model.nu, 1)))
-        x1 = k.setdefault("follow_x1", np.zeros(self._model.nx))
+        x1 = k.setdefault("follow_x1", np.zeros(self._model.nx + self._np))
         xin[:] = x
         uin[:u.shape[0]] = u
         return self._done(self._call(self._lib.fe_follow, _ptr(xin), _ptr(uin), float(t0),
@@ -369,6 +376,9 @@ class FmuKernel:
         if m.n_restores:
             self._model.n_state_restores += m.n_restores
             m.n_restores = 0
+        if m.events and rc == FE_OK:
+            self._model.last_event_times = tuple(
+                self._keep["event_times"][:m.n_last_events].tolist())
         inst.time = m.t_now
         if rc == FE_OK:
             return True
@@ -444,8 +454,9 @@ def parameter_kernel(model) -> FmuKernel | None:
     """The core on a :class:`~fmukf.models.parameters.ParameterAugmentedModel`, else ``None``.
 
     It applies where it applies to the base model (:func:`kernel_for`) and the estimated
-    parameters are all tunable (written in event mode); a fixed one needs the instance
-    re-initialized per value, which stays on the Python path.
+    parameters are all tunable (written in event mode; on a plant with events each member
+    restored from the reference FMU state gets its values written again); a fixed one needs
+    the instance re-initialized per value, which stays on the Python path.
     """
     if parameter_refusal(model) is not None:
         return None
@@ -471,7 +482,4 @@ def parameter_refusal(model) -> str | None:
     if getattr(base, "_fixed_route", True):
         return ("an estimated parameter is fixed (variability=\"fixed\"): the core writes "
                 "only tunable ones")
-    if base.has_discrete_state:
-        return ("estimated parameters on an FMU with events or discrete state stay on the "
-                "Python path (each member's values with its restored FMU state)")
     return None

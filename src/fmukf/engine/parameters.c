@@ -69,13 +69,11 @@ static int same_values(int n, const double *a, const double *b) {
     return 1;
 }
 
-/* Put theta in force as fmukf.models.fmu_me.FmuMEModel._apply_parameters does: nothing
- * when the FMU holds it already, else event mode, SetReal, the discrete-state iteration,
- * continuous-time mode. A termination request (or no convergence) returns FE_NOT_PD: the
- * Python path reruns the step and raises it. */
-static int write_parameters(fe_model *m, const double *theta, int member) {
+/* Put theta in force as fmukf.models.fmu_me.FmuMEModel._apply_parameters does: event mode,
+ * SetReal, the discrete-state iteration, continuous-time mode. A termination request (or
+ * no convergence) returns FE_NOT_PD: the Python path reruns the step and raises it. */
+static int put_parameters(fe_model *m, const double *theta, int member) {
     int j, stop;
-    if (same_values(m->np, theta, m->p_force)) return FE_OK;
     for (j = 0; j < m->np; j++) m->p_force[j] = NAN;
     TRY(fe_mode_call(m, FN_ENTER_EVENT));
     TRY(fe_reals(m, 1, m->p_vr, m->np, (double *)theta, member));
@@ -89,6 +87,19 @@ static int write_parameters(fe_model *m, const double *theta, int member) {
     if (stop) { m->err_kind = FE_NOT_PD; return FE_NOT_PD; }
     memcpy(m->p_force, theta, sizeof(double) * m->np);
     return FE_OK;
+}
+
+/* put_parameters, or nothing when the FMU holds theta already */
+static int write_parameters(fe_model *m, const double *theta, int member) {
+    if (same_values(m->np, theta, m->p_force)) return FE_OK;
+    return put_parameters(m, theta, member);
+}
+
+int fe_parameters_restored(fe_model *m, int member) {
+    double theta[m->np > 0 ? m->np : 1];
+    if (m->np == 0) return FE_OK;
+    memcpy(theta, m->p_force, sizeof(double) * m->np);
+    return put_parameters(m, theta, member);
 }
 
 /* theta at the parameter part of x (dim) put in force. */

@@ -12,6 +12,9 @@ double fe_theta_slope(const fe_model *m, int j, double z);
 double fe_theta_inverse(const fe_model *m, int j, double th);
 /* the parameters at x (dim) in force in the FMU */
 int fe_parameters_of(fe_model *m, const double *x);
+/* After a restored FMU state (which holds the values it was taken with): the values in
+ * force written again, as FmuMEModel._restore does; nothing without parameters. */
+int fe_parameters_restored(fe_model *m, int member);
 /* X (N x dim) from t0 to t1 in place, each member with its own parameter values */
 int fe_propagate_members(fe_model *m, double *X, int N, double t0, double t1, double *K,
                          double *Xi, double *acc);

@@ -6,6 +6,7 @@ set(FMUKF_ENGINE_SOURCES
     ${CMAKE_CURRENT_LIST_DIR}/fmu_calls.c
     ${CMAKE_CURRENT_LIST_DIR}/rk.c
     ${CMAKE_CURRENT_LIST_DIR}/events.c
+    ${CMAKE_CURRENT_LIST_DIR}/brent.c
     ${CMAKE_CURRENT_LIST_DIR}/parameters.c
     ${CMAKE_CURRENT_LIST_DIR}/linalg.c
     ${CMAKE_CURRENT_LIST_DIR}/ukf.c

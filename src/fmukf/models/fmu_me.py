@@ -508,7 +508,8 @@ class FmuMEModel(FmuPlant):
         (:meth:`advance`); a no-op with ``follow_estimate=False`` (every member then starts
         from the FMU state after initialization) or without a working FMU state."""
         if self.follow_estimate and self._snapshot is not None:
-            kernel = self.compiled_kernel()
+            # with estimated parameters the core that knows them follows (their model's)
+            kernel = None if self._estimated else self.compiled_kernel()
             if kernel is not None and t1 > t0 and kernel.follow(
                     np.asarray(x, dtype=float), self._check_u(u), float(t0), float(t1)):
                 return   # in the core, which hands an interval with an event back here

@@ -275,9 +275,17 @@ class ParameterAugmentedModel(Model):
         return np.asarray(y, dtype=float), np.hstack([np.asarray(Hx, dtype=float), Hp])
 
     def follow(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float) -> None:
+        """The base model's :meth:`follow` along the plant part of ``x`` with the parameters
+        at its parameter part in force (in the compiled core where it applies)."""
         x = np.asarray(x, dtype=float)
-        self.base.set_parameters(self.physical(x[self.n_base:]))
-        self.base.follow(x[:self.n_base], u, t0, t1)
+        base = self.base
+        if getattr(base, "follow_estimate", False) and getattr(base, "_snapshot", None) \
+                is not None and t1 > t0:
+            kernel = self.compiled_kernel()
+            if kernel is not None and kernel.follow(x, self._check_u(u), float(t0), float(t1)):
+                return
+        base.set_parameters(self.physical(x[self.n_base:]))
+        base.follow(x[:self.n_base], u, t0, t1)
 
     def close(self) -> None:
         close = getattr(self.base, "close", None)
