@@ -124,6 +124,7 @@ FE_API int fe_ekf_predict(fe_model *m, const double *mean, const double *PL, int
     const size_t need = 5 * (size_t)n * n + (size_t)nx * nx + n + (size_t)N * n
                         + fe_rk_scratch(m, N) + (route ? 0 : fe_sens_scratch(m));
     m->err_kind = FE_OK;
+    m->at_known = 0;
     if (m->events) route = 1;   /* sensitivities are not valid across events: FD of the step */
     if (fe_arena(m, need)) return FE_NOMEM;
     FP = fe_take(m, (size_t)n * n);
@@ -194,6 +195,7 @@ FE_API int fe_ekf_update(fe_model *m, const double *mean, const double *PL, int 
     double *H, *Hm, *PHt, *S, *K, *nu, *w, *T1, *T2, *h, *X, *Y;
     int i, j, k, mm;
     m->err_kind = FE_OK;
+    m->at_known = 0;
     mm = fe_measured(ny, mask, idx);
     {
         const int p = mm + n;
@@ -292,6 +294,7 @@ FE_API int fe_output_stds(fe_model *m, int K, const double *t, const double *U,
     double *H, *X, *Y, *seed, *h, *yhat;
     int k, i, j, l;
     m->err_kind = FE_OK;
+    m->at_known = 0;
     if (fe_arena(m, (size_t)ny * n + (size_t)N * n + (size_t)N * ny + 2 * (size_t)n + ny + 1))
         return 0;
     H = fe_take(m, (size_t)ny * n);

@@ -152,6 +152,11 @@ typedef struct {
     int max_events, n_last_events;
     double *last_event_times;
     long long n_events;
+    /* events != 0: the FMU is known to hold the time t_now (at_known & 1) and the states
+     * err_state (at_known & 2), so that setting them again is skipped (each member alone
+     * sets the same point for its indicators, CompletedIntegratorStep and the next stage).
+     * Cleared at each API call, at a restored FMU state and at event mode. */
+    int at_known;
 } fe_model;
 
 #define FE_P_IDENTITY 0

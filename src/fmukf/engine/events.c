@@ -68,6 +68,10 @@ static int handle_event(fe_model *m, const double *x, double *xe, double *t_next
     } else if (xe != x) {
         memcpy(xe, x, sizeof(double) * m->nx);
     }
+    if (m->events) {   /* the FMU holds the event's time and the states after it */
+        memcpy(m->err_state, xe, sizeof(double) * m->nx);
+        m->at_known = 3;
+    }
     *t_next = info.next_defined ? info.next : INFINITY;
     return FE_OK;
 }
@@ -77,6 +81,7 @@ int fe_prepare_member(fe_model *m, double t, const double *x, double *xe, double
     int s;
     if (m->snapshot) {
         FE_CRUMB(m, FN_SET_FMU_STATE);
+        m->at_known = 0;
         s = ((fmu_state_set_t)m->set_fmu_state)(m->instance, *m->snapshot);
         m->n_calls++;
         m->n_restores++;
@@ -323,6 +328,7 @@ FE_API int fe_follow(fe_model *m, const double *x, const double *u, double t0, d
     double *K, *Xi, *acc;
     int s;
     m->err_kind = FE_OK;
+    m->at_known = 0;
     if (fe_arena(m, (size_t)(m->stages + 2) * nx)) return FE_NOMEM;
     K = fe_take(m, (size_t)m->stages * nx);
     Xi = fe_take(m, nx);

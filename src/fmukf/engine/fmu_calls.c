@@ -128,21 +128,28 @@ static int nan_derivative(fe_model *m, const double *dx, int member, const doubl
 
 int fe_set_time(fe_model *m, double t) {
     int s;
+    if ((m->at_known & 1) && t == m->t_now) return FE_OK;
     FE_CRUMB(m, FN_SET_TIME);
     if (m->crumb_time) *m->crumb_time = t;
     s = ((set_time_t)m->set_time)(m->instance, t);
     m->t_now = t;
     m->n_calls++;
-    return s > 1 ? fe_fmi_fail(m, FN_SET_TIME, s, -1, NULL) : FE_OK;
+    if (s > 1) { m->at_known = 0; return fe_fmi_fail(m, FN_SET_TIME, s, -1, NULL); }
+    if (m->events) m->at_known |= 1;
+    return FE_OK;
 }
 
 int fe_set_states(fe_model *m, const double *x, int member) {
     int s;
+    if ((m->at_known & 2) && memcmp(x, m->err_state, sizeof(double) * m->nx) == 0)
+        return FE_OK;
     FE_CRUMB(m, FN_SET_STATES);
     s = ((set_states_t)m->set_states)(m->instance, x, (size_t)m->nx);
     m->n_calls++;
     memcpy(m->err_state, x, sizeof(double) * m->nx);
-    return s > 1 ? fe_fmi_fail(m, FN_SET_STATES, s, member, x) : FE_OK;
+    if (s > 1) { m->at_known = 0; return fe_fmi_fail(m, FN_SET_STATES, s, member, x); }
+    if (m->events) m->at_known |= 2;
+    return FE_OK;
 }
 
 int fe_get_der(fe_model *m, double *dx, int member, const double *x) {
@@ -178,6 +185,7 @@ int fe_directional(fe_model *m, const unsigned *unk, int nunk, const unsigned *k
 
 int fe_mode_call(fe_model *m, int fn) {
     int s;
+    m->at_known = 0;   /* an event may move the states */
     FE_CRUMB(m, fn);
     s = ((mode_t_)(fn == FN_ENTER_EVENT ? m->enter_event : m->enter_continuous))(m->instance);
     m->n_calls++;

@@ -55,7 +55,7 @@ class _FeModel(ctypes.Structure):
         ("snapshot", POINTER(c_void_p)), ("u_keep", _dp), ("z_work", _dp),
         ("n_restores", c_longlong),
         ("max_events", c_int), ("n_last_events", c_int), ("last_event_times", _dp),
-        ("n_events", c_longlong),
+        ("n_events", c_longlong), ("at_known", c_int),
     ]
 
 _KINDS = {"identity": 0, "min": 1, "max": 2, "logit": 3}

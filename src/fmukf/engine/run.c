@@ -17,6 +17,7 @@
 /* y = h(x, u, t) for one state. */
 FE_API int fe_output(fe_model *m, const double *x, const double *u, double t, double *y) {
     m->err_kind = FE_OK;
+    m->at_known = 0;
     TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
     return fe_output_members(m, t, x, 1, y);
 }
@@ -71,6 +72,7 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
     int Lc_ok = 0, L1_ok = 0, L2_ok = 0;
     int k, i, j, rc = FE_OK;
     m->err_kind = FE_OK;
+    m->at_known = 0;
     if (!x1 || !P1 || !x2 || !P2 || !F || !z || !Rm || !Rs || !Ls || !mask || !idx || !jw
         || (reuse && (!Lc || !L1 || !L2))) {
         rc = m->err_kind = FE_NOMEM;

@@ -97,6 +97,7 @@ int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, in
     double *L, *X, *D, *scratch;
     int i, rc;
     m->err_kind = FE_OK;
+    m->at_known = 0;
     if (fe_arena(m, (size_t)n * n + 2 * (size_t)N * n + fe_rk_scratch(m, N)
                         + sqrt_dev_scratch(N, n)))
         return FE_NOMEM;
@@ -140,6 +141,7 @@ int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int
     int idx[ny > 0 ? ny : 1];
     int i, j, k, mm, rc;
     m->err_kind = FE_OK;
+    m->at_known = 0;
     mm = fe_measured(ny, mask, idx);
     if (fe_arena(m, 2 * (size_t)n * n + 2 * (size_t)N * n + (size_t)N * ny + (size_t)N * mm
                      + 2 * (size_t)n * mm + (size_t)mm * mm + 2 * (size_t)mm
