@@ -284,3 +284,347 @@ void ref_ekf(const Fmu *m, int K, const double *t, const double *u, const double
     free(F); free(T); free(H); free(PHt); free(S); free(Ls); free(Kg); free(yh); free(A);
     free(seed); free(w);
 }
+
+/* ---- plants with events ---------------------------------------------------------------
+ * The same UKF and EKF on an FMU with events, as a careful programmer writes the FMI 2
+ * Model Exchange protocol by hand: every member (sigma point, difference column, the mean)
+ * starts from the reference FMU state (fmi2SetFMUstate) with the event iteration at its own
+ * (t0, x); after each RK4 step its event indicators and fmi2CompletedIntegratorStep; a
+ * sign change is located by the Illinois method on the RK4 step from the step's start to
+ * 1e-13 s, the FMU sees the crossing, event mode, the iteration, the states read back;
+ * time events and step events the same; the sub-steps restart from each event. After
+ * each predict the mean is advanced the same way from the reference state, which is then
+ * taken again (fmi2GetFMUstate). Inputs: nu = 0 or 1. The EKF's F is central differences
+ * of the whole step (h_j = eps^(1/3) max(|x_j|, 1)).
+ */
+typedef struct { int new_discrete, terminate, nominals, values, next_defined; double next; }
+    EventInfo2;
+typedef int (*mode_fn)(void *);
+typedef int (*nds_fn)(void *, EventInfo2 *);
+typedef int (*z_fn)(void *, double *, size_t);
+typedef int (*completed_fn)(void *, int, int *, int *);
+typedef int (*state_set_fn)(void *, void *);
+typedef int (*state_get_fn)(void *, void **);
+
+typedef struct {
+    Fmu fmu;
+    int nu, nz, needs_completed;
+    mode_fn enter_event, enter_continuous;
+    nds_fn new_discrete;
+    z_fn get_z, get_states;
+    completed_fn completed;
+    state_set_fn set_state;
+    state_get_fn get_state;
+    void *snapshot;
+} EventFmu;
+
+/* event mode at the time and states set: the iteration, x the states after it; returns the
+ * next time event (INFINITY: none) */
+static double iterate(const EventFmu *e, double *x) {
+    EventInfo2 info;
+    int values = 0;
+    e->enter_event(e->fmu.c);
+    do {
+        memset(&info, 0, sizeof info);
+        e->new_discrete(e->fmu.c, &info);
+        values |= info.values;
+    } while (info.new_discrete && !info.terminate);
+    e->enter_continuous(e->fmu.c);
+    if (values) e->get_states(e->fmu.c, x, e->fmu.nx);
+    return info.next_defined ? info.next : INFINITY;
+}
+
+static void indicators(const EventFmu *e, double t, const double *x, double *z) {
+    e->fmu.set_time(e->fmu.c, t);
+    e->fmu.set_states(e->fmu.c, x, e->fmu.nx);
+    e->get_z(e->fmu.c, z, e->nz);
+}
+
+static int crossed(double a, double b) { return (a > 0 && b <= 0) || (a < 0 && b >= 0); }
+
+/* one RK4 step of length h from (t, xa) into x */
+static void step_from(const EventFmu *e, double t, const double *xa, double h, double *x,
+                      double *w) {
+    memcpy(x, xa, sizeof(double) * e->fmu.nx);
+    if (h > 0) rk4(&e->fmu, t, h, 1, x, NULL, w);
+}
+
+/* the earliest root in (ta, tb] of the indicators crossed between za and zb (Illinois), the
+ * far side of it in *te, its state in x */
+static void locate_root(const EventFmu *e, double ta, double tb, const double *xa,
+                        const double *za, const double *zb, double *x, double *te, double *z,
+                        double *w) {
+    double best = tb;
+    int i, it;
+    for (i = 0; i < e->nz; i++) {
+        double a = ta, b = best, fa = za[i], fb, c = b;
+        int side = 0;
+        if (!crossed(za[i], zb[i])) continue;
+        step_from(e, ta, xa, best - ta, x, w);
+        indicators(e, best, x, z);
+        fb = z[i];
+        if (!crossed(fa, fb)) continue;
+        for (it = 0; it < 100 && b - a > 1e-13; it++) {
+            c = (a * fb - b * fa) / (fb - fa);
+            if (!(c > a && c < b)) c = 0.5 * (a + b);
+            step_from(e, ta, xa, c - ta, x, w);
+            indicators(e, c, x, z);
+            if (crossed(fa, z[i])) {
+                b = c; fb = z[i];
+                if (side == -1) fa *= 0.5;
+                side = -1;
+            } else {
+                a = c; fa = z[i];
+                if (side == 1) fb *= 0.5;
+                side = 1;
+            }
+        }
+        if (b < best) best = b;
+    }
+    step_from(e, ta, xa, best - ta, x, w);
+    *te = best;
+}
+
+static int step_event(const EventFmu *e, double t, const double *x) {
+    int enter = 0, stop = 0;
+    if (!e->needs_completed) return 0;
+    e->fmu.set_time(e->fmu.c, t);
+    e->fmu.set_states(e->fmu.c, x, e->fmu.nx);
+    e->completed(e->fmu.c, 0, &enter, &stop);
+    return enter;
+}
+
+/* one member x from the reference state over [t0, t1] in sub-steps of about dt / nsub */
+static void member(const EventFmu *e, const double *u, double t0, double t1, int nsub,
+                   double *x, double *w) {
+    const int n = e->fmu.nx, nz = e->nz;
+    double *xa = w + 10 * n + 6 * n * n, *xs = xa + n, *z0 = xs + n, *z1 = z0 + nz;
+    double *z = z1 + nz, *rk = w, t = t0, t_next;
+    const double h0 = (t1 - t0) / nsub;
+    e->set_state(e->fmu.c, e->snapshot);
+    if (e->nu) e->fmu.set_real(e->fmu.c, e->fmu.u_vr, 1, (double *)u);
+    e->fmu.set_time(e->fmu.c, t0);
+    e->fmu.set_states(e->fmu.c, x, n);
+    t_next = iterate(e, x);
+    while (t < t1) {
+        const double t_end = t_next < t1 ? t_next : t1;
+        int s, steps, event = 0;
+        double h;
+        if (t_end > t) {
+            steps = (int)ceil((t_end - t) / h0 - 1e-9);
+            if (steps < 1) steps = 1;
+            h = (t_end - t) / steps;
+            if (nz) indicators(e, t, x, z0);
+            for (s = 0; s < steps && !event; s++) {
+                const double ts = t;
+                memcpy(xa, x, sizeof(double) * n);
+                rk4(&e->fmu, ts, h, 1, x, NULL, rk);
+                t = s == steps - 1 ? t_end : ts + h;
+                if (nz) {
+                    int i;
+                    indicators(e, t, x, z1);
+                    for (i = 0; i < nz && !event; i++) event = crossed(z0[i], z1[i]);
+                    if (event) {
+                        locate_root(e, ts, t, xa, z0, z1, xs, &t, z, rk);
+                        memcpy(x, xs, sizeof(double) * n);
+                    }
+                    memcpy(z0, z1, sizeof(double) * nz);
+                }
+                if (step_event(e, t, x)) event = 1;
+            }
+            if (!event && t < t_next) break;
+        }
+        e->fmu.set_time(e->fmu.c, t);
+        e->fmu.set_states(e->fmu.c, x, n);
+        t_next = iterate(e, x);
+    }
+}
+
+/* the workspace of member(): rk4's, then xa, xs (n each) and three indicator vectors */
+static double *event_work(int n, int nz) {
+    return malloc(sizeof(double) * (10 * n + 6 * n * n + 2 * n + 3 * nz + 1));
+}
+
+static void member_outputs(const EventFmu *e, const double *u, double t, const double *x,
+                           double *y, double *xe) {
+    memcpy(xe, x, sizeof(double) * e->fmu.nx);
+    e->set_state(e->fmu.c, e->snapshot);
+    if (e->nu) e->fmu.set_real(e->fmu.c, e->fmu.u_vr, 1, (double *)u);
+    e->fmu.set_time(e->fmu.c, t);
+    e->fmu.set_states(e->fmu.c, xe, e->fmu.nx);
+    iterate(e, xe);
+    e->fmu.get_real(e->fmu.c, e->fmu.y_vr, e->fmu.ny, y);
+}
+
+/* the reference state advanced along the mean x over [t0, t1] */
+static void follow(EventFmu *e, const double *u, double t0, double t1, int nsub,
+                   const double *x, double *xf, double *w) {
+    memcpy(xf, x, sizeof(double) * e->fmu.nx);
+    member(e, u, t0, t1, nsub, xf, w);
+    e->get_state(e->fmu.c, &e->snapshot);
+}
+
+void ref_ukf_events(EventFmu *e, int K, const double *t, const double *u, const double *y,
+                    int nsub, double alpha, double beta, double kappa, const double *Q,
+                    const double *R, double *x, double *P) {
+    const int n = e->fmu.nx, ny = e->fmu.ny, N = 2 * n + 1;
+    const double lam = alpha * alpha * (n + kappa) - n, gamma = sqrt(n + lam);
+    double *Wm = malloc(sizeof(double) * N), *Wc = malloc(sizeof(double) * N);
+    double *L = malloc(sizeof(double) * n * n), *X = malloc(sizeof(double) * N * n);
+    double *Z = malloc(sizeof(double) * N * ny), *z = malloc(sizeof(double) * ny);
+    double *S = malloc(sizeof(double) * ny * ny), *Ls = malloc(sizeof(double) * ny * ny);
+    double *Pxz = malloc(sizeof(double) * n * ny), *Kg = malloc(sizeof(double) * n * ny);
+    double *xp = malloc(sizeof(double) * n), *w = event_work(n, e->nz);
+    int k, i, j, a, b;
+    for (i = 0; i < N; i++) Wm[i] = Wc[i] = 0.5 / (n + lam);
+    Wm[0] = lam / (n + lam);
+    Wc[0] = Wm[0] + 1.0 - alpha * alpha + beta;
+    for (k = 0; k < K; k++) {
+        const double *uk = u + k * (e->nu ? 1 : 0);
+        if (k) {
+            const double *up = u + (k - 1) * (e->nu ? 1 : 0);
+            chol(n, P, L);
+            for (i = 0; i < N; i++) memcpy(X + i * n, x, sizeof(double) * n);
+            for (i = 0; i < n; i++)
+                for (j = 0; j < n; j++) {
+                    X[(1 + i) * n + j] += gamma * L[j * n + i];
+                    X[(1 + n + i) * n + j] -= gamma * L[j * n + i];
+                }
+            for (i = 0; i < N; i++) member(e, up, t[k - 1], t[k], nsub, X + i * n, w);
+            follow(e, up, t[k - 1], t[k], nsub, x, xp, w);
+            for (j = 0; j < n; j++) {
+                x[j] = 0.0;
+                for (i = 0; i < N; i++) x[j] += Wm[i] * X[i * n + j];
+            }
+            for (a = 0; a < n; a++)
+                for (b = 0; b < n; b++) {
+                    double s = Q[a * n + b];
+                    for (i = 0; i < N; i++) s += Wc[i] * (X[i * n + a] - x[a]) * (X[i * n + b] - x[b]);
+                    P[a * n + b] = s;
+                }
+        }
+        chol(n, P, L);
+        for (i = 0; i < N; i++) memcpy(X + i * n, x, sizeof(double) * n);
+        for (i = 0; i < n; i++)
+            for (j = 0; j < n; j++) {
+                X[(1 + i) * n + j] += gamma * L[j * n + i];
+                X[(1 + n + i) * n + j] -= gamma * L[j * n + i];
+            }
+        for (i = 0; i < N; i++) member_outputs(e, uk, t[k], X + i * n, Z + i * ny, xp);
+        for (j = 0; j < ny; j++) {
+            z[j] = 0.0;
+            for (i = 0; i < N; i++) z[j] += Wm[i] * Z[i * ny + j];
+        }
+        for (a = 0; a < ny; a++)
+            for (b = 0; b < ny; b++) {
+                double s = R[a * ny + b];
+                for (i = 0; i < N; i++) s += Wc[i] * (Z[i * ny + a] - z[a]) * (Z[i * ny + b] - z[b]);
+                S[a * ny + b] = s;
+            }
+        for (a = 0; a < n; a++)
+            for (b = 0; b < ny; b++) {
+                double s = 0.0;
+                for (i = 0; i < N; i++) s += Wc[i] * (X[i * n + a] - x[a]) * (Z[i * ny + b] - z[b]);
+                Pxz[a * ny + b] = s;
+            }
+        chol(ny, S, Ls);
+        gain(n, ny, Pxz, Ls, Kg);
+        for (a = 0; a < n; a++)
+            for (b = 0; b < ny; b++) x[a] += Kg[a * ny + b] * (y[k * ny + b] - z[b]);
+        for (a = 0; a < n; a++)
+            for (b = 0; b < n; b++) {
+                double s = 0.0;
+                for (j = 0; j < ny; j++) s += Kg[a * ny + j] * Pxz[b * ny + j];
+                P[a * n + b] -= s;
+            }
+    }
+    free(Wm); free(Wc); free(L); free(X); free(Z); free(z); free(S); free(Ls); free(Pxz);
+    free(Kg); free(xp); free(w);
+}
+
+void ref_ekf_events(EventFmu *e, int K, const double *t, const double *u, const double *y,
+                    int nsub, const double *Q, const double *R, double *x, double *P) {
+    const int n = e->fmu.nx, ny = e->fmu.ny;
+    const double c3 = cbrt(2.220446049250313e-16);
+    double *F = malloc(sizeof(double) * n * n), *T = malloc(sizeof(double) * n * n);
+    double *H = malloc(sizeof(double) * ny * n), *PHt = malloc(sizeof(double) * n * ny);
+    double *S = malloc(sizeof(double) * ny * ny), *Ls = malloc(sizeof(double) * ny * ny);
+    double *Kg = malloc(sizeof(double) * n * ny), *yh = malloc(sizeof(double) * ny);
+    double *A = malloc(sizeof(double) * n * n), *hs = malloc(sizeof(double) * n);
+    double *Xp = malloc(sizeof(double) * 2 * n * n), *xp = malloc(sizeof(double) * n);
+    double *Yp = malloc(sizeof(double) * 2 * n * ny), *w = event_work(n, e->nz);
+    int k, i, j, a, b;
+    for (k = 0; k < K; k++) {
+        const double *uk = u + k * (e->nu ? 1 : 0);
+        for (j = 0; j < n; j++) {
+            double s = fabs(x[j]) > 1.0 ? fabs(x[j]) : 1.0;
+            hs[j] = (x[j] + c3 * s) - x[j];
+        }
+        if (k) {  /* predict: columns x +- h_j e_j and the mean, each from the reference */
+            const double *up = u + (k - 1) * (e->nu ? 1 : 0);
+            for (j = 0; j < 2 * n; j++) {
+                memcpy(Xp + j * n, x, sizeof(double) * n);
+                Xp[j * n + j % n] += j < n ? hs[j] : -hs[j - n];
+                member(e, up, t[k - 1], t[k], nsub, Xp + j * n, w);
+            }
+            for (i = 0; i < n; i++)
+                for (j = 0; j < n; j++) F[i * n + j] = (Xp[j * n + i] - Xp[(n + j) * n + i]) / (2 * hs[j]);
+            follow(e, up, t[k - 1], t[k], nsub, x, xp, w);
+            memcpy(x, xp, sizeof(double) * n);
+            matmul(n, F, P, T);
+            for (a = 0; a < n; a++)
+                for (b = 0; b < n; b++) {
+                    double s = Q[a * n + b];
+                    for (j = 0; j < n; j++) s += T[a * n + j] * F[b * n + j];
+                    P[a * n + b] = s;
+                }
+            for (j = 0; j < n; j++) {
+                double s = fabs(x[j]) > 1.0 ? fabs(x[j]) : 1.0;
+                hs[j] = (x[j] + c3 * s) - x[j];
+            }
+        }
+        /* update: H by central differences of the outputs, Joseph form */
+        member_outputs(e, uk, t[k], x, yh, xp);
+        for (j = 0; j < 2 * n; j++) {
+            memcpy(A, x, sizeof(double) * n);
+            A[j % n] += j < n ? hs[j] : -hs[j - n];
+            member_outputs(e, uk, t[k], A, Yp + j * ny, xp);
+        }
+        for (i = 0; i < ny; i++)
+            for (j = 0; j < n; j++) H[i * n + j] = (Yp[j * ny + i] - Yp[(n + j) * ny + i]) / (2 * hs[j]);
+        for (a = 0; a < n; a++)
+            for (b = 0; b < ny; b++) {
+                double s = 0.0;
+                for (j = 0; j < n; j++) s += P[a * n + j] * H[b * n + j];
+                PHt[a * ny + b] = s;
+            }
+        for (a = 0; a < ny; a++)
+            for (b = 0; b < ny; b++) {
+                double s = R[a * ny + b];
+                for (j = 0; j < n; j++) s += H[a * n + j] * PHt[j * ny + b];
+                S[a * ny + b] = s;
+            }
+        chol(ny, S, Ls);
+        gain(n, ny, PHt, Ls, Kg);
+        for (a = 0; a < n; a++)
+            for (b = 0; b < ny; b++) x[a] += Kg[a * ny + b] * (y[k * ny + b] - yh[b]);
+        for (a = 0; a < n; a++)
+            for (b = 0; b < n; b++) {
+                double s = a == b ? 1.0 : 0.0;
+                for (j = 0; j < ny; j++) s -= Kg[a * ny + j] * H[j * n + b];
+                A[a * n + b] = s;
+            }
+        matmul(n, A, P, T);
+        for (a = 0; a < n; a++)
+            for (b = 0; b < n; b++) {
+                double s = 0.0;
+                for (j = 0; j < n; j++) s += T[a * n + j] * A[b * n + j];
+                for (i = 0; i < ny; i++)
+                    for (j = 0; j < ny; j++) s += Kg[a * ny + i] * R[i * ny + j] * Kg[b * ny + j];
+                F[a * n + b] = s;
+            }
+        memcpy(P, F, sizeof(double) * n * n);
+    }
+    free(F); free(T); free(H); free(PHt); free(S); free(Ls); free(Kg); free(yh); free(A);
+    free(hs); free(Xp); free(xp); free(Yp); free(w);
+}

@@ -7,13 +7,6 @@
 #include <string.h>
 #include "engine.h"
 
-int fe_all_finite(const double *x, size_t n) {
-    size_t i;
-    for (i = 0; i < n; i++)
-        if (!isfinite(x[i])) return 0;
-    return 1;
-}
-
 /* Lower L with A = L L^T (A n x n, read only); nonzero if A is not positive definite. */
 int fe_chol(int n, const double *A, double *L) {
     int i, j, k;

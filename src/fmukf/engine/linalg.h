@@ -2,9 +2,17 @@
 #ifndef FMUKF_ENGINE_LINALG_H
 #define FMUKF_ENGINE_LINALG_H
 
+#include <math.h>
 #include <stddef.h>
 
-int fe_all_finite(const double *x, size_t n);
+/* nonzero when every one of the n values is finite */
+static inline int fe_all_finite(const double *x, size_t n) {
+    size_t i;
+    for (i = 0; i < n; i++)
+        if (!isfinite(x[i])) return 0;
+    return 1;
+}
+
 /* L (n x n, lower) with A = L L^T; FE_NOT_PD when A is not positive definite */
 int fe_chol(int n, const double *A, double *L);
 /* x := L^-1 x */

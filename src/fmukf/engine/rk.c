@@ -33,15 +33,16 @@ int fe_rk_substep(fe_model *m, double *X, int N, double t, double h, double *K, 
     int i, j, first = 1;
     size_t e;
     for (i = 0; i < s; i++) {
-        memcpy(Xi, X, len * sizeof(double));
+        const double *at = X;   /* the stage's states: X plus the weighted slopes before it */
         for (j = 0; j < i; j++) {
             const double a = m->A[i * s + j];
             if (a != 0.0) {
                 const double ha = h * a, *Kj = K + (size_t)j * len;
-                for (e = 0; e < len; e++) Xi[e] = Xi[e] + ha * Kj[e];
+                for (e = 0; e < len; e++) Xi[e] = at[e] + ha * Kj[e];
+                at = Xi;
             }
         }
-        TRY(fe_rhs_batch(m, t + m->c[i] * h, Xi, N, K + (size_t)i * len));
+        TRY(fe_rhs_batch(m, t + m->c[i] * h, at, N, K + (size_t)i * len));
     }
     for (i = 0; i < s; i++) {
         const double bi = m->b[i], *Ki = K + (size_t)i * len;
@@ -51,7 +52,7 @@ int fe_rk_substep(fe_model *m, double *X, int N, double t, double h, double *K, 
     }
     for (e = 0; e < len; e++) acc[e] = X[e] + h * acc[e];
     if (!fe_all_finite(acc, len)) { m->err_kind = FE_NOT_PD; return FE_NOT_PD; }
-    memcpy(X, acc, len * sizeof(double));
+    for (e = 0; e < len; e++) X[e] = acc[e];
     return FE_OK;
 }
 
