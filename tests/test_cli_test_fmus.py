@@ -125,3 +125,17 @@ def test_hundreds_of_validation_problems_warn_once_per_command_and_briefly(tmp_p
                     "--verbose", cwd=tmp_path)
     assert verbose.stderr.count("failed validation") == 1
     assert 'variable "junk299"' in verbose.stderr and "more (fmukf" not in verbose.stderr
+
+
+@pytest.mark.parametrize("fmu, noted", [("gain_fixed", True), ("gain_tunable", False)])
+def test_init_says_what_estimating_a_fixed_parameter_costs(tmp_path, fmu, noted):
+    """``init --estimate b`` on the plant that declares b fixed says at once that the run
+    stays on the Python path and that export refuses it; the tunable twin gets no note."""
+    init = fmukf("init", build_test_fmu(fmu, 2), "-o", "filter.toml", "--estimate", "b",
+                 cwd=tmp_path)
+    assert init.returncode == 0, init.stderr
+    lines = [ln for ln in init.stdout.splitlines() if ln.startswith("note: b is a fixed")]
+    assert len(lines) == int(noted)
+    if noted:
+        assert "Python path" in lines[0] and "`fmukf export` refuses it" in lines[0]
+        assert 'variability="tunable" runs on the core' in lines[0]

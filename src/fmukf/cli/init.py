@@ -57,5 +57,31 @@ def command(args: argparse.Namespace) -> int:
           f"inputs: {', '.join(spec.input_names) or 'none'}, "
           f"outputs: {', '.join(spec.output_names) or 'none'}; algorithm {spec.algorithm}, "
           f"sample time {spec.sample_time:g} s")
+    for note in fixed_parameter_notes(spec):
+        print(note)
     print(f"edit init / Q / P0 / R there, then: fmukf run {out} DATA.csv -o estimates.csv")
     return 0
+
+
+def fixed_parameter_notes(spec) -> list[str]:
+    """One line per estimated parameter the FMU declares fixed: what estimating it costs."""
+    from fmukf.fmu.description import read_description
+
+    if not spec.estimated:
+        return []
+    desc = read_description(spec.fmu_path)
+    fixed = [n for n in spec.estimated_names if desc.variables[n].variability == "fixed"]
+    discrete = desc.n_event_indicators > 0 or any(
+        v.variability == "discrete" and v.causality in ("local", "output")
+        for v in desc.variables.values())
+    notes = []
+    for name in fixed:
+        tail = ("; on this FMU, which has events or discrete state, `fmukf run` refuses it "
+                "(a re-initialized instance loses its modes)" if discrete else "")
+        notes.append(f"note: {name} is a fixed parameter (variability=\"fixed\"): the FMU takes "
+                     f"a new value only before initialization, so each value re-initializes "
+                     f"the instance (once per distinct value per batch: up to 2n+1 per UKF "
+                     f"step), which keeps `fmukf run` on the Python path instead of the "
+                     f"compiled core, and `fmukf export` refuses it{tail}; a plant that "
+                     f"declares it variability=\"tunable\" runs on the core and exports")
+    return notes
