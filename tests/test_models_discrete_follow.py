@@ -89,3 +89,28 @@ def test_stick_slip_loads_without_a_capability_notice():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_fmu_model(build_test_fmu("stick_slip", 3)).close()
+
+
+@pytest.mark.parametrize("engine", ["on", "off"])
+def test_every_run_of_an_estimator_starts_from_the_reference_after_initialization(
+        monkeypatch, engine):
+    """The reference FMU state follows the mean to the end of a run; the next run of the
+    same estimator starts again from the one after initialization. On the time-event
+    plant a stale reference holds the step s = 1 at t = 0 (x' = -a x + b instead of
+    -a x), so a second run would differ; here it equals the first, and the first follows
+    the closed form x = exp(-a t) before T_step = 0.35, b/a + (x(T) - b/a) exp(-a (t - T))
+    after it (a = 2, b = 3)."""
+    from fmukf.estimator import Estimator
+    from fmukf.spec import FilterSpec
+
+    monkeypatch.setenv("FMUKF_ENGINE", engine)
+    est = Estimator(FilterSpec.from_fmu(build_test_fmu("time_event", 2), sample_time=0.02,
+                                        integrator="rk4", step=0.005))
+    t = np.arange(60) * 0.02
+    a, b, T = 2.0, 3.0, 0.35
+    x = np.where(t < T, np.exp(-a * t), b / a + (np.exp(-a * T) - b / a) * np.exp(-a * (t - T)))
+    data = {"time": t, "y": x + np.random.default_rng(2).normal(0.0, 0.01, t.size)}
+    first = est.run(data).result
+    second = est.run(data).result
+    assert np.array_equal(first.means, second.means)
+    assert np.max(np.abs(first.means[10:, 0] - x[10:]) / first.stds[10:, 0]) < 4.0

@@ -216,13 +216,17 @@ class Estimator:
 
     # ---- the filter --------------------------------------------------------
     def new_filter(self, t0: float = 0.0) -> Filter:
-        """A fresh filter at the spec's initial estimate (time ``t0``).
+        """A fresh filter at the spec's initial estimate (time ``t0``), the model's hidden
+        state (an FMU's reference state with its modes) back to the one after initialization
+        too (:meth:`~fmukf.models.base.Model.restart_reference`), so that every run of the
+        estimator starts alike.
 
         Warns (``RuntimeWarning``) when an unscented filter with ``alpha`` below
         :data:`fmukf.spec.MIN_ADAPTIVE_ALPHA` runs on an adaptive integrator: the
         integration noise in each sigma point, amplified by weights of about
         ``1 / (n alpha^2)``, then distorts the mean and covariance.
         """
+        self.model.restart_reference()
         return self._new_filter(t0, self.x0, self.P0)
 
     def _new_filter(self, t0: float, x0: np.ndarray, P0: np.ndarray) -> Filter:

@@ -140,6 +140,11 @@ class Model(ABC):
         mean ``x``, predicted from ``t0`` to ``t1`` with ``u`` held. Filters call it after
         each prediction; models without hidden state do nothing (the default)."""
 
+    def restart_reference(self) -> None:
+        """Put the hidden state that :meth:`follow` carries back to where it was after the
+        model was set up, for a filter that starts again from its initial estimate; models
+        without hidden state do nothing (the default)."""
+
     @abstractmethod
     def _propagate_batch(self, X: np.ndarray, u: np.ndarray, t0: float, t1: float) -> np.ndarray:
         """Propagate a ``(N, nx)`` batch; return ``(N, nx)``."""

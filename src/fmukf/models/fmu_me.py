@@ -146,6 +146,7 @@ class FmuMEModel(FmuPlant):
                           stacklevel=3)
 
     _snapshot = None
+    _initial_reference = None
     _completed_step_works = True
     _completed_step_checked = False
 
@@ -173,6 +174,7 @@ class FmuMEModel(FmuPlant):
                 notes.append(f"canGetAndSetFMUstate is declared but {why}")
             elif self.has_discrete_state:
                 self._snapshot = state
+                self._initial_reference = inst.get_fmu_state()
             else:
                 inst.free_fmu_state(state)
         if self.has_discrete_state and not self.has_working_fmu_state:
@@ -515,6 +517,19 @@ class FmuMEModel(FmuPlant):
                 return   # in the core, which hands an interval with an event back here
             self.advance(x, u, t0, t1)
 
+    def restart_reference(self) -> None:
+        """The reference FMU state back to the one after initialization (where
+        :meth:`follow` and :meth:`advance` started), with the parameter values it holds."""
+        if self._snapshot is None or self._initial_reference is None:
+            return
+        inst = self._inst
+        inst.set_fmu_state(self._initial_reference)
+        inst.get_fmu_state(self._snapshot)
+        self.n_state_restores += 1
+        if self._estimated:
+            self._parameters_in_force = self._parameter_access.get()
+        self.last_event_times = ()
+
     def variables_at(self, x: np.ndarray, u: np.ndarray | None, t: float,
                      names: Sequence[str]) -> np.ndarray:
         """Real variables ``names`` of the FMU at ``(t, x)`` as a batch member sees them:
@@ -531,6 +546,8 @@ class FmuMEModel(FmuPlant):
         return inst.get_reals([variables[n].value_reference for n in names])
 
     def _free_saved_states(self, inst) -> None:
-        if self._snapshot is not None:
-            inst.free_fmu_state(self._snapshot)
-            self._snapshot = None
+        for name in ("_snapshot", "_initial_reference"):
+            state = getattr(self, name)
+            if state is not None:
+                inst.free_fmu_state(state)
+                setattr(self, name, None)

@@ -185,6 +185,10 @@ def _set_parameters(model, values) -> None:
     model.set_parameters(values)
 
 
+def _restart_reference(model) -> None:
+    model.restart_reference()
+
+
 def _propagate_with(model, X, theta, u, t0, t1):
     return model.propagate_with(X, theta, u, t0, t1)
 
@@ -394,6 +398,9 @@ class IsolatedModel(Model):
     route_warned = False
     """Whether the worker model's :meth:`estimate_parameters` said its route as a warning
     (:attr:`fmukf.models.fmu_plant.FmuPlant.route_warned`)."""
+
+    def restart_reference(self) -> None:
+        self.call(_restart_reference)
 
     def set_parameters(self, values) -> None:
         self.call(_set_parameters, np.asarray(values, dtype=float))

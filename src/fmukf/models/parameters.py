@@ -287,6 +287,9 @@ class ParameterAugmentedModel(Model):
         base.set_parameters(self.physical(x[self.n_base:]))
         base.follow(x[:self.n_base], u, t0, t1)
 
+    def restart_reference(self) -> None:
+        self.base.restart_reference()
+
     def close(self) -> None:
         close = getattr(self.base, "close", None)
         if close is not None:
