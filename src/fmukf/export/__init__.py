@@ -68,6 +68,10 @@ def free_name(name: str, taken: set[str]) -> str:
     return name
 
 
+def _flag(value: bool) -> str:
+    return "true" if value else "false"
+
+
 def _numbers(values) -> str:
     return " ".join(repr(float(v)) for v in np.asarray(values, dtype=float).reshape(-1))
 
@@ -91,11 +95,17 @@ def _check_supported(spec, model, filt) -> None:
         raise ExportError(f"{where}: [integrator] method = {spec.integrator.method!r} is not in "
                           f"the C core, which integrates with fixed-step explicit Runge-Kutta "
                           f"methods only (e.g. 'rk4')")
-    reasons = _event_reasons(model)
-    if reasons:
-        raise ExportError(f"{where}: the exported FMU's C core integrates plants without events "
-                          f"or discrete state, but {spec.fmu_path} " + "; and ".join(reasons)
-                          + "; `fmukf run` estimates it on the Python path")
+    if model.nx == 0:
+        raise ExportError(f"{where}: {spec.fmu_path} has no continuous states, and the exported "
+                          f"FMU's C core integrates continuous states; `fmukf run` estimates it "
+                          f"on the Python path")
+    if model.has_discrete_state and model._snapshot is None:
+        raise ExportError(f"{where}: {spec.fmu_path} " + "; and ".join(_event_reasons(model))
+                          + f", so the exported FMU's C core starts every filter member from "
+                          f"the plant's reference FMU state, but the plant "
+                          f"{_fmu_state_failure(model)}; `fmukf run` estimates it on the Python "
+                          f"path (each member from the discrete state the one before left); a "
+                          f"plant whose FMU state can be got and set would export")
     if type(filt) not in (UKF, SquareRootUKF, EKF, SquareRootEKF) or (
             isinstance(filt, UKF) and type(filt.points) is not MerweScaledSigmaPoints):
         raise ExportError(f"{where}: [filter] algorithm = {spec.algorithm!r} is not in the C "
@@ -104,9 +114,6 @@ def _check_supported(spec, model, filt) -> None:
     if per_row:
         raise ExportError(f"{where}: [outputs] R_column for {per_row}: a per-row measurement "
                           f"variance is not an input of the exported FMU; remove R_column")
-    if getattr(model, "_snapshot", None) is not None:
-        raise ExportError(f"{where}: the model keeps a reference FMU state, which the C core "
-                          f"does not follow")
     fixed = [v.name for v in getattr(model, "_estimated", ()) if v.variability == "fixed"]
     if fixed:
         raise ExportError(f"{where}: [parameters] estimates the fixed parameter(s) "
@@ -117,32 +124,36 @@ def _check_supported(spec, model, filt) -> None:
 
 def _event_reasons(model) -> list[str]:
     """What makes the plant ``model`` (an :class:`~fmukf.models.fmu_me.FmuMEModel`) one with
-    events or discrete state, each with what would export: the declared attribute or the
-    variables by name."""
+    events or discrete state: the declared attributes or the variables by name."""
     d = model.description
     fmi3 = d.fmi_version.startswith("3")
     out = []
     if d.n_event_indicators:
-        out.append(f'declares numberOfEventIndicators="{d.n_event_indicators}" (state events; '
-                   f'a plant with "0" would export)')
+        out.append(f'declares numberOfEventIndicators="{d.n_event_indicators}" (state events)')
     if model.needs_completed_integrator_step:
-        out.append('declares needsCompletedIntegratorStep="true" in <ModelExchange> (an FMU with '
-                   '"false" would export)' if fmi3 else
+        out.append('declares needsCompletedIntegratorStep="true" in <ModelExchange>' if fmi3 else
                    'does not declare completedIntegratorStepNotNeeded="true" in <ModelExchange>, '
-                   'so FMI 2 requires fmi2CompletedIntegratorStep after every integrator step '
-                   '(an FMU exported with completedIntegratorStepNotNeeded="true", where its '
-                   'CompletedIntegratorStep does nothing, would export)')
+                   'so FMI 2 requires fmi2CompletedIntegratorStep after every integrator step')
     if model.has_events and not d.n_event_indicators and not model.needs_completed_integrator_step:
         out.append("announces a time event at initialization (nextEventTimeDefined after its "
-                   "event iteration; a plant without time events would export)")
+                   "event iteration)")
     discrete = [v.name for v in d.variables.values()
                 if v.variability == "discrete" and v.causality in ("local", "output")]
     if discrete:
-        out.append(f'has the discrete local or output variables '
-                   f'{", ".join(discrete)} (variability="discrete", state the C core does not '
-                   f'carry between samples; a plant whose discrete variables are parameters or '
-                   f'inputs would export)')
+        out.append(f'has the discrete local or output variables {", ".join(discrete)} '
+                   f'(variability="discrete", state carried between samples)')
     return out
+
+
+def _fmu_state_failure(model) -> str:
+    """Why the plant ``model`` has no working FMU state: the attribute it declares, or the
+    round trip that failed at load."""
+    fmi3 = model.description.fmi_version.startswith("3")
+    attribute = "canGetAndSetFMUState" if fmi3 else "canGetAndSetFMUstate"
+    if not model.description.me_capabilities.can_get_and_set_fmu_state:
+        return f'declares {attribute}="false"'
+    return (f'declares {attribute}="true" but its FMU state round trip (Get, then Set) failed '
+            f'when it was loaded (the FmuCapabilityWarning names the call and its status)')
 
 
 def _binary_member(fmi_version: int, model_identifier: str) -> str:
@@ -174,6 +185,7 @@ def filter_config(spec, estimator, filt, plant_binary: str) -> str:
     int_types = ("Int32",) if plant_fmi == 3 else ("Integer", "Enumeration")
     tab = plant.integrator.tableau
     directional = bool(plant.uses_directional_derivatives)
+    events = bool(plant.has_discrete_state)   # the core's event protocol (engine/kernel.py)
     sqrt_form = filt.name.endswith("-sr")
     unscented = filt.name.startswith("ukf")
     gate, joint = filt.gate.table()
@@ -206,7 +218,7 @@ def filter_config(spec, estimator, filt, plant_binary: str) -> str:
         "kind": 0 if unscented else 1,
         "sqrt_form": int(sqrt_form),
         "joseph": int(bool(getattr(filt, "joseph", True))),
-        "jac_route": 0 if directional else 1,
+        "jac_route": 0 if directional and not plant.has_events else 1,
         "out_route": 0 if directional and model.ny > 0 else 1,
         "stages": tab.stages,
         **{f"par_{k}": int(k == "init" or k not in spec.matrices) for k in ("init", "Q", "P0", "R")},
@@ -239,6 +251,13 @@ def filter_config(spec, estimator, filt, plant_binary: str) -> str:
         "p_init": [p.init for p in estimated] or [0.0],
         "p_P0": [p.P0 for p in estimated] or [0.0],
         "p_Q": [p.Q for p in estimated] or [0.0],
+        "events": int(events),
+        "nz": d.n_event_indicators if events else 0,
+        "needs_completed": int(events and plant.needs_completed_integrator_step
+                               and plant._completed_step_works),
+        "follow": int(events and plant.follow_estimate),
+        "max_events": plant.max_events,
+        "plant_serialize": int(d.me_capabilities.can_serialize_fmu_state),
     }
     out = []
     for key, value in lines.items():
@@ -391,8 +410,14 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float,
     variables, time_vr = _variables(estimator, spec, fmi_version)
     by_name = {v.name: v for v in variables}
     index = {v.name: i + 1 for i, v in enumerate(variables)}   # FMI 2: ScalarVariable index
-    d = getattr(estimator.model, "base", estimator.model).description
+    plant = getattr(estimator.model, "base", estimator.model)
+    d = plant.description
     text = f"{spec.algorithm} estimator of {d.model_name}, exported by fmukf"
+    # the estimator's FMU state carries a plant with events' reference FMU state, which
+    # serializes only where the plant's does (fmu_state.c); one plant instance per estimator
+    serialize = _flag(not plant.has_discrete_state or d.me_capabilities.can_serialize_fmu_state)
+    once = (' canBeInstantiatedOnlyOncePerProcess="true"'
+            if d.me_capabilities.can_be_instantiated_only_once_per_process else "")
 
     def attrs(v: _Variable) -> str:
         variability = ('variability="fixed" initial="exact"' if v.causality == "parameter"
@@ -402,7 +427,8 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float,
 
     if fmi_version == 3:
         root = f'fmiVersion="3.0" modelName={quoteattr(identifier)} instantiationToken="{guid}"'
-        capabilities = 'canGetAndSetFMUState="true" canSerializeFMUState="true" hasEventMode="false"'
+        capabilities = (f'canGetAndSetFMUState="true" canSerializeFMUState="{serialize}" '
+                        f'hasEventMode="false"{once}')
         rows = [f'    <Float64 name="time" valueReference="{time_vr}" causality="independent" '
                 f'variability="continuous" description="time (the last communication point)"/>']
         rows += [f"    <Float64 {attrs(v)}" + ("" if v.start is None else f' start="{v.start}"')
@@ -416,8 +442,8 @@ def model_description(identifier: str, guid: str, estimator, spec, start: float,
     else:
         root = (f'fmiVersion="2.0" modelName={quoteattr(identifier)} guid="{guid}" '
                 f'numberOfEventIndicators="0"')
-        capabilities = ('canGetAndSetFMUstate="true" canSerializeFMUstate="true" '
-                        'canNotUseMemoryManagementFunctions="true"')
+        capabilities = (f'canGetAndSetFMUstate="true" canSerializeFMUstate="{serialize}" '
+                        f'canNotUseMemoryManagementFunctions="true"{once}')
         rows = [f"    <ScalarVariable {attrs(v)}>"
                 + ("<Real/>" if v.start is None else f'<Real start="{v.start}"/>')
                 + "</ScalarVariable>" for v in variables]

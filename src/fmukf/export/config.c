@@ -156,6 +156,8 @@ int est_read_config(est_config *cfg, est_logger *lg, const char *path) {
         INT(nx) INT(nu) INT(ny) INT(kind) INT(sqrt_form) INT(joseph) INT(jac_route)
         INT(out_route) INT(stages) INT(par_init) INT(par_Q) INT(par_P0) INT(par_R) INT(joint)
         INT(has_gate) INT(gate_limit) INT(has_bounds) INT(npr) INT(npi) INT(plant_fmi) INT(np)
+        INT(events) INT(nz) INT(needs_completed) INT(follow) INT(max_events)
+        INT(plant_serialize)
         DBL(period) DBL(step) DBL(gamma)
         ARR(A) ARR(b) ARR(c) ARR(Q) ARR(Qs) ARR(R) ARR(Wm) ARR(Wc) ARR(lower) ARR(upper)
         ARR(nominals) ARR(P0d) ARR(x0) ARR(PL0) ARR(gate) ARR(u0) ARR(pr_val) ARR(pi_val)
@@ -189,6 +191,10 @@ static int check_counts(const est_config *cfg, est_logger *lg, const char *path)
         {"npr", cfg->npr, 0, 1000000}, {"npi", cfg->npi, 0, 1000000},
         {"kind", cfg->kind, 0, 1}, {"plant_fmi", cfg->plant_fmi, 2, 3},
         {"gate_limit", cfg->gate_limit, 1, 1000000},
+        {"events", cfg->events, 0, 1}, {"nz", cfg->nz, 0, 1000000},
+        {"needs_completed", cfg->needs_completed, 0, 1}, {"follow", cfg->follow, 0, 1},
+        {"max_events", cfg->max_events, 1, 1000000},
+        {"plant_serialize", cfg->plant_serialize, 0, 1},
     };
     size_t i;
     if (cfg->bad_key[0]) {
@@ -220,6 +226,8 @@ int est_check_config(const est_config *cfg, est_logger *lg, const char *path) {
         {"Wm", cfg->kind == 0 ? 2 * n + 1 : 1}, {"Wc", cfg->kind == 0 ? 2 * n + 1 : 1},
         {"pr_vr", cfg->npr}, {"pr_val", cfg->npr}, {"pi_vr", cfg->npi}, {"pi_val", cfg->npi},
         {"gate", cfg->has_gate ? (cfg->joint ? ny + ny * ny : ny) : 0}, {"gate_limit", 1},
+        {"events", 1}, {"nz", 1}, {"needs_completed", 1}, {"follow", 1}, {"max_events", 1},
+        {"plant_serialize", 1},
     };
     size_t i;
     int k;

@@ -15,6 +15,11 @@ typedef struct {
     double *pr_val, *pi_val;
     int npr, npi, has_bounds, stages, par_init, par_Q, par_P0, par_R, plant_fmi;
     double *P0d;              /* diagonal of P0 */
+    /* the event protocol (engine.h, fe_model.events): the plant has events or discrete
+     * state, its nz event indicators, its CompletedIntegratorStep need, the reference state
+     * followed along the mean, the events one member's propagation may hold; the plant
+     * declares canSerializeFMUstate */
+    int events, nz, needs_completed, follow, max_events, plant_serialize;
     /* estimated parameters: the last np of the nx filter states, each an unconstrained
      * zeta with theta = g(zeta) (fe_model's p_kind); the spec's physical init, P0, Q */
     int np;

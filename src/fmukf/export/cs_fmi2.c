@@ -179,17 +179,14 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate state) {
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *state) {
     LIVE(c);
-    (void)c;
-    est_state_free(state);
+    est_state_free(EST(c), state);
     return fmi2OK;
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate state, size_t *size) {
     LIVE(c);
-    (void)state;
     if (null_out(c, "fmi2SerializedFMUstateSize", size, "the size pointer")) return fmi2Error;
-    *size = est_state_size(EST(c));
-    return fmi2OK;
+    return ST(est_state_size(EST(c), state, size, "fmi2SerializedFMUstateSize"));
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate state, fmi2Byte data[], size_t size) {

@@ -231,17 +231,14 @@ fmi3Status fmi3SetFMUState(fmi3Instance c, fmi3FMUState state) {
 
 fmi3Status fmi3FreeFMUState(fmi3Instance c, fmi3FMUState *state) {
     LIVE(c);
-    (void)c;
-    est_state_free(state);
+    est_state_free(EST(c), state);
     return fmi3OK;
 }
 
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance c, fmi3FMUState state, size_t *size) {
     LIVE(c);
-    (void)state;
     if (null_out(c, "fmi3SerializedFMUStateSize", size, "the size pointer")) return fmi3Error;
-    *size = est_state_size(EST(c));
-    return fmi3OK;
+    return ST(est_state_size(EST(c), state, size, "fmi3SerializedFMUStateSize"));
 }
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance c, fmi3FMUState state, fmi3Byte data[],

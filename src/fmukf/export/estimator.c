@@ -408,15 +408,19 @@ static int predict_to(Est *e, double t1) {
 }
 
 static const char *fmi_name(const Est *e, int fn) {
-    static const char *names2[] = {"fmi2SetTime", "fmi2SetContinuousStates",
-                                   "fmi2GetDerivatives", "fmi2SetReal", "fmi2GetReal",
-                                   "fmi2GetDirectionalDerivative", "fmi2EnterEventMode",
-                                   "fmi2NewDiscreteStates", "fmi2EnterContinuousTimeMode"};
-    static const char *names3[] = {"fmi3SetTime", "fmi3SetContinuousStates",
-                                   "fmi3GetContinuousStateDerivatives", "fmi3SetFloat64",
-                                   "fmi3GetFloat64", "fmi3GetDirectionalDerivative",
-                                   "fmi3EnterEventMode", "fmi3UpdateDiscreteStates",
-                                   "fmi3EnterContinuousTimeMode"};
+    /* per FN_* of engine.h */
+    static const char *names2[FN_COUNT] = {
+        "fmi2SetTime", "fmi2SetContinuousStates", "fmi2GetDerivatives", "fmi2SetReal",
+        "fmi2GetReal", "fmi2GetDirectionalDerivative", "fmi2EnterEventMode",
+        "fmi2NewDiscreteStates", "fmi2EnterContinuousTimeMode", "fmi2GetEventIndicators",
+        "fmi2CompletedIntegratorStep", "fmi2GetContinuousStates", "fmi2SetFMUstate",
+        "fmi2GetFMUstate"};
+    static const char *names3[FN_COUNT] = {
+        "fmi3SetTime", "fmi3SetContinuousStates", "fmi3GetContinuousStateDerivatives",
+        "fmi3SetFloat64", "fmi3GetFloat64", "fmi3GetDirectionalDerivative",
+        "fmi3EnterEventMode", "fmi3UpdateDiscreteStates", "fmi3EnterContinuousTimeMode",
+        "fmi3GetEventIndicators", "fmi3CompletedIntegratorStep", "fmi3GetContinuousStates",
+        "fmi3SetFMUState", "fmi3GetFMUState"};
     if (fn < 0 || fn >= FN_COUNT) return "?";
     return e->plant.fmi3 ? names3[fn] : names2[fn];
 }
@@ -431,6 +435,13 @@ static int failure(Est *e, double s) {
                 e->m.err_time, fmi_name(e, e->m.err_fn), e->m.err_status);
     else if (e->m.err_kind == FE_NOMEM)
         est_log(&e->log, EST_ERROR, "t = %.15g: out of memory", s);
+    else if (e->m.err_kind == FE_EVENT)
+        est_log(&e->log, EST_ERROR, "t = %.15g: the filter step to this sample met plant events "
+                "that the compiled core does not handle itself (the plant asked to "
+                "terminate, its event iteration did not settle in 100 rounds, more than %d events "
+                "in one step, a time event not after the current one, a non-finite event "
+                "indicator or a failing CompletedIntegratorStep); `fmukf run` hands such a step "
+                "to its Python path, which says which", s, e->cfg.max_events);
     else
         est_log(&e->log, EST_ERROR, "t = %.15g: the covariance lost positive "
                 "definiteness or the state became non-finite", s);

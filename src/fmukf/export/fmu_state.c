@@ -1,23 +1,31 @@
 /*
  * The FMU state (fmi2GetFMUstate ... fmi3DeserializeFMUState): whether the instance was
  * initialized, the parameters the host set, the filter's estimate, its sample counter and
- * the outputs shown (the plant holds none between samples: the core sets its time and
- * states before every call), copied, restored and serialized. A state of an initialized
- * instance set into one that is not (just instantiated, as a resume from a saved state
- * does) initializes its plant first; a state of one not initialized set into one that is
- * resets its plant.
+ * the outputs shown, copied, restored and serialized. A plant without events holds nothing
+ * between samples (the core sets its time and states before every call); a plant with
+ * events or discrete state holds the reference FMU state every batch member starts from
+ * (plant.h), which the estimator's state carries as a copy made by the plant's own
+ * Get/SetFMUstate, and serializes by the plant's serialization functions, where the plant
+ * declares canSerializeFMUstate (else serializing fails, saying so). A state of an
+ * initialized instance set into one that is not (just instantiated, as a resume from a
+ * saved state does) initializes its plant first; a state of one not initialized set into
+ * one that is resets its plant.
  */
 #include "fmu_state.h"
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 #include "config.h"
 #include "messages.h"
 
-/* nx, nu, ny: the instance's dimensions, which a state set into it must have */
+/* nx, nu, ny: the instance's dimensions, which a state set into it must have; plant: a copy
+ * of the plant's reference FMU state (NULL: none, the plant has no events or was not yet
+ * initialized) */
 typedef struct {
     int nx, nu, ny, initialized;
     long j;
     double t0, tbuf[2], t_comm, *U, *mean, *PL, *par, *par_set, *out;
+    void *plant;
 } Saved;
 
 /* the outputs: x, sd (nx each), y, sd y (ny each), nis, updated, xp (nx); then the gate's
@@ -56,8 +64,9 @@ static void save_to(const Est *e, Saved *s) {
     }
 }
 
-static void state_free(Saved *s) {
+static void state_free(Est *e, Saved *s) {
     if (s) {
+        est_plant_free_state(&e->plant, &s->plant);
         free(s->U); free(s->mean); free(s->PL); free(s->par); free(s->par_set); free(s->out);
         free(s);
     }
@@ -87,10 +96,19 @@ int est_state_get(Est *e, void **state) {
         s->par = calloc(par_len(e), sizeof(double));
         s->par_set = calloc(par_len(e), sizeof(double));
         if (!s->U || !s->mean || !s->PL || !s->out || !s->par || !s->par_set) {
-            state_free(s);
+            state_free(e, s);
             est_log(&e->log, EST_ERROR, "out of memory");
             return EST_ERROR;
         }
+    }
+    if (e->plant.reference) {   /* a copy of the plant's reference state */
+        if (est_plant_copy_state(&e->plant, &e->log, e->plant.reference, &s->plant,
+                                 "getting the FMU state")) {
+            if (!*state) state_free(e, s);
+            return EST_ERROR;
+        }
+    } else {
+        est_plant_free_state(&e->plant, &s->plant);
     }
     save_to(e, s);
     *state = s;
@@ -111,6 +129,19 @@ int est_state_set(Est *e, const void *state) {
         est_log(&e->log, EST_ERROR, "setting the FMU state of an instance not initialized: "
                 "the plant's %s failed", e->plant.fmi3 ? "fmi3Reset" : "fmi2Reset");
         return EST_ERROR;
+    }
+    if (s->initialized && e->plant.events) {   /* the plant's reference state as saved */
+        if (!s->plant) {
+            est_log(&e->log, EST_ERROR, "setting the FMU state: it holds no reference FMU state "
+                    "of the plant, which its events need");
+            return EST_ERROR;
+        }
+        if (est_plant_copy_state(&e->plant, &e->log, s->plant, &e->plant.reference,
+                                 "setting the FMU state"))
+            return EST_ERROR;
+        /* the plant now holds the parameter values of the saved reference state: written
+         * again before the next use (each member is restored and given its own anyway) */
+        for (int j = 0; j < e->m.np; j++) e->m.p_force[j] = NAN;
     }
     for (size_t i = 0; i < par_len(e); i++) {
         e->par[i] = s->par[i];
@@ -139,33 +170,52 @@ int est_state_set(Est *e, const void *state) {
     return EST_OK;
 }
 
-void est_state_free(void **state) {
-    if (state) { state_free(*state); *state = NULL; }
+void est_state_free(Est *e, void **state) {
+    if (state) { state_free(e, *state); *state = NULL; }
 }
 
 /* Serialized, as doubles: a header (STATE_MAGIC, STATE_VERSION, nx, nu, ny), then j, t0,
  * tbuf[2], t_comm, initialized (0 or 1), U (2 nu), mean (nx), PL (nx^2), the parameters
- * (3 nx + ny) and which were set (0 or 1 each), the outputs. */
+ * (3 nx + ny) and which were set (0 or 1 each), the outputs; with a plant with events, then
+ * the byte count of the plant's serialized reference state (0: none) and those bytes, as
+ * the plant's SerializeFMUstate writes them. */
 #define STATE_MAGIC 1179473227.0   /* "FMUK" */
 #define STATE_VERSION 3.0
 #define STATE_HEADER 5
 #define STATE_SCALARS 6
-size_t est_state_size(const Est *e) {
+
+/* the bytes before the plant's part */
+static size_t own_size(const Est *e) {
     return sizeof(double) * (STATE_HEADER + STATE_SCALARS + 2 * (size_t)e->cfg.nu + e->cfg.nx
-                             + (size_t)e->cfg.nx * e->cfg.nx + 2 * par_len(e) + out_len(e));
+                             + (size_t)e->cfg.nx * e->cfg.nx + 2 * par_len(e) + out_len(e)
+                             + (e->plant.events ? 1 : 0));
+}
+
+int est_state_size(Est *e, const void *state, size_t *size, const char *call) {
+    const Saved *s = state;
+    size_t plant = 0;
+    if (!s) { est_log(&e->log, EST_ERROR, "%s: no FMU state", call); return EST_ERROR; }
+    if (foreign_state(e, s, call)) return EST_ERROR;
+    if (s->plant && est_plant_state_size(&e->plant, &e->log, s->plant, &plant, call))
+        return EST_ERROR;
+    *size = own_size(e) + plant;
+    return EST_OK;
 }
 
 int est_serialize(Est *e, const void *state, unsigned char data[], size_t size) {
+    const char *call = "serializing the FMU state";
     const Saved *s = state;
-    const size_t need = est_state_size(e);
+    const size_t own = own_size(e);
+    size_t need, plant;
     double *p, *d;
-    if (!s || !data || size < need) {
+    if (est_state_size(e, state, &need, call) != EST_OK) return EST_ERROR;
+    plant = need - own;
+    if (!data || size < need) {
         est_log(&e->log, EST_ERROR, "serializing the FMU state needs %zu bytes, got %zu", need,
                 size);
         return EST_ERROR;
     }
-    if (foreign_state(e, s, "serializing the FMU state")) return EST_ERROR;
-    p = malloc(need);
+    p = malloc(own);
     if (!p) { est_log(&e->log, EST_ERROR, "out of memory"); return EST_ERROR; }
     p[0] = STATE_MAGIC; p[1] = STATE_VERSION; p[2] = e->cfg.nx; p[3] = e->cfg.nu; p[4] = e->cfg.ny;
     d = p + STATE_HEADER;
@@ -177,26 +227,39 @@ int est_serialize(Est *e, const void *state, unsigned char data[], size_t size) 
     memcpy(d, s->PL, sizeof(double) * e->cfg.nx * e->cfg.nx); d += (size_t)e->cfg.nx * e->cfg.nx;
     memcpy(d, s->par, sizeof(double) * par_len(e)); d += par_len(e);
     memcpy(d, s->par_set, sizeof(double) * par_len(e)); d += par_len(e);
-    memcpy(d, s->out, sizeof(double) * out_len(e));
-    memcpy(data, p, need);
+    memcpy(d, s->out, sizeof(double) * out_len(e)); d += out_len(e);
+    if (e->plant.events) d[0] = (double)plant;
+    memcpy(data, p, own);
     free(p);
+    if (plant && est_plant_serialize(&e->plant, &e->log, s->plant, data + own, plant, call))
+        return EST_ERROR;
     return EST_OK;
 }
 
 /* A serialized state of exactly this estimator's size, header and dimensions, with a sample
- * counter that is a whole number >= 0; else logged and refused. */
+ * counter that is a whole number >= 0 (and with a plant with events, the plant's part of
+ * the size it says, there where the state is of an initialized instance); else logged and
+ * refused. */
 int est_deserialize(Est *e, const unsigned char data[], size_t size, void **state) {
-    const size_t need = est_state_size(e);
+    const char *call = "deserializing the FMU state";
+    const size_t own = own_size(e);
+    size_t need = own, plant = 0;
     double *p, *d;
     Saved *s;
+    if (data && e->plant.events && size >= own) {   /* the plant's part, as the bytes say */
+        double count;
+        memcpy(&count, data + own - sizeof(double), sizeof(double));
+        if (est_whole_in(count, 0.0, 9007199254740992.0)) plant = (size_t)count;
+        need = own + plant;
+    }
     if (!data || size != need) {
         est_log(&e->log, EST_ERROR, "a serialized FMU state of this estimator has %zu bytes, got "
                 "%zu", need, size);
         return EST_ERROR;
     }
-    p = malloc(need);
+    p = malloc(own);
     if (!p) { est_log(&e->log, EST_ERROR, "out of memory"); return EST_ERROR; }
-    memcpy(p, data, need);
+    memcpy(p, data, own);
     if (p[0] != STATE_MAGIC || p[1] != STATE_VERSION || p[2] != e->cfg.nx || p[3] != e->cfg.nu
         || p[4] != e->cfg.ny
         || !est_whole_in(p[STATE_HEADER], 0.0,
@@ -208,9 +271,24 @@ int est_deserialize(Est *e, const unsigned char data[], size_t size, void **stat
         free(p);
         return EST_ERROR;
     }
+    if (e->plant.events && (p[STATE_HEADER + 5] == 1.0) != (plant > 0)) {
+        est_log(&e->log, EST_ERROR, "the serialized FMU state is not one of this estimator: "
+                "%s", plant ? "a state before initialization holds a reference state of the "
+                "plant" : "the state of an initialized instance holds no reference state of "
+                "the plant, which its events need");
+        free(p);
+        return EST_ERROR;
+    }
     *state = NULL;
     if (est_state_get(e, state) != EST_OK) { free(p); return EST_ERROR; }
     s = *state;
+    est_plant_free_state(&e->plant, &s->plant);
+    if (plant && est_plant_deserialize(&e->plant, &e->log, data + own, plant, &s->plant, call)) {
+        state_free(e, s);
+        *state = NULL;
+        free(p);
+        return EST_ERROR;
+    }
     d = p + STATE_HEADER;
     s->j = (long)d[0]; s->t0 = d[1]; s->tbuf[0] = d[2]; s->tbuf[1] = d[3]; s->t_comm = d[4];
     s->initialized = d[5] != 0.0;
