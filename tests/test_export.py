@@ -770,18 +770,18 @@ def test_set_debug_logging_logs_only_the_categories_named(work, fmi):
                                           f"is not one the model description declares")]
 
 
-def test_plant_with_events_is_refused(tmp_path):
+def test_plant_with_events_exports(tmp_path):
+    """The thermostat (a state event, its heater a discrete variable) exports with the
+    core's event protocol (tests/test_export_events.py compares the runs)."""
     fmu = build_test_fmu("thermostat", 2)
     shutil.copy(fmu, tmp_path / "plant.fmu")
     assert main(["init", str(tmp_path / "plant.fmu"), "-o", str(tmp_path / "f.toml"),
                  "--integrator", "rk4"], isolate=False) == 0
-    with pytest.raises(ExportError, match="events or discrete state") as refused:
-        export_fmu(tmp_path / "f.toml", tmp_path / "never.fmu")
-    # the exact reasons: the attribute and the variables, not a list of possible causes
-    message = str(refused.value)
-    assert 'numberOfEventIndicators="1"' in message
-    assert "discrete local or output variables heater" in message
-    assert "time event" not in message and "CompletedIntegratorStep" not in message
+    out = export_fmu(tmp_path / "f.toml", tmp_path / "thermostat.fmu")
+    assert validate_fmu(str(out)) == []
+    with zipfile.ZipFile(out) as zf:
+        config = zf.read("resources/filter.cfg").decode().splitlines()
+    assert {"events 1", "nz 1", "needs_completed 0", "follow 1"} <= set(config)
 
 
 def test_cli_export_both_fmi_versions_and_a_refusal(work, capsys):

@@ -10,7 +10,8 @@
   Model Exchange ones answering fmi2Error;
 * (e) ``xp_<state>``: the posterior predicted to the end of the communication step, the
   filter's prior there;
-* a plant with events is refused naming the attribute or variables that make it one.
+* a plant with events exports; one whose FMU state does not work is refused naming the
+  attribute or variables that make it one with events and the FMU-state attribute.
 """
 
 import ctypes
@@ -380,6 +381,21 @@ def test_xp_inside_a_filter_period_predicts_to_the_end_of_the_step(work):
 
 # ---- refusals ----------------------------------------------------------------------------
 
+def _without_fmu_state(fmu: Path, folder: Path, fmi: int) -> Path:
+    """A copy of ``fmu`` declaring canGetAndSetFMUstate (FMI 3: ...FMUState) "false"."""
+    attribute = "canGetAndSetFMUState" if fmi == 3 else "canGetAndSetFMUstate"
+    dst = folder / fmu.name
+    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            if item.filename == "modelDescription.xml":
+                text = data.decode()
+                assert f'{attribute}="true"' in text
+                data = text.replace(f'{attribute}="true"', f'{attribute}="false"').encode()
+            zout.writestr(item, data)
+    return dst
+
+
 @pytest.mark.parametrize("fmi", [2, 3], ids=["fmi2", "fmi3"])
 @pytest.mark.parametrize("name, says, not_says", [
     ("thermostat", ['numberOfEventIndicators="1"', "discrete local or output variables heater"],
@@ -389,12 +405,21 @@ def test_xp_inside_a_filter_period_predicts_to_the_end_of_the_step(work):
     ("time_event", ["announces a time event"], ["numberOfEventIndicators",
                                                 "CompletedIntegratorStep"]),
 ])
-def test_a_plant_with_events_is_refused_naming_exactly_why(tmp_path, name, says, not_says, fmi):
+def test_a_plant_with_events_exports_and_without_fmu_state_is_refused_naming_exactly_why(
+        tmp_path, name, says, not_says, fmi):
+    """The plants the export once refused for their events export; declared without an FMU
+    state (which every filter member starts from) they are refused, naming what makes them
+    plants with events and the attribute."""
     shutil.copy(build_test_fmu(name, fmi), tmp_path / "plant.fmu")
     assert main(["init", str(tmp_path / "plant.fmu"), "-o", str(tmp_path / "f.toml"),
                  "--integrator", "rk4"], isolate=False) == 0
-    with pytest.raises(ExportError) as refused:
-        export_fmu(tmp_path / "f.toml", tmp_path / "never.fmu", fmi_version=fmi)
+    assert export_fmu(tmp_path / "f.toml", tmp_path / "events.fmu", fmi_version=fmi).exists()
+    (tmp_path / "stateless").mkdir()
+    _without_fmu_state(tmp_path / "plant.fmu", tmp_path / "stateless", fmi)
+    assert main(["init", str(tmp_path / "stateless" / "plant.fmu"), "-o",
+                 str(tmp_path / "g.toml"), "--integrator", "rk4"], isolate=False) == 0
+    with pytest.raises(ExportError) as refused, pytest.warns(UserWarning):
+        export_fmu(tmp_path / "g.toml", tmp_path / "never.fmu", fmi_version=fmi)
     message = str(refused.value)
     for text in says:
         assert text in message, message
@@ -403,5 +428,7 @@ def test_a_plant_with_events_is_refused_naming_exactly_why(tmp_path, name, says,
     if name == "completed_step":
         assert ('needsCompletedIntegratorStep="true"' if fmi == 3
                 else 'completedIntegratorStepNotNeeded="true"') in message
+    attribute = "canGetAndSetFMUState" if fmi == 3 else "canGetAndSetFMUstate"
+    assert f'declares {attribute}="false"' in message
     assert "would export" in message and "(event indicators, time events" not in message
     assert not (tmp_path / "never.fmu").exists()

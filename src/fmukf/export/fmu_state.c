@@ -101,7 +101,7 @@ int est_state_get(Est *e, void **state) {
             return EST_ERROR;
         }
     }
-    if (e->plant.reference) {   /* a copy of the plant's reference state */
+    if (e->initialized && e->plant.reference) {   /* a copy of the plant's reference state */
         if (est_plant_copy_state(&e->plant, &e->log, e->plant.reference, &s->plant,
                                  "getting the FMU state")) {
             if (!*state) state_free(e, s);
