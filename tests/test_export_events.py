@@ -18,6 +18,7 @@ the export says so and serializing fails with a message naming it.
 import shutil
 import warnings
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,7 +30,7 @@ from fmukf.cli import main
 from fmukf.estimator import Estimator
 from fmukf.export import ExportError, export_fmu
 from fmukf.models import load_fmu_model
-from test_export import Driven
+from test_export import Driven, c_host  # noqa: F401 - c_host: the fixture
 
 TOL = 1e-9
 
@@ -331,3 +332,65 @@ def test_a_plant_with_events_but_no_fmu_state_is_refused_naming_why(tmp_path, fm
         assert text in message, message
     assert "time event" not in message and "CompletedIntegratorStep" not in message
     assert not (tmp_path / "never.fmu").exists()
+
+
+@pytest.mark.parametrize("fmi", [2, 3], ids=["fmi2", "fmi3"])
+def test_plain_c_host_on_an_event_plant_reproduces_fmpy_bit_for_bit(tmp_path, c_host, fmi):
+    """The C host of tests/export_host (dlopen, a second instance alongside, an FMU state
+    round trip through serialization after row 10) over the stick-slip export: FMPy's
+    outputs to the bit; under tests/sanitize.sh with leak detection, so the plant's
+    reference states are freed on every path."""
+    import os
+    import subprocess
+
+    import fmpy
+    from fmpy import extract
+
+    from test_export import SANITIZING
+
+    fmu = _plant_fmu("stick_slip", fmi, tmp_path)
+    data = _simulated(fmu, "stick_slip")
+    exported = export_fmu(_spec(fmu, "stick_slip", "ukf"), tmp_path / f"est{fmi}.fmu",
+                          fmi_version=fmi)
+    md = read_model_description(str(exported))
+    outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+    drv = Driven(exported)
+    try:
+        dt = float(data["time"][1] - data["time"][0])
+        by_fmpy = []
+        for k in range(data["time"].shape[0]):
+            _inputs(drv, data, k)
+            drv.do_step(float(data["time"][k]), dt)
+            by_fmpy.append(drv.get([drv.vr[n] for n in outputs]))
+    finally:
+        drv.close()
+    rows = np.column_stack([data["time"], data["F"], data["y"]])
+    rows.astype("<f8").tofile(tmp_path / "rows.bin")
+    unzipped = Path(extract(str(exported), unzipdir=str(tmp_path / "unzipped")))
+    folder = fmpy.platform if fmi == 2 else fmpy.platform_tuple
+    binary = unzipped / "binaries" / folder / f"est{fmi}{fmpy.sharedLibraryExtension}"
+    resources = (unzipped / "resources").as_uri() if fmi == 2 else f"{unzipped / 'resources'}/"
+    env = dict(os.environ)
+    if SANITIZING:
+        env["ASAN_OPTIONS"] = "detect_leaks=1:halt_on_error=1"
+    proc = subprocess.run([str(c_host), str(fmi), str(binary), resources, md.guid, "2",
+                           str(len(outputs)), repr(dt), str(tmp_path / "rows.bin"),
+                           str(tmp_path / "out.bin")],
+                          capture_output=True, text=True, env=env, timeout=60)
+    assert "LeakSanitizer" not in proc.stderr, proc.stderr[-3000:]
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    by_c = np.fromfile(tmp_path / "out.bin", dtype="<f8").reshape(-1, len(outputs))
+    assert np.array_equal(by_c, np.array(by_fmpy))
+
+
+def test_a_plant_instantiated_only_once_per_process_makes_the_export_declare_it(tmp_path):
+    """Each estimator instance instantiates one plant, so the exported FMU declares the
+    plant's canBeInstantiatedOnlyOncePerProcess="true"; without it, it declares nothing."""
+    plant = _rewritten(build_test_fmu("bouncing_ball", 2), tmp_path, "<ModelExchange ",
+                       '<ModelExchange canBeInstantiatedOnlyOncePerProcess="true" ')
+    once = export_fmu(_spec(plant, "bouncing_ball", "ukf"), tmp_path / "once.fmu")
+    assert read_model_description(str(once)).coSimulation.canBeInstantiatedOnlyOncePerProcess
+    (tmp_path / "plain").mkdir()
+    plain = _plant_fmu("bouncing_ball", 2, tmp_path / "plain")
+    many = export_fmu(_spec(plain, "bouncing_ball", "ukf"), tmp_path / "many.fmu")
+    assert not read_model_description(str(many)).coSimulation.canBeInstantiatedOnlyOncePerProcess

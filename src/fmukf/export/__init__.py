@@ -2,7 +2,9 @@
 run time.
 
 The FMU holds the plant FMU (whole, under ``resources/plant/``; FMI 2 or FMI 3, in
-Model Exchange), the spec's numbers (``resources/filter.cfg``, :func:`filter_config`)
+Model Exchange, with or without events: a plant with events or discrete state runs the
+compiled core's event protocol from its reference FMU state, as ``fmukf run`` does), the
+spec's numbers (``resources/filter.cfg``, :func:`filter_config`)
 and one binary compiled from the FMI wrapper ``cs_fmi2.c`` or ``cs_fmi3.c`` over the
 shared estimator's units (``estimator.c`` and those it calls) and the compiled core's
 (the same C code behind ``fmukf run``). At instantiate the binary loads the plant's Model Exchange binary with

@@ -7,7 +7,10 @@
  * est_new reads resources/filter.cfg (the spec's numbers, written by fmukf.export with 17
  * significant digits), dlopens the nested plant FMU's binary from resources/plant/,
  * instantiates the plant in Model Exchange (FMI 2 or FMI 3, as filter.cfg says) and binds
- * the compiled core (compiled into this same library) to it.
+ * the compiled core (compiled into this same library) to it. A plant with events or discrete
+ * state runs the core's event protocol: its reference FMU state is taken after its
+ * initialization, every batch member starts from it, and each sample's predict advances it
+ * along the mean (plant.h); the estimator's FMU state carries a copy (fmu_state.h).
  *
  * est_do_step(t, h) runs the filter at each filter sample s_j = t0 + j T in [t, t + h): the
  * sample at t updates with the measurement inputs as set (NaN = not measured); samples
