@@ -290,6 +290,9 @@ class Estimator:
             if all(self._inputs[n].value is not None for n in self.input_names):
                 return np.array([self._inputs[n].value for n in self.input_names], dtype=float)
             raise DataError(f"inputs required: {list(self.input_names)}")
+        if type(u) is np.ndarray and u.dtype == np.float64 \
+                and u.shape == (len(self.input_names),):   # as it is: the common case
+            return u
         arr = np.asarray(u, dtype=float).reshape(-1)
         if arr.shape[0] != len(self.input_names):
             raise DataError(f"u must have {len(self.input_names)} values "
@@ -306,6 +309,9 @@ class Estimator:
                 raise DataError(f"unknown output(s) {unknown}; the model's outputs are "
                                 f"{list(self.output_names)}")
             return np.array([float(y.get(n, np.nan)) for n in self.output_names])
+        if type(y) is np.ndarray and y.dtype == np.float64 \
+                and y.shape == (len(self.output_names),):
+            return y
         arr = np.asarray(y, dtype=float).reshape(-1)
         if arr.shape[0] != len(self.output_names):
             raise DataError(f"y must have {len(self.output_names)} values "
@@ -344,9 +350,9 @@ class Estimator:
             return self.estimate
         if self.filter is None:
             self.filter = self.new_filter(t0=t)
-        else:
-            self.filter.predict(self._u_filter, self._t_filter, t)
-        self.last_update = self.filter.update(yk, uk, t)
+            self.last_update = self.filter.update(yk, uk, t)
+        else:   # predict(u_filter, t_filter, t), then update(yk, uk, t): one call on the core
+            self.last_update = self.filter.step(self._t_filter, t, self._u_filter, yk, uk)
         self._t_filter, self._u_filter = t, uk
         self._input_pending = u is None and self._needs_input
         return self.estimate

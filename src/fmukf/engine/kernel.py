@@ -358,6 +358,38 @@ class FmuKernel:
         self._done(self._m.err_kind)
         return k
 
+    def run_args(self):
+        """A zeroed :class:`~fmukf.engine.run_args.FeRunArgs` for :meth:`run_packed`."""
+        from fmukf.engine.run_args import FeRunArgs
+
+        return FeRunArgs()
+
+    def run_packed(self, args_ref) -> int:
+        """``fe_run_packed`` on ``args_ref`` (``ctypes.byref`` of a filled
+        :meth:`run_args`): the first row not done, or -1 where ``check`` refused the rows'
+        inputs or measurements (nothing ran); a failed FMI call raises."""
+        fn = self._packed
+        if fn is None:
+            fn = self._packed = self._lib.fe_run_packed
+            fn.argtypes = [c_void_p, c_void_p]
+            fn.restype = c_int
+        m = self._m
+        if self._np or m.events:
+            k = self._call(fn, args_ref)
+            self._done(m.err_kind)
+            return k
+        k = fn(self._ref, args_ref)
+        if m.err_kind or m.n_restores:
+            self._done(m.err_kind)
+        else:   # what _done does after a call that ran, for the online step's one row
+            inst = self._inst
+            inst.n_calls += m.n_calls
+            m.n_calls = 0
+            inst.time = m.t_now
+        return k
+
+    _packed = None
+
     # ---- outcome -------------------------------------------------------------------------
     @staticmethod
     def _non_finite(inst, m) -> None:

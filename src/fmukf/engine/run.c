@@ -24,6 +24,36 @@ FE_API int fe_output(fe_model *m, const double *x, const double *u, double t, do
 
 static void clip_mean(const fe_model *m, double *x) { fe_clip_points(m, x, 1); }
 
+/* fe_run's arguments in one struct, for fe_run_packed: a caller that runs rows again and
+ * again (the online step, one row per call) fills it once and makes each call with two
+ * pointers. Beyond fe_run's arguments: z (K x ny, or NULL) receives each row's predicted
+ * outputs, those of its update (with nothing measured or every element gated: the outputs
+ * at the prior mean, as Filter.update gives them); means, covs and outs may be NULL (not
+ * written; outs NULL also skips the call for the outputs at the posterior mean); check != 0
+ * refuses rows k0..K-1 whose inputs are not finite or whose measurements are infinite
+ * (returns -1, nothing run); lost (out) is 1 when the call ended after a row that started
+ * the gate's recovery rule, else 0. */
+typedef struct fe_run_args {
+    int kind, sqrt_form, k0, K;
+    const double *t, *U, *Y, *Wm, *Wc;
+    double gamma;
+    const double *Q, *Qs, *R;
+    int joseph, jac_route, out_route;
+    double *mean, *PL, *means, *covs, *outs, *innov, *Sout, *nis;
+    int *dof;
+    double *loglik;
+    const double *Rrows, *gate;
+    unsigned char *gated;
+    int joint;
+    int *gate_run;
+    unsigned char *gate_off;
+    int gate_limit;
+    double *z;
+    int check, lost;
+} fe_run_args;
+
+static int run_rows(fe_model *m, fe_run_args *a);
+
 /* fmukf.filters.run_filter's loop without Python between rows: row 0 (when k0 == 0) is an
  * update only, row k > 0 predicts from t[k-1] with U[k-1] then updates with Y[k] (NaN: not
  * measured), the means clipped into the bounds after each. Each row's posterior mean, its
@@ -52,6 +82,40 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
                   double *loglik, const double *Rrows, const double *gate,
                   unsigned char *gated, int joint, int *gate_run, unsigned char *gate_off,
                   int gate_limit) {
+    fe_run_args a = {kind, sqrt_form, k0, K, t, U, Y, Wm, Wc, gamma, Q, Qs, R, joseph,
+                     jac_route, out_route, mean, PL, means, covs, outs, innov, Sout, nis, dof,
+                     loglik, Rrows, gate, gated, joint, gate_run, gate_off, gate_limit, NULL, 0,
+                     0};
+    return run_rows(m, &a);
+}
+
+/* fe_run with its arguments in a (see fe_run_args). */
+FE_API int fe_run_packed(fe_model *m, fe_run_args *a) {
+    m->err_kind = FE_OK;
+    a->lost = 0;
+    if (a->check) {
+        const int nu = m->nu, ny = m->ny;
+        int k, i;
+        for (k = a->k0 > 0 ? a->k0 - 1 : 0; k < a->K; k++)
+            for (i = 0; i < nu; i++)
+                if (!isfinite(a->U[(size_t)k * nu + i])) return -1;
+        for (k = a->k0; k < a->K; k++)
+            for (i = 0; i < ny; i++)
+                if (isinf(a->Y[(size_t)k * ny + i])) return -1;
+    }
+    return run_rows(m, a);
+}
+
+static int run_rows(fe_model *m, fe_run_args *a) {
+    const int kind = a->kind, sqrt_form = a->sqrt_form, k0 = a->k0, K = a->K;
+    const double *t = a->t, *U = a->U, *Y = a->Y, *Wm = a->Wm, *Wc = a->Wc, gamma = a->gamma;
+    const double *Q = a->Q, *Qs = a->Qs, *R = a->R, *Rrows = a->Rrows, *gate = a->gate;
+    const int joseph = a->joseph, jac_route = a->jac_route, out_route = a->out_route;
+    double *mean = a->mean, *PL = a->PL, *means = a->means, *covs = a->covs, *outs = a->outs;
+    double *innov = a->innov, *Sout = a->Sout, *nis = a->nis, *loglik = a->loglik, *zo = a->z;
+    int *dof = a->dof, *gate_run = a->gate_run;
+    unsigned char *gated = a->gated, *gate_off = a->gate_off;
+    const int joint = a->joint, gate_limit = a->gate_limit;
     const int n = fe_dim(m), ny = m->ny, nu = m->nu;
     const double log2pi = log(2.0 * 3.14159265358979323846);
     double *x1 = malloc(sizeof(double) * n), *P1 = malloc(sizeof(double) * n * n);
@@ -73,6 +137,7 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
     int k, i, j, rc = FE_OK;
     m->err_kind = FE_OK;
     m->at_known = 0;
+    a->lost = 0;
     if (!x1 || !P1 || !x2 || !P2 || !F || !z || !Rm || !Rs || !Ls || !mask || !idx || !jw
         || (reuse && (!Lc || !L1 || !L2))) {
         rc = m->err_kind = FE_NOMEM;
@@ -158,15 +223,20 @@ FE_API int fe_run(fe_model *m, int kind, int sqrt_form, int k0, int K, const dou
             dof[k] = mm;
             loglik[k] = -0.5 * (stats[0] + mm * log2pi + stats[1]);
         }
-        rc = fe_output(m, x2, u, t[k], outs + (size_t)k * ny);
-        if (rc) break;
+        if (outs || (zo && mm == 0)) {
+            double *o = outs ? outs + (size_t)k * ny : zo + (size_t)k * ny;
+            rc = fe_output(m, x2, u, t[k], o);
+            if (rc) break;
+            if (zo && outs && mm == 0) memcpy(zo + (size_t)k * ny, o, sizeof(double) * ny);
+        }
+        if (zo && mm > 0) memcpy(zo + (size_t)k * ny, z, sizeof(double) * ny);
         memcpy(mean, x2, sizeof(double) * n);
         memcpy(PL, P2, sizeof(double) * n * n);
         if (reuse) { double *sw = Lc; Lc = L2; L2 = sw; Lc_ok = L2_ok; }
-        memcpy(means + (size_t)k * n, x2, sizeof(double) * n);
-        if (sqrt_form) fe_matmul_bt(n, n, n, P2, P2, covs + (size_t)k * n * n);
-        else memcpy(covs + (size_t)k * n * n, P2, sizeof(double) * n * n);
-        if (lost) { k++; break; }
+        if (means) memcpy(means + (size_t)k * n, x2, sizeof(double) * n);
+        if (covs && sqrt_form) fe_matmul_bt(n, n, n, P2, P2, covs + (size_t)k * n * n);
+        else if (covs) memcpy(covs + (size_t)k * n * n, P2, sizeof(double) * n * n);
+        if (lost) { a->lost = 1; k++; break; }
     }
 done:
     free(x1); free(P1); free(x2); free(P2); free(F); free(z); free(Rm); free(Rs); free(Ls);

@@ -100,6 +100,21 @@ class UpdateResult:
                 a.flags.writeable = False
             object.__setattr__(self, f, a)
 
+    def __getattr__(self, name: str):
+        # a result of the online step on the compiled core (fmukf.filters.online_step)
+        # makes its arrays from the step's read-only buffer on first access
+        source = self.__dict__.get("_source")
+        if source is None or name not in _LAZY_FIELDS:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        value = source[0].array(source, name)
+        object.__setattr__(self, name, value)
+        return value
+
+
+_LAZY_FIELDS = frozenset(("measured", "predicted_output", "innovation", "innovation_cov",
+                          "gated", "estimate"))
+del UpdateResult.gated   # its default lives in __init__: a lazy result's comes from __getattr__
+
 
 def _all_finite(a: np.ndarray) -> bool:
     """``np.isfinite(a).all()`` for a 1-D float array, cheaper for the short vectors of one
@@ -226,6 +241,10 @@ class Filter(ABC):
     # ---- public interface ------------------------------------------------------
     def predict(self, u, t0: float, t1: float) -> GaussianEstimate:
         """Prior at ``t1`` from the estimate at ``t0`` with ``u`` held over ``[t0, t1]``."""
+        if self._smoothing_links is None:
+            online = self._online()
+            if online is not None and (prior := online.predict(u, t0, t1)) is not None:
+                return prior
         u = self._check_input(u)
         t0, t1 = float(t0), float(t1)
         if not t1 > t0:
@@ -262,6 +281,10 @@ class Filter(ABC):
         ``R`` replaces the filter's measurement noise for this update only (a
         time-varying ``R``; same forms as the constructor's).
         """
+        if R is None and self._smoothing_links is None:
+            online = self._online()
+            if online is not None and (res := online.update(y, u, t)) is not None:
+                return res
         u = self._check_input(u)
         t = float(t)
         y = self._check_measurement(y)
@@ -347,6 +370,13 @@ class Filter(ABC):
         ``u`` is the input held over ``[t0, t1]``; ``u1`` the input at ``t1``, which
         matters only for outputs with direct feedthrough.
         """
+        if R is None and self._smoothing_links is None:
+            try:
+                online = self._online_steps
+            except AttributeError:
+                online = self._online()
+            if online is not None and (res := online.step(t0, t1, u, y, u1)) is not None:
+                return res
         self.predict(u, t0, t1)
         return self.update(y, u if u1 is None else u1, t1, R)
 
@@ -420,6 +450,18 @@ class Filter(ABC):
 
             self._engine = filter_kernel(self)
             return self._engine
+
+    def _online(self):
+        """The one-call online steps on the compiled core
+        (:class:`~fmukf.filters.online_step.OnlineStep`, resolved once), or ``None``; ask
+        only while no smoothing record is kept."""
+        try:
+            return self._online_steps
+        except AttributeError:
+            from fmukf.filters.online_step import online_step
+
+            self._online_steps = online_step(self)
+            return self._online_steps
 
     def compiled_refusal(self) -> str | None:
         """Why this filter's steps take the Python path (one phrase), ``None`` where they

@@ -1,0 +1,182 @@
+"""The online step on the compiled core (fmukf.filters.online_step) against its references.
+
+``Filter.step``, ``Filter.predict`` + ``Filter.update`` run one core call each; their
+results must equal ``run_filter``'s rows (the core's whole-run loop) bit for bit and the
+Python path (``FMUKF_ENGINE=off``) to rounding, gate marks and unmeasured outputs
+included; the results stay immutable, and bad input is refused as on the Python path.
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from fmukf.filters import make_filter, run_filter
+from fmukf.models import load_fmu_model
+
+ALGORITHMS = ("ukf", "ukf-sr", "ekf", "ekf-sr")
+X_TRUE = np.array([0.0, 0.0, np.deg2rad(-80), 0.0, np.deg2rad(10), 0.0])
+X0 = np.array([0.2, 0.0, np.deg2rad(-70), 0.0, 0.0, 0.0])
+Q = [1e-8, 1e-6] * 3
+R = [0.005**2] * 2
+
+
+@pytest.fixture(scope="module")
+def crane(crane_fmu2):
+    model = load_fmu_model(crane_fmu2, integrator="rk4", step=0.005)
+    yield model
+    model.close()
+
+
+@pytest.fixture(scope="module")
+def data(crane):
+    """1 s at 20 ms under a push: noisy s and phi, one phi and one whole row missing, and
+    an outlier in s at row 30 that the default gate rejects."""
+    t = np.arange(51) * 0.02
+    u = np.where(t < 0.5, 5.0, -3.0)[:, None]
+    rng = np.random.default_rng(3)
+    x, y = X_TRUE.copy(), []
+    for k in range(t.size):
+        if k:
+            x = crane.propagate(x, u[k - 1], t[k - 1], t[k])
+        y.append(crane.output(x, u[k], t[k]) + rng.normal(0.0, 0.005, 2))
+    y = np.array(y)
+    y[7, 1] = np.nan
+    y[20] = np.nan
+    y[30, 0] += 1.0
+    return t, u, y
+
+
+def _filter(crane, alg, monkeypatch, engine="on"):
+    monkeypatch.setenv("FMUKF_ENGINE", engine)
+    return make_filter(alg, crane, x0=X0, P0=[0.1] * 6, Q=Q, R=R)
+
+
+def _online(f, data, form):
+    t, u, y = data
+    results = [f.update(y[0], u[0], t[0])]
+    for k in range(1, t.size):
+        if form == "step":
+            results.append(f.step(t[k - 1], t[k], u[k - 1], y[k], u[k]))
+        else:
+            f.predict(u[k - 1], t[k - 1], t[k])
+            results.append(f.update(y[k], u[k], t[k]))
+    return results
+
+
+def _stack(results, field):
+    return np.array([getattr(r, field) for r in results])
+
+
+@pytest.mark.parametrize("form", ("step", "predict+update"))
+@pytest.mark.parametrize("alg", ALGORITHMS)
+def test_online_steps_equal_run_filter_bit_for_bit(crane, data, monkeypatch, alg, form):
+    ref = run_filter(_filter(crane, alg, monkeypatch), *data)
+    f = _filter(crane, alg, monkeypatch)
+    results = _online(f, data, form)
+    assert f.engine_steps == 2 * data[0].size - 1            # every step on the core
+    assert f._online() is not None
+    assert ref.gated[30, 0] and ref.gated.sum() == 1          # the outlier was gated
+    for field, column in (("innovation", "innovations"), ("innovation_cov", "innovation_covs"),
+                          ("nis", "nis"), ("nis_dof", "nis_dof"),
+                          ("log_likelihood", "log_likelihoods"), ("gated", "gated")):
+        np.testing.assert_array_equal(_stack(results, field), getattr(ref, column), field)
+    np.testing.assert_array_equal(_stack(results, "measured"), ~np.isnan(data[2]))
+    means = np.array([r.estimate.mean for r in results])
+    np.testing.assert_array_equal(means, ref.means)
+    covs = np.array([r.estimate.cov for r in results])
+    if alg.endswith("-sr"):   # L L^T by NumPy here, by the core in run_filter
+        np.testing.assert_allclose(covs, ref.covs, rtol=0, atol=1e-15)
+    else:
+        np.testing.assert_array_equal(covs, ref.covs)
+    np.testing.assert_array_equal(f.mean, ref.means[-1])
+    # the predicted outputs: the update's, or at the prior mean where nothing was measured
+    # (row 20), as on the filter's own compiled steps
+    g = _filter(crane, alg, monkeypatch)
+    g._online_steps = None   # the compiled single steps (fe_*_predict / update)
+    own = _online(g, data, form)
+    np.testing.assert_allclose(_stack(results, "predicted_output"),
+                               _stack(own, "predicted_output"), rtol=1e-13, atol=0)
+
+
+@pytest.mark.parametrize("alg", ALGORITHMS)
+def test_online_step_equals_the_python_path(crane, data, monkeypatch, alg):
+    fast = _online(_filter(crane, alg, monkeypatch), data, "step")
+    slow_filter = _filter(crane, alg, monkeypatch, engine="off")
+    slow = _online(slow_filter, data, "step")
+    assert slow_filter.engine_steps == 0
+    tol = 1e-12 if alg.startswith("ekf") else 1e-10
+    for field in ("nis", "log_likelihood"):
+        a, b = _stack(fast, field), _stack(slow, field)
+        ok = ~np.isnan(b)
+        assert np.array_equal(ok, ~np.isnan(a))
+        np.testing.assert_allclose(a[ok], b[ok], rtol=100 * tol, atol=0)
+    np.testing.assert_allclose(np.array([r.estimate.mean for r in fast]),
+                               np.array([r.estimate.mean for r in slow]), rtol=tol, atol=tol)
+    np.testing.assert_array_equal(_stack(fast, "gated"), _stack(slow, "gated"))
+
+
+def test_online_results_are_immutable_snapshots(crane, data, monkeypatch):
+    t, u, y = data
+    f = _filter(crane, "ukf", monkeypatch)
+    f.update(y[0], u[0], t[0])
+    first = f.step(t[0], t[1], u[0], y[1], u[1])
+    prior = f.predict(u[1], t[1], t[2])
+    kept = {name: np.copy(getattr(first, name)) for name in
+            ("innovation", "innovation_cov", "predicted_output", "gated", "measured")}
+    kept_mean, kept_prior = first.estimate.mean.copy(), prior.mean.copy()
+    for k in range(2, 10):
+        f.step(t[k - 1], t[k], u[k - 1], y[k], u[k])
+    for name, value in kept.items():   # later steps did not change them
+        a = getattr(first, name)
+        np.testing.assert_array_equal(a, value)
+        assert not a.flags.writeable
+        with pytest.raises(ValueError, match="read-only"):
+            a[0] = 0
+    np.testing.assert_array_equal(first.estimate.mean, kept_mean)
+    np.testing.assert_array_equal(prior.mean, kept_prior)
+    for a in (first.estimate.mean, first.estimate.cov, prior.cov):
+        assert not a.flags.writeable
+        with pytest.raises(ValueError):
+            a.flags.writeable = True    # no writable way back to the step's buffer
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        first.nis = 0.0
+    changed = dataclasses.replace(first, nis=1.5)
+    assert changed.nis == 1.5 and changed.time == first.time
+    np.testing.assert_array_equal(changed.innovation, first.innovation)
+    with pytest.raises(AttributeError, match="no attribute 'nope'"):
+        first.nope  # noqa: B018
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda f: f.step(0.0, 0.02, [np.inf], [0.0, 0.0]), "input 'u' must be finite"),
+    (lambda f: f.step(0.0, 0.02, [1.0], [np.inf, 0.0]), "is infinite; use NaN"),
+    (lambda f: f.step(0.0, 0.02, [1.0, 2.0], [0.0, 0.0]), "input u must have 1 elements"),
+    (lambda f: f.step(0.0, 0.02, [1.0], [0.0]), "measurement y must have 2 elements"),
+    (lambda f: f.step(0.02, 0.02, [1.0], [0.0, 0.0]), "t1 must be later than t0"),
+    (lambda f: f.update([0.0, 0.0, 0.0], [1.0], 0.0), "measurement y must have 2 elements"),
+    (lambda f: f.predict(np.array([[1.0, 2.0]]), 0.0, 0.02), "input u must have 1 elements"),
+])
+def test_bad_input_is_refused_as_on_the_python_path(crane, monkeypatch, call, match):
+    messages, means = [], []
+    for engine in ("off", "on"):
+        f = _filter(crane, "ukf", monkeypatch, engine)
+        with pytest.raises(ValueError, match=match) as info:
+            call(f)
+        messages.append(str(info.value))
+        means.append(f.mean)   # a step with a bad y predicted first, on both paths
+    assert messages[0] == messages[1]
+    np.testing.assert_allclose(means[1], means[0], rtol=1e-10, atol=1e-12)
+
+
+def test_inputs_in_other_forms_give_the_same_step(crane, data, monkeypatch):
+    t, u, y = data
+    runs = []
+    for form in (lambda v: v, list, tuple, lambda v: v.reshape(1, -1)):
+        f = _filter(crane, "ekf", monkeypatch)
+        f.update(form(y[0]), form(u[0]), t[0])
+        res = f.step(np.float64(t[0]), t[1], form(u[0]), form(y[1]), form(u[1]))
+        runs.append((f.mean.copy(), res.nis))
+    for mean, nis in runs[1:]:
+        np.testing.assert_array_equal(mean, runs[0][0])
+        assert nis == runs[0][1]
