@@ -1,7 +1,7 @@
 """Wall and CPU time of the command line on the demo's data: help, run start-up, report.
 
 Run: ``python benchmarks/bench_cli.py [DEMO_FOLDER]``. Without a folder, runs
-``fmukf demo`` into a temporary one first. Then runs, 3 times each in a fresh process:
+``fmukf demo`` into a temporary one first. Then runs, 5 times each in a fresh process:
 ``fmukf --help``, ``fmukf run --help``; ``fmukf run filter-ukf.toml`` over the first
 2 rows of the demo's measurements (start-up: imports, FMU load, spec checks, one
 update, the write); ``fmukf run`` over all 501 rows; and ``fmukf report
@@ -33,7 +33,7 @@ def _timed(argv: list[str], cwd: Path) -> tuple[float, float]:
     return wall, cpu
 
 
-def main(folder: str | None = None, repeats: int = 3) -> None:
+def main(folder: str | None = None, repeats: int = 5) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         demo = Path(folder) if folder else Path(tmp) / "demo"
         if not folder:

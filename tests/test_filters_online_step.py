@@ -180,3 +180,12 @@ def test_inputs_in_other_forms_give_the_same_step(crane, data, monkeypatch):
     for mean, nis in runs[1:]:
         np.testing.assert_array_equal(mean, runs[0][0])
         assert nis == runs[0][1]
+
+
+def test_the_default_gates_threshold_is_scipys():
+    from scipy.special import chdtri
+
+    from fmukf.filters.gating import _KNOWN_THRESHOLDS
+
+    for (dof, p), value in _KNOWN_THRESHOLDS.items():
+        assert value == float(chdtri(dof, p))

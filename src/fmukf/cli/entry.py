@@ -33,7 +33,7 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
     from fmukf.cli.options import CommandLineError
     from fmukf.cli.parser import build_parser
 
-    args = build_parser().parse_args(argv)
+    args = build_parser(complete=False).parse_args(argv)
     if getattr(args, "call_timeout", None) is not None:  # read by the supervisor's watchdog
         from fmukf.isolation import breadcrumb
         breadcrumb.current().set_limit(args.call_timeout, fixed=True)

@@ -9,13 +9,20 @@ from fmukf.errors import DataError
 
 
 def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
-    """The ``init`` sub-command's parser."""
-    from fmukf.spec import ALGORITHMS, integrator_names
-
+    """The ``init`` sub-command's parser; its options name the algorithms and integrators
+    (:mod:`fmukf.spec`), so they are added when ``init`` is parsed or its help is shown
+    (:meth:`~fmukf.cli.options.Parser.later`), not for every command line."""
     p = sub.add_parser("init", parents=[parents.supervised],
                        help="write a filter spec for an FMU",
                        description="Generate a filter spec (TOML) for any FMU, with defaults "
                                    "scaled by the FMU's nominal and start values.")
+    p.later(_add_options)
+    p.set_defaults(func=command)
+
+
+def _add_options(p: argparse.ArgumentParser) -> None:
+    from fmukf.spec import ALGORITHMS, integrator_names
+
     p.add_argument("fmu", metavar="PLANT.fmu", help=FMU_HELP)
     p.add_argument("-o", "--output", required=True, metavar="FILTER.toml",
                    help="spec file to write")
@@ -37,7 +44,6 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
                         "[parameters.\"PARAMETER\"] with init = its start value, P0 from its "
                         "scale, Q = 0 and the FMU's declared min / max")
     p.add_argument("--force", action="store_true", help="overwrite an existing spec file")
-    p.set_defaults(func=command)
 
 
 def command(args: argparse.Namespace) -> int:

@@ -30,6 +30,30 @@ class Parser(argparse.ArgumentParser):
     def error(self, message: str):  # noqa: D401 - argparse hook
         self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
 
+    _pending = None
+
+    def later(self, fill) -> None:
+        """Let ``fill(self)`` add what needs heavier imports (options naming the algorithms,
+        an epilog listing the signals) when this parser is first used: parsed, or its help
+        or usage formatted. ``fmukf --help`` and the other commands then do not pay for it."""
+        self._pending = fill
+
+    def complete(self) -> Parser:
+        """This parser with what :meth:`later` deferred added."""
+        fill, self._pending = self._pending, None
+        if fill is not None:
+            fill(self)
+        return self
+
+    def parse_known_args(self, args=None, namespace=None):
+        return super(Parser, self.complete()).parse_known_args(args, namespace)
+
+    def format_help(self) -> str:
+        return super(Parser, self.complete()).format_help()
+
+    def format_usage(self) -> str:
+        return super(Parser, self.complete()).format_usage()
+
 
 class ParentParsers(NamedTuple):
     """The options a command inherits: ``common`` (every command: ``--verbose``),

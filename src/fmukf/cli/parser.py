@@ -19,8 +19,10 @@ def version() -> str:
     return f"fmukf {__version__}"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The ``fmukf`` argument parser with its sub-commands."""
+def build_parser(complete: bool = True) -> argparse.ArgumentParser:
+    """The ``fmukf`` argument parser with its sub-commands; ``complete=False`` leaves what a
+    sub-command defers (:meth:`~fmukf.cli.options.Parser.later`) until it is used (what
+    :func:`fmukf.cli.main` does, so that ``fmukf --help`` stays light)."""
     parents = parent_parsers()
     parser = Parser(prog="fmukf", parents=[parents.top],
                     description="Kalman-type state estimation (EKF, SR-EKF, UKF, SR-UKF) "
@@ -33,4 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
     for module in COMMANDS:
         module.add_parser(sub, parents)
+    if complete:
+        for command in sub.choices.values():
+            command.complete()
     return parser

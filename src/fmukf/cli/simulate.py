@@ -10,18 +10,16 @@ from fmukf.cli.options import FMU_HELP, ParentParsers, assignment, finite, outpu
 
 
 def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
-    """The ``simulate`` sub-command's parser."""
-    from fmukf.signals import signal_help
-
+    """The ``simulate`` sub-command's parser; its epilog lists the signals
+    (:mod:`fmukf.signals`, which needs NumPy), so it is written when ``simulate`` is parsed
+    or its help is shown (:meth:`~fmukf.cli.options.Parser.later`)."""
     p = sub.add_parser("simulate", parents=[parents.supervised],
                        help="simulate an FMU and write noisy measurements",
                        description="Simulate the plant with sampled inputs held over each "
                                    "sample interval (zero-order hold) and write time, inputs, "
                                    "measured outputs (with noise) and the true value of every "
-                                   "state and output as '<name>:true'.",
-                       epilog="Signals (keyword arguments only; times in s, frequencies in Hz): "
-                              + "; ".join(signal_help().splitlines())
-                              + ". A bare number is a constant.")
+                                   "state and output as '<name>:true'.")
+    p.later(_add_epilog)
     p.add_argument("fmu", metavar="PLANT.fmu", help=FMU_HELP)
     p.add_argument("--stop", type=finite, required=True, metavar="T", help="stop time in s")
     p.add_argument("--sample-time", type=positive, required=True, metavar="DT",
@@ -57,6 +55,13 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
     p.add_argument("-o", "--output", required=True, metavar="MEASUREMENTS.csv",
                    help="CSV file to write")
     p.set_defaults(func=command)
+
+
+def _add_epilog(p: argparse.ArgumentParser) -> None:
+    from fmukf.signals import signal_help
+
+    p.epilog = ("Signals (keyword arguments only; times in s, frequencies in Hz): "
+                + "; ".join(signal_help().splitlines()) + ". A bare number is a constant.")
 
 
 def command(args: argparse.Namespace) -> int:

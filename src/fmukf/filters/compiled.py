@@ -58,6 +58,8 @@ class CompiledKernel(Protocol):
     def ekf_update(self, *args) -> bool: ...
     def output(self, *args) -> bool: ...
     def run(self, *args) -> int: ...
+    def run_args(self): ...
+    def run_packed(self, args_ref) -> int: ...
     def output_stds(self, times: np.ndarray, U: np.ndarray, means: np.ndarray,
                     covs: np.ndarray) -> np.ndarray: ...
 
@@ -207,26 +209,18 @@ class FilterKernel:
                     return k0
         means, covs, outputs, innovations, S, nis, dof, loglik, gated = rec
         dof32 = np.zeros(K, dtype=np.int32)
-        u_ptr = _addr(U)
-        if self.unscented:
-            pts = (self._Wm, self._Wc, self._gamma)
-        else:
-            pts = (None, None, 0.0)
-        ptr = [_addr(a) for a in (means, covs, outputs, innovations, S, nis)]
-        args = (_addr(times), u_ptr, _addr(Y), *pts, self._Q, self._Qs, self._R,
-                getattr(f, "joseph", True), k.jacobian_route, k.output_route,
-                self._mean_in, self._PL_in, *ptr, _addr(dof32), _addr(loglik),
-                None if R_rows is None else _addr(R_rows), self._gate, _addr(gated),
-                self._joint, _addr(f._gate_run), _addr(f._gate_off), f.gate.limit)
+        a = self._run_args()
+        a.t, a.U, a.Y = _addr(times), _addr(U), _addr(Y)
+        (a.means, a.covs, a.outs, a.innov, a.Sout, a.nis, a.dof, a.loglik, a.gated) = (
+            _addr(v) for v in (means, covs, outputs, innovations, S, nis, dof32, loglik, gated))
+        a.Rrows = None if R_rows is None else _addr(R_rows)
         done = k0
         while done < K:   # in chunks, so that Ctrl-C (checked between them) stops a long run
-            stop = min(K, done + RUN_CHUNK)
-            off = f._gate_off.copy()
-            done = k.run(0 if self.unscented else 1, self.sqrt_form, done, stop, *args)
-            lost = (f._gate_off != 0) & (off == 0)
-            if lost.any():   # the gate's recovery rule started at row done - 1: say so
-                f._warn_lost(lost, float(times[done - 1]))
-            elif done < stop:
+            a.k0, a.K = done, min(K, done + RUN_CHUNK)
+            done = k.run_packed(self._run_ref)
+            if a.lost:   # the gate's recovery rule started at row done - 1: say so
+                f._warn_lost(gated[done - 1] & (f._gate_off != 0), float(times[done - 1]))
+            elif done < a.K:
                 break
         dof[k0:done] = dof32[k0:done]
         if done > k0:
@@ -236,6 +230,28 @@ class FilterKernel:
             f._set(est, U[done - 1].copy(), float(times[done - 1]))
             f._output_cache = (est, outputs[done - 1].copy())
         return done
+
+    def _run_args(self):
+        """The kernel's ``fe_run_args`` for :meth:`run_rows` with this filter's constants
+        filled in (made once; each run sets its rows and result arrays)."""
+        a = self.__dict__.get("_run_struct")
+        if a is None:
+            import ctypes
+
+            f, k = self.filter, self.kernel
+            a = self._run_struct = k.run_args()
+            self._run_ref = ctypes.byref(a)
+            a.kind, a.sqrt_form = (0 if self.unscented else 1), int(self.sqrt_form)
+            if self.unscented:
+                a.Wm, a.Wc, a.gamma = self._Wm, self._Wc, self._gamma
+            a.Q, a.Qs, a.R = self._Q, self._Qs, self._R
+            a.joseph = int(getattr(f, "joseph", True))
+            a.jac_route, a.out_route = k.jacobian_route, k.output_route
+            a.mean, a.PL = self._mean_in, self._PL_in
+            a.gate, a.joint = self._gate, self._joint
+            a.gate_run, a.gate_off = _addr(f._gate_run), _addr(f._gate_off)
+            a.gate_limit = f.gate.limit
+        return a
 
     def _estimate_from(self, mean, PL):
         """The estimate from copies of the core's results (a square-root factor from the

@@ -44,6 +44,11 @@ GateLike = float | bool | None | Sequence[float | bool | None] | Mapping[str, fl
 """A gate probability for every output, one per output (list or ``{name: p}``), where
 ``False`` / ``None`` turns the gate off for that output."""
 
+_KNOWN_THRESHOLDS = {(1, DEFAULT_GATE): 37.324893051362324}
+"""``chi2.isf(p, dof)`` (SciPy's ``chdtri``) for the default gate's element test, so that a
+run with the default gate does not import SciPy for it (0.1-0.3 s at start-up);
+``tests/test_filters_online_step.py`` checks it against SciPy."""
+
 
 def _probability(value, argument: str) -> float:
     """``value`` as a probability in (0, 1); NaN for "no gate"."""
@@ -96,7 +101,7 @@ class InnovationGate:
         self.probabilities = np.array(probs, dtype=float)
         self.probabilities.flags.writeable = False
         self.active = bool(np.any(np.isfinite(self.probabilities)))
-        self._thresholds: dict[tuple[int, float], float] = {}
+        self._thresholds: dict[tuple[int, float], float] = dict(_KNOWN_THRESHOLDS)
         # per-output chi2(1) limits (inf = no gate), so the element test is three array ops
         self._element_limits = np.array(
             [self.threshold(1, p) if np.isfinite(p) else np.inf for p in probs])

@@ -41,7 +41,6 @@ from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
-from scipy.special import expit, logit
 
 from fmukf.errors import FMUError
 from fmukf.models.base import FDMethod, Model, fd_steps
@@ -88,6 +87,8 @@ class ParameterTransform:
         """``theta = g(zeta)``, inside ``[min, max]`` (clipped for rounding only)."""
         z = np.asarray(zeta, dtype=float)
         if self.min is not None and self.max is not None:
+            from scipy.special import expit   # SciPy when used: not at start-up
+
             theta = self.min + (self.max - self.min) * expit(z)
             return np.clip(theta, self.min, self.max)
         if self.min is not None:
@@ -105,6 +106,8 @@ class ParameterTransform:
             raise ValueError(f"parameter value(s) {th.tolist()} must lie strictly inside "
                              f"({lo}, {hi}) for the {self.kind} transform")
         if self.min is not None and self.max is not None:
+            from scipy.special import logit
+
             return logit((th - self.min) / (self.max - self.min))
         if self.min is not None:
             return np.log(th - self.min)
@@ -116,6 +119,8 @@ class ParameterTransform:
         """``g'(zeta) = d theta / d zeta``."""
         z = np.asarray(zeta, dtype=float)
         if self.min is not None and self.max is not None:
+            from scipy.special import expit
+
             s = expit(z)
             return (self.max - self.min) * s * (1.0 - s)
         if self.min is not None:
