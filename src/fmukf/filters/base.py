@@ -460,7 +460,9 @@ class Filter(ABC):
         except AttributeError:
             from fmukf.filters.online_step import online_step
 
-            self._online_steps = online_step(self)
+            cls = type(self)   # a subclass with its own predict / update keeps them
+            shared = cls.predict is Filter.predict and cls.update is Filter.update
+            self._online_steps = online_step(self, UpdateResult) if shared else None
             return self._online_steps
 
     def compiled_refusal(self) -> str | None:

@@ -28,28 +28,25 @@ import ctypes
 
 import numpy as np
 
-from fmukf.filters.base import Filter, UpdateResult
 from fmukf.filters.compiled import FilterKernel, _addr
 from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate
 
-def online_step(filt) -> OnlineStep | None:
-    """The one-call steps of ``filt`` where its steps run on the compiled core and its class
-    keeps the shared ``predict`` / ``update`` (a subclass that overrides them has its own
-    steps), else ``None``."""
+def online_step(filt, result_type) -> OnlineStep | None:
+    """The one-call steps of ``filt`` where its steps run on the compiled core, else
+    ``None``; ``result_type`` is :class:`~fmukf.filters.base.UpdateResult` (the filter base
+    asks only for a class that keeps its shared ``predict`` and ``update``)."""
     fk = filt._compiled()
     if not isinstance(fk, FilterKernel) or not hasattr(fk.kernel, "run_packed"):
         return None
-    cls = type(filt)
-    if cls.predict is not Filter.predict or cls.update is not Filter.update:
-        return None
-    return OnlineStep(filt, fk)
+    return OnlineStep(filt, fk, result_type)
 
 
 class OnlineStep:
     """One filter's online calls on the core (see the module docstring)."""
 
-    def __init__(self, filt, fk: FilterKernel) -> None:
+    def __init__(self, filt, fk: FilterKernel, result_type) -> None:
         self.filter, self.fk, self.kernel = filt, fk, fk.kernel
+        self._result_type = result_type
         model = filt.model
         n, ny, nu = model.nx, model.ny, model.nu
         self.n, self.ny, self.nu = n, ny, nu
@@ -205,15 +202,14 @@ class OnlineStep:
         :class:`~fmukf.filters.base.UpdateResult` of row ``K - 1`` (the prior estimate for
         a predict), or ``None`` where the filter's own steps must run."""
         f, k = self.filter, self.kernel
-        if k._model._inst is not k._inst:   # the model's instance is gone (closed)
+        if not k.live:   # the model's instance is gone (closed)
             return None
         est = f._est
         if est is not self._state:
             self.mean[:] = est.mean
             self.PL[:] = getattr(est, self._second)
         fk = self.fk
-        if k._owner is not fk:
-            k.use_bounds(fk, fk._lower, fk._upper, fk._has_bounds)
+        k.use_bounds(fk, fk._lower, fk._upper, fk._has_bounds)
         args, ref = call
         if k.run_packed(ref) != K:
             self._state = None
@@ -234,7 +230,7 @@ class OnlineStep:
             f._warn_lost(lost, t)
         if call is self._predict:
             return new if not self.sqrt_form else new.to_gaussian()
-        res = object.__new__(UpdateResult)
+        res = object.__new__(self._result_type)
         d = res.__dict__
         d["time"] = t
         d["nis"] = snap.item(rows["nis"])
