@@ -32,6 +32,59 @@ def build_test_fmu(name: str, fmi_version: int) -> Path:
     return build_fmu_from_dir(TEST_FMU_DIR / name, fmi_version)
 
 
+def rewrite_fmu(src: Path, dst: Path, *, edit_xml=None, rename=None, extra=()) -> Path:
+    """Copy the FMU ``src`` to ``dst``: members renamed by ``rename(name)``,
+    modelDescription.xml edited by ``edit_xml(text)``, the ``(name, data)`` of ``extra``
+    added."""
+    import zipfile
+
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for info in zin.infolist():
+            data = zin.read(info.filename)
+            name = rename(info.filename) if rename else info.filename
+            if info.filename == "modelDescription.xml" and edit_xml:
+                data = edit_xml(data.decode()).encode()
+            zout.writestr(name, data)
+        for name, data in extra:
+            zout.writestr(name, data)
+    return dst
+
+
+def replace_in_description(src: Path, dst: Path, old: str, new: str, count: int = 1) -> Path:
+    """``src`` copied to ``dst`` with ``old`` in its modelDescription.xml (which it must
+    hold) replaced by ``new`` (the first ``count`` times; -1: all)."""
+    def edit(text: str) -> str:
+        assert old in text, f"{src.name}: no {old!r} in modelDescription.xml"
+        return text.replace(old, new, count)
+
+    return rewrite_fmu(src, dst, edit_xml=edit)
+
+
+def om_shaped_fmu(fmi_version: int, folder: Path) -> Path:
+    """The om_shaped test FMU as OpenModelica writes it: FMI 2 without
+    completedIntegratorStepNotNeeded (default false: the call is needed, a copy in
+    ``folder``), FMI 3 with needsCompletedIntegratorStep="true" (as built)."""
+    path = build_test_fmu("om_shaped", fmi_version)
+    if fmi_version == 3:
+        return path
+    return replace_in_description(path, folder / path.name,
+                                  ' completedIntegratorStepNotNeeded="false"', "")
+
+
+def noisy_outputs(model, t, U, sd: float, seed: int = 3):
+    """The model's outputs along its simulated truth from its initial state (the reference
+    FMU state advanced along it), plus white noise of ``sd``: ``(len(t), ny)``."""
+    import numpy as np
+
+    x, Y = model.initial_state.copy(), []
+    rng = np.random.default_rng(seed)
+    for k in range(len(t)):
+        if k:
+            x = model.advance(x, U[k - 1], t[k - 1], t[k])
+        Y.append(model.output(x, U[k], t[k]) + rng.normal(0.0, sd, model.ny))
+    return np.array(Y)
+
+
 def fmi2_status(slave, function: str, kind: int, ctype):
     """(status, value) of fmi2Get*Status(kind): FMPy raises on a status above fmi2Warning,
     whose status the exception holds (the value is then not defined)."""

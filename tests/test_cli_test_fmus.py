@@ -11,14 +11,13 @@ per command.
 from __future__ import annotations
 
 import math
-import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 import tomlkit
 
-from conftest import build_test_fmu
+from conftest import build_test_fmu, replace_in_description
 from fmukf.io import read_csv
 from test_cli import fmukf
 
@@ -101,14 +100,7 @@ def _with_validation_problems(src: Path, dst: Path, n: int) -> Path:
         f'<ScalarVariable name="junk{i}" valueReference="{1000 + i}" causality="local" '
         f'variability="continuous" initial="calculated"><Real unit="furlong"/></ScalarVariable>'
         for i in range(n))
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for info in zin.infolist():
-            data = zin.read(info.filename)
-            if info.filename == "modelDescription.xml":
-                data = data.decode().replace("</ModelVariables>",
-                                             extra + "</ModelVariables>").encode()
-            zout.writestr(info.filename, data)
-    return dst
+    return replace_in_description(src, dst, "</ModelVariables>", extra + "</ModelVariables>")
 
 
 def test_hundreds_of_validation_problems_warn_once_per_command_and_briefly(tmp_path):

@@ -15,36 +15,16 @@ the SR-EKF that reaches about 1e-10 of the sd, so it is held to 3e-10.
 """
 
 import warnings
-import zipfile
 
 import numpy as np
 import pytest
 
-from conftest import build_test_fmu
+from conftest import build_test_fmu, noisy_outputs, om_shaped_fmu
 from fmukf.filters import make_filter, run_filter
 from fmukf.models import load_fmu_model
 
 ALGORITHMS = ("ukf", "ukf-sr", "ekf", "ekf-sr")
 TOL = {"ukf": 1e-9, "ukf-sr": 1e-9, "ekf": 1e-10, "ekf-sr": 3e-10}
-
-
-def _om_shaped(fmi_version: int, tmp_path_factory) -> str:
-    """om_shaped as OpenModelica writes it: FMI 2 without completedIntegratorStepNotNeeded
-    (default false: the call is needed), FMI 3 with needsCompletedIntegratorStep="true"."""
-    path = build_test_fmu("om_shaped", fmi_version)
-    if fmi_version == 3:
-        return path
-    dst = tmp_path_factory.mktemp("om") / path.name
-    with zipfile.ZipFile(path) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item)
-            if item.filename == "modelDescription.xml":
-                text = data.decode()
-                attribute = ' completedIntegratorStepNotNeeded="false"'
-                assert attribute in text
-                data = text.replace(attribute, "", 1).encode()
-            zout.writestr(item, data)
-    return dst
 
 
 # plant: (step, sample interval, samples, measurement sd)
@@ -62,20 +42,14 @@ PLANTS = {
 def plant(request, tmp_path_factory):
     """(fmu, step, times, inputs, measurements) of a simulated run with noise."""
     name, version = request.param
-    fmu = _om_shaped(version, tmp_path_factory) if name == "om_shaped" \
+    fmu = om_shaped_fmu(version, tmp_path_factory.mktemp("om")) if name == "om_shaped" \
         else build_test_fmu(name, version)
     step, dt, K, sd = PLANTS[name]
     model = load_fmu_model(fmu, integrator="rk4", step=step)
     t = np.arange(K) * dt
     U = 3.0 * np.sin(2.0 * t)[:, None] * np.ones((1, model.nu))
-    x, Y = model.initial_state.copy(), []
-    rng = np.random.default_rng(3)
-    for k in range(K):
-        if k:
-            x = model.advance(x, U[k - 1], t[k - 1], t[k])
-        Y.append(model.output(x, U[k], t[k]) + rng.normal(0.0, sd, model.ny))
+    Y = noisy_outputs(model, t, U, sd)
     model.close()
-    Y = np.array(Y)
     Y[5] = 50.0   # an outlier for the innovation gate
     return name, fmu, step, t, U, Y, sd
 
@@ -254,14 +228,8 @@ def test_estimated_parameter_on_a_plant_with_state_and_time_events(monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         truth = load_fmu_model(fmu, integrator="rk4", step=0.005)
-    x, Y = truth.initial_state.copy(), []
-    rng = np.random.default_rng(5)
-    for k in range(t.size):
-        if k:
-            x = truth.advance(x, None, t[k - 1], t[k])
-        Y.append(truth.output(x, None, t[k]) + rng.normal(0.0, 0.01, truth.ny))
+    Y = noisy_outputs(truth, t, np.zeros((t.size, 0)), 0.01, seed=5)
     truth.close()
-    Y = np.array(Y)
     out = {}
     for path in ("off", "on"):
         monkeypatch.setenv("FMUKF_ENGINE", path)

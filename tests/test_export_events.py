@@ -17,7 +17,6 @@ the export says so and serializing fails with a message naming it.
 
 import shutil
 import warnings
-import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +24,7 @@ import pytest
 import tomlkit
 from fmpy import read_model_description
 
-from conftest import build_test_fmu
+from conftest import build_test_fmu, noisy_outputs, om_shaped_fmu, replace_in_description
 from fmukf.cli import main
 from fmukf.estimator import Estimator
 from fmukf.export import ExportError, export_fmu
@@ -44,28 +43,13 @@ PLANTS = {
 }
 
 
-def _rewritten(path, folder, old: str, new: str):
-    """A copy of the FMU at ``path`` in ``folder`` whose modelDescription.xml has ``old``
-    (which it must hold) replaced by ``new``."""
-    dst = folder / path.name
-    with zipfile.ZipFile(path) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item)
-            if item.filename == "modelDescription.xml":
-                text = data.decode()
-                assert old in text
-                data = text.replace(old, new, 1).encode()
-            zout.writestr(item, data)
-    return dst
-
-
 def _plant_fmu(name: str, fmi: int, folder):
     """The test FMU; om_shaped as OpenModelica writes it: FMI 2 without
     completedIntegratorStepNotNeeded (the call is needed), FMI 3 with
     needsCompletedIntegratorStep="true"."""
-    path = build_test_fmu(name, fmi)
     if name == "om_shaped" and fmi == 2:
-        return _rewritten(path, folder, ' completedIntegratorStepNotNeeded="false"', "")
+        return om_shaped_fmu(2, folder)
+    path = build_test_fmu(name, fmi)
     dst = folder / path.name
     shutil.copy(path, dst)
     return dst
@@ -81,13 +65,7 @@ def _simulated(fmu, name: str) -> dict:
     try:
         t = np.arange(K) * dt
         U = 3.0 * np.sin(2.0 * t)[:, None] * np.ones((1, model.nu))
-        x, Y = model.initial_state.copy(), []
-        rng = np.random.default_rng(3)
-        for k in range(K):
-            if k:
-                x = model.advance(x, U[k - 1], t[k - 1], t[k])
-            Y.append(model.output(x, U[k], t[k]) + rng.normal(0.0, sd, model.ny))
-        Y = np.array(Y)
+        Y = noisy_outputs(model, t, U, sd)
         Y[5] = 50.0
         data = {"time": t}
         data.update({n: U[:, i] for i, n in enumerate(model.input_names)})
@@ -290,8 +268,9 @@ def test_a_plant_that_cannot_serialize_its_state_exports_with_get_and_set_only(t
     from fmpy.fmi1 import FMICallException
 
     attribute = "canSerializeFMUState" if fmi == 3 else "canSerializeFMUstate"
-    plant = _rewritten(build_test_fmu("bouncing_ball", fmi), tmp_path, f'{attribute}="true"',
-                       f'{attribute}="false"')
+    src = build_test_fmu("bouncing_ball", fmi)
+    plant = replace_in_description(src, tmp_path / src.name, f'{attribute}="true"',
+                                   f'{attribute}="false"')
     data = _simulated(plant, "bouncing_ball")
     spec = _spec(plant, "bouncing_ball", "ekf")
     exported = export_fmu(spec, tmp_path / f"est{fmi}.fmu", fmi_version=fmi)
@@ -386,8 +365,9 @@ def test_plain_c_host_on_an_event_plant_reproduces_fmpy_bit_for_bit(tmp_path, c_
 def test_a_plant_instantiated_only_once_per_process_makes_the_export_declare_it(tmp_path):
     """Each estimator instance instantiates one plant, so the exported FMU declares the
     plant's canBeInstantiatedOnlyOncePerProcess="true"; without it, it declares nothing."""
-    plant = _rewritten(build_test_fmu("bouncing_ball", 2), tmp_path, "<ModelExchange ",
-                       '<ModelExchange canBeInstantiatedOnlyOncePerProcess="true" ')
+    src = build_test_fmu("bouncing_ball", 2)
+    plant = replace_in_description(src, tmp_path / src.name, "<ModelExchange ",
+                                   '<ModelExchange canBeInstantiatedOnlyOncePerProcess="true" ')
     once = export_fmu(_spec(plant, "bouncing_ball", "ukf"), tmp_path / "once.fmu")
     assert read_model_description(str(once)).coSimulation.canBeInstantiatedOnlyOncePerProcess
     (tmp_path / "plain").mkdir()

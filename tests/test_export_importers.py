@@ -29,7 +29,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
-from conftest import build_test_fmu
+from conftest import build_test_fmu, replace_in_description
 from fmukf.cli import main
 from fmukf.estimator import Estimator
 from fmukf.export import ExportError, export_fmu
@@ -384,16 +384,8 @@ def test_xp_inside_a_filter_period_predicts_to_the_end_of_the_step(work):
 def _without_fmu_state(fmu: Path, folder: Path, fmi: int) -> Path:
     """A copy of ``fmu`` declaring canGetAndSetFMUstate (FMI 3: ...FMUState) "false"."""
     attribute = "canGetAndSetFMUState" if fmi == 3 else "canGetAndSetFMUstate"
-    dst = folder / fmu.name
-    with zipfile.ZipFile(fmu) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item)
-            if item.filename == "modelDescription.xml":
-                text = data.decode()
-                assert f'{attribute}="true"' in text
-                data = text.replace(f'{attribute}="true"', f'{attribute}="false"').encode()
-            zout.writestr(item, data)
-    return dst
+    return replace_in_description(fmu, folder / fmu.name, f'{attribute}="true"',
+                                  f'{attribute}="false"', count=-1)
 
 
 @pytest.mark.parametrize("fmi", [2, 3], ids=["fmi2", "fmi3"])

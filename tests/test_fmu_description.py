@@ -3,30 +3,16 @@
 from __future__ import annotations
 
 import gc
-import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import build_test_fmu
+from conftest import build_test_fmu, rewrite_fmu
 from crane_reference import OUTPUT_NAMES, STATE_NAMES, X0
 
 from fmukf.errors import FMUError
 from fmukf.fmu import FmuArchive, FmuValidationWarning, read_description
 
 
-def _rewrite(src: Path, dst: Path, *, rename=None, edit_xml=None, extra=()) -> Path:
-    """Copy the FMU ``src`` to ``dst``, renaming members and editing modelDescription.xml."""
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for info in zin.infolist():
-            data = zin.read(info.filename)
-            name = rename(info.filename) if rename else info.filename
-            if info.filename == "modelDescription.xml" and edit_xml:
-                data = edit_xml(data.decode()).encode()
-            zout.writestr(name, data)
-        for name, data in extra:
-            zout.writestr(name, data)
-    return dst
 
 
 def test_crane_declares_states_in_derivative_order(crane_fmu):
@@ -63,7 +49,7 @@ def test_capabilities_per_interface(fmi_version):
 
 def test_invalid_model_description_is_read_leniently_with_a_warning(crane_fmu2, tmp_path):
     # an attribute the schema does not allow: strict validation fails, the content is fine
-    bad = _rewrite(crane_fmu2, tmp_path / "bad.fmu",
+    bad = rewrite_fmu(crane_fmu2, tmp_path / "bad.fmu",
                    edit_xml=lambda xml: xml.replace("<fmiModelDescription",
                                                     '<fmiModelDescription bogusAttribute="1"', 1))
     with pytest.warns(FmuValidationWarning, match="bogusAttribute"):
@@ -72,11 +58,11 @@ def test_invalid_model_description_is_read_leniently_with_a_warning(crane_fmu2, 
 
 
 def test_zip_slip_member_is_refused_by_name(crane_fmu2, tmp_path):
-    evil = _rewrite(crane_fmu2, tmp_path / "evil.fmu", extra=[("../../escape.txt", b"x")])
+    evil = rewrite_fmu(crane_fmu2, tmp_path / "evil.fmu", extra=[("../../escape.txt", b"x")])
     with pytest.raises(FMUError, match=r"'\.\./\.\./escape\.txt'"):
         FmuArchive(evil)
     assert not (tmp_path.parent / "escape.txt").exists()
-    absolute = _rewrite(crane_fmu2, tmp_path / "abs.fmu", extra=[("/tmp/abs.txt", b"x")])
+    absolute = rewrite_fmu(crane_fmu2, tmp_path / "abs.fmu", extra=[("/tmp/abs.txt", b"x")])
     with pytest.raises(FMUError, match="/tmp/abs.txt"):
         FmuArchive(absolute)
 
@@ -86,7 +72,7 @@ def test_missing_binary_names_expected_and_present_platforms(crane_fmu2, tmp_pat
 
     from fmukf.models import load_fmu_model
 
-    other = _rewrite(crane_fmu2, tmp_path / "win.fmu",
+    other = rewrite_fmu(crane_fmu2, tmp_path / "win.fmu",
                      rename=lambda n: n.replace(f"binaries/{fmpy.platform}/", "binaries/win64/"))
     with pytest.raises(FMUError) as err:
         load_fmu_model(other)

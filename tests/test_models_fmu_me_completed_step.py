@@ -13,11 +13,10 @@ from __future__ import annotations
 
 import math
 import re
-import zipfile
 
 import numpy as np
 import pytest
-from conftest import build_test_fmu
+from conftest import build_test_fmu, replace_in_description
 from crane_reference import X0
 
 from fmukf.errors import FMUError
@@ -79,18 +78,6 @@ def test_flag_is_read_for_both_versions(fmi_version, crane_fmu2, crane_fmu3):
     assert not read_description(crane).capabilities.needs_completed_integrator_step
 
 
-def _with_attribute(src, dst, old: str, new: str):
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.infolist():
-            data = zin.read(item)
-            if item.filename == "modelDescription.xml":
-                text = data.decode()
-                assert old in text
-                data = text.replace(old, new, 1).encode()
-            zout.writestr(item, data)
-    return dst
-
-
 @pytest.mark.parametrize("fmi_version, attribute, needs", [
     (2, "", True),                    # FMI 2 default: the call is needed
     (2, ' completedIntegratorStepNotNeeded="true"', False),
@@ -102,7 +89,7 @@ def test_flag_defaults_of_the_standard(fmi_version, attribute, needs, tmp_path):
     name = "completedIntegratorStepNotNeeded" if fmi_version == 2 else \
         "needsCompletedIntegratorStep"
     value = "false" if fmi_version == 2 else "true"
-    path = _with_attribute(build_test_fmu("completed_step", fmi_version), tmp_path / "m.fmu",
+    path = replace_in_description(build_test_fmu("completed_step", fmi_version), tmp_path / "m.fmu",
                            f' {name}="{value}"', attribute)
     assert read_description(path).me_capabilities.needs_completed_integrator_step is needs
 

@@ -37,7 +37,6 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
-import shutil
 import tempfile
 import uuid
 import zipfile

@@ -152,7 +152,7 @@ class FmuMEModel(FmuPlant):
 
     def _probe_capabilities(self, caps) -> list[str]:
         """Use what is declared AND works (:mod:`fmukf.fmu.probe`); return what falls back."""
-        inst, d = self._inst, self.description
+        inst = self._inst
         notes = []
         self._directional = False
         if caps.provides_directional_derivatives:

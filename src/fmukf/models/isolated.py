@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import atexit
 import importlib
-import math
 import os
 import select
 import signal
@@ -40,7 +39,7 @@ from typing import Callable
 
 import numpy as np
 
-from fmukf.errors import FMUCrashError, FMUError, FmukfError
+from fmukf.errors import FMUError, FmukfError
 from fmukf.isolation import breadcrumb, process
 from fmukf.isolation.watchdog import Watchdog
 from fmukf.models.base import Model
