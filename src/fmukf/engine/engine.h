@@ -22,6 +22,8 @@
  *   events.c      the event protocol: each member from the reference FMU state, event
  *                 indicators, state events located, time and step events (fe_follow)
  *   brent.c       Brent's root finder, as scipy.optimize.brentq (fe_brentq)
+ *   threads.c     a batch's members on several FMU instances, one thread each
+ *                 (fe_threads_start, fe_threads_stop)
  * This header holds what they share and the API the Python face (fmukf.engine.kernel)
  * calls; internal functions are prefixed fe_ and hidden in the shared library.
  *
@@ -157,6 +159,12 @@ typedef struct {
      * sets the same point for its indicators, CompletedIntegratorStep and the next stage).
      * Cleared at each API call, at a restored FMU state and at event mode. */
     int at_known;
+    /* more than one core (threads.c): pool != NULL (fe_threads_start) spreads the members
+     * of a batch (RK propagation, outputs) over its FMU instances, one thread each; chunk
+     * != 0 while this model runs members chunk_base, chunk_base + 1, ... of a larger batch
+     * (errors name those members). Zero: one thread. */
+    void *pool;
+    int chunk, chunk_base;
 } fe_model;
 
 #define FE_P_IDENTITY 0
@@ -190,6 +198,8 @@ FE_API int fe_ekf_update(fe_model *m, const double *mean, const double *PL, int 
                          double *stats);
 FE_API int fe_output_stds(fe_model *m, int K, const double *t, const double *U,
                           const double *means, const double *covs, int route, double *sd);
+FE_API int fe_threads_start(fe_model *m, int n, fe_model *extra);            /* threads.c */
+FE_API void fe_threads_stop(fe_model *m);
 FE_API int fe_output(fe_model *m, const double *x, const double *u, double t,
                      double *y);                                                /* run.c */
 FE_API int fe_follow(fe_model *m, const double *x, const double *u, double t0, double t1,

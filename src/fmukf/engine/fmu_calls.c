@@ -13,6 +13,7 @@
 #include <string.h>
 
 #include "linalg.h"
+#include "threads.h"
 
 typedef int (*set_time_t)(void *, double);
 typedef int (*set_states_t)(void *, const double *, size_t);
@@ -221,7 +222,7 @@ int fe_rhs_batch(fe_model *m, double t, const double *X, int N, double *out) {
     int i, nx = m->nx;
     TRY(fe_set_time(m, t));
     for (i = 0; i < N; i++) {
-        int member = N > 1 ? i : -1;
+        int member = m->chunk ? m->chunk_base + i : N > 1 ? i : -1;
         TRY(fe_set_states(m, X + (size_t)i * nx, member));
         TRY(fe_get_der(m, out + (size_t)i * nx, member, X + (size_t)i * nx));
     }
@@ -231,10 +232,12 @@ int fe_rhs_batch(fe_model *m, double t, const double *X, int N, double *out) {
 int fe_output_batch(fe_model *m, double t, const double *X, int N, double *Y) {
     int i;
     if (m->events) return fe_events_outputs(m, t, X, N, Y);
+    if (fe_threaded(m, N)) return fe_threads_outputs(m, t, X, N, Y);
     TRY(fe_set_time(m, t));
     for (i = 0; i < N; i++) {
-        TRY(fe_set_states(m, X + (size_t)i * m->nx, N > 1 ? i : -1));
-        TRY(fe_reals(m, 0, m->y_vr, m->ny, Y + (size_t)i * m->ny, N > 1 ? i : -1));
+        const int member = m->chunk ? m->chunk_base + i : N > 1 ? i : -1;
+        TRY(fe_set_states(m, X + (size_t)i * m->nx, member));
+        TRY(fe_reals(m, 0, m->y_vr, m->ny, Y + (size_t)i * m->ny, member));
     }
     return FE_OK;
 }

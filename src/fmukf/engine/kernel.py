@@ -56,6 +56,7 @@ class _FeModel(ctypes.Structure):
         ("n_restores", c_longlong),
         ("max_events", c_int), ("n_last_events", c_int), ("last_event_times", _dp),
         ("n_events", c_longlong), ("at_known", c_int),
+        ("pool", c_void_p), ("chunk", c_int), ("chunk_base", c_int),
     ]
 
 _KINDS = {"identity": 0, "min": 1, "max": 2, "logit": 3}
@@ -303,6 +304,16 @@ class FmuKernel:
             self._owner = owner
 
     _owner = None
+
+    threads = 1
+    """FMU instances (one thread each) the core's batches run on (:meth:`use_threads`)."""
+
+    def use_threads(self, n: int) -> None:
+        """Run the batches on ``n`` instances (:mod:`fmukf.engine.threads`); a plant they
+        do not apply to raises ``ValueError`` with the reason."""
+        from fmukf.engine.threads import use_threads
+
+        use_threads(self, n)
 
     # ---- the four calls: pointers in, pointers out (see ukf.c, ekf.c) ----------------
     def ukf_predict(self, *args) -> bool:

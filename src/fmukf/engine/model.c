@@ -39,6 +39,7 @@ double *fe_pscratch(fe_model *m, size_t n) {
 }
 
 FE_API void fe_release(fe_model *m) {
+    fe_threads_stop(m);   /* the workers joined first: they use their arenas */
     free(m->work);
     m->work = NULL;
     m->work_cap = 0;

@@ -10,6 +10,7 @@
 #include "linalg.h"
 #include "model.h"
 #include "events.h"
+#include "threads.h"
 
 int fe_rk_substeps(const fe_model *m, double t0, double t1) {
     if (!(m->step > 0.0)) return 1;
@@ -63,6 +64,7 @@ int fe_rk_propagate(fe_model *m, double *X, int N, double t0, double t1, double 
     const int n = n_substeps(m, t0, t1);
     int k;
     if (m->events) return fe_events_propagate(m, X, N, t0, t1, K, Xi, acc);
+    if (fe_threaded(m, N)) return fe_threads_propagate(m, X, N, t0, t1, K, Xi, acc);
     for (k = 0; k < n; k++) {
         const double t = substep_time(t0, t1, n, k);
         TRY(fe_rk_substep(m, X, N, t, substep_time(t0, t1, n, k + 1) - t, K, Xi, acc));

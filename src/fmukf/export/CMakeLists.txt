@@ -3,6 +3,7 @@
 # one shared library (built by fmukf.export.build).
 cmake_minimum_required(VERSION 3.10)
 project(fmukf_estimator C)
+find_package(Threads)
 include(${ENGINE_DIR}/sources.cmake)
 add_library(fmukf_estimator MODULE cs_fmi${FMI_VERSION}.c estimator.c fmu_state.c plant.c
             config.c location.c messages.c ${FMUKF_ENGINE_SOURCES})
@@ -11,4 +12,4 @@ set_target_properties(fmukf_estimator PROPERTIES PREFIX "" OUTPUT_NAME "fmukf_es
 target_include_directories(fmukf_estimator PRIVATE ${ENGINE_DIR} ${FMI_HEADERS})
 # no fused multiply-adds: the same rounding as the core behind `fmukf run`
 target_compile_options(fmukf_estimator PRIVATE -O2 -ffp-contract=off)
-target_link_libraries(fmukf_estimator m ${CMAKE_DL_LIBS})
+target_link_libraries(fmukf_estimator m ${CMAKE_DL_LIBS} ${CMAKE_THREAD_LIBS_INIT})

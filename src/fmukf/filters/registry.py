@@ -5,6 +5,7 @@ from __future__ import annotations
 import warnings
 
 from fmukf.filters.base import Filter
+from fmukf.filters.threads import check_threads, use_threads
 from fmukf.filters.ekf import EKF, SquareRootEKF
 from fmukf.filters.ukf import UKF, SquareRootUKF
 
@@ -17,12 +18,14 @@ FILTERS: dict[str, type[Filter]] = {
 """Registered filter classes by method name."""
 
 
-def make_filter(name: str | type[Filter], model, x0, P0, Q, R, **options) -> Filter:
+def make_filter(name: str | type[Filter], model, x0, P0, Q, R, *, threads: int = 1,
+                **options) -> Filter:
     """Build the filter ``name`` (a key of :data:`FILTERS`, or a :class:`Filter` subclass).
 
     Options another registered method accepts but this one does not are dropped
     with a warning (so one spec can switch methods); options no method knows raise
-    ``TypeError``.
+    ``TypeError``. ``threads``: the FMU instances (one thread each) the compiled core
+    propagates each batch on (:func:`fmukf.filters.threads.use_threads`; default 1).
     """
     if isinstance(name, str):
         key = name.strip().lower()
@@ -45,4 +48,7 @@ def make_filter(name: str | type[Filter], model, x0, P0, Q, R, **options) -> Fil
         warnings.warn(f"filter {cls.name or cls.__name__!r} ignores option(s) {ignored}",
                       stacklevel=2)
     kept = {k: v for k, v in options.items() if k in accepted}
-    return cls(model, x0, P0, Q, R, **kept)
+    n = check_threads(threads)
+    filt = cls(model, x0, P0, Q, R, **kept)
+    use_threads(filt, n)
+    return filt

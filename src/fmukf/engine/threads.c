@@ -1,0 +1,281 @@
+/*
+ * More than one core: the members of a batch (the sigma points of a UKF step, the columns
+ * of a finite-difference Jacobian, their outputs) spread over n FMU instances, each driven
+ * by its own thread. The caller's thread takes the first chunk on the model's own instance;
+ * n - 1 persistent workers (created by fe_threads_start, joined by fe_threads_stop) take
+ * the others, each on its own fe_model (its own instance, arena and error record; the rest
+ * copied from the caller's) with the inputs the caller last set (fe_model.u_keep).
+ *
+ * Exactness: fe_rk_substep and fe_output_batch treat each member by its own arithmetic
+ * (row by row, the same operations in the same order whatever the batch), so a member
+ * computed in a chunk has the bits it has in the whole batch; only the partition changes.
+ * Members of N = q n + r are cut into contiguous chunks of q + 1 (the first r) and q.
+ *
+ * Errors: where any chunk fails (an FMI call, a non-finite state) the batch is rerun on
+ * the caller's instance alone, from the members as they came in, so the step ends with
+ * exactly the error (member, time, state) or the result that one thread gives.
+ *
+ * The isolation breadcrumb (fe_model.crumb_fn, crumb_time) is the process's one: every
+ * thread writes it before its calls, so during a threaded batch it names the FMI call and
+ * time begun last by any of the instances.
+ *
+ * Without POSIX threads (Windows) fe_threads_start refuses (FE_NOMEM) and nothing changes.
+ */
+#include "threads.h"
+#include <stdlib.h>
+#include <string.h>
+#include "fmu_calls.h"
+#include "model.h"
+#include "rk.h"
+
+#define TASK_PROPAGATE 1
+#define TASK_OUTPUTS 2
+
+#ifndef _WIN32
+#include <pthread.h>
+
+typedef struct fe_pool fe_pool;
+
+typedef struct {
+    fe_pool *pool;
+    int index;
+    pthread_t thread;
+} fe_slot;
+
+struct fe_pool {
+    int n;                 /* instances, the caller's included */
+    fe_model **models;     /* n: models[0] is the caller's */
+    fe_slot *slots;        /* n - 1 workers */
+    int *rc;               /* n: each chunk's outcome */
+    double *X0;            /* the batch as it came in (a failed chunk reruns it) */
+    size_t X0_cap;
+    pthread_mutex_t mu;
+    pthread_cond_t go, done;
+    unsigned long generation;
+    int pending, stop;
+    /* the task */
+    int kind, N;
+    double t0, t1;
+    double *X, *Y;
+};
+
+static void chunk_of(const fe_pool *p, int i, int *lo, int *cnt) {
+    const int q = p->N / p->n, r = p->N % p->n;
+    *cnt = q + (i < r);
+    *lo = i * q + (i < r ? i : r);
+}
+
+/* Chunk i of the task on instance i; the caller's chunk (i = 0) in its scratch K, Xi, acc. */
+static int run_chunk(fe_pool *p, int i, double *K, double *Xi, double *acc) {
+    fe_model *w = p->models[i], *m = p->models[0];
+    const int nx = m->nx;
+    int lo, cnt, rc;
+    chunk_of(p, i, &lo, &cnt);
+    if (cnt == 0) return FE_OK;
+    if (i > 0) {
+        w->err_kind = FE_OK;
+        TRY(fe_reals(w, 1, w->u_vr, w->nu, m->u_keep, -1));
+        if (p->kind == TASK_PROPAGATE) {
+            if (fe_arena(w, fe_rk_scratch(w, cnt))) return FE_NOMEM;
+            K = fe_take(w, (size_t)w->stages * cnt * nx);
+            Xi = fe_take(w, (size_t)cnt * nx);
+            acc = fe_take(w, (size_t)cnt * nx);
+        }
+    }
+    w->chunk = 1;
+    w->chunk_base = lo;
+    if (p->kind == TASK_PROPAGATE)
+        rc = fe_rk_propagate(w, p->X + (size_t)lo * nx, cnt, p->t0, p->t1, K, Xi, acc);
+    else
+        rc = fe_output_batch(w, p->t0, p->X + (size_t)lo * nx, cnt, p->Y + (size_t)lo * m->ny);
+    w->chunk = 0;
+    return rc;
+}
+
+static void *worker_main(void *arg) {
+    fe_slot *s = (fe_slot *)arg;
+    fe_pool *p = s->pool;
+    unsigned long seen = 0;
+    for (;;) {
+        int rc;
+        pthread_mutex_lock(&p->mu);
+        while (p->generation == seen && !p->stop) pthread_cond_wait(&p->go, &p->mu);
+        if (p->stop) { pthread_mutex_unlock(&p->mu); return NULL; }
+        seen = p->generation;
+        pthread_mutex_unlock(&p->mu);
+        rc = run_chunk(p, s->index, NULL, NULL, NULL);
+        pthread_mutex_lock(&p->mu);
+        p->rc[s->index] = rc;
+        if (--p->pending == 0) pthread_cond_signal(&p->done);
+        pthread_mutex_unlock(&p->mu);
+    }
+}
+
+/* The task on every instance; FE_OK, or the first chunk's nonzero code. The workers' FMI
+ * calls are added to the caller's count. */
+static int dispatch(fe_pool *p, double *K, double *Xi, double *acc) {
+    int i, rc = FE_OK;
+    pthread_mutex_lock(&p->mu);
+    p->pending = p->n - 1;
+    p->generation++;
+    pthread_cond_broadcast(&p->go);
+    pthread_mutex_unlock(&p->mu);
+    p->rc[0] = run_chunk(p, 0, K, Xi, acc);
+    pthread_mutex_lock(&p->mu);
+    while (p->pending) pthread_cond_wait(&p->done, &p->mu);
+    pthread_mutex_unlock(&p->mu);
+    for (i = 0; i < p->n; i++) {
+        if (i > 0) {
+            p->models[0]->n_calls += p->models[i]->n_calls;
+            p->models[i]->n_calls = 0;
+        }
+        if (p->rc[i] && !rc) rc = p->rc[i];
+    }
+    return rc;
+}
+
+/* Keep the batch as it came in (a failed chunk reruns it); FE_NOMEM when out of memory. */
+static int keep_batch(fe_model *m, fe_pool *p, const double *X, size_t len) {
+    if (len > p->X0_cap) {
+        double *w = (double *)realloc(p->X0, len * sizeof(double));
+        if (!w) { m->err_kind = FE_NOMEM; return FE_NOMEM; }
+        p->X0 = w;
+        p->X0_cap = len;
+    }
+    memcpy(p->X0, X, len * sizeof(double));
+    return FE_OK;
+}
+
+/* The batch on the caller's instance alone, as one thread runs it (after a failed chunk). */
+static int rerun_alone(fe_model *m, int kind, double *X, int N, double t0, double t1,
+                       double *K, double *Xi, double *acc, double *Y) {
+    int rc;
+    m->err_kind = FE_OK;
+    m->chunk = 1;       /* the members keep their numbers (N > 1) and the pool stays out */
+    m->chunk_base = 0;
+    rc = kind == TASK_PROPAGATE ? fe_rk_propagate(m, X, N, t0, t1, K, Xi, acc)
+                                : fe_output_batch(m, t0, X, N, Y);
+    m->chunk = 0;
+    return rc;
+}
+
+int fe_threads_propagate(fe_model *m, double *X, int N, double t0, double t1, double *K,
+                         double *Xi, double *acc) {
+    fe_pool *p = (fe_pool *)m->pool;
+    const size_t len = (size_t)N * m->nx;
+    TRY(keep_batch(m, p, X, len));
+    p->kind = TASK_PROPAGATE;
+    p->N = N;
+    p->t0 = t0;
+    p->t1 = t1;
+    p->X = X;
+    if (dispatch(p, K, Xi, acc) == FE_OK) return FE_OK;
+    memcpy(X, p->X0, len * sizeof(double));
+    return rerun_alone(m, TASK_PROPAGATE, X, N, t0, t1, K, Xi, acc, NULL);
+}
+
+int fe_threads_outputs(fe_model *m, double t, const double *X, int N, double *Y) {
+    fe_pool *p = (fe_pool *)m->pool;
+    p->kind = TASK_OUTPUTS;
+    p->N = N;
+    p->t0 = p->t1 = t;
+    p->X = (double *)X;
+    p->Y = Y;
+    if (dispatch(p, NULL, NULL, NULL) == FE_OK) return FE_OK;
+    return rerun_alone(m, TASK_OUTPUTS, (double *)X, N, t, t, NULL, NULL, NULL, Y);
+}
+
+static void free_pool(fe_pool *p) {
+    free(p->models);
+    free(p->slots);
+    free(p->rc);
+    free(p->X0);
+    free(p);
+}
+
+/* n instances: m's own and extra[0 .. n-2], each an fe_model filled as m is but for its
+ * FMU instance (and its own err_state, work, pwork); m->u_keep must hold nu doubles. The
+ * workers start and wait; FE_NOMEM when they cannot (nothing changed). */
+FE_API int fe_threads_start(fe_model *m, int n, fe_model *extra) {
+    fe_pool *p;
+    int i, started = 0;
+    fe_threads_stop(m);
+    if (n <= 1) return FE_OK;
+    if (!m->u_keep && m->nu > 0) return FE_NOMEM;
+    p = (fe_pool *)calloc(1, sizeof(fe_pool));
+    if (!p) return FE_NOMEM;
+    p->n = n;
+    p->models = (fe_model **)calloc((size_t)n, sizeof(fe_model *));
+    p->slots = (fe_slot *)calloc((size_t)n, sizeof(fe_slot));
+    p->rc = (int *)calloc((size_t)n, sizeof(int));
+    if (!p->models || !p->slots || !p->rc) { free_pool(p); return FE_NOMEM; }
+    p->models[0] = m;
+    for (i = 1; i < n; i++) {
+        p->models[i] = extra + (i - 1);
+        p->models[i]->pool = NULL;
+        p->models[i]->chunk = 0;
+    }
+    pthread_mutex_init(&p->mu, NULL);
+    pthread_cond_init(&p->go, NULL);
+    pthread_cond_init(&p->done, NULL);
+    for (i = 1; i < n; i++) {
+        p->slots[i].pool = p;
+        p->slots[i].index = i;
+        if (pthread_create(&p->slots[i].thread, NULL, worker_main, &p->slots[i])) break;
+        started++;
+    }
+    if (started < n - 1) {   /* stop those that started */
+        pthread_mutex_lock(&p->mu);
+        p->stop = 1;
+        pthread_cond_broadcast(&p->go);
+        pthread_mutex_unlock(&p->mu);
+        for (i = 1; i <= started; i++) pthread_join(p->slots[i].thread, NULL);
+        pthread_mutex_destroy(&p->mu);
+        pthread_cond_destroy(&p->go);
+        pthread_cond_destroy(&p->done);
+        free_pool(p);
+        return FE_NOMEM;
+    }
+    m->pool = p;
+    return FE_OK;
+}
+
+/* The workers joined, their arenas freed, m back to one thread (idempotent). */
+FE_API void fe_threads_stop(fe_model *m) {
+    fe_pool *p = (fe_pool *)m->pool;
+    int i;
+    if (!p) return;
+    pthread_mutex_lock(&p->mu);
+    p->stop = 1;
+    pthread_cond_broadcast(&p->go);
+    pthread_mutex_unlock(&p->mu);
+    for (i = 1; i < p->n; i++) {
+        pthread_join(p->slots[i].thread, NULL);
+        fe_release(p->models[i]);
+    }
+    pthread_mutex_destroy(&p->mu);
+    pthread_cond_destroy(&p->go);
+    pthread_cond_destroy(&p->done);
+    m->pool = NULL;
+    free_pool(p);
+}
+
+#else  /* no POSIX threads: one thread */
+
+int fe_threads_propagate(fe_model *m, double *X, int N, double t0, double t1, double *K,
+                         double *Xi, double *acc) {
+    return fe_rk_propagate(m, X, N, t0, t1, K, Xi, acc);
+}
+
+int fe_threads_outputs(fe_model *m, double t, const double *X, int N, double *Y) {
+    return fe_output_batch(m, t, X, N, Y);
+}
+
+FE_API int fe_threads_start(fe_model *m, int n, fe_model *extra) {
+    (void)extra;
+    return n <= 1 ? FE_OK : FE_NOMEM;
+}
+
+FE_API void fe_threads_stop(fe_model *m) { m->pool = NULL; }
+
+#endif
