@@ -236,12 +236,38 @@ class Estimator:
         options.setdefault("bounds", self.bounds)
         options["gate"] = self.gate
         try:
-            return make_filter(self.spec.algorithm, self.model, x0, P0, self.Q, self.R,
+            filt = make_filter(self.spec.algorithm, self.model, x0, P0, self.Q, self.R,
                                t0=t0, **options)
         except (TypeError, ValueError) as exc:
             raise SpecError(f"{self.spec.source or 'spec'}: [filter] algorithm "
                             f"{self.spec.algorithm!r} with options {dict(self.spec.options)}: "
                             f"{exc}") from exc
+        self._use_threads(filt)
+        return filt
+
+    threads_source: str | None = None
+    """Where :attr:`threads` came from, for its errors (default: the spec's key)."""
+
+    @property
+    def threads(self) -> int:
+        """FMU instances (one thread each) the filters' batches run on: the spec's
+        ``[filter] threads`` unless set here (``fmukf run --threads``)."""
+        return getattr(self, "_threads", self.spec.threads)
+
+    @threads.setter
+    def threads(self, n: int) -> None:
+        from fmukf.filters.threads import check_threads
+
+        self._threads = check_threads(n, self.threads_source or "threads")
+
+    def _use_threads(self, filt: Filter) -> None:
+        from fmukf.filters.threads import use_threads
+
+        try:
+            use_threads(filt, self.threads)
+        except ValueError as exc:
+            where = self.threads_source or f"{self.spec.source or 'spec'}: [filter] threads"
+            raise SpecError(f"{where}: {exc}") from exc
 
     def _check_sigma_point_spread(self, options: Mapping[str, Any]) -> None:
         spec = self.spec

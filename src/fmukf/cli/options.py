@@ -94,6 +94,29 @@ def add_settle_time(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--settle-time", type=finite, metavar="S", help=SETTLE_HELP)
 
 
+THREADS_HELP = ("propagate each filter step's sigma points (or finite-difference columns) on "
+                "N FMU instances, one thread each, bit for bit as on one (default: the "
+                "spec's [filter] threads, else 1; it pays on large plants, see "
+                "docs/performance.md)")
+
+
+def add_threads(parser: argparse.ArgumentParser) -> None:
+    """``--threads N`` (run, tune)."""
+    parser.add_argument("--threads", type=count, metavar="N", help=THREADS_HELP)
+
+
+def use_threads(estimator, args: argparse.Namespace, fleet: bool = False) -> None:
+    """``--threads N`` onto ``estimator`` (None: a fleet, refused there)."""
+    n = getattr(args, "threads", None)
+    if n is None:
+        return
+    if fleet:
+        raise CommandLineError(f"--threads {n}: a fleet runs its datasets in parallel "
+                               f"worker processes; give --threads for one dataset only")
+    estimator.threads_source = f"--threads {n}"
+    estimator.threads = n
+
+
 def add_cluster_options(group, scheduler_example: str = "tcp://host:8786") -> None:
     """``--workers N`` and ``--scheduler ADDRESS`` of a fleet command's option group."""
     group.add_argument("--workers", type=count, metavar="N",

@@ -8,7 +8,8 @@ import math
 import sys
 
 from fmukf.cli.options import FLEET_GROUP, ParentParsers, add_cluster_options, \
-    add_settle_time, count_or_zero, data_file, names_a_fleet, output_file, progress_wanted
+    add_settle_time, add_threads, count_or_zero, data_file, names_a_fleet, output_file, \
+    progress_wanted, use_threads
 from fmukf.messages import gated_warning
 
 
@@ -35,6 +36,7 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
                    help="file to write; for a fleet, the folder for estimates/<dataset>.csv "
                         "and summary.csv / summary.parquet")
     add_settle_time(p)
+    add_threads(p)
     p.add_argument("--allow-gaps", action="store_true",
                    help="restart the filter after each time gap of more than 100 filter "
                         "periods, the states from the spec's initial estimate, estimated "
@@ -77,6 +79,7 @@ def command(args: argparse.Namespace) -> int:
     if fleet_wanted(args):
         from fmukf.fleet.command import run_fleet_command
 
+        use_threads(None, args, fleet=True)
         return run_fleet_command(args, progress=progress_wanted())
     from fmukf.estimator import Estimator
     from fmukf.io import read_csv, write_csv
@@ -85,6 +88,7 @@ def command(args: argparse.Namespace) -> int:
     out = output_file(args.output, [args.spec, args.data])
     data_path = data_file(args.data)
     estimator = Estimator.from_spec(args.spec)
+    use_threads(estimator, args)
     output_file(args.output, [estimator.spec.fmu_path])
     data = read_csv(data_path)
     result = estimator.run(data, progress=progress_wanted(), source=str(args.data),

@@ -8,8 +8,8 @@ import sys
 from pathlib import Path
 
 from fmukf.cli.options import FLEET_GROUP, CommandLineError, ParentParsers, \
-    add_cluster_options, add_settle_time, data_file, names_a_fleet, output_file, \
-    progress_wanted, spec_files
+    add_cluster_options, add_settle_time, add_threads, data_file, names_a_fleet, output_file, \
+    progress_wanted, spec_files, use_threads
 from fmukf.errors import SpecError
 
 SPELLING = "--tune"
@@ -52,6 +52,7 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
                         "(default: 400; the probes of its conclusions, about 2 per entry, "
                         "come on top)")
     add_settle_time(p)
+    add_threads(p)
     fleet = p.add_argument_group(FLEET_GROUP)
     fleet.add_argument("--per-unit", action="store_true",
                        help="tune each dataset on its own and write a table, instead of one "
@@ -68,6 +69,7 @@ def fleet_wanted(args: argparse.Namespace) -> bool:
 def command(args: argparse.Namespace) -> int:
     """Tune, write the tuned spec; print the entries before and after."""
     if fleet_wanted(args):
+        use_threads(None, args, fleet=True)
         return _tune_fleet(args)
     from fmukf.estimator import Estimator
     from fmukf.io import read_csv
@@ -78,6 +80,7 @@ def command(args: argparse.Namespace) -> int:
     out = output_file(args.output, [*spec_files(args.spec), args.data])
     data_path = data_file(args.data)
     estimator = Estimator.from_spec(args.spec)
+    use_threads(estimator, args)
     checked_entries(estimator.spec, args.tune, SPELLING)   # before reading the data
     data = read_csv(data_path)
     res = tune(estimator, data, args.tune, source=str(args.data), spelling=SPELLING,

@@ -14,7 +14,7 @@ sample factor. Every name is an FMU variable name. On disk it is a TOML file::
                    the caller; default false; the command line always isolates),
                    call_timeout (seconds one FMI call may run before the supervised
                    worker is stopped; default 60, 0 = no limit)
-    [filter]       algorithm, sample_time, sample_factor, [filter.options]
+    [filter]       algorithm, sample_time, sample_factor, threads, [filter.options]
     [integrator]   method, step / rtol / atol
     [data]         time (the time column)
     [states."x"]   init, Q, P0, min, max

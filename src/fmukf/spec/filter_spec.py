@@ -42,6 +42,9 @@ class FilterSpec:
     options: Mapping[str, Any] = field(default_factory=dict)
     sample_time: float | None = None
     sample_factor: int = 1
+    threads: int = 1
+    """FMU instances, one thread each, the compiled core propagates a batch on
+    (:mod:`fmukf.filters.threads`)"""
     integrator: IntegratorSpec = field(default_factory=IntegratorSpec)
     mode: str = "auto"
     time_column: str = "time"
@@ -62,7 +65,7 @@ class FilterSpec:
     def _content(self) -> tuple:
         return (self.fmu_path.resolve(), self.states, self.outputs, self.inputs,
                 dict(self.parameters), self.algorithm, dict(self.options), self.sample_time,
-                self.sample_factor, self.integrator, self.mode, self.time_column, self.isolate,
+                self.sample_factor, self.threads, self.integrator, self.mode, self.time_column, self.isolate,
                 self.call_timeout, dict(self.matrices), self.estimated)
 
     def __eq__(self, other) -> bool:

@@ -64,6 +64,11 @@ def from_mapping(cls: type[FilterSpec], d: Mapping, loc: KeyLocator, *, base_dir
 
     options = _table(flt, "options", ("filter",), loc, False)
     factor = flt.get("sample_factor", 1)
+    threads = flt.get("threads", 1)
+    if isinstance(threads, bool) or not isinstance(threads, int):
+        raise SpecError(loc.at(("filter", "threads"),
+                               f"must be a whole number >= 1 (FMU instances, one thread "
+                               f"each), got {short(threads)}"))
     if isinstance(factor, bool) or not isinstance(factor, int):
         raise SpecError(loc.at(("filter", "sample_factor"),
                                f"must be a whole number >= 1, got {short(factor)}"))
@@ -145,7 +150,7 @@ def from_mapping(cls: type[FilterSpec], d: Mapping, loc: KeyLocator, *, base_dir
         algorithm=_string(flt, "algorithm", ("filter",), loc),
         options=dict(options),
         sample_time=_number(flt, "sample_time", ("filter",), loc, required=False),
-        sample_factor=factor,
+        sample_factor=factor, threads=threads,
         integrator=IntegratorSpec(
             method=_string(integ, "method", ("integrator",), loc, required=False, default="rk4"),
             step=_number(integ, "step", ("integrator",), loc, required=False),

@@ -12,7 +12,7 @@ TOP_KEYS = ("fmu", "filter", "integrator", "data", "states", "outputs", "inputs"
 """The top-level tables."""
 KEYS = {
     ("fmu",): ("path", "mode", "isolate", "call_timeout"),
-    ("filter",): ("algorithm", "sample_time", "sample_factor", "options"),
+    ("filter",): ("algorithm", "sample_time", "sample_factor", "threads", "options"),
     ("integrator",): ("method", "step", "rtol", "atol"),
     ("data",): ("time",),
     ("states", "*"): ("init", "Q", "P0", "min", "max"),
@@ -25,6 +25,7 @@ KEYS = {
 DEFAULTS = {
     ("fmu", "mode"): "auto",
     ("filter", "sample_factor"): 1,
+    ("filter", "threads"): 1,
     ("filter", "options"): {},
     ("data",): {"time": "time"},
     ("data", "time"): "time",

@@ -60,6 +60,10 @@ def validate(spec: FilterSpec, loc: KeyLocator) -> None:
             or spec.sample_factor < 1:
         raise SpecError(loc.at(("filter", "sample_factor"),
                                f"must be a whole number >= 1, got {spec.sample_factor!r}"))
+    if isinstance(spec.threads, bool) or not isinstance(spec.threads, int) or spec.threads < 1:
+        raise SpecError(loc.at(("filter", "threads"),
+                               f"must be a whole number >= 1 (FMU instances, one thread "
+                               f"each), got {spec.threads!r}"))
     integ = spec.integrator
     valid = integrator_names()
     if integ.method not in valid:
