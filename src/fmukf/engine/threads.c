@@ -10,6 +10,9 @@
  * (row by row, the same operations in the same order whatever the batch), so a member
  * computed in a chunk has the bits it has in the whole batch; only the partition changes.
  * Members of N = q n + r are cut into contiguous chunks of q + 1 (the first r) and q.
+ * The weighted outer product of the UKF's predicted covariance (fe_weighted_outer_rows, the
+ * step's largest serial part on a large plant: 2 n^3 products) is shared out by rows the
+ * same way (TASK_OUTER): each element still sums its terms in point order.
  *
  * Errors: where any chunk fails (an FMI call, a non-finite state) the batch is rerun on
  * the caller's instance alone, from the members as they came in, so the step ends with
@@ -27,12 +30,28 @@
 #include "fmu_calls.h"
 #include "model.h"
 #include "rk.h"
+#include "ukf.h"
 
 #define TASK_PROPAGATE 1
 #define TASK_OUTPUTS 2
+#define TASK_OUTER 3      /* rows of a weighted outer product (no FMU call) */
 
 #ifndef _WIN32
 #include <pthread.h>
+#include <stdatomic.h>
+
+/* A hand-off waits by spinning this many rounds before it sleeps on the condition
+ * variable: a batch on a quiet machine is handed over in about a microsecond instead of a
+ * wake-up's tens, and a loaded one gives the core up after a few tens of microseconds. */
+#define SPIN_ROUNDS 0
+
+static inline void relax(void) {
+#if defined(__x86_64__) || defined(__i386__)
+    __builtin_ia32_pause();
+#elif defined(__aarch64__)
+    __asm__ __volatile__("yield");
+#endif
+}
 
 typedef struct fe_pool fe_pool;
 
@@ -51,12 +70,15 @@ struct fe_pool {
     size_t X0_cap;
     pthread_mutex_t mu;
     pthread_cond_t go, done;
-    unsigned long generation;
-    int pending, stop;
+    atomic_ulong generation;  /* one more per task (written under mu) */
+    atomic_int pending;       /* workers still on the task */
+    atomic_int stop;
     /* the task */
     int kind, N;
     double t0, t1;
     double *X, *Y;
+    int outer_N, outer_a, outer_b;        /* TASK_OUTER: N points, P a x b (rows: N above) */
+    const double *W, *Da, *Db;
 };
 
 static void chunk_of(const fe_pool *p, int i, int *lo, int *cnt) {
@@ -72,6 +94,11 @@ static int run_chunk(fe_pool *p, int i, double *K, double *Xi, double *acc) {
     int lo, cnt, rc;
     chunk_of(p, i, &lo, &cnt);
     if (cnt == 0) return FE_OK;
+    if (p->kind == TASK_OUTER) {
+        fe_weighted_outer_rows(p->outer_N, p->outer_a, p->outer_b, p->W, p->Da, p->Db, p->Y,
+                               lo, cnt);
+        return FE_OK;
+    }
     if (i > 0) {
         w->err_kind = FE_OK;
         TRY(fe_reals(w, 1, w->u_vr, w->nu, m->u_keep, -1));
@@ -97,17 +124,23 @@ static void *worker_main(void *arg) {
     fe_pool *p = s->pool;
     unsigned long seen = 0;
     for (;;) {
-        int rc;
-        pthread_mutex_lock(&p->mu);
-        while (p->generation == seen && !p->stop) pthread_cond_wait(&p->go, &p->mu);
-        if (p->stop) { pthread_mutex_unlock(&p->mu); return NULL; }
-        seen = p->generation;
-        pthread_mutex_unlock(&p->mu);
-        rc = run_chunk(p, s->index, NULL, NULL, NULL);
-        pthread_mutex_lock(&p->mu);
-        p->rc[s->index] = rc;
-        if (--p->pending == 0) pthread_cond_signal(&p->done);
-        pthread_mutex_unlock(&p->mu);
+        int spin;
+        for (spin = 0; spin < SPIN_ROUNDS && atomic_load(&p->generation) == seen; spin++)
+            relax();
+        if (atomic_load(&p->generation) == seen) {
+            pthread_mutex_lock(&p->mu);
+            while (atomic_load(&p->generation) == seen && !atomic_load(&p->stop))
+                pthread_cond_wait(&p->go, &p->mu);
+            pthread_mutex_unlock(&p->mu);
+        }
+        if (atomic_load(&p->stop)) return NULL;
+        seen = atomic_load(&p->generation);
+        p->rc[s->index] = run_chunk(p, s->index, NULL, NULL, NULL);
+        if (atomic_fetch_sub(&p->pending, 1) == 1) {   /* the last: wake the caller */
+            pthread_mutex_lock(&p->mu);
+            pthread_cond_signal(&p->done);
+            pthread_mutex_unlock(&p->mu);
+        }
     }
 }
 
@@ -115,15 +148,19 @@ static void *worker_main(void *arg) {
  * calls are added to the caller's count. */
 static int dispatch(fe_pool *p, double *K, double *Xi, double *acc) {
     int i, rc = FE_OK;
+    int spin;
     pthread_mutex_lock(&p->mu);
-    p->pending = p->n - 1;
-    p->generation++;
+    atomic_store(&p->pending, p->n - 1);
+    atomic_fetch_add(&p->generation, 1);
     pthread_cond_broadcast(&p->go);
     pthread_mutex_unlock(&p->mu);
     p->rc[0] = run_chunk(p, 0, K, Xi, acc);
-    pthread_mutex_lock(&p->mu);
-    while (p->pending) pthread_cond_wait(&p->done, &p->mu);
-    pthread_mutex_unlock(&p->mu);
+    for (spin = 0; spin < SPIN_ROUNDS && atomic_load(&p->pending); spin++) relax();
+    if (atomic_load(&p->pending)) {
+        pthread_mutex_lock(&p->mu);
+        while (atomic_load(&p->pending)) pthread_cond_wait(&p->done, &p->mu);
+        pthread_mutex_unlock(&p->mu);
+    }
     for (i = 0; i < p->n; i++) {
         if (i > 0) {
             p->models[0]->n_calls += p->models[i]->n_calls;
@@ -185,6 +222,23 @@ int fe_threads_outputs(fe_model *m, double t, const double *X, int N, double *Y)
     return rerun_alone(m, TASK_OUTPUTS, (double *)X, N, t, t, NULL, NULL, NULL, Y);
 }
 
+int fe_threads_outer(fe_model *m, int N, int a, int b, const double *W, const double *Da,
+                     const double *Db, double *P) {
+    fe_pool *p = (fe_pool *)m->pool;
+    if (!p || m->chunk || a < 2 * p->n || (size_t)N * a * b < 256) return 0;
+    p->kind = TASK_OUTER;
+    p->N = a;   /* the rows are shared out */
+    p->outer_N = N;
+    p->outer_a = a;
+    p->outer_b = b;
+    p->W = W;
+    p->Da = Da;
+    p->Db = Db;
+    p->Y = P;
+    dispatch(p, NULL, NULL, NULL);
+    return 1;
+}
+
 static void free_pool(fe_pool *p) {
     free(p->models);
     free(p->slots);
@@ -226,7 +280,8 @@ FE_API int fe_threads_start(fe_model *m, int n, fe_model *extra) {
     }
     if (started < n - 1) {   /* stop those that started */
         pthread_mutex_lock(&p->mu);
-        p->stop = 1;
+        atomic_store(&p->stop, 1);
+    atomic_fetch_add(&p->generation, 1);
         pthread_cond_broadcast(&p->go);
         pthread_mutex_unlock(&p->mu);
         for (i = 1; i <= started; i++) pthread_join(p->slots[i].thread, NULL);
@@ -246,7 +301,8 @@ FE_API void fe_threads_stop(fe_model *m) {
     int i;
     if (!p) return;
     pthread_mutex_lock(&p->mu);
-    p->stop = 1;
+    atomic_store(&p->stop, 1);
+    atomic_fetch_add(&p->generation, 1);
     pthread_cond_broadcast(&p->go);
     pthread_mutex_unlock(&p->mu);
     for (i = 1; i < p->n; i++) {
@@ -269,6 +325,12 @@ int fe_threads_propagate(fe_model *m, double *X, int N, double t0, double t1, do
 
 int fe_threads_outputs(fe_model *m, double t, const double *X, int N, double *Y) {
     return fe_output_batch(m, t, X, N, Y);
+}
+
+int fe_threads_outer(fe_model *m, int N, int a, int b, const double *W, const double *Da,
+                     const double *Db, double *P) {
+    (void)m; (void)N; (void)a; (void)b; (void)W; (void)Da; (void)Db; (void)P;
+    return 0;
 }
 
 FE_API int fe_threads_start(fe_model *m, int n, fe_model *extra) {

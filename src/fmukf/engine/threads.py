@@ -87,9 +87,7 @@ def _extra_instance(kernel, i: int):
 def _worker_model(kernel, inst, err_state: np.ndarray):
     """The kernel's ``fe_model`` copied for ``inst``: its functions, its error record, no
     scratch of its own yet (each worker's arena is its own)."""
-    from fmukf.engine.kernel import _FeModel
-
-    w = _FeModel.from_buffer_copy(kernel._m)
+    w = type(kernel._m).from_buffer_copy(kernel._m)
     dll = inst._fmpy.dll
     p = "fmi3" if inst.fmi3 else "fmi2"
 

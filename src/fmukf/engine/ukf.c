@@ -11,6 +11,7 @@
 #include "model.h"
 #include "parameters.h"
 #include "rk.h"
+#include "threads.h"
 
 /* Merwe sigma points X (2n+1 x n) from mean and L: X_0 = x, X_i = x +/- gamma L[:, i-1]. */
 static void sigma_points(const fe_model *m, const double *mean, const double *L, double gamma,
@@ -40,16 +41,25 @@ static void centered_moments(int N, int c, const double *W, const double *Y, dou
     }
 }
 
-/* P (a x b) = sum_k W_k (Da_k Db_k^T), in point order (MerweScaledSigmaPoints.cov_of) */
-static void weighted_outer(int N, int a, int b, const double *W, const double *Da,
-                           const double *Db, double *P) {
+/* Rows lo .. lo + cnt - 1 of P (a x b) = sum_k W_k (Da_k Db_k^T), in point order
+ * (MerweScaledSigmaPoints.cov_of): each element sums its terms in the same order whatever
+ * the rows, so the rows may be shared out (threads.c). */
+void fe_weighted_outer_rows(int N, int a, int b, const double *W, const double *Da,
+                            const double *Db, double *P, int lo, int cnt) {
     int k, i, j;
-    memset(P, 0, sizeof(double) * a * b);
+    memset(P + (size_t)lo * b, 0, sizeof(double) * cnt * b);
     for (k = 0; k < N; k++) {
         const double *x = Da + (size_t)k * a, *y = Db + (size_t)k * b;
-        for (i = 0; i < a; i++)
+        for (i = lo; i < lo + cnt; i++)
             for (j = 0; j < b; j++) P[i * b + j] += W[k] * (x[i] * y[j]);
     }
+}
+
+/* The whole of P; its rows over the pool's threads where there is one (threads.c). */
+static void weighted_outer(fe_model *m, int N, int a, int b, const double *W, const double *Da,
+                           const double *Db, double *P) {
+    if (fe_threads_outer(m, N, a, b, W, Da, Db, P)) return;
+    fe_weighted_outer_rows(N, a, b, W, Da, Db, P, 0, a);
 }
 
 /* L from deviations D (N x n) by the square-root UKF rule:
@@ -115,7 +125,7 @@ int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, in
                                           scratch + (size_t)(m->stages + 1) * N * n)));
     centered_moments(N, n, Wm, X, mean_out, D);
     if (sqrt_form) return fe_failed(m, sqrt_from_deviations(m, N, n, Wc, D, Qs, PL_out));
-    weighted_outer(N, n, n, Wc, D, D, PL_out);
+    weighted_outer(m, N, n, n, Wc, D, D, PL_out);
     for (i = 0; i < n * n; i++) PL_out[i] += Q[i];
     fe_symmetrize(n, PL_out);
     return fe_failed(m, fe_chol(n, PL_out, L_out ? L_out : L));
@@ -169,11 +179,11 @@ int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int
         for (j = 0; j < mm; j++) Dz[(size_t)k * mm + j] = Z[(size_t)k * ny + idx[j]];
         for (j = 0; j < n; j++) Dx[(size_t)k * n + j] = X[(size_t)k * n + j] - mean[j];
     }
-    weighted_outer(N, n, mm, Wc, Dx, Dz, Pxz);
+    weighted_outer(m, N, n, mm, Wc, Dx, Dz, Pxz);
     if (sqrt_form) {
         TRY(fe_failed(m, sqrt_from_deviations(m, N, mm, Wc, Dz, Rs, Ls_out)));
     } else {
-        weighted_outer(N, mm, mm, Wc, Dz, Dz, S);
+        weighted_outer(m, N, mm, mm, Wc, Dz, Dz, S);
         for (i = 0; i < mm * mm; i++) S[i] += Rm[i];
         fe_symmetrize(mm, S);
         TRY(fe_failed(m, fe_chol(mm, S, Ls_out)));

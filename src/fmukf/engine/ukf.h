@@ -17,4 +17,8 @@ int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int
                           double gamma, double *mean_out, double *PL_out, double *z_out,
                           double *Ls_out, double *stats, const double *L_in, double *L_out);
 
+/* Rows lo .. lo + cnt - 1 of P (a x b) = sum_k W_k (Da_k Db_k^T) over N points. */
+void fe_weighted_outer_rows(int N, int a, int b, const double *W, const double *Da,
+                            const double *Db, double *P, int lo, int cnt);
+
 #endif
