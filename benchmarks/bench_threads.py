@@ -10,7 +10,12 @@ states: 25 masses, 101 sigma points; 100 states: 50 masses). Each filter runs
 median) and every run's final mean is checked equal to the one-thread run's, bit for
 bit. The table gives microseconds per filter step (predict + update) and the speed-up
 over one thread. The machine's load (1-minute average) is printed before and after:
-the threads share the cores with whatever else runs. Nothing is asserted.
+the threads share the cores with whatever else runs, so on a loaded machine the wall
+times show no speed-up at all. The second table is independent of the load: the CPU
+time per step of the whole process and of the calling thread alone (which runs its own
+chunk and everything serial: Python, the linear algebra outside the shared-out outer
+product), median of 3 runs; ``free-core bound`` = one thread's CPU time over the calling
+thread's with N threads, the speed-up N free cores would give. Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -19,6 +24,8 @@ import argparse
 import datetime
 import os
 import platform
+import statistics
+import time
 
 import numpy as np
 
@@ -45,6 +52,19 @@ def threaded_run(case, alg: str, threads: int, steps: int):
     return run
 
 
+def cpu_split(case, alg: str, threads: int, steps: int) -> tuple[float, float]:
+    """Seconds of CPU per step: the whole process's and the calling thread's (median of 3)."""
+    total, main = [], []
+    for _ in range(3):
+        run = threaded_run(case, alg, threads, steps)
+        run.prepare()
+        c0, m0 = time.process_time(), time.thread_time()
+        run()
+        total.append((time.process_time() - c0) / steps)
+        main.append((time.thread_time() - m0) / steps)
+    return statistics.median(total), statistics.median(main)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps (a smoke run)")
@@ -66,6 +86,7 @@ def main() -> None:
                      for n in args.threads if n != 1))
     cases = [crane_case("crane (A) 6 states", 0.02, 0.005, steps + 1)]
     cases += [chain_case(n, steps + 1) for n in args.states]
+    splits = []
     for case in cases:
         variants = [(f"{a} t{n}", threaded_run(case, a, n, steps))
                     for a in args.algorithms for n in args.threads]
@@ -80,7 +101,15 @@ def main() -> None:
         print(f"{label:24s} " + " ".join(f"{us[c]:10.1f}" for c in cols) + " | "
               + " ".join(f"{us[f'{a} t1'] / us[f'{a} t{n}']:10.2f}" for a in args.algorithms
                          for n in args.threads if n != 1))
+        cpu = {n: cpu_split(case, args.algorithms[0], n, steps) for n in args.threads}
+        one = cpu[args.threads[0]][0]
+        splits.append(f"{label:24s} " + "  ".join(
+            f"t{n} {cpu[n][0] * 1e6:8.1f} {cpu[n][1] * 1e6:8.1f} {one / cpu[n][1]:5.2f}"
+            for n in args.threads))
         case.model.close()
+    print(f"\n{args.algorithms[0]}: CPU microseconds per step, whole process / calling thread, "
+          f"and the free-core bound (one thread's CPU / the calling thread's)")
+    print("\n".join(splits))
     print(f"\nload {os.getloadavg()[0]:.1f} at the end; every run's final mean equal to one "
           f"thread's, bit for bit")
 

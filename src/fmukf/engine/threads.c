@@ -40,18 +40,15 @@
 #include <pthread.h>
 #include <stdatomic.h>
 
-/* A hand-off waits by spinning this many rounds before it sleeps on the condition
- * variable: a batch on a quiet machine is handed over in about a microsecond instead of a
- * wake-up's tens, and a loaded one gives the core up after a few tens of microseconds. */
-#define SPIN_ROUNDS 0
+#include <sched.h>
 
-static inline void relax(void) {
-#if defined(__x86_64__) || defined(__i386__)
-    __builtin_ia32_pause();
-#elif defined(__aarch64__)
-    __asm__ __volatile__("yield");
-#endif
-}
+/* A hand-off first polls this many rounds, yielding the core between polls, before it
+ * sleeps on the condition variable: on a quiet machine a batch changes hands in about a
+ * microsecond instead of a wake-up's tens, and on a loaded one the yield lets the thread
+ * being waited for run. */
+#define SPIN_ROUNDS 50
+
+static inline void relax(void) { sched_yield(); }
 
 typedef struct fe_pool fe_pool;
 
