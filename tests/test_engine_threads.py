@@ -90,8 +90,11 @@ def test_finite_difference_batches_on_an_odd_number_of_members(alg):
             assert f.engine_steps == 2 * data[0].size - 1
         _assert_same(runs[1], runs[2])
         _assert_same(runs[1], runs[3])
+        extra = [inst for inst, _ in model.compiled_kernel()._keep["thread_instances"]]
+        assert len(extra) == 2 and all(inst._component is not None for inst in extra)
     finally:
         model.close()
+    assert all(inst._component is None for inst in extra)   # freed with the model
 
 
 def _nan_model(**window):

@@ -315,6 +315,13 @@ class FmuKernel:
 
         use_threads(self, n)
 
+    def release_threads(self) -> None:
+        """Back to one thread, the extra instances freed (the model's ``close``)."""
+        if "thread_instances" in self._keep:
+            from fmukf.engine.threads import release
+
+            release(self)
+
     # ---- the four calls: pointers in, pointers out (see ukf.c, ekf.c) ----------------
     def ukf_predict(self, *args) -> bool:
         """``fe_ukf_predict``; ``False``: rerun the step on the Python path."""

@@ -109,6 +109,15 @@ def _worker_model(kernel, inst, err_state: np.ndarray):
     return w
 
 
+def release(kernel) -> None:
+    """The workers joined and the extra instances freed (idempotent; the model's close)."""
+    if kernel.threads != 1:
+        kernel._lib.fe_threads_stop(kernel._ref)
+        kernel.threads = 1
+    for inst, _ in kernel._keep.pop("thread_instances", []):
+        inst.free()
+
+
 def use_threads(kernel, n: int) -> None:
     """Run ``kernel``'s batches on ``n`` instances (1: the model's own alone); a plant
     they do not apply to raises ``ValueError`` with :func:`refusal`'s reason."""

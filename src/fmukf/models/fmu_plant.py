@@ -244,6 +244,9 @@ class FmuPlant(Model):
     def close(self) -> None:
         """Free the saved FMU states, the instance and the extracted files (idempotent)."""
         inst = self._inst
+        kernel = getattr(self, "_engine_kernel", None)
+        if kernel is not None and hasattr(kernel, "release_threads"):
+            kernel.release_threads()   # the core's extra instances (threads = N) first
         if isinstance(inst, FmuInstance):
             self._free_saved_states(inst)
             inst.free()
