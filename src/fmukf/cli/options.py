@@ -96,8 +96,8 @@ def add_settle_time(parser: argparse.ArgumentParser) -> None:
 
 THREADS_HELP = ("propagate each filter step's sigma points (or finite-difference columns) on "
                 "N FMU instances, one thread each, bit for bit as on one (default: the "
-                "spec's [filter] threads, else 1; it pays on large plants, see "
-                "docs/performance.md)")
+                "spec's [filter] threads, else 1; it pays on large plants on free cores: "
+                "the documentation's page \"Performance and accuracy\")")
 
 
 def add_threads(parser: argparse.ArgumentParser) -> None:
