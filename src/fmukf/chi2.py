@@ -23,6 +23,13 @@ def ppf(q: ArrayLike, dof: ArrayLike) -> np.ndarray | float:
     if q.ndim == 0:
         return float(2.0 * gammaincinv(dof / 2.0, q))
     # a series holds few distinct (q, dof): invert each once (about 50 us apiece)
+    whole = dof.astype(np.int64) if q.size and np.all(np.isfinite(dof)) else None
+    if whole is not None and np.all(q == q.flat[0]) and np.array_equal(whole, dof) \
+            and 0 <= whole.min() and whole.max() < 1 << 16:   # one q, whole dof: a table
+        table = np.full(int(whole.max()) + 1, np.nan)
+        seen = np.flatnonzero(np.bincount(whole.ravel()))
+        table[seen] = 2.0 * gammaincinv(seen / 2.0, q.flat[0])
+        return table[whole]
     pairs, where = np.unique(np.stack([q.ravel(), dof.ravel()], axis=1), axis=0,
                              return_inverse=True)
     return (2.0 * gammaincinv(pairs[:, 1] / 2.0, pairs[:, 0]))[where.ravel()].reshape(q.shape)

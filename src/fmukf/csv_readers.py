@@ -146,10 +146,10 @@ def read_lines(path: Path, data: bytes) -> dict[str, np.ndarray]:
     except ValueError:  # empty cells
         data = np.array([[parse_cell(cell) for cell in row] for row in body],
                         dtype=float).reshape(len(body), len(header))
-    return {name: _canonical_nan(data[:, c].copy()) for c, name in enumerate(header)}
+    return {name: canonical_nan(data[:, c].copy()) for c, name in enumerate(header)}
 
 
-def _canonical_nan(values: np.ndarray) -> np.ndarray:
+def canonical_nan(values: np.ndarray) -> np.ndarray:
     """``values`` with every NaN the one ``float('nan')`` is (``-nan`` has its sign bit)."""
     np.copyto(values, np.nan, where=np.isnan(values))
     return values
@@ -189,6 +189,44 @@ def _scan(path: Path) -> bool | None:
                 return None if last and not last.strip() else numbers
             tail = buf[buf.rfind(b"\n"):] if b"\n" in buf else buf
             tail = tail if tail.startswith(b"\n") else b"\n" + tail
+
+
+def arrow_header(path: Path) -> list[str] | None:
+    """The column names of a CSV file that Arrow's block reader may parse as it is (no
+    comment or blank lines, only the bytes of numbers in its data lines, a header of
+    distinct names: :func:`arrow_blocks`), else ``None``: the file is for
+    :func:`fmukf.io.read_csv`, which reads it or names what is wrong."""
+    if _scan(path) is not True:
+        return None
+    with open(path, "rb") as fh:
+        header_line = fh.readline().removeprefix(_BOM)
+    try:
+        header = next(csv.reader([header_line.decode("utf-8")]))
+    except (UnicodeDecodeError, StopIteration, csv.Error):
+        return None
+    names = [h.strip() for h in header]
+    if not names or not all(names) or len(set(names)) != len(names):
+        return None
+    return names
+
+
+def arrow_blocks(path: Path, names: list[str], include: list[str] | None = None,
+                 block_size: int = _CHUNK):
+    """Arrow's streaming reader (record batches of about ``block_size`` bytes of the file)
+    over a file :func:`arrow_header` accepted with the header ``names``; its columns are
+    the positions of ``include`` (default all) in ``names``, as strings."""
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
+
+    keys = [str(i) for i in range(len(names))]
+    wanted = keys if include is None else [str(names.index(n)) for n in include]
+    return pa_csv.open_csv(
+        str(path),
+        read_options=pa_csv.ReadOptions(column_names=keys, skip_rows=1, block_size=block_size),
+        parse_options=pa_csv.ParseOptions(newlines_in_values=False),
+        convert_options=pa_csv.ConvertOptions(
+            column_types={k: pa.float64() for k in keys}, null_values=_NAN_CELLS,
+            quoted_strings_can_be_null=True, include_columns=wanted))
 
 
 def read_arrow(path: Path) -> dict[str, np.ndarray] | None:
@@ -241,11 +279,12 @@ def read_arrow(path: Path) -> dict[str, np.ndarray] | None:
     del table
     out: dict[str, np.ndarray] = {}
     for i, name in enumerate(names):  # release each Arrow column once converted
-        out[name], columns[i] = _canonical_nan(float_column(columns[i])), None
+        out[name], columns[i] = canonical_nan(float_column(columns[i])), None
     return out
 
 
 def float_column(column) -> np.ndarray:
-    """A float64 Arrow column as a writable numpy array, nulls as NaN."""
-    values = column.to_numpy()  # Arrow writes NaN for the nulls of a float column
+    """A float64 Arrow column (or array, a record batch's) as a writable numpy array, nulls
+    as NaN."""
+    values = column.to_numpy(zero_copy_only=False)  # Arrow writes NaN for the nulls
     return values if values.flags.writeable else values.copy()

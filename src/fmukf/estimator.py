@@ -38,6 +38,7 @@ from fmukf.filters import (
     DEFAULT_GATE,
     UKF,
     Filter,
+    FilterRun,
     GaussianEstimate,
     UpdateResult,
     make_filter,
@@ -225,6 +226,17 @@ class Estimator:
         """
         return self._new_filter(t0, self.x0, self.P0)
 
+    def segment_filter(self, t0: float, before: FilterRun | None = None,
+                       period: float | None = None) -> Filter:
+        """A fresh filter for a stretch of data from ``t0``: at the spec's initial estimate,
+        or after a gap (``before``: the run up to it, ``period``: the filter period) with the
+        estimated parameters carried over (:func:`~fmukf.estimator_gaps.restart_after_gap`)."""
+        if before is None or not self.parameter_names:
+            return self.new_filter(t0=t0)
+        plant = len(self.state_names) - len(self.parameter_names)
+        return self._new_filter(t0, *restart_after_gap(self.x0, self.P0, self.Q, plant, before,
+                                                       t0, period))
+
     def _new_filter(self, t0: float, x0: np.ndarray, P0: np.ndarray) -> Filter:
         """:meth:`new_filter` from the initial estimate ``(x0, P0)``."""
         options = dict(self.spec.options)
@@ -385,10 +397,14 @@ class Estimator:
         """
         return table_arrays(self.spec, self.input_names, self.output_names, data, source)[:3]
 
-    def run(self, data: Mapping[str, np.ndarray], progress: bool = False,
+    def run(self, data: Mapping[str, np.ndarray] | str | os.PathLike, progress: bool = False,
             source: str = "data", allow_gaps: bool = False, smooth: bool = False,
             lag: int | None = None, first: str = "update") -> EstimatorRun:
-        """Offline pass over a table (columns by name); does not touch the online state.
+        """Offline pass over a table (columns by name, or the path of a CSV or Parquet file
+        :func:`fmukf.io.read_csv` reads); does not touch the online state. ``progress``
+        draws a bar with the time left on a terminal (the compiled core runs the rows in
+        pieces of about 0.2 s for it; Ctrl-C stops between them). :meth:`run_file` runs a
+        file into a file in chunks, in bounded memory.
 
         Before any integration, a time gap between used rows of more than
         :data:`~fmukf.estimator_gaps.GAP_FACTOR` filter periods raises :class:`DataError`
@@ -409,6 +425,11 @@ class Estimator:
         """
         from fmukf.models.isolated import IsolatedModel
 
+        if isinstance(data, (str, os.PathLike)):
+            from fmukf.io import read_csv
+
+            source = str(data) if source == "data" else source
+            data = read_csv(data)
         isolated = getattr(self.model, "base", self.model)   # under estimated parameters
         if isinstance(isolated, IsolatedModel):
             result, caught = isolated.call(_run_on, self.spec, dict(data), progress, source,
@@ -420,6 +441,23 @@ class Estimator:
             return self._run_here(data, progress, source, allow_gaps, smooth, lag, first)
         finally:   # FMU work done, or failed: what follows (writing, an idle worker) is not timed
             breadcrumb.leave()
+
+    def run_file(self, data: str | os.PathLike, output: str | os.PathLike, *,
+                 progress: bool = False, source: str | None = None, allow_gaps: bool = False,
+                 smooth: bool = False, lag: int | None = None, first: str = "update",
+                 settle_time: float | None = None, chunk_rows: int | None = None,
+                 stream: bool | None = None):
+        """The offline pass from the file ``data`` into the file ``output`` (CSV, or Parquet
+        by its name; the columns of :meth:`EstimatorRun.to_table`), written atomically, as
+        ``fmukf run`` does; returns the run's figures (``summary()``, ``path_line()``).
+        A long log is read, filtered and written ``chunk_rows`` rows at a time, the filter
+        carried across, in memory that does not grow with the estimates
+        (:func:`fmukf.estimator_stream.run_file`, which says when it streams)."""
+        from fmukf.estimator_stream import run_file
+
+        return run_file(self, data, output, progress=progress, source=source,
+                        allow_gaps=allow_gaps, smooth=smooth, lag=lag, first=first,
+                        settle_time=settle_time, chunk_rows=chunk_rows, stream=stream)
 
     def _run_here(self, data: Mapping[str, np.ndarray], progress: bool, source: str,
                   allow_gaps: bool, smooth: bool, lag: int | None = None,
@@ -457,15 +495,11 @@ class Estimator:
             for a, b in zip(starts, list(starts[1:]) + [rows.shape[0]]):
                 seg = rows[a:b]
                 t0 = float(time[seg[0]]) - before
-                if parts and self.parameter_names:
-                    flt = self._new_filter(t0, *restart_after_gap(
-                        self.x0, self.P0, self.Q, len(plant), parts[-1], t0,
-                        filter_period(self.spec, time[rows])))
-                else:
-                    flt = self.new_filter(t0=t0)
-                parts.append(run_filter(flt if bar is None else _CountingFilter(flt, bar),
-                                        time[seg], U[seg], Y[seg], None if R is None else R[a:b],
-                                        smooth=smooth, lag=lag, first=first))
+                flt = self.segment_filter(t0, parts[-1] if parts else None,
+                                          filter_period(self.spec, time[rows]))
+                parts.append(run_filter(flt, time[seg], U[seg], Y[seg],
+                                        None if R is None else R[a:b], smooth=smooth, lag=lag,
+                                        first=first, progress=None if bar is None else bar.update))
         finally:
             if bar is not None:
                 bar.close()
@@ -492,23 +526,3 @@ def _run_on(model: Model, spec: FilterSpec, data, progress: bool, source: str,
                                                    lag=lag, first=first)
     return result, [(str(w.message), w.category) for w in caught]
 
-
-class _CountingFilter:
-    """A filter seen through a progress bar: each update or step ticks ``bar``."""
-
-    def __init__(self, flt, bar):
-        self._filter = flt
-        self._bar = bar
-
-    def __getattr__(self, name):
-        return getattr(self._filter, name)
-
-    def update(self, *args, **kwargs):
-        res = self._filter.update(*args, **kwargs)
-        self._bar.update(1)
-        return res
-
-    def step(self, *args, **kwargs):
-        res = self._filter.step(*args, **kwargs)
-        self._bar.update(1)
-        return res

@@ -41,7 +41,7 @@ def numeric(values, column: str, source: str) -> np.ndarray:
 
 
 def table_arrays(spec: FilterSpec, input_names: Sequence[str], output_names: Sequence[str],
-                 data: Mapping[str, Any], source: str
+                 data: Mapping[str, Any], source: str, row0: int | None = None
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
     """``(time, U, Y, R)`` from a table mapped through the spec's columns: inputs and
     outputs in the order ``input_names`` / ``output_names`` (the model's), ``R`` the
@@ -49,6 +49,9 @@ def table_arrays(spec: FilterSpec, input_names: Sequence[str], output_names: Seq
 
     Raises :class:`DataError` for missing columns (listing those present),
     non-numeric or non-finite time and inputs, and non-increasing time.
+    ``row0``: ``data`` is a chunk of a table whose time column was checked (and its
+    sample time compared) whole, its first row the table's data row ``row0 + 1``; the
+    messages name the table's rows.
     """
     inputs = {i.name: i for i in spec.inputs}
     keys = {spec.time_column: "data.time"}
@@ -71,7 +74,9 @@ def table_arrays(spec: FilterSpec, input_names: Sequence[str], output_names: Seq
     lengths = {c: a.shape[0] for c, a in table.items()}
     if len(set(lengths.values())) > 1:
         raise DataError(f"{source}: columns have different lengths {lengths}")
-    time = check_time(table[spec.time_column], source, spec.time_column)
+    time = check_time(table[spec.time_column], source, spec.time_column) if row0 is None \
+        else table[spec.time_column]
+    first = row0 or 0
     n = time.shape[0]
     U = np.empty((n, len(input_names)))
     for j, name in enumerate(input_names):
@@ -83,7 +88,8 @@ def table_arrays(spec: FilterSpec, input_names: Sequence[str], output_names: Seq
         bad = np.flatnonzero(~np.isfinite(col))
         if bad.size:
             raise DataError(f"{source}: input column {ins.column!r} (input {name!r}) has "
-                            f"the non-finite value {col[bad[0]]} in data row {bad[0] + 1}; "
+                            f"the non-finite value {col[bad[0]]} in data row "
+                            f"{first + bad[0] + 1}; "
                             f"inputs must be given at every sample")
         U[:, j] = col
     Y = np.full((n, len(output_names)), np.nan)
@@ -95,16 +101,18 @@ def table_arrays(spec: FilterSpec, input_names: Sequence[str], output_names: Seq
             if np.any(np.isinf(col)):
                 row = int(np.flatnonzero(np.isinf(col))[0])
                 raise DataError(f"{source}: measurement column {column!r} has an infinite "
-                                f"value in data row {row + 1}; leave the cell empty or NaN "
+                                f"value in data row {first + row + 1}; leave the cell empty "
+                                f"or NaN "
                                 f"for 'not measured'")
             Y[:, j] = col
-    R = _measurement_variances(spec, output_names, table, source, n)
-    _check_sample_time(spec, time, source)
+    R = _measurement_variances(spec, output_names, table, source, n, first)
+    if row0 is None:
+        check_sample_time(spec, time, source)
     return time, U, Y, R
 
 
 def _measurement_variances(spec: FilterSpec, output_names: Sequence[str], table, source: str,
-                           n: int) -> np.ndarray | None:
+                           n: int, first: int = 0) -> np.ndarray | None:
     """``(n, ny)`` variances from the spec's ``R_column`` columns (NaN = the spec's R)."""
     outputs = {o.name: o for o in spec.outputs}
     if all(outputs[name].R_column is None for name in output_names):
@@ -121,13 +129,13 @@ def _measurement_variances(spec: FilterSpec, output_names: Sequence[str], table,
         bad = np.flatnonzero(~(np.isnan(col) | (np.isfinite(col) & (col > 0))))
         if bad.size:
             raise DataError(f"{source}: R column {column!r} (output {name!r}) has "
-                            f"{col[bad[0]]} in data row {bad[0] + 1}; a measurement "
+                            f"{col[bad[0]]} in data row {first + bad[0] + 1}; a measurement "
                             f"variance must be positive and finite (empty = the spec's R)")
         R[:, j] = col
     return R
 
 
-def _check_sample_time(spec: FilterSpec, time: np.ndarray, source: str) -> None:
+def check_sample_time(spec: FilterSpec, time: np.ndarray, source: str) -> None:
     """Warn where the data's median time step is not the spec's ``sample_time``."""
     dt_spec = spec.sample_time
     if dt_spec is None or time.shape[0] < 2:

@@ -13,7 +13,7 @@ from fmukf.columns import SD, estimate_columns
 from fmukf.filters import FilterRun
 from fmukf.settling import ConsistencyStat, consistency, settled
 
-__all__ = ["EstimatorRun"]
+__all__ = ["EstimatorRun", "figures", "nees_of", "path_line"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -56,9 +56,7 @@ class EstimatorRun:
 
     def path_line(self) -> str:
         """One line naming the path taken, and why where it is the Python path."""
-        if self.path == "python":
-            return f"path: Python (slower): {self.path_reason}"
-        return "path: compiled core" + (f" ({self.path_reason})" if self.path_reason else "")
+        return path_line(self.path, self.path_reason)
 
     @cached_property
     def known(self) -> tuple[str, ...]:
@@ -75,14 +73,8 @@ class EstimatorRun:
         if self.truth is None:
             return None
         idx = [self.state_names.index(n) for n in self.known]
-        means, covs = self.result.means[:, idx], self.result.covs[:, idx][:, :, idx]
-        err = self.truth - means
-        out = np.empty(err.shape[0])
-        for k in range(err.shape[0]):
-            L = np.linalg.cholesky(covs[k])
-            w = np.linalg.solve(L, err[k])
-            out[k] = w @ w
-        return out
+        return nees_of(self.truth, self.result.means[:, idx],
+                       self.result.covs[:, idx][:, :, idx])
 
     def to_table(self) -> dict[str, np.ndarray]:
         """Columns ``time``, states, ``<state>:sd``, outputs, ``<output>:sd`` (with
@@ -126,43 +118,88 @@ class EstimatorRun:
         truth known, ``mean_nees`` (likewise with ``nees_dof`` = the states with a known
         truth, ``nees_samples``, ``nees_low`` / ``nees_high``, ``nees_in_95``),
         ``rmse:<state>`` and, for a smoothed run, ``rmse_smoothed:<state>``."""
-        table = self.result.to_table(self.parameter_names)
-        out: dict[str, Any] = {"algorithm": self.algorithm, "samples": int(len(table["time"])),
-                               "path": self.path, "path_reason": self.path_reason}
-        after, out["settle_time"] = settled(self.result.times, settle_time)
-        nis, nees = self.consistency(out["settle_time"])
-        out["mean_nis"] = nis.mean if nis else math.nan
-        out["nis_dof"] = nis.dof if nis else 0
-        out["nis_samples"] = nis.samples if nis else 0
-        out["nis_low"], out["nis_high"] = nis.mean_bounds if nis else (math.nan, math.nan)
-        if nis:
-            out["nis_in_95"] = nis.inside_fraction
-        out["log_likelihood"] = self.result.log_likelihood
+        times = self.result.times
+        after, settle = settled(times, settle_time)
         gated = self.result.gated
-        out["gated"] = int(gated.sum())
-        if out["gated"]:
-            first = self.result.gated_rows[:5]
-            names = ["/".join(self.output_names[j] for j in np.flatnonzero(gated[k]))
-                     for k in first]
-            out["gated_rows"] = ", ".join(f"{int(self.rows[k]) + 1} ({n})"
-                                          for k, n in zip(first, names)) + (" ..." if self.result.gated_rows.size > 5 else "")
+        first = self.result.gated_rows[:5]
+        gated_rows = ", ".join(f"{int(self.rows[k]) + 1} ({gated_names(self.output_names, gated[k])})"
+                               for k in first) + (" ..." if self.result.gated_rows.size > 5 else "")
+        parameters = {}
         for name in self.parameter_names:
             j = self.state_names.index(name)
-            out[f"parameter:{name}"] = float(self.result.means[-1, j])
-            out[f"parameter_sd:{name}"] = float(self.result.stds[-1, j])
-        if nees is not None:
-            out["mean_nees"] = nees.mean
-            out["nees_dof"] = nees.dof
-            out["nees_samples"] = nees.samples
-            out["nees_low"], out["nees_high"] = nees.mean_bounds
-            out["nees_in_95"] = nees.inside_fraction
+            parameters[name] = (float(self.result.means[-1, j]), float(self.result.stds[-1, j]))
+        rmse, rmse_smoothed = {}, {}
+        if self.truth is not None:
+            smoothed = self.result.smoothed
             for i, name in enumerate(self.known):
                 j = self.state_names.index(name)
                 err = self.result.means[after, j] - self.truth[after, i]
-                out[f"rmse:{name}"] = float(np.sqrt(np.mean(err ** 2)))
-            smoothed = self.result.smoothed
-            for i, name in enumerate(self.known if smoothed is not None else ()):
-                j = self.state_names.index(name)
-                err = smoothed.means[after, j] - self.truth[after, i]
-                out[f"rmse_smoothed:{name}"] = float(np.sqrt(np.mean(err ** 2)))
-        return out
+                rmse[name] = float(np.sqrt(np.mean(err ** 2)))
+                if smoothed is not None:
+                    err = smoothed.means[after, j] - self.truth[after, i]
+                    rmse_smoothed[name] = float(np.sqrt(np.mean(err ** 2)))
+        return figures(self.algorithm, self.path, self.path_reason, times, self.result.nis,
+                       self.result.nis_dof, self.result.log_likelihood, int(gated.sum()),
+                       gated_rows, parameters, self.nees, len(self.known), rmse, rmse_smoothed,
+                       settle)
+
+
+def path_line(path: str, reason: str | None) -> str:
+    """One line naming the path a run took (:attr:`EstimatorRun.path`), and why where it is
+    the Python path."""
+    if path == "python":
+        return f"path: Python (slower): {reason}"
+    return "path: compiled core" + (f" ({reason})" if reason else "")
+
+
+def nees_of(truth: np.ndarray, means: np.ndarray, covs: np.ndarray) -> np.ndarray:
+    """``NEES_k = (x_k - m_k)^T P_k^-1 (x_k - m_k)`` per sample, through the Cholesky
+    factor ``P_k = L L^T`` (``w = L^-1 (x_k - m_k)``, ``NEES_k = w^T w``), for all samples
+    at once."""
+    err = truth - means
+    L = np.linalg.cholesky(covs)
+    w = np.linalg.solve(L, err[..., None])[..., 0]
+    return (w[:, None, :] @ w[:, :, None])[:, 0, 0]   # per row as w @ w, bit for bit
+
+
+def gated_names(output_names, gated_row) -> str:
+    """The outputs the gate skipped at one sample, ``s/phi``."""
+    return "/".join(output_names[j] for j in np.flatnonzero(gated_row))
+
+
+def figures(algorithm: str, path: str, path_reason: str | None, times: np.ndarray,
+            nis: np.ndarray, nis_dof: np.ndarray, log_likelihood: float, gated: int,
+            gated_rows: str, parameters: dict[str, tuple[float, float]],
+            nees: np.ndarray | None, nees_dof: int, rmse: dict[str, float],
+            rmse_smoothed: dict[str, float], settle: float) -> dict[str, Any]:
+    """The summary of a run (:meth:`EstimatorRun.summary`, whose keys it gives) from its
+    per-sample NIS (and NEES), the gate's count and first rows, the estimated parameters
+    ``(value, sd)`` at the last sample and the RMSE after settling (``settle`` s)."""
+    out: dict[str, Any] = {"algorithm": algorithm, "samples": int(len(times)),
+                           "path": path, "path_reason": path_reason, "settle_time": settle}
+    nis_stat = consistency("NIS", nis, nis_dof, times, settle)
+    nees_stat = None if nees is None else consistency("NEES", nees, nees_dof, times, settle)
+    out["mean_nis"] = nis_stat.mean if nis_stat else math.nan
+    out["nis_dof"] = nis_stat.dof if nis_stat else 0
+    out["nis_samples"] = nis_stat.samples if nis_stat else 0
+    out["nis_low"], out["nis_high"] = nis_stat.mean_bounds if nis_stat else (math.nan, math.nan)
+    if nis_stat:
+        out["nis_in_95"] = nis_stat.inside_fraction
+    out["log_likelihood"] = log_likelihood
+    out["gated"] = gated
+    if gated:
+        out["gated_rows"] = gated_rows
+    for name, (value, sd) in parameters.items():
+        out[f"parameter:{name}"] = value
+        out[f"parameter_sd:{name}"] = sd
+    if nees_stat is not None:
+        out["mean_nees"] = nees_stat.mean
+        out["nees_dof"] = nees_stat.dof
+        out["nees_samples"] = nees_stat.samples
+        out["nees_low"], out["nees_high"] = nees_stat.mean_bounds
+        out["nees_in_95"] = nees_stat.inside_fraction
+        for name, value in rmse.items():
+            out[f"rmse:{name}"] = value
+        for name, value in rmse_smoothed.items():
+            out[f"rmse_smoothed:{name}"] = value
+    return out

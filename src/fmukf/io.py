@@ -65,6 +65,7 @@ from fmukf.csv_readers import read_lines as _read_csv_lines
 from fmukf.errors import DataError
 
 __all__ = [
+    "atomic_file",
     "atomic_folder",
     "atomic_open",
     "atomic_write_text",
@@ -77,6 +78,7 @@ __all__ = [
     "require_columns",
     "watch_writes",
     "write_csv",
+    "writing",
 ]
 
 #: File name endings read and written as Parquet.
@@ -200,8 +202,14 @@ def atomic_open(path: str | os.PathLike, mode: str = "w", **kwargs) -> Iterator[
     untouched. ``mode`` is ``"w"`` (text, UTF-8 unless ``encoding`` is given) or
     ``"wb"``.
     """
-    with _writing(Path(path)):
+    with writing(Path(path)):
         yield from _atomic_open(path, mode, **kwargs)
+
+
+def atomic_file(path: str | os.PathLike, mode: str = "w", **kwargs):
+    """:func:`atomic_open` for a file written in pieces between other work: the write watch
+    (:func:`watch_writes`) is told of it only around each piece, by :func:`writing`."""
+    return contextlib.contextmanager(_atomic_open)(path, mode, **kwargs)
 
 
 def _atomic_open(path: str | os.PathLike, mode: str, **kwargs) -> Iterator[IO]:
@@ -251,8 +259,9 @@ def watch_writes(watch) -> None:
 
 
 @contextlib.contextmanager
-def _writing(path: Path) -> Iterator[None]:
-    """The write of ``path`` (once, where writes of the same file are nested)."""
+def writing(path: Path) -> Iterator[None]:
+    """The write of ``path`` (once, where writes of the same file are nested), for the watch
+    of :func:`watch_writes`."""
     watch, previous = _write_watch, getattr(_writes, "path", None)
     if watch is None or previous == path:
         yield
@@ -347,15 +356,9 @@ def _format_column(values: np.ndarray) -> list[str]:
     return cells
 
 
-def write_csv(path: str | os.PathLike, columns: Mapping[str, ArrayLike]) -> Path:
-    """Write named columns of equal length to ``path`` as CSV (Parquet for
-    ``.parquet`` / ``.pq``), atomically.
-
-    Raises :class:`DataError` for an empty mapping, a column that is not 1-D
-    numeric, or columns of different lengths (naming them). NaN is written as an
-    empty cell (CSV) or stays NaN (Parquet).
-    """
-    path = Path(path)
+def checked_columns(path: Path, columns: Mapping[str, ArrayLike]) -> dict[str, np.ndarray]:
+    """``columns`` as 1-D float arrays of one length, for writing to ``path``; else the
+    :class:`DataError` :func:`write_csv` raises."""
     if not columns:
         raise DataError(f"cannot write {path}: no columns given")
     arrays: dict[str, np.ndarray] = {}
@@ -376,7 +379,20 @@ def write_csv(path: str | os.PathLike, columns: Mapping[str, ArrayLike]) -> Path
     if len(set(lengths.values())) > 1:
         listing = ", ".join(f"{n!r}: {k}" for n, k in lengths.items())
         raise DataError(f"cannot write {path}: columns have different lengths ({listing})")
-    with _writing(path):   # formatting the cells is part of the write
+    return arrays
+
+
+def write_csv(path: str | os.PathLike, columns: Mapping[str, ArrayLike]) -> Path:
+    """Write named columns of equal length to ``path`` as CSV (Parquet for
+    ``.parquet`` / ``.pq``), atomically.
+
+    Raises :class:`DataError` for an empty mapping, a column that is not 1-D
+    numeric, or columns of different lengths (naming them). NaN is written as an
+    empty cell (CSV) or stays NaN (Parquet).
+    """
+    path = Path(path)
+    arrays = checked_columns(path, columns)
+    with writing(path):   # formatting the cells is part of the write
         if is_parquet(path):
             _write_parquet(path, arrays)
             return path
@@ -424,6 +440,20 @@ def _write_parquet(path: Path, arrays: Mapping[str, np.ndarray]) -> None:
 
 def _read_parquet(path: Path) -> dict[str, np.ndarray]:
     """Read a Parquet file's columns as floats (nulls as NaN), with CSV-like checks."""
+    import pyarrow as pa
+
+    file, names = open_parquet(path)
+    try:
+        table = file.read()
+    except (pa.ArrowException, OSError, UnicodeDecodeError) as exc:  # names not UTF-8
+        raise DataError(f"{path} is not a readable Parquet file ({_first_line(exc)})") from None
+    return {name: parquet_floats(path, name, column) for name, column in
+            zip(names, table.columns)}
+
+
+def open_parquet(path: Path):
+    """``(pyarrow.parquet.ParquetFile, column names)`` of a Parquet file whose columns all
+    have names, each once; else :class:`DataError`."""
     if not path.is_file():
         raise DataError(f"Parquet file {path} does not exist")
     import pyarrow as pa
@@ -444,29 +474,30 @@ def _read_parquet(path: Path) -> dict[str, np.ndarray]:
         if name in seen:
             raise DataError(f"{path}: column {name!r} appears more than once")
         seen.add(name)
+    return file, names
+
+
+def parquet_floats(path: Path, name: str, column, row0: int = 0) -> np.ndarray:
+    """A Parquet column (or a piece of one whose first row is data row ``row0 + 1``) as a
+    float array, nulls as NaN; :class:`DataError` for a column that is not numeric or an
+    integer float64 does not hold."""
+    import pyarrow as pa
+
+    kind = column.type
+    if not (pa.types.is_floating(kind) or pa.types.is_integer(kind) or pa.types.is_null(kind)):
+        raise DataError(f"{path}, column {name!r}: type {kind} is not a number (use "
+                        f"float or integer columns; a null or NaN reads as 'not "
+                        f"measured')")
+    if pa.types.is_integer(kind):  # float64 holds every integer up to 2^53 only
+        _check_exact(path, name, column, row0)
     try:
-        table = file.read()
-    except (pa.ArrowException, OSError, UnicodeDecodeError) as exc:  # names not UTF-8
-        raise DataError(f"{path} is not a readable Parquet file ({_first_line(exc)})") from None
-    out: dict[str, np.ndarray] = {}
-    for name, column in zip(names, table.columns):
-        kind = column.type
-        if not (pa.types.is_floating(kind) or pa.types.is_integer(kind)
-                or pa.types.is_null(kind)):
-            raise DataError(f"{path}, column {name!r}: type {kind} is not a number (use "
-                            f"float or integer columns; a null or NaN reads as 'not "
-                            f"measured')")
-        if pa.types.is_integer(kind):  # float64 holds every integer up to 2^53 only
-            _check_exact(path, name, column)
-        try:
-            out[name] = _float_column(column.cast(pa.float64()))
-        except pa.ArrowException as exc:
-            raise DataError(f"{path}, column {name!r}: cannot read {kind} as float64 "
-                            f"({_first_line(exc)})") from None
-    return out
+        return _float_column(column.cast(pa.float64()))
+    except pa.ArrowException as exc:
+        raise DataError(f"{path}, column {name!r}: cannot read {kind} as float64 "
+                        f"({_first_line(exc)})") from None
 
 
-def _check_exact(path: Path, name: str, column) -> None:
+def _check_exact(path: Path, name: str, column, row0: int = 0) -> None:
     """Raise :class:`DataError` naming the first integer float64 may not hold (beyond 2^53)."""
     import pyarrow as pa
     import pyarrow.compute as pc

@@ -79,18 +79,17 @@ def command(args: argparse.Namespace) -> int:
 
         return run_fleet_command(args, progress=progress_wanted())
     from fmukf.estimator import Estimator
-    from fmukf.io import read_csv, write_csv
 
     args.data = args.data[0]
     out = output_file(args.output, [args.spec, args.data])
     data_path = data_file(args.data)
     estimator = Estimator.from_spec(args.spec)
     output_file(args.output, [estimator.spec.fmu_path])
-    data = read_csv(data_path)
-    result = estimator.run(data, progress=progress_wanted(), source=str(args.data),
-                           allow_gaps=args.allow_gaps, smooth=args.smooth, lag=args.lag,
-                           first=args.first)
-    write_csv(out, result.to_table())
+    # a long log is read, filtered and written in chunks (fmukf.estimator_stream)
+    result = estimator.run_file(data_path, out, progress=progress_wanted(),
+                                source=str(args.data), allow_gaps=args.allow_gaps,
+                                smooth=args.smooth, lag=args.lag, first=args.first,
+                                settle_time=args.settle_time)
     print(f"wrote {out}")
     print(result.path_line())
     route = getattr(estimator.model, "route", None)   # estimated parameters: how they were set

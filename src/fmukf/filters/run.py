@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
+import time
 import warnings
-from collections.abc import Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -154,7 +155,8 @@ FIRST_STEPS = ("update", "predict")
 
 def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
                keep_for_smoothing: bool = False, smooth: bool = False,
-               lag: int | None = None, first: str = "update") -> FilterRun:
+               lag: int | None = None, first: str = "update",
+               progress: Callable[[int], object] | None = None) -> FilterRun:
     """Run ``filter`` over samples ``k = 0..K-1`` and collect every step.
 
     ``times`` ``(K,)`` strictly increasing; ``inputs`` ``(K, nu)`` (``None`` when the
@@ -179,59 +181,183 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
     given the data up to ``N`` samples later. Recording needs the filter's own
     ``predict`` at every step, so a run that records goes step by step through this
     loop (a compiled whole-run path, where there is one, does not record).
+
+    ``progress``: called with the number of samples done since its last call, between
+    runs of the compiled core sized to about :data:`PROGRESS_SECONDS` each (and after
+    each sample of the Python path). A run over samples given a chunk at a time is a
+    :class:`FilterPass`.
     """
     if first not in FIRST_STEPS:
         raise ValueError(f"first must be 'update' or 'predict', got {first!r}")
     check_lag(lag)
     smooth = smooth or lag is not None
-    model = filter.model
-    times = np.asarray(times, dtype=float).reshape(-1)
-    K = times.shape[0]
-    if K == 0:
-        raise DataError("times is empty; need at least one sample")
-    predict_first = first == "predict"
-    if predict_first and not filter.time < times[0]:
-        raise ValueError(f"first='predict' predicts from the filter's time to times[0] = "
-                         f"{float(times[0])!r}, but the filter's estimate is at t = "
-                         f"{filter.time!r}; make the filter with an earlier t0 (e.g. times[0] "
-                         f"minus the sample period)")
-    steps = times[1:] - times[:-1]
-    # strictly increasing (NaN fails the test) between finite ends: all finite; else say why
-    if not (math.isfinite(times[0]) and math.isfinite(times[-1]) and (steps > 0).all()):
-        _check_times(times)
-    U = _as_samples(inputs, K, model.nu, "inputs", model.input_names, allow_nan=False)
-    Y = _as_samples(measurements, K, model.ny, "measurements", model.output_names, allow_nan=True)
-    Rk = None if R is None else _as_samples(R, K, model.ny, "R", model.output_names,
-                                            allow_nan=True)
-    nx, ny = model.nx, model.ny
-    means = np.empty((K, nx))
-    covs = np.empty((K, nx, nx))
-    outputs = np.empty((K, ny))
-    innovations = np.empty((K, ny))
-    S = np.empty((K, ny, ny))
-    nis = np.empty(K)
-    dof = np.empty(K, dtype=int)
-    loglik = np.empty(K)
-    gated = np.zeros((K, ny), dtype=bool)
-    R_rows = None if Rk is None else np.where(np.isnan(Rk), np.diag(filter.R), Rk)
     keep = keep_for_smoothing or smooth
-    links = filter._start_smoothing_record() if keep else None
-    posteriors = []
-    fast = None if keep else _fused(filter)   # a smoothing record is kept by the Python steps
-    steps0 = filter.engine_steps
-    if fast is not None:
-        times, U, Y = (np.ascontiguousarray(a, dtype=float) for a in (times, U, Y))
-        if R_rows is not None:
-            R_rows = np.ascontiguousarray(R_rows)
-    columns = (means, covs, outputs, innovations, S, nis, dof, loglik, gated)
+    flow = FilterPass(filter, first=first, progress=progress, keep_for_smoothing=keep)
     try:
-        k = 0
+        run = flow.run(times, inputs, measurements, R)
+    finally:
+        flow.close()
+    if not keep:
+        return run
+    record = flow.record()
+    return replace(run, smoothing_record=record,
+                   smoothed=_smooth(record, lag) if smooth else None)
+
+
+PROGRESS_SECONDS = 0.2
+"""About how long one compiled run of rows lasts where progress is reported: the rows per
+run adapt to the measured speed."""
+
+
+class _Chunker:
+    """Rows per compiled call, adapted so that a call lasts about :data:`PROGRESS_SECONDS`."""
+
+    def __init__(self) -> None:
+        self.rows = 64
+
+    def measured(self, rows: int, seconds: float) -> None:
+        if rows > 0 and seconds > 0:
+            want = rows * PROGRESS_SECONDS / seconds
+            self.rows = int(min(max(want, 1), 4 * self.rows, 1 << 20))
+
+
+class FilterPass:
+    """One filter run over samples handed in consecutive chunks, the filter's state carried
+    across: :meth:`run` for each chunk returns its :class:`FilterRun`, and the chunks'
+    runs equal one :func:`run_filter` call over all the samples bit for bit (means,
+    covariances, gate marks and the gate's recovery state, NIS, log-likelihoods).
+
+    A chunk after the first is run with the previous chunk's last sample put before it,
+    so that its first sample predicts from there as in one run (on the compiled core,
+    ``fe_run`` resumes at row 1 from the estimate the filter holds). ``first``,
+    ``progress`` as for :func:`run_filter`; :attr:`path` / :attr:`path_reason` describe
+    the samples run so far. ``keep_for_smoothing`` records what
+    :func:`fmukf.filters.smoother.smooth` needs (:meth:`record`); call :meth:`close` at
+    the end (it stops the recording, also after a failure).
+    """
+
+    def __init__(self, filter: Filter, *, first: str = "update",
+                 progress: Callable[[int], object] | None = None,
+                 keep_for_smoothing: bool = False) -> None:
+        if first not in FIRST_STEPS:
+            raise ValueError(f"first must be 'update' or 'predict', got {first!r}")
+        self.filter = filter
+        self.first = first
+        self.progress = progress
+        self.keep = keep_for_smoothing
+        self.samples = 0
+        self._links = filter._start_smoothing_record() if self.keep else None
+        self._posteriors: list = []
+        self._times: list[np.ndarray] = []
+        self._fast = None if self.keep else _fused(filter)   # the Python steps record
+        self._steps0 = filter.engine_steps
+        self._last: tuple | None = None   # (time, input, R row) of the last sample run
+        self._chunker = _Chunker()
+        self.path, self.path_reason = "python", None
+
+    def close(self) -> None:
+        """Stop the smoothing record (where one is kept)."""
+        if self.keep and self._links is not None:
+            self.filter._stop_smoothing_record()
+
+    def record(self) -> SmoothingRecord:
+        """The smoothing record of the samples run (``keep_for_smoothing``)."""
+        if not self.keep:
+            raise ValueError("this pass keeps no smoothing record (keep_for_smoothing=False)")
+        f = self.filter
+        links = self._links[1:] if self.first == "predict" else self._links
+        points = getattr(f, "points", None)
+        times = np.concatenate(self._times) if self._times else np.zeros(0)
+        return SmoothingRecord(f.name, times, tuple(self._posteriors), tuple(links), f.Q,
+                               f.Q_sqrt, None if points is None else points.Wc)
+
+    def run(self, times, inputs, measurements, R=None) -> FilterRun:
+        """The next samples: their :class:`FilterRun` (arguments as for :func:`run_filter`)."""
+        filter, model = self.filter, self.filter.model
+        times = np.asarray(times, dtype=float).reshape(-1)
+        K = times.shape[0]
+        if K == 0:
+            raise DataError("times is empty; need at least one sample")
+        start = self._last is not None   # row 0 of the arrays below: the last sample run
+        predict_first = self.first == "predict" and not start
+        if predict_first and not filter.time < times[0]:
+            raise ValueError(f"first='predict' predicts from the filter's time to times[0] = "
+                             f"{float(times[0])!r}, but the filter's estimate is at t = "
+                             f"{filter.time!r}; make the filter with an earlier t0 (e.g. "
+                             f"times[0] minus the sample period)")
+        U = _as_samples(inputs, K, model.nu, "inputs", model.input_names, allow_nan=False)
+        Y = _as_samples(measurements, K, model.ny, "measurements", model.output_names,
+                        allow_nan=True)
+        Rk = None if R is None else _as_samples(R, K, model.ny, "R", model.output_names,
+                                                allow_nan=True)
+        R_rows = None if Rk is None else np.where(np.isnan(Rk), np.diag(filter.R), Rk)
+        if start:
+            t_last, u_last, r_last = self._last
+            times = np.concatenate([[t_last], times])
+            U = np.concatenate([u_last[None], U])
+            Y = np.concatenate([np.full((1, model.ny), np.nan), Y])
+            if R_rows is not None:
+                R_rows = np.concatenate([np.diag(filter.R)[None] if r_last is None
+                                         else r_last[None], R_rows])
+        steps = times[1:] - times[:-1]
+        # strictly increasing (NaN fails the test) between finite ends: all finite; else say why
+        if not (math.isfinite(times[0]) and math.isfinite(times[-1]) and (steps > 0).all()):
+            _check_times(times[int(start):])
+            raise DataError(f"times must be strictly increasing across chunks: times[0] = "
+                            f"{float(times[1])!r} after the previous chunk's last time "
+                            f"{float(times[0])!r}")
+        n = times.shape[0]
+        nx, ny = model.nx, model.ny
+        columns = (np.empty((n, nx)), np.empty((n, nx, nx)), np.empty((n, ny)),
+                   np.empty((n, ny)), np.empty((n, ny, ny)), np.empty(n),
+                   np.empty(n, dtype=int), np.empty(n), np.zeros((n, ny), dtype=bool))
+        if self._fast is not None:
+            times, U, Y = (np.ascontiguousarray(a, dtype=float) for a in (times, U, Y))
+            if R_rows is not None:
+                R_rows = np.ascontiguousarray(R_rows)
+        try:
+            self._rows(times, U, Y, R_rows, columns, int(start), predict_first)
+        finally:
+            breadcrumb.leave()   # the pass's FMI calls are over: the smoother's work is not one
+        if start:
+            columns = tuple(np.ascontiguousarray(c[1:]) for c in columns)
+            times = times[1:]
+        self._last = (float(times[-1]), U[-1].copy(),
+                      None if R_rows is None else R_rows[-1].copy())
+        self.samples += K
+        if self.keep:
+            self._times.append(times.copy())
+        means, covs, outputs, innovations, S, nis, dof, loglik, gated = columns
+        stds = np.sqrt(np.einsum("kii->ki", covs))
+        for a in (*columns, stds):
+            a.flags.writeable = False   # owned and filled here: FilterRun need not copy them
+        self.path, self.path_reason = _path(filter, self.keep, self.samples,
+                                            filter.engine_steps - self._steps0)
+        if self.path == "python" and self.samples > PYTHON_PATH_WARN_SAMPLES:
+            _warn_python_path(self.path_reason)
+        return FilterRun(times, means, covs, stds, outputs, innovations, S, nis, dof, loglik,
+                         model.state_names, model.output_names, gated, None, None, self.path,
+                         self.path_reason)
+
+    def _rows(self, times, U, Y, R_rows, columns, k: int, predict_first: bool) -> None:
+        """Fill ``columns`` at rows ``k ..`` (row ``k - 1``: the estimate the filter holds)."""
+        filter, fast, progress = self.filter, self._fast, self.progress
+        means, covs, outputs, innovations, S, nis, dof, loglik, gated = columns
+        K = times.shape[0]
         while k < K:
             if fast is not None and (k or not predict_first):
                 # the compiled core runs rows until one needs the Python path
-                k = fast.run_rows(k, times, U, Y, R_rows, columns)
-                if k == K:
-                    break
+                stop = K if progress is None else min(K, k + self._chunker.rows)
+                began = time.perf_counter()
+                done = fast.run_rows(k, times[:stop], U[:stop], Y[:stop],
+                                     None if R_rows is None else R_rows[:stop],
+                                     tuple(c[:stop] for c in columns))
+                if progress is not None:
+                    self._chunker.measured(done - k, time.perf_counter() - began)
+                    progress(done - k)
+                k = done
+                if k == stop:
+                    continue
             r = None if R_rows is None else R_rows[k]
             if k == 0 and predict_first:
                 res = filter.step(filter.time, times[0], U[0], Y[0], U[0], r)
@@ -245,29 +371,11 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
             innovations[k], S[k] = res.innovation, res.innovation_cov
             nis[k], dof[k], loglik[k] = res.nis, res.nis_dof, res.log_likelihood
             gated[k] = res.gated
-            if keep:
-                posteriors.append(filter._est)
+            if self.keep:
+                self._posteriors.append(filter._est)
             k += 1
-    finally:
-        if keep:   # also when a step raised: the filter does not go on recording
-            filter._stop_smoothing_record()
-        breadcrumb.leave()   # the pass's FMI calls are over: the smoother's work is not one
-    stds = np.sqrt(np.einsum("kii->ki", covs))
-    for a in (means, covs, stds, outputs, innovations, S, nis, dof, loglik, gated):
-        a.flags.writeable = False   # owned and filled here: FilterRun need not copy them
-    record = smoothed = None
-    if keep:
-        points = getattr(filter, "points", None)
-        links = links[1:] if predict_first else links   # the step into sample 0 smooths none
-        record = SmoothingRecord(filter.name, times, tuple(posteriors), tuple(links),
-                                 filter.Q, filter.Q_sqrt, None if points is None else points.Wc)
-        smoothed = _smooth(record, lag) if smooth else None
-    path, reason = _path(filter, keep, K, filter.engine_steps - steps0)
-    if path == "python" and K > PYTHON_PATH_WARN_SAMPLES:
-        _warn_python_path(reason)
-    return FilterRun(times, means, covs, stds, outputs, innovations, S, nis, dof, loglik,
-                     model.state_names, model.output_names, gated, record, smoothed, path,
-                     reason)
+            if progress is not None:
+                progress(1)
 
 
 PYTHON_PATH_WARN_SAMPLES = 1000

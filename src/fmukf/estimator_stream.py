@@ -1,0 +1,296 @@
+"""The offline pass from a file into a file a chunk at a time: long logs in bounded memory.
+
+:func:`run_file` (``Estimator.run_file``, what ``fmukf run`` does) checks the whole time
+column first (its order, the gaps, the sample factor, as :meth:`Estimator.run
+<fmukf.estimator.Estimator.run>` does before any integration), then reads the log
+``chunk_rows`` rows at a time (:class:`fmukf.table_stream.TableChunks`), runs the filter
+over each chunk with its state carried across (:class:`fmukf.filters.run.FilterPass`:
+the same numbers as one run, bit for bit), computes each chunk's columns
+(:meth:`EstimatorRun.to_table <fmukf.estimator_run.EstimatorRun.to_table>`) and writes
+them at once (:class:`fmukf.table_stream.TableWriter`, atomically: an interrupted or
+failed run leaves no output). What it keeps per sample is what the summary needs: the
+time, NIS and its degrees of freedom, the log-likelihood increment and NEES (about 40
+bytes a sample); the RMSE after settling is summed chunk by chunk.
+
+It streams a Parquet file and a CSV file Arrow reads in blocks (from
+:data:`fmukf.io.ARROW_MIN_BYTES` on; ``stream`` forces either way). A smoothed run
+(``smooth``, ``lag``) needs the whole forward pass and an isolated model runs the
+pass in its worker: both run in one piece (:meth:`Estimator.run
+<fmukf.estimator.Estimator.run>`) and are written through the same writer.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fmukf.errors import DataError
+from fmukf.estimator_data import check_sample_time, table_arrays, true_states
+from fmukf.estimator_gaps import filter_period, segments
+from fmukf.estimator_run import EstimatorRun, figures, gated_names, path_line
+from fmukf.filters.output_stds import output_stds
+from fmukf.filters.run import FIRST_STEPS, FilterPass, FilterRun
+from fmukf.filters.smoother import check_lag
+from fmukf.io import check_time
+from fmukf.isolation import breadcrumb
+from fmukf.settling import settle_time as _settle_time
+from fmukf.table_stream import TableChunks, TableWriter
+
+__all__ = ["DEFAULT_CHUNK_ROWS", "StreamedRun", "run_file"]
+
+DEFAULT_CHUNK_ROWS = 1 << 16
+"""Data rows read, filtered and written at a time (about 5 MB of a 20-column log)."""
+
+
+@dataclass(frozen=True, eq=False)
+class StreamedRun:
+    """The figures of a pass :func:`run_file` streamed (the estimates are in
+    :attr:`output`): :meth:`summary` gives what :meth:`EstimatorRun.summary
+    <fmukf.estimator_run.EstimatorRun.summary>` gives for the same run, with the RMSE
+    summed chunk by chunk (equal to the one-piece figure to rounding) after the settling
+    time the run was given."""
+
+    output: Path
+    algorithm: str
+    path: str
+    path_reason: str | None
+    times: np.ndarray
+    nis: np.ndarray
+    nis_dof: np.ndarray
+    log_likelihoods: np.ndarray
+    gated: int
+    gated_rows: str
+    parameters: dict[str, tuple[float, float]]
+    nees: np.ndarray | None
+    nees_dof: int
+    rmse: dict[str, float]
+    settle_time: float
+    settle_given: float | None = None
+
+    @property
+    def log_likelihood(self) -> float:
+        """Total log-likelihood of the measured data."""
+        return float(np.sum(self.log_likelihoods))
+
+    def path_line(self) -> str:
+        """One line naming the path taken, and why where it is the Python path."""
+        return path_line(self.path, self.path_reason)
+
+    def summary(self, settle_time: float | None = None) -> dict[str, Any]:
+        """The run's figures after settling (the settling time the run was given; another
+        one raises ``ValueError``: the RMSE was summed after that one)."""
+        if settle_time is not None and settle_time != self.settle_given:
+            raise ValueError(f"this streamed run summed its RMSE after settle_time = "
+                             f"{self.settle_given!r}; pass that (or nothing), or run again")
+        return figures(self.algorithm, self.path, self.path_reason, self.times, self.nis,
+                       self.nis_dof, self.log_likelihood, self.gated, self.gated_rows,
+                       self.parameters, self.nees, self.nees_dof, self.rmse, {},
+                       self.settle_time)
+
+
+def run_file(estimator, data: str | os.PathLike, output: str | os.PathLike, *,
+             progress: bool = False, source: str | None = None, allow_gaps: bool = False,
+             smooth: bool = False, lag: int | None = None, first: str = "update",
+             settle_time: float | None = None, chunk_rows: int | None = None,
+             stream: bool | None = None):
+    """``estimator``'s offline pass from ``data`` into ``output`` (module docstring); the
+    arguments as for :meth:`Estimator.run <fmukf.estimator.Estimator.run>`, ``settle_time``
+    the one the summary is for. Returns a :class:`StreamedRun`, or the
+    :class:`~fmukf.estimator_run.EstimatorRun` of a pass run in one piece."""
+    from fmukf.models.isolated import IsolatedModel
+
+    if first not in FIRST_STEPS:
+        raise ValueError(f"first must be 'update' or 'predict', got {first!r}")
+    check_lag(lag)
+    chunk_rows = DEFAULT_CHUNK_ROWS if chunk_rows is None else int(chunk_rows)
+    if chunk_rows < 1:
+        raise ValueError(f"chunk_rows must be at least 1, got {chunk_rows!r}")
+    source = str(data) if source is None else source
+    reader = TableChunks(data)
+    isolated = isinstance(getattr(estimator.model, "base", estimator.model), IsolatedModel)
+    streams = reader.streams if stream is None else stream
+    if not streams or smooth or lag is not None or isolated:
+        from fmukf.io import read_csv, write_csv
+
+        table = reader._table if reader._table is not None else read_csv(data)
+        result = estimator.run(table, progress=progress, source=source, allow_gaps=allow_gaps,
+                               smooth=smooth, lag=lag, first=first)
+        if streams:
+            with TableWriter(output) as writer:
+                writer.write(result.to_table())
+        else:
+            write_csv(output, result.to_table())
+        return result
+    try:
+        return _Pass(estimator, reader, source, allow_gaps, first, settle_time).run(
+            output, chunk_rows, progress)
+    finally:   # FMU work done, or failed: what follows is not timed
+        breadcrumb.leave()
+
+
+class _Pass:
+    """One streamed pass: the checks of the whole time column, then the chunks."""
+
+    def __init__(self, est, reader: TableChunks, source: str, allow_gaps: bool, first: str,
+                 settle: float | None):
+        self.est, self.reader, self.source, self.first = est, reader, source, first
+        spec = self.spec = est.spec
+        missing = [c for c in _columns(spec) if c not in reader.names]
+        if missing:   # the message of a table without them
+            table_arrays(spec, est.input_names, est.output_names,
+                         {n: np.zeros(0) for n in reader.names}, source)
+        time = check_time(reader.column(spec.time_column), source, spec.time_column)
+        check_sample_time(spec, time, source)
+        factor = spec.sample_factor
+        if factor > time.shape[0]:
+            raise DataError(f"{source}: sample_factor = {factor} (the spec's [filter] "
+                            f"sample_factor) exceeds the data's {time.shape[0]} rows; the "
+                            f"filter would use only the first row")
+        self.rows = np.arange(0, time.shape[0], factor)
+        t = self.t = time[self.rows]
+        del time
+        self.starts = segments(spec, t, source, allow_gaps) + [t.shape[0]]
+        self.period = filter_period(spec, t) if t.shape[0] > 1 else spec.filter_period
+        self.before = 0.0
+        if first == "predict":
+            self.before = self.period
+            if not self.before:
+                raise DataError(f"{source}: first = 'predict' starts one filter period before "
+                                f"the first row, but one row gives no period; set [filter] "
+                                f"sample_time in {spec.source or 'the spec'}")
+        self.settle_given = settle
+        self.settle = _settle_time(t, settle)
+        self.settled_from = float(t[0]) + self.settle
+        self.plant = est.state_names[:len(est.state_names) - len(est.parameter_names)]
+
+    def run(self, output, chunk_rows: int, progress: bool) -> StreamedRun:
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=self.t.shape[0], desc=f"{self.spec.algorithm} filter",
+                       unit="sample", disable=None, leave=False)
+        self._figures = _Figures(self.est.output_names, self.est.state_names)
+        try:
+            with TableWriter(output) as writer:
+                self._chunks(writer, chunk_rows, None if bar is None else bar.update)
+        finally:
+            if bar is not None:
+                bar.close()
+        f = self._figures
+        return StreamedRun(Path(output), self.spec.algorithm, *f.path(), self.t,
+                           *f.joined(), f.gated, f.gated_text(), f.parameters,
+                           f.nees(), len(f.known), f.rmse(), self.settle, self.settle_given)
+
+    def _chunks(self, writer: TableWriter, chunk_rows: int,
+                progress: Callable[[int], object] | None) -> None:
+        est, f, factor = self.est, self._figures, self.spec.sample_factor
+        segment, flow, last = -1, None, None
+        for row0, columns in self.reader.chunks(chunk_rows):
+            n = len(columns[self.spec.time_column])
+            time, U, Y, R = table_arrays(self.spec, est.input_names, est.output_names, columns,
+                                         self.source, row0=row0)
+            lo, hi = -(-row0 // factor), -(-(row0 + n) // factor)   # used rows in the chunk
+            while lo < hi:
+                if lo == self.starts[segment + 1]:   # a filter starts here
+                    if flow is not None:
+                        f.segment_done(flow)
+                    segment += 1
+                    t0 = float(self.t[lo]) - self.before
+                    flow = FilterPass(est.segment_filter(t0, last, self.period),
+                                      first=self.first, progress=progress)
+                stop = min(hi, self.starts[segment + 1])
+                local = self.rows[lo:stop] - row0
+                last = flow.run(time[local], U[local], Y[local], None if R is None else R[local])
+                self._write(writer, last, columns, U[local], self.rows[lo:stop], local)
+                lo = stop
+        f.segment_done(flow)
+
+    def _write(self, writer: TableWriter, part: FilterRun, columns, U, rows, local) -> None:
+        est = self.est
+        stds = output_stds(est.model, part, U)
+        if est.parameter_names:
+            from fmukf.models.parameters import physical_run
+
+            part = physical_run(est.model, part)
+        truth, known = true_states(columns, self.plant, est.parameter_names, local, self.source)
+        run = EstimatorRun(part, est.state_names, est.output_names, rows, truth,
+                           self.spec.algorithm, stds, known, est.parameter_names)
+        writer.write(run.to_table())
+        self._figures.add(run, self.settled_from)
+
+
+def _columns(spec) -> list[str]:
+    """The data columns the spec names."""
+    names = [spec.time_column] + [i.column for i in spec.inputs if i.column is not None]
+    for o in spec.outputs:
+        names += [c for c in (o.column, o.R_column) if c is not None]
+    return names
+
+
+class _Figures:
+    """What a streamed pass keeps of each chunk for its summary."""
+
+    def __init__(self, output_names, state_names):
+        self.output_names, self.state_names = output_names, state_names
+        self.pieces: list[tuple] = []
+        self.nees_pieces: list[np.ndarray] = []
+        self.known: tuple[str, ...] = ()
+        self.gated, self.first_gated, self.more_gated = 0, [], False
+        self.parameters: dict[str, tuple[float, float]] = {}
+        self.squares: dict[str, float] = {}
+        self.settled = 0
+        self.paths: list[tuple[str, str | None]] = []
+
+    def add(self, run: EstimatorRun, settled_from: float) -> None:
+        r = run.result
+        self.pieces.append((r.nis, r.nis_dof, r.log_likelihoods))
+        gated = r.gated
+        self.gated += int(gated.sum())
+        for k in r.gated_rows:
+            if len(self.first_gated) == 5:
+                self.more_gated = True
+                break
+            self.first_gated.append(f"{int(run.rows[k]) + 1} "
+                                    f"({gated_names(self.output_names, gated[k])})")
+        for name in run.parameter_names:
+            j = self.state_names.index(name)
+            self.parameters[name] = (float(r.means[-1, j]), float(r.stds[-1, j]))
+        if run.truth is None:
+            return
+        self.known = run.known
+        self.nees_pieces.append(run.nees)
+        after = r.times >= settled_from
+        self.settled += int(after.sum())
+        for i, name in enumerate(run.known):
+            j = self.state_names.index(name)
+            err = r.means[after, j] - run.truth[after, i]
+            self.squares[name] = self.squares.get(name, 0.0) + float(np.sum(err ** 2))
+
+    def segment_done(self, flow: FilterPass) -> None:
+        self.paths.append((flow.path, flow.path_reason))
+
+    def path(self) -> tuple[str, str | None]:
+        """As :func:`fmukf.estimator_gaps.concatenate` joins its segments' paths."""
+        slow = [p for p in self.paths if p[0] == "python"] or [p for p in self.paths if p[1]]
+        return slow[0] if slow else self.paths[0]
+
+    def joined(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return tuple(np.concatenate([p[i] for p in self.pieces]) for i in range(3))
+
+    def gated_text(self) -> str:
+        return ", ".join(self.first_gated) + (" ..." if self.more_gated else "")
+
+    def nees(self) -> np.ndarray | None:
+        return np.concatenate(self.nees_pieces) if self.nees_pieces else None
+
+    def rmse(self) -> dict[str, float]:
+        if not self.settled:
+            return {name: math.nan for name in self.known}
+        return {name: math.sqrt(s / self.settled) for name, s in self.squares.items()}
