@@ -113,9 +113,10 @@ class TableChunks:
                        for i, name in enumerate(self.names)}
                 row0 += batch.num_rows
             return
-        reader = arrow_blocks(self.path, self.names)
+        reader = None
         while True:
             try:
+                reader = reader or arrow_blocks(self.path, self.names)   # reads a first block
                 batch = reader.read_next_batch()
             except StopIteration:
                 return

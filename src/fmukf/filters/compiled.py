@@ -220,7 +220,9 @@ class FilterKernel:
                 self._joint, _addr(f._gate_run), _addr(f._gate_off), f.gate.limit)
         done = k0
         while done < K:   # in chunks, so that Ctrl-C (checked between them) stops a long run
-            stop = min(K, done + RUN_CHUNK)
+            # while an output is taken ungated, a row at a time: it may come back and be lost
+            # again within one call, which the comparison below would miss
+            stop = min(K, done + (1 if f._gate_off.any() else RUN_CHUNK))
             off = f._gate_off.copy()
             done = k.run(0 if self.unscented else 1, self.sqrt_form, done, stop, *args)
             lost = (f._gate_off != 0) & (off == 0)
