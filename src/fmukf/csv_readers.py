@@ -211,16 +211,17 @@ def arrow_header(path: Path) -> list[str] | None:
 
 
 def arrow_blocks(path: Path, names: list[str], include: list[str] | None = None,
-                 block_size: int = _CHUNK):
+                 block_size: int = _CHUNK, whole: bool = False):
     """Arrow's streaming reader (record batches of about ``block_size`` bytes of the file)
     over a file :func:`arrow_header` accepted with the header ``names``; its columns are
-    the positions of ``include`` (default all) in ``names``, as strings."""
+    the positions of ``include`` (default all) in ``names``, as strings. ``whole``: the
+    table read at once by Arrow's threads instead (for a few columns of a big file)."""
     import pyarrow as pa
     import pyarrow.csv as pa_csv
 
     keys = [str(i) for i in range(len(names))]
     wanted = keys if include is None else [str(names.index(n)) for n in include]
-    return pa_csv.open_csv(
+    return (pa_csv.read_csv if whole else pa_csv.open_csv)(
         str(path),
         read_options=pa_csv.ReadOptions(column_names=keys, skip_rows=1, block_size=block_size),
         parse_options=pa_csv.ParseOptions(newlines_in_values=False),

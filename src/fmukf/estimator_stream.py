@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,8 +44,9 @@ from fmukf.table_stream import TableChunks, TableWriter
 
 __all__ = ["DEFAULT_CHUNK_ROWS", "StreamedRun", "run_file"]
 
-DEFAULT_CHUNK_ROWS = 1 << 16
-"""Data rows read, filtered and written at a time (about 5 MB of a 20-column log)."""
+DEFAULT_CHUNK_ROWS = 1 << 15
+"""Data rows read, filtered and written at a time (about 5 MB of the estimates of a
+6-state plant)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,7 +179,8 @@ class _Pass:
                        unit="sample", disable=None, leave=False)
         self._figures = _Figures(self.est.output_names, self.est.state_names)
         try:
-            with TableWriter(output) as writer:
+            with TableWriter(output, watch_chunks=False) as writer, _Behind() as behind:
+                self._behind = behind
                 self._chunks(writer, chunk_rows, None if bar is None else bar.update)
         finally:
             if bar is not None:
@@ -192,7 +194,7 @@ class _Pass:
                 progress: Callable[[int], object] | None) -> None:
         est, f, factor = self.est, self._figures, self.spec.sample_factor
         segment, flow, last = -1, None, None
-        for row0, columns in self.reader.chunks(chunk_rows):
+        for row0, columns in _ahead(self.reader.chunks(chunk_rows)):
             n = len(columns[self.spec.time_column])
             time, U, Y, R = table_arrays(self.spec, est.input_names, est.output_names, columns,
                                          self.source, row0=row0)
@@ -222,8 +224,99 @@ class _Pass:
         truth, known = true_states(columns, self.plant, est.parameter_names, local, self.source)
         run = EstimatorRun(part, est.state_names, est.output_names, rows, truth,
                            self.spec.algorithm, stds, known, est.parameter_names)
-        writer.write(run.to_table())
-        self._figures.add(run, self.settled_from)
+
+        def finish():   # NEES, the columns, the write: while the next chunk is filtered
+            table = run.to_table()
+            n = len(table["time"])
+            piece = n if writer.parquet else WRITE_ROWS   # a Parquet row group per chunk
+            for a in range(0, n, piece):   # a stop waits for one piece at most
+                if self._behind.stopping.is_set():
+                    return
+                writer.write({k: v[a:a + piece] for k, v in table.items()})
+            self._figures.add(run, self.settled_from)
+
+        self._behind.submit(finish)
+
+
+def _ahead(chunks: Iterator, depth: int = 2) -> Iterator:
+    """``chunks`` read by a thread up to ``depth`` chunks ahead of their use (Arrow's parser
+    runs without the GIL while the filter runs); the reader's failure is raised here."""
+    import queue
+    import threading
+
+    items: queue.Queue = queue.Queue(maxsize=depth)
+    stop = threading.Event()
+    end = object()
+
+    def read():
+        try:
+            for item in chunks:
+                while not stop.is_set():
+                    try:
+                        items.put((item, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            items.put((end, None))
+        except BaseException as exc:   # noqa: BLE001 - handed to the consumer
+            items.put((end, exc))
+
+    thread = threading.Thread(target=read, name="fmukf-reader", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item, exc = items.get()
+            if exc is not None:
+                raise exc
+            if item is end:
+                return
+            yield item
+    finally:
+        stop.set()
+        while thread.is_alive():   # let it see the stop (a full queue, or one block read)
+            try:
+                items.get_nowait()
+            except queue.Empty:
+                thread.join(0.05)
+
+
+class _Behind:
+    """Work on each filtered chunk (no FMU calls) done by one thread behind the filter, in
+    order, at most :attr:`AHEAD` chunks behind; its first failure is raised at the next
+    :meth:`submit` or at the end. On the way out after a failure (or Ctrl-C) the pending
+    chunks are dropped and the running one is waited for."""
+
+    AHEAD = 2
+
+    def __enter__(self) -> _Behind:
+        import threading
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.stopping = threading.Event()
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="fmukf-writer")
+        self._pending: list = []
+        return self
+
+    def submit(self, work: Callable[[], object]) -> None:
+        while self._pending and (self._pending[0].done() or len(self._pending) >= self.AHEAD):
+            self._pending.pop(0).result()   # raises the work's failure
+        self._pending.append(self._pool.submit(work))
+
+    def __exit__(self, kind, exc, tb) -> bool:
+        if kind is None:
+            try:
+                for future in self._pending:
+                    future.result()
+            finally:
+                self._pool.shutdown(wait=True)
+            return False
+        self.stopping.set()
+        for future in self._pending:
+            future.cancel()
+        self._pool.shutdown(wait=True)
+        return False
 
 
 def _columns(spec) -> list[str]:
@@ -232,6 +325,10 @@ def _columns(spec) -> list[str]:
     for o in spec.outputs:
         names += [c for c in (o.column, o.R_column) if c is not None]
     return names
+
+
+WRITE_ROWS = 4096
+"""Rows of CSV estimates written at a time by the thread behind the filter."""
 
 
 class _Figures:

@@ -82,8 +82,7 @@ class TableChunks:
         import pyarrow as pa
 
         try:
-            reader = arrow_blocks(self.path, self.names, [name])
-            values = pa.chunked_array([b.column(0) for b in reader], type=pa.float64())
+            values = arrow_blocks(self.path, self.names, [name], whole=True).column(0)
         except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
             raise self._refused(exc) from None
         if len(values) == 0:   # a header only: read_csv says what it says of that
@@ -155,10 +154,14 @@ class TableWriter:
     Use as a context manager; :meth:`write` each chunk (the same column names every
     time). The file is moved into place when the ``with`` block ends without an
     exception, after at least one chunk; else the destination is left as it was.
+    ``watch_chunks``: tell the write watch (:func:`fmukf.io.watch_writes`) of each chunk's
+    write; off where chunks are written by another thread than the one making FMI calls
+    (the watch then names only the end of the write: the file moved into place).
     """
 
-    def __init__(self, path: str | Path):
+    def __init__(self, path: str | Path, watch_chunks: bool = True):
         self.path = Path(path)
+        self.watch_chunks = watch_chunks
         self.parquet = io.is_parquet(self.path)
         self.names: list[str] | None = None
         self.rows = 0
@@ -181,7 +184,8 @@ class TableWriter:
             raise RuntimeError("TableWriter.write outside its with block")
         arrays = io.checked_columns(self.path, columns)
         names = list(arrays)
-        with io.writing(self.path):   # formatting the cells is part of the write
+        watched = io.writing(self.path) if self.watch_chunks else contextlib.nullcontext()
+        with watched:   # formatting the cells is part of the write
             if self.names is None:
                 self._start(names)
             elif names != self.names:

@@ -7,8 +7,9 @@ the workers need no disk shared with the client. Each worker thread keeps its
 of the spec and the FMU, so a fleet of thousands of datasets loads the FMU once per worker. A
 worker that sees the client's output folder (its marker file, :attr:`Job.marker`: the same
 machine, or a shared disk) writes the dataset's estimates file itself, atomically
-(:func:`fmukf.io.write_csv`: a temporary file in the destination folder moved into place
-with :func:`os.replace`), and returns only the summary figures; elsewhere the table goes
+(:meth:`fmukf.estimator.Estimator.run_file`, a long log a chunk at a time, as ``fmukf
+run`` does: a temporary file in the destination folder moved into place with
+:func:`os.replace`), and returns only the summary figures; elsewhere the table goes
 back to the client, which writes it. A dataset's
 failure (bad data, FMU error, covariance breakdown, a failed write) becomes a failed
 :class:`Outcome` with a one-line message; the worker goes on with the next task. An
@@ -18,6 +19,7 @@ hang watch (:func:`fmukf.fleet.deaths.watch`), which kills the process.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import os
@@ -27,6 +29,7 @@ import threading
 import time
 import warnings
 import zipfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -207,23 +210,40 @@ def _estimator(job: Job):
     return est
 
 
+@contextlib.contextmanager
+def _data_file(job: Job) -> Iterator[Path]:
+    """The dataset's bytes as a file of the client's name, in a private temporary folder;
+    errors naming it name the client's file instead."""
+    folder = Path(tempfile.mkdtemp(prefix="fmukf-fleet-data-"))
+    path = folder / job.file_name
+    try:
+        path.write_bytes(job.payload)
+        try:
+            yield path
+        except FmukfError as exc:  # name the client's file, not this worker's copy
+            raise type(exc)(str(exc).replace(str(path), job.source)) from None
+    finally:
+        path.unlink(missing_ok=True)
+        folder.rmdir()
+
+
 def _read(job: Job) -> dict[str, np.ndarray]:
     """The dataset's columns, read from its bytes as ``fmukf run`` reads the file."""
     from fmukf.io import read_csv
 
     if isinstance(job.payload, dict):
         return job.payload
-    folder = Path(tempfile.mkdtemp(prefix="fmukf-fleet-data-"))
-    path = folder / job.file_name
-    try:
-        path.write_bytes(job.payload)
-        try:
-            return read_csv(path)
-        except FmukfError as exc:  # name the client's file, not this worker's copy
-            raise type(exc)(str(exc).replace(str(path), job.source)) from None
-    finally:
-        path.unlink(missing_ok=True)
-        folder.rmdir()
+    with _data_file(job) as path:
+        return read_csv(path)
+
+
+def _run_into_file(est, job: Job):
+    """The dataset's run, written by this worker as ``fmukf run`` writes it (a long log a
+    chunk at a time, :meth:`~fmukf.estimator.Estimator.run_file`); its figures."""
+    with _data_file(job) as path:
+        return est.run_file(path, job.output, source=job.source, allow_gaps=job.allow_gaps,
+                            smooth=job.smooth, lag=job.lag, first=job.first,
+                            settle_time=job.settle_time)
 
 
 def estimate(job: Job) -> Outcome:
@@ -234,15 +254,21 @@ def estimate(job: Job) -> Outcome:
         warnings.simplefilter("always")
         try:
             est = _estimator(job)
-            result = est.run(_read(job), source=job.source, allow_gaps=job.allow_gaps,
-                             smooth=job.smooth, lag=job.lag, first=job.first)
-            table = result.to_table()
-            figures = result.summary(job.settle_time)
-            written = ""
-            if job.output is not None and job.marker is not None and os.path.exists(job.marker):
-                from fmukf.io import write_csv
+            written, table = "", None
+            if job.output is not None and job.marker is not None \
+                    and os.path.exists(job.marker) and not isinstance(job.payload, dict):
+                result = _run_into_file(est, job)   # this worker sees the output folder
+                written = str(job.output)
+            else:
+                result = est.run(_read(job), source=job.source, allow_gaps=job.allow_gaps,
+                                 smooth=job.smooth, lag=job.lag, first=job.first)
+                table = result.to_table()
+                if job.output is not None and job.marker is not None \
+                        and os.path.exists(job.marker):
+                    from fmukf.io import write_csv
 
-                written, table = str(write_csv(job.output, table)), None
+                    written, table = str(write_csv(job.output, table)), None
+            figures = result.summary(job.settle_time)
         except Exception as exc:  # noqa: BLE001 - one dataset's failure, recorded
             return Outcome(job.name, "failed", failure_line(exc),
                            run_time=time.perf_counter() - start, worker=worker,
