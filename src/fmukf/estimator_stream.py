@@ -10,7 +10,10 @@ the same numbers as one run, bit for bit), computes each chunk's columns
 them at once (:class:`fmukf.table_stream.TableWriter`, atomically: an interrupted or
 failed run leaves no output). What it keeps per sample is what the summary needs: the
 time, NIS and its degrees of freedom, the log-likelihood increment and NEES (about 40
-bytes a sample); the RMSE after settling is summed chunk by chunk.
+bytes a sample); the RMSE after settling is summed chunk by chunk. Reading runs a chunk
+ahead of the filter and the estimates' columns and their writing a chunk behind it, each
+on a thread of its own (Arrow parses and formats without holding the GIL), so on two cores
+the filter's core runs while the files are read and written.
 
 It streams a Parquet file and a CSV file Arrow reads in blocks (from
 :data:`fmukf.io.ARROW_MIN_BYTES` on; ``stream`` forces either way). A smoothed run
@@ -153,8 +156,7 @@ class _Pass:
             raise DataError(f"{source}: sample_factor = {factor} (the spec's [filter] "
                             f"sample_factor) exceeds the data's {time.shape[0]} rows; the "
                             f"filter would use only the first row")
-        self.rows = np.arange(0, time.shape[0], factor)
-        t = self.t = time[self.rows]
+        t = self.t = time if factor == 1 else time[::factor].copy()   # the used rows' times
         del time
         self.starts = segments(spec, t, source, allow_gaps) + [t.shape[0]]
         self.period = filter_period(spec, t) if t.shape[0] > 1 else spec.filter_period
@@ -208,9 +210,10 @@ class _Pass:
                     flow = FilterPass(est.segment_filter(t0, last, self.period),
                                       first=self.first, progress=progress)
                 stop = min(hi, self.starts[segment + 1])
-                local = self.rows[lo:stop] - row0
+                rows = np.arange(lo, stop) * factor   # the data rows used
+                local = rows - row0
                 last = flow.run(time[local], U[local], Y[local], None if R is None else R[local])
-                self._write(writer, last, columns, U[local], self.rows[lo:stop], local)
+                self._write(writer, last, columns, U[local], rows, local)
                 lo = stop
         f.segment_done(flow)
 
@@ -347,7 +350,7 @@ class _Figures:
 
     def add(self, run: EstimatorRun, settled_from: float) -> None:
         r = run.result
-        self.pieces.append((r.nis, r.nis_dof, r.log_likelihoods))
+        self.pieces.append((r.nis, r.nis_dof.astype(np.int16), r.log_likelihoods))
         gated = r.gated
         self.gated += int(gated.sum())
         for k in r.gated_rows:

@@ -9,7 +9,9 @@ On disk a CSV table is a comma-separated file with one header row; cells are
 numbers, and an empty cell or ``nan`` / ``+nan`` / ``-nan`` (any case) reads as NaN,
 which the filters take as "not measured at this sample". Lines starting with ``#``
 are comments. Numbers are written with 17 significant digits (the shortest repr that
-round-trips), so a write followed by a read returns the same floats bit for bit.
+round-trips), so a write followed by a read returns the same floats bit for bit. (Tables
+written a chunk at a time, :mod:`fmukf.table_stream`, spell the same shortest digits as
+Arrow does, ``0`` for ``0.0`` and ``1e-7`` for ``1e-07``: the same floats again.)
 
 A number is what :data:`fmukf.csv_readers.NUMBER` matches, the same in both readers
 (ASCII decimal numbers, ``inf``, the NaN words; no ``1_000``, no ``nan(123)``, no other
@@ -451,16 +453,17 @@ def _read_parquet(path: Path) -> dict[str, np.ndarray]:
             zip(names, table.columns)}
 
 
-def open_parquet(path: Path):
+def open_parquet(path: Path, pre_buffer: bool = True):
     """``(pyarrow.parquet.ParquetFile, column names)`` of a Parquet file whose columns all
-    have names, each once; else :class:`DataError`."""
+    have names, each once; else :class:`DataError`. ``pre_buffer=False`` for a file read
+    in batches: Arrow's pre-buffering keeps what it read until the file is closed."""
     if not path.is_file():
         raise DataError(f"Parquet file {path} does not exist")
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     try:
-        file = pq.ParquetFile(path)
+        file = pq.ParquetFile(path, pre_buffer=pre_buffer)
         names = file.schema_arrow.names
     except (pa.ArrowException, OSError, UnicodeDecodeError) as exc:  # names not UTF-8
         raise DataError(f"{path} is not a readable Parquet file ({_first_line(exc)})") from None

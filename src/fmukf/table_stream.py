@@ -37,6 +37,10 @@ from fmukf.errors import DataError
 
 __all__ = ["TableChunks", "TableWriter"]
 
+BLOCK_BYTES = 1 << 20
+"""Bytes of a CSV file Arrow's block reader parses at a time (it reads a few blocks ahead,
+so memory is a small multiple of it)."""
+
 
 class TableChunks:
     """A table file read in chunks of rows (module docstring).
@@ -52,7 +56,7 @@ class TableChunks:
         self._parquet = None
         self.streams = True
         if io.is_parquet(path):
-            self._parquet, self.names = io.open_parquet(path)
+            self._parquet, self.names = io.open_parquet(path, pre_buffer=False)
             return
         names = None
         if path.is_file() and path.stat().st_size >= io.ARROW_MIN_BYTES:
@@ -115,7 +119,7 @@ class TableChunks:
         reader = None
         while True:
             try:
-                reader = reader or arrow_blocks(self.path, self.names)   # reads a first block
+                reader = reader or arrow_blocks(self.path, self.names, block_size=BLOCK_BYTES)
                 batch = reader.read_next_batch()
             except StopIteration:
                 return
