@@ -382,13 +382,21 @@ class _Figures:
         return slow[0] if slow else self.paths[0]
 
     def joined(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        return tuple(np.concatenate([p[i] for p in self.pieces]) for i in range(3))
+        """NIS, dof and log-likelihood increments of every sample (the pieces let go)."""
+        out = []
+        for i in range(3):
+            out.append(np.concatenate([p[i] for p in self.pieces]))
+            self.pieces = [p[:i] + (None,) + p[i + 1:] for p in self.pieces]
+        self.pieces = []
+        return tuple(out)
 
     def gated_text(self) -> str:
         return ", ".join(self.first_gated) + (" ..." if self.more_gated else "")
 
     def nees(self) -> np.ndarray | None:
-        return np.concatenate(self.nees_pieces) if self.nees_pieces else None
+        out = np.concatenate(self.nees_pieces) if self.nees_pieces else None
+        self.nees_pieces = []
+        return out
 
     def rmse(self) -> dict[str, float]:
         if not self.settled:

@@ -81,19 +81,25 @@ def consistency(name: str, values, dof, times, settle: float | None = None
     (``dof``: one count per sample, or one for all), against its 95 % bounds; None when no
     sample counts."""
     values = np.asarray(values, dtype=float)
-    dof = np.broadcast_to(np.asarray(dof, dtype=float), values.shape)
+    dof = np.asarray(dof)
     after, s = settled(times, settle)
-    ok = after & np.isfinite(values) & (dof > 0)
+    ok = after & np.isfinite(values)
+    ok &= np.broadcast_to(dof > 0, values.shape)
     if not np.any(ok):
         return None
-    v, d = values[ok], dof[ok].astype(int)
+    v, d = values[ok], np.broadcast_to(dof, values.shape)[ok].astype(int)
+    del ok, after   # a long run's samples: keep what is live small
     K, total = v.size, int(d.sum())
-    lo, hi = chi2.ppf(0.025, d), chi2.ppf(0.975, d)
+    inside = 0   # per distinct dof (a few): each sample against its own 95 % interval
+    for k in np.flatnonzero(np.bincount(d)):
+        lo, hi = chi2.ppf(0.025, float(k)), chi2.ppf(0.975, float(k))
+        mine = v[d == k]
+        inside += int(np.count_nonzero((mine >= lo) & (mine <= hi)))
     return ConsistencyStat(name=name, dof=int(np.round(total / K)), samples=K,
                            mean=float(v.mean()),
                            mean_bounds=(float(chi2.ppf(0.025, total) / K),
                                         float(chi2.ppf(0.975, total) / K)),
-                           inside_fraction=float(np.mean((v >= lo) & (v <= hi))),
+                           inside_fraction=inside / K,
                            settle_time=s)
 
 
