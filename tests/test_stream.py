@@ -21,6 +21,7 @@ from fmukf.examples import double_pendulum
 from fmukf.filters import make_filter, run_filter
 from fmukf.filters.run import FilterPass
 from fmukf.io import read_csv, write_csv
+from fmukf.isolation import tempdirs
 from fmukf.models import load_fmu_model
 from fmukf.simulate import simulate
 from fmukf.spec import FilterSpec, ParameterSpec
@@ -227,6 +228,13 @@ def test_a_failed_write_leaves_nothing(tmp_path):
         with TableWriter(tmp_path / "out.parquet"):
             pass
     assert list(tmp_path.iterdir()) == []
+    private = tempdirs.process_folder()   # where the chunks went: nothing left there either
+    assert not [p for p in private.iterdir() if p.name.startswith(".fmukf-stream-")]
+    with TableWriter(tmp_path / "out.csv") as writer:
+        writer.write({"a": [1.0, 2.0]})
+        spills = [p for p in private.iterdir() if p.name.startswith(".fmukf-stream-")]
+        assert len(spills) == 1 and list(tmp_path.iterdir()) == []   # the folder untouched
+    assert not spills[0].exists() and (tmp_path / "out.csv").read_text() == "a\n1\n2\n"
 
 
 def test_arrow_chunks_read_as_read_csv(tmp_path, monkeypatch):

@@ -181,7 +181,7 @@ class _Pass:
                        unit="sample", disable=None, leave=False)
         self._figures = _Figures(self.est.output_names, self.est.state_names)
         try:
-            with TableWriter(output, watch_chunks=False) as writer, _Behind() as behind:
+            with TableWriter(output) as writer, _Behind() as behind:
                 self._behind = behind
                 self._chunks(writer, chunk_rows, None if bar is None else bar.update)
         finally:

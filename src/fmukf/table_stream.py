@@ -10,10 +10,11 @@ CSV file is read whole by :func:`~fmukf.io.read_csv` and handed out in chunks; a
 that Arrow refuses mid-way is given to :func:`~fmukf.io.read_csv`, which names the
 line and column of the mistake.
 
-:class:`TableWriter` writes a table a chunk at a time, atomically as
-:func:`fmukf.io.write_csv` does (a temporary file in the destination's folder, moved
-into place when the table is complete; an exception or Ctrl-C before that leaves the
-destination as it was). Its CSV cells are formatted by Arrow's C++ writer in the
+:class:`TableWriter` writes a table a chunk at a time into a file in the process's
+private temporary folder and, when the table is complete, copies it into place as
+:func:`fmukf.io.write_csv` writes (a temporary file in the destination's folder, moved
+onto it): an exception, Ctrl-C or a killed process before that leaves the destination
+and its folder as they were. Its CSV cells are formatted by Arrow's C++ writer in the
 shortest form that reads back to the same float64 bit for bit (``0`` where
 :func:`~fmukf.io.write_csv` writes ``0.0``, ``1e-7`` for ``1e-07``, ``0.00001`` for
 ``1e-05``; the same values), NaN as an empty cell; Parquet columns are float64 (NaN
@@ -25,6 +26,8 @@ from __future__ import annotations
 import contextlib
 import csv
 import io as _io
+import os
+import shutil
 from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 
@@ -156,27 +159,36 @@ class TableWriter:
     """A table written to ``path`` a chunk at a time, atomically (module docstring).
 
     Use as a context manager; :meth:`write` each chunk (the same column names every
-    time). The file is moved into place when the ``with`` block ends without an
-    exception, after at least one chunk; else the destination is left as it was.
-    ``watch_chunks``: tell the write watch (:func:`fmukf.io.watch_writes`) of each chunk's
-    write; off where chunks are written by another thread than the one making FMI calls
-    (the watch then names only the end of the write: the file moved into place).
+    time). The chunks go to a file in this process's private temporary folder
+    (:func:`fmukf.isolation.tempdirs.process_folder`, which a supervisor removes when its
+    worker dies), so the destination's folder sees only the end of the write: when the
+    ``with`` block ends without an exception, after at least one chunk, the file is
+    copied into place through :func:`fmukf.io.atomic_file` (a temporary file in the
+    destination's folder, moved onto ``path``), the write watch
+    (:func:`fmukf.io.watch_writes`) told of that copy alone. Else the destination is
+    left as it was.
     """
 
-    def __init__(self, path: str | Path, watch_chunks: bool = True):
+    def __init__(self, path: str | Path):
         self.path = Path(path)
-        self.watch_chunks = watch_chunks
         self.parquet = io.is_parquet(self.path)
         self.names: list[str] | None = None
         self.rows = 0
-        self._stack = contextlib.ExitStack()
+        self._spill: Path | None = None
         self._file = None
         self._writer = None
 
     def __enter__(self) -> TableWriter:
-        with contextlib.ExitStack() as stack:
-            self._file = stack.enter_context(io.atomic_file(self.path, "wb"))
-            self._stack = stack.pop_all()
+        import tempfile
+
+        from fmukf.isolation import tempdirs
+
+        io.output_folder(self.path)   # a bad destination fails before any chunk is made
+        io.check_replaceable(self.path, "output")
+        fd, spill = tempfile.mkstemp(prefix=".fmukf-stream-", suffix=".tmp",
+                                     dir=tempdirs.process_folder())
+        self._spill = Path(spill)
+        self._file = os.fdopen(fd, "wb")
         return self
 
     def write(self, columns: Mapping[str, ArrayLike]) -> None:
@@ -188,19 +200,17 @@ class TableWriter:
             raise RuntimeError("TableWriter.write outside its with block")
         arrays = io.checked_columns(self.path, columns)
         names = list(arrays)
-        watched = io.writing(self.path) if self.watch_chunks else contextlib.nullcontext()
-        with watched:   # formatting the cells is part of the write
-            if self.names is None:
-                self._start(names)
-            elif names != self.names:
-                raise DataError(f"cannot write {self.path}: a chunk has the columns {names}, "
-                                f"the table {self.names}")
-            if self.parquet:
-                table = pa.table({n: pa.array(a, type=pa.float64()) for n, a in arrays.items()})
-            else:
-                table = pa.table({n: pa.array(a, type=pa.float64(), mask=np.isnan(a))
-                                  for n, a in arrays.items()})
-            self._writer.write_table(table)
+        if self.names is None:
+            self._start(names)
+        elif names != self.names:
+            raise DataError(f"cannot write {self.path}: a chunk has the columns {names}, "
+                            f"the table {self.names}")
+        if self.parquet:
+            table = pa.table({n: pa.array(a, type=pa.float64()) for n, a in arrays.items()})
+        else:
+            table = pa.table({n: pa.array(a, type=pa.float64(), mask=np.isnan(a))
+                              for n, a in arrays.items()})
+        self._writer.write_table(table)
         self.rows += len(table)
 
     def _start(self, names: list[str]) -> None:
@@ -222,23 +232,23 @@ class TableWriter:
                                         write_options=pa_csv.WriteOptions(include_header=False))
 
     def __exit__(self, kind, exc, tb) -> bool:
-        writer, stack = self._writer, self._stack
+        writer, file, spill = self._writer, self._file, self._spill
         self._writer = self._file = None
-        failed = None
-        if kind is None:
-            try:
-                if self.names is None:
-                    raise DataError(f"cannot write {self.path}: no columns given")
-                with io.writing(self.path):
+        try:
+            if writer is not None:
+                if kind is None:
                     writer.close()
-                    stack.close()   # flushed, synced and moved into place
+                else:
+                    with contextlib.suppress(Exception):
+                        writer.close()
+            file.close()
+            if kind is not None:
                 return False
-            except BaseException as error:   # noqa: BLE001 - given up below, then raised
-                failed = kind, exc, tb = type(error), error, error.__traceback__
-        if writer is not None:
-            with contextlib.suppress(Exception):
-                writer.close()
-        stack.__exit__(kind, exc, tb)   # the temporary file removed
-        if failed is not None:
-            raise exc
-        return False
+            if self.names is None:
+                raise DataError(f"cannot write {self.path}: no columns given")
+            with io.writing(self.path), open(spill, "rb") as src, \
+                    io.atomic_file(self.path, "wb") as fh:
+                shutil.copyfileobj(src, fh, 1 << 20)
+            return False
+        finally:
+            spill.unlink(missing_ok=True)
