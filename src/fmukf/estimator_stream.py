@@ -122,7 +122,7 @@ def run_file(estimator, data: str | os.PathLike, output: str | os.PathLike, *,
     if not streams or smooth or lag is not None or isolated:
         from fmukf.io import read_csv, write_csv
 
-        table = reader._table if reader._table is not None else read_csv(data)
+        table = reader.table if reader.table is not None else read_csv(data)
         result = estimator.run(table, progress=progress, source=source, allow_gaps=allow_gaps,
                                smooth=smooth, lag=lag, first=first)
         if streams:

@@ -69,6 +69,11 @@ class TableChunks:
         else:
             self.names = names
 
+    @property
+    def table(self) -> dict[str, np.ndarray] | None:
+        """The whole table where the file was read whole (not :attr:`streams`), else None."""
+        return self._table
+
     def _read_whole(self) -> None:
         self._table = io.read_csv(self.path)
         self.names = list(self._table)
