@@ -11,14 +11,13 @@ per command.
 from __future__ import annotations
 
 import math
-import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 import tomlkit
 
-from conftest import build_test_fmu
+from conftest import build_test_fmu, replace_in_description
 from fmukf.io import read_csv
 from test_cli import fmukf
 
@@ -101,14 +100,7 @@ def _with_validation_problems(src: Path, dst: Path, n: int) -> Path:
         f'<ScalarVariable name="junk{i}" valueReference="{1000 + i}" causality="local" '
         f'variability="continuous" initial="calculated"><Real unit="furlong"/></ScalarVariable>'
         for i in range(n))
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for info in zin.infolist():
-            data = zin.read(info.filename)
-            if info.filename == "modelDescription.xml":
-                data = data.decode().replace("</ModelVariables>",
-                                             extra + "</ModelVariables>").encode()
-            zout.writestr(info.filename, data)
-    return dst
+    return replace_in_description(src, dst, "</ModelVariables>", extra + "</ModelVariables>")
 
 
 def test_hundreds_of_validation_problems_warn_once_per_command_and_briefly(tmp_path):
@@ -125,3 +117,17 @@ def test_hundreds_of_validation_problems_warn_once_per_command_and_briefly(tmp_p
                     "--verbose", cwd=tmp_path)
     assert verbose.stderr.count("failed validation") == 1
     assert 'variable "junk299"' in verbose.stderr and "more (fmukf" not in verbose.stderr
+
+
+@pytest.mark.parametrize("fmu, noted", [("gain_fixed", True), ("gain_tunable", False)])
+def test_init_says_what_estimating_a_fixed_parameter_costs(tmp_path, fmu, noted):
+    """``init --estimate b`` on the plant that declares b fixed says at once that the run
+    stays on the Python path and that export refuses it; the tunable twin gets no note."""
+    init = fmukf("init", build_test_fmu(fmu, 2), "-o", "filter.toml", "--estimate", "b",
+                 cwd=tmp_path)
+    assert init.returncode == 0, init.stderr
+    lines = [ln for ln in init.stdout.splitlines() if ln.startswith("note: b is a fixed")]
+    assert len(lines) == int(noted)
+    if noted:
+        assert "Python path" in lines[0] and "`fmukf export` refuses it" in lines[0]
+        assert 'variability="tunable" runs on the core' in lines[0]

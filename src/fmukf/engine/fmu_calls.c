@@ -35,7 +35,8 @@ typedef struct {
     int (*reals)(const fe_model *m, void *fn, const unsigned *vr, size_t n, double *v);
     int (*directional)(const fe_model *m, const unsigned *unk, size_t nunk, const unsigned *kn,
                        size_t nkn, const double *seed, double *sens);
-    int (*discrete)(const fe_model *m, int *need, int *stop);
+    /* one discrete-state update: the FMU's fmi2EventInfo / fmi3UpdateDiscreteStates flags */
+    int (*discrete)(const fe_model *m, fe_event_flags *out);
 } fmi_calls;
 
 /* FMI 2 */
@@ -48,11 +49,14 @@ static int directional2(const fe_model *m, const unsigned *unk, size_t nunk, con
     return ((dd2_t)m->get_dd)(m->instance, unk, nunk, kn, nkn, seed, sens);
 }
 
-static int discrete2(const fe_model *m, int *need, int *stop) {
+static int discrete2(const fe_model *m, fe_event_flags *out) {
     fe_event_info2 info = {0, 0, 0, 0, 0, 0.0};
     int s = ((discrete2_t)m->discrete)(m->instance, &info);
-    *need = info.new_discrete;
-    *stop = info.terminate;
+    out->need = info.new_discrete;
+    out->stop = info.terminate;
+    out->values = info.values;
+    out->next_defined = info.next_defined;
+    out->next = info.next;
     return s;
 }
 
@@ -66,12 +70,15 @@ static int directional3(const fe_model *m, const unsigned *unk, size_t nunk, con
     return ((dd3_t)m->get_dd)(m->instance, unk, nunk, kn, nkn, seed, nkn, sens, nunk);
 }
 
-static int discrete3(const fe_model *m, int *need, int *stop) {
+static int discrete3(const fe_model *m, fe_event_flags *out) {
     _Bool a = 0, b = 0, c = 0, d = 0, e = 0;
     double t_next = 0.0;
     int s = ((discrete3_t)m->discrete)(m->instance, &a, &b, &c, &d, &e, &t_next);
-    *need = a;
-    *stop = b;
+    out->need = a;
+    out->stop = b;
+    out->values = d;
+    out->next_defined = e;
+    out->next = t_next;
     return s;
 }
 
@@ -121,21 +128,28 @@ static int nan_derivative(fe_model *m, const double *dx, int member, const doubl
 
 int fe_set_time(fe_model *m, double t) {
     int s;
+    if ((m->at_known & 1) && t == m->t_now) return FE_OK;
     FE_CRUMB(m, FN_SET_TIME);
     if (m->crumb_time) *m->crumb_time = t;
     s = ((set_time_t)m->set_time)(m->instance, t);
     m->t_now = t;
     m->n_calls++;
-    return s > 1 ? fe_fmi_fail(m, FN_SET_TIME, s, -1, NULL) : FE_OK;
+    if (s > 1) { m->at_known = 0; return fe_fmi_fail(m, FN_SET_TIME, s, -1, NULL); }
+    if (m->events) m->at_known |= 1;
+    return FE_OK;
 }
 
 int fe_set_states(fe_model *m, const double *x, int member) {
     int s;
+    if ((m->at_known & 2) && memcmp(x, m->err_state, sizeof(double) * m->nx) == 0)
+        return FE_OK;
     FE_CRUMB(m, FN_SET_STATES);
     s = ((set_states_t)m->set_states)(m->instance, x, (size_t)m->nx);
     m->n_calls++;
     memcpy(m->err_state, x, sizeof(double) * m->nx);
-    return s > 1 ? fe_fmi_fail(m, FN_SET_STATES, s, member, x) : FE_OK;
+    if (s > 1) { m->at_known = 0; return fe_fmi_fail(m, FN_SET_STATES, s, member, x); }
+    if (m->events) m->at_known |= 2;
+    return FE_OK;
 }
 
 int fe_get_der(fe_model *m, double *dx, int member, const double *x) {
@@ -171,23 +185,33 @@ int fe_directional(fe_model *m, const unsigned *unk, int nunk, const unsigned *k
 
 int fe_mode_call(fe_model *m, int fn) {
     int s;
+    m->at_known = 0;   /* an event may move the states */
     FE_CRUMB(m, fn);
     s = ((mode_t_)(fn == FN_ENTER_EVENT ? m->enter_event : m->enter_continuous))(m->instance);
     m->n_calls++;
     return s > 1 ? fe_fmi_fail(m, fn, s, -1, NULL) : FE_OK;
 }
 
-int fe_discrete_iteration(fe_model *m, int *stop) {
-    int it, s, need = 0;
-    *stop = 0;
+int fe_event_iteration(fe_model *m, int member, const double *x, fe_event_flags *out) {
+    fe_event_flags one;
+    int it, s, values = 0;
     for (it = 0; it < 100; it++) {
         FE_CRUMB(m, FN_DISCRETE);
-        s = calls(m)->discrete(m, &need, stop);
+        s = calls(m)->discrete(m, &one);
         m->n_calls++;
-        if (s > 1) return fe_fmi_fail(m, FN_DISCRETE, s, -1, NULL);
-        if (*stop || !need) return FE_OK;
+        if (s > 1) return fe_fmi_fail(m, FN_DISCRETE, s, member, x);
+        values |= one.values;
+        if (one.stop || !one.need) break;
     }
-    *stop = 1;
+    *out = one;
+    out->values = values;
+    return FE_OK;
+}
+
+int fe_discrete_iteration(fe_model *m, int *stop) {
+    fe_event_flags info;
+    TRY(fe_event_iteration(m, -1, NULL, &info));
+    *stop = info.stop || info.need;
     return FE_OK;
 }
 

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import atexit
 import importlib
-import math
 import os
 import select
 import signal
@@ -40,7 +39,7 @@ from typing import Callable
 
 import numpy as np
 
-from fmukf.errors import FMUCrashError, FMUError, FmukfError
+from fmukf.errors import FMUError, FmukfError
 from fmukf.isolation import breadcrumb, process
 from fmukf.isolation.watchdog import Watchdog
 from fmukf.models.base import Model
@@ -183,6 +182,10 @@ def _estimate_parameters(model, names):
 
 def _set_parameters(model, values) -> None:
     model.set_parameters(values)
+
+
+def _restart_reference(model) -> None:
+    model.restart_reference()
 
 
 def _propagate_with(model, X, theta, u, t0, t1):
@@ -394,6 +397,9 @@ class IsolatedModel(Model):
     route_warned = False
     """Whether the worker model's :meth:`estimate_parameters` said its route as a warning
     (:attr:`fmukf.models.fmu_plant.FmuPlant.route_warned`)."""
+
+    def restart_reference(self) -> None:
+        self.call(_restart_reference)
 
     def set_parameters(self, values) -> None:
         self.call(_set_parameters, np.asarray(values, dtype=float))

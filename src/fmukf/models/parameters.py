@@ -41,7 +41,6 @@ from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
-from scipy.special import expit, logit
 
 from fmukf.errors import FMUError
 from fmukf.models.base import FDMethod, Model, fd_steps
@@ -88,6 +87,8 @@ class ParameterTransform:
         """``theta = g(zeta)``, inside ``[min, max]`` (clipped for rounding only)."""
         z = np.asarray(zeta, dtype=float)
         if self.min is not None and self.max is not None:
+            from scipy.special import expit   # SciPy when used: not at start-up
+
             theta = self.min + (self.max - self.min) * expit(z)
             return np.clip(theta, self.min, self.max)
         if self.min is not None:
@@ -105,6 +106,8 @@ class ParameterTransform:
             raise ValueError(f"parameter value(s) {th.tolist()} must lie strictly inside "
                              f"({lo}, {hi}) for the {self.kind} transform")
         if self.min is not None and self.max is not None:
+            from scipy.special import logit
+
             return logit((th - self.min) / (self.max - self.min))
         if self.min is not None:
             return np.log(th - self.min)
@@ -116,6 +119,8 @@ class ParameterTransform:
         """``g'(zeta) = d theta / d zeta``."""
         z = np.asarray(zeta, dtype=float)
         if self.min is not None and self.max is not None:
+            from scipy.special import expit
+
             s = expit(z)
             return (self.max - self.min) * s * (1.0 - s)
         if self.min is not None:
@@ -275,9 +280,20 @@ class ParameterAugmentedModel(Model):
         return np.asarray(y, dtype=float), np.hstack([np.asarray(Hx, dtype=float), Hp])
 
     def follow(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float) -> None:
+        """The base model's :meth:`follow` along the plant part of ``x`` with the parameters
+        at its parameter part in force (in the compiled core where it applies)."""
         x = np.asarray(x, dtype=float)
-        self.base.set_parameters(self.physical(x[self.n_base:]))
-        self.base.follow(x[:self.n_base], u, t0, t1)
+        base = self.base
+        if getattr(base, "follow_estimate", False) and getattr(base, "_snapshot", None) \
+                is not None and t1 > t0:
+            kernel = self.compiled_kernel()
+            if kernel is not None and kernel.follow(x, self._check_u(u), float(t0), float(t1)):
+                return
+        base.set_parameters(self.physical(x[self.n_base:]))
+        base.follow(x[:self.n_base], u, t0, t1)
+
+    def restart_reference(self) -> None:
+        self.base.restart_reference()
 
     def close(self) -> None:
         close = getattr(self.base, "close", None)
