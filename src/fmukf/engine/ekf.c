@@ -1,6 +1,6 @@
 /*
- * The extended steps (EKF and SR-EKF): the Jacobian of the RK step (sensitivity or
- * central differences), the output Jacobian, the parameter columns by central
+ * The extended steps (EKF and SR-EKF): the Jacobian of the RK step (sensitivity, central
+ * or forward differences), the output Jacobian, the parameter columns by central
  * differences, and the first-order output standard deviations of a run.
  */
 #include "ekf.h"
@@ -14,10 +14,11 @@
 #include "parameters.h"
 #include "rk.h"
 
-/* Finite-difference steps of fmukf.models.base.fd_steps (central) for n entries. */
-static void fd_steps(int n, const double *x, const double *nominals, double *h) {
+/* Finite-difference steps of fmukf.models.base.fd_steps for n entries: central
+ * (eps^(1/3) max(|x_i|, nominal_i)), or forward (eps^(1/2) ...) with forward set. */
+static void fd_steps_of(int n, const double *x, const double *nominals, int forward, double *h) {
     int i;
-    const double e = pow(2.220446049250313e-16, 1.0 / 3.0);
+    const double e = pow(2.220446049250313e-16, forward ? 0.5 : 1.0 / 3.0);
     for (i = 0; i < n; i++) {
         double s = fmax(fabs(x[i]), fabs(nominals[i]));
         double hi;
@@ -25,6 +26,27 @@ static void fd_steps(int n, const double *x, const double *nominals, double *h) 
         hi = e * s;
         h[i] = (x[i] + hi) - x[i];
     }
+}
+
+static void fd_steps(int n, const double *x, const double *nominals, double *h) {
+    fd_steps_of(n, x, nominals, 0, h);
+}
+
+/* Batch [x, x + E] with E = diag(h) (forward differences). */
+static void fd_forward_batch(int n, const double *x, const double *h, double *X) {
+    int i;
+    for (i = 0; i < n + 1; i++) memcpy(X + (size_t)i * n, x, n * sizeof(double));
+    for (i = 0; i < n; i++) X[(size_t)(1 + i) * n + i] = x[i] + h[i];
+}
+
+/* J (r x n, row stride ld) from the forward batch results Y (n+1 x r):
+ * J[:, i] = (Y_{1+i} - Y_0) / h_i */
+static void fd_forward_jacobian(int n, int r, const double *Y, const double *h, double *J,
+                                int ld) {
+    int i, j;
+    for (j = 0; j < r; j++)
+        for (i = 0; i < n; i++)
+            J[(size_t)j * ld + i] = (Y[(size_t)(1 + i) * r + j] - Y[j]) / h[i];
 }
 
 /* Batch [x, x + E, x - E] with E = diag(h). */
@@ -114,7 +136,9 @@ int fe_output_jacobian(fe_model *m, const double *x, double t, int route, double
 }
 
 /* route: 0 sensitivity through the RK step from directional derivatives; 1 central finite
- * differences of the whole step. F_out (n x n) receives the Jacobian. */
+ * differences of the whole step (2 nx + 1 members); 2 forward differences of the whole step
+ * (nx + 1 members, the mean the first). F_out (n x n) receives the Jacobian. A plant with
+ * events takes route 1 for route 0 (sensitivities do not hold across an event). */
 FE_API int fe_ekf_predict(fe_model *m, const double *mean, const double *PL, int sqrt_form,
                           const double *u, double t0, double t1, int route, const double *Q,
                           const double *Qs, double *mean_out, double *PL_out, double *F_out) {
@@ -122,10 +146,10 @@ FE_API int fe_ekf_predict(fe_model *m, const double *mean, const double *PL, int
     double *FP, *h, *X, *scratch, *A, *W, *Fx, *K, *Xi, *acc;
     int i, j;
     const size_t need = 5 * (size_t)n * n + (size_t)nx * nx + n + (size_t)N * n
-                        + fe_rk_scratch(m, N) + (route ? 0 : fe_sens_scratch(m));
+                        + fe_rk_scratch(m, N) + (route == 0 ? fe_sens_scratch(m) : 0);
     m->err_kind = FE_OK;
     m->at_known = 0;
-    if (m->events) route = 1;   /* sensitivities are not valid across events: FD of the step */
+    if (m->events && route == 0) route = 1;   /* sensitivities do not hold across events */
     if (fe_arena(m, need)) return FE_NOMEM;
     FP = fe_take(m, (size_t)n * n);
     A = fe_take(m, 2 * (size_t)n * n);
@@ -145,6 +169,12 @@ FE_API int fe_ekf_predict(fe_model *m, const double *mean, const double *PL, int
         for (i = 0; i < nx; i++) Fx[i * nx + i] = 1.0;
         TRY(fe_failed(m, fe_rk_sensitivity(m, mean_out, Fx, t0, t1,
                                            fe_take(m, fe_sens_scratch(m)))));
+    } else if (route == 2) {
+        fd_steps_of(nx, mean, m->nominals, 1, h);
+        fd_forward_batch(nx, mean, h, X);
+        TRY(fe_failed(m, fe_rk_propagate(m, X, nx + 1, t0, t1, K, Xi, acc)));
+        memcpy(mean_out, X, nx * sizeof(double));
+        fd_forward_jacobian(nx, nx, X, h, Fx, nx);
     } else {
         fd_steps(nx, mean, m->nominals, h);
         fd_batch(nx, mean, h, X);

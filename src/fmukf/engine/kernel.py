@@ -58,6 +58,9 @@ class _FeModel(ctypes.Structure):
         ("n_events", c_longlong), ("at_known", c_int),
     ]
 
+JACOBIAN_ROUTES = {"sensitivity": 0, "central": 1, "forward": 2}
+"""``jacobian_route`` (``fe_ekf_predict``'s ``route``) per ``jacobian_method``."""
+
 _KINDS = {"identity": 0, "min": 1, "max": 2, "logit": 3}
 """``fe_model.p_kind`` per :class:`~fmukf.models.parameters.ParameterTransform`."""
 
@@ -105,9 +108,11 @@ class FmuKernel:
     that holds an event is rerun on the Python path, which locates and handles it.
 
     ``jacobian_route`` / ``output_route``: 0 = directional derivatives
-    (sensitivity through the RK step), 1 = central finite differences, the
-    same choice the model's Python ``propagate_jacobian`` / ``output_jacobian``
-    make.
+    (sensitivity through the RK step), 1 = central finite differences, 2 (the
+    Jacobian only) = forward differences of the whole step: the route of the
+    model's ``jacobian_method`` (:func:`~fmukf.models.base.choose_jacobian`, the
+    cheaper for the plant by call counts) and the choice its Python
+    ``output_jacobian`` makes, so both paths take the same one.
 
     ``augmented``: a :class:`~fmukf.models.parameters.ParameterAugmentedModel` on
     ``model`` whose estimated parameters are tunable: the core then runs its filters
@@ -169,7 +174,7 @@ class FmuKernel:
         self._np = 0
         if augmented is not None:
             self._use_parameters(augmented, addr, p)
-        self.jacobian_route = 0 if self.directional and not model.has_events else 1
+        self.jacobian_route = JACOBIAN_ROUTES[model.jacobian_method]
         self.output_route = 0 if self.directional and model.ny > 0 else 1
         self._names = {0: "SetTime", 1: "SetContinuousStates", 2: "GetDerivatives",
                        3: "SetFloat64" if fmi3 else "SetReal",

@@ -220,7 +220,7 @@ def filter_config(spec, estimator, filt, plant_binary: str) -> str:
         "kind": 0 if unscented else 1,
         "sqrt_form": int(sqrt_form),
         "joseph": int(bool(getattr(filt, "joseph", True))),
-        "jac_route": 0 if directional and not plant.has_events else 1,
+        "jac_route": {"sensitivity": 0, "central": 1, "forward": 2}[plant.jacobian_method],
         "out_route": 0 if directional and model.ny > 0 else 1,
         "stages": tab.stages,
         **{f"par_{k}": int(k == "init" or k not in spec.matrices) for k in ("init", "Q", "P0", "R")},

@@ -30,6 +30,9 @@ from typing import Literal
 import numpy as np
 
 FDMethod = Literal["forward", "central"]
+JacobianMethod = Literal["sensitivity", "forward", "central"]
+JACOBIAN_METHODS: tuple[str, ...] = ("sensitivity", "forward", "central")
+"""How an FMU plant's ``propagate_jacobian`` takes ``F = dx1/dx0`` (see :func:`choose_jacobian`)."""
 
 
 def _as_batch(X: np.ndarray, n: int, what: str) -> tuple[np.ndarray, bool]:
@@ -110,9 +113,10 @@ class Model(ABC):
         return out[0] if single else out
 
     def propagate_jacobian(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float,
-                           method: FDMethod = "central") -> tuple[np.ndarray, np.ndarray]:
-        """``(x1, F)`` with ``F = d x1 / d x0`` (default: finite differences, one batch)."""
-        return fd_propagate_jacobian(self, x, u, t0, t1, method=method)
+                           method: FDMethod | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(x1, F)`` with ``F = d x1 / d x0`` (default: finite differences, one batch;
+        ``method`` ``None``: the backend's own choice, central differences here)."""
+        return fd_propagate_jacobian(self, x, u, t0, t1, method=method or "central")
 
     def output_jacobian(self, x: np.ndarray, u: np.ndarray | None, t: float,
                         method: FDMethod = "central") -> tuple[np.ndarray, np.ndarray]:
@@ -209,3 +213,51 @@ def fd_output_jacobian(model: Model, x: np.ndarray, u, t: float,
                        method: FDMethod = "central") -> tuple[np.ndarray, np.ndarray]:
     """``(y, H)`` of ``model`` by finite differences on the output map."""
     return _fd_jacobian(lambda X: model.output(X, u, t), x, model.state_nominals, method)
+
+
+def jacobian_costs(nx: int) -> dict[str, float]:
+    """Estimated cost of ``F = dx1/dx0`` per Runge-Kutta stage, in model evaluations.
+
+    Counted from the calls each route makes (``fe_rk_sensitivity``, ``fe_rk_propagate``):
+    sensitivities one right-hand side, ``nx`` directional-derivative calls (one unit seed
+    each) and the product ``J dX`` (``nx^3`` multiply-adds); forward differences ``nx + 1``
+    right-hand sides of one batch; central ones ``2 nx + 1``. A directional-derivative call
+    counts as one evaluation (a column of an FMU's partials costs about what its right-hand
+    side does: a solve for the crane, a row sweep for the chain) and ``FLOPS_PER_EVALUATION``
+    multiply-adds as one more. Call counts and sizes only, so the choice never depends on
+    the machine or its load.
+    """
+    return {"sensitivity": 1.0 + nx + nx ** 3 / FLOPS_PER_EVALUATION,
+            "forward": nx + 1.0 + nx * (nx + 1.0) / FLOPS_PER_EVALUATION,
+            "central": 2.0 * nx + 1.0 + nx * (2.0 * nx + 1.0) / FLOPS_PER_EVALUATION}
+
+
+FLOPS_PER_EVALUATION = 256.0
+"""Multiply-adds counted as one model evaluation in :func:`jacobian_costs`."""
+
+
+def choose_jacobian(nx: int, *, sensitivity_applies: bool, forced: str | None,
+                    name: str) -> str:
+    """The route of an FMU plant's ``propagate_jacobian``: ``forced`` where given (checked),
+    else the cheapest by :func:`jacobian_costs` among the routes that apply (sensitivities
+    only where ``sensitivity_applies``: directional derivatives work, the plant has no events
+    and the integrator has a sensitivity). By that count forward differences cost less than
+    sensitivities from ``nx = 2`` on (``nx + 1`` evaluations against ``nx + 1`` and the
+    product) and less than central ones always.
+
+    Forward differences are ``O(sqrt(eps))`` relative (``h = eps^(1/2) max(|x|, nominal)``),
+    central ones ``O(eps^(2/3))``, sensitivities exact to rounding for the RK map.
+    """
+    if forced is not None:
+        if forced not in JACOBIAN_METHODS:
+            raise ValueError(f"jacobian must be one of {', '.join(JACOBIAN_METHODS)} (or None: "
+                             f"the cheaper route for the plant), got {forced!r}")
+        if forced == "sensitivity" and not sensitivity_applies:
+            raise ValueError(f"{name}: jacobian='sensitivity' needs working directional "
+                             f"derivatives, no events and an integrator with a sensitivity "
+                             f"(explicit Runge-Kutta); use 'forward' or 'central'")
+        return forced
+    costs = jacobian_costs(nx)
+    if not sensitivity_applies:
+        costs.pop("sensitivity")
+    return min(costs, key=costs.__getitem__)

@@ -19,7 +19,7 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
                    atol: float | None = None, parameters: Mapping[str, object] | None = None,
                    inputs: Sequence[str] | None = None,
                    outputs: Sequence[str] | None = None, isolate: bool = False,
-                   call_timeout: float | None = None) -> Model:
+                   call_timeout: float | None = None, jacobian: str | None = None) -> Model:
     """Load the FMU at ``path`` (or the one an :class:`FmuDescription` describes) as a
     discrete-time plant.
 
@@ -40,6 +40,9 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
     applies where a supervisor watches: with ``isolate=True``, and inside the command
     line's worker (where it is the spec's ``[fmu] call_timeout``; ``--call-timeout``
     wins); a model loaded in this process without isolation has nobody to stop it.
+    ``jacobian``: the EKF's ``F`` route of a Model Exchange plant, ``"sensitivity"``,
+    ``"forward"`` or ``"central"`` (default ``None``: the cheaper for the plant; see
+    :class:`~fmukf.models.fmu_me.FmuMEModel`, whose ``jacobian_method`` says which).
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -70,16 +73,18 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
                              rtol=rtol, atol=atol,
                              parameters=None if parameters is None else dict(parameters),
                              inputs=None if inputs is None else list(inputs),
-                             outputs=None if outputs is None else list(outputs))
+                             outputs=None if outputs is None else list(outputs),
+                             jacobian=jacobian)
     return load_in_process(path, mode=mode, integrator=integrator, step=step, rtol=rtol,
-                           atol=atol, parameters=parameters, inputs=inputs, outputs=outputs)
+                           atol=atol, parameters=parameters, inputs=inputs, outputs=outputs,
+                           jacobian=jacobian)
 
 
 def load_in_process(path: str | Path | FmuDescription, *, mode: Mode = "auto", integrator=None,
                     step: float | None = None, rtol: float | None = None,
                     atol: float | None = None, parameters: Mapping[str, object] | None = None,
                     inputs: Sequence[str] | None = None,
-                    outputs: Sequence[str] | None = None) -> Model:
+                    outputs: Sequence[str] | None = None, jacobian: str | None = None) -> Model:
     """:func:`load_fmu_model` in this process (what an isolated model's worker runs)."""
     d = path if isinstance(path, FmuDescription) else read_description(path)
     if mode == "auto":
@@ -92,9 +97,12 @@ def load_in_process(path: str | Path | FmuDescription, *, mode: Mode = "auto", i
                            f"it provides Co-Simulation: use mode='cs' or 'cs-set-states'")
         return _loaded(FmuMEModel(d, integrator="rk4" if integrator is None else integrator,
                                   step=step, rtol=rtol, atol=atol, parameters=parameters,
-                                  inputs=inputs, outputs=outputs))
+                                  inputs=inputs, outputs=outputs, jacobian=jacobian))
     from fmukf.models.fmu_cs import FmuCSModel
 
+    if jacobian is not None:
+        raise ValueError(f"jacobian={jacobian!r} applies to Model Exchange plants (mode='me'); "
+                         f"a Co-Simulation plant takes central differences of its steps")
     if d.cs_capabilities is None:
         raise FMUError(f"{d.path.name} does not provide Co-Simulation (mode={mode!r}); "
                        f"use mode='me'")

@@ -47,7 +47,8 @@ import numpy as np
 from fmukf.errors import FMICallError, FMUError
 from fmukf.fmu.description import FmuDescription, read_description
 from fmukf.fmu.probe import FmuCapabilityWarning, probe_directional, probe_fmu_state
-from fmukf.models.base import FDMethod, fd_output_jacobian, fd_propagate_jacobian
+from fmukf.models.base import (FDMethod, JacobianMethod, choose_jacobian, fd_output_jacobian,
+                               fd_propagate_jacobian)
 from fmukf.models.fmu_plant import FmuPlant
 
 
@@ -95,6 +96,12 @@ class FmuMEModel(FmuPlant):
     follow_estimate:
         Carry the FMU's discrete state along the filter's mean (:meth:`follow`);
         false restarts every batch member from the FMU state after initialization.
+    jacobian:
+        How :meth:`propagate_jacobian` takes ``F = dx1/dx0`` (the EKF's, on both the
+        compiled core and the Python path): ``"sensitivity"`` (through the RK stages from
+        directional derivatives), ``"forward"`` or ``"central"`` differences of the whole
+        step; ``None`` (default) the one that costs less for this plant
+        (:func:`~fmukf.models.base.choose_jacobian`). ``jacobian_method`` holds the choice.
 
     Optional capabilities are used only where declared and working (probed at
     load, :mod:`fmukf.fmu.probe`): directional derivatives, FMU state and
@@ -112,7 +119,7 @@ class FmuMEModel(FmuPlant):
                  parameters: Mapping[str, object] | None = None,
                  inputs: Sequence[str] | None = None, outputs: Sequence[str] | None = None,
                  start_time: float = 0.0, max_events: int = 1000,
-                 follow_estimate: bool = True):
+                 follow_estimate: bool = True, jacobian: JacobianMethod | None = None):
         d = fmu if isinstance(fmu, FmuDescription) else read_description(fmu)
         if d.me_capabilities is None:
             raise FMUError(f"{d.path.name} does not provide Model Exchange; "
@@ -138,6 +145,14 @@ class FmuMEModel(FmuPlant):
         self.follow_estimate = bool(follow_estimate)
         try:
             notes = self._probe_capabilities(caps)
+        except BaseException:
+            self.close()
+            raise
+        try:
+            self.jacobian_method: str = choose_jacobian(
+                self.nx, forced=jacobian, name=d.path.name, sensitivity_applies=(
+                    self._directional and not self.has_events
+                    and self.integrator.supports_sensitivity))
         except BaseException:
             self.close()
             raise
@@ -443,12 +458,14 @@ class FmuMEModel(FmuPlant):
         return Y
 
     def propagate_jacobian(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float,
-                           method: FDMethod = "central") -> tuple[np.ndarray, np.ndarray]:
-        """``(x1, F)``: by the integrator's sensitivity (variational equation, Jacobian from
-        directional derivatives) where the FMU provides them and has no events; else by
-        finite differences."""
-        if (self._directional and not self.has_events and self.integrator.supports_sensitivity
-                and t1 > t0):
+                           method: FDMethod | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(x1, F)`` by :attr:`jacobian_method`: the integrator's sensitivity (variational
+        equation, Jacobian from directional derivatives), or forward / central differences
+        of the whole step (one batch of ``nx + 1`` / ``2 nx + 1`` members, the mean the
+        first). ``method`` names the differences where the route is not sensitivities
+        (default: the model's) and over an empty interval."""
+        how = self.jacobian_method
+        if how == "sensitivity" and t1 > t0:
             x = np.asarray(x, dtype=float).reshape(self.nx)
             u = self._check_u(u)
             self._restore()
@@ -456,6 +473,8 @@ class FmuMEModel(FmuPlant):
             x1, F = self.integrator.integrate_sensitivity(self._rhs, self._jac, float(t0),
                                                           float(t1), x)
             return np.asarray(x1, dtype=float), np.asarray(F, dtype=float)
+        if method is None:
+            method = "central" if how == "sensitivity" else how
         return fd_propagate_jacobian(self, x, u, t0, t1, method=method)
 
     def output_jacobian(self, x: np.ndarray, u: np.ndarray | None, t: float,

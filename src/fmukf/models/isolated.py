@@ -364,7 +364,7 @@ class IsolatedModel(Model):
     def _output_batch(self, X: np.ndarray, u: np.ndarray, t: float) -> np.ndarray:
         return self._batch(b"o", X, self.ny, u, t, t)
 
-    def propagate_jacobian(self, x, u, t0, t1, method="central"):
+    def propagate_jacobian(self, x, u, t0, t1, method=None):
         """``(x1, F)`` computed by the worker's model (its own method, e.g. sensitivities)."""
         return self._request("propagate_jacobian", np.asarray(x, dtype=float),
                              None if u is None else np.asarray(u, dtype=float),

@@ -249,7 +249,7 @@ class ParameterAugmentedModel(Model):
         return (Y[:n] - Y[n:]).T / (2.0 * h)
 
     def propagate_jacobian(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float,
-                           method: FDMethod = "central") -> tuple[np.ndarray, np.ndarray]:
+                           method: FDMethod | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(x1, F)``: the state block from the base model's route with the parameters at
         the mean, the parameter columns by central differences (see the module)."""
         x = np.asarray(x, dtype=float).reshape(self.nx)

@@ -201,7 +201,7 @@ class PythonModel(NamedParameters, Model):
         return y, H
 
     def propagate_jacobian(self, x: np.ndarray, u: np.ndarray | None, t0: float, t1: float,
-                           method: FDMethod = "central") -> tuple[np.ndarray, np.ndarray]:
+                           method: FDMethod | None = None) -> tuple[np.ndarray, np.ndarray]:
         """``(x1, F)``; by the integrator's sensitivity when ``jac`` is given and supported."""
         if (self.jac is None or self.integrator is None
                 or not self.integrator.supports_sensitivity or t1 == t0):
