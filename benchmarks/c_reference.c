@@ -6,9 +6,10 @@
  * sample; UKF with Merwe scaled sigma points, P- = sum Wc D D^T + Q, gain by
  * Cholesky solves, P+ = P- - K S K^T; EKF with F by the sensitivity through the
  * RK4 step (Jacobians from fmi2GetDirectionalDerivative, one column per call),
- * P- = F P F^T + Q, the Joseph update.
+ * P- = F P F^T + Q, the Joseph update; ref_ekf_fd the same EKF with F by forward
+ * differences of the whole RK4 step (n + 1 members).
  *
- * ref_ukf / ref_ekf run K samples (predict with u[k-1] then update with y[k]) and
+ * ref_ukf / ref_ekf / ref_ekf_fd run K samples (predict with u[k-1] then update with y[k]) and
  * leave the final mean and covariance in x, P.
  */
 #include <math.h>
@@ -212,77 +213,139 @@ void ref_ukf(const Fmu *m, int K, const double *t, const double *u, const double
     free(Kg); free(w);
 }
 
+/* The EKF's update at sample k: H by directional derivatives, the Joseph form. w: n + ny
+ * scratch at least, the rest as allocated by ekf_buffers. */
+typedef struct { double *F, *T, *H, *PHt, *S, *Ls, *Kg, *yh, *A, *seed, *w, *X, *h; } EkfBuf;
+
+static EkfBuf ekf_buffers(int n, int ny) {
+    EkfBuf b;
+    b.F = malloc(sizeof(double) * n * n); b.T = malloc(sizeof(double) * n * n);
+    b.H = malloc(sizeof(double) * ny * n); b.PHt = malloc(sizeof(double) * n * ny);
+    b.S = malloc(sizeof(double) * ny * ny); b.Ls = malloc(sizeof(double) * ny * ny);
+    b.Kg = malloc(sizeof(double) * n * ny); b.yh = malloc(sizeof(double) * ny);
+    b.A = malloc(sizeof(double) * n * n); b.seed = malloc(sizeof(double) * n);
+    b.w = malloc(sizeof(double) * (10 * n + 6 * n * n));
+    b.X = malloc(sizeof(double) * (n + 1) * n); b.h = malloc(sizeof(double) * n);
+    return b;
+}
+
+static void ekf_free(EkfBuf *b) {
+    free(b->F); free(b->T); free(b->H); free(b->PHt); free(b->S); free(b->Ls); free(b->Kg);
+    free(b->yh); free(b->A); free(b->seed); free(b->w); free(b->X); free(b->h);
+}
+
+/* P = F P F^T + Q with T scratch */
+static void ekf_covariance(int n, const double *F, const double *Q, double *P, double *T) {
+    int a, b, j;
+    matmul(n, F, P, T);
+    for (a = 0; a < n; a++)
+        for (b = 0; b < n; b++) {
+            double s = Q[a * n + b];
+            for (j = 0; j < n; j++) s += T[a * n + j] * F[b * n + j];
+            P[a * n + b] = s;
+        }
+}
+
+static void ekf_update(const Fmu *m, double t, double u, const double *y, const double *R,
+                       double *x, double *P, EkfBuf *e) {
+    const int n = m->nx, ny = m->ny;
+    double *F = e->F, *T = e->T, *H = e->H, *PHt = e->PHt, *S = e->S, *Ls = e->Ls, *Kg = e->Kg;
+    double *yh = e->yh, *A = e->A, *seed = e->seed, *w = e->w;
+    int i, j, a, b;
+    m->set_real(m->c, m->u_vr, 1, &u);
+    m->set_time(m->c, t);
+    m->set_states(m->c, x, n);
+    m->get_real(m->c, m->y_vr, ny, yh);
+    memset(seed, 0, sizeof(double) * n);
+    for (j = 0; j < n; j++) {
+        seed[j] = 1.0;
+        m->dd(m->c, m->y_vr, ny, m->x_vr, n, seed, w);
+        seed[j] = 0.0;
+        for (i = 0; i < ny; i++) H[i * n + j] = w[i];
+    }
+    for (a = 0; a < n; a++)
+        for (b = 0; b < ny; b++) {
+            double s = 0.0;
+            for (j = 0; j < n; j++) s += P[a * n + j] * H[b * n + j];
+            PHt[a * ny + b] = s;
+        }
+    for (a = 0; a < ny; a++)
+        for (b = 0; b < ny; b++) {
+            double s = R[a * ny + b];
+            for (j = 0; j < n; j++) s += H[a * n + j] * PHt[j * ny + b];
+            S[a * ny + b] = s;
+        }
+    chol(ny, S, Ls);
+    gain(n, ny, PHt, Ls, Kg);
+    for (a = 0; a < n; a++)
+        for (b = 0; b < ny; b++) x[a] += Kg[a * ny + b] * (y[b] - yh[b]);
+    for (a = 0; a < n; a++)   /* A = I - K H */
+        for (b = 0; b < n; b++) {
+            double s = a == b ? 1.0 : 0.0;
+            for (j = 0; j < ny; j++) s -= Kg[a * ny + j] * H[j * n + b];
+            A[a * n + b] = s;
+        }
+    matmul(n, A, P, T);
+    for (a = 0; a < n; a++)
+        for (b = 0; b < n; b++) {
+            double s = 0.0;
+            for (j = 0; j < n; j++) s += T[a * n + j] * A[b * n + j];
+            for (i = 0; i < ny; i++)
+                for (j = 0; j < ny; j++) s += Kg[a * ny + i] * R[i * ny + j] * Kg[b * ny + j];
+            F[a * n + b] = s;
+        }
+    memcpy(P, F, sizeof(double) * n * n);
+}
+
 void ref_ekf(const Fmu *m, int K, const double *t, const double *u, const double *y, int nsub,
              const double *Q, const double *R, double *x, double *P) {
-    const int n = m->nx, ny = m->ny;
-    double *F = malloc(sizeof(double) * n * n), *T = malloc(sizeof(double) * n * n);
-    double *H = malloc(sizeof(double) * ny * n), *PHt = malloc(sizeof(double) * n * ny);
-    double *S = malloc(sizeof(double) * ny * ny), *Ls = malloc(sizeof(double) * ny * ny);
-    double *Kg = malloc(sizeof(double) * n * ny), *yh = malloc(sizeof(double) * ny);
-    double *A = malloc(sizeof(double) * n * n), *seed = malloc(sizeof(double) * n);
-    double *w = malloc(sizeof(double) * (10 * n + 6 * n * n));
-    int k, i, j, a, b;
+    const int n = m->nx;
+    EkfBuf e = ekf_buffers(n, m->ny);
+    int k, i;
     for (k = 0; k < K; k++) {
-        if (k) {  /* predict: x- = f(x), P- = F P F^T + Q */
-            for (i = 0; i < n * n; i++) F[i] = 0.0;
-            for (i = 0; i < n; i++) F[i * n + i] = 1.0;
+        if (k) {  /* predict: x- = f(x), P- = F P F^T + Q, F by the sensitivity */
+            for (i = 0; i < n * n; i++) e.F[i] = 0.0;
+            for (i = 0; i < n; i++) e.F[i * n + i] = 1.0;
             m->set_real(m->c, m->u_vr, 1, (double *)&u[k - 1]);
-            rk4(m, t[k - 1], t[k] - t[k - 1], nsub, x, F, w);
-            matmul(n, F, P, T);
-            for (a = 0; a < n; a++)
-                for (b = 0; b < n; b++) {
-                    double s = Q[a * n + b];
-                    for (j = 0; j < n; j++) s += T[a * n + j] * F[b * n + j];
-                    P[a * n + b] = s;
-                }
+            rk4(m, t[k - 1], t[k] - t[k - 1], nsub, x, e.F, e.w);
+            ekf_covariance(n, e.F, Q, P, e.T);
         }
-        /* update: H by directional derivatives, Joseph form */
-        m->set_real(m->c, m->u_vr, 1, (double *)&u[k]);
-        m->set_time(m->c, t[k]);
-        m->set_states(m->c, x, n);
-        m->get_real(m->c, m->y_vr, ny, yh);
-        memset(seed, 0, sizeof(double) * n);
-        for (j = 0; j < n; j++) {
-            seed[j] = 1.0;
-            m->dd(m->c, m->y_vr, ny, m->x_vr, n, seed, w);
-            seed[j] = 0.0;
-            for (i = 0; i < ny; i++) H[i * n + j] = w[i];
-        }
-        for (a = 0; a < n; a++)
-            for (b = 0; b < ny; b++) {
-                double s = 0.0;
-                for (j = 0; j < n; j++) s += P[a * n + j] * H[b * n + j];
-                PHt[a * ny + b] = s;
-            }
-        for (a = 0; a < ny; a++)
-            for (b = 0; b < ny; b++) {
-                double s = R[a * ny + b];
-                for (j = 0; j < n; j++) s += H[a * n + j] * PHt[j * ny + b];
-                S[a * ny + b] = s;
-            }
-        chol(ny, S, Ls);
-        gain(n, ny, PHt, Ls, Kg);
-        for (a = 0; a < n; a++)
-            for (b = 0; b < ny; b++) x[a] += Kg[a * ny + b] * (y[k * ny + b] - yh[b]);
-        for (a = 0; a < n; a++)   /* A = I - K H */
-            for (b = 0; b < n; b++) {
-                double s = a == b ? 1.0 : 0.0;
-                for (j = 0; j < ny; j++) s -= Kg[a * ny + j] * H[j * n + b];
-                A[a * n + b] = s;
-            }
-        matmul(n, A, P, T);
-        for (a = 0; a < n; a++)
-            for (b = 0; b < n; b++) {
-                double s = 0.0;
-                for (j = 0; j < n; j++) s += T[a * n + j] * A[b * n + j];
-                for (i = 0; i < ny; i++)
-                    for (j = 0; j < ny; j++) s += Kg[a * ny + i] * R[i * ny + j] * Kg[b * ny + j];
-                F[a * n + b] = s;
-            }
-        memcpy(P, F, sizeof(double) * n * n);
+        ekf_update(m, t[k], u[k], y + (size_t)k * m->ny, R, x, P, &e);
     }
-    free(F); free(T); free(H); free(PHt); free(S); free(Ls); free(Kg); free(yh); free(A);
-    free(seed); free(w);
+    ekf_free(&e);
+}
+
+/* The same EKF with F by forward differences of the whole RK4 step: the n + 1 members x and
+ * x + h_j e_j (h_j = eps^(1/2) max(|x_j|, 1), rounded so that x_j + h_j is exact) through
+ * the step, F[:, j] = (x1(x + h_j e_j) - x1(x)) / h_j, the mean the first member. */
+void ref_ekf_fd(const Fmu *m, int K, const double *t, const double *u, const double *y,
+                int nsub, const double *Q, const double *R, double *x, double *P) {
+    const int n = m->nx;
+    EkfBuf e = ekf_buffers(n, m->ny);
+    const double r = sqrt(2.220446049250313e-16);
+    int k, i, j;
+    for (k = 0; k < K; k++) {
+        if (k) {
+            m->set_real(m->c, m->u_vr, 1, (double *)&u[k - 1]);
+            for (j = 0; j < n; j++) {
+                const double s = fabs(x[j]) > 1.0 ? fabs(x[j]) : 1.0;
+                e.h[j] = (x[j] + r * s) - x[j];
+            }
+            for (i = 0; i <= n; i++) {
+                double *xi = e.X + (size_t)i * n;
+                memcpy(xi, x, sizeof(double) * n);
+                if (i) xi[i - 1] += e.h[i - 1];
+                rk4(m, t[k - 1], t[k] - t[k - 1], nsub, xi, NULL, e.w);
+            }
+            for (i = 0; i < n; i++)
+                for (j = 0; j < n; j++)
+                    e.F[i * n + j] = (e.X[(size_t)(1 + j) * n + i] - e.X[i]) / e.h[j];
+            memcpy(x, e.X, sizeof(double) * n);
+            ekf_covariance(n, e.F, Q, P, e.T);
+        }
+        ekf_update(m, t[k], u[k], y + (size_t)k * m->ny, R, x, P, &e);
+    }
+    ekf_free(&e);
 }
 
 /* ---- plants with events ---------------------------------------------------------------

@@ -31,8 +31,10 @@ R = [0.005**2] * 2
 
 @pytest.fixture(scope="module", params=[2, 3], ids=["fmi2", "fmi3"])
 def crane_me(request, crane_fmu2, crane_fmu3):
+    # the EKFs on the sensitivity route, held to rounding here; the other routes in
+    # tests/test_engine_ekf_routes.py
     model = load_fmu_model(crane_fmu2 if request.param == 2 else crane_fmu3, integrator="rk4",
-                           step=0.005)
+                           step=0.005, jacobian="sensitivity")
     yield model
     model.close()
 
@@ -268,7 +270,8 @@ def test_fmi_error_is_raised_through_the_instance_like_the_python_path(monkeypat
 def test_finite_difference_jacobians_without_directional_derivatives(monkeypatch, alg):
     # an FMU without directional derivatives: the EKFs' F and H by central differences of
     # the whole step, in both paths; one output unmeasured now and then
-    model = load_fmu_model(build_test_fmu("no_directional", 2), integrator="rk4", step=0.01)
+    model = load_fmu_model(build_test_fmu("no_directional", 2), integrator="rk4", step=0.01,
+                           jacobian="central")
     try:
         t = np.arange(41) * 0.05
         u = np.sin(t)[:, None]
@@ -398,11 +401,12 @@ def test_per_row_R_in_the_compiled_run_equals_python(monkeypatch, crane_me, data
 @pytest.mark.parametrize("plant", ["no_directional", "directional_wrong"])
 def test_core_uses_directional_derivatives_only_where_probed(monkeypatch, plant):
     # no_directional declares none; directional_wrong declares them but the load-time
-    # probe finds them wrong: both get the core's finite-difference route
+    # probe finds them wrong: both get the core's finite-difference routes (here the EKF's
+    # F by central differences, forced; by default forward ones, tests/test_engine_ekf_routes.py)
     fmu = build_test_fmu(plant, 2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model = load_fmu_model(fmu, integrator="rk4", step=0.01)
+        model = load_fmu_model(fmu, integrator="rk4", step=0.01, jacobian="central")
     try:
         assert not model.uses_directional_derivatives
         kernel = model.compiled_kernel()

@@ -48,7 +48,7 @@ def data(crane_fmu2):
 def _augmented(case, crane_fmu2, crane_fmu3):
     fmi, name, *_ = CASES[case]
     base = load_fmu_model(crane_fmu2 if fmi == 2 else crane_fmu3, integrator="rk4",
-                          step=0.005)
+                          step=0.005, jacobian="sensitivity")   # dx1/dx to rounding
     return ParameterAugmentedModel(base, [name], [CASES[case][4]])
 
 

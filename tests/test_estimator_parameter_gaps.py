@@ -96,7 +96,9 @@ def test_parameter_carries_over_a_gap_and_the_states_restart(monkeypatch, gap_pr
     assert fresh["m_load"][0] == pytest.approx(INIT)
     # the compiled core equals the Python path over both segments
     py = runs["off"].to_table()
-    tol = 1e-9 if algorithm == "ekf" else 1e-10
+    # the EKF's F by forward differences (the crane's default): an ulp of the mean is
+    # ~sqrt(eps) of F, as in tests/test_engine_ekf_routes.py
+    tol = 5e-6 if algorithm == "ekf" else 1e-10
     for col in [*spec.state_names, "m_load", "m_load:sd"]:
         np.testing.assert_allclose(run[col], py[col], rtol=tol, atol=tol * np.max(np.abs(py[col])),
                                    err_msg=col)

@@ -82,7 +82,8 @@ def test_the_compiled_core_follows_the_same_rule(monkeypatch, algorithm, gate_mo
     results = {}
     for engine in ("on", "off"):
         monkeypatch.setenv("FMUKF_ENGINE", engine)
-        model = load_fmu_model(build_test_fmu("non_finite", 2), integrator="rk4", step=0.01)
+        model = load_fmu_model(build_test_fmu("non_finite", 2), integrator="rk4", step=0.01,
+                               jacobian="sensitivity")   # the Python path's F to rounding
         f = make_filter(algorithm, model, x0=[1.0, 0.0], P0=np.eye(2) * 1e-4,
                         Q=np.eye(2) * 1e-8, R=[[1e-3]], gate_mode=gate_mode, gate_limit=10)
         with warnings.catch_warnings(record=True) as caught:

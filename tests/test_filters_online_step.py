@@ -23,7 +23,9 @@ R = [0.005**2] * 2
 
 @pytest.fixture(scope="module")
 def crane(crane_fmu2):
-    model = load_fmu_model(crane_fmu2, integrator="rk4", step=0.005)
+    # the EKF's F by sensitivities: the Python path's to rounding (forward differences
+    # amplify an ulp, tests/test_engine_ekf_routes.py)
+    model = load_fmu_model(crane_fmu2, integrator="rk4", step=0.005, jacobian="sensitivity")
     yield model
     model.close()
 

@@ -28,7 +28,8 @@ FUNCTIONS = {  # nan_in -> (FMI 2 function, FMI 3 function, variable)
 def _run(fmi, nan_in, algorithm, engine, monkeypatch):
     monkeypatch.setenv("FMUKF_ENGINE", engine)
     model = load_fmu_model(build_test_fmu("non_finite", fmi), integrator="rk4", step=0.01,
-                           parameters={"nan_in": nan_in, "nan_start": 0.5, "nan_stop": 0.6})
+                           parameters={"nan_in": nan_in, "nan_start": 0.5, "nan_stop": 0.6},
+                           jacobian="sensitivity")   # the EKF asks for directional derivatives
     flt = make_filter(algorithm, model, x0=[1.0, 0.0], P0=np.eye(2) * 0.1,
                       Q=np.eye(2) * 1e-4, R=[[1e-2]])
     t = np.arange(0.0, 1.0, 0.05)

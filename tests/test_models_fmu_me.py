@@ -112,9 +112,14 @@ def test_fd_jacobians_without_directional_derivatives():
     model = load_fmu_model(build_test_fmu("no_directional", 2), step=1e-3)
     assert not model.description.capabilities.provides_directional_derivatives
     x = np.array([1.0, -0.5])
+    assert model.jacobian_method == "forward"
     x1, F = model.propagate_jacobian(x, [0.3], 0.0, 0.5)
-    # x' = A x + B u with omega = 2, zeta = 0.1: closed form expm(A t)
+    # x' = A x + B u with omega = 2, zeta = 0.1: closed form expm(A t); the RK map is linear,
+    # so only rounding: 16 eps |x1| / h with h = sqrt(eps) for forward differences (2.4e-7
+    # at |x1| ~ 1), eps / h ~ eps^(2/3) for central ones
     A = np.array([[0.0, 1.0], [-4.0, -0.4]])
+    np.testing.assert_allclose(F, scipy.linalg.expm(A * 0.5), rtol=0, atol=2.4e-7)
+    _, F = model.propagate_jacobian(x, [0.3], 0.0, 0.5, method="central")
     np.testing.assert_allclose(F, scipy.linalg.expm(A * 0.5), rtol=0, atol=1e-8)
     _, H = model.output_jacobian(x, [0.3], 0.0)
     np.testing.assert_allclose(H, [[1.0, 0.0]], atol=1e-9)
