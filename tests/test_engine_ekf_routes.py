@@ -64,6 +64,20 @@ def test_the_cheaper_route_by_call_counts():
         assert costs["forward"] < costs["sensitivity"] and costs["forward"] < costs["central"]
     assert choose_jacobian(1, sensitivity_applies=False, forced=None, name="p") == "forward"
     assert choose_jacobian(6, sensitivity_applies=False, forced="central", name="p") == "central"
+    # an implicit or adaptive integrator: no count (a difference quotient over eps^(1/2)
+    # would amplify its Newton or error tolerance); sensitivities, else central differences
+    assert choose_jacobian(6, sensitivity_applies=True, forced=None, name="p",
+                           fixed_step=False) == "sensitivity"
+    assert choose_jacobian(6, sensitivity_applies=False, forced=None, name="p",
+                           fixed_step=False) == "central"
+
+
+def test_implicit_integrator_keeps_sensitivities(crane_fmu2):
+    model = load_fmu_model(crane_fmu2, integrator="implicit-euler", step=0.005)
+    try:
+        assert model.jacobian_method == "sensitivity"
+    finally:
+        model.close()
 
 
 def test_forced_route_is_checked(crane_fmu2):

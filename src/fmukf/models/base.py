@@ -237,13 +237,16 @@ FLOPS_PER_EVALUATION = 256.0
 
 
 def choose_jacobian(nx: int, *, sensitivity_applies: bool, forced: str | None,
-                    name: str) -> str:
+                    name: str, fixed_step: bool = True) -> str:
     """The route of an FMU plant's ``propagate_jacobian``: ``forced`` where given (checked),
     else the cheapest by :func:`jacobian_costs` among the routes that apply (sensitivities
     only where ``sensitivity_applies``: directional derivatives work, the plant has no events
     and the integrator has a sensitivity). By that count forward differences cost less than
     sensitivities from ``nx = 2`` on (``nx + 1`` evaluations against ``nx + 1`` and the
-    product) and less than central ones always.
+    product) and less than central ones always. ``fixed_step`` false (an implicit method's
+    Newton iteration or an adaptive one's error control, whose tolerance a difference
+    quotient over ``h = eps^(1/2)`` would amplify): sensitivities where they apply, else
+    central differences, without a count.
 
     Forward differences are ``O(sqrt(eps))`` relative (``h = eps^(1/2) max(|x|, nominal)``),
     central ones ``O(eps^(2/3))``, sensitivities exact to rounding for the RK map.
@@ -257,6 +260,8 @@ def choose_jacobian(nx: int, *, sensitivity_applies: bool, forced: str | None,
                              f"derivatives, no events and an integrator with a sensitivity "
                              f"(explicit Runge-Kutta); use 'forward' or 'central'")
         return forced
+    if not fixed_step:
+        return "sensitivity" if sensitivity_applies else "central"
     costs = jacobian_costs(nx)
     if not sensitivity_applies:
         costs.pop("sensitivity")

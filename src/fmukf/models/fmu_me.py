@@ -72,6 +72,14 @@ def resolve_integrator(integrator, step: float | None, rtol: float | None, atol:
     return get_integrator(integrator, step=step, rtol=rtol, atol=atol)
 
 
+def _explicit_fixed_step(integrator) -> bool:
+    """Whether ``integrator`` is a fixed-step explicit Runge-Kutta method (where the
+    EKF's Jacobian route is chosen by call counts, :func:`~fmukf.models.base.choose_jacobian`)."""
+    from fmukf.integrators.explicit import ExplicitRungeKutta
+
+    return isinstance(integrator, ExplicitRungeKutta)
+
+
 class FmuMEModel(FmuPlant):
     """Model Exchange FMU ``x1 = f(x0, u, t0, t1)``, ``y = h(x, u, t)``.
 
@@ -152,7 +160,8 @@ class FmuMEModel(FmuPlant):
             self.jacobian_method: str = choose_jacobian(
                 self.nx, forced=jacobian, name=d.path.name, sensitivity_applies=(
                     self._directional and not self.has_events
-                    and self.integrator.supports_sensitivity))
+                    and self.integrator.supports_sensitivity),
+                fixed_step=_explicit_fixed_step(self.integrator))
         except BaseException:
             self.close()
             raise
