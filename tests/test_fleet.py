@@ -269,6 +269,15 @@ def test_a_crashing_fmu_is_retried_then_recorded_failed(tmp_path, capsys):
     assert not any((tmp_path / "out" / "estimates").iterdir())
 
 
+def _wait_for_workers(address: str, n: int) -> None:
+    """Until the scheduler at ``address`` has ``n`` workers (at most 120 s): the run's own
+    10 s wait is for a user's cluster, not for workers a loaded test machine is starting."""
+    from distributed import Client
+
+    with Client(address, timeout=60) as client:
+        client.wait_for_workers(n, timeout=120)
+
+
 def _start(args, cwd: Path, env) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "dask", *args], cwd=cwd, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -293,6 +302,7 @@ def test_scheduler_address_with_workers_in_their_own_folder(fleet, tmp_path):
         assert address, "the scheduler did not start"
         procs += [_start(["worker", address, "--nthreads", "1", "--no-dashboard"], own, env)
                   for _ in range(2)]
+        _wait_for_workers(address, 2)   # a loaded machine starts them slowly
         client_dir = tmp_path / "client"
         shutil.copytree(fleet / "data", client_dir / "data")
         names = sorted(p.stem for p in (fleet / "data").glob("*.csv"))[:6]

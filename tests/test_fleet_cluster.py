@@ -82,6 +82,11 @@ def test_a_tls_scheduler_is_reached_with_dask_tls_configuration(tmp_path):
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
         config = {"distributed.comm.tls.ca-file": cert, "distributed.comm.tls.client.cert": cert,
                   "distributed.comm.tls.client.key": key}
+        with dask.config.set(config):   # a loaded machine starts the worker slowly
+            from distributed import Client
+
+            with Client(address, timeout=60) as waiting:
+                waiting.wait_for_workers(1, timeout=120)
         with dask.config.set(config), fleet_client(scheduler=address) as client:
             assert client.submit(sum, [1, 2, 3]).result(timeout=30) == 6
             assert client.scheduler_info()["address"] == address
