@@ -78,7 +78,8 @@ def _oscillator_data():
 
 @pytest.mark.parametrize("alg", ALGORITHMS)
 def test_finite_difference_batches_on_an_odd_number_of_members(alg):
-    model = load_fmu_model(build_test_fmu("no_directional", 2), integrator="rk4", step=0.01)
+    model = load_fmu_model(build_test_fmu("no_directional", 2), integrator="rk4", step=0.01,
+                           jacobian="central")   # the EKF's F from 2 nx + 1 = 5 members
     data = _oscillator_data()
     try:
         assert model.compiled_kernel().jacobian_route == 1   # the EKF's F from a batch
