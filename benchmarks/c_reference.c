@@ -131,6 +131,54 @@ static void gain(int n, int m, const double *B, const double *L, double *K) {
     }
 }
 
+/* X (2n+1 x n): the Merwe sigma points of (x, P) with spread gamma; L: P's factor */
+static void sigma_points(int n, const double *x, const double *P, double gamma, double *L,
+                         double *X) {
+    int i, j;
+    chol(n, P, L);
+    for (i = 0; i < 2 * n + 1; i++) memcpy(X + i * n, x, sizeof(double) * n);
+    for (i = 0; i < n; i++)
+        for (j = 0; j < n; j++) {
+            X[(1 + i) * n + j] += gamma * L[j * n + i];
+            X[(1 + n + i) * n + j] -= gamma * L[j * n + i];
+        }
+}
+
+/* the UKF's correction of (x, P) with the measurement yk, from the sigma points X and their
+ * outputs Z (N x ny); z, S, Ls, Pxz, Kg scratch */
+static void ukf_correct(int n, int ny, int N, const double *Wm, const double *Wc,
+                        const double *X, const double *Z, const double *R, const double *yk,
+                        double *x, double *P, double *z, double *S, double *Ls, double *Pxz,
+                        double *Kg) {
+    int i, j, a, b;
+    for (j = 0; j < ny; j++) {
+        z[j] = 0.0;
+        for (i = 0; i < N; i++) z[j] += Wm[i] * Z[i * ny + j];
+    }
+    for (a = 0; a < ny; a++)
+        for (b = 0; b < ny; b++) {
+            double s = R[a * ny + b];
+            for (i = 0; i < N; i++) s += Wc[i] * (Z[i * ny + a] - z[a]) * (Z[i * ny + b] - z[b]);
+            S[a * ny + b] = s;
+        }
+    for (a = 0; a < n; a++)
+        for (b = 0; b < ny; b++) {
+            double s = 0.0;
+            for (i = 0; i < N; i++) s += Wc[i] * (X[i * n + a] - x[a]) * (Z[i * ny + b] - z[b]);
+            Pxz[a * ny + b] = s;
+        }
+    chol(ny, S, Ls);
+    gain(n, ny, Pxz, Ls, Kg);
+    for (a = 0; a < n; a++)
+        for (b = 0; b < ny; b++) x[a] += Kg[a * ny + b] * (yk[b] - z[b]);
+    for (a = 0; a < n; a++)   /* P -= K Pxz^T  (= K S K^T) */
+        for (b = 0; b < n; b++) {
+            double s = 0.0;
+            for (j = 0; j < ny; j++) s += Kg[a * ny + j] * Pxz[b * ny + j];
+            P[a * n + b] -= s;
+        }
+}
+
 void ref_ukf(const Fmu *m, int K, const double *t, const double *u, const double *y, int nsub,
              double alpha, double beta, double kappa, const double *Q, const double *R, double *x,
              double *P) {
@@ -148,13 +196,7 @@ void ref_ukf(const Fmu *m, int K, const double *t, const double *u, const double
     Wc[0] = Wm[0] + 1.0 - alpha * alpha + beta;
     for (k = 0; k < K; k++) {
         if (k) {  /* predict */
-            chol(n, P, L);
-            for (i = 0; i < N; i++) memcpy(X + i * n, x, sizeof(double) * n);
-            for (i = 0; i < n; i++)
-                for (j = 0; j < n; j++) {
-                    X[(1 + i) * n + j] += gamma * L[j * n + i];
-                    X[(1 + n + i) * n + j] -= gamma * L[j * n + i];
-                }
+            sigma_points(n, x, P, gamma, L, X);
             m->set_real(m->c, m->u_vr, 1, (double *)&u[k - 1]);
             for (i = 0; i < N; i++) rk4(m, t[k - 1], t[k] - t[k - 1], nsub, X + i * n, NULL, w);
             for (j = 0; j < n; j++) {
@@ -169,45 +211,14 @@ void ref_ukf(const Fmu *m, int K, const double *t, const double *u, const double
                 }
         }
         /* update: sigma points from the prior */
-        chol(n, P, L);
-        for (i = 0; i < N; i++) memcpy(X + i * n, x, sizeof(double) * n);
-        for (i = 0; i < n; i++)
-            for (j = 0; j < n; j++) {
-                X[(1 + i) * n + j] += gamma * L[j * n + i];
-                X[(1 + n + i) * n + j] -= gamma * L[j * n + i];
-            }
+        sigma_points(n, x, P, gamma, L, X);
         m->set_real(m->c, m->u_vr, 1, (double *)&u[k]);
         m->set_time(m->c, t[k]);
         for (i = 0; i < N; i++) {
             m->set_states(m->c, X + i * n, n);
             m->get_real(m->c, m->y_vr, ny, Z + i * ny);
         }
-        for (j = 0; j < ny; j++) {
-            z[j] = 0.0;
-            for (i = 0; i < N; i++) z[j] += Wm[i] * Z[i * ny + j];
-        }
-        for (a = 0; a < ny; a++)
-            for (b = 0; b < ny; b++) {
-                double s = R[a * ny + b];
-                for (i = 0; i < N; i++) s += Wc[i] * (Z[i * ny + a] - z[a]) * (Z[i * ny + b] - z[b]);
-                S[a * ny + b] = s;
-            }
-        for (a = 0; a < n; a++)
-            for (b = 0; b < ny; b++) {
-                double s = 0.0;
-                for (i = 0; i < N; i++) s += Wc[i] * (X[i * n + a] - x[a]) * (Z[i * ny + b] - z[b]);
-                Pxz[a * ny + b] = s;
-            }
-        chol(ny, S, Ls);
-        gain(n, ny, Pxz, Ls, Kg);
-        for (a = 0; a < n; a++)
-            for (b = 0; b < ny; b++) x[a] += Kg[a * ny + b] * (y[k * ny + b] - z[b]);
-        for (a = 0; a < n; a++)   /* P -= K Pxz^T  (= K S K^T) */
-            for (b = 0; b < n; b++) {
-                double s = 0.0;
-                for (j = 0; j < ny; j++) s += Kg[a * ny + j] * Pxz[b * ny + j];
-                P[a * n + b] -= s;
-            }
+        ukf_correct(n, ny, N, Wm, Wc, X, Z, R, y + k * ny, x, P, z, S, Ls, Pxz, Kg);
     }
     free(Wm); free(Wc); free(L); free(X); free(Z); free(z); free(S); free(Ls); free(Pxz);
     free(Kg); free(w);
@@ -546,13 +557,7 @@ void ref_ukf_events(EventFmu *e, int K, const double *t, const double *u, const 
         const double *uk = u + k * (e->nu ? 1 : 0);
         if (k) {
             const double *up = u + (k - 1) * (e->nu ? 1 : 0);
-            chol(n, P, L);
-            for (i = 0; i < N; i++) memcpy(X + i * n, x, sizeof(double) * n);
-            for (i = 0; i < n; i++)
-                for (j = 0; j < n; j++) {
-                    X[(1 + i) * n + j] += gamma * L[j * n + i];
-                    X[(1 + n + i) * n + j] -= gamma * L[j * n + i];
-                }
+            sigma_points(n, x, P, gamma, L, X);
             for (i = 0; i < N; i++) member(e, up, t[k - 1], t[k], nsub, X + i * n, w);
             follow(e, up, t[k - 1], t[k], nsub, x, xp, w);
             for (j = 0; j < n; j++) {
@@ -566,40 +571,9 @@ void ref_ukf_events(EventFmu *e, int K, const double *t, const double *u, const 
                     P[a * n + b] = s;
                 }
         }
-        chol(n, P, L);
-        for (i = 0; i < N; i++) memcpy(X + i * n, x, sizeof(double) * n);
-        for (i = 0; i < n; i++)
-            for (j = 0; j < n; j++) {
-                X[(1 + i) * n + j] += gamma * L[j * n + i];
-                X[(1 + n + i) * n + j] -= gamma * L[j * n + i];
-            }
+        sigma_points(n, x, P, gamma, L, X);
         for (i = 0; i < N; i++) member_outputs(e, uk, t[k], X + i * n, Z + i * ny, xp);
-        for (j = 0; j < ny; j++) {
-            z[j] = 0.0;
-            for (i = 0; i < N; i++) z[j] += Wm[i] * Z[i * ny + j];
-        }
-        for (a = 0; a < ny; a++)
-            for (b = 0; b < ny; b++) {
-                double s = R[a * ny + b];
-                for (i = 0; i < N; i++) s += Wc[i] * (Z[i * ny + a] - z[a]) * (Z[i * ny + b] - z[b]);
-                S[a * ny + b] = s;
-            }
-        for (a = 0; a < n; a++)
-            for (b = 0; b < ny; b++) {
-                double s = 0.0;
-                for (i = 0; i < N; i++) s += Wc[i] * (X[i * n + a] - x[a]) * (Z[i * ny + b] - z[b]);
-                Pxz[a * ny + b] = s;
-            }
-        chol(ny, S, Ls);
-        gain(n, ny, Pxz, Ls, Kg);
-        for (a = 0; a < n; a++)
-            for (b = 0; b < ny; b++) x[a] += Kg[a * ny + b] * (y[k * ny + b] - z[b]);
-        for (a = 0; a < n; a++)
-            for (b = 0; b < n; b++) {
-                double s = 0.0;
-                for (j = 0; j < ny; j++) s += Kg[a * ny + j] * Pxz[b * ny + j];
-                P[a * n + b] -= s;
-            }
+        ukf_correct(n, ny, N, Wm, Wc, X, Z, R, y + k * ny, x, P, z, S, Ls, Pxz, Kg);
     }
     free(Wm); free(Wc); free(L); free(X); free(Z); free(z); free(S); free(Ls); free(Pxz);
     free(Kg); free(xp); free(w);
