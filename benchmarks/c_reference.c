@@ -257,23 +257,13 @@ static void ekf_covariance(int n, const double *F, const double *Q, double *P, d
         }
 }
 
-static void ekf_update(const Fmu *m, double t, double u, const double *y, const double *R,
-                       double *x, double *P, EkfBuf *e) {
-    const int n = m->nx, ny = m->ny;
+/* The EKF's correction of (x, P) with y by the outputs yh = e->yh and H = e->H at x: the
+ * gain by Cholesky solves, the Joseph form. */
+static void ekf_correct(int n, int ny, const double *y, const double *R, double *x, double *P,
+                        EkfBuf *e) {
     double *F = e->F, *T = e->T, *H = e->H, *PHt = e->PHt, *S = e->S, *Ls = e->Ls, *Kg = e->Kg;
-    double *yh = e->yh, *A = e->A, *seed = e->seed, *w = e->w;
+    double *yh = e->yh, *A = e->A;
     int i, j, a, b;
-    m->set_real(m->c, m->u_vr, 1, &u);
-    m->set_time(m->c, t);
-    m->set_states(m->c, x, n);
-    m->get_real(m->c, m->y_vr, ny, yh);
-    memset(seed, 0, sizeof(double) * n);
-    for (j = 0; j < n; j++) {
-        seed[j] = 1.0;
-        m->dd(m->c, m->y_vr, ny, m->x_vr, n, seed, w);
-        seed[j] = 0.0;
-        for (i = 0; i < ny; i++) H[i * n + j] = w[i];
-    }
     for (a = 0; a < n; a++)
         for (b = 0; b < ny; b++) {
             double s = 0.0;
@@ -306,6 +296,25 @@ static void ekf_update(const Fmu *m, double t, double u, const double *y, const 
             F[a * n + b] = s;
         }
     memcpy(P, F, sizeof(double) * n * n);
+}
+
+static void ekf_update(const Fmu *m, double t, double u, const double *y, const double *R,
+                       double *x, double *P, EkfBuf *e) {
+    const int n = m->nx, ny = m->ny;
+    double *H = e->H, *yh = e->yh, *seed = e->seed, *w = e->w;
+    int i, j;
+    m->set_real(m->c, m->u_vr, 1, &u);
+    m->set_time(m->c, t);
+    m->set_states(m->c, x, n);
+    m->get_real(m->c, m->y_vr, ny, yh);
+    memset(seed, 0, sizeof(double) * n);
+    for (j = 0; j < n; j++) {
+        seed[j] = 1.0;
+        m->dd(m->c, m->y_vr, ny, m->x_vr, n, seed, w);
+        seed[j] = 0.0;
+        for (i = 0; i < ny; i++) H[i * n + j] = w[i];
+    }
+    ekf_correct(n, ny, y, R, x, P, e);
 }
 
 void ref_ekf(const Fmu *m, int K, const double *t, const double *u, const double *y, int nsub,
@@ -583,14 +592,11 @@ void ref_ekf_events(EventFmu *e, int K, const double *t, const double *u, const 
                     int nsub, const double *Q, const double *R, double *x, double *P) {
     const int n = e->fmu.nx, ny = e->fmu.ny;
     const double c3 = cbrt(2.220446049250313e-16);
-    double *F = malloc(sizeof(double) * n * n), *T = malloc(sizeof(double) * n * n);
-    double *H = malloc(sizeof(double) * ny * n), *PHt = malloc(sizeof(double) * n * ny);
-    double *S = malloc(sizeof(double) * ny * ny), *Ls = malloc(sizeof(double) * ny * ny);
-    double *Kg = malloc(sizeof(double) * n * ny), *yh = malloc(sizeof(double) * ny);
-    double *A = malloc(sizeof(double) * n * n), *hs = malloc(sizeof(double) * n);
-    double *Xp = malloc(sizeof(double) * 2 * n * n), *xp = malloc(sizeof(double) * n);
-    double *Yp = malloc(sizeof(double) * 2 * n * ny), *w = event_work(n, e->nz);
-    int k, i, j, a, b;
+    EkfBuf b = ekf_buffers(n, ny);
+    double *hs = malloc(sizeof(double) * n), *Xp = malloc(sizeof(double) * 2 * n * n);
+    double *xp = malloc(sizeof(double) * n), *Yp = malloc(sizeof(double) * 2 * n * ny);
+    double *w = event_work(n, e->nz);
+    int k, i, j;
     for (k = 0; k < K; k++) {
         const double *uk = u + k * (e->nu ? 1 : 0);
         for (j = 0; j < n; j++) {
@@ -605,63 +611,26 @@ void ref_ekf_events(EventFmu *e, int K, const double *t, const double *u, const 
                 member(e, up, t[k - 1], t[k], nsub, Xp + j * n, w);
             }
             for (i = 0; i < n; i++)
-                for (j = 0; j < n; j++) F[i * n + j] = (Xp[j * n + i] - Xp[(n + j) * n + i]) / (2 * hs[j]);
+                for (j = 0; j < n; j++) b.F[i * n + j] = (Xp[j * n + i] - Xp[(n + j) * n + i]) / (2 * hs[j]);
             follow(e, up, t[k - 1], t[k], nsub, x, xp, w);
             memcpy(x, xp, sizeof(double) * n);
-            matmul(n, F, P, T);
-            for (a = 0; a < n; a++)
-                for (b = 0; b < n; b++) {
-                    double s = Q[a * n + b];
-                    for (j = 0; j < n; j++) s += T[a * n + j] * F[b * n + j];
-                    P[a * n + b] = s;
-                }
+            ekf_covariance(n, b.F, Q, P, b.T);
             for (j = 0; j < n; j++) {
                 double s = fabs(x[j]) > 1.0 ? fabs(x[j]) : 1.0;
                 hs[j] = (x[j] + c3 * s) - x[j];
             }
         }
-        /* update: H by central differences of the outputs, Joseph form */
-        member_outputs(e, uk, t[k], x, yh, xp);
+        /* update: H by central differences of the outputs */
+        member_outputs(e, uk, t[k], x, b.yh, xp);
         for (j = 0; j < 2 * n; j++) {
-            memcpy(A, x, sizeof(double) * n);
-            A[j % n] += j < n ? hs[j] : -hs[j - n];
-            member_outputs(e, uk, t[k], A, Yp + j * ny, xp);
+            memcpy(b.A, x, sizeof(double) * n);
+            b.A[j % n] += j < n ? hs[j] : -hs[j - n];
+            member_outputs(e, uk, t[k], b.A, Yp + j * ny, xp);
         }
         for (i = 0; i < ny; i++)
-            for (j = 0; j < n; j++) H[i * n + j] = (Yp[j * ny + i] - Yp[(n + j) * ny + i]) / (2 * hs[j]);
-        for (a = 0; a < n; a++)
-            for (b = 0; b < ny; b++) {
-                double s = 0.0;
-                for (j = 0; j < n; j++) s += P[a * n + j] * H[b * n + j];
-                PHt[a * ny + b] = s;
-            }
-        for (a = 0; a < ny; a++)
-            for (b = 0; b < ny; b++) {
-                double s = R[a * ny + b];
-                for (j = 0; j < n; j++) s += H[a * n + j] * PHt[j * ny + b];
-                S[a * ny + b] = s;
-            }
-        chol(ny, S, Ls);
-        gain(n, ny, PHt, Ls, Kg);
-        for (a = 0; a < n; a++)
-            for (b = 0; b < ny; b++) x[a] += Kg[a * ny + b] * (y[k * ny + b] - yh[b]);
-        for (a = 0; a < n; a++)
-            for (b = 0; b < n; b++) {
-                double s = a == b ? 1.0 : 0.0;
-                for (j = 0; j < ny; j++) s -= Kg[a * ny + j] * H[j * n + b];
-                A[a * n + b] = s;
-            }
-        matmul(n, A, P, T);
-        for (a = 0; a < n; a++)
-            for (b = 0; b < n; b++) {
-                double s = 0.0;
-                for (j = 0; j < n; j++) s += T[a * n + j] * A[b * n + j];
-                for (i = 0; i < ny; i++)
-                    for (j = 0; j < ny; j++) s += Kg[a * ny + i] * R[i * ny + j] * Kg[b * ny + j];
-                F[a * n + b] = s;
-            }
-        memcpy(P, F, sizeof(double) * n * n);
+            for (j = 0; j < n; j++) b.H[i * n + j] = (Yp[j * ny + i] - Yp[(n + j) * ny + i]) / (2 * hs[j]);
+        ekf_correct(n, ny, y + (size_t)k * ny, R, x, P, &b);
     }
-    free(F); free(T); free(H); free(PHt); free(S); free(Ls); free(Kg); free(yh); free(A);
+    ekf_free(&b);
     free(hs); free(Xp); free(xp); free(Yp); free(w);
 }
