@@ -7,7 +7,8 @@ whose Jacobians here are central differences of the whole step on both paths,
 and the core ran every sample itself, those holding state, time and step events too
 (``path`` says so, with no reason). The event protocol itself (location, event mode,
 the reference state) is compared member by member: the core's ``follow`` against the
-model's ``advance``, bit for bit, with the same event times.
+model's ``advance``, bit for bit, with the same event times. Within a run the core's
+follow reuses the batch's propagation of the mean (one restore fewer per predict).
 
 A central-difference Jacobian turns a one-ulp difference in the mean (LAPACK's QR
 against the core's) into about ``eps |x| / h_fd ~ 1e-8`` of ``F``; over a run of
@@ -64,6 +65,37 @@ def _run(monkeypatch, path, fmu, step, alg, t, U, Y, sd):
         return run_filter(f, t, U, Y), model.has_events
     finally:
         model.close()
+
+
+@pytest.mark.parametrize("name", ["om_shaped", "stick_slip"])
+def test_core_follow_takes_the_state_its_batch_left_after_the_mean(monkeypatch, name,
+                                                                     tmp_path):
+    """The reference FMU state is restored once per member on both paths; the Python
+    path's follow restores it once more per predict and propagates the mean again, while
+    the core's follow takes the FMU state the batch left after its first member, the
+    mean (run last); the results stay those of the Python path."""
+    fmu = om_shaped_fmu(2, tmp_path) if name == "om_shaped" else build_test_fmu(name, 2)
+    step, dt, K, sd = PLANTS[name]
+    K = 31
+    model = load_fmu_model(fmu, integrator="rk4", step=step)
+    t = np.arange(K) * dt
+    U = 3.0 * np.sin(2.0 * t)[:, None] * np.ones((1, model.nu))
+    Y = noisy_outputs(model, t, U, sd)
+    model.close()
+    for alg in ("ukf", "ekf"):
+        runs = {}
+        for path in ("off", "on"):
+            monkeypatch.setenv("FMUKF_ENGINE", path)
+            model = load_fmu_model(fmu, integrator="rk4", step=step)
+            f = make_filter(alg, model, x0=model.initial_state + 0.01, P0=[0.01] * model.nx,
+                            Q=[1e-6] * model.nx, R=[sd**2] * model.ny)
+            runs[path] = run_filter(f, t, U, Y), model.n_state_restores
+            model.close()
+        (ref, ref_restores), (fast, fast_restores) = runs["off"], runs["on"]
+        assert fast.path == "compiled core" and fast.path_reason is None
+        assert ref_restores - fast_restores == K - 1, (alg, ref_restores, fast_restores)
+        # (held to TOL by the test below, which runs the same core on every plant)
+        assert np.max(np.abs(ref.means - fast.means) / np.max(ref.stds, axis=0)) <= 1e-8
 
 
 @pytest.mark.parametrize("alg", ALGORITHMS)

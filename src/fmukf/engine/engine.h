@@ -145,7 +145,7 @@ typedef struct {
     void *get_z, *completed, *get_states, *set_fmu_state, *get_fmu_state;
     void **snapshot;
     double *u_keep;           /* nu: the inputs last set */
-    double *z_work;           /* 5 nz + 3 nx scratch */
+    double *z_work;           /* 5 nz + 4 nx scratch */
     long long n_restores;     /* reference-state restores (SetFMUstate) */
     /* events handled in place (events.c): at most max_events within one member's
      * propagation (the Zeno guard; more end the step with FE_EVENT); the times of those in
@@ -165,6 +165,17 @@ typedef struct {
      * (errors name those members). Zero: one thread. */
     void *pool;
     int chunk, chunk_base;
+    /* fe_run's hint to the event protocol: follow_x (NULL: none) the mean fe_follow will
+     * advance next, from follow_t0 to follow_t1 with the inputs follow_u. A batch whose
+     * member 0 is that mean (the UKF's first sigma point, a difference Jacobian's base)
+     * runs it last, so that the FMU is left where fe_follow would leave it; then
+     * follow_ready != 0, its end state is in z_work's last nx, follow_calls counts the FMI
+     * calls up to it, and fe_follow takes the FMU state there instead of propagating the
+     * mean again (events.c). */
+    const double *follow_x, *follow_u;
+    double follow_t0, follow_t1;
+    int follow_ready;
+    long long follow_calls;
 } fe_model;
 
 #define FE_P_IDENTITY 0

@@ -22,9 +22,15 @@
  * Nothing here changes the reference state but fe_follow, and only on success, so the
  * rerun starts from the state the step started from.
  *
- * Scratch (fe_model.z_work, 5 nz + 3 nx): the indicators at the segment's start, before
+ * fe_follow repeats the propagation of the batch's member that is the mean (the UKF's
+ * first sigma point, the base of a difference Jacobian): from the same FMU state, with
+ * the same calls, the FMU ends in the same state. Where fe_run names that mean
+ * (fe_model.follow_x), the batch runs it last, and fe_follow takes the FMU state it left.
+ *
+ * Scratch (fe_model.z_work, 5 nz + 4 nx): the indicators at the segment's start, before
  * and after the sub-step and at a trial time, the crossed ones (0 / 1); the sub-step's
- * start state, a trial state and the member made ready for its outputs.
+ * start state, a trial state, the member made ready for its outputs and the mean's end
+ * state for fe_follow.
  */
 #include "events.h"
 #include <math.h>
@@ -299,11 +305,27 @@ static int member_propagate(fe_model *m, double *x, double t0, double t1, int me
     return FE_OK;
 }
 
+/* Member 0 of X (N x nx) is the mean fe_follow is about to advance over [t0, t1], with
+ * the same inputs and no estimated parameters (whose values follow writes first). */
+static int is_follow_mean(const fe_model *m, const double *X, double t0, double t1) {
+    return m->follow_x && m->np == 0 && !m->chunk && t0 == m->follow_t0
+        && t1 == m->follow_t1 && memcmp(X, m->follow_x, sizeof(double) * m->nx) == 0
+        && (m->nu == 0 || memcmp(m->u_keep, m->follow_u, sizeof(double) * m->nu) == 0);
+}
+
 int fe_events_propagate(fe_model *m, double *X, int N, double t0, double t1, double *K,
                         double *Xi, double *acc) {
+    const int mean_last = is_follow_mean(m, X, t0, t1);
     int i;
-    for (i = 0; i < N; i++)
+    m->follow_ready = 0;
+    for (i = mean_last; i < N; i++)
         TRY(member_propagate(m, X + (size_t)i * m->nx, t0, t1, N > 1 ? i : -1, K, Xi, acc));
+    if (mean_last) {
+        TRY(member_propagate(m, X, t0, t1, N > 1 ? 0 : -1, K, Xi, acc));
+        memcpy(m->z_work + 5 * (size_t)m->nz + 3 * (size_t)m->nx, X, sizeof(double) * m->nx);
+        m->follow_ready = 1;
+        m->follow_calls = m->n_calls;
+    }
     return FE_OK;
 }
 
@@ -328,15 +350,24 @@ FE_API int fe_follow(fe_model *m, const double *x, const double *u, double t0, d
     double *K, *Xi, *acc;
     int s;
     m->err_kind = FE_OK;
-    m->at_known = 0;
-    if (fe_arena(m, (size_t)(m->stages + 2) * nx)) return FE_NOMEM;
-    K = fe_take(m, (size_t)m->stages * nx);
-    Xi = fe_take(m, nx);
-    acc = fe_take(m, nx);
-    TRY(fe_parameters_of(m, x));
-    TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
-    memcpy(x1, x, sizeof(double) * nx);
-    TRY(member_propagate(m, x1, t0, t1, -1, K, Xi, acc));
+    if (m->follow_ready && m->follow_calls == m->n_calls && m->follow_x == x
+        && m->follow_u == u && t0 == m->follow_t0 && t1 == m->follow_t1) {
+        /* the batch ran this mean last: the FMU holds its end (fe_events_propagate) */
+        m->follow_ready = 0;
+        m->n_events += m->n_last_events;   /* as the propagation again would count them */
+        memcpy(x1, m->z_work + 5 * (size_t)m->nz + 3 * (size_t)nx, sizeof(double) * nx);
+    } else {
+        m->follow_ready = 0;
+        m->at_known = 0;
+        if (fe_arena(m, (size_t)(m->stages + 2) * nx)) return FE_NOMEM;
+        K = fe_take(m, (size_t)m->stages * nx);
+        Xi = fe_take(m, nx);
+        acc = fe_take(m, nx);
+        TRY(fe_parameters_of(m, x));
+        TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+        memcpy(x1, x, sizeof(double) * nx);
+        TRY(member_propagate(m, x1, t0, t1, -1, K, Xi, acc));
+    }
     if (m->snapshot) {
         FE_CRUMB(m, FN_GET_FMU_STATE);
         s = ((fmu_state_get_t)m->get_fmu_state)(m->instance, m->snapshot);

@@ -57,6 +57,8 @@ class _FeModel(ctypes.Structure):
         ("max_events", c_int), ("n_last_events", c_int), ("last_event_times", _dp),
         ("n_events", c_longlong), ("at_known", c_int),
         ("pool", c_void_p), ("chunk", c_int), ("chunk_base", c_int),
+        ("follow_x", _dp), ("follow_u", _dp), ("follow_t0", c_double), ("follow_t1", c_double),
+        ("follow_ready", c_int), ("follow_calls", c_longlong),
     ]
 
 JACOBIAN_ROUTES = {"sensitivity": 0, "central": 1, "forward": 2}
@@ -213,7 +215,7 @@ class FmuKernel:
         m.discrete = addr("fmi3UpdateDiscreteStates" if p == "fmi3" else "fmi2NewDiscreteStates")
         m.enter_continuous = addr(f"{p}EnterContinuousTimeMode")
         k["u_keep"] = np.zeros(max(model.nu, 1))
-        k["z_work"] = np.zeros(5 * nz + 3 * model.nx)
+        k["z_work"] = np.zeros(5 * nz + 4 * model.nx)
         k["event_times"] = np.zeros(max(model.max_events, 1))
         m.u_keep = k["u_keep"].ctypes.data_as(_dp)
         m.z_work = k["z_work"].ctypes.data_as(_dp)

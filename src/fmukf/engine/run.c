@@ -154,16 +154,23 @@ static int run_rows(fe_model *m, fe_run_args *a) {
         L1_ok = 0;
         if (reuse && Lc_ok) { memcpy(L1, Lc, sizeof(double) * n * n); L1_ok = 1; }
         if (k > 0) {
+            if (m->follow && m->events) {   /* the mean fe_follow advances after the predict */
+                m->follow_x = mean;
+                m->follow_u = U + (size_t)(k - 1) * nu;
+                m->follow_t0 = t[k - 1];
+                m->follow_t1 = t[k];
+            }
             rc = kind == 0
                 ? fe_ukf_predict_factors(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu,
                                          t[k - 1], t[k], Wm, Wc, gamma, Q, Qs, x1, P1,
                                          Lc_ok ? Lc : NULL, L1)
                 : fe_ekf_predict(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu, t[k - 1], t[k],
                                  jac_route, Q, Qs, x1, P1, F);
+            if (!rc && m->follow)   /* Filter.predict: the reference FMU state along the mean */
+                rc = fe_follow(m, mean, U + (size_t)(k - 1) * nu, t[k - 1], t[k], x2);
+            m->follow_x = NULL;
+            m->follow_ready = 0;
             if (rc) break;
-            if (m->follow   /* Filter.predict: the reference FMU state along the mean */
-                && (rc = fe_follow(m, mean, U + (size_t)(k - 1) * nu, t[k - 1], t[k], x2)))
-                break;
             L1_ok = reuse;   /* the predict's check factored P1 into L1 */
             clip_mean(m, x1);
         }

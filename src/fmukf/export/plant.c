@@ -163,7 +163,7 @@ static int bind_events(est_plant *p, const est_config *cfg, est_logger *lg, fe_m
     m->max_events = cfg->max_events;
     m->last_event_times = NULL;   /* not kept */
     m->u_keep = calloc((size_t)cfg->nu + 1, sizeof(double));
-    m->z_work = calloc(5 * (size_t)cfg->nz + 3 * (size_t)nx + 1, sizeof(double));
+    m->z_work = calloc(5 * (size_t)cfg->nz + 4 * (size_t)nx + 1, sizeof(double));
     if (!m->u_keep || !m->z_work) {
         est_log(lg, EST_ERROR, "instantiate: out of memory");
         return 1;
