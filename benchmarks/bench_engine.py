@@ -29,6 +29,7 @@ fmukf UKF over a 50-step run (the fixed cost over few steps). The filterpy varia
 fewer steps (their per-step cost dwarfs any fixed cost). The table gives microseconds
 per filter step (predict + update) and ratios. Last, 10 s of 1 kHz crane data through
 ``run_filter`` and through ``Estimator.run`` (what ``fmukf run`` does after start-up).
+Then the plants with events (``bench_events.py``'s table, left out with ``--no-events``).
 Nothing is asserted.
 """
 
@@ -371,6 +372,8 @@ def measure(variants):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
+    ap.add_argument("--no-events", action="store_true",
+                    help="leave out the plants with events (bench_events.py's table)")
     args = ap.parse_args()
     scale = 0.2 if args.quick else 1.0
     print(f"bench_engine.py, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
@@ -444,6 +447,12 @@ def main() -> None:
           "sim_fmu = filterpy UKF with fmpy.simulate_fmu per sigma point (3 steps) on a folder "
           "extracted once; sim_file = the same on the .fmu file (extracted on every call);\n"
           "1kHz x = 1 ms / slower of the fmukf UKF and EKF steps (real-time headroom).")
+    if not args.no_events:
+        from bench_events import event_table
+
+        print("\nPlants with events (bench_events.py: the compiled core beside c_reference.c's "
+              "event protocol and the Python path):")
+        event_table(args.quick)
 
 
 if __name__ == "__main__":

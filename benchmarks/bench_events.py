@@ -1,6 +1,7 @@
 """A filter step on plants with events: fmukf's compiled core beside hand-written C.
 
-Run: ``python benchmarks/bench_events.py [--quick]`` (about a minute on two cores).
+Run: ``python benchmarks/bench_events.py [--quick]`` (about a minute on two cores);
+``bench_engine.py`` prints the same table after its own.
 
 Plants: the test FMUs with events (``tests/fmus``, FMI 2, Model Exchange, RK4):
 
@@ -249,11 +250,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
     args = ap.parse_args()
-    samples = 201 if args.quick else 1001
-    slow = 21 if args.quick else 61
     print(f"bench_events.py, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
           f"{platform.node()} ({os.cpu_count()} CPUs, {platform.processor() or platform.machine()}),"
           f" Python {platform.python_version()}, load {os.getloadavg()[0]:.1f}")
+    event_table(args.quick)
+
+
+def event_table(quick: bool = False) -> None:
+    """Print the table of the module docstring (``bench_engine.py`` prints it too)."""
+    samples = 201 if quick else 1001
+    slow = 21 if quick else 61
     print(f"microseconds per filter step (predict + update), median of 3 interleaved runs; "
           f"fmukf and C over {samples - 1} steps, the Python path over {slow - 1}\n")
     print(f"{'plant (FMI 2, RK4)':18s} {'C ukf':>7s} {'ukf':>7s} {'py ukf':>8s} {'C ekf':>7s} "
