@@ -21,6 +21,7 @@ import numpy as np
 import pytest
 
 from conftest import build_test_fmu, noisy_outputs, om_shaped_fmu
+from fmukf.errors import FMUError
 from fmukf.filters import make_filter, run_filter
 from fmukf.models import load_fmu_model
 
@@ -204,6 +205,33 @@ def test_core_follow_equals_advance_bit_for_bit(name, fmi_version):
         assert 0.73 in events   # the time event, between the 0.1 s samples
     if name == "time_event":
         assert events == [0.35]
+
+
+def test_the_core_names_what_it_leaves_to_the_python_path():
+    """With max_events = 3 the bouncing ball's interval [1, 2] s, which holds two bounces
+    (two events each: the impact and the one right after its re-initialization), is left
+    to the Python path, which raises for it; the core says it was the number of events.
+    [0, 1] s, one bounce, runs on both alike."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref = load_fmu_model(build_test_fmu("bouncing_ball", 2), integrator="rk4", step=0.005)
+        twin = load_fmu_model(build_test_fmu("bouncing_ball", 2), integrator="rk4", step=0.005)
+    ref.max_events = twin.max_events = 3   # FmuMEModel's guard (the core's is read from it)
+    try:
+        kernel = twin.compiled_kernel()
+        x = ref.initial_state.copy()
+        u = np.zeros(ref.nu)
+        x1 = ref.advance(x, u, 0.0, 1.0)
+        assert len(ref.last_event_times) == 2
+        assert kernel.follow(x, u, 0.0, 1.0) and kernel.event_cause is None
+        assert np.array_equal(kernel._keep["follow_x1"][:ref.nx], x1)
+        with pytest.raises(FMUError, match="more than 3 events"):
+            ref.advance(x1, u, 1.0, 2.0)
+        assert not kernel.follow(x1, u, 1.0, 2.0)
+        assert kernel.event_cause == "more events in one step than max_events allows"
+    finally:
+        ref.close()
+        twin.close()
 
 
 def test_brent_root_finder_equals_scipy_brentq():

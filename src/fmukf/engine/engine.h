@@ -41,8 +41,9 @@
  *   FE_NOMEM     out of memory
  *   FE_EVENT     an event the core does not handle itself (termination asked, an event
  *                iteration that does not settle, more than max_events events, a failing
- *                CompletedIntegratorStep; see events.c): nothing is written; the caller
- *                reruns the step on the Python path, which raises or decides as always
+ *                CompletedIntegratorStep; event_cause says which, see events.c): nothing
+ *                is written; the caller reruns the step on the Python path, which raises
+ *                or decides as always
  *
  * Compile with -ffp-contract=off: fused multiply-adds would change the rounding
  * against the Python reference.
@@ -176,7 +177,17 @@ typedef struct {
     double follow_t0, follow_t1;
     int follow_ready;
     long long follow_calls;
+    int event_cause;          /* after FE_EVENT: which of FE_EV_* the core left (events.c) */
 } fe_model;
+
+/* fe_model.event_cause: why a step ended with FE_EVENT */
+#define FE_EV_TERMINATE 1     /* the FMU asked to terminate */
+#define FE_EV_UNSETTLED 2     /* its event iteration did not settle */
+#define FE_EV_NON_FINITE 3    /* an event indicator was not finite */
+#define FE_EV_COMPLETED 4     /* CompletedIntegratorStep failed */
+#define FE_EV_LOCATE 5        /* a crossing could not be bracketed for location */
+#define FE_EV_TOO_MANY 6      /* more than max_events events in one member's step */
+#define FE_EV_TIME_ORDER 7    /* a time event not after the current one */
 
 #define FE_P_IDENTITY 0
 #define FE_P_MIN 1            /* theta = min + exp(zeta) */

@@ -50,8 +50,10 @@ typedef int (*fmu_state_get_t)(void *, void **);
 #define EVENT_XTOL 1e-13                      /* FixedStepIntegrator's event_xtol */
 #define EVENT_RTOL (4 * 2.220446049250313e-16) /* brentq's rtol there: 4 eps */
 
-static int event(fe_model *m) {
+static int event(fe_model *m, int cause) {
     m->err_kind = FE_EVENT;
+    m->event_cause = cause;
+    m->err_time = m->t_now;
     return FE_EVENT;
 }
 
@@ -64,7 +66,8 @@ static int handle_event(fe_model *m, const double *x, double *xe, double *t_next
     int s;
     TRY(fe_mode_call(m, FN_ENTER_EVENT));
     TRY(fe_event_iteration(m, member, x, &info));
-    if (info.stop || info.need) return event(m);   /* the Python path raises it */
+    if (info.stop || info.need)   /* the Python path raises it */
+        return event(m, info.stop ? FE_EV_TERMINATE : FE_EV_UNSETTLED);
     TRY(fe_mode_call(m, FN_ENTER_CONTINUOUS));
     if (info.values) {
         FE_CRUMB(m, FN_GET_STATES);
@@ -110,7 +113,7 @@ static int indicators_at(fe_model *m, double t, const double *x, double *z, int 
     m->n_calls++;
     if (s > 1) return fe_fmi_fail(m, FN_EVENT_INDICATORS, s, member, x);
     for (i = 0; i < m->nz; i++)
-        if (!isfinite(z[i])) return event(m);   /* the Python path reports it */
+        if (!isfinite(z[i])) return event(m, FE_EV_NON_FINITE);   /* the Python path reports it */
     return FE_OK;
 }
 
@@ -131,7 +134,8 @@ static int completed_at(fe_model *m, double t, const double *x, int member, int 
         *enter = a; stop = b;
     }
     m->n_calls++;
-    return s > 1 || stop ? event(m) : FE_OK;
+    if (s > 1) return event(m, FE_EV_COMPLETED);
+    return stop ? event(m, FE_EV_TERMINATE) : FE_OK;
 }
 
 /* fixed_step._sign_changed: g left a strict sign, + -> <= 0 or - -> >= 0 */
@@ -184,7 +188,7 @@ static int locate(member_work *w, double tb, double *te) {
         if (!sign_changed(w->g_prev[i], w->g_try[i])) continue;   /* crosses later */
         w->which = i;
         rc = fe_brentq(g_which, w, w->ta, best, EVENT_XTOL, EVENT_RTOL, 100, &r);
-        if (rc == FE_BRENT_SIGNS || rc == FE_BRENT_NO_ROOT) return event(m);
+        if (rc == FE_BRENT_SIGNS || rc == FE_BRENT_NO_ROOT) return event(m, FE_EV_LOCATE);
         TRY(rc);
         probes[0] = r; probes[1] = r + EVENT_XTOL; probes[2] = r + 2 * EVENT_XTOL;
         probes[3] = best;
@@ -292,7 +296,8 @@ static int member_propagate(fe_model *m, double *x, double t0, double t1, int me
             }
             if (!crossed && t < t_next && !step_event) continue;   /* reached t1 */
         }
-        if (++n_events > m->max_events) return event(m);   /* the Python path raises it */
+        if (++n_events > m->max_events)   /* the Python path raises it */
+            return event(m, FE_EV_TOO_MANY);
         if (m->last_event_times && n_events <= m->max_events)
             m->last_event_times[n_events - 1] = t;
         m->n_last_events = n_events;
@@ -300,7 +305,8 @@ static int member_propagate(fe_model *m, double *x, double t0, double t1, int me
         TRY(fe_set_time(m, t));
         TRY(fe_set_states(m, x, member));
         TRY(handle_event(m, x, x, &t_next, member));
-        if (t_next <= t && t_next < t1) return event(m);   /* the Python path raises it */
+        if (t_next <= t && t_next < t1)   /* the Python path raises it */
+            return event(m, FE_EV_TIME_ORDER);
     }
     return FE_OK;
 }

@@ -58,8 +58,19 @@ class _FeModel(ctypes.Structure):
         ("n_events", c_longlong), ("at_known", c_int),
         ("pool", c_void_p), ("chunk", c_int), ("chunk_base", c_int),
         ("follow_x", _dp), ("follow_u", _dp), ("follow_t0", c_double), ("follow_t1", c_double),
-        ("follow_ready", c_int), ("follow_calls", c_longlong),
+        ("follow_ready", c_int), ("follow_calls", c_longlong), ("event_cause", c_int),
     ]
+
+EVENT_CAUSES = {
+    1: "the FMU asked to terminate",
+    2: "the FMU's event iteration did not settle",
+    3: "an event indicator was not finite",
+    4: "CompletedIntegratorStep failed",
+    5: "a crossing could not be bracketed for location",
+    6: "more events in one step than max_events allows",
+    7: "a time event not after the current one",
+}
+"""What the core left to the Python path, per ``fe_model.event_cause`` (``FE_EV_*``)."""
 
 JACOBIAN_ROUTES = {"sensitivity": 0, "central": 1, "forward": 2}
 """``jacobian_route`` (``fe_ekf_predict``'s ``route``) per ``jacobian_method``."""
@@ -376,6 +387,14 @@ class FmuKernel:
         uin[:u.shape[0]] = u
         return self._done(self._call(self._lib.fe_follow, _ptr(xin), _ptr(uin), float(t0),
                                      float(t1), _ptr(x1)))
+
+    @property
+    def event_cause(self) -> str | None:
+        """Why the last call ended with an event the core left to the Python path
+        (:data:`EVENT_CAUSES`), or None."""
+        if self._m.err_kind != FE_EVENT:
+            return None
+        return EVENT_CAUSES.get(self._m.event_cause, "an event")
 
     def run(self, *args) -> int:
         """``fe_run``: the first row not done (a failed FMI call raises)."""

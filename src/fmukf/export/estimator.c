@@ -425,6 +425,20 @@ static const char *fmi_name(const Est *e, int fn) {
     return e->plant.fmi3 ? names3[fn] : names2[fn];
 }
 
+/* what an FE_EVENT step met (fe_model.event_cause) */
+static const char *event_cause(const Est *e) {
+    switch (e->m.event_cause) {
+    case FE_EV_TERMINATE: return "the plant asked to terminate";
+    case FE_EV_UNSETTLED: return "the plant's event iteration did not settle in 100 rounds";
+    case FE_EV_NON_FINITE: return "an event indicator of the plant was not finite";
+    case FE_EV_COMPLETED: return "the plant's CompletedIntegratorStep failed";
+    case FE_EV_LOCATE: return "a crossing of an event indicator could not be located";
+    case FE_EV_TOO_MANY: return "more events in one step than max_events allows";
+    case FE_EV_TIME_ORDER: return "the plant's next time event was not after the current one";
+    default: return "an event";
+    }
+}
+
 static int failure(Est *e, double s) {
     if (e->m.err_kind == FE_FMI && e->m.err_status == FE_NON_FINITE)
         est_log(&e->log, EST_ERROR, "t = %.15g: the plant's %s returned %g for the variable "
@@ -436,12 +450,9 @@ static int failure(Est *e, double s) {
     else if (e->m.err_kind == FE_NOMEM)
         est_log(&e->log, EST_ERROR, "t = %.15g: out of memory", s);
     else if (e->m.err_kind == FE_EVENT)
-        est_log(&e->log, EST_ERROR, "t = %.15g: the filter step to this sample met plant events "
-                "that the compiled core does not handle itself (the plant asked to "
-                "terminate, its event iteration did not settle in 100 rounds, more than %d events "
-                "in one step, a time event not after the current one, a non-finite event "
-                "indicator or a failing CompletedIntegratorStep); `fmukf run` hands such a step "
-                "to its Python path, which says which", s, e->cfg.max_events);
+        est_log(&e->log, EST_ERROR, "t = %.15g: the filter step to this sample met a plant "
+                "event that the compiled core does not handle itself: %s (at t = %.15g; "
+                "max_events = %d)", s, event_cause(e), e->m.err_time, e->cfg.max_events);
     else
         est_log(&e->log, EST_ERROR, "t = %.15g: the covariance lost positive "
                 "definiteness or the state became non-finite", s);
