@@ -22,6 +22,7 @@
  *   events.c      the event protocol: each member from the reference FMU state, event
  *                 indicators, state events located, time and step events (fe_follow)
  *   brent.c       Brent's root finder, as scipy.optimize.brentq (fe_brentq)
+ *   smoother.c    the RTS backward pass over fe_run's record (fe_rts_backward)
  *   threads.c     a batch's members on several FMU instances, one thread each
  *                 (fe_threads_start, fe_threads_stop)
  * This header holds what they share and the API the Python face (fmukf.engine.kernel)
@@ -178,6 +179,13 @@ typedef struct {
     int follow_ready;
     long long follow_calls;
     int event_cause;          /* after FE_EVENT: which of FE_EV_* the core left (events.c) */
+    /* the smoother's record (fmukf.filters.smoother): smooth_rec != NULL (rows like fe_run's
+     * outputs, n + 2 n^2 doubles each, n = fe_dim) makes fe_run's dense UKF and EKF write at
+     * each row k it predicts to the link into k: the prior mean m-_k (n), its covariance P-_k
+     * (n x n) and the smoother gain G_k-1 = C (P-_k)^-1 (n x n), C = cov(x_k-1, x_k | y_1..k-1)
+     * (UKF: sum Wc_i dX_i dY_i^T over the predict's sigma points; EKF: P_k-1 F^T). Rows it
+     * does not predict to are not written. fe_rts_backward runs the backward pass over it. */
+    double *smooth_rec;
 } fe_model;
 
 /* fe_model.event_cause: why a step ended with FE_EVENT */
@@ -222,6 +230,9 @@ FE_API int fe_output_stds(fe_model *m, int K, const double *t, const double *U,
                           const double *means, const double *covs, int route, double *sd);
 FE_API int fe_threads_start(fe_model *m, int n, fe_model *extra);            /* threads.c */
 FE_API void fe_threads_stop(fe_model *m);
+FE_API int fe_rts_backward(int n, int K, const double *means, const double *covs,
+                           const double *links, const double *next_link, double *ms,
+                           double *Ps, double *sm, double *ssd, double *scov);  /* smoother.c */
 FE_API int fe_output(fe_model *m, const double *x, const double *u, double t,
                      double *y);                                                /* run.c */
 FE_API int fe_follow(fe_model *m, const double *x, const double *u, double t0, double t1,

@@ -59,6 +59,7 @@ class _FeModel(ctypes.Structure):
         ("pool", c_void_p), ("chunk", c_int), ("chunk_base", c_int),
         ("follow_x", _dp), ("follow_u", _dp), ("follow_t0", c_double), ("follow_t1", c_double),
         ("follow_ready", c_int), ("follow_calls", c_longlong), ("event_cause", c_int),
+        ("smooth_rec", _dp),
     ]
 
 EVENT_CAUSES = {
@@ -93,6 +94,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "fe_output_stds": [P, I, P, P, P, P, I, P],
         "fe_run": [P, I, I, I, I, P, P, P, P, P, D, P, P, P, I, I, I, P, P, P, P, P, P, P, P, P,
                    P, P, P, P, I, P, P, I],
+        "fe_rts_backward": [I, I, P, P, P, P, P, P, P, P, P],
     }
     for name, args in sig.items():
         fn = getattr(lib, name)
@@ -373,6 +375,25 @@ class FmuKernel:
         if done < K:   # out of memory (a failed FMI call raised above)
             raise MemoryError("fmukf compiled core: out of memory")
         return out
+
+    def record_smoothing(self, address: int | None) -> None:
+        """Let ``fe_run`` write the smoother's record (``fe_model.smooth_rec`` in engine.h)
+        to rows at ``address`` (C-contiguous float64, ``n + 2 n^2`` a row, like its other
+        outputs), or stop it (None)."""
+        self._m.smooth_rec = ctypes.cast(address, _dp) if address else None
+
+    def rts_backward(self, means: np.ndarray, covs: np.ndarray, links: np.ndarray,
+                     next_link: np.ndarray | None, ms: np.ndarray, Ps: np.ndarray,
+                     sm: np.ndarray, ssd: np.ndarray, scov: np.ndarray | None) -> None:
+        """``fe_rts_backward`` (smoother.c) over C-contiguous float64 arrays: the RTS
+        backward pass over a block of the record, ``ms`` / ``Ps`` carried in and out."""
+        n, K = ms.shape[0], means.shape[0]
+        rc = self._lib.fe_rts_backward(n, K, _ptr(means), _ptr(covs), _ptr(links),
+                                       None if next_link is None else _ptr(next_link),
+                                       _ptr(ms), _ptr(Ps), _ptr(sm), _ptr(ssd),
+                                       None if scov is None else _ptr(scov))
+        if rc:
+            raise MemoryError("fmukf compiled core: out of memory")
 
     def follow(self, x: np.ndarray, u: np.ndarray, t0: float, t1: float) -> bool:
         """``fe_follow``: the reference FMU state advanced along ``x`` (the filter's vector:

@@ -54,6 +54,25 @@ typedef struct fe_run_args {
 
 static int run_rows(fe_model *m, fe_run_args *a);
 
+/* The smoother's link into a row (engine.h, fe_model.smooth_rec) at out: the prior x1, P1
+ * and the gain G = C P1^-1, C the UKF predict's cross-covariance (in C) or, for the EKF,
+ * P F^T with the estimate P before the step and the step's Jacobian F. L1: the lower factor
+ * of P1, or NULL (factored here into C + n^2, scratch like C). */
+static int record_link(fe_model *m, int kind, int n, const double *P, const double *x1,
+                       const double *P1, const double *F, double *C, const double *L1,
+                       double *out) {
+    double *L = C + (size_t)n * n;
+    if (kind == 1) fe_matmul_bt(n, n, n, P, F, C);
+    if (!L1) {
+        if (fe_chol(n, P1, L)) return m->err_kind = FE_NOT_PD;
+        L1 = L;
+    }
+    fe_gain(n, n, C, L1, out + n + (size_t)n * n);
+    memcpy(out, x1, sizeof(double) * n);
+    memcpy(out + n, P1, sizeof(double) * n * n);
+    return FE_OK;
+}
+
 /* fmukf.filters.run_filter's loop without Python between rows: row 0 (when k0 == 0) is an
  * update only, row k > 0 predicts from t[k-1] with U[k-1] then updates with Y[k] (NaN: not
  * measured), the means clipped into the bounds after each. Each row's posterior mean, its
@@ -134,12 +153,16 @@ static int run_rows(fe_model *m, fe_run_args *a) {
     double *L1 = reuse ? malloc(sizeof(double) * n * n) : NULL;
     double *L2 = reuse ? malloc(sizeof(double) * n * n) : NULL;
     int Lc_ok = 0, L1_ok = 0, L2_ok = 0;
+    /* the smoother's record (fe_model.smooth_rec): dense forms only; C (2 n^2), its scratch */
+    double *rec = sqrt_form ? NULL : m->smooth_rec;
+    double *C = rec ? malloc(2 * sizeof(double) * n * n) : NULL;
+    const size_t rec_w = (size_t)n + 2 * (size_t)n * n;
     int k, i, j, rc = FE_OK;
     m->err_kind = FE_OK;
     m->at_known = 0;
     a->lost = 0;
     if (!x1 || !P1 || !x2 || !P2 || !F || !z || !Rm || !Rs || !Ls || !mask || !idx || !jw
-        || (reuse && (!Lc || !L1 || !L2))) {
+        || (reuse && (!Lc || !L1 || !L2)) || (rec && !C)) {
         rc = m->err_kind = FE_NOMEM;
         k = k0;
         goto done;
@@ -163,7 +186,7 @@ static int run_rows(fe_model *m, fe_run_args *a) {
             rc = kind == 0
                 ? fe_ukf_predict_factors(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu,
                                          t[k - 1], t[k], Wm, Wc, gamma, Q, Qs, x1, P1,
-                                         Lc_ok ? Lc : NULL, L1)
+                                         Lc_ok ? Lc : NULL, L1, C)
                 : fe_ekf_predict(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu, t[k - 1], t[k],
                                  jac_route, Q, Qs, x1, P1, F);
             if (!rc && m->follow)   /* Filter.predict: the reference FMU state along the mean */
@@ -173,6 +196,9 @@ static int run_rows(fe_model *m, fe_run_args *a) {
             if (rc) break;
             L1_ok = reuse;   /* the predict's check factored P1 into L1 */
             clip_mean(m, x1);
+            if (rec && (rc = record_link(m, kind, n, PL, x1, P1, F, C, L1_ok ? L1 : NULL,
+                                         rec + rec_w * k)))
+                break;
         }
         for (i = 0; i < ny; i++) mask[i] = y[i] == y[i];
         mm = fe_measured(ny, mask, idx);
@@ -247,7 +273,7 @@ static int run_rows(fe_model *m, fe_run_args *a) {
     }
 done:
     free(x1); free(P1); free(x2); free(P2); free(F); free(z); free(Rm); free(Rs); free(Ls);
-    free(mask); free(idx); free(jw); free(Lc); free(L1); free(L2);
+    free(mask); free(idx); free(jw); free(Lc); free(L1); free(L2); free(C);
     (void)rc;
     return k;
 }

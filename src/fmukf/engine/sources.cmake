@@ -13,4 +13,5 @@ set(FMUKF_ENGINE_SOURCES
     ${CMAKE_CURRENT_LIST_DIR}/ekf.c
     ${CMAKE_CURRENT_LIST_DIR}/gate.c
     ${CMAKE_CURRENT_LIST_DIR}/run.c
+    ${CMAKE_CURRENT_LIST_DIR}/smoother.c
     ${CMAKE_CURRENT_LIST_DIR}/threads.c)

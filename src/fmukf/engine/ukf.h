@@ -5,11 +5,13 @@
 #include "engine.h"
 
 /* fe_ukf_predict handing covariance factors on: L_in (or NULL) the lower factor of PL
- * (dense form), L_out (or NULL) receives that of PL_out. */
+ * (dense form), L_out (or NULL) receives that of PL_out; C_out (or NULL) the
+ * cross-covariance of the estimate and the prior (n x n). */
 int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, int sqrt_form,
                            const double *u, double t0, double t1, const double *Wm,
                            const double *Wc, double gamma, const double *Q, const double *Qs,
-                           double *mean_out, double *PL_out, const double *L_in, double *L_out);
+                           double *mean_out, double *PL_out, const double *L_in, double *L_out,
+                           double *C_out);
 /* fe_ukf_update with L_in and L_out as for fe_ukf_predict_factors */
 int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int sqrt_form,
                           const double *u, double t, const double *y, const int *mask,

@@ -62,6 +62,8 @@ class CompiledKernel(Protocol):
     def run_packed(self, args_ref) -> int: ...
     def output_stds(self, times: np.ndarray, U: np.ndarray, means: np.ndarray,
                     covs: np.ndarray) -> np.ndarray: ...
+    def record_smoothing(self, address: int | None) -> None: ...
+    def rts_backward(self, *args) -> None: ...
 
 
 RUN_CHUNK = 256
@@ -187,13 +189,21 @@ class FilterKernel:
             return None
         return self.z_out[:self.filter.model.ny].copy()
 
-    def run_rows(self, k0: int, times, U, Y, R_rows, rec) -> int:
+    @property
+    def records(self) -> bool:
+        """Whether :meth:`run_rows` can write the smoother's record (the dense UKF and EKF;
+        the square-root forms' smoother needs rows of another kind)."""
+        return not self.sqrt_form and hasattr(self.kernel, "record_smoothing")
+
+    def run_rows(self, k0: int, times, U, Y, R_rows, rec, links=None) -> int:
         """Rows ``k0 ..`` of :func:`~fmukf.filters.run_filter` in one compiled call.
 
         ``R_rows`` ``(K, ny)``: each row's measurement variances, or ``None`` (the
         filter's ``R``). ``rec`` holds run_filter's result arrays (means, covs,
         outputs, innovations, innovation covariances, nis, dof, log-likelihoods,
-        gated), filled row by row. Returns the first row not done; the filter then
+        gated), filled row by row; ``links`` ``(K, n + 2 n^2)`` (:attr:`records`), the
+        smoother's link into each row predicted to (prior mean, its covariance, gain; see
+        ``fe_model.smooth_rec`` in engine.h). Returns the first row not done; the filter then
         holds the estimate before it, so the Python path can redo that row (and
         raise or repair as it always does).
         """
@@ -215,13 +225,19 @@ class FilterKernel:
             _addr(v) for v in (means, covs, outputs, innovations, S, nis, dof32, loglik, gated))
         a.Rrows = None if R_rows is None else _addr(R_rows)
         done = k0
-        while done < K:   # in chunks, so that Ctrl-C (checked between them) stops a long run
-            a.k0, a.K = done, min(K, done + RUN_CHUNK)
-            done = k.run_packed(self._run_ref)
-            if a.lost:   # the gate's recovery rule started at row done - 1: say so
-                f._warn_lost(gated[done - 1] & (f._gate_off != 0), float(times[done - 1]))
-            elif done < a.K:
-                break
+        if links is not None:
+            k.record_smoothing(_addr(links))
+        try:
+            while done < K:   # in chunks, so that Ctrl-C (checked between them) stops a long run
+                a.k0, a.K = done, min(K, done + RUN_CHUNK)
+                done = k.run_packed(self._run_ref)
+                if a.lost:   # the gate's recovery rule started at row done - 1: say so
+                    f._warn_lost(gated[done - 1] & (f._gate_off != 0), float(times[done - 1]))
+                elif done < a.K:
+                    break
+        finally:
+            if links is not None:
+                k.record_smoothing(None)
         dof[k0:done] = dof32[k0:done]
         if done > k0:
             f.engine_steps += 2 * (done - k0) - (1 if k0 == 0 else 0)

@@ -178,9 +178,11 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
     floats) for :func:`fmukf.filters.smoother.smooth`; ``smooth`` implies it and fills
     :attr:`FilterRun.smoothed` with the fixed-interval smoothed estimates, or with a
     ``lag`` of ``N`` samples (which implies ``smooth``) the fixed-lag ones: each sample
-    given the data up to ``N`` samples later. Recording needs the filter's own
-    ``predict`` at every step, so a run that records goes step by step through this
-    loop (a compiled whole-run path, where there is one, does not record).
+    given the data up to ``N`` samples later. On the compiled core (the dense UKF and
+    EKF) the core records each step's prior and smoother gain ``G_k`` and runs the
+    backward pass too; a ``smooth`` run there without ``keep_for_smoothing`` or ``lag``
+    keeps no :attr:`FilterRun.smoothing_record` (its objects would cost more than the
+    run). The square-root filters' record is written by their Python steps.
 
     ``progress``: called with the number of samples done since its last call, between
     runs of the compiled core sized to about :data:`PROGRESS_SECONDS` each (and after
@@ -199,6 +201,8 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
         flow.close()
     if not keep:
         return run
+    if flow.core_record and lag is None and not keep_for_smoothing:
+        return replace(run, smoothed=flow.smoothed())   # the core's backward pass
     record = flow.record()
     return replace(run, smoothing_record=record,
                    smoothed=_smooth(record, lag) if smooth else None)
@@ -246,10 +250,19 @@ class FilterPass:
         self.progress = progress
         self.keep = keep_for_smoothing
         self.samples = 0
-        self._links = filter._start_smoothing_record() if self.keep else None
+        fast = _fused(filter)
+        # the core records the dense filters' steps; else the Python steps write the record
+        self.core_record = self.keep and fast is not None and fast.records
+        self._record_reason = None
+        self._links = None
+        if self.keep and not self.core_record:
+            self._record_reason = _record_refusal(filter)
+            self._links = filter._start_smoothing_record()
+            fast = None
         self._posteriors: list = []
         self._times: list[np.ndarray] = []
-        self._fast = None if self.keep else _fused(filter)   # the Python steps record
+        self._link_rows: list[np.ndarray] = []   # the core's record, a chunk each
+        self._fast = fast
         self._steps0 = filter.engine_steps
         self._last: tuple | None = None   # (time, input, R row) of the last sample run
         self._chunker = _Chunker()
@@ -260,11 +273,37 @@ class FilterPass:
         if self.keep and self._links is not None:
             self.filter._stop_smoothing_record()
 
+    def take_links(self) -> np.ndarray:
+        """The core's record of the samples run since the last call (:attr:`core_record`):
+        ``(K, n + 2 n^2)``, row ``k`` the link into sample ``k`` (prior mean, prior
+        covariance, gain of the step before; NaN where no step led there: the pass's first
+        sample), as :mod:`fmukf.filters.smoother_record` reads it; let go here."""
+        rows, self._link_rows = self._link_rows, []
+        self._posteriors = []
+        return rows[0] if len(rows) == 1 else np.concatenate(rows)
+
+    def smoothed(self) -> SmoothedEstimates:
+        """The fixed-interval smoothed estimates of the samples run, by the core's backward
+        pass over its record (:attr:`core_record`)."""
+        from fmukf.filters.smoother_record import smoothed_of
+
+        means = np.concatenate([p[0] for p in self._posteriors])
+        covs = np.concatenate([p[1] for p in self._posteriors])
+        return smoothed_of(self._fast.kernel.rts_backward, np.concatenate(self._times), means,
+                           covs, self.take_links())
+
     def record(self) -> SmoothingRecord:
         """The smoothing record of the samples run (``keep_for_smoothing``)."""
         if not self.keep:
             raise ValueError("this pass keeps no smoothing record (keep_for_smoothing=False)")
         f = self.filter
+        if self.core_record:
+            from fmukf.filters.smoother_record import record_of
+
+            times = np.concatenate(self._times)
+            means = np.concatenate([p[0] for p in self._posteriors])
+            covs = np.concatenate([p[1] for p in self._posteriors])
+            return record_of(f.name, times, means, covs, self.take_links(), f.Q, f.Q_sqrt)
         links = self._links[1:] if self.first == "predict" else self._links
         points = getattr(f, "points", None)
         times = np.concatenate(self._times) if self._times else np.zeros(0)
@@ -315,13 +354,20 @@ class FilterPass:
             times, U, Y = (np.ascontiguousarray(a, dtype=float) for a in (times, U, Y))
             if R_rows is not None:
                 R_rows = np.ascontiguousarray(R_rows)
+        links = None
+        if self.core_record:
+            links = np.full((n, nx + 2 * nx * nx), np.nan)
         try:
-            self._rows(times, U, Y, R_rows, columns, int(start), predict_first)
+            self._rows(times, U, Y, R_rows, columns, int(start), predict_first, links)
         finally:
             breadcrumb.leave()   # the pass's FMI calls are over: the smoother's work is not one
         if start:
             columns = tuple(np.ascontiguousarray(c[1:]) for c in columns)
             times = times[1:]
+            links = None if links is None else links[1:]
+        if links is not None:
+            self._link_rows.append(links)
+            self._posteriors.append((columns[0], columns[1]))
         self._last = (float(times[-1]), U[-1].copy(),
                       None if R_rows is None else R_rows[-1].copy())
         self.samples += K
@@ -331,7 +377,7 @@ class FilterPass:
         stds = np.sqrt(np.einsum("kii->ki", covs))
         for a in (*columns, stds):
             a.flags.writeable = False   # owned and filled here: FilterRun need not copy them
-        self.path, self.path_reason = _path(filter, self.keep, self.samples,
+        self.path, self.path_reason = _path(filter, self._record_reason, self.samples,
                                             filter.engine_steps - self._steps0)
         if self.path == "python" and self.samples > PYTHON_PATH_WARN_SAMPLES:
             _warn_python_path(self.path_reason)
@@ -339,8 +385,10 @@ class FilterPass:
                          model.state_names, model.output_names, gated, None, None, self.path,
                          self.path_reason)
 
-    def _rows(self, times, U, Y, R_rows, columns, k: int, predict_first: bool) -> None:
-        """Fill ``columns`` at rows ``k ..`` (row ``k - 1``: the estimate the filter holds)."""
+    def _rows(self, times, U, Y, R_rows, columns, k: int, predict_first: bool,
+              links=None) -> None:
+        """Fill ``columns`` at rows ``k ..`` (row ``k - 1``: the estimate the filter holds);
+        ``links``: the core's smoothing record of the rows (:meth:`take_links`), or None."""
         filter, fast, progress = self.filter, self._fast, self.progress
         means, covs, outputs, innovations, S, nis, dof, loglik, gated = columns
         K = times.shape[0]
@@ -351,7 +399,8 @@ class FilterPass:
                 began = time.perf_counter()
                 done = fast.run_rows(k, times[:stop], U[:stop], Y[:stop],
                                      None if R_rows is None else R_rows[:stop],
-                                     tuple(c[:stop] for c in columns))
+                                     tuple(c[:stop] for c in columns),
+                                     None if links is None else links[:stop])
                 if progress is not None:
                     self._chunker.measured(done - k, time.perf_counter() - began)
                     progress(done - k)
@@ -359,7 +408,9 @@ class FilterPass:
                 if k == stop:
                     continue
             r = None if R_rows is None else R_rows[k]
-            if k == 0 and predict_first:
+            if links is not None and k > 0:   # the core's record: this row's link from Python
+                res = self._python_link(times, U, Y, r, k, links[k])
+            elif k == 0 and predict_first:
                 res = filter.step(filter.time, times[0], U[0], Y[0], U[0], r)
             elif k == 0:
                 res = filter.update(Y[0], U[0], times[0], r)
@@ -371,11 +422,29 @@ class FilterPass:
             innovations[k], S[k] = res.innovation, res.innovation_cov
             nis[k], dof[k], loglik[k] = res.nis, res.nis_dof, res.log_likelihood
             gated[k] = res.gated
-            if self.keep:
+            if self._links is not None:
                 self._posteriors.append(filter._est)
             k += 1
             if progress is not None:
                 progress(1)
+
+
+    def _python_link(self, times, U, Y, r, k: int, out: np.ndarray):
+        """Row ``k`` on the Python path where the core keeps the record: its step with the
+        Python record on for it, its link written to ``out`` as the core writes it
+        (:func:`fmukf.filters.smoother_record.link_row`); returns the step's result."""
+        from fmukf.filters.smoother_record import link_row
+
+        filter = self.filter
+        post = filter._est
+        steps = filter._start_smoothing_record()
+        try:
+            res = filter.step(times[k - 1], times[k], U[k - 1], Y[k], U[k], r)
+        finally:
+            filter._stop_smoothing_record()
+        points = getattr(filter, "points", None)
+        link_row(post, steps[-1], None if points is None else points.Wc, out)
+        return res
 
 
 PYTHON_PATH_WARN_SAMPLES = 1000
@@ -396,13 +465,25 @@ def _warn_python_path(reason: str) -> None:
                   f"compiled core): {reason}", PythonPathWarning, stacklevel=3)
 
 
-def _path(filter: Filter, keep: bool, K: int, steps: int) -> tuple[str, str | None]:
+def _record_refusal(filter: Filter) -> str:
+    """Why the Python steps write a pass's smoothing record (the core does not)."""
+    refusal = filter.compiled_refusal()
+    if refusal is not None:
+        return refusal
+    if not filter.name.endswith("-sr"):
+        return ("a smoothing record is kept (keep_for_smoothing / smooth), which the "
+                "Python steps write")
+    return ("a square-root filter's smoothing record is kept (smooth / keep_for_smoothing), "
+            "which the Python steps write (the core records those of ukf and ekf)")
+
+
+def _path(filter: Filter, record_reason: str | None, K: int, steps: int
+          ) -> tuple[str, str | None]:
     """``(path, reason)`` of a run of ``K`` samples in which the core ran ``steps`` steps
-    (:attr:`FilterRun.path`)."""
-    if keep:
-        reason = ("a smoothing record is kept (keep_for_smoothing / smooth), which the "
-                  "Python steps write")
-        return "python", reason
+    (:attr:`FilterRun.path`); ``record_reason``: why the Python steps write the smoothing
+    record, where they do."""
+    if record_reason is not None:
+        return "python", record_reason
     if filter._compiled() is None:
         return "python", filter.compiled_refusal()
     total = 2 * K - 1

@@ -54,7 +54,9 @@ class SmoothingLink:
 
     ``F`` ``(nx, nx)``: the one-step Jacobian at the posterior mean (EKFs); or
     ``dX``, ``dY`` ``(2nx+1, nx)``: the sigma points' deviations before and after the
-    step, ``X_i - m`` and ``f(X_i) - m-`` (UKFs, weights ``Wc`` of the record).
+    step, ``X_i - m`` and ``f(X_i) - m-`` (UKFs, weights ``Wc`` of the record); or
+    ``G`` ``(nx, nx)``: the step's smoother gain itself (the compiled core's record,
+    :mod:`fmukf.filters.smoother_record`; covariance form).
     """
 
     t0: float
@@ -63,6 +65,7 @@ class SmoothingLink:
     F: np.ndarray | None = None
     dX: np.ndarray | None = None
     dY: np.ndarray | None = None
+    G: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -173,6 +176,10 @@ class _Backward:
             record = self.record
             post, link = record.posteriors[k], record.links[k]
             where = f"{record.algorithm} smoother at t = {link.t0!r}"
+            if link.G is not None:   # the core's record: the gain itself
+                self.gains[k] = link.G
+                self._steps[k] = (link.G, None, None, None, where)
+                return self._steps[k]
             A, B, w = _deviations(post, link, record.Wc, self.sqrt_form)
             prior = link.prior
             Lp = prior.chol if isinstance(prior, SqrtGaussianEstimate) else cholesky_lower(
