@@ -185,11 +185,12 @@ def test_a_streamed_file_across_gaps_with_an_estimated_parameter(tmp_path, monke
     assert streamed.summary() == one.summary()
 
 
-def test_a_smoothed_run_is_written_in_one_piece(tmp_path, crane_log):
+def test_a_fixed_lag_run_is_written_in_one_piece(tmp_path, crane_log):
+    """(A fixed-interval smoothed run streams: tests/test_stream_smooth.py.)"""
     spec, log = crane_log
     data = {k: log[k][:30] for k in log}
     one, table, streamed, written = _both(tmp_path, dataclasses.replace(spec, algorithm="ekf"),
-                                          data, 7, smooth=True)
+                                          data, 7, lag=3)
     _same(table, written)
     assert "prismatic.s:smoothed" in written and streamed.summary() == one.summary()
 

@@ -16,9 +16,13 @@ on a thread of its own (Arrow parses and formats without holding the GIL), so on
 the filter's core runs while the files are read and written.
 
 It streams a Parquet file and a CSV file Arrow reads in blocks (from
-:data:`fmukf.io.ARROW_MIN_BYTES` on; ``stream`` forces either way). A smoothed run
-(``smooth``, ``lag``) needs the whole forward pass and an isolated model runs the
-pass in its worker: both run in one piece (:meth:`Estimator.run
+:data:`fmukf.io.ARROW_MIN_BYTES` on; ``stream`` forces either way). A ``smooth`` run
+streams too where the compiled core records the forward pass (the dense UKF and EKF, no
+estimated parameters): the forward pass and its record go to private temporary files, the
+core's backward pass runs over them a chunk at a time from the end and the table is
+written after it (:mod:`fmukf.estimator_spill`); its numbers equal the one-piece run's
+bit for bit. A fixed-lag run (``lag``), a smoothed run the core does not record and an
+isolated model (which runs the pass in its worker) run in one piece (:meth:`Estimator.run
 <fmukf.estimator.Estimator.run>`) and are written through the same writer.
 """
 
@@ -29,9 +33,12 @@ import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from dataclasses import field
 from typing import Any
 
 import numpy as np
+
+from fmukf.columns import SD, SMOOTHED, SMOOTHED_SD, estimate_columns
 
 from fmukf.errors import DataError
 from fmukf.estimator_data import check_sample_time, table_arrays, true_states
@@ -76,6 +83,7 @@ class StreamedRun:
     rmse: dict[str, float]
     settle_time: float
     settle_given: float | None = None
+    rmse_smoothed: dict[str, float] = field(default_factory=dict)
 
     @property
     def log_likelihood(self) -> float:
@@ -94,8 +102,8 @@ class StreamedRun:
                              f"{self.settle_given!r}; pass that (or nothing), or run again")
         return figures(self.algorithm, self.path, self.path_reason, self.times, self.nis,
                        self.nis_dof, self.log_likelihood, self.gated, self.gated_rows,
-                       self.parameters, self.nees, self.nees_dof, self.rmse, {},
-                       self.settle_time)
+                       self.parameters, self.nees, self.nees_dof, self.rmse,
+                       self.rmse_smoothed, self.settle_time)
 
 
 def run_file(estimator, data: str | os.PathLike, output: str | os.PathLike, *,
@@ -119,31 +127,41 @@ def run_file(estimator, data: str | os.PathLike, output: str | os.PathLike, *,
     reader = TableChunks(data)
     isolated = isinstance(getattr(estimator.model, "base", estimator.model), IsolatedModel)
     streams = reader.streams if stream is None else stream
-    if not streams or smooth or lag is not None or isolated:
-        from fmukf.io import read_csv, write_csv
+    one_piece = not streams or lag is not None or isolated \
+        or (smooth and (estimator.parameter_names or estimator.spec.algorithm.endswith("-sr")))
+    if not one_piece:
+        try:
+            return _Pass(estimator, reader, source, allow_gaps, first, settle_time,
+                         smooth).run(output, chunk_rows, progress)
+        except _NoCoreRecord:   # the core does not record this filter: run in one piece
+            pass
+        finally:   # FMU work done, or failed: what follows is not timed
+            breadcrumb.leave()
+    from fmukf.io import read_csv, write_csv
 
-        table = reader.table if reader.table is not None else read_csv(data)
-        result = estimator.run(table, progress=progress, source=source, allow_gaps=allow_gaps,
-                               smooth=smooth, lag=lag, first=first)
-        if streams:
-            with TableWriter(output) as writer:
-                writer.write(result.to_table())
-        else:
-            write_csv(output, result.to_table())
-        return result
-    try:
-        return _Pass(estimator, reader, source, allow_gaps, first, settle_time).run(
-            output, chunk_rows, progress)
-    finally:   # FMU work done, or failed: what follows is not timed
-        breadcrumb.leave()
+    table = reader.table if reader.table is not None else read_csv(data)
+    result = estimator.run(table, progress=progress, source=source, allow_gaps=allow_gaps,
+                           smooth=smooth, lag=lag, first=first)
+    if streams:
+        with TableWriter(output) as writer:
+            writer.write(result.to_table())
+    else:
+        write_csv(output, result.to_table())
+    return result
+
+
+class _NoCoreRecord(Exception):
+    """A smoothed pass whose filter the compiled core does not record (raised before any
+    row is filtered)."""
 
 
 class _Pass:
     """One streamed pass: the checks of the whole time column, then the chunks."""
 
     def __init__(self, est, reader: TableChunks, source: str, allow_gaps: bool, first: str,
-                 settle: float | None):
+                 settle: float | None, smooth: bool = False):
         self.est, self.reader, self.source, self.first = est, reader, source, first
+        self.smooth, self.spill, self._backward = smooth, None, None
         spec = self.spec = est.spec
         missing = [c for c in _columns(spec) if c not in reader.names]
         if missing:   # the message of a table without them
@@ -180,17 +198,59 @@ class _Pass:
             bar = tqdm(total=self.t.shape[0], desc=f"{self.spec.algorithm} filter",
                        unit="sample", disable=None, leave=False)
         self._figures = _Figures(self.est.output_names, self.est.state_names)
+        if self.smooth:
+            from fmukf.estimator_spill import SmoothSpill
+
+            self.spill = SmoothSpill(len(self.est.state_names))
         try:
-            with TableWriter(output) as writer, _Behind() as behind:
-                self._behind = behind
-                self._chunks(writer, chunk_rows, None if bar is None else bar.update)
+            with TableWriter(output) as writer:
+                with _Behind() as behind:
+                    self._behind = behind
+                    self._chunks(writer, chunk_rows, None if bar is None else bar.update)
+                if self.spill is not None:
+                    if bar is not None:
+                        bar.close()
+                        bar = None
+                    self._smoothed(writer, chunk_rows)
         finally:
             if bar is not None:
                 bar.close()
+            if self.spill is not None:
+                self.spill.close()
         f = self._figures
         return StreamedRun(Path(output), self.spec.algorithm, *f.path(), self.t,
                            *f.joined(), f.gated, f.gated_text(), f.parameters,
-                           f.nees(), len(f.known), f.rmse(), self.settle, self.settle_given)
+                           f.nees(), len(f.known), f.rmse(), self.settle, self.settle_given,
+                           f.rmse(f.smooth_squares) if self.spill is not None else {})
+
+    def _smoothed(self, writer: TableWriter, chunk_rows: int) -> None:
+        """The backward pass over the spilled forward pass, then the table with the
+        smoothed columns after the states' sds (as :meth:`FilterRun.to_table
+        <fmukf.filters.run.FilterRun.to_table>` orders them)."""
+        est, f = self.est, self._figures
+        self.spill.backward(self._backward, chunk_rows)
+        states, _ = estimate_columns(est.state_names, est.output_names, est.parameter_names)
+        after_key = states[-1] + SD
+        for table, sm, ssd in self.spill.tables():
+            truth = {k[len(_TRUTH):]: table.pop(k) for k in list(table) if k.startswith(_TRUTH)}
+            if truth:
+                after = table["time"] >= self.settled_from
+                for name, values in truth.items():
+                    err = sm[after, est.state_names.index(name)] - values[after]
+                    f.smooth_squares[name] = f.smooth_squares.get(name, 0.0) + float(
+                        np.sum(err ** 2))
+            ordered: dict[str, np.ndarray] = {}
+            for key, values in table.items():
+                ordered[key] = values
+                if key == after_key:
+                    for i, name in enumerate(states):
+                        ordered[name + SMOOTHED] = sm[:, i]
+                    for i, name in enumerate(states):
+                        ordered[name + SMOOTHED_SD] = ssd[:, i]
+            n = len(ordered["time"])
+            piece = n if writer.parquet else WRITE_ROWS
+            for a in range(0, n, piece):
+                writer.write({k: v[a:a + piece] for k, v in ordered.items()})
 
     def _chunks(self, writer: TableWriter, chunk_rows: int,
                 progress: Callable[[int], object] | None) -> None:
@@ -208,11 +268,19 @@ class _Pass:
                     segment += 1
                     t0 = float(self.t[lo]) - self.before
                     flow = FilterPass(est.segment_filter(t0, last, self.period),
-                                      first=self.first, progress=progress)
+                                      first=self.first, progress=progress,
+                                      keep_for_smoothing=self.smooth)
+                    if self.smooth and not flow.core_record:
+                        flow.close()
+                        raise _NoCoreRecord()
+                    if self.smooth:
+                        self._backward = flow.rts_backward
                 stop = min(hi, self.starts[segment + 1])
                 rows = np.arange(lo, stop) * factor   # the data rows used
                 local = rows - row0
                 last = flow.run(time[local], U[local], Y[local], None if R is None else R[local])
+                if self.spill is not None:
+                    self.spill.add_record(last.means, last.covs, flow.take_links())
                 self._write(writer, last, columns, U[local], rows, local)
                 lo = stop
         f.segment_done(flow)
@@ -232,6 +300,12 @@ class _Pass:
             table = run.to_table()
             n = len(table["time"])
             piece = n if writer.parquet else WRITE_ROWS   # a Parquet row group per chunk
+            if self.spill is not None:   # written after the backward pass (_smoothed)
+                if run.truth is not None:
+                    for i, name in enumerate(run.known):
+                        table[_TRUTH + name] = run.truth[:, i]
+                self.spill.add_table(table)
+                n = 0
             for a in range(0, n, piece):   # a stop waits for one piece at most
                 if self._behind.stopping.is_set():
                     return
@@ -330,6 +404,10 @@ def _columns(spec) -> list[str]:
     return names
 
 
+_TRUTH = "\0truth:"
+"""The prefix of a chunk's true-state columns in a smoothed pass's spilled table (for the
+smoothed RMSE; not written)."""
+
 WRITE_ROWS = 4096
 """Rows of CSV estimates written at a time by the thread behind the filter."""
 
@@ -347,6 +425,7 @@ class _Figures:
         self.squares: dict[str, float] = {}
         self.settled = 0
         self.paths: list[tuple[str, str | None]] = []
+        self.smooth_squares: dict[str, float] = {}   # a smoothed pass's, state by state
 
     def add(self, run: EstimatorRun, settled_from: float) -> None:
         r = run.result
@@ -398,7 +477,9 @@ class _Figures:
         self.nees_pieces = []
         return out
 
-    def rmse(self) -> dict[str, float]:
+    def rmse(self, squares: dict[str, float] | None = None) -> dict[str, float]:
+        """The RMSE after settling from the sums of squares (the filter's by default)."""
+        squares = self.squares if squares is None else squares
         if not self.settled:
             return {name: math.nan for name in self.known}
-        return {name: math.sqrt(s / self.settled) for name, s in self.squares.items()}
+        return {name: math.sqrt(squares.get(name, 0.0) / self.settled) for name in self.known}

@@ -277,10 +277,16 @@ class FilterPass:
         """The core's record of the samples run since the last call (:attr:`core_record`):
         ``(K, n + 2 n^2)``, row ``k`` the link into sample ``k`` (prior mean, prior
         covariance, gain of the step before; NaN where no step led there: the pass's first
-        sample), as :mod:`fmukf.filters.smoother_record` reads it; let go here."""
+        sample), as :mod:`fmukf.filters.smoother_record` reads it; these and the samples'
+        posteriors and times are let go here."""
         rows, self._link_rows = self._link_rows, []
-        self._posteriors = []
+        self._posteriors, self._times = [], []
         return rows[0] if len(rows) == 1 else np.concatenate(rows)
+
+    @property
+    def rts_backward(self) -> Callable:
+        """The core's backward pass (``fe_rts_backward``) where :attr:`core_record`."""
+        return self._fast.kernel.rts_backward
 
     def smoothed(self) -> SmoothedEstimates:
         """The fixed-interval smoothed estimates of the samples run, by the core's backward
@@ -289,7 +295,7 @@ class FilterPass:
 
         means = np.concatenate([p[0] for p in self._posteriors])
         covs = np.concatenate([p[1] for p in self._posteriors])
-        return smoothed_of(self._fast.kernel.rts_backward, np.concatenate(self._times), means,
+        return smoothed_of(self.rts_backward, np.concatenate(self._times), means,
                            covs, self.take_links())
 
     def record(self) -> SmoothingRecord:
