@@ -1,18 +1,18 @@
 """The smoother on the compiled core (``fe_run``'s record, ``fe_rts_backward``) against the
 Python smoother over a Python-path record (``FMUKF_ENGINE=off``): the crane under a push,
-one measurement missing, the innovation gate on. The dense UKF and EKF agree to 1e-10 of
-the smoothed sd (the filters themselves agree to rounding, tests/test_engine.py); the
-square-root filters' record stays on the Python path and says so."""
+one measurement missing, the innovation gate on. Every filter agrees to 1e-10 of the
+smoothed sd (the filters themselves agree to rounding, tests/test_engine.py); a square-root
+filter's record for a lag stays on the Python path and says so."""
 
 import numpy as np
 import pytest
+from test_engine import X0, Q, R, crane_push_data
 
 from fmukf.filters import make_filter, run_filter
 from fmukf.filters.compiled import FilterKernel
 from fmukf.filters.run import FilterPass
 from fmukf.filters.smoother import smooth
 from fmukf.models import load_fmu_model
-from test_engine import Q, R, X0, crane_push_data
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,8 @@ def _smoothed(monkeypatch, crane, alg, engine, **options):
     model = load_fmu_model(fmu, integrator="rk4", step=0.005, jacobian="sensitivity")
     try:
         t0 = -0.02 if options.get("first") == "predict" else 0.0
-        f = make_filter(alg, model, x0=X0, P0=[0.1] * 6, Q=Q, R=R, t0=t0)
+        extra = {k: options.pop(k) for k in ("alpha",) if k in options}
+        f = make_filter(alg, model, x0=X0, P0=[0.1] * 6, Q=Q, R=R, t0=t0, **extra)
         run = run_filter(f, *data, **options)
         assert run.gated[20, 0]
         return run
@@ -50,7 +51,10 @@ def test_core_smoother_equals_the_python_smoother(monkeypatch, crane, alg, first
     assert ref.path == "python" and got.path == "compiled core" and got.path_reason is None
     _close(ref.smoothed, got.smoothed)
     assert np.nanmax(np.abs(ref.smoothed.gains - got.smoothed.gains)) < 1e-9
-    assert got.smoothing_record is None   # smooth alone: the core's arrays, no objects
+    # smooth alone keeps the core's arrays, smoothed in Python by smooth() as the objects are
+    assert type(got.smoothing_record).__name__ == "CoreRecord"
+    _close(ref.smoothed, smooth(got))
+    _close(smooth(ref, lag=4), smooth(got, lag=4))
     # the smoothed estimates differ from the filter's (a test that could not fail else)
     assert np.max(np.abs(got.smoothed.stds - got.stds) / got.stds) > 0.1
 
@@ -66,10 +70,8 @@ def test_core_record_gives_the_fixed_lag_smoother(monkeypatch, crane, alg):
     _close(ref.smoothed, smooth(kept, lag=4))
 
 
-def test_a_row_handed_back_to_the_python_path_keeps_the_record(monkeypatch, crane):
-    """Rows the core hands back (numerical trouble, events it does not handle) run on the
-    Python path, which writes their links as the core would: here the core is made to
-    stop at rows 10 and 30."""
+def _hand_back(monkeypatch) -> None:
+    """Make the core stop at rows 10 and 30, which the Python path then runs."""
     real = FilterKernel.run_rows
 
     def stopping(self, k0, times, U, Y, R_rows, rec, links=None):
@@ -79,19 +81,44 @@ def test_a_row_handed_back_to_the_python_path_keeps_the_record(monkeypatch, cran
                     None if R_rows is None else R_rows[:stop], cut,
                     None if links is None else links[:stop])
 
-    ref = _smoothed(monkeypatch, crane, "ukf", "off", smooth=True)
     monkeypatch.setattr(FilterKernel, "run_rows", stopping)
-    got = _smoothed(monkeypatch, crane, "ukf", "on", smooth=True)
+
+
+@pytest.mark.parametrize("alg", ["ukf", "ekf-sr"])
+def test_a_row_handed_back_to_the_python_path_keeps_the_record(monkeypatch, crane, alg):
+    """Rows the core hands back (numerical trouble, events it does not handle) run on the
+    Python path, which writes their links as the core would."""
+    ref = _smoothed(monkeypatch, crane, alg, "off", smooth=True)
+    _hand_back(monkeypatch)
+    got = _smoothed(monkeypatch, crane, alg, "on", smooth=True)
     assert got.path == "compiled core" and "4 of 101" in got.path_reason
     _close(ref.smoothed, got.smoothed)
 
 
 @pytest.mark.parametrize("alg", ["ukf-sr", "ekf-sr"])
-def test_square_root_record_stays_on_the_python_path_and_says_why(monkeypatch, crane, alg):
+def test_core_square_root_smoother_equals_the_python_smoother(monkeypatch, crane, alg):
+    ref = _smoothed(monkeypatch, crane, alg, "off", smooth=True)
     got = _smoothed(monkeypatch, crane, alg, "on", smooth=True)
-    assert got.path == "python" and "square-root" in got.path_reason
-    dense = _smoothed(monkeypatch, crane, alg[:3], "on", smooth=True)
-    _close(dense.smoothed, got.smoothed, 1e-8)
+    assert got.path == "compiled core" and got.path_reason is None
+    _close(ref.smoothed, got.smoothed)
+    # a record for a lag or kept for later is the Python steps', and says why
+    lagged = _smoothed(monkeypatch, crane, alg, "on", lag=4)
+    assert lagged.path == "python" and "square-root" in lagged.path_reason
+    _close(lagged.smoothed, smooth(got, lag=4))   # the core's arrays smoothed in Python
+    _close(ref.smoothed, smooth(got))
+
+
+def test_core_square_root_smoother_with_a_negative_weight(monkeypatch, crane):
+    """alpha = 0.5: Wc_0 < 0, the downdate by v in the forward record and the backward pass;
+    rows handed back to the Python path write the same rows."""
+    ref = _smoothed(monkeypatch, crane, "ukf-sr", "off", smooth=True, alpha=0.5)
+    got = _smoothed(monkeypatch, crane, "ukf-sr", "on", smooth=True, alpha=0.5)
+    assert got.path == "compiled core"
+    _close(ref.smoothed, got.smoothed)
+    _hand_back(monkeypatch)
+    back = _smoothed(monkeypatch, crane, "ukf-sr", "on", smooth=True, alpha=0.5)
+    assert "4 of 101" in back.path_reason
+    _close(ref.smoothed, back.smoothed)
 
 
 def test_chunked_core_record_equals_one_pass(monkeypatch, crane):

@@ -2,8 +2,9 @@
 spilled, the core's backward pass a chunk at a time from the end) equals the one-piece
 ``Estimator.run(..., smooth=True)`` bit for bit, every column and the summary (the
 smoothed RMSE, summed chunk by chunk, to rounding), across chunk borders and gaps, at
-sample factors 1 and 2, with rows where nothing is measured and a gated outlier; it leaves
-no temporary file, and a failed run no output."""
+sample factors 1 and 2, with rows where nothing is measured and a gated outlier, for the
+dense and the square-root filters; it leaves no temporary file, and a failed run no output.
+A fixed-lag run and one with estimated parameters are written in one piece."""
 
 from __future__ import annotations
 
@@ -11,12 +12,12 @@ import dataclasses
 
 import numpy as np
 import pytest
+from test_stream import _both, _same, crane_log, parameter_spec  # noqa: F401 - fixtures
 
 from fmukf.errors import DataError
 from fmukf.estimator import Estimator
 from fmukf.io import write_csv
 from fmukf.isolation import tempdirs
-from test_stream import _both, _same, crane_log  # noqa: F401 - crane_log is a fixture
 
 
 def _gapped(log):
@@ -26,7 +27,8 @@ def _gapped(log):
     return data
 
 
-@pytest.mark.parametrize("algorithm, factor", [("ukf", 1), ("ukf", 2), ("ekf", 1)])
+@pytest.mark.parametrize("algorithm, factor", [("ukf", 1), ("ukf", 2), ("ekf", 1),
+                                               ("ukf-sr", 2), ("ekf-sr", 1)])
 def test_a_streamed_smoothed_file_equals_the_run_in_one_piece(tmp_path, crane_log, algorithm,
                                                               factor):
     spec, log = crane_log
@@ -53,13 +55,18 @@ def test_a_streamed_smoothed_file_equals_the_run_in_one_piece(tmp_path, crane_lo
     assert sorted(spill.iterdir()) == before
 
 
-def test_a_square_root_smoothed_file_runs_in_one_piece(tmp_path, crane_log):
+def test_a_fixed_lag_and_a_parameter_run_are_written_in_one_piece(tmp_path, crane_log,
+                                                                  parameter_spec):
     spec, log = crane_log
     data = {k: log[k][:30] for k in log}
-    one, table, streamed, written = _both(tmp_path, dataclasses.replace(spec, algorithm="ekf-sr"),
-                                          data, 7, smooth=True)
+    one, table, streamed, written = _both(tmp_path, dataclasses.replace(spec, algorithm="ukf"),
+                                          data, 7, lag=3)
     _same(table, written)
-    assert streamed.__class__.__name__ == "EstimatorRun" and "square-root" in one.path_reason
+    assert streamed.__class__.__name__ == "EstimatorRun"
+    spec = dataclasses.replace(parameter_spec, algorithm="ekf")
+    _, table, streamed, written = _both(tmp_path, spec, data, 7, smooth=True)
+    _same(table, written)
+    assert streamed.__class__.__name__ == "EstimatorRun" and "m_load:smoothed" in written
 
 
 def test_a_smoothed_run_that_fails_mid_way_writes_nothing(tmp_path, crane_log):

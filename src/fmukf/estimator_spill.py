@@ -22,7 +22,8 @@ unlinked at once where the system allows, else named and removed on close) in th
 process's private temporary folder (:func:`fmukf.isolation.tempdirs.process_folder`),
 closed (and so removed) by :meth:`SmoothSpill.close`; they are read with ``pread`` a
 chunk at a time, never mapped, so the process's memory holds a chunk of each, not the
-record (about ``(2 n + 3 n^2) 8`` bytes a sample: 456 for the crane's 4 states).
+record (``(3 n + 3 n^2) 8`` bytes a sample, 1008 for the crane's 6 states, and the
+table's columns, 8 bytes each).
 """
 
 from __future__ import annotations

@@ -17,8 +17,7 @@ the filter's core runs while the files are read and written.
 
 It streams a Parquet file and a CSV file Arrow reads in blocks (from
 :data:`fmukf.io.ARROW_MIN_BYTES` on; ``stream`` forces either way). A ``smooth`` run
-streams too where the compiled core records the forward pass (the dense UKF and EKF, no
-estimated parameters): the forward pass and its record go to private temporary files, the
+streams too where the compiled core records the forward pass (no estimated parameters): the forward pass and its record go to private temporary files, the
 core's backward pass runs over them a chunk at a time from the end and the table is
 written after it (:mod:`fmukf.estimator_spill`); its numbers equal the one-piece run's
 bit for bit. A fixed-lag run (``lag``), a smoothed run the core does not record and an
@@ -31,15 +30,13 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from dataclasses import field
 from typing import Any
 
 import numpy as np
 
 from fmukf.columns import SD, SMOOTHED, SMOOTHED_SD, estimate_columns
-
 from fmukf.errors import DataError
 from fmukf.estimator_data import check_sample_time, table_arrays, true_states
 from fmukf.estimator_gaps import filter_period, segments
@@ -128,7 +125,7 @@ def run_file(estimator, data: str | os.PathLike, output: str | os.PathLike, *,
     isolated = isinstance(getattr(estimator.model, "base", estimator.model), IsolatedModel)
     streams = reader.streams if stream is None else stream
     one_piece = not streams or lag is not None or isolated \
-        or (smooth and (estimator.parameter_names or estimator.spec.algorithm.endswith("-sr")))
+        or bool(smooth and estimator.parameter_names)
     if not one_piece:
         try:
             return _Pass(estimator, reader, source, allow_gaps, first, settle_time,
@@ -269,7 +266,8 @@ class _Pass:
                     t0 = float(self.t[lo]) - self.before
                     flow = FilterPass(est.segment_filter(t0, last, self.period),
                                       first=self.first, progress=progress,
-                                      keep_for_smoothing=self.smooth)
+                                      keep_for_smoothing=self.smooth,
+                                      fixed_interval=self.smooth)
                     if self.smooth and not flow.core_record:
                         flow.close()
                         raise _NoCoreRecord()

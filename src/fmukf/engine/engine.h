@@ -180,11 +180,14 @@ typedef struct {
     long long follow_calls;
     int event_cause;          /* after FE_EVENT: which of FE_EV_* the core left (events.c) */
     /* the smoother's record (fmukf.filters.smoother): smooth_rec != NULL (rows like fe_run's
-     * outputs, n + 2 n^2 doubles each, n = fe_dim) makes fe_run's dense UKF and EKF write at
-     * each row k it predicts to the link into k: the prior mean m-_k (n), its covariance P-_k
-     * (n x n) and the smoother gain G_k-1 = C (P-_k)^-1 (n x n), C = cov(x_k-1, x_k | y_1..k-1)
-     * (UKF: sum Wc_i dX_i dY_i^T over the predict's sigma points; EKF: P_k-1 F^T). Rows it
-     * does not predict to are not written. fe_rts_backward runs the backward pass over it. */
+     * outputs, 2 n + 2 n^2 doubles each, n = fe_dim) makes fe_run write at each row k it
+     * predicts to the link into k: the prior mean m-_k (n); X (n x n): dense forms the prior
+     * covariance P-_k, square-root forms M = tria([sqrt(w_i) E_i (w_i > 0)]^T, G Q^(1/2));
+     * the smoother gain G = C (P-_k)^-1 (n x n) with C = cov(x_k-1, x_k | y_1..k-1) (UKF: sum
+     * Wc_i dX_i dY_i^T over the predict's sigma points; EKF: P_k-1 F^T); v (n): square-root
+     * forms sqrt(-w_0) E_0 where w_0 < 0, else NaN. E = A - B G^T, A, B, w the predict's rows
+     * of fmukf.filters.smoother's docstring. Rows it does not predict to are not written.
+     * fe_rts_backward runs the backward pass over the record. */
     double *smooth_rec;
 } fe_model;
 
@@ -230,7 +233,7 @@ FE_API int fe_output_stds(fe_model *m, int K, const double *t, const double *U,
                           const double *means, const double *covs, int route, double *sd);
 FE_API int fe_threads_start(fe_model *m, int n, fe_model *extra);            /* threads.c */
 FE_API void fe_threads_stop(fe_model *m);
-FE_API int fe_rts_backward(int n, int K, const double *means, const double *covs,
+FE_API int fe_rts_backward(int sqrt_form, int n, int K, const double *means, const double *covs,
                            const double *links, const double *next_link, double *ms,
                            double *Ps, double *sm, double *ssd, double *scov);  /* smoother.c */
 FE_API int fe_output(fe_model *m, const double *x, const double *u, double t,

@@ -94,7 +94,7 @@ def _declare(lib: ctypes.CDLL) -> None:
         "fe_output_stds": [P, I, P, P, P, P, I, P],
         "fe_run": [P, I, I, I, I, P, P, P, P, P, D, P, P, P, I, I, I, P, P, P, P, P, P, P, P, P,
                    P, P, P, P, I, P, P, I],
-        "fe_rts_backward": [I, I, P, P, P, P, P, P, P, P, P],
+        "fe_rts_backward": [I, I, I, P, P, P, P, P, P, P, P, P],
     }
     for name, args in sig.items():
         fn = getattr(lib, name)
@@ -378,22 +378,26 @@ class FmuKernel:
 
     def record_smoothing(self, address: int | None) -> None:
         """Let ``fe_run`` write the smoother's record (``fe_model.smooth_rec`` in engine.h)
-        to rows at ``address`` (C-contiguous float64, ``n + 2 n^2`` a row, like its other
+        to rows at ``address`` (C-contiguous float64, ``2 n + 2 n^2`` a row, like its other
         outputs), or stop it (None)."""
         self._m.smooth_rec = ctypes.cast(address, _dp) if address else None
 
-    def rts_backward(self, means: np.ndarray, covs: np.ndarray, links: np.ndarray,
-                     next_link: np.ndarray | None, ms: np.ndarray, Ps: np.ndarray,
-                     sm: np.ndarray, ssd: np.ndarray, scov: np.ndarray | None) -> None:
+    def rts_backward(self, sqrt_form: bool, means: np.ndarray, covs: np.ndarray,
+                     links: np.ndarray, next_link: np.ndarray | None, ms: np.ndarray,
+                     Ps: np.ndarray, sm: np.ndarray, ssd: np.ndarray,
+                     scov: np.ndarray | None) -> bool:
         """``fe_rts_backward`` (smoother.c) over C-contiguous float64 arrays: the RTS
-        backward pass over a block of the record, ``ms`` / ``Ps`` carried in and out."""
+        backward pass over a block of the record, ``ms`` / ``Ps`` carried in and out;
+        False where a square-root step lost definiteness."""
         n, K = ms.shape[0], means.shape[0]
-        rc = self._lib.fe_rts_backward(n, K, _ptr(means), _ptr(covs), _ptr(links),
+        rc = self._lib.fe_rts_backward(int(sqrt_form), n, K, _ptr(means), _ptr(covs),
+                                       _ptr(links),
                                        None if next_link is None else _ptr(next_link),
                                        _ptr(ms), _ptr(Ps), _ptr(sm), _ptr(ssd),
                                        None if scov is None else _ptr(scov))
-        if rc:
+        if rc == 3:   # FE_NOMEM
             raise MemoryError("fmukf compiled core: out of memory")
+        return rc == 0
 
     def follow(self, x: np.ndarray, u: np.ndarray, t0: float, t1: float) -> bool:
         """``fe_follow``: the reference FMU state advanced along ``x`` (the filter's vector:

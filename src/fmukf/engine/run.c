@@ -54,22 +54,81 @@ typedef struct fe_run_args {
 
 static int run_rows(fe_model *m, fe_run_args *a);
 
-/* The smoother's link into a row (engine.h, fe_model.smooth_rec) at out: the prior x1, P1
- * and the gain G = C P1^-1, C the UKF predict's cross-covariance (in C) or, for the EKF,
- * P F^T with the estimate P before the step and the step's Jacobian F. L1: the lower factor
- * of P1, or NULL (factored here into C + n^2, scratch like C). */
-static int record_link(fe_model *m, int kind, int n, const double *P, const double *x1,
-                       const double *P1, const double *F, double *C, const double *L1,
-                       double *out) {
-    double *L = C + (size_t)n * n;
-    if (kind == 1) fe_matmul_bt(n, n, n, P, F, C);
-    if (!L1) {
-        if (fe_chol(n, P1, L)) return m->err_kind = FE_NOT_PD;
-        L1 = L;
+/* Scratch of record_link for a filter of dimension n. */
+static size_t record_scratch(int n) {
+    const size_t N = 2 * (size_t)n + 1, p = N + n;
+    return 2 * (size_t)n * n + 2 * N * n + 2 * (size_t)n * p;
+}
+
+/* The smoother's link into a row (engine.h, fe_model.smooth_rec) at out: the prior mean
+ * x1, the gain G = C P-^-1 and the row's sqrt_form-dependent parts. C: the UKF predict's
+ * cross-covariance and deviations dX, dY (fe_ukf_predict_factors' C_out) or, for the EKF,
+ * C = P F^T from the estimate before the step (PL: P, or its factor L) and the step's
+ * Jacobian F; the rest of C is scratch (record_scratch). P1: the prior's covariance (dense:
+ * stored as it is; L1 its lower factor, or NULL to factor it here) or its factor (sqrt_form:
+ * then M = tria([sqrt(w_i) E_i (w_i > 0)]^T, G Q^(1/2)) with E = A - B G^T is stored, and
+ * v = sqrt(-w_0) E_0 where w_0 < 0, fmukf.filters.smoother's rows A, B, w). */
+static int record_link(fe_model *m, int kind, int sqrt_form, int n, const double *PL,
+                       const double *x1, const double *P1, const double *F, const double *Qs,
+                       const double *Wc, double *C, const double *L1, double *out) {
+    const int N = 2 * n + 1;
+    const size_t nn = (size_t)n * n;
+    double *dX = C + nn, *dY = dX + (size_t)N * n, *L = dY + (size_t)N * n, *A = L + nn;
+    double *W = A + (size_t)n * (N + n), *X = out + n, *G = out + n + nn, *v = out + n + 2 * nn;
+    int i, j, q, cols = 0;
+    if (kind == 1 && !sqrt_form) fe_matmul_bt(n, n, n, PL, F, C);   /* P F^T */
+    if (kind == 1 && sqrt_form) {                                   /* L (F L)^T */
+        fe_matmul(n, n, n, F, PL, L);
+        fe_matmul_bt(n, n, n, PL, L, C);
     }
-    fe_gain(n, n, C, L1, out + n + (size_t)n * n);
+    if (sqrt_form) {
+        L1 = P1;
+    } else if (!L1) {
+        if (fe_chol(n, P1, W)) return m->err_kind = FE_NOT_PD;
+        L1 = W;
+    }
+    fe_gain(n, n, C, L1, G);
     memcpy(out, x1, sizeof(double) * n);
-    memcpy(out + n, P1, sizeof(double) * n * n);
+    for (i = 0; i < n; i++) v[i] = NAN;
+    if (!sqrt_form) {
+        memcpy(X, P1, sizeof(double) * nn);
+        return FE_OK;
+    }
+    if (kind == 1) {   /* E^T = L - G F L (w = 1), F L in L */
+        cols = 2 * n;
+        for (i = 0; i < n; i++)
+            for (j = 0; j < n; j++) {
+                double s = 0.0;
+                for (q = 0; q < n; q++) s += G[(size_t)i * n + q] * L[(size_t)q * n + j];
+                A[(size_t)i * cols + j] = PL[(size_t)i * n + j] - s;
+            }
+    } else {           /* E_i = dX_i - G dY_i, the columns of weight > 0 */
+        int c = 0;
+        for (i = 0; i < N; i++) cols += Wc[i] > 0.0;
+        cols += n;
+        for (i = 0; i < N; i++) {
+            const double *dx = dX + (size_t)i * n, *dy = dY + (size_t)i * n;
+            if (Wc[i] == 0.0) continue;
+            for (j = 0; j < n; j++) {
+                double s = 0.0;
+                for (q = 0; q < n; q++) s += dy[q] * G[(size_t)j * n + q];
+                W[j] = dx[j] - s;
+            }
+            if (Wc[i] < 0.0) {
+                for (j = 0; j < n; j++) v[j] = sqrt(-Wc[i]) * W[j];
+                continue;
+            }
+            for (j = 0; j < n; j++) A[(size_t)j * cols + c] = sqrt(Wc[i]) * W[j];
+            c++;
+        }
+    }
+    for (i = 0; i < n; i++)   /* G Q^(1/2), the last n columns */
+        for (j = 0; j < n; j++) {
+            double s = 0.0;
+            for (q = 0; q < n; q++) s += G[(size_t)i * n + q] * Qs[(size_t)q * n + j];
+            A[(size_t)i * cols + cols - n + j] = s;
+        }
+    fe_tria(n, cols, A, X, W);
     return FE_OK;
 }
 
@@ -153,10 +212,10 @@ static int run_rows(fe_model *m, fe_run_args *a) {
     double *L1 = reuse ? malloc(sizeof(double) * n * n) : NULL;
     double *L2 = reuse ? malloc(sizeof(double) * n * n) : NULL;
     int Lc_ok = 0, L1_ok = 0, L2_ok = 0;
-    /* the smoother's record (fe_model.smooth_rec): dense forms only; C (2 n^2), its scratch */
-    double *rec = sqrt_form ? NULL : m->smooth_rec;
-    double *C = rec ? malloc(2 * sizeof(double) * n * n) : NULL;
-    const size_t rec_w = (size_t)n + 2 * (size_t)n * n;
+    /* the smoother's record (fe_model.smooth_rec); C: record_link's scratch */
+    double *rec = m->smooth_rec;
+    double *C = rec ? malloc(sizeof(double) * record_scratch(n)) : NULL;
+    const size_t rec_w = 2 * (size_t)n + 2 * (size_t)n * n;
     int k, i, j, rc = FE_OK;
     m->err_kind = FE_OK;
     m->at_known = 0;
@@ -196,8 +255,8 @@ static int run_rows(fe_model *m, fe_run_args *a) {
             if (rc) break;
             L1_ok = reuse;   /* the predict's check factored P1 into L1 */
             clip_mean(m, x1);
-            if (rec && (rc = record_link(m, kind, n, PL, x1, P1, F, C, L1_ok ? L1 : NULL,
-                                         rec + rec_w * k)))
+            if (rec && (rc = record_link(m, kind, sqrt_form, n, PL, x1, P1, F, Qs, Wc, C,
+                                         L1_ok ? L1 : NULL, rec + rec_w * k)))
                 break;
         }
         for (i = 0; i < ny; i++) mask[i] = y[i] == y[i];

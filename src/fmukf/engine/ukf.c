@@ -98,9 +98,10 @@ static int factor_of(int n, int sqrt_form, const double *PL, double *L) {
  * the next step's sigma-point factor (the same Cholesky of the same matrix, so the same
  * bits), so fe_run hands it on: L_in, when not NULL, is the lower factor of PL (dense form)
  * and spares the first; L_out, when not NULL, receives the factor of PL_out. The public
- * fe_ukf_predict / fe_ukf_update pass NULL for both. C_out (n x n, or NULL) receives the
- * cross-covariance of the estimate and the prior, sum Wc_i (X_i - mean) (Y_i - mean_out)^T
- * over the (clipped) sigma points X_i and their images Y_i (the smoother's C_k). */
+ * fe_ukf_predict / fe_ukf_update pass NULL for both. C_out (n x n + 2 N n, or NULL)
+ * receives the cross-covariance of the estimate and the prior, C = sum Wc_i dX_i dY_i^T
+ * (the smoother's C_k), then the deviations dX (N x n) and dY (N x n): the (clipped) sigma
+ * points X_i less the mean and their images Y_i less mean_out. */
 int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, int sqrt_form,
                            const double *u, double t0, double t1, const double *Wm,
                            const double *Wc, double gamma, const double *Q, const double *Qs,
@@ -111,13 +112,13 @@ int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, in
     int i, j, rc;
     m->err_kind = FE_OK;
     m->at_known = 0;
-    if (fe_arena(m, (size_t)n * n + 3 * (size_t)N * n + fe_rk_scratch(m, N)
+    if (fe_arena(m, (size_t)n * n + 2 * (size_t)N * n + fe_rk_scratch(m, N)
                         + sqrt_dev_scratch(N, n)))
         return FE_NOMEM;
     L = fe_take(m, (size_t)n * n);
     X = fe_take(m, (size_t)N * n);
     D = fe_take(m, (size_t)N * n);
-    if (C_out) Dx = fe_take(m, (size_t)N * n);
+    if (C_out) Dx = C_out + (size_t)n * n;
     scratch = fe_take(m, fe_rk_scratch(m, N));
     if (L_in && !sqrt_form) memcpy(L, L_in, sizeof(double) * n * n);
     else if ((rc = factor_of(n, sqrt_form, PL, L))) return fe_failed(m, rc);
@@ -131,7 +132,10 @@ int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, in
                                           scratch + (size_t)m->stages * N * n,
                                           scratch + (size_t)(m->stages + 1) * N * n)));
     centered_moments(N, n, Wm, X, mean_out, D);
-    if (Dx) weighted_outer(m, N, n, n, Wc, Dx, D, C_out);   /* C = sum Wc_i dX_i dY_i^T */
+    if (Dx) {
+        weighted_outer(m, N, n, n, Wc, Dx, D, C_out);   /* C = sum Wc_i dX_i dY_i^T */
+        memcpy(Dx + (size_t)N * n, D, sizeof(double) * N * n);
+    }
     if (sqrt_form) return fe_failed(m, sqrt_from_deviations(m, N, n, Wc, D, Qs, PL_out));
     weighted_outer(m, N, n, n, Wc, D, D, PL_out);
     for (i = 0; i < n * n; i++) PL_out[i] += Q[i];

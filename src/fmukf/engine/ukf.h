@@ -6,7 +6,8 @@
 
 /* fe_ukf_predict handing covariance factors on: L_in (or NULL) the lower factor of PL
  * (dense form), L_out (or NULL) receives that of PL_out; C_out (or NULL) the
- * cross-covariance of the estimate and the prior (n x n). */
+ * cross-covariance of the estimate and the prior (n x n), then the sigma points' deviations
+ * before and after the step (N x n each, N = 2 n + 1). */
 int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, int sqrt_form,
                            const double *u, double t0, double t1, const double *Wm,
                            const double *Wc, double gamma, const double *Q, const double *Qs,

@@ -191,9 +191,8 @@ class FilterKernel:
 
     @property
     def records(self) -> bool:
-        """Whether :meth:`run_rows` can write the smoother's record (the dense UKF and EKF;
-        the square-root forms' smoother needs rows of another kind)."""
-        return not self.sqrt_form and hasattr(self.kernel, "record_smoothing")
+        """Whether :meth:`run_rows` can write the smoother's record."""
+        return hasattr(self.kernel, "record_smoothing")
 
     def run_rows(self, k0: int, times, U, Y, R_rows, rec, links=None) -> int:
         """Rows ``k0 ..`` of :func:`~fmukf.filters.run_filter` in one compiled call.
@@ -201,8 +200,8 @@ class FilterKernel:
         ``R_rows`` ``(K, ny)``: each row's measurement variances, or ``None`` (the
         filter's ``R``). ``rec`` holds run_filter's result arrays (means, covs,
         outputs, innovations, innovation covariances, nis, dof, log-likelihoods,
-        gated), filled row by row; ``links`` ``(K, n + 2 n^2)`` (:attr:`records`), the
-        smoother's link into each row predicted to (prior mean, its covariance, gain; see
+        gated), filled row by row; ``links`` ``(K, 2 n + 2 n^2)`` (:attr:`records`), the
+        smoother's link into each row predicted to (prior mean, gain and more; see
         ``fe_model.smooth_rec`` in engine.h). Returns the first row not done; the filter then
         holds the estimate before it, so the Python path can redo that row (and
         raise or repair as it always does).

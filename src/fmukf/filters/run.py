@@ -7,6 +7,7 @@ import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -40,8 +41,10 @@ class FilterRun:
     ``-0.5 (NIS + log det(2 pi S))``; :attr:`log_likelihood` is their sum.
     ``gated`` ``(K, ny)``: measured elements the innovation gate rejected.
     ``path`` / ``path_reason``: which path ran the steps and why (see the fields).
-    ``smoothing_record``: what the smoother needs (``run_filter(..., keep_for_smoothing=True)``),
-    else None; ``smoothed``: the smoothed estimates (``run_filter(..., smooth=True)``), else None.
+    ``smoothing_record``: what the smoother needs (``run_filter(..., keep_for_smoothing=True)``
+    or ``smooth=True``; for a ``smooth`` run on the compiled core the core's arrays, a
+    :class:`~fmukf.filters.smoother_record.CoreRecord`), else None; ``smoothed``: the
+    smoothed estimates (``run_filter(..., smooth=True)``), else None.
     """
 
     times: np.ndarray
@@ -57,7 +60,7 @@ class FilterRun:
     state_names: tuple[str, ...]
     output_names: tuple[str, ...]
     gated: np.ndarray | None = None
-    smoothing_record: SmoothingRecord | None = None
+    smoothing_record: SmoothingRecord | Any | None = None
     smoothed: SmoothedEstimates | None = None
     path: str = "python"
     """Which path ran the filter's steps: ``"compiled core"`` or ``"python"``."""
@@ -178,11 +181,13 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
     floats) for :func:`fmukf.filters.smoother.smooth`; ``smooth`` implies it and fills
     :attr:`FilterRun.smoothed` with the fixed-interval smoothed estimates, or with a
     ``lag`` of ``N`` samples (which implies ``smooth``) the fixed-lag ones: each sample
-    given the data up to ``N`` samples later. On the compiled core (the dense UKF and
-    EKF) the core records each step's prior and smoother gain ``G_k`` and runs the
-    backward pass too; a ``smooth`` run there without ``keep_for_smoothing`` or ``lag``
-    keeps no :attr:`FilterRun.smoothing_record` (its objects would cost more than the
-    run). The square-root filters' record is written by their Python steps.
+    given the data up to ``N`` samples later. On the compiled core the core records each
+    step's prior and smoother gain ``G_k`` (:mod:`fmukf.filters.smoother_record`) and, for
+    a ``smooth`` run without ``keep_for_smoothing`` or ``lag``, runs the backward pass too;
+    such a run keeps the core's arrays as :attr:`FilterRun.smoothing_record` (a
+    :class:`~fmukf.filters.smoother_record.CoreRecord`, where one object per step would
+    cost more than the run). A square-root filter's record for ``keep_for_smoothing`` or a
+    ``lag`` is written by its Python steps.
 
     ``progress``: called with the number of samples done since its last call, between
     runs of the compiled core sized to about :data:`PROGRESS_SECONDS` each (and after
@@ -194,15 +199,18 @@ def run_filter(filter: Filter, times, inputs, measurements, R=None, *,
     check_lag(lag)
     smooth = smooth or lag is not None
     keep = keep_for_smoothing or smooth
-    flow = FilterPass(filter, first=first, progress=progress, keep_for_smoothing=keep)
+    fixed_interval = smooth and lag is None and not keep_for_smoothing
+    flow = FilterPass(filter, first=first, progress=progress, keep_for_smoothing=keep,
+                      fixed_interval=fixed_interval)
     try:
         run = flow.run(times, inputs, measurements, R)
     finally:
         flow.close()
     if not keep:
         return run
-    if flow.core_record and lag is None and not keep_for_smoothing:
-        return replace(run, smoothed=flow.smoothed())   # the core's backward pass
+    if flow.core_record and fixed_interval:   # the core's backward pass, its arrays kept
+        record = flow.core_record_arrays()
+        return replace(run, smoothing_record=record, smoothed=flow.smoothed(record))
     record = flow.record()
     return replace(run, smoothing_record=record,
                    smoothed=_smooth(record, lag) if smooth else None)
@@ -237,12 +245,15 @@ class FilterPass:
     ``progress`` as for :func:`run_filter`; :attr:`path` / :attr:`path_reason` describe
     the samples run so far. ``keep_for_smoothing`` records what
     :func:`fmukf.filters.smoother.smooth` needs (:meth:`record`); call :meth:`close` at
-    the end (it stops the recording, also after a failure).
+    the end (it stops the recording, also after a failure). ``fixed_interval``: only the
+    fixed-interval smoother reads the record (:meth:`smoothed`, :meth:`take_links`), which
+    the core then keeps for the square-root filters too (it holds no
+    :class:`~fmukf.filters.smoother.SmoothingRecord` for them).
     """
 
     def __init__(self, filter: Filter, *, first: str = "update",
                  progress: Callable[[int], object] | None = None,
-                 keep_for_smoothing: bool = False) -> None:
+                 keep_for_smoothing: bool = False, fixed_interval: bool = False) -> None:
         if first not in FIRST_STEPS:
             raise ValueError(f"first must be 'update' or 'predict', got {first!r}")
         self.filter = filter
@@ -252,11 +263,12 @@ class FilterPass:
         self.samples = 0
         fast = _fused(filter)
         # the core records the dense filters' steps; else the Python steps write the record
-        self.core_record = self.keep and fast is not None and fast.records
+        self.core_record = self.keep and fast is not None and fast.records \
+            and (fixed_interval or not fast.sqrt_form)
         self._record_reason = None
         self._links = None
         if self.keep and not self.core_record:
-            self._record_reason = _record_refusal(filter)
+            self._record_reason = _record_refusal(filter, fast)
             self._links = filter._start_smoothing_record()
             fast = None
         self._posteriors: list = []
@@ -285,18 +297,30 @@ class FilterPass:
 
     @property
     def rts_backward(self) -> Callable:
-        """The core's backward pass (``fe_rts_backward``) where :attr:`core_record`."""
-        return self._fast.kernel.rts_backward
+        """The core's backward pass (``fe_rts_backward``) where :attr:`core_record`
+        (:func:`fmukf.filters.smoother_record.backward_pass`)."""
+        from fmukf.filters.smoother_record import backward_pass
 
-    def smoothed(self) -> SmoothedEstimates:
-        """The fixed-interval smoothed estimates of the samples run, by the core's backward
-        pass over its record (:attr:`core_record`)."""
-        from fmukf.filters.smoother_record import smoothed_of
+        return backward_pass(self._fast.kernel, self._fast.sqrt_form, self.filter.name)
 
+    def core_record_arrays(self):
+        """The core's record of the samples run (:attr:`core_record`) as a
+        :class:`~fmukf.filters.smoother_record.CoreRecord`; let go here."""
+        from fmukf.filters.smoother_record import CoreRecord
+
+        times = np.concatenate(self._times)
         means = np.concatenate([p[0] for p in self._posteriors])
         covs = np.concatenate([p[1] for p in self._posteriors])
-        return smoothed_of(self.rts_backward, np.concatenate(self._times), means,
-                           covs, self.take_links())
+        return CoreRecord(self.filter.name, self._fast.sqrt_form, times, means, covs,
+                          self.take_links())
+
+    def smoothed(self, record=None) -> SmoothedEstimates:
+        """The fixed-interval smoothed estimates of the samples run (or of ``record``, their
+        :meth:`core_record_arrays`), by the core's backward pass (:attr:`core_record`)."""
+        from fmukf.filters.smoother_record import smoothed_of
+
+        r = self.core_record_arrays() if record is None else record
+        return smoothed_of(self.rts_backward, r.times, r.means, r.covs, r.links)
 
     def record(self) -> SmoothingRecord:
         """The smoothing record of the samples run (``keep_for_smoothing``)."""
@@ -306,10 +330,8 @@ class FilterPass:
         if self.core_record:
             from fmukf.filters.smoother_record import record_of
 
-            times = np.concatenate(self._times)
-            means = np.concatenate([p[0] for p in self._posteriors])
-            covs = np.concatenate([p[1] for p in self._posteriors])
-            return record_of(f.name, times, means, covs, self.take_links(), f.Q, f.Q_sqrt)
+            r = self.core_record_arrays()
+            return record_of(f.name, r.times, r.means, r.covs, r.links, f.Q, f.Q_sqrt)
         links = self._links[1:] if self.first == "predict" else self._links
         points = getattr(f, "points", None)
         times = np.concatenate(self._times) if self._times else np.zeros(0)
@@ -362,7 +384,7 @@ class FilterPass:
                 R_rows = np.ascontiguousarray(R_rows)
         links = None
         if self.core_record:
-            links = np.full((n, nx + 2 * nx * nx), np.nan)
+            links = np.full((n, 2 * nx + 2 * nx * nx), np.nan)
         try:
             self._rows(times, U, Y, R_rows, columns, int(start), predict_first, links)
         finally:
@@ -449,7 +471,7 @@ class FilterPass:
         finally:
             filter._stop_smoothing_record()
         points = getattr(filter, "points", None)
-        link_row(post, steps[-1], None if points is None else points.Wc, out)
+        link_row(post, steps[-1], None if points is None else points.Wc, filter.Q_sqrt, out)
         return res
 
 
@@ -471,16 +493,17 @@ def _warn_python_path(reason: str) -> None:
                   f"compiled core): {reason}", PythonPathWarning, stacklevel=3)
 
 
-def _record_refusal(filter: Filter) -> str:
+def _record_refusal(filter: Filter, fast) -> str:
     """Why the Python steps write a pass's smoothing record (the core does not)."""
     refusal = filter.compiled_refusal()
     if refusal is not None:
         return refusal
-    if not filter.name.endswith("-sr"):
+    if fast is None or not fast.sqrt_form:
         return ("a smoothing record is kept (keep_for_smoothing / smooth), which the "
                 "Python steps write")
-    return ("a square-root filter's smoothing record is kept (smooth / keep_for_smoothing), "
-            "which the Python steps write (the core records those of ukf and ekf)")
+    return ("a square-root filter's smoothing record is kept for keep_for_smoothing or a "
+            "lag, which the Python steps write (the core records it for the fixed-interval "
+            "smoother alone)")
 
 
 def _path(filter: Filter, record_reason: str | None, K: int, steps: int

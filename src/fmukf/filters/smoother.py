@@ -127,19 +127,23 @@ def smooth(run_or_record, lag: int | None = None) -> SmoothedEstimates:
 
     ``run_or_record``: a :class:`~fmukf.filters.run.FilterRun` made with
     ``run_filter(..., keep_for_smoothing=True)`` (or ``smooth=True``), or its
-    :class:`SmoothingRecord`. Square-root filters' records are smoothed in
-    square-root form, the others in covariance form.
+    :class:`SmoothingRecord` (or the compiled core's
+    :class:`~fmukf.filters.smoother_record.CoreRecord`). Square-root filters' records are
+    smoothed in square-root form, the others in covariance form.
 
     ``lag`` ``N``: the fixed-lag estimate of each sample ``k`` given the data up to
     ``k + N`` only (the backward pass started afresh at ``min(k + N, K - 1)``; cost
     ``K N`` backward steps); ``lag = 0`` is the filter, None (default) the whole run.
     """
     record = run_or_record
-    if not isinstance(record, SmoothingRecord):
+    if not isinstance(record, SmoothingRecord) and not hasattr(record, "smooth_over"):
         record = getattr(run_or_record, "smoothing_record", None)
         if record is None:
             raise ValueError("smooth: this run holds no smoothing record; run the filter with "
                              "run_filter(..., keep_for_smoothing=True) or smooth=True")
+    check_lag(lag)
+    if not isinstance(record, SmoothingRecord):   # the core's arrays (smoother_record.CoreRecord)
+        return record.smooth_over(lag)
     K = len(record.posteriors)
     if K == 0:
         raise ValueError("smooth: the record is empty")
@@ -180,7 +184,7 @@ class _Backward:
                 self.gains[k] = link.G
                 self._steps[k] = (link.G, None, None, None, where)
                 return self._steps[k]
-            A, B, w = _deviations(post, link, record.Wc, self.sqrt_form)
+            A, B, w = deviations(post, link, record.Wc, self.sqrt_form)
             prior = link.prior
             Lp = prior.chol if isinstance(prior, SqrtGaussianEstimate) else cholesky_lower(
                 prior.cov, f"{where}: predicted covariance")
@@ -213,7 +217,7 @@ class _Backward:
         return means, covs, self.gains[first:last]
 
 
-def _deviations(post: Estimate, link: SmoothingLink, Wc, sqrt_form: bool):
+def deviations(post: Estimate, link: SmoothingLink, Wc, sqrt_form: bool):
     """Rows ``A``, ``B`` and weights ``w`` of the predict step (module docstring)."""
     if link.F is not None:
         if not sqrt_form:
