@@ -83,3 +83,15 @@ def test_a_smoothed_run_that_fails_mid_way_writes_nothing(tmp_path, crane_log):
     finally:
         est.model.close()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["log.csv"]
+
+
+def test_a_smoothed_file_off_the_core_runs_in_one_piece(tmp_path, monkeypatch, crane_log):
+    """FMUKF_ENGINE=off: no core to record the forward pass, so the run is made in one piece
+    on the Python path (and says so), written the same."""
+    monkeypatch.setenv("FMUKF_ENGINE", "off")
+    spec, log = crane_log
+    data = {k: log[k][:20] for k in log}
+    one, table, streamed, written = _both(tmp_path, dataclasses.replace(spec, algorithm="ukf"),
+                                          data, 7, smooth=True)
+    _same(table, written)
+    assert streamed.__class__.__name__ == "EstimatorRun" and one.path == "python"
