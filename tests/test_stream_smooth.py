@@ -49,7 +49,8 @@ def test_a_streamed_smoothed_file_equals_the_run_in_one_piece(tmp_path, crane_lo
             if key.startswith("rmse"):   # summed chunk by chunk
                 assert got[key] == pytest.approx(want[key], rel=1e-12), key
             else:
-                assert got[key] == want[key] or (got[key] != got[key] and want[key] != want[key]), key
+                assert got[key] == want[key] or (got[key] != got[key]
+                                                 and want[key] != want[key]), key
         assert want["gated"] >= 1 and streamed.path_line() == one.path_line()
         assert one.path == "compiled core" and one.path_reason is None
     assert sorted(spill.iterdir()) == before

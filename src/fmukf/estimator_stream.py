@@ -17,11 +17,12 @@ the filter's core runs while the files are read and written.
 
 It streams a Parquet file and a CSV file Arrow reads in blocks (from
 :data:`fmukf.io.ARROW_MIN_BYTES` on; ``stream`` forces either way). A ``smooth`` run
-streams too where the compiled core records the forward pass (no estimated parameters): the forward pass and its record go to private temporary files, the
-core's backward pass runs over them a chunk at a time from the end and the table is
-written after it (:mod:`fmukf.estimator_spill`); its numbers equal the one-piece run's
-bit for bit. A fixed-lag run (``lag``), a smoothed run the core does not record and an
-isolated model (which runs the pass in its worker) run in one piece (:meth:`Estimator.run
+streams too where the compiled core records the forward pass (no estimated parameters):
+the forward pass and its record go to private temporary files, the core's backward pass
+runs over them a chunk at a time from the end and the table is written after it
+(:mod:`fmukf.estimator_spill`); its numbers equal the one-piece run's bit for bit. A
+fixed-lag run (``lag``), a smoothed run the core does not record and an isolated model
+(which runs the pass in its worker) run in one piece (:meth:`Estimator.run
 <fmukf.estimator.Estimator.run>`) and are written through the same writer.
 """
 

@@ -262,7 +262,8 @@ class FilterPass:
         self.keep = keep_for_smoothing
         self.samples = 0
         fast = _fused(filter)
-        # the core records the dense filters' steps; else the Python steps write the record
+        # the core records the steps (a square-root filter's for the fixed-interval smoother
+        # alone); else the Python steps write the record
         self.core_record = self.keep and fast is not None and fast.records \
             and (fixed_interval or not fast.sqrt_form)
         self._record_reason = None
@@ -287,9 +288,9 @@ class FilterPass:
 
     def take_links(self) -> np.ndarray:
         """The core's record of the samples run since the last call (:attr:`core_record`):
-        ``(K, n + 2 n^2)``, row ``k`` the link into sample ``k`` (prior mean, prior
-        covariance, gain of the step before; NaN where no step led there: the pass's first
-        sample), as :mod:`fmukf.filters.smoother_record` reads it; these and the samples'
+        ``(K, 2 n + 2 n^2)``, row ``k`` the link into sample ``k`` (prior mean, gain of the
+        step before and more; NaN where no step led there: the pass's first sample), as
+        :mod:`fmukf.filters.smoother_record` reads it; these and the samples'
         posteriors and times are let go here."""
         rows, self._link_rows = self._link_rows, []
         self._posteriors, self._times = [], []
@@ -455,7 +456,6 @@ class FilterPass:
             k += 1
             if progress is not None:
                 progress(1)
-
 
     def _python_link(self, times, U, Y, r, k: int, out: np.ndarray):
         """Row ``k`` on the Python path where the core keeps the record: its step with the
