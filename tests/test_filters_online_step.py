@@ -191,3 +191,41 @@ def test_the_default_gates_threshold_is_scipys():
 
     for (dof, p), value in _KNOWN_THRESHOLDS.items():
         assert value == float(chdtri(dof, p))
+
+
+def test_the_filters_input_after_an_online_call_is_the_python_paths(crane, data, monkeypatch):
+    # Filter.output_estimate uses the last input the filter held: the predict's own u, the
+    # step's u1, the update's u (the online step makes it from its snapshot on first use)
+    t, u, y = data
+    held = {}
+    for engine in ("off", "on"):
+        f = _filter(crane, "ukf", monkeypatch, engine)
+        f.update(y[0], u[0], t[0])
+        got = []
+        for call in (lambda: f.step(t[0], t[1], u[0], y[1], np.array([-3.0])),
+                     lambda: f.predict(np.array([5.0]), t[1], t[2]),
+                     lambda: f.update(y[2], np.array([7.0]), t[2])):
+            call()
+            out = f.output_estimate
+            got.append((np.array(f._u), out))
+        held[engine] = got
+    for (u_off, out_off), (u_on, out_on) in zip(held["off"], held["on"]):
+        np.testing.assert_array_equal(u_on, u_off)
+        np.testing.assert_allclose(out_on, out_off, rtol=1e-10, atol=1e-12)
+
+
+def test_lazy_results_equal_their_eager_reads(crane, data, monkeypatch):
+    # a result read only after later steps holds its own step's numbers (the snapshot)
+    t, u, y = data
+    f = _filter(crane, "ukf", monkeypatch)
+    g = _filter(crane, "ukf", monkeypatch)
+    f.update(y[0], u[0], t[0])
+    g.update(y[0], u[0], t[0])
+    late = [f.step(t[k - 1], t[k], u[k - 1], y[k], u[k]) for k in range(1, 8)]
+    for k, res in zip(range(1, 8), late):
+        now = g.step(t[k - 1], t[k], u[k - 1], y[k], u[k])
+        for field in ("nis", "nis_dof", "log_likelihood", "time"):
+            assert getattr(res, field) == getattr(now, field), field
+        assert type(res.nis_dof) is int and type(res.nis) is float
+        np.testing.assert_array_equal(res.estimate.cov, now.estimate.cov)
+        np.testing.assert_array_equal(res.innovation, now.innovation)

@@ -413,6 +413,42 @@ class FmuKernel:
 
     _packed = None
 
+    def packed_runner(self, args_ref, owner, lower_ptr: int, upper_ptr: int,
+                      has_bounds: bool):
+        """A callable running ``fe_run_packed`` on ``args_ref`` for ``owner`` (its bounds as
+        for :meth:`use_bounds`): what :meth:`run_packed` returns, or -2 once the model's
+        instance is gone (:attr:`live`; nothing run). Made once per owner and kind of
+        call, so that the online step pays for one look-up, the C call and the count of
+        FMI calls; a plant with events or estimated parameters takes :meth:`run_packed`."""
+        if self._np or self._m.events or not hasattr(self, "_crumb_cells"):
+            def run_checked() -> int:
+                if not self.live:
+                    return -2
+                self.use_bounds(owner, lower_ptr, upper_ptr, has_bounds)
+                return self.run_packed(args_ref)
+            return run_checked
+        # a binding of its own without argtypes: ctypes then passes the two byref objects
+        # as they are, about half the cost of converting them
+        fn = self._lib["fe_run_packed"]
+        fn.restype = c_int
+        m, mref, inst, model, done = self._m, self._ref, self._inst, self._model, self._done
+        use_bounds = self.use_bounds
+
+        def run() -> int:
+            if model._inst is not inst:
+                return -2
+            if self._owner is not owner:
+                use_bounds(owner, lower_ptr, upper_ptr, has_bounds)
+            k = fn(mref, args_ref)
+            if m.err_kind or m.n_restores:
+                done(m.err_kind)
+            else:   # what _done does after a call that ran
+                inst.n_calls += m.n_calls
+                m.n_calls = 0
+                inst._time = m.t_now   # (the core wrote the breadcrumb's time as it set it)
+            return k
+        return run
+
     # ---- outcome -------------------------------------------------------------------------
     @staticmethod
     def _non_finite(inst, m) -> None:

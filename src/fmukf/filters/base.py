@@ -102,7 +102,7 @@ class UpdateResult:
 
     def __getattr__(self, name: str):
         # a result of the online step on the compiled core (fmukf.filters.online_step)
-        # makes its arrays from the step's read-only buffer on first access
+        # makes its arrays and numbers from the step's read-only snapshot on first access
         source = self.__dict__.get("_source")
         if source is None or name not in _LAZY_FIELDS:
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
@@ -112,7 +112,7 @@ class UpdateResult:
 
 
 _LAZY_FIELDS = frozenset(("measured", "predicted_output", "innovation", "innovation_cov",
-                          "gated", "estimate"))
+                          "gated", "estimate", "nis", "nis_dof", "log_likelihood"))
 del UpdateResult.gated   # its default lives in __init__: a lazy result's comes from __getattr__
 
 
@@ -242,7 +242,10 @@ class Filter(ABC):
     def predict(self, u, t0: float, t1: float) -> GaussianEstimate:
         """Prior at ``t1`` from the estimate at ``t0`` with ``u`` held over ``[t0, t1]``."""
         if self._smoothing_links is None:
-            online = self._online()
+            try:
+                online = self._online_steps
+            except AttributeError:
+                online = self._online()
             if online is not None and (prior := online.predict(u, t0, t1)) is not None:
                 return prior
         u = self._check_input(u)
@@ -282,7 +285,10 @@ class Filter(ABC):
         time-varying ``R``; same forms as the constructor's).
         """
         if R is None and self._smoothing_links is None:
-            online = self._online()
+            try:
+                online = self._online_steps
+            except AttributeError:
+                online = self._online()
             if online is not None and (res := online.update(y, u, t)) is not None:
                 return res
         u = self._check_input(u)
@@ -348,15 +354,16 @@ class Filter(ABC):
         return UpdateResult(t, measured, corr.predicted_output, innovation, S_full, nis, m,
                             loglik, self.estimate, gated)
 
-    def _warn_lost(self, lost: np.ndarray, t: float) -> None:
-        """Say that the gate stopped rejecting the outputs ``lost`` at ``t``."""
+    def _warn_lost(self, lost: np.ndarray, t: float, stacklevel: int = 3) -> None:
+        """Say that the gate stopped rejecting the outputs ``lost`` at ``t`` (the warning
+        names the line ``stacklevel - 1`` calls up, the caller of ``update``)."""
         import warnings
 
         names = ", ".join(repr(self.model.output_names[i]) for i in np.flatnonzero(lost))
         warnings.warn(f"{self.name}: the innovation gate rejected {names} {self.gate.limit} "
                       f"samples in a row (to t = {t!r}): the filter may have lost track, so "
                       f"those measurements are taken ungated until one lies inside the gate "
-                      f"again (check init, P0, Q and R)", RuntimeWarning, stacklevel=3)
+                      f"again (check init, P0, Q and R)", RuntimeWarning, stacklevel=stacklevel)
 
     def _correct_masked(self, y, mask, R_full, R_key, u, t) -> Correction:
         self._R_key = R_key
@@ -415,7 +422,11 @@ class Filter(ABC):
     def output_estimate(self) -> np.ndarray:
         """Model outputs at the current mean, ``h(mean, u, t)`` with the last input and time."""
         if self._output_cache is None or self._output_cache[0] is not self._est:
-            u = self._u if self._u is not None else np.zeros(self.model.nu)
+            u = self._u
+            if u is None:
+                u = np.zeros(self.model.nu)
+            elif type(u) is not np.ndarray:   # an online step's estimate: its row's input
+                u = self._u = u._row_input()
             fast = self._compiled()
             y = None if fast is None else fast.output(self._est.mean, u, self._t)
             if y is None:

@@ -13,32 +13,84 @@ one row) does exactly what the Python step does, so that a step costs one call::
 Everything a call needs lives in one float buffer made once per filter (times, inputs,
 measurements, the estimate the core updates in place, the row's innovation, its
 covariance, NIS, log-likelihood, predicted outputs, gate marks), its addresses in a
-ctypes struct filled once per kind of call. After a call the buffer is copied once and
-made read-only: the new estimate's mean and covariance are views of that copy, and the
-:class:`~fmukf.filters.base.UpdateResult`'s arrays are made from it on first access,
-so results stay immutable and cost a copy. A call that does not apply (a per-update
-``R``, input the quick conversion does not take, data the core refuses, a row the core
-hands back) answers ``None`` and the caller takes the filter's own steps, which raise,
-repair or handle events as they always do.
+ctypes struct filled once per kind of call, and the call itself is bound once per kind
+(:meth:`~fmukf.engine.kernel.FmuKernel.packed_runner`). After a call the buffer is
+copied once into an immutable ``bytes`` snapshot; the new estimate and the
+:class:`~fmukf.filters.base.UpdateResult` hold that snapshot and make their arrays and
+numbers from it on first access (read-only views of it), so a step that nobody reads
+costs no array at all and results stay immutable. A call that does not apply (a
+per-update ``R``, input the quick conversion does not take, data the core refuses, a row
+the core hands back) answers ``None`` and the caller takes the filter's own steps, which
+raise, repair or handle events as they always do.
 """
 
 from __future__ import annotations
 
 import ctypes
+import struct
 
 import numpy as np
 
 from fmukf.filters.compiled import FilterKernel, _addr
 from fmukf.filters.estimates import GaussianEstimate, SqrtGaussianEstimate
 
+SMALL = 2
+"""Vectors up to this size are copied in element by element through ctypes (cheaper than a
+NumPy slice assignment for one or two numbers), longer ones by NumPy."""
+
+
 def online_step(filt, result_type) -> OnlineStep | None:
     """The one-call steps of ``filt`` where its steps run on the compiled core, else
     ``None``; ``result_type`` is :class:`~fmukf.filters.base.UpdateResult` (the filter base
     asks only for a class that keeps its shared ``predict`` and ``update``)."""
     fk = filt._compiled()
-    if not isinstance(fk, FilterKernel) or not hasattr(fk.kernel, "run_packed"):
+    if not isinstance(fk, FilterKernel) or not hasattr(fk.kernel, "packed_runner"):
         return None
     return OnlineStep(filt, fk, result_type)
+
+
+class _Snapshot:
+    """What the estimates of an online call read from its ``bytes`` snapshot: ``n``, the
+    byte offsets of the mean, the covariance (or factor) and the row's input, ``nu``."""
+
+    __slots__ = ("n", "mean", "second", "u", "nu")
+
+    def __init__(self, n: int, mean: int, second: int, u: int, nu: int) -> None:
+        self.n, self.mean, self.second, self.u, self.nu = n, mean, second, u, nu
+
+
+def _lazy_field(est, name: str) -> np.ndarray:
+    d = est.__dict__
+    snap, at = d["_snap"], d["_at"]
+    if name == "mean":
+        a = np.frombuffer(snap, float, at.n, at.mean)
+    elif name == est._second:
+        a = np.frombuffer(snap, float, at.n * at.n, at.second).reshape(at.n, at.n)
+    else:
+        raise AttributeError(f"{type(est).__name__!r} object has no attribute {name!r}")
+    d[name] = a
+    return a
+
+
+class OnlineGaussianEstimate(GaussianEstimate):
+    """A :class:`~fmukf.filters.estimates.GaussianEstimate` of an online call: ``mean`` and
+    ``cov`` are read-only views of the call's snapshot, made on first access."""
+
+    _second = "cov"
+    __getattr__ = _lazy_field
+
+    def _row_input(self) -> np.ndarray:
+        """The input the call's row held (the filter's last input)."""
+        d = self.__dict__
+        return np.frombuffer(d["_snap"], float, d["_at"].nu, d["_at"].u)
+
+
+class OnlineSqrtGaussianEstimate(SqrtGaussianEstimate):
+    """The square-root form of :class:`OnlineGaussianEstimate` (``mean`` and ``chol``)."""
+
+    _second = "chol"
+    __getattr__ = _lazy_field
+    _row_input = OnlineGaussianEstimate._row_input
 
 
 class OnlineStep:
@@ -60,18 +112,16 @@ class OnlineStep:
         self.at = at
         self.block = block = np.zeros(off)
         block[at["nan"]:] = np.nan
-        self.t = block[at["t"]:at["t"] + 2]
         self.U = block[at["U"]:at["U"] + 2 * nu].reshape(2, nu)
         self.Y = block[at["Y"]:at["Y"] + 2 * ny].reshape(2, ny)
         self.mean = block[at["mean"]:at["mean"] + n]
         self.PL = block[at["PL"]:at["PL"] + n * n].reshape(n, n)
-        self.dof = block[at["dof"]:at["dof"] + 1].view(np.int32)
         self.gated = block[at["gated"]:at["gated"] + sizes["gated"]].view(np.bool_)
         self._cblock = (ctypes.c_double * off).from_buffer(block)
         self._state = None   # the estimate mean / PL hold (None: load the filter's)
         self._gate_on = fk._gate is not None
         self.sqrt_form = fk.sqrt_form
-        self._cls = SqrtGaussianEstimate if fk.sqrt_form else GaussianEstimate
+        self._cls = OnlineSqrtGaussianEstimate if fk.sqrt_form else OnlineGaussianEstimate
         self._second = "chol" if fk.sqrt_form else "cov"
         base = _addr(block)
 
@@ -80,7 +130,7 @@ class OnlineStep:
 
         k = self.kernel
         pts = (fk._Wm, fk._Wc, fk._gamma) if fk.unscented else (None, None, 0.0)
-        self._args = {}
+        self._args, runners = {}, {}
         for kind, (k0, K, measured) in {"step": (1, 2, True), "update": (0, 1, True),
                                         "predict": (1, 2, False)}.items():
             a = k.run_args()
@@ -100,86 +150,148 @@ class OnlineStep:
             a.gate_limit = filt.gate.limit
             a.z = ptr("z") if measured else None
             a.check = 1
-            self._args[kind] = (a, ctypes.byref(a))
-        self._step, self._update, self._predict = (self._args[k]
-                                                    for k in ("step", "update", "predict"))
+            self._args[kind] = a
+            runners[kind] = k.packed_runner(ctypes.byref(a), fk, fk._lower, fk._upper,
+                                            fk._has_bounds)
+        # the three calls, each bound once
+        self._run_step, self._run_update, self._run_predict = (
+            runners["step"], runners["update"], runners["predict"])
+        self._a_step, self._a_update, self._a_predict = (
+            self._args["step"], self._args["update"], self._args["predict"])
+        # where the vectors go (element ranges of the buffer) and the NumPy views of the
+        # longer ones
+        u0, u1, y0, y1 = at["U"], at["U"] + nu, at["Y"], at["Y"] + ny
+        self._u0, self._u1, self._y0, self._y1 = (u0, u0 + nu), (u1, u1 + nu), (y0, y0 + ny), \
+            (y1, y1 + ny)
+        self._small_u, self._small_y = nu <= SMALL, ny <= SMALL
+        self._ushape, self._yshape = (nu,), (ny,)
         self.U0, self.U1 = self.U
         self.Y0, self.Y1 = self.Y
-        # where the estimate and each row's results lie in the buffer (row 0: an update,
-        # row 1: a step or predict), as slices
-        self._mean_at = slice(at["mean"], at["mean"] + n)
-        self._PL_at = slice(at["PL"], at["PL"] + n * n)
-        self._nn = (n, n)
-        self._gated_at = slice(at["gated"], at["gated"] + sizes["gated"])
-        self._rows = [{"innov": slice(at["innov"] + r * ny, at["innov"] + (r + 1) * ny),
-                       "S": slice(at["S"] + r * ny * ny, at["S"] + (r + 1) * ny * ny),
-                       "nis": at["nis"] + r, "loglik": at["loglik"] + r,
-                       "z": slice(at["z"] + r * ny, at["z"] + (r + 1) * ny),
-                       "Y": slice(at["Y"] + r * ny, at["Y"] + (r + 1) * ny),
-                       "U": slice(at["U"] + r * nu, at["U"] + (r + 1) * nu),
-                       "gated": slice(r * ny, (r + 1) * ny)}
+        # the estimates' layout in the snapshot, per row whose input they hold
+        m8, p8 = 8 * at["mean"], 8 * at["PL"]
+        self._snap_at = [_Snapshot(n, m8, p8, 8 * (u0 + r * nu), nu) for r in (0, 1)]
+        self._rows = [{"innov": (at["innov"] + r * ny, ny), "S": (at["S"] + r * ny * ny, ny),
+                       "nis": 8 * (at["nis"] + r), "loglik": 8 * (at["loglik"] + r),
+                       "dof": 8 * at["dof"] + 4 * r, "z": (at["z"] + r * ny, ny),
+                       "Y": (at["Y"] + r * ny, ny), "gated": r * ny}
                       for r in (0, 1)]
+        self._gated_at = 8 * at["gated"]
 
     # ---- the calls ------------------------------------------------------------------
     def step(self, t0, t1, u, y, u1):
         """``Filter.step(t0, t1, u, y, u1)`` in one call, or ``None`` (take the filter's)."""
-        t0, t1 = float(t0), float(t1)
-        if not t1 > t0:
+        cb = self._cblock
+        try:
+            cb[0] = t0
+            cb[1] = t1
+            a, b = self._u0
+            if type(u) is np.ndarray and u.shape == self._ushape:   # the common case, inline
+                if self._small_u:
+                    cb[a:b] = u
+                else:
+                    self.U0[:] = u
+            elif not self._put(self.U0, u):
+                return None
+            c, d = self._u1
+            if u1 is None:
+                cb[c:d] = cb[a:b]
+            elif type(u1) is np.ndarray and u1.shape == self._ushape:
+                if self._small_u:
+                    cb[c:d] = u1
+                else:
+                    self.U1[:] = u1
+            elif not self._put(self.U1, u1):
+                return None
+            a, b = self._y1
+            if type(y) is np.ndarray and y.shape == self._yshape:
+                if self._small_y:
+                    cb[a:b] = y
+                else:
+                    self.Y1[:] = y
+            elif not self._put(self.Y1, y):
+                return None
+        except (TypeError, ValueError):
             return None
-        put, nu = self._put, self.nu
-        if type(u) is np.ndarray and u.shape == (nu,):   # the common case, checked inline
-            self.U0[:] = u
-        elif not put(self.U0, u, nu):
+        t1 = cb[1]
+        if not t1 > cb[0]:
             return None
-        if u1 is None:
-            self.U1[:] = self.U0
-        elif type(u1) is np.ndarray and u1.shape == (nu,):
-            self.U1[:] = u1
-        elif not put(self.U1, u1, nu):
+        f = self.filter
+        if f._est is not self._state:
+            self._load(f._est)
+        if self._run_step() != 2:   # handed back, refused, or the model's instance is gone
+            self._state = None
             return None
-        if type(y) is np.ndarray and y.shape == (self.ny,):
-            self.Y1[:] = y
-        elif not put(self.Y1, y, self.ny):
-            return None
-        t = self.t
-        t[0] = t0
-        t[1] = t1
-        return self._run(self._step, 2, t1, 2)
+        return self._result(f, 1, t1, 2, self._a_step)
 
     def update(self, y, u, t):
         """``Filter.update(y, u, t)`` in one call, or ``None``."""
-        t = float(t)
-        nu = self.nu
-        if type(u) is np.ndarray and u.shape == (nu,):
-            self.U0[:] = u
-        elif not self._put(self.U0, u, nu):
+        cb = self._cblock
+        try:
+            cb[0] = t
+            a, b = self._u0
+            if type(u) is np.ndarray and u.shape == self._ushape:
+                if self._small_u:
+                    cb[a:b] = u
+                else:
+                    self.U0[:] = u
+            elif not self._put(self.U0, u):
+                return None
+            a, b = self._y0
+            if type(y) is np.ndarray and y.shape == self._yshape:
+                if self._small_y:
+                    cb[a:b] = y
+                else:
+                    self.Y0[:] = y
+            elif not self._put(self.Y0, y):
+                return None
+        except (TypeError, ValueError):
             return None
-        if type(y) is np.ndarray and y.shape == (self.ny,):
-            self.Y0[:] = y
-        elif not self._put(self.Y0, y, self.ny):
+        f = self.filter
+        if f._est is not self._state:
+            self._load(f._est)
+        if self._run_update() != 1:
+            self._state = None
             return None
-        self.t[0] = t
-        return self._run(self._update, 1, t, 1)
+        return self._result(f, 0, cb[0], 1, self._a_update)
 
     def predict(self, u, t0, t1):
         """``Filter.predict(u, t0, t1)`` in one call: the new estimate, or ``None``."""
-        t0, t1 = float(t0), float(t1)
-        if not t1 > t0:
+        cb = self._cblock
+        try:
+            cb[0] = t0
+            cb[1] = t1
+            a, b = self._u0
+            if type(u) is np.ndarray and u.shape == self._ushape:
+                if self._small_u:
+                    cb[a:b] = u
+                else:
+                    self.U0[:] = u
+            elif not self._put(self.U0, u):
+                return None
+        except (TypeError, ValueError):
             return None
-        nu = self.nu
-        if type(u) is np.ndarray and u.shape == (nu,):
-            self.U0[:] = u
-        elif not self._put(self.U0, u, nu):
+        t1 = cb[1]   # (the row's U[1] only feeds outputs, which a predict does not ask for)
+        if not t1 > cb[0]:
             return None
-        t = self.t   # (the row's U[1] only feeds outputs, which a predict does not ask for)
-        t[0] = t0
-        t[1] = t1
-        return self._run(self._predict, 2, t1, 1)
+        f = self.filter
+        if f._est is not self._state:
+            self._load(f._est)
+        if self._run_predict() != 2:
+            self._state = None
+            return None
+        new = object.__new__(self._cls)
+        d = new.__dict__
+        d["_snap"] = bytes(cb)   # an immutable copy, in one step
+        d["_at"] = self._snap_at[0]   # its input: the predict's (row 0)
+        f._est = f._u = self._state = new   # (f._u: the input, made on first use)
+        f._t = t1
+        f.engine_steps += 1
+        return new if not self.sqrt_form else new.to_gaussian()
 
-    # ---- internals ------------------------------------------------------------------
     @staticmethod
-    def _put(row: np.ndarray, v, size: int) -> bool:
-        """``v`` into ``row`` where it is ``size`` numbers (no broadcasting); else False."""
+    def _put(row: np.ndarray, v) -> bool:
+        """``v`` into ``row`` where it is as many numbers (no broadcasting); else False."""
+        size = row.shape[0]
         if v is None:
             return size == 0
         if type(v) in (list, tuple) and len(v) == size:
@@ -197,45 +309,28 @@ class OnlineStep:
         row[:] = a
         return True
 
-    def _run(self, call, K: int, t: float, steps: int):
-        """Run ``call`` (``(args, byref)``) over rows ``K - 1 .. K``; the
-        :class:`~fmukf.filters.base.UpdateResult` of row ``K - 1`` (the prior estimate for
-        a predict), or ``None`` where the filter's own steps must run."""
-        f, k = self.filter, self.kernel
-        if not k.live:   # the model's instance is gone (closed)
-            return None
-        est = f._est
-        if est is not self._state:
-            self.mean[:] = est.mean
-            self.PL[:] = getattr(est, self._second)
-        fk = self.fk
-        k.use_bounds(fk, fk._lower, fk._upper, fk._has_bounds)
-        args, ref = call
-        if k.run_packed(ref) != K:
-            self._state = None
-            return None
-        snap = np.frombuffer(bytes(self._cblock))   # a read-only copy, in one step
+    def _load(self, est) -> None:
+        """The filter's estimate into the buffer (one it did not get from this buffer)."""
+        self.mean[:] = est.mean
+        self.PL[:] = getattr(est, self._second)
+
+    def _result(self, f, r: int, t: float, steps: int, args):
+        """After a call that ran row ``r`` (on ``args``): the filter's new estimate, and the
+        :class:`~fmukf.filters.base.UpdateResult` of the row."""
+        snap = bytes(self._cblock)   # an immutable copy, in one step
         new = object.__new__(self._cls)
         d = new.__dict__
-        d["mean"] = snap[self._mean_at]
-        d[self._second] = snap[self._PL_at].reshape(self._nn)
-        f._est = self._state = new
-        f.engine_steps += steps
-        r = K - 1
-        rows = self._rows[r]
-        f._u = snap[rows["U"]]
+        d["_snap"] = snap
+        d["_at"] = self._snap_at[r]
+        f._est = f._u = self._state = new   # (f._u: the row's input, made on first use)
         f._t = t
+        f.engine_steps += steps
         if self._gate_on and args.lost:   # the gate's recovery rule started here: say so
-            lost = self.gated[rows["gated"]] & (f._gate_off != 0)
-            f._warn_lost(lost, t)
-        if call is self._predict:
-            return new if not self.sqrt_form else new.to_gaussian()
+            ny = self.ny
+            f._warn_lost(self.gated[r * ny:(r + 1) * ny] & (f._gate_off != 0), t, 5)
         res = object.__new__(self._result_type)
         d = res.__dict__
         d["time"] = t
-        d["nis"] = snap.item(rows["nis"])
-        d["nis_dof"] = int(self.dof[r])
-        d["log_likelihood"] = snap.item(rows["loglik"])
         if not self.sqrt_form:
             d["estimate"] = new
         d["_source"] = (self, snap, r, new)
@@ -245,20 +340,32 @@ class OnlineStep:
         """The :class:`~fmukf.filters.base.UpdateResult` field ``name`` of a result made by
         :meth:`_run` (``source`` as stored there), read-only."""
         _, snap, r, est = source
-        rows, ny = self._rows[r], self.ny
+        rows = self._rows[r]
+        if name == "nis":
+            return struct.unpack_from("d", snap, rows["nis"])[0]
+        if name == "log_likelihood":
+            return struct.unpack_from("d", snap, rows["loglik"])[0]
+        if name == "nis_dof":
+            return struct.unpack_from("i", snap, rows["dof"])[0]
         if name == "measured":
-            y = snap[rows["Y"]]
+            y = self._vector(snap, rows["Y"])
             a = y == y
             a.flags.writeable = False
             return a
         if name == "predicted_output":
-            return snap[rows["z"]]
+            return self._vector(snap, rows["z"])
         if name == "innovation":
-            return snap[rows["innov"]]
+            return self._vector(snap, rows["innov"])
         if name == "innovation_cov":
-            return snap[rows["S"]].reshape(ny, ny)
+            at, ny = rows["S"]
+            return np.frombuffer(snap, float, ny * ny, 8 * at).reshape(ny, ny)
         if name == "gated":
-            return snap[self._gated_at].view(np.bool_)[rows["gated"]]
+            return np.frombuffer(snap, np.bool_, self.ny, self._gated_at + rows["gated"])
         if name == "estimate":
             return est.to_gaussian()
         raise AttributeError(name)
+
+    @staticmethod
+    def _vector(snap: bytes, where: tuple[int, int]) -> np.ndarray:
+        at, size = where
+        return np.frombuffer(snap, float, size, 8 * at)
