@@ -51,6 +51,8 @@ from fmukf.isolation import breadcrumb
 from fmukf.isolation.process import in_worker
 from fmukf.models import load_fmu_model
 from fmukf.models.base import Model
+
+_FLOAT = np.dtype(float)
 from fmukf.spec import (
     ADAPTIVE_ALPHA,
     ADAPTIVE_INTEGRATORS,
@@ -310,6 +312,8 @@ class Estimator:
     # ---- inputs and measurements by name -----------------------------------
     def input_vector(self, u: Mapping[str, float] | np.ndarray | None) -> np.ndarray:
         """``u`` as an array in :attr:`input_names` order (constants from the spec filled in)."""
+        if type(u) is np.ndarray and u.dtype is _FLOAT and u.shape == (len(self.input_names),):
+            return u   # as it is: the common case
         if isinstance(u, Mapping):
             unknown = [k for k in u if k not in self.input_names]
             if unknown:
@@ -328,9 +332,6 @@ class Estimator:
             if all(self._inputs[n].value is not None for n in self.input_names):
                 return np.array([self._inputs[n].value for n in self.input_names], dtype=float)
             raise DataError(f"inputs required: {list(self.input_names)}")
-        if type(u) is np.ndarray and u.dtype == np.float64 \
-                and u.shape == (len(self.input_names),):   # as it is: the common case
-            return u
         arr = np.asarray(u, dtype=float).reshape(-1)
         if arr.shape[0] != len(self.input_names):
             raise DataError(f"u must have {len(self.input_names)} values "
@@ -339,6 +340,8 @@ class Estimator:
 
     def measurement_vector(self, y: Mapping[str, float] | np.ndarray | None) -> np.ndarray:
         """``y`` as an array in :attr:`output_names` order; absent or NaN = not measured."""
+        if type(y) is np.ndarray and y.dtype is _FLOAT and y.shape == (len(self.output_names),):
+            return y   # as it is: the common case
         if y is None:
             return np.full(len(self.output_names), np.nan)
         if isinstance(y, Mapping):
@@ -347,9 +350,6 @@ class Estimator:
                 raise DataError(f"unknown output(s) {unknown}; the model's outputs are "
                                 f"{list(self.output_names)}")
             return np.array([float(y.get(n, np.nan)) for n in self.output_names])
-        if type(y) is np.ndarray and y.dtype == np.float64 \
-                and y.shape == (len(self.output_names),):
-            return y
         arr = np.asarray(y, dtype=float).reshape(-1)
         if arr.shape[0] != len(self.output_names):
             raise DataError(f"y must have {len(self.output_names)} values "

@@ -29,6 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from fmukf.filters.estimates import Correction, GaussianEstimate, SqrtGaussianEstimate, _owned
+from fmukf.filters.sigma_points import MerweScaledSigmaPoints
 
 
 class CompiledKernel(Protocol):
@@ -71,14 +72,18 @@ RUN_CHUNK = 256
 
 
 def _packed(consts) -> tuple[np.ndarray, list[int]]:
-    """Float arrays copied into one buffer (keep it alive) and their addresses there, so
+    """Arrays copied into one float64 buffer (keep it alive) and their addresses there, so
     that they cost one ctypes look-up."""
-    block = np.concatenate([c.reshape(-1) for c in consts] + [np.zeros(1)])
+    block = np.concatenate([c.reshape(-1) for c in consts] + [_ONE], dtype=float)
     base, ptrs, off = _addr(block), [], 0
     for c in consts:
         ptrs.append(base + 8 * off)
         off += c.size
     return block, ptrs
+
+
+_ONE = np.zeros(1)
+_NO_INPUT = np.zeros(0)
 
 
 _IO_BUFFERS: "weakref.WeakKeyDictionary[CompiledKernel, tuple]" = weakref.WeakKeyDictionary()
@@ -133,8 +138,7 @@ class FilterKernel:
             consts += [pts.Wm, pts.Wc]
         if gate is not None:
             consts.append(gate)
-        consts = [np.asarray(c, dtype=float) for c in consts]
-        self._block, cp = _packed(consts)
+        self._block, cp = _packed(consts)   # (concatenated as float64)
         self._Q, self._Qs, self._lower, self._upper, self._R = cp[:5]
         if pts is not None:
             self._Wm, self._Wc, self._gamma = cp[5], cp[6], float(pts.gamma)
@@ -200,7 +204,7 @@ class FilterKernel:
         raise or repair as it always does).
         """
         f, k = self.filter, self.kernel
-        if not self._load(f._est, np.zeros(0)):
+        if not self._load(f._est, _NO_INPUT):
             return k0
         K = times.shape[0]
         if R_rows is not None:   # a non-positive variance: the Python path refuses that row
@@ -314,8 +318,6 @@ def filter_kernel(filt) -> FilterKernel | None:
     """A :class:`FilterKernel` for a stock filter (``compiled_core`` set in its own class
     body; for the UKFs with Merwe's scaled sigma points) whose model has a compiled kernel,
     else ``None``."""
-    from fmukf.filters.sigma_points import MerweScaledSigmaPoints
-
     if not vars(type(filt)).get("compiled_core", False):
         return None
     points = getattr(filt, "points", None)
@@ -328,8 +330,6 @@ def filter_kernel(filt) -> FilterKernel | None:
 def refusal(filt) -> str | None:
     """Why :func:`filter_kernel` gives ``filt`` no compiled steps, in one phrase (``None``:
     it does)."""
-    from fmukf.filters.sigma_points import MerweScaledSigmaPoints
-
     if not vars(type(filt)).get("compiled_core", False):
         return (f"the filter {type(filt).__name__} has no compiled steps (the core runs "
                 f"ukf, ukf-sr, ekf and ekf-sr)")

@@ -328,7 +328,7 @@ class FilterPass:
         if self.keep:
             self._times.append(times.copy())
         means, covs, outputs, innovations, S, nis, dof, loglik, gated = columns
-        stds = np.sqrt(np.einsum("kii->ki", covs))
+        stds = np.sqrt(covs.diagonal(0, 1, 2))
         for a in (*columns, stds):
             a.flags.writeable = False   # owned and filled here: FilterRun need not copy them
         self.path, self.path_reason = _path(filter, self.keep, self.samples,
