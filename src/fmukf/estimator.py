@@ -379,21 +379,30 @@ class Estimator:
             raise DataError(f"step: time must increase, got t = {t!r} after {self._t_last!r}")
         k = self._calls
         runs_filter = k % self.spec.sample_factor == 0
-        if runs_filter:
-            uk = self._held_input(t) if u is None else self.input_vector(u)
-            yk = self.measurement_vector(y)
+        if runs_filter:   # (float64 arrays of the right size taken as they are, inline)
+            if type(u) is np.ndarray and u.dtype is _FLOAT \
+                    and u.shape == (len(self.input_names),):
+                uk = u
+            else:
+                uk = self._held_input(t) if u is None else self.input_vector(u)
+            if type(y) is np.ndarray and y.dtype is _FLOAT \
+                    and y.shape == (len(self.output_names),):
+                yk = y
+            else:
+                yk = self.measurement_vector(y)
         self._t_last = t
         self._calls += 1
         if not runs_filter:
             return self.estimate
-        if self.filter is None:
-            self.filter = self.new_filter(t0=t)
-            self.last_update = self.filter.update(yk, uk, t)
+        f = self.filter
+        if f is None:
+            f = self.filter = self.new_filter(t0=t)
+            self.last_update = f.update(yk, uk, t)
         else:   # predict(u_filter, t_filter, t), then update(yk, uk, t): one call on the core
-            self.last_update = self.filter.step(self._t_filter, t, self._u_filter, yk, uk)
+            self.last_update = f.step(self._t_filter, t, self._u_filter, yk, uk)
         self._t_filter, self._u_filter = t, uk
         self._input_pending = u is None and self._needs_input
-        return self.estimate
+        return self.physical(f.estimate) if self.parameter_names else f.estimate
 
     def set_input(self, u: Mapping[str, float] | np.ndarray) -> None:
         """Set the input applied from the latest :meth:`step`'s time on (held until the next

@@ -440,7 +440,7 @@ class FmuKernel:
             if self._owner is not owner:
                 use_bounds(owner, lower_ptr, upper_ptr, has_bounds)
             k = fn(mref, args_ref)
-            if m.err_kind or m.n_restores:
+            if m.err_kind:   # (no events: no FMU state restored)
                 done(m.err_kind)
             else:   # what _done does after a call that ran
                 inst.n_calls += m.n_calls

@@ -158,11 +158,10 @@ class OnlineStep:
             runners["step"], runners["update"], runners["predict"])
         self._a_step, self._a_update, self._a_predict = (
             self._args["step"], self._args["update"], self._args["predict"])
-        # where the vectors go (element ranges of the buffer) and the NumPy views of the
-        # longer ones
+        # where the vectors go (slices of the buffer) and the NumPy views of the longer ones
         u0, u1, y0, y1 = at["U"], at["U"] + nu, at["Y"], at["Y"] + ny
-        self._u0, self._u1, self._y0, self._y1 = (u0, u0 + nu), (u1, u1 + nu), (y0, y0 + ny), \
-            (y1, y1 + ny)
+        self._u0, self._u1, self._y0, self._y1 = (slice(u0, u0 + nu), slice(u1, u1 + nu),
+                                                  slice(y0, y0 + ny), slice(y1, y1 + ny))
         self._small_u, self._small_y = nu <= SMALL, ny <= SMALL
         self._ushape, self._yshape = (nu,), (ny,)
         self.U0, self.U1 = self.U
@@ -184,28 +183,25 @@ class OnlineStep:
         try:
             cb[0] = t0
             cb[1] = t1
-            a, b = self._u0
             if type(u) is np.ndarray and u.shape == self._ushape:   # the common case, inline
                 if self._small_u:
-                    cb[a:b] = u
+                    cb[self._u0] = u
                 else:
                     self.U0[:] = u
             elif not self._put(self.U0, u):
                 return None
-            c, d = self._u1
             if u1 is None:
-                cb[c:d] = cb[a:b]
+                cb[self._u1] = cb[self._u0]
             elif type(u1) is np.ndarray and u1.shape == self._ushape:
                 if self._small_u:
-                    cb[c:d] = u1
+                    cb[self._u1] = u1
                 else:
                     self.U1[:] = u1
             elif not self._put(self.U1, u1):
                 return None
-            a, b = self._y1
             if type(y) is np.ndarray and y.shape == self._yshape:
                 if self._small_y:
-                    cb[a:b] = y
+                    cb[self._y1] = y
                 else:
                     self.Y1[:] = y
             elif not self._put(self.Y1, y):
@@ -228,18 +224,16 @@ class OnlineStep:
         cb = self._cblock
         try:
             cb[0] = t
-            a, b = self._u0
             if type(u) is np.ndarray and u.shape == self._ushape:
                 if self._small_u:
-                    cb[a:b] = u
+                    cb[self._u0] = u
                 else:
                     self.U0[:] = u
             elif not self._put(self.U0, u):
                 return None
-            a, b = self._y0
             if type(y) is np.ndarray and y.shape == self._yshape:
                 if self._small_y:
-                    cb[a:b] = y
+                    cb[self._y0] = y
                 else:
                     self.Y0[:] = y
             elif not self._put(self.Y0, y):
@@ -260,10 +254,9 @@ class OnlineStep:
         try:
             cb[0] = t0
             cb[1] = t1
-            a, b = self._u0
             if type(u) is np.ndarray and u.shape == self._ushape:
                 if self._small_u:
-                    cb[a:b] = u
+                    cb[self._u0] = u
                 else:
                     self.U0[:] = u
             elif not self._put(self.U0, u):
@@ -281,7 +274,7 @@ class OnlineStep:
             return None
         new = object.__new__(self._cls)
         d = new.__dict__
-        d["_snap"] = bytes(cb)   # an immutable copy, in one step
+        d["_snap"] = self.block.tobytes()   # an immutable copy, in one step
         d["_at"] = self._snap_at[0]   # its input: the predict's (row 0)
         f._est = f._u = self._state = new   # (f._u: the input, made on first use)
         f._t = t1
@@ -317,7 +310,7 @@ class OnlineStep:
     def _result(self, f, r: int, t: float, steps: int, args):
         """After a call that ran row ``r`` (on ``args``): the filter's new estimate, and the
         :class:`~fmukf.filters.base.UpdateResult` of the row."""
-        snap = bytes(self._cblock)   # an immutable copy, in one step
+        snap = self.block.tobytes()   # an immutable copy, in one step
         new = object.__new__(self._cls)
         d = new.__dict__
         d["_snap"] = snap
