@@ -24,7 +24,10 @@ Estimator.step
     points (``FilterSpec.for_model`` over the case's model); its first call (which
     makes the filter) is not timed.
 
-then each of them over C. Nothing is asserted.
+then each of them over C. Nothing is asserted. ``--cpu`` times each run by the CPU time of
+its thread (``time.thread_time``) instead of the wall clock: on a machine shared with other
+work it leaves out the time the process waited for a core (every variant runs on the one
+thread, the FMU's calls and the core included).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ import os
 import platform
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +46,7 @@ import numpy as np
 HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))
 
+import bench_engine  # noqa: E402
 from bench_engine import (  # noqa: E402  (bench_engine and chain_plant live beside this file)
     ALPHA,
     BETA,
@@ -109,12 +114,17 @@ def estimator_step_run(case):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
+    ap.add_argument("--cpu", action="store_true", help="the thread's CPU time, not wall time")
     args = ap.parse_args()
     steps = SHORT if args.quick else STEPS
+    if args.cpu:   # measure() reads its clock as time.perf_counter of bench_engine's module
+        bench_engine.time = type("ThreadClock", (), {"perf_counter": staticmethod(
+            time.thread_time)})
     print(f"bench_online.py, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
           f"{platform.node()} ({os.cpu_count()} CPUs, {platform.processor() or platform.machine()}),"
           f" Python {platform.python_version()}, load {os.getloadavg()[0]:.1f}")
-    print(f"UKF, microseconds per filter step (predict + update), median of 3 interleaved runs "
+    print(f"UKF, microseconds per filter step (predict + update; "
+          f"{'CPU time of the thread' if args.cpu else 'wall time'}), median of 3 interleaved runs "
           f"in shuffled order after a warm-up round; {steps} steps per run, ukf@50 over "
           f"{SHORT}\n")
     ratios = " ".join(f"{c + '/C':>8s}" for c in ("run", "@50", "step", "p+u", "est"))

@@ -246,7 +246,25 @@ class OnlineStep:
         if self._run_update() != 1:
             self._state = None
             return None
-        return self._result(f, 0, cb[0], 1, self._a_update)
+        # (what _result does, inline: predict + update pays the call otherwise)
+        t = cb[0]
+        snap = self.block.tobytes()
+        new = object.__new__(self._cls)
+        d = new.__dict__
+        d["_snap"] = snap
+        d["_at"] = self._snap_at[0]
+        f._est = f._u = self._state = new
+        f._t = t
+        f.engine_steps += 1
+        if self._gate_on and self._a_update.lost:
+            f._warn_lost(self.gated[:self.ny] & (f._gate_off != 0), t, 4)
+        res = object.__new__(self._result_type)
+        d = res.__dict__
+        d["time"] = t
+        if not self.sqrt_form:
+            d["estimate"] = new
+        d["_source"] = (self, snap, 0, new)
+        return res
 
     def predict(self, u, t0, t1):
         """``Filter.predict(u, t0, t1)`` in one call: the new estimate, or ``None``."""
