@@ -202,9 +202,9 @@ def test_the_filters_input_after_an_online_call_is_the_python_paths(crane, data,
         f = _filter(crane, "ukf", monkeypatch, engine)
         f.update(y[0], u[0], t[0])
         got = []
-        for call in (lambda: f.step(t[0], t[1], u[0], y[1], np.array([-3.0])),
-                     lambda: f.predict(np.array([5.0]), t[1], t[2]),
-                     lambda: f.update(y[2], np.array([7.0]), t[2])):
+        for call in (lambda f=f: f.step(t[0], t[1], u[0], y[1], np.array([-3.0])),
+                     lambda f=f: f.predict(np.array([5.0]), t[1], t[2]),
+                     lambda f=f: f.update(y[2], np.array([7.0]), t[2])):
             call()
             out = f.output_estimate
             got.append((np.array(f._u), out))
@@ -229,3 +229,43 @@ def test_lazy_results_equal_their_eager_reads(crane, data, monkeypatch):
         assert type(res.nis_dof) is int and type(res.nis) is float
         np.testing.assert_array_equal(res.estimate.cov, now.estimate.cov)
         np.testing.assert_array_equal(res.innovation, now.innovation)
+
+
+def test_two_filters_of_one_model_step_as_each_alone(crane, data, monkeypatch):
+    # the model's core (its buffers, the bounds it clips to) is shared: interleaved online
+    # steps of a filter without bounds and one whose velocity bound clips must each equal
+    # their own run
+    t, u, y = data
+    lower = np.full(6, -np.inf)
+    upper = np.full(6, np.inf)
+    upper[1] = 1.2
+
+    def pair():
+        return (_filter(crane, "ukf", monkeypatch),
+                make_filter("ukf", crane, x0=X0, P0=[0.1] * 6, Q=Q, R=R, bounds=(lower, upper)))
+
+    alone = [run_filter(f, t[:12], u[:12], y[:12]) for f in pair()]
+    assert alone[1].means[:, 1].max() == 1.2 < alone[0].means[:, 1].max()   # it clipped
+    both = pair()
+    for f in both:
+        f.update(y[0], u[0], t[0])
+    for k in range(1, 12):
+        for f in both:
+            f.step(t[k - 1], t[k], u[k - 1], y[k], u[k])
+    for f, ref in zip(both, alone):
+        assert f.engine_steps == 23
+        np.testing.assert_array_equal(f.mean, ref.means[-1])
+        np.testing.assert_array_equal(f.cov, ref.covs[-1])
+
+
+def test_online_steps_after_a_run_continue_it(crane, data, monkeypatch):
+    # a filter run by run_filter, then stepped online: the rows of one run over both parts
+    t, u, y = data
+    ref = run_filter(_filter(crane, "ukf", monkeypatch), t[:20], u[:20], y[:20])
+    f = _filter(crane, "ukf", monkeypatch)
+    run_filter(f, t[:10], u[:10], y[:10])
+    for k in range(10, 20):
+        res = f.step(t[k - 1], t[k], u[k - 1], y[k], u[k])
+        np.testing.assert_array_equal(res.estimate.mean, ref.means[k])
+        assert res.nis == ref.nis[k] or (np.isnan(res.nis) and np.isnan(ref.nis[k]))
+    np.testing.assert_array_equal(f.output_estimate, ref.outputs[-1])

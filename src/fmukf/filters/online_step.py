@@ -53,7 +53,7 @@ class _Snapshot:
     """What the estimates of an online call read from its ``bytes`` snapshot: ``n``, the
     byte offsets of the mean, the covariance (or factor) and the row's input, ``nu``."""
 
-    __slots__ = ("n", "mean", "second", "u", "nu")
+    __slots__ = ("mean", "n", "nu", "second", "u")
 
     def __init__(self, n: int, mean: int, second: int, u: int, nu: int) -> None:
         self.n, self.mean, self.second, self.u, self.nu = n, mean, second, u, nu
