@@ -29,6 +29,7 @@ from typing import Protocol
 import numpy as np
 
 from fmukf.filters.estimates import Correction, GaussianEstimate, SqrtGaussianEstimate, _owned
+from fmukf.filters.sigma_points import MerweScaledSigmaPoints
 
 
 class CompiledKernel(Protocol):
@@ -60,6 +61,8 @@ class CompiledKernel(Protocol):
     def run(self, *args) -> int: ...
     def run_args(self): ...
     def run_packed(self, args_ref) -> int: ...
+    def packed_runner(self, args_ref, owner: object, lower_ptr: int, upper_ptr: int,
+                      has_bounds: bool): ...
     def output_stds(self, times: np.ndarray, U: np.ndarray, means: np.ndarray,
                     covs: np.ndarray) -> np.ndarray: ...
     def record_smoothing(self, address: int | None) -> None: ...
@@ -71,14 +74,18 @@ RUN_CHUNK = 256
 
 
 def _packed(consts) -> tuple[np.ndarray, list[int]]:
-    """Float arrays copied into one buffer (keep it alive) and their addresses there, so
+    """Arrays copied into one float64 buffer (keep it alive) and their addresses there, so
     that they cost one ctypes look-up."""
-    block = np.concatenate([c.reshape(-1) for c in consts] + [np.zeros(1)])
+    block = np.concatenate([c.reshape(-1) for c in consts] + [_ONE], dtype=float)
     base, ptrs, off = _addr(block), [], 0
     for c in consts:
         ptrs.append(base + 8 * off)
         off += c.size
     return block, ptrs
+
+
+_ONE = np.zeros(1)
+_NO_INPUT = np.zeros(0)
 
 
 _IO_BUFFERS: "weakref.WeakKeyDictionary[CompiledKernel, tuple]" = weakref.WeakKeyDictionary()
@@ -133,8 +140,7 @@ class FilterKernel:
             consts += [pts.Wm, pts.Wc]
         if gate is not None:
             consts.append(gate)
-        consts = [np.asarray(c, dtype=float) for c in consts]
-        self._block, cp = _packed(consts)
+        self._block, cp = _packed(consts)   # (concatenated as float64)
         self._Q, self._Qs, self._lower, self._upper, self._R = cp[:5]
         if pts is not None:
             self._Wm, self._Wc, self._gamma = cp[5], cp[6], float(pts.gamma)
@@ -207,7 +213,7 @@ class FilterKernel:
         raise or repair as it always does).
         """
         f, k = self.filter, self.kernel
-        if not self._load(f._est, np.zeros(0)):
+        if not self._load(f._est, _NO_INPUT):
             return k0
         K = times.shape[0]
         if R_rows is not None:   # a non-positive variance: the Python path refuses that row
@@ -327,8 +333,6 @@ def filter_kernel(filt) -> FilterKernel | None:
     """A :class:`FilterKernel` for a stock filter (``compiled_core`` set in its own class
     body; for the UKFs with Merwe's scaled sigma points) whose model has a compiled kernel,
     else ``None``."""
-    from fmukf.filters.sigma_points import MerweScaledSigmaPoints
-
     if not vars(type(filt)).get("compiled_core", False):
         return None
     points = getattr(filt, "points", None)
@@ -341,8 +345,6 @@ def filter_kernel(filt) -> FilterKernel | None:
 def refusal(filt) -> str | None:
     """Why :func:`filter_kernel` gives ``filt`` no compiled steps, in one phrase (``None``:
     it does)."""
-    from fmukf.filters.sigma_points import MerweScaledSigmaPoints
-
     if not vars(type(filt)).get("compiled_core", False):
         return (f"the filter {type(filt).__name__} has no compiled steps (the core runs "
                 f"ukf, ukf-sr, ekf and ekf-sr)")
