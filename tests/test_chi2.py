@@ -16,3 +16,22 @@ def test_ppf_matches_scipy_stats_elementwise_and_broadcast():
     np.testing.assert_allclose(chi2.ppf(q, dof), reference.ppf(q, dof), rtol=1e-14)
     assert chi2.ppf(0.975, 2) == reference.ppf(0.975, 2)
     assert isinstance(chi2.ppf(0.975, 2), float)
+
+
+def test_table_holds_scipys_numbers_and_is_used_only_where_it_applies():
+    from scipy.special import gammaincinv
+
+    table = np.load(chi2.TABLE_PATH)
+    assert table.shape == (len(chi2.TABLE_Q), chi2.TABLE_DOF)
+    np.testing.assert_array_equal(table, chi2.tabulate())   # regenerate it where this fails
+    k = np.arange(1, chi2.TABLE_DOF + 1)
+    for q in chi2.TABLE_Q:   # the table and SciPy's formula agree to the last bit
+        np.testing.assert_array_equal(chi2.ppf(q, k), 2.0 * gammaincinv(k / 2.0, q))
+        assert chi2.ppf(q, 6) == float(2.0 * gammaincinv(3.0, q))
+    # beyond the table (larger dof, another q, a fraction, 0): SciPy, the same formula
+    for q, dof in ((0.975, chi2.TABLE_DOF + 1), (0.5, 6), (0.975, 2.5), (0.025, 0)):
+        expected = 2.0 * gammaincinv(dof / 2.0, q)
+        np.testing.assert_array_equal(chi2.ppf(q, dof), expected)
+    mixed = chi2.ppf([0.025, 0.975], [6, 3 * chi2.TABLE_DOF])
+    np.testing.assert_array_equal(mixed, 2.0 * gammaincinv(np.array([6, 3 * chi2.TABLE_DOF]) / 2.0,
+                                                            [0.025, 0.975]))
