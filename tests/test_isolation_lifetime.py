@@ -104,14 +104,17 @@ def _wait_for(condition, what: str, proc: subprocess.Popen | None = None, limit:
 
 
 def _worker_of(proc: subprocess.Popen) -> psutil.Process | None:
-    """The supervisor's ``spawn`` worker (not multiprocessing's resource tracker)."""
+    """The supervisor's worker: ``spawn``-ed (not multiprocessing's resource tracker) or
+    forked (the command line's own process: its command line)."""
     try:
-        children = psutil.Process(proc.pid).children()
+        parent = psutil.Process(proc.pid)
+        children, own = parent.children(), parent.cmdline()
     except psutil.NoSuchProcess:
         return None
     for child in children:
         try:
-            if "spawn_main" in " ".join(child.cmdline()):
+            line = child.cmdline()
+            if "spawn_main" in " ".join(line) or line == own:
                 return child
         except psutil.NoSuchProcess:
             pass
@@ -224,6 +227,52 @@ def test_an_isolated_models_worker_ends_with_the_python_process(tmp_path, loaded
         proc.wait(timeout=10)
         assert _seconds_until_ended([worker], 1.0) is not None, \
             "the isolated model's worker runs on after the process that used it died"
+    finally:
+        if worker is not None:
+            _kill_all([worker])
+        proc.kill()
+        proc.communicate()
+
+
+SCRIPT_FORKED = """
+import os, sys, time
+from fmukf.isolation import lifeline
+
+if sys.argv[1] == "watch":
+    lifeline._set_pdeathsig = lambda: False   # as where the kernel has no such signal
+read_end, write_end = os.pipe()
+parent = os.getpid()
+pid = os.fork()
+if pid == 0:
+    os.close(write_end)
+    how = lifeline.die_with(parent, read_end)
+    print(os.getpid(), how, flush=True)
+    time.sleep(60)
+    os._exit(0)
+os.close(read_end)
+time.sleep(60)
+"""
+
+
+@pytest.mark.parametrize("how", ["pdeathsig", "watch"])
+def test_a_forked_worker_ends_with_its_parent(tmp_path, how):
+    """The command line forks its worker (no multiprocessing parent): killed, the parent
+    takes the worker with it, by the kernel's signal or, where there is none, the pipe."""
+    script = tmp_path / "script.py"
+    script.write_text(SCRIPT_FORKED)
+    proc = subprocess.Popen([sys.executable, str(script), how], cwd=tmp_path,
+                            env=_env(tmp_path), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    worker = None
+    try:
+        line = proc.stdout.readline().split()
+        assert len(line) == 2 and line[1] == how, proc.stderr.read()
+        worker = psutil.Process(int(line[0]))
+        assert not _ended(worker)
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+        assert _seconds_until_ended([worker], 1.0) is not None, \
+            "the forked worker runs on after its parent died"
     finally:
         if worker is not None:
             _kill_all([worker])

@@ -22,6 +22,7 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
     ``isolate``: run an FMU command in a supervised worker process (default: yes,
     unless ``--no-isolate`` is given or ``FMUKF_ISOLATE=0`` is set).
     """
+    program = argv is None   # this process is the command (no FMU loaded): the worker forks
     argv = list(sys.argv[1:] if argv is None else argv)
     if _isolation_wanted(argv, isolate):
         from fmukf.isolation.command import run_command
@@ -29,7 +30,7 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
         words = _operands(argv)
         fmu = "the FMU" if len(words) < 2 else \
             f"the FMU of {words[1]}" if words[0] in ("run", "tune", "export") else words[1]
-        return run_command(_in_process, argv, prog=f"fmukf {words[0]}", fmu=fmu)
+        return run_command(_in_process, argv, prog=f"fmukf {words[0]}", fmu=fmu, fork=program)
     from fmukf.cli.options import CommandLineError
     from fmukf.cli.parser import build_parser
 

@@ -42,7 +42,7 @@ def _worker(crumb_buffer, temp_root: str, function: Callable[[list[str]], int],
 
 
 def run_command(function: Callable[[list[str]], int], argv: Sequence[str], *, prog: str,
-                fmu: str) -> int:
+                fmu: str, fork: bool = False) -> int:
     """``function(argv)`` (an importable function returning an exit status) in a worker.
 
     Returns its exit status; if it dies by a signal, prints ``"{prog}: error: <FMU>
@@ -51,12 +51,24 @@ def run_command(function: Callable[[list[str]], int], argv: Sequence[str], *, pr
     prints ``"{prog}: error: <FMU>: <FMI function> did not return within <limit> s
     (at t = <time>); ..."`` and returns :data:`CRASH_STATUS`. ``fmu`` names the FMU
     while no FMI call was made yet.
+
+    ``fork``: this process is the command itself (the program's ``main``, no FMU loaded):
+    where :func:`~fmukf.isolation.process.can_fork`, the worker is forked from it
+    (:class:`~fmukf.isolation.process.ForkedWorker`) rather than spawned; in the worker
+    this function then returns ``function(argv)``'s status, for the caller to exit with.
     """
     tempdirs.remove_stale_folders()
-    buffer, crumb = process.new_breadcrumb()
-    worker = process.context().Process(
-        target=_worker, args=(buffer, tempfile.gettempdir(), function, list(argv)),
-        name="fmukf-worker")
+    if fork and process.can_fork():
+        buffer, crumb = process.shared_breadcrumb()
+        worker = process.ForkedWorker()
+        if worker.fork():   # here: the worker
+            process.start_worker(buffer, tempfile.gettempdir(), parent=worker.parent)
+            return function(list(argv))
+    else:
+        buffer, crumb = process.new_breadcrumb()
+        worker = process.context().Process(
+            target=_worker, args=(buffer, tempfile.gettempdir(), function, list(argv)),
+            name="fmukf-worker")
     interrupted, interrupted_at = [], []
 
     def forward(signum, frame):

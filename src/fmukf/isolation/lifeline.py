@@ -20,11 +20,14 @@ The parent may have died before the child got this far (the interpreter's start
 and imports take a while): right after setting the signal the child checks that
 its parent is still the process that started it (:func:`os.getppid`; a dead
 parent's children are adopted by another process) and otherwise ends at once.
+
+A worker forked by the command line's own process (:class:`~fmukf.isolation.process.ForkedWorker`)
+is no ``multiprocessing`` child: :func:`die_with` ties it to its parent the same way, by
+the parent's pid and a pipe of the parent's.
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import signal
 import sys
@@ -43,6 +46,8 @@ def die_with_parent(*, pdeathsig: bool = True, watch: bool = True) -> str | None
     one). ``watch``: where the signal is not used, watch the parent's pipe from a daemon
     thread. Returns how the process is tied to its parent (``"pdeathsig"``, ``"watch"``)
     or None (not a ``multiprocessing`` child, or neither asked for)."""
+    import multiprocessing
+
     parent = multiprocessing.parent_process()
     if parent is None:
         return None
@@ -55,6 +60,34 @@ def die_with_parent(*, pdeathsig: bool = True, watch: bool = True) -> str | None
     threading.Thread(target=_watch, args=(parent,), name="fmukf parent watch",
                      daemon=True).start()
     return "watch"
+
+
+def die_with(parent_pid: int, pipe_fd: int) -> str:
+    """End this forked process (SIGKILL) when its parent ``parent_pid`` dies; at once if it
+    has died already. The thread of the parent that forked it lives as long as it is
+    wanted, so the kernel's parent-death signal is used where there is one; elsewhere a
+    daemon thread waits for the end of file of ``pipe_fd``, the read end of a pipe whose
+    write end only the parent holds. Returns ``"pdeathsig"`` or ``"watch"``."""
+    if _set_pdeathsig():
+        os.close(pipe_fd)
+        if os.getppid() != parent_pid:   # it died before the signal was set
+            _die()
+        return "pdeathsig"
+    threading.Thread(target=_watch_pipe, args=(pipe_fd,), name="fmukf parent watch",
+                     daemon=True).start()
+    return "watch"
+
+
+def _watch_pipe(fd: int) -> None:
+    while True:
+        try:
+            if not os.read(fd, 1):   # end of file: the parent is gone
+                break
+        except InterruptedError:
+            continue
+        except OSError:
+            break
+    _die()
 
 
 def _set_pdeathsig() -> bool:

@@ -3,7 +3,10 @@
 Workers are started with :mod:`multiprocessing`'s ``spawn`` method (a fresh
 interpreter: nothing of the parent's FMU libraries or threads is inherited) and
 get a breadcrumb buffer (:mod:`fmukf.isolation.breadcrumb`) shared with the
-parent, and end with the parent (:mod:`fmukf.isolation.lifeline`). When a worker
+parent, and end with the parent (:mod:`fmukf.isolation.lifeline`). The command
+line's own process, which has loaded no FMU and runs one thread when it starts
+its worker, forks it instead (:class:`ForkedWorker`, on Linux): the worker then
+starts without a second interpreter start and the imports that come with it. When a worker
 dies by a signal, :func:`crash_error` turns the signal and the breadcrumb into an
 :class:`~fmukf.errors.FMUCrashError` (a :class:`~fmukf.errors.WriteCrashError` where
 it was writing an output); when the watchdog (:mod:`fmukf.isolation.watchdog`)
@@ -15,11 +18,13 @@ it did not finish.
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
+import select
 import signal
 import sys
 import tempfile
+import threading
+import time
 
 from fmukf import tempfiles
 from fmukf.errors import FMUCrashError, FmukfError, FMUTimeoutError, WriteCrashError
@@ -28,7 +33,112 @@ from fmukf.isolation import breadcrumb, lifeline, tempdirs
 
 def context():
     """The ``spawn`` multiprocessing context."""
+    import multiprocessing
+
     return multiprocessing.get_context("spawn")
+
+
+def shared_breadcrumb(call_timeout: float = breadcrumb.DEFAULT_CALL_TIMEOUT):
+    """Like :func:`new_breadcrumb`, for a worker forked from this process: the buffer is
+    an anonymous shared mapping, which the forked worker shares."""
+    import mmap
+
+    buffer = mmap.mmap(-1, breadcrumb.SIZE)
+    crumb = breadcrumb.Breadcrumb(buffer)
+    crumb.set_limit(call_timeout)
+    return buffer, crumb
+
+
+def can_fork() -> bool:
+    """Whether this process may fork its worker (:class:`ForkedWorker`): on Linux, while it
+    runs one thread and has not imported FMPy (so has loaded no FMU)."""
+    return sys.platform.startswith("linux") and hasattr(os, "fork") \
+        and threading.active_count() == 1 and "fmpy" not in sys.modules
+
+
+class ForkedWorker:
+    """A worker forked from this process, with the part of :class:`multiprocessing.Process`'s
+    interface a supervisor uses (``pid``, ``exitcode``, ``start``, ``join``, ``kill``).
+
+    :meth:`fork` returns True in the worker, which then goes on with the caller's code
+    (:func:`start_worker` with ``parent=`` :attr:`parent` first), and False here. The
+    supervisor waits on a pidfd where the kernel has them (it wakes as the worker ends),
+    else polls.
+    """
+
+    name = "fmukf-worker"
+
+    def __init__(self):
+        self.pid: int | None = None
+        self.parent: tuple[int, int] | None = None
+        self._status: int | None = None
+        self._pidfd: int | None = None
+        self._pipe: int | None = None
+
+    def fork(self) -> bool:
+        """Fork the worker; True in the worker, False in this process."""
+        for stream in (sys.stdout, sys.stderr):   # nothing buffered is written twice
+            if stream is not None:
+                stream.flush()
+        parent = os.getpid()
+        read_end, write_end = os.pipe()   # its end of file: the parent's death (lifeline)
+        pid = os.fork()
+        if pid == 0:
+            os.close(write_end)
+            self.parent = (parent, read_end)
+            if sys.stdin is not None:   # as multiprocessing's children: stdin is os.devnull
+                try:
+                    sys.stdin.close()
+                    sys.stdin = open(os.devnull)
+                except (OSError, ValueError):
+                    pass
+            return True
+        os.close(read_end)
+        self._pipe, self.pid = write_end, pid
+        try:
+            self._pidfd = os.pidfd_open(pid)
+        except (AttributeError, OSError):
+            self._pidfd = None
+        return False
+
+    def start(self) -> None:
+        """Nothing: :meth:`fork` started it."""
+
+    @property
+    def exitcode(self) -> int | None:
+        """The exit status; ``-N`` for a death by signal N; None while it runs."""
+        if self._status is None and self.pid is not None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self._status = os.waitstatus_to_exitcode(status)
+                self._close()
+        return self._status
+
+    def join(self, timeout: float | None = None) -> None:
+        """Wait until it has ended, at most ``timeout`` seconds."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.exitcode is None:
+            left = None if deadline is None else deadline - time.monotonic()
+            if left is not None and left <= 0:
+                return
+            if self._pidfd is not None:
+                select.select([self._pidfd], [], [], left)
+            else:
+                time.sleep(0.005 if left is None else min(0.005, left))
+
+    def kill(self) -> None:
+        """SIGKILL it, unless it has ended (and been reaped) already."""
+        if self.exitcode is None:
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+    def _close(self) -> None:
+        for fd in (self._pidfd, self._pipe):
+            if fd is not None:
+                os.close(fd)
+        self._pidfd = self._pipe = None
 
 
 def new_breadcrumb(call_timeout: float = breadcrumb.DEFAULT_CALL_TIMEOUT):
@@ -103,7 +213,8 @@ def mark_supervised() -> None:
     _in_worker = True
 
 
-def start_worker(crumb_buffer, temp_root: str, *, pdeathsig: bool = True) -> None:
+def start_worker(crumb_buffer, temp_root: str, *, pdeathsig: bool = True,
+                 parent: tuple[int, int] | None = None) -> None:
     """First thing a worker does: end with its parent
     (:func:`~fmukf.isolation.lifeline.die_with_parent`: a worker whose supervisor was
     killed does no more work and writes nothing; ``pdeathsig``: the parent's thread
@@ -111,9 +222,13 @@ def start_worker(crumb_buffer, temp_root: str, *, pdeathsig: bool = True) -> Non
     ``crumb_buffer`` (which also names the output being written), extract under the
     parent's temp directory ``temp_root`` (where the parent will look for its folder),
     and let only the first SIGINT interrupt it (a terminal's Ctrl-C reaches it both
-    directly and forwarded by the parent)."""
+    directly and forwarded by the parent). ``parent``: ``(pid, pipe)`` of a
+    :class:`ForkedWorker` (:func:`~fmukf.isolation.lifeline.die_with`)."""
     global _in_worker
-    lifeline.die_with_parent(pdeathsig=pdeathsig)
+    if parent is not None:
+        lifeline.die_with(*parent)
+    else:
+        lifeline.die_with_parent(pdeathsig=pdeathsig)
     _in_worker = True
     tempfile.tempdir = temp_root
     breadcrumb.install(crumb_buffer)
