@@ -3,12 +3,18 @@
 
 from __future__ import annotations
 
-from xml.sax.saxutils import quoteattr
-
 from fmukf.examples.plant import Plant, Variable
 from fmukf.examples.units import unit_exponents
 
 __all__ = ["build_description_fmi3", "model_description_fmi2", "model_description_fmi3"]
+
+
+def quoteattr(text: str) -> str:
+    """:func:`xml.sax.saxutils.quoteattr`, imported when an FMU is built (it imports
+    :mod:`urllib.request`, about 40 ms, which loading the compiled core does not need)."""
+    from xml.sax.saxutils import quoteattr as quote
+
+    return quote(text)
 
 
 def _fmt(x: float) -> str:
