@@ -2,13 +2,17 @@
 
 The heavy libraries (matplotlib ~1 s, scipy.stats ~0.9 s, scikit-sundae ~0.7 s with
 SciPy's optimizers, FMPy ~0.2 s) are imported by the code that uses them, so the
-help and the commands that do not need them start fast. The check is on
-``sys.modules`` in a fresh interpreter, not on a timing.
+help and the commands that do not need them start fast. ``fmukf run`` forks its
+worker from a supervisor that has imported none of them (nor NumPy), and a short
+run's summary takes its chi-square bounds from :mod:`fmukf.chi2`'s table, not SciPy.
+The check is on ``sys.modules`` in a fresh interpreter, not on a timing.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import subprocess
 import sys
 
@@ -62,3 +66,38 @@ def test_cvode_module_imports_sundials_only_when_solving():
     modules = _modules_after("import numpy as np\nfrom fmukf.integrators import Cvode\n"
                              "Cvode().integrate(lambda t, x: -x, 0.0, 1.0, np.ones((1, 1)))")
     assert "sksundae" in {m.split(".")[0] for m in modules}
+
+
+RUN_PROBE = """
+import json, os, sys
+sys.argv = ["fmukf", "run", "f.toml", "two.csv", "-o", "e.csv"]
+supervisor = os.getpid()
+from fmukf.cli import main
+code = main()
+print(json.dumps({"worker": os.getpid() != supervisor, "code": code,
+                  "modules": sorted(sys.modules)}), flush=True)
+"""
+
+
+def test_run_forks_its_worker_from_a_light_supervisor_and_imports_no_scipy(tmp_path):
+    from conftest import build_test_fmu
+
+    from fmukf.cli import main
+
+    shutil.copy(build_test_fmu("gain_fixed", 2), tmp_path / "lag.fmu")
+    assert main(["init", str(tmp_path / "lag.fmu"), "-o", str(tmp_path / "f.toml"),
+                 "--algorithm", "ukf", "--sample-time", "0.01"], isolate=False) == 0
+    (tmp_path / "two.csv").write_text("time,u,y\n0.0,1.0,0.5\n0.01,1.0,0.51\n")
+    env = {k: v for k, v in os.environ.items() if k != "FMUKF_ISOLATE"}
+    out = subprocess.run([sys.executable, "-c", RUN_PROBE], cwd=tmp_path, env=env,
+                         capture_output=True, text=True, timeout=120)
+    lines = [json.loads(line) for line in out.stdout.splitlines() if line.startswith("{")]
+    assert len(lines) == 2, out.stdout + out.stderr   # the supervisor's and its worker's
+    worker, = [line for line in lines if line["worker"]]
+    supervisor, = [line for line in lines if not line["worker"]]
+    assert worker["code"] == supervisor["code"] == 0, out.stderr
+    assert (tmp_path / "e.csv").is_file()
+    assert "scipy" not in {m.split(".")[0] for m in worker["modules"]}
+    assert {"numpy", "fmpy"} <= set(worker["modules"])   # it did the work
+    assert _heavy(set(supervisor["modules"])) == []
+    assert not {"numpy", "multiprocessing"} & set(supervisor["modules"])
