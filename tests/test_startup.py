@@ -98,6 +98,22 @@ def test_run_forks_its_worker_from_a_light_supervisor_and_imports_no_scipy(tmp_p
     assert worker["code"] == supervisor["code"] == 0, out.stderr
     assert (tmp_path / "e.csv").is_file()
     assert "scipy" not in {m.split(".")[0] for m in worker["modules"]}
+    assert "numpy.ma" not in worker["modules"]   # estimator_data.median_step, not np.median
     assert {"numpy", "fmpy"} <= set(worker["modules"])   # it did the work
     assert _heavy(set(supervisor["modules"])) == []
     assert not {"numpy", "multiprocessing"} & set(supervisor["modules"])
+
+
+def test_median_step_is_numpys_median_of_the_steps():
+    import numpy as np
+
+    from fmukf.estimator_data import median_step
+
+    rng = np.random.default_rng(0)
+    for n in (2, 3, 4, 7, 10, 501):
+        for scale in (1e-3, 0.02, 1e5):
+            t = np.cumsum(rng.random(n) * scale)
+            for times in (t, np.round(t, 1 if scale > 1 else 4)):
+                times = np.unique(times)
+                if times.size >= 2:
+                    assert median_step(times) == float(np.median(np.diff(times)))

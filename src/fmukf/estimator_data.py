@@ -135,12 +135,23 @@ def _measurement_variances(spec: FilterSpec, output_names: Sequence[str], table,
     return R
 
 
+def median_step(time: np.ndarray) -> float:
+    """``np.median(np.diff(time))`` of at least two finite times, computed as
+    :func:`numpy.median` does (the mean of the middle one or two partitioned steps) but
+    without it, which imports :mod:`numpy.ma` (about 15 ms of a run's start-up)."""
+    steps = np.diff(time)
+    n = steps.size
+    middle = [n // 2] if n % 2 else [n // 2 - 1, n // 2]
+    part = np.partition(steps, middle)
+    return float(np.mean(part[middle[0]:middle[-1] + 1]))
+
+
 def check_sample_time(spec: FilterSpec, time: np.ndarray, source: str) -> None:
     """Warn where the data's median time step is not the spec's ``sample_time``."""
     dt_spec = spec.sample_time
     if dt_spec is None or time.shape[0] < 2:
         return
-    dt = float(np.median(np.diff(time)))
+    dt = median_step(time)
     if abs(dt - dt_spec) > SAMPLE_TIME_TOLERANCE * dt_spec:
         warnings.warn(f"{source}: the data's time step ({dt:.6g} s) differs from the spec's "
                       f"sample_time ({dt_spec:.6g} s); the filter still uses every "
