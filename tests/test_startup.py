@@ -99,6 +99,7 @@ def test_run_forks_its_worker_from_a_light_supervisor_and_imports_no_scipy(tmp_p
     assert (tmp_path / "e.csv").is_file()
     assert "scipy" not in {m.split(".")[0] for m in worker["modules"]}
     assert "numpy.ma" not in worker["modules"]   # estimator_data.median_step, not np.median
+    assert not {"fmukf.cli.tune", "fmukf.cli.report"} & set(worker["modules"])  # run's parser only
     assert {"numpy", "fmpy"} <= set(worker["modules"])   # it did the work
     assert _heavy(set(supervisor["modules"])) == []
     assert not {"numpy", "multiprocessing"} & set(supervisor["modules"])

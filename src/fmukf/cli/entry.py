@@ -14,6 +14,8 @@ from fmukf.messages import failure_line, one_line
 
 ISOLATED_COMMANDS = ("init", "simulate", "run", "tune", "demo", "export")
 """The commands that run FMU code, and so run in a worker process unless told otherwise."""
+HELP = {"-h", "--help", "--version"}
+"""The options that print help (or the version) rather than run a command."""
 
 
 def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> int:
@@ -32,9 +34,11 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
             f"the FMU of {words[1]}" if words[0] in ("run", "tune", "export") else words[1]
         return run_command(_in_process, argv, prog=f"fmukf {words[0]}", fmu=fmu, fork=program)
     from fmukf.cli.options import CommandLineError
-    from fmukf.cli.parser import build_parser
+    from fmukf.cli.parser import NAMES, build_parser
 
-    args = build_parser(complete=False).parse_args(argv)
+    words = _operands(argv)
+    only = words[0] if words and words[0] in NAMES and not HELP & set(argv) else None
+    args = build_parser(complete=False, only=only).parse_args(argv)
     if getattr(args, "call_timeout", None) is not None:  # read by the supervisor's watchdog
         from fmukf.isolation import breadcrumb
         breadcrumb.current().set_limit(args.call_timeout, fixed=True)
@@ -80,7 +84,7 @@ def _isolation_wanted(argv: Sequence[str], isolate: bool | None) -> bool:
     words = _operands(argv)
     if not words or words[0] not in ISOLATED_COMMANDS:
         return False
-    if {"-h", "--help", "--version"} & set(argv):
+    if HELP & set(argv):
         return False
     if isolate is not None:
         return isolate
