@@ -73,6 +73,7 @@ class ForkedWorker:
         self.parent: tuple[int, int] | None = None
         self._status: int | None = None
         self._pidfd: int | None = None
+        self._poll = None
         self._pipe: int | None = None
 
     def fork(self) -> bool:
@@ -82,7 +83,12 @@ class ForkedWorker:
                 stream.flush()
         parent = os.getpid()
         read_end, write_end = os.pipe()   # its end of file: the parent's death (lifeline)
-        pid = os.fork()
+        try:
+            pid = os.fork()
+        except OSError:
+            os.close(read_end)
+            os.close(write_end)
+            raise
         if pid == 0:
             os.close(write_end)
             self.parent = (parent, read_end)
@@ -99,6 +105,9 @@ class ForkedWorker:
             self._pidfd = os.pidfd_open(pid)
         except (AttributeError, OSError):
             self._pidfd = None
+        else:
+            self._poll = select.poll()
+            self._poll.register(self._pidfd, select.POLLIN)
         return False
 
     def start(self) -> None:
@@ -121,8 +130,8 @@ class ForkedWorker:
             left = None if deadline is None else deadline - time.monotonic()
             if left is not None and left <= 0:
                 return
-            if self._pidfd is not None:
-                select.select([self._pidfd], [], [], left)
+            if self._poll is not None:
+                self._poll.poll(None if left is None else max(1, math.ceil(left * 1000)))
             else:
                 time.sleep(0.005 if left is None else min(0.005, left))
 
@@ -138,7 +147,7 @@ class ForkedWorker:
         for fd in (self._pidfd, self._pipe):
             if fd is not None:
                 os.close(fd)
-        self._pidfd = self._pipe = None
+        self._pidfd = self._pipe = self._poll = None
 
 
 def new_breadcrumb(call_timeout: float = breadcrumb.DEFAULT_CALL_TIMEOUT):
