@@ -2,8 +2,9 @@
 
 The worker runs the command body exactly as in-process (its own one-line errors,
 ``--verbose`` tracebacks, warnings, progress bar; stdout and stderr are the
-parent's), so isolation costs one process start per command and nothing per FMI
-call beyond the breadcrumb. The parent only waits: it forwards SIGINT / SIGTERM,
+parent's), so isolation costs one process start per command (a fork of the command
+line's own process, which has imported no FMU library: ``run_command(..., fork=True)``)
+and nothing per FMI call beyond the breadcrumb. The parent only waits: it forwards SIGINT / SIGTERM,
 removes the worker's extraction folder (and the partial file of a write the worker
 did not finish) when it ends, turns a death by a signal into one line on stderr
 (naming the output where the worker was writing one), and stops a worker whose FMI
