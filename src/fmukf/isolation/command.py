@@ -63,6 +63,7 @@ def run_command(function: Callable[[list[str]], int], argv: Sequence[str], *, pr
         buffer, crumb = process.shared_breadcrumb()
         worker = process.ForkedWorker()
         if worker.fork():   # here: the worker
+            tempdirs.swept_before_fork()
             process.start_worker(buffer, tempfile.gettempdir(), parent=worker.parent)
             return function(list(argv))
     else:

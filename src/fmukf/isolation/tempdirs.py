@@ -25,16 +25,24 @@ PREFIX = "fmukf-"
 _NAME = re.compile(re.escape(PREFIX) + r"(\d+)-[A-Za-z0-9_]+")
 
 _made: dict[int, Path] = {}
+_swept = False   # the stale folders were removed for this process (by the parent it forked from)
+
+
+def _candidates() -> list[tuple[Path, int]]:
+    """``(folder, pid)`` of the entries of the temp directory named like extraction folders
+    (a temp directory holds many other entries: names are matched before paths are made)."""
+    root = tempfile.gettempdir()
+    try:
+        names = os.listdir(root)
+    except OSError:
+        return []
+    return [(Path(root, name), int(m.group(1))) for name in names
+            if name.startswith(PREFIX) and (m := _NAME.fullmatch(name))]
 
 
 def folders_of(pid: int) -> list[Path]:
     """The extraction folders of process ``pid`` that this user owns (usually one)."""
-    try:
-        entries = list(Path(tempfile.gettempdir()).iterdir())
-    except OSError:
-        return []
-    return [p for p in entries if _NAME.fullmatch(p.name) and
-            int(_NAME.fullmatch(p.name).group(1)) == pid and _private(p)]
+    return [p for p, owner in _candidates() if owner == pid and _private(p)]
 
 
 def _alive(pid: int) -> bool:
@@ -67,19 +75,18 @@ def remove_process_folder(pid: int) -> None:
 def remove_stale_folders() -> list[Path]:
     """Remove the extraction folders of this user's processes that no longer run."""
     removed = []
-    try:
-        entries = list(Path(tempfile.gettempdir()).iterdir())
-    except OSError:
-        return removed
-    for path in entries:
-        m = _NAME.fullmatch(path.name)
-        if m is None or not _private(path):
-            continue
-        pid = int(m.group(1))
-        if pid != os.getpid() and not _alive(pid):
+    for path, pid in _candidates():
+        if pid != os.getpid() and _private(path) and not _alive(pid):
             shutil.rmtree(path, ignore_errors=True)
             removed.append(path)
     return removed
+
+
+def swept_before_fork() -> None:
+    """This process was forked right after its parent removed the stale folders: its first
+    extraction need not look again (:func:`process_folder`)."""
+    global _swept
+    _swept = True
 
 
 def process_folder() -> Path:
@@ -87,7 +94,7 @@ def process_folder() -> Path:
     pid = os.getpid()
     folder = _made.get(pid)
     if folder is None or not folder.is_dir():
-        if not _made:
+        if not _made and not _swept:
             remove_stale_folders()
         folder = Path(tempfile.mkdtemp(prefix=f"{PREFIX}{pid}-"))
         atexit.register(shutil.rmtree, str(folder), True)
