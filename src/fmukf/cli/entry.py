@@ -14,6 +14,8 @@ from fmukf.messages import failure_line, one_line
 
 ISOLATED_COMMANDS = ("init", "simulate", "run", "tune", "demo", "export")
 """The commands that run FMU code, and so run in a worker process unless told otherwise."""
+HELP = {"-h", "--help", "--version"}
+"""The options that print help (or the version) rather than run a command."""
 
 
 def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> int:
@@ -22,6 +24,7 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
     ``isolate``: run an FMU command in a supervised worker process (default: yes,
     unless ``--no-isolate`` is given or ``FMUKF_ISOLATE=0`` is set).
     """
+    program = argv is None   # this process is the command (no FMU loaded): the worker forks
     argv = list(sys.argv[1:] if argv is None else argv)
     if _isolation_wanted(argv, isolate):
         from fmukf.isolation.command import run_command
@@ -29,11 +32,13 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
         words = _operands(argv)
         fmu = "the FMU" if len(words) < 2 else \
             f"the FMU of {words[1]}" if words[0] in ("run", "tune", "export") else words[1]
-        return run_command(_in_process, argv, prog=f"fmukf {words[0]}", fmu=fmu)
+        return run_command(_in_process, argv, prog=f"fmukf {words[0]}", fmu=fmu, fork=program)
     from fmukf.cli.options import CommandLineError
-    from fmukf.cli.parser import build_parser
+    from fmukf.cli.parser import NAMES, build_parser
 
-    args = build_parser(complete=False).parse_args(argv)
+    words = _operands(argv)
+    only = words[0] if words and words[0] in NAMES and not HELP & set(argv) else None
+    args = build_parser(complete=False, only=only).parse_args(argv)
     if getattr(args, "call_timeout", None) is not None:  # read by the supervisor's watchdog
         from fmukf.isolation import breadcrumb
         breadcrumb.current().set_limit(args.call_timeout, fixed=True)
@@ -79,7 +84,7 @@ def _isolation_wanted(argv: Sequence[str], isolate: bool | None) -> bool:
     words = _operands(argv)
     if not words or words[0] not in ISOLATED_COMMANDS:
         return False
-    if {"-h", "--help", "--version"} & set(argv):
+    if HELP & set(argv):
         return False
     if isolate is not None:
         return isolate
