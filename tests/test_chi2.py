@@ -23,11 +23,13 @@ def test_table_holds_scipys_numbers_and_is_used_only_where_it_applies():
 
     table = np.load(chi2.TABLE_PATH)
     assert table.shape == (len(chi2.TABLE_Q), chi2.TABLE_DOF)
-    np.testing.assert_array_equal(table, chi2.tabulate())   # regenerate it where this fails
+    # SciPy's numbers (bit for bit with the SciPy that wrote them; another release may
+    # differ in the last bits, hence the tolerance; regenerate the table where this fails)
+    np.testing.assert_allclose(table, chi2.tabulate(), rtol=1e-13, atol=0)
     k = np.arange(1, chi2.TABLE_DOF + 1)
-    for q in chi2.TABLE_Q:   # the table and SciPy's formula agree to the last bit
-        np.testing.assert_array_equal(chi2.ppf(q, k), 2.0 * gammaincinv(k / 2.0, q))
-        assert chi2.ppf(q, 6) == float(2.0 * gammaincinv(3.0, q))
+    for q in chi2.TABLE_Q:
+        np.testing.assert_allclose(chi2.ppf(q, k), 2.0 * gammaincinv(k / 2.0, q), rtol=1e-13)
+        np.testing.assert_array_equal(chi2.ppf(q, k), table[chi2.TABLE_Q.index(q)])
     # beyond the table (larger dof, another q, a fraction, 0): SciPy, the same formula
     for q, dof in ((0.975, chi2.TABLE_DOF + 1), (0.5, 6), (0.975, 2.5), (0.025, 0)):
         expected = 2.0 * gammaincinv(dof / 2.0, q)
