@@ -42,13 +42,45 @@
 
 #include <sched.h>
 
-/* A hand-off first polls this many rounds, yielding the core between polls, before it
+#include <time.h>
+
+/* A hand-off first polls for up to SPIN_NS, yielding the core between polls, before it
  * sleeps on the condition variable: on a quiet machine a batch changes hands in about a
- * microsecond instead of a wake-up's tens, and on a loaded one the yield lets the thread
- * being waited for run. */
-#define SPIN_ROUNDS 50
+ * microsecond instead of a wake-up's tens to hundreds (a virtual machine's idle core is
+ * woken by its host), and on a loaded one the yield lets the thread being waited for run.
+ * The window spans the serial part of a step between two batches (its Cholesky and
+ * moments: tens of microseconds at 50 states). */
+#define SPIN_NS 200000L
 
 static inline void relax(void) { sched_yield(); }
+
+static long long now_ns(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (long long)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+/* Poll for at most SPIN_NS until *word differs from value (spin_wait_ulong) or is zero
+ * (spin_wait_zero); nonzero when the wait is over, 0 when the caller must sleep on it. */
+static int spin_wait_ulong(atomic_ulong *word, unsigned long value) {
+    const long long end = now_ns() + SPIN_NS;
+    int round = 0;
+    while (atomic_load(word) == value) {
+        relax();
+        if ((++round & 15) == 0 && now_ns() > end) return 0;
+    }
+    return 1;
+}
+
+static int spin_wait_zero(atomic_int *word) {
+    const long long end = now_ns() + SPIN_NS;
+    int round = 0;
+    while (atomic_load(word)) {
+        relax();
+        if ((++round & 15) == 0 && now_ns() > end) return 0;
+    }
+    return 1;
+}
 
 typedef struct fe_pool fe_pool;
 
@@ -121,10 +153,7 @@ static void *worker_main(void *arg) {
     fe_pool *p = s->pool;
     unsigned long seen = 0;
     for (;;) {
-        int spin;
-        for (spin = 0; spin < SPIN_ROUNDS && atomic_load(&p->generation) == seen; spin++)
-            relax();
-        if (atomic_load(&p->generation) == seen) {
+        if (!spin_wait_ulong(&p->generation, seen)) {
             pthread_mutex_lock(&p->mu);
             while (atomic_load(&p->generation) == seen && !atomic_load(&p->stop))
                 pthread_cond_wait(&p->go, &p->mu);
@@ -145,15 +174,13 @@ static void *worker_main(void *arg) {
  * calls are added to the caller's count. */
 static int dispatch(fe_pool *p, double *K, double *Xi, double *acc) {
     int i, rc = FE_OK;
-    int spin;
     pthread_mutex_lock(&p->mu);
     atomic_store(&p->pending, p->n - 1);
     atomic_fetch_add(&p->generation, 1);
     pthread_cond_broadcast(&p->go);
     pthread_mutex_unlock(&p->mu);
     p->rc[0] = run_chunk(p, 0, K, Xi, acc);
-    for (spin = 0; spin < SPIN_ROUNDS && atomic_load(&p->pending); spin++) relax();
-    if (atomic_load(&p->pending)) {
+    if (!spin_wait_zero(&p->pending)) {
         pthread_mutex_lock(&p->mu);
         while (atomic_load(&p->pending)) pthread_cond_wait(&p->done, &p->mu);
         pthread_mutex_unlock(&p->mu);
