@@ -26,6 +26,7 @@ from fmpy import read_model_description
 
 from conftest import build_test_fmu, noisy_outputs, om_shaped_fmu, replace_in_description
 from fmukf.cli import main
+from fmukf.errors import FMUError
 from fmukf.estimator import Estimator
 from fmukf.export import ExportError, export_fmu
 from fmukf.models import load_fmu_model
@@ -374,3 +375,40 @@ def test_a_plant_instantiated_only_once_per_process_makes_the_export_declare_it(
     plain = _plant_fmu("bouncing_ball", 2, tmp_path / "plain")
     many = export_fmu(_spec(plain, "bouncing_ball", "ukf"), tmp_path / "many.fmu")
     assert not read_model_description(str(many)).coSimulation.canBeInstantiatedOnlyOncePerProcess
+
+
+@pytest.mark.parametrize("fmi", [2, 3], ids=["fmi2", "fmi3"])
+def test_too_many_events_stop_run_and_export_naming_max_events(tmp_path, capfd, fmi):
+    """The spec's [integrator] max_events = 3 on the bouncing ball (two events a bounce:
+    the impact and the one right after its re-initialization): the sample interval that
+    holds two bounces stops `fmukf run`'s estimator with the Python path's error naming
+    the key, and the exported FMU's doStep with fmiError and a log naming that cause."""
+    from fmpy.fmi1 import FMICallException
+
+    fmu = _plant_fmu("bouncing_ball", 2, tmp_path)
+    data = _simulated(fmu, "bouncing_ball")
+    spec = _spec(fmu, "bouncing_ball", "ukf")
+    doc = tomlkit.parse(Path(spec).read_text())
+    doc["integrator"]["max_events"] = 3
+    Path(spec).write_text(tomlkit.dumps(doc))
+    est = Estimator.from_spec(spec)
+    try:
+        with pytest.raises(FMUError, match=r"more than 3 events .*\[integrator\] max_events"):
+            est.run(data)
+    finally:
+        est.model.close()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        drv = Driven(export_fmu(spec, tmp_path / "est.fmu", fmi_version=fmi))
+    dt = float(data["time"][1] - data["time"][0])
+    try:
+        with pytest.raises(FMICallException, match=f"fmi{fmi}DoStep"):
+            for k in range(data["time"].shape[0]):
+                _inputs(drv, data, k)
+                drv.do_step(float(data["time"][k]), dt)
+    finally:
+        drv.slave.freeInstance()
+        shutil.rmtree(drv.dir, ignore_errors=True)
+    out = capfd.readouterr().out
+    assert ("met a plant event that the compiled core does not handle itself: more events "
+            "in one step than max_events allows") in out and "max_events = 3)" in out, out

@@ -220,6 +220,14 @@ def test_malformed_toml_reports_file_line_and_column(crane_dir, crane_spec_text)
     ("sample_factor = 1", "sample_factor = 0", ["filter.sample_factor", "whole number >= 1"]),
     ("sample_factor = 1", "sample_factor = 1.5", ["filter.sample_factor", "1.5"]),
     ("sample_time = 0.02", "sample_time = -0.02", ["filter.sample_time", "positive"]),
+    ('method = "rk4"', 'method = "rk4"\nmax_events = 0',
+     ["integrator.max_events", "whole number >= 1", "got 0"]),
+    ('method = "rk4"', 'method = "rk4"\nmax_events = 2.5',
+     ["integrator.max_events", "whole number >= 1", "got 2.5"]),
+    ('method = "rk4"', 'method = "rk4"\nmax_events = true',
+     ["integrator.max_events", "whole number >= 1", "got True"]),
+    ('method = "rk4"', 'method = "fmu"\nmax_events = 5',
+     ["integrator.max_events", 'method "fmu"', "leave max_events out"]),
 ])
 def test_bad_names_and_settings_list_what_is_valid(crane_dir, crane_spec_text, old, new, parts):
     assert old in crane_spec_text
@@ -229,9 +237,8 @@ def test_bad_names_and_settings_list_what_is_valid(crane_dir, crane_spec_text, o
     msg = str(err.value)
     for part in parts:
         assert part in msg, (part, msg)
-    key = new.split(" = ")[0]
-    assert f"line {line_of(text, '^' + re.escape(new) + '$')}:" in msg
-    del key
+    last = new.split("\n")[-1]   # the line the message names: the key added last
+    assert f"line {line_of(text, '^' + re.escape(last) + '$')}:" in msg
 
 
 @pytest.mark.parametrize("old, new, parts", [

@@ -80,6 +80,7 @@ def _load_model(spec: FilterSpec) -> Model:
     try:
         return load_fmu_model(spec.fmu_path, mode=mode, integrator=integ.method,
                               step=integ.step, rtol=integ.rtol, atol=integ.atol,
+                              max_events=integ.max_events,
                               parameters=parameters or None,
                               inputs=list(spec.input_names), outputs=list(spec.output_names),
                               isolate=spec.isolate and not in_worker(),

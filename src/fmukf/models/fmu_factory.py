@@ -19,7 +19,8 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
                    atol: float | None = None, parameters: Mapping[str, object] | None = None,
                    inputs: Sequence[str] | None = None,
                    outputs: Sequence[str] | None = None, isolate: bool = False,
-                   call_timeout: float | None = None, jacobian: str | None = None) -> Model:
+                   call_timeout: float | None = None, jacobian: str | None = None,
+                   max_events: int | None = None) -> Model:
     """Load the FMU at ``path`` (or the one an :class:`FmuDescription` describes) as a
     discrete-time plant.
 
@@ -43,6 +44,9 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
     ``jacobian``: the EKF's ``F`` route of a Model Exchange plant, ``"sensitivity"``,
     ``"forward"`` or ``"central"`` (default ``None``: the cheaper for the plant; see
     :class:`~fmukf.models.fmu_me.FmuMEModel`, whose ``jacobian_method`` says which).
+    ``max_events``: the most events one member's step may hold on a Model Exchange plant
+    before the run stops as chattering (default ``None``: FmuMEModel's 1000; the spec's
+    ``[integrator] max_events``).
     """
     if mode not in MODES:
         raise ValueError(f"mode must be one of {', '.join(MODES)}, got {mode!r}")
@@ -74,17 +78,18 @@ def load_fmu_model(path: str | Path | FmuDescription, *, mode: Mode = "auto", in
                              parameters=None if parameters is None else dict(parameters),
                              inputs=None if inputs is None else list(inputs),
                              outputs=None if outputs is None else list(outputs),
-                             jacobian=jacobian)
+                             jacobian=jacobian, max_events=max_events)
     return load_in_process(path, mode=mode, integrator=integrator, step=step, rtol=rtol,
                            atol=atol, parameters=parameters, inputs=inputs, outputs=outputs,
-                           jacobian=jacobian)
+                           jacobian=jacobian, max_events=max_events)
 
 
 def load_in_process(path: str | Path | FmuDescription, *, mode: Mode = "auto", integrator=None,
                     step: float | None = None, rtol: float | None = None,
                     atol: float | None = None, parameters: Mapping[str, object] | None = None,
                     inputs: Sequence[str] | None = None,
-                    outputs: Sequence[str] | None = None, jacobian: str | None = None) -> Model:
+                    outputs: Sequence[str] | None = None, jacobian: str | None = None,
+                    max_events: int | None = None) -> Model:
     """:func:`load_fmu_model` in this process (what an isolated model's worker runs)."""
     d = path if isinstance(path, FmuDescription) else read_description(path)
     if mode == "auto":
@@ -95,14 +100,19 @@ def load_in_process(path: str | Path | FmuDescription, *, mode: Mode = "auto", i
         if d.me_capabilities is None:
             raise FMUError(f"{d.path.name} does not provide Model Exchange (mode='me'); "
                            f"it provides Co-Simulation: use mode='cs' or 'cs-set-states'")
+        events = {} if max_events is None else {"max_events": max_events}
         return _loaded(FmuMEModel(d, integrator="rk4" if integrator is None else integrator,
                                   step=step, rtol=rtol, atol=atol, parameters=parameters,
-                                  inputs=inputs, outputs=outputs, jacobian=jacobian))
+                                  inputs=inputs, outputs=outputs, jacobian=jacobian, **events))
     from fmukf.models.fmu_cs import FmuCSModel
 
     if jacobian is not None:
         raise ValueError(f"jacobian={jacobian!r} applies to Model Exchange plants (mode='me'); "
                          f"a Co-Simulation plant takes central differences of its steps")
+    if max_events is not None:
+        raise ValueError(f"max_events={max_events!r} applies to Model Exchange plants "
+                         f"(mode='me'); a Co-Simulation plant handles its events in its own "
+                         f"solver")
     if d.cs_capabilities is None:
         raise FMUError(f"{d.path.name} does not provide Co-Simulation (mode={mode!r}); "
                        f"use mode='me'")

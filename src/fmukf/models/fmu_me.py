@@ -420,7 +420,9 @@ class FmuMEModel(FmuPlant):
             if n_events > self.max_events:
                 raise FMUError(f"{self.description.path.name}: more than {self.max_events} events "
                                f"within [{t0!r}, {t1!r}] (at t = {t!r}); the model may chatter "
-                               f"(Zeno behaviour), raise max_events if it is genuine")
+                               f"(Zeno behaviour); if the events are genuine, raise the "
+                               f"spec's [integrator] max_events (load_fmu_model(..., "
+                               f"max_events=N))")
             event_times.append(t)
             x, t_next = self._handle_event(t, x)
             if t_next <= t and t_next < t1:

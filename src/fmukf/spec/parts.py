@@ -62,9 +62,12 @@ class InputSpec:
 
 @dataclass(frozen=True)
 class IntegratorSpec:
-    """Integrator method name and its step (fixed-step) or tolerances (``cvode``)."""
+    """Integrator method name and its step (fixed-step) or tolerances (``cvode``);
+    ``max_events``: the most events one member's step may hold on a Model Exchange plant
+    (None: the model's default, 1000)."""
 
     method: str = "rk4"
     step: float | None = None
     rtol: float | None = None
     atol: float | None = None
+    max_events: int | None = None

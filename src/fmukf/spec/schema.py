@@ -13,7 +13,7 @@ TOP_KEYS = ("fmu", "filter", "integrator", "data", "states", "outputs", "inputs"
 KEYS = {
     ("fmu",): ("path", "mode", "isolate", "call_timeout"),
     ("filter",): ("algorithm", "sample_time", "sample_factor", "threads", "options"),
-    ("integrator",): ("method", "step", "rtol", "atol"),
+    ("integrator",): ("method", "step", "rtol", "atol", "max_events"),
     ("data",): ("time",),
     ("states", "*"): ("init", "Q", "P0", "min", "max"),
     ("outputs", "*"): ("R", "column", "gate", "R_column"),

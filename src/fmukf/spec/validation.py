@@ -88,6 +88,17 @@ def validate(spec: FilterSpec, loc: KeyLocator) -> None:
                                f"sample_factor x sample_time), more than {MAX_STEPS:g}: a run "
                                f"would take hours; use a step near sample_time / 10 "
                                f"({period / 10:g} s)"))
+    if integ.max_events is not None:
+        if isinstance(integ.max_events, bool) or not isinstance(integ.max_events, int) \
+                or integ.max_events < 1:
+            raise SpecError(loc.at(("integrator", "max_events"),
+                                   f"must be a whole number >= 1 (events in one step of one "
+                                   f"member), got {integ.max_events!r}"))
+        if integ.method == "fmu":
+            raise SpecError(loc.at(("integrator", "max_events"),
+                                   "applies to a Model Exchange plant integrated by fmukf; "
+                                   "method \"fmu\" (the Co-Simulation FMU's own solver) "
+                                   "handles its events itself: leave max_events out"))
     check_positive(integ.rtol, ("integrator", "rtol"), loc)
     check_positive(integ.atol, ("integrator", "atol"), loc)
     if not isinstance(spec.time_column, str) or not spec.time_column:

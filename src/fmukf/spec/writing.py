@@ -67,7 +67,7 @@ def to_mapping(spec: FilterSpec, base_dir: Path | None) -> dict:
                    "threads": None if spec.threads == 1 else spec.threads,
                    "options": dict(spec.options)},
         "integrator": {"method": integ.method, "step": integ.step, "rtol": integ.rtol,
-                       "atol": integ.atol},
+                       "atol": integ.atol, "max_events": integ.max_events},
         "data": {"time": spec.time_column},
         "states": {s.name: {"init": s.init, "Q": None if "Q" in spec.matrices else s.Q,
                             "P0": None if "P0" in spec.matrices else s.P0, "min": s.min,
