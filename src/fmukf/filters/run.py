@@ -66,7 +66,8 @@ class FilterRun:
     """Which path ran the filter's steps: ``"compiled core"`` or ``"python"``."""
     path_reason: str | None = None
     """Why the Python path ran (one phrase), or for the core how many samples it handed
-    back (steps that held an event); ``None`` where the core ran every step."""
+    back (numerical trouble the Python path repairs, or an event the core leaves to it);
+    ``None`` where the core ran every step."""
 
     def __post_init__(self):
         if self.gated is None:
@@ -519,9 +520,11 @@ def _path(filter: Filter, record_reason: str | None, K: int, steps: int
     if steps >= total:
         return "compiled core", None
     if steps == 0:
-        return "python", "every step needed the Python path (numerical trouble or events)"
+        return "python", ("every step needed the Python path (numerical trouble it repairs, "
+                          "or events the compiled core leaves to it)")
     return "compiled core", (f"{total - steps} of {total} predict/update steps ran on the "
-                             f"Python path (steps that held an event, or numerical trouble)")
+                             f"Python path (numerical trouble it repairs, or events the "
+                             f"compiled core leaves to it)")
 
 
 def _fused(filter: Filter):
