@@ -24,9 +24,6 @@ from __future__ import annotations
 import argparse
 import copy
 import ctypes
-import datetime
-import os
-import platform
 import sys
 import tempfile
 from pathlib import Path
@@ -37,7 +34,7 @@ HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))
 
 from bench_engine import (KeptAlive, STEPS, chain_case, compile_reference,  # noqa: E402
-                          crane_case, fmukf_run, measure, reference_run)
+                          crane_case, fmukf_run, measure, reference_run, run_header)
 from fmukf.models import load_fmu_model  # noqa: E402
 
 ROUTES = {"ekf sens": "sensitivity", "ekf fwd": "forward", "ekf cent": "central"}
@@ -70,10 +67,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
     args = ap.parse_args()
     steps = int(STEPS * (0.2 if args.quick else 1.0))
-    print(f"bench_ekf_routes.py, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} "
-          f"UTC, {platform.node()} ({os.cpu_count()} CPUs, "
-          f"{platform.processor() or platform.machine()}), Python {platform.python_version()}, "
-          f"load {os.getloadavg()[0]:.1f}")
+    print(run_header("bench_ekf_routes.py"))
     print(f"microseconds per filter step (predict + update) over {steps} steps, median of "
           f"interleaved runs in shuffled order after a warm-up round\n")
     labels = ["C ukf", "C ekf", "C ekf_fd", "ukf", "ekf", *ROUTES]

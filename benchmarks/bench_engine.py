@@ -369,6 +369,14 @@ def measure(variants):
     return {k: statistics.median(v) for k, v in times.items()}, final
 
 
+def run_header(script: str) -> str:
+    """The first line a benchmark prints: the script, the time, the machine and its load."""
+    return (f"{script}, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
+            f"{platform.node()} ({os.cpu_count()} CPUs, "
+            f"{platform.processor() or platform.machine()}), Python {platform.python_version()}, "
+            f"load {os.getloadavg()[0]:.1f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
@@ -376,9 +384,7 @@ def main() -> None:
                     help="leave out the plants with events (bench_events.py's table)")
     args = ap.parse_args()
     scale = 0.2 if args.quick else 1.0
-    print(f"bench_engine.py, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
-          f"{platform.node()} ({os.cpu_count()} CPUs, {platform.processor() or platform.machine()}),"
-          f" Python {platform.python_version()}, load {os.getloadavg()[0]:.1f}")
+    print(run_header("bench_engine.py"))
     steps = max(SHORT, int(STEPS * scale))
     print(f"microseconds per filter step (predict + update), median of {REPEATS} interleaved "
           f"runs in shuffled order after a warm-up round; fmukf and C over {steps} steps per run, "

@@ -42,10 +42,8 @@ from __future__ import annotations
 
 import argparse
 import ctypes
-import datetime
 import math
 import os
-import platform
 import sys
 import tempfile
 import warnings
@@ -57,7 +55,7 @@ import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Model
 
-from bench_engine import ALPHA, BETA, KAPPA, Fmu, compile_reference, measure
+from bench_engine import ALPHA, BETA, KAPPA, Fmu, compile_reference, measure, run_header
 from fmukf.examples import build_fmu_from_dir
 from fmukf.filters import make_filter, run_filter
 from fmukf.models import load_fmu_model
@@ -250,9 +248,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
     args = ap.parse_args()
-    print(f"bench_events.py, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
-          f"{platform.node()} ({os.cpu_count()} CPUs, {platform.processor() or platform.machine()}),"
-          f" Python {platform.python_version()}, load {os.getloadavg()[0]:.1f}")
+    print(run_header("bench_events.py"))
     event_table(args.quick)
 
 

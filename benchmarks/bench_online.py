@@ -33,9 +33,6 @@ thread, the FMU's calls and the core included).
 from __future__ import annotations
 
 import argparse
-import datetime
-import os
-import platform
 import sys
 import tempfile
 import time
@@ -60,6 +57,7 @@ from bench_engine import (  # noqa: E402  (bench_engine and chain_plant live bes
     fmukf_run,
     measure,
     reference_run,
+    run_header,
 )
 from fmukf.estimator import Estimator  # noqa: E402
 from fmukf.filters import make_filter  # noqa: E402
@@ -120,9 +118,7 @@ def main() -> None:
     if args.cpu:   # measure() reads its clock as time.perf_counter of bench_engine's module
         bench_engine.time = type("ThreadClock", (), {"perf_counter": staticmethod(
             time.thread_time)})
-    print(f"bench_online.py, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC, "
-          f"{platform.node()} ({os.cpu_count()} CPUs, {platform.processor() or platform.machine()}),"
-          f" Python {platform.python_version()}, load {os.getloadavg()[0]:.1f}")
+    print(run_header("bench_online.py"))
     print(f"UKF, microseconds per filter step (predict + update; "
           f"{'CPU time of the thread' if args.cpu else 'wall time'}), median of 3 interleaved runs "
           f"in shuffled order after a warm-up round; {steps} steps per run, ukf@50 over "

@@ -21,15 +21,13 @@ thread's with N threads, the speed-up N free cores would give. Nothing is assert
 from __future__ import annotations
 
 import argparse
-import datetime
 import os
-import platform
 import statistics
 import time
 
 import numpy as np
 
-from bench_engine import ALPHA, BETA, KAPPA, chain_case, crane_case, measure
+from bench_engine import ALPHA, BETA, KAPPA, chain_case, crane_case, measure, run_header
 from fmukf.filters import make_filter, run_filter
 
 
@@ -74,10 +72,7 @@ def main() -> None:
     ap.add_argument("--algorithms", nargs="+", default=["ukf", "ukf-sr", "ekf"])
     args = ap.parse_args()
     steps = 40 if args.quick else 200
-    print(f"bench_threads.py, {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC,"
-          f" {platform.node()} ({os.cpu_count()} CPUs, "
-          f"{platform.processor() or platform.machine()}), Python {platform.python_version()},"
-          f" load {os.getloadavg()[0]:.1f}")
+    print(run_header("bench_threads.py"))
     print(f"microseconds per filter step (predict + update) over {steps} steps, median of "
           f"interleaved runs; x N: speed-up over 1 thread\n")
     cols = [f"{a} t{n}" for a in args.algorithms for n in args.threads]
