@@ -9,8 +9,11 @@ om_shaped
     a damped pendulum shaped like an OpenModelica export: two event indicators that
     never cross, an event update that changes nothing, and no
     ``completedIntegratorStepNotNeeded`` (so ``fmi2CompletedIntegratorStep`` follows
-    every integrator step); beside it ``plain_pendulum``, the same equations without
-    indicators, events or the call.
+    every integrator step); beside it ``om_no_indicators``, the same FMU with its
+    indicators left out of the model description (``numberOfEventIndicators="0"``:
+    still the CompletedIntegratorStep and the event update, so still each member alone
+    through the protocol), and ``plain_pendulum``, the same equations without
+    indicators, events or the call (the batched path).
 bouncing_ball, kicked_ball
     state events with re-initialization, several per run (kicked_ball adds a time event
     between samples).
@@ -65,6 +68,7 @@ TEST_FMUS = HERE.parent / "tests" / "fmus"
 PLANTS = {   # name: (RK4 step, sample interval)
     "plain_pendulum": (0.005, 0.02),
     "om_shaped": (0.005, 0.02),
+    "om_no_indicators": (0.005, 0.02),
     "bouncing_ball": (0.005, 0.1),
     "kicked_ball": (0.005, 0.1),
     "stick_slip": (0.01, 0.05),
@@ -74,17 +78,19 @@ PLANTS = {   # name: (RK4 step, sample interval)
 
 def plant_fmu(name: str, folder: Path) -> Path:
     """The FMI 2 test FMU; om_shaped without completedIntegratorStepNotNeeded, as
-    OpenModelica writes it."""
-    path = build_fmu_from_dir(TEST_FMUS / name, 2)
-    if name != "om_shaped":
-        return path
-    dst = folder / path.name
+    OpenModelica writes it, and om_no_indicators that FMU declaring no event indicators."""
+    if name not in ("om_shaped", "om_no_indicators"):
+        return build_fmu_from_dir(TEST_FMUS / name, 2)
+    path = build_fmu_from_dir(TEST_FMUS / "om_shaped", 2)
+    dst = folder / f"{name}.fmu"
     with zipfile.ZipFile(path) as zin, zipfile.ZipFile(dst, "w") as zout:
         for item in zin.infolist():
             data = zin.read(item)
             if item.filename == "modelDescription.xml":
-                data = data.decode().replace(' completedIntegratorStepNotNeeded="false"', "",
-                                             1).encode()
+                text = data.decode().replace(' completedIntegratorStepNotNeeded="false"', "", 1)
+                if name == "om_no_indicators":
+                    text = text.replace(' numberOfEventIndicators="2"', ' numberOfEventIndicators="0"', 1)
+                data = text.encode()
             zout.writestr(item, data)
     return dst
 
@@ -291,9 +297,12 @@ def event_table(quick: bool = False) -> None:
                   f"{us['py ukf'] / us['ukf']:7.0f} {us['py ekf'] / us['ekf']:7.0f} "
                   f"{events:6d} {gap:12.1e}", flush=True)
             case.close()
-    p, o = plain["plain_pendulum"], plain["om_shaped"]
-    print(f"\nom_shaped / plain_pendulum (indicators that never cross and CompletedIntegratorStep "
-          f"against none): ukf {o['ukf'] / p['ukf']:.2f}x, ekf {o['ekf'] / p['ekf']:.2f}x "
+    p, o, z = plain["plain_pendulum"], plain["om_shaped"], plain["om_no_indicators"]
+    print(f"\nom_shaped / om_no_indicators (the indicators that never cross against none, "
+          f"CompletedIntegratorStep in both): ukf {o['ukf'] / z['ukf']:.2f}x, "
+          f"ekf {o['ekf'] / z['ekf']:.2f}x")
+    print(f"om_shaped / plain_pendulum (indicators and CompletedIntegratorStep against neither): "
+          f"ukf {o['ukf'] / p['ukf']:.2f}x, ekf {o['ekf'] / p['ekf']:.2f}x "
           f"(C reference: ukf {o['C ukf'] / p['C ukf']:.2f}x, ekf {o['C ekf'] / p['C ekf']:.2f}x)")
     print("events = events handled along the simulated truth; C = c_reference.c's event "
           "protocol by hand; py = the Python path (FMUKF_ENGINE=off).")

@@ -6,7 +6,8 @@ runs a UKF and an EKF over ``STEPS`` steps (default 200) under ``valgrind
 --tool=callgrind``; the figure is the instructions spent inside the core's run loop
 (``run_rows``, its FMU calls included) per step, so it does not depend on the machine's
 load, unlike ``bench_events.py``'s times. The last lines give the plant shaped like an
-OpenModelica export against its twin without events.
+OpenModelica export against the same FMU declaring no indicators and against its twin
+without indicators, events or CompletedIntegratorStep.
 """
 
 from __future__ import annotations
@@ -61,9 +62,11 @@ def main() -> None:
         for name in PLANTS:
             per[name] = {alg: count(name, alg, steps, Path(tmp)) for alg in ("ukf", "ekf")}
             print(f"{name:18s} {per[name]['ukf']:10.0f} {per[name]['ekf']:10.0f}", flush=True)
-    p, o = per["plain_pendulum"], per["om_shaped"]
-    print(f"\nom_shaped / plain_pendulum: ukf {o['ukf'] / p['ukf']:.2f}x, "
-          f"ekf {o['ekf'] / p['ekf']:.2f}x")
+    p, o, z = per["plain_pendulum"], per["om_shaped"], per["om_no_indicators"]
+    print(f"\nom_shaped / om_no_indicators (the indicators' cost): ukf {o['ukf'] / z['ukf']:.2f}x, "
+          f"ekf {o['ekf'] / z['ekf']:.2f}x")
+    print(f"om_shaped / plain_pendulum (indicators and CompletedIntegratorStep): "
+          f"ukf {o['ukf'] / p['ukf']:.2f}x, ekf {o['ekf'] / p['ekf']:.2f}x")
 
 
 if __name__ == "__main__":

@@ -127,9 +127,8 @@ static int nan_derivative(fe_model *m, const double *dx, int member, const doubl
 }
 
 
-int fe_set_time(fe_model *m, double t) {
+int fe_set_time_call(fe_model *m, double t) {
     int s;
-    if ((m->at_known & 1) && t == m->t_now) return FE_OK;
     FE_CRUMB(m, FN_SET_TIME);
     if (m->crumb_time) *m->crumb_time = t;
     s = ((set_time_t)m->set_time)(m->instance, t);
@@ -140,14 +139,12 @@ int fe_set_time(fe_model *m, double t) {
     return FE_OK;
 }
 
-int fe_set_states(fe_model *m, const double *x, int member) {
-    int s;
-    if ((m->at_known & 2) && memcmp(x, m->err_state, sizeof(double) * m->nx) == 0)
-        return FE_OK;
+int fe_set_states_call(fe_model *m, const double *x, int member) {
+    int s, i;
     FE_CRUMB(m, FN_SET_STATES);
     s = ((set_states_t)m->set_states)(m->instance, x, (size_t)m->nx);
     m->n_calls++;
-    memcpy(m->err_state, x, sizeof(double) * m->nx);
+    for (i = 0; i < m->nx; i++) m->err_state[i] = x[i];
     if (s > 1) { m->at_known = 0; return fe_fmi_fail(m, FN_SET_STATES, s, member, x); }
     if (m->events) m->at_known |= 2;
     return FE_OK;

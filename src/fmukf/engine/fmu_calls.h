@@ -4,6 +4,8 @@
 #ifndef FMUKF_ENGINE_FMU_CALLS_H
 #define FMUKF_ENGINE_FMU_CALLS_H
 
+#include <string.h>
+
 #include "engine.h"
 
 /* Before each FMI call: the isolation breadcrumb names it (crumb_code[fn]). */
@@ -13,8 +15,33 @@
  * status, the time, the member and its state x (NULL: none). Returns FE_FMI. */
 int fe_fmi_fail(fe_model *m, int fn, int status, int member, const double *x);
 
-int fe_set_time(fe_model *m, double t);
-int fe_set_states(fe_model *m, const double *x, int member);
+/* SetTime / SetContinuousStates, skipped where the FMU is known to hold the value already
+ * (fe_model.at_known: plants with events, whose members set one point several times).
+ * The checks are inline: a member's step makes thousands of these calls. */
+int fe_set_time_call(fe_model *m, double t);
+int fe_set_states_call(fe_model *m, const double *x, int member);
+
+/* nonzero when the n doubles a and b hold the same bits (memcmp's answer, inline) */
+static inline int fe_same_bits(const double *a, const double *b, int n) {
+    int i;
+    for (i = 0; i < n; i++) {
+        unsigned long long p, q;
+        memcpy(&p, a + i, sizeof p);
+        memcpy(&q, b + i, sizeof q);
+        if (p != q) return 0;
+    }
+    return 1;
+}
+
+static inline int fe_set_time(fe_model *m, double t) {
+    if ((m->at_known & 1) && t == m->t_now) return FE_OK;
+    return fe_set_time_call(m, t);
+}
+
+static inline int fe_set_states(fe_model *m, const double *x, int member) {
+    if ((m->at_known & 2) && fe_same_bits(x, m->err_state, m->nx)) return FE_OK;
+    return fe_set_states_call(m, x, member);
+}
 /* dx = f(t, x) at the time and states set; x: the states, for the error record */
 int fe_get_der(fe_model *m, double *dx, int member, const double *x);
 /* set != 0: SetReal of v at the n value references vr, else GetReal into v */

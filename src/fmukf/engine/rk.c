@@ -18,10 +18,6 @@ int fe_rk_substeps(const fe_model *m, double t0, double t1) {
     return n < 1.0 ? 1 : (int)n;
 }
 
-double fe_rk_substep_time(double t0, double t1, int n, int k) {
-    return k == n ? t1 : t0 + (t1 - t0) / n * (double)k;
-}
-
 #define n_substeps fe_rk_substeps
 #define substep_time fe_rk_substep_time
 

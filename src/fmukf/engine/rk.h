@@ -15,7 +15,9 @@ int fe_rk_sensitivity(fe_model *m, double *x, double *Phi, double t0, double t1,
 size_t fe_sens_scratch(const fe_model *m);
 /* the sub-steps over [t0, t1] (fmukf.integrators.fixed_step.substeps) and the k-th boundary */
 int fe_rk_substeps(const fe_model *m, double t0, double t1);
-double fe_rk_substep_time(double t0, double t1, int n, int k);
+static inline double fe_rk_substep_time(double t0, double t1, int n, int k) {
+    return k == n ? t1 : t0 + (t1 - t0) / n * (double)k;
+}
 /* one step of length h from t for X (N x nx) in place (scratch as fe_rk_propagate's) */
 int fe_rk_substep(fe_model *m, double *X, int N, double t, double h, double *K, double *Xi,
                   double *acc);
