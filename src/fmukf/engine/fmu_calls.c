@@ -17,7 +17,6 @@
 
 typedef int (*set_time_t)(void *, double);
 typedef int (*set_states_t)(void *, const double *, size_t);
-typedef int (*get_der_t)(void *, double *, size_t);
 typedef int (*real2_t)(void *, const unsigned *, size_t, double *);
 typedef int (*real3_t)(void *, const unsigned *, size_t, double *, size_t);
 typedef int (*dd2_t)(void *, const unsigned *, size_t, const unsigned *, size_t, const double *,
@@ -117,16 +116,6 @@ static int non_finite(fe_model *m, int fn, const double *v, size_t n, const unsi
     return record_non_finite(m, fn, v, i, vr, member, x);
 }
 
-/* Derivatives: a NaN at a finite state is the FMU's failure; an infinity (a diverging state
- * overflows) or a NaN at a non-finite state is the integration's, which reports it. */
-static int nan_derivative(fe_model *m, const double *dx, int member, const double *x) {
-    size_t i, n = (size_t)m->nx;
-    if (fe_all_finite(dx, n) || !fe_all_finite(x, n)) return FE_OK;
-    for (i = 0; i < n && !isnan(dx[i]); i++) {}
-    return i < n ? record_non_finite(m, FN_GET_DERIVATIVES, dx, i, m->dx_vr, member, x) : FE_OK;
-}
-
-
 int fe_set_time_call(fe_model *m, double t) {
     int s;
     FE_CRUMB(m, FN_SET_TIME);
@@ -150,13 +139,15 @@ int fe_set_states_call(fe_model *m, const double *x, int member) {
     return FE_OK;
 }
 
-int fe_get_der(fe_model *m, double *dx, int member, const double *x) {
-    int s;
-    FE_CRUMB(m, FN_GET_DERIVATIVES);
-    s = ((get_der_t)m->get_der)(m->instance, dx, (size_t)m->nx);
-    m->n_calls++;
+/* GetDerivatives returned status s > fmiWarning or a non-finite value: a NaN at a finite
+ * state is the FMU's failure; an infinity (a diverging state overflows) or a NaN at a
+ * non-finite state is the integration's, which reports it. */
+int fe_get_der_checked(fe_model *m, int s, const double *dx, int member, const double *x) {
+    size_t i, n = (size_t)m->nx;
     if (s > 1) return fe_fmi_fail(m, FN_GET_DERIVATIVES, s, member, x);
-    return nan_derivative(m, dx, member, x);
+    if (fe_all_finite(dx, n) || !fe_all_finite(x, n)) return FE_OK;
+    for (i = 0; i < n && !isnan(dx[i]); i++) {}
+    return i < n ? record_non_finite(m, FN_GET_DERIVATIVES, dx, i, m->dx_vr, member, x) : FE_OK;
 }
 
 int fe_reals(fe_model *m, int set, const unsigned *vr, int n, double *v, int member) {

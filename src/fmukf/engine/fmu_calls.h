@@ -4,6 +4,7 @@
 #ifndef FMUKF_ENGINE_FMU_CALLS_H
 #define FMUKF_ENGINE_FMU_CALLS_H
 
+#include <math.h>
 #include <string.h>
 
 #include "engine.h"
@@ -42,8 +43,20 @@ static inline int fe_set_states(fe_model *m, const double *x, int member) {
     if ((m->at_known & 2) && fe_same_bits(x, m->err_state, m->nx)) return FE_OK;
     return fe_set_states_call(m, x, member);
 }
-/* dx = f(t, x) at the time and states set; x: the states, for the error record */
-int fe_get_der(fe_model *m, double *dx, int member, const double *x);
+/* dx = f(t, x) at the time and states set; x: the states, for the error record. The call
+ * is inline, what a failure or a non-finite value means out of line (fe_get_der_checked). */
+int fe_get_der_checked(fe_model *m, int s, const double *dx, int member, const double *x);
+
+static inline int fe_get_der(fe_model *m, double *dx, int member, const double *x) {
+    int s, i;
+    FE_CRUMB(m, FN_GET_DERIVATIVES);
+    s = ((int (*)(void *, double *, size_t))m->get_der)(m->instance, dx, (size_t)m->nx);
+    m->n_calls++;
+    if (s > 1) return fe_get_der_checked(m, s, dx, member, x);
+    for (i = 0; i < m->nx; i++)
+        if (!isfinite(dx[i])) return fe_get_der_checked(m, s, dx, member, x);
+    return FE_OK;
+}
 /* set != 0: SetReal of v at the n value references vr, else GetReal into v */
 int fe_reals(fe_model *m, int set, const unsigned *vr, int n, double *v, int member);
 /* sens = d(unknowns)/d(knowns) . seed */
