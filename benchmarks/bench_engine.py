@@ -242,11 +242,13 @@ class KeptAlive:
         shutil.rmtree(self.folder, ignore_errors=True)
 
 
-def reference_run(lib, plant, case, alg):
+def reference_run(lib, plant, case, alg, samples=None):
+    """``samples``: the first that many samples only (default: all)."""
     fmu = plant.reference_struct()
-    t = np.ascontiguousarray(case.t)
-    u = np.ascontiguousarray(case.u[:, 0])
-    y = np.ascontiguousarray(case.y)
+    K = case.t.size if samples is None else samples
+    t = np.ascontiguousarray(case.t[:K])
+    u = np.ascontiguousarray(case.u[:K, 0])
+    y = np.ascontiguousarray(case.y[:K])
     Q, R = np.ascontiguousarray(case.Q), np.ascontiguousarray(case.R)
     d = ctypes.c_double
 
@@ -336,9 +338,9 @@ class SimulateFmu:
 
 
 # ---- the table --------------------------------------------------------------------------
-def measure(variants):
-    """An untimed warm-up round, then interleaved repetitions; ``{label: median seconds per
-    step}`` and the final means.
+def measure(variants, clock=time.perf_counter, repeats=REPEATS):
+    """An untimed warm-up round, then ``repeats`` interleaved repetitions timed by ``clock``;
+    ``{label: median seconds per step}`` and the final means.
 
     Each repetition runs the variants in its own shuffled order (seeded; a variant that
     was first before is not first again), so no variant always runs first or always
@@ -350,7 +352,7 @@ def measure(variants):
     final = {}
     rng = np.random.default_rng(len(variants))
     firsts = set()
-    for rep in range(-1, REPEATS):
+    for rep in range(-1, repeats):
         order = list(range(len(variants)))
         if rep >= 0:
             order = [int(i) for i in rng.permutation(len(variants))]
@@ -361,10 +363,10 @@ def measure(variants):
             gc.collect()
             if hasattr(run, "prepare"):
                 run.prepare()
-            t = time.perf_counter()
+            t = clock()
             x, steps = run()
             if rep >= 0:
-                times[label].append((time.perf_counter() - t) / steps)
+                times[label].append((clock() - t) / steps)
             final[label] = x
     return {k: statistics.median(v) for k, v in times.items()}, final
 
@@ -377,14 +379,56 @@ def run_header(script: str) -> str:
             f"load {os.getloadavg()[0]:.1f}")
 
 
+CPU_REPEATS = 200
+"""Repetitions of the ``--cpu`` table (``ukf@50`` is a few hundred microseconds a run)."""
+
+
+def short_run_table(lib, repeats: int = CPU_REPEATS) -> None:
+    """``--cpu``: the C reference's UKF step over ``STEPS`` and over ``SHORT`` steps beside
+    the fmukf UKF over as many (``ukf@50``: a fresh filter per run, made untimed), by CPU
+    time (``time.process_time``: other processes' load does not count), ``repeats``
+    interleaved repetitions in shuffled order, median; crane A, crane B, chain of 2."""
+    print(f"CPU microseconds per filter step (time.process_time), median of {repeats} "
+          f"interleaved runs in shuffled order after a warm-up round; C ukf and ukf over "
+          f"{STEPS} steps per run, C@50 and ukf@50 over {SHORT} (ukf@50: a fresh filter per "
+          f"run)\n")
+    print(f"{'case':28s} {'C ukf':>8s} {'C@50':>8s} {'ukf':>8s} {'ukf@50':>8s} | {'ukf/C':>6s} "
+          f"{'@50/C':>6s} {'@50/C@50':>8s}")
+    cases = [crane_case("crane (A) 20 ms / RK4 5 ms", 0.02, 0.005, STEPS + 1),
+             crane_case("crane (B) 1 kHz / RK4 1 ms", 0.001, 0.001, STEPS + 1),
+             chain_case(2, STEPS + 1)]
+    for case in cases:
+        plant = KeptAlive(case.path, case.step)
+        variants = [("C ukf", reference_run(lib, plant, case, "ukf")),
+                    ("C@50", reference_run(lib, plant, case, "ukf", samples=SHORT + 1)),
+                    ("ukf", fmukf_run(case, "ukf")),
+                    ("ukf@50", fmukf_run(case, "ukf", samples=SHORT + 1))]
+        med, _ = measure(variants, clock=time.process_time, repeats=repeats)
+        us = {k: v * 1e6 for k, v in med.items()}
+        print(f"{case.label:28s} {us['C ukf']:8.2f} {us['C@50']:8.2f} {us['ukf']:8.2f} "
+              f"{us['ukf@50']:8.2f} | {us['ukf'] / us['C ukf']:6.2f} "
+              f"{us['ukf@50'] / us['C ukf']:6.2f} {us['ukf@50'] / us['C@50']:8.2f}", flush=True)
+        plant.close()
+        case.model.close()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer samples (a smoke run)")
     ap.add_argument("--no-events", action="store_true",
                     help="leave out the plants with events (bench_events.py's table)")
+    ap.add_argument("--cpu", action="store_true",
+                    help="only C ukf, ukf and ukf@50 by CPU time over many repetitions "
+                         "(crane A, B, chain of 2; a minute or two)")
     args = ap.parse_args()
     scale = 0.2 if args.quick else 1.0
     print(run_header("bench_engine.py"))
+    if args.cpu:
+        with tempfile.TemporaryDirectory() as tmp:
+            lib = compile_reference(Path(tmp))
+            lib.ref_ukf.restype = None
+            short_run_table(lib)
+        return
     steps = max(SHORT, int(STEPS * scale))
     print(f"microseconds per filter step (predict + update), median of {REPEATS} interleaved "
           f"runs in shuffled order after a warm-up round; fmukf and C over {steps} steps per run, "
