@@ -76,9 +76,8 @@ def _hand_back(monkeypatch) -> None:
 
     def stopping(self, k0, times, U, Y, R_rows, rec, links=None):
         stop = next((s for s in (10, 30) if k0 < s < times.shape[0]), times.shape[0])
-        cut = tuple(c[:stop] for c in rec)
         return real(self, k0, times[:stop], U[:stop], Y[:stop],
-                    None if R_rows is None else R_rows[:stop], cut,
+                    None if R_rows is None else R_rows[:stop], rec,
                     None if links is None else links[:stop])
 
     monkeypatch.setattr(FilterKernel, "run_rows", stopping)

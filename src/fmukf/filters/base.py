@@ -116,6 +116,10 @@ _LAZY_FIELDS = frozenset(("measured", "predicted_output", "innovation", "innovat
 del UpdateResult.gated   # its default lives in __init__: a lazy result's comes from __getattr__
 
 
+_UNRESOLVED = object()
+"""``Filter._engine`` before :meth:`Filter._compiled` has asked for the compiled core."""
+
+
 def _all_finite(a: np.ndarray) -> bool:
     """``np.isfinite(a).all()`` for a 1-D float array, cheaper for the short vectors of one
     step: a sum is finite only where every element is (one that overflows to inf falls
@@ -173,6 +177,8 @@ class Filter(ABC):
     """rows of :func:`~fmukf.filters.run_filter` run whole by the core's loop (``fe_run``)"""
     common_options: ClassVar[tuple[str, ...]] = ("bounds", "repair", "t0", "gate", "gate_mode",
                                                  "gate_limit")
+    _engine: object = _UNRESOLVED
+    """the compiled core's steps (:meth:`_compiled`), until resolved the class's marker"""
 
     def __init__(self, model: Model, x0, P0: CovarianceLike, Q: CovarianceLike, R: CovarianceLike,
                  *, bounds: tuple[np.ndarray, np.ndarray] | None = None, repair: Repair = "raise",
@@ -454,13 +460,12 @@ class Filter(ABC):
         too while a smoothing record is kept (the Python steps keep it)."""
         if self._smoothing_links is not None:
             return None
-        try:
-            return self._engine
-        except AttributeError:
+        engine = self._engine
+        if engine is _UNRESOLVED:
             from fmukf.filters.compiled import filter_kernel
 
-            self._engine = filter_kernel(self)
-            return self._engine
+            engine = self._engine = filter_kernel(self)
+        return engine
 
     def _online(self):
         """The one-call online steps on the compiled core

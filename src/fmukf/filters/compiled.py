@@ -119,6 +119,98 @@ def _addr(a: np.ndarray) -> int:
         return a.__array_interface__["data"][0]
 
 
+SETUPS_PER_MODEL = 16
+"""Set-ups (:class:`_Setup`) kept per compiled model for new filters to share (a tuning
+loop's filters each have constants of their own: the oldest is let go)."""
+
+_SETUPS: "weakref.WeakKeyDictionary[CompiledKernel, dict]" = weakref.WeakKeyDictionary()
+
+_IO_NAMES = ("mean_in", "PL_in", "u_in", "y_in", "mean_out", "PL_out", "F_out", "z_out", "stats",
+             "mask_in")
+
+
+class _Setup:
+    """What the :class:`FilterKernel` of every filter on one compiled model with equal
+    constants shares: the constants (``Q``, ``Q^(1/2)``, bounds, ``R``, the sigma-point
+    weights, the gate table) packed in one buffer, their addresses, the model's argument
+    buffers (:func:`_io_buffers`), as the attributes a kernel takes over (``attrs``); and
+    the ``fe_run_args`` fields they fix, as the bytes of a struct (``template``, made on
+    the first run), which each filter's run struct copies in one step. The constants and
+    the fields are read by the core, never written."""
+
+    __slots__ = ("attrs", "template")
+
+    def __init__(self, filt, kernel: CompiledKernel) -> None:
+        model = filt.model
+        sqrt_form, unscented = filt.name.endswith("-sr"), filt.name.startswith("ukf")
+        gate, joint = filt.gate.table()
+        pts = filt.points if unscented else None
+        consts = [filt.Q, filt.Q_sqrt, filt.lower, filt.upper, filt.R]
+        if pts is not None:
+            consts += [pts.Wm, pts.Wc]
+        if gate is not None:
+            consts.append(gate)
+        block, cp = _packed(consts)   # (concatenated as float64)
+        attrs = {"sqrt_form": sqrt_form, "unscented": unscented, "_block": block,
+                 "_Q": cp[0], "_Qs": cp[1], "_lower": cp[2], "_upper": cp[3], "_R": cp[4],
+                 "_gate": cp[-1] if gate is not None else None, "_joint": int(joint),
+                 "_has_bounds": bool(filt._has_bounds)}
+        if pts is not None:
+            attrs.update(_Wm=cp[5], _Wc=cp[6], _gamma=float(pts.gamma))
+        _, views, ptrs = _io_buffers(kernel, model.nx, model.ny, model.nu)
+        attrs.update(zip(_IO_NAMES, views))
+        attrs.update(zip(("_" + n for n in _IO_NAMES), ptrs))
+        self.attrs = attrs
+        self.template = None
+
+    def run_struct(self, filt, kernel: CompiledKernel):
+        """A new ``fe_run_args`` for ``filt`` (a copy of :attr:`template` with the filter's
+        own gate state): each run sets its rows and result arrays."""
+        t = self.template
+        if t is None:
+            a = self.attrs
+            s = kernel.run_args()
+            s.kind, s.sqrt_form = (0 if a["unscented"] else 1), int(a["sqrt_form"])
+            if a["unscented"]:
+                s.Wm, s.Wc, s.gamma = a["_Wm"], a["_Wc"], a["_gamma"]
+            s.Q, s.Qs, s.R = a["_Q"], a["_Qs"], a["_R"]
+            s.joseph = int(getattr(filt, "joseph", True))
+            s.jac_route, s.out_route = kernel.jacobian_route, kernel.output_route
+            s.mean, s.PL = a["_mean_in"], a["_PL_in"]
+            s.gate, s.joint = a["_gate"], a["_joint"]
+            s.gate_limit = filt.gate.limit
+            t = self.template = (type(s), bytes(s))
+        s = t[0].from_buffer_copy(t[1])
+        s.gate_run, s.gate_off = _addr(filt._gate_run), _addr(filt._gate_off)
+        return s
+
+
+def _setup_key(filt, kernel: CompiledKernel) -> tuple:
+    """Everything a :class:`_Setup` (and its run struct's fixed fields) is made from."""
+    g, pts = filt.gate, getattr(filt, "points", None)
+    return (filt.name, getattr(filt, "joseph", True), kernel.jacobian_route,
+            kernel.output_route, g.mode, g.limit, g.probabilities.tobytes(), filt.Q.tobytes(),
+            filt.Q_sqrt.tobytes(), filt.lower.tobytes(), filt.upper.tobytes(),
+            filt.R.tobytes(), bool(filt._has_bounds),
+            None if pts is None else (pts.n, pts.alpha, pts.beta, pts.kappa, pts.Wm.tobytes(),
+                                      pts.Wc.tobytes()))
+
+
+def _setup(filt, kernel: CompiledKernel) -> _Setup:
+    """The :class:`_Setup` of ``filt``'s constants on ``kernel``: the one an earlier filter
+    with equal constants made (compared byte for byte), else a new one."""
+    setups = _SETUPS.get(kernel)
+    if setups is None:
+        setups = _SETUPS[kernel] = {}
+    key = _setup_key(filt, kernel)
+    got = setups.get(key)
+    if got is None:
+        if len(setups) >= SETUPS_PER_MODEL:
+            del setups[next(iter(setups))]
+        got = setups[key] = _Setup(filt, kernel)
+    return got
+
+
 class FilterKernel:
     """The compiled steps of one filter on its model's :class:`CompiledKernel`.
 
@@ -129,28 +221,8 @@ class FilterKernel:
     def __init__(self, filt, kernel: CompiledKernel) -> None:
         self.filter = filt
         self.kernel = kernel
-        self.sqrt_form = filt.name.endswith("-sr")
-        self.unscented = filt.name.startswith("ukf")
-        nx, ny, nu = filt.model.nx, filt.model.ny, filt.model.nu
-        gate, joint = filt.gate.table()
-        self._joint = int(joint)
-        pts = filt.points if self.unscented else None
-        consts = [filt.Q, filt.Q_sqrt, filt.lower, filt.upper, filt.R]
-        if pts is not None:
-            consts += [pts.Wm, pts.Wc]
-        if gate is not None:
-            consts.append(gate)
-        self._block, cp = _packed(consts)   # (concatenated as float64)
-        self._Q, self._Qs, self._lower, self._upper, self._R = cp[:5]
-        if pts is not None:
-            self._Wm, self._Wc, self._gamma = cp[5], cp[6], float(pts.gamma)
-        self._gate = cp[-1] if gate is not None else None
-        self._has_bounds = bool(filt._has_bounds)
-        _, views, ptrs = _io_buffers(kernel, nx, ny, nu)
-        (self.mean_in, self.PL_in, self.u_in, self.y_in, self.mean_out, self.PL_out, self.F_out,
-         self.z_out, self.stats, self.mask_in) = views
-        (self._mean_in, self._PL_in, self._u_in, self._y_in, self._mean_out, self._PL_out,
-         self._F_out, self._z_out, self._stats, self._mask_in) = ptrs
+        self._setup = setup = _setup(filt, kernel)
+        self.__dict__.update(setup.attrs)
         self._per_mask: dict[bytes, tuple] = {}
 
     def _load(self, est, u) -> bool:
@@ -158,7 +230,8 @@ class FilterKernel:
         k = self.kernel
         if not k.live:
             return False
-        k.use_bounds(self, self._lower, self._upper, self._has_bounds)
+        # (the set-up owns the bounds: its filters share the pointers)
+        k.use_bounds(self._setup, self._lower, self._upper, self._has_bounds)
         self.mean_in[:] = est.mean
         self.PL_in[:] = est.chol if self.sqrt_form else est.cov
         self.u_in[:u.shape[0]] = u
@@ -204,9 +277,8 @@ class FilterKernel:
         """Rows ``k0 ..`` of :func:`~fmukf.filters.run_filter` in one compiled call.
 
         ``R_rows`` ``(K, ny)``: each row's measurement variances, or ``None`` (the
-        filter's ``R``). ``rec`` holds run_filter's result arrays (means, covs,
-        outputs, innovations, innovation covariances, nis, dof, log-likelihoods,
-        gated), filled row by row; ``links`` ``(K, 2 n + 2 n^2)`` (:attr:`records`), the
+        filter's ``R``). ``rec``: run_filter's result columns
+        (:class:`~fmukf.filters.run_columns.RunColumns`), filled row by row; ``links`` ``(K, 2 n + 2 n^2)`` (:attr:`records`), the
         smoother's link into each row predicted to (prior mean, gain and more; see
         ``fe_model.smooth_rec`` in engine.h). Returns the first row not done; the filter then
         holds the estimate before it, so the Python path can redo that row (and
@@ -222,12 +294,10 @@ class FilterKernel:
                 K = k0 + int(bad[0])
                 if K == k0:
                     return k0
-        means, covs, outputs, innovations, S, nis, dof, loglik, gated = rec
-        dof32 = np.zeros(K, dtype=np.int32)
         a = self._run_args()
         a.t, a.U, a.Y = _addr(times), _addr(U), _addr(Y)
-        (a.means, a.covs, a.outs, a.innov, a.Sout, a.nis, a.dof, a.loglik, a.gated) = (
-            _addr(v) for v in (means, covs, outputs, innovations, S, nis, dof32, loglik, gated))
+        (a.means, a.covs, a.outs, a.innov, a.Sout, a.nis, a.dof, a.loglik,
+         a.gated) = rec.addresses
         a.Rrows = None if R_rows is None else _addr(R_rows)
         done = k0
         if links is not None:
@@ -237,19 +307,19 @@ class FilterKernel:
                 a.k0, a.K = done, min(K, done + RUN_CHUNK)
                 done = k.run_packed(self._run_ref)
                 if a.lost:   # the gate's recovery rule started at row done - 1: say so
-                    f._warn_lost(gated[done - 1] & (f._gate_off != 0), float(times[done - 1]))
+                    f._warn_lost(rec.views()[8][done - 1] & (f._gate_off != 0),
+                                 float(times[done - 1]))
                 elif done < a.K:
                     break
         finally:
             if links is not None:
                 k.record_smoothing(None)
-        dof[k0:done] = dof32[k0:done]
         if done > k0:
             f.engine_steps += 2 * (done - k0) - (1 if k0 == 0 else 0)
             f.engine_rows += done - k0
             est = self._estimate_from(self.mean_in, self.PL_in)
             f._set(est, U[done - 1].copy(), float(times[done - 1]))
-            f._output_cache = (est, outputs[done - 1].copy())
+            f._output_cache = (est, rec.row(2, done - 1))
         return done
 
     def _run_args(self):
@@ -257,21 +327,8 @@ class FilterKernel:
         filled in (made once; each run sets its rows and result arrays)."""
         a = self.__dict__.get("_run_struct")
         if a is None:
-            import ctypes
-
-            f, k = self.filter, self.kernel
-            a = self._run_struct = k.run_args()
+            a = self._run_struct = self._setup.run_struct(self.filter, self.kernel)
             self._run_ref = ctypes.byref(a)
-            a.kind, a.sqrt_form = (0 if self.unscented else 1), int(self.sqrt_form)
-            if self.unscented:
-                a.Wm, a.Wc, a.gamma = self._Wm, self._Wc, self._gamma
-            a.Q, a.Qs, a.R = self._Q, self._Qs, self._R
-            a.joseph = int(getattr(f, "joseph", True))
-            a.jac_route, a.out_route = k.jacobian_route, k.output_route
-            a.mean, a.PL = self._mean_in, self._PL_in
-            a.gate, a.joint = self._gate, self._joint
-            a.gate_run, a.gate_off = _addr(f._gate_run), _addr(f._gate_off)
-            a.gate_limit = f.gate.limit
         return a
 
     def _estimate_from(self, mean, PL):

@@ -14,16 +14,20 @@ import numpy as np
 from fmukf.columns import GATED, INNOVATION, SD, SMOOTHED, SMOOTHED_SD, estimate_columns
 from fmukf.errors import DataError
 from fmukf.filters.base import Filter
+from fmukf.filters.compiled import fused_run
+from fmukf.filters.run_columns import RunColumns
 from fmukf.filters.smoother import SmoothedEstimates, SmoothingRecord, check_lag
 from fmukf.filters.smoother import smooth as _smooth
 from fmukf.isolation import breadcrumb
 
 
 def _frozen(a) -> np.ndarray:
-    """A read-only copy; an array already read-only that owns its data is taken as it is
-    (run_filter hands over the arrays it filled so)."""
-    if isinstance(a, np.ndarray) and a.base is None and not a.flags.writeable:
-        return a
+    """A read-only copy; an array already read-only that owns its data, or a read-only view
+    of such an array, is taken as it is (run_filter hands over the arrays it filled so)."""
+    if isinstance(a, np.ndarray) and not a.flags.writeable:
+        b = a.base
+        if b is None or (type(b) is np.ndarray and b.base is None and not b.flags.writeable):
+            return a
     a = np.array(a, copy=True)
     a.flags.writeable = False
     return a
@@ -78,6 +82,26 @@ class FilterRun:
         object.__setattr__(self, "state_names", tuple(self.state_names))
         object.__setattr__(self, "output_names", tuple(self.output_names))
 
+    @classmethod
+    def _of_columns(cls, times: np.ndarray, columns: RunColumns, row0: int, state_names,
+                    output_names, path: str, path_reason: str | None) -> FilterRun:
+        """A run whose arrays come from a pass's sealed ``columns`` (rows ``row0 ..``), each
+        made on first access (:meth:`RunColumns.frozen`); ``times`` read-only, owned."""
+        run = object.__new__(cls)
+        run.__dict__.update(times=times, state_names=state_names, output_names=output_names,
+                            smoothing_record=None, smoothed=None, path=path,
+                            path_reason=path_reason, _columns=columns, _row0=row0)
+        return run
+
+    def __getattr__(self, name: str):
+        # a run of FilterPass.run makes its arrays from the pass's columns on first access
+        d = self.__dict__
+        columns = d.get("_columns")
+        if columns is None or name not in _LAZY_RUN_FIELDS:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        value = d[name] = columns.frozen(name, d["_row0"])
+        return value
+
     @property
     def log_likelihood(self) -> float:
         """Total log-likelihood ``sum_k log p(y_k | y_1..k-1)`` of the measured data."""
@@ -120,6 +144,11 @@ class FilterRun:
         return table
 
 
+_LAZY_RUN_FIELDS = frozenset(("means", "covs", "stds", "outputs", "innovations",
+                              "innovation_covs", "nis", "nis_dof", "log_likelihoods", "gated"))
+del FilterRun.gated   # its default lives in __init__: a lazy run's comes from __getattr__
+
+
 def _as_samples(a, K: int, n: int, what: str, names, allow_nan: bool) -> np.ndarray:
     if a is None:
         if n == 0:
@@ -131,7 +160,7 @@ def _as_samples(a, K: int, n: int, what: str, names, allow_nan: bool) -> np.ndar
     if a.shape != (K, n):
         raise DataError(f"{what} must have shape ({K}, {n}) (one row per time, columns "
                         f"{', '.join(names) or 'none'}), got {a.shape}")
-    if not allow_nan and math.isfinite(a.sum()):   # a finite sum: every element is finite
+    if math.isfinite(a.sum()):   # a finite sum: every element is finite
         return a
     bad = np.isinf(a) if allow_nan else ~np.isfinite(a)
     if bad.any():
@@ -368,18 +397,16 @@ class FilterPass:
             if R_rows is not None:
                 R_rows = np.concatenate([np.diag(filter.R)[None] if r_last is None
                                          else r_last[None], R_rows])
-        steps = times[1:] - times[:-1]
         # strictly increasing (NaN fails the test) between finite ends: all finite; else say why
-        if not (math.isfinite(times[0]) and math.isfinite(times[-1]) and (steps > 0).all()):
+        if not (math.isfinite(times[0]) and math.isfinite(times[-1])
+                and (times[1:] > times[:-1]).all()):
             _check_times(times[int(start):])
             raise DataError(f"times must be strictly increasing across chunks: times[0] = "
                             f"{float(times[1])!r} after the previous chunk's last time "
                             f"{float(times[0])!r}")
         n = times.shape[0]
-        nx, ny = model.nx, model.ny
-        columns = (np.empty((n, nx)), np.empty((n, nx, nx)), np.empty((n, ny)),
-                   np.empty((n, ny)), np.empty((n, ny, ny)), np.empty(n),
-                   np.empty(n, dtype=int), np.empty(n), np.zeros((n, ny), dtype=bool))
+        nx = model.nx
+        columns = RunColumns(n, nx, model.ny)
         if self._fast is not None:
             times, U, Y = (np.ascontiguousarray(a, dtype=float) for a in (times, U, Y))
             if R_rows is not None:
@@ -391,46 +418,42 @@ class FilterPass:
             self._rows(times, U, Y, R_rows, columns, int(start), predict_first, links)
         finally:
             breadcrumb.leave()   # the pass's FMI calls are over: the smoother's work is not one
-        if start:
-            columns = tuple(np.ascontiguousarray(c[1:]) for c in columns)
-            times = times[1:]
-            links = None if links is None else links[1:]
-        if links is not None:
-            self._link_rows.append(links)
-            self._posteriors.append((columns[0], columns[1]))
+        columns.seal()
+        row0 = int(start)   # (after the first chunk, row 0 is the previous chunk's last)
         self._last = (float(times[-1]), U[-1].copy(),
                       None if R_rows is None else R_rows[-1].copy())
+        times = _frozen(times[row0:])
         self.samples += K
         if self.keep:
-            self._times.append(times.copy())
-        means, covs, outputs, innovations, S, nis, dof, loglik, gated = columns
-        stds = np.sqrt(covs.diagonal(0, 1, 2))
-        for a in (*columns, stds):
-            a.flags.writeable = False   # owned and filled here: FilterRun need not copy them
+            self._times.append(times)
         self.path, self.path_reason = _path(filter, self._record_reason, self.samples,
                                             filter.engine_steps - self._steps0)
         if self.path == "python" and self.samples > PYTHON_PATH_WARN_SAMPLES:
             _warn_python_path(self.path_reason)
-        return FilterRun(times, means, covs, stds, outputs, innovations, S, nis, dof, loglik,
-                         model.state_names, model.output_names, gated, None, None, self.path,
-                         self.path_reason)
+        run = FilterRun._of_columns(times, columns, row0, tuple(model.state_names),
+                                    tuple(model.output_names), self.path, self.path_reason)
+        if links is not None:
+            self._link_rows.append(links[row0:])
+            self._posteriors.append((run.means, run.covs))
+        return run
 
     def _rows(self, times, U, Y, R_rows, columns, k: int, predict_first: bool,
               links=None) -> None:
         """Fill ``columns`` at rows ``k ..`` (row ``k - 1``: the estimate the filter holds);
         ``links``: the core's smoothing record of the rows (:meth:`take_links`), or None."""
         filter, fast, progress = self.filter, self._fast, self.progress
-        means, covs, outputs, innovations, S, nis, dof, loglik, gated = columns
         K = times.shape[0]
         while k < K:
             if fast is not None and (k or not predict_first):
                 # the compiled core runs rows until one needs the Python path
                 stop = K if progress is None else min(K, k + self._chunker.rows)
                 began = time.perf_counter()
-                done = fast.run_rows(k, times[:stop], U[:stop], Y[:stop],
-                                     None if R_rows is None else R_rows[:stop],
-                                     tuple(c[:stop] for c in columns),
-                                     None if links is None else links[:stop])
+                if stop == K:   # (the columns as they are: their addresses come with them)
+                    done = fast.run_rows(k, times, U, Y, R_rows, columns, links)
+                else:
+                    done = fast.run_rows(k, times[:stop], U[:stop], Y[:stop],
+                                         None if R_rows is None else R_rows[:stop],
+                                         columns, None if links is None else links[:stop])
                 if progress is not None:
                     self._chunker.measured(done - k, time.perf_counter() - began)
                     progress(done - k)
@@ -447,6 +470,7 @@ class FilterPass:
             else:
                 res = filter.step(times[k - 1], times[k], U[k - 1], Y[k], U[k], r)
             est = res.estimate
+            means, covs, outputs, innovations, S, nis, dof, loglik, gated = columns.views()
             means[k], covs[k] = est.mean, est.cov
             outputs[k] = filter.output_estimate
             innovations[k], S[k] = res.innovation, res.innovation_cov
@@ -538,6 +562,4 @@ def _fused(filter: Filter):
     """
     if Filter.common_options != ("bounds", "repair", "t0", "gate", "gate_mode", "gate_limit"):
         return None
-    from fmukf.filters.compiled import fused_run
-
     return fused_run(filter)

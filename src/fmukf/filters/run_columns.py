@@ -1,0 +1,87 @@
+"""The result columns of a :func:`~fmukf.filters.run_filter` pass in one buffer.
+
+The compiled core writes each row's results at addresses into the buffer, the Python path
+through writable views of it; once the pass is over the buffer is sealed (read-only) and
+:class:`~fmukf.filters.FilterRun` makes each of its arrays from it on first access (a
+read-only view; ``stds`` and ``nis_dof`` read-only arrays computed from one), so a run
+whose results are read in part pays only for what is read.
+
+Layout over ``n`` rows: ``float64`` means ``(n, nx)``, covariances ``(n, nx, nx)``,
+outputs and innovations ``(n, ny)``, innovation covariances ``(n, ny, ny)``, NIS and
+log-likelihoods ``(n,)``; then the measured elements ``int32`` ``(n,)`` (as the core
+writes them) and the gate marks ``bool`` ``(n, ny)``.
+"""
+
+from __future__ import annotations
+
+import ctypes
+
+import numpy as np
+
+COLUMNS = ("means", "covs", "outputs", "innovations", "innovation_covs", "nis", "nis_dof",
+           "log_likelihoods", "gated")
+"""The columns in the order of the core's result arguments (``fe_run_args``) and of
+:meth:`RunColumns.views`: :class:`~fmukf.filters.FilterRun`'s field names."""
+
+_INDEX = {name: i for i, name in enumerate(COLUMNS)}
+_DTYPES = (np.float64,) * 6 + (np.int32, np.float64, np.bool_)
+_ITEMSIZES = (8,) * 6 + (4, 8, 1)
+
+
+class RunColumns:
+    """The columns of a pass over ``n`` rows (see the module docstring): their
+    ``addresses`` (the core writes there), :meth:`views` for the Python path's rows,
+    :meth:`row` for a copy of one row; then :meth:`seal` and :meth:`frozen`."""
+
+    __slots__ = ("n", "block", "addresses", "_at", "_row", "_views")
+
+    def __init__(self, n: int, nx: int, ny: int) -> None:
+        row = (nx, nx * nx, ny, ny, ny * ny, 1, 1, 1, ny)   # elements per row
+        at, off = [], 0
+        for i in (0, 1, 2, 3, 4, 5, 7, 6, 8):   # the doubles, then the int32 and bool columns
+            at.append(off)
+            off += _ITEMSIZES[i] * row[i] * n
+        at[6], at[7] = at[7], at[6]   # (back to the order of COLUMNS)
+        self.n, self._row, self._at, self._views = n, row, at, None
+        self.block = block = np.empty(-(-off // 8))
+        base = ctypes.addressof(ctypes.c_char.from_buffer(block))
+        self.addresses = [base + a for a in at]
+
+    def _shape(self, i: int, n: int) -> tuple[int, ...]:
+        r = self._row
+        return ((n, r[0]), (n, r[0], r[0]), (n, r[2]), (n, r[2]), (n, r[2], r[2]), (n,), (n,),
+                (n,), (n, r[2]))[i]
+
+    def views(self) -> tuple[np.ndarray, ...]:
+        """Writable views of the nine columns (:data:`COLUMNS` order; the measured elements
+        ``int32``), made once; before :meth:`seal` only."""
+        v = self._views
+        if v is None:
+            v = self._views = tuple(self._view(i, 0) for i in range(9))
+        return v
+
+    def _view(self, i: int, row0: int) -> np.ndarray:
+        return np.ndarray(self._shape(i, self.n - row0), _DTYPES[i], self.block,
+                          self._at[i] + _ITEMSIZES[i] * self._row[i] * row0)
+
+    def row(self, i: int, k: int) -> np.ndarray:
+        """A copy of row ``k`` of column ``i`` (an index into :data:`COLUMNS`)."""
+        return self._view(i, k)[0].copy()
+
+    def seal(self) -> None:
+        """The pass is over: the buffer read-only, the writable views let go."""
+        self.block.flags.writeable = False
+        self._views = None
+
+    def frozen(self, name: str, row0: int) -> np.ndarray:
+        """``FilterRun``'s ``name`` (a column of :data:`COLUMNS`, or ``stds``) over rows
+        ``row0 ..``: read-only, from the sealed buffer."""
+        if name == "stds":
+            a = np.sqrt(self._view(1, row0).diagonal(0, 1, 2))
+        else:
+            i = _INDEX[name]
+            a = self._view(i, row0)
+            if i == 6:
+                a = a.astype(np.int_)   # (FilterRun's measured elements are int)
+        a.flags.writeable = False
+        return a
