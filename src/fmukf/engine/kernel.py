@@ -18,6 +18,8 @@ from ctypes import POINTER, c_double, c_int, c_longlong, c_size_t, c_uint, c_voi
 
 import numpy as np
 
+from fmukf import engine
+
 FE_OK, FE_FMI, FE_NOT_PD, FE_NOMEM, FE_EVENT = 0, 1, 2, 3, 4
 FN_COUNT = 14
 FE_NON_FINITE = -2
@@ -546,7 +548,6 @@ def refusal(model) -> str | None:
     or discrete state also needs a working FMU state (``canGetAndSetFMUstate``, probed
     at load), from which each batch member starts.
     """
-    from fmukf import engine
     from fmukf.integrators.explicit import ExplicitRungeKutta
 
     inst = getattr(model, "_inst", None)
@@ -574,8 +575,6 @@ def refusal(model) -> str | None:
 
 def kernel_for(model) -> FmuKernel | None:
     """The core bound to ``model`` where it applies (see :func:`refusal`), else ``None``."""
-    from fmukf import engine
-
     inst = getattr(model, "_inst", None)
     k = getattr(model, "_engine_kernel", None)
     if k is not None and inst is not None and k._inst is inst and engine.enabled():
@@ -601,8 +600,6 @@ def parameter_kernel(model) -> FmuKernel | None:
     k = getattr(model, "_engine_kernel", None)
     if k is not None and k._inst is base._inst:
         return k
-    from fmukf import engine
-
     k = FmuKernel(engine.library(), base, augmented=model)
     model._engine_kernel = k
     return k

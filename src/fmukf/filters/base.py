@@ -29,6 +29,7 @@ from typing import ClassVar, Literal
 import numpy as np
 
 from fmukf.errors import CovarianceError, IntegrationError
+from fmukf.filters.compiled import filter_kernel
 from fmukf.filters.estimates import Correction, Estimate, GaussianEstimate, SqrtGaussianEstimate
 from fmukf.filters.gating import DEFAULT_GATE, DEFAULT_GATE_LIMIT, GateLike, GateMode, \
     InnovationGate
@@ -462,8 +463,6 @@ class Filter(ABC):
             return None
         engine = self._engine
         if engine is _UNRESOLVED:
-            from fmukf.filters.compiled import filter_kernel
-
             engine = self._engine = filter_kernel(self)
         return engine
 

@@ -85,7 +85,6 @@ def _packed(consts) -> tuple[np.ndarray, list[int]]:
 
 
 _ONE = np.zeros(1)
-_NO_INPUT = np.zeros(0)
 
 
 _IO_BUFFERS: "weakref.WeakKeyDictionary[CompiledKernel, tuple]" = weakref.WeakKeyDictionary()
@@ -187,8 +186,11 @@ class _Setup:
 
 def _setup_key(filt, kernel: CompiledKernel) -> tuple:
     """Everything a :class:`_Setup` (and its run struct's fixed fields) is made from."""
-    g, pts = filt.gate, getattr(filt, "points", None)
-    return (filt.name, getattr(filt, "joseph", True), kernel.jacobian_route,
+    g = filt.gate
+    pts = filt.points if filt.name.startswith("ukf") else None
+    # (a UKF has no joseph: a missed getattr costs an exception)
+    joseph = True if pts is not None else getattr(filt, "joseph", True)
+    return (filt.name, joseph, kernel.jacobian_route,
             kernel.output_route, g.mode, g.limit, g.probabilities.tobytes(), filt.Q.tobytes(),
             filt.Q_sqrt.tobytes(), filt.lower.tobytes(), filt.upper.tobytes(),
             filt.R.tobytes(), bool(filt._has_bounds),
@@ -219,13 +221,13 @@ class FilterKernel:
     """
 
     def __init__(self, filt, kernel: CompiledKernel) -> None:
-        self.filter = filt
-        self.kernel = kernel
-        self._setup = setup = _setup(filt, kernel)
-        self.__dict__.update(setup.attrs)
-        self._per_mask: dict[bytes, tuple] = {}
+        setup = _setup(filt, kernel)
+        d = setup.attrs.copy()   # (the set-up's constants and buffers, then this filter's)
+        d["filter"], d["kernel"], d["_setup"] = filt, kernel, setup
+        d["_per_mask"] = {}
+        self.__dict__ = d
 
-    def _load(self, est, u) -> bool:
+    def _load(self, est, u=None) -> bool:
         """Arguments into the buffers; False once the model's instance is gone (closed)."""
         k = self.kernel
         if not k.live:
@@ -234,7 +236,8 @@ class FilterKernel:
         k.use_bounds(self._setup, self._lower, self._upper, self._has_bounds)
         self.mean_in[:] = est.mean
         self.PL_in[:] = est.chol if self.sqrt_form else est.cov
-        self.u_in[:u.shape[0]] = u
+        if u is not None:
+            self.u_in[:u.shape[0]] = u
         return True
 
     def _estimate(self):
@@ -285,7 +288,7 @@ class FilterKernel:
         raise or repair as it always does).
         """
         f, k = self.filter, self.kernel
-        if not self._load(f._est, _NO_INPUT):
+        if not self._load(f._est):
             return k0
         K = times.shape[0]
         if R_rows is not None:   # a non-positive variance: the Python path refuses that row

@@ -15,8 +15,7 @@ def _owned(cls, first: np.ndarray, second: np.ndarray):
     set read-only and taken as they are (the compiled core's results, once per step)."""
     first.flags.writeable = second.flags.writeable = False
     est = object.__new__(cls)
-    for name, a in zip(cls.__dataclass_fields__, (first, second)):
-        object.__setattr__(est, name, a)
+    est.__dict__.update(zip(cls.__dataclass_fields__, (first, second)))
     return est
 
 

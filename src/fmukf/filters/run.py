@@ -88,9 +88,10 @@ class FilterRun:
         """A run whose arrays come from a pass's sealed ``columns`` (rows ``row0 ..``), each
         made on first access (:meth:`RunColumns.frozen`); ``times`` read-only, owned."""
         run = object.__new__(cls)
-        run.__dict__.update(times=times, state_names=state_names, output_names=output_names,
-                            smoothing_record=None, smoothed=None, path=path,
-                            path_reason=path_reason, _columns=columns, _row0=row0)
+        run.__dict__.update(times=times, state_names=tuple(state_names),
+                            output_names=tuple(output_names), smoothing_record=None,
+                            smoothed=None, path=path, path_reason=path_reason,
+                            _columns=columns, _row0=row0)
         return run
 
     def __getattr__(self, name: str):
@@ -371,7 +372,8 @@ class FilterPass:
 
     def run(self, times, inputs, measurements, R=None) -> FilterRun:
         """The next samples: their :class:`FilterRun` (arguments as for :func:`run_filter`)."""
-        filter, model = self.filter, self.filter.model
+        filter = self.filter
+        model = filter.model
         times = np.asarray(times, dtype=float).reshape(-1)
         K = times.shape[0]
         if K == 0:
@@ -383,17 +385,19 @@ class FilterPass:
                              f"{float(times[0])!r}, but the filter's estimate is at t = "
                              f"{filter.time!r}; make the filter with an earlier t0 (e.g. "
                              f"times[0] minus the sample period)")
+        nx, ny = model.nx, model.ny
         U = _as_samples(inputs, K, model.nu, "inputs", model.input_names, allow_nan=False)
-        Y = _as_samples(measurements, K, model.ny, "measurements", model.output_names,
+        Y = _as_samples(measurements, K, ny, "measurements", model.output_names,
                         allow_nan=True)
-        Rk = None if R is None else _as_samples(R, K, model.ny, "R", model.output_names,
-                                                allow_nan=True)
-        R_rows = None if Rk is None else np.where(np.isnan(Rk), np.diag(filter.R), Rk)
+        R_rows = None
+        if R is not None:
+            Rk = _as_samples(R, K, ny, "R", model.output_names, allow_nan=True)
+            R_rows = np.where(np.isnan(Rk), np.diag(filter.R), Rk)
         if start:
             t_last, u_last, r_last = self._last
             times = np.concatenate([[t_last], times])
             U = np.concatenate([u_last[None], U])
-            Y = np.concatenate([np.full((1, model.ny), np.nan), Y])
+            Y = np.concatenate([np.full((1, ny), np.nan), Y])
             if R_rows is not None:
                 R_rows = np.concatenate([np.diag(filter.R)[None] if r_last is None
                                          else r_last[None], R_rows])
@@ -405,15 +409,13 @@ class FilterPass:
                             f"{float(times[1])!r} after the previous chunk's last time "
                             f"{float(times[0])!r}")
         n = times.shape[0]
-        nx = model.nx
-        columns = RunColumns(n, nx, model.ny)
+        columns = RunColumns(n, nx, ny)
         if self._fast is not None:
-            times, U, Y = (np.ascontiguousarray(a, dtype=float) for a in (times, U, Y))
+            times = np.ascontiguousarray(times)   # (float already)
+            U, Y = np.ascontiguousarray(U), np.ascontiguousarray(Y)
             if R_rows is not None:
                 R_rows = np.ascontiguousarray(R_rows)
-        links = None
-        if self.core_record:
-            links = np.full((n, 2 * nx + 2 * nx * nx), np.nan)
+        links = np.full((n, 2 * nx + 2 * nx * nx), np.nan) if self.core_record else None
         try:
             self._rows(times, U, Y, R_rows, columns, int(start), predict_first, links)
         finally:
@@ -422,16 +424,16 @@ class FilterPass:
         row0 = int(start)   # (after the first chunk, row 0 is the previous chunk's last)
         self._last = (float(times[-1]), U[-1].copy(),
                       None if R_rows is None else R_rows[-1].copy())
-        times = _frozen(times[row0:])
+        times = _frozen(times[row0:] if start else times)
         self.samples += K
         if self.keep:
             self._times.append(times)
-        self.path, self.path_reason = _path(filter, self._record_reason, self.samples,
-                                            filter.engine_steps - self._steps0)
-        if self.path == "python" and self.samples > PYTHON_PATH_WARN_SAMPLES:
-            _warn_python_path(self.path_reason)
-        run = FilterRun._of_columns(times, columns, row0, tuple(model.state_names),
-                                    tuple(model.output_names), self.path, self.path_reason)
+        self.path, self.path_reason = path, reason = _path(
+            filter, self._record_reason, self.samples, filter.engine_steps - self._steps0)
+        if path == "python" and self.samples > PYTHON_PATH_WARN_SAMPLES:
+            _warn_python_path(reason)
+        run = FilterRun._of_columns(times, columns, row0, model.state_names, model.output_names,
+                                    path, reason)
         if links is not None:
             self._link_rows.append(links[row0:])
             self._posteriors.append((run.means, run.covs))
@@ -446,15 +448,15 @@ class FilterPass:
         while k < K:
             if fast is not None and (k or not predict_first):
                 # the compiled core runs rows until one needs the Python path
-                stop = K if progress is None else min(K, k + self._chunker.rows)
-                began = time.perf_counter()
-                if stop == K:   # (the columns as they are: their addresses come with them)
+                if progress is None:
+                    stop = K
                     done = fast.run_rows(k, times, U, Y, R_rows, columns, links)
                 else:
+                    stop = min(K, k + self._chunker.rows)
+                    began = time.perf_counter()
                     done = fast.run_rows(k, times[:stop], U[:stop], Y[:stop],
                                          None if R_rows is None else R_rows[:stop],
                                          columns, None if links is None else links[:stop])
-                if progress is not None:
                     self._chunker.measured(done - k, time.perf_counter() - began)
                     progress(done - k)
                 k = done

@@ -36,16 +36,13 @@ class RunColumns:
     __slots__ = ("n", "block", "addresses", "_at", "_row", "_views")
 
     def __init__(self, n: int, nx: int, ny: int) -> None:
-        row = (nx, nx * nx, ny, ny, ny * ny, 1, 1, 1, ny)   # elements per row
-        at, off = [], 0
-        for i in (0, 1, 2, 3, 4, 5, 7, 6, 8):   # the doubles, then the int32 and bool columns
-            at.append(off)
-            off += _ITEMSIZES[i] * row[i] * n
-        at[6], at[7] = at[7], at[6]   # (back to the order of COLUMNS)
-        self.n, self._row, self._at, self._views = n, row, at, None
-        self.block = block = np.empty(-(-off // 8))
+        layout = _LAYOUTS.get((n, nx, ny))
+        if layout is None:
+            layout = _layout(n, nx, ny)
+        self.n, self._row, self._at, self._views = n, layout[0], layout[1], None
+        self.block = block = np.empty(layout[2])
         base = ctypes.addressof(ctypes.c_char.from_buffer(block))
-        self.addresses = [base + a for a in at]
+        self.addresses = [base + a for a in layout[1]]
 
     def _shape(self, i: int, n: int) -> tuple[int, ...]:
         r = self._row
@@ -65,8 +62,10 @@ class RunColumns:
                           self._at[i] + _ITEMSIZES[i] * self._row[i] * row0)
 
     def row(self, i: int, k: int) -> np.ndarray:
-        """A copy of row ``k`` of column ``i`` (an index into :data:`COLUMNS`)."""
-        return self._view(i, k)[0].copy()
+        """A copy of row ``k`` of the vector column ``i`` (an index into :data:`COLUMNS`:
+        means, outputs, innovations)."""
+        r = self._row[i]
+        return np.ndarray(r, np.float64, self.block, self._at[i] + 8 * r * k).copy()
 
     def seal(self) -> None:
         """The pass is over: the buffer read-only, the writable views let go."""
@@ -85,3 +84,19 @@ class RunColumns:
                 a = a.astype(np.int_)   # (FilterRun's measured elements are int)
         a.flags.writeable = False
         return a
+
+
+_LAYOUTS: dict[tuple[int, int, int], tuple] = {}
+"""``(elements per row, byte offsets, doubles)`` per ``(n, nx, ny)``, made once each."""
+
+
+def _layout(n: int, nx: int, ny: int) -> tuple:
+    row = (nx, nx * nx, ny, ny, ny * ny, 1, 1, 1, ny)   # elements per row
+    at, off = [0] * 9, 0
+    for i in (0, 1, 2, 3, 4, 5, 7, 6, 8):   # the doubles, then the int32 and bool columns
+        at[i] = off
+        off += _ITEMSIZES[i] * row[i] * n
+    if len(_LAYOUTS) >= 64:   # (runs of many lengths: keep the latest)
+        _LAYOUTS.clear()
+    layout = _LAYOUTS[n, nx, ny] = (row, at, -(-off // 8))
+    return layout
