@@ -122,7 +122,7 @@ SETUPS_PER_MODEL = 16
 """Set-ups (:class:`_Setup`) kept per compiled model for new filters to share (a tuning
 loop's filters each have constants of their own: the oldest is let go)."""
 
-_SETUPS: "weakref.WeakKeyDictionary[CompiledKernel, dict]" = weakref.WeakKeyDictionary()
+_SETUPS: weakref.WeakKeyDictionary[CompiledKernel, dict] = weakref.WeakKeyDictionary()
 
 _IO_NAMES = ("mean_in", "PL_in", "u_in", "y_in", "mean_out", "PL_out", "F_out", "z_out", "stats",
              "mask_in")
@@ -281,9 +281,9 @@ class FilterKernel:
 
         ``R_rows`` ``(K, ny)``: each row's measurement variances, or ``None`` (the
         filter's ``R``). ``rec``: run_filter's result columns
-        (:class:`~fmukf.filters.run_columns.RunColumns`), filled row by row; ``links`` ``(K, 2 n + 2 n^2)`` (:attr:`records`), the
-        smoother's link into each row predicted to (prior mean, gain and more; see
-        ``fe_model.smooth_rec`` in engine.h). Returns the first row not done; the filter then
+        (:class:`~fmukf.filters.run_columns.RunColumns`), filled row by row; ``links``
+        ``(K, 2 n + 2 n^2)`` (:attr:`records`), the smoother's link into each row predicted
+        to (prior mean, gain and more; see ``fe_model.smooth_rec`` in engine.h). Returns the first row not done; the filter then
         holds the estimate before it, so the Python path can redo that row (and
         raise or repair as it always does).
         """

@@ -33,7 +33,7 @@ class RunColumns:
     ``addresses`` (the core writes there), :meth:`views` for the Python path's rows,
     :meth:`row` for a copy of one row; then :meth:`seal` and :meth:`frozen`."""
 
-    __slots__ = ("n", "block", "addresses", "_at", "_row", "_views")
+    __slots__ = ("_at", "_row", "_views", "addresses", "block", "n")
 
     def __init__(self, n: int, nx: int, ny: int) -> None:
         layout = _LAYOUTS.get((n, nx, ny))
