@@ -1,6 +1,9 @@
 """A filter step of fmukf beside hand-written ones, side by side in one process.
 
-Run: ``python benchmarks/bench_engine.py [--quick]`` (a few minutes on two cores).
+Run: ``python benchmarks/bench_engine.py [--quick]`` (a few minutes on two cores);
+``--cpu``: only the C UKF, fmukf's UKF and ``ukf@50`` (and the C UKF over the same 50
+steps) by CPU time over 200 repetitions, with and without the collector before each run
+(crane A, B, chain of 2; about three minutes).
 
 Plants: the crane (``fmukf.examples.double_pendulum(2)``, 6 states) at config A (20 ms
 sample, RK4 at 5 ms: 4 sub-steps) and config B (1 kHz sample, one RK4 step per
@@ -338,15 +341,15 @@ class SimulateFmu:
 
 
 # ---- the table --------------------------------------------------------------------------
-def measure(variants, clock=time.perf_counter, repeats=REPEATS):
+def measure(variants, clock=time.perf_counter, repeats=REPEATS, collect=True):
     """An untimed warm-up round, then ``repeats`` interleaved repetitions timed by ``clock``;
     ``{label: median seconds per step}`` and the final means.
 
     Each repetition runs the variants in its own shuffled order (seeded; a variant that
     was first before is not first again), so no variant always runs first or always
     after the same other one. Before each variant's untimed set-up (a new fmukf filter)
-    the garbage collector runs, so that no variant pays for a collection of the garbage
-    the ones before it left.
+    the garbage collector runs (unless ``collect`` is false), so that no variant pays for a
+    collection of the garbage the ones before it left; it also leaves the caches cold.
     """
     times = {label: [] for label, _ in variants}
     final = {}
@@ -360,7 +363,8 @@ def measure(variants, clock=time.perf_counter, repeats=REPEATS):
                 order = order[1:] + order[:1]
             firsts.add(order[0])
         for label, run in (variants[i] for i in order):
-            gc.collect()
+            if collect:
+                gc.collect()
             if hasattr(run, "prepare"):
                 run.prepare()
             t = clock()
@@ -387,13 +391,16 @@ def short_run_table(lib, repeats: int = CPU_REPEATS) -> None:
     """``--cpu``: the C reference's UKF step over ``STEPS`` and over ``SHORT`` steps beside
     the fmukf UKF over as many (``ukf@50``: a fresh filter per run, made untimed), by CPU
     time (``time.process_time``: other processes' load does not count), ``repeats``
-    interleaved repetitions in shuffled order, median; crane A, crane B, chain of 2."""
+    interleaved repetitions in shuffled order, median; crane A, crane B, chain of 2. Each
+    case twice: with the garbage collector run before each variant (as in the main table:
+    caches cold) and without."""
     print(f"CPU microseconds per filter step (time.process_time), median of {repeats} "
           f"interleaved runs in shuffled order after a warm-up round; C ukf and ukf over "
           f"{STEPS} steps per run, C@50 and ukf@50 over {SHORT} (ukf@50: a fresh filter per "
-          f"run)\n")
-    print(f"{'case':28s} {'C ukf':>8s} {'C@50':>8s} {'ukf':>8s} {'ukf@50':>8s} | {'ukf/C':>6s} "
-          f"{'@50/C':>6s} {'@50/C@50':>8s}")
+          f"run); gc: the garbage collector run before each run (as in the main table), or "
+          f"not\n")
+    print(f"{'case':28s} {'gc':>3s} {'C ukf':>8s} {'C@50':>8s} {'ukf':>8s} {'ukf@50':>8s} | "
+          f"{'ukf/C':>6s} {'@50/C':>6s} {'@50/C@50':>8s}")
     cases = [crane_case("crane (A) 20 ms / RK4 5 ms", 0.02, 0.005, STEPS + 1),
              crane_case("crane (B) 1 kHz / RK4 1 ms", 0.001, 0.001, STEPS + 1),
              chain_case(2, STEPS + 1)]
@@ -403,11 +410,14 @@ def short_run_table(lib, repeats: int = CPU_REPEATS) -> None:
                     ("C@50", reference_run(lib, plant, case, "ukf", samples=SHORT + 1)),
                     ("ukf", fmukf_run(case, "ukf")),
                     ("ukf@50", fmukf_run(case, "ukf", samples=SHORT + 1))]
-        med, _ = measure(variants, clock=time.process_time, repeats=repeats)
-        us = {k: v * 1e6 for k, v in med.items()}
-        print(f"{case.label:28s} {us['C ukf']:8.2f} {us['C@50']:8.2f} {us['ukf']:8.2f} "
-              f"{us['ukf@50']:8.2f} | {us['ukf'] / us['C ukf']:6.2f} "
-              f"{us['ukf@50'] / us['C ukf']:6.2f} {us['ukf@50'] / us['C@50']:8.2f}", flush=True)
+        for collect in (True, False):
+            med, _ = measure(variants, clock=time.process_time, repeats=repeats,
+                             collect=collect)
+            us = {k: v * 1e6 for k, v in med.items()}
+            print(f"{case.label:28s} {'yes' if collect else 'no':>3s} {us['C ukf']:8.2f} "
+                  f"{us['C@50']:8.2f} {us['ukf']:8.2f} {us['ukf@50']:8.2f} | "
+                  f"{us['ukf'] / us['C ukf']:6.2f} {us['ukf@50'] / us['C ukf']:6.2f} "
+                  f"{us['ukf@50'] / us['C@50']:8.2f}", flush=True)
         plant.close()
         case.model.close()
 
@@ -419,7 +429,7 @@ def main() -> None:
                     help="leave out the plants with events (bench_events.py's table)")
     ap.add_argument("--cpu", action="store_true",
                     help="only C ukf, ukf and ukf@50 by CPU time over many repetitions "
-                         "(crane A, B, chain of 2; a minute or two)")
+                         "(crane A, B, chain of 2; about three minutes)")
     args = ap.parse_args()
     scale = 0.2 if args.quick else 1.0
     print(run_header("bench_engine.py"))

@@ -161,7 +161,7 @@ def _as_samples(a, K: int, n: int, what: str, names, allow_nan: bool) -> np.ndar
     if a.shape != (K, n):
         raise DataError(f"{what} must have shape ({K}, {n}) (one row per time, columns "
                         f"{', '.join(names) or 'none'}), got {a.shape}")
-    if math.isfinite(a.sum()):   # a finite sum: every element is finite
+    if math.isfinite(np.add.reduce(a, None)):   # a finite sum: every element is finite
         return a
     bad = np.isinf(a) if allow_nan else ~np.isfinite(a)
     if bad.any():

@@ -58,14 +58,19 @@ class RunColumns:
         return v
 
     def _view(self, i: int, row0: int) -> np.ndarray:
-        return np.ndarray(self._shape(i, self.n - row0), _DTYPES[i], self.block,
-                          self._at[i] + _ITEMSIZES[i] * self._row[i] * row0)
+        # (by slicing: a view of a read-only buffer by np.ndarray(buffer=) costs an exception)
+        n, size = self.n, _ITEMSIZES[i] * self._row[i]
+        a, b = self._at[i] + size * row0, self._at[i] + size * n
+        flat = self.block[a // 8:b // 8] if i < 6 or i == 7 else self.block.view(np.uint8)[
+            a:b].view(_DTYPES[i])
+        return flat.reshape(self._shape(i, n - row0))
 
     def row(self, i: int, k: int) -> np.ndarray:
         """A copy of row ``k`` of the vector column ``i`` (an index into :data:`COLUMNS`:
         means, outputs, innovations)."""
         r = self._row[i]
-        return np.ndarray(r, np.float64, self.block, self._at[i] + 8 * r * k).copy()
+        a = self._at[i] // 8 + r * k
+        return self.block[a:a + r].copy()
 
     def seal(self) -> None:
         """The pass is over: the buffer read-only, the writable views let go."""
