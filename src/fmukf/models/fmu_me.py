@@ -44,7 +44,6 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from fmukf.engine.kernel import kernel_for
 from fmukf.errors import FMICallError, FMUError
 from fmukf.fmu.description import FmuDescription, read_description
 from fmukf.fmu.probe import FmuCapabilityWarning, probe_directional, probe_fmu_state
@@ -505,6 +504,8 @@ class FmuMEModel(FmuPlant):
     def compiled_kernel(self):
         """The compiled core on this instance (explicit RK; with events, a working FMU
         state), else ``None``."""
+        from fmukf.engine.kernel import kernel_for
+
         return kernel_for(self)
 
     def compiled_refusal(self) -> str | None:
