@@ -141,6 +141,27 @@ def crane_fmu3() -> Path:
     return _crane(3)
 
 
+@pytest.fixture(scope="session")
+def export_work(tmp_path_factory, crane_fmu2, crane_fmu3) -> Path:
+    """The folder the ``fmukf export`` tests share (``tests/export_setup.py``): crane.fmu
+    (FMI 2) and crane3.fmu (FMI 3), a spec of each (base2.toml, base3.toml), 1 s of
+    measured s and phi (phi missing in rows 5 and 17, s in row 9)."""
+    from export_setup import make_export_work
+
+    return make_export_work(tmp_path_factory.mktemp("export"), crane_fmu2, crane_fmu3)
+
+
+@pytest.fixture(scope="session")
+def c_host(tmp_path_factory) -> Path:
+    """A plain C host of FMUs (tests/export_host/host.c), built once."""
+    from export_setup import build_c_host
+
+    host = build_c_host(tmp_path_factory.mktemp("host"))
+    if host is None:
+        pytest.skip("no C compiler")
+    return host
+
+
 def crane_cli_folder(folder: Path, algorithm: str, stop: float) -> Path:
     """``folder`` with crane.fmu, filter.toml (``algorithm`` at 0.05 s) and meas.csv
     (``stop`` s of simulated data: u = 1 N, s and phi with sd 0.01): what the command-line

@@ -30,7 +30,7 @@ from fmukf.errors import FMUError
 from fmukf.estimator import Estimator
 from fmukf.export import ExportError, export_fmu
 from fmukf.models import load_fmu_model
-from test_export import Driven, c_host  # noqa: F401 - c_host: the fixture
+from export_setup import Driven
 
 TOL = 1e-9
 
@@ -326,7 +326,7 @@ def test_plain_c_host_on_an_event_plant_reproduces_fmpy_bit_for_bit(tmp_path, c_
     import fmpy
     from fmpy import extract
 
-    from test_export import SANITIZING
+    from export_setup import SANITIZING
 
     fmu = _plant_fmu("stick_slip", fmi, tmp_path)
     data = _simulated(fmu, "stick_slip")

@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import tomlkit
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave
@@ -34,7 +33,7 @@ from fmukf.cli import main
 from fmukf.estimator import Estimator
 from fmukf.export import ExportError, export_fmu
 from fmukf.io import read_csv
-from test_export import DT, Driven, _spec, work  # noqa: F401 - work: the fixture
+from export_setup import DT, Driven, spec_for
 
 FMI = pytest.mark.parametrize("fmi", [2, 3], ids=["fmi2", "fmi3"])
 TUNED = {"init_prismatic_s": -0.05, "Q_prismatic_v": 4e-4, "P0_rev_phi": 0.02, "R_s": 1e-4}
@@ -61,13 +60,13 @@ def _states(slave, fmi3):
 # ---- (a) -------------------------------------------------------------------------------
 
 @FMI
-def test_a_state_set_right_after_instantiation_resumes_as_the_saved_instance(work, fmi):
+def test_a_state_set_right_after_instantiation_resumes_as_the_saved_instance(export_work, fmi):
     """Save the state of an initialized instance (with parameters the host set) at 0.5 s,
     serialize it; a second instance, only instantiated, takes it (no initialization of its
     own) and steps on: every output equals the first instance's, bit for bit."""
-    fmu = export_fmu(_spec(work, "ukf", 1, plant=fmi), work / f"resume{fmi}.fmu",
+    fmu = export_fmu(spec_for(export_work, "ukf", 1, plant=fmi), export_work / f"resume{fmi}.fmu",
                      fmi_version=fmi)
-    data = read_csv(work / "meas.csv")
+    data = read_csv(export_work / "meas.csv")
     n = data["time"].shape[0]
     first = Driven(fmu, TUNED)
     get_state, _, free_state, serialize, _ = first.state_calls()
@@ -105,12 +104,12 @@ def test_a_state_set_right_after_instantiation_resumes_as_the_saved_instance(wor
 
 
 @FMI
-def test_a_state_of_an_instance_not_initialized_takes_an_initialized_one_back(work, fmi):
+def test_a_state_of_an_instance_not_initialized_takes_an_initialized_one_back(export_work, fmi):
     """The state saved right after instantiation, set into an initialized instance: it is
     back before initialization (doStep refused), and initializes and runs as a fresh one."""
-    fmu = export_fmu(_spec(work, "ekf", 1, plant=fmi), work / f"unresume{fmi}.fmu",
+    fmu = export_fmu(spec_for(export_work, "ekf", 1, plant=fmi), export_work / f"unresume{fmi}.fmu",
                      fmi_version=fmi)
-    data = read_csv(work / "meas.csv")
+    data = read_csv(export_work / "meas.csv")
     fresh = Driven(fmu)
     try:
         expected = fresh.run(data, range(20))
@@ -157,12 +156,12 @@ def _initial_outputs(spec):
 
 @FMI
 @pytest.mark.parametrize("algorithm", ["ekf", "ukf-sr"])
-def test_every_output_is_finite_after_initialization_and_without_measurements(work, fmi,
+def test_every_output_is_finite_after_initialization_and_without_measurements(export_work, fmi,
                                                                                algorithm):
-    spec = _spec(work, algorithm, 1, plant=fmi)
-    fmu = export_fmu(spec, work / f"finite-{algorithm}{fmi}.fmu", fmi_version=fmi)
+    spec = spec_for(export_work, algorithm, 1, plant=fmi)
+    fmu = export_fmu(spec, export_work / f"finite-{algorithm}{fmi}.fmu", fmi_version=fmi)
     y0, sd0, names = _initial_outputs(spec)
-    data = read_csv(work / "meas.csv")
+    data = read_csv(export_work / "meas.csv")
     drv = Driven(fmu)
     vr = drv.vr
     md = drv.md
@@ -192,10 +191,10 @@ def test_every_output_is_finite_after_initialization_and_without_measurements(wo
 
 
 @FMI
-def test_outputs_are_finite_in_initialization_mode(work, fmi):
+def test_outputs_are_finite_in_initialization_mode(export_work, fmi):
     """Between entering and leaving initialization (where FMI lets a host read outputs) the
     outputs are those of the spec's initial estimate, finite."""
-    fmu = export_fmu(_spec(work, "ekf", 1, plant=fmi), work / f"initmode{fmi}.fmu",
+    fmu = export_fmu(spec_for(export_work, "ekf", 1, plant=fmi), export_work / f"initmode{fmi}.fmu",
                      fmi_version=fmi)
     slave, md, fmi3 = _bare(fmu)
     outs = [v.valueReference for v in md.modelVariables if v.causality == "output"]
@@ -220,10 +219,10 @@ def test_outputs_are_finite_in_initialization_mode(work, fmi):
 # ---- (c) -------------------------------------------------------------------------------
 
 @FMI
-def test_initial_unknowns_declare_the_parameters_they_follow(work, fmi):
+def test_initial_unknowns_declare_the_parameters_they_follow(export_work, fmi):
     """x and xp of a state follow its init, its sd its P0, an output and its sd every init
     (and P0), nis and updated none; and setting a parameter moves exactly those."""
-    fmu = export_fmu(_spec(work, "ekf", 1, plant=fmi), work / f"deps{fmi}.fmu", fmi_version=fmi)
+    fmu = export_fmu(spec_for(export_work, "ekf", 1, plant=fmi), export_work / f"deps{fmi}.fmu", fmi_version=fmi)
     assert validate_fmu(str(fmu)) == []
     md = read_model_description(str(fmu))
     deps = {u.variable.name: sorted(d.name for d in u.dependencies or [])
@@ -264,16 +263,16 @@ def _declared_functions(fmi: int) -> list[str]:
 
 
 @FMI
-def test_the_binary_exports_every_fmi_function_model_exchange_ones_answer_error(work, fmi,
+def test_the_binary_exports_every_fmi_function_model_exchange_ones_answer_error(export_work, fmi,
                                                                                capfd):
     """fmuloader (and any loader that resolves the whole API) finds each function of the
     standard's headers; the Model Exchange ones answer an error naming themselves."""
     import fmpy
 
-    fmu = export_fmu(_spec(work, "ekf", 1, plant=fmi), work / f"api{fmi}.fmu", fmi_version=fmi)
+    fmu = export_fmu(spec_for(export_work, "ekf", 1, plant=fmi), export_work / f"api{fmi}.fmu", fmi_version=fmi)
     folder = fmpy.platform if fmi == 2 else fmpy.platform_tuple
     with zipfile.ZipFile(fmu) as zf:
-        binary = work / f"api{fmi}.so"
+        binary = export_work / f"api{fmi}.so"
         binary.write_bytes(zf.read(f"binaries/{folder}/api{fmi}.so"))
     lib = ctypes.CDLL(str(binary))
     names = _declared_functions(fmi)
@@ -294,7 +293,7 @@ def test_the_binary_exports_every_fmi_function_model_exchange_ones_answer_error(
         time_fn.argtypes, time_fn.restype = [ctypes.c_void_p, ctypes.c_double], ctypes.c_int
         assert time_fn(component, 0.0) == 3
         # the instance still steps after them
-        drv.run(read_csv(work / "meas.csv"), range(3))
+        drv.run(read_csv(export_work / "meas.csv"), range(3))
     finally:
         drv.close()
 
@@ -322,12 +321,12 @@ def _priors(spec, data):
 
 @FMI
 @pytest.mark.parametrize("algorithm", ["ekf", "ekf-sr", "ukf", "ukf-sr"])
-def test_xp_is_the_filter_prior_at_the_end_of_the_step(work, algorithm, fmi):
+def test_xp_is_the_filter_prior_at_the_end_of_the_step(export_work, algorithm, fmi):
     """After doStep(t_k, T), xp_<state> is the prior at t_k + T, which the next sample
     starts from: equal to fmukf's Python filter's predict to 1e-9 relative."""
-    spec = _spec(work, algorithm, 1, plant=fmi)
-    fmu = export_fmu(spec, work / f"xp-{algorithm}{fmi}.fmu", fmi_version=fmi)
-    data = read_csv(work / "meas.csv")
+    spec = spec_for(export_work, algorithm, 1, plant=fmi)
+    fmu = export_fmu(spec, export_work / f"xp-{algorithm}{fmi}.fmu", fmi_version=fmi)
+    data = read_csv(export_work / "meas.csv")
     priors, states = _priors(spec, data)
     drv = Driven(fmu)
     try:
@@ -345,14 +344,14 @@ def test_xp_is_the_filter_prior_at_the_end_of_the_step(work, algorithm, fmi):
     assert not np.allclose(got, np.array(post), rtol=1e-6)   # a prediction, not the posterior
 
 
-def test_xp_inside_a_filter_period_predicts_to_the_end_of_the_step(work):
+def test_xp_inside_a_filter_period_predicts_to_the_end_of_the_step(export_work):
     """Communication steps of half a filter period (sample_factor 2): after the sample at
     t_k, xp is the prediction to t_k + T/2; after the step without a sample, to t_k + T,
     the next sample's prior; a doStep of length 0 at the next sample does no sample and
     leaves it as it was."""
-    spec = _spec(work, "ekf", 2)
-    fmu = export_fmu(spec, work / "xp-half.fmu")
-    data = read_csv(work / "meas.csv")
+    spec = spec_for(export_work, "ekf", 2)
+    fmu = export_fmu(spec, export_work / "xp-half.fmu")
+    data = read_csv(export_work / "meas.csv")
     est = Estimator.from_spec(spec)
     try:
         f = est.new_filter(t0=0.0)

@@ -18,7 +18,7 @@ from scipy.stats import chi2
 from conftest import build_test_fmu
 from fmukf.io import read_csv
 from test_cli import fmukf
-from test_export import Driven
+from export_setup import Driven
 
 DT, STOP, NOISE = 0.05, 10.0, 0.02
 STATE_COLUMNS = ["x0", "x1", "mu"]
