@@ -44,14 +44,34 @@ static void centered_moments(int N, int c, const double *W, const double *Y, dou
 /* Rows lo .. lo + cnt - 1 of P (a x b) = sum_k W_k (Da_k Db_k^T), in point order
  * (MerweScaledSigmaPoints.cov_of): each element sums its terms in the same order whatever
  * the rows, so the rows may be shared out (threads.c). */
+#if defined(__GNUC__)
+typedef double fe_pair __attribute__((vector_size(16)));   /* two doubles, one SIMD register */
+#endif
+
+/* P_i += w (x_i y) over the b elements of one row: elementwise, each element rounded as
+ * the scalar expression rounds it, two at a time where the compiler has vector types */
+static void add_scaled_row(double *Pi, double w, double xi, const double *y, int b) {
+    int j = 0;
+#if defined(__GNUC__)
+    const fe_pair wv = {w, w}, xv = {xi, xi};
+    for (; j + 2 <= b; j += 2) {
+        fe_pair p, yv;
+        memcpy(&p, Pi + j, sizeof p);
+        memcpy(&yv, y + j, sizeof yv);
+        p += wv * (xv * yv);
+        memcpy(Pi + j, &p, sizeof p);
+    }
+#endif
+    for (; j < b; j++) Pi[j] += w * (xi * y[j]);
+}
+
 void fe_weighted_outer_rows(int N, int a, int b, const double *W, const double *Da,
                             const double *Db, double *P, int lo, int cnt) {
-    int k, i, j;
+    int k, i;
     memset(P + (size_t)lo * b, 0, sizeof(double) * cnt * b);
     for (k = 0; k < N; k++) {
         const double *x = Da + (size_t)k * a, *y = Db + (size_t)k * b;
-        for (i = lo; i < lo + cnt; i++)
-            for (j = 0; j < b; j++) P[i * b + j] += W[k] * (x[i] * y[j]);
+        for (i = lo; i < lo + cnt; i++) add_scaled_row(P + (size_t)i * b, W[k], x[i], y, b);
     }
 }
 
