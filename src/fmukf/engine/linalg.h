@@ -3,6 +3,7 @@
 #define FMUKF_ENGINE_LINALG_H
 
 #include <math.h>
+#include <string.h>
 #include <stddef.h>
 
 /* nonzero when every one of the n values is finite */
@@ -11,6 +12,43 @@ static inline int fe_all_finite(const double *x, size_t n) {
     for (i = 0; i < n; i++)
         if (!isfinite(x[i])) return 0;
     return 1;
+}
+
+#if defined(__GNUC__)
+typedef double fe_pair __attribute__((vector_size(16)));   /* two doubles, one SIMD register */
+#endif
+
+/* dst[e] = x[e] + a y[e] for n elements (dst may be x or y): each element rounded as the
+ * scalar expression rounds it, two at a time where the compiler has vector types */
+static inline void fe_axpy_to(double *dst, const double *x, double a, const double *y,
+                              size_t n) {
+    size_t e = 0;
+#if defined(__GNUC__)
+    const fe_pair av = {a, a};
+    for (; e + 2 <= n; e += 2) {
+        fe_pair xv, yv;
+        memcpy(&xv, x + e, sizeof xv);
+        memcpy(&yv, y + e, sizeof yv);
+        xv += av * yv;
+        memcpy(dst + e, &xv, sizeof xv);
+    }
+#endif
+    for (; e < n; e++) dst[e] = x[e] + a * y[e];
+}
+
+/* dst[e] = a y[e] for n elements, as fe_axpy_to */
+static inline void fe_scale_to(double *dst, double a, const double *y, size_t n) {
+    size_t e = 0;
+#if defined(__GNUC__)
+    const fe_pair av = {a, a};
+    for (; e + 2 <= n; e += 2) {
+        fe_pair yv;
+        memcpy(&yv, y + e, sizeof yv);
+        yv *= av;
+        memcpy(dst + e, &yv, sizeof yv);
+    }
+#endif
+    for (; e < n; e++) dst[e] = a * y[e];
 }
 
 /* L (n x n, lower) with A = L L^T; FE_NOT_PD when A is not positive definite */

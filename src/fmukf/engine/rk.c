@@ -28,14 +28,12 @@ int fe_rk_substep(fe_model *m, double *X, int N, double t, double h, double *K, 
     const int nx = m->nx, s = m->stages;
     const size_t len = (size_t)N * nx;
     int i, j, first = 1;
-    size_t e;
     for (i = 0; i < s; i++) {
         const double *at = X;   /* the stage's states: X plus the weighted slopes before it */
         for (j = 0; j < i; j++) {
             const double a = m->A[i * s + j];
             if (a != 0.0) {
-                const double ha = h * a, *Kj = K + (size_t)j * len;
-                for (e = 0; e < len; e++) Xi[e] = at[e] + ha * Kj[e];
+                fe_axpy_to(Xi, at, h * a, K + (size_t)j * len, len);
                 at = Xi;
             }
         }
@@ -44,12 +42,12 @@ int fe_rk_substep(fe_model *m, double *X, int N, double t, double h, double *K, 
     for (i = 0; i < s; i++) {
         const double bi = m->b[i], *Ki = K + (size_t)i * len;
         if (bi == 0.0) continue;
-        if (first) { for (e = 0; e < len; e++) acc[e] = bi * Ki[e]; first = 0; }
-        else for (e = 0; e < len; e++) acc[e] = acc[e] + bi * Ki[e];
+        if (first) { fe_scale_to(acc, bi, Ki, len); first = 0; }
+        else fe_axpy_to(acc, acc, bi, Ki, len);
     }
-    for (e = 0; e < len; e++) acc[e] = X[e] + h * acc[e];
+    fe_axpy_to(acc, X, h, acc, len);   /* (the elements' steps in the batch loops: linalg.h) */
     if (!fe_all_finite(acc, len)) { m->err_kind = FE_NOT_PD; return FE_NOT_PD; }
-    for (e = 0; e < len; e++) X[e] = acc[e];
+    memcpy(X, acc, sizeof(double) * len);
     return FE_OK;
 }
 

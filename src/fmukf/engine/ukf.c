@@ -44,10 +44,6 @@ static void centered_moments(int N, int c, const double *W, const double *Y, dou
 /* Rows lo .. lo + cnt - 1 of P (a x b) = sum_k W_k (Da_k Db_k^T), in point order
  * (MerweScaledSigmaPoints.cov_of): each element sums its terms in the same order whatever
  * the rows, so the rows may be shared out (threads.c). */
-#if defined(__GNUC__)
-typedef double fe_pair __attribute__((vector_size(16)));   /* two doubles, one SIMD register */
-#endif
-
 /* P_i += w (x_i y) over the b elements of one row: elementwise, each element rounded as
  * the scalar expression rounds it, two at a time where the compiler has vector types */
 static void add_scaled_row(double *Pi, double w, double xi, const double *y, int b) {
