@@ -36,7 +36,6 @@
 #include <math.h>
 #include <string.h>
 #include "brent.h"
-#include "linalg.h"
 #include "fmu_calls.h"
 #include "model.h"
 #include "parameters.h"
@@ -159,64 +158,22 @@ typedef struct {
     double *xa, *xs;                              /* nx each */
     double ta;                                    /* the sub-step's start; xa its state */
     int which;                                    /* the indicator Brent's method follows */
-    int chain;                                    /* chained_tableau(m) */
 } member_work;
 
-/* One RK step of length h from t for the member's x (nx) in place: fe_rk_substep's
- * arithmetic for one row, its FMI calls made directly (a member alone makes a step's
- * calls one by one, so the batch's loops would cost more than the arithmetic). Where each
- * stage takes the slope of one earlier stage only (w->chain: Euler, Heun, the classical
- * RK4), that one term is all the stage computes, with the same roundings. */
+/* One RK step of length h from t for the member's x (nx) in place: fe_rk_substep for one
+ * row, its FMI calls made directly (a member alone makes a step's calls one by one, so the
+ * batch's loops would cost more than the arithmetic). */
 static int member_substep(member_work *w, double *x, double t, double h) {
     fe_model *m = w->m;
-    const int nx = m->nx, s = m->stages;
-    const double *A = m->A, *b = m->b, *c = m->c;
-    double *K = w->K, *Xi = w->Xi, *acc = w->acc;
-    int i, j, e, first = 1;
-    for (i = 0; i < s; i++) {
-        const double *at = x;
-        double *Ki = K + (size_t)i * nx;
-        if (w->chain) {
-            if (i) {
-                const double ha = h * A[i * s + i - 1], *Kj = Ki - nx;
-                for (e = 0; e < nx; e++) Xi[e] = x[e] + ha * Kj[e];
-                at = Xi;
-            }
-        } else {
-            for (j = 0; j < i; j++) {
-                const double a = A[i * s + j];
-                if (a != 0.0) {
-                    const double ha = h * a, *Kj = K + (size_t)j * nx;
-                    for (e = 0; e < nx; e++) Xi[e] = at[e] + ha * Kj[e];
-                    at = Xi;
-                }
-            }
-        }
-        TRY(fe_set_time(m, t + c[i] * h));
+    const size_t nx = (size_t)m->nx;
+    int i;
+    for (i = 0; i < m->stages; i++) {
+        const double *at = fe_rk_stage_states(m, i, x, nx, h, w->K, w->Xi);
+        TRY(fe_set_time(m, t + m->c[i] * h));
         TRY(fe_set_states(m, at, w->member));
-        TRY(fe_get_der(m, Ki, w->member, at));
+        TRY(fe_get_der(m, w->K + i * nx, w->member, at));
     }
-    for (i = 0; i < s; i++) {
-        const double bi = b[i], *Ki = K + (size_t)i * nx;
-        if (bi == 0.0) continue;
-        if (first) { for (e = 0; e < nx; e++) acc[e] = bi * Ki[e]; first = 0; }
-        else for (e = 0; e < nx; e++) acc[e] = acc[e] + bi * Ki[e];
-    }
-    for (e = 0; e < nx; e++) acc[e] = x[e] + h * acc[e];
-    if (!fe_all_finite(acc, (size_t)nx)) { m->err_kind = FE_NOT_PD; return FE_NOT_PD; }
-    for (e = 0; e < nx; e++) x[e] = acc[e];
-    return FE_OK;
-}
-
-/* nonzero when stage i > 0 of the tableau takes exactly the slope of stage i - 1
- * (A[i][i-1] != 0, the rest of its row zero) */
-static int chained_tableau(const fe_model *m) {
-    const int s = m->stages;
-    int i, j;
-    for (i = 1; i < s; i++)
-        for (j = 0; j < i; j++)
-            if ((m->A[i * s + j] != 0.0) != (j == i - 1)) return 0;
-    return 1;
+    return fe_rk_combine(m, x, nx, h, w->K, w->acc);
 }
 
 /* xs = the state one RK step of length tau - ta from (ta, xa) reaches (xa for tau <= ta) */
@@ -315,8 +272,7 @@ static int member_propagate(fe_model *m, double *x, double t0, double t1, int me
                             double *K, double *Xi, double *acc) {
     const int nx = m->nx, nz = m->nz;
     member_work w = {m, member, K, Xi, acc, m->z_work, m->z_work + nz, m->z_work + 2 * nz,
-                     m->z_work + 3 * nz, m->z_work + 4 * nz, m->z_work + 4 * nz + nx, 0.0, 0,
-                     chained_tableau(m)};
+                     m->z_work + 3 * nz, m->z_work + 4 * nz, m->z_work + 4 * nz + nx, 0.0, 0};
     double *mask = m->z_work + 4 * nz + 3 * nx, t = t0, t_next;
     int n_events = 0, i;
     TRY(fe_prepare_member(m, t0, x, x, &t_next, member));

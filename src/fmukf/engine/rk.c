@@ -25,30 +25,12 @@ int fe_rk_substeps(const fe_model *m, double t0, double t1) {
  * Xi and acc (N x nx). */
 int fe_rk_substep(fe_model *m, double *X, int N, double t, double h, double *K, double *Xi,
                   double *acc) {
-    const int nx = m->nx, s = m->stages;
-    const size_t len = (size_t)N * nx;
-    int i, j, first = 1;
-    for (i = 0; i < s; i++) {
-        const double *at = X;   /* the stage's states: X plus the weighted slopes before it */
-        for (j = 0; j < i; j++) {
-            const double a = m->A[i * s + j];
-            if (a != 0.0) {
-                fe_axpy_to(Xi, at, h * a, K + (size_t)j * len, len);
-                at = Xi;
-            }
-        }
-        TRY(fe_rhs_batch(m, t + m->c[i] * h, at, N, K + (size_t)i * len));
-    }
-    for (i = 0; i < s; i++) {
-        const double bi = m->b[i], *Ki = K + (size_t)i * len;
-        if (bi == 0.0) continue;
-        if (first) { fe_scale_to(acc, bi, Ki, len); first = 0; }
-        else fe_axpy_to(acc, acc, bi, Ki, len);
-    }
-    fe_axpy_to(acc, X, h, acc, len);   /* (the elements' steps in the batch loops: linalg.h) */
-    if (!fe_all_finite(acc, len)) { m->err_kind = FE_NOT_PD; return FE_NOT_PD; }
-    memcpy(X, acc, sizeof(double) * len);
-    return FE_OK;
+    const size_t len = (size_t)N * m->nx;
+    int i;
+    for (i = 0; i < m->stages; i++)
+        TRY(fe_rhs_batch(m, t + m->c[i] * h, fe_rk_stage_states(m, i, X, len, h, K, Xi), N,
+                         K + (size_t)i * len));
+    return fe_rk_combine(m, X, len, h, K, acc);
 }
 
 /* X (N x nx) from t0 to t1 in place; scratch K (stages x N x nx) and Xi (N x nx). A plant
