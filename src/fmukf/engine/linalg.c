@@ -7,8 +7,41 @@
 #include <string.h>
 #include "engine.h"
 
+/* Column j of L below the diagonal, rows i .. i + 3 at once where the compiler has vector
+ * types: L_ij = (A_ij - sum_(k < j) L_ik L_jk) / L_jj, each row's sum subtracted term by term
+ * in k order as the scalar loop does (the same bits); four rows make four independent chains,
+ * where one row's chain waits on each subtraction in turn. */
+static int chol_rows4(int n, int j, int i, const double *A, double *L, double d) {
+#if defined(__GNUC__)
+    if (i + 4 <= n) {
+        const double *a = L + (size_t)i * n, *b = a + n, *c = b + n, *e = c + n;
+        const double *lj = L + (size_t)j * n;
+        fe_pair v01 = {A[(size_t)i * n + j], A[(size_t)(i + 1) * n + j]};
+        fe_pair v23 = {A[(size_t)(i + 2) * n + j], A[(size_t)(i + 3) * n + j]};
+        int k;
+        for (k = 0; k < j; k++) {
+            const fe_pair x01 = {a[k], b[k]}, x23 = {c[k], e[k]}, y = {lj[k], lj[k]};
+            v01 -= x01 * y;
+            v23 -= x23 * y;
+        }
+        L[(size_t)i * n + j] = v01[0] / d;
+        L[(size_t)(i + 1) * n + j] = v01[1] / d;
+        L[(size_t)(i + 2) * n + j] = v23[0] / d;
+        L[(size_t)(i + 3) * n + j] = v23[1] / d;
+        return 4;
+    }
+#endif
+    {
+        double v = A[(size_t)i * n + j];
+        int k;
+        for (k = 0; k < j; k++) v -= L[(size_t)i * n + k] * L[(size_t)j * n + k];
+        L[(size_t)i * n + j] = v / d;
+    }
+    return 1;
+}
+
 /* Lower L with A = L L^T (A n x n, read only); nonzero if A is not positive definite. */
-int fe_chol(int n, const double *A, double *L) {
+FE_API int fe_chol(int n, const double *A, double *L) {
     int i, j, k;
     memset(L, 0, sizeof(double) * n * n);
     for (j = 0; j < n; j++) {
@@ -17,11 +50,7 @@ int fe_chol(int n, const double *A, double *L) {
         if (!(d > 0.0) || !isfinite(d)) return FE_NOT_PD;
         d = sqrt(d);
         L[j * n + j] = d;
-        for (i = j + 1; i < n; i++) {
-            double v = A[i * n + j];
-            for (k = 0; k < j; k++) v -= L[i * n + k] * L[j * n + k];
-            L[i * n + j] = v / d;
-        }
+        for (i = j + 1; i < n;) i += chol_rows4(n, j, i, A, L, d);
     }
     return FE_OK;
 }

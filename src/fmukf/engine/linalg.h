@@ -5,6 +5,7 @@
 #include <math.h>
 #include <string.h>
 #include <stddef.h>
+#include "engine.h"
 
 /* nonzero when every one of the n values is finite */
 static inline int fe_all_finite(const double *x, size_t n) {
@@ -52,7 +53,7 @@ static inline void fe_scale_to(double *dst, double a, const double *y, size_t n)
 }
 
 /* L (n x n, lower) with A = L L^T; FE_NOT_PD when A is not positive definite */
-int fe_chol(int n, const double *A, double *L);
+FE_API int fe_chol(int n, const double *A, double *L);
 /* x := L^-1 x */
 void fe_solve_lower(int n, const double *L, double *x);
 /* x := L^-T x */

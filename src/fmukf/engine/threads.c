@@ -12,7 +12,9 @@
  * Members of N = q n + r are cut into contiguous chunks of q + 1 (the first r) and q.
  * The weighted outer product of the UKF's predicted covariance (fe_weighted_outer_rows, the
  * step's largest serial part on a large plant: 2 n^3 products) is shared out by rows the
- * same way (TASK_OUTER): each element still sums its terms in point order.
+ * same way (TASK_OUTER): each element still sums its terms in point order; a symmetric
+ * product sums each row up to the diagonal only, so its rows are cut where the chunks get
+ * about as many elements each (outer_rows_of).
  *
  * Errors: where any chunk fails (an FMI call, a non-finite state) the batch is rerun on
  * the caller's instance alone, from the members as they came in, so the step ends with
@@ -25,6 +27,7 @@
  * Without POSIX threads (Windows) fe_threads_start refuses (FE_NOMEM) and nothing changes.
  */
 #include "threads.h"
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 #include "fmu_calls.h"
@@ -44,15 +47,27 @@
 
 #include <time.h>
 
-/* A hand-off first polls for up to SPIN_NS, yielding the core between polls, before it
- * sleeps on the condition variable: on a quiet machine a batch changes hands in about a
- * microsecond instead of a wake-up's tens to hundreds (a virtual machine's idle core is
- * woken by its host), and on a loaded one the yield lets the thread being waited for run.
- * The window spans the serial part of a step between two batches (its Cholesky and
- * moments: tens of microseconds at 50 states). */
+/* A hand-off first polls for up to SPIN_NS before it sleeps on the condition variable: on a
+ * quiet machine a batch changes hands in well under a microsecond instead of a wake-up's
+ * tens to hundreds (a virtual machine's idle core is woken by its host). The first
+ * PAUSE_ROUNDS polls wait with the processor's spin-wait hint (a few microseconds, which
+ * covers most hand-offs within a step, and fewer polls than a hypervisor's pause-loop
+ * detection counts before it takes the core away); the later ones yield the core between
+ * polls, so that on a loaded machine the thread being waited for can run (a yield costs
+ * about a microsecond). The window spans the serial part of a step between two batches
+ * (its Cholesky and moments: tens of microseconds at 50 states). */
 #define SPIN_NS 200000L
+#define PAUSE_ROUNDS 256
 
-static inline void relax(void) { sched_yield(); }
+static inline void relax(int round) {
+#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
+    if (round < PAUSE_ROUNDS) { __builtin_ia32_pause(); return; }
+#elif defined(__GNUC__) && defined(__aarch64__)
+    if (round < PAUSE_ROUNDS) { __asm__ __volatile__("yield"); return; }
+#endif
+    (void)round;
+    sched_yield();
+}
 
 static long long now_ns(void) {
     struct timespec ts;
@@ -66,7 +81,7 @@ static int spin_wait_ulong(atomic_ulong *word, unsigned long value) {
     const long long end = now_ns() + SPIN_NS;
     int round = 0;
     while (atomic_load(word) == value) {
-        relax();
+        relax(round);
         if ((++round & 15) == 0 && now_ns() > end) return 0;
     }
     return 1;
@@ -76,7 +91,7 @@ static int spin_wait_zero(atomic_int *word) {
     const long long end = now_ns() + SPIN_NS;
     int round = 0;
     while (atomic_load(word)) {
-        relax();
+        relax(round);
         if ((++round & 15) == 0 && now_ns() > end) return 0;
     }
     return 1;
@@ -95,7 +110,7 @@ struct fe_pool {
     fe_model **models;     /* n: models[0] is the caller's */
     fe_slot *slots;        /* n - 1 workers */
     int *rc;               /* n: each chunk's outcome */
-    double *X0;            /* the batch as it came in (a failed chunk reruns it) */
+    double *X0;            /* the batch as it came in (each chunk copies its members) */
     size_t X0_cap;
     pthread_mutex_t mu;
     pthread_cond_t go, done;
@@ -116,18 +131,34 @@ static void chunk_of(const fe_pool *p, int i, int *lo, int *cnt) {
     *lo = i * q + (i < r ? i : r);
 }
 
+/* Chunk i of the rows of a symmetric outer product, which sums row r's first r + 1
+ * elements: rows a sqrt(i / n) .. a sqrt((i + 1) / n), about the same count of elements
+ * in each chunk. */
+static void outer_rows_of(const fe_pool *p, int i, int *lo, int *cnt) {
+    const int a = p->outer_a;
+    const int b0 = (int)floor(a * sqrt((double)i / p->n) + 0.5);
+    const int b1 = (int)floor(a * sqrt((double)(i + 1) / p->n) + 0.5);
+    *lo = b0;
+    *cnt = b1 - b0;
+}
+
 /* Chunk i of the task on instance i; the caller's chunk (i = 0) in its scratch K, Xi, acc. */
 static int run_chunk(fe_pool *p, int i, double *K, double *Xi, double *acc) {
     fe_model *w = p->models[i], *m = p->models[0];
     const int nx = m->nx;
     int lo, cnt, rc;
-    chunk_of(p, i, &lo, &cnt);
+    if (p->kind == TASK_OUTER && p->Da == p->Db && p->outer_a == p->outer_b)
+        outer_rows_of(p, i, &lo, &cnt);
+    else
+        chunk_of(p, i, &lo, &cnt);
     if (cnt == 0) return FE_OK;
     if (p->kind == TASK_OUTER) {
         fe_weighted_outer_rows(p->outer_N, p->outer_a, p->outer_b, p->W, p->Da, p->Db, p->Y,
                                lo, cnt);
         return FE_OK;
     }
+    if (p->kind == TASK_PROPAGATE)   /* its members as they came in (a failure reruns them) */
+        memcpy(p->X0 + (size_t)lo * nx, p->X + (size_t)lo * nx, sizeof(double) * cnt * nx);
     if (i > 0) {
         w->err_kind = FE_OK;
         TRY(fe_reals(w, 1, w->u_vr, w->nu, m->u_keep, -1));
@@ -195,15 +226,15 @@ static int dispatch(fe_pool *p, double *K, double *Xi, double *acc) {
     return rc;
 }
 
-/* Keep the batch as it came in (a failed chunk reruns it); FE_NOMEM when out of memory. */
-static int keep_batch(fe_model *m, fe_pool *p, const double *X, size_t len) {
+/* Room for the batch as it came in, which each chunk copies there, in parallel, before it
+ * propagates its members (a failed chunk reruns the batch); FE_NOMEM when out of memory. */
+static int keep_room(fe_model *m, fe_pool *p, size_t len) {
     if (len > p->X0_cap) {
         double *w = (double *)realloc(p->X0, len * sizeof(double));
         if (!w) { m->err_kind = FE_NOMEM; return FE_NOMEM; }
         p->X0 = w;
         p->X0_cap = len;
     }
-    memcpy(p->X0, X, len * sizeof(double));
     return FE_OK;
 }
 
@@ -224,7 +255,7 @@ int fe_threads_propagate(fe_model *m, double *X, int N, double t0, double t1, do
                          double *Xi, double *acc) {
     fe_pool *p = (fe_pool *)m->pool;
     const size_t len = (size_t)N * m->nx;
-    TRY(keep_batch(m, p, X, len));
+    TRY(keep_room(m, p, len));
     p->kind = TASK_PROPAGATE;
     p->N = N;
     p->t0 = t0;
@@ -246,10 +277,14 @@ int fe_threads_outputs(fe_model *m, double t, const double *X, int N, double *Y)
     return rerun_alone(m, TASK_OUTPUTS, (double *)X, N, t, t, NULL, NULL, NULL, Y);
 }
 
+/* An outer product of fewer products runs on the caller's thread: sharing it out costs two
+ * hand-offs (a few microseconds), more than half of 32768 products take. */
+#define OUTER_MIN_PRODUCTS 32768
+
 int fe_threads_outer(fe_model *m, int N, int a, int b, const double *W, const double *Da,
                      const double *Db, double *P) {
     fe_pool *p = (fe_pool *)m->pool;
-    if (!p || m->chunk || a < 2 * p->n || (size_t)N * a * b < 256) return 0;
+    if (!p || m->chunk || a < 2 * p->n || (size_t)N * a * b < OUTER_MIN_PRODUCTS) return 0;
     p->kind = TASK_OUTER;
     p->N = a;   /* the rows are shared out */
     p->outer_N = N;

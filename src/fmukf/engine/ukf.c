@@ -29,21 +29,59 @@ static void sigma_points(const fe_model *m, const double *mean, const double *L,
 
 /* The moments of MerweScaledSigmaPoints.centered_moments over N rows of Y (N x c), centered
  * on the first point: dm = sum_(k >= 1) W_k (Y_k - Y_0), mean = Y_0 + dm and
- * D_k = (Y_k - Y_0) - dm. D may be Y itself (overwritten, row 0 last). */
+ * D_k = (Y_k - Y_0) - dm. D may be Y itself (overwritten, row 0 last). Row by row, two
+ * elements at a time where the compiler has vector types: each element's sum still adds its
+ * terms in k order, rounded as the scalar expression rounds it (dm is kept in mean). */
 static void centered_moments(int N, int c, const double *W, const double *Y, double *mean,
                              double *D) {
     int k, j;
+    for (j = 0; j < c; j++) mean[j] = 0.0;
+    for (k = 1; k < N; k++) {
+        const double *y = Y + (size_t)k * c, w = W[k];
+        j = 0;
+#if defined(__GNUC__)
+        {
+            const fe_pair wv = {w, w};
+            for (; j + 2 <= c; j += 2) {
+                fe_pair v, a, b;
+                memcpy(&v, mean + j, sizeof v);
+                memcpy(&a, y + j, sizeof a);
+                memcpy(&b, Y + j, sizeof b);
+                v += wv * (a - b);
+                memcpy(mean + j, &v, sizeof v);
+            }
+        }
+#endif
+        for (; j < c; j++) mean[j] += w * (y[j] - Y[j]);
+    }
+    for (k = N - 1; k >= 1; k--) {
+        const double *y = Y + (size_t)k * c;
+        double *d = D + (size_t)k * c;
+        j = 0;
+#if defined(__GNUC__)
+        for (; j + 2 <= c; j += 2) {
+            fe_pair v, a, b;
+            memcpy(&v, mean + j, sizeof v);
+            memcpy(&a, y + j, sizeof a);
+            memcpy(&b, Y + j, sizeof b);
+            a = (a - b) - v;
+            memcpy(d + j, &a, sizeof a);
+        }
+#endif
+        for (; j < c; j++) d[j] = (y[j] - Y[j]) - mean[j];
+    }
     for (j = 0; j < c; j++) {
-        double v = 0.0;
-        for (k = 1; k < N; k++) v += W[k] * (Y[(size_t)k * c + j] - Y[j]);
-        mean[j] = Y[j] + v;
-        for (k = N - 1; k >= 0; k--) D[(size_t)k * c + j] = (Y[(size_t)k * c + j] - Y[j]) - v;
+        const double y0 = Y[j], dm = mean[j];
+        D[j] = (y0 - y0) - dm;
+        mean[j] = y0 + dm;
     }
 }
 
 /* Rows lo .. lo + cnt - 1 of P (a x b) = sum_k W_k (Da_k Db_k^T), in point order
  * (MerweScaledSigmaPoints.cov_of): each element sums its terms in the same order whatever
- * the rows, so the rows may be shared out (threads.c). */
+ * the rows, so the rows may be shared out (threads.c). Where Da is Db (a covariance) P is
+ * symmetric to the bit (w (x_i x_j) is w (x_j x_i)): each row's elements up to the diagonal
+ * are summed and mirrored above it, half the products for the same bits. */
 /* P_i += w (x_i y) over the b elements of one row: elementwise, each element rounded as
  * the scalar expression rounds it, two at a time where the compiler has vector types */
 static void add_scaled_row(double *Pi, double w, double xi, const double *y, int b) {
@@ -61,14 +99,67 @@ static void add_scaled_row(double *Pi, double w, double xi, const double *y, int
     for (; j < b; j++) Pi[j] += w * (xi * y[j]);
 }
 
-void fe_weighted_outer_rows(int N, int a, int b, const double *W, const double *Da,
-                            const double *Db, double *P, int lo, int cnt) {
-    int k, i;
-    memset(P + (size_t)lo * b, 0, sizeof(double) * cnt * b);
+/* Rows lo .. lo + cnt - 1 of a narrow P (b <= NARROW_COLUMNS: the update's cross-covariance
+ * of a few outputs), each element summed over the points in their order as the wide loop
+ * sums it, but in a register: four rows at a time, two columns at a time where the compiler
+ * has vector types (the wide loop would spend most of its work going round for b elements). */
+#define NARROW_COLUMNS 4
+
+static double narrow_element(int N, int a, int b, const double *W, const double *Da,
+                             const double *Db, int i, int j) {
+    double v = 0.0;
+    int k;
+    for (k = 0; k < N; k++) v += W[k] * (Da[(size_t)k * a + i] * Db[(size_t)k * b + j]);
+    return v;
+}
+
+static void narrow_outer_rows(int N, int a, int b, const double *W, const double *Da,
+                              const double *Db, double *P, int lo, int cnt) {
+    const int end = lo + cnt;
+    int i = lo, j, k, r;
+#if defined(__GNUC__)
+    for (; i + 4 <= end; i += 4) {
+        for (j = 0; j + 2 <= b; j += 2) {
+            fe_pair acc[4] = {{0.0, 0.0}, {0.0, 0.0}, {0.0, 0.0}, {0.0, 0.0}};
+            for (k = 0; k < N; k++) {
+                const double *x = Da + (size_t)k * a + i;
+                const fe_pair wv = {W[k], W[k]};
+                fe_pair y;
+                memcpy(&y, Db + (size_t)k * b + j, sizeof y);
+                for (r = 0; r < 4; r++) {
+                    const fe_pair xv = {x[r], x[r]};
+                    acc[r] += wv * (xv * y);
+                }
+            }
+            for (r = 0; r < 4; r++) memcpy(P + (size_t)(i + r) * b + j, &acc[r], sizeof acc[r]);
+        }
+        for (; j < b; j++)   /* an odd column */
+            for (r = 0; r < 4; r++)
+                P[(size_t)(i + r) * b + j] = narrow_element(N, a, b, W, Da, Db, i + r, j);
+    }
+#endif
+    for (; i < end; i++)
+        for (j = 0; j < b; j++) P[(size_t)i * b + j] = narrow_element(N, a, b, W, Da, Db, i, j);
+}
+
+FE_API void fe_weighted_outer_rows(int N, int a, int b, const double *W, const double *Da,
+                                   const double *Db, double *P, int lo, int cnt) {
+    const int sym = Da == Db && a == b;
+    int k, i, j;
+    if (!sym && b <= NARROW_COLUMNS) {
+        narrow_outer_rows(N, a, b, W, Da, Db, P, lo, cnt);
+        return;
+    }
+    for (i = lo; i < lo + cnt; i++)
+        memset(P + (size_t)i * b, 0, sizeof(double) * (sym ? i + 1 : b));
     for (k = 0; k < N; k++) {
         const double *x = Da + (size_t)k * a, *y = Db + (size_t)k * b;
-        for (i = lo; i < lo + cnt; i++) add_scaled_row(P + (size_t)i * b, W[k], x[i], y, b);
+        for (i = lo; i < lo + cnt; i++)
+            add_scaled_row(P + (size_t)i * b, W[k], x[i], y, sym ? i + 1 : b);
     }
+    if (sym)   /* above the diagonal: the rows' own elements, so rows shared out never meet */
+        for (i = lo; i < lo + cnt; i++)
+            for (j = 0; j < i; j++) P[(size_t)j * b + i] = P[(size_t)i * b + j];
 }
 
 /* The whole of P; its rows over the pool's threads where there is one (threads.c). */
