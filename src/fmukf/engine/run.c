@@ -231,11 +231,12 @@ static int run_rows(fe_model *m, fe_run_args *a) {
         const double *r = Rrows ? Rrows + (size_t)k * ny : NULL;
         double *Sk = Sout + (size_t)k * ny * ny;
         int mm, pass, lost = 0;
-        memcpy(x1, mean, sizeof(double) * n);
-        memcpy(P1, PL, sizeof(double) * n * n);
         L1_ok = 0;
-        if (reuse && Lc_ok) { memcpy(L1, Lc, sizeof(double) * n * n); L1_ok = 1; }
-        if (k > 0) {
+        if (k == 0) {   /* no predict: the prior is the estimate (a predict writes x1, P1, L1) */
+            memcpy(x1, mean, sizeof(double) * n);
+            memcpy(P1, PL, sizeof(double) * n * n);
+            if (reuse && Lc_ok) { memcpy(L1, Lc, sizeof(double) * n * n); L1_ok = 1; }
+        } else {
             if (m->follow && m->events) {   /* the mean fe_follow advances after the predict */
                 m->follow_x = mean;
                 m->follow_u = U + (size_t)(k - 1) * nu;
