@@ -73,6 +73,8 @@ def as_covariance(value: CovarianceLike, names: Sequence[str], argument: str, *,
             raise ValueError(f"{argument}: variance of {what} {names[i]!r} must be {bound}, "
                              f"got {M[i, i]}{why if M[i, i] == 0 else ''}")
     M = 0.5 * (M + M.T)
+    if _factors(M):   # positive definite: no eigendecomposition (LAPACK's threads would
+        return M      # spin on the cores a threaded run is about to use)
     w, V = np.linalg.eigh(M)
     tol = 1e-12 * scale * n
     if (positive and w[0] <= 0) or w[0] < -tol:
@@ -81,6 +83,15 @@ def as_covariance(value: CovarianceLike, names: Sequence[str], argument: str, *,
         raise ValueError(f"{argument} must be {kind}: smallest eigenvalue {w[0]:.3e}, its "
                          f"direction dominated by {what} {names[k]!r}{why if w[0] >= -tol else ''}")
     return M
+
+
+def _factors(M: np.ndarray) -> bool:
+    """Whether ``M`` has a Cholesky factor (then it is positive definite)."""
+    try:
+        np.linalg.cholesky(M)
+    except np.linalg.LinAlgError:
+        return False
+    return True
 
 
 def psd_sqrt(M: np.ndarray) -> np.ndarray:

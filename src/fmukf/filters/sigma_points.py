@@ -123,17 +123,21 @@ class MerweScaledSigmaPoints:
         return np.vstack([mean, mean + D, mean - D])
 
     def _check_moments(self) -> None:
-        """Points of a test Gaussian must give back its mean and covariance."""
+        """Points of a test Gaussian must give back its mean and covariance.
+
+        The products are einsum's own loops, not BLAS: a threaded BLAS keeps its threads
+        spinning for a while after a large product, on the cores a threaded run of the
+        filter is about to use (``threads = N``)."""
         n = self.n
         rng = np.random.default_rng(0)
         A = rng.standard_normal((n, n))
-        L = np.linalg.cholesky(A @ A.T + n * np.eye(n))
+        L = np.linalg.cholesky(np.einsum("ik,jk->ij", A, A) + n * np.eye(n))
         m = rng.standard_normal(n)
         X = self.sigma_points(m, L)
-        mean = self.Wm @ X
+        mean = np.einsum("k,kj->j", self.Wm, X)
         D = X - m
-        cov = (self.Wc[:, None] * D).T @ D
-        P = L @ L.T
+        cov = np.einsum("ki,kj->ij", self.Wc[:, None] * D, D)
+        P = np.einsum("ik,jk->ij", L, L)
         scale = max(1.0, float(np.max(np.abs(m))))
         tol = 1e-8 * max(1.0, abs(self.Wm[0]))
         if not np.allclose(mean, m, rtol=0, atol=tol * scale):
