@@ -121,6 +121,16 @@ class Driven:
         shutil.rmtree(self.dir, ignore_errors=True)
 
 
+def driven_run(fmu, data, parameters=None) -> np.ndarray:
+    """Every row of ``data`` through the exported FMU in FMPy (:class:`Driven`, initialized
+    with ``parameters``): its outputs, one row per doStep."""
+    drv = Driven(fmu, parameters)
+    try:
+        return drv.run(data, range(data["time"].shape[0]))
+    finally:
+        drv.close()
+
+
 def reference_of(spec, data):
     """Columns of ``fmukf run`` in the order of the exported FMU's first outputs (the
     posterior: x, sd, y, sd y, nis; the FMU's nis is 0 where ``fmukf run``'s is NaN, no

@@ -26,7 +26,8 @@ from fmukf.cli import main
 from fmukf.export import ExportError, export_fmu
 from fmukf.fmu.probe import FmuCapabilityWarning
 from fmukf.io import read_csv
-from export_setup import ALGORITHMS, DT, FMI, Driven, estimating_spec_for, reference_of, spec_for
+from export_setup import (ALGORITHMS, DT, FMI, Driven, driven_run, estimating_spec_for,
+                          reference_of, spec_for)
 
 
 @pytest.mark.parametrize("plant", [2, 3], ids=["plant2", "plant3"])
@@ -39,12 +40,7 @@ def test_exported_fmu_equals_fmukf_run(export_work, algorithm, factor, fmi, plan
     fmu = export_fmu(spec, export_work / f"{algorithm}{factor}-{fmi}-{plant}.fmu", fmi_version=fmi)
     data = read_csv(export_work / "meas.csv")
     ref = reference_of(spec, data)
-    drv = Driven(fmu)
-    try:
-        got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
-    finally:
-        drv.close()
-    got = got[::factor, :ref.shape[1]]   # the posterior of the last filter sample
+    got = driven_run(fmu, data)[::factor, :ref.shape[1]]   # the posterior of the last filter sample
     assert got.shape == ref.shape
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
     # the filter did export_work: it moved the estimate of the wrong initial guess
@@ -184,12 +180,8 @@ def test_estimated_parameter_init_p0_q_set_by_the_host(export_work):
     edited.write_text(tomlkit.dumps(doc))
     data = read_csv(export_work / "meas.csv")
     ref = reference_of(str(edited), data)
-    drv = Driven(fmu, {"init_m_load": 18.0, "P0_m_load": 9.0, "Q_m_load": 0.0})
-    try:
-        got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
-    finally:
-        drv.close()
-    got = got[:, :ref.shape[1]]
+    got = driven_run(fmu, data, {"init_m_load": 18.0, "P0_m_load": 9.0,
+                                 "Q_m_load": 0.0})[:, :ref.shape[1]]
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
     assert not np.allclose(got, reference_of(spec, data), rtol=1e-6)
 

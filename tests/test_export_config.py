@@ -18,7 +18,7 @@ from conftest import build_test_fmu
 from fmukf.cli import main
 from fmukf.export import export_fmu
 from fmukf.io import read_csv
-from export_setup import DT, FMI, Driven, reference_of, spec_for
+from export_setup import DT, FMI, Driven, driven_run, reference_of, spec_for
 
 
 TUNED = {"init_prismatic_s": -0.05, "Q_prismatic_v": 1e-4, "P0_rev_phi": 0.05, "R_s": 4e-4}
@@ -44,12 +44,7 @@ def test_parameters_set_by_the_host_act_as_the_edited_spec(export_work, algorith
     edited.write_text(tomlkit.dumps(doc))
     data = read_csv(export_work / "meas.csv")
     ref = reference_of(str(edited), data)
-    drv = Driven(fmu, TUNED)
-    try:
-        got = np.array([drv.step(data, k) for k in range(data["time"].shape[0])])
-    finally:
-        drv.close()
-    got = got[:, :ref.shape[1]]
+    got = driven_run(fmu, data, TUNED)[:, :ref.shape[1]]
     np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-300)
     untuned = reference_of(spec_for(export_work, algorithm, 1), data)
     assert not np.allclose(got, untuned, rtol=1e-6)   # the parameters did change the filter
