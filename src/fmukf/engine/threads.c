@@ -10,8 +10,8 @@
  * (row by row, the same operations in the same order whatever the batch), so a member
  * computed in a chunk has the bits it has in the whole batch; only the partition changes.
  * Members of N = q n + r are cut into contiguous chunks of q + 1 (the first r) and q.
- * The weighted outer product of the UKF's predicted covariance (fe_weighted_outer_rows, the
- * step's largest serial part on a large plant: 2 n^3 products) is shared out by rows the
+ * The weighted outer product of the UKF's predicted covariance (fe_weighted_outer_rows:
+ * about n^3 products, as much work as the FMU's on a large plant) is shared out by rows the
  * same way (TASK_OUTER): each element still sums its terms in point order; a symmetric
  * product sums each row up to the diagonal only, so its rows are cut where the chunks get
  * about as many elements each (outer_rows_of).
@@ -54,8 +54,8 @@
  * covers most hand-offs within a step, and fewer polls than a hypervisor's pause-loop
  * detection counts before it takes the core away); the later ones yield the core between
  * polls, so that on a loaded machine the thread being waited for can run (a yield costs
- * about a microsecond). The window spans the serial part of a step between two batches
- * (its Cholesky and moments: tens of microseconds at 50 states). */
+ * about a microsecond). Within a run of rows the polls go on without that limit
+ * (fe_threads_hold); the window spans the pause between two online steps or chunks. */
 #define SPIN_NS 200000L
 #define PAUSE_ROUNDS 256
 

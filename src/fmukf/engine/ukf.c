@@ -77,11 +77,6 @@ static void centered_moments(int N, int c, const double *W, const double *Y, dou
     }
 }
 
-/* Rows lo .. lo + cnt - 1 of P (a x b) = sum_k W_k (Da_k Db_k^T), in point order
- * (MerweScaledSigmaPoints.cov_of): each element sums its terms in the same order whatever
- * the rows, so the rows may be shared out (threads.c). Where Da is Db (a covariance) P is
- * symmetric to the bit (w (x_i x_j) is w (x_j x_i)): each row's elements up to the diagonal
- * are summed and mirrored above it, half the products for the same bits. */
 /* P_i += w (x_i y) over the b elements of one row: elementwise, each element rounded as
  * the scalar expression rounds it, two at a time where the compiler has vector types */
 static void add_scaled_row(double *Pi, double w, double xi, const double *y, int b) {
@@ -142,6 +137,11 @@ static void narrow_outer_rows(int N, int a, int b, const double *W, const double
         for (j = 0; j < b; j++) P[(size_t)i * b + j] = narrow_element(N, a, b, W, Da, Db, i, j);
 }
 
+/* Rows lo .. lo + cnt - 1 of P (a x b) = sum_k W_k (Da_k Db_k^T), in point order
+ * (MerweScaledSigmaPoints.cov_of): each element sums its terms in the same order whatever
+ * the rows, so the rows may be shared out (threads.c). Where Da is Db (a covariance) P is
+ * symmetric to the bit (w (x_i x_j) is w (x_j x_i)): each row's elements up to the diagonal
+ * are summed and mirrored above it, half the products for the same bits. */
 FE_API void fe_weighted_outer_rows(int N, int a, int b, const double *W, const double *Da,
                                    const double *Db, double *P, int lo, int cnt) {
     const int sym = Da == Db && a == b;
