@@ -12,7 +12,6 @@
 #include "linalg.h"
 #include "model.h"
 #include "parameters.h"
-#include "threads.h"
 #include "ukf.h"
 
 /* y = h(x, u, t) for one state. */
@@ -227,7 +226,6 @@ static int run_rows(fe_model *m, fe_run_args *a) {
         k = k0;
         goto done;
     }
-    fe_threads_hold(m, 1);
     for (k = k0; k < K; k++) {
         const double *y = Y + (size_t)k * ny, *u = U + (size_t)k * nu;
         const double *r = Rrows ? Rrows + (size_t)k * ny : NULL;
@@ -334,7 +332,6 @@ static int run_rows(fe_model *m, fe_run_args *a) {
         if (lost) { a->lost = 1; k++; break; }
     }
 done:
-    fe_threads_hold(m, 0);
     free(x1); free(P1); free(x2); free(P2); free(F); free(z); free(Rm); free(Rs); free(Ls);
     free(mask); free(idx); free(jw); free(Lc); free(L1); free(L2); free(C);
     (void)rc;

@@ -75,26 +75,24 @@ static long long now_ns(void) {
     return (long long)ts.tv_sec * 1000000000LL + ts.tv_nsec;
 }
 
-/* Poll until *word differs from value (spin_wait_ulong) or is zero (spin_wait_zero), for at
- * most SPIN_NS unless *hold is set (a run of rows is under way: fe_threads_hold, so that no
- * serial part of a step, however long on a large plant, puts a thread to sleep between two
- * batches); nonzero when the wait is over, 0 when the caller must sleep on it. */
-static int spin_wait_ulong(atomic_ulong *word, unsigned long value, atomic_int *hold) {
+/* Poll for at most SPIN_NS until *word differs from value (spin_wait_ulong) or is zero
+ * (spin_wait_zero); nonzero when the wait is over, 0 when the caller must sleep on it. */
+static int spin_wait_ulong(atomic_ulong *word, unsigned long value) {
     const long long end = now_ns() + SPIN_NS;
     int round = 0;
     while (atomic_load(word) == value) {
         relax(round);
-        if ((++round & 15) == 0 && !atomic_load(hold) && now_ns() > end) return 0;
+        if ((++round & 15) == 0 && now_ns() > end) return 0;
     }
     return 1;
 }
 
-static int spin_wait_zero(atomic_int *word, atomic_int *hold) {
+static int spin_wait_zero(atomic_int *word) {
     const long long end = now_ns() + SPIN_NS;
     int round = 0;
     while (atomic_load(word)) {
         relax(round);
-        if ((++round & 15) == 0 && !atomic_load(hold) && now_ns() > end) return 0;
+        if ((++round & 15) == 0 && now_ns() > end) return 0;
     }
     return 1;
 }
@@ -119,7 +117,6 @@ struct fe_pool {
     atomic_ulong generation;  /* one more per task (written under mu) */
     atomic_int pending;       /* workers still on the task */
     atomic_int stop;
-    atomic_int hold;          /* a run of rows is under way: the waits poll on (fe_threads_hold) */
     /* the task */
     int kind, N;
     double t0, t1;
@@ -187,7 +184,7 @@ static void *worker_main(void *arg) {
     fe_pool *p = s->pool;
     unsigned long seen = 0;
     for (;;) {
-        if (!spin_wait_ulong(&p->generation, seen, &p->hold)) {
+        if (!spin_wait_ulong(&p->generation, seen)) {
             pthread_mutex_lock(&p->mu);
             while (atomic_load(&p->generation) == seen && !atomic_load(&p->stop))
                 pthread_cond_wait(&p->go, &p->mu);
@@ -214,7 +211,7 @@ static int dispatch(fe_pool *p, double *K, double *Xi, double *acc) {
     pthread_cond_broadcast(&p->go);
     pthread_mutex_unlock(&p->mu);
     p->rc[0] = run_chunk(p, 0, K, Xi, acc);
-    if (!spin_wait_zero(&p->pending, &p->hold)) {
+    if (!spin_wait_zero(&p->pending)) {
         pthread_mutex_lock(&p->mu);
         while (atomic_load(&p->pending)) pthread_cond_wait(&p->done, &p->mu);
         pthread_mutex_unlock(&p->mu);
@@ -299,11 +296,6 @@ int fe_threads_outer(fe_model *m, int N, int a, int b, const double *W, const do
     p->Y = P;
     dispatch(p, NULL, NULL, NULL);
     return 1;
-}
-
-void fe_threads_hold(fe_model *m, int on) {
-    fe_pool *p = (fe_pool *)m->pool;
-    if (p) atomic_store(&p->hold, on);
 }
 
 static void free_pool(fe_pool *p) {
@@ -398,11 +390,6 @@ int fe_threads_outer(fe_model *m, int N, int a, int b, const double *W, const do
                      const double *Db, double *P) {
     (void)m; (void)N; (void)a; (void)b; (void)W; (void)Da; (void)Db; (void)P;
     return 0;
-}
-
-void fe_threads_hold(fe_model *m, int on) {
-    (void)m;
-    (void)on;
 }
 
 FE_API int fe_threads_start(fe_model *m, int n, fe_model *extra) {

@@ -16,10 +16,6 @@ int fe_threads_outputs(fe_model *m, double t, const double *X, int N, double *Y)
 int fe_threads_outer(fe_model *m, int N, int a, int b, const double *W, const double *Da,
                      const double *Db, double *P);
 
-/* on = 1 at the start of a run of rows (fe_run), 0 at its end: between the two the pool's
- * threads poll for the next batch without the time limit after which they sleep. */
-void fe_threads_hold(fe_model *m, int on);
-
 /* Whether a batch of N members goes to the pool (a pool, no events, not a chunk already). */
 static inline int fe_threaded(const fe_model *m, int N) {
     return m->pool && !m->chunk && !m->events && N > 1;
