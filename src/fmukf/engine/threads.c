@@ -54,8 +54,9 @@
  * covers most hand-offs within a step, and fewer polls than a hypervisor's pause-loop
  * detection counts before it takes the core away); the later ones yield the core between
  * polls, so that on a loaded machine the thread being waited for can run (a yield costs
- * about a microsecond). Within a run of rows the polls go on without that limit
- * (fe_threads_hold); the window spans the pause between two online steps or chunks. */
+ * about a microsecond). The window spans the serial part of a step between two batches
+ * (its Cholesky factors and moments: tens of microseconds at 50 states; at 100 states it
+ * sometimes outlasts the window, and a thread sleeps between two batches). */
 #define SPIN_NS 200000L
 #define PAUSE_ROUNDS 256
 
