@@ -8,6 +8,7 @@
 #include <string.h>
 
 #include "engine.h"
+#include "linalg.h"
 
 /* Before each FMI call: the isolation breadcrumb names it (crumb_code[fn]). */
 #define FE_CRUMB(m, fn) do { if ((m)->crumb_fn) *(m)->crumb_fn = (m)->crumb_code[fn]; } while (0)
@@ -48,13 +49,11 @@ static inline int fe_set_states(fe_model *m, const double *x, int member) {
 int fe_get_der_checked(fe_model *m, int s, const double *dx, int member, const double *x);
 
 static inline int fe_get_der(fe_model *m, double *dx, int member, const double *x) {
-    int s, i;
+    int s;
     FE_CRUMB(m, FN_GET_DERIVATIVES);
     s = ((int (*)(void *, double *, size_t))m->get_der)(m->instance, dx, (size_t)m->nx);
     m->n_calls++;
-    if (s > 1) return fe_get_der_checked(m, s, dx, member, x);
-    for (i = 0; i < m->nx; i++)
-        if (!isfinite(dx[i])) return fe_get_der_checked(m, s, dx, member, x);
+    if (s > 1 || !fe_all_finite(dx, (size_t)m->nx)) return fe_get_der_checked(m, s, dx, member, x);
     return FE_OK;
 }
 /* set != 0: SetReal of v at the n value references vr, else GetReal into v */

@@ -148,7 +148,7 @@ static int run_chunk(fe_pool *p, int i, double *K, double *Xi, double *acc) {
     fe_model *w = p->models[i], *m = p->models[0];
     const int nx = m->nx;
     int lo, cnt, rc;
-    if (p->kind == TASK_OUTER && p->Da == p->Db && p->outer_a == p->outer_b)
+    if (p->kind == TASK_OUTER && fe_outer_symmetric(p->outer_a, p->outer_b, p->Da, p->Db))
         outer_rows_of(p, i, &lo, &cnt);
     else
         chunk_of(p, i, &lo, &cnt);

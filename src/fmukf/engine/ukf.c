@@ -144,7 +144,7 @@ static void narrow_outer_rows(int N, int a, int b, const double *W, const double
  * are summed and mirrored above it, half the products for the same bits. */
 FE_API void fe_weighted_outer_rows(int N, int a, int b, const double *W, const double *Da,
                                    const double *Db, double *P, int lo, int cnt) {
-    const int sym = Da == Db && a == b;
+    const int sym = fe_outer_symmetric(a, b, Da, Db);
     int k, i, j;
     if (!sym && b <= NARROW_COLUMNS) {
         narrow_outer_rows(N, a, b, W, Da, Db, P, lo, cnt);

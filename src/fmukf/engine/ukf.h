@@ -20,8 +20,13 @@ int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int
                           double gamma, double *mean_out, double *PL_out, double *z_out,
                           double *Ls_out, double *stats, const double *L_in, double *L_out);
 
-/* Rows lo .. lo + cnt - 1 of P (a x b) = sum_k W_k (Da_k Db_k^T) over N points; where Da is
- * Db, each row up to the diagonal, mirrored above it (the rows' own elements only). */
+/* Whether P = sum_k W_k (Da_k Db_k^T) is a covariance, symmetric to the bit (Da is Db) */
+static inline int fe_outer_symmetric(int a, int b, const double *Da, const double *Db) {
+    return Da == Db && a == b;
+}
+
+/* Rows lo .. lo + cnt - 1 of P (a x b) = sum_k W_k (Da_k Db_k^T) over N points; where it is
+ * symmetric, each row up to the diagonal, mirrored above it (the rows' own elements only). */
 FE_API void fe_weighted_outer_rows(int N, int a, int b, const double *W, const double *Da,
                                    const double *Db, double *P, int lo, int cnt);
 
