@@ -141,6 +141,17 @@ def crane_fmu3() -> Path:
     return _crane(3)
 
 
+@pytest.fixture(scope="module")
+def crane_exact(crane_fmu2):
+    """The crane (FMI 2, RK4 at 5 ms) whose EKF takes F by sensitivities: the Python path's
+    to rounding, where forward differences amplify an ulp (tests/test_engine_ekf_routes.py)."""
+    from fmukf.models import load_fmu_model
+
+    model = load_fmu_model(crane_fmu2, integrator="rk4", step=0.005, jacobian="sensitivity")
+    yield model
+    model.close()
+
+
 @pytest.fixture(scope="session")
 def export_work(tmp_path_factory, crane_fmu2, crane_fmu3) -> Path:
     """The folder the ``fmukf export`` tests share (``tests/export_setup.py``): crane.fmu

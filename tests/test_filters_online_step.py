@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from fmukf.filters import make_filter, run_filter
-from fmukf.models import load_fmu_model
 
 ALGORITHMS = ("ukf", "ukf-sr", "ekf", "ekf-sr")
 X_TRUE = np.array([0.0, 0.0, np.deg2rad(-80), 0.0, np.deg2rad(10), 0.0])
@@ -22,16 +21,7 @@ R = [0.005**2] * 2
 
 
 @pytest.fixture(scope="module")
-def crane(crane_fmu2):
-    # the EKF's F by sensitivities: the Python path's to rounding (forward differences
-    # amplify an ulp, tests/test_engine_ekf_routes.py)
-    model = load_fmu_model(crane_fmu2, integrator="rk4", step=0.005, jacobian="sensitivity")
-    yield model
-    model.close()
-
-
-@pytest.fixture(scope="module")
-def data(crane):
+def data(crane_exact):
     """1 s at 20 ms under a push: noisy s and phi, one phi and one whole row missing, and
     an outlier in s at row 30 that the default gate rejects."""
     t = np.arange(51) * 0.02
@@ -40,8 +30,8 @@ def data(crane):
     x, y = X_TRUE.copy(), []
     for k in range(t.size):
         if k:
-            x = crane.propagate(x, u[k - 1], t[k - 1], t[k])
-        y.append(crane.output(x, u[k], t[k]) + rng.normal(0.0, 0.005, 2))
+            x = crane_exact.propagate(x, u[k - 1], t[k - 1], t[k])
+        y.append(crane_exact.output(x, u[k], t[k]) + rng.normal(0.0, 0.005, 2))
     y = np.array(y)
     y[7, 1] = np.nan
     y[20] = np.nan
@@ -49,9 +39,9 @@ def data(crane):
     return t, u, y
 
 
-def _filter(crane, alg, monkeypatch, engine="on"):
+def _filter(crane_exact, alg, monkeypatch, engine="on"):
     monkeypatch.setenv("FMUKF_ENGINE", engine)
-    return make_filter(alg, crane, x0=X0, P0=[0.1] * 6, Q=Q, R=R)
+    return make_filter(alg, crane_exact, x0=X0, P0=[0.1] * 6, Q=Q, R=R)
 
 
 def _online(f, data, form):
@@ -72,9 +62,9 @@ def _stack(results, field):
 
 @pytest.mark.parametrize("form", ("step", "predict+update"))
 @pytest.mark.parametrize("alg", ALGORITHMS)
-def test_online_steps_equal_run_filter_bit_for_bit(crane, data, monkeypatch, alg, form):
-    ref = run_filter(_filter(crane, alg, monkeypatch), *data)
-    f = _filter(crane, alg, monkeypatch)
+def test_online_steps_equal_run_filter_bit_for_bit(crane_exact, data, monkeypatch, alg, form):
+    ref = run_filter(_filter(crane_exact, alg, monkeypatch), *data)
+    f = _filter(crane_exact, alg, monkeypatch)
     results = _online(f, data, form)
     assert f.engine_steps == 2 * data[0].size - 1            # every step on the core
     assert f._online() is not None
@@ -94,7 +84,7 @@ def test_online_steps_equal_run_filter_bit_for_bit(crane, data, monkeypatch, alg
     np.testing.assert_array_equal(f.mean, ref.means[-1])
     # the predicted outputs: the update's, or at the prior mean where nothing was measured
     # (row 20), as on the filter's own compiled steps
-    g = _filter(crane, alg, monkeypatch)
+    g = _filter(crane_exact, alg, monkeypatch)
     g._online_steps = None   # the compiled single steps (fe_*_predict / update)
     own = _online(g, data, form)
     np.testing.assert_allclose(_stack(results, "predicted_output"),
@@ -102,9 +92,9 @@ def test_online_steps_equal_run_filter_bit_for_bit(crane, data, monkeypatch, alg
 
 
 @pytest.mark.parametrize("alg", ALGORITHMS)
-def test_online_step_equals_the_python_path(crane, data, monkeypatch, alg):
-    fast = _online(_filter(crane, alg, monkeypatch), data, "step")
-    slow_filter = _filter(crane, alg, monkeypatch, engine="off")
+def test_online_step_equals_the_python_path(crane_exact, data, monkeypatch, alg):
+    fast = _online(_filter(crane_exact, alg, monkeypatch), data, "step")
+    slow_filter = _filter(crane_exact, alg, monkeypatch, engine="off")
     slow = _online(slow_filter, data, "step")
     assert slow_filter.engine_steps == 0
     tol = 1e-12 if alg.startswith("ekf") else 1e-10
@@ -118,9 +108,9 @@ def test_online_step_equals_the_python_path(crane, data, monkeypatch, alg):
     np.testing.assert_array_equal(_stack(fast, "gated"), _stack(slow, "gated"))
 
 
-def test_online_results_are_immutable_snapshots(crane, data, monkeypatch):
+def test_online_results_are_immutable_snapshots(crane_exact, data, monkeypatch):
     t, u, y = data
-    f = _filter(crane, "ukf", monkeypatch)
+    f = _filter(crane_exact, "ukf", monkeypatch)
     f.update(y[0], u[0], t[0])
     first = f.step(t[0], t[1], u[0], y[1], u[1])
     prior = f.predict(u[1], t[1], t[2])
@@ -159,10 +149,10 @@ def test_online_results_are_immutable_snapshots(crane, data, monkeypatch):
     (lambda f: f.update([0.0, 0.0, 0.0], [1.0], 0.0), "measurement y must have 2 elements"),
     (lambda f: f.predict(np.array([[1.0, 2.0]]), 0.0, 0.02), "input u must have 1 elements"),
 ])
-def test_bad_input_is_refused_as_on_the_python_path(crane, monkeypatch, call, match):
+def test_bad_input_is_refused_as_on_the_python_path(crane_exact, monkeypatch, call, match):
     messages, means = [], []
     for engine in ("off", "on"):
-        f = _filter(crane, "ukf", monkeypatch, engine)
+        f = _filter(crane_exact, "ukf", monkeypatch, engine)
         with pytest.raises(ValueError, match=match) as info:
             call(f)
         messages.append(str(info.value))
@@ -171,11 +161,11 @@ def test_bad_input_is_refused_as_on_the_python_path(crane, monkeypatch, call, ma
     np.testing.assert_allclose(means[1], means[0], rtol=1e-10, atol=1e-12)
 
 
-def test_inputs_in_other_forms_give_the_same_step(crane, data, monkeypatch):
+def test_inputs_in_other_forms_give_the_same_step(crane_exact, data, monkeypatch):
     t, u, y = data
     runs = []
     for form in (lambda v: v, list, tuple, lambda v: v.reshape(1, -1)):
-        f = _filter(crane, "ekf", monkeypatch)
+        f = _filter(crane_exact, "ekf", monkeypatch)
         f.update(form(y[0]), form(u[0]), t[0])
         res = f.step(np.float64(t[0]), t[1], form(u[0]), form(y[1]), form(u[1]))
         runs.append((f.mean.copy(), res.nis))
@@ -193,13 +183,13 @@ def test_the_default_gates_threshold_is_scipys():
         assert value == float(chdtri(dof, p))
 
 
-def test_the_filters_input_after_an_online_call_is_the_python_paths(crane, data, monkeypatch):
+def test_the_filters_input_after_an_online_call_is_the_python_paths(crane_exact, data, monkeypatch):
     # Filter.output_estimate uses the last input the filter held: the predict's own u, the
     # step's u1, the update's u (the online step makes it from its snapshot on first use)
     t, u, y = data
     held = {}
     for engine in ("off", "on"):
-        f = _filter(crane, "ukf", monkeypatch, engine)
+        f = _filter(crane_exact, "ukf", monkeypatch, engine)
         f.update(y[0], u[0], t[0])
         got = []
         for call in (lambda f=f: f.step(t[0], t[1], u[0], y[1], np.array([-3.0])),
@@ -214,11 +204,11 @@ def test_the_filters_input_after_an_online_call_is_the_python_paths(crane, data,
         np.testing.assert_allclose(out_on, out_off, rtol=1e-10, atol=1e-12)
 
 
-def test_lazy_results_equal_their_eager_reads(crane, data, monkeypatch):
+def test_lazy_results_equal_their_eager_reads(crane_exact, data, monkeypatch):
     # a result read only after later steps holds its own step's numbers (the snapshot)
     t, u, y = data
-    f = _filter(crane, "ukf", monkeypatch)
-    g = _filter(crane, "ukf", monkeypatch)
+    f = _filter(crane_exact, "ukf", monkeypatch)
+    g = _filter(crane_exact, "ukf", monkeypatch)
     f.update(y[0], u[0], t[0])
     g.update(y[0], u[0], t[0])
     late = [f.step(t[k - 1], t[k], u[k - 1], y[k], u[k]) for k in range(1, 8)]
@@ -231,7 +221,7 @@ def test_lazy_results_equal_their_eager_reads(crane, data, monkeypatch):
         np.testing.assert_array_equal(res.innovation, now.innovation)
 
 
-def test_two_filters_of_one_model_step_as_each_alone(crane, data, monkeypatch):
+def test_two_filters_of_one_model_step_as_each_alone(crane_exact, data, monkeypatch):
     # the model's core (its buffers, the bounds it clips to) is shared: interleaved online
     # steps of a filter without bounds and one whose velocity bound clips must each equal
     # their own run
@@ -241,8 +231,9 @@ def test_two_filters_of_one_model_step_as_each_alone(crane, data, monkeypatch):
     upper[1] = 1.2
 
     def pair():
-        return (_filter(crane, "ukf", monkeypatch),
-                make_filter("ukf", crane, x0=X0, P0=[0.1] * 6, Q=Q, R=R, bounds=(lower, upper)))
+        return (_filter(crane_exact, "ukf", monkeypatch),
+                make_filter("ukf", crane_exact, x0=X0, P0=[0.1] * 6, Q=Q, R=R,
+                            bounds=(lower, upper)))
 
     alone = [run_filter(f, t[:12], u[:12], y[:12]) for f in pair()]
     assert alone[1].means[:, 1].max() == 1.2 < alone[0].means[:, 1].max()   # it clipped
@@ -258,11 +249,11 @@ def test_two_filters_of_one_model_step_as_each_alone(crane, data, monkeypatch):
         np.testing.assert_array_equal(f.cov, ref.covs[-1])
 
 
-def test_online_steps_after_a_run_continue_it(crane, data, monkeypatch):
+def test_online_steps_after_a_run_continue_it(crane_exact, data, monkeypatch):
     # a filter run by run_filter, then stepped online: the rows of one run over both parts
     t, u, y = data
-    ref = run_filter(_filter(crane, "ukf", monkeypatch), t[:20], u[:20], y[:20])
-    f = _filter(crane, "ukf", monkeypatch)
+    ref = run_filter(_filter(crane_exact, "ukf", monkeypatch), t[:20], u[:20], y[:20])
+    f = _filter(crane_exact, "ukf", monkeypatch)
     run_filter(f, t[:10], u[:10], y[:10])
     for k in range(10, 20):
         res = f.step(t[k - 1], t[k], u[k - 1], y[k], u[k])

@@ -17,7 +17,6 @@ from test_engine import X0, Q, R, _assert_runs_equal, _spiked, crane_push_data
 
 from fmukf.filters import make_filter, run_filter
 from fmukf.filters.run import FilterPass
-from fmukf.models import load_fmu_model
 
 FIELDS = ("means", "covs", "stds", "outputs", "innovations", "innovation_covs", "nis",
           "nis_dof", "log_likelihoods", "gated")
@@ -27,13 +26,6 @@ OPTIONS = [{"Q": Q, "R": R}, {"Q": [4e-8, 2e-6] * 3, "R": R}, {"Q": Q, "R": [0.0
            {"Q": Q, "R": R, "gate_mode": "joint"}, {"Q": Q, "R": R, "gate_limit": 3},
            {"Q": Q, "R": R, "bounds": (-np.inf, [0.25] + [np.inf] * 5)}]
 """The first filter's options, then each with one of them changed."""
-
-
-@pytest.fixture(scope="module")
-def crane(crane_fmu2):
-    model = load_fmu_model(crane_fmu2, integrator="rk4", step=0.005, jacobian="sensitivity")
-    yield model
-    model.close()
 
 
 @pytest.fixture(scope="module")
@@ -51,24 +43,24 @@ def _same(a, b):
         assert x.dtype == y.dtype and np.array_equal(x, y, equal_nan=True), what
 
 
-def test_equal_constants_share_a_set_up_and_others_do_not(monkeypatch, crane):
+def test_equal_constants_share_a_set_up_and_others_do_not(monkeypatch, crane_exact):
     monkeypatch.setenv("FMUKF_ENGINE", "on")
-    a, b = (_filter(crane, "ukf", OPTIONS[0])._compiled() for _ in range(2))
-    others = [_filter(crane, "ukf", o)._compiled() for o in OPTIONS[1:]]
-    others.append(_filter(crane, "ukf-sr", OPTIONS[0])._compiled())
+    a, b = (_filter(crane_exact, "ukf", OPTIONS[0])._compiled() for _ in range(2))
+    others = [_filter(crane_exact, "ukf", o)._compiled() for o in OPTIONS[1:]]
+    others.append(_filter(crane_exact, "ukf-sr", OPTIONS[0])._compiled())
     assert a is not b and a._setup is b._setup
     assert len({id(a._setup)} | {id(o._setup) for o in others}) == 1 + len(others)
 
 
 @pytest.mark.parametrize("alg", ["ukf", "ekf-sr"])
-def test_filters_of_one_model_in_turn_keep_their_own_results(monkeypatch, crane, spiked, alg):
+def test_filters_of_one_model_in_turn_keep_their_own_results(monkeypatch, crane_exact, spiked, alg):
     t, u, y = spiked
     monkeypatch.setenv("FMUKF_ENGINE", "off")
-    python = [run_filter(_filter(crane, alg, o), t, u, y) for o in OPTIONS]
+    python = [run_filter(_filter(crane_exact, alg, o), t, u, y) for o in OPTIONS]
     monkeypatch.setenv("FMUKF_ENGINE", "on")
-    alone = [run_filter(_filter(crane, alg, o), t, u, y) for o in OPTIONS]
+    alone = [run_filter(_filter(crane_exact, alg, o), t, u, y) for o in OPTIONS]
     # each filter's constants equal those of one run before: its set-up is shared
-    filters = [_filter(crane, alg, o) for o in OPTIONS + OPTIONS[:1]]
+    filters = [_filter(crane_exact, alg, o) for o in OPTIONS + OPTIONS[:1]]
     passes = [FilterPass(f) for f in filters]
     chunks = {i: [] for i in range(len(filters))}
     for lo, hi in ((0, 17), (17, 30), (30, 51)):   # each chunk by every filter in turn
@@ -88,10 +80,11 @@ def test_filters_of_one_model_in_turn_keep_their_own_results(monkeypatch, crane,
     assert alone[3].means[:, 0].max() <= 0.3 < alone[0].means[:, 0].max()   # bounds clip
 
 
-def test_run_arrays_are_read_only_and_survive_pickling_and_replace(monkeypatch, crane, spiked):
+def test_run_arrays_are_read_only_and_survive_pickling_and_replace(monkeypatch, crane_exact,
+                                                                   spiked):
     monkeypatch.setenv("FMUKF_ENGINE", "on")
     t, u, y = spiked
-    run = run_filter(_filter(crane, "ukf", OPTIONS[0]), t, u, y)
+    run = run_filter(_filter(crane_exact, "ukf", OPTIONS[0]), t, u, y)
     assert run.path == "compiled core"
     back = pickle.loads(pickle.dumps(run))
     copied = dataclasses.replace(run, path_reason="copied")
