@@ -153,6 +153,87 @@ def test_a_failure_on_a_worker_instance_alone_reruns_the_batch_on_the_model_inst
         model.close()
 
 
+# ---- each factor made while its members run (fe_threads_factored) ----------------------
+# On a pool the dense UKF factors each covariance at the next step, while the members of
+# the columns already made are on their way: a posterior that is not positive definite is
+# found at the next row's predict (or at the end of the call), which undoes its row, so
+# that the Python path redoes it as on one thread.
+def _ill_posterior_run(threads, samples=None, **opts):
+    """No measurement before row 5, then R = 1e-12 against P = 1e10: the posterior at
+    t = 0.35 (row 7) is not positive definite in floating point."""
+    t, u, y = _oscillator_data()
+    y = y.copy()
+    y[:5] = np.nan
+    model = load_fmu_model(build_test_fmu("no_directional", 2), integrator="rk4", step=0.01)
+    try:
+        f = make_filter("ukf", model, x0=[0.8, 0.1], P0=[1e10, 1e10], Q=[0.0, 0.0], R=[1e-12],
+                        threads=threads, **opts)
+        try:
+            run = run_filter(f, t[:samples], u[:samples], y[:samples])
+        except FmukfError as e:
+            return str(e)
+        assert run.path == "compiled core"
+        return run, f.engine_steps
+    finally:
+        model.close()
+
+
+def test_a_posterior_not_positive_definite_fails_its_row_as_on_one_thread():
+    said = _ill_posterior_run(1)
+    assert said.startswith("ukf update at t = 0.35000000000000003: posterior covariance is "
+                           "not positive definite")
+    assert _ill_posterior_run(2) == said and _ill_posterior_run(3) == said
+    for samples in (None, 8, 9):   # the failing row inside the call, last, one before last
+        (one, steps), _ = _ill_posterior_run(1, samples, repair="clip"), None
+        for n in (2, 3):
+            run, steps_n = _ill_posterior_run(n, samples, repair="clip")
+            _assert_same(one, run)
+            assert steps_n == steps   # the same rows redone on the Python path
+
+
+def _gated_data():
+    rng = np.random.default_rng(1)
+    t = np.arange(0.0, 10.0, 0.05)
+    y = (np.cos(2 * t) * np.exp(-0.2 * t) + rng.normal(0.0, 0.5, t.size))[:, None]
+    return t, np.zeros((t.size, 1)), y
+
+
+def test_gated_runs_in_chunks_and_online_steps_equal_one_thread():
+    """The gate's recovery rule (tests/test_filters_gate_recovery.py's oscillator) across
+    the calls of a pass in chunks of 7 rows, and one row per call by Filter.step."""
+    import warnings
+
+    from fmukf.filters.run import FilterPass
+
+    t, u, y = _gated_data()
+    model = load_fmu_model(build_test_fmu("non_finite", 2), integrator="rk4", step=0.01)
+    opts = dict(x0=[1.0, 0.0], P0=np.eye(2) * 1e-4, Q=np.eye(2) * 1e-8, R=[[1e-3]],
+                gate_limit=10)
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            one = run_filter(make_filter("ukf", model, threads=1, **opts), t, u, y)
+            flow = FilterPass(make_filter("ukf", model, threads=2, **opts))
+            chunks = [flow.run(t[a:a + 7], u[a:a + 7], y[a:a + 7]) for a in range(0, t.size, 7)]
+        said = [str(w.message) for w in caught]
+        assert one.gated.sum() > 10 and any("10 samples in a row" in s for s in said)
+        assert said[:len(said) // 2] == said[len(said) // 2:]
+        for field in ("means", "covs", "gated", "nis", "log_likelihoods"):
+            np.testing.assert_array_equal(
+                getattr(one, field), np.concatenate([getattr(c, field) for c in chunks]))
+        online = {}
+        for n in (1, 2):
+            f = make_filter("ukf", model, threads=n, gate=False, **opts)
+            f.update(y[0], u[0], t[0])
+            online[n] = []
+            for k in range(1, 40):
+                r = f.step(t[k - 1], t[k], u[k - 1], y[k], u[k])
+                online[n].append(np.concatenate([f.mean, f.cov.ravel(), r.innovation]))
+        np.testing.assert_array_equal(np.array(online[1]), np.array(online[2]))
+    finally:
+        model.close()
+
+
 # ---- refusals ---------------------------------------------------------------------------
 def _refusal(model, x0, P0, Q, R, n=2):
     with pytest.raises(ValueError) as info:

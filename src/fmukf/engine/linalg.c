@@ -40,19 +40,30 @@ static int chol_rows4(int n, int j, int i, const double *A, double *L, double d)
     return 1;
 }
 
-/* Lower L with A = L L^T (A n x n, read only); nonzero if A is not positive definite. */
-FE_API int fe_chol(int n, const double *A, double *L) {
+/* Lower L with A = L L^T (A n x n, read only); nonzero if A is not positive definite.
+ * Column j is final once the loop has passed it: done (or NULL) is called with j + 1
+ * after it, and with -1 where A is not positive definite (threads.c reads the columns
+ * as they come). */
+int fe_chol_columns(int n, const double *A, double *L, void (*done)(void *, int), void *ctx) {
     int i, j, k;
     memset(L, 0, sizeof(double) * n * n);
     for (j = 0; j < n; j++) {
         double d = A[j * n + j];
         for (k = 0; k < j; k++) d -= L[j * n + k] * L[j * n + k];
-        if (!(d > 0.0) || !isfinite(d)) return FE_NOT_PD;
+        if (!(d > 0.0) || !isfinite(d)) {
+            if (done) done(ctx, -1);
+            return FE_NOT_PD;
+        }
         d = sqrt(d);
         L[j * n + j] = d;
         for (i = j + 1; i < n;) i += chol_rows4(n, j, i, A, L, d);
+        if (done) done(ctx, j + 1);
     }
     return FE_OK;
+}
+
+FE_API int fe_chol(int n, const double *A, double *L) {
+    return fe_chol_columns(n, A, L, NULL, NULL);
 }
 
 /* x := L^-1 x (forward substitution) */

@@ -54,6 +54,8 @@ static inline void fe_scale_to(double *dst, double a, const double *y, size_t n)
 
 /* L (n x n, lower) with A = L L^T; FE_NOT_PD when A is not positive definite */
 FE_API int fe_chol(int n, const double *A, double *L);
+/* fe_chol calling done(ctx, j + 1) once column j of L is final (-1: not positive definite) */
+int fe_chol_columns(int n, const double *A, double *L, void (*done)(void *, int), void *ctx);
 /* x := L^-1 x */
 void fe_solve_lower(int n, const double *L, double *x);
 /* x := L^-T x */

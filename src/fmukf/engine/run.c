@@ -184,6 +184,18 @@ FE_API int fe_run_packed(fe_model *m, fe_run_args *a) {
     return run_rows(m, a);
 }
 
+/* The estimate and the gate's state back to what they were before a row (run_rows' defer). */
+static void undo_row(int n, int ny, double *mean, double *PL, const double *was_mean,
+                     const double *was_PL, int *gate_run, unsigned char *gate_off,
+                     const int *was_run, const unsigned char *was_off) {
+    memcpy(mean, was_mean, sizeof(double) * n);
+    memcpy(PL, was_PL, sizeof(double) * n * n);
+    if (was_run) {
+        memcpy(gate_run, was_run, sizeof(int) * ny);
+        memcpy(gate_off, was_off, (size_t)ny);
+    }
+}
+
 static int run_rows(fe_model *m, fe_run_args *a) {
     const int kind = a->kind, sqrt_form = a->sqrt_form, k0 = a->k0, K = a->K;
     const double *t = a->t, *U = a->U, *Y = a->Y, *Wm = a->Wm, *Wc = a->Wc, gamma = a->gamma;
@@ -208,6 +220,21 @@ static int run_rows(fe_model *m, fe_run_args *a) {
      * (the posterior), handed from each step's positive-definiteness check to the next
      * step's sigma points (ukf_predict); Lc_ok, L1_ok, L2_ok: they hold them */
     const int reuse = kind == 0 && !sqrt_form;
+    /* On a pool of threads the predict and the update leave their results unchecked: the
+     * next step factors each while its members are already on the way (fe_threads_factored).
+     * A prior that is not positive definite fails its row at the update as at the predict;
+     * a posterior that is not fails the next row's predict, which then undoes the row it
+     * came from (the estimate before it and the gate's state kept in was_mean, was_PL,
+     * was_run, was_off; pending: the last row's posterior is not yet factored), so the call
+     * ends where one thread ends it. The last row's is factored before the call returns.
+     * Not with the smoother's record or the reference state along the mean, which take
+     * the prior as checked. */
+    const int defer = reuse && m->pool && !m->smooth_rec && !m->follow;
+    double *was_mean = defer ? malloc(sizeof(double) * n) : NULL;
+    double *was_PL = defer ? malloc(sizeof(double) * n * n) : NULL;
+    int *was_run = defer && gate_run ? malloc(sizeof(int) * (ny + 1)) : NULL;
+    unsigned char *was_off = defer && gate_run ? malloc((size_t)ny + 1) : NULL;
+    int pending = 0;
     double *Lc = reuse ? malloc(sizeof(double) * n * n) : NULL;
     double *L1 = reuse ? malloc(sizeof(double) * n * n) : NULL;
     double *L2 = reuse ? malloc(sizeof(double) * n * n) : NULL;
@@ -221,7 +248,8 @@ static int run_rows(fe_model *m, fe_run_args *a) {
     m->at_known = 0;
     a->lost = 0;
     if (!x1 || !P1 || !x2 || !P2 || !F || !z || !Rm || !Rs || !Ls || !mask || !idx || !jw
-        || (reuse && (!Lc || !L1 || !L2)) || (rec && !C)) {
+        || (reuse && (!Lc || !L1 || !L2)) || (rec && !C)
+        || (defer && (!was_mean || !was_PL || (gate_run && (!was_run || !was_off))))) {
         rc = m->err_kind = FE_NOMEM;
         k = k0;
         goto done;
@@ -246,19 +274,30 @@ static int run_rows(fe_model *m, fe_run_args *a) {
             rc = kind == 0
                 ? fe_ukf_predict_factors(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu,
                                          t[k - 1], t[k], Wm, Wc, gamma, Q, Qs, x1, P1,
-                                         Lc_ok ? Lc : NULL, L1, C)
+                                         reuse ? Lc : NULL, &Lc_ok, L1, !defer, C)
                 : fe_ekf_predict(m, mean, PL, sqrt_form, U + (size_t)(k - 1) * nu, t[k - 1], t[k],
                                  jac_route, Q, Qs, x1, P1, F);
             if (!rc && m->follow)   /* Filter.predict: the reference FMU state along the mean */
                 rc = fe_follow(m, mean, U + (size_t)(k - 1) * nu, t[k - 1], t[k], x2);
             m->follow_x = NULL;
             m->follow_ready = 0;
+            if (rc && pending && !Lc_ok) {   /* row k - 1 not done: its posterior unfactored */
+                k--;
+                undo_row(n, ny, mean, PL, was_mean, was_PL, gate_run, gate_off, was_run,
+                         was_off);
+                break;
+            }
+            pending = 0;
             if (rc) break;
-            L1_ok = reuse;   /* the predict's check factored P1 into L1 */
+            L1_ok = reuse && !defer;   /* the predict's check factored P1 into L1 */
             clip_mean(m, x1);
             if (rec && (rc = record_link(m, kind, sqrt_form, n, PL, x1, P1, F, Qs, Wc, C,
                                          L1_ok ? L1 : NULL, rec + rec_w * k)))
                 break;
+        }
+        if (was_run) {   /* the gate's state before this row's update */
+            memcpy(was_run, gate_run, sizeof(int) * ny);
+            memcpy(was_off, gate_off, (size_t)ny);
         }
         for (i = 0; i < ny; i++) mask[i] = y[i] == y[i];
         mm = fe_measured(ny, mask, idx);
@@ -271,7 +310,8 @@ static int run_rows(fe_model *m, fe_run_args *a) {
             if (fe_chol(mm, Rm, Rs)) { rc = m->err_kind = FE_NOT_PD; break; }
             rc = kind == 0
                 ? fe_ukf_update_factors(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, Wm, Wc,
-                                        gamma, x2, P2, z, Ls, stats, L1_ok ? L1 : NULL, L2)
+                                        gamma, x2, P2, z, Ls, stats, reuse ? L1 : NULL, &L1_ok,
+                                        L2, !defer)
                 : fe_ekf_update(m, x1, P1, sqrt_form, u, t[k], y, mask, Rm, Rs, joseph,
                                 out_route, x2, P2, z, Ls, stats);
             if (rc || pass > 0 || !gate) break;
@@ -293,6 +333,10 @@ static int run_rows(fe_model *m, fe_run_args *a) {
             mm = fe_measured(ny, mask, idx);
         }
         if (rc) break;
+        if (mm == 0 && defer && k > 0 && !L1_ok) {   /* nothing measured: the prior checked here */
+            if (fe_chol(n, P1, L1)) { rc = m->err_kind = FE_NOT_PD; break; }
+            L1_ok = 1;
+        }
         if (mm == 0) {
             memcpy(x2, x1, sizeof(double) * n);
             memcpy(P2, P1, sizeof(double) * n * n);
@@ -302,7 +346,7 @@ static int run_rows(fe_model *m, fe_run_args *a) {
             dof[k] = 0;
             loglik[k] = 0.0;
         } else {
-            L2_ok = reuse;   /* the update's check factored P2 into L2 */
+            L2_ok = reuse && !defer;   /* the update's check factored P2 into L2 */
             clip_mean(m, x2);
             for (i = 0; i < mm; i++) innov[(size_t)k * ny + idx[i]] = y[idx[i]] - z[idx[i]];
             for (i = 0; i < mm; i++)
@@ -323,17 +367,29 @@ static int run_rows(fe_model *m, fe_run_args *a) {
             if (zo && outs && mm == 0) memcpy(zo + (size_t)k * ny, o, sizeof(double) * ny);
         }
         if (zo && mm > 0) memcpy(zo + (size_t)k * ny, z, sizeof(double) * ny);
+        if (defer) {
+            memcpy(was_mean, mean, sizeof(double) * n);
+            memcpy(was_PL, PL, sizeof(double) * n * n);
+        }
         memcpy(mean, x2, sizeof(double) * n);
         memcpy(PL, P2, sizeof(double) * n * n);
         if (reuse) { double *sw = Lc; Lc = L2; L2 = sw; Lc_ok = L2_ok; }
+        pending = defer && !Lc_ok;
         if (means) memcpy(means + (size_t)k * n, x2, sizeof(double) * n);
         if (covs && sqrt_form) fe_matmul_bt(n, n, n, P2, P2, covs + (size_t)k * n * n);
         else if (covs) memcpy(covs + (size_t)k * n * n, P2, sizeof(double) * n * n);
         if (lost) { a->lost = 1; k++; break; }
     }
+    if (pending && !rc && fe_chol(n, PL, Lc)) {   /* the last row's posterior */
+        k--;
+        a->lost = 0;
+        rc = m->err_kind = FE_NOT_PD;
+        undo_row(n, ny, mean, PL, was_mean, was_PL, gate_run, gate_off, was_run, was_off);
+    }
 done:
     free(x1); free(P1); free(x2); free(P2); free(F); free(z); free(Rm); free(Rs); free(Ls);
     free(mask); free(idx); free(jw); free(Lc); free(L1); free(L2); free(C);
+    free(was_mean); free(was_PL); free(was_run); free(was_off);
     (void)rc;
     return k;
 }

@@ -31,6 +31,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include "fmu_calls.h"
+#include "linalg.h"
 #include "model.h"
 #include "rk.h"
 #include "ukf.h"
@@ -38,6 +39,7 @@
 #define TASK_PROPAGATE 1
 #define TASK_OUTPUTS 2
 #define TASK_OUTER 3      /* rows of a weighted outer product (no FMU call) */
+#define TASK_FACTORED 4   /* sigma points from a factor made meanwhile, then their batch */
 
 #ifndef _WIN32
 #include <pthread.h>
@@ -124,6 +126,20 @@ struct fe_pool {
     double *X, *Y;
     int outer_N, outer_a, outer_b;        /* TASK_OUTER: N points, P a x b (rows: N above) */
     const double *W, *Da, *Db;
+    /* TASK_FACTORED (fe_threads_factored): the caller factors fP into fL, publishing each
+     * column as it is final (columns: how many, -1 where fP is not positive definite),
+     * then takes members 0 .. first - 1; each worker makes its members' sigma points of
+     * fmean as their columns come (fDx: their deviations) and runs them as task sub */
+    int sub;
+    const double *fP, *fmean;
+    double *fL, *fDx, fgamma;
+    double *fLt;           /* fL by columns: the workers read a column once made, from lines
+                            * the caller no longer writes */
+    size_t fLt_cap;
+    atomic_int columns;
+    int first;
+    int shift[2];          /* per sub: the caller's members fewer than an even share */
+    long long t_start, *end_ns;   /* the task's start, each chunk's end */
 };
 
 static void chunk_of(const fe_pool *p, int i, int *lo, int *cnt) {
@@ -143,6 +159,85 @@ static void outer_rows_of(const fe_pool *p, int i, int *lo, int *cnt) {
     *cnt = b1 - b0;
 }
 
+/* TASK_FACTORED's chunk i: the caller members 0 .. first - 1, the workers the rest evenly. */
+static void factored_chunk_of(const fe_pool *p, int i, int *lo, int *cnt) {
+    const int rest = p->N - p->first, q = rest / (p->n - 1), r = rest % (p->n - 1), j = i - 1;
+    if (i == 0) {
+        *lo = 0;
+        *cnt = p->first;
+        return;
+    }
+    *cnt = q + (j < r);
+    *lo = p->first + j * q + (j < r ? j : r);
+}
+
+/* The column of the factor sigma point i of 2 d + 1 is made from (-1: none, the mean). */
+static int column_of(int d, int i) {
+    return i == 0 ? -1 : i <= d ? i - 1 : i - d - 1;
+}
+
+static void publish_column(void *ctx, int columns) {
+    fe_pool *p = (fe_pool *)ctx;
+    if (columns > 0) {
+        const int n = p->models[0]->nx, j = columns - 1;
+        double *c = p->fLt + (size_t)j * n;
+        int i;
+        for (i = 0; i < j; i++) c[i] = 0.0;
+        for (i = j; i < n; i++) c[i] = p->fL[(size_t)i * n + j];
+    }
+    atomic_store_explicit(&p->columns, columns, memory_order_release);
+}
+
+/* Members lo .. lo + cnt - 1 of task sub on instance w (K, Xi, acc: its scratch). */
+static int sub_batch(fe_pool *p, fe_model *w, int lo, int cnt, double *K, double *Xi,
+                     double *acc) {
+    const fe_model *m = p->models[0];
+    int rc;
+    w->chunk = 1;
+    w->chunk_base = lo;
+    rc = p->sub == TASK_PROPAGATE
+        ? fe_rk_propagate(w, p->X + (size_t)lo * m->nx, cnt, p->t0, p->t1, K, Xi, acc)
+        : fe_output_batch(w, p->t0, p->X + (size_t)lo * m->nx, cnt, p->Y + (size_t)lo * m->ny);
+    w->chunk = 0;
+    return rc;
+}
+
+/* Members lo .. hi - 1, all on one side of the mean (or the mean and those after it), so
+ * each needs a later column than the one before: as many at a time as have their columns. */
+static int factored_side(fe_pool *p, fe_model *w, int lo, int hi, double *K, double *Xi,
+                         double *acc) {
+    const fe_model *m = p->models[0];
+    const int d = m->nx;
+    int round = 0;
+    while (lo < hi) {
+        const int ready = atomic_load_explicit(&p->columns, memory_order_acquire);
+        int end = lo;
+        if (ready < 0) return FE_NOT_PD;
+        while (end < hi && column_of(d, end) < ready) end++;
+        if (end == lo) {
+            relax(round++);
+            continue;
+        }
+        fe_sigma_rows(m, p->fmean, p->fLt, 1, m->nx, p->fgamma, p->X, p->fDx, lo, end - lo);
+        TRY(sub_batch(p, w, lo, end - lo, K, Xi, acc));
+        lo = end;
+    }
+    return FE_OK;
+}
+
+/* TASK_FACTORED's members lo .. lo + cnt - 1: the side whose columns come first, first. */
+static int factored_members(fe_pool *p, fe_model *w, int lo, int cnt, double *K, double *Xi,
+                            double *acc) {
+    const int d = p->models[0]->nx, hi = lo + cnt;
+    const int plus_hi = hi < d + 1 ? hi : d + 1, minus_lo = lo > d + 1 ? lo : d + 1;
+    if (plus_hi > lo && minus_lo < hi && column_of(d, minus_lo) < column_of(d, lo)) {
+        TRY(factored_side(p, w, minus_lo, hi, K, Xi, acc));
+        return factored_side(p, w, lo, plus_hi, K, Xi, acc);
+    }
+    if (plus_hi > lo) TRY(factored_side(p, w, lo, plus_hi, K, Xi, acc));
+    return minus_lo < hi ? factored_side(p, w, minus_lo, hi, K, Xi, acc) : FE_OK;
+}
+
 /* Chunk i of the task on instance i; the caller's chunk (i = 0) in its scratch K, Xi, acc. */
 static int run_chunk(fe_pool *p, int i, double *K, double *Xi, double *acc) {
     fe_model *w = p->models[i], *m = p->models[0];
@@ -150,9 +245,17 @@ static int run_chunk(fe_pool *p, int i, double *K, double *Xi, double *acc) {
     int lo, cnt, rc;
     if (p->kind == TASK_OUTER && fe_outer_symmetric(p->outer_a, p->outer_b, p->Da, p->Db))
         outer_rows_of(p, i, &lo, &cnt);
+    else if (p->kind == TASK_FACTORED)
+        factored_chunk_of(p, i, &lo, &cnt);
     else
         chunk_of(p, i, &lo, &cnt);
-    if (cnt == 0) return FE_OK;
+    if (p->kind == TASK_FACTORED && i == 0
+        && fe_chol_columns(nx, p->fP, p->fL, publish_column, p))
+        return FE_NOT_PD;
+    if (cnt == 0) {
+        if (p->kind == TASK_FACTORED) p->end_ns[i] = now_ns();
+        return FE_OK;
+    }
     if (p->kind == TASK_OUTER) {
         fe_weighted_outer_rows(p->outer_N, p->outer_a, p->outer_b, p->W, p->Da, p->Db, p->Y,
                                lo, cnt);
@@ -163,12 +266,17 @@ static int run_chunk(fe_pool *p, int i, double *K, double *Xi, double *acc) {
     if (i > 0) {
         w->err_kind = FE_OK;
         TRY(fe_reals(w, 1, w->u_vr, w->nu, m->u_keep, -1));
-        if (p->kind == TASK_PROPAGATE) {
+        if (p->kind == TASK_PROPAGATE || (p->kind == TASK_FACTORED && p->sub == TASK_PROPAGATE)) {
             if (fe_arena(w, fe_rk_scratch(w, cnt))) return FE_NOMEM;
             K = fe_take(w, (size_t)w->stages * cnt * nx);
             Xi = fe_take(w, (size_t)cnt * nx);
             acc = fe_take(w, (size_t)cnt * nx);
         }
+    }
+    if (p->kind == TASK_FACTORED) {
+        rc = factored_members(p, w, lo, cnt, K, Xi, acc);
+        p->end_ns[i] = now_ns();
+        return rc;
     }
     w->chunk = 1;
     w->chunk_base = lo;
@@ -278,6 +386,70 @@ int fe_threads_outputs(fe_model *m, double t, const double *X, int N, double *Y)
     return rerun_alone(m, TASK_OUTPUTS, (double *)X, N, t, t, NULL, NULL, NULL, Y);
 }
 
+/* The caller's share of the next TASK_FACTORED of kind sub, from the last one's ends: a
+ * member moved from the caller to the workers takes about tau n / (n - 1) off the
+ * difference of their ends, tau a worker's time per member; at most 4 a task, so that one
+ * late wake-up does not throw the split. The caller's share starts an even one less the
+ * factor's time and follows the cores as they are: a worker whose core runs slower (another
+ * process on it, a virtual machine's host) gets fewer members. Only the timing depends on
+ * the split, not the bits. */
+static void balance(fe_pool *p, int sub) {
+    const int rest = p->N - p->first, per = (rest + p->n - 2) / (p->n - 1);
+    const int base = p->N / p->n + (p->N % p->n > 0);
+    long long workers = 0;
+    double tau, step;
+    int i, shift;
+    for (i = 1; i < p->n; i++)
+        if (p->end_ns[i] - p->t_start > workers) workers = p->end_ns[i] - p->t_start;
+    if (per == 0 || workers <= 0) return;
+    tau = (double)workers / per;
+    step = (double)(p->end_ns[0] - p->t_start - workers) / (tau * p->n / (p->n - 1));
+    step = step > 4.0 ? 4.0 : step < -4.0 ? -4.0 : step;
+    shift = p->shift[sub] + (int)lround(step);
+    p->shift[sub] = shift < base - p->N ? base - p->N : shift > base ? base : shift;
+}
+
+int fe_threads_factored(fe_model *m, int outputs, const double *P, double *L,
+                        const double *mean, double gamma, double *X, double *Dx, double t0,
+                        double t1, double *K, double *Xi, double *acc, double *Y) {
+    fe_pool *p = (fe_pool *)m->pool;
+    const int d = m->nx, N = 2 * d + 1, sub = outputs ? TASK_OUTPUTS : TASK_PROPAGATE;
+    const int base = N / p->n + (N % p->n > 0);
+    int rc;
+    if ((size_t)d * d > p->fLt_cap) {
+        double *w = (double *)realloc(p->fLt, (size_t)d * d * sizeof(double));
+        if (!w) { m->err_kind = FE_NOMEM; return FE_NOMEM; }
+        p->fLt = w;
+        p->fLt_cap = (size_t)d * d;
+    }
+    p->kind = TASK_FACTORED;
+    p->sub = sub;
+    p->N = N;
+    p->t0 = t0;
+    p->t1 = t1;
+    p->X = X;
+    p->Y = Y;
+    p->fP = P;
+    p->fL = L;
+    p->fmean = mean;
+    p->fgamma = gamma;
+    p->fDx = Dx;
+    p->first = base - p->shift[outputs];
+    atomic_store(&p->columns, 0);
+    p->t_start = now_ns();
+    rc = dispatch(p, K, Xi, acc);
+    if (atomic_load(&p->columns) < 0) {
+        m->err_kind = FE_NOT_PD;
+        return FE_NOT_PD;
+    }
+    if (rc == FE_OK) {
+        balance(p, outputs);
+        return FE_OK;
+    }
+    fe_sigma_rows(m, mean, L, d, 1, gamma, X, Dx, 0, N);   /* a chunk failed: all again, alone */
+    return rerun_alone(m, sub, X, N, t0, t1, K, Xi, acc, Y);
+}
+
 /* An outer product of fewer products runs on the caller's thread: sharing it out costs two
  * hand-offs (a few microseconds), more than half of 32768 products take. */
 #define OUTER_MIN_PRODUCTS 32768
@@ -304,6 +476,8 @@ static void free_pool(fe_pool *p) {
     free(p->slots);
     free(p->rc);
     free(p->X0);
+    free(p->end_ns);
+    free(p->fLt);
     free(p);
 }
 
@@ -322,7 +496,8 @@ FE_API int fe_threads_start(fe_model *m, int n, fe_model *extra) {
     p->models = (fe_model **)calloc((size_t)n, sizeof(fe_model *));
     p->slots = (fe_slot *)calloc((size_t)n, sizeof(fe_slot));
     p->rc = (int *)calloc((size_t)n, sizeof(int));
-    if (!p->models || !p->slots || !p->rc) { free_pool(p); return FE_NOMEM; }
+    p->end_ns = (long long *)calloc((size_t)n, sizeof(long long));
+    if (!p->models || !p->slots || !p->rc || !p->end_ns) { free_pool(p); return FE_NOMEM; }
     p->models[0] = m;
     for (i = 1; i < n; i++) {
         p->models[i] = extra + (i - 1);
@@ -385,6 +560,15 @@ int fe_threads_propagate(fe_model *m, double *X, int N, double t0, double t1, do
 
 int fe_threads_outputs(fe_model *m, double t, const double *X, int N, double *Y) {
     return fe_output_batch(m, t, X, N, Y);
+}
+
+int fe_threads_factored(fe_model *m, int outputs, const double *P, double *L,
+                        const double *mean, double gamma, double *X, double *Dx, double t0,
+                        double t1, double *K, double *Xi, double *acc, double *Y) {
+    const int N = 2 * m->nx + 1;
+    TRY(fe_chol(m->nx, P, L));
+    fe_sigma_rows(m, mean, L, m->nx, 1, gamma, X, Dx, 0, N);
+    return outputs ? fe_output_batch(m, t0, X, N, Y) : fe_rk_propagate(m, X, N, t0, t1, K, Xi, acc);
 }
 
 int fe_threads_outer(fe_model *m, int N, int a, int b, const double *W, const double *Da,

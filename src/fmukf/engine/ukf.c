@@ -13,18 +13,42 @@
 #include "rk.h"
 #include "threads.h"
 
-/* Merwe sigma points X (2n+1 x n) from mean and L: X_0 = x, X_i = x +/- gamma L[:, i-1]. */
-static void sigma_points(const fe_model *m, const double *mean, const double *L, double gamma,
-                         double *X) {
+/* Merwe sigma points lo .. lo + cnt - 1 of 2n+1 from mean and L: X_0 = x,
+ * X_i = x + gamma L[:, i-1] (i <= n), X_i = x - gamma L[:, i-n-1] (i > n), each clipped
+ * into the bounds; Dx (or NULL) receives X_i - x. L_jc is L[j rs + c cs] (row-major:
+ * rs = n, cs = 1; a copy by columns, rs = 1, cs = n). Each member by its own arithmetic,
+ * so the members may be made in any order and by any thread (threads.c). */
+void fe_sigma_rows(const fe_model *m, const double *mean, const double *L, int rs, int cs,
+                   double gamma, double *X, double *Dx, int lo, int cnt) {
     const int n = fe_dim(m);
     int i, j;
-    memcpy(X, mean, n * sizeof(double));
-    for (i = 0; i < n; i++)
-        for (j = 0; j < n; j++) {
-            const double d = gamma * L[j * n + i];
-            X[(size_t)(1 + i) * n + j] = mean[j] + d;
-            X[(size_t)(1 + n + i) * n + j] = mean[j] - d;
+    if (lo == 0 && cnt == 2 * n + 1) {   /* all: each column read once for its two points */
+        memcpy(X, mean, n * sizeof(double));
+        for (i = 0; i < n; i++)
+            for (j = 0; j < n; j++) {
+                const double d = gamma * L[(size_t)j * rs + (size_t)i * cs];
+                X[(size_t)(1 + i) * n + j] = mean[j] + d;
+                X[(size_t)(1 + n + i) * n + j] = mean[j] - d;
+            }
+    } else {
+        for (i = lo; i < lo + cnt; i++) {
+            double *x = X + (size_t)i * n;
+            if (i == 0) {
+                memcpy(x, mean, n * sizeof(double));
+            } else if (i <= n) {
+                const double *l = L + (size_t)(i - 1) * cs;
+                for (j = 0; j < n; j++) x[j] = mean[j] + gamma * l[(size_t)j * rs];
+            } else {
+                const double *l = L + (size_t)(i - n - 1) * cs;
+                for (j = 0; j < n; j++) x[j] = mean[j] - gamma * l[(size_t)j * rs];
+            }
         }
+    }
+    fe_clip_points(m, X + (size_t)lo * n, cnt);
+    if (Dx)
+        for (i = lo; i < lo + cnt; i++)
+            for (j = 0; j < n; j++)
+                Dx[(size_t)i * n + j] = X[(size_t)i * n + j] - mean[j];
 }
 
 /* The moments of MerweScaledSigmaPoints.centered_moments over N rows of Y (N x c), centered
@@ -200,44 +224,63 @@ static int factor_of(int n, int sqrt_form, const double *PL, double *L) {
     return fe_chol(n, PL, L);
 }
 
+/* Whether the factor of PL is to be made on the pool of threads while its sigma points
+ * batch runs (fe_threads_factored): dense form, Lc not yet holding it, a pool, no
+ * parameters estimated. */
+static int factored_here(const fe_model *m, int sqrt_form, const double *Lc, const int *Lc_ok,
+                         int N) {
+    return !sqrt_form && Lc && Lc_ok && !*Lc_ok && m->np == 0 && fe_threaded(m, N);
+}
+
 /* The dense UKF factors the covariance twice per predict and twice per update: P for the
  * sigma points, then the result, to check it is positive definite. The check's factor is
  * the next step's sigma-point factor (the same Cholesky of the same matrix, so the same
- * bits), so fe_run hands it on: L_in, when not NULL, is the lower factor of PL (dense form)
- * and spares the first; L_out, when not NULL, receives the factor of PL_out. The public
- * fe_ukf_predict / fe_ukf_update pass NULL for both. C_out (n x n + 2 N n, or NULL)
+ * bits), so fe_run hands it on. Lc (n x n, or NULL) with *Lc_ok: Lc holds the lower factor
+ * of PL (dense form) where *Lc_ok, sparing the first; where not, PL is factored into Lc
+ * and *Lc_ok set. On a pool of threads that factor is made while the members it gives are
+ * already on their way (fe_threads_factored). check: nonzero to factor PL_out, into L_out
+ * (or scratch where NULL); 0 leaves the dense result unchecked, for the caller to factor
+ * it next (fe_run, on a pool). The public fe_ukf_predict / fe_ukf_update pass NULL, NULL,
+ * NULL and check 1. C_out (n x n + 2 N n, or NULL)
  * receives the cross-covariance of the estimate and the prior, C = sum Wc_i dX_i dY_i^T
  * (the smoother's C_k), then the deviations dX (N x n) and dY (N x n): the (clipped) sigma
  * points X_i less the mean and their images Y_i less mean_out. */
 int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, int sqrt_form,
                            const double *u, double t0, double t1, const double *Wm,
                            const double *Wc, double gamma, const double *Q, const double *Qs,
-                           double *mean_out, double *PL_out, const double *L_in, double *L_out,
-                           double *C_out) {
+                           double *mean_out, double *PL_out, double *Lc, int *Lc_ok,
+                           double *L_out, int check, double *C_out) {
     const int n = fe_dim(m), N = 2 * n + 1;
-    double *L, *X, *D, *Dx = NULL, *scratch;
-    int i, j, rc;
+    double *L, *Lw, *X, *D, *Dx = NULL, *scratch, *K, *Xi, *acc;
+    int i, rc;
     m->err_kind = FE_OK;
     m->at_known = 0;
     if (fe_arena(m, (size_t)n * n + 2 * (size_t)N * n + fe_rk_scratch(m, N)
                         + sqrt_dev_scratch(N, n)))
         return FE_NOMEM;
-    L = fe_take(m, (size_t)n * n);
+    Lw = fe_take(m, (size_t)n * n);
+    L = Lc && !sqrt_form ? Lc : Lw;
     X = fe_take(m, (size_t)N * n);
     D = fe_take(m, (size_t)N * n);
-    if (C_out) Dx = C_out + (size_t)n * n;
+    if (C_out) Dx = C_out + (size_t)n * n;   /* dX_i = X_i - m, the smoother's deviations */
     scratch = fe_take(m, fe_rk_scratch(m, N));
-    if (L_in && !sqrt_form) memcpy(L, L_in, sizeof(double) * n * n);
-    else if ((rc = factor_of(n, sqrt_form, PL, L))) return fe_failed(m, rc);
-    sigma_points(m, mean, L, gamma, X);
-    fe_clip_points(m, X, N);
-    if (Dx)   /* dX_i = X_i - m, the smoother's deviations before the step */
-        for (i = 0; i < N; i++)
-            for (j = 0; j < n; j++) Dx[(size_t)i * n + j] = X[(size_t)i * n + j] - mean[j];
-    TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
-    TRY(fe_failed(m, fe_propagate_members(m, X, N, t0, t1, scratch,
-                                          scratch + (size_t)m->stages * N * n,
-                                          scratch + (size_t)(m->stages + 1) * N * n)));
+    K = scratch;
+    Xi = scratch + (size_t)m->stages * N * n;
+    acc = scratch + (size_t)(m->stages + 1) * N * n;
+    if (factored_here(m, sqrt_form, Lc, Lc_ok, N)) {
+        TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+        TRY(fe_failed(m, fe_threads_factored(m, 0, PL, L, mean, gamma, X, Dx, t0, t1, K, Xi,
+                                             acc, NULL)));
+        *Lc_ok = 1;
+    } else {
+        if (!(Lc && Lc_ok && *Lc_ok && !sqrt_form)) {
+            if ((rc = factor_of(n, sqrt_form, PL, L))) return fe_failed(m, rc);
+            if (Lc && Lc_ok && !sqrt_form) *Lc_ok = 1;
+        }
+        fe_sigma_rows(m, mean, L, n, 1, gamma, X, Dx, 0, N);
+        TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+        TRY(fe_failed(m, fe_propagate_members(m, X, N, t0, t1, K, Xi, acc)));
+    }
     centered_moments(N, n, Wm, X, mean_out, D);
     if (Dx) {
         weighted_outer(m, N, n, n, Wc, Dx, D, C_out);   /* C = sum Wc_i dX_i dY_i^T */
@@ -247,7 +290,7 @@ int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, in
     weighted_outer(m, N, n, n, Wc, D, D, PL_out);
     for (i = 0; i < n * n; i++) PL_out[i] += Q[i];
     fe_symmetrize(n, PL_out);
-    return fe_failed(m, fe_chol(n, PL_out, L_out ? L_out : L));
+    return check ? fe_failed(m, fe_chol(n, PL_out, L_out ? L_out : Lw)) : FE_OK;
 }
 
 /* Predict. PL is P (dense) or L (sqrt_form); PL_out likewise. */
@@ -256,17 +299,18 @@ FE_API int fe_ukf_predict(fe_model *m, const double *mean, const double *PL, int
                           const double *Wc, double gamma, const double *Q, const double *Qs,
                           double *mean_out, double *PL_out) {
     return fe_ukf_predict_factors(m, mean, PL, sqrt_form, u, t0, t1, Wm, Wc, gamma, Q, Qs,
-                                  mean_out, PL_out, NULL, NULL, NULL);
+                                  mean_out, PL_out, NULL, NULL, NULL, 1, NULL);
 }
 
-/* The update; L_in and L_out as for fe_ukf_predict_factors. */
+/* The update; Lc, Lc_ok, L_out and check as for fe_ukf_predict_factors. */
 int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int sqrt_form,
                           const double *u, double t, const double *y, const int *mask,
                           const double *Rm, const double *Rs, const double *Wm, const double *Wc,
                           double gamma, double *mean_out, double *PL_out, double *z_out,
-                          double *Ls_out, double *stats, const double *L_in, double *L_out) {
+                          double *Ls_out, double *stats, double *Lc, int *Lc_ok, double *L_out,
+                          int check) {
     const int n = fe_dim(m), N = 2 * n + 1, ny = m->ny;
-    double *L, *X, *Z, *Dx, *Dz, *Pxz, *S, *K, *nu, *w;
+    double *L, *Lw, *X, *Z, *Dx, *Dz, *Pxz, *S, *K, *nu, *w;
     int idx[ny > 0 ? ny : 1];
     int i, j, k, mm, rc;
     m->err_kind = FE_OK;
@@ -277,7 +321,8 @@ int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int
                      + sqrt_dev_scratch(N, mm) + sqrt_dev_scratch(N + mm, n)
                      + (size_t)n * (N + mm)))
         return FE_NOMEM;
-    L = fe_take(m, (size_t)n * n);
+    Lw = fe_take(m, (size_t)n * n);
+    L = Lc && !sqrt_form ? Lc : Lw;
     X = fe_take(m, (size_t)N * n);
     Z = fe_take(m, (size_t)N * ny);
     Dx = fe_take(m, (size_t)N * n);
@@ -287,17 +332,23 @@ int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int
     S = fe_take(m, (size_t)mm * mm);
     nu = fe_take(m, mm);
     w = fe_take(m, mm);
-    if (L_in && !sqrt_form) memcpy(L, L_in, sizeof(double) * n * n);
-    else if ((rc = factor_of(n, sqrt_form, PL, L))) return fe_failed(m, rc);
-    sigma_points(m, mean, L, gamma, X);
-    fe_clip_points(m, X, N);
-    TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
-    TRY(fe_output_members(m, t, X, N, Z));
-    centered_moments(N, ny, Wm, Z, z_out, Z);  /* Z now holds the deviations */
-    for (k = 0; k < N; k++) {
-        for (j = 0; j < mm; j++) Dz[(size_t)k * mm + j] = Z[(size_t)k * ny + idx[j]];
-        for (j = 0; j < n; j++) Dx[(size_t)k * n + j] = X[(size_t)k * n + j] - mean[j];
+    if (factored_here(m, sqrt_form, Lc, Lc_ok, N)) {
+        TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+        TRY(fe_failed(m, fe_threads_factored(m, 1, PL, L, mean, gamma, X, Dx, t, t, NULL, NULL,
+                                             NULL, Z)));
+        *Lc_ok = 1;
+    } else {
+        if (!(Lc && Lc_ok && *Lc_ok && !sqrt_form)) {
+            if ((rc = factor_of(n, sqrt_form, PL, L))) return fe_failed(m, rc);
+            if (Lc && Lc_ok && !sqrt_form) *Lc_ok = 1;
+        }
+        fe_sigma_rows(m, mean, L, n, 1, gamma, X, Dx, 0, N);
+        TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+        TRY(fe_output_members(m, t, X, N, Z));
     }
+    centered_moments(N, ny, Wm, Z, z_out, Z);  /* Z now holds the deviations */
+    for (k = 0; k < N; k++)
+        for (j = 0; j < mm; j++) Dz[(size_t)k * mm + j] = Z[(size_t)k * ny + idx[j]];
     weighted_outer(m, N, n, mm, Wc, Dx, Dz, Pxz);
     if (sqrt_form) {
         TRY(fe_failed(m, sqrt_from_deviations(m, N, mm, Wc, Dz, Rs, Ls_out)));
@@ -342,7 +393,7 @@ int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int
     fe_matmul_bt(n, mm, n, Pxz, Pxz, PL_out);
     for (i = 0; i < n * n; i++) PL_out[i] = PL[i] - PL_out[i];
     fe_symmetrize(n, PL_out);
-    return fe_failed(m, fe_chol(n, PL_out, L_out ? L_out : L));
+    return check ? fe_failed(m, fe_chol(n, PL_out, L_out ? L_out : Lw)) : FE_OK;
 }
 
 /* Update with the measured elements mask[i] != 0 of y. Rm and Rs are the measured block
@@ -354,5 +405,5 @@ FE_API int fe_ukf_update(fe_model *m, const double *mean, const double *PL, int 
                          double gamma, double *mean_out, double *PL_out, double *z_out,
                          double *Ls_out, double *stats) {
     return fe_ukf_update_factors(m, mean, PL, sqrt_form, u, t, y, mask, Rm, Rs, Wm, Wc, gamma,
-                                 mean_out, PL_out, z_out, Ls_out, stats, NULL, NULL);
+                                 mean_out, PL_out, z_out, Ls_out, stats, NULL, NULL, NULL, 1);
 }
