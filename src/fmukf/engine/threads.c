@@ -136,39 +136,97 @@ struct fe_pool {
     double *fLt;           /* fL by columns: the workers read a column once made, from lines
                             * the caller no longer writes */
     size_t fLt_cap;
+    char line0[64];        /* columns alone on its cache line: the workers poll it */
     atomic_int columns;
+    char line1[64];
     int first;
-    int shift[2];          /* per sub: the caller's members fewer than an even share */
+    double shift[2];       /* per sub: the caller's members fewer than its share */
+    /* the split follows the cores as they run: speed is a worker's work per second over
+     * the caller's (1 at the start, then from each task long enough to time: another
+     * process on a core, or a virtual machine's host, slows one thread and not the other),
+     * and each chunk's share of the work is as long on its core (caller_share) */
+    double speed;
     long long t_start, *end_ns;   /* the task's start, each chunk's end */
+    double *work;                 /* each chunk's work (members or products) */
 };
+
+/* Tasks shorter than this on any core leave speed as it is (a wake-up's latency would
+ * weigh in them). */
+#define TIMED_NS 50000LL
+
+/* The caller's share of a task, the workers' time per unit of work speed times its own. */
+static double caller_share(const fe_pool *p) {
+    return 1.0 / (1.0 + (p->n - 1) * p->speed);
+}
+
+/* Chunk i of N units after the caller's first: the caller 0 .. first - 1, the workers
+ * the rest evenly. */
+static void chunk_after(const fe_pool *p, int first, int i, int *lo, int *cnt) {
+    const int rest = p->N - first, q = rest / (p->n - 1), r = rest % (p->n - 1), j = i - 1;
+    if (i == 0) {
+        *lo = 0;
+        *cnt = first;
+        return;
+    }
+    *cnt = q + (j < r);
+    *lo = first + j * q + (j < r ? j : r);
+}
+
+/* The caller's units of N (members, or rows of a product): its share, one at least and
+ * one at least left for each worker; at speed 1, N = q n + r is cut into chunks of q + 1
+ * (the first r) and q. */
+static int caller_units(const fe_pool *p) {
+    int first;
+    if (p->speed == 1.0 || p->N < p->n) return p->N / p->n + (p->N % p->n > 0);
+    first = (int)lround(p->N * caller_share(p));
+    return first < 1 ? 1 : first > p->N - (p->n - 1) ? p->N - (p->n - 1) : first;
+}
 
 static void chunk_of(const fe_pool *p, int i, int *lo, int *cnt) {
     const int q = p->N / p->n, r = p->N % p->n;
-    *cnt = q + (i < r);
-    *lo = i * q + (i < r ? i : r);
+    if (p->speed == 1.0) {
+        *cnt = q + (i < r);
+        *lo = i * q + (i < r ? i : r);
+        return;
+    }
+    chunk_after(p, caller_units(p), i, lo, cnt);
 }
 
 /* Chunk i of the rows of a symmetric outer product, which sums row r's first r + 1
- * elements: rows a sqrt(i / n) .. a sqrt((i + 1) / n), about the same count of elements
- * in each chunk. */
+ * elements: rows a sqrt(F_i) .. a sqrt(F_(i+1)), F_i the work before chunk i (the
+ * caller's share, then the rest evenly), so that each chunk's elements take as long. */
 static void outer_rows_of(const fe_pool *p, int i, int *lo, int *cnt) {
     const int a = p->outer_a;
-    const int b0 = (int)floor(a * sqrt((double)i / p->n) + 0.5);
-    const int b1 = (int)floor(a * sqrt((double)(i + 1) / p->n) + 0.5);
+    const double f = caller_share(p);
+    const double F0 = i == 0 ? 0.0 : f + (1.0 - f) * (i - 1) / (p->n - 1);
+    const double F1 = f + (1.0 - f) * i / (p->n - 1);
+    const int b0 = (int)floor(a * sqrt(F0) + 0.5);
+    const int b1 = i == p->n - 1 ? a : (int)floor(a * sqrt(F1) + 0.5);
     *lo = b0;
     *cnt = b1 - b0;
 }
 
 /* TASK_FACTORED's chunk i: the caller members 0 .. first - 1, the workers the rest evenly. */
 static void factored_chunk_of(const fe_pool *p, int i, int *lo, int *cnt) {
-    const int rest = p->N - p->first, q = rest / (p->n - 1), r = rest % (p->n - 1), j = i - 1;
-    if (i == 0) {
-        *lo = 0;
-        *cnt = p->first;
-        return;
+    chunk_after(p, p->first, i, lo, cnt);
+}
+
+/* speed from the task just done (its chunks' work and ends), a moving average. */
+static void measure_speed(fe_pool *p) {
+    const long long t0 = p->end_ns[0] - p->t_start;
+    long long tw = 0;
+    double ww = 0.0, seen;
+    int i;
+    if (p->kind == TASK_FACTORED || t0 < TIMED_NS || p->work[0] <= 0.0) return;
+    for (i = 1; i < p->n; i++) {
+        const long long ti = p->end_ns[i] - p->t_start;
+        if (ti < TIMED_NS || p->work[i] <= 0.0) return;
+        tw += ti;
+        ww += p->work[i];
     }
-    *cnt = q + (j < r);
-    *lo = p->first + j * q + (j < r ? j : r);
+    seen = (ww / (double)tw) / (p->work[0] / (double)t0);
+    seen = 0.75 * p->speed + 0.25 * seen;
+    p->speed = seen < 0.25 ? 0.25 : seen > 4.0 ? 4.0 : seen;
 }
 
 /* The column of the factor sigma point i of 2 d + 1 is made from (-1: none, the mean). */
@@ -176,14 +234,19 @@ static int column_of(int d, int i) {
     return i == 0 ? -1 : i <= d ? i - 1 : i - d - 1;
 }
 
+/* Column j = columns - 1 of the factor copied to fLt; the count published every eighth of
+ * the columns (each store takes the polled line from the workers' cores; below 16 columns,
+ * once at the end), or -1 at once. */
 static void publish_column(void *ctx, int columns) {
     fe_pool *p = (fe_pool *)ctx;
+    const int n = p->models[0]->nx, every = n < 16 ? n : n / 8;
     if (columns > 0) {
-        const int n = p->models[0]->nx, j = columns - 1;
+        const int j = columns - 1;
         double *c = p->fLt + (size_t)j * n;
         int i;
         for (i = 0; i < j; i++) c[i] = 0.0;
         for (i = j; i < n; i++) c[i] = p->fL[(size_t)i * n + j];
+        if (columns % every != 0 && columns != n) return;
     }
     atomic_store_explicit(&p->columns, columns, memory_order_release);
 }
@@ -252,10 +315,10 @@ static int run_chunk(fe_pool *p, int i, double *K, double *Xi, double *acc) {
     if (p->kind == TASK_FACTORED && i == 0
         && fe_chol_columns(nx, p->fP, p->fL, publish_column, p))
         return FE_NOT_PD;
-    if (cnt == 0) {
-        if (p->kind == TASK_FACTORED) p->end_ns[i] = now_ns();
-        return FE_OK;
-    }
+    p->work[i] = p->kind != TASK_OUTER ? cnt
+                 : fe_outer_symmetric(p->outer_a, p->outer_b, p->Da, p->Db)
+                     ? (double)cnt * lo + 0.5 * cnt * (cnt + 1.0) : (double)cnt * p->outer_b;
+    if (cnt == 0) return FE_OK;
     if (p->kind == TASK_OUTER) {
         fe_weighted_outer_rows(p->outer_N, p->outer_a, p->outer_b, p->W, p->Da, p->Db, p->Y,
                                lo, cnt);
@@ -273,11 +336,7 @@ static int run_chunk(fe_pool *p, int i, double *K, double *Xi, double *acc) {
             acc = fe_take(w, (size_t)cnt * nx);
         }
     }
-    if (p->kind == TASK_FACTORED) {
-        rc = factored_members(p, w, lo, cnt, K, Xi, acc);
-        p->end_ns[i] = now_ns();
-        return rc;
-    }
+    if (p->kind == TASK_FACTORED) return factored_members(p, w, lo, cnt, K, Xi, acc);
     w->chunk = 1;
     w->chunk_base = lo;
     if (p->kind == TASK_PROPAGATE)
@@ -302,6 +361,7 @@ static void *worker_main(void *arg) {
         if (atomic_load(&p->stop)) return NULL;
         seen = atomic_load(&p->generation);
         p->rc[s->index] = run_chunk(p, s->index, NULL, NULL, NULL);
+        p->end_ns[s->index] = now_ns();
         if (atomic_fetch_sub(&p->pending, 1) == 1) {   /* the last: wake the caller */
             pthread_mutex_lock(&p->mu);
             pthread_cond_signal(&p->done);
@@ -316,10 +376,12 @@ static int dispatch(fe_pool *p, double *K, double *Xi, double *acc) {
     int i, rc = FE_OK;
     pthread_mutex_lock(&p->mu);
     atomic_store(&p->pending, p->n - 1);
+    p->t_start = now_ns();
     atomic_fetch_add(&p->generation, 1);
     pthread_cond_broadcast(&p->go);
     pthread_mutex_unlock(&p->mu);
     p->rc[0] = run_chunk(p, 0, K, Xi, acc);
+    p->end_ns[0] = now_ns();
     if (!spin_wait_zero(&p->pending)) {
         pthread_mutex_lock(&p->mu);
         while (atomic_load(&p->pending)) pthread_cond_wait(&p->done, &p->mu);
@@ -332,6 +394,7 @@ static int dispatch(fe_pool *p, double *K, double *Xi, double *acc) {
         }
         if (p->rc[i] && !rc) rc = p->rc[i];
     }
+    if (rc == FE_OK) measure_speed(p);
     return rc;
 }
 
@@ -386,26 +449,25 @@ int fe_threads_outputs(fe_model *m, double t, const double *X, int N, double *Y)
     return rerun_alone(m, TASK_OUTPUTS, (double *)X, N, t, t, NULL, NULL, NULL, Y);
 }
 
-/* The caller's share of the next TASK_FACTORED of kind sub, from the last one's ends: a
- * member moved from the caller to the workers takes about tau n / (n - 1) off the
- * difference of their ends, tau a worker's time per member; at most 4 a task, so that one
- * late wake-up does not throw the split. The caller's share starts an even one less the
- * factor's time and follows the cores as they are: a worker whose core runs slower (another
- * process on it, a virtual machine's host) gets fewer members. Only the timing depends on
- * the split, not the bits. */
+/* The caller's share of the next TASK_FACTORED of kind sub, from the last one's ends: its
+ * members fewer than caller_units by shift[sub], which counts the factor's time in members.
+ * A member moved from the caller to the workers takes about tau n / (n - 1) off the
+ * difference of their ends, tau a worker's time per member; shift moves a quarter of the
+ * way there each task (at most one member), so that a late wake-up or the first task's
+ * cold caches do not throw the split. Only the timing depends on the split, not the bits. */
 static void balance(fe_pool *p, int sub) {
     const int rest = p->N - p->first, per = (rest + p->n - 2) / (p->n - 1);
-    const int base = p->N / p->n + (p->N % p->n > 0);
+    const int base = caller_units(p);
     long long workers = 0;
-    double tau, step;
-    int i, shift;
+    double tau, step, shift;
+    int i;
     for (i = 1; i < p->n; i++)
         if (p->end_ns[i] - p->t_start > workers) workers = p->end_ns[i] - p->t_start;
     if (per == 0 || workers <= 0) return;
     tau = (double)workers / per;
-    step = (double)(p->end_ns[0] - p->t_start - workers) / (tau * p->n / (p->n - 1));
-    step = step > 4.0 ? 4.0 : step < -4.0 ? -4.0 : step;
-    shift = p->shift[sub] + (int)lround(step);
+    step = 0.25 * (double)(p->end_ns[0] - p->t_start - workers) / (tau * p->n / (p->n - 1));
+    step = step > 1.0 ? 1.0 : step < -1.0 ? -1.0 : step;
+    shift = p->shift[sub] + step;
     p->shift[sub] = shift < base - p->N ? base - p->N : shift > base ? base : shift;
 }
 
@@ -414,8 +476,7 @@ int fe_threads_factored(fe_model *m, int outputs, const double *P, double *L,
                         double t1, double *K, double *Xi, double *acc, double *Y) {
     fe_pool *p = (fe_pool *)m->pool;
     const int d = m->nx, N = 2 * d + 1, sub = outputs ? TASK_OUTPUTS : TASK_PROPAGATE;
-    const int base = N / p->n + (N % p->n > 0);
-    int rc;
+    int base, rc;
     if ((size_t)d * d > p->fLt_cap) {
         double *w = (double *)realloc(p->fLt, (size_t)d * d * sizeof(double));
         if (!w) { m->err_kind = FE_NOMEM; return FE_NOMEM; }
@@ -434,9 +495,9 @@ int fe_threads_factored(fe_model *m, int outputs, const double *P, double *L,
     p->fmean = mean;
     p->fgamma = gamma;
     p->fDx = Dx;
-    p->first = base - p->shift[outputs];
+    base = caller_units(p);
+    p->first = base - (int)lround(p->shift[outputs]);
     atomic_store(&p->columns, 0);
-    p->t_start = now_ns();
     rc = dispatch(p, K, Xi, acc);
     if (atomic_load(&p->columns) < 0) {
         m->err_kind = FE_NOT_PD;
@@ -477,6 +538,7 @@ static void free_pool(fe_pool *p) {
     free(p->rc);
     free(p->X0);
     free(p->end_ns);
+    free(p->work);
     free(p->fLt);
     free(p);
 }
@@ -497,7 +559,12 @@ FE_API int fe_threads_start(fe_model *m, int n, fe_model *extra) {
     p->slots = (fe_slot *)calloc((size_t)n, sizeof(fe_slot));
     p->rc = (int *)calloc((size_t)n, sizeof(int));
     p->end_ns = (long long *)calloc((size_t)n, sizeof(long long));
-    if (!p->models || !p->slots || !p->rc || !p->end_ns) { free_pool(p); return FE_NOMEM; }
+    p->work = (double *)calloc((size_t)n, sizeof(double));
+    p->speed = 1.0;
+    if (!p->models || !p->slots || !p->rc || !p->end_ns || !p->work) {
+        free_pool(p);
+        return FE_NOMEM;
+    }
     p->models[0] = m;
     for (i = 1; i < n; i++) {
         p->models[i] = extra + (i - 1);
