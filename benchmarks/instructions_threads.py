@@ -5,10 +5,12 @@ path; about a minute per chain). The chain of masses (``chain_plant.py``, 20 ms 
 at 5 ms; default 50 and 100 states) runs a UKF on one thread over ``K`` steps (default 40)
 under ``valgrind --tool=callgrind``, counting the instructions inside the core's run loop
 (``run_rows``). The shared part is what the threads take (threads.c): the sigma points
-through the RK stages (``fe_propagate_members``), their outputs (``fe_output_members``) and
-the predicted covariance's outer product (``fe_weighted_outer_rows`` called from the
-predict); the rest stays on the calling thread (the update's small products are counted
-there). The bound is Amdahl's: 1 / (serial + shared / N) for N free cores, before the
+through the RK stages (``fe_propagate_members``), their outputs (``fe_output_members``), the
+predicted covariance's outer product (``fe_weighted_outer_rows`` called from the predict),
+and the covariance factors with the sigma points made from them (``fe_chol`` called from the
+predict and the update, ``fe_sigma_rows``), which on a pool the calling thread makes while
+the workers run the members of the columns already done (``fe_threads_factored``); the rest
+stays on the calling thread (the update's small products are counted there). The bound is Amdahl's: 1 / (serial + shared / N) for N free cores, before the
 hand-offs and the data that crosses between cores. It does not depend on the machine's load.
 """
 
@@ -69,8 +71,12 @@ def split(states: int, steps: int, folder: Path) -> tuple[float, float]:
                               str(out)], check=True, capture_output=True, text=True).stdout
     total = _costs(inclusive, r"^\s*([\d,]+) .*:run_rows\b")
     batches = _costs(inclusive, r"^\s*([\d,]+) .*:fe_(?:propagate|output)_members\b")
-    return total / steps, (batches + _call_cost(callers, "fe_ukf_predict_factors",
-                                                "fe_weighted_outer_rows")) / total
+    factors = sum(_call_cost(callers, phase, "fe_chol")
+                  for phase in ("fe_ukf_predict_factors", "fe_ukf_update_factors"))
+    points = _costs(inclusive, r"^\s*([\d,]+) .*:fe_sigma_rows\b")
+    return total / steps, (batches + factors + points
+                           + _call_cost(callers, "fe_ukf_predict_factors",
+                                        "fe_weighted_outer_rows")) / total
 
 
 def main() -> None:

@@ -38,7 +38,10 @@ def assert_timeout_line(proc, fmu, prog, function, limit, t, tmp, work, output):
     assert m, lines[0]
     assert (m["prog"], m["fmu"], m["fn"]) == (prog, fmu.name, function)
     assert float(m["limit"]) == limit
-    assert float(m["t"]) == pytest.approx(t, abs=1e-12)
+    if callable(t):
+        assert t(float(m["t"])), m["t"]
+    else:
+        assert float(m["t"]) == pytest.approx(t, abs=1e-12)
     assert not (work / output).exists()
     assert list(tmp.iterdir()) == []
 
@@ -72,6 +75,27 @@ def test_cli_run_takes_the_limit_from_the_spec_or_the_command_line(dirs, spec_li
     proc = fmukf(["run", "f.toml", "data.csv", "-o", "est.csv", *extra], tmp, work)
     assert_timeout_line(proc, fmu, "fmukf run", "fmi2GetDerivatives (compiled filter core)",
                         cli_limit or spec_limit, 5 * H, tmp, work, "est.csv")
+
+
+def test_a_hanging_call_on_a_thread_of_the_core_is_stopped(dirs):  # noqa: F811
+    """``--threads 2``: the 5 sigma points on two instances of the FMU, whose get derivatives
+    calls count together (the second instance's set-up makes some too), so call 100 falls
+    in the 5th or 6th predict, at one of its RK4 stage times, made by either thread. A
+    worker writes its own breadcrumb cell, which the waiting caller copies into the
+    process's, so the watchdog names the call either way."""
+    work, tmp = dirs
+    fmu = build_test_fmu("hang_derivatives", 2)
+    t = np.arange(101) * H
+    (work / "data.csv").write_text("time,u,y\n" + "".join(
+        f"{float(ti)!r},0.0,{float(np.exp(-0.2 * ti) * np.cos(2 * ti))!r}\n" for ti in t))
+    proc = fmukf(["init", fmu, "-o", "f.toml", "--integrator", "rk4", "--step", H], tmp, work)
+    assert proc.returncode == 0, proc.stderr
+    proc = fmukf(["run", "f.toml", "data.csv", "-o", "est.csv", "--threads", 2,
+                  "--call-timeout", 1.0], tmp, work)
+    stage_time = (lambda t: 8 <= round(2 * t / H) <= 12
+                  and abs(2 * t / H - round(2 * t / H)) < 1e-9)
+    assert_timeout_line(proc, fmu, "fmukf run", "fmi2GetDerivatives (compiled filter core)",
+                        1.0, stage_time, tmp, work, "est.csv")
 
 
 def test_python_caller_gets_a_timeout_error_and_goes_on(private_tmp):  # noqa: F811

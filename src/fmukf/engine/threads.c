@@ -9,20 +9,31 @@
  * Exactness: fe_rk_substep and fe_output_batch treat each member by its own arithmetic
  * (row by row, the same operations in the same order whatever the batch), so a member
  * computed in a chunk has the bits it has in the whole batch; only the partition changes.
- * Members of N = q n + r are cut into contiguous chunks of q + 1 (the first r) and q.
- * The weighted outer product of the UKF's predicted covariance (fe_weighted_outer_rows:
- * about n^3 products, as much work as the FMU's on a large plant) is shared out by rows the
- * same way (TASK_OUTER): each element still sums its terms in point order; a symmetric
- * product sums each row up to the diagonal only, so its rows are cut where the chunks get
- * about as many elements each (outer_rows_of).
+ * Members are cut into contiguous chunks, each as long on its core as the workers' measured
+ * speed makes it (fe_pool.speed; at the start, N = q n + r into chunks of q + 1, the first
+ * r, and q). The weighted outer product of the UKF's predicted covariance
+ * (fe_weighted_outer_rows: about n^3 products, as much work as the FMU's on a large plant)
+ * is shared out by rows the same way (TASK_OUTER): each element still sums its terms in
+ * point order; a symmetric product sums each row up to the diagonal only, so its rows are
+ * cut where the chunks get their shares of the elements (outer_rows_of).
+ *
+ * The factor of a covariance and the sigma points it gives (TASK_FACTORED,
+ * fe_threads_factored): the caller factors column by column while the workers make and run
+ * the members whose columns are done (the UKF's Cholesky-Crout is final column by column,
+ * and X_i = x +/- gamma L[:, i]); the same bits as the factor made first.
  *
  * Errors: where any chunk fails (an FMI call, a non-finite state) the batch is rerun on
  * the caller's instance alone, from the members as they came in, so the step ends with
  * exactly the error (member, time, state) or the result that one thread gives.
  *
- * The isolation breadcrumb (fe_model.crumb_fn, crumb_time) is the process's one: every
- * thread writes it before its calls, so during a threaded batch it names the FMI call and
- * time begun last by any of the instances.
+ * The isolation breadcrumb (fe_model.crumb_fn, crumb_time) is the process's one, which the
+ * caller's thread writes before its calls. A worker writes its own cell (fe_crumb_cell, a
+ * cache line of its own: one line written by every thread before every FMI call cost a
+ * fifth of a step on the 100-state chain where the two vCPUs' caches are far apart), and
+ * the caller, waiting on a worker past the spin window, copies a busy worker's cell into
+ * the breadcrumb every CRUMB_COPY_NS, so that a worker's call that does not return is the
+ * one a watchdog names; a crash inside a worker's call is named by the last call the
+ * caller made or copied.
  *
  * Without POSIX threads (Windows) fe_threads_start refuses (FE_NOMEM) and nothing changes.
  */
@@ -102,6 +113,19 @@ static int spin_wait_zero(atomic_int *word) {
 
 typedef struct fe_pool fe_pool;
 
+/* A worker's breadcrumb (its code and time, as fe_model.crumb_fn / crumb_time), busy while
+ * it runs a chunk; one cache line each. */
+typedef struct {
+    int fn;
+    atomic_int busy;
+    double time;
+    char line[48];
+} fe_crumb_cell;
+
+_Static_assert(sizeof(fe_crumb_cell) == 64, "a breadcrumb cell is one cache line");
+
+#define CRUMB_COPY_NS 20000000L
+
 typedef struct {
     fe_pool *pool;
     int index;
@@ -110,6 +134,7 @@ typedef struct {
 
 struct fe_pool {
     int n;                 /* instances, the caller's included */
+    fe_crumb_cell *cells;  /* n (the workers' 1 .. n - 1), or NULL: no breadcrumb */
     fe_model **models;     /* n: models[0] is the caller's */
     fe_slot *slots;        /* n - 1 workers */
     int *rc;               /* n: each chunk's outcome */
@@ -360,14 +385,29 @@ static void *worker_main(void *arg) {
         }
         if (atomic_load(&p->stop)) return NULL;
         seen = atomic_load(&p->generation);
+        if (p->cells) atomic_store(&p->cells[s->index].busy, 1);
         p->rc[s->index] = run_chunk(p, s->index, NULL, NULL, NULL);
         p->end_ns[s->index] = now_ns();
+        if (p->cells) atomic_store(&p->cells[s->index].busy, 0);
         if (atomic_fetch_sub(&p->pending, 1) == 1) {   /* the last: wake the caller */
             pthread_mutex_lock(&p->mu);
             pthread_cond_signal(&p->done);
             pthread_mutex_unlock(&p->mu);
         }
     }
+}
+
+/* A busy worker's breadcrumb into the process's (the caller waits on it). */
+static void show_worker_crumb(fe_pool *p) {
+    const fe_model *m = p->models[0];
+    int i;
+    if (!p->cells) return;
+    for (i = 1; i < p->n; i++)
+        if (atomic_load(&p->cells[i].busy)) {
+            *m->crumb_fn = p->cells[i].fn;
+            if (m->crumb_time) *m->crumb_time = p->cells[i].time;
+            return;
+        }
 }
 
 /* The task on every instance; FE_OK, or the first chunk's nonzero code. The workers' FMI
@@ -384,7 +424,14 @@ static int dispatch(fe_pool *p, double *K, double *Xi, double *acc) {
     p->end_ns[0] = now_ns();
     if (!spin_wait_zero(&p->pending)) {
         pthread_mutex_lock(&p->mu);
-        while (atomic_load(&p->pending)) pthread_cond_wait(&p->done, &p->mu);
+        while (atomic_load(&p->pending)) {
+            struct timespec until;
+            show_worker_crumb(p);
+            clock_gettime(CLOCK_REALTIME, &until);
+            until.tv_nsec += CRUMB_COPY_NS;
+            if (until.tv_nsec >= 1000000000L) { until.tv_sec++; until.tv_nsec -= 1000000000L; }
+            pthread_cond_timedwait(&p->done, &p->mu, &until);
+        }
         pthread_mutex_unlock(&p->mu);
     }
     for (i = 0; i < p->n; i++) {
@@ -538,6 +585,7 @@ static void free_pool(fe_pool *p) {
     free(p->rc);
     free(p->X0);
     free(p->end_ns);
+    free(p->cells);
     free(p->work);
     free(p->fLt);
     free(p);
@@ -565,11 +613,20 @@ FE_API int fe_threads_start(fe_model *m, int n, fe_model *extra) {
         free_pool(p);
         return FE_NOMEM;
     }
+    if (m->crumb_fn) {
+        p->cells = (fe_crumb_cell *)aligned_alloc(64, sizeof(fe_crumb_cell) * (size_t)n);
+        if (!p->cells) { free_pool(p); return FE_NOMEM; }
+        memset(p->cells, 0, sizeof(fe_crumb_cell) * (size_t)n);
+    }
     p->models[0] = m;
     for (i = 1; i < n; i++) {
         p->models[i] = extra + (i - 1);
         p->models[i]->pool = NULL;
         p->models[i]->chunk = 0;
+        if (p->cells) {   /* its own cell, not the process's line */
+            p->models[i]->crumb_fn = &p->cells[i].fn;
+            p->models[i]->crumb_time = m->crumb_time ? &p->cells[i].time : NULL;
+        }
     }
     pthread_mutex_init(&p->mu, NULL);
     pthread_cond_init(&p->go, NULL);
