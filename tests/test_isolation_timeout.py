@@ -55,6 +55,18 @@ def test_cli_stops_a_hanging_fmi_call_after_the_limit(dirs):  # noqa: F811
                         tmp, work, "out.csv")
 
 
+def _run_folder(work, tmp):
+    """The hang_derivatives FMU, ``data.csv`` (101 samples at H) and ``f.toml`` (RK4 at H)
+    in ``work``."""
+    fmu = build_test_fmu("hang_derivatives", 2)
+    t = np.arange(101) * H
+    (work / "data.csv").write_text("time,u,y\n" + "".join(
+        f"{float(ti)!r},0.0,{float(np.exp(-0.2 * ti) * np.cos(2 * ti))!r}\n" for ti in t))
+    proc = fmukf(["init", fmu, "-o", "f.toml", "--integrator", "rk4", "--step", H], tmp, work)
+    assert proc.returncode == 0, proc.stderr
+    return fmu
+
+
 @pytest.mark.parametrize("spec_limit, cli_limit", [(1.5, None), (1000.0, 1.0)],
                          ids=["spec", "command-line-over-spec"])
 def test_cli_run_takes_the_limit_from_the_spec_or_the_command_line(dirs, spec_limit,  # noqa: F811
@@ -63,12 +75,7 @@ def test_cli_run_takes_the_limit_from_the_spec_or_the_command_line(dirs, spec_li
     get derivatives call 100 in the 5th predict, at its last stage t = 5 H, inside the
     compiled core."""
     work, tmp = dirs
-    fmu = build_test_fmu("hang_derivatives", 2)
-    t = np.arange(101) * H
-    (work / "data.csv").write_text("time,u,y\n" + "".join(
-        f"{float(ti)!r},0.0,{float(np.exp(-0.2 * ti) * np.cos(2 * ti))!r}\n" for ti in t))
-    proc = fmukf(["init", fmu, "-o", "f.toml", "--integrator", "rk4", "--step", H], tmp, work)
-    assert proc.returncode == 0, proc.stderr
+    fmu = _run_folder(work, tmp)
     spec = work / "f.toml"
     spec.write_text(spec.read_text().replace("[fmu]\n", f"[fmu]\ncall_timeout = {spec_limit}\n"))
     extra = [] if cli_limit is None else ["--call-timeout", cli_limit]
@@ -84,12 +91,7 @@ def test_a_hanging_call_on_a_thread_of_the_core_is_stopped(dirs):  # noqa: F811
     worker writes its own breadcrumb cell, which the waiting caller copies into the
     process's, so the watchdog names the call either way."""
     work, tmp = dirs
-    fmu = build_test_fmu("hang_derivatives", 2)
-    t = np.arange(101) * H
-    (work / "data.csv").write_text("time,u,y\n" + "".join(
-        f"{float(ti)!r},0.0,{float(np.exp(-0.2 * ti) * np.cos(2 * ti))!r}\n" for ti in t))
-    proc = fmukf(["init", fmu, "-o", "f.toml", "--integrator", "rk4", "--step", H], tmp, work)
-    assert proc.returncode == 0, proc.stderr
+    fmu = _run_folder(work, tmp)
     proc = fmukf(["run", "f.toml", "data.csv", "-o", "est.csv", "--threads", 2,
                   "--call-timeout", 1.0], tmp, work)
     stage_time = (lambda t: 8 <= round(2 * t / H) <= 12

@@ -232,6 +232,33 @@ static int factored_here(const fe_model *m, int sqrt_form, const double *Lc, con
     return !sqrt_form && Lc && Lc_ok && !*Lc_ok && m->np == 0 && fe_threaded(m, N);
 }
 
+/* The sigma points of mean and the factor L of PL (made here unless Lc holds it: on the pool
+ * while the members run, fe_threads_factored), Dx their deviations (or NULL), then their
+ * batch with the inputs u: propagated over [t0, t1] in X (K, Xi, acc: scratch) or, with
+ * outputs, their outputs at t0 into Z. */
+static int sigma_batch(fe_model *m, int outputs, const double *mean, const double *PL,
+                       int sqrt_form, double *L, double *Lc, int *Lc_ok, double gamma,
+                       const double *u, double *X, double *Dx, double t0, double t1, double *K,
+                       double *Xi, double *acc, double *Z) {
+    const int n = fe_dim(m), N = 2 * n + 1;
+    int rc;
+    if (factored_here(m, sqrt_form, Lc, Lc_ok, N)) {
+        TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+        TRY(fe_failed(m, fe_threads_factored(m, outputs, PL, L, mean, gamma, X, Dx, t0, t1, K,
+                                             Xi, acc, Z)));
+        *Lc_ok = 1;
+        return FE_OK;
+    }
+    if (!(Lc && Lc_ok && *Lc_ok && !sqrt_form)) {
+        if ((rc = factor_of(n, sqrt_form, PL, L))) return fe_failed(m, rc);
+        if (Lc && Lc_ok && !sqrt_form) *Lc_ok = 1;
+    }
+    fe_sigma_rows(m, mean, L, n, 1, gamma, X, Dx, 0, N);
+    TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
+    return outputs ? fe_output_members(m, t0, X, N, Z)
+                   : fe_failed(m, fe_propagate_members(m, X, N, t0, t1, K, Xi, acc));
+}
+
 /* The dense UKF factors the covariance twice per predict and twice per update: P for the
  * sigma points, then the result, to check it is positive definite. The check's factor is
  * the next step's sigma-point factor (the same Cholesky of the same matrix, so the same
@@ -252,7 +279,7 @@ int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, in
                            double *L_out, int check, double *C_out) {
     const int n = fe_dim(m), N = 2 * n + 1;
     double *L, *Lw, *X, *D, *Dx = NULL, *scratch, *K, *Xi, *acc;
-    int i, rc;
+    int i;
     m->err_kind = FE_OK;
     m->at_known = 0;
     if (fe_arena(m, (size_t)n * n + 2 * (size_t)N * n + fe_rk_scratch(m, N)
@@ -267,20 +294,8 @@ int fe_ukf_predict_factors(fe_model *m, const double *mean, const double *PL, in
     K = scratch;
     Xi = scratch + (size_t)m->stages * N * n;
     acc = scratch + (size_t)(m->stages + 1) * N * n;
-    if (factored_here(m, sqrt_form, Lc, Lc_ok, N)) {
-        TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
-        TRY(fe_failed(m, fe_threads_factored(m, 0, PL, L, mean, gamma, X, Dx, t0, t1, K, Xi,
-                                             acc, NULL)));
-        *Lc_ok = 1;
-    } else {
-        if (!(Lc && Lc_ok && *Lc_ok && !sqrt_form)) {
-            if ((rc = factor_of(n, sqrt_form, PL, L))) return fe_failed(m, rc);
-            if (Lc && Lc_ok && !sqrt_form) *Lc_ok = 1;
-        }
-        fe_sigma_rows(m, mean, L, n, 1, gamma, X, Dx, 0, N);
-        TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
-        TRY(fe_failed(m, fe_propagate_members(m, X, N, t0, t1, K, Xi, acc)));
-    }
+    TRY(sigma_batch(m, 0, mean, PL, sqrt_form, L, Lc, Lc_ok, gamma, u, X, Dx, t0, t1, K, Xi,
+                    acc, NULL));
     centered_moments(N, n, Wm, X, mean_out, D);
     if (Dx) {
         weighted_outer(m, N, n, n, Wc, Dx, D, C_out);   /* C = sum Wc_i dX_i dY_i^T */
@@ -312,7 +327,7 @@ int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int
     const int n = fe_dim(m), N = 2 * n + 1, ny = m->ny;
     double *L, *Lw, *X, *Z, *Dx, *Dz, *Pxz, *S, *K, *nu, *w;
     int idx[ny > 0 ? ny : 1];
-    int i, j, k, mm, rc;
+    int i, j, k, mm;
     m->err_kind = FE_OK;
     m->at_known = 0;
     mm = fe_measured(ny, mask, idx);
@@ -332,20 +347,8 @@ int fe_ukf_update_factors(fe_model *m, const double *mean, const double *PL, int
     S = fe_take(m, (size_t)mm * mm);
     nu = fe_take(m, mm);
     w = fe_take(m, mm);
-    if (factored_here(m, sqrt_form, Lc, Lc_ok, N)) {
-        TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
-        TRY(fe_failed(m, fe_threads_factored(m, 1, PL, L, mean, gamma, X, Dx, t, t, NULL, NULL,
-                                             NULL, Z)));
-        *Lc_ok = 1;
-    } else {
-        if (!(Lc && Lc_ok && *Lc_ok && !sqrt_form)) {
-            if ((rc = factor_of(n, sqrt_form, PL, L))) return fe_failed(m, rc);
-            if (Lc && Lc_ok && !sqrt_form) *Lc_ok = 1;
-        }
-        fe_sigma_rows(m, mean, L, n, 1, gamma, X, Dx, 0, N);
-        TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
-        TRY(fe_output_members(m, t, X, N, Z));
-    }
+    TRY(sigma_batch(m, 1, mean, PL, sqrt_form, L, Lc, Lc_ok, gamma, u, X, Dx, t, t, NULL, NULL,
+                    NULL, Z));
     centered_moments(N, ny, Wm, Z, z_out, Z);  /* Z now holds the deviations */
     for (k = 0; k < N; k++)
         for (j = 0; j < mm; j++) Dz[(size_t)k * mm + j] = Z[(size_t)k * ny + idx[j]];
