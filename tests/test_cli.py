@@ -111,6 +111,21 @@ class _Refs(HTMLParser):
         self.refs += [v for k, v in attrs if k in ("src", "href") and v]
 
 
+def test_a_reader_that_stops_reading_does_not_stop_the_command(work, tmp_path):
+    """``fmukf run ... | head -1``: stdout closed before the first line (on a supervised
+    worker and in process); the run goes on, writes the estimates it writes without the
+    pipe, says nothing on stderr and exits 0."""
+    for extra in ([], ["--no-isolate"]):
+        out = tmp_path / f"est{len(extra)}.csv"
+        proc = subprocess.Popen([sys.executable, "-m", "fmukf", "run", *extra, "ukf.toml",
+                                 "meas.csv", "-o", str(out)], cwd=work,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc.stdout.close()   # the reader has left
+        err = proc.stderr.read().decode()
+        assert proc.wait(timeout=300) == 0 and err == ""
+        assert out.read_bytes() == (work / "est-ukf.csv").read_bytes()
+
+
 def test_report_references_only_existing_files(work):
     proc = fmukf("report", "est-ukf.csv", "--measurements", "meas.csv", "-o", "report",
                  "--settle-time", SETTLE, cwd=work)

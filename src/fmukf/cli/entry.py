@@ -47,7 +47,9 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
         from fmukf.fmu import description
         description.MAX_LISTED_PROBLEMS = None
     prog = f"fmukf {args.command}"
+    out = sys.stdout
     try:
+        sys.stdout = _ReaderMayLeave(out)
         with warnings.catch_warnings():
             if not verbose:
                 warnings.showwarning = _warning_line
@@ -71,6 +73,42 @@ def main(argv: Sequence[str] | None = None, *, isolate: bool | None = None) -> i
         print(f"{prog}: error: {failure_line(exc)}{_inputs_of(args)}; run with --verbose "
               f"for the traceback", file=sys.stderr)
         return 1
+    finally:
+        sys.stdout = out
+
+
+class _ReaderMayLeave:
+    """Standard output whose reader may stop reading (``fmukf run ... | head -1``): from
+    the first write that finds the pipe closed on, what the command prints goes to the null
+    device and the command goes on to its end, its files and exit status as without the
+    pipe (rather than failing on that line with a broken pipe and removing what it wrote)."""
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+
+    def write(self, text: str) -> int:
+        try:
+            return self._stream.write(text)
+        except BrokenPipeError:
+            self._reader_left()
+            return len(text)
+
+    def flush(self) -> None:
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            self._reader_left()
+
+    def _reader_left(self) -> None:
+        null = open(os.devnull, "w")
+        try:   # the descriptor too, so that the interpreter's last flush finds no pipe
+            os.dup2(null.fileno(), self._stream.fileno())
+        except (AttributeError, OSError, ValueError):
+            pass
+        self._stream = null
+
+    def __getattr__(self, name: str):
+        return getattr(self._stream, name)
 
 
 def _operands(argv: Sequence[str]) -> list[str]:
