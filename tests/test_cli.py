@@ -111,6 +111,26 @@ class _Refs(HTMLParser):
         self.refs += [v for k, v in attrs if k in ("src", "href") and v]
 
 
+def test_run_names_the_ekf_jacobian_route_and_the_threads(work):
+    """The EKF's line names the route its plant chose when loaded (``jacobian_method``),
+    the path line the threads the core ran on; neither for a UKF on one thread."""
+    from fmukf.cli.run import JACOBIAN_ROUTES
+    from fmukf.models import load_fmu_model
+
+    model = load_fmu_model(work / "crane.fmu", integrator="rk4", step=0.005)
+    method = model.jacobian_method
+    model.close()
+    ekf = fmukf("run", "ekf.toml", "meas.csv", "-o", "e.csv", cwd=work).stdout.splitlines()
+    assert ekf[1] == "path: compiled core"
+    assert ekf[2] == f"EKF Jacobians: {JACOBIAN_ROUTES[method]}"
+    ukf = fmukf("run", "ukf.toml", "meas.csv", "-o", "u.csv", "--threads", 2,
+                cwd=work).stdout.splitlines()
+    assert ukf[1] == "path: compiled core on 2 threads"
+    assert not any(line.startswith("EKF Jacobians") for line in ukf)
+    one = fmukf("run", "ukf.toml", "meas.csv", "-o", "u1.csv", cwd=work).stdout.splitlines()
+    assert one[1] == "path: compiled core"
+
+
 def test_a_reader_that_stops_reading_does_not_stop_the_command(work, tmp_path):
     """``fmukf run ... | head -1``: stdout closed before the first line (on a supervised
     worker and in process); the run goes on, writes the estimates it writes without the

@@ -68,6 +68,22 @@ def add_parser(sub: argparse._SubParsersAction, parents: ParentParsers) -> None:
     p.set_defaults(func=command)
 
 
+JACOBIAN_ROUTES = {"sensitivity": "directional-derivative sensitivities through the RK step",
+                   "central": "central differences",
+                   "forward": "forward differences of the whole step"}
+"""How ``fmukf run`` names an FMU plant's EKF Jacobian route (``jacobian_method``)."""
+
+
+def ekf_jacobians(estimator) -> str | None:
+    """The line naming the route of an EKF's Jacobians (the cheaper for the plant, chosen
+    when the FMU was loaded: docs/performance.md, "EKF Jacobian routes"), or None."""
+    if not estimator.spec.algorithm.startswith("ekf"):
+        return None
+    model = getattr(estimator.model, "base", estimator.model)
+    method = getattr(model, "jacobian_method", None)
+    return None if method is None else f"EKF Jacobians: {JACOBIAN_ROUTES[method]}"
+
+
 def fleet_wanted(args: argparse.Namespace) -> bool:
     """Whether ``run`` estimates a fleet: several DATA, a folder or glob, or a fleet option."""
     return bool(args.workers or args.scheduler or args.resume or args.retries is not None) \
@@ -95,7 +111,12 @@ def command(args: argparse.Namespace) -> int:
                                 smooth=args.smooth, lag=args.lag, first=args.first,
                                 settle_time=args.settle_time)
     print(f"wrote {out}")
-    print(result.path_line())
+    print(result.path_line() + (f" on {estimator.threads} threads"
+                                if result.path == "compiled core" and estimator.threads > 1
+                                else ""))
+    jacobians = ekf_jacobians(estimator)
+    if jacobians:
+        print(jacobians)
     route = getattr(estimator.model, "route", None)   # estimated parameters: how they were set
     if route and not getattr(estimator.model, "route_warned", False):   # else said on stderr
         print(route)
