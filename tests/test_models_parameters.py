@@ -363,3 +363,22 @@ def test_each_member_runs_with_its_own_value(fmu, parameter, values):
                                            atol=1e-13)
         lo, hi = model.parameter_range_written
         assert (lo[0], hi[0]) == (min(values), max(values))
+        with pytest.raises(ValueError, match=r"theta must have shape \(3, 1\), got \(3, 2\)"):
+            model.propagate_with(X, np.hstack([theta, theta]), u, 0.0, 0.7)
+
+
+def test_a_python_model_runs_each_member_with_its_own_value():
+    """LinearModel x1 = a x (u = 0), a estimated: each member with its own a, and a theta of
+    the wrong shape named."""
+    from fmukf.models import LinearModel
+
+    model = LinearModel(lambda p: [[p["a"]]], np.array([[1.0]]), parameters={"a": 2.0})
+    model.estimate_parameters(["a"])
+    X = np.array([[1.0], [2.0], [3.0]])
+    theta = np.array([[0.5], [3.0], [0.5]])
+    X1 = model.propagate_with(X, theta, np.zeros(0), 0.0, 1.0)
+    np.testing.assert_array_equal(X1, X * theta)   # x1 = a x, per member
+    np.testing.assert_array_equal(model.propagate(X, np.zeros(0), 0.0, 1.0), 2.0 * X)
+    with pytest.raises(ValueError, match=r"theta must have shape \(3, 1\), got \(2, 1\)"):
+        model.propagate_with(X, theta[:2], np.zeros(0), 0.0, 1.0)
+

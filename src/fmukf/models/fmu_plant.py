@@ -25,6 +25,7 @@ from fmukf.fmu.instance import FmuInstance
 from fmukf.fmu.selection import check_parameters, select_variables
 from fmukf.fmu.probe import FmuCapabilityWarning
 from fmukf.models.base import Model
+from fmukf.models.named_parameters import theta_groups
 
 logger = logging.getLogger(__name__)
 
@@ -197,13 +198,7 @@ class FmuPlant(Model):
         return self._grouped(X, theta, lambda Xg: self.output(Xg, u, t), self.ny)
 
     def _grouped(self, X, theta, fun, width: int) -> np.ndarray:
-        X = np.atleast_2d(np.asarray(X, dtype=float))
-        theta = np.atleast_2d(np.asarray(theta, dtype=float))
-        if theta.shape != (X.shape[0], len(self._estimated)):
-            raise ValueError(f"theta must have shape ({X.shape[0]}, {len(self._estimated)}), "
-                             f"got {theta.shape}")
-        values, which = np.unique(theta, axis=0, return_inverse=True)
-        which = which.reshape(-1)
+        X, values, which = theta_groups(X, theta, len(self._estimated))
         out = np.empty((X.shape[0], width))
         # the group holding the values in force first: no write for it
         order = sorted(range(values.shape[0]),

@@ -110,13 +110,7 @@ class NamedParameters:
 
     def _grouped(self, X, theta, fun: Callable[[np.ndarray], np.ndarray],
                  width: int) -> np.ndarray:
-        X = np.atleast_2d(np.asarray(X, dtype=float))
-        theta = np.atleast_2d(np.asarray(theta, dtype=float))
-        if theta.shape != (X.shape[0], len(self._estimated)):
-            raise ValueError(f"theta must have shape ({X.shape[0]}, {len(self._estimated)}), "
-                             f"got {theta.shape}")
-        values, which = np.unique(theta, axis=0, return_inverse=True)
-        which = which.reshape(-1)
+        X, values, which = theta_groups(X, theta, len(self._estimated))
         out = np.empty((X.shape[0], width))
         saved = self._in_force()
         try:
@@ -127,3 +121,15 @@ class NamedParameters:
         finally:
             self.set_parameters(saved)
         return out
+
+
+def theta_groups(X, theta, estimated: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``X`` as rows, the distinct rows of ``theta`` and the group of each row of ``X``
+    (``np.unique``): what a ``*_with`` call runs with each set of parameter values.
+    ``ValueError`` unless ``theta`` holds ``estimated`` values per row of ``X``."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    theta = np.atleast_2d(np.asarray(theta, dtype=float))
+    if theta.shape != (X.shape[0], estimated):
+        raise ValueError(f"theta must have shape ({X.shape[0]}, {estimated}), got {theta.shape}")
+    values, which = np.unique(theta, axis=0, return_inverse=True)
+    return X, values, which.reshape(-1)
