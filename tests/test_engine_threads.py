@@ -129,8 +129,8 @@ def test_an_fmi_failure_in_a_batch_is_the_one_thread_error():
 
 def test_a_failure_on_a_worker_instance_alone_reruns_the_batch_on_the_model_instance():
     # the worker instance loaded with the NaN window, the model's own without: its chunk
-    # (members 3, 4 of 5) fails, the batch reruns on the model's instance, and the run is
-    # the one-thread run
+    # (one member of 5 at least, however the measured speeds split them) fails, the batch
+    # reruns on the model's instance, and the run is the one-thread run
     model = _nan_model()
     data = _oscillator_data()
     opts = dict(x0=[0.8, 0.1], P0=[0.1, 0.1], Q=[1e-6, 1e-4], R=[1e-4])
@@ -145,10 +145,12 @@ def test_a_failure_on_a_worker_instance_alone_reruns_the_batch_on_the_model_inst
         finally:
             model._overrides = own
         two = run_filter(f, *data)
-        assert f.engine_steps == 2 * data[0].size - 1   # no step handed to the Python path
+        # the worker fails from 0.5 s on (it has a member whatever the split), so without
+        # the rerun a step would go to the Python path or keep a NaN
+        assert f.engine_rows == data[0].size   # every row in the core's loop, none handed
+        assert f.engine_steps == 2 * data[0].size - 1   # back, not even to single steps
         _assert_same(one, two)
-        reruns = model.n_fmu_calls - calls
-        assert reruns > 1.5 * calls   # from 0.5 s on, each predict ran twice
+        assert model.n_fmu_calls > calls
     finally:
         model.close()
 

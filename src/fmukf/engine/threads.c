@@ -544,6 +544,8 @@ int fe_threads_factored(fe_model *m, int outputs, const double *P, double *L,
     p->fDx = Dx;
     base = caller_units(p);
     p->first = base - (int)lround(p->shift[outputs]);
+    if (p->first > N - (p->n - 1)) p->first = N - (p->n - 1);   /* a member for each worker */
+    if (p->first < 0) p->first = 0;
     atomic_store(&p->columns, 0);
     rc = dispatch(p, K, Xi, acc);
     if (atomic_load(&p->columns) < 0) {
