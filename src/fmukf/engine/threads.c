@@ -207,16 +207,6 @@ static int caller_units(const fe_pool *p) {
     return first < 1 ? 1 : first > p->N - (p->n - 1) ? p->N - (p->n - 1) : first;
 }
 
-static void chunk_of(const fe_pool *p, int i, int *lo, int *cnt) {
-    const int q = p->N / p->n, r = p->N % p->n;
-    if (p->speed == 1.0) {
-        *cnt = q + (i < r);
-        *lo = i * q + (i < r ? i : r);
-        return;
-    }
-    chunk_after(p, caller_units(p), i, lo, cnt);
-}
-
 /* Chunk i of the rows of a symmetric outer product, which sums row r's first r + 1
  * elements: rows a sqrt(F_i) .. a sqrt(F_(i+1)), F_i the work before chunk i (the
  * caller's share, then the rest evenly), so that each chunk's elements take as long. */
@@ -229,11 +219,6 @@ static void outer_rows_of(const fe_pool *p, int i, int *lo, int *cnt) {
     const int b1 = i == p->n - 1 ? a : (int)floor(a * sqrt(F1) + 0.5);
     *lo = b0;
     *cnt = b1 - b0;
-}
-
-/* TASK_FACTORED's chunk i: the caller members 0 .. first - 1, the workers the rest evenly. */
-static void factored_chunk_of(const fe_pool *p, int i, int *lo, int *cnt) {
-    chunk_after(p, p->first, i, lo, cnt);
 }
 
 /* speed from the task just done (its chunks' work and ends), a moving average. */
@@ -330,19 +315,18 @@ static int factored_members(fe_pool *p, fe_model *w, int lo, int cnt, double *K,
 static int run_chunk(fe_pool *p, int i, double *K, double *Xi, double *acc) {
     fe_model *w = p->models[i], *m = p->models[0];
     const int nx = m->nx;
+    const int sym = p->kind == TASK_OUTER
+                    && fe_outer_symmetric(p->outer_a, p->outer_b, p->Da, p->Db);
     int lo, cnt, rc;
-    if (p->kind == TASK_OUTER && fe_outer_symmetric(p->outer_a, p->outer_b, p->Da, p->Db))
+    if (sym)
         outer_rows_of(p, i, &lo, &cnt);
-    else if (p->kind == TASK_FACTORED)
-        factored_chunk_of(p, i, &lo, &cnt);
-    else
-        chunk_of(p, i, &lo, &cnt);
+    else   /* a factored task's caller share is p->first (balance) */
+        chunk_after(p, p->kind == TASK_FACTORED ? p->first : caller_units(p), i, &lo, &cnt);
     if (p->kind == TASK_FACTORED && i == 0
         && fe_chol_columns(nx, p->fP, p->fL, publish_column, p))
         return FE_NOT_PD;
     p->work[i] = p->kind != TASK_OUTER ? cnt
-                 : fe_outer_symmetric(p->outer_a, p->outer_b, p->Da, p->Db)
-                     ? (double)cnt * lo + 0.5 * cnt * (cnt + 1.0) : (double)cnt * p->outer_b;
+                 : sym ? (double)cnt * lo + 0.5 * cnt * (cnt + 1.0) : (double)cnt * p->outer_b;
     if (cnt == 0) return FE_OK;
     if (p->kind == TASK_OUTER) {
         fe_weighted_outer_rows(p->outer_N, p->outer_a, p->outer_b, p->W, p->Da, p->Db, p->Y,
@@ -445,14 +429,15 @@ static int dispatch(fe_pool *p, double *K, double *Xi, double *acc) {
     return rc;
 }
 
-/* Room for the batch as it came in, which each chunk copies there, in parallel, before it
- * propagates its members (a failed chunk reruns the batch); FE_NOMEM when out of memory. */
-static int keep_room(fe_model *m, fe_pool *p, size_t len) {
-    if (len > p->X0_cap) {
-        double *w = (double *)realloc(p->X0, len * sizeof(double));
+/* Room for len doubles in the pool's buffer *buf (capacity *cap): the batch as it came in,
+ * which each chunk copies there before it propagates its members (a failed chunk reruns
+ * the batch), or the factor by columns; FE_NOMEM when out of memory. */
+static int room(fe_model *m, double **buf, size_t *cap, size_t len) {
+    if (len > *cap) {
+        double *w = (double *)realloc(*buf, len * sizeof(double));
         if (!w) { m->err_kind = FE_NOMEM; return FE_NOMEM; }
-        p->X0 = w;
-        p->X0_cap = len;
+        *buf = w;
+        *cap = len;
     }
     return FE_OK;
 }
@@ -474,7 +459,7 @@ int fe_threads_propagate(fe_model *m, double *X, int N, double t0, double t1, do
                          double *Xi, double *acc) {
     fe_pool *p = (fe_pool *)m->pool;
     const size_t len = (size_t)N * m->nx;
-    TRY(keep_room(m, p, len));
+    TRY(room(m, &p->X0, &p->X0_cap, len));
     p->kind = TASK_PROPAGATE;
     p->N = N;
     p->t0 = t0;
@@ -514,8 +499,9 @@ static void balance(fe_pool *p, int sub) {
     tau = (double)workers / per;
     step = 0.25 * (double)(p->end_ns[0] - p->t_start - workers) / (tau * p->n / (p->n - 1));
     step = step > 1.0 ? 1.0 : step < -1.0 ? -1.0 : step;
-    shift = p->shift[sub] + step;
-    p->shift[sub] = shift < base - p->N ? base - p->N : shift > base ? base : shift;
+    shift = p->shift[sub] + step;   /* first = base - shift in 0 .. N - (n - 1) */
+    p->shift[sub] = shift < base - (p->N - (p->n - 1)) ? base - (p->N - (p->n - 1))
+                    : shift > base ? base : shift;
 }
 
 int fe_threads_factored(fe_model *m, int outputs, const double *P, double *L,
@@ -524,12 +510,7 @@ int fe_threads_factored(fe_model *m, int outputs, const double *P, double *L,
     fe_pool *p = (fe_pool *)m->pool;
     const int d = m->nx, N = 2 * d + 1, sub = outputs ? TASK_OUTPUTS : TASK_PROPAGATE;
     int base, rc;
-    if ((size_t)d * d > p->fLt_cap) {
-        double *w = (double *)realloc(p->fLt, (size_t)d * d * sizeof(double));
-        if (!w) { m->err_kind = FE_NOMEM; return FE_NOMEM; }
-        p->fLt = w;
-        p->fLt_cap = (size_t)d * d;
-    }
+    TRY(room(m, &p->fLt, &p->fLt_cap, (size_t)d * d));
     p->kind = TASK_FACTORED;
     p->sub = sub;
     p->N = N;

@@ -224,34 +224,27 @@ static int factor_of(int n, int sqrt_form, const double *PL, double *L) {
     return fe_chol(n, PL, L);
 }
 
-/* Whether the factor of PL is to be made on the pool of threads while its sigma points
- * batch runs (fe_threads_factored): dense form, Lc not yet holding it, a pool, no
- * parameters estimated. */
-static int factored_here(const fe_model *m, int sqrt_form, const double *Lc, const int *Lc_ok,
-                         int N) {
-    return !sqrt_form && Lc && Lc_ok && !*Lc_ok && m->np == 0 && fe_threaded(m, N);
-}
-
-/* The sigma points of mean and the factor L of PL (made here unless Lc holds it: on the pool
- * while the members run, fe_threads_factored), Dx their deviations (or NULL), then their
- * batch with the inputs u: propagated over [t0, t1] in X (K, Xi, acc: scratch) or, with
- * outputs, their outputs at t0 into Z. */
+/* The sigma points of mean and the factor L of PL (made here unless Lc holds it; on a pool
+ * of threads, with no parameters estimated, while the members run: fe_threads_factored),
+ * Dx their deviations (or NULL), then their batch with the inputs u: propagated over
+ * [t0, t1] in X (K, Xi, acc: scratch) or, with outputs, their outputs at t0 into Z. */
 static int sigma_batch(fe_model *m, int outputs, const double *mean, const double *PL,
                        int sqrt_form, double *L, double *Lc, int *Lc_ok, double gamma,
                        const double *u, double *X, double *Dx, double t0, double t1, double *K,
                        double *Xi, double *acc, double *Z) {
     const int n = fe_dim(m), N = 2 * n + 1;
+    const int kept = !sqrt_form && Lc && Lc_ok;   /* the factor lives in Lc (which is L) */
     int rc;
-    if (factored_here(m, sqrt_form, Lc, Lc_ok, N)) {
+    if (kept && !*Lc_ok && m->np == 0 && fe_threaded(m, N)) {
         TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
         TRY(fe_failed(m, fe_threads_factored(m, outputs, PL, L, mean, gamma, X, Dx, t0, t1, K,
                                              Xi, acc, Z)));
         *Lc_ok = 1;
         return FE_OK;
     }
-    if (!(Lc && Lc_ok && *Lc_ok && !sqrt_form)) {
+    if (!(kept && *Lc_ok)) {
         if ((rc = factor_of(n, sqrt_form, PL, L))) return fe_failed(m, rc);
-        if (Lc && Lc_ok && !sqrt_form) *Lc_ok = 1;
+        if (kept) *Lc_ok = 1;
     }
     fe_sigma_rows(m, mean, L, n, 1, gamma, X, Dx, 0, N);
     TRY(fe_reals(m, 1, m->u_vr, m->nu, (double *)u, -1));
